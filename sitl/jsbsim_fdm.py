@@ -1,0 +1,245 @@
+"""JSBSim F450 quadrotor physics: the ONLY module that uses JSBSim's imperial property names.
+
+We fly the F450 model that ships in the `jsbsim` wheel. Its flight-control XML already holds
+the innermost loops a PX4 rate controller would run: body-rate PIDs and the quad-X motor
+mixer, evaluated by JSBSim at the physics rate. Running them inside JSBSim (C++) rather than
+in Python is what keeps a 200 Hz physics rate affordable for training. The rest of the
+cascade (velocity -> acceleration -> attitude -> rate setpoints) lives in `sitl.controller`.
+
+Why the load output is silenced: the F450 file declares `version="3.0"` while JSBSim 1.2-1.3
+expects 2.0 and prints "INCOMPATIBLE CFG FILE ... RESULTS WILL BE UNPREDICTABLE", and the
+shared IMU/baro/GPS sensor systems print "Failed to tie property" for their malfunction
+properties. Neither affects the dynamics we use (the sensor outputs are not read). We
+redirect the C++ stdout/stderr around `load_model` only, check the captured text contains
+nothing but those known lines, and log anything else as a warning, so a real problem is
+never hidden.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import re
+import tempfile
+from dataclasses import dataclass
+
+import jsbsim
+import numpy as np
+
+from sitl.geometry import euler_to_quat
+from sitl.state import VehicleState
+
+log = logging.getLogger(__name__)
+
+FT = 0.3048  # metres per foot
+LBF = 4.4482216152605  # newtons per pound-force
+MODEL = "F450"
+# F450 FlightControl.xml maps a normalised stick in [-1, 1] to a body-rate reference with gain 0.75.
+_RATE_PER_STICK_RADPS = 0.75
+MAX_BODY_RATE_RADPS = _RATE_PER_STICK_RADPS
+_N_MOTORS = 4
+_KNOWN_LOAD_NOISE = re.compile(
+    r"^\s*$|JSBSim Flight Dynamics Model|JSBSim-ML|JSBSim startup beginning|INCOMPATIBLE CFG FILE|Current version needed is|You have version|Failed to tie property"
+)
+
+# WGS84, used for the flat-earth NED <-> geodetic mapping around home.
+_WGS84_A = 6378137.0
+_WGS84_E2 = 6.69437999014e-3
+
+
+def _radii_m(lat_rad: float) -> tuple[float, float]:
+    """Meridian and prime-vertical radii of curvature at a latitude."""
+    s2 = math.sin(lat_rad) ** 2
+    n = _WGS84_A / math.sqrt(1.0 - _WGS84_E2 * s2)
+    m = _WGS84_A * (1.0 - _WGS84_E2) / (1.0 - _WGS84_E2 * s2) ** 1.5
+    return m, n
+
+
+def ned_to_geodetic(
+    pos_ned_m: np.ndarray, home_lat_deg: float, home_lon_deg: float, home_alt_m: float
+) -> tuple[float, float, float]:
+    """Flat-earth mapping, exact to millimetres over the few tens of metres we fly."""
+    lat0 = math.radians(home_lat_deg)
+    m, n = _radii_m(lat0)
+    lat = home_lat_deg + math.degrees(float(pos_ned_m[0]) / m)
+    lon = home_lon_deg + math.degrees(float(pos_ned_m[1]) / (n * math.cos(lat0)))
+    return lat, lon, home_alt_m - float(pos_ned_m[2])
+
+
+def _quiet_create(model: str) -> tuple[jsbsim.FGFDMExec, bool]:
+    """Create the executive and load the model with C++ stdout/stderr captured (see module docstring)."""
+    with tempfile.TemporaryFile(mode="w+b") as sink:
+        saved = [os.dup(1), os.dup(2)]
+        try:
+            os.dup2(sink.fileno(), 1)
+            os.dup2(sink.fileno(), 2)
+            fdm = jsbsim.FGFDMExec(None)
+            fdm.set_debug_level(0)
+            ok = fdm.load_model(model)
+        finally:
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            for fd in saved:
+                os.close(fd)
+        sink.seek(0)
+        text = sink.read().decode("utf-8", "replace")
+    unexpected = [ln for ln in text.splitlines() if not _KNOWN_LOAD_NOISE.search(ln)]
+    if unexpected:
+        log.warning("JSBSim printed while loading %s:\n%s", model, "\n".join(unexpected[:40]))
+    return fdm, bool(ok)
+
+
+@dataclass(frozen=True)
+class GeodeticOrigin:
+    """Home: the NED origin on the ground."""
+
+    lat_deg: float = 47.397742
+    lon_deg: float = 8.545594
+    alt_m: float = 488.0
+
+
+class JSBSimQuad:
+    """One F450 in JSBSim, stepped at a fixed physics rate, read and commanded in SI/NED."""
+
+    def __init__(self, physics_rate_hz: int, origin: GeodeticOrigin = GeodeticOrigin()) -> None:
+        self.physics_rate_hz = int(physics_rate_hz)
+        self.dt_s = 1.0 / self.physics_rate_hz
+        self.origin = origin
+        self._fdm, ok = _quiet_create(MODEL)
+        if not ok:
+            raise RuntimeError(f"JSBSim could not load the {MODEL} model from {jsbsim.get_default_root_dir()}")
+        self._fdm.set_dt(self.dt_s)
+        lat0 = math.radians(origin.lat_deg)
+        self._m_radius, self._n_radius = _radii_m(lat0)
+        self._cos_lat0 = math.cos(lat0)
+        self._lat0_rad = lat0
+        self._lon0_rad = math.radians(origin.lon_deg)
+        self._motors_on = False
+        self._get = self._fdm.get_property_value
+        self._set = self._fdm.set_property_value
+        self.reset(np.array([0.0, 0.0, -0.2]), 0.0)
+
+    # ------------------------------------------------------------------ set-up
+    def reset(
+        self,
+        pos_ned_m: np.ndarray,
+        yaw_rad: float,
+        vel_ned_mps: np.ndarray | None = None,
+        spin_up_throttle: float | None = None,
+    ) -> None:
+        """Place the vehicle; motors off. A pose below the gear height is lifted onto the gear.
+
+        With `spin_up_throttle`, the motors are first run up to that throttle and the vehicle is
+        then put back at the initial condition with its propellers turning (JSBSim's `run_ic`
+        keeps engine state), so an airborne spawn starts in hover instead of free fall.
+        """
+        f = self._set
+        lat, lon, _ = ned_to_geodetic(pos_ned_m, self.origin.lat_deg, self.origin.lon_deg, self.origin.alt_m)
+        f("ic/terrain-elevation-ft", self.origin.alt_m / FT)
+        f("ic/lat-geod-deg", lat)
+        f("ic/long-gc-deg", lon)
+        f("ic/h-agl-ft", max(float(-pos_ned_m[2]), self.rest_height_m) / FT)
+        f("ic/psi-true-deg", math.degrees(yaw_rad))
+        f("ic/phi-deg", 0.0)
+        f("ic/theta-deg", 0.0)
+        v = np.zeros(3) if vel_ned_mps is None else np.asarray(vel_ned_mps, dtype=float)
+        f("ic/vn-fps", v[0] / FT)
+        f("ic/ve-fps", v[1] / FT)
+        f("ic/vd-fps", v[2] / FT)
+        f("ic/p-rad_sec", 0.0)
+        f("ic/q-rad_sec", 0.0)
+        f("ic/r-rad_sec", 0.0)
+        self._fdm.reset_to_initial_conditions(0)
+        for i in range(_N_MOTORS):
+            f(f"propulsion/engine[{i}]/set-running", 1)
+        self.set_wind_ned_mps(np.zeros(3))
+        self.set_motors_enabled(False)
+        if spin_up_throttle is not None:
+            self.set_motors_enabled(True)
+            self.command(spin_up_throttle, 0.0, 0.0, 0.0)
+            self.step(int(0.6 * self.physics_rate_hz))
+            self._fdm.run_ic()
+
+    @property
+    def rest_height_m(self) -> float:
+        """Height of the CG above ground when resting on the gear (gear points 0.1524 m below CG)."""
+        return 0.1524
+
+    # ---------------------------------------------------------------- commands
+    def set_motors_enabled(self, enabled: bool) -> None:
+        """Disabled = motors stopped and the rate loops disengaged (no integrator wind-up on the ground)."""
+        self._motors_on = bool(enabled)
+        self._set("fcs/ScasEngage", 1.0 if enabled else 0.0)
+        if not enabled:
+            self.command(0.0, 0.0, 0.0, 0.0)
+
+    def command(self, throttle_norm: float, roll_rate_radps: float, pitch_rate_radps: float, yaw_rate_radps: float) -> None:
+        """Collective throttle [0, 1] and body-rate setpoints for JSBSim's rate loops and mixer."""
+        if not self._motors_on:
+            throttle_norm = roll_rate_radps = pitch_rate_radps = yaw_rate_radps = 0.0
+        f = self._set
+        k = 1.0 / _RATE_PER_STICK_RADPS
+        f("fcs/throttle-cmd-norm", min(1.0, max(0.0, throttle_norm)))
+        f("fcs/aileron-cmd-norm", min(1.0, max(-1.0, roll_rate_radps * k)))
+        f("fcs/elevator-cmd-norm", min(1.0, max(-1.0, pitch_rate_radps * k)))
+        f("fcs/rudder-cmd-norm", min(1.0, max(-1.0, yaw_rate_radps * k)))
+
+    def set_wind_ned_mps(self, wind_ned_mps: np.ndarray) -> None:
+        f = self._set
+        f("atmosphere/wind-north-fps", float(wind_ned_mps[0]) / FT)
+        f("atmosphere/wind-east-fps", float(wind_ned_mps[1]) / FT)
+        f("atmosphere/wind-down-fps", float(wind_ned_mps[2]) / FT)
+
+    # -------------------------------------------------------------------- step
+    def step(self, n: int = 1) -> None:
+        run = self._fdm.run
+        for _ in range(n):
+            run()
+
+    # ------------------------------------------------------------------- state
+    @property
+    def time_s(self) -> float:
+        return float(self._fdm.get_sim_time())
+
+    def kinematics(self) -> tuple[float, ...]:
+        """(north, east, down, vn, ve, vd, roll, pitch, yaw) as plain floats: the controller's fast path."""
+        g = self._get
+        return (
+            (g("position/lat-geod-rad") - self._lat0_rad) * self._m_radius,
+            (g("position/long-gc-rad") - self._lon0_rad) * self._n_radius * self._cos_lat0,
+            -g("position/h-agl-ft") * FT,
+            g("velocities/v-north-fps") * FT,
+            g("velocities/v-east-fps") * FT,
+            g("velocities/v-down-fps") * FT,
+            g("attitude/phi-rad"),
+            g("attitude/theta-rad"),
+            g("attitude/psi-rad"),
+        )
+
+    def on_ground(self) -> bool:
+        g = self._get
+        return g("gear/unit[0]/WOW") > 0.5 or g("gear/unit[1]/WOW") > 0.5 or g("gear/unit[2]/WOW") > 0.5
+
+    def state(self) -> VehicleState:
+        g = self._get
+        n, e, d, vn, ve, vd, roll, pitch, yaw = self.kinematics()
+        return VehicleState(
+            time_s=float(self._fdm.get_sim_time()),
+            pos_ned_m=np.array([n, e, d]),
+            vel_ned_mps=np.array([vn, ve, vd]),
+            quat_wxyz=euler_to_quat(roll, pitch, yaw),
+            rates_body_radps=np.array([g("velocities/p-rad_sec"), g("velocities/q-rad_sec"), g("velocities/r-rad_sec")]),
+            euler_rpy_rad=np.array([roll, pitch, yaw]),
+            on_ground=self.on_ground(),
+            specific_force_body_mps2=np.array(
+                [g("accelerations/a-pilot-x-ft_sec2"), g("accelerations/a-pilot-y-ft_sec2"), g("accelerations/a-pilot-z-ft_sec2")]
+            )
+            * FT,
+        )
+
+    def motor_thrusts_n(self) -> np.ndarray:
+        return np.array([self._get(f"propulsion/engine[{i}]/thrust-lbs") * LBF for i in range(_N_MOTORS)])
+
+    def mass_kg(self) -> float:
+        return float(self._get("inertia/weight-lbs") * LBF / 9.80665)
