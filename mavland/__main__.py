@@ -1,0 +1,5 @@
+import sys
+
+from mavland.cli import main
+
+sys.exit(main())

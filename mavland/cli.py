@@ -1,0 +1,64 @@
+"""`mavland` command line: one subcommand per module in `mavland.commands`.
+
+Each command module defines `HELP: str`, `add_arguments(parser)` and `run(args) -> int`.
+Modules are imported only when their command runs, so `mavland fly` never imports torch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+COMMANDS: dict[str, str] = {
+    "demo": "mavland.commands.demo",
+    "world-demo": "mavland.commands.world_demo",
+    "train": "mavland.commands.train",
+    "eval": "mavland.commands.eval",
+    "export": "mavland.commands.export",
+    "sitl": "mavland.commands.sitl",
+    "fly": "mavland.commands.fly",
+    "replay": "mavland.commands.replay",
+    "benchmark": "mavland.commands.benchmark",
+}
+
+
+def _load(name: str):
+    return importlib.import_module(COMMANDS[name])
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="mavland", description="Monocular ArUco landing with a DDQN policy over MAVLink.")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        if only is not None and name != only:
+            sub.add_parser(name, add_help=False)
+            continue
+        try:
+            mod = _load(name)
+        except ModuleNotFoundError as exc:
+            if exc.name and exc.name.startswith("mavland.commands"):
+                continue  # command not built in this version
+            raise
+        p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)
+        mod.add_arguments(p)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    first = next((a for a in argv if not a.startswith("-")), None)
+    only = first if first in COMMANDS else None
+    parser = build_parser(only)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if not args.command:
+        parser.print_help()
+        return 2
+    return int(_load(args.command).run(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
