@@ -17,10 +17,14 @@ never hidden.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import io
 import logging
 import math
 import os
 import re
+import sys
 import tempfile
 from dataclasses import dataclass
 
@@ -42,6 +46,8 @@ _N_MOTORS = 4
 _KNOWN_LOAD_NOISE = re.compile(
     r"^\s*$|JSBSim Flight Dynamics Model|JSBSim-ML|JSBSim startup beginning|INCOMPATIBLE CFG FILE|Current version needed is|You have version|Failed to tie property"
 )
+
+_LIBC = ctypes.CDLL(None)
 
 # WGS84, used for the flat-earth NED <-> geodetic mapping around home.
 _WGS84_A = 6378137.0
@@ -69,21 +75,27 @@ def ned_to_geodetic(
 
 def _quiet_create(model: str) -> tuple[jsbsim.FGFDMExec, bool]:
     """Create the executive and load the model with C++ stdout/stderr captured (see module docstring)."""
+    py_sink = io.StringIO()
     with tempfile.TemporaryFile(mode="w+b") as sink:
         saved = [os.dup(1), os.dup(2)]
         try:
+            sys.stdout.flush()
+            sys.stderr.flush()
             os.dup2(sink.fileno(), 1)
             os.dup2(sink.fileno(), 2)
-            fdm = jsbsim.FGFDMExec(None)
-            fdm.set_debug_level(0)
-            ok = fdm.load_model(model)
+            # Some builds route C++ output through Python's sys.stdout: capture that level too.
+            with contextlib.redirect_stdout(py_sink), contextlib.redirect_stderr(py_sink):
+                fdm = jsbsim.FGFDMExec(None)
+                fdm.set_debug_level(0)
+                ok = fdm.load_model(model)
         finally:
+            _LIBC.fflush(None)  # C stdio is buffered: flush into the sink before restoring the fds
             os.dup2(saved[0], 1)
             os.dup2(saved[1], 2)
             for fd in saved:
                 os.close(fd)
         sink.seek(0)
-        text = sink.read().decode("utf-8", "replace")
+        text = sink.read().decode("utf-8", "replace") + py_sink.getvalue()
     unexpected = [ln for ln in text.splitlines() if not _KNOWN_LOAD_NOISE.search(ln)]
     if unexpected:
         log.warning("JSBSim printed while loading %s:\n%s", model, "\n".join(unexpected[:40]))
@@ -203,8 +215,12 @@ class JSBSimQuad:
         return float(self._fdm.get_sim_time())
 
     def kinematics(self) -> tuple[float, ...]:
-        """(north, east, down, vn, ve, vd, roll, pitch, yaw) as plain floats: the controller's fast path."""
+        """(north, east, down, vn, ve, vd, roll, pitch, yaw) as plain floats: the controller's fast path.
+
+        Yaw is wrapped to [-pi, pi) (JSBSim reports psi in [0, 2 pi)).
+        """
         g = self._get
+        psi = g("attitude/psi-rad")
         return (
             (g("position/lat-geod-rad") - self._lat0_rad) * self._m_radius,
             (g("position/long-gc-rad") - self._lon0_rad) * self._n_radius * self._cos_lat0,
@@ -214,7 +230,7 @@ class JSBSimQuad:
             g("velocities/v-down-fps") * FT,
             g("attitude/phi-rad"),
             g("attitude/theta-rad"),
-            g("attitude/psi-rad"),
+            psi - 2.0 * math.pi if psi >= math.pi else psi,
         )
 
     def on_ground(self) -> bool:
