@@ -1,0 +1,260 @@
+"""Configuration of the down-looking camera, the landing marker and the ground.
+
+All three are frozen, validated dataclasses so a scene is a hashable value: the same configs
+(and seed) always give the same rendered bytes, and a built scene can be cached by config.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+
+from sitl.errors import ConfigError
+
+__all__ = [
+    "CameraConfig",
+    "MarkerConfig",
+    "GroundConfig",
+    "GROUND_TEXTURES",
+    "aruco_dictionary",
+    "camera_to_body_rotation",
+]
+
+GROUND_TEXTURES = ("noise", "grass", "asphalt", "checker", "tiles", "plain")
+
+
+def _finite(name: str, value: object) -> float:
+    try:
+        v = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name}: expected a number, got {value!r}; give a finite float") from None
+    if not math.isfinite(v):
+        raise ConfigError(f"{name}: got {value!r}, which is not finite; give a finite float")
+    return v
+
+
+def _vec(name: str, value: object, n: int) -> tuple[float, ...]:
+    try:
+        items = tuple(value)  # type: ignore[arg-type]
+    except TypeError:
+        raise ConfigError(f"{name}: expected {n} numbers, got {value!r}") from None
+    if len(items) != n:
+        raise ConfigError(f"{name}: expected {n} numbers, got {len(items)} ({value!r})")
+    return tuple(_finite(f"{name}[{i}]", v) for i, v in enumerate(items))
+
+
+def _pos_int(name: str, value: object) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or int(value) <= 0:
+        raise ConfigError(f"{name}: got {value!r}; must be a positive integer number of pixels")
+    return int(value)
+
+
+def _rgb(name: str, value: object) -> tuple[int, int, int]:
+    v = _vec(name, value, 3)
+    if any(c < 0 or c > 255 for c in v):
+        raise ConfigError(f"{name}: got {value!r}; each channel must be within 0..255")
+    return (int(round(v[0])), int(round(v[1])), int(round(v[2])))
+
+
+def rpy_to_rotmat(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """ZYX (yaw, then pitch, then roll) rotation matrix, radians: R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+# Nominal mount: camera x = body y (right), camera y = -body x (image top = nose), camera z = body z.
+_R_CAM_TO_BODY_NOMINAL = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Pinhole camera looking down from the vehicle.
+
+    ``hfov_deg`` sets fx = (width/2)/tan(hfov/2); pixels are square so the vertical FOV follows
+    from the aspect ratio. Explicit ``fx, fy, cx, cy`` (all four) override the FOV. The principal
+    point defaults to the exact image centre ((w-1)/2, (h-1)/2) in OpenCV's pixel-centre
+    convention, so ``K`` is what ``cv2.projectPoints`` needs to reproduce the renders.
+
+    Mounting: the nominal down-looking mount is rotated further by ``mount_rpy_deg`` (ZYX
+    roll/pitch/yaw about the body FRD axes; positive pitch tilts the optical axis towards the nose)
+    and the optical centre sits at ``mount_offset_body_m`` (body FRD) from the vehicle origin.
+    """
+
+    width_px: int = 84
+    height_px: int = 84
+    hfov_deg: float = 60.0
+    fx: float | None = None
+    fy: float | None = None
+    cx: float | None = None
+    cy: float | None = None
+    mount_offset_body_m: tuple[float, float, float] = (0.0, 0.0, 0.05)
+    mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        _pos_int("camera.width_px", self.width_px)
+        _pos_int("camera.height_px", self.height_px)
+        fov = _finite("camera.hfov_deg", self.hfov_deg)
+        if not 0.0 < fov < 180.0:
+            raise ConfigError(
+                f"camera.hfov_deg: got {self.hfov_deg!r}; a pinhole camera needs 0 < hfov_deg < 180 "
+                "(use e.g. 60)"
+            )
+        given = [v is not None for v in (self.fx, self.fy, self.cx, self.cy)]
+        if any(given) and not all(given):
+            raise ConfigError(
+                "camera.fx/fy/cx/cy: give all four intrinsics or none (none derives them from hfov_deg)"
+            )
+        if all(given):
+            for name in ("fx", "fy"):
+                if _finite(f"camera.{name}", getattr(self, name)) <= 0:
+                    raise ConfigError(f"camera.{name}: got {getattr(self, name)!r}; must be > 0 px")
+            _finite("camera.cx", self.cx)
+            _finite("camera.cy", self.cy)
+        object.__setattr__(self, "mount_offset_body_m", _vec("camera.mount_offset_body_m", self.mount_offset_body_m, 3))
+        object.__setattr__(self, "mount_rpy_deg", _vec("camera.mount_rpy_deg", self.mount_rpy_deg, 3))
+
+    @property
+    def intrinsics(self) -> tuple[float, float, float, float]:
+        """(fx, fy, cx, cy) in pixels."""
+        if self.fx is not None:
+            return (float(self.fx), float(self.fy), float(self.cx), float(self.cy))  # type: ignore[arg-type]
+        f = 0.5 * self.width_px / math.tan(math.radians(self.hfov_deg) / 2.0)
+        return (f, f, (self.width_px - 1) / 2.0, (self.height_px - 1) / 2.0)
+
+    @property
+    def K(self) -> np.ndarray:
+        """OpenCV 3x3 camera matrix."""
+        fx, fy, cx, cy = self.intrinsics
+        return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def dist_coeffs(self) -> np.ndarray:
+        """The simulated lens is distortion-free (5 zeros, OpenCV layout)."""
+        return np.zeros(5)
+
+    @property
+    def vfov_deg(self) -> float:
+        fx, fy, _, _ = self.intrinsics
+        return math.degrees(2.0 * math.atan(0.5 * self.height_px / fy))
+
+    def with_resolution(self, width_px: int, height_px: int) -> "CameraConfig":
+        """Same horizontal FOV (and mount) at another resolution, e.g. 640x480 full-res mode."""
+        if self.fx is None:
+            return replace(self, width_px=width_px, height_px=height_px)
+        k = width_px / self.width_px
+        fx, fy, cx, cy = self.intrinsics
+        return replace(
+            self, width_px=width_px, height_px=height_px, fx=fx * k, fy=fy * k,
+            cx=(cx + 0.5) * k - 0.5, cy=(cy + 0.5) * (height_px / self.height_px) - 0.5,
+        )
+
+    def rotation_cam_to_body(self) -> np.ndarray:
+        """3x3 matrix taking camera (OpenCV) vectors into body FRD."""
+        return camera_to_body_rotation(self.mount_rpy_deg)
+
+
+def camera_to_body_rotation(mount_rpy_deg: tuple[float, float, float]) -> np.ndarray:
+    r, p, y = (math.radians(v) for v in mount_rpy_deg)
+    return rpy_to_rotmat(r, p, y) @ _R_CAM_TO_BODY_NOMINAL
+
+
+def aruco_dictionary(name: str) -> "cv2.aruco.Dictionary":
+    """The predefined cv2.aruco dictionary called ``name`` (e.g. "DICT_4X4_50")."""
+    code = getattr(cv2.aruco, name, None) if isinstance(name, str) and name.startswith("DICT_") else None
+    if not isinstance(code, int):
+        known = ", ".join(sorted(n for n in dir(cv2.aruco) if n.startswith("DICT_")))
+        raise ConfigError(f"marker.dictionary: unknown ArUco dictionary {name!r}; use one of {known}")
+    return cv2.aruco.getPredefinedDictionary(code)
+
+
+@dataclass(frozen=True)
+class MarkerConfig:
+    """The ArUco landing marker lying flat on the ground, on a white pad.
+
+    ``size_m`` is the side of the black marker square (outer border). 0.5 m is chosen because at
+    the paper's 0.53 m switch-over altitude a 60 deg FOV camera sees a 2*0.53*tan(30 deg) = 0.61 m
+    wide footprint: a 0.5 m marker is then just fully in view, matching the paper's remark that
+    below 0.53 m the marker no longer fits in the image. ``pad_size_m`` is the white square under
+    it (the quiet zone detectors need). ``yaw_deg`` turns the marker's "up" edge from north
+    towards east.
+    """
+
+    dictionary: str = "DICT_4X4_50"
+    marker_id: int = 26
+    size_m: float = 0.5
+    pad_size_m: float = 0.7
+    centre_ne_m: tuple[float, float] = (0.0, 0.0)
+    yaw_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        d = aruco_dictionary(self.dictionary)
+        n = int(d.bytesList.shape[0])
+        if isinstance(self.marker_id, bool) or not isinstance(self.marker_id, (int, np.integer)) or not (
+            0 <= int(self.marker_id) < n
+        ):
+            raise ConfigError(
+                f"marker.marker_id: got {self.marker_id!r}; {self.dictionary} holds ids 0..{n - 1}"
+            )
+        size = _finite("marker.size_m", self.size_m)
+        if size <= 0:
+            raise ConfigError(f"marker.size_m: got {self.size_m!r}; must be > 0 m (e.g. 0.5)")
+        pad = _finite("marker.pad_size_m", self.pad_size_m)
+        if pad < size:
+            raise ConfigError(
+                f"marker.pad_size_m: got {self.pad_size_m!r}; must be >= marker.size_m ({self.size_m})"
+            )
+        object.__setattr__(self, "centre_ne_m", _vec("marker.centre_ne_m", self.centre_ne_m, 2))
+        _finite("marker.yaw_deg", self.yaw_deg)
+
+    @property
+    def bits(self) -> int:
+        """Cells per side including the one-cell black border."""
+        return int(aruco_dictionary(self.dictionary).markerSize) + 2
+
+
+@dataclass(frozen=True)
+class GroundConfig:
+    """Procedural ground: a ``size_m`` square centred on home, ``outside_rgb`` beyond it.
+
+    ``px_per_m`` is the finest texture resolution; 128 px/m (2049^2 texels for 16 m, ~17 MB RGB
+    with mips) is finer than an 84x84 60 deg camera's pixel footprint above ~0.6 m, which is where
+    the training env flies; close-up marker detail comes from the separate high-res marker layer.
+    """
+
+    texture: str = "noise"
+    size_m: float = 16.0
+    px_per_m: float = 128.0
+    seed: int = 0
+    outside_rgb: tuple[int, int, int] = (112, 110, 102)
+    sky_rgb: tuple[int, int, int] = (170, 196, 226)
+
+    def __post_init__(self) -> None:
+        if self.texture not in GROUND_TEXTURES:
+            raise ConfigError(
+                f"ground.texture: unknown texture {self.texture!r}; use one of {', '.join(GROUND_TEXTURES)}"
+            )
+        size = _finite("ground.size_m", self.size_m)
+        if size <= 0:
+            raise ConfigError(f"ground.size_m: got {self.size_m!r}; must be > 0 m (e.g. 16)")
+        ppm = _finite("ground.px_per_m", self.px_per_m)
+        if ppm <= 0:
+            raise ConfigError(f"ground.px_per_m: got {self.px_per_m!r}; must be > 0 (e.g. 128)")
+        if size * ppm > 8192:
+            raise ConfigError(
+                f"ground.px_per_m: size_m*px_per_m = {size * ppm:.0f} px exceeds 8192; lower one of them"
+            )
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ConfigError(f"ground.seed: got {self.seed!r}; must be a non-negative integer")
+        object.__setattr__(self, "outside_rgb", _rgb("ground.outside_rgb", self.outside_rgb))
+        object.__setattr__(self, "sky_rgb", _rgb("ground.sky_rgb", self.sky_rgb))
