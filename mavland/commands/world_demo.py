@@ -1,0 +1,111 @@
+"""`mavland world-demo`: fly a scripted descent over the marker and save what the camera saw.
+
+A newcomer's first look at the world: JSBSim physics, the PX4-like cascade and the
+down-looking camera, without any learning. The script steers with the TRUE position (an
+oracle), so this shows the world, not a controller.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+HELP = "fly a scripted descent over the marker; write a PNG strip of camera frames and a top-view plot"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, default=Path("out/world-demo"), help="output folder")
+    p.add_argument("--start", type=float, nargs=3, default=(0.6, -0.4, 2.8), metavar=("N", "E", "ALT"),
+                   help="start north/east offset from the marker and altitude, metres")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--texture", default="noise", help="ground texture: noise, grass, asphalt, checker, tiles")
+    p.add_argument("--frames", type=int, default=8, help="camera frames in the strip")
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    import cv2
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sitl.flight_controller import Frame, VelocitySetpoint
+    from sitl.world import World, WorldConfig
+
+    cfg = WorldConfig()
+    cfg = cfg.replace(ground=dataclasses.replace(cfg.ground, texture=args.texture, seed=args.seed))
+    world = World(cfg, seed=args.seed)
+    n0, e0, alt0 = args.start
+    world.reset(seed=args.seed, pos_ned_m=np.array([n0, e0, -alt0]), airborne=True, settle_s=0.5)
+    marker_ne = np.array(cfg.marker.centre_ne_m, dtype=float)
+    full_cam = cfg.camera.with_resolution(640, 480)
+    states, frames = [], []
+    for step in range(2000):
+        s = world.state()
+        if s.altitude_m <= 0.35 or s.on_ground:
+            break
+        err = marker_ne - s.pos_ned_m[:2]
+        v = np.clip(0.6 * err, -0.3, 0.3)
+        world.step_control(VelocitySetpoint(float(v[0]), float(v[1]), 0.25, Frame.NED, yaw_rad=0.0))
+        states.append(world.state())
+    picks = np.linspace(0, len(states) - 1, args.frames).astype(int)
+    for i in picks:
+        s = states[i]
+        small = world.render(state=s)
+        big = world.render(camera=full_cam, state=s)
+        small_up = cv2.resize(small, (480, 480), interpolation=cv2.INTER_NEAREST)
+        tile = np.concatenate([big[:, 80:560], small_up], axis=0)
+        cv2.putText(tile, f"t={s.time_s:4.1f}s alt={s.altitude_m:3.1f}m", (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 0, 0), 2)
+        frames.append(tile)
+    args.out.mkdir(parents=True, exist_ok=True)
+    strip = np.concatenate(frames, axis=1)
+    strip_path = args.out / "camera_strip.png"
+    cv2.imwrite(str(strip_path), cv2.cvtColor(strip, cv2.COLOR_RGB2BGR))
+
+    pos = np.array([s.pos_ned_m for s in states])
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4.5))
+    ax1.plot(pos[:, 1], pos[:, 0], "b-", label="trajectory")
+    ax1.plot(pos[0, 1], pos[0, 0], "go", label="start")
+    half = cfg.marker.size_m / 2
+    ax1.add_patch(plt.Rectangle((marker_ne[1] - half, marker_ne[0] - half), 2 * half, 2 * half, fill=False, color="k", label="marker"))
+    ax1.set_xlabel("east [m]")
+    ax1.set_ylabel("north [m]")
+    ax1.set_aspect("equal")
+    ax1.legend()
+    ax1.set_title("top view")
+    t = np.array([s.time_s for s in states])
+    ax2.plot(t, -pos[:, 2], label="altitude [m]")
+    ax2.plot(t, [math.degrees(s.euler_rpy_rad[1]) for s in states], label="pitch [deg]")
+    ax2.plot(t, [math.degrees(s.euler_rpy_rad[0]) for s in states], label="roll [deg]")
+    ax2.set_xlabel("sim time [s]")
+    ax2.legend()
+    fig.tight_layout()
+    plot_path = args.out / "trajectory.png"
+    fig.savefig(plot_path, dpi=100)
+    final = states[-1]
+    summary = {
+        "camera_strip": str(strip_path),
+        "trajectory_plot": str(plot_path),
+        "sim_time_s": round(final.time_s, 2),
+        "final_altitude_m": round(final.altitude_m, 3),
+        "final_offset_from_marker_m": round(float(np.linalg.norm(final.pos_ned_m[:2] - marker_ne)), 3),
+        "marker_detected_full_res": _detect(world.render(camera=full_cam, state=states[len(states) // 2]), cfg),
+    }
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _detect(img_rgb: np.ndarray, cfg) -> list[int]:
+    import cv2
+
+    from sitl.camera import aruco_dictionary
+
+    det = cv2.aruco.ArucoDetector(aruco_dictionary(cfg.marker.dictionary), cv2.aruco.DetectorParameters())
+    _, ids, _ = det.detectMarkers(cv2.cvtColor(img_rgb, cv2.COLOR_RGB2GRAY))
+    return [] if ids is None else sorted(int(i) for i in ids.ravel())
