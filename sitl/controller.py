@@ -34,9 +34,9 @@ class ControllerConfig:
     max_yaw_rate_deg_s: float = 40.0  # [MPC_MAN_Y_MAX] bounded by the F450 rate loop's 43 deg/s
     pos_p_xy: float = 0.95  # [MPC_XY_P]
     pos_p_z: float = 1.0  # [MPC_Z_P]
-    vel_p_xy: float = 2.5  # [MPC_XY_VEL_P_ACC] PX4 1.8; 2.5 tracks a 0.15 m/s step within 5 % at 1 s
-    vel_i_xy: float = 0.2  # [MPC_XY_VEL_I_ACC] PX4 0.4; less overshoot on small steps
-    vel_d_xy: float = 0.2  # [MPC_XY_VEL_D_ACC]
+    vel_p_xy: float = 2.5  # [MPC_XY_VEL_P_ACC] PX4 1.8; 2.5 tracks a 0.15 m/s step within 3 % at 1 s
+    vel_i_xy: float = 0.4  # [MPC_XY_VEL_I_ACC] PX4 default; cancels rotor drag and wind
+    vel_d_xy: float = 0.05  # [MPC_XY_VEL_D_ACC] PX4 0.2; less lag on 0.15 m/s steps at 50 Hz
     vel_p_z: float = 4.0  # [MPC_Z_VEL_P_ACC]
     vel_i_z: float = 2.0  # [MPC_Z_VEL_I_ACC]
     att_p_rp: float = 6.0  # [MC_ROLL_P / MC_PITCH_P] PX4 6.5 at 250 Hz; 6 is well damped at 50 Hz

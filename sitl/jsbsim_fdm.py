@@ -1,32 +1,40 @@
 """JSBSim F450 quadrotor physics: the ONLY module that uses JSBSim's imperial property names.
 
-We fly the F450 model that ships in the `jsbsim` wheel. Its flight-control XML already holds
+We fly the F450 model that ships in the `jsbsim` wheel, loaded through a thin wrapper,
+`sitl/aircraft/mavland_f450.xml`: every component file is the wheel's own F450 file (linked
+next to the wrapper in a per-process temporary aircraft folder), and the wrapper adds rotor
+drag as two body-axis external forces (the F450 aero model has none, so wind barely moved it)
+and declares the config format version JSBSim 1.3 reads (removing the "INCOMPATIBLE CFG FILE"
+warning). Its flight-control XML already holds
 the innermost loops a PX4 rate controller would run: body-rate PIDs and the quad-X motor
 mixer, evaluated by JSBSim at the physics rate. Running them inside JSBSim (C++) rather than
 in Python is what keeps a 200 Hz physics rate affordable for training. The rest of the
 cascade (velocity -> acceleration -> attitude -> rate setpoints) lives in `sitl.controller`.
 
-Why the load output is silenced: the F450 file declares `version="3.0"` while JSBSim 1.2-1.3
-expects 2.0 and prints "INCOMPATIBLE CFG FILE ... RESULTS WILL BE UNPREDICTABLE", and the
-shared IMU/baro/GPS sensor systems print "Failed to tie property" for their malfunction
-properties. Neither affects the dynamics we use (the sensor outputs are not read). We
-redirect the C++ stdout/stderr around `load_model` only, check the captured text contains
-nothing but those known lines, and log anything else as a warning, so a real problem is
-never hidden.
+Why the load output is silenced: JSBSim prints its banner and a model summary on load, and
+the F450's shared IMU/baro/GPS sensor systems print "Failed to tie property" for their
+malfunction properties (a known JSBSim quirk with sensor components; the FCS reads only the
+gyro output, which ties fine). We redirect the C++ stdout/stderr around construction and
+`load_model` only, check that every captured "Failed"/"Error"/"INCOMPATIBLE" line is one of the
+known ones, and log anything else as a warning, so a real problem is never hidden.
 """
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import ctypes
+import functools
 import io
 import logging
 import math
 import os
 import re
+import shutil
 import sys
 import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 
 import jsbsim
 import numpy as np
@@ -38,14 +46,16 @@ log = logging.getLogger(__name__)
 
 FT = 0.3048  # metres per foot
 LBF = 4.4482216152605  # newtons per pound-force
-MODEL = "F450"
+MODEL = "mavland_f450"
+_WRAPPER_XML = Path(__file__).with_name("aircraft") / "mavland_f450.xml"
+DEFAULT_ROTOR_DRAG_N_PER_MPS = 0.3
 # F450 FlightControl.xml maps a normalised stick in [-1, 1] to a body-rate reference with gain 0.75.
 _RATE_PER_STICK_RADPS = 0.75
 MAX_BODY_RATE_RADPS = _RATE_PER_STICK_RADPS
 _N_MOTORS = 4
-_KNOWN_LOAD_NOISE = re.compile(
-    r"^\s*$|JSBSim Flight Dynamics Model|JSBSim-ML|JSBSim startup beginning|INCOMPATIBLE CFG FILE|Current version needed is|You have version|Failed to tie property"
-)
+# Lines that would signal a real problem; every other line is JSBSim's normal load summary.
+_ALARM = re.compile(r"fail|error|incompatible|unpredictable|not found|cannot|could not", re.IGNORECASE)
+_KNOWN_ALARM = re.compile(r"Failed to tie property fcs/(accel[xyz]|temp_c)/(malfunction/fail_(low|high|stuck)|randomseed)")
 
 _LIBC = ctypes.CDLL(None)
 
@@ -73,6 +83,23 @@ def ned_to_geodetic(
     return lat, lon, home_alt_m - float(pos_ned_m[2])
 
 
+@functools.lru_cache(maxsize=1)
+def _aircraft_dir() -> str:
+    """A per-process aircraft folder: the wrapper XML plus links to the wheel's F450 files."""
+    src = Path(jsbsim.get_default_root_dir()) / "aircraft" / "F450"
+    if not src.is_dir():
+        raise RuntimeError(f"the jsbsim wheel has no F450 model at {src}; reinstall jsbsim (pip install 'jsbsim>=1.2,<1.4')")
+    root = Path(tempfile.mkdtemp(prefix="mavland-aircraft-"))
+    atexit.register(shutil.rmtree, root, True)
+    ac = root / MODEL
+    ac.mkdir()
+    for f in src.iterdir():
+        if f.name != "F450.xml":
+            (ac / f.name).symlink_to(f)
+    (ac / f"{MODEL}.xml").symlink_to(_WRAPPER_XML.resolve())
+    return str(root)
+
+
 def _quiet_create(model: str) -> tuple[jsbsim.FGFDMExec, bool]:
     """Create the executive and load the model with C++ stdout/stderr captured (see module docstring)."""
     py_sink = io.StringIO()
@@ -85,8 +112,9 @@ def _quiet_create(model: str) -> tuple[jsbsim.FGFDMExec, bool]:
             os.dup2(sink.fileno(), 2)
             # Some builds route C++ output through Python's sys.stdout: capture that level too.
             with contextlib.redirect_stdout(py_sink), contextlib.redirect_stderr(py_sink):
-                fdm = jsbsim.FGFDMExec(None)
+                fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
                 fdm.set_debug_level(0)
+                fdm.set_aircraft_path(_aircraft_dir())
                 ok = fdm.load_model(model)
         finally:
             _LIBC.fflush(None)  # C stdio is buffered: flush into the sink before restoring the fds
@@ -96,7 +124,7 @@ def _quiet_create(model: str) -> tuple[jsbsim.FGFDMExec, bool]:
                 os.close(fd)
         sink.seek(0)
         text = sink.read().decode("utf-8", "replace") + py_sink.getvalue()
-    unexpected = [ln for ln in text.splitlines() if not _KNOWN_LOAD_NOISE.search(ln)]
+    unexpected = [ln for ln in text.splitlines() if _ALARM.search(ln) and not _KNOWN_ALARM.search(ln)]
     if unexpected:
         log.warning("JSBSim printed while loading %s:\n%s", model, "\n".join(unexpected[:40]))
     return fdm, bool(ok)
@@ -114,8 +142,14 @@ class GeodeticOrigin:
 class JSBSimQuad:
     """One F450 in JSBSim, stepped at a fixed physics rate, read and commanded in SI/NED."""
 
-    def __init__(self, physics_rate_hz: int, origin: GeodeticOrigin = GeodeticOrigin()) -> None:
+    def __init__(
+        self,
+        physics_rate_hz: int,
+        origin: GeodeticOrigin = GeodeticOrigin(),
+        rotor_drag_n_per_mps: float = DEFAULT_ROTOR_DRAG_N_PER_MPS,
+    ) -> None:
         self.physics_rate_hz = int(physics_rate_hz)
+        self.rotor_drag_n_per_mps = float(rotor_drag_n_per_mps)
         self.dt_s = 1.0 / self.physics_rate_hz
         self.origin = origin
         self._fdm, ok = _quiet_create(MODEL)
@@ -166,6 +200,8 @@ class JSBSimQuad:
         for i in range(_N_MOTORS):
             f(f"propulsion/engine[{i}]/set-running", 1)
         self.set_wind_ned_mps(np.zeros(3))
+        f("external_reactions/rotor_drag_x/magnitude", 0.0)
+        f("external_reactions/rotor_drag_y/magnitude", 0.0)
         self.set_motors_enabled(False)
         if spin_up_throttle is not None:
             self.set_motors_enabled(True)
@@ -202,6 +238,18 @@ class JSBSimQuad:
         f("atmosphere/wind-north-fps", float(wind_ned_mps[0]) / FT)
         f("atmosphere/wind-east-fps", float(wind_ned_mps[1]) / FT)
         f("atmosphere/wind-down-fps", float(wind_ned_mps[2]) / FT)
+
+    def update_rotor_drag(self) -> None:
+        """Set the rotor-drag forces from the body-frame airspeed (wind included): F = -k v_air.
+
+        Linear induced drag of the rotor plane, the dominant horizontal drag of a multicopter at
+        low speed. Called once per controller period; the force time constant (m / k ~ 5 s) is
+        far slower than that period.
+        """
+        g, f = self._get, self._set
+        k = self.rotor_drag_n_per_mps / LBF * FT  # lbf per ft/s
+        f("external_reactions/rotor_drag_x/magnitude", -k * g("velocities/u-aero-fps"))
+        f("external_reactions/rotor_drag_y/magnitude", -k * g("velocities/v-aero-fps"))
 
     # -------------------------------------------------------------------- step
     def step(self, n: int = 1) -> None:

@@ -41,6 +41,9 @@ class WorldConfig:
     marker: MarkerConfig = field(default_factory=MarkerConfig)
     ground: GroundConfig = field(default_factory=GroundConfig)
     home: GeodeticOrigin = field(default_factory=GeodeticOrigin)
+    # Linear rotor (induced) drag, N per m/s of body-horizontal airspeed. 0.3 gives a 1.4 kg quad
+    # a drag time constant of ~5 s, within the range reported for small multicopters.
+    rotor_drag_n_per_mps: float = 0.3
 
     def __post_init__(self) -> None:
         p, c, k = self.physics_rate_hz, self.control_rate_hz, self.controller.rate_hz
@@ -59,6 +62,8 @@ class WorldConfig:
                 f"controller.rate_hz = {k} is not a whole multiple of world.control_rate_hz = {c}; "
                 "the policy's decision period must be a whole number of controller periods"
             )
+        if not math.isfinite(self.rotor_drag_n_per_mps) or self.rotor_drag_n_per_mps < 0:
+            raise ConfigError(f"world.rotor_drag_n_per_mps = {self.rotor_drag_n_per_mps!r}: must be a finite number >= 0")
         for name in ("lat_deg", "lon_deg", "alt_m"):
             if not math.isfinite(getattr(self.home, name)):
                 raise ConfigError(f"world.home.{name} must be finite")
@@ -82,7 +87,7 @@ class World:
 
     def __init__(self, config: WorldConfig | None = None, seed: int = 0) -> None:
         self.config = config or WorldConfig()
-        self.fdm = JSBSimQuad(self.config.physics_rate_hz, self.config.home)
+        self.fdm = JSBSimQuad(self.config.physics_rate_hz, self.config.home, self.config.rotor_drag_n_per_mps)
         self.fc = FlightController(self.fdm, self.config.controller, self.config.land)
         self.rng = np.random.default_rng(seed)
         self.wind = WindModel(self.config.wind, self.rng)
@@ -128,6 +133,7 @@ class World:
         if self.wind.active:
             fdm.set_wind_ned_mps(self.wind.step(fc.dt_s))
         fc.update()
+        fdm.update_rotor_drag()
         fdm.step(self.config.physics_steps_per_controller)
         k = fdm.kinematics()
         on_ground = fdm.on_ground()

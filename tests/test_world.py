@@ -128,9 +128,9 @@ def test_wind_pushes_the_vehicle_and_is_seeded() -> None:
             xs.append(w.step_control().pos_ned_m.copy())
         traj.append(np.array(xs))
     assert np.array_equal(traj[0], traj[1])
-    # The velocity loop fights it, but a west wind first pushes the vehicle east. The F450's
-    # aero model has a small reference area, so the push is millimetres (see docs/WORLD.md).
-    assert traj[0][-1, 1] > 0.001
+    # The velocity loop fights it through its integrator, but a west wind first pushes the
+    # vehicle east through rotor drag: ~0.07 m/s of error, ~0.14 m in the first 2 s.
+    assert traj[0][-1, 1] > 0.05
     calm = World(WorldConfig(), seed=5)
     calm.reset(seed=5, pos_ned_m=np.array([0.0, 0.0, -2.8]), airborne=True, settle_s=0.0)
     calm.fc.set_velocity(VelocitySetpoint(0.0, 0.0, 0.0, Frame.NED))
