@@ -1,0 +1,359 @@
+"""Seeded evaluation of a landing policy on `LandingEnv` (library side of `mavland eval`).
+
+A *policy* is any object with `act(obs: np.ndarray) -> int` (greedy action index) and optionally
+`q_values(obs)` and `reset(seed: int)` (called at each episode start with the episode's seed,
+so stochastic policies are reproducible too). Policies come from a `PolicySource`:
+
+  kind "policy"      a policy card JSON -> `mavland.policy_runtime.OnnxPolicy(card)` (no torch)
+  kind "checkpoint"  a training checkpoint -> `mavland.agent.load_checkpoint_policy(path)` (torch)
+  kind "controller"  a name in `CONTROLLERS`: a factory `factory(env) -> policy`, given the
+                     (unwrapped) env so privileged or classical controllers can read the true
+                     state (`env.state`) or render their own camera (`env.render_camera`).
+
+Episode i of a run with seed S resets the env with `episode_seed(S, i)`, and each reset builds a
+fresh world, so every episode's result depends only on (S, i): results are identical for any
+`workers`, and episode i is the same episode for every policy (paired comparisons).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from mavland import actions as A
+from mavland.landing_env import LandingEnv, LandingEnvConfig, observation_spec
+from mavland.metrics import summarize_episodes
+
+__all__ = [
+    "Policy",
+    "CONTROLLERS",
+    "register_controller",
+    "PolicySource",
+    "episode_seed",
+    "run_episode",
+    "evaluate",
+    "OracleController",
+    "RandomPolicy",
+    "config_for_policy",
+]
+
+
+class Policy(Protocol):
+    def act(self, obs: np.ndarray) -> int: ...
+
+
+# ------------------------------------------------------------------------------ controllers
+class OracleController:
+    """Privileged: flies towards the marker from the TRUE state (not the image).
+
+    Per body axis: the error to the marker centre, predicted `lead_s` ahead with the current
+    velocity, selects -0.15 / 0 / +0.15 m/s with a `deadband_m` dead band. It proves the task is
+    feasible with this env's dynamics, action set and termination rules.
+    """
+
+    def __init__(self, env: LandingEnv, lead_s: float = 0.6, deadband_m: float = 0.02) -> None:
+        self.env = env
+        self.lead_s = lead_s
+        self.deadband_m = deadband_m
+
+    def act(self, obs: np.ndarray) -> int:
+        s = self.env.state
+        mn, me = self.env.marker_centre_ne_m
+        yaw = float(s.euler_rpy_rad[2])
+        c, sn = math.cos(yaw), math.sin(yaw)
+        en = mn - float(s.pos_ned_m[0]) - self.lead_s * float(s.vel_ned_mps[0])
+        ee = me - float(s.pos_ned_m[1]) - self.lead_s * float(s.vel_ned_mps[1])
+        fwd, right = c * en + sn * ee, -sn * en + c * ee
+        db = self.deadband_m
+        vx = 0.0 if abs(fwd) <= db else math.copysign(1.0, fwd)
+        vy = 0.0 if abs(right) <= db else math.copysign(1.0, right)
+        return A.velocity_to_action(vx, vy)
+
+
+class RandomPolicy:
+    """Uniform random actions, reseeded per episode (reproducible for any worker count)."""
+
+    def __init__(self, env: LandingEnv | None = None, seed: int = 0) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def act(self, obs: np.ndarray) -> int:
+        return int(self.rng.integers(A.N_ACTIONS))
+
+
+class HoverPolicy:
+    """Always action 4: straight descent, no horizontal command."""
+
+    def __init__(self, env: LandingEnv | None = None) -> None:
+        pass
+
+    def act(self, obs: np.ndarray) -> int:
+        return A.HOVER_ACTION
+
+
+CONTROLLERS: dict[str, Callable[[LandingEnv], Any]] = {
+    "oracle": OracleController,
+    "random": RandomPolicy,
+    "descend": HoverPolicy,
+}
+
+
+def register_controller(name: str, factory: Callable[[LandingEnv], Any]) -> None:
+    """Add a controller (e.g. a classical `aruco-pbvs` baseline) usable as `--controller NAME`.
+
+    The factory must be importable at module level (a class or function) so worker processes
+    can find it; register it in the module that defines it, and import that module from
+    `_load_controller_plugins` or before calling `evaluate`.
+    """
+    CONTROLLERS[name] = factory
+
+
+def _load_controller_plugins() -> None:
+    """Import optional modules that register controllers (absent modules are skipped)."""
+    import importlib
+
+    for mod in ("mavland.baselines",):
+        try:
+            importlib.import_module(mod)
+        except ModuleNotFoundError as exc:
+            if exc.name is None or not mod.startswith(exc.name):
+                raise
+
+
+# ------------------------------------------------------------------------------- sources
+@dataclass(frozen=True)
+class PolicySource:
+    """Picklable description of where a policy comes from (rebuilt inside each worker)."""
+
+    kind: str  # "policy" | "checkpoint" | "controller"
+    ref: str
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("policy", "checkpoint", "controller"):
+            raise ValueError(f"PolicySource.kind must be policy, checkpoint or controller, got {self.kind!r}")
+
+    def load_static(self) -> Any | None:
+        """The policy for file sources (needs no env); None for controllers."""
+        if self.kind == "policy":
+            from mavland.policy_runtime import OnnxPolicy
+
+            return OnnxPolicy(self.ref)
+        if self.kind == "checkpoint":
+            from mavland.agent import load_checkpoint_policy
+
+            return load_checkpoint_policy(self.ref)
+        return None
+
+    def build(self, env: LandingEnv, static: Any | None = None) -> Any:
+        if self.kind == "controller":
+            _load_controller_plugins()
+            if self.ref not in CONTROLLERS:
+                raise KeyError(f"unknown controller {self.ref!r}; known: {', '.join(sorted(CONTROLLERS))}")
+            return CONTROLLERS[self.ref](env)
+        return static if static is not None else self.load_static()
+
+    def describe(self) -> dict[str, str]:
+        return {"kind": self.kind, "ref": self.ref}
+
+
+def _policy_obs_spec(policy: Any, source: PolicySource) -> dict[str, Any] | None:
+    """The observation spec a loaded policy was trained with, if it says."""
+    for attr in ("observation_spec", "obs_spec"):
+        spec = getattr(policy, attr, None)
+        if callable(spec):
+            spec = spec()
+        if isinstance(spec, dict):
+            return spec
+    card = getattr(policy, "card", None)
+    if card is None and source.kind == "policy":
+        with open(source.ref, encoding="utf-8") as fh:
+            card = json.load(fh)
+    if isinstance(card, dict):
+        for key in ("observation", "observation_spec"):
+            if isinstance(card.get(key), dict):
+                return card[key]
+    return None
+
+
+def config_for_policy(config: LandingEnvConfig, spec: dict[str, Any] | None) -> LandingEnvConfig:
+    """The env config with the policy's observation format (resolution, grey, stack); refuses
+    a camera FOV or decision rate that differs from the policy's."""
+    if not spec:
+        return config
+    w, h = int(spec["width_px"]), int(spec["height_px"])
+    if w != h:
+        raise ValueError(f"policy expects a {w}x{h} image; LandingEnv renders square images")
+    cfg = config.replace(resolution_px=w, grayscale=bool(spec["grayscale"]), frame_stack=int(spec["frame_stack"]))
+    ours = cfg.observation
+    if abs(float(spec.get("hfov_deg", ours.hfov_deg)) - ours.hfov_deg) > 1e-6:
+        raise ValueError(f"policy was trained with hfov {spec['hfov_deg']} deg, the env camera has {ours.hfov_deg}")
+    if abs(float(spec.get("decision_rate_hz", ours.decision_rate_hz)) - ours.decision_rate_hz) > 1e-9:
+        raise ValueError(
+            f"policy decides at {spec['decision_rate_hz']} Hz, the env at {ours.decision_rate_hz} Hz"
+        )
+    return cfg
+
+
+# ------------------------------------------------------------------------------- episodes
+def episode_seed(seed: int, index: int) -> int:
+    """The reset seed of episode `index` in a run seeded `seed` (independent streams per index)."""
+    return int(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(index)]).generate_state(1)[0])
+
+
+def run_episode(env: LandingEnv, policy: Any, seed: int, index: int = 0,
+                record_trajectory: bool = False) -> dict[str, Any]:
+    """One seeded episode; returns a JSON-able record."""
+    if hasattr(policy, "reset"):
+        policy.reset(seed)
+    obs, info = env.reset(seed=seed)
+    start = {"offset_ne_m": [float(v) for v in info["start_offset_ne_m"]], "yaw_rad": float(info["start_yaw_rad"])}
+    traj = [info["pos_ned_m"].tolist()] if record_trajectory else None
+    total = 0.0
+    steps = 0
+    while True:
+        a = int(policy.act(obs))
+        obs, r, terminated, truncated, info = env.step(a)
+        total += r
+        steps += 1
+        if traj is not None:
+            traj.append(info["pos_ned_m"].tolist())
+        if terminated or truncated:
+            break
+    err = info["touchdown_error_m"]
+    rec = {
+        "index": int(index),
+        "seed": int(seed),
+        "outcome": info["outcome"],
+        "steps": steps,
+        "time_s": steps / float(env.config.world.control_rate_hz),
+        "return": float(total),
+        "touchdown_error_m": None if not math.isfinite(err) else float(err),
+        "final_distance_m": float(info["distance_m"]),
+        "final_altitude_m": float(info["altitude_m"]),
+        "start": start,
+    }
+    if traj is not None:
+        rec["trajectory_ned_m"] = traj
+    return rec
+
+
+# worker-process state
+_W: dict[str, Any] = {}
+
+
+def _init_worker(source: PolicySource, config: LandingEnvConfig) -> None:
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+    env = LandingEnv(config)
+    _W["env"] = env
+    _W["policy"] = source.build(env)
+
+
+def _work(job: tuple[int, int]) -> dict[str, Any]:
+    index, seed = job
+    return run_episode(_W["env"], _W["policy"], seed, index)
+
+
+def evaluate(
+    source: PolicySource | Callable[[LandingEnv], Any],
+    config: LandingEnvConfig | None = None,
+    episodes: int = 200,
+    seed: int = 0,
+    workers: int = 1,
+    progress: bool = True,
+    keep_episodes: bool = False,
+) -> dict[str, Any]:
+    """Run `episodes` seeded episodes and return the JSON-able result.
+
+    `source` is a PolicySource or, in-process only (workers=1 or a picklable factory), any
+    `factory(env) -> policy`. With a policy card / checkpoint whose observation spec is known,
+    the env's observation format is taken from it.
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    cfg = config or LandingEnvConfig.randomized()
+    static = None
+    if isinstance(source, PolicySource):
+        static = source.load_static()
+        if static is not None:
+            cfg = config_for_policy(cfg, _policy_obs_spec(static, source))
+    jobs = [(i, episode_seed(seed, i)) for i in range(episodes)]
+    workers = max(1, min(int(workers), episodes))
+    t0 = time.perf_counter()
+    records: list[dict[str, Any]] = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=episodes, desc="eval", unit="ep", dynamic_ncols=True)
+    try:
+        if workers == 1:
+            env = LandingEnv(cfg)
+            policy = source.build(env, static) if isinstance(source, PolicySource) else source(env)
+            for i, s in jobs:
+                records.append(run_episode(env, policy, s, i))
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(success=f"{_rate(records):.2f}")
+        else:
+            if not isinstance(source, PolicySource):
+                source_for_workers = _FactorySource(source)
+            else:
+                source_for_workers = source
+            import multiprocessing as mp
+
+            ctx = mp.get_context("spawn")  # no fork: torch/onnxruntime threads do not survive fork
+            with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
+                                     initargs=(source_for_workers, cfg)) as pool:
+                for rec in pool.map(_work, jobs, chunksize=max(1, min(8, episodes // (4 * workers)))):
+                    records.append(rec)
+                    if bar is not None:
+                        bar.update(1)
+                        bar.set_postfix(success=f"{_rate(records):.2f}")
+    finally:
+        if bar is not None:
+            bar.close()
+    records.sort(key=lambda r: r["index"])
+    wall = time.perf_counter() - t0
+    result: dict[str, Any] = {
+        "preset": cfg.preset,
+        "seed": int(seed),
+        "policy": source.describe() if isinstance(source, PolicySource) else {"kind": "factory", "ref": repr(source)},
+        **summarize_episodes(records),
+        "observation": {k: observation_spec(cfg)[k] for k in ("shape", "layout", "grayscale", "frame_stack")},
+        "run": {"workers": workers, "wall_s": wall, "episodes_per_s": episodes / wall if wall > 0 else None,
+                "cpu_count": os.cpu_count()},
+    }
+    if keep_episodes:
+        result["episodes_detail"] = records
+    return result
+
+
+class _FactorySource:
+    """Wraps a picklable factory so it can travel to worker processes like a PolicySource."""
+
+    def __init__(self, factory: Callable[[LandingEnv], Any]) -> None:
+        self.factory = factory
+
+    def build(self, env: LandingEnv, static: Any | None = None) -> Any:
+        return self.factory(env)
+
+
+def _rate(records: list[dict[str, Any]]) -> float:
+    from mavland.metrics import is_success
+
+    return sum(is_success(r) for r in records) / max(1, len(records))

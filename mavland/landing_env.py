@@ -1,0 +1,509 @@
+"""`LandingEnv`: the paper's landing task (section 4.1) as a gymnasium 1.x environment.
+
+In-process on the shared `sitl.world.World` (JSBSim F450 + PX4-like cascade), no MAVLink.
+
+Observation  uint8 Box, channel-first frame stack (see `mavland.observation`):
+             (frame_stack*C, H, W) = (12, 84, 84) by default (4 RGB frames, oldest first);
+             `grayscale=True` -> C=1, `resolution_px=64` -> 64x64. One frame per decision,
+             rendered from the true 6-DoF pose (tilt included) at the policy resolution and FOV,
+             optional `sitl.image_effects`, then `mavland.observation.preprocess`.
+Action       Discrete(9), `mavland.actions`: (vx, vy) in {-0.15, 0, +0.15} m/s, body frame
+             (vx forward, vy right), constant 0.1 m/s descent, held for one 10 Hz period.
+Reward       eq. (8) each step, r = MAX_R * (z / init_z) * alpha - d * beta, with
+             MAX_R = alpha = beta = 1 (the paper leaves them unstated; with these a clean landing
+             from 2.8 m returns ~120-140, the paper's plateau is ~140), z = CG height above
+             ground after the step, init_z = start_altitude_m, d = horizontal distance CG ->
+             marker centre (m).
+Termination, checked in this order after each step:
+  left_cube   z < low_altitude_m (0.53 m, the paper's threshold) and the CG is outside the cube
+              |x|, |y| <= cube_half_width_m (0.15 m) around the marker centre, in the marker's
+              axes: reward = -5 (replaces eq. 8), terminated.
+  landed      z <= land_altitude_m (0.20 m CG height: gear ~5 cm above the ground) or ground
+              contact: reward = eq. (8), terminated; info["touchdown_error_m"] = d at that step.
+  marker_lost z >= low_altitude_m and the projected marker centre is outside the image
+              (pixel area [-0.5, W-0.5] x [-0.5, H-0.5], true pose incl. tilt, or behind the
+              camera): reward = -10 (replaces eq. 8), terminated.
+  timeout     650 steps without any of the above: truncated (not terminated), reward eq. (8).
+Presets      `paper`: start 2.8 m above ground, 0.5 m north and 0.3 m east of the marker centre,
+             yaw 0 (the paper's start is fixed but unstated); the marker is fully in view there.
+             `randomized`: 2.8 m, yaw uniform in [-pi, pi), x-y uniform over the set where all
+             four marker corners are in the image at least `start_margin_px` (4 px, ~0.1 m) from
+             its border, at level attitude; optional wind and image effects.
+Seeding      `reset(seed=...)` seeds `self.np_random` (gymnasium); every random draw of an
+             episode (start, yaw, wind, image noise, the world's gust RNG) comes from it, and each
+             episode runs on a freshly built `World` (3 ms), so an episode depends only on its
+             reset seed, never on what the env ran before (JSBSim keeps engine state across its
+             own resets; a reused World differs at the 1e-9 m level).
+Vector envs  `make_vector_env` uses `AutoresetMode.SAME_STEP`: the step that ends an episode
+             returns the first observation of the next one, with the last observation of the
+             ended one in `info["final_obs"]` (and its info in `info["final_info"]`), so a
+             replay buffer never sees a fake transition across the boundary (NEXT_STEP would
+             need the trainer to drop one step per episode).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from mavland import actions as A
+from mavland.observation import FrameStacker, ObservationSpec
+from sitl.camera import CameraConfig
+from sitl.errors import ConfigError
+from sitl.flight_controller import Frame, VelocitySetpoint
+from sitl.image_effects import ImageEffects, ImageEffectsConfig
+from sitl.render import CameraRenderer, Scene
+from sitl.state import VehicleState
+from sitl.wind import WindConfig
+from sitl.world import World, WorldConfig
+
+__all__ = [
+    "ENV_ID",
+    "OUTCOMES",
+    "LandingEnvConfig",
+    "LandingEnv",
+    "landing_reward",
+    "observation_spec",
+    "make_vector_env",
+    "register_env",
+]
+
+ENV_ID = "mavland/Landing-v0"
+OUTCOMES = ("landed", "marker_lost", "left_cube", "timeout")
+PRESETS = ("paper", "randomized", "custom")
+_MAX_SPAWN_TRIES = 10_000
+
+
+def _num(name: str, v: Any, *, lo: float | None = None, lo_open: bool = False, hi: float | None = None) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
+        raise ConfigError(f"landing_env.{name}: got {v!r}; must be a finite number")
+    v = float(v)
+    if lo is not None and (v <= lo if lo_open else v < lo):
+        raise ConfigError(f"landing_env.{name}: got {v!r}; must be {'>' if lo_open else '>='} {lo}")
+    if hi is not None and v > hi:
+        raise ConfigError(f"landing_env.{name}: got {v!r}; must be <= {hi}")
+    return v
+
+
+def _int(name: str, v: Any, lo: int = 1) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or int(v) < lo:
+        raise ConfigError(f"landing_env.{name}: got {v!r}; must be an integer >= {lo}")
+    return int(v)
+
+
+def _pair(name: str, v: Any) -> tuple[float, float]:
+    try:
+        a, b = v
+    except (TypeError, ValueError):
+        raise ConfigError(f"landing_env.{name}: got {v!r}; expected two numbers") from None
+    return (_num(f"{name}[0]", a), _num(f"{name}[1]", b))
+
+
+@dataclass(frozen=True)
+class LandingEnvConfig:
+    """Everything that defines the task; frozen, hashable, picklable (for worker processes)."""
+
+    preset: str = "paper"
+    world: WorldConfig = field(default_factory=WorldConfig)
+    # observation
+    resolution_px: int = 84
+    grayscale: bool = False
+    frame_stack: int = 4
+    # start
+    start_altitude_m: float = 2.8
+    start_offset_ne_m: tuple[float, float] | None = (0.5, 0.3)  # from the marker centre; None = random
+    start_yaw_deg: float | None = 0.0  # None = uniform in [-180, 180)
+    start_margin_px: float = 4.0  # random starts: marker corners at least this far inside the image
+    settle_s: float = 0.5  # hover this long at the start before the first observation
+    # actions
+    speed_mps: float = A.SPEED_MPS
+    descent_mps: float = A.DESCENT_MPS
+    # reward and episode ends
+    max_r: float = 1.0
+    alpha: float = 1.0
+    beta: float = 1.0
+    marker_lost_penalty: float = -10.0
+    left_cube_penalty: float = -5.0
+    low_altitude_m: float = 0.53
+    cube_half_width_m: float = 0.15
+    land_altitude_m: float = 0.20
+    marker_lost_rule: str = "center"  # "center" or "all_corners" (sitl.render.CameraRenderer)
+    max_steps: int = 650
+    # disturbances (per episode, drawn from the env's np_random)
+    wind_speed_range_mps: tuple[float, float] = (0.0, 0.0)  # steady wind, uniform; direction uniform
+    wind_gust_std_mps: float = 0.0
+    image_effects: ImageEffectsConfig | None = None
+
+    def __post_init__(self) -> None:
+        if self.preset not in PRESETS:
+            raise ConfigError(f"landing_env.preset: got {self.preset!r}; use one of {', '.join(PRESETS)}")
+        if not isinstance(self.world, WorldConfig):
+            raise ConfigError(f"landing_env.world: got {type(self.world).__name__}; must be a sitl.world.WorldConfig")
+        _int("resolution_px", self.resolution_px, 8)
+        if not isinstance(self.grayscale, (bool, np.bool_)):
+            raise ConfigError(f"landing_env.grayscale: got {self.grayscale!r}; must be true or false")
+        _int("frame_stack", self.frame_stack, 1)
+        _num("start_altitude_m", self.start_altitude_m, lo=0.0, lo_open=True, hi=50.0)
+        if self.start_offset_ne_m is not None:
+            object.__setattr__(self, "start_offset_ne_m", _pair("start_offset_ne_m", self.start_offset_ne_m))
+        if self.start_yaw_deg is not None:
+            _num("start_yaw_deg", self.start_yaw_deg)
+        _num("start_margin_px", self.start_margin_px, lo=0.0)
+        _num("settle_s", self.settle_s, lo=0.0)
+        _num("speed_mps", self.speed_mps, lo=0.0, lo_open=True, hi=3.0)
+        _num("descent_mps", self.descent_mps, lo=0.0, hi=1.0)
+        for name in ("max_r", "alpha", "beta", "marker_lost_penalty", "left_cube_penalty"):
+            _num(name, getattr(self, name))
+        _num("low_altitude_m", self.low_altitude_m, lo=0.0)
+        _num("cube_half_width_m", self.cube_half_width_m, lo=0.0, lo_open=True)
+        _num("land_altitude_m", self.land_altitude_m, lo=0.0)
+        if self.land_altitude_m >= self.start_altitude_m:
+            raise ConfigError(
+                f"landing_env.land_altitude_m: got {self.land_altitude_m}; must be below start_altitude_m "
+                f"({self.start_altitude_m})"
+            )
+        if self.marker_lost_rule not in ("center", "all_corners"):
+            raise ConfigError(f"landing_env.marker_lost_rule: got {self.marker_lost_rule!r}; use 'center' or 'all_corners'")
+        _int("max_steps", self.max_steps, 1)
+        lo, hi = _pair("wind_speed_range_mps", self.wind_speed_range_mps)
+        if lo < 0 or hi < lo:
+            raise ConfigError(f"landing_env.wind_speed_range_mps: got {self.wind_speed_range_mps!r}; need 0 <= low <= high")
+        object.__setattr__(self, "wind_speed_range_mps", (lo, hi))
+        _num("wind_gust_std_mps", self.wind_gust_std_mps, lo=0.0)
+        if self.image_effects is not None and not isinstance(self.image_effects, ImageEffectsConfig):
+            raise ConfigError("landing_env.image_effects: must be a sitl.image_effects.ImageEffectsConfig or None")
+
+    # ---------------------------------------------------------------- presets
+    @classmethod
+    def paper(cls, **overrides: Any) -> "LandingEnvConfig":
+        """Fixed start: 2.8 m, 0.5 m N / 0.3 m E of the marker, yaw 0, no wind, clean images."""
+        return cls(**{"preset": "paper", **overrides})
+
+    @classmethod
+    def randomized(cls, wind: bool = False, image_effects: bool = False, **overrides: Any) -> "LandingEnvConfig":
+        """Random start over the marker-fully-in-view cone, random yaw.
+
+        `wind=True`: steady wind 0..1 m/s from a random direction plus 0.2 m/s gusts.
+        `image_effects=True`: sensor noise (sigma 3), brightness +-20, contrast 0.8..1.2, defocus 0.5 px.
+        """
+        kw: dict[str, Any] = {"preset": "randomized", "start_offset_ne_m": None, "start_yaw_deg": None}
+        if wind:
+            kw.update(wind_speed_range_mps=(0.0, 1.0), wind_gust_std_mps=0.2)
+        if image_effects:
+            kw["image_effects"] = ImageEffectsConfig(
+                noise_sigma=3.0, brightness_offset_range=(-20.0, 20.0), contrast_gain_range=(0.8, 1.2),
+                defocus_radius_px=0.5,
+            )
+        kw.update(overrides)
+        return cls(**kw)
+
+    @classmethod
+    def from_preset(cls, name: str, **overrides: Any) -> "LandingEnvConfig":
+        if name == "paper":
+            return cls.paper(**overrides)
+        if name == "randomized":
+            return cls.randomized(**overrides)
+        if name == "custom":
+            return cls(**{"preset": "custom", **overrides})
+        raise ConfigError(f"landing_env.preset: got {name!r}; use one of {', '.join(PRESETS)}")
+
+    def replace(self, **changes: Any) -> "LandingEnvConfig":
+        return dataclasses.replace(self, **changes)
+
+    # ---------------------------------------------------------------- derived
+    @property
+    def camera(self) -> CameraConfig:
+        """The world's camera at the policy resolution (same FOV and mount)."""
+        cam = self.world.camera
+        if (cam.width_px, cam.height_px) == (self.resolution_px, self.resolution_px):
+            return cam
+        if cam.width_px != cam.height_px:
+            raise ConfigError(
+                f"landing_env.world.camera: {cam.width_px}x{cam.height_px} is not square; the policy image is "
+                f"{self.resolution_px}x{self.resolution_px}"
+            )
+        return cam.with_resolution(self.resolution_px, self.resolution_px)
+
+    @property
+    def observation(self) -> ObservationSpec:
+        cam = self.camera
+        fx = cam.intrinsics[0]
+        hfov = math.degrees(2.0 * math.atan(0.5 * cam.width_px / fx))
+        return ObservationSpec(
+            width_px=self.resolution_px, height_px=self.resolution_px, grayscale=bool(self.grayscale),
+            frame_stack=self.frame_stack, hfov_deg=hfov, decision_rate_hz=float(self.world.control_rate_hz),
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def landing_reward(z_m: float, d_m: float, init_z_m: float, max_r: float = 1.0, alpha: float = 1.0, beta: float = 1.0) -> float:
+    """Eq. (8): MAX_R * (z / init_z) * alpha - d * beta."""
+    return max_r * (z_m / init_z_m) * alpha - d_m * beta
+
+
+def observation_spec(config: LandingEnvConfig | None = None) -> dict[str, Any]:
+    """The observation (and action/camera) description a policy card records."""
+    cfg = config or LandingEnvConfig()
+    cam = cfg.camera
+    fx, fy, cx, cy = cam.intrinsics
+    d = cfg.observation.to_dict()
+    d["camera"] = {
+        "width_px": cam.width_px,
+        "height_px": cam.height_px,
+        "hfov_deg": d["hfov_deg"],
+        "intrinsics_fx_fy_cx_cy": [fx, fy, cx, cy],
+        "distortion": "none",
+        "mount_offset_body_m": list(cam.mount_offset_body_m),
+        "mount_rpy_deg": list(cam.mount_rpy_deg),
+        "orientation": "down-looking; image x = body right, image y = body backward (image up = nose)",
+    }
+    d["actions"] = A.action_table_spec(cfg.speed_mps, cfg.descent_mps, cfg.world.control_rate_hz)
+    d["task"] = {
+        "preset": cfg.preset,
+        "start_altitude_m": cfg.start_altitude_m,
+        "low_altitude_m": cfg.low_altitude_m,
+        "cube_half_width_m": cfg.cube_half_width_m,
+        "land_altitude_m": cfg.land_altitude_m,
+        "max_steps": cfg.max_steps,
+        "reward": {"max_r": cfg.max_r, "alpha": cfg.alpha, "beta": cfg.beta,
+                   "marker_lost": cfg.marker_lost_penalty, "left_cube": cfg.left_cube_penalty},
+        "marker": {"dictionary": cfg.world.marker.dictionary, "id": cfg.world.marker.marker_id,
+                   "size_m": cfg.world.marker.size_m, "pad_size_m": cfg.world.marker.pad_size_m},
+    }
+    return d
+
+
+def _yaw_quat(yaw: float) -> np.ndarray:
+    return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+
+
+class LandingEnv(gym.Env):
+    """Land on the ArUco marker from the down-looking camera. See the module docstring."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, config: LandingEnvConfig | None = None, render_mode: str | None = None,
+                 preset: str | None = None, **overrides: Any) -> None:
+        if config is None:
+            config = LandingEnvConfig.from_preset(preset or "paper", **overrides)
+        elif preset is not None or overrides:
+            config = config.replace(**({"preset": preset} if preset else {}), **overrides)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.config = cfg = config
+        self.render_mode = render_mode
+        self.metadata = {**LandingEnv.metadata, "render_fps": cfg.world.control_rate_hz}
+        self.spec_obs = cfg.observation
+        self.observation_space = spaces.Box(0, 255, self.spec_obs.shape, np.uint8)
+        self.action_space = spaces.Discrete(A.N_ACTIONS)
+        self._table = A.action_table(cfg.speed_mps)
+        self._setpoints = tuple(VelocitySetpoint(vx, vy, cfg.descent_mps, Frame.BODY) for vx, vy in self._table)
+        self._camera = cfg.camera
+        self._renderer = CameraRenderer(self._camera, Scene.cached(cfg.world.marker, cfg.world.ground), channels=3)
+        self._stacker = FrameStacker(self.spec_obs)
+        m = cfg.world.marker
+        self._marker_ne = (float(m.centre_ne_m[0]), float(m.centre_ne_m[1]))
+        psi = math.radians(m.yaw_deg)
+        self._mcos, self._msin = math.cos(psi), math.sin(psi)
+        self.world: World | None = None
+        self._effects: ImageEffects | None = None
+        self._state: VehicleState | None = None
+        self._frame: np.ndarray | None = None
+        self._steps = 0
+        self._done = True
+        self.episode_return = 0.0
+
+    # ------------------------------------------------------------------ API
+    @property
+    def state(self) -> VehicleState:
+        """True vehicle state after the last reset/step (privileged; for oracles and logging)."""
+        if self._state is None:
+            raise RuntimeError("call reset() first")
+        return self._state
+
+    @property
+    def marker_centre_ne_m(self) -> tuple[float, float]:
+        return self._marker_ne
+
+    @property
+    def renderer(self) -> CameraRenderer:
+        return self._renderer
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Options: `start_offset_ne_m` (n, e) and/or `start_yaw_deg` and/or `start_altitude_m`
+        override the preset's start for this episode (used by the trajectory figures)."""
+        super().reset(seed=seed)
+        cfg, rng = self.config, self.np_random
+        options = options or {}
+        alt = float(options.get("start_altitude_m", cfg.start_altitude_m))
+        self._init_z = alt
+        yaw_deg = options.get("start_yaw_deg", cfg.start_yaw_deg)
+        yaw = float(rng.uniform(-math.pi, math.pi)) if yaw_deg is None else math.radians(float(yaw_deg))
+        off = options.get("start_offset_ne_m", cfg.start_offset_ne_m)
+        offset = self._sample_offset(alt, yaw) if off is None else (float(off[0]), float(off[1]))
+        wcfg = cfg.world
+        lo, hi = cfg.wind_speed_range_mps
+        if hi > 0 or cfg.wind_gust_std_mps > 0:
+            wcfg = wcfg.replace(wind=WindConfig(
+                speed_mps=float(rng.uniform(lo, hi)), from_deg=float(rng.uniform(0.0, 360.0)),
+                gust_std_mps=cfg.wind_gust_std_mps, gust_vertical_std_mps=0.0,
+                gust_tau_s=wcfg.wind.gust_tau_s,
+            ))
+        world_seed = int(rng.integers(0, 2**31 - 1))
+        fx_seed = int(rng.integers(0, 2**31 - 1))
+        # A fresh World per episode: the episode then depends on its seed only (see module doc).
+        self.world = World(wcfg, seed=world_seed)
+        pos = np.array([self._marker_ne[0] + offset[0], self._marker_ne[1] + offset[1], -alt])
+        self._state = self.world.reset(seed=world_seed, pos_ned_m=pos, yaw_rad=yaw, airborne=True, settle_s=cfg.settle_s)
+        self._effects = ImageEffects(cfg.image_effects, np.random.default_rng(fx_seed)) if cfg.image_effects else None
+        self._steps = 0
+        self._done = False
+        self.episode_return = 0.0
+        self._start = {"offset_ne_m": offset, "yaw_rad": yaw, "altitude_m": alt}
+        self._stacker.reset()
+        obs = self._observe()
+        info = self._info(self._state, None, math.nan)
+        info["start_offset_ne_m"] = np.array(offset)
+        info["start_yaw_rad"] = yaw
+        return obs, info
+
+    def step(self, action):
+        if self._done:
+            raise RuntimeError("episode is over; call reset()")
+        a = int(action)
+        if not 0 <= a < A.N_ACTIONS or a != action:
+            raise ValueError(f"action must be an integer in 0..{A.N_ACTIONS - 1}, got {action!r}")
+        cfg = self.config
+        s = self.world.step_control(self._setpoints[a])  # type: ignore[union-attr]
+        self._state = s
+        self._steps += 1
+        obs = self._observe()
+        p = s.pos_ned_m
+        z = -float(p[2])
+        dn, de = float(p[0]) - self._marker_ne[0], float(p[1]) - self._marker_ne[1]
+        d = math.hypot(dn, de)
+        terminated = False
+        outcome = None
+        touchdown = math.nan
+        if z < cfg.low_altitude_m and not self._in_cube(dn, de):
+            reward, terminated, outcome = cfg.left_cube_penalty, True, "left_cube"
+        elif z <= cfg.land_altitude_m or s.on_ground:
+            reward, terminated, outcome = self._eq8(z, d), True, "landed"
+            touchdown = d
+        elif z >= cfg.low_altitude_m and not self._renderer.marker_in_view(p, s.quat_wxyz, cfg.marker_lost_rule):
+            reward, terminated, outcome = cfg.marker_lost_penalty, True, "marker_lost"
+        else:
+            reward = self._eq8(z, d)
+        truncated = not terminated and self._steps >= cfg.max_steps
+        if truncated:
+            outcome = "timeout"
+        self._done = terminated or truncated
+        self.episode_return += reward
+        info = self._info(s, outcome, touchdown, z=z, d=d)
+        return obs, float(reward), terminated, truncated, info
+
+    def render(self):
+        """The latest camera frame, (H, W, 3) RGB uint8 at the policy resolution (after image effects)."""
+        if self._frame is None:
+            return None
+        return self._frame.copy()
+
+    def render_camera(self, camera: CameraConfig | None = None) -> np.ndarray:
+        """The true view from the current pose with another camera (e.g. a 640x480 detector camera)."""
+        cam = camera or self._camera
+        r = self._renderer if cam == self._camera else CameraRenderer(cam, self._renderer.scene)
+        return r.render_rgb(self.state.pos_ned_m, self.state.quat_wxyz)
+
+    def close(self) -> None:
+        self.world = None
+
+    # ------------------------------------------------------------ internals
+    def _eq8(self, z: float, d: float) -> float:
+        c = self.config
+        return c.max_r * (z / self._init_z) * c.alpha - d * c.beta
+
+    def _in_cube(self, dn: float, de: float) -> bool:
+        h = self.config.cube_half_width_m
+        u = self._mcos * dn + self._msin * de
+        v = -self._msin * dn + self._mcos * de
+        return abs(u) <= h and abs(v) <= h
+
+    def _observe(self) -> np.ndarray:
+        s = self._state
+        frame = self._renderer.render_rgb(s.pos_ned_m, s.quat_wxyz)  # type: ignore[union-attr]
+        if self._effects is not None:
+            frame = self._effects.apply(frame)
+        self._frame = frame
+        return self._stacker.push(frame)
+
+    def _info(self, s: VehicleState, outcome: str | None, touchdown: float,
+              z: float | None = None, d: float | None = None) -> dict[str, Any]:
+        p = s.pos_ned_m
+        if z is None:
+            z = -float(p[2])
+        dn, de = float(p[0]) - self._marker_ne[0], float(p[1]) - self._marker_ne[1]
+        if d is None:
+            d = math.hypot(dn, de)
+        return {
+            "pos_ned_m": p.copy(),
+            "vel_ned_mps": s.vel_ned_mps.copy(),
+            "euler_rpy_rad": s.euler_rpy_rad.copy(),
+            "altitude_m": z,
+            "time_s": s.time_s,
+            "step": self._steps,
+            "offset_ne_m": np.array((dn, de)),
+            "distance_m": d,
+            "outcome": outcome,
+            "touchdown_error_m": touchdown,
+            "episode_return": self.episode_return,
+        }
+
+    def _sample_offset(self, alt: float, yaw: float) -> tuple[float, float]:
+        """Uniform over the offsets where all marker corners are in view (with margin), level attitude."""
+        r = self._renderer
+        cam = self._camera
+        half_fov = math.atan(0.5 * cam.width_px / cam.intrinsics[0])
+        reach = (alt + 1.0) * math.tan(half_fov) * math.sqrt(2.0)
+        q = _yaw_quat(yaw)
+        mg = self.config.start_margin_px
+        w, h = cam.width_px, cam.height_px
+        for _ in range(_MAX_SPAWN_TRIES):
+            n, e = (float(v) for v in self.np_random.uniform(-reach, reach, 2))
+            pos = (self._marker_ne[0] + n, self._marker_ne[1] + e, -alt)
+            uv = r.marker_corners_px(pos, q)
+            if (uv[:, 0].min() >= -0.5 + mg and uv[:, 0].max() <= w - 0.5 - mg
+                    and uv[:, 1].min() >= -0.5 + mg and uv[:, 1].max() <= h - 0.5 - mg):
+                return (n, e)
+        raise ConfigError(
+            f"landing_env.start_altitude_m = {alt}: the marker never fits in view with margin "
+            f"{mg} px; start higher or lower start_margin_px"
+        )
+
+
+def make_vector_env(num_envs: int, config: LandingEnvConfig | None = None, asynchronous: bool = False,
+                    **overrides: Any) -> gym.vector.VectorEnv:
+    """`num_envs` LandingEnvs with AutoresetMode.SAME_STEP (final_obs / final_info in info)."""
+    from functools import partial
+
+    from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
+
+    cfg = config or LandingEnvConfig.from_preset(overrides.pop("preset", "paper"), **overrides)
+    fns = [partial(LandingEnv, cfg) for _ in range(int(num_envs))]
+    cls = AsyncVectorEnv if asynchronous else SyncVectorEnv
+    return cls(fns, autoreset_mode=AutoresetMode.SAME_STEP)
+
+
+def register_env() -> None:
+    if ENV_ID not in gym.registry:
+        gym.register(id=ENV_ID, entry_point="mavland.landing_env:LandingEnv")
+
+
+register_env()

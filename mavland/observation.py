@@ -1,0 +1,216 @@
+"""The policy's observation: camera frame -> policy input, and the 4-frame stack.
+
+Torch- and gymnasium-free: the training env (`mavland.landing_env`) and the companion app both
+build observations with `preprocess` and `FrameStacker` from this module, so a policy sees the
+same pixels in training and in flight for the same camera image.
+
+Layout (channel-first, frames stacked along the channel axis; what a torch Conv2d takes
+directly, with no permute/reshape, after `x.float() / 255`):
+
+    obs.shape == (frame_stack * C, H, W), dtype uint8, values 0..255
+    obs[k*C:(k+1)*C]  = frame k, k = 0 oldest ... frame_stack-1 newest (the current frame)
+    C = 3 (R, G, B in that order) or C = 1 (BT.601 luma, cv2.COLOR_RGB2GRAY) when grayscale
+
+so the default (84 px RGB, 4 frames) is (12, 84, 84) and grayscale 64 px is (4, 64, 64). The
+newest frame alone is obs[-C:] (what a frame-once replay buffer stores). After a reset the first
+frame fills all slots (the stack is never padded with zeros).
+
+Image orientation: the camera looks straight down; image "up" is the vehicle's nose (body +x),
+image "right" is the vehicle's right (body +y).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+import cv2
+import numpy as np
+
+__all__ = ["ObservationSpec", "preprocess", "FrameStacker", "LAYOUT", "SPEC_VERSION"]
+
+LAYOUT = "stack_chw"  # (frame_stack*C, H, W), oldest frame first, RGB or luma channels
+SPEC_VERSION = 1
+
+
+@dataclass(frozen=True)
+class ObservationSpec:
+    """Everything needed to turn camera frames into the policy input (JSON-able via to_dict)."""
+
+    width_px: int = 84
+    height_px: int = 84
+    grayscale: bool = False
+    frame_stack: int = 4
+    hfov_deg: float = 60.0  # horizontal FOV of the policy image (after any crop)
+    decision_rate_hz: float = 10.0  # one frame is pushed per decision
+
+    def __post_init__(self) -> None:
+        for name in ("width_px", "height_px", "frame_stack"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0:
+                raise ValueError(f"observation.{name}: got {v!r}; must be a positive integer")
+        if not isinstance(self.grayscale, (bool, np.bool_)):
+            raise ValueError(f"observation.grayscale: got {self.grayscale!r}; must be true/false")
+        if not (isinstance(self.hfov_deg, (int, float)) and 0 < float(self.hfov_deg) < 180):
+            raise ValueError(f"observation.hfov_deg: got {self.hfov_deg!r}; must be in (0, 180)")
+        if not (isinstance(self.decision_rate_hz, (int, float)) and float(self.decision_rate_hz) > 0):
+            raise ValueError(f"observation.decision_rate_hz: got {self.decision_rate_hz!r}; must be > 0")
+
+    @property
+    def channels(self) -> int:
+        return 1 if self.grayscale else 3
+
+    @property
+    def frame_shape(self) -> tuple[int, int, int]:
+        return (self.channels, self.height_px, self.width_px)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return (self.frame_stack * self.channels, self.height_px, self.width_px)
+
+    def to_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = asdict(self)
+        d.update(
+            spec_version=SPEC_VERSION,
+            shape=list(self.shape),
+            dtype="uint8",
+            layout=LAYOUT,
+            layout_doc="(frame_stack*C, H, W): frames oldest->newest along axis 0; per frame C=3 RGB or C=1 "
+            "luma (BT.601, cv2 RGB2GRAY); values 0..255; policy scales by 1/255",
+            channels=self.channels,
+            channel_order="L" if self.grayscale else "RGB",
+            value_range=[0, 255],
+            preprocess="centre crop to the policy aspect and hfov, then cv2.resize INTER_AREA "
+            "(INTER_LINEAR when upscaling), then RGB->luma if grayscale",
+            image_orientation="down-looking; image up = vehicle nose (body +x), image right = body +y",
+        )
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "ObservationSpec":
+        names = {f.name for f in fields(cls)}
+        missing = names - set(d)
+        if missing:
+            raise ValueError(f"observation spec lacks {sorted(missing)}")
+        spec = cls(**{k: d[k] for k in names})
+        if "shape" in d and list(d["shape"]) != list(spec.shape):
+            raise ValueError(f"observation spec shape {d['shape']} does not match its fields ({list(spec.shape)})")
+        if d.get("layout", LAYOUT) != LAYOUT:
+            raise ValueError(f"observation layout {d.get('layout')!r} is not {LAYOUT!r}")
+        return spec
+
+
+def _crop_box(h: int, w: int, spec: ObservationSpec, src_hfov_deg: float | None) -> tuple[int, int, int, int]:
+    """(y0, y1, x0, x1): centred crop with the spec's aspect (and hfov, when the source's is known)."""
+    cw, ch = float(w), float(h)
+    if src_hfov_deg is not None:
+        if src_hfov_deg + 1e-9 < spec.hfov_deg:
+            raise ValueError(
+                f"camera hfov {src_hfov_deg} deg is narrower than the policy's {spec.hfov_deg} deg; "
+                "the policy image cannot be made from it"
+            )
+        cw = w * math.tan(math.radians(spec.hfov_deg) / 2) / math.tan(math.radians(src_hfov_deg) / 2)
+        ch = cw * spec.height_px / spec.width_px
+        if ch > h + 1e-6:
+            raise ValueError(
+                f"a {w}x{h} frame with hfov {src_hfov_deg} deg is too short for the policy's "
+                f"{spec.width_px}x{spec.height_px} at hfov {spec.hfov_deg} deg"
+            )
+    else:
+        aspect = spec.width_px / spec.height_px
+        if w / h > aspect:
+            cw = h * aspect
+        else:
+            ch = w / aspect
+    cwi, chi = max(1, int(round(cw))), max(1, int(round(ch)))
+    x0, y0 = (w - cwi) // 2, (h - chi) // 2
+    return y0, y0 + chi, x0, x0 + cwi
+
+
+def preprocess(
+    frame: np.ndarray, spec: ObservationSpec, src_hfov_deg: float | None = None, bgr: bool = False
+) -> np.ndarray:
+    """One camera frame -> one policy frame of shape spec.frame_shape (C, H, W) uint8.
+
+    `frame` is (H, W, 3) RGB uint8 (BGR with `bgr=True`, as cv2.VideoCapture gives) or (H, W)
+    grey. Steps: centred crop to the policy's aspect ratio (and, when `src_hfov_deg` is given, to
+    the policy's horizontal FOV), area resize to the policy resolution, RGB -> luma if the spec
+    is grayscale, HWC -> CHW. A frame already at the policy size (the training env's case, which
+    renders at the policy resolution and FOV) only has its colour/layout converted.
+    """
+    f = np.asarray(frame)
+    if f.dtype != np.uint8:
+        raise ValueError(f"frame must be uint8, got {f.dtype}")
+    if f.ndim == 3 and f.shape[2] == 1:
+        f = f[:, :, 0]
+    if f.ndim == 2:
+        if not spec.grayscale:
+            raise ValueError("a grey frame cannot feed an RGB policy")
+    elif not (f.ndim == 3 and f.shape[2] == 3):
+        raise ValueError(f"frame must be (H, W, 3) or (H, W), got shape {f.shape}")
+    h, w = f.shape[:2]
+    if (h, w) != (spec.height_px, spec.width_px) or src_hfov_deg is not None:
+        y0, y1, x0, x1 = _crop_box(h, w, spec, src_hfov_deg)
+        f = f[y0:y1, x0:x1]
+        if f.shape[:2] != (spec.height_px, spec.width_px):
+            up = f.shape[1] < spec.width_px or f.shape[0] < spec.height_px
+            f = cv2.resize(f, (spec.width_px, spec.height_px), interpolation=cv2.INTER_LINEAR if up else cv2.INTER_AREA)
+    if f.ndim == 3:
+        if spec.grayscale:
+            f = cv2.cvtColor(f, cv2.COLOR_BGR2GRAY if bgr else cv2.COLOR_RGB2GRAY)
+        elif bgr:
+            f = f[:, :, ::-1]
+    if f.ndim == 2:
+        out = f[None]
+        return out.copy() if np.shares_memory(out, frame) else out
+    return np.ascontiguousarray(f.transpose(2, 0, 1))
+
+
+class FrameStacker:
+    """Keeps the last `spec.frame_stack` policy frames; `push` one camera frame per decision.
+
+    >>> st = FrameStacker(spec); st.reset()
+    >>> obs = st.push(rgb)          # first push after reset fills every slot with this frame
+    >>> obs = st.push(next_rgb)     # (frame_stack*C, H, W), oldest first, a fresh array each call
+    """
+
+    def __init__(self, spec: ObservationSpec, src_hfov_deg: float | None = None, bgr: bool = False) -> None:
+        self.spec = spec
+        self.src_hfov_deg = src_hfov_deg
+        self.bgr = bgr
+        self._c = spec.channels
+        self._ring = np.zeros((spec.frame_stack,) + spec.frame_shape, np.uint8)
+        self._head = -1  # slot of the newest frame; -1 = empty
+        self.frames_pushed = 0
+
+    def reset(self) -> None:
+        self._head = -1
+        self.frames_pushed = 0
+
+    def push(self, frame: np.ndarray) -> np.ndarray:
+        """Preprocess `frame`, append it, return the stacked observation."""
+        return self.push_preprocessed(preprocess(frame, self.spec, self.src_hfov_deg, self.bgr))
+
+    def push_preprocessed(self, pf: np.ndarray) -> np.ndarray:
+        """Append a frame already in policy format (C, H, W) uint8."""
+        if pf.shape != self.spec.frame_shape:
+            raise ValueError(f"frame shape {pf.shape} != {self.spec.frame_shape}")
+        k = self.spec.frame_stack
+        if self._head < 0:
+            self._ring[:] = pf
+            self._head = 0
+        else:
+            self._head = (self._head + 1) % k
+            self._ring[self._head] = pf
+        self.frames_pushed += 1
+        return self.observation()
+
+    def observation(self) -> np.ndarray:
+        if self._head < 0:
+            raise RuntimeError("FrameStacker is empty; push a frame first")
+        k, c = self.spec.frame_stack, self._c
+        out = np.empty(self.spec.shape, np.uint8)
+        for j in range(k):  # j = 0 oldest
+            out[j * c : (j + 1) * c] = self._ring[(self._head + 1 + j) % k]
+        return out
