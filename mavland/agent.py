@@ -1,0 +1,248 @@
+"""Q-networks and the DQN / Double-DQN targets and loss (the paper's improved DQN and its baseline).
+
+Reads top to bottom, CleanRL style:
+
+1. `Preprocess`  uint8 env observation -> float (B, K*C, H, W) in [0, 1]; part of the network so the
+   exported ONNX graph takes the env's raw uint8 array.
+2. `QNetwork`    three conv layers, then either two fully connected streams (dueling: V and A,
+   Q = V + A - mean_a A, Wang et al. 2016) or one stream (plain DQN, Mnih et al. 2015).
+3. `dqn_target` / `double_dqn_target` / `td_loss`  the bootstrap targets and the Huber loss.
+4. `LinearSchedule`  epsilon.
+5. `load_checkpoint_policy(path)`  a greedy policy (`act`, `q_values`) from a training checkpoint.
+
+Network sizes (`NET_SIZES`), for K stacked frames of C channels at H x W pixels:
+
+    small  : conv 16 8x8/4, conv 32 4x4/2, conv 32 3x3/1 (ReLU), each stream FC 256 -> out
+             64x64 grey x4: 0.29 M parameters (dueling)
+    nature : conv 32 8x8/4, conv 64 4x4/2, conv 64 3x3/1 (ReLU), each stream FC 512 -> out
+             84x84 grey x4: 3.3 M parameters (dueling) -- the Nature-DQN trunk
+
+The dueling head is two FC streams each `hidden -> hidden -> {1 | n_actions}`; the plain head is one
+stream `hidden -> n_actions`. `small` is the default: it learned as well per env step as `nature`
+on this task and is 4-5x faster per wall-clock minute on a 1-core CPU (see docs/TRAINING.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from mavland.replay_buffer import ReplayBuffer, ReplaySamples  # re-exported: the agent's memory
+
+__all__ = [
+    "NET_SIZES",
+    "OBS_LAYOUTS",
+    "Preprocess",
+    "QNetwork",
+    "dqn_target",
+    "double_dqn_target",
+    "td_loss",
+    "LinearSchedule",
+    "TorchPolicy",
+    "load_checkpoint_policy",
+    "ReplayBuffer",
+    "ReplaySamples",
+]
+
+# (conv channels, conv kernels, conv strides, hidden units of each FC stream)
+NET_SIZES: dict[str, tuple[tuple[int, int, int], tuple[int, int, int], tuple[int, int, int], int]] = {
+    "small": ((16, 32, 32), (8, 4, 3), (4, 2, 1), 256),
+    "nature": ((32, 64, 64), (8, 4, 3), (4, 2, 1), 512),
+}
+
+# How the env lays out one observation (no batch axis): K = frame stack, C = colour channels.
+OBS_LAYOUTS = ("KHW", "KHWC", "KCHW", "HWC", "CHW")
+
+
+# --------------------------------------------------------------------------------- 1. preprocess
+class Preprocess(nn.Module):
+    """uint8 (B, *obs_shape) in `layout` -> float32 (B, K*C, H, W) scaled to [0, 1].
+
+    "KHW" grey stack, "KHWC" stack of RGB frames channel-last, "KCHW" stack channel-first,
+    "HWC"/"CHW" stack already folded into channels.
+    """
+
+    def __init__(self, obs_shape: tuple[int, ...], layout: str) -> None:
+        super().__init__()
+        if layout not in OBS_LAYOUTS:
+            raise ValueError(f"obs_layout={layout!r}: must be one of {OBS_LAYOUTS}")
+        if len(obs_shape) != len(layout):
+            raise ValueError(f"obs_layout={layout!r} needs a {len(layout)}-d observation, got shape {tuple(obs_shape)}")
+        self.layout = layout
+        self.obs_shape = tuple(int(s) for s in obs_shape)
+        dims = dict(zip(layout, self.obs_shape))
+        self.out_channels = dims.get("K", 1) * dims.get("C", 1)
+        self.height, self.width = dims["H"], dims["W"]
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        x = obs.float() * (1.0 / 255.0)
+        b = x.shape[0]
+        if self.layout == "KHWC":
+            x = x.permute(0, 1, 4, 2, 3)  # B K C H W
+        elif self.layout == "HWC":
+            x = x.permute(0, 3, 1, 2)
+        return x.reshape(b, self.out_channels, self.height, self.width)
+
+
+# ----------------------------------------------------------------------------------- 2. network
+class QNetwork(nn.Module):
+    def __init__(
+        self,
+        obs_shape: tuple[int, ...],
+        n_actions: int,
+        *,
+        obs_layout: str = "KHW",
+        dueling: bool = True,
+        size: str = "small",
+    ) -> None:
+        super().__init__()
+        if size not in NET_SIZES:
+            raise ValueError(f"net_size={size!r}: must be one of {sorted(NET_SIZES)}")
+        if n_actions < 1:
+            raise ValueError(f"n_actions={n_actions}: must be >= 1")
+        channels, kernels, strides, hidden = NET_SIZES[size]
+        self.kwargs = dict(obs_shape=tuple(int(s) for s in obs_shape), n_actions=int(n_actions), obs_layout=obs_layout, dueling=bool(dueling), size=size)
+        self.dueling = bool(dueling)
+        self.n_actions = int(n_actions)
+        self.preprocess = Preprocess(obs_shape, obs_layout)
+        layers: list[nn.Module] = []
+        c_in = self.preprocess.out_channels
+        for c, k, s in zip(channels, kernels, strides):
+            layers += [nn.Conv2d(c_in, c, k, s), nn.ReLU()]
+            c_in = c
+        layers.append(nn.Flatten())
+        self.trunk = nn.Sequential(*layers)
+        if min(self.preprocess.height, self.preprocess.width) < 36:
+            raise ValueError(f"obs_shape={tuple(obs_shape)}: images must be at least 36x36 px for the 8/4-4/2-3/1 conv trunk")
+        with torch.no_grad():
+            dummy = torch.zeros(1, self.preprocess.out_channels, self.preprocess.height, self.preprocess.width)
+            n_flat = int(self.trunk(dummy).shape[1])
+        if self.dueling:
+            self.value = nn.Sequential(nn.Linear(n_flat, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+            self.advantage = nn.Sequential(nn.Linear(n_flat, hidden), nn.ReLU(), nn.Linear(hidden, n_actions))
+        else:
+            self.q = nn.Sequential(nn.Linear(n_flat, hidden), nn.ReLU(), nn.Linear(hidden, n_actions))
+
+    @staticmethod
+    def aggregate(value: torch.Tensor, advantage: torch.Tensor) -> torch.Tensor:
+        """Dueling aggregation Q(s, a) = V(s) + A(s, a) - mean_a' A(s, a') (Wang et al. eq. 9)."""
+        return value + advantage - advantage.mean(dim=1, keepdim=True)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """uint8 observations (B, *obs_shape) -> Q-values (B, n_actions)."""
+        h = self.trunk(self.preprocess(obs))
+        if self.dueling:
+            return self.aggregate(self.value(h), self.advantage(h))
+        return self.q(h)
+
+    def num_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+
+# ----------------------------------------------------------------------------------- 3. targets
+@torch.no_grad()
+def dqn_target(rewards: torch.Tensor, discounts: torch.Tensor, next_q_target: torch.Tensor) -> torch.Tensor:
+    """Original DQN (Mnih et al. 2015): y = r + discount * max_a Q_target(s', a).
+
+    `discounts` is gamma**n for an n-step return and 0 where the episode terminated."""
+    return rewards + discounts * next_q_target.max(dim=1).values
+
+
+@torch.no_grad()
+def double_dqn_target(
+    rewards: torch.Tensor, discounts: torch.Tensor, next_q_online: torch.Tensor, next_q_target: torch.Tensor
+) -> torch.Tensor:
+    """Double DQN (van Hasselt et al. 2016; the paper's eq. 6): the online net picks the action,
+    the target net values it: y = r + discount * Q_target(s', argmax_a Q_online(s', a))."""
+    best = next_q_online.argmax(dim=1, keepdim=True)
+    return rewards + discounts * next_q_target.gather(1, best).squeeze(1)
+
+
+def td_loss(
+    online: QNetwork,
+    target: QNetwork,
+    obs: torch.Tensor,
+    actions: torch.Tensor,
+    rewards: torch.Tensor,
+    next_obs: torch.Tensor,
+    discounts: torch.Tensor,
+    *,
+    double: bool,
+    huber_delta: float = 1.0,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Huber TD loss for one minibatch. Returns (loss, td_error per sample, Q(s, a) per sample)."""
+    with torch.no_grad():
+        next_q_target = target(next_obs)
+        if double:
+            y = double_dqn_target(rewards, discounts, online(next_obs), next_q_target)
+        else:
+            y = dqn_target(rewards, discounts, next_q_target)
+    q_sa = online(obs).gather(1, actions.long().unsqueeze(1)).squeeze(1)
+    td = y - q_sa
+    loss = F.huber_loss(q_sa, y, delta=huber_delta)
+    return loss, td.detach(), q_sa.detach()
+
+
+# ---------------------------------------------------------------------------------- 4. schedule
+@dataclass(frozen=True)
+class LinearSchedule:
+    start: float
+    end: float
+    duration: int
+
+    def __call__(self, step: int) -> float:
+        if self.duration <= 0:
+            return self.end
+        frac = min(max(step / self.duration, 0.0), 1.0)
+        return self.start + frac * (self.end - self.start)
+
+
+# ------------------------------------------------------------------------------------ 5. policy
+class TorchPolicy:
+    """Greedy policy around a QNetwork. `obs` is exactly one env observation (no batch axis)."""
+
+    def __init__(self, net: QNetwork, meta: dict[str, Any] | None = None) -> None:
+        self.net = net.eval()
+        self.meta = meta or {}
+        self.obs_shape = net.kwargs["obs_shape"]
+        self.n_actions = net.n_actions
+
+    @torch.no_grad()
+    def q_values(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs)
+        if obs.shape != tuple(self.obs_shape):
+            raise ValueError(f"observation shape {obs.shape} != policy input {tuple(self.obs_shape)}")
+        x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.uint8))[None]
+        return self.net(x)[0].numpy().astype(np.float32)
+
+    def act(self, obs: np.ndarray) -> int:
+        return int(np.argmax(self.q_values(obs)))
+
+
+def load_checkpoint_policy(path: str | Path) -> TorchPolicy:
+    """Greedy policy from a `mavland train` checkpoint (`checkpoint.pt`, `best.pt`, ...) or a run dir."""
+    path = Path(path)
+    if path.is_dir():
+        for name in ("best.pt", "final.pt", "checkpoint.pt"):
+            if (path / name).exists():
+                path = path / name
+                break
+        else:
+            raise FileNotFoundError(f"{path}: no best.pt, final.pt or checkpoint.pt in this run directory")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # noqa: BLE001 - a torn or foreign file
+        raise ValueError(f"{path}: not a readable mavland checkpoint ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(ckpt, dict) or "net_kwargs" not in ckpt or "online" not in ckpt:
+        raise ValueError(f"{path}: not a mavland checkpoint (missing 'net_kwargs' / 'online')")
+    net = QNetwork(**ckpt["net_kwargs"])
+    net.load_state_dict(ckpt["online"])
+    meta = {k: ckpt.get(k) for k in ("config", "global_step", "seed", "git_sha", "train_wall_s") if k in ckpt}
+    meta["checkpoint"] = str(path)
+    return TorchPolicy(net, meta)

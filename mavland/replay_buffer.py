@@ -1,0 +1,274 @@
+"""Preallocated uint8 replay buffer that stores every camera frame once.
+
+An observation is a stack of the last `frame_stack` = K frames along axis 0, oldest first: shape
+`(K, *rest)` (e.g. grey (4, 64, 64)) or with the frames' channels folded into axis 0, `(K*C, H, W)`
+(mavland's layout, e.g. RGB (12, 84, 84): frame k is obs[k*C:(k+1)*C]). Either way one frame is
+`obs_shape[0] // K` consecutive entries of axis 0, and consecutive observations of one episode
+share K-1 frames. Storing
+`(obs, next_obs)` per transition would keep each frame 2K times; this buffer keeps it once.
+
+Layout: one ring of `capacity` slots. Slot `i` holds one frame and, if the step taken from
+the observation whose newest frame is slot `i` has been recorded, that step's action, reward,
+`terminated` and `truncated`. An episode occupies consecutive slots:
+
+    [K-1 prefix frames of the reset obs] [newest frame of obs_0] [of obs_1] ... [of obs_T]
+
+so the observation whose newest frame is slot `j` is `frames[j-K+1 .. j]`, always inside its
+own episode (the prefix makes the very first stack exact whatever padding the env uses at
+reset), and the next observation is `frames[j-K+2 .. j+1]`. The last slot of an episode (the
+final `next_obs`, terminal or truncated) is never a transition start.
+
+Memory per transition: one frame (`prod(frame_shape)` bytes) + 8 (action int64) + 4 (reward
+float32) + 3 (flags) bytes, plus `K` extra slots per episode (the K-1 prefix frames and the
+final frame). `bytes_per_slot` gives the exact number; `nbytes` the whole buffer. With 64x64
+grey frames that is 4111 B per transition against 32768 B for `(obs, next_obs)` pairs.
+
+Samples are `ReplaySamples` NamedTuples of numpy arrays; n-step returns are folded in at
+sample time (`n_step`, `gamma`), truncated early at episode ends and at the newest stored
+frame, and `discounts` carries the matching `gamma ** k` per sample (0 where terminated).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+__all__ = ["ReplayBuffer", "ReplaySamples"]
+
+
+class ReplaySamples(NamedTuple):
+    observations: np.ndarray  # (B, *obs_shape) uint8
+    actions: np.ndarray  # (B,) int64
+    rewards: np.ndarray  # (B,) float32, n-step discounted sum
+    next_observations: np.ndarray  # (B, *obs_shape) uint8, the bootstrap state
+    discounts: np.ndarray  # (B,) float32, gamma**k, or 0 where the episode terminated
+    n_steps: np.ndarray  # (B,) int64, steps folded in (1..n_step)
+    indices: np.ndarray  # (B,) int64, absolute slot indices (for debugging)
+
+
+class ReplayBuffer:
+    """Circular frame buffer (see module docstring).
+
+    `add(obs, next_obs, action, reward, terminated, truncated)` is SB3-like: the buffer starts a
+    new episode by itself after an episode ended (or on the first call) and otherwise checks
+    that the env really shifts its frame stack (`obs[:-1] == previous obs[1:]`), raising
+    ValueError if it does not, since frames could not then be shared.
+    """
+
+    _ARRAYS = ("frames", "actions", "rewards", "terminated", "truncated", "is_step")
+
+    def __init__(
+        self,
+        capacity: int,
+        obs_shape: tuple[int, ...],
+        *,
+        frame_stack: int | None = None,
+        n_step: int = 1,
+        gamma: float = 0.99,
+        check_stack: bool = True,
+        seed: int | None = None,
+    ) -> None:
+        obs_shape = tuple(int(s) for s in obs_shape)
+        k = obs_shape[0] if frame_stack is None else frame_stack
+        if len(obs_shape) < 2 or not isinstance(k, (int, np.integer)) or k < 1 or obs_shape[0] % k:
+            raise ValueError(
+                f"obs_shape={obs_shape}, frame_stack={frame_stack!r}: need axis 0 of the observation to hold "
+                "frame_stack >= 1 frames of equal size"
+            )
+        k = int(k)
+        if not isinstance(capacity, (int, np.integer)) or capacity < 4 * (k + 1):
+            raise ValueError(f"capacity={capacity!r}: must be an integer >= {4 * (k + 1)} slots")
+        if not isinstance(n_step, (int, np.integer)) or n_step < 1:
+            raise ValueError(f"n_step={n_step!r}: must be an integer >= 1")
+        if not 0.0 <= float(gamma) <= 1.0:
+            raise ValueError(f"gamma={gamma!r}: must be in [0, 1]")
+        self.capacity = int(capacity)
+        self.obs_shape = obs_shape
+        self.frame_stack = k
+        self.frame_shape = (obs_shape[0] // k, *obs_shape[1:]) if obs_shape[0] != k else obs_shape[1:]
+        self._stacked_shape = (k, *self.frame_shape)
+        self.n_step = int(n_step)
+        self.gamma = float(gamma)
+        self.check_stack = check_stack
+        self.rng = np.random.default_rng(seed)
+        self.frames = np.zeros((self.capacity, *self.frame_shape), dtype=np.uint8)
+        self.actions = np.zeros(self.capacity, dtype=np.int64)
+        self.rewards = np.zeros(self.capacity, dtype=np.float32)
+        self.terminated = np.zeros(self.capacity, dtype=bool)
+        self.truncated = np.zeros(self.capacity, dtype=bool)
+        self.is_step = np.zeros(self.capacity, dtype=bool)
+        self.t = 0  # absolute number of slots written; the next write goes to t % capacity
+        self.num_transitions = 0  # total steps ever added
+        self._episode_open = False  # True while slot t-1 is the pending newest frame of an episode
+
+    # ------------------------------------------------------------------ sizes
+    @property
+    def bytes_per_slot(self) -> int:
+        return int(np.prod(self.frame_shape)) + 8 + 4 + 3
+
+    @property
+    def nbytes(self) -> int:
+        return sum(getattr(self, a).nbytes for a in self._ARRAYS)
+
+    def __len__(self) -> int:
+        """Number of transitions that can currently be sampled."""
+        lo = max(0, self.t - self.capacity) + self.frame_stack - 1
+        if self.t - lo <= 0:
+            return 0
+        idx = np.arange(lo, self.t) % self.capacity
+        return int(self.is_step[idx].sum())
+
+    # ------------------------------------------------------------------ write
+    def _write_frame(self, frame: np.ndarray) -> None:
+        i = self.t % self.capacity
+        self.frames[i] = frame
+        self.is_step[i] = False
+        self.terminated[i] = False
+        self.truncated[i] = False
+        self.t += 1
+
+    def add(
+        self,
+        obs: np.ndarray,
+        next_obs: np.ndarray,
+        action: int,
+        reward: float,
+        terminated: bool,
+        truncated: bool,
+    ) -> None:
+        obs = np.asarray(obs)
+        next_obs = np.asarray(next_obs)
+        for name, o in (("obs", obs), ("next_obs", next_obs)):
+            if o.shape != self.obs_shape:
+                raise ValueError(f"{name} shape {o.shape} != buffer obs_shape {self.obs_shape}")
+            if o.dtype != np.uint8:
+                raise ValueError(f"{name} dtype {o.dtype}: this buffer stores uint8 frames only")
+        k = self.frame_stack
+        obs = obs.reshape(self._stacked_shape)
+        next_obs = next_obs.reshape(self._stacked_shape)
+        if self.check_stack and k > 1 and not np.array_equal(next_obs[:-1], obs[1:]):
+            raise ValueError(
+                "next_obs[:-1] != obs[1:]: the env does not shift its frame stack by one frame per step, "
+                "so frames cannot be stored once; use frame_stack=1 observations or a shifting stack"
+            )
+        if not self._episode_open:
+            for f in range(k):
+                self._write_frame(obs[f])
+            self._episode_open = True
+        elif self.check_stack and not np.array_equal(obs[-1], self.frames[(self.t - 1) % self.capacity]):
+            raise ValueError(
+                "obs does not continue the previous next_obs: call add() with consecutive steps of one "
+                "episode, and end episodes with terminated or truncated"
+            )
+        i = (self.t - 1) % self.capacity
+        self.actions[i] = int(action)
+        self.rewards[i] = float(reward)
+        self.terminated[i] = bool(terminated)
+        self.truncated[i] = bool(truncated)
+        self.is_step[i] = True
+        self._write_frame(next_obs[-1])
+        self.num_transitions += 1
+        if terminated or truncated:
+            self._episode_open = False
+
+    def end_episode(self) -> None:
+        """Cut the open episode (e.g. after --resume): its stored steps stay valid, since each one's
+        bootstrap frame is stored; the next add() starts a new episode."""
+        self._episode_open = False
+
+    # ----------------------------------------------------------------- sample
+    def _stack(self, newest: np.ndarray) -> np.ndarray:
+        """(B,) absolute newest-frame indices -> (B, *obs_shape) uint8."""
+        offs = np.arange(-self.frame_stack + 1, 1)
+        idx = (newest[:, None] + offs[None, :]) % self.capacity
+        return self.frames[idx].reshape(newest.shape[0], *self.obs_shape)
+
+    def _draw(self, batch_size: int) -> np.ndarray:
+        lo = max(0, self.t - self.capacity) + self.frame_stack - 1
+        hi = self.t - 1  # exclusive: slot t-1 is never a complete step
+        if hi <= lo or len(self) == 0:
+            raise ValueError("replay buffer holds no complete transition yet")
+        out = np.empty(batch_size, dtype=np.int64)
+        n = 0
+        while n < batch_size:
+            cand = self.rng.integers(lo, hi, size=2 * (batch_size - n) + 8)
+            cand = cand[self.is_step[cand % self.capacity]]
+            take = min(batch_size - n, cand.size)
+            out[n : n + take] = cand[:take]
+            n += take
+        return out
+
+    def sample(self, batch_size: int) -> ReplaySamples:
+        a = self._draw(int(batch_size))
+        cap = self.capacity
+        rewards = np.zeros(a.size, dtype=np.float32)
+        disc = np.ones(a.size, dtype=np.float32)
+        steps = np.zeros(a.size, dtype=np.int64)
+        alive = np.ones(a.size, dtype=bool)  # still folding steps in
+        cur = a.copy()
+        for k in range(self.n_step):
+            j = cur % cap
+            ok = alive & self.is_step[j]
+            rewards[ok] += disc[ok] * self.rewards[j[ok]]
+            disc[ok] *= self.gamma
+            steps[ok] += 1
+            cur[ok] += 1
+            term = ok & self.terminated[j]
+            disc[term] = 0.0
+            alive = ok & ~self.terminated[j] & ~self.truncated[j]
+        return ReplaySamples(
+            observations=self._stack(a),
+            actions=self.actions[a % cap].copy(),
+            rewards=rewards,
+            next_observations=self._stack(cur),
+            discounts=disc,
+            n_steps=steps,
+            indices=a,
+        )
+
+    # ------------------------------------------------------------ persistence
+    def state_dict(self) -> dict:
+        return {
+            "capacity": self.capacity,
+            "obs_shape": list(self.obs_shape),
+            "frame_stack": self.frame_stack,
+            "n_step": self.n_step,
+            "gamma": self.gamma,
+            "t": self.t,
+            "num_transitions": self.num_transitions,
+            "episode_open": self._episode_open,
+            "rng": self.rng.bit_generator.state,
+        }
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write the used part of the buffer to `path` (.npz) atomically (tmp file + os.replace)."""
+        path = Path(path)
+        used = min(self.t, self.capacity)
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "wb") as fh:
+            np.savez(
+                fh,
+                meta=np.array(json.dumps(self.state_dict())),
+                **{name: getattr(self, name)[:used] for name in self._ARRAYS},
+            )
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, check_stack: bool = True) -> "ReplayBuffer":
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            buf = cls(meta["capacity"], tuple(meta["obs_shape"]), frame_stack=meta["frame_stack"], n_step=meta["n_step"], gamma=meta["gamma"], check_stack=check_stack)
+            for name in cls._ARRAYS:
+                arr = z[name]
+                getattr(buf, name)[: arr.shape[0]] = arr
+        buf.t = int(meta["t"])
+        buf.num_transitions = int(meta["num_transitions"])
+        buf._episode_open = bool(meta["episode_open"])
+        buf.rng.bit_generator.state = meta["rng"]
+        return buf

@@ -1,0 +1,448 @@
+"""`mavland train`: Double + Dueling DQN (and the DQN baseline / ablations) on the landing env.
+
+The algorithm reads top to bottom in `train()`:
+
+    env, seeds -> online/target Q-nets, Adam, replay buffer  (or restore them all from checkpoint.pt)
+    loop over env steps:
+        epsilon-greedy action -> env.step -> replay_buffer.add
+        every train_freq steps: sample, (double) DQN n-step target, Huber loss, clip, Adam step
+        target sync (hard copy every target_update_interval steps, or Polyak)
+        TensorBoard scalars; periodic greedy eval on seeded episodes; atomic checkpoints
+    final pick: the best periodic candidates and the final weights re-judged on
+    final_eval_episodes seeded episodes -> best.pt + eval.json
+
+Run directory:
+    config.toml      resolved config (what `--resume` reads back)
+    checkpoint.pt    latest full training state (nets, optimizer, counters, RNGs), atomically replaced
+    replay.npz       replay buffer at that checkpoint (if save_replay), atomically replaced
+    cand_<step>.pt   best periodic-eval weights (kept: final_candidates)
+    best.pt          the picked policy; final.pt the last weights
+    eval.json        the final judgement; evals.jsonl every periodic eval
+    tb/              TensorBoard event files
+A SIGKILLed run loses only the steps since the last checkpoint: `--resume` reloads checkpoint.pt and
+replay.npz and starts a fresh episode (the interrupted one is cut; its stored steps stay valid
+because their bootstrap frames were stored).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import random
+import subprocess
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from mavland.agent import LinearSchedule, QNetwork, ReplayBuffer, TorchPolicy, td_loss
+from mavland.train_config import TrainConfig, load_config
+
+log = logging.getLogger(__name__)
+
+SUCCESS_RADIUS_M = 0.2  # success = landed with horizontal touchdown error <= 0.2 m (issue 3)
+
+
+# ------------------------------------------------------------------------------------ helpers
+def git_sha(short: bool = False) -> str:
+    try:
+        root = Path(__file__).resolve().parent.parent
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5)
+        sha = out.stdout.strip() or "unknown"
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True, timeout=5)
+        if dirty.stdout.strip():
+            sha += "-dirty"
+        return sha[:12] if short else sha
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def atomic_torch_save(obj: Any, path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        torch.save(obj, fh)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def config_to_toml(cfg: TrainConfig) -> str:
+    def lit(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v)
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(lit(x) for x in v) + "]"
+        raise TypeError(f"cannot write {v!r} to TOML")
+
+    d = cfg.to_dict()
+    env = d.pop("env")
+    lines = ["# resolved mavland train config", *(f"{k} = {lit(v)}" for k, v in d.items()), "", "[env]"]
+    lines += [f"{k} = {lit(v)}" for k, v in env.items()]
+    return "\n".join(lines) + "\n"
+
+
+def make_env(cfg: TrainConfig, preset: str) -> gym.Env:
+    """The training / eval env: `gymnasium.make(env_id, preset=..., **cfg.env)`."""
+    if cfg.env_id.startswith("mavland/"):
+        import mavland.landing_env  # noqa: F401,PLC0415 - registers mavland/Landing-v0
+    return gym.make(cfg.env_id, preset=preset, **cfg.env, disable_env_checker=True)
+
+
+def infer_obs_layout(env: gym.Env, obs_shape: tuple[int, ...]) -> str:
+    """The env's declared layout (attribute `obs_layout` or `observation_layout`), else a guess by shape."""
+    base = env.unwrapped
+    for attr in ("obs_layout", "observation_layout"):
+        v = getattr(base, attr, None) or getattr(getattr(base, "config", None), attr, None)
+        if isinstance(v, str):
+            return v.upper()
+    if len(obs_shape) == 3:
+        return "CHW"  # mavland.observation layout: (frame_stack*C, H, W), frames oldest first
+    if len(obs_shape) == 4:
+        return "KHWC" if obs_shape[-1] in (1, 3) else "KCHW"
+    raise ValueError(f"cannot infer obs_layout for observation shape {obs_shape}; set obs_layout in the config")
+
+
+def env_frame_stack(env: gym.Env, obs_shape: tuple[int, ...]) -> int:
+    """Frames per observation: the env's observation spec if it has one, else axis 0 of a 4-d (K, H, W, C)
+    observation, else 4 (mavland's default)."""
+    base = env.unwrapped
+    for holder in (base, getattr(base, "config", None), getattr(base, "obs_spec", None), getattr(base, "observation_spec", None)):
+        k = getattr(holder, "frame_stack", None)
+        if isinstance(k, int) and k > 0:
+            return k
+    return obs_shape[0] if len(obs_shape) == 4 else 4
+
+
+def episode_success(info: dict[str, Any]) -> bool:
+    if "success" in info:
+        return bool(info["success"])
+    err = info.get("touchdown_error_m", info.get("touchdown_error"))
+    return info.get("outcome") == "landed" and err is not None and float(err) <= SUCCESS_RADIUS_M
+
+
+def evaluate_greedy(
+    q_fn: Callable[[np.ndarray], np.ndarray], env: gym.Env, episodes: int, seed: int
+) -> dict[str, Any]:
+    """Greedy rollouts; episode i is reset with seed `seed + i` (the same episodes every call)."""
+    returns, lengths, successes, outcomes, errors = [], [], [], {}, []
+    for i in range(episodes):
+        obs, info = env.reset(seed=seed + i)
+        done, ret, n = False, 0.0, 0
+        while not done:
+            obs, r, term, trunc, info = env.step(int(np.argmax(q_fn(obs))))
+            ret += float(r)
+            n += 1
+            done = term or trunc
+        returns.append(ret)
+        lengths.append(n)
+        successes.append(episode_success(info))
+        out = str(info.get("outcome", "terminated" if term else "truncated"))
+        outcomes[out] = outcomes.get(out, 0) + 1
+        err = info.get("touchdown_error_m", info.get("touchdown_error"))
+        if err is not None and info.get("outcome") == "landed":
+            errors.append(float(err))
+    return {
+        "episodes": episodes,
+        "seed": seed,
+        "success_rate": float(np.mean(successes)),
+        "mean_return": float(np.mean(returns)),
+        "std_return": float(np.std(returns)),
+        "mean_length": float(np.mean(lengths)),
+        "outcomes": outcomes,
+        "touchdown_error_mean_m": float(np.mean(errors)) if errors else None,
+    }
+
+
+def _rng_state() -> dict[str, Any]:
+    return {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+
+
+def _set_rng_state(s: dict[str, Any]) -> None:
+    random.setstate(s["python"])
+    np.random.set_state(s["numpy"])
+    torch.set_rng_state(s["torch"])
+
+
+# -------------------------------------------------------------------------------------- train
+def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progress: bool = True) -> dict[str, Any]:
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(cfg.torch_threads)
+    ckpt_path, replay_path = run_dir / "checkpoint.pt", run_dir / "replay.npz"
+    if resume and not ckpt_path.exists():
+        raise FileNotFoundError(f"--resume: {ckpt_path} does not exist")
+    if not resume and ckpt_path.exists():
+        raise FileExistsError(f"{run_dir} already holds a run (checkpoint.pt); use --resume or another --run-dir")
+    atomic_write_text(run_dir / "config.toml", config_to_toml(cfg))
+
+    # --- seeding
+    random.seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)  # epsilon-greedy draws
+
+    # --- env
+    env = make_env(cfg, cfg.env_preset)
+    eval_env = make_env(cfg, cfg.eval_preset)
+    obs_shape = tuple(env.observation_space.shape)
+    n_actions = int(env.action_space.n)
+    layout = infer_obs_layout(env, obs_shape) if cfg.obs_layout == "auto" else cfg.obs_layout
+    frame_stack = env_frame_stack(env, obs_shape)
+
+    # --- networks, optimiser, memory
+    net_kwargs = dict(obs_shape=obs_shape, n_actions=n_actions, obs_layout=layout, dueling=cfg.dueling, size=cfg.net_size)
+    online = QNetwork(**net_kwargs)
+    target = QNetwork(**net_kwargs)
+    target.load_state_dict(online.state_dict())
+    for p in target.parameters():
+        p.requires_grad_(False)
+    optimizer = torch.optim.Adam(online.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
+    buffer = ReplayBuffer(cfg.buffer_size, obs_shape, frame_stack=frame_stack, n_step=cfg.n_step, gamma=cfg.gamma, seed=cfg.seed)
+    epsilon = LinearSchedule(cfg.eps_start, cfg.eps_end, cfg.eps_decay_steps)
+
+    state: dict[str, Any] = {
+        "global_step": 0, "episodes": 0, "updates": 0, "train_wall_s": 0.0,
+        "best_score": None, "candidates": [], "recent_success": [], "recent_return": [], "stopped_early": False,
+    }
+    if resume:
+        ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        online.load_state_dict(ck["online"])
+        target.load_state_dict(ck["target"])
+        optimizer.load_state_dict(ck["optimizer"])
+        state.update(ck["state"])
+        _set_rng_state(ck["rng"])
+        rng.bit_generator.state = ck["eps_rng"]
+        if replay_path.exists() and ck.get("replay_t") is not None:
+            buffer = ReplayBuffer.load(replay_path)
+            if buffer.t != ck["replay_t"]:
+                raise ValueError(f"{replay_path} (t={buffer.t}) does not match {ckpt_path} (t={ck['replay_t']})")
+            buffer.end_episode()
+        else:
+            log.warning("resume without a saved replay buffer: refilling %d random-free steps", cfg.learning_starts)
+        log.info("resumed %s at step %d (%d episodes)", run_dir, state["global_step"], state["episodes"])
+
+    from torch.utils.tensorboard import SummaryWriter  # noqa: PLC0415 - heavy import
+
+    writer = SummaryWriter(str(run_dir / "tb"), purge_step=state["global_step"] if resume else None)
+    if not resume:
+        writer.add_text("config", "```\n" + config_to_toml(cfg) + "\n```")
+        log.info("%s: %s, %d parameters, obs %s (%s), buffer %.0f MB (%d B/transition)", run_dir, cfg.algorithm,
+                 online.num_parameters(), obs_shape, layout, buffer.nbytes / 1e6, buffer.bytes_per_slot)
+
+    def save_checkpoint() -> None:
+        if cfg.save_replay:
+            buffer.save(replay_path)
+        atomic_torch_save(
+            {
+                "online": online.state_dict(), "target": target.state_dict(), "optimizer": optimizer.state_dict(),
+                "net_kwargs": net_kwargs, "config": cfg.to_dict(), "state": state, "rng": _rng_state(),
+                "eps_rng": rng.bit_generator.state, "replay_t": buffer.t if cfg.save_replay else None,
+                "global_step": state["global_step"], "seed": cfg.seed, "git_sha": git_sha(),
+                "train_wall_s": state["train_wall_s"],
+            },
+            ckpt_path,
+        )
+
+    def save_policy(path: Path, extra: dict[str, Any] | None = None) -> None:
+        atomic_torch_save(
+            {"online": online.state_dict(), "net_kwargs": net_kwargs, "config": cfg.to_dict(), "seed": cfg.seed,
+             "global_step": state["global_step"], "git_sha": git_sha(), "train_wall_s": state["train_wall_s"],
+             **(extra or {})},
+            path,
+        )
+
+    def greedy_q(obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return online(torch.from_numpy(obs)[None])[0].numpy()
+
+    from tqdm import tqdm  # noqa: PLC0415
+
+    bar = tqdm(total=cfg.total_steps, initial=state["global_step"], disable=not progress, unit="step", dynamic_ncols=True)
+    t_wall0 = time.perf_counter() - state["train_wall_s"]
+    t_log, step_log = time.perf_counter(), state["global_step"]
+    losses: list[float] = []
+    tds: list[float] = []
+    qs: list[float] = []
+    ep_seed = lambda e: (cfg.seed * 1_000_003 + e) % (2**31)  # noqa: E731 - one seed per training episode
+    obs, _ = env.reset(seed=ep_seed(state["episodes"]))
+    ep_ret, ep_len = 0.0, 0
+
+    while state["global_step"] < cfg.total_steps and not state["stopped_early"]:
+        step = state["global_step"]
+        # ---- act: epsilon-greedy
+        eps = epsilon(step)
+        if step < cfg.learning_starts or rng.random() < eps:
+            action = int(rng.integers(n_actions))
+        else:
+            action = int(np.argmax(greedy_q(obs)))
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        buffer.add(obs, next_obs, action, float(reward) * cfg.reward_scale, terminated, truncated)
+        ep_ret += float(reward)
+        ep_len += 1
+        obs = next_obs
+        state["global_step"] = step = step + 1
+        bar.update(1)
+
+        if terminated or truncated:
+            state["episodes"] += 1
+            succ = episode_success(info)
+            state["recent_success"] = (state["recent_success"] + [succ])[-100:]
+            state["recent_return"] = (state["recent_return"] + [ep_ret])[-100:]
+            writer.add_scalar("charts/episode_return", ep_ret, step)
+            writer.add_scalar("charts/episode_length", ep_len, step)
+            writer.add_scalar("charts/success_rate_train100", float(np.mean(state["recent_success"])), step)
+            writer.add_scalar("charts/episodes", state["episodes"], step)
+            obs, _ = env.reset(seed=ep_seed(state["episodes"]))
+            ep_ret, ep_len = 0.0, 0
+
+        # ---- learn
+        if step >= cfg.learning_starts and step % cfg.train_freq == 0:
+            for _ in range(cfg.gradient_steps):
+                b = buffer.sample(cfg.batch_size)
+                loss, td, q_sa = td_loss(
+                    online, target,
+                    torch.from_numpy(b.observations), torch.from_numpy(b.actions), torch.from_numpy(b.rewards),
+                    torch.from_numpy(b.next_observations), torch.from_numpy(b.discounts),
+                    double=cfg.double, huber_delta=cfg.huber_delta,
+                )
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(online.parameters(), cfg.max_grad_norm)
+                optimizer.step()
+                state["updates"] += 1
+                losses.append(float(loss))
+                tds.append(float(td.abs().mean()))
+                qs.append(float(q_sa.mean()))
+                if cfg.target_update == "soft":
+                    with torch.no_grad():
+                        for pt, po in zip(target.parameters(), online.parameters()):
+                            pt.lerp_(po, cfg.tau)
+        if cfg.target_update == "hard" and step % cfg.target_update_interval == 0:
+            target.load_state_dict(online.state_dict())
+
+        # ---- log
+        if step % cfg.log_interval == 0:
+            now = time.perf_counter()
+            sps = (step - step_log) / max(now - t_log, 1e-9)
+            t_log, step_log = now, step
+            writer.add_scalar("charts/epsilon", eps, step)
+            writer.add_scalar("charts/steps_per_s", sps, step)
+            if losses:
+                writer.add_scalar("losses/loss", float(np.mean(losses)), step)
+                writer.add_scalar("losses/td_error", float(np.mean(tds)), step)
+                writer.add_scalar("losses/q_values", float(np.mean(qs)), step)
+            sr = float(np.mean(state["recent_success"])) if state["recent_success"] else float("nan")
+            bar.set_postfix(eps=f"{eps:.2f}", ret=f"{np.mean(state['recent_return'] or [0]):.1f}", succ=f"{sr:.2f}",
+                            loss=f"{np.mean(losses) if losses else 0:.4f}", sps=f"{sps:.0f}")
+            losses, tds, qs = [], [], []
+
+        # ---- periodic greedy eval and best-candidate rule
+        if step % cfg.eval_interval == 0 and step >= cfg.learning_starts:
+            state["train_wall_s"] = time.perf_counter() - t_wall0
+            t_ev = time.perf_counter()
+            ev = evaluate_greedy(greedy_q, eval_env, cfg.eval_episodes, cfg.eval_seed)
+            ev.update(step=step, train_wall_s=state["train_wall_s"])
+            writer.add_scalar("eval/success_rate", ev["success_rate"], step)
+            writer.add_scalar("eval/mean_return", ev["mean_return"], step)
+            score = [ev["success_rate"], ev["mean_return"]]
+            cands = state["candidates"]
+            if len(cands) < cfg.final_candidates or score > min(c["score"] for c in cands):
+                path = run_dir / f"cand_{step}.pt"
+                save_policy(path, {"periodic_eval": ev})
+                cands.append({"step": step, "score": score, "path": path.name})
+                cands.sort(key=lambda c: c["score"], reverse=True)
+                for c in cands[cfg.final_candidates:]:
+                    (run_dir / c["path"]).unlink(missing_ok=True)
+                del cands[cfg.final_candidates:]
+            if cfg.early_stop_success > 0 and ev["success_rate"] >= cfg.early_stop_success:
+                conf = evaluate_greedy(greedy_q, eval_env, cfg.final_eval_episodes, cfg.eval_seed + 500_000)
+                ev["confirm"] = conf
+                writer.add_scalar("eval/confirm_success_rate", conf["success_rate"], step)
+                if conf["success_rate"] >= cfg.early_stop_success:
+                    state["stopped_early"] = True
+            with open(run_dir / "evals.jsonl", "a") as fh:
+                fh.write(json.dumps(ev) + "\n")
+            bar.write(f"eval @ {step}: success {ev['success_rate']:.2f} return {ev['mean_return']:.1f}"
+                      + (f" confirm {ev['confirm']['success_rate']:.2f}" if "confirm" in ev else "")
+                      + f" ({time.perf_counter() - t_ev:.1f}s)")
+            t_log = time.perf_counter()  # keep eval time out of steps/s
+
+        if step % cfg.checkpoint_interval == 0:
+            state["train_wall_s"] = time.perf_counter() - t_wall0
+            save_checkpoint()
+        if cfg.max_train_minutes > 0 and time.perf_counter() - t_wall0 >= 60 * cfg.max_train_minutes:
+            log.info("max_train_minutes reached at step %d", step)
+            break
+
+    bar.close()
+    state["train_wall_s"] = time.perf_counter() - t_wall0
+    save_checkpoint()
+    save_policy(run_dir / "final.pt")
+    result = final_pick(cfg, run_dir, eval_env, state)
+    writer.add_scalar("eval/final_success_rate", result["eval"]["success_rate"], state["global_step"])
+    writer.close()
+    env.close()
+    eval_env.close()
+    return result
+
+
+def final_pick(cfg: TrainConfig, run_dir: Path, eval_env: gym.Env, state: dict[str, Any]) -> dict[str, Any]:
+    """Re-judge the periodic candidates and the final weights on final_eval_episodes fresh seeded
+    episodes (seeds eval_seed + 100000 + i, disjoint from the periodic eval) and keep the best as best.pt."""
+    from mavland.agent import load_checkpoint_policy  # noqa: PLC0415
+
+    names = [c["path"] for c in state["candidates"]] + ["final.pt"]
+    judged = []
+    for name in names:
+        if not (run_dir / name).exists():
+            continue
+        pol = load_checkpoint_policy(run_dir / name)
+        ev = evaluate_greedy(pol.q_values, eval_env, cfg.final_eval_episodes, cfg.eval_seed + 100_000)
+        ev["checkpoint"] = name
+        ev["step"] = pol.meta.get("global_step")
+        judged.append(ev)
+        log.info("final judge %s: success %.3f return %.1f", name, ev["success_rate"], ev["mean_return"])
+    best = max(judged, key=lambda e: (e["success_rate"], e["mean_return"]))
+    ck = torch.load(run_dir / best["checkpoint"], map_location="cpu", weights_only=False)
+    ck["final_eval"] = best
+    atomic_torch_save(ck, run_dir / "best.pt")
+    result = {
+        "run_dir": str(run_dir), "algorithm": cfg.algorithm, "seed": cfg.seed, "global_step": state["global_step"],
+        "episodes": state["episodes"], "updates": state["updates"], "train_wall_s": round(state["train_wall_s"], 1),
+        "stopped_early": state["stopped_early"], "best_checkpoint": best["checkpoint"], "eval": best,
+        "candidates": judged, "git_sha": git_sha(),
+    }
+    atomic_write_text(run_dir / "eval.json", json.dumps(result, indent=2) + "\n")
+    return result
+
+
+def main_train(config_path: str | None, overrides: list[str], run_dir: str, seed: int | None, resume: bool,
+               progress: bool = True) -> dict[str, Any]:
+    if resume:
+        saved = Path(run_dir) / "config.toml"
+        if not saved.exists():
+            raise FileNotFoundError(f"--resume: {saved} not found")
+        cfg = load_config(saved, overrides)  # the run's own resolved config; overrides e.g. total_steps
+    else:
+        cfg = load_config(config_path, overrides)
+    if seed is not None:
+        cfg.seed = int(seed)
+        cfg.validate()
+    return train(cfg, run_dir, resume=resume, progress=progress)
+
+
+__all__ = ["train", "final_pick", "evaluate_greedy", "make_env", "main_train", "git_sha", "episode_success"]

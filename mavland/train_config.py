@@ -1,0 +1,185 @@
+"""`mavland train` configuration: one flat, validated dataclass, loaded from TOML with `--set` overrides.
+
+A TOML file holds the keys below at top level; the `[env]` table is passed through to the
+environment's config (e.g. `[env] obs_size = 64`). `--set key=value` overrides any key
+(`--set env.obs_size=84` for the env table); values are parsed as TOML literals, so
+`--set double=false`, `--set lr=1e-4`, `--set env_preset="paper"` all work, and a bare word
+is taken as a string. Unknown keys and bad values raise ValueError naming the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = ["TrainConfig", "load_config", "parse_overrides"]
+
+
+@dataclass
+class TrainConfig:
+    # --- environment
+    env_id: str = "mavland/Landing-v0"
+    env_preset: str = "randomized"  # training starts; LandingEnvConfig preset
+    eval_preset: str = "randomized"  # preset of the periodic and final greedy evaluation
+    env: dict[str, Any] = field(default_factory=dict)  # overrides of LandingEnvConfig fields (train and eval)
+    obs_layout: str = "auto"  # "auto": read from the env; else one of agent.OBS_LAYOUTS
+    # --- algorithm (paper's improved DQN = double + dueling; paper's baseline = both false)
+    double: bool = True
+    dueling: bool = True
+    net_size: str = "small"
+    n_step: int = 3  # the paper used 1-step returns
+    gamma: float = 0.99
+    reward_scale: float = 0.1  # rewards are multiplied by this before learning (not in logged returns)
+    lr: float = 2.5e-4
+    adam_eps: float = 1.5e-4
+    batch_size: int = 32
+    buffer_size: int = 100_000
+    learning_starts: int = 5_000
+    train_freq: int = 4  # env steps per gradient update
+    gradient_steps: int = 1
+    target_update: str = "hard"  # "hard": copy every target_update_interval env steps; "soft": Polyak tau
+    target_update_interval: int = 2_000
+    tau: float = 0.005
+    huber_delta: float = 1.0
+    max_grad_norm: float = 10.0
+    eps_start: float = 1.0
+    eps_end: float = 0.02
+    eps_decay_steps: int = 40_000
+    # --- run length
+    total_steps: int = 200_000
+    max_train_minutes: float = 0.0  # 0 = no wall-clock limit
+    # --- evaluation and checkpoints
+    eval_interval: int = 10_000  # env steps between greedy evaluations
+    eval_episodes: int = 20
+    eval_seed: int = 1_000_000  # eval episode i uses seed eval_seed + i
+    final_eval_episodes: int = 100  # the best-checkpoint pick is judged on this many episodes
+    final_candidates: int = 3  # best periodic checkpoints re-judged at the end
+    early_stop_success: float = 0.0  # > 0: stop once a confirm eval (final_eval_episodes) reaches it
+    checkpoint_interval: int = 10_000
+    save_replay: bool = True  # persist the replay buffer with each checkpoint (for --resume)
+    log_interval: int = 1_000
+    seed: int = 0
+    torch_threads: int = 1
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    # ------------------------------------------------------------------ checks
+    def validate(self) -> None:
+        def bad(key: str, why: str) -> ValueError:
+            return ValueError(f"config key {key!r} = {getattr(self, key)!r}: {why}")
+
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            t = f.type
+            if t in ("bool",) and not isinstance(v, bool):
+                raise bad(f.name, "must be true or false")
+            if t in ("int",) and (isinstance(v, bool) or not isinstance(v, int)):
+                raise bad(f.name, "must be an integer")
+            if t in ("float",):
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                    raise bad(f.name, "must be a finite number")
+                setattr(self, f.name, float(v))
+            if t in ("str",) and not isinstance(v, str):
+                raise bad(f.name, "must be a string")
+        if not isinstance(self.env, dict):
+            raise bad("env", "must be a table of LandingEnvConfig fields")
+        positive = (
+            "n_step", "batch_size", "buffer_size", "train_freq", "gradient_steps", "target_update_interval",
+            "total_steps", "eval_interval", "eval_episodes", "final_eval_episodes", "checkpoint_interval",
+            "log_interval", "torch_threads", "final_candidates",
+        )
+        for k in positive:
+            if getattr(self, k) < 1:
+                raise bad(k, "must be >= 1")
+        for k in ("learning_starts", "eps_decay_steps", "seed", "eval_seed"):
+            if getattr(self, k) < 0:
+                raise bad(k, "must be >= 0")
+        if not 0.0 <= self.gamma <= 1.0:
+            raise bad("gamma", "must be in [0, 1]")
+        for k in ("eps_start", "eps_end", "early_stop_success"):
+            if not 0.0 <= getattr(self, k) <= 1.0:
+                raise bad(k, "must be in [0, 1]")
+        if not 0.0 < self.tau <= 1.0:
+            raise bad("tau", "must be in (0, 1]")
+        for k in ("lr", "adam_eps", "huber_delta", "max_grad_norm", "reward_scale"):
+            if getattr(self, k) <= 0:
+                raise bad(k, "must be > 0")
+        if self.max_train_minutes < 0:
+            raise bad("max_train_minutes", "must be >= 0 (0 = no limit)")
+        if self.target_update not in ("hard", "soft"):
+            raise bad("target_update", "must be 'hard' or 'soft'")
+        from mavland.agent import NET_SIZES, OBS_LAYOUTS  # noqa: PLC0415 - torch only when validating a train config
+
+        if self.net_size not in NET_SIZES:
+            raise bad("net_size", f"must be one of {sorted(NET_SIZES)}")
+        if self.obs_layout != "auto" and self.obs_layout not in OBS_LAYOUTS:
+            raise bad("obs_layout", f"must be 'auto' or one of {OBS_LAYOUTS}")
+        if self.buffer_size < 4 * (self.batch_size + 8):
+            raise bad("buffer_size", f"must be >= {4 * (self.batch_size + 8)} for batch_size={self.batch_size}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @property
+    def algorithm(self) -> str:
+        return {(True, True): "ddqn_dueling", (True, False): "ddqn", (False, True): "dqn_dueling", (False, False): "dqn"}[
+            (self.double, self.dueling)
+        ]
+
+
+def _parse_value(raw: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        return raw  # a bare word: a string
+
+
+def parse_overrides(pairs: list[str] | None) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for pair in pairs or []:
+        if "=" not in pair:
+            raise ValueError(f"--set {pair!r}: expected key=value")
+        key, raw = pair.split("=", 1)
+        out[key.strip()] = _parse_value(raw.strip())
+    return out
+
+
+def _apply(base: dict[str, Any], updates: dict[str, Any], known: set[str]) -> None:
+    for key, value in updates.items():
+        if key.startswith("env.") or key == "env":
+            if key == "env":
+                if not isinstance(value, dict):
+                    raise ValueError(f"config key 'env' = {value!r}: must be a table")
+                base["env"].update(value)
+            else:
+                base["env"][key[4:]] = value
+            continue
+        if key not in known:
+            raise ValueError(f"config key {key!r}: unknown; known keys: {', '.join(sorted(known))}")
+        base[key] = value
+
+
+def load_config(path: str | Path | None = None, overrides: dict[str, Any] | list[str] | None = None) -> TrainConfig:
+    """Defaults <- TOML file <- overrides (a dict, or `key=value` strings)."""
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    base = TrainConfig.__new__(TrainConfig)  # defaults without validation
+    values: dict[str, Any] = {}
+    for f in dataclasses.fields(TrainConfig):
+        values[f.name] = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+    if path is not None:
+        with open(path, "rb") as fh:
+            try:
+                data = tomllib.load(fh)
+            except tomllib.TOMLDecodeError as exc:
+                raise ValueError(f"{path}: not valid TOML ({exc})") from exc
+        _apply(values, data, known)
+    if isinstance(overrides, list):
+        overrides = parse_overrides(overrides)
+    _apply(values, overrides or {}, known)
+    del base
+    return TrainConfig(**values)
