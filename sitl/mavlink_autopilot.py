@@ -1,0 +1,360 @@
+"""PX4 flight-mode policy of the SITL emulator, mapped onto the world's flight primitives.
+
+Modes -> primitives (`sitl.flight_controller`): Hold (AUTO.LOITER) and Position -> `hold()`,
+Offboard -> `set_velocity()` from the latest valid setpoint, Land -> `land()`, Takeoff ->
+`takeoff(MIS_TAKEOFF_ALT)` then Hold. This module owns the *policy*: mode entry rules, the
+offboard-loss failsafe (COM_OF_LOSS_T, then COM_OBL_RC_ACT: Hold, and Land after
+SITL_OBL_LAND_T), disarm-in-air refusal, command results, and the setpoint envelope
+(NaN/inf/out-of-frame/over-limit setpoints are rejected with a STATUSTEXT, never clipped).
+
+Everything is in sim time: `now_s` is the emulator's boot clock in simulated seconds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+from sitl.flight_controller import Frame, LandStage, Primitive, VelocitySetpoint
+from sitl.mavlink_params import ParamStore
+from sitl.world import World
+
+log = logging.getLogger("sitl.mavlink")
+
+# --- PX4 custom modes: custom_mode = main << 16 | sub << 24
+MANUAL, ALTCTL, POSCTL, AUTO, ACRO, OFFBOARD, STABILIZED = 1, 2, 3, 4, 5, 6, 7
+SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 2, 3, 4, 5, 6
+
+MODE_TAKEOFF = (AUTO, SUB_TAKEOFF)
+MODE_HOLD = (AUTO, SUB_LOITER)
+MODE_LAND = (AUTO, SUB_LAND)
+MODE_OFFBOARD = (OFFBOARD, 0)
+MODE_POSCTL = (POSCTL, 0)
+
+MODE_NAMES = {
+    (MANUAL, 0): "MANUAL", (ALTCTL, 0): "ALTCTL", (POSCTL, 0): "POSCTL", (ACRO, 0): "ACRO",
+    (OFFBOARD, 0): "OFFBOARD", (STABILIZED, 0): "STABILIZED", (AUTO, SUB_TAKEOFF): "AUTO.TAKEOFF",
+    (AUTO, SUB_LOITER): "AUTO.LOITER", (AUTO, SUB_MISSION): "AUTO.MISSION", (AUTO, SUB_RTL): "AUTO.RTL",
+    (AUTO, SUB_LAND): "AUTO.LAND",
+}
+SUPPORTED_MODES = {MODE_TAKEOFF, MODE_HOLD, MODE_LAND, MODE_OFFBOARD, MODE_POSCTL}
+
+
+def custom_mode(mode: tuple[int, int]) -> int:
+    return (mode[0] << 16) | (mode[1] << 24)
+
+
+def mode_from_custom(value: int) -> tuple[int, int]:
+    main, sub = (value >> 16) & 0xFF, (value >> 24) & 0xFF
+    return (main, sub if main == AUTO else 0)
+
+
+# --- MAVLink constants used here
+ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+SEV_CRITICAL, SEV_ERROR, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 3, 4, 5, 6
+MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_NED = 1, 8
+FORCE_MAGIC = 21196
+
+# SET_POSITION_TARGET type_mask bits (1 = ignore)
+_POS_IGNORE = 0x7
+_VEL_IGNORE = 0x38
+_ACC_IGNORE = 0x1C0
+_FORCE = 0x200
+_YAW_IGNORE = 0x400
+_YAW_RATE_IGNORE = 0x800
+
+LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
+
+
+@dataclass
+class AutopilotStats:
+    setpoints_ok: int = 0
+    setpoints_rejected: int = 0
+    commands: int = 0
+    failsafes: int = 0
+
+
+class Autopilot:
+    """Call `step(now_s)` after every world controller step; feed it decoded MAVLink messages."""
+
+    def __init__(self, world: World, params: ParamStore, statustext: Callable[[int, str], None],
+                 state_changed: Callable[[], None], home_alt_m: float) -> None:
+        self.world = world
+        self.fc = world.fc
+        self.params = params
+        self._statustext = statustext
+        self._state_changed = state_changed
+        self.home_alt_m = home_alt_m
+        self.mode: tuple[int, int] = MODE_HOLD  # PX4 SITL without RC comes up in Hold
+        self.last_sp: VelocitySetpoint | None = None
+        self.last_sp_time_s: float | None = None
+        self.failsafe: str | None = None  # None | "hold" | "land"
+        self._failsafe_since_s = 0.0
+        self._event_idx = len(self.fc.events)
+        self._armed = self.fc.armed
+        self.now_s = 0.0
+        self.stats = AutopilotStats()
+        self._reject_note_s: dict[str, float] = {}
+        self._reject_suppressed: dict[str, int] = {}
+
+    # --------------------------------------------------------------- helpers
+    def text(self, severity: int, msg: str) -> None:
+        log.info("STATUSTEXT[%d] %s", severity, msg)
+        self._statustext(severity, msg)
+
+    @property
+    def armed(self) -> bool:
+        return self.fc.armed
+
+    @property
+    def landed_state(self) -> int:
+        fc = self.fc
+        if not fc.armed or fc.landed:
+            return LANDED_ON_GROUND
+        if fc.primitive is Primitive.TAKEOFF:
+            return LANDED_TAKEOFF
+        if fc.primitive is Primitive.LAND:
+            return LANDED_LANDING
+        return LANDED_IN_AIR
+
+    @property
+    def mode_name(self) -> str:
+        return MODE_NAMES.get(self.mode, str(self.mode))
+
+    def _set_mode(self, mode: tuple[int, int]) -> None:
+        if mode != self.mode:
+            self.mode = mode
+            log.info("mode -> %s", self.mode_name)
+            self._state_changed()
+
+    # ------------------------------------------------------------ mode entry
+    def request_mode(self, mode: tuple[int, int], source: str = "command") -> int:
+        """Apply a mode change request; returns the COMMAND_ACK result."""
+        if mode not in SUPPORTED_MODES:
+            name = MODE_NAMES.get(mode, f"main {mode[0]} sub {mode[1]}")
+            self.text(SEV_CRITICAL, f"Switching to mode {name} is not possible (not supported by the emulator)")
+            return TEMPORARILY_REJECTED
+        fc = self.fc
+        if mode == MODE_OFFBOARD:
+            if not self._setpoint_fresh():
+                self.text(SEV_CRITICAL, "Switching to Offboard is currently not possible: no recent setpoint")
+                return TEMPORARILY_REJECTED
+            self.failsafe = None
+            self._set_mode(mode)
+            if fc.armed and self.last_sp is not None:
+                fc.set_velocity(self.last_sp)
+            return ACCEPTED
+        if mode == MODE_TAKEOFF:
+            return self.takeoff(math.nan)
+        self.failsafe = None
+        if mode in (MODE_HOLD, MODE_POSCTL):
+            self._set_mode(mode)
+            if fc.armed:
+                fc.hold()
+            return ACCEPTED
+        # MODE_LAND
+        self._set_mode(mode)
+        if fc.armed and fc.primitive is not Primitive.LAND:
+            fc.land()
+        return ACCEPTED
+
+    def _setpoint_fresh(self) -> bool:
+        return self.last_sp_time_s is not None and self.now_s - self.last_sp_time_s <= self.params["COM_OF_LOSS_T"]
+
+    # -------------------------------------------------------------- commands
+    def arm_disarm(self, p1: float, p2: float) -> int:
+        fc = self.fc
+        if not math.isfinite(p1) or p1 not in (0.0, 1.0):
+            self.text(SEV_CRITICAL, f"Unsupported ARM_DISARM param: {p1:.3f}")
+            return DENIED
+        force = math.isfinite(p2) and int(round(p2)) == FORCE_MAGIC
+        if p1 == 1.0:
+            if fc.armed:
+                return ACCEPTED
+            if not self.world.fdm.on_ground() and not force:
+                self.text(SEV_CRITICAL, "Arming denied: vehicle not on the ground")
+                return TEMPORARILY_REJECTED
+            fc.arm()
+            if self.mode == MODE_LAND:
+                self.mode = MODE_HOLD  # a fresh flight starts in Hold, not in the previous Land
+            elif self.mode == MODE_OFFBOARD and self.last_sp is not None and self._setpoint_fresh():
+                fc.set_velocity(self.last_sp)
+            self.text(SEV_INFO, "Armed by external command")
+            self._state_changed()
+            return ACCEPTED
+        if not fc.armed:
+            return ACCEPTED
+        if not fc.disarm(force=force):
+            self.text(SEV_CRITICAL, "Disarming denied: not landed")
+            return TEMPORARILY_REJECTED
+        self.text(SEV_INFO, "Disarmed by external command" + (" (forced)" if force else ""))
+        self._armed = False
+        self._state_changed()
+        return ACCEPTED
+
+    def takeoff(self, p7_amsl_m: float) -> int:
+        fc = self.fc
+        if not fc.armed:
+            self.text(SEV_CRITICAL, "Takeoff denied: disarmed")
+            return TEMPORARILY_REJECTED
+        minimum = self.params["MIS_TAKEOFF_ALT"]
+        alt = minimum
+        if math.isfinite(p7_amsl_m):
+            alt = p7_amsl_m - self.home_alt_m
+            if alt < minimum:
+                self.text(SEV_INFO, f"Using minimum takeoff altitude: {minimum:.2f} m")
+                alt = minimum
+            alt = min(alt, 80.0)
+        self.failsafe = None
+        fc.takeoff(alt)
+        self._set_mode(MODE_TAKEOFF)
+        self.text(SEV_INFO, f"Takeoff to {alt:.2f} m above home")
+        return ACCEPTED
+
+    def land(self) -> int:
+        if not self.fc.armed:
+            self.text(SEV_CRITICAL, "Land denied: disarmed")
+            return TEMPORARILY_REJECTED
+        return self.request_mode(MODE_LAND)
+
+    def do_set_mode(self, p1: float, p2: float, p3: float) -> int:
+        if not (math.isfinite(p1) and math.isfinite(p2)):
+            self.text(SEV_CRITICAL, "DO_SET_MODE: base mode and main mode must be given")
+            return DENIED
+        if not int(p1) & 1:
+            self.text(SEV_CRITICAL, "DO_SET_MODE: only custom (PX4) modes are supported")
+            return UNSUPPORTED
+        main = int(p2)
+        sub = int(p3) if math.isfinite(p3) and main == AUTO else 0
+        if main == AUTO and sub == 0:
+            sub = SUB_LOITER  # PX4 treats bare AUTO as Hold
+        return self.request_mode((main, sub))
+
+    # ------------------------------------------------------------- setpoints
+    def _reject(self, reason: str, detail: str) -> None:
+        self.stats.setpoints_rejected += 1
+        last = self._reject_note_s.get(reason)
+        if last is None or self.now_s - last >= 1.0:
+            n = self._reject_suppressed.pop(reason, 0)
+            more = f" (+{n} more)" if n else ""
+            self.text(SEV_WARNING, f"Offboard setpoint rejected: {detail}{more}"[:200])
+            self._reject_note_s[reason] = self.now_s
+        else:
+            self._reject_suppressed[reason] = self._reject_suppressed.get(reason, 0) + 1
+
+    def validate_setpoint(self, m) -> VelocitySetpoint | None:
+        """VelocitySetpoint from SET_POSITION_TARGET_LOCAL_NED, or None (rejected, with a note)."""
+        frame, mask = m.coordinate_frame, m.type_mask
+        if frame not in (MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_NED):
+            self._reject("frame", f"frame {frame} not supported (use 1 LOCAL_NED or 8 BODY_NED)")
+            return None
+        if (mask & _POS_IGNORE) != _POS_IGNORE or (mask & _VEL_IGNORE) or (mask & (_ACC_IGNORE | _FORCE)) != _ACC_IGNORE:
+            self._reject("mask", f"type_mask 0x{mask:04X}: only velocity setpoints are supported")
+            return None
+        vx, vy, vz = m.vx, m.vy, m.vz
+        use_yaw = not mask & _YAW_IGNORE
+        use_rate = not mask & _YAW_RATE_IGNORE
+        vals = [vx, vy, vz] + ([m.yaw] if use_yaw else []) + ([m.yaw_rate] if use_rate else [])
+        if not all(math.isfinite(v) for v in vals):
+            self._reject("nan", f"non-finite value in {[round(v, 3) if math.isfinite(v) else v for v in vals]}")
+            return None
+        p = self.params
+        eps = 1e-4
+        if math.hypot(vx, vy) > p["MPC_XY_VEL_MAX"] + eps:
+            self._reject("xy", f"horizontal speed {math.hypot(vx, vy):.3g} m/s > MPC_XY_VEL_MAX {p['MPC_XY_VEL_MAX']:g}")
+            return None
+        if vz > p["MPC_Z_VEL_MAX_DN"] + eps or -vz > p["MPC_Z_VEL_MAX_UP"] + eps:
+            self._reject("z", f"vertical speed {vz:.3g} m/s outside [-{p['MPC_Z_VEL_MAX_UP']:g}, {p['MPC_Z_VEL_MAX_DN']:g}]")
+            return None
+        rate = m.yaw_rate if use_rate else 0.0
+        if abs(math.degrees(rate)) > p["MPC_MAN_Y_MAX"] + eps:
+            self._reject("yawrate", f"yaw rate {math.degrees(rate):.3g} deg/s > MPC_MAN_Y_MAX {p['MPC_MAN_Y_MAX']:g}")
+            return None
+        yaw = None
+        if use_yaw:
+            if abs(m.yaw) > 2 * math.pi + eps:
+                self._reject("yaw", f"yaw {m.yaw:.3g} rad outside [-2pi, 2pi]")
+                return None
+            if frame == MAV_FRAME_BODY_NED:
+                self._reject("yaw", "absolute yaw is not supported in BODY_NED (use yaw rate)")
+                return None
+            yaw = math.atan2(math.sin(m.yaw), math.cos(m.yaw))
+        return VelocitySetpoint(float(vx), float(vy), float(vz),
+                                Frame.BODY if frame == MAV_FRAME_BODY_NED else Frame.NED,
+                                yaw_rate_radps=float(rate), yaw_rad=yaw)
+
+    def handle_setpoint(self, m) -> None:
+        sp = self.validate_setpoint(m)
+        if sp is None:
+            return  # the vehicle keeps its last valid behaviour
+        self.stats.setpoints_ok += 1
+        self.last_sp = sp
+        self.last_sp_time_s = self.now_s  # refreshes the watchdog in any mode
+        if self.mode == MODE_OFFBOARD and self.failsafe is None and self.fc.armed:
+            self.fc.set_velocity(sp)
+
+    # ------------------------------------------------------------ parameters
+    def apply_param(self, name: str, value: float) -> None:
+        """A parameter changed: push the ones the world flies with into it."""
+        fc = self.fc
+        if name in ("MPC_LAND_SPEED", "MPC_TKO_SPEED", "COM_DISARM_LAND", "COM_DISARM_PRFLT"):
+            key = {"MPC_LAND_SPEED": "land_speed_mps", "MPC_TKO_SPEED": "takeoff_speed_mps",
+                   "COM_DISARM_LAND": "disarm_after_land_s", "COM_DISARM_PRFLT": "disarm_preflight_s"}[name]
+            fc.land_cfg = dataclasses.replace(fc.land_cfg, **{key: value})
+        elif name in ("MPC_XY_VEL_MAX", "MPC_Z_VEL_MAX_DN", "MPC_Z_VEL_MAX_UP", "MPC_MAN_Y_MAX"):
+            key = {"MPC_XY_VEL_MAX": "max_speed_xy_mps", "MPC_Z_VEL_MAX_DN": "max_speed_down_mps",
+                   "MPC_Z_VEL_MAX_UP": "max_speed_up_mps", "MPC_MAN_Y_MAX": "max_yaw_rate_deg_s"}[name]
+            cfg = dataclasses.replace(fc.cfg, **{key: value})
+            fc.cfg = cfg
+            fc.cascade.cfg = cfg
+
+    # ------------------------------------------------------------------ step
+    def step(self, now_s: float) -> None:
+        self.now_s = now_s
+        fc = self.fc
+        events = fc.events
+        while self._event_idx < len(events):
+            ev = events[self._event_idx]
+            self._event_idx += 1
+            if ev == "takeoff_complete":
+                if self.mode == MODE_TAKEOFF:
+                    self._set_mode(MODE_HOLD)  # COM_TAKEOFF_ACT 0: Hold
+            elif ev == "airborne":
+                self.text(SEV_INFO, "Takeoff detected")
+            elif ev == "landed":
+                self.text(SEV_INFO, "Landing detected")
+            elif ev == "disarmed" and self._armed:
+                self.text(SEV_INFO, "Disarmed by landing" if fc.land_stage == LandStage.LANDED else "Disarmed")
+        if len(events) > 1000:  # the world appends forever; keep the list short on long runs
+            del events[:-10]
+            self._event_idx = len(events)
+        if fc.armed != self._armed:
+            self._armed = fc.armed
+            self._state_changed()
+        # --- offboard loss failsafe (sim time)
+        if self.mode == MODE_OFFBOARD and self.failsafe is None and fc.armed:
+            age = now_s - (self.last_sp_time_s if self.last_sp_time_s is not None else -1e9)
+            if age > self.params["COM_OF_LOSS_T"]:
+                self.stats.failsafes += 1
+                act = int(self.params["COM_OBL_RC_ACT"])
+                if act == 4 or self.params["SITL_OBL_LAND_T"] <= 0:
+                    self.text(SEV_CRITICAL, "Failsafe activated: offboard control lost, landing")
+                    self.failsafe = "land"
+                    self._set_mode(MODE_LAND)
+                    fc.land()
+                else:
+                    self.text(SEV_CRITICAL, f"Failsafe activated: offboard control lost, Hold then Land in {self.params['SITL_OBL_LAND_T']:g} s")
+                    self.failsafe = "hold"
+                    self._failsafe_since_s = now_s
+                    self._set_mode(MODE_HOLD)
+                    fc.hold()
+        elif self.failsafe == "hold" and self.mode == MODE_HOLD:
+            if now_s - self._failsafe_since_s >= self.params["SITL_OBL_LAND_T"]:
+                self.text(SEV_CRITICAL, "Failsafe: still no offboard control, landing")
+                self.failsafe = "land"
+                self._set_mode(MODE_LAND)
+                if fc.armed:
+                    fc.land()

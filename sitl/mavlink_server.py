@@ -1,0 +1,331 @@
+"""The SITL emulator main loop: the shared world + PX4 policy + MAVLink links, paced in sim time.
+
+One thread, one loop: receive and handle every pending datagram, advance the world by one
+controller period (1/50 s of sim time), run the autopilot policy, send the telemetry that is
+due, then wait until the wall clock catches up with `sim_time / speed` (waiting in `select`, so
+commands are answered during the wait). `speed = 0` never waits (as fast as possible).
+All MAVLink timestamps (time_boot_ms, time_usec) and all PX4 timeouts are sim time.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import select
+import signal
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from sitl import mavlink_autopilot as apm
+from sitl import mavlink_telemetry as tm
+from sitl.mavlink_link import LinkAddress, PortInUseError, UdpLink
+from sitl.mavlink_params import ParamStore, decode_value, default_params
+from sitl.mavlink_wire import IDS
+from sitl.sitl_config import SitlConfig
+from sitl.world import World
+
+log = logging.getLogger("sitl.mavlink")
+
+COMPID_AUTOPILOT = 1
+_CMD_SET_MESSAGE_INTERVAL, _CMD_REQUEST_MESSAGE, _CMD_REQUEST_CAPS, _CMD_GET_HOME = 511, 512, 520, 410
+_ID_COMMAND_LONG, _ID_COMMAND_INT = IDS["COMMAND_LONG"], IDS["COMMAND_INT"]
+_ID_SETPOINT = IDS["SET_POSITION_TARGET_LOCAL_NED"]
+_ID_PARAM_REQUEST_READ, _ID_PARAM_REQUEST_LIST, _ID_PARAM_SET = IDS["PARAM_REQUEST_READ"], IDS["PARAM_REQUEST_LIST"], IDS["PARAM_SET"]
+_ID_PING, _ID_TIMESYNC, _ID_SET_MODE = IDS["PING"], IDS["TIMESYNC"], IDS["SET_MODE"]
+
+__all__ = ["SitlServer", "PortInUseError", "run_sitl"]
+
+
+@dataclass
+class ServerStats:
+    steps: int = 0
+    messages_in: int = 0
+    handler_errors: int = 0
+    telemetry_sent: int = 0
+    commands_ignored_other_target: int = 0
+
+
+class SitlServer:
+    def __init__(self, cfg: SitlConfig) -> None:
+        self.cfg = cfg
+        wc = cfg.world
+        self.sysid = cfg.system_id
+        self.world = World(wc, seed=cfg.seed)
+        if cfg.start_ned_m is not None:
+            n, e, d = cfg.start_ned_m
+            airborne = d < -self.world.fdm.rest_height_m - 0.05
+            self.world.reset(cfg.seed, np.array([n, e, d if airborne else -self.world.fdm.rest_height_m]),
+                             math.radians(cfg.start_yaw_deg), airborne=airborne, settle_s=1.0 if airborne else 0.0)
+        elif cfg.start_yaw_deg:
+            self.world.reset(cfg.seed, None, math.radians(cfg.start_yaw_deg))
+        self.dt_s = 1.0 / wc.controller.rate_hz
+        self.t_s = 0.0  # boot clock, sim seconds (monotonic, independent of world resets)
+        self.params = ParamStore(default_params(wc, cfg.speed, cfg.battery.cells, self.sysid))
+        self.ap = apm.Autopilot(self.world, self.params, self._statustext, self._state_changed, wc.home.alt_m)
+        self.params.on_change = self.ap.apply_param
+        self.battery = tm.Battery(cfg.battery, wc.controller.hover_throttle)
+        self.tel = tm.Telemetry(self.world, self.ap, self.battery, wc.home, uid=0x4D41564C0000 + self.sysid)
+        self.stats = ServerStats()
+        self.links: dict[str, UdpLink] = {}
+        self.streams: dict[str, tm.StreamSet] = {}
+        rates = {"api": tm.API_RATES, "gcs": tm.GCS_RATES, "gt": dict(tm.GT_RATES)}
+        rates["gt"][tm.HIL_STATE_QUATERNION] = rates["gt"][tm.LOCAL_POSITION_NED] = cfg.gt_rate_hz
+        try:
+            for name, (local, remote) in cfg.ports().items():
+                addr = LinkAddress(name, cfg.bind_host, local, cfg.remote_host, remote)
+                self.links[name] = UdpLink(addr, self.sysid, COMPID_AUTOPILOT)
+                self.streams[name] = tm.StreamSet(rates[name], wc.controller.rate_hz)
+        except PortInUseError:
+            self.close()
+            raise
+        self._hb_now = False
+        self._stop = False
+        self.tel.update(0.0, apm.custom_mode(self.ap.mode))
+
+    # ------------------------------------------------------------ callbacks
+    def _statustext(self, severity: int, text: str) -> None:
+        data = text.encode("ascii", "replace")[:50]
+        for link in self.links.values():
+            link.send(tm.STATUSTEXT, severity, data, 0, 0)
+
+    def _state_changed(self) -> None:
+        self._hb_now = True  # armed state / mode changes are reported at once (MAVSDK reads them from HEARTBEAT)
+
+    # ------------------------------------------------------------- messages
+    def _for_us(self, target_system: int, target_component: int | None) -> bool:
+        if target_system not in (0, self.sysid):
+            return False
+        return target_component is None or target_component in (0, COMPID_AUTOPILOT)
+
+    def handle(self, link: UdpLink, m) -> None:
+        mid = m.msgid
+        if mid == _ID_SETPOINT:
+            if self._for_us(m.target_system, m.target_component):
+                self.ap.handle_setpoint(m)
+        elif mid == _ID_COMMAND_LONG or mid == _ID_COMMAND_INT:
+            if not self._for_us(m.target_system, m.target_component):
+                self.stats.commands_ignored_other_target += 1
+                return
+            self._command(link, m)
+        elif mid == _ID_PARAM_REQUEST_LIST:
+            if self._for_us(m.target_system, m.target_component):
+                for name in self.params.index:
+                    self._send_param(link, name)
+        elif mid == _ID_PARAM_REQUEST_READ:
+            if self._for_us(m.target_system, m.target_component):
+                idx = m.param_index
+                if idx >= 0:
+                    if idx < len(self.params):
+                        self._send_param(link, self.params.defs[idx].name)
+                elif m.param_id in self.params:
+                    self._send_param(link, m.param_id)
+        elif mid == _ID_PARAM_SET:
+            if self._for_us(m.target_system, m.target_component) and m.param_id in self.params:
+                name = m.param_id
+                value = decode_value(m.param_value, m.param_type)
+                ok, why = self.params.set(name, value)
+                if not ok:
+                    self.ap.text(apm.SEV_WARNING, f"Param set refused: {why}")
+                else:
+                    log.info("param %s = %g", name, value)
+                self._send_param_all(name)  # PX4 answers with the (new or unchanged) value on all links
+        elif mid == _ID_PING:
+            if m.target_system == 0 and m.target_component == 0:  # a request (responses carry our ids)
+                link.send(tm.PING, m.time_usec, m.seq, m.sysid, m.compid)
+        elif mid == _ID_TIMESYNC:
+            if m.tc1 == 0:
+                link.send(tm.TIMESYNC, int(self.t_s * 1e9), m.ts1)
+        elif mid == _ID_SET_MODE:
+            if m.target_system == self.sysid:
+                res = self.ap.request_mode(apm.mode_from_custom(m.custom_mode)) if m.base_mode & 1 else apm.UNSUPPORTED
+                link.send(tm.COMMAND_ACK, 176, res, 0, 0, m.sysid, m.compid)
+
+    def _send_param(self, link: UdpLink, name: str) -> None:
+        value, count, index, ptype = self.params.wire(name)
+        link.send(tm.PARAM_VALUE, value, count, index, name.encode(), ptype)
+
+    def _send_param_all(self, name: str) -> None:
+        for lname, link in self.links.items():
+            if lname != "gt":
+                self._send_param(link, name)
+
+    def _command(self, link: UdpLink, m) -> None:
+        self.ap.stats.commands += 1
+        cmd = m.command
+        p1, p2, p3, p4 = m.param1, m.param2, m.param3, m.param4
+        if m.msgid == _ID_COMMAND_INT:
+            p5, p6, p7 = m.x / 1e7, m.y / 1e7, m.z
+        else:
+            p5, p6, p7 = m.param5, m.param6, m.param7
+        ap = self.ap
+        if cmd == 400:
+            res = ap.arm_disarm(p1, p2)
+        elif cmd == 22:
+            res = ap.takeoff(p7)
+        elif cmd == 21:
+            res = ap.land()
+        elif cmd == 176:
+            res = ap.do_set_mode(p1, p2, p3)
+        elif cmd in (_CMD_REQUEST_MESSAGE, _CMD_REQUEST_CAPS, _CMD_GET_HOME):
+            want = tm.AUTOPILOT_VERSION if cmd == _CMD_REQUEST_CAPS else tm.HOME_POSITION if cmd == _CMD_GET_HOME else p1
+            builder = self.tel.builders.get(int(want)) if math.isfinite(want) else None
+            if cmd == _CMD_REQUEST_CAPS and not (math.isfinite(p1) and p1 >= 1):
+                builder = None
+            res = apm.ACCEPTED if builder else apm.DENIED
+            link.send(tm.COMMAND_ACK, cmd, res, 0, 0, m.sysid, m.compid)
+            if builder:
+                link.send_frame(builder(link.encoder))
+            return
+        elif cmd == _CMD_SET_MESSAGE_INTERVAL:
+            res = self._set_interval(link, p1, p2)
+        else:
+            res = apm.UNSUPPORTED
+        link.send(tm.COMMAND_ACK, cmd, res, 0, 0, m.sysid, m.compid)
+        if self._hb_now:
+            self._send_heartbeats()
+
+    def _set_interval(self, link: UdpLink, p1: float, p2: float) -> int:
+        if not (math.isfinite(p1) and math.isfinite(p2)):
+            return apm.DENIED
+        mid = int(p1)
+        if mid not in self.tel.builders or mid == tm.AUTOPILOT_VERSION:
+            return apm.DENIED
+        us = p2
+        hz = None if us == 0 else 0.0 if us < 0 else 1e6 / us
+        self.streams[link.name].set_rate(mid, hz, self.t_s)
+        return apm.ACCEPTED
+
+    # ---------------------------------------------------------------- loop
+    def _send_heartbeats(self) -> None:
+        self._hb_now = False
+        for name, link in self.links.items():
+            link.send_frame(self.tel.heartbeat(link.encoder))
+
+    def poll(self) -> int:
+        n = 0
+        for link in self.links.values():
+            for m in link.receive():
+                n += 1
+                try:
+                    self.handle(link, m)
+                except Exception:  # noqa: BLE001 - one bad message must never stop the emulator
+                    self.stats.handler_errors += 1
+                    log.exception("error handling %s", m.name)
+        self.stats.messages_in += n
+        return n
+
+    def step(self) -> None:
+        """One controller period of sim time, then the telemetry that is due."""
+        self.world.controller_step()
+        self.t_s += self.dt_s
+        self.stats.steps += 1
+        t = self.t_s
+        self.ap.step(t)
+        fc = self.world.fc
+        self.battery.step(self.dt_s, fc.armed, fc.last_command.throttle_norm)
+        tel = self.tel
+        tel.update(t, 0)
+        if self._hb_now:
+            self._send_heartbeats()
+        builders = tel.builders
+        for name, link in self.links.items():
+            due = self.streams[name].take_due(t)
+            if due:
+                enc = link.encoder
+                for mid in due:
+                    try:
+                        link.send_frame(builders[mid](enc))
+                    except Exception:  # noqa: BLE001 - a bad value must not stop the loop
+                        self.stats.handler_errors += 1
+                        log.exception("error building message %d", mid)
+                self.stats.telemetry_sent += len(due)
+
+    def stop(self) -> None:
+        self._stop = True
+
+    def run(self) -> dict:
+        cfg = self.cfg
+        speed = cfg.speed
+        socks = [l.sock for l in self.links.values()]
+        ports = ", ".join(f"{n} {l.addr.bind_host}:{l.addr.bind_port}->{l.addr.remote_host}:{l.addr.remote_port}" for n, l in self.links.items())
+        log.info("SITL ready: sysid %d, speed %s, links %s", self.sysid, f"{speed:g}x" if speed else "max", ports)
+        wall0 = time.monotonic()
+        sim0 = self.t_s
+        status_wall, status_sim = wall0, self.t_s
+        next_status = wall0 + cfg.status_interval_s
+        next_expire = wall0 + 1.0
+        end_t = None if cfg.duration_s is None else self.t_s + cfg.duration_s
+        lag_warned = False
+        while not self._stop:
+            self.poll()
+            self.step()
+            if end_t is not None and self.t_s >= end_t - 1e-9:
+                break
+            now = time.monotonic()
+            if speed > 0:
+                target = wall0 + (self.t_s - sim0) / speed
+                while now < target and not self._stop:
+                    r, _, _ = select.select(socks, [], [], target - now)
+                    if r:
+                        self.poll()
+                    now = time.monotonic()
+                if now - target > 0.5:  # cannot keep up: re-anchor instead of racing to catch up
+                    if not lag_warned:
+                        log.warning("SITL cannot keep %gx real time; running as fast as it can", speed)
+                        lag_warned = True
+                    wall0, sim0 = now, self.t_s
+            if now >= next_status:
+                rtf = (self.t_s - status_sim) / max(1e-9, now - status_wall)
+                log.info("sim %.1f s, real-time factor %.1fx, mode %s, %s, alt %.2f m, msgs in %d", self.t_s, rtf,
+                         self.ap.mode_name, "armed" if self.ap.armed else "disarmed", -self.tel.snap.pos[2], self.stats.messages_in)
+                status_wall, status_sim = now, self.t_s
+                next_status = now + cfg.status_interval_s
+            if now >= next_expire:
+                for link in self.links.values():
+                    link.expire_peers()
+                next_expire = now + 1.0
+        wall = time.monotonic() - wall0
+        return self.summary(wall)
+
+    def summary(self, wall_s: float | None = None) -> dict:
+        out = {
+            "sim_time_s": round(self.t_s, 3),
+            "wall_s": None if wall_s is None else round(wall_s, 3),
+            "real_time_factor": None if not wall_s else round(self.t_s / wall_s, 2),
+            "server": dict(self.stats.__dict__),
+            "autopilot": dict(self.ap.stats.__dict__),
+            "links": {n: {"sent": l.sent, "send_errors": l.send_errors, "datagrams": l.datagrams, **l.stats.as_dict()}
+                      for n, l in self.links.items()},
+        }
+        return out
+
+    def close(self) -> None:
+        for link in self.links.values():
+            link.close()
+
+
+def run_sitl(cfg: SitlConfig) -> int:
+    """Run until interrupted (or `cfg.duration_s`); prints a JSON summary line. Exit code."""
+    try:
+        server = SitlServer(cfg)
+    except PortInUseError as exc:
+        log.error("%s", exc)
+        print(f"error: {exc}", flush=True)
+        return 2
+    prev = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            prev[sig] = signal.signal(sig, lambda *_: server.stop())
+        except ValueError:  # not the main thread
+            pass
+    try:
+        summary = server.run()
+    finally:
+        server.close()
+        for sig, h in prev.items():
+            signal.signal(sig, h)
+    print("SITL_SUMMARY " + json.dumps(summary), flush=True)
+    return 0

@@ -1,0 +1,274 @@
+"""World and SITL options from a TOML file (and the command line).
+
+One file describes the world for everyone: the SITL emulator, the training env and the
+companion's simulated camera all call `load_world_config(path)` and get the same
+`sitl.world.WorldConfig`. The emulator-only options (ports, speed, start pose, battery) live
+under `[sitl]` and are ignored by `load_world_config`.
+
+File layout (every key optional; names are the dataclass field names)::
+
+    physics_rate_hz = 200        # WorldConfig scalars at top level
+    control_rate_hz = 10
+    [controller]                 # ControllerConfig
+    [land]                       # LandConfig
+    [wind]                       # WindConfig: speed_mps, from_deg, gust_std_mps, ...
+    [camera]                     # CameraConfig
+    [marker]                     # MarkerConfig: size_m, centre_ne_m = [n, e], yaw_deg, ...
+    [ground]                     # GroundConfig: texture = "grass", ...
+    [home]                       # GeodeticOrigin: lat_deg, lon_deg, alt_m
+    [sitl]                       # SitlConfig (emulator only): seed, speed, instance, start_ned_m, ...
+    [sitl.battery]               # BatteryConfig
+
+Unknown keys and bad values raise `sitl.errors.ConfigError` naming the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from sitl.errors import ConfigError
+from sitl.world import WorldConfig
+
+SITL_TABLE = "sitl"
+
+
+@dataclass(frozen=True)
+class BatteryConfig:
+    """Simple drain model: current = idle + (hover - idle) * throttle / hover_throttle while armed."""
+
+    capacity_mah: float = 5000.0
+    cells: int = 4
+    cell_full_v: float = 4.2
+    cell_empty_v: float = 3.5
+    idle_current_a: float = 0.5  # armed, motors at idle (or disarmed electronics: a tenth of it)
+    hover_current_a: float = 12.0
+    start_percent: float = 100.0
+
+    def __post_init__(self) -> None:
+        for name in ("capacity_mah", "cell_full_v", "cell_empty_v", "hover_current_a"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ConfigError(f"sitl.battery.{name} = {v!r}: must be a finite number > 0")
+        if not isinstance(self.idle_current_a, (int, float)) or not math.isfinite(self.idle_current_a) or self.idle_current_a < 0:
+            raise ConfigError(f"sitl.battery.idle_current_a = {self.idle_current_a!r}: must be >= 0")
+        if isinstance(self.cells, bool) or not isinstance(self.cells, int) or not 1 <= self.cells <= 10:
+            raise ConfigError(f"sitl.battery.cells = {self.cells!r}: must be an integer in 1..10")
+        if self.cell_empty_v >= self.cell_full_v:
+            raise ConfigError("sitl.battery.cell_empty_v must be below cell_full_v")
+        if not isinstance(self.start_percent, (int, float)) or not 0 <= self.start_percent <= 100:
+            raise ConfigError(f"sitl.battery.start_percent = {self.start_percent!r}: must be in [0, 100]")
+
+
+@dataclass(frozen=True)
+class SitlConfig:
+    world: WorldConfig = field(default_factory=WorldConfig)
+    battery: BatteryConfig = field(default_factory=BatteryConfig)
+    seed: int = 0
+    speed: float = 1.0  # sim seconds per wall second; 0 = as fast as possible
+    instance: int = 0
+    sysid: int | None = None  # default instance + 1, as PX4 multi-vehicle SITL
+    bind_host: str = "127.0.0.1"
+    remote_host: str = "127.0.0.1"
+    api_port: int | None = None  # remote port of the offboard/API link, default 14540 + instance
+    api_local_port: int | None = None  # default 14580 + instance
+    gcs_port: int | None = 14550  # None/0 disables the GCS link
+    gcs_local_port: int | None = None  # default 18570 + instance
+    gt_port: int | None = None  # ground truth remote, default 19410 + instance; 0 disables
+    gt_local_port: int | None = None  # default 19450 + instance
+    gt_rate_hz: float = 25.0
+    start_ned_m: tuple[float, float, float] | None = None  # None: on the ground at home
+    start_yaw_deg: float = 0.0
+    duration_s: float | None = None  # sim seconds to run, then exit (None: until interrupted)
+    status_interval_s: float = 10.0  # wall seconds between real-time-factor log lines
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.speed, (int, float)) or not math.isfinite(self.speed) or self.speed < 0:
+            raise ConfigError(f"sitl.speed = {self.speed!r}: must be >= 0 (0 = as fast as possible)")
+        if isinstance(self.instance, bool) or not isinstance(self.instance, int) or not 0 <= self.instance <= 200:
+            raise ConfigError(f"sitl.instance = {self.instance!r}: must be an integer in 0..200")
+        if self.sysid is not None and (not isinstance(self.sysid, int) or not 1 <= self.sysid <= 250):
+            raise ConfigError(f"sitl.sysid = {self.sysid!r}: must be an integer in 1..250")
+        for name in ("api_port", "api_local_port", "gcs_port", "gcs_local_port", "gt_port", "gt_local_port"):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 65535):
+                raise ConfigError(f"sitl.{name} = {v!r}: must be a UDP port 0..65535")
+        if not math.isfinite(self.gt_rate_hz) or not 0 < self.gt_rate_hz <= self.world.controller.rate_hz:
+            raise ConfigError(
+                f"sitl.gt_rate_hz = {self.gt_rate_hz!r}: must be in (0, {self.world.controller.rate_hz}] "
+                "(the state updates at controller.rate_hz)"
+            )
+        if self.start_ned_m is not None:
+            v = tuple(float(x) for x in self.start_ned_m)
+            if len(v) != 3 or not all(math.isfinite(x) for x in v):
+                raise ConfigError(f"sitl.start_ned_m = {self.start_ned_m!r}: must be 3 finite numbers [n, e, d]")
+            object.__setattr__(self, "start_ned_m", v)
+        if not math.isfinite(self.start_yaw_deg):
+            raise ConfigError("sitl.start_yaw_deg must be finite")
+        if self.duration_s is not None and (not math.isfinite(self.duration_s) or self.duration_s <= 0):
+            raise ConfigError(f"sitl.duration_s = {self.duration_s!r}: must be > 0")
+        if not math.isfinite(self.status_interval_s) or self.status_interval_s <= 0:
+            raise ConfigError("sitl.status_interval_s must be > 0")
+
+    # ----------------------------------------------------------- ports (PX4)
+    @property
+    def system_id(self) -> int:
+        return self.sysid if self.sysid is not None else self.instance + 1
+
+    def ports(self) -> dict[str, tuple[int, int]]:
+        """{link: (local bind port, remote port)}; links with remote port 0 are disabled."""
+        i = self.instance
+        out = {"api": (self.api_local_port or 14580 + i, 14540 + i if self.api_port is None else self.api_port)}
+        if self.gcs_port:
+            out["gcs"] = (self.gcs_local_port or 18570 + i, self.gcs_port)
+        gt = 19410 + i if self.gt_port is None else self.gt_port
+        if gt:
+            out["gt"] = (self.gt_local_port or 19450 + i, gt)
+        return out
+
+
+# ------------------------------------------------------------------ loading
+def _coerce(prefix: str, default: Any, value: Any) -> Any:
+    if isinstance(default, tuple) and isinstance(value, list):
+        return tuple(value)
+    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
+def _build(cls: type, prefix: str, table: dict, defaults: Any | None = None) -> Any:
+    if not isinstance(table, dict):
+        raise ConfigError(f"{prefix}: expected a table, got {type(table).__name__}")
+    base = defaults if defaults is not None else cls()
+    names = {f.name for f in dataclasses.fields(cls)}
+    kw: dict[str, Any] = {}
+    for key, value in table.items():
+        if key not in names:
+            raise ConfigError(f"{prefix}.{key}: unknown key; known keys: {', '.join(sorted(names))}")
+        cur = getattr(base, key)
+        if dataclasses.is_dataclass(cur):
+            kw[key] = _build(type(cur), f"{prefix}.{key}", value, cur)
+        else:
+            kw[key] = _coerce(f"{prefix}.{key}", cur, value)
+    try:
+        return dataclasses.replace(base, **kw)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{prefix}: {exc}") from None
+
+
+def _read_toml(path: str | Path) -> dict:
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"config file {p} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config file {p}: invalid TOML: {exc}") from None
+
+
+def world_config_from_dict(data: dict) -> WorldConfig:
+    """`WorldConfig` from a parsed TOML document (the `[sitl]` table is skipped)."""
+    data = {k: v for k, v in data.items() if k != SITL_TABLE}
+    return _build(WorldConfig, "world", data)
+
+
+def load_world_config(path: str | Path | None) -> WorldConfig:
+    """The shared world description from a TOML file (`None`: the defaults)."""
+    if path is None:
+        return WorldConfig()
+    return world_config_from_dict(_read_toml(path))
+
+
+def sitl_config_from_dict(data: dict) -> SitlConfig:
+    world = world_config_from_dict(data)
+    table = dict(data.get(SITL_TABLE, {}) or {})
+    if not isinstance(table, dict):
+        raise ConfigError("sitl: expected a table")
+    if "world" in table:
+        raise ConfigError("sitl.world: describe the world at top level, not under [sitl]")
+    return _build(SitlConfig, "sitl", table, SitlConfig(world=world))
+
+
+def load_sitl_config(path: str | Path | None) -> SitlConfig:
+    if path is None:
+        return SitlConfig()
+    return sitl_config_from_dict(_read_toml(path))
+
+
+# ------------------------------------------------------------ command line
+def add_sitl_arguments(p) -> None:
+    """The `mavland sitl` / `python -m sitl` options; each overrides the config file."""
+    g = p.add_argument_group("simulation")
+    g.add_argument("--config", metavar="TOML", help="world + sitl config file (see docs/SITL.md)")
+    g.add_argument("--speed", type=float, help="sim seconds per wall second (default 1; 0 = as fast as possible)")
+    g.add_argument("--seed", type=int, help="world seed (wind gusts)")
+    g.add_argument("--duration", type=float, metavar="S", help="run this many sim seconds, then exit")
+    g.add_argument("--status-interval", type=float, metavar="S", help="wall seconds between real-time-factor log lines (default 10)")
+    g.add_argument("--start-ned", type=float, nargs=3, metavar=("N", "E", "D"), help="start position, m (default: on the ground at home)")
+    g.add_argument("--start-yaw-deg", type=float, help="start heading, deg")
+    w = p.add_argument_group("world")
+    w.add_argument("--marker-ne", type=float, nargs=2, metavar=("N", "E"), help="marker centre, m")
+    w.add_argument("--marker-size", type=float, metavar="M", help="marker side, m")
+    w.add_argument("--marker-yaw-deg", type=float, help="marker yaw, deg")
+    w.add_argument("--ground-texture", help="ground texture (noise, grass, asphalt, checker, tiles, plain)")
+    w.add_argument("--wind-speed", type=float, metavar="MPS", help="steady wind speed, m/s")
+    w.add_argument("--wind-from-deg", type=float, help="wind direction (from), deg")
+    w.add_argument("--wind-gust-std", type=float, metavar="MPS", help="horizontal gust standard deviation, m/s")
+    w.add_argument("--home", type=float, nargs=3, metavar=("LAT", "LON", "ALT"), help="home latitude, longitude (deg), altitude AMSL (m)")
+    w.add_argument("--battery-capacity-mah", type=float, help="battery capacity, mAh")
+    w.add_argument("--battery-start-percent", type=float, help="battery charge at start, %%")
+    n = p.add_argument_group("MAVLink (PX4 SITL ports)")
+    n.add_argument("--instance", type=int, help="vehicle instance N: ports +N, system id N+1 (default 0)")
+    n.add_argument("--sysid", type=int, help="MAVLink system id (default instance + 1)")
+    n.add_argument("--bind-host", help="local address of all links (default 127.0.0.1)")
+    n.add_argument("--remote-host", help="address the links send to (default 127.0.0.1)")
+    n.add_argument("--api-port", type=int, help="offboard/API link remote port (default 14540 + instance)")
+    n.add_argument("--api-local-port", type=int, help="offboard/API link local port (default 14580 + instance)")
+    n.add_argument("--gcs-port", type=int, help="GCS link remote port (default 14550; 0 disables)")
+    n.add_argument("--gcs-local-port", type=int, help="GCS link local port (default 18570 + instance)")
+    n.add_argument("--gt-port", type=int, help="ground-truth link remote port (default 19410 + instance; 0 disables)")
+    n.add_argument("--gt-local-port", type=int, help="ground-truth link local port (default 19450 + instance)")
+    n.add_argument("--gt-rate", type=float, metavar="HZ", help="HIL_STATE_QUATERNION rate, Hz of sim time (default 25)")
+
+
+def config_from_args(args) -> SitlConfig:
+    cfg = load_sitl_config(getattr(args, "config", None))
+    w = cfg.world
+    g = lambda name: getattr(args, name, None)  # noqa: E731
+    if g("marker_ne") is not None or g("marker_size") is not None or g("marker_yaw_deg") is not None:
+        m = w.marker
+        w = dataclasses.replace(w, marker=dataclasses.replace(
+            m,
+            centre_ne_m=tuple(g("marker_ne")) if g("marker_ne") is not None else m.centre_ne_m,
+            size_m=g("marker_size") if g("marker_size") is not None else m.size_m,
+            pad_size_m=max(m.pad_size_m, 1.4 * g("marker_size")) if g("marker_size") is not None else m.pad_size_m,
+            yaw_deg=g("marker_yaw_deg") if g("marker_yaw_deg") is not None else m.yaw_deg,
+        ))
+    if g("ground_texture") is not None:
+        w = dataclasses.replace(w, ground=dataclasses.replace(w.ground, texture=g("ground_texture")))
+    wind = {k: g(a) for k, a in (("speed_mps", "wind_speed"), ("from_deg", "wind_from_deg"), ("gust_std_mps", "wind_gust_std")) if g(a) is not None}
+    if wind:
+        w = dataclasses.replace(w, wind=dataclasses.replace(w.wind, **wind))
+    if g("home") is not None:
+        lat, lon, alt = g("home")
+        w = dataclasses.replace(w, home=dataclasses.replace(w.home, lat_deg=lat, lon_deg=lon, alt_m=alt))
+    bat = {k: g(a) for k, a in (("capacity_mah", "battery_capacity_mah"), ("start_percent", "battery_start_percent")) if g(a) is not None}
+    battery = dataclasses.replace(cfg.battery, **bat) if bat else cfg.battery
+    kw: dict[str, Any] = {}
+    for key, attr in (("speed", "speed"), ("seed", "seed"), ("duration_s", "duration"), ("status_interval_s", "status_interval"),
+                      ("start_yaw_deg", "start_yaw_deg"), ("instance", "instance"), ("sysid", "sysid"), ("bind_host", "bind_host"),
+                      ("remote_host", "remote_host"), ("api_port", "api_port"), ("api_local_port", "api_local_port"),
+                      ("gcs_port", "gcs_port"), ("gcs_local_port", "gcs_local_port"), ("gt_port", "gt_port"),
+                      ("gt_local_port", "gt_local_port"), ("gt_rate_hz", "gt_rate")):
+        if g(attr) is not None:
+            kw[key] = g(attr)
+    if g("start_ned") is not None:
+        kw["start_ned_m"] = tuple(g("start_ned"))
+    return dataclasses.replace(cfg, world=w, battery=battery, **kw)
