@@ -19,7 +19,8 @@ Termination, checked in this order after each step:
               |x|, |y| <= cube_half_width_m (0.15 m) around the marker centre, in the marker's
               axes: reward = -5 (replaces eq. 8), terminated.
   landed      z <= land_altitude_m (0.20 m CG height: gear ~5 cm above the ground) or ground
-              contact: reward = eq. (8), terminated; info["touchdown_error_m"] = d at that step.
+              contact: reward = eq. (8), terminated; info["touchdown_error_m"] = d at that step
+              (None in every other info).
   marker_lost z >= low_altitude_m and the projected marker centre is outside the image
               (pixel area [-0.5, W-0.5] x [-0.5, H-0.5], true pose incl. tilt, or behind the
               camera): reward = -10 (replaces eq. 8), terminated.
@@ -370,7 +371,7 @@ class LandingEnv(gym.Env):
         self._start = {"offset_ne_m": offset, "yaw_rad": yaw, "altitude_m": alt}
         self._stacker.reset()
         obs = self._observe()
-        info = self._info(self._state, None, math.nan)
+        info = self._info(self._state, None, None)
         info["start_offset_ne_m"] = np.array(offset)
         info["start_yaw_rad"] = yaw
         return obs, info
@@ -392,7 +393,7 @@ class LandingEnv(gym.Env):
         d = math.hypot(dn, de)
         terminated = False
         outcome = None
-        touchdown = math.nan
+        touchdown: float | None = None
         if z < cfg.low_altitude_m and not self._in_cube(dn, de):
             reward, terminated, outcome = cfg.left_cube_penalty, True, "left_cube"
         elif z <= cfg.land_altitude_m or s.on_ground:
@@ -444,7 +445,7 @@ class LandingEnv(gym.Env):
         self._frame = frame
         return self._stacker.push(frame)
 
-    def _info(self, s: VehicleState, outcome: str | None, touchdown: float,
+    def _info(self, s: VehicleState, outcome: str | None, touchdown: float | None,
               z: float | None = None, d: float | None = None) -> dict[str, Any]:
         p = s.pos_ned_m
         if z is None:
