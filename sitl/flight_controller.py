@@ -226,6 +226,8 @@ class FlightController:
                 self.events.append("airborne")
             elif self.land_stage == LandStage.LANDED and self.primitive is Primitive.TAKEOFF:
                 self.land_stage = LandStage.AIRBORNE
+                self._flew = True  # a takeoff counts as a flight: auto-disarm after landing uses COM_DISARM_LAND
+                self.events.append("airborne")
             return
         self._land_timer_s += self.dt_s
         t = self._land_timer_s
