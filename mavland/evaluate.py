@@ -167,7 +167,9 @@ class PolicySource:
 
 
 def _policy_obs_spec(policy: Any, source: PolicySource) -> dict[str, Any] | None:
-    """The observation spec a loaded policy was trained with, if it says."""
+    """The observation spec a loaded policy was trained with, if it says: an `observation_spec`
+    attribute, the card's "observation" entry, or a checkpoint's `meta["config"]["env"]`
+    overrides (resolution_px / grayscale / frame_stack)."""
     for attr in ("observation_spec", "obs_spec"):
         spec = getattr(policy, attr, None)
         if callable(spec):
@@ -182,6 +184,13 @@ def _policy_obs_spec(policy: Any, source: PolicySource) -> dict[str, Any] | None
         for key in ("observation", "observation_spec"):
             if isinstance(card.get(key), dict):
                 return card[key]
+    meta = getattr(policy, "meta", None)
+    if isinstance(meta, dict) and isinstance(meta.get("config"), dict) and isinstance(meta["config"].get("env"), dict):
+        env = meta["config"]["env"]
+        base = LandingEnvConfig()
+        res = int(env.get("resolution_px", base.resolution_px))
+        return {"width_px": res, "height_px": res, "grayscale": bool(env.get("grayscale", base.grayscale)),
+                "frame_stack": int(env.get("frame_stack", base.frame_stack))}
     return None
 
 
@@ -291,6 +300,9 @@ def evaluate(
         static = source.load_static()
         if static is not None:
             cfg = config_for_policy(cfg, _policy_obs_spec(static, source))
+            want = getattr(static, "obs_shape", None)
+            if want is not None and tuple(want) != cfg.observation.shape:
+                raise ValueError(f"policy input shape {tuple(want)} != env observation shape {cfg.observation.shape}")
     jobs = [(i, episode_seed(seed, i)) for i in range(episodes)]
     workers = max(1, min(int(workers), episodes))
     t0 = time.perf_counter()

@@ -12,7 +12,7 @@ HELP = "evaluate a policy (card, checkpoint or named controller) over seeded epi
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("--policy", metavar="CARD.json", help="policy card (ONNX, run with onnxruntime; no torch)")
-    src.add_argument("--checkpoint", metavar="CKPT.pt", help="training checkpoint (needs torch)")
+    src.add_argument("--checkpoint", metavar="CKPT.pt", help="training checkpoint or run directory (needs torch)")
     src.add_argument("--controller", metavar="NAME", help="registered controller, e.g. oracle, random, descend")
     parser.add_argument("--preset", choices=("randomized", "paper"), default="randomized", help="start distribution")
     parser.add_argument("--episodes", type=int, default=200, help="number of episodes (default 200)")
@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     import os
 
     path = args.policy or args.checkpoint
-    if path and not os.path.isfile(path):
+    if path and not os.path.exists(path):
         print(f"mavland eval: no such file: {path}", file=sys.stderr)
         return 1
     if args.policy:
