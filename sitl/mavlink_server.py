@@ -101,7 +101,7 @@ class SitlServer:
         return target_component is None or target_component in (0, COMPID_AUTOPILOT)
 
     def handle(self, link: UdpLink, m) -> None:
-        mid = m.msgid
+        mid = m.mid
         if mid == _ID_SETPOINT:
             if self._for_us(m.target_system, m.target_component):
                 self.ap.handle_setpoint(m)
@@ -134,14 +134,14 @@ class SitlServer:
                 self._send_param_all(name)  # PX4 answers with the (new or unchanged) value on all links
         elif mid == _ID_PING:
             if m.target_system == 0 and m.target_component == 0:  # a request (responses carry our ids)
-                link.send(tm.PING, m.time_usec, m.seq, m.sysid, m.compid)
+                link.send(tm.PING, m.time_usec, m.seq, m.src_sys, m.src_comp)
         elif mid == _ID_TIMESYNC:
             if m.tc1 == 0:
                 link.send(tm.TIMESYNC, int(self.t_s * 1e9), m.ts1)
         elif mid == _ID_SET_MODE:
             if m.target_system == self.sysid:
                 res = self.ap.request_mode(apm.mode_from_custom(m.custom_mode)) if m.base_mode & 1 else apm.UNSUPPORTED
-                link.send(tm.COMMAND_ACK, 176, res, 0, 0, m.sysid, m.compid)
+                link.send(tm.COMMAND_ACK, 176, res, 0, 0, m.src_sys, m.src_comp)
 
     def _send_param(self, link: UdpLink, name: str) -> None:
         value, count, index, ptype = self.params.wire(name)
@@ -156,7 +156,7 @@ class SitlServer:
         self.ap.stats.commands += 1
         cmd = m.command
         p1, p2, p3, p4 = m.param1, m.param2, m.param3, m.param4
-        if m.msgid == _ID_COMMAND_INT:
+        if m.mid == _ID_COMMAND_INT:
             p5, p6, p7 = m.x / 1e7, m.y / 1e7, m.z
         else:
             p5, p6, p7 = m.param5, m.param6, m.param7
@@ -175,7 +175,7 @@ class SitlServer:
             if cmd == _CMD_REQUEST_CAPS and not (math.isfinite(p1) and p1 >= 1):
                 builder = None
             res = apm.ACCEPTED if builder else apm.DENIED
-            link.send(tm.COMMAND_ACK, cmd, res, 0, 0, m.sysid, m.compid)
+            link.send(tm.COMMAND_ACK, cmd, res, 0, 0, m.src_sys, m.src_comp)
             if builder:
                 link.send_frame(builder(link.encoder))
             return
@@ -183,7 +183,7 @@ class SitlServer:
             res = self._set_interval(link, p1, p2)
         else:
             res = apm.UNSUPPORTED
-        link.send(tm.COMMAND_ACK, cmd, res, 0, 0, m.sysid, m.compid)
+        link.send(tm.COMMAND_ACK, cmd, res, 0, 0, m.src_sys, m.src_comp)
         if self._hb_now:
             self._send_heartbeats()
 
@@ -213,7 +213,7 @@ class SitlServer:
                     self.handle(link, m)
                 except Exception:  # noqa: BLE001 - one bad message must never stop the emulator
                     self.stats.handler_errors += 1
-                    log.exception("error handling %s", m.name)
+                    log.exception("error handling %s", m.mname)
         self.stats.messages_in += n
         return n
 

@@ -74,15 +74,16 @@ IDS: dict[str, int] = {s.name: i for i, s in SPECS.items()}
 class Message:
     """A decoded message: attributes named as in the MAVLink XML (arrays are tuples, chars str)."""
 
-    __slots__ = ("msgid", "name", "sysid", "compid", "seq", "version", "_values")
+    # Frame attributes carry prefixes no MAVLink field uses (PING has a `seq` field, NAMED_VALUE_* a `name`).
+    __slots__ = ("mid", "mname", "src_sys", "src_comp", "frame_seq", "wire_version", "_values")
 
     def __init__(self, spec: MessageSpec, sysid: int, compid: int, seq: int, version: int, values: dict) -> None:
-        self.msgid = spec.msgid
-        self.name = spec.name
-        self.sysid = sysid
-        self.compid = compid
-        self.seq = seq
-        self.version = version
+        self.mid = spec.msgid
+        self.mname = spec.name
+        self.src_sys = sysid
+        self.src_comp = compid
+        self.frame_seq = seq
+        self.wire_version = version
         self._values = values
 
     def __getattr__(self, item: str):
@@ -95,7 +96,7 @@ class Message:
         return dict(self._values)
 
     def __repr__(self) -> str:
-        return f"{self.name}({self._values})"
+        return f"{self.mname}({self._values})"
 
 
 def decode_payload(spec: MessageSpec, payload: bytes) -> dict:

@@ -1,0 +1,129 @@
+"""Helpers for tests and benchmarks: run the emulator as a subprocess, listen to a link.
+
+`SitlProcess` starts `python -m sitl` with the given options, waits (bounded) for its
+"SITL ready" log line, and on exit interrupts it and collects its output and the JSON
+summary it prints. `LinkListener` is a tiny raw-socket MAVLink receiver on a thread, built on
+the emulator's own parser, used to timestamp ground-truth samples in wall and sim time.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from sitl.mavlink_wire import ParseStats, parse_datagram
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def ports(instance: int) -> dict[str, int]:
+    """PX4 SITL port layout for an instance (remote = where the emulator sends)."""
+    return {"api_remote": 14540 + instance, "api_local": 14580 + instance, "gcs_local": 18570 + instance,
+            "gt_remote": 19410 + instance, "gt_local": 19450 + instance}
+
+
+class SitlProcess:
+    def __init__(self, *args: str, instance: int, speed: float = 1.0, ready_timeout_s: float = 30.0,
+                 gcs_port: int | None = None) -> None:
+        self.instance = instance
+        self.args = ["--instance", str(instance), "--speed", str(speed), "--status-interval", "2",
+                     "--gcs-port", str(gcs_port if gcs_port is not None else 0), *args]
+        self.ready_timeout_s = ready_timeout_s
+        self.proc: subprocess.Popen | None = None
+        self.output = ""
+        self.summary: dict | None = None
+        self._log = tempfile.NamedTemporaryFile("w+", prefix=f"sitl{instance}-", suffix=".log", delete=False)
+
+    def __enter__(self) -> "SitlProcess":
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.proc = subprocess.Popen([sys.executable, "-m", "sitl", *self.args], cwd=REPO, stdout=self._log,
+                                     stderr=subprocess.STDOUT, env=env)
+        deadline = time.monotonic() + self.ready_timeout_s
+        while time.monotonic() < deadline:
+            text = Path(self._log.name).read_text()
+            if "SITL ready" in text:
+                return self
+            if self.proc.poll() is not None:
+                self.output = text
+                raise RuntimeError(f"SITL exited early (rc {self.proc.returncode}):\n{text}")
+            time.sleep(0.05)
+        self.stop()
+        raise RuntimeError(f"SITL not ready within {self.ready_timeout_s} s:\n{self.output}")
+
+    def read_output(self) -> str:
+        return Path(self._log.name).read_text()
+
+    def stop(self, timeout_s: float = 10.0) -> int | None:
+        p = self.proc
+        if p is None:
+            return None
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+            try:
+                p.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(5)
+        self.output = self.read_output()
+        for line in self.output.splitlines():
+            if line.startswith("SITL_SUMMARY "):
+                self.summary = json.loads(line[len("SITL_SUMMARY "):])
+        return p.returncode
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+        self._log.close()
+        os.unlink(self._log.name)
+
+
+class LinkListener:
+    """Receive MAVLink on a bound UDP port in a thread; keeps (wall_s, message) per message name."""
+
+    def __init__(self, port: int, host: str = "127.0.0.1", keep: tuple[str, ...] = ()) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host, port))
+        self.sock.settimeout(0.1)
+        self.keep = set(keep)
+        self.counts: dict[str, int] = {}
+        self.samples: dict[str, list] = {k: [] for k in keep}
+        self.stats = ParseStats()
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> "LinkListener":
+        self._t.start()
+        return self
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, _ = self.sock.recvfrom(65536)
+            except (socket.timeout, OSError):
+                continue
+            now = time.monotonic()
+            for m in parse_datagram(data, self.stats):
+                self.counts[m.mname] = self.counts.get(m.mname, 0) + 1
+                if m.mname in self.keep:
+                    self.samples[m.mname].append((now, m))
+
+    def latest(self, name: str, before_wall_s: float | None = None):
+        s = self.samples[name]
+        if before_wall_s is None:
+            return s[-1][1] if s else None
+        for w, m in reversed(s):
+            if w <= before_wall_s:
+                return m
+        return None
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._t.join(2)
+        self.sock.close()
