@@ -1,0 +1,45 @@
+"""`mavland export`: a training checkpoint -> ONNX (opset 17, uint8 in, Q-values out) + policy card JSON."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+HELP = "export a checkpoint to ONNX + a policy card (evaluates the exported policy and records it in the card)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--checkpoint", required=True, help="checkpoint (.pt) or run directory (uses best.pt)")
+    parser.add_argument("--out", required=True, help="output stem, e.g. policies/ddqn_landing (-> .onnx + .json)")
+    parser.add_argument("--eval-episodes", type=int, default=200, help="seeded episodes per preset for the card (0: skip)")
+    parser.add_argument("--eval-seed", type=int, default=0, help="eval run seed")
+    parser.add_argument("--presets", default="randomized,paper", help="comma-separated presets to evaluate")
+    parser.add_argument("--workers", type=int, default=1, help="eval worker processes")
+    parser.add_argument("--no-progress", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from mavland.export import export_policy
+
+    ck = Path(args.checkpoint)
+    if ck.is_dir():
+        ck = ck / "best.pt"
+    if not ck.exists():
+        print(f"mavland export: error: {ck} not found")
+        return 1
+    if args.eval_episodes < 0:
+        print("mavland export: error: --eval-episodes must be >= 0")
+        return 2
+    try:
+        card = export_policy(ck, args.out, eval_episodes=args.eval_episodes, eval_seed=args.eval_seed,
+                             eval_presets=tuple(p for p in args.presets.split(",") if p), workers=args.workers,
+                             progress=not args.no_progress)
+    except ValueError as exc:
+        print(f"mavland export: error: {exc}")
+        return 2
+    summary = {p: {k: e.get(k) for k in ("success_rate", "episodes", "seed") if k in e} for p, e in card["eval"].items()}
+    print(json.dumps({"card": str(Path(args.out).with_suffix(".json")), "onnx": card["onnx"]["file"],
+                      "sha256": card["onnx"]["sha256"], "bytes": card["onnx"]["bytes"], "eval": summary}, indent=2))
+    return 0

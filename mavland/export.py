@@ -1,0 +1,180 @@
+"""`mavland export`: a training checkpoint -> ONNX Q-network + policy card (JSON).
+
+The ONNX graph takes the env's raw observation, uint8 (N, *obs_shape) (mavland layout
+(frame_stack*C, H, W)), and does the uint8 -> float scaling (x / 255) and any layout change
+inside the graph (the `Preprocess` module is part of the exported network); it outputs the
+Q-values (N, n_actions). Opset 17, dynamic batch axis, checked with `onnx.checker`.
+
+The card (`<out>.json`, next to `<out>.onnx`) holds: the observation spec (shape, layout,
+resolution, grey/RGB, frame stack, camera model), the action table with descent and control
+rates, the training config and seed, the algorithm, the code version (git sha of the training
+run and of the export), the training wall time, the ONNX file's sha256 and I/O names/shapes,
+and the eval JSON (`mavland.evaluate.evaluate` over seeded episodes of the ONNX policy itself).
+`mavland.policy_runtime.OnnxPolicy` reads it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from mavland.agent import QNetwork
+from mavland.policy_runtime import CARD_FORMAT, CARD_VERSION, OnnxPolicy, sha256_file
+
+__all__ = ["OPSET", "export_onnx", "build_card", "export_policy", "env_config_from_train_config"]
+
+OPSET = 17
+INPUT_NAME = "obs"
+OUTPUT_NAME = "q_values"
+
+
+def export_onnx(net: QNetwork, path: str | Path, opset: int = OPSET) -> None:
+    """Write `net` (uint8 obs in, Q-values out) to `path` and check it with onnx.checker."""
+    import onnx  # noqa: PLC0415
+
+    if opset < 17:
+        raise ValueError(f"opset={opset}: mavland exports opset >= 17")
+    net = net.eval()
+    dummy = torch.zeros((1, *net.kwargs["obs_shape"]), dtype=torch.uint8)
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.onnx.export(
+        net, (dummy,), str(tmp), input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
+        dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}}, opset_version=opset, dynamo=False,
+    )
+    model = onnx.load(str(tmp))
+    onnx.checker.check_model(model, full_check=True)
+    model.doc_string = "mavland landing Q-network: uint8 observation (N, K*C, H, W) -> Q-values (N, 9)"
+    onnx.save(model, str(tmp))
+    os.replace(tmp, path)
+
+
+def env_config_from_train_config(train_cfg: dict[str, Any], preset: str | None = None):
+    from mavland.landing_env import LandingEnvConfig  # noqa: PLC0415
+
+    return LandingEnvConfig.from_preset(preset or train_cfg.get("env_preset", "randomized"), **train_cfg.get("env", {}))
+
+
+def build_card(ckpt: dict[str, Any], onnx_path: Path, evals: dict[str, Any] | None, name: str) -> dict[str, Any]:
+    from mavland import actions as A  # noqa: PLC0415
+    from mavland.landing_env import observation_spec  # noqa: PLC0415
+    from mavland.train import git_sha  # noqa: PLC0415
+
+    cfg = ckpt.get("config") or {}
+    env_cfg = env_config_from_train_config(cfg)
+    obs = observation_spec(env_cfg)
+    nk = ckpt["net_kwargs"]
+    if list(obs["shape"]) != list(nk["obs_shape"]):
+        raise ValueError(f"checkpoint network input {nk['obs_shape']} != env observation {obs['shape']} of its config")
+    import onnx  # noqa: PLC0415
+
+    opset = max(o.version for o in onnx.load(str(onnx_path)).opset_import if o.domain in ("", "ai.onnx"))
+    net = QNetwork(**nk)
+    return {
+        "format": CARD_FORMAT,
+        "version": CARD_VERSION,
+        "name": name,
+        "created_unix_s": int(time.time()),
+        "onnx": {
+            "file": onnx_path.name,
+            "sha256": sha256_file(onnx_path),
+            "bytes": onnx_path.stat().st_size,
+            "opset": opset,
+            "input": {"name": INPUT_NAME, "dtype": "uint8", "shape": [None, *nk["obs_shape"]],
+                      "layout": obs["layout"], "preprocessing_in_graph": "float(x) / 255, reshape to (N, K*C, H, W)"},
+            "output": {"name": OUTPUT_NAME, "dtype": "float32", "shape": [None, nk["n_actions"]],
+                       "meaning": "Q-values in reward_scale units; greedy action = argmax"},
+        },
+        "observation": obs,
+        "frame_stack": obs["frame_stack"],
+        "actions": obs["actions"],
+        "descent_mps": env_cfg.descent_mps,
+        "control_rate_hz": float(env_cfg.world.control_rate_hz),
+        "camera": obs["camera"],
+        "network": {"dueling": nk["dueling"], "size": nk["size"], "parameters": net.num_parameters(),
+                    "obs_layout": nk["obs_layout"]},
+        "training": {
+            "algorithm": {(True, True): "ddqn_dueling", (True, False): "ddqn", (False, True): "dqn_dueling",
+                          (False, False): "dqn"}[(bool(cfg.get("double", True)), bool(nk["dueling"]))],
+            "config": cfg,
+            "seed": ckpt.get("seed"),
+            "global_step": ckpt.get("global_step"),
+            "train_wall_s": ckpt.get("train_wall_s"),
+            "checkpoint_eval": ckpt.get("final_eval"),
+            "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+                        "cpu_count": os.cpu_count(), "torch_threads": cfg.get("torch_threads", 1)},
+        },
+        "code_version": {"train_git_sha": ckpt.get("git_sha"), "export_git_sha": git_sha(),
+                         "action_table": A.__name__, "torch": torch.__version__},
+        "eval": evals or {},
+    }
+
+
+def export_policy(
+    checkpoint: str | Path,
+    out: str | Path,
+    *,
+    eval_episodes: int = 200,
+    eval_seed: int = 0,
+    eval_presets: tuple[str, ...] = ("randomized", "paper"),
+    workers: int = 1,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """checkpoint -> `<out>.onnx` + `<out>.json`; evaluates the exported ONNX policy (eval_episodes=0: skip)."""
+    out = Path(out)
+    if out.suffix in (".json", ".onnx"):
+        out = out.with_suffix("")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    ckpt = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    if not isinstance(ckpt, dict) or "net_kwargs" not in ckpt:
+        raise ValueError(f"{checkpoint}: not a mavland checkpoint")
+    net = QNetwork(**ckpt["net_kwargs"])
+    net.load_state_dict(ckpt["online"])
+    onnx_path = out.with_suffix(".onnx")
+    card_path = out.with_suffix(".json")
+    export_onnx(net, onnx_path)
+    card = build_card(ckpt, onnx_path, None, out.name)
+    _write_json(card_path, card)
+    pol = OnnxPolicy(card_path)  # the card and model agree
+    probe = np.random.default_rng(0).integers(0, 256, (4, *pol.obs_shape), dtype=np.uint8)
+    with torch.no_grad():
+        ref = net(torch.from_numpy(probe)).numpy()
+    got = pol.q_values_batch(probe)
+    if not np.allclose(ref, got, rtol=1e-4, atol=1e-5):
+        raise RuntimeError(f"ONNX / torch Q-values differ by {np.abs(ref - got).max():.3g} on probe inputs")
+    if eval_episodes > 0:
+        from mavland.evaluate import PolicySource, evaluate  # noqa: PLC0415
+        from mavland.landing_env import LandingEnvConfig  # noqa: PLC0415
+
+        evals: dict[str, Any] = {}
+        for preset in eval_presets:
+            evals[preset] = evaluate(PolicySource("policy", str(card_path)), LandingEnvConfig.from_preset(preset),
+                                     episodes=eval_episodes, seed=eval_seed, workers=workers, progress=progress)
+        card["eval"] = evals
+        _write_json(card_path, card)
+    return card
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2, default=_json_default) + "\n")
+    os.replace(tmp, path)
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, tuple):
+        return list(o)
+    raise TypeError(f"not JSON-serialisable: {type(o).__name__}")

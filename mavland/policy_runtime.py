@@ -1,0 +1,134 @@
+"""Torch-free policy runtime: a policy card (JSON) + its ONNX Q-network, run with onnxruntime.
+
+Used by `mavland eval --policy CARD.json` and the companion app. Nothing here imports torch.
+
+    pol = OnnxPolicy("policies/ddqn_landing.json")
+    a = pol.act(obs)          # greedy action index, obs = the env's observation array (uint8)
+    q = pol.q_values(obs)     # (n_actions,) float32
+
+Before the first inference the card and the model are cross-checked, and any mismatch raises
+`PolicyCardError` (a ValueError) naming the file: the card's `onnx.sha256` must equal the file's
+sha256 (a corrupt, truncated or swapped model fails here), onnxruntime must load the file, and
+the model's input (name, uint8, shape) and output (n_actions) must equal the card's
+`onnx.input` / `onnx.output` and `observation.shape`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["OnnxPolicy", "PolicyCardError", "CARD_FORMAT", "CARD_VERSION", "sha256_file"]
+
+CARD_FORMAT = "mavland-policy-card"
+CARD_VERSION = 1
+
+
+class PolicyCardError(ValueError):
+    """The policy card or its ONNX model is missing, corrupt or inconsistent."""
+
+
+def sha256_file(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+class OnnxPolicy:
+    """Greedy Q-policy from a policy card. `obs` has no batch axis (one env observation)."""
+
+    def __init__(self, card_path: str | Path, threads: int = 1) -> None:
+        self.card_path = Path(card_path)
+        try:
+            with open(self.card_path, encoding="utf-8") as fh:
+                card = json.load(fh)
+        except FileNotFoundError:
+            raise PolicyCardError(f"{self.card_path}: policy card not found") from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise PolicyCardError(f"{self.card_path}: not a valid JSON policy card ({exc})") from None
+        if not isinstance(card, dict) or card.get("format") != CARD_FORMAT:
+            raise PolicyCardError(f"{self.card_path}: not a {CARD_FORMAT} (format = {card.get('format') if isinstance(card, dict) else None!r})")
+        if card.get("version") != CARD_VERSION:
+            raise PolicyCardError(f"{self.card_path}: card version {card.get('version')!r}, this runtime reads {CARD_VERSION}")
+        self.card: dict[str, Any] = card
+        try:
+            o = card["onnx"]
+            self.onnx_path = (self.card_path.parent / o["file"]).resolve()
+            want_sha = str(o["sha256"])
+            self.input_name = str(o["input"]["name"])
+            in_shape = list(o["input"]["shape"])
+            self.output_name = str(o["output"]["name"])
+            self.n_actions = int(o["output"]["shape"][-1])
+            obs_shape = [int(s) for s in card["observation"]["shape"]]
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise PolicyCardError(f"{self.card_path}: policy card lacks or mangles a required field ({exc!r})") from None
+        if in_shape[1:] != obs_shape:
+            raise PolicyCardError(f"{self.card_path}: onnx.input.shape {in_shape} disagrees with observation.shape {obs_shape}")
+        self.obs_shape = tuple(obs_shape)
+        if not self.onnx_path.exists():
+            raise PolicyCardError(f"{self.card_path}: model file {self.onnx_path} not found")
+        got_sha = sha256_file(self.onnx_path)
+        if got_sha != want_sha:
+            raise PolicyCardError(
+                f"{self.onnx_path}: sha256 {got_sha[:16]}... does not match the card's {want_sha[:16]}... "
+                "(corrupt, truncated or a different model than the card describes)"
+            )
+        import onnxruntime as ort  # noqa: PLC0415
+
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = int(threads)
+        so.inter_op_num_threads = 1
+        so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        try:
+            self.session = ort.InferenceSession(str(self.onnx_path), so, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own exception types
+            raise PolicyCardError(f"{self.onnx_path}: onnxruntime cannot load the model ({exc})") from None
+        inputs, outputs = self.session.get_inputs(), self.session.get_outputs()
+        if len(inputs) != 1 or inputs[0].name != self.input_name:
+            raise PolicyCardError(f"{self.onnx_path}: model inputs {[i.name for i in inputs]} != card's [{self.input_name!r}]")
+        if inputs[0].type != "tensor(uint8)":
+            raise PolicyCardError(f"{self.onnx_path}: model input type {inputs[0].type}, the card says uint8")
+        model_shape = [d if isinstance(d, int) else None for d in inputs[0].shape]
+        if model_shape[1:] != obs_shape:
+            raise PolicyCardError(f"{self.onnx_path}: model input shape {inputs[0].shape} != card observation.shape {obs_shape}")
+        names = [x.name for x in outputs]
+        if self.output_name not in names:
+            raise PolicyCardError(f"{self.onnx_path}: model outputs {names} lack the card's {self.output_name!r}")
+        out_shape = next(x.shape for x in outputs if x.name == self.output_name)
+        if not isinstance(out_shape[-1], int) or out_shape[-1] != self.n_actions:
+            raise PolicyCardError(f"{self.onnx_path}: model output shape {out_shape} != card's {self.n_actions} actions")
+        n_card_actions = card.get("actions", {}).get("n", self.n_actions)
+        if int(n_card_actions) != self.n_actions:
+            raise PolicyCardError(f"{self.card_path}: action table has {n_card_actions} actions, the model outputs {self.n_actions}")
+
+    # ------------------------------------------------------------------ API
+    @property
+    def observation_spec(self) -> dict[str, Any]:
+        return self.card["observation"]
+
+    def q_values(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs)
+        if obs.shape != self.obs_shape:
+            raise ValueError(f"observation shape {obs.shape} != policy input {self.obs_shape} (card {self.card_path})")
+        if obs.dtype != np.uint8:
+            raise ValueError(f"observation dtype {obs.dtype}: the policy takes the env's uint8 array")
+        out = self.session.run([self.output_name], {self.input_name: np.ascontiguousarray(obs)[None]})[0]
+        return out[0].astype(np.float32, copy=False)
+
+    def q_values_batch(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.ascontiguousarray(obs, dtype=np.uint8)
+        if obs.shape[1:] != self.obs_shape:
+            raise ValueError(f"batch shape {obs.shape} != (N, *{self.obs_shape})")
+        return self.session.run([self.output_name], {self.input_name: obs})[0]
+
+    def act(self, obs: np.ndarray) -> int:
+        return int(np.argmax(self.q_values(obs)))
+
+    def __repr__(self) -> str:
+        return f"OnnxPolicy({str(self.card_path)!r}, obs {self.obs_shape}, {self.n_actions} actions)"

@@ -1,0 +1,174 @@
+"""ONNX export + policy card: onnxruntime/torch parity on real LandingEnv observations, onnx.checker,
+and the torch-free runtime's refusal of mismatched or corrupt files."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from mavland.agent import QNetwork
+from mavland.export import export_policy
+from mavland.policy_runtime import OnnxPolicy, PolicyCardError, sha256_file
+from mavland.train_config import TrainConfig
+
+ENV = {"grayscale": True, "resolution_px": 64}
+
+
+def _checkpoint(tmp_path, dueling=True, env=ENV, name="ck.pt"):
+    torch.manual_seed(1)
+    shape = (4, 64, 64) if env.get("grayscale") else (12, env.get("resolution_px", 84), env.get("resolution_px", 84))
+    net = QNetwork(shape, 9, obs_layout="CHW", dueling=dueling)
+    cfg = TrainConfig(env=dict(env), dueling=dueling)
+    path = tmp_path / name
+    torch.save({"online": net.state_dict(), "net_kwargs": net.kwargs, "config": cfg.to_dict(), "seed": 3,
+                "global_step": 123, "git_sha": "abc", "train_wall_s": 4.5}, path)
+    return path, net
+
+
+def _real_observations(n=24, **env_kw):
+    from mavland.landing_env import LandingEnv, LandingEnvConfig
+
+    env = LandingEnv(LandingEnvConfig.randomized(**env_kw))
+    rng = np.random.default_rng(0)
+    out = []
+    obs, _ = env.reset(seed=5)
+    while len(out) < n:
+        out.append(obs)
+        obs, _, term, trunc, _ = env.step(int(rng.integers(9)))
+        if term or trunc:
+            obs, _ = env.reset(seed=len(out))
+    return np.stack(out)
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    d = tmp_path_factory.mktemp("exp")
+    ck, net = _checkpoint(d)
+    card = export_policy(ck, d / "pol", eval_episodes=0)
+    return d, net, card
+
+
+def test_onnx_checker_opset_and_card_fields(exported):
+    import onnx
+
+    d, net, card = exported
+    model = onnx.load(str(d / "pol.onnx"))
+    onnx.checker.check_model(model, full_check=True)
+    assert card["onnx"]["opset"] >= 17
+    assert model.graph.input[0].type.tensor_type.elem_type == onnx.TensorProto.UINT8  # scaling is in the graph
+    ops = {n.op_type for n in model.graph.node}
+    assert "Cast" in ops and "Conv" in ops
+    assert card["onnx"]["sha256"] == sha256_file(d / "pol.onnx")
+    assert card["observation"]["shape"] == [4, 64, 64] and card["frame_stack"] == 4
+    assert len(card["actions"]["vx_vy_mps"]) == 9 and card["descent_mps"] == 0.1 and card["control_rate_hz"] == 10
+    assert card["camera"]["hfov_deg"] > 0
+    assert card["training"]["seed"] == 3 and card["training"]["train_wall_s"] == 4.5
+    assert card["training"]["config"]["env"] == ENV and card["code_version"]["train_git_sha"] == "abc"
+    assert (d / "pol.onnx").stat().st_size < 5e6
+
+
+def test_onnx_parity_on_real_env_observations(exported):
+    d, net, _ = exported
+    obs = _real_observations(**ENV)
+    pol = OnnxPolicy(d / "pol.json")
+    with torch.no_grad():
+        ref = net(torch.from_numpy(obs)).numpy()
+    got = np.stack([pol.q_values(o) for o in obs])
+    np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-5)
+    assert [pol.act(o) for o in obs] == list(ref.argmax(1))
+    np.testing.assert_allclose(pol.q_values_batch(obs), ref, rtol=1e-4, atol=1e-5)
+
+
+def test_rgb_plain_network_parity(tmp_path):
+    env = {"grayscale": False, "resolution_px": 84}
+    ck, net = _checkpoint(tmp_path, dueling=False, env=env)
+    export_policy(ck, tmp_path / "rgb", eval_episodes=0)
+    obs = _real_observations(n=6, **env)
+    assert obs.shape[1:] == (12, 84, 84)
+    pol = OnnxPolicy(tmp_path / "rgb.json")
+    with torch.no_grad():
+        ref = net(torch.from_numpy(obs)).numpy()
+    np.testing.assert_allclose(pol.q_values_batch(obs), ref, rtol=1e-4, atol=1e-5)
+
+
+def _copy(exported, tmp_path):
+    d, _, _ = exported
+    for f in ("pol.json", "pol.onnx"):
+        shutil.copy(d / f, tmp_path / f)
+    return tmp_path / "pol.json", tmp_path / "pol.onnx"
+
+
+def test_runtime_refuses_corrupt_onnx(exported, tmp_path):
+    card, onnx_path = _copy(exported, tmp_path)
+    data = bytearray(onnx_path.read_bytes())
+    data[len(data) // 2 : len(data) // 2 + 64] = b"\x00" * 64
+    onnx_path.write_bytes(bytes(data))
+    with pytest.raises(PolicyCardError, match="sha256"):
+        OnnxPolicy(card)
+    # even with a card that vouches for the corrupt bytes, onnxruntime's load failure is reported clearly
+    onnx_path.write_bytes(bytes(data[: len(data) // 3]))  # truncated
+    c = json.loads(card.read_text())
+    c["onnx"]["sha256"] = sha256_file(onnx_path)
+    card.write_text(json.dumps(c))
+    with pytest.raises(PolicyCardError, match="cannot load"):
+        OnnxPolicy(card)
+
+
+def test_runtime_refuses_card_onnx_mismatch(exported, tmp_path):
+    card, onnx_path = _copy(exported, tmp_path)
+    c = json.loads(card.read_text())
+    # 1. card observation shape != model input
+    bad = json.loads(json.dumps(c))
+    bad["observation"]["shape"] = [12, 84, 84]
+    bad["onnx"]["input"]["shape"] = [None, 12, 84, 84]
+    card.write_text(json.dumps(bad))
+    with pytest.raises(PolicyCardError, match="shape"):
+        OnnxPolicy(card)
+    # 2. card internally inconsistent
+    bad = json.loads(json.dumps(c))
+    bad["onnx"]["input"]["shape"] = [None, 4, 32, 32]
+    card.write_text(json.dumps(bad))
+    with pytest.raises(PolicyCardError, match="disagrees"):
+        OnnxPolicy(card)
+    # 3. a different model swapped in under the card's name (sha256 differs)
+    ck, _ = _checkpoint(tmp_path, env={"grayscale": False, "resolution_px": 84}, name="other.pt")
+    export_policy(ck, tmp_path / "other", eval_episodes=0)
+    card.write_text(json.dumps(c))
+    shutil.copy(tmp_path / "other.onnx", onnx_path)
+    with pytest.raises(PolicyCardError, match="sha256"):
+        OnnxPolicy(card)
+    # 4. ...and with its sha256 copied into the card, the input shape check catches it
+    c2 = json.loads(json.dumps(c))
+    c2["onnx"]["sha256"] = sha256_file(onnx_path)
+    card.write_text(json.dumps(c2))
+    with pytest.raises(PolicyCardError, match="input shape"):
+        OnnxPolicy(card)
+    # 5. corrupt card JSON, missing model, wrong observation at run time
+    card.write_text("{not json")
+    with pytest.raises(PolicyCardError, match="JSON"):
+        OnnxPolicy(card)
+    card.write_text(json.dumps(c))
+    shutil.copy(exported[0] / "pol.onnx", onnx_path)
+    pol = OnnxPolicy(card)
+    with pytest.raises(ValueError, match="shape"):
+        pol.q_values(np.zeros((4, 32, 32), np.uint8))
+    onnx_path.unlink()
+    with pytest.raises(PolicyCardError, match="not found"):
+        OnnxPolicy(card)
+
+
+def test_runtime_imports_no_torch(exported):
+    d, _, _ = exported
+    code = (
+        "import sys; from mavland.policy_runtime import OnnxPolicy; import numpy as np; "
+        f"p = OnnxPolicy({str(d / 'pol.json')!r}); p.act(np.zeros((4, 64, 64), np.uint8)); "
+        "assert 'torch' not in sys.modules, 'torch imported'; print('ok')"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and "ok" in out.stdout, out.stderr
