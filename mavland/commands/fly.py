@@ -1,0 +1,59 @@
+"""`mavland fly`: the offboard companion app (see mavland/companion/app.py and docs/COMPANION.md)."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import sys
+
+HELP = "fly a landing policy on a PX4-style vehicle through MAVLink offboard (MAVSDK 4), log to rerun"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--connect", default="udpin://0.0.0.0:14540",
+                   help="MAVSDK connection URL (default: the PX4 SITL offboard link udpin://0.0.0.0:14540)")
+    p.add_argument("--policy", required=True, help="policy card JSON (its ONNX sits next to it), e.g. policies/<name>.json")
+    p.add_argument("--camera", default="sim", help="'sim' (rendered from the SITL's ground truth) or an OpenCV source: "
+                   "device index, video file, stream URL")
+    p.add_argument("--calibration", help="OpenCV calibration file (camera_matrix, distortion_coefficients) for a real camera")
+    p.add_argument("--hfov", type=float, dest="hfov_deg", help="horizontal FOV of an OpenCV source without calibration, deg")
+    p.add_argument("--world", help="world TOML (the SAME file the SITL was started with; default: the built-in world)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--save", metavar="RUN.rrd", help="write the rerun recording here")
+    g.add_argument("--spawn-viewer", action="store_true", help="stream to a freshly spawned rerun viewer")
+    p.add_argument("--gt-port", type=int, help="ground-truth UDP port (default 19410 + instance from --connect)")
+    p.add_argument("--final", choices=("land", "descend"), default="land",
+                   help="below the policy's terminal altitude: hand over to AUTO.LAND (default) or keep descending in offboard")
+    p.add_argument("--param", action="append", metavar="NAME=VALUE",
+                   help="failsafe parameter, e.g. CMP_MKR_ACQ_T=4 or CMP_MKR_ACT=rtl (see docs/COMPANION.md); repeatable")
+    p.add_argument("--fault", action="append", metavar="KIND@START:DUR",
+                   help="inject a camera fault for tests: occlude@3:2 or stall@5:1 (sim seconds after offboard start)")
+    p.add_argument("--max-flight", type=float, default=150.0, metavar="S", help="sim seconds of policy control before LAND")
+    p.add_argument("--offline", action="store_true", help="no vehicle: run a recorded video through the policy and log it")
+    p.add_argument("--no-images", action="store_true", help="do not log camera frames")
+    p.add_argument("--connect-timeout", type=float, default=20.0, metavar="S")
+
+
+def run(args: argparse.Namespace) -> int:
+    from mavland.companion.app import EXIT_INTERRUPTED, EXIT_REFUSED, FlyOptions, fly
+    from mavland.companion.failsafes import FailsafeParams
+    from mavland.companion.frame_sources import parse_faults
+
+    try:
+        params = FailsafeParams.parse_overrides(args.param)
+        faults = parse_faults(args.fault)
+    except ValueError as exc:
+        print(f"mavland fly: {exc}", file=sys.stderr)
+        return EXIT_REFUSED
+    if args.offline and args.camera == "sim":
+        print("mavland fly: --offline needs a recorded video as --camera", file=sys.stderr)
+        return 2
+    opts = FlyOptions(policy=args.policy, connect=args.connect, camera=args.camera, calibration=args.calibration,
+                      hfov_deg=args.hfov_deg, world=args.world, save=args.save, spawn_viewer=args.spawn_viewer,
+                      gt_port=args.gt_port, failsafe=params, faults=faults, final=args.final,
+                      max_flight_s=args.max_flight, offline=args.offline, log_images=not args.no_images,
+                      connect_timeout_s=args.connect_timeout)
+    try:
+        return asyncio.run(fly(opts))
+    except KeyboardInterrupt:
+        return EXIT_INTERRUPTED

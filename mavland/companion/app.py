@@ -1,0 +1,597 @@
+"""The offboard companion app: fly the exported landing policy through MAVLink (MAVSDK 4).
+
+Sequence (`fly(opts)`):
+ 1. load the world (the same TOML the SITL was started with) and the policy (torch-free
+    onnxruntime + card); open the frame source; validate the card against camera + actions.
+    Any problem -> `PolicyCardError`, exit 3, the vehicle is never armed;
+ 2. connect as ComponentType.COMPANION_COMPUTER, wait for the autopilot and `health_all_ok`;
+ 3. MIS_TAKEOFF_ALT := the policy's start altitude (action.set_takeoff_altitude), arm, take off,
+    stabilise (altitude within 0.15 m and speed < 0.15 m/s for `stabilise_s` sim seconds);
+ 4. zero-velocity setpoint first, then offboard.start();
+ 5. the control loop at the policy's decision rate in SIM time: decision k happens at
+    t0 + k / rate on the ground-truth clock (the sim camera renders the true pose at that
+    timestamp), so an accelerated SITL runs the policy at its trained rate in sim seconds; the
+    companion sends one BODY_NED velocity setpoint per decision (vx, vy from the action, vz the
+    fixed descent) and MAVSDK repeats the latest at 20 Hz wall, both feeding PX4's offboard
+    watchdog (COM_OF_LOSS_T);
+ 6. landing hand-over: once the vehicle's altitude is <= the policy's terminal altitude
+    (card task.land_altitude_m, 0.20 m: the training episode's end; the policy never saw lower)
+    the companion switches to the autopilot's LAND (PX4 AUTO.LAND: holds x-y, descends at
+    MPC_LAND_SPEED, land detector, auto-disarm after COM_DISARM_LAND); it then waits for disarm
+    and disarms itself if the vehicle sits landed but armed. `--final descend` instead keeps
+    descending in offboard at zero lateral speed until landed, then disarms;
+ 7. touchdown error = horizontal distance of the TRUE position (ground-truth stream) from the
+    marker centre once disarmed; printed as `touchdown error: 0.07 m` and stored in the .rrd.
+
+Ctrl-C / any exception -> `_safe_state`: if we are commanding in offboard, stop offboard and
+LAND (in the air) or disarm (on the ground); the vehicle is never left in offboard with nobody
+feeding it. Link loss and mode take-over only stop commanding (never fight the pilot).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mavland import actions as A
+from mavland.companion.card_check import LoadedPolicy, PolicyCardError, load_policy, validate_card
+from mavland.companion.failsafes import AbortAction, FailsafeMonitor, FailsafeParams, Observation, State
+from mavland.companion.frame_sources import Fault, FrameSource, open_frame_source
+from mavland.companion.rerun_log import FlightLog
+from mavland.observation import FrameStacker
+
+log = logging.getLogger("mavland.fly")
+
+EXIT_OK = 0
+EXIT_ERROR = 1
+EXIT_REFUSED = 3  # card / config refused before arming
+EXIT_ABORTED = 4  # failsafe abort to LAND / RTL / HOLD: safe, but not a policy landing
+EXIT_LINK_LOST = 5
+EXIT_TAKEOVER = 6
+EXIT_INTERRUPTED = 130
+
+
+class FlightError(RuntimeError):
+    def __init__(self, msg: str, code: int = EXIT_ERROR) -> None:
+        super().__init__(msg)
+        self.code = code
+
+
+@dataclass
+class FlyOptions:
+    policy: str
+    connect: str = "udpin://0.0.0.0:14540"
+    camera: str = "sim"
+    calibration: str | None = None
+    hfov_deg: float | None = None
+    world: str | None = None
+    save: str | None = None
+    spawn_viewer: bool = False
+    gt_port: int | None = None  # default 19410 + (api port - 14540)
+    failsafe: FailsafeParams = field(default_factory=FailsafeParams)
+    faults: list[Fault] = field(default_factory=list)
+    final: str = "land"  # "land" (hand over to AUTO.LAND) | "descend" (keep descending in offboard)
+    connect_timeout_s: float = 20.0  # wall
+    health_timeout_s: float = 30.0  # wall
+    stabilise_s: float = 1.0  # sim
+    max_flight_s: float = 150.0  # sim seconds of policy control before giving up (-> LAND)
+    land_timeout_s: float = 60.0  # wall seconds waiting for disarm after the hand-over
+    frame_wait_s: float = 0.3  # wall seconds to wait for a frame / ground-truth sample
+    threads: int = 1
+    log_images: bool = True
+    offline: bool = False  # no vehicle: a recorded video drives the pipeline
+
+
+@dataclass
+class Telemetry:
+    """Latest vehicle telemetry from MAVSDK callbacks (its own thread; plain attribute stores)."""
+
+    pos_ned: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    vel_ned: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    mode: str = "UNKNOWN"
+    armed: bool = False
+    landed: str = "UNKNOWN"
+    stamp: float = 0.0  # perf_counter of the latest telemetry of any kind
+    mode_changes: list[tuple[float, str]] = field(default_factory=list)
+
+    @property
+    def altitude_m(self) -> float:
+        return -self.pos_ned[2]
+
+    def age_s(self) -> float:
+        return time.perf_counter() - self.stamp if self.stamp else math.inf
+
+
+def _gt_port_for(connect: str) -> int:
+    try:
+        port = int(connect.rsplit(":", 1)[1])
+    except (IndexError, ValueError):
+        return 19410
+    inst = port - 14540 if 14540 <= port < 14540 + 200 else (port - 14580 if 14580 <= port < 14780 else 0)
+    return 19410 + inst
+
+
+class Companion:
+    def __init__(self, opts: FlyOptions) -> None:
+        from sitl.sitl_config import load_world_config
+
+        self.o = opts
+        self.world = load_world_config(opts.world)
+        self.marker_ne = tuple(float(v) for v in self.world.marker.centre_ne_m)
+        self.pol: LoadedPolicy | None = None
+        self.src: FrameSource | None = None
+        self.gt = None
+        self.flog = FlightLog(opts.save, opts.spawn_viewer)
+        self.tel = Telemetry()
+        self.fs = FailsafeMonitor(opts.failsafe)
+        self.mavsdk = None
+        self.action = self.offboard = self.offboard_sync = None
+        self.commanding = False  # offboard started by us and not yet handed back
+        self.armed_by_us = False
+        self.steps = 0
+        self.latencies_ms: list[float] = []
+        self.actions_hist = [0] * A.N_ACTIONS
+        self.events: list[dict] = []
+        self.result: dict = {}
+        self._subs: list = []
+        self._t_sim0 = None
+
+    # ------------------------------------------------------------------ helpers
+    def sim_now(self) -> float:
+        if self.gt is not None and self.gt.latest is not None:
+            return self.gt.latest.t_s
+        if self._t_sim0 is None:
+            self._t_sim0 = time.perf_counter()
+        return time.perf_counter() - self._t_sim0
+
+    def event(self, text: str, level: str = "INFO", t: float | None = None, name: str = "") -> None:
+        t = self.sim_now() if t is None else t
+        getattr(log, {"INFO": "info", "WARN": "warning", "ERROR": "error"}.get(level, "info"))("[t=%.2f] %s", t, text)
+        self.events.append({"t_s": round(t, 3), "name": name or "info", "level": level, "text": text})
+        self.flog.event(t, text, level)
+
+    def _status(self) -> None:
+        self.flog.status(self.sim_now(), self.tel.mode, self.tel.armed)
+
+    # ------------------------------------------------------------- set-up (1)
+    async def prepare(self) -> None:
+        o = self.o
+        self.pol = load_policy(o.policy, o.threads)
+        cam = None
+        if o.camera == "sim":
+            from mavland.companion.ground_truth import GroundTruthFeed
+
+            self.gt = GroundTruthFeed(self.world.home, port=o.gt_port or _gt_port_for(o.connect))
+            cam = self.world.camera
+        self.src = open_frame_source(o.camera, world=self.world, ground_truth=self.gt, calibration=o.calibration,
+                                     faults=o.faults, hfov_deg=o.hfov_deg)
+        validate_card(self.pol, source_hfov_deg=self.src.hfov_deg, sim_camera=cam,
+                      world_control_rate_hz=self.world.control_rate_hz if o.camera == "sim" else None,
+                      app_rate_hz=self.pol.decision_rate_hz)
+        self.stacker = FrameStacker(self.pol.obs_spec, src_hfov_deg=None if o.camera == "sim" else self.src.hfov_deg,
+                                    bgr=self.src.bgr)
+        log.info("policy %s: obs %s at %.0f Hz, start %.2f m, hand-over below %.2f m; camera %s (hfov %.1f deg)",
+                 self.pol.card_path.name, self.pol.obs_spec.shape, self.pol.decision_rate_hz, self.pol.start_altitude_m,
+                 self.pol.land_altitude_m, o.camera, self.src.hfov_deg or float("nan"))
+        if cam is not None:
+            self.flog.static_world(self.world.marker, cam)
+        if self.gt is not None:
+            await self.gt.start()
+
+    # ---------------------------------------------------------- connect (2)
+    async def connect(self) -> None:
+        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+        from mavsdk.asyncio.plugins.action import ActionAsync
+        from mavsdk.asyncio.plugins.offboard import OffboardAsync
+        from mavsdk.plugins.telemetry import Telemetry as TelemetrySync
+
+        o = self.o
+        cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        self.mavsdk = Mavsdk(cfg)
+        await self.mavsdk.add_any_connection(o.connect)
+        log.info("waiting for an autopilot on %s", o.connect)
+        system = await self.mavsdk.first_autopilot(timeout_s=o.connect_timeout_s)
+        if system is None:
+            raise FlightError(f"no autopilot heartbeat on {o.connect} within {o.connect_timeout_s:.0f} s", EXIT_LINK_LOST)
+        self.system = system
+        self.action = ActionAsync(system)
+        self.offboard = OffboardAsync(system)
+        self.offboard_sync = self.offboard._plugin  # the same plugin instance, called directly: non-blocking sends
+        self.tel_sync = TelemetrySync(system._system)
+        from mavsdk.asyncio.plugins.param import ParamAsync
+
+        self.param = ParamAsync(system)
+        t = self.tel
+
+        def on_pv(pv, _ud=None):  # noqa: ANN001
+            t.pos_ned = (pv.position.north_m, pv.position.east_m, pv.position.down_m)
+            t.vel_ned = (pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s)
+            t.stamp = time.perf_counter()
+
+        def on_mode(m, _ud=None):  # noqa: ANN001
+            name = getattr(m, "name", str(m))
+            if name != t.mode:
+                t.mode_changes.append((time.perf_counter(), name))
+            t.mode = name
+            t.stamp = time.perf_counter()
+
+        def on_armed(a, _ud=None):  # noqa: ANN001
+            t.armed = bool(a)
+            t.stamp = time.perf_counter()
+
+        def on_landed(s, _ud=None):  # noqa: ANN001
+            t.landed = getattr(s, "name", str(s))
+
+        ts = self.tel_sync
+        self._subs = [
+            (ts.unsubscribe_position_velocity_ned, ts.subscribe_position_velocity_ned(on_pv)),
+            (ts.unsubscribe_flight_mode, ts.subscribe_flight_mode(on_mode)),
+            (ts.unsubscribe_armed, ts.subscribe_armed(on_armed)),
+            (ts.unsubscribe_landed_state, ts.subscribe_landed_state(on_landed)),
+        ]
+        t0 = time.perf_counter()
+        while True:
+            ok = await asyncio.get_running_loop().run_in_executor(None, self.tel_sync.health_all_ok)
+            if ok:
+                break
+            if time.perf_counter() - t0 > o.health_timeout_s:
+                raise FlightError(f"autopilot not healthy (health_all_ok false) after {o.health_timeout_s:.0f} s", EXIT_REFUSED)
+            await asyncio.sleep(0.1)
+        if self.gt is not None:
+            if await self.gt.wait_until(-1e9, 5.0) is None:
+                raise FlightError(f"no ground truth (HIL_STATE_QUATERNION) on udp port {self.gt.port}: the sim camera "
+                                  "needs the SITL's ground-truth link", EXIT_REFUSED)
+        self.event(f"connected: autopilot healthy, mode {self.tel.mode}", name="connected")
+
+    # ------------------------------------------------------- take off (3, 4)
+    async def takeoff(self) -> None:
+        alt = self.pol.start_altitude_m
+        await self.action.set_takeoff_altitude(float(alt))
+        await self.action.arm()
+        self.armed_by_us = True
+        self.event(f"armed; take off to {alt:.2f} m (MIS_TAKEOFF_ALT)", name="armed")
+        await self.action.takeoff()
+        t_ok = None
+        t_start = time.perf_counter()
+        while True:
+            await self._sleep_sim(0.05)
+            self._status()
+            if not self.tel.armed and time.perf_counter() - t_start > 2.0:
+                raise FlightError("the vehicle disarmed during take-off", EXIT_TAKEOVER)
+            p, v = self.tel.pos_ned, self.tel.vel_ned
+            ok = abs(-p[2] - alt) < 0.15 and math.sqrt(sum(x * x for x in v)) < 0.15 and self.tel.mode in ("HOLD", "TAKEOFF")
+            now = self.sim_now()
+            if ok:
+                t_ok = now if t_ok is None else t_ok
+                if now - t_ok >= self.o.stabilise_s:
+                    break
+            else:
+                t_ok = None
+            if time.perf_counter() - t_start > 60.0:
+                raise FlightError(f"take-off did not settle at {alt:.2f} m within 60 s (altitude {-p[2]:.2f} m, mode {self.tel.mode})")
+        from mavsdk.plugins.offboard import VelocityBodyYawspeed
+
+        self._vb = VelocityBodyYawspeed
+        self.offboard_sync.set_velocity_body(VelocityBodyYawspeed(0.0, 0.0, 0.0, 0.0))
+        await self.offboard.start()
+        self.commanding = True
+        for _ in range(100):
+            if self.tel.mode == "OFFBOARD":
+                break
+            await asyncio.sleep(0.02)
+        self.event(f"offboard started at {self.tel.altitude_m:.2f} m; policy in command", name="offboard")
+
+    async def _sleep_sim(self, dt: float) -> None:
+        if self.gt is not None and self.gt.latest is not None:
+            await self.gt.wait_until(self.gt.latest.t_s + dt, max(1.0, 5 * dt))
+        else:
+            await asyncio.sleep(dt)
+
+    def send(self, vx: float, vy: float, vz: float) -> None:
+        self.offboard_sync.set_velocity_body(self._vb(float(vx), float(vy), float(vz), 0.0))
+
+    # ------------------------------------------------------------ the loop (5)
+    async def control_loop(self) -> str:
+        """Returns the reason it ended: 'handover', 'abort', 'link_lost', 'takeover', 'timeout'."""
+        pol, src, fs = self.pol, self.src, self.fs
+        dt = 1.0 / pol.decision_rate_hz
+        t0 = self.sim_now()
+        src.fault_t0 = t0
+        self.stacker.reset()
+        k = 0
+        last_frame_t = -math.inf
+        last_frame_wall = time.perf_counter()
+        while True:
+            t_k = t0 + k * dt
+            frame = await src.frame_at(t_k, self.o.frame_wait_s)
+            t_in = time.perf_counter()
+            if frame is not None and frame.t_s > last_frame_t:
+                fresh = True
+                last_frame_t = frame.t_s
+                last_frame_wall = t_in
+            else:
+                fresh = False
+            if frame is not None and (self.gt is None or self.gt.latest.t_s >= t_k - 1e-9):
+                t_dec = t_k
+                k += 1
+                frame_age = t_dec - last_frame_t
+            else:  # no ground truth (clock) in time: judge by wall time
+                t_dec = self.sim_now()
+                frame_age = (t_in - last_frame_wall) * self._speed_estimate()
+            alt = self.tel.altitude_m
+            q = None
+            act = -1
+            inf_ok = True
+            if fresh:
+                try:
+                    obs = self.stacker.push(frame.image)
+                    q = pol.q_values(obs)
+                    if not np.all(np.isfinite(q)):
+                        raise ValueError("non-finite Q-values")
+                    act = int(np.argmax(q))
+                except Exception as exc:  # noqa: BLE001
+                    inf_ok = False
+                    q = None
+                    log.warning("inference error: %s", exc)
+            visible = bool(frame.marker_visible) if frame is not None and frame.marker_visible is not None else True
+            if alt < pol.low_altitude_m:
+                visible = True  # below the low threshold the marker outgrows the image (training has no marker-lost rule there)
+            cmd, evs = fs.update(Observation(t_dec, visible, frame_age, inf_ok, self.tel.mode == "OFFBOARD",
+                                             self.tel.age_s(), alt))
+            for ev in evs:
+                lvl = "INFO" if ev.name.endswith(("reacquired", "recovered")) else ("ERROR" if ev.state in (State.ABORT, State.LINK_LOST, State.TAKEOVER) else "WARN")
+                self.event(f"failsafe {ev.name}: {ev.detail}", lvl, t_dec, name=ev.name)
+            if cmd.kind == "stop":
+                self.commanding = False
+                return "link_lost" if fs.state is State.LINK_LOST else "takeover"
+            if cmd.kind == "abort":
+                return "abort"
+            if cmd.reset_stack and frame is not None:
+                self.stacker.reset()
+                obs = self.stacker.push(frame.image)
+                try:
+                    q = pol.q_values(obs)
+                    act = int(np.argmax(q))
+                except Exception:  # noqa: BLE001
+                    q, act = None, -1
+            if cmd.kind == "policy" and act >= 0:
+                sp = A.action_to_velocity(act)
+                self.actions_hist[act] += 1
+            elif cmd.kind == "policy":  # no fresh frame this tick but nominal: keep the last setpoint
+                sp = getattr(self, "_last_sp", (0.0, 0.0, 0.0))
+            else:
+                sp = (cmd.vx, cmd.vy, cmd.vz)
+                act = -1
+            self.send(*sp)
+            self._last_sp = sp
+            lat_ms = (time.perf_counter() - t_in) * 1e3
+            self.steps += 1
+            if fresh:
+                self.latencies_ms.append(lat_ms)
+            # ---- logging after the command is out
+            self.flog.decision(t_dec, q, act, sp, lat_ms)
+            if frame is not None and fresh and self.o.log_images:
+                self.flog.frame(frame.t_s, frame.image, bgr=src.bgr)
+            if frame is not None and getattr(frame, "truth", None) is not None:
+                self.flog.pose(frame.t_s, frame.truth.pos_ned_m, frame.truth.quat_wxyz, self.marker_ne)
+            self._status()
+            # ---- landing hand-over
+            if fs.state is State.NOMINAL and alt <= pol.land_altitude_m:
+                self.event(f"altitude {alt:.2f} m <= {pol.land_altitude_m:.2f} m: landing hand-over ({self.o.final})", name="handover")
+                return "handover"
+            if t_dec - t0 > self.o.max_flight_s:
+                self.event(f"no landing after {self.o.max_flight_s:.0f} s of policy control: LAND", "ERROR", name="timeout")
+                return "timeout"
+
+    def _speed_estimate(self) -> float:
+        if self.gt is None or len(self.gt.poses) < 10:
+            return 1.0
+        a, b = self.gt.poses[0], self.gt.poses[-1]
+        return max(0.1, (b.t_s - a.t_s) / max(1e-3, b.wall_s - a.wall_s))
+
+    # ---------------------------------------------------------- landing (6, 7)
+    async def finish_landing(self) -> None:
+        if self.o.final == "descend":
+            t_start = time.perf_counter()
+            while time.perf_counter() - t_start < self.o.land_timeout_s:
+                self.send(0.0, 0.0, A.DESCENT_MPS)
+                await self._sleep_sim(0.1)
+                self._status()
+                if self.tel.landed == "ON_GROUND" or not self.tel.armed:
+                    break
+            self.send(0.0, 0.0, 0.0)
+        else:
+            await self.action.land()
+            self.commanding = False
+        await self._wait_disarmed()
+
+    async def _wait_disarmed(self) -> None:
+        t_start = time.perf_counter()
+        t_ground = None
+        while self.tel.armed:
+            await self._sleep_sim(0.1)
+            self._status()
+            if self.tel.landed == "ON_GROUND":
+                t_ground = t_ground or self.sim_now()
+                if self.sim_now() - t_ground > 4.0:  # landed but the autopilot did not auto-disarm
+                    self.event("landed but still armed: disarming", "WARN", name="disarm")
+                    try:
+                        await self.action.disarm()
+                    except Exception as exc:  # noqa: BLE001
+                        log.warning("disarm: %s", exc)
+                    t_ground = self.sim_now()
+            if time.perf_counter() - t_start > self.o.land_timeout_s:
+                raise FlightError(f"not disarmed {self.o.land_timeout_s:.0f} s after the landing hand-over")
+        self.commanding = False
+        self._status()
+        self.event("disarmed", name="disarmed")
+
+    def touchdown_error(self) -> float | None:
+        if self.gt is None or self.gt.latest is None:
+            return None
+        p = self.gt.latest.pos_ned_m
+        return float(math.hypot(p[0] - self.marker_ne[0], p[1] - self.marker_ne[1]))
+
+    async def abort(self, how: AbortAction) -> None:
+        self.event(f"abort: {how.name}", "ERROR", name="abort")
+        try:
+            if how is AbortAction.LAND:
+                await self.action.land()
+            elif how is AbortAction.RTL:
+                await self.action.return_to_launch()
+            else:
+                await self.action.hold()
+        finally:
+            self.commanding = False
+        if how is not AbortAction.HOLD:
+            await self._wait_disarmed()
+
+    async def safe_state(self, why: str) -> None:
+        """Never leave a vehicle in offboard with nobody commanding it."""
+        if self.action is None or not self.commanding:
+            return
+        self.commanding = False
+        try:
+            if self.tel.landed == "ON_GROUND" or self.tel.altitude_m < 0.15:
+                await asyncio.wait_for(self.action.disarm(), 3.0)
+                log.warning("safe state (%s): disarmed on the ground", why)
+            else:
+                try:
+                    await asyncio.wait_for(self.offboard.stop(), 3.0)
+                except Exception:  # noqa: BLE001
+                    pass
+                await asyncio.wait_for(self.action.land(), 3.0)
+                log.warning("safe state (%s): offboard stopped, LAND", why)
+            self.event(f"safe state after {why}: offboard stopped, LAND/disarm", "ERROR", name="safe_state")
+        except Exception as exc:  # noqa: BLE001
+            log.error("safe state (%s) failed: %s", why, exc)
+
+    async def close(self) -> None:
+        for unsub, h in self._subs:
+            try:
+                unsub(h)
+            except Exception:  # noqa: BLE001
+                pass
+        self._subs = []
+        if self.gt is not None:
+            self.gt.close()
+        if self.src is not None:
+            self.src.close()
+        if self.mavsdk is not None:
+            try:
+                self.offboard_sync = None
+                await asyncio.wait_for(asyncio.get_running_loop().run_in_executor(None, self.mavsdk._mavsdk.destroy), 5.0)
+            except Exception:  # noqa: BLE001
+                pass
+            self.mavsdk = None
+
+    def summary(self, outcome: str, code: int) -> dict:
+        lat = np.array(self.latencies_ms) if self.latencies_ms else np.array([math.nan])
+        td = self.touchdown_error()
+        s = {
+            "outcome": outcome,
+            "exit_code": code,
+            "touchdown_error_m": None if td is None else round(td, 4),
+            "policy": str(self.pol.card_path) if self.pol else None,
+            "camera": self.o.camera,
+            "decisions": self.steps,
+            "action_histogram": self.actions_hist,
+            "failsafes": [e for e in self.events if e["name"] not in ("info", "connected", "armed", "offboard", "handover", "disarmed")],
+            "latency_ms_p50": float(np.nanpercentile(lat, 50)),
+            "latency_ms_p99": float(np.nanpercentile(lat, 99)),
+            "final": self.o.final,
+        }
+        return s
+
+
+async def fly(opts: FlyOptions) -> int:
+    c = Companion(opts)
+    outcome, code = "error", EXIT_ERROR
+    try:
+        await c.prepare()
+        if opts.offline:
+            code = await _offline(c)
+            outcome = "offline"
+            return code
+        await c.connect()
+        await c.takeoff()
+        how = await c.control_loop()
+        if how == "handover":
+            await c.finish_landing()
+            outcome, code = "landed", EXIT_OK
+        elif how in ("abort", "timeout"):
+            await c.abort(AbortAction(opts.failsafe.CMP_MKR_ACT) if how == "abort" else AbortAction.LAND)
+            outcome, code = f"aborted_{AbortAction(opts.failsafe.CMP_MKR_ACT).name.lower()}" if how == "abort" else "aborted_timeout", EXIT_ABORTED
+        elif how == "link_lost":
+            raise FlightError(f"autopilot link lost (no telemetry for > {opts.failsafe.CMP_LINK_T} s): stopped commanding; "
+                              "the autopilot's offboard-loss failsafe (COM_OF_LOSS_T / COM_OBL_RC_ACT) takes over", EXIT_LINK_LOST)
+        else:
+            raise FlightError(f"flight mode taken over ({c.tel.mode}): the companion stopped commanding", EXIT_TAKEOVER)
+    except PolicyCardError as exc:
+        outcome, code = "refused", EXIT_REFUSED
+        log.error("REFUSED before arming: %s", exc)
+        c.event(f"refused before arming: {exc}", "ERROR", name="refused")
+    except FlightError as exc:
+        outcome, code = outcome if outcome != "error" else ("link_lost" if exc.code == EXIT_LINK_LOST else "error"), exc.code
+        if exc.code == EXIT_TAKEOVER:
+            outcome = "takeover"
+        log.error("%s", exc)
+        c.event(str(exc), "ERROR", name=outcome)
+        if exc.code not in (EXIT_LINK_LOST, EXIT_TAKEOVER):
+            await c.safe_state(str(exc))
+    except (KeyboardInterrupt, asyncio.CancelledError):
+        outcome, code = "interrupted", EXIT_INTERRUPTED
+        log.error("interrupted")
+        await c.safe_state("interrupt")
+    except Exception as exc:  # noqa: BLE001
+        outcome, code = "error", EXIT_ERROR
+        log.exception("flight failed: %s", exc)
+        c.event(f"error: {type(exc).__name__}: {exc}", "ERROR", name="error")
+        await c.safe_state(f"{type(exc).__name__}")
+    finally:
+        summary = c.summary(outcome, code)
+        c.result = summary
+        c.flog.summary(summary)
+        c.flog.close()
+        await c.close()
+        if summary.get("touchdown_error_m") is not None and outcome == "landed":
+            print(f"touchdown error: {summary['touchdown_error_m']:.2f} m", flush=True)
+        print(f"flight outcome: {outcome} (exit {code}); decisions {summary.get('decisions', 0)}; "
+              f"latency p50 {summary.get('latency_ms_p50', math.nan):.2f} ms p99 {summary.get('latency_ms_p99', math.nan):.2f} ms", flush=True)
+        if opts.save:
+            print(f"recording: {opts.save}  (open it: mavland replay {opts.save}; summary: mavland replay --summary {opts.save})", flush=True)
+    return code
+
+
+async def _offline(c: Companion) -> int:
+    """A recorded video drives frame source -> observation -> policy -> (logged) setpoints."""
+    src, pol = c.src, c.pol
+    dt = 1.0 / pol.decision_rate_hz
+    src.fault_t0 = 0.0
+    k = 0
+    while True:
+        t_k = k * dt
+        frame = await src.frame_at(t_k, 1.0)
+        if frame is None or getattr(src, "eof", False) and frame.t_s < t_k - 2 * dt:
+            break
+        t_in = time.perf_counter()
+        obs = c.stacker.push(frame.image)
+        q = pol.q_values(obs)
+        act = int(np.argmax(q))
+        sp = A.action_to_velocity(act)
+        lat = (time.perf_counter() - t_in) * 1e3
+        c.latencies_ms.append(lat)
+        c.actions_hist[act] += 1
+        c.steps += 1
+        c.flog.decision(t_k, q, act, sp, lat)
+        c.flog.frame(frame.t_s, frame.image, bgr=src.bgr)
+        k += 1
+    c.event(f"offline replay of {c.o.camera}: {c.steps} decisions", name="offline")
+    return EXIT_OK

@@ -1,0 +1,34 @@
+"""The rerun blueprint a flight recording opens with (built in code, sent into the .rrd)."""
+
+from __future__ import annotations
+
+import rerun.blueprint as rrb
+
+__all__ = ["flight_blueprint"]
+
+
+def flight_blueprint() -> rrb.Blueprint:
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial3DView(name="world (NED)", origin="world"),
+                rrb.TextLogView(name="events", origin="events"),
+                row_shares=[3, 1],
+            ),
+            rrb.Vertical(
+                rrb.Spatial2DView(name="camera", origin="world/vehicle/camera/image"),
+                rrb.BarChartView(name="Q-values", origin="policy/q_values"),
+                rrb.BarChartView(name="advantages", origin="policy/advantages"),
+            ),
+            rrb.Vertical(
+                rrb.TimeSeriesView(name="action", origin="policy/action"),
+                rrb.TimeSeriesView(name="velocity setpoint (body, m/s)", origin="setpoint"),
+                rrb.TimeSeriesView(name="altitude / error (m)", origin="vehicle"),
+                rrb.TimeSeriesView(name="latency (ms)", origin="timing"),
+                rrb.TextLogView(name="flight mode / armed", origin="status"),
+            ),
+            column_shares=[3, 2, 2],
+        ),
+        rrb.TimePanel(state="collapsed"),
+        collapse_panels=False,
+    )

@@ -1,0 +1,251 @@
+"""Camera frame sources behind one small interface.
+
+    src = open_frame_source("sim", world=..., ground_truth=feed)   # or "0", "video.mp4", "rtsp://..."
+    frame = await src.frame_at(t_s, timeout_s)    # Frame | None (None: no frame in time = stale)
+    src.hfov_deg, src.bgr                          # what preprocess needs to crop/convert
+    src.close()
+
+* `SimCamera`: renders with `sitl.render.CameraRenderer` from the TRUE pose in the SITL's
+  ground-truth stream at the frame's sim timestamp, with the world's camera and scene (the same
+  `WorldConfig` the SITL was started with, so both see one world). It also answers the policy's
+  own view test (`marker_visible`: the training env's marker-lost rule on the true pose).
+  Faults for tests: `occlude` windows (a grey patch over the marker pad) and `stall` windows (no
+  new frames), in sim seconds after `fault_t0`.
+* `OpenCVSource`: `cv2.VideoCapture` on a device index, a file or a URL, optional OpenCV
+  calibration (camera_matrix / distortion_coefficients YAML): frames are undistorted and the
+  horizontal FOV comes from the calibration, so `mavland.observation.preprocess` crops to the
+  policy's FOV. Timestamps: the file's position (CAP_PROP_POS_MSEC) for files (offline replay:
+  a recorded video drives the pipeline at its own clock), the receive clock for live sources.
+  Marker visibility from a cv2.aruco detector on the full frame.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+__all__ = ["Frame", "FrameSource", "SimCamera", "OpenCVSource", "Fault", "parse_faults", "load_calibration", "open_frame_source"]
+
+
+@dataclass
+class Frame:
+    image: np.ndarray  # (H, W, 3) RGB (or BGR when the source says bgr) uint8
+    t_s: float  # capture time (sim time for the sim camera)
+    marker_visible: bool | None = None  # None: the source cannot tell
+    truth: object | None = None  # the true pose it was rendered from (sim only)
+    wall_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class Fault:
+    kind: str  # "occlude" | "stall"
+    start_s: float
+    duration_s: float
+
+    def active(self, t_rel: float) -> bool:
+        return self.start_s <= t_rel < self.start_s + self.duration_s
+
+
+def parse_faults(items: list[str] | None) -> list[Fault]:
+    """`["occlude@3:2.5", "stall@8:1"]` -> faults (sim seconds after the policy starts)."""
+    out = []
+    for it in items or []:
+        try:
+            kind, rest = it.split("@", 1)
+            a, b = rest.split(":", 1)
+            f = Fault(kind.strip().lower(), float(a), float(b))
+        except ValueError:
+            raise ValueError(f"fault {it!r}: expected KIND@START:DURATION, e.g. occlude@3:2") from None
+        if f.kind not in ("occlude", "stall") or f.duration_s <= 0 or f.start_s < 0:
+            raise ValueError(f"fault {it!r}: kind must be occlude or stall, start >= 0, duration > 0")
+        out.append(f)
+    return out
+
+
+class FrameSource:
+    hfov_deg: float | None = None
+    bgr: bool = False
+    name: str = "source"
+    faults: list[Fault]
+    fault_t0: float | None = None  # sim time the fault windows count from
+
+    async def frame_at(self, t_s: float, timeout_s: float) -> Frame | None:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+    def fault_active(self, kind: str, t_s: float) -> bool:
+        if self.fault_t0 is None:
+            return False
+        return any(f.kind == kind and f.active(t_s - self.fault_t0) for f in self.faults)
+
+
+class SimCamera(FrameSource):
+    """Renders the world's camera from the SITL's true pose at each decision's sim time."""
+
+    name = "sim"
+
+    def __init__(self, world, ground_truth, faults: list[Fault] | None = None, marker_lost_rule: str = "center") -> None:  # noqa: ANN001
+        from sitl.render import CameraRenderer, Scene
+
+        self.world = world
+        self.gt = ground_truth
+        cam = world.camera
+        self.camera = cam
+        self.renderer = CameraRenderer(cam, Scene.cached(world.marker, world.ground), channels=3)
+        fx = cam.intrinsics[0]
+        self.hfov_deg = math.degrees(2.0 * math.atan(0.5 * cam.width_px / fx))
+        self.faults = list(faults or [])
+        self.rule = marker_lost_rule
+        self._last: Frame | None = None
+
+    async def frame_at(self, t_s: float, timeout_s: float) -> Frame | None:
+        pose = await self.gt.wait_until(t_s, timeout_s)
+        if pose is None:
+            return None
+        if self.fault_active("stall", pose.t_s):
+            return self._last  # the camera stalls: the newest frame stays the old one
+        img = self.renderer.render_rgb(pose.pos_ned_m, pose.quat_wxyz)
+        visible = self.renderer.marker_in_view(pose.pos_ned_m, pose.quat_wxyz, self.rule)
+        if self.fault_active("occlude", pose.t_s):
+            self._occlude(img, pose)
+            visible = False
+        self._last = Frame(img, pose.t_s, visible, pose, time.perf_counter())
+        return self._last
+
+    def _occlude(self, img: np.ndarray, pose) -> None:  # noqa: ANN001
+        pad = self.renderer.scene.pad_corners_ned
+        uv, front = self.renderer.project_points_ned(pad, pose.pos_ned_m, pose.quat_wxyz)
+        if not np.all(front):
+            return
+        c = uv.mean(axis=0)
+        poly = np.round(c + 1.3 * (uv - c)).astype(np.int32)  # a cover a bit larger than the pad
+        cv2.fillConvexPoly(img, poly, (96, 92, 84))
+
+
+def load_calibration(path: str | Path) -> tuple[np.ndarray, np.ndarray, tuple[int, int] | None]:
+    """OpenCV calibration YAML/XML/JSON (cv2.FileStorage): camera_matrix, distortion_coefficients,
+    optional image_width / image_height. Returns (K, dist, (w, h) or None)."""
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"calibration file {p} does not exist")
+    fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
+    try:
+        k = fs.getNode("camera_matrix").mat()
+        d = fs.getNode("distortion_coefficients").mat()
+        w, h = fs.getNode("image_width").real(), fs.getNode("image_height").real()
+    finally:
+        fs.release()
+    if k is None or k.shape != (3, 3):
+        raise ValueError(f"calibration {p}: needs a 3x3 camera_matrix")
+    d = np.zeros(5) if d is None else d.reshape(-1)
+    return k.astype(float), d.astype(float), ((int(w), int(h)) if w > 0 and h > 0 else None)
+
+
+class OpenCVSource(FrameSource):
+    """cv2.VideoCapture (device index, file, URL); BGR frames, undistorted with a calibration."""
+
+    name = "opencv"
+    bgr = True
+
+    def __init__(self, source: str, calibration: str | None = None, hfov_deg: float | None = None,
+                 faults: list[Fault] | None = None, aruco_dict: str = "DICT_4X4_50", marker_id: int | None = 26) -> None:
+        src: int | str = int(source) if source.isdigit() else source
+        self.is_file = isinstance(src, str) and Path(src).is_file()
+        self.cap = cv2.VideoCapture(src)
+        if not self.cap.isOpened():
+            raise ValueError(f"camera {source!r}: cv2.VideoCapture could not open it")
+        self.source = source
+        self.faults = list(faults or [])
+        self.K = self.dist = None
+        self._maps = None
+        self.hfov_deg = hfov_deg
+        if calibration:
+            self.K, self.dist, _ = load_calibration(calibration)
+            w = int(self.cap.get(cv2.CAP_PROP_FRAME_WIDTH)) or int(2 * self.K[0, 2])
+            self.hfov_deg = math.degrees(2.0 * math.atan(0.5 * w / self.K[0, 0]))
+        self._t0 = time.perf_counter()
+        self._eof = False
+        self._last: Frame | None = None
+        self._pending: tuple[float, np.ndarray] | None = None
+        self.frames_read = 0
+        d = getattr(cv2.aruco, aruco_dict)
+        self._detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(d), cv2.aruco.DetectorParameters())
+        self.marker_id = marker_id
+
+    def _read(self) -> tuple[float, np.ndarray] | None:
+        ok, img = self.cap.read()
+        if not ok:
+            self._eof = True
+            return None
+        self.frames_read += 1
+        if self.is_file:
+            t = self.cap.get(cv2.CAP_PROP_POS_MSEC) * 1e-3
+        else:
+            t = time.perf_counter() - self._t0
+        if self.K is not None:
+            if self._maps is None:
+                h, w = img.shape[:2]
+                self._maps = cv2.initUndistortRectifyMap(self.K, self.dist, None, self.K, (w, h), cv2.CV_16SC2)
+            img = cv2.remap(img, self._maps[0], self._maps[1], cv2.INTER_LINEAR)
+        return t, img
+
+    @property
+    def eof(self) -> bool:
+        return self._eof
+
+    def marker_visible(self, img_bgr: np.ndarray) -> bool:
+        corners, ids, _ = self._detector.detectMarkers(img_bgr)
+        if ids is None:
+            return False
+        return self.marker_id is None or int(self.marker_id) in ids.reshape(-1).tolist()
+
+    async def frame_at(self, t_s: float, timeout_s: float) -> Frame | None:
+        """Files: the newest frame with timestamp <= t_s (frames in between are skipped, as a
+        live camera's are). Live: the next frame read (its receive time)."""
+        if self.is_file:
+            got = self._last
+            while True:
+                nxt = self._pending or self._read()
+                self._pending = None
+                if nxt is None:
+                    break
+                if nxt[0] > t_s + 1e-6:
+                    self._pending = nxt
+                    break
+                got = Frame(nxt[1], nxt[0], None, None, time.perf_counter())
+            if got is None:
+                return None
+            if got is not self._last and not self.fault_active("stall", got.t_s):
+                got.marker_visible = self.marker_visible(got.image)
+                self._last = got
+            return self._last
+        loop = asyncio.get_running_loop()
+        nxt = await asyncio.wait_for(loop.run_in_executor(None, self._read), timeout_s)
+        if nxt is None:
+            return self._last
+        f = Frame(nxt[1], nxt[0], None, None, time.perf_counter())
+        f.marker_visible = self.marker_visible(f.image)
+        self._last = f
+        return f
+
+    def close(self) -> None:
+        self.cap.release()
+
+
+def open_frame_source(spec: str, *, world=None, ground_truth=None, calibration: str | None = None,  # noqa: ANN001
+                      faults: list[Fault] | None = None, hfov_deg: float | None = None) -> FrameSource:
+    if spec == "sim":
+        if world is None or ground_truth is None:
+            raise ValueError("the sim camera needs the world config and the SITL ground-truth feed")
+        return SimCamera(world, ground_truth, faults)
+    return OpenCVSource(spec, calibration=calibration, hfov_deg=hfov_deg, faults=faults,
+                        aruco_dict=world.marker.dictionary if world is not None else "DICT_4X4_50",
+                        marker_id=world.marker.marker_id if world is not None else 26)

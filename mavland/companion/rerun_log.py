@@ -1,0 +1,163 @@
+"""Flight recording: everything on one `sim_time` timeline (seconds of SITL/vehicle time).
+
+Entities (the contract `mavland replay --summary` and the tests read back):
+
+    world                         ViewCoordinates FRD (NED world: x north, y east, z down), static
+    world/marker                  Boxes3D of the pad + marker square, static
+    world/vehicle                 Transform3D: true pose (sim) / estimated pose (real)
+    world/vehicle/camera          Transform3D: camera mount (camera RDF -> body FRD), static
+    world/vehicle/camera/image    Pinhole (static) + EncodedImage (JPEG of the camera frame)
+    world/trajectory              LineStrips3D of the flown path so far
+    policy/q_values, policy/advantages   BarChart per decision (advantage = Q - mean Q)
+    policy/q/a<i>                 Scalars, Q of each action over time
+    policy/action                 Scalars, chosen action index (-1: failsafe/no policy action)
+    setpoint/vx|vy|vz             Scalars, the body-frame velocity setpoint sent (m/s, vz down)
+    vehicle/altitude_m, vehicle/horizontal_error_m   Scalars
+    status/flight_mode, status/armed                 TextLog on change, Scalars armed (0/1)
+    events                        TextLog: failsafes, phases, errors (level WARN/ERROR)
+    timing/latency_ms             Scalars: frame-in -> setpoint-out of each decision
+    timing/log_ms                 Scalars: time spent logging the previous decision
+    flight/summary                TextDocument (JSON), static, written at the end
+
+Logging happens after the setpoint is sent, so it never delays the command; the rerun SDK batches
+and writes on its own thread.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from typing import Any
+
+import cv2
+import numpy as np
+import rerun as rr
+
+from mavland.companion.blueprint import flight_blueprint
+
+__all__ = ["FlightLog", "TIMELINE"]
+
+TIMELINE = "sim_time"
+
+
+class FlightLog:
+    def __init__(self, save: str | None = None, spawn: bool = False, app_id: str = "mavland_fly",
+                 jpeg_quality: int = 90, enabled: bool = True) -> None:
+        self.enabled = enabled and (save is not None or spawn)
+        self.rec = None
+        self.traj: list[list[float]] = []
+        self.jpeg_quality = int(jpeg_quality)
+        self._mode = None
+        self._armed = None
+        self.last_log_ms = 0.0
+        if not self.enabled:
+            return
+        self.rec = rr.RecordingStream(app_id)
+        bp = flight_blueprint()
+        if save is not None:
+            self.rec.save(save, default_blueprint=bp)
+        if spawn:
+            self.rec.spawn(default_blueprint=bp) if save is None else None
+        self.rec.log("world", rr.ViewCoordinates.FRD, static=True)
+
+    # ---------------------------------------------------------------- static
+    def static_world(self, marker, camera) -> None:  # noqa: ANN001
+        if not self.enabled:
+            return
+        n, e = marker.centre_ne_m
+        self.rec.log("world/marker", rr.Boxes3D(
+            centers=[[n, e, 0.0], [n, e, -0.001]], half_sizes=[[marker.pad_size_m / 2] * 2 + [0.0005], [marker.size_m / 2] * 2 + [0.0005]],
+            colors=[[240, 240, 240], [20, 20, 20]], labels=["pad", f"ArUco {marker.marker_id}"],
+            rotation_axis_angles=[rr.RotationAxisAngle(axis=[0, 0, 1], degrees=marker.yaw_deg)] * 2,
+        ), static=True)
+        self.static_camera(camera.rotation_cam_to_body(), camera.mount_offset_body_m,
+                           camera.intrinsics, (camera.width_px, camera.height_px))
+
+    def static_camera(self, r_c2b, offset, intrinsics, size) -> None:  # noqa: ANN001
+        if not self.enabled:
+            return
+        fx, fy, cx, cy = intrinsics
+        self.rec.log("world/vehicle/camera", rr.Transform3D(translation=list(offset), mat3x3=np.asarray(r_c2b)), static=True)
+        self.rec.log("world/vehicle/camera/image", rr.Pinhole(
+            focal_length=[fx, fy], principal_point=[cx, cy], resolution=list(size), camera_xyz=rr.ViewCoordinates.RDF,
+            image_plane_distance=0.3), static=True)
+
+    # --------------------------------------------------------------- per step
+    def t(self, t_s: float) -> None:
+        if self.enabled:
+            self.rec.set_time(TIMELINE, duration=float(t_s))
+
+    def pose(self, t_s: float, pos_ned, quat_wxyz, marker_ne=None, trail_every: int = 1) -> None:  # noqa: ANN001
+        if not self.enabled:
+            return
+        self.t(t_s)
+        w, x, y, z = (float(v) for v in quat_wxyz)
+        p = [float(v) for v in pos_ned]
+        self.rec.log("world/vehicle", rr.Transform3D(translation=p, quaternion=rr.Quaternion(xyzw=[x, y, z, w])))
+        self.traj.append(p)
+        if len(self.traj) % trail_every == 0:
+            self.rec.log("world/trajectory", rr.LineStrips3D([self.traj], colors=[[255, 120, 0]], radii=[0.01]))
+        self.rec.log("vehicle/altitude_m", rr.Scalars(-p[2]))
+        if marker_ne is not None:
+            self.rec.log("vehicle/horizontal_error_m", rr.Scalars(float(np.hypot(p[0] - marker_ne[0], p[1] - marker_ne[1]))))
+
+    def frame(self, t_s: float, image: np.ndarray, bgr: bool = False) -> None:
+        if not self.enabled:
+            return
+        self.t(t_s)
+        img = image if bgr else cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+        if ok:
+            self.rec.log("world/vehicle/camera/image", rr.EncodedImage(contents=buf.tobytes(), media_type="image/jpeg"))
+
+    def decision(self, t_s: float, q: np.ndarray | None, action: int, setpoint: tuple[float, float, float],
+                 latency_ms: float) -> None:
+        if not self.enabled:
+            return
+        t0 = time.perf_counter()
+        self.t(t_s)
+        if q is not None:
+            q = np.asarray(q, dtype=np.float64)
+            self.rec.log("policy/q_values", rr.BarChart(q))
+            self.rec.log("policy/advantages", rr.BarChart(q - q.mean()))
+            for i, v in enumerate(q):
+                self.rec.log(f"policy/q/a{i}", rr.Scalars(float(v)))
+        self.rec.log("policy/action", rr.Scalars(float(action)))
+        vx, vy, vz = setpoint
+        self.rec.log("setpoint/vx", rr.Scalars(float(vx)))
+        self.rec.log("setpoint/vy", rr.Scalars(float(vy)))
+        self.rec.log("setpoint/vz", rr.Scalars(float(vz)))
+        self.rec.log("timing/latency_ms", rr.Scalars(float(latency_ms)))
+        self.rec.log("timing/log_ms", rr.Scalars(self.last_log_ms))
+        self.last_log_ms = (time.perf_counter() - t0) * 1e3
+
+    def status(self, t_s: float, mode: str, armed: bool) -> None:
+        if not self.enabled:
+            return
+        if mode != self._mode:
+            self.t(t_s)
+            self.rec.log("status/flight_mode", rr.TextLog(f"mode {mode}", level="INFO"))
+            self._mode = mode
+        if armed != self._armed:
+            self.t(t_s)
+            self.rec.log("status/armed", rr.Scalars(1.0 if armed else 0.0))
+            self.rec.log("status/armed_log", rr.TextLog("armed" if armed else "disarmed", level="INFO"))
+            self._armed = armed
+
+    def event(self, t_s: float, text: str, level: str = "INFO") -> None:
+        if not self.enabled:
+            return
+        self.t(t_s)
+        self.rec.log("events", rr.TextLog(text, level=level))
+
+    def summary(self, data: dict[str, Any]) -> None:
+        if not self.enabled:
+            return
+        self.rec.log("flight/summary", rr.TextDocument(json.dumps(data, indent=1), media_type="text/plain"), static=True)
+
+    def close(self) -> None:
+        if self.enabled and self.rec is not None:
+            self.rec.flush()
+            self.rec.disconnect()
+            self.rec = None
+            self.enabled = False
