@@ -234,8 +234,7 @@ class LandingEnvConfig:
     @property
     def observation(self) -> ObservationSpec:
         cam = self.camera
-        fx = cam.intrinsics[0]
-        hfov = math.degrees(2.0 * math.atan(0.5 * cam.width_px / fx))
+        hfov = float(cam.hfov_deg) if cam.fx is None else math.degrees(2.0 * math.atan(0.5 * cam.width_px / cam.intrinsics[0]))
         return ObservationSpec(
             width_px=self.resolution_px, height_px=self.resolution_px, grayscale=bool(self.grayscale),
             frame_stack=self.frame_stack, hfov_deg=hfov, decision_rate_hz=float(self.world.control_rate_hz),
@@ -295,8 +294,11 @@ class LandingEnv(gym.Env):
                  preset: str | None = None, **overrides: Any) -> None:
         if config is None:
             config = LandingEnvConfig.from_preset(preset or "paper", **overrides)
-        elif preset is not None or overrides:
-            config = config.replace(**({"preset": preset} if preset else {}), **overrides)
+        else:
+            if preset is not None and preset != config.preset:
+                raise ValueError(f"give either a config (preset {config.preset!r}) or preset={preset!r}, not both")
+            if overrides:
+                config = config.replace(**overrides)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.config = cfg = config

@@ -53,7 +53,7 @@ def test_spaces_and_spec():
     assert obs.shape == (4, 64, 64) and obs.dtype == np.uint8
     d = observation_spec(LandingEnvConfig.paper(grayscale=True, resolution_px=64))
     assert d["shape"] == [4, 64, 64] and d["layout"] == "stack_chw" and d["frame_stack"] == 4
-    assert d["grayscale"] is True and abs(d["hfov_deg"] - 60.0) < 1e-9 and d["decision_rate_hz"] == 10
+    assert d["grayscale"] is True and d["hfov_deg"] == 60.0 and d["decision_rate_hz"] == 10
     assert d["actions"]["vx_vy_mps"][8] == [0.15, 0.15]
     assert ObservationSpec.from_dict(d) == LandingEnvConfig.paper(grayscale=True, resolution_px=64).observation
 
@@ -243,6 +243,8 @@ def test_config_validation_names_field():
         LandingEnvConfig(start_altitude_m=0.5, land_altitude_m=0.6)
     with pytest.raises(ConfigError, match="wind_speed_range_mps"):
         LandingEnvConfig(wind_speed_range_mps=(1.0, 0.5))
+    with pytest.raises(ValueError, match="not both"):
+        LandingEnv(LandingEnvConfig.paper(), preset="randomized")
     r = LandingEnvConfig.randomized()
     assert r.start_offset_ne_m is None and r.start_yaw_deg is None and r.preset == "randomized"
     p = LandingEnvConfig.paper()
