@@ -1,0 +1,267 @@
+"""Condition suites: named, seeded, documented sets of landing episodes, stored as TOML data files.
+
+A suite file (``suites/<name>.toml``)::
+
+    [suite]
+    name = "wind"                     # must equal the file's stem
+    description = "steady wind from a random direction, with and without gusts"
+    seed = 3000                       # episode i of the suite resets with episode_seed(seed, i)
+    episodes = 40                     # default number of episodes (the benchmark may override)
+    base = "paper"                    # LandingEnvConfig preset of every condition: paper | randomized
+
+    [[condition]]                     # one or more; episode i runs condition i % len(conditions)
+    name = "steady-0.5"
+    base = "paper"                    # optional, overrides [suite].base for this condition
+    [condition.env]                   # LandingEnvConfig fields (see ENV_FIELDS)
+    wind_speed_range_mps = [0.5, 0.5]
+    [condition.image_effects]         # sitl.image_effects.ImageEffectsConfig fields
+    [condition.marker]                # sitl.camera.MarkerConfig fields (yaw_deg, size_m, pad_size_m, ...)
+    [condition.ground]                # sitl.camera.GroundConfig fields (texture, seed, ...)
+
+Round-robin assignment keeps every prefix of a suite balanced over its conditions, and the
+per-index seeds make episode i the same episode for every controller (paired comparisons).
+
+`load_suite(path)` validates everything up front, building each condition's
+`LandingEnvConfig`; a malformed file raises `SuiteError` whose message starts with the file and
+the offending field, e.g. ``suites/wind.toml: condition[1].env.wind_speed_range_mps: ...``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "SuiteError",
+    "Condition",
+    "Suite",
+    "SUITES_DIR",
+    "ENV_FIELDS",
+    "load_suite",
+    "parse_suite",
+    "find_suite",
+    "list_suites",
+]
+
+SUITES_DIR = Path(__file__).resolve().parent.parent / "suites"
+BASES = ("paper", "randomized")
+# LandingEnvConfig fields a suite may set (the task definition itself -- reward, termination -- is
+# deliberately not among them: every suite scores the same task).
+ENV_FIELDS = (
+    "start_altitude_m",
+    "start_offset_ne_m",
+    "start_yaw_deg",
+    "start_margin_px",
+    "settle_s",
+    "wind_speed_range_mps",
+    "wind_gust_std_mps",
+    "max_steps",
+)
+_SUITE_KEYS = {"name", "description", "seed", "episodes", "base"}
+_COND_KEYS = {"name", "description", "base", "env", "image_effects", "marker", "ground"}
+RANDOM = "random"  # start_offset_ne_m / start_yaw_deg = "random": drawn per episode
+
+
+class SuiteError(ValueError):
+    """A suite file is missing, unreadable or malformed; the message names the file and field."""
+
+
+@dataclass(frozen=True)
+class Condition:
+    name: str
+    description: str
+    env_config: Any  # mavland.landing_env.LandingEnvConfig
+    spec: dict[str, Any]  # the condition as written in the file (for reports)
+
+
+@dataclass(frozen=True)
+class Suite:
+    name: str
+    description: str
+    seed: int
+    episodes: int
+    conditions: tuple[Condition, ...]
+    path: str
+
+    def condition_of(self, index: int) -> Condition:
+        """The condition episode `index` runs (round-robin)."""
+        return self.conditions[index % len(self.conditions)]
+
+    def episode_seed(self, index: int) -> int:
+        from mavland.evaluate import episode_seed
+
+        return episode_seed(self.seed, index)
+
+    def episode_plan(self, episodes: int | None = None) -> list[tuple[int, int, int]]:
+        """[(index, condition index, reset seed)] for the first `episodes` (default: the suite's)."""
+        n = self.episodes if episodes is None else int(episodes)
+        return [(i, i % len(self.conditions), self.episode_seed(i)) for i in range(n)]
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "description": self.description,
+            "seed": self.seed,
+            "episodes": self.episodes,
+            "path": self.path,
+            "conditions": [{"name": c.name, "description": c.description, **c.spec} for c in self.conditions],
+        }
+
+
+# ------------------------------------------------------------------------------ loading
+def list_suites(directory: Path | str = SUITES_DIR) -> list[str]:
+    return sorted(p.stem for p in Path(directory).glob("*.toml"))
+
+
+def find_suite(name_or_path: str, directory: Path | str = SUITES_DIR) -> Path:
+    """A suite name (``wind``) or a path to a .toml file."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise SuiteError(f"{p}: no such suite file")
+        return p
+    cand = Path(directory) / f"{name_or_path}.toml"
+    if not cand.is_file():
+        known = ", ".join(list_suites(directory)) or "none"
+        raise SuiteError(f"unknown suite {name_or_path!r}: no {cand}; known suites: {known}")
+    return cand
+
+
+def load_suite(name_or_path: str | Path, directory: Path | str = SUITES_DIR) -> Suite:
+    path = find_suite(str(name_or_path), directory)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise SuiteError(f"{path}: cannot read ({exc})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SuiteError(f"{path}: not valid TOML ({exc})") from None
+    return parse_suite(data, str(path), expected_name=path.stem)
+
+
+def _err(src: str, field: str, msg: str) -> SuiteError:
+    return SuiteError(f"{src}: {field}: {msg}")
+
+
+def _check_keys(src: str, where: str, table: Any, allowed: set[str] | tuple[str, ...]) -> dict[str, Any]:
+    if not isinstance(table, dict):
+        raise _err(src, where, f"must be a table, got {type(table).__name__} {table!r}")
+    for k in table:
+        if k not in allowed:
+            raise _err(src, f"{where}.{k}" if where else k,
+                       f"unknown field; allowed: {', '.join(sorted(allowed))}")
+    return table
+
+
+def _dataclass_fields(cls: type) -> tuple[str, ...]:
+    return tuple(f.name for f in dataclasses.fields(cls))
+
+
+def parse_suite(data: dict[str, Any], src: str = "<suite>", expected_name: str | None = None) -> Suite:
+    """Validate a parsed suite document and build its conditions' env configs."""
+    from mavland.landing_env import LandingEnvConfig
+    from sitl.camera import GroundConfig, MarkerConfig
+    from sitl.errors import ConfigError
+    from sitl.image_effects import ImageEffectsConfig
+
+    _check_keys(src, "", data, {"suite", "condition"})
+    if "suite" not in data:
+        raise _err(src, "suite", "missing [suite] table (name, description, seed, episodes, base)")
+    head = _check_keys(src, "suite", data["suite"], _SUITE_KEYS)
+    for k in ("name", "description", "seed", "episodes"):
+        if k not in head:
+            raise _err(src, f"suite.{k}", "missing")
+    name = head["name"]
+    if not isinstance(name, str) or not name or not all(ch.isalnum() or ch in "-_" for ch in name):
+        raise _err(src, "suite.name", f"got {name!r}; must be a non-empty word (letters, digits, - or _)")
+    if expected_name is not None and name != expected_name:
+        raise _err(src, "suite.name", f"got {name!r}; must equal the file name {expected_name!r}")
+    desc = head["description"]
+    if not isinstance(desc, str) or not desc.strip():
+        raise _err(src, "suite.description", "must be a non-empty string saying what the suite tests")
+    seed = head["seed"]
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise _err(src, "suite.seed", f"got {seed!r}; must be an integer >= 0")
+    episodes = head["episodes"]
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise _err(src, "suite.episodes", f"got {episodes!r}; must be an integer >= 1")
+    base = head.get("base", "paper")
+    if base not in BASES:
+        raise _err(src, "suite.base", f"got {base!r}; use one of {', '.join(BASES)}")
+    conds_raw = data.get("condition")
+    if not isinstance(conds_raw, list) or not conds_raw:
+        raise _err(src, "condition", "need at least one [[condition]] table")
+
+    env_allowed = set(ENV_FIELDS)
+    fx_allowed = set(_dataclass_fields(ImageEffectsConfig))
+    marker_allowed = set(_dataclass_fields(MarkerConfig))
+    ground_allowed = set(_dataclass_fields(GroundConfig))
+    conditions: list[Condition] = []
+    names: set[str] = set()
+    for i, raw in enumerate(conds_raw):
+        where = f"condition[{i}]"
+        c = _check_keys(src, where, raw, _COND_KEYS)
+        cname = c.get("name")
+        if not isinstance(cname, str) or not cname or not all(ch.isalnum() or ch in "-_." for ch in cname):
+            raise _err(src, f"{where}.name", f"got {cname!r}; must be a non-empty word (letters, digits, - _ .)")
+        if cname in names:
+            raise _err(src, f"{where}.name", f"duplicate condition name {cname!r}")
+        names.add(cname)
+        cdesc = c.get("description", "")
+        if not isinstance(cdesc, str):
+            raise _err(src, f"{where}.description", "must be a string")
+        cbase = c.get("base", base)
+        if cbase not in BASES:
+            raise _err(src, f"{where}.base", f"got {cbase!r}; use one of {', '.join(BASES)}")
+        env = dict(_check_keys(src, f"{where}.env", c.get("env", {}), env_allowed))
+        for key in ("start_offset_ne_m", "start_yaw_deg"):
+            if env.get(key) == RANDOM:
+                env[key] = None
+            elif isinstance(env.get(key), str):
+                raise _err(src, f"{where}.env.{key}", f"got {env[key]!r}; give a value or \"random\"")
+        for key in ("start_offset_ne_m", "wind_speed_range_mps"):
+            if isinstance(env.get(key), list):
+                env[key] = tuple(env[key])
+        fx = _check_keys(src, f"{where}.image_effects", c.get("image_effects", {}), fx_allowed)
+        mk = _check_keys(src, f"{where}.marker", c.get("marker", {}), marker_allowed)
+        gr = _check_keys(src, f"{where}.ground", c.get("ground", {}), ground_allowed)
+        cfg_field = f"{where}"
+        try:
+            cfg_field = f"{where}.marker"
+            base_cfg = LandingEnvConfig.from_preset(cbase)
+            world = base_cfg.world
+            if mk:
+                m = {k: tuple(v) if isinstance(v, list) else v for k, v in mk.items()}
+                world = world.replace(marker=dataclasses.replace(world.marker, **m))
+            cfg_field = f"{where}.ground"
+            if gr:
+                g = {k: tuple(v) if isinstance(v, list) else v for k, v in gr.items()}
+                world = world.replace(ground=dataclasses.replace(world.ground, **g))
+            cfg_field = f"{where}.image_effects"
+            fxc = None
+            if fx:
+                f = {k: tuple(v) if isinstance(v, list) else v for k, v in fx.items()}
+                fxc = ImageEffectsConfig(**f)
+            cfg_field = f"{where}.env"
+            # (not as a from_preset keyword: randomized() reads `image_effects` as an on/off flag)
+            env_cfg = LandingEnvConfig.from_preset(cbase, world=world, **env).replace(image_effects=fxc)
+        except (ConfigError, TypeError, ValueError) as exc:
+            raise _err(src, _field_of(cfg_field, str(exc)), str(exc)) from None
+        spec = {"base": cbase, "env": c.get("env", {}), "image_effects": fx, "marker": mk, "ground": gr}
+        conditions.append(Condition(cname, cdesc, env_cfg, {k: v for k, v in spec.items() if v or k == "base"}))
+    return Suite(name, desc, int(seed), int(episodes), tuple(conditions), src)
+
+
+def _field_of(where: str, message: str) -> str:
+    """`condition[1].env` + "landing_env.wind_speed_range_mps: ..." -> `condition[1].env.wind_speed_range_mps`."""
+    head = message.split(":", 1)[0].strip()
+    if "." in head and " " not in head:
+        leaf = head.split(".", 1)[1]
+        leaf = leaf.split("[", 1)[0]
+        return f"{where}.{leaf}"
+    return where
+
