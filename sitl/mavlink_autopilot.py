@@ -174,7 +174,7 @@ class Autopilot:
         if p1 == 1.0:
             if fc.armed:
                 return ACCEPTED
-            if not self.world.fdm.on_ground() and not force:
+            if fc.land_stage != LandStage.LANDED and not self.world.fdm.on_ground() and not force:
                 self.text(SEV_CRITICAL, "Arming denied: vehicle not on the ground")
                 return TEMPORARILY_REJECTED
             fc.arm()
