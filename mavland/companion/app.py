@@ -157,8 +157,12 @@ class Companion:
         self.events.append({"t_s": round(t, 3), "name": name or "info", "level": level, "text": text})
         self.flog.event(t, text, level)
 
-    def _status(self) -> None:
+    def _status(self, pose: bool = True) -> None:
         self.flog.status(self.sim_now(), self.tel.mode, self.tel.armed)
+        if pose and self.gt is not None and self.gt.latest is not None and self.gt.latest is not getattr(self, "_logged_pose", None):
+            g = self.gt.latest
+            self._logged_pose = g
+            self.flog.pose(g.t_s, g.pos_ned_m, g.quat_wxyz, self.marker_ne)
 
     # ------------------------------------------------------------- set-up (1)
     async def prepare(self) -> None:
@@ -379,8 +383,6 @@ class Companion:
             self.flog.decision(t_dec, q, act, sp, lat_ms)
             if frame is not None and fresh and self.o.log_images:
                 self.flog.frame(frame.t_s, frame.image, bgr=src.bgr)
-            if frame is not None and getattr(frame, "truth", None) is not None:
-                self.flog.pose(frame.t_s, frame.truth.pos_ned_m, frame.truth.quat_wxyz, self.marker_ne)
             self._status()
             # ---- landing hand-over
             if fs.state is State.NOMINAL and alt <= pol.land_altitude_m:
@@ -430,6 +432,7 @@ class Companion:
             if time.perf_counter() - t_start > self.o.land_timeout_s:
                 raise FlightError(f"not disarmed {self.o.land_timeout_s:.0f} s after the landing hand-over")
         self.commanding = False
+        await self._sleep_sim(0.1)
         self._status()
         self.event("disarmed", name="disarmed")
 
