@@ -179,6 +179,14 @@ class Companion:
         validate_card(self.pol, source_hfov_deg=self.src.hfov_deg, sim_camera=cam,
                       world_control_rate_hz=self.world.control_rate_hz if o.camera == "sim" else None,
                       app_rate_hz=self.pol.decision_rate_hz)
+        size = getattr(self.src, "frame_size", None)
+        if size:  # an OpenCV source: the policy image must be cut from its frames (FOV and aspect)
+            from mavland.observation import preprocess
+
+            try:
+                preprocess(np.zeros((size[1], size[0], 3), np.uint8), self.pol.obs_spec, self.src.hfov_deg, self.src.bgr)
+            except ValueError as exc:
+                raise PolicyCardError(f"camera {o.camera} ({size[0]}x{size[1]}) cannot feed the policy: {exc}") from None
         self.stacker = FrameStacker(self.pol.obs_spec, src_hfov_deg=None if o.camera == "sim" else self.src.hfov_deg,
                                     bgr=self.src.bgr)
         log.info("policy %s: obs %s at %.0f Hz, start %.2f m, hand-over below %.2f m; camera %s (hfov %.1f deg)",
@@ -582,7 +590,7 @@ async def _offline(c: Companion) -> int:
     while True:
         t_k = k * dt
         frame = await src.frame_at(t_k, 1.0)
-        if frame is None or getattr(src, "eof", False) and frame.t_s < t_k - 2 * dt:
+        if frame is None or (getattr(src, "eof", False) and frame.t_s < t_k - dt):
             break
         t_in = time.perf_counter()
         obs = c.stacker.push(frame.image)

@@ -171,6 +171,8 @@ class OpenCVSource(FrameSource):
             self.K, self.dist, _ = load_calibration(calibration)
             w = int(self.cap.get(cv2.CAP_PROP_FRAME_WIDTH)) or int(2 * self.K[0, 2])
             self.hfov_deg = math.degrees(2.0 * math.atan(0.5 * w / self.K[0, 0]))
+        w, h = int(self.cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(self.cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+        self.frame_size = (w, h) if w > 0 and h > 0 else None
         self._t0 = time.perf_counter()
         self._eof = False
         self._last: Frame | None = None

@@ -1,0 +1,151 @@
+"""Companion app units: failsafe state machine, card checks, offline video pipeline, torch-free import."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mavland.companion.card_check import PolicyCardError, load_policy, validate_card
+from mavland.companion.failsafes import FailsafeMonitor, FailsafeParams, Observation, State
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def card(tmp_path_factory) -> Path:  # noqa: ANN001
+    from mavland.companion.centroid_policy import build_centroid_policy
+
+    return build_centroid_policy(tmp_path_factory.mktemp("pol") / "centroid")
+
+
+def run_fs(mon: FailsafeMonitor, seq):  # noqa: ANN001
+    out = []
+    for t, kw in seq:
+        cmd, evs = mon.update(Observation(t_s=t, **{"marker_visible": True, "frame_age_s": 0.0, **kw}))
+        out.append((cmd, [e.name for e in evs]))
+    return out
+
+
+def test_marker_lost_hold_climb_then_reacquire():
+    mon = FailsafeMonitor(FailsafeParams(CMP_MKR_LOST_T=0.3, CMP_MKR_HOLD_T=1.0, CMP_MKR_ACQ_T=5.0))
+    seq = [(0.1 * k, {"marker_visible": not (10 <= k < 40), "altitude_m": 2.0}) for k in range(50)]
+    out = run_fs(mon, seq)
+    names = [n for _, ns in out for n in ns]
+    assert names == ["marker_lost", "marker_reacquired"]
+    lost_k = next(k for k, (_, ns) in enumerate(out) if "marker_lost" in ns)
+    assert lost_k == 13  # 0.3 s after the marker left the view
+    assert out[lost_k][0].kind == "velocity" and out[lost_k][0].vz == 0.0  # hold first, no lateral motion
+    assert out[lost_k + 12][0].vz < 0  # then climb
+    back = next(k for k, (_, ns) in enumerate(out) if "marker_reacquired" in ns)
+    assert out[back][0].kind == "policy" and out[back][0].reset_stack
+
+
+def test_marker_not_reacquired_aborts_with_configured_action():
+    mon = FailsafeMonitor(FailsafeParams.parse_overrides(["CMP_MKR_ACQ_T=2", "CMP_MKR_ACT=rtl"]))
+    out = run_fs(mon, [(0.1 * k, {"marker_visible": False}) for k in range(40)])
+    assert out[-1][0].kind == "abort" and out[-1][0].abort.name == "RTL"
+    assert mon.state is State.ABORT
+
+
+def test_stale_camera_holds_then_aborts_and_link_and_takeover_stop():
+    mon = FailsafeMonitor(FailsafeParams(CMP_CAM_LOSS_T=0.5, CMP_CAM_ABRT_T=2.0))
+    out = run_fs(mon, [(0.1 * k, {"frame_age_s": 0.1 * k}) for k in range(40)])
+    assert [n for _, ns in out for n in ns] == ["camera_stale", "camera_abort"]
+    assert out[7][0].kind == "velocity" and (out[7][0].vx, out[7][0].vy, out[7][0].vz) == (0, 0, 0)
+    m2 = FailsafeMonitor()
+    assert run_fs(m2, [(0.0, {"link_age_s": 3.0})])[0][0].kind == "stop" and m2.state is State.LINK_LOST
+    m3 = FailsafeMonitor()
+    assert run_fs(m3, [(0.0, {"offboard_mode": False})])[0][0].kind == "stop" and m3.state is State.TAKEOVER
+
+
+def test_inference_error_holds_then_aborts():
+    mon = FailsafeMonitor(FailsafeParams(CMP_INF_ERR_N=3))
+    out = run_fs(mon, [(0.1 * k, {"inference_ok": False}) for k in range(3)])
+    assert out[0][0].kind == "velocity" and out[0][1] == ["inference_error"]
+    assert out[2][0].kind == "abort"
+
+
+def test_bad_parameter_names_rejected():
+    with pytest.raises(ValueError, match="unknown failsafe parameter"):
+        FailsafeParams.parse_overrides(["CMP_NOPE=1"])
+
+
+def test_card_validates_and_mismatches_are_listed(card, tmp_path):  # noqa: ANN001
+    from sitl.world import WorldConfig
+
+    w = WorldConfig()
+    pol = load_policy(card)
+    assert validate_card(pol, source_hfov_deg=60.0, sim_camera=w.camera, world_control_rate_hz=10, app_rate_hz=10) == []
+    with pytest.raises(PolicyCardError, match="narrower"):
+        validate_card(pol, source_hfov_deg=50.0)
+    with pytest.raises(PolicyCardError, match="control rate"):
+        validate_card(pol, source_hfov_deg=60.0, world_control_rate_hz=20)
+    with pytest.raises(PolicyCardError, match="descent rate"):
+        validate_card(pol, source_hfov_deg=60.0, descent_mps=0.2)
+    d = json.loads(card.read_text())
+    d["actions"]["vx_vy_mps"][0] = [0.3, 0.3]
+    d["observation"]["actions"]["vx_vy_mps"][0] = [0.3, 0.3]
+    bad = tmp_path / card.name
+    bad.write_text(json.dumps(d))
+    (tmp_path / d["onnx"]["file"]).write_bytes((card.parent / d["onnx"]["file"]).read_bytes())
+    with pytest.raises(PolicyCardError, match="action table"):
+        validate_card(load_policy(bad), source_hfov_deg=60.0)
+    d["observation"]["frame_stack"] = 3
+    d["observation"]["shape"] = [9, 84, 84]
+    bad.write_text(json.dumps(d))
+    with pytest.raises(PolicyCardError):
+        load_policy(bad)
+    bad.write_text("{not json")
+    with pytest.raises(PolicyCardError, match="JSON"):
+        load_policy(bad)
+
+
+def test_recorded_video_drives_the_pipeline_offline(card, tmp_path):  # noqa: ANN001
+    import cv2
+
+    from sitl.render import CameraRenderer, Scene
+    from sitl.world import WorldConfig
+
+    w = WorldConfig()
+    import dataclasses
+
+    cam = dataclasses.replace(w.camera, width_px=320, height_px=240, hfov_deg=80.0)  # a wider "real" camera: cropped + resized
+    r = CameraRenderer(cam, Scene.cached(w.marker, w.ground))
+    vid = tmp_path / "flight.avi"
+    vw = cv2.VideoWriter(str(vid), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (320, 240))
+    for k in range(60):  # 2 s at 30 fps, drifting over the marker
+        img = r.render_rgb(np.array([0.6 - 0.01 * k, 0.2, -2.5]), np.array([1.0, 0, 0, 0]))
+        vw.write(cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+    vw.release()
+    rrd = tmp_path / "offline.rrd"
+    hfov = float(np.degrees(2 * np.arctan(0.5 * 320 / cam.intrinsics[0])))
+    res = subprocess.run([sys.executable, "-m", "mavland", "fly", "--offline", "--camera", str(vid), "--hfov", str(hfov),
+                          "--policy", str(card), "--save", str(rrd)], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr[-3000:]
+    from mavland.companion.recording import read_recording, summarize
+
+    s = summarize(read_recording(rrd))
+    assert 19 <= s["decisions"] <= 22  # 10 Hz decisions over 2 s of 30 fps video
+    assert s["camera_frames"] == s["decisions"]
+    # marker north of the vehicle (ahead) -> the first actions fly forward (vx > 0: indices 6..8)
+    assert sum(s["action_histogram"][6:]) > 0
+
+
+def test_companion_never_imports_torch(card):  # noqa: ANN001
+    code = (
+        "import sys, asyncio\n"
+        "import mavland.cli, mavland.commands.fly, mavland.commands.replay\n"
+        "from mavland.companion import app, frame_sources, failsafes, rerun_log, blueprint, card_check, recording, ground_truth\n"
+        f"pol = card_check.load_policy({str(card)!r})\n"
+        "import numpy as np; pol.q_values(np.zeros(pol.obs_spec.shape, np.uint8))\n"
+        "c = app.Companion(app.FlyOptions(policy=%r))\n"
+        "assert 'torch' not in sys.modules, 'torch imported'\n"
+        "print('ok')\n" % str(card)
+    )
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "ok" in r.stdout, r.stderr
