@@ -132,8 +132,8 @@ def test_recorded_video_drives_the_pipeline_offline(card, tmp_path):  # noqa: AN
     s = summarize(read_recording(rrd))
     assert 19 <= s["decisions"] <= 22  # 10 Hz decisions over 2 s of 30 fps video
     assert s["camera_frames"] == s["decisions"]
-    # marker north of the vehicle (ahead) -> the first actions fly forward (vx > 0: indices 6..8)
-    assert sum(s["action_histogram"][6:]) > 0
+    # the vehicle is north of the marker (marker behind, image bottom) -> it flies backward (vx < 0: indices 0..2)
+    assert sum(s["action_histogram"][:3]) > 0
 
 
 def test_companion_never_imports_torch(card):  # noqa: ANN001
