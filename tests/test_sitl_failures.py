@@ -155,7 +155,8 @@ def test_failsafe_over_udp_with_pymavlink():
 
         m.mav.command_long_send(sysid, 0, 400, 0, 1, 0, 0, 0, 0, 0, 0)
         m.mav.command_long_send(sysid, 0, 22, 0, NAN, NAN, NAN, NAN, NAN, NAN, NAN)
-        mode(50593792, 20)  # Hold after takeoff
+        mode(33816576, 5)  # Takeoff ...
+        mode(50593792, 20)  # ... then Hold
         setpoint()
         m.mav.command_long_send(sysid, 0, 176, 0, 1 | 128, 6, 0, 0, 0, 0, 0)
         mode(393216, 3)
