@@ -62,6 +62,23 @@ def test_pose_estimate_within_5cm_3deg(pose, resolution):
     assert np.linalg.norm(target) < 0.05
 
 
+def test_marker_whose_pad_runs_off_the_image_edge_is_detected():
+    """Regression: a randomized start where the whole marker is in view but its white pad is cut
+    by the image edge; OpenCV's default minDistanceToBorder=3 missed it (and the episode failed)."""
+    wc = WorldConfig()
+    cam = detector_camera(wc.camera)
+    rend = CameraRenderer(cam, Scene.cached(wc.marker, wc.ground), channels=1)
+    q = euler_to_quat(0.0, 0.0, -1.3269)
+    pos = np.array([-1.1011, -0.2211, -2.8])
+    uv = rend.marker_corners_px(pos, q)
+    assert uv.max() < cam.width_px - 20 and uv.min() > 20  # marker corners well inside
+    assert rend.project_points_ned(rend.scene.pad_corners_ned, pos, q)[0].max() > cam.width_px - 12  # pad at the edge
+    assert MarkerDetector(wc.marker, cam.K).detect(rend.render_gray(pos, q)) is not None
+    for alt, off in ((0.8, 0.08), (0.75, 0.04), (0.7, 0.02)):
+        p = np.array([off, off / 2, -alt])
+        assert MarkerDetector(wc.marker, cam.K).detect(rend.render_gray(p, np.array([1.0, 0, 0, 0]))) is not None
+
+
 def test_quantise_command_maps_to_the_nine_actions():
     seen = set()
     rng = np.random.default_rng(0)

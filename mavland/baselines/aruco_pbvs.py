@@ -66,7 +66,7 @@ __all__ = [
 
 
 class Mode(enum.Enum):
-    ACQUIRE = "acquire"  # never seen the marker since reset: hover, no descent
+    ACQUIRE = "acquire"  # never seen the marker since reset: hover hold_s, then climb (search)
     TRACK = "track"  # marker seen recently: PI to the target, fixed descent
     FINAL = "final"  # below the final-approach height: last target, keep descending
     HOLD = "hold"  # marker lost: hover for hold_s
@@ -167,6 +167,10 @@ class MarkerDetector:
         d = aruco_dictionary(marker.dictionary)
         params = cv2.aruco.DetectorParameters()
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+        # OpenCV's default (3 px) drops a fully visible marker whenever its white pad runs off the
+        # image edge (the pad's contour touches the border): seen at random starts near the edge
+        # of the view and below ~0.8 m. 0 keeps them; a marker whose own corners are cut still fails.
+        params.minDistanceToBorder = 0
         self.detector = cv2.aruco.ArucoDetector(d, params)
         h = marker.size_m / 2.0
         # SOLVEPNP_IPPE_SQUARE's required object-point order, matching ArUco's TL, TR, BR, BL.
@@ -405,6 +409,8 @@ class ArucoPBVS:
             e_pred_body = np.array([cy * ep[0] + sy * ep[1], -sy * ep[0] + cy * ep[1]])
         if mode in (Mode.TRACK, Mode.FINAL, Mode.ABORT):
             vz = c.descent_mps
+        elif mode is Mode.ACQUIRE and t_s - self._t0 > c.hold_s:
+            vz = -c.climb_mps if -pos[2] < c.search_alt_m else 0.0
         elif mode is Mode.CLIMB:
             vz = -c.climb_mps if (height is None or height < c.search_alt_m) else 0.0
         vx = cy * v_ne[0] + sy * v_ne[1]
