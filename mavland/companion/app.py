@@ -205,6 +205,20 @@ class Companion:
         from mavsdk.plugins.telemetry import Telemetry as TelemetrySync
 
         o = self.o
+        try:  # MAVSDK's own log -> python logging (debug; warnings and errors stay visible)
+            from mavsdk import logging as mlog
+
+            mav_log = logging.getLogger("mavsdk")
+
+            def _cb(level, msg, _file, _line):  # noqa: ANN001
+                name = getattr(level, "name", str(level)).upper()
+                mav_log.log(logging.WARNING if name in ("WARN", "WARNING", "ERR", "ERROR") else logging.DEBUG, "%s", msg)
+                return True  # handled: not printed to stdout
+
+            self._mav_log_cb = _cb
+            mlog.log_subscribe(_cb)
+        except Exception:  # noqa: BLE001
+            pass
         cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
         self.mavsdk = Mavsdk(cfg)
         await self.mavsdk.add_any_connection(o.connect)

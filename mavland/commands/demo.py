@@ -1,0 +1,71 @@
+"""`mavland demo`: the README main job. Start the SITL, fly the shipped policy with `mavland fly`
+(separate processes, real MAVLink over UDP), land, write a .rrd, print the touchdown error.
+
+Both processes read the same world file (`mavland/companion/demo_world.toml` by default), so the
+marker the SITL flies over is the marker the sim camera renders.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HELP = "start the SITL, fly the shipped landing policy through MAVLink, write a rerun recording"
+
+DEMO_WORLD = Path(__file__).resolve().parents[1] / "companion" / "demo_world.toml"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--policy", help="policy card (default: the first card in policies/)")
+    p.add_argument("--world", default=str(DEMO_WORLD), help="world + SITL TOML shared by the SITL and the sim camera")
+    p.add_argument("--speed", type=float, default=3.0, help="SITL speed (sim seconds per wall second, default 3)")
+    p.add_argument("--instance", type=int, default=0, help="SITL instance (ports +N)")
+    p.add_argument("--out", default="out/demo/run.rrd", help="recording to write")
+
+
+def _policy(arg: str | None) -> Path:
+    if arg:
+        return Path(arg)
+    root = Path(__file__).resolve().parents[2]
+    cards = sorted((root / "policies").glob("*.json"))
+    if cards:
+        return cards[0]
+    from mavland.companion.centroid_policy import build_centroid_policy
+
+    p = build_centroid_policy(root / "out" / "demo" / "centroid_baseline")
+    print(f"no trained policy in policies/: flying the hand-written centroid baseline {p}", flush=True)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    policy = _policy(args.policy)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    py = sys.executable
+    n = args.instance
+    sitl_log = out.with_suffix(".sitl.log")
+    with open(sitl_log, "w") as fh:
+        sitl = subprocess.Popen([py, "-m", "sitl", "--config", args.world, "--speed", str(args.speed), "--instance", str(n),
+                                 "--gcs-port", "0"], stdout=fh, stderr=subprocess.STDOUT)
+        try:
+            time.sleep(1.0)
+            if sitl.poll() is not None:
+                print(f"mavland demo: the SITL exited at once; see {sitl_log}", file=sys.stderr)
+                return 1
+            print(f"SITL running (instance {n}, speed x{args.speed}, world {args.world}); flying {policy}", flush=True)
+            rc = subprocess.call([py, "-m", "mavland", "fly", "--connect", f"udpin://0.0.0.0:{14540 + n}", "--policy", str(policy),
+                                  "--world", args.world, "--save", str(out)])
+        finally:
+            if sitl.poll() is None:
+                sitl.send_signal(signal.SIGINT)
+                try:
+                    sitl.wait(5)
+                except subprocess.TimeoutExpired:
+                    sitl.kill()
+    if rc == 0:
+        print(f"open the replay: .venv/bin/mavland replay {out}   (text summary: .venv/bin/mavland replay --summary {out})")
+    return rc
