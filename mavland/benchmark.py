@@ -1,0 +1,451 @@
+"""Landing benchmark: controllers x suites x episodes -> per-cell JSON, summary, Markdown table, PNGs.
+
+    from mavland.benchmark import run_benchmark, parse_controller
+    run_benchmark([parse_controller("aruco-pbvs"), parse_controller("ddqn=policy:policies/ddqn.json")],
+                  ["paper", "wind"], out_dir="out/benchmark", episodes=40, workers=2)
+
+Controllers (`parse_controller`): a registered controller name (`aruco-pbvs`,
+`aruco-pbvs-quantised`, `oracle`, ...), `policy:CARD.json` (ONNX policy card), or
+`checkpoint:CKPT.pt`; prefix `LABEL=` to name it in the table (default: the name / file stem).
+
+Episodes: episode i of suite S runs condition i % len(conditions) with reset seed
+`episode_seed(S.seed, i)` (`mavland.suites`), through `mavland.evaluate.run_episode` on a
+`LandingEnv` built from the condition's config, so every controller flies the very same episodes
+and a result does not depend on the number of workers. Statistics come from
+`mavland.metrics.summarize_episodes` (success = landed within 0.2 m, Wilson 95% interval,
+touchdown error, time to land, env `marker_lost` outcomes); controllers that keep episode
+statistics (`episode_stats()`, the baselines do) add detector-loss events and failsafes.
+
+Outputs under `out_dir`:
+  cells/<controller>__<suite>.json   one per cell: summary, per-condition summaries, episodes
+  summary.json                       every cell in out_dir/cells (so separate runs accumulate)
+  results.md                         the Markdown table, rendered from summary.json alone
+  success_by_suite.png               success rate (Wilson 95% bars) by suite, per controller
+  touchdown_error.png                touchdown-error distributions by suite, per controller
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import re
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from mavland.suites import Suite, load_suite
+
+__all__ = [
+    "ControllerSpec",
+    "parse_controller",
+    "run_benchmark",
+    "run_cells",
+    "summarize_cell",
+    "write_reports",
+    "render_table",
+    "machine_info",
+    "cell_filename",
+]
+
+SCHEMA = "mavland.benchmark/1"
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    label: str
+    kind: str  # "controller" | "policy" | "checkpoint"
+    ref: str
+
+    def source(self):
+        from mavland.evaluate import PolicySource
+
+        return PolicySource(self.kind, self.ref)
+
+    def describe(self) -> dict[str, str]:
+        return {"label": self.label, "kind": self.kind, "ref": self.ref}
+
+
+def parse_controller(text: str) -> ControllerSpec:
+    """`NAME`, `policy:CARD.json`, `checkpoint:CKPT.pt`, each optionally prefixed with `LABEL=`."""
+    label = None
+    body = text.strip()
+    if "=" in body:
+        label, body = (s.strip() for s in body.split("=", 1))
+    kind, ref = "controller", body
+    m = re.match(r"^(policy|checkpoint):(.+)$", body)
+    if m:
+        kind, ref = m.group(1), m.group(2)
+        if not os.path.isfile(ref):
+            raise ValueError(f"controller {text!r}: no such file {ref}")
+    else:
+        from mavland.evaluate import CONTROLLERS, _load_controller_plugins
+
+        _load_controller_plugins()
+        if ref not in CONTROLLERS:
+            raise ValueError(f"controller {text!r}: unknown controller {ref!r}; known: {', '.join(sorted(CONTROLLERS))} "
+                             "(or policy:CARD.json / checkpoint:CKPT.pt)")
+    if label is None:
+        label = ref if kind == "controller" else Path(ref).stem
+    if not label or not re.fullmatch(r"[A-Za-z0-9._-]+", label):
+        raise ValueError(f"controller {text!r}: label {label!r} must be letters, digits, . _ -")
+    return ControllerSpec(label, kind, ref)
+
+
+def cell_filename(controller: str, suite: str) -> str:
+    return f"{controller}__{suite}.json"
+
+
+# --------------------------------------------------------------------------- episodes
+_W: dict[str, Any] = {}
+
+
+def _worker_init(specs: Sequence[ControllerSpec], suites: Sequence[Suite]) -> None:
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+    try:
+        import cv2
+
+        cv2.setNumThreads(1)
+    except ImportError:
+        pass
+    from mavland.evaluate import _load_controller_plugins
+
+    _load_controller_plugins()
+    _W.clear()
+    _W.update(specs=list(specs), suites=list(suites), envs={}, static={})
+
+
+def _env_and_policy(ci: int, si: int, ki: int) -> tuple[Any, Any]:
+    from mavland.evaluate import _policy_obs_spec, config_for_policy
+    from mavland.landing_env import LandingEnv
+
+    key = (ci, si, ki)
+    hit = _W["envs"].get(key)
+    if hit is not None:
+        return hit
+    spec: ControllerSpec = _W["specs"][ci]
+    src = spec.source()
+    if ci not in _W["static"]:
+        _W["static"][ci] = src.load_static()
+    static = _W["static"][ci]
+    cfg = _W["suites"][si].conditions[ki].env_config
+    if static is not None:
+        cfg = config_for_policy(cfg, _policy_obs_spec(static, src))
+    env = LandingEnv(cfg)
+    pol = src.build(env, static)
+    _W["envs"][key] = (env, pol)
+    return env, pol
+
+
+def _run_job(job: tuple[int, int, int, int, int]) -> dict[str, Any]:
+    from mavland.evaluate import run_episode
+
+    ci, si, ki, index, seed = job
+    env, pol = _env_and_policy(ci, si, ki)
+    t0 = time.perf_counter()
+    rec = run_episode(env, pol, seed, index)
+    rec["wall_s"] = time.perf_counter() - t0
+    rec["condition"] = _W["suites"][si].conditions[ki].name
+    stats = getattr(pol, "episode_stats", None)
+    if callable(stats):
+        rec["controller_stats"] = stats()
+    return rec
+
+
+def run_cells(specs: Sequence[ControllerSpec], suites: Sequence[Suite], episodes: int | None = None,
+              workers: int = 1, progress: Callable[[int, int], None] | None = None
+              ) -> dict[tuple[int, int], list[dict[str, Any]]]:
+    """All episodes of every (controller, suite) cell; records keyed by (controller idx, suite idx)."""
+    jobs = []
+    for si, s in enumerate(suites):
+        plan = s.episode_plan(episodes)
+        for ci in range(len(specs)):
+            jobs.extend((ci, si, k, i, seed) for i, k, seed in plan)
+    out: dict[tuple[int, int], list[dict[str, Any]]] = {(ci, si): [] for ci in range(len(specs)) for si in range(len(suites))}
+    workers = max(1, min(int(workers), len(jobs)))
+    done = 0
+    if workers == 1:
+        _worker_init(specs, suites)
+        it = map(_run_job, jobs)
+        for job, rec in zip(jobs, it):
+            out[(job[0], job[1])].append(rec)
+            done += 1
+            if progress:
+                progress(done, len(jobs))
+        _W.clear()
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        # Jobs grouped so a worker keeps reusing one env (same controller, suite, condition).
+        ctx = mp.get_context("spawn")
+        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init,
+                                 initargs=(list(specs), list(suites))) as pool:
+            for job, rec in zip(jobs, pool.map(_run_job, jobs, chunksize=1)):
+                out[(job[0], job[1])].append(rec)
+                done += 1
+                if progress:
+                    progress(done, len(jobs))
+    for recs in out.values():
+        recs.sort(key=lambda r: r["index"])
+    return out
+
+
+# --------------------------------------------------------------------------- summaries
+def _stat_sum(records: Sequence[dict[str, Any]], key: str) -> int | None:
+    vals = [r["controller_stats"].get(key, 0) for r in records if isinstance(r.get("controller_stats"), dict)]
+    return int(sum(vals)) if vals else None
+
+
+def _episodes_with(records: Sequence[dict[str, Any]], key: str) -> int | None:
+    vals = [r["controller_stats"].get(key, 0) for r in records if isinstance(r.get("controller_stats"), dict)]
+    return int(sum(1 for v in vals if v)) if vals else None
+
+
+def summarize_cell(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """`mavland.metrics.summarize_episodes` plus the controller's loss/failsafe counts."""
+    from mavland.metrics import summarize_episodes
+
+    s = summarize_episodes(records)
+    s["detector_loss_events"] = _stat_sum(records, "losses")  # TRACK -> HOLD transitions (baselines)
+    s["failsafe_count"] = _episodes_with(records, "failsafes")  # episodes with a failsafe (abort)
+    s["reacquisitions"] = _stat_sum(records, "reacquisitions")
+    return s
+
+
+def _cell_doc(spec: ControllerSpec, suite: Suite, records: list[dict[str, Any]], wall_s: float, workers: int,
+              via: str) -> dict[str, Any]:
+    per_cond = {}
+    for c in suite.conditions:
+        sub = [r for r in records if r.get("condition") == c.name]
+        if sub:
+            s = summarize_cell(sub)
+            per_cond[c.name] = {k: s[k] for k in ("episodes", "successes", "success_rate", "success_ci95", "outcomes",
+                                                  "touchdown_error_m", "failsafe_count")}
+    ep_wall = sum(r.get("wall_s", 0.0) for r in records)
+    return {
+        "schema": SCHEMA,
+        "controller": spec.describe(),
+        "suite": suite.describe(),
+        "via": via,
+        "summary": summarize_cell(records),
+        "per_condition": per_cond,
+        "run": {"wall_s": wall_s, "workers": workers, "episode_wall_s_total": ep_wall,
+                "episodes_per_min_per_worker": (60.0 * len(records) / ep_wall) if ep_wall > 0 else None},
+        "machine": machine_info(),
+        "episodes_detail": records,
+    }
+
+
+def machine_info() -> dict[str, Any]:
+    cpu = platform.processor() or ""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    try:
+        import cv2
+
+        cv = cv2.__version__
+    except ImportError:
+        cv = None
+    return {"cpu": cpu, "cpu_count": os.cpu_count(), "platform": platform.platform(),
+            "python": platform.python_version(), "opencv": cv}
+
+
+def run_benchmark(specs: Sequence[ControllerSpec], suites: Sequence[str | Suite], out_dir: str | Path,
+                  episodes: int | None = None, workers: int = 1, via: str = "inprocess",
+                  progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """Run the cells, write one JSON per cell, then the summary, table and charts of out_dir."""
+    if via != "inprocess":
+        raise ValueError(f"via={via!r}: only 'inprocess' is implemented here (see mavland benchmark --via sitl)")
+    if episodes is not None and episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    labels = [s.label for s in specs]
+    if len(set(labels)) != len(labels):
+        raise ValueError(f"controller labels must be unique, got {labels}")
+    suite_objs = [s if isinstance(s, Suite) else load_suite(s) for s in suites]
+    out = Path(out_dir)
+    (out / "cells").mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    res = run_cells(specs, suite_objs, episodes, workers, progress)
+    wall = time.perf_counter() - t0
+    n_cells = len(res)
+    for (ci, si), recs in res.items():
+        doc = _cell_doc(specs[ci], suite_objs[si], recs, wall / max(1, n_cells), workers, via)
+        (out / "cells" / cell_filename(specs[ci].label, suite_objs[si].name)).write_text(
+            json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+    summary = write_reports(out)
+    n_eps = sum(len(v) for v in res.values())
+    summary["last_run"] = {"wall_s": wall, "episodes": n_eps, "workers": workers,
+                           "episodes_per_min": 60.0 * n_eps / wall if wall > 0 else None}
+    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+    return summary
+
+
+# --------------------------------------------------------------------------- reports
+_TABLE_KEYS = ("episodes", "successes", "success_rate", "success_ci95", "touchdown_error_m", "time_to_land_s",
+               "marker_loss_count", "outcomes", "detector_loss_events", "failsafe_count")
+
+
+def write_reports(out_dir: str | Path) -> dict[str, Any]:
+    """summary.json, results.md and the PNGs from every cell JSON in out_dir/cells."""
+    out = Path(out_dir)
+    cells = []
+    for p in sorted((out / "cells").glob("*.json")):
+        doc = json.loads(p.read_text(encoding="utf-8"))
+        if doc.get("schema") != SCHEMA:
+            continue
+        cells.append({
+            "controller": doc["controller"]["label"],
+            "suite": doc["suite"]["name"],
+            "via": doc.get("via", "inprocess"),
+            "file": f"cells/{p.name}",
+            **{k: doc["summary"][k] for k in _TABLE_KEYS},
+        })
+    summary = {"schema": SCHEMA, "cells": cells, "machine": machine_info()}
+    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+    (out / "results.md").write_text(render_table(summary), encoding="utf-8")
+    if cells:
+        plot_charts(summary, out)
+    return summary
+
+
+def _pct(x: float | None) -> str:
+    return "–" if x is None else f"{100.0 * x:.1f}"
+
+
+def _cm(x: float | None) -> str:
+    return "–" if x is None else f"{100.0 * x:.1f}"
+
+
+def _s(x: float | None) -> str:
+    return "–" if x is None else f"{x:.1f}"
+
+
+def _n(x: int | None) -> str:
+    return "–" if x is None else str(int(x))
+
+
+TABLE_HEADER = ("| controller | suite | episodes | success % | 95% CI % | touchdown error mean / median / p95 cm "
+                "| time to land s | marker lost | left cube | detector losses | failsafes |")
+
+
+def table_row(c: dict[str, Any]) -> str:
+    lo, hi = c["success_ci95"]
+    te = c["touchdown_error_m"]
+    return (f"| {c['controller']} | {c['suite']} | {c['episodes']} | {_pct(c['success_rate'])} "
+            f"| {_pct(lo)}–{_pct(hi)} | {_cm(te['mean'])} / {_cm(te['median'])} / {_cm(te['p95'])} "
+            f"| {_s(c['time_to_land_s']['mean'])} | {_n(c['marker_loss_count'])} | {_n(c['outcomes'].get('left_cube'))} "
+            f"| {_n(c['detector_loss_events'])} | {_n(c['failsafe_count'])} |")
+
+
+def render_table(summary: dict[str, Any]) -> str:
+    """The Markdown table: one row per cell, rendered from summary.json values only."""
+    cells = sorted(summary["cells"], key=lambda c: (_suite_order(c["suite"]), c["controller"]))
+    lines = [TABLE_HEADER, _sep()]
+    lines += [table_row(c) for c in cells]
+    notes = ("\nSuccess: landed (CG <= 0.2 m) within 0.2 m of the marker centre; CI: Wilson 95%. "
+             "Touchdown error and time to land over landed episodes. Marker lost / left cube: env outcomes. "
+             "Detector losses: the baseline's TRACK -> HOLD transitions; failsafes: episodes in which it aborted "
+             "(– = the controller does not report them).\n")
+    return "\n".join(lines) + "\n" + notes
+
+
+def _sep() -> str:
+    return "|" + "---|" * (TABLE_HEADER.count("|") - 1)
+
+
+def plot_charts(summary: dict[str, Any], out_dir: str | Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    out = Path(out_dir)
+    cells = summary["cells"]
+    suites = sorted({c["suite"] for c in cells}, key=_suite_order)
+    ctrls = sorted({c["controller"] for c in cells})
+    by = {(c["controller"], c["suite"]): c for c in cells}
+    width = 0.8 / max(1, len(ctrls))
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.4 * len(suites) * max(1, len(ctrls)) / 2 + 3), 4.2))
+    x = np.arange(len(suites))
+    for j, ctl in enumerate(ctrls):
+        rates, lo, hi = [], [], []
+        for s in suites:
+            c = by.get((ctl, s))
+            r = c["success_rate"] if c else float("nan")
+            rates.append(100 * r if r is not None else float("nan"))
+            lo.append(100 * (r - c["success_ci95"][0]) if c and r is not None else 0.0)
+            hi.append(100 * (c["success_ci95"][1] - r) if c and r is not None else 0.0)
+        ax.bar(x + (j - (len(ctrls) - 1) / 2) * width, rates, width, yerr=[lo, hi], capsize=3, label=ctl)
+    ax.set_xticks(x)
+    ax.set_xticklabels(suites)
+    ax.set_ylim(0, 105)
+    ax.set_ylabel("success % (Wilson 95%)")
+    ax.set_title("Landing success by suite")
+    ax.legend(fontsize=8, loc="lower left")
+    fig.tight_layout()
+    p1 = out / "success_by_suite.png"
+    fig.savefig(p1, dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.4 * len(suites) * max(1, len(ctrls)) / 2 + 3), 4.2))
+    for j, ctl in enumerate(ctrls):
+        data, pos = [], []
+        for i, s in enumerate(suites):
+            c = by.get((ctl, s))
+            if not c:
+                continue
+            errs = _touchdown_errors(out / c["file"])
+            if errs:
+                data.append([100 * e for e in errs])
+                pos.append(i + (j - (len(ctrls) - 1) / 2) * width)
+        if data:
+            bp = ax.boxplot(data, positions=pos, widths=width * 0.9, patch_artist=True, showfliers=True)
+            col = plt.rcParams["axes.prop_cycle"].by_key()["color"][j % 10]
+            for b in bp["boxes"]:
+                b.set_facecolor(col)
+                b.set_alpha(0.6)
+            ax.plot([], [], "s", color=col, label=ctl)
+    ax.set_xticks(np.arange(len(suites)))
+    ax.set_xticklabels(suites)
+    ax.axhline(20.0, color="k", ls="--", lw=0.8, label="success radius")
+    ax.set_ylabel("touchdown error, cm (landed episodes)")
+    ax.set_title("Touchdown error by suite")
+    ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    p2 = out / "touchdown_error.png"
+    fig.savefig(p2, dpi=110)
+    plt.close(fig)
+    return [p1, p2]
+
+
+_ORDER = ("paper", "randomized", "wind", "image", "latency", "marker")
+
+
+def _suite_order(name: str) -> tuple[int, str]:
+    return (_ORDER.index(name) if name in _ORDER else len(_ORDER), name)
+
+
+def _touchdown_errors(path: Path) -> list[float]:
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return []
+    return [r["touchdown_error_m"] for r in doc.get("episodes_detail", [])
+            if r.get("outcome") == "landed" and r.get("touchdown_error_m") is not None
+            and math.isfinite(r["touchdown_error_m"])]

@@ -1,0 +1,85 @@
+"""`mavland benchmark`: controllers x suites x seeded episodes -> per-cell JSON, summary, table, PNGs.
+
+    mavland benchmark --controllers aruco-pbvs aruco-pbvs-quantised ddqn=policy:policies/ddqn.json \\
+        --suites paper randomized wind image latency marker --episodes 40 --workers 2 --out out/benchmark
+
+Cells accumulate in OUT/cells, so a late policy can be added with a second run on the same OUT;
+`--report-only` re-renders summary.json, results.md and the PNGs from the cells already there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+HELP = "benchmark controllers/policies over condition suites; writes per-cell JSON, a summary, a Markdown table and PNGs"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--controllers", nargs="+", default=["aruco-pbvs", "aruco-pbvs-quantised"], metavar="SPEC",
+                        help="registered controller names, policy:CARD.json or checkpoint:CKPT.pt, optionally LABEL=SPEC "
+                             "(default: both baselines)")
+    parser.add_argument("--suites", nargs="+", default=None, metavar="SUITE",
+                        help="suite names (suites/NAME.toml) or .toml paths (default: every suite in suites/)")
+    parser.add_argument("--episodes", type=int, default=None,
+                        help="episodes per cell (default: each suite's own count); episode i is the same for every controller")
+    parser.add_argument("--workers", type=int, default=1, help="parallel worker processes (results do not depend on it)")
+    parser.add_argument("--out", type=Path, default=Path("out/benchmark"), help="output folder (cells accumulate)")
+    parser.add_argument("--via", choices=("inprocess", "sitl"), default="inprocess",
+                        help="inprocess: LandingEnv in this process; sitl: through the MAVLink SITL + companion")
+    parser.add_argument("--report-only", action="store_true", help="only re-render the summary/table/PNGs from OUT/cells")
+    parser.add_argument("--no-progress", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    from mavland.benchmark import parse_controller, run_benchmark, write_reports
+    from mavland.suites import SuiteError, list_suites, load_suite
+
+    if args.report_only:
+        if not (args.out / "cells").is_dir():
+            print(f"mavland benchmark: no cells in {args.out}/cells", file=sys.stderr)
+            return 1
+        summary = write_reports(args.out)
+        print(json.dumps({"out": str(args.out), "cells": len(summary["cells"])}))
+        return 0
+    if args.via == "sitl":
+        print("mavland benchmark: --via sitl is not available yet: it needs the SITL + companion episode runner "
+              "(see docs/RESULTS.md, 'Through SITL'); use --via inprocess", file=sys.stderr)
+        return 2
+    if args.episodes is not None and args.episodes < 1:
+        print("mavland benchmark: --episodes must be >= 1", file=sys.stderr)
+        return 2
+    if args.workers < 1:
+        print("mavland benchmark: --workers must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        specs = [parse_controller(c) for c in args.controllers]
+        suites = [load_suite(s) for s in (args.suites or list_suites())]
+    except (SuiteError, ValueError) as exc:
+        print(f"mavland benchmark: {exc}", file=sys.stderr)
+        return 2
+    bar = None
+    progress = None
+    if not args.no_progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=None, desc="benchmark", unit="ep", dynamic_ncols=True, file=sys.stderr)
+
+        def progress(done: int, total: int) -> None:
+            bar.total = total
+            bar.update(1)
+
+    try:
+        summary = run_benchmark(specs, suites, args.out, episodes=args.episodes, workers=args.workers,
+                                via=args.via, progress=progress)
+    except (OSError, ValueError, KeyError, ImportError) as exc:
+        print(f"mavland benchmark: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        if bar is not None:
+            bar.close()
+    print((args.out / "results.md").read_text(encoding="utf-8"))
+    print(json.dumps({"out": str(args.out), "cells": len(summary["cells"]), "last_run": summary["last_run"]}))
+    return 0

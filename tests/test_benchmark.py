@@ -1,0 +1,95 @@
+"""A CI-sized benchmark run: per-cell JSON, summary, Markdown table and PNGs; table == JSON."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from mavland.benchmark import cell_filename, parse_controller, render_table, run_benchmark
+from mavland.metrics import summarize_episodes
+
+
+def _num(s: str) -> float | None:
+    s = s.strip()
+    return None if s == "–" else float(s)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench")
+    summary = run_benchmark([parse_controller("aruco-pbvs-quantised")], ["paper", "latency"], out, episodes=2, workers=1)
+    return out, summary
+
+
+def test_outputs_exist(tiny_run):
+    out, summary = tiny_run
+    for name in ("summary.json", "results.md", "success_by_suite.png", "touchdown_error.png"):
+        p = out / name
+        assert p.is_file() and p.stat().st_size > 0, name
+    for name in ("success_by_suite.png", "touchdown_error.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    cells = sorted(p.name for p in (out / "cells").glob("*.json"))
+    assert cells == sorted(cell_filename("aruco-pbvs-quantised", s) for s in ("paper", "latency"))
+    assert len(summary["cells"]) == 2 and summary["last_run"]["episodes"] == 4
+
+
+def test_cell_json_is_the_metrics_of_its_episodes(tiny_run):
+    out, _ = tiny_run
+    doc = json.loads((out / "cells" / cell_filename("aruco-pbvs-quantised", "latency")).read_text())
+    eps = doc["episodes_detail"]
+    assert [e["index"] for e in eps] == [0, 1]
+    assert [e["condition"] for e in eps] == ["delay-1", "delay-2"]  # round-robin over the conditions
+    ref = summarize_episodes(eps)
+    for k, v in ref.items():
+        assert doc["summary"][k] == v, k
+    assert doc["summary"]["failsafe_count"] is not None  # the baseline reports its failsafes
+    assert set(doc["per_condition"]) == {"delay-1", "delay-2"}
+    assert doc["suite"]["name"] == "latency" and doc["controller"]["label"] == "aruco-pbvs-quantised"
+
+
+def test_table_numbers_are_the_json_numbers(tiny_run):
+    out, _ = tiny_run
+    summary = json.loads((out / "summary.json").read_text())
+    md = (out / "results.md").read_text()
+    assert md == render_table(summary)
+    rows = [ln for ln in md.splitlines() if ln.startswith("| aruco")]
+    assert len(rows) == 2
+    for row in rows:
+        f = [c.strip() for c in row.strip("|").split("|")]
+        ctl, suite = f[0], f[1]
+        s = json.loads((out / "cells" / cell_filename(ctl, suite)).read_text())["summary"]
+        assert int(f[2]) == s["episodes"]
+        assert _num(f[3]) == round(100 * s["success_rate"], 1)
+        lo, hi = f[4].split("–")
+        assert (float(lo), float(hi)) == (round(100 * s["success_ci95"][0], 1), round(100 * s["success_ci95"][1], 1))
+        te = [_num(x) for x in f[5].split("/")]
+        exp = [None if s["touchdown_error_m"][k] is None else round(100 * s["touchdown_error_m"][k], 1)
+               for k in ("mean", "median", "p95")]
+        assert te == exp
+        tl = s["time_to_land_s"]["mean"]
+        assert _num(f[6]) == (None if tl is None else round(tl, 1))
+        assert int(f[7]) == s["marker_loss_count"]
+        assert int(f[8]) == s["outcomes"]["left_cube"]
+        assert int(f[9]) == s["detector_loss_events"]
+        assert int(f[10]) == s["failsafe_count"]
+
+
+def test_parse_controller_errors(tmp_path):
+    assert parse_controller("aruco-pbvs").kind == "controller"
+    spec = parse_controller("base=aruco-pbvs-quantised")
+    assert (spec.label, spec.ref) == ("base", "aruco-pbvs-quantised")
+    with pytest.raises(ValueError, match="unknown controller 'nope'"):
+        parse_controller("nope")
+    with pytest.raises(ValueError, match="no such file"):
+        parse_controller("policy:/does/not/exist.json")
+    card = tmp_path / "ddqn.json"
+    card.write_text("{}")
+    assert parse_controller(f"policy:{card}").label == "ddqn"
+
+
+def test_cli_rejects_bad_suite(capsys):
+    from mavland.cli import main
+
+    assert main(["benchmark", "--suites", "nope", "--episodes", "1", "--no-progress"]) == 2
+    assert "unknown suite 'nope'" in capsys.readouterr().err
