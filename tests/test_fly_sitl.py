@@ -217,3 +217,28 @@ def test_corrupt_onnx_refused_before_arming(sitl, policy, tmp_path):  # noqa: AN
     r = fly(sitl, bad, timeout=60)
     assert r.returncode == 3 and "REFUSED before arming" in r.stderr, r.stderr
     assert "Armed" not in sitl.text()
+
+
+def test_ctrl_c_leaves_vehicle_landing(sitl, policy):  # noqa: ANN001
+    cmd = [PY, "-m", "mavland", "fly", "--connect", sitl.connect, "--policy", str(policy), "--no-images"]
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines = []
+    t0 = time.time()
+    try:
+        for line in p.stdout:
+            lines.append(line)
+            if "policy in command" in line:
+                break
+            assert time.time() - t0 < 60, "".join(lines)
+        time.sleep(1.0)
+        p.send_signal(signal.SIGINT)
+        out, _ = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(5)
+    out = "".join(lines) + out
+    assert p.returncode == 130, out[-3000:]
+    assert "safe state (interrupt)" in out
+    time.sleep(0.5)
+    assert "AUTO.LAND" in sitl.text().split("OFFBOARD")[-1], sitl.text()[-2000:]

@@ -87,7 +87,7 @@ class FlightLog:
         if self.enabled:
             self.rec.set_time(TIMELINE, duration=float(t_s))
 
-    def pose(self, t_s: float, pos_ned, quat_wxyz, marker_ne=None, trail_every: int = 1) -> None:  # noqa: ANN001
+    def pose(self, t_s: float, pos_ned, quat_wxyz, marker_ne=None, trail_every: int = 10, trail_max: int = 400) -> None:  # noqa: ANN001
         if not self.enabled:
             return
         self.t(t_s)
@@ -95,8 +95,10 @@ class FlightLog:
         p = [float(v) for v in pos_ned]
         self.rec.log("world/vehicle", rr.Transform3D(translation=p, quaternion=rr.Quaternion(xyzw=[x, y, z, w])))
         self.traj.append(p)
-        if len(self.traj) % trail_every == 0:
-            self.rec.log("world/trajectory", rr.LineStrips3D([self.traj], colors=[[255, 120, 0]], radii=[0.01]))
+        if len(self.traj) % trail_every == 0 or len(self.traj) < 3:
+            stride = max(1, len(self.traj) // trail_max)  # bounded cost per call: at most ~trail_max points
+            pts = self.traj[::stride] + ([self.traj[-1]] if (len(self.traj) - 1) % stride else [])
+            self.rec.log("world/trajectory", rr.LineStrips3D([pts], colors=[[255, 120, 0]], radii=[0.01]))
         self.rec.log("vehicle/altitude_m", rr.Scalars(-p[2]))
         if marker_ne is not None:
             self.rec.log("vehicle/horizontal_error_m", rr.Scalars(float(np.hypot(p[0] - marker_ne[0], p[1] - marker_ne[1]))))
