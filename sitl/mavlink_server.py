@@ -83,6 +83,7 @@ class SitlServer:
             raise
         self._hb_now = False
         self._stop = False
+        self._socks = [l.sock for l in self.links.values()]
         self.tel.update(0.0, apm.custom_mode(self.ap.mode))
 
     # ------------------------------------------------------------ callbacks
@@ -204,9 +205,15 @@ class SitlServer:
         for name, link in self.links.items():
             link.send_frame(self.tel.heartbeat(link.encoder))
 
-    def poll(self) -> int:
+    def poll(self, ready: list | None = None) -> int:
+        if ready is None:  # one select for all links is cheaper than a failing recvfrom per link
+            ready, _, _ = select.select(self._socks, [], [], 0)
+            if not ready:
+                return 0
         n = 0
         for link in self.links.values():
+            if link.sock not in ready:
+                continue
             for m in link.receive():
                 n += 1
                 try:
@@ -270,7 +277,7 @@ class SitlServer:
                 while now < target and not self._stop:
                     r, _, _ = select.select(socks, [], [], target - now)
                     if r:
-                        self.poll()
+                        self.poll(r)
                     now = time.monotonic()
                 if now - target > 0.5:  # cannot keep up: re-anchor instead of racing to catch up
                     if not lag_warned:
