@@ -49,6 +49,9 @@ __all__ = [
     "render_table",
     "machine_info",
     "cell_filename",
+    "run_sitl_episode",
+    "run_cells_sitl",
+    "sitl_unsupported",
 ]
 
 SCHEMA = "mavland.benchmark/1"
@@ -265,12 +268,140 @@ def machine_info() -> dict[str, Any]:
             "python": platform.python_version(), "opencv": cv}
 
 
+# --------------------------------------------------------------------------- via SITL
+SITL_SUPPORTED_KINDS = ("policy",)
+
+
+def sitl_unsupported(spec: ControllerSpec, suite: Suite) -> str | None:
+    """Why a cell cannot run through SITL + companion (None: it can)."""
+    if spec.kind not in SITL_SUPPORTED_KINDS:
+        return (f"{spec.label}: `mavland fly` flies policy cards only (no --controller hook yet), "
+                "so this controller cannot run through the companion")
+    for c in suite.conditions:
+        if c.env_config.image_effects is not None:
+            return f"suite {suite.name}: condition {c.name} has image effects, which the companion's sim camera does not apply"
+    return None
+
+
+def _world_toml(env: Any, start_ne: tuple[float, float], yaw_rad: float, seed: int, instance: int) -> str:
+    """The world + [sitl] TOML for one episode: the env's world (marker, ground, wind as drawn for
+    this episode), the episode's start on the ground below its in-process start point."""
+    w = env.world.config
+    m, g, wd = w.marker, w.ground, w.wind
+
+    def f(x: float) -> str:
+        return repr(float(x))
+
+    return "\n".join([
+        f"control_rate_hz = {int(w.control_rate_hz)}",
+        "[marker]",
+        f'dictionary = "{m.dictionary}"', f"marker_id = {int(m.marker_id)}", f"size_m = {f(m.size_m)}",
+        f"pad_size_m = {f(m.pad_size_m)}", f"yaw_deg = {f(m.yaw_deg)}",
+        f"centre_ne_m = [{f(m.centre_ne_m[0])}, {f(m.centre_ne_m[1])}]",
+        "[ground]", f'texture = "{g.texture}"', f"seed = {int(g.seed)}",
+        "[wind]", f"speed_mps = {f(wd.speed_mps)}", f"from_deg = {f(wd.from_deg)}",
+        f"gust_std_mps = {f(wd.gust_std_mps)}", f"gust_vertical_std_mps = {f(wd.gust_vertical_std_mps)}",
+        f"gust_tau_s = {f(wd.gust_tau_s)}",
+        "[sitl]", f"seed = {int(seed) % (2**31)}", f"instance = {int(instance)}", "gt_rate_hz = 50.0",
+        f"start_ned_m = [{f(start_ne[0])}, {f(start_ne[1])}, 0.0]", f"start_yaw_deg = {f(math.degrees(yaw_rad))}",
+        "",
+    ])
+
+
+def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index: int, seed: int, work_dir: Path,
+                     speed: float = 3.0, instance: int = 7, timeout_s: float = 240.0) -> dict[str, Any]:
+    """One suite episode through `python -m sitl` + `mavland fly` (two processes, MAVLink over UDP).
+
+    The start (offset, yaw) and the drawn wind are those of the same episode in-process; the
+    companion takes off from the ground below the start point to the policy's start altitude,
+    flies the policy and hands over to AUTO.LAND at its terminal altitude."""
+    import signal
+    import subprocess
+    import sys
+
+    from mavland.landing_env import LandingEnv
+
+    cond = suite.conditions[cond_index]
+    env = LandingEnv(cond.env_config)
+    _, info = env.reset(seed=seed)
+    mn, me = env.marker_centre_ne_m
+    off = info["start_offset_ne_m"]
+    toml = _world_toml(env, (mn + float(off[0]), me + float(off[1])), float(info["start_yaw_rad"]), seed, instance)
+    work_dir.mkdir(parents=True, exist_ok=True)
+    world = work_dir / f"{suite.name}_{index}.toml"
+    world.write_text(toml, encoding="utf-8")
+    py = sys.executable
+    t0 = time.perf_counter()
+    with open(work_dir / f"{suite.name}_{index}.sitl.log", "w") as fh:
+        sitl = subprocess.Popen([py, "-m", "sitl", "--config", str(world), "--speed", str(speed), "--gcs-port", "0"],
+                                stdout=fh, stderr=subprocess.STDOUT)
+        try:
+            time.sleep(1.0)
+            cp = subprocess.run([py, "-m", "mavland", "fly", "--connect", f"udpin://0.0.0.0:{14540 + instance}",
+                                 "--policy", spec.ref, "--world", str(world), "--no-images"],
+                                capture_output=True, text=True, timeout=timeout_s)
+            text = cp.stdout + cp.stderr
+        except subprocess.TimeoutExpired as exc:
+            text = (exc.stdout or "") + (exc.stderr or "") if isinstance(exc.stdout, str) else ""
+            text += "\nflight outcome: timeout (harness)"
+        finally:
+            if sitl.poll() is None:
+                sitl.send_signal(signal.SIGINT)
+                try:
+                    sitl.wait(5)
+                except subprocess.TimeoutExpired:
+                    sitl.kill()
+    (work_dir / f"{suite.name}_{index}.fly.log").write_text(text, encoding="utf-8")
+    mo = re.search(r"flight outcome: (\w+)", text)
+    outcome_raw = mo.group(1) if mo else "error"
+    mt = re.search(r"touchdown error: ([0-9.]+) m", text)
+    md = re.search(r"decisions (\d+)", text)
+    steps = int(md.group(1)) if md else 0
+    err = float(mt.group(1)) if (mt and outcome_raw == "landed") else None
+    return {
+        "index": int(index), "seed": int(seed), "condition": cond.name,
+        "outcome": "landed" if outcome_raw == "landed" else f"sitl_{outcome_raw}",
+        "steps": steps, "time_s": steps / float(env.config.world.control_rate_hz), "return": None,
+        "touchdown_error_m": err, "final_distance_m": err, "final_altitude_m": None,
+        "start": {"offset_ne_m": [float(v) for v in off], "yaw_rad": float(info["start_yaw_rad"])},
+        "wall_s": time.perf_counter() - t0,
+        "controller_stats": {"failsafes": len(re.findall(r"failsafe \w+:", text)), "losses": 0, "reacquisitions": 0},
+    }
+
+
+def run_cells_sitl(specs: Sequence[ControllerSpec], suites: Sequence[Suite], episodes: int | None, work_dir: Path,
+                   progress: Callable[[int, int], None] | None = None, speed: float = 3.0
+                   ) -> dict[tuple[int, int], list[dict[str, Any]]]:
+    for spec in specs:
+        for s in suites:
+            why = sitl_unsupported(spec, s)
+            if why:
+                raise ValueError(f"--via sitl: {why}")
+    out: dict[tuple[int, int], list[dict[str, Any]]] = {}
+    total = sum(len(s.episode_plan(episodes)) for s in suites) * len(specs)
+    done = 0
+    for ci, spec in enumerate(specs):
+        for si, s in enumerate(suites):
+            recs = []
+            for i, k, seed in s.episode_plan(episodes):
+                recs.append(run_sitl_episode(spec, s, i, k, seed, work_dir / spec.label, speed=speed))
+                done += 1
+                if progress:
+                    progress(done, total)
+            out[(ci, si)] = recs
+    return out
+
+
 def run_benchmark(specs: Sequence[ControllerSpec], suites: Sequence[str | Suite], out_dir: str | Path,
                   episodes: int | None = None, workers: int = 1, via: str = "inprocess",
-                  progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
-    """Run the cells, write one JSON per cell, then the summary, table and charts of out_dir."""
-    if via != "inprocess":
-        raise ValueError(f"via={via!r}: only 'inprocess' is implemented here (see mavland benchmark --via sitl)")
+                  progress: Callable[[int, int], None] | None = None, sitl_speed: float = 3.0) -> dict[str, Any]:
+    """Run the cells, write one JSON per cell, then the summary, table and charts of out_dir.
+
+    `via="sitl"`: every episode through the MAVLink SITL and the companion (`run_sitl_episode`),
+    one at a time; cells are written as `<label>@sitl__<suite>.json` so they sit beside the
+    in-process cells of the same controller."""
+    if via not in ("inprocess", "sitl"):
+        raise ValueError(f"via={via!r}: use 'inprocess' or 'sitl'")
     if episodes is not None and episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     labels = [s.label for s in specs]
@@ -280,7 +411,12 @@ def run_benchmark(specs: Sequence[ControllerSpec], suites: Sequence[str | Suite]
     out = Path(out_dir)
     (out / "cells").mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    res = run_cells(specs, suite_objs, episodes, workers, progress)
+    if via == "sitl":
+        res = run_cells_sitl(specs, suite_objs, episodes, out / "sitl", progress, sitl_speed)
+        specs = [ControllerSpec(f"{s.label}@sitl", s.kind, s.ref) for s in specs]
+        workers = 1
+    else:
+        res = run_cells(specs, suite_objs, episodes, workers, progress)
     wall = time.perf_counter() - t0
     n_cells = len(res)
     for (ci, si), recs in res.items():

@@ -93,3 +93,28 @@ def test_cli_rejects_bad_suite(capsys):
 
     assert main(["benchmark", "--suites", "nope", "--episodes", "1", "--no-progress"]) == 2
     assert "unknown suite 'nope'" in capsys.readouterr().err
+
+
+def test_via_sitl_world_file_reproduces_the_in_process_episode(tmp_path):
+    """The per-episode world TOML for --via sitl holds the condition's world, the drawn wind and the start."""
+    from mavland.benchmark import ControllerSpec, _world_toml, sitl_unsupported
+    from mavland.landing_env import LandingEnv
+    from mavland.suites import load_suite
+    from sitl.sitl_config import load_sitl_config, load_world_config
+
+    wind = load_suite("wind")
+    cond = wind.conditions[3]
+    env = LandingEnv(cond.env_config)
+    _, info = env.reset(seed=wind.episode_seed(3))
+    off = info["start_offset_ne_m"]
+    p = tmp_path / "w.toml"
+    p.write_text(_world_toml(env, (float(off[0]), float(off[1])), 0.25, 123, 7))
+    w = load_world_config(p)
+    s = load_sitl_config(p)
+    assert w.wind == env.world.config.wind and w.wind.speed_mps == 1.0 and w.wind.gust_std_mps == 0.3
+    assert w.marker == env.world.config.marker and w.ground == env.world.config.ground
+    assert s.start_ned_m == (float(off[0]), float(off[1]), 0.0) and s.instance == 7
+    pol = ControllerSpec("x", "policy", "card.json")
+    assert sitl_unsupported(pol, wind) is None
+    assert "image effects" in sitl_unsupported(pol, load_suite("image"))
+    assert "--controller" in sitl_unsupported(ControllerSpec("b", "controller", "aruco-pbvs"), wind)

@@ -2,6 +2,10 @@
 
     mavland benchmark --controllers aruco-pbvs aruco-pbvs-quantised ddqn=policy:policies/ddqn.json \\
         --suites paper randomized wind image latency marker --episodes 40 --workers 2 --out out/benchmark
+    mavland benchmark --via sitl --controllers ddqn=policy:policies/ddqn.json --suites paper wind --episodes 4
+
+`--via sitl` flies each episode through `python -m sitl` + `mavland fly` (policy cards only: the
+companion has no --controller hook yet; suites without image effects), cells `<label>@sitl__<suite>`.
 
 Cells accumulate in OUT/cells, so a late policy can be added with a second run on the same OUT;
 `--report-only` re-renders summary.json, results.md and the PNGs from the cells already there.
@@ -29,6 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("out/benchmark"), help="output folder (cells accumulate)")
     parser.add_argument("--via", choices=("inprocess", "sitl"), default="inprocess",
                         help="inprocess: LandingEnv in this process; sitl: through the MAVLink SITL + companion")
+    parser.add_argument("--sitl-speed", type=float, default=3.0, help="--via sitl: SITL speed (sim s per wall s, default 3)")
     parser.add_argument("--report-only", action="store_true", help="only re-render the summary/table/PNGs from OUT/cells")
     parser.add_argument("--no-progress", action="store_true")
 
@@ -44,10 +49,6 @@ def run(args: argparse.Namespace) -> int:
         summary = write_reports(args.out)
         print(json.dumps({"out": str(args.out), "cells": len(summary["cells"])}))
         return 0
-    if args.via == "sitl":
-        print("mavland benchmark: --via sitl is not available yet: it needs the SITL + companion episode runner "
-              "(see docs/RESULTS.md, 'Through SITL'); use --via inprocess", file=sys.stderr)
-        return 2
     if args.episodes is not None and args.episodes < 1:
         print("mavland benchmark: --episodes must be >= 1", file=sys.stderr)
         return 2
@@ -73,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         summary = run_benchmark(specs, suites, args.out, episodes=args.episodes, workers=args.workers,
-                                via=args.via, progress=progress)
+                                via=args.via, progress=progress, sitl_speed=args.sitl_speed)
     except (OSError, ValueError, KeyError, ImportError) as exc:
         print(f"mavland benchmark: {exc}", file=sys.stderr)
         return 1
