@@ -100,6 +100,15 @@ def _aircraft_dir() -> str:
     return str(root)
 
 
+def geodetic_to_ned(lat_deg: float, lon_deg: float, alt_m: float, home: "GeodeticOrigin") -> np.ndarray:
+    """Inverse of `ned_to_geodetic`, with the same flat-earth radii at home."""
+    lat0 = math.radians(home.lat_deg)
+    m, n = _radii_m(lat0)
+    dn = math.radians(lat_deg - home.lat_deg) * m
+    de = math.radians(lon_deg - home.lon_deg) * n * math.cos(lat0)
+    return np.array([dn, de, -(alt_m - home.alt_m)])
+
+
 def _quiet_create(model: str) -> tuple[jsbsim.FGFDMExec, bool]:
     """Create the executive and load the model with C++ stdout/stderr captured (see module docstring)."""
     py_sink = io.StringIO()

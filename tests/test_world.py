@@ -175,3 +175,15 @@ def test_non_finite_setpoint_is_refused(world: World) -> None:
 def test_bad_config_names_the_field(make, field: str) -> None:
     with pytest.raises(ConfigError, match=field):
         make()
+
+
+def test_geodetic_round_trip_is_exact_to_micrometres() -> None:
+    from sitl.jsbsim_fdm import GeodeticOrigin, geodetic_to_ned, ned_to_geodetic
+
+    home = GeodeticOrigin(47.397742, 8.545594, 488.0)
+    for p in ([0.0, 0.0, 0.0], [3.2, -7.1, -2.8], [-40.0, 25.0, -10.0]):
+        lat, lon, alt = ned_to_geodetic(np.array(p), home.lat_deg, home.lon_deg, home.alt_m)
+        assert np.allclose(geodetic_to_ned(lat, lon, alt, home), p, atol=1e-6)
+    lat, _, alt = ned_to_geodetic(np.array([111.0, 0.0, -5.0]), home.lat_deg, home.lon_deg, home.alt_m)
+    assert abs((lat - home.lat_deg) * 111_200 - 111.0) < 0.5  # ~111.2 km per degree of latitude here
+    assert alt == pytest.approx(493.0)

@@ -11,25 +11,15 @@ the true pose at its `time_usec` (sim time). The companion uses it for three thi
 from __future__ import annotations
 
 import asyncio
-import math
 from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from sitl.jsbsim_fdm import GeodeticOrigin, _radii_m
+from sitl.jsbsim_fdm import GeodeticOrigin, geodetic_to_ned
 
 __all__ = ["TruePose", "GroundTruthFeed", "geodetic_to_ned"]
-
-
-def geodetic_to_ned(lat_deg: float, lon_deg: float, alt_m: float, home: GeodeticOrigin) -> np.ndarray:
-    """Inverse of `sitl.jsbsim_fdm.ned_to_geodetic` (the same flat-earth radii at home)."""
-    lat0 = math.radians(home.lat_deg)
-    m, n = _radii_m(lat0)
-    dn = math.radians(lat_deg - home.lat_deg) * m
-    de = math.radians(lon_deg - home.lon_deg) * n * math.cos(lat0)
-    return np.array([dn, de, -(alt_m - home.alt_m)])
 
 
 @dataclass(frozen=True)
