@@ -220,11 +220,11 @@ def episode_seed(seed: int, index: int) -> int:
 
 
 def run_episode(env: LandingEnv, policy: Any, seed: int, index: int = 0,
-                record_trajectory: bool = False) -> dict[str, Any]:
-    """One seeded episode; returns a JSON-able record."""
+                record_trajectory: bool = False, options: dict[str, Any] | None = None) -> dict[str, Any]:
+    """One seeded episode; returns a JSON-able record. `options` go to `env.reset` (e.g. a start)."""
     if hasattr(policy, "reset"):
         policy.reset(seed)
-    obs, info = env.reset(seed=seed)
+    obs, info = env.reset(seed=seed, options=options)
     start = {"offset_ne_m": [float(v) for v in info["start_offset_ne_m"]], "yaw_rad": float(info["start_yaw_rad"])}
     traj = [info["pos_ned_m"].tolist()] if record_trajectory else None
     total = 0.0

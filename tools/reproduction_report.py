@@ -1,0 +1,174 @@
+"""Regenerate the paper-reproduction figures (Fig. 7-10, 12, 13) as PNG, plus a JSON summary.
+
+    .venv/bin/python tools/reproduction_report.py \
+        --ddqn runs/ddqn_s0 runs/ddqn_s1 runs/ddqn_s2 \
+        --dqn runs/dqn_s0 runs/dqn_s1 runs/dqn_s2 \
+        --policy policies/ddqn_landing.json --out docs/figures
+
+Curves (Fig. 7-10): episode return and td_error per training run, read from each run's
+TensorBoard events, smoothed like TensorBoard (EMA 0.9 over the logged points), put on a common
+env-step grid, and drawn as mean with a min-max band over seeds, DDQN+dueling against DQN.
+Trajectories: six flights from the paper's fixed start (Fig. 12; light gusts and image noise
+make them differ, as Gazebo's noise did in the paper) and four flights from opposite starts
+along x and y (Fig. 13), each in top view and 3D, flown by the policy card's ONNX network.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+import matplotlib  # noqa: E402
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+TAGS = {"return": "charts/episode_return", "td_error": "losses/td_error", "episodes": "charts/episodes"}
+
+
+def load_scalars(run_dir: Path, tag: str) -> tuple[np.ndarray, np.ndarray]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(run_dir / "tb"), size_guidance={"scalars": 0})
+    acc.Reload()
+    if tag not in acc.Tags().get("scalars", []):
+        raise SystemExit(f"{run_dir}: no TensorBoard scalar {tag!r}; is this a `mavland train` run directory?")
+    ev = acc.Scalars(tag)
+    # a resumed run may log a step twice: keep the last value per step
+    by_step = {e.step: e.value for e in ev}
+    steps = np.array(sorted(by_step), dtype=float)
+    return steps, np.array([by_step[s] for s in steps], dtype=float)
+
+
+def ema(y: np.ndarray, weight: float = 0.9) -> np.ndarray:
+    out, last = np.empty_like(y), y[0] if len(y) else 0.0
+    for i, v in enumerate(y):
+        last = weight * last + (1 - weight) * v
+        out[i] = last
+    return out
+
+
+def band(runs: list[Path], tag: str, grid: np.ndarray) -> np.ndarray:
+    rows = []
+    for r in runs:
+        x, y = load_scalars(r, tag)
+        rows.append(np.interp(grid, x, ema(y), left=np.nan, right=np.nan))
+    return np.array(rows)
+
+
+def plot_curves(ddqn: list[Path], dqn: list[Path], out: Path) -> dict:
+    summary: dict = {}
+    for key, ylabel, fname in (("return", "episode return (eq. 8, unscaled)", "fig7_8_return.png"),
+                               ("td_error", "mean |TD error| per update", "fig9_10_td_error.png")):
+        ends = []
+        for runs in (ddqn, dqn):
+            for r in runs:
+                ends.append(load_scalars(r, TAGS[key])[0].max())
+        grid = np.linspace(0, min(ends), 200)
+        fig, ax = plt.subplots(figsize=(7, 4))
+        for label, runs, colour in (("DDQN + dueling (improved)", ddqn, "tab:blue"), ("DQN (original)", dqn, "tab:red")):
+            if not runs:
+                continue
+            m = band(runs, TAGS[key], grid)
+            mean = np.nanmean(m, axis=0)
+            ax.plot(grid, mean, color=colour, label=f"{label}, {len(runs)} seeds")
+            ax.fill_between(grid, np.nanmin(m, axis=0), np.nanmax(m, axis=0), color=colour, alpha=0.2)
+            tail = m[:, -20:]
+            summary.setdefault(key, {})[label] = {
+                "seeds": len(runs),
+                "final_mean": float(np.nanmean(tail)),
+                "final_min_seed": float(np.nanmin(np.nanmean(tail, axis=1))),
+                "final_max_seed": float(np.nanmax(np.nanmean(tail, axis=1))),
+                "env_steps": float(grid[-1]),
+            }
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend()
+        ax.set_title("mean over seeds, band = min..max (EMA 0.9 smoothing)")
+        fig.tight_layout()
+        fig.savefig(out / fname, dpi=110)
+        plt.close(fig)
+    return summary
+
+
+def fly(policy, env, starts: list[tuple[float, float]], seeds: list[int]) -> list[dict]:
+    from mavland.evaluate import run_episode
+
+    return [run_episode(env, policy, seed=seed, record_trajectory=True, options={"start_offset_ne_m": (n, e)})
+            for (n, e), seed in zip(starts, seeds)]
+
+
+def plot_trajectories(flights: list[dict], title: str, out_png: Path, marker_ne=(0.0, 0.0), marker_size=0.5) -> None:
+    fig = plt.figure(figsize=(11, 4.8))
+    ax1 = fig.add_subplot(1, 2, 1)
+    ax2 = fig.add_subplot(1, 2, 2, projection="3d")
+    h = marker_size / 2
+    ax1.add_patch(plt.Rectangle((marker_ne[1] - h, marker_ne[0] - h), 2 * h, 2 * h, fill=False, color="k"))
+    for i, f in enumerate(flights):
+        t = np.array(f["trajectory_ned_m"])
+        lbl = f"{f['outcome']}, {f['touchdown_error_m']:.2f} m" if f["touchdown_error_m"] is not None else f["outcome"]
+        ax1.plot(t[:, 1], t[:, 0], label=lbl)
+        ax1.plot(t[0, 1], t[0, 0], "ko", ms=3)
+        ax2.plot(t[:, 1], t[:, 0], -t[:, 2])
+    ax1.set_xlabel("east [m]")
+    ax1.set_ylabel("north [m]")
+    ax1.set_aspect("equal")
+    ax1.grid(alpha=0.3)
+    ax1.legend(fontsize=7)
+    ax1.set_title(f"{title}: top view")
+    ax2.set_xlabel("east [m]")
+    ax2.set_ylabel("north [m]")
+    ax2.set_zlabel("altitude [m]")
+    ax2.set_title("3D")
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--ddqn", nargs="*", type=Path, default=[], help="DDQN + dueling run directories")
+    ap.add_argument("--dqn", nargs="*", type=Path, default=[], help="original-DQN run directories")
+    ap.add_argument("--policy", type=Path, help="policy card whose network flies the trajectory figures")
+    ap.add_argument("--out", type=Path, default=Path("docs/figures"))
+    ap.add_argument("--offset", type=float, default=0.6, help="Fig. 13 start offset along +-x and +-y, metres")
+    args = ap.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    report: dict = {"ddqn_runs": [str(p) for p in args.ddqn], "dqn_runs": [str(p) for p in args.dqn]}
+    if args.ddqn or args.dqn:
+        report["curves"] = plot_curves(args.ddqn, args.dqn, args.out)
+    if args.policy:
+        import dataclasses
+
+        from mavland.evaluate import config_for_policy
+        from mavland.landing_env import LandingEnv, LandingEnvConfig
+        from mavland.policy_runtime import OnnxPolicy
+
+        policy = OnnxPolicy(args.policy)
+        spec = policy.card["observation"]
+        base = config_for_policy(LandingEnvConfig.paper(), spec)
+        noisy = dataclasses.replace(base, wind_gust_std_mps=0.15)
+        env12 = LandingEnv(noisy)
+        f12 = fly(policy, env12, [base.start_offset_ne_m] * 6, list(range(6)))
+        plot_trajectories(f12, f"Fig. 12: six flights from the fixed start {base.start_offset_ne_m} m", args.out / "fig12_same_start.png")
+        d = args.offset
+        env13 = LandingEnv(base)
+        f13 = fly(policy, env13, [(d, 0.0), (-d, 0.0), (0.0, d), (0.0, -d)], [100, 101, 102, 103])
+        plot_trajectories(f13, "Fig. 13: four opposite starts", args.out / "fig13_opposite_starts.png")
+        report["fig12"] = [{k: f[k] for k in ("outcome", "touchdown_error_m", "steps")} for f in f12]
+        report["fig13"] = [{"start_ne_m": s, **{k: f[k] for k in ("outcome", "touchdown_error_m", "steps")}}
+                           for s, f in zip([(d, 0), (-d, 0), (0, d), (0, -d)], f13)]
+    (args.out / "reproduction.json").write_text(json.dumps(report, indent=2))
+    print(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()
