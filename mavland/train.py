@@ -324,7 +324,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
                 torch.nn.utils.clip_grad_norm_(online.parameters(), cfg.max_grad_norm)
                 optimizer.step()
                 state["updates"] += 1
-                losses.append(float(loss))
+                losses.append(loss.detach().item())
                 tds.append(float(td.abs().mean()))
                 qs.append(float(q_sa.mean()))
                 if cfg.target_update == "soft":

@@ -1,0 +1,183 @@
+#!/usr/bin/env python
+"""Learning-side benchmark (1 torch thread), printed as JSON:
+
+  - gradient updates/s at batch 32 (sample from the frame-once replay buffer + DDQN loss + Adam step),
+  - end-to-end training env steps/s (the `mavland train` loop: epsilon-greedy inference, env step,
+    buffer add, an update every train_freq steps) on the real LandingEnv,
+  - greedy inference latency, onnxruntime vs torch eager (1 thread, batch 1),
+  - machine info.
+
+    python tools/bench_learning.py [--net small|nature] [--res 64] [--rgb] [--seconds 20]
+
+Run it on an otherwise idle machine: it measures wall-clock rates.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+
+def machine() -> dict:
+    info = {"platform": platform.platform(), "python": platform.python_version(), "torch": torch.__version__,
+            "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads()}
+    try:
+        import onnxruntime
+
+        info["onnxruntime"] = onnxruntime.__version__
+    except ImportError:
+        pass
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                info["cpu"] = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        info["loadavg_1m_at_start"] = os.getloadavg()[0]
+    except OSError:
+        pass
+    return info
+
+
+def bench_updates(obs_shape, net_size, seconds, batch=32):
+    from mavland.agent import QNetwork, td_loss
+    from mavland.replay_buffer import ReplayBuffer
+
+    online = QNetwork(obs_shape, 9, obs_layout="CHW", size=net_size)
+    target = QNetwork(obs_shape, 9, obs_layout="CHW", size=net_size)
+    opt = torch.optim.Adam(online.parameters(), lr=2.5e-4, eps=1.5e-4)
+    buf = ReplayBuffer(20_000, obs_shape, frame_stack=4, n_step=3, gamma=0.99, seed=0)
+    rng = np.random.default_rng(0)
+    per = obs_shape[0] // 4
+    o = rng.integers(0, 256, obs_shape, dtype=np.uint8)
+    for i in range(6000):
+        n = np.concatenate([o[per:], rng.integers(0, 256, (per, *obs_shape[1:]), dtype=np.uint8)])
+        buf.add(o, n, int(rng.integers(9)), 0.05, False, i % 260 == 259)
+        o = buf.sample(1).observations[0] if i % 260 == 259 else n
+        if i % 260 == 259:
+            o = rng.integers(0, 256, obs_shape, dtype=np.uint8)
+
+    def update():
+        b = buf.sample(batch)
+        loss, _, _ = td_loss(online, target, torch.from_numpy(b.observations), torch.from_numpy(b.actions),
+                             torch.from_numpy(b.rewards), torch.from_numpy(b.next_observations),
+                             torch.from_numpy(b.discounts), double=True)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(online.parameters(), 10.0)
+        opt.step()
+
+    for _ in range(5):
+        update()
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        update()
+        n += 1
+    dt = time.perf_counter() - t0
+    return {"batch_size": batch, "updates_per_s": n / dt, "ms_per_update": 1e3 * dt / n,
+            "parameters": online.num_parameters(), "replay_bytes_per_transition": buf.bytes_per_slot}, online
+
+
+def bench_inference(net, obs_shape, n=500):
+    from mavland.export import export_policy
+    from mavland.policy_runtime import OnnxPolicy
+    from mavland.train_config import TrainConfig
+
+    res = obs_shape[-1]
+    cfg = TrainConfig(env={"grayscale": obs_shape[0] == 4, "resolution_px": res})
+    with tempfile.TemporaryDirectory() as d:
+        ck = Path(d) / "ck.pt"
+        torch.save({"online": net.state_dict(), "net_kwargs": net.kwargs, "config": cfg.to_dict()}, ck)
+        export_policy(ck, Path(d) / "p", eval_episodes=0)
+        pol = OnnxPolicy(Path(d) / "p.json", threads=1)
+        x = np.random.default_rng(0).integers(0, 256, obs_shape, dtype=np.uint8)
+        for _ in range(20):
+            pol.q_values(x)
+        t0 = time.perf_counter()
+        for _ in range(n):
+            pol.q_values(x)
+        ort_ms = 1e3 * (time.perf_counter() - t0) / n
+    net.eval()
+    xt = torch.from_numpy(x)[None]
+    with torch.no_grad():
+        for _ in range(20):
+            net(xt)
+        t0 = time.perf_counter()
+        for _ in range(n):
+            net(xt)
+        torch_ms = 1e3 * (time.perf_counter() - t0) / n
+    return {"onnxruntime_ms": ort_ms, "torch_eager_ms": torch_ms, "speedup": torch_ms / ort_ms, "batch": 1}
+
+
+def bench_train_loop(res, rgb, net_size, seconds):
+    from mavland.train import train
+    from mavland.train_config import load_config
+
+    root = Path(__file__).resolve().parent.parent
+    with tempfile.TemporaryDirectory() as d:
+        # learning_starts=0 and a long epsilon: every step pays inference (when greedy) and, every
+        # train_freq steps, an update, as in the steady state of a real run
+        cfg = load_config(root / "configs" / "ddqn.toml", [
+            f"env.resolution_px={res}", f"env.grayscale={'false' if rgb else 'true'}", f'net_size="{net_size}"',
+            "learning_starts=1000", "eps_decay_steps=2000", "total_steps=100000000", f"max_train_minutes={seconds / 60}",
+            "eval_interval=100000000", "checkpoint_interval=100000000", "final_eval_episodes=1", "early_stop_success=0",
+            "save_replay=false",
+        ])
+        t0 = time.perf_counter()
+        r = train(cfg, Path(d) / "run", progress=False)
+        wall = time.perf_counter() - t0
+    return {"env_steps": r["global_step"], "train_wall_s": r["train_wall_s"], "train_steps_per_s": r["global_step"] / r["train_wall_s"],
+            "updates": r["updates"], "note": "1000 random warm-up steps included; final 1-episode judge excluded",
+            "wall_s_incl_setup": wall}
+
+
+def bench_env(res, rgb, seconds):
+    from mavland.landing_env import LandingEnv, LandingEnvConfig
+
+    env = LandingEnv(LandingEnvConfig.randomized(resolution_px=res, grayscale=not rgb))
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        _, _, te, tr, _ = env.step(int(rng.integers(9)))
+        n += 1
+        if te or tr:
+            env.reset(seed=n)
+    return {"env_steps_per_s_random_actions": n / (time.perf_counter() - t0)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--net", default="small", choices=("small", "nature"))
+    ap.add_argument("--res", type=int, default=64)
+    ap.add_argument("--rgb", action="store_true")
+    ap.add_argument("--seconds", type=float, default=20.0, help="per measurement")
+    ap.add_argument("--skip-train-loop", action="store_true")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    obs_shape = ((12 if args.rgb else 4), args.res, args.res)
+    out = {"machine": machine(), "config": vars(args), "obs_shape": list(obs_shape)}
+    out["updates"], net = bench_updates(obs_shape, args.net, args.seconds)
+    out["inference"] = bench_inference(net, obs_shape)
+    out["env"] = bench_env(args.res, args.rgb, min(args.seconds, 10.0))
+    if not args.skip_train_loop:
+        out["train_loop"] = bench_train_loop(args.res, args.rgb, args.net, args.seconds * 2)
+    out["machine"]["loadavg_1m_at_end"] = os.getloadavg()[0]
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()
