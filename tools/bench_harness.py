@@ -5,7 +5,7 @@
 
 For each controller it runs the suite's first N episodes through `mavland.benchmark.run_cells` with
 one worker (the harness scales with --workers up to the core count: episodes are independent) and
-reports wall time, episodes/min, decisions/s and the share of time spent in the controller's own
+reports (after one untimed warm-up episode) wall time, episodes/min, decisions/s and the share of time spent in the controller's own
 `act` (for the baselines: the 640 px render, ArUco detection and PnP).
 """
 
@@ -55,6 +55,7 @@ def main() -> int:
                 pol._timed = True
             return env, pol
 
+        B.run_cells([spec], [suite], 1, 1)  # warm-up: imports, scene textures, detector (not timed)
         B._env_and_policy = timed if a.workers == 1 else orig
         t0 = time.perf_counter()
         res = B.run_cells([spec], [suite], a.episodes, a.workers)
