@@ -33,8 +33,13 @@ def _marker_axes_ned(yaw_deg: float) -> np.ndarray:
     return np.array([[-s, c, 0.0], [c, s, 0.0], [0.0, 0.0, -1.0]]).T
 
 
-@pytest.mark.parametrize("resolution", [(640, 640), (640, 480)])
-@pytest.mark.parametrize("pose", POSES)
+# The 4:3 camera sees less fore-aft than the square detector camera: only these poses keep the
+# whole marker in its frame (asserted below, so the list cannot silently go stale).
+POSES_4_3 = [POSES[0], POSES[1], POSES[5]]
+CASES = [(p, (640, 640)) for p in POSES] + [(p, (640, 480)) for p in POSES_4_3]
+
+
+@pytest.mark.parametrize("pose, resolution", CASES)
 def test_pose_estimate_within_5cm_3deg(pose, resolution):
     n, e, alt, r, p, y, myaw = pose
     wc = WorldConfig()
@@ -43,9 +48,7 @@ def test_pose_estimate_within_5cm_3deg(pose, resolution):
     rend = CameraRenderer(cam, Scene.cached(wc.marker, wc.ground), channels=1)
     pos = np.array([n, e, -alt])
     q = euler_to_quat(math.radians(r), math.radians(p), math.radians(y))
-    if not rend.marker_in_view(pos, q, "all_corners"):
-        assert resolution[1] < resolution[0], "the square detector camera must see every test pose"
-        pytest.skip("marker outside the 4:3 frame (it sees less fore-aft than the square camera)")
+    assert rend.marker_in_view(pos, q, "all_corners"), f"test pose {pose} must keep the marker in the {resolution} frame"
     img = rend.render_gray(pos, q)
     m = MarkerDetector(wc.marker, cam.K, cam.dist_coeffs).detect(img)
     assert m is not None, "marker not detected"

@@ -25,8 +25,9 @@ def _mavproxy() -> str | None:
     return str(exe) if exe.exists() else shutil.which("mavproxy.py")
 
 
-@pytest.mark.skipif(_mavproxy() is None, reason="mavproxy not installed (pip install mavproxy)")
 def test_mavproxy_reports_mode_and_armed(tmp_path):
+    # MAVProxy is a declared dev dependency: its absence is a broken install, not a reason to skip.
+    assert _mavproxy() is not None, "mavproxy.py not found: install the dev extra (pip install -e '.[dev]')"
     with SitlProcess(instance=INSTANCE, speed=1.0, gcs_port=GCS_PORT) as sitl:
         log = open(tmp_path / "mavproxy.out", "w+")
         mp = subprocess.Popen([sys.executable, _mavproxy(), f"--master=udpin:127.0.0.1:{GCS_PORT}", "--daemon",
