@@ -187,16 +187,25 @@ class LandingEnvConfig:
         return cls(**{"preset": "paper", **overrides})
 
     @classmethod
-    def randomized(cls, wind: bool = False, image_effects: bool = False, **overrides: Any) -> "LandingEnvConfig":
+    def randomized(
+        cls, wind: bool = False, image_effects: "bool | ImageEffectsConfig | None" = False, **overrides: Any
+    ) -> "LandingEnvConfig":
         """Random start over the marker-fully-in-view cone, random yaw.
 
         `wind=True`: steady wind 0..1 m/s from a random direction plus 0.2 m/s gusts.
-        `image_effects=True`: sensor noise (sigma 3), brightness +-20, contrast 0.8..1.2, defocus 0.5 px.
+        `image_effects=True`: sensor noise (sigma 3), brightness +-20, contrast 0.8..1.2, defocus 0.5 px;
+        an `ImageEffectsConfig` is used as given.
         """
         kw: dict[str, Any] = {"preset": "randomized", "start_offset_ne_m": None, "start_yaw_deg": None}
         if wind:
             kw.update(wind_speed_range_mps=(0.0, 1.0), wind_gust_std_mps=0.2)
-        if image_effects:
+        if isinstance(image_effects, ImageEffectsConfig):
+            kw["image_effects"] = image_effects
+        elif image_effects not in (None, False, True):
+            raise ConfigError(
+                f"landing_env.image_effects: got {image_effects!r}; pass True/False or an ImageEffectsConfig"
+            )
+        elif image_effects:
             kw["image_effects"] = ImageEffectsConfig(
                 noise_sigma=3.0, brightness_offset_range=(-20.0, 20.0), contrast_gain_range=(0.8, 1.2),
                 defocus_radius_px=0.5,

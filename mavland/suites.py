@@ -247,7 +247,6 @@ def parse_suite(data: dict[str, Any], src: str = "<suite>", expected_name: str |
                 f = {k: tuple(v) if isinstance(v, list) else v for k, v in fx.items()}
                 fxc = ImageEffectsConfig(**f)
             cfg_field = f"{where}.env"
-            # (not as a from_preset keyword: randomized() reads `image_effects` as an on/off flag)
             env_cfg = LandingEnvConfig.from_preset(cbase, world=world, **env).replace(image_effects=fxc)
         except (ConfigError, TypeError, ValueError) as exc:
             raise _err(src, _field_of(cfg_field, str(exc)), str(exc)) from None

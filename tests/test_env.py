@@ -249,3 +249,15 @@ def test_config_validation_names_field():
     assert r.start_offset_ne_m is None and r.start_yaw_deg is None and r.preset == "randomized"
     p = LandingEnvConfig.paper()
     assert p.start_offset_ne_m == (0.5, 0.3) and p.start_altitude_m == 2.8 and p.start_yaw_deg == 0.0
+
+
+def test_randomized_preset_takes_an_image_effects_config_as_given() -> None:
+    from sitl.errors import ConfigError
+    from sitl.image_effects import ImageEffectsConfig
+
+    fx = ImageEffectsConfig(noise_sigma=7.0)
+    assert LandingEnvConfig.randomized(image_effects=fx).image_effects == fx
+    assert LandingEnvConfig.randomized(image_effects=True).image_effects.noise_sigma == 3.0
+    assert LandingEnvConfig.randomized().image_effects is None
+    with pytest.raises(ConfigError, match="image_effects"):
+        LandingEnvConfig.randomized(image_effects="heavy")
