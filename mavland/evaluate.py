@@ -31,6 +31,7 @@ import numpy as np
 from mavland import actions as A
 from mavland.landing_env import LandingEnv, LandingEnvConfig, observation_spec
 from mavland.metrics import summarize_episodes
+from sitl.flight_controller import VelocitySetpoint
 
 __all__ = [
     "Policy",
@@ -230,8 +231,9 @@ def run_episode(env: LandingEnv, policy: Any, seed: int, index: int = 0,
     total = 0.0
     steps = 0
     while True:
-        a = int(policy.act(obs))
-        obs, r, terminated, truncated, info = env.step(a)
+        a = policy.act(obs)
+        # A classical controller may answer with a continuous VelocitySetpoint instead of an index.
+        obs, r, terminated, truncated, info = env.step_setpoint(a) if isinstance(a, VelocitySetpoint) else env.step(int(a))
         total += r
         steps += 1
         if traj is not None:

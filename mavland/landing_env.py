@@ -388,13 +388,23 @@ class LandingEnv(gym.Env):
         return obs, info
 
     def step(self, action):
-        if self._done:
-            raise RuntimeError("episode is over; call reset()")
         a = int(action)
         if not 0 <= a < A.N_ACTIONS or a != action:
             raise ValueError(f"action must be an integer in 0..{A.N_ACTIONS - 1}, got {action!r}")
+        return self._advance(self._setpoints[a])
+
+    def step_setpoint(self, setpoint: VelocitySetpoint):
+        """Step with a continuous velocity setpoint instead of an action index (for classical
+        controllers such as aruco-pbvs); reward and termination are exactly those of `step`."""
+        if not isinstance(setpoint, VelocitySetpoint) or not setpoint.is_finite():
+            raise ValueError(f"step_setpoint needs a finite VelocitySetpoint, got {setpoint!r}")
+        return self._advance(setpoint)
+
+    def _advance(self, setpoint: VelocitySetpoint):
+        if self._done:
+            raise RuntimeError("episode is over; call reset()")
         cfg = self.config
-        s = self.world.step_control(self._setpoints[a])  # type: ignore[union-attr]
+        s = self.world.step_control(setpoint)  # type: ignore[union-attr]
         self._state = s
         self._steps += 1
         obs = self._observe()

@@ -261,3 +261,20 @@ def test_randomized_preset_takes_an_image_effects_config_as_given() -> None:
     assert LandingEnvConfig.randomized().image_effects is None
     with pytest.raises(ConfigError, match="image_effects"):
         LandingEnvConfig.randomized(image_effects="heavy")
+
+
+def test_step_setpoint_matches_step_with_the_same_velocity() -> None:
+    """The continuous-setpoint step (classical controllers) is the discrete step's twin."""
+    from mavland import actions as A
+    from sitl.flight_controller import Frame, VelocitySetpoint
+
+    a_env, b_env = LandingEnv(LandingEnvConfig.paper()), LandingEnv(LandingEnvConfig.paper())
+    a_env.reset(seed=4)
+    b_env.reset(seed=4)
+    vx, vy, vz = A.action_to_velocity(2)
+    for _ in range(5):
+        oa, ra, ta, _, _ = a_env.step(2)
+        ob, rb, tb, _, _ = b_env.step_setpoint(VelocitySetpoint(vx, vy, vz, Frame.BODY))
+        assert np.array_equal(oa, ob) and ra == rb and ta == tb
+    with pytest.raises(ValueError, match="finite"):
+        b_env.step_setpoint(VelocitySetpoint(float("inf"), 0.0, 0.1))

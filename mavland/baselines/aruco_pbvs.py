@@ -49,6 +49,7 @@ import numpy as np
 from mavland import actions as A
 from sitl.camera import CameraConfig, MarkerConfig, aruco_dictionary
 from sitl.errors import ConfigError
+from sitl.flight_controller import Frame, VelocitySetpoint
 
 __all__ = [
     "PBVSConfig",
@@ -450,11 +451,6 @@ class _EnvAdapter:
         self._effects = None
         self.actions: list[int] = []
         self.commands: list[Command] = []
-        if not self.quantised and not hasattr(env, "_setpoints"):
-            raise RuntimeError(
-                "aruco-pbvs (continuous) needs LandingEnv._setpoints to send a continuous velocity; "
-                "this LandingEnv has none (use aruco-pbvs-quantised, or add a continuous-command hook)"
-            )
 
     @staticmethod
     def required_camera(world_camera: CameraConfig, config: PBVSConfig | None = None) -> CameraConfig:
@@ -470,23 +466,18 @@ class _EnvAdapter:
         self.actions.clear()
         self.commands.clear()
 
-    def act(self, obs: np.ndarray) -> int:
+    def act(self, obs: np.ndarray) -> "int | VelocitySetpoint":
+        """An action index (quantised) or a body-frame VelocitySetpoint (continuous, for
+        `LandingEnv.step_setpoint`, which `mavland.evaluate.run_episode` calls)."""
         s = self.env.state
         frame = self.renderer.render_gray(s.pos_ned_m, s.quat_wxyz)
         if self._effects is not None:
             frame = self._effects.apply(frame)
         cmd, e_pred = self.core.update(frame, s.time_s, s.pos_ned_m, s.quat_wxyz, s.vel_ned_mps)
         self.commands.append(cmd)
-        if self.quantised:
-            a = self.core.quantised_action(e_pred, cmd.mode)
-        else:
-            from sitl.flight_controller import Frame, VelocitySetpoint
-
-            sp = VelocitySetpoint(cmd.vx_mps, cmd.vy_mps, cmd.vz_mps, Frame.BODY)
-            # Smallest hook into LandingEnv: every index maps to this decision's setpoint, so the
-            # env's own step (termination, reward) runs unchanged on a continuous command.
-            self.env._setpoints = (sp,) * A.N_ACTIONS
-            a = A.HOVER_ACTION
+        if not self.quantised:
+            return VelocitySetpoint(cmd.vx_mps, cmd.vy_mps, cmd.vz_mps, Frame.BODY)
+        a = self.core.quantised_action(e_pred, cmd.mode)
         self.actions.append(a)
         return a
 
