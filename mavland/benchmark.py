@@ -269,14 +269,23 @@ def machine_info() -> dict[str, Any]:
 
 
 # --------------------------------------------------------------------------- via SITL
-SITL_SUPPORTED_KINDS = ("policy",)
+SITL_SUPPORTED_KINDS = ("policy", "controller")
+
+
+def _companion_controllers() -> tuple[str, ...]:
+    from mavland.companion.controllers import CONTROLLERS
+
+    return tuple(CONTROLLERS)
 
 
 def sitl_unsupported(spec: ControllerSpec, suite: Suite) -> str | None:
     """Why a cell cannot run through SITL + companion (None: it can)."""
     if spec.kind not in SITL_SUPPORTED_KINDS:
-        return (f"{spec.label}: `mavland fly` flies policy cards only (no --controller hook yet), "
-                "so this controller cannot run through the companion")
+        return (f"{spec.label}: `mavland fly` flies policy cards (--policy) and the classical controllers "
+                f"(--controller {' / '.join(_companion_controllers())}), not a {spec.kind}")
+    if spec.kind == "controller" and spec.ref not in _companion_controllers():
+        return (f"{spec.label}: `mavland fly --controller` flies {', '.join(_companion_controllers())}; "
+                f"{spec.ref!r} runs in-process only")
     for c in suite.conditions:
         if c.env_config.image_effects is not None:
             return f"suite {suite.name}: condition {c.name} has image effects, which the companion's sim camera does not apply"
@@ -313,8 +322,11 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
     """One suite episode through `python -m sitl` + `mavland fly` (two processes, MAVLink over UDP).
 
     The start (offset, yaw) and the drawn wind are those of the same episode in-process; the
-    companion takes off from the ground below the start point to the policy's start altitude,
-    flies the policy and hands over to AUTO.LAND at its terminal altitude."""
+    companion takes off from the ground below the start point to the policy's start altitude
+    (a controller: `--takeoff-alt` = the episode's start altitude), flies the policy or
+    controller (`--controller NAME` for a controller spec) and hands over to AUTO.LAND at its
+    terminal altitude. A controller's own statistics come from the companion's
+    `controller stats: {json}` line."""
     import signal
     import subprocess
     import sys
@@ -337,8 +349,10 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
                                 stdout=fh, stderr=subprocess.STDOUT)
         try:
             time.sleep(1.0)
+            who = (["--policy", spec.ref] if spec.kind == "policy" else
+                   ["--controller", spec.ref, "--takeoff-alt", repr(float(env.config.start_altitude_m))])
             cp = subprocess.run([py, "-m", "mavland", "fly", "--connect", f"udpin://0.0.0.0:{14540 + instance}",
-                                 "--policy", spec.ref, "--world", str(world), "--no-images"],
+                                 *who, "--world", str(world), "--no-images"],
                                 capture_output=True, text=True, timeout=timeout_s)
             text = cp.stdout + cp.stderr
         except subprocess.TimeoutExpired as exc:
@@ -358,6 +372,13 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
     md = re.search(r"decisions (\d+)", text)
     steps = int(md.group(1)) if md else 0
     err = float(mt.group(1)) if (mt and outcome_raw == "landed") else None
+    stats: dict[str, Any] = {"failsafes": len(re.findall(r"failsafe \w+:", text)), "losses": 0, "reacquisitions": 0}
+    ms = re.search(r"^controller stats: (\{.*\})$", text, re.M)
+    if ms:
+        try:
+            stats = json.loads(ms.group(1))
+        except ValueError:
+            pass
     return {
         "index": int(index), "seed": int(seed), "condition": cond.name,
         "outcome": "landed" if outcome_raw == "landed" else f"sitl_{outcome_raw}",
@@ -365,7 +386,7 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
         "touchdown_error_m": err, "final_distance_m": err, "final_altitude_m": None,
         "start": {"offset_ne_m": [float(v) for v in off], "yaw_rad": float(info["start_yaw_rad"])},
         "wall_s": time.perf_counter() - t0,
-        "controller_stats": {"failsafes": len(re.findall(r"failsafe \w+:", text)), "losses": 0, "reacquisitions": 0},
+        "controller_stats": stats,
     }
 
 

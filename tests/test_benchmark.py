@@ -117,4 +117,8 @@ def test_via_sitl_world_file_reproduces_the_in_process_episode(tmp_path):
     pol = ControllerSpec("x", "policy", "card.json")
     assert sitl_unsupported(pol, wind) is None
     assert "image effects" in sitl_unsupported(pol, load_suite("image"))
-    assert "--controller" in sitl_unsupported(ControllerSpec("b", "controller", "aruco-pbvs"), wind)
+    # the classical controllers fly through the companion (`mavland fly --controller`); others do not
+    assert sitl_unsupported(ControllerSpec("b", "controller", "aruco-pbvs"), wind) is None
+    assert sitl_unsupported(ControllerSpec("q", "controller", "aruco-pbvs-quantised"), wind) is None
+    assert "in-process only" in sitl_unsupported(ControllerSpec("o", "controller", "oracle"), wind)
+    assert "not a checkpoint" in sitl_unsupported(ControllerSpec("c", "checkpoint", "x.pt"), wind)

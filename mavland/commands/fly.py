@@ -6,13 +6,25 @@ import argparse
 import asyncio
 import sys
 
-HELP = "fly a landing policy on a PX4-style vehicle through MAVLink offboard (MAVSDK 4), log to rerun"
+HELP = ("fly a landing policy (or the classical aruco-pbvs controller) on a PX4-style vehicle through MAVLink "
+        "offboard (MAVSDK 4), log to rerun")
+
+# the controllers the companion can fly (mavland.companion.controllers.CONTROLLERS; listed here so
+# `mavland fly --help` needs no import of the baseline)
+CONTROLLER_NAMES = ("aruco-pbvs", "aruco-pbvs-quantised")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--connect", default="udpin://0.0.0.0:14540",
                    help="MAVSDK connection URL (default: the PX4 SITL offboard link udpin://0.0.0.0:14540)")
-    p.add_argument("--policy", required=True, help="policy card JSON (its ONNX sits next to it), e.g. policies/<name>.json")
+    who = p.add_mutually_exclusive_group(required=True)
+    who.add_argument("--policy", help="policy card JSON (its ONNX sits next to it), e.g. policies/<name>.json")
+    who.add_argument("--controller", choices=CONTROLLER_NAMES,
+                     help="fly a classical controller instead of a policy: aruco-pbvs (continuous velocity) or "
+                          "aruco-pbvs-quantised (the policy's 9 actions); see docs/BASELINE.md")
+    p.add_argument("--takeoff-alt", type=float, metavar="M", dest="takeoff_alt_m",
+                   help="with --controller: take-off altitude (default 2.8 m, the in-process start); a policy takes off "
+                        "to its card's start altitude")
     p.add_argument("--camera", default="sim", help="'sim' (rendered from the SITL's ground truth) or an OpenCV source: "
                    "device index, video file, stream URL")
     p.add_argument("--calibration", help="OpenCV calibration file (camera_matrix, distortion_coefficients) for a real camera")
@@ -45,10 +57,18 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"mavland fly: {exc}", file=sys.stderr)
         return EXIT_REFUSED
+    if args.takeoff_alt_m is not None and args.controller is None:
+        print("mavland fly: --takeoff-alt is for --controller; a policy takes off to its card's start altitude",
+              file=sys.stderr)
+        return 2
+    if args.offline and args.controller is not None:
+        print("mavland fly: --offline replays a video through a policy; a controller needs the vehicle's pose",
+              file=sys.stderr)
+        return 2
     if args.offline and args.camera == "sim":
         print("mavland fly: --offline needs a recorded video as --camera", file=sys.stderr)
         return 2
-    opts = FlyOptions(policy=args.policy, connect=args.connect, camera=args.camera, calibration=args.calibration,
+    opts = FlyOptions(policy=args.policy, controller=args.controller, takeoff_alt_m=args.takeoff_alt_m, connect=args.connect, camera=args.camera, calibration=args.calibration,
                       hfov_deg=args.hfov_deg, world=args.world, save=args.save, spawn_viewer=args.spawn_viewer,
                       gt_port=args.gt_port, failsafe=params, faults=faults, final=args.final,
                       max_flight_s=args.max_flight, offline=args.offline, log_images=not args.no_images,

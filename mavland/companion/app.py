@@ -1,4 +1,5 @@
-"""The offboard companion app: fly the exported landing policy through MAVLink (MAVSDK 4).
+"""The offboard companion app: fly the exported landing policy (or a classical controller,
+`--controller aruco-pbvs`) through MAVLink (MAVSDK 4).
 
 Sequence (`fly(opts)`):
  1. load the world (the same TOML the SITL was started with) and the policy (torch-free
@@ -23,6 +24,13 @@ Sequence (`fly(opts)`):
  7. touchdown error = horizontal distance of the TRUE position (ground-truth stream) from the
     marker centre once disarmed; printed as `touchdown error: 0.07 m` and stored in the .rrd.
 
+A classical controller (`FlyOptions.controller`, `mavland.companion.controllers`) flies the same
+sequence: take-off to `takeoff_alt_m` (2.8 m, the in-process start), hand-over at 0.20 m; the sim
+camera renders the controller's `required_camera` (640x640 grey) from the same true pose, and the
+controller gets the vehicle pose the frame was rendered from (sim) or the telemetry (real camera).
+It handles marker loss itself (HOLD/CLIMB/ABORT): the policy's marker-lost failsafe is not run for
+it, and its ABORT mode is the app's abort (CMP_MKR_ACT). The other failsafes apply unchanged.
+
 Ctrl-C / any exception -> `_safe_state`: if we are commanding in offboard, stop offboard and
 LAND (in the air) or disarm (on the ground); the vehicle is never left in offboard with nobody
 feeding it. Link loss and mode take-over only stop commanding (never fight the pilot).
@@ -38,6 +46,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from mavland import actions as A
@@ -66,7 +75,9 @@ class FlightError(RuntimeError):
 
 @dataclass
 class FlyOptions:
-    policy: str
+    policy: str | None = None  # a policy card, or ...
+    controller: str | None = None  # ... a classical controller (mavland.companion.controllers.CONTROLLERS)
+    takeoff_alt_m: float | None = None  # controller only: take-off altitude (default 2.8 m)
     connect: str = "udpin://0.0.0.0:14540"
     camera: str = "sim"
     calibration: str | None = None
@@ -95,6 +106,7 @@ class Telemetry:
 
     pos_ned: tuple[float, float, float] = (math.nan, math.nan, math.nan)
     vel_ned: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    quat_wxyz: tuple[float, float, float, float] = (math.nan, math.nan, math.nan, math.nan)
     mode: str = "UNKNOWN"
     armed: bool = False
     landed: str = "UNKNOWN"
@@ -126,9 +138,10 @@ class Companion:
         self.world = load_world_config(opts.world)
         self.marker_ne = tuple(float(v) for v in self.world.marker.centre_ne_m)
         self.pol: LoadedPolicy | None = None
+        self.ctrl = None  # CompanionController when flying a classical controller
         self.src: FrameSource | None = None
         self.gt = None
-        self.flog = FlightLog(opts.save, opts.spawn_viewer)
+        self.flog = FlightLog(opts.save, opts.spawn_viewer, controller=opts.controller is not None)
         self.tel = Telemetry()
         self.fs = FailsafeMonitor(opts.failsafe)
         self.mavsdk = None
@@ -138,6 +151,7 @@ class Companion:
         self.steps = 0
         self.latencies_ms: list[float] = []
         self.actions_hist = [0] * A.N_ACTIONS
+        self.modes_hist: dict[str, int] = {}
         self.events: list[dict] = []
         self.result: dict = {}
         self._subs: list = []
@@ -165,8 +179,17 @@ class Companion:
             self.flog.pose(g.t_s, g.pos_ned_m, g.quat_wxyz, self.marker_ne)
 
     # ------------------------------------------------------------- set-up (1)
+    @property
+    def flier(self):  # noqa: ANN201 - the policy card or the controller: start/land altitudes, rate
+        return self.ctrl if self.ctrl is not None else self.pol
+
     async def prepare(self) -> None:
         o = self.o
+        if (o.policy is None) == (o.controller is None):
+            raise PolicyCardError("give exactly one of --policy CARD or --controller NAME")
+        if o.controller is not None:
+            await self._prepare_controller()
+            return
         self.pol = load_policy(o.policy, o.threads)
         cam = None
         if o.camera == "sim":
@@ -194,6 +217,35 @@ class Companion:
                  self.pol.land_altitude_m, o.camera, self.src.hfov_deg or float("nan"))
         if cam is not None:
             self.flog.static_world(self.world.marker, cam)
+        if self.gt is not None:
+            await self.gt.start()
+
+    async def _prepare_controller(self) -> None:
+        from mavland.companion.controllers import camera_for_source, load_controller
+
+        o = self.o
+        if o.offline:
+            raise PolicyCardError("--offline replays a video through a policy; a controller needs the vehicle's pose")
+        ctrl = load_controller(o.controller, self.world, takeoff_alt_m=o.takeoff_alt_m)
+        if o.camera == "sim":
+            from mavland.companion.ground_truth import GroundTruthFeed
+
+            self.gt = GroundTruthFeed(self.world.home, port=o.gt_port or _gt_port_for(o.connect))
+            self.src = open_frame_source("sim", world=self.world, ground_truth=self.gt, faults=o.faults,
+                                         camera=ctrl.camera, gray=True)
+        else:
+            self.src = open_frame_source(o.camera, world=self.world, calibration=o.calibration, faults=o.faults,
+                                         hfov_deg=o.hfov_deg)
+            size = getattr(self.src, "frame_size", None)
+            if not size:
+                raise PolicyCardError(f"camera {o.camera}: frame size unknown; a controller needs it for its intrinsics")
+            ctrl = load_controller(o.controller, self.world, takeoff_alt_m=o.takeoff_alt_m,
+                                   camera=camera_for_source(self.world, size, self.src.K, self.src.hfov_deg))
+        self.ctrl = ctrl
+        log.info("controller %s: %dx%d detector camera (hfov %.1f deg) at %.0f Hz, take-off %.2f m, hand-over below "
+                 "%.2f m; camera %s", ctrl.name, ctrl.camera.width_px, ctrl.camera.height_px, ctrl.camera.hfov_deg,
+                 ctrl.decision_rate_hz, ctrl.start_altitude_m, ctrl.land_altitude_m, o.camera)
+        self.flog.static_world(self.world.marker, ctrl.camera)
         if self.gt is not None:
             await self.gt.start()
 
@@ -248,6 +300,9 @@ class Companion:
             t.mode = name
             t.stamp = time.perf_counter()
 
+        def on_att(q, _ud=None):  # noqa: ANN001
+            t.quat_wxyz = (q.w, q.x, q.y, q.z)
+
         def on_armed(a, _ud=None):  # noqa: ANN001
             t.armed = bool(a)
             t.stamp = time.perf_counter()
@@ -262,6 +317,8 @@ class Companion:
             (ts.unsubscribe_armed, ts.subscribe_armed(on_armed)),
             (ts.unsubscribe_landed_state, ts.subscribe_landed_state(on_landed)),
         ]
+        if self.ctrl is not None:  # the controller uses the autopilot's attitude (real cameras)
+            self._subs.append((ts.unsubscribe_attitude_quaternion, ts.subscribe_attitude_quaternion(on_att)))
         t0 = time.perf_counter()
         while True:
             ok = await asyncio.get_running_loop().run_in_executor(None, self.tel_sync.health_all_ok)
@@ -278,7 +335,7 @@ class Companion:
 
     # ------------------------------------------------------- take off (3, 4)
     async def takeoff(self) -> None:
-        alt = self.pol.start_altitude_m
+        alt = self.flier.start_altitude_m
         await self.action.set_takeoff_altitude(float(alt))
         await self.action.arm()
         self.armed_by_us = True
@@ -312,7 +369,8 @@ class Companion:
             if self.tel.mode == "OFFBOARD":
                 break
             await asyncio.sleep(0.02)
-        self.event(f"offboard started at {self.tel.altitude_m:.2f} m; policy in command", name="offboard")
+        who = "policy" if self.ctrl is None else f"controller {self.ctrl.name}"
+        self.event(f"offboard started at {self.tel.altitude_m:.2f} m; {who} in command", name="offboard")
 
     async def _sleep_sim(self, dt: float) -> None:
         if self.gt is not None and self.gt.latest is not None:
@@ -326,11 +384,15 @@ class Companion:
     # ------------------------------------------------------------ the loop (5)
     async def control_loop(self) -> str:
         """Returns the reason it ended: 'handover', 'abort', 'link_lost', 'takeover', 'timeout'."""
-        pol, src, fs = self.pol, self.src, self.fs
-        dt = 1.0 / pol.decision_rate_hz
+        pol, ctrl, src, fs = self.pol, self.ctrl, self.src, self.fs
+        flier = self.flier
+        dt = 1.0 / flier.decision_rate_hz
         t0 = self.sim_now()
         src.fault_t0 = t0
-        self.stacker.reset()
+        if ctrl is None:
+            self.stacker.reset()
+        else:
+            ctrl.reset()
         k = 0
         last_frame_t = -math.inf
         last_frame_wall = time.perf_counter()
@@ -355,20 +417,33 @@ class Companion:
             q = None
             act = -1
             inf_ok = True
-            if fresh:
+            dec = None
+            if ctrl is not None:
+                # The controller decides every tick (its loss timers run in sim time); no fresh frame
+                # = no measurement. Its marker loss is its own (HOLD/CLIMB/ABORT), so the monitor's
+                # marker-lost rule is off for it (visible=True); camera/error/link/take-over stay.
                 try:
-                    obs = self.stacker.push(frame.image)
-                    q = pol.q_values(obs)
-                    if not np.all(np.isfinite(q)):
-                        raise ValueError("non-finite Q-values")
-                    act = int(np.argmax(q))
+                    dec = self._controller_decide(frame if fresh else None, t_dec)
+                    act = dec.action
                 except Exception as exc:  # noqa: BLE001
                     inf_ok = False
-                    q = None
-                    log.warning("inference error: %s", exc)
-            visible = bool(frame.marker_visible) if frame is not None and frame.marker_visible is not None else True
-            if alt < pol.low_altitude_m:
-                visible = True  # below the low threshold the marker outgrows the image (training has no marker-lost rule there)
+                    log.warning("controller error: %s", exc)
+                visible = True
+            else:
+                if fresh:
+                    try:
+                        obs = self.stacker.push(frame.image)
+                        q = pol.q_values(obs)
+                        if not np.all(np.isfinite(q)):
+                            raise ValueError("non-finite Q-values")
+                        act = int(np.argmax(q))
+                    except Exception as exc:  # noqa: BLE001
+                        inf_ok = False
+                        q = None
+                        log.warning("inference error: %s", exc)
+                visible = bool(frame.marker_visible) if frame is not None and frame.marker_visible is not None else True
+                if alt < pol.low_altitude_m:
+                    visible = True  # below the low threshold the marker outgrows the image (training has no marker-lost rule there)
             cmd, evs = fs.update(Observation(t_dec, visible, frame_age, inf_ok, self.tel.mode == "OFFBOARD",
                                              self.tel.age_s(), alt))
             for ev in evs:
@@ -379,7 +454,13 @@ class Companion:
                 return "link_lost" if fs.state is State.LINK_LOST else "takeover"
             if cmd.kind == "abort":
                 return "abort"
-            if cmd.reset_stack and frame is not None:
+            if dec is not None and dec.abort:
+                st = ctrl.stats()
+                self.event(f"failsafe controller_abort: {ctrl.name} did not (re-)acquire the marker in time "
+                           f"({st['losses']} losses, {st['reacquisitions']} re-acquisitions): "
+                           f"{AbortAction(self.o.failsafe.CMP_MKR_ACT).name}", "ERROR", t_dec, name="controller_abort")
+                return "abort"
+            if ctrl is None and cmd.reset_stack and frame is not None:
                 self.stacker.reset()
                 obs = self.stacker.push(frame.image)
                 try:
@@ -387,7 +468,11 @@ class Companion:
                     act = int(np.argmax(q))
                 except Exception:  # noqa: BLE001
                     q, act = None, -1
-            if cmd.kind == "policy" and act >= 0:
+            if cmd.kind == "policy" and ctrl is not None and dec is not None:
+                sp = dec.setpoint
+                if act >= 0:
+                    self.actions_hist[act] += 1
+            elif cmd.kind == "policy" and ctrl is None and act >= 0:
                 sp = A.action_to_velocity(act)
                 self.actions_hist[act] += 1
             elif cmd.kind == "policy":  # no fresh frame this tick but nominal: keep the last setpoint
@@ -402,17 +487,53 @@ class Companion:
             if fresh:
                 self.latencies_ms.append(lat_ms)
             # ---- logging after the command is out
-            self.flog.decision(t_dec, q, act, sp, lat_ms)
+            if ctrl is None:
+                self.flog.decision(t_dec, q, act, sp, lat_ms)
+            else:  # no Q-values; an action index only for the quantised variant
+                self.flog.decision(t_dec, None, act if ctrl.quantised else None, sp, lat_ms)
+                if dec is not None:
+                    self.flog.controller(t_dec, dec.mode, dec.target_ned, self.marker_ne if self.gt is not None else None)
             if frame is not None and fresh and self.o.log_images:
                 self.flog.frame(frame.t_s, frame.image, bgr=src.bgr)
             self._status()
             # ---- landing hand-over
-            if fs.state is State.NOMINAL and alt <= pol.land_altitude_m:
-                self.event(f"altitude {alt:.2f} m <= {pol.land_altitude_m:.2f} m: landing hand-over ({self.o.final})", name="handover")
+            if fs.state is State.NOMINAL and alt <= flier.land_altitude_m:
+                self.event(f"altitude {alt:.2f} m <= {flier.land_altitude_m:.2f} m: landing hand-over ({self.o.final})", name="handover")
                 return "handover"
             if t_dec - t0 > self.o.max_flight_s:
-                self.event(f"no landing after {self.o.max_flight_s:.0f} s of policy control: LAND", "ERROR", name="timeout")
+                who = "policy" if ctrl is None else "controller"
+                self.event(f"no landing after {self.o.max_flight_s:.0f} s of {who} control: LAND", "ERROR", name="timeout")
                 return "timeout"
+
+    def _controller_decide(self, frame, t_dec: float):  # noqa: ANN001, ANN202
+        """One controller decision. The vehicle pose: in sim the true pose the frame was rendered
+        from (a perfect EKF, as in-process), else the autopilot's telemetry (PX4's
+        landing_target_estimator also combines the camera with the autopilot's attitude/position)."""
+        ctrl = self.ctrl
+        truth = getattr(frame, "truth", None) if frame is not None else None
+        if truth is None and self.gt is not None:
+            truth = self.gt.pose_at(t_dec) or self.gt.latest
+        if truth is not None:
+            pos, quat, vel = truth.pos_ned_m, truth.quat_wxyz, truth.vel_ned_mps
+        else:
+            pos, quat, vel = self.tel.pos_ned, self.tel.quat_wxyz, self.tel.vel_ned
+            if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(quat))):
+                raise ValueError("no vehicle position/attitude telemetry yet")
+        img = None
+        if frame is not None:
+            img = frame.image
+            if img.ndim == 3:
+                img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY if self.src.bgr else cv2.COLOR_RGB2GRAY)
+        prev = ctrl.mode
+        dec = ctrl.decide(img, t_dec, pos, quat, vel)
+        self.modes_hist[dec.mode] = self.modes_hist.get(dec.mode, 0) + 1
+        if dec.mode != prev:
+            lvl = "WARN" if dec.mode in ("hold", "climb") else ("ERROR" if dec.mode == "abort" else "INFO")
+            why = {"hold": "marker lost: hover", "climb": "still lost: climb to re-acquire", "track": "marker tracked",
+                   "final": "final approach to the last estimate", "abort": "re-acquisition timed out"}.get(dec.mode, "")
+            self.event(f"controller mode {prev.upper()} -> {dec.mode.upper()}: {why}", lvl, t_dec,
+                       name=f"controller_{dec.mode}")
+        return dec
 
     def _speed_estimate(self) -> float:
         if self.gt is None or len(self.gt.poses) < 10:
@@ -525,14 +646,19 @@ class Companion:
             "exit_code": code,
             "touchdown_error_m": None if td is None else round(td, 4),
             "policy": str(self.pol.card_path) if self.pol else None,
+            "controller": self.ctrl.name if self.ctrl is not None else None,
             "camera": self.o.camera,
             "decisions": self.steps,
-            "action_histogram": self.actions_hist,
-            "failsafes": [e for e in self.events if e["name"] not in ("info", "connected", "armed", "offboard", "handover", "disarmed")],
-            "latency_ms_p50": float(np.nanpercentile(lat, 50)),
-            "latency_ms_p99": float(np.nanpercentile(lat, 99)),
+            "action_histogram": self.actions_hist if (self.ctrl is None or self.ctrl.quantised) else None,
+            "failsafes": [e for e in self.events if e["name"] not in ("info", "connected", "armed", "offboard", "handover", "disarmed",
+                                                                      "controller_acquire", "controller_track", "controller_final")],
+            "latency_ms_p50": float(np.percentile(lat, 50)) if self.latencies_ms else math.nan,
+            "latency_ms_p99": float(np.percentile(lat, 99)) if self.latencies_ms else math.nan,
             "final": self.o.final,
         }
+        if self.ctrl is not None:
+            s["controller_stats"] = self.ctrl.stats()
+            s["controller_modes"] = dict(self.modes_hist)
         return s
 
 
@@ -588,6 +714,8 @@ async def fly(opts: FlyOptions) -> int:
         await c.close()
         if summary.get("touchdown_error_m") is not None and outcome == "landed":
             print(f"touchdown error: {summary['touchdown_error_m']:.2f} m", flush=True)
+        if summary.get("controller_stats") is not None:  # one JSON line (mavland benchmark --via sitl reads it)
+            print("controller stats: " + json.dumps(summary["controller_stats"], sort_keys=True), flush=True)
         print(f"flight outcome: {outcome} (exit {code}); decisions {summary.get('decisions', 0)}; "
               f"latency p50 {summary.get('latency_ms_p50', math.nan):.2f} ms p99 {summary.get('latency_ms_p99', math.nan):.2f} ms", flush=True)
         if opts.save:

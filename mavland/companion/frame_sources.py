@@ -9,6 +9,9 @@
   ground-truth stream at the frame's sim timestamp, with the world's camera and scene (the same
   `WorldConfig` the SITL was started with, so both see one world). It also answers the policy's
   own view test (`marker_visible`: the training env's marker-lost rule on the true pose).
+  The camera is the world's (the policy's 84 px RGB view) unless the flight asks for another one:
+  a classical controller declares its `required_camera` (aruco-pbvs: the same FOV and mount at
+  640x640) and gets grey frames (`gray=True`), from the same true pose at the same sim time.
   Faults for tests: `occlude` windows (a grey patch over the marker pad) and `stall` windows (no
   new frames), in sim seconds after `fault_t0`.
 * `OpenCVSource`: `cv2.VideoCapture` on a device index, a file or a URL, optional OpenCV
@@ -35,7 +38,7 @@ __all__ = ["Frame", "FrameSource", "SimCamera", "OpenCVSource", "Fault", "parse_
 
 @dataclass
 class Frame:
-    image: np.ndarray  # (H, W, 3) RGB (or BGR when the source says bgr) uint8
+    image: np.ndarray  # (H, W, 3) RGB (or BGR when the source says bgr) uint8; (H, W) for a grey source
     t_s: float  # capture time (sim time for the sim camera)
     marker_visible: bool | None = None  # None: the source cannot tell
     truth: object | None = None  # the true pose it was rendered from (sim only)
@@ -71,6 +74,7 @@ def parse_faults(items: list[str] | None) -> list[Fault]:
 class FrameSource:
     hfov_deg: float | None = None
     bgr: bool = False
+    gray: bool = False  # frames are (H, W) grey
     name: str = "source"
     faults: list[Fault]
     fault_t0: float | None = None  # sim time the fault windows count from
@@ -92,14 +96,16 @@ class SimCamera(FrameSource):
 
     name = "sim"
 
-    def __init__(self, world, ground_truth, faults: list[Fault] | None = None, marker_lost_rule: str = "center") -> None:  # noqa: ANN001
+    def __init__(self, world, ground_truth, faults: list[Fault] | None = None, marker_lost_rule: str = "center",  # noqa: ANN001
+                 camera=None, gray: bool = False) -> None:  # noqa: ANN001
         from sitl.render import CameraRenderer, Scene
 
         self.world = world
         self.gt = ground_truth
-        cam = world.camera
+        cam = world.camera if camera is None else camera
         self.camera = cam
-        self.renderer = CameraRenderer(cam, Scene.cached(world.marker, world.ground), channels=3)
+        self.gray = bool(gray)
+        self.renderer = CameraRenderer(cam, Scene.cached(world.marker, world.ground), channels=1 if self.gray else 3)
         fx = cam.intrinsics[0]
         self.hfov_deg = math.degrees(2.0 * math.atan(0.5 * cam.width_px / fx))
         self.faults = list(faults or [])
@@ -112,7 +118,10 @@ class SimCamera(FrameSource):
             return None
         if self.fault_active("stall", pose.t_s):
             return self._last  # the camera stalls: the newest frame stays the old one
-        img = self.renderer.render_rgb(pose.pos_ned_m, pose.quat_wxyz)
+        if self.gray:
+            img = self.renderer.render_gray(pose.pos_ned_m, pose.quat_wxyz)
+        else:
+            img = self.renderer.render_rgb(pose.pos_ned_m, pose.quat_wxyz)
         visible = self.renderer.marker_in_view(pose.pos_ned_m, pose.quat_wxyz, self.rule)
         if self.fault_active("occlude", pose.t_s):
             self._occlude(img, pose)
@@ -127,7 +136,7 @@ class SimCamera(FrameSource):
             return
         c = uv.mean(axis=0)
         poly = np.round(c + 1.3 * (uv - c)).astype(np.int32)  # a cover a bit larger than the pad
-        cv2.fillConvexPoly(img, poly, (96, 92, 84))
+        cv2.fillConvexPoly(img, poly, 92 if img.ndim == 2 else (96, 92, 84))
 
 
 def load_calibration(path: str | Path) -> tuple[np.ndarray, np.ndarray, tuple[int, int] | None]:
@@ -243,11 +252,13 @@ class OpenCVSource(FrameSource):
 
 
 def open_frame_source(spec: str, *, world=None, ground_truth=None, calibration: str | None = None,  # noqa: ANN001
-                      faults: list[Fault] | None = None, hfov_deg: float | None = None) -> FrameSource:
+                      faults: list[Fault] | None = None, hfov_deg: float | None = None, camera=None,  # noqa: ANN001
+                      gray: bool = False) -> FrameSource:
+    """`camera` / `gray` (sim only): render this CameraConfig instead of the world's, in grey."""
     if spec == "sim":
         if world is None or ground_truth is None:
             raise ValueError("the sim camera needs the world config and the SITL ground-truth feed")
-        return SimCamera(world, ground_truth, faults)
+        return SimCamera(world, ground_truth, faults, camera=camera, gray=gray)
     return OpenCVSource(spec, calibration=calibration, hfov_deg=hfov_deg, faults=faults,
                         aruco_dict=world.marker.dictionary if world is not None else "DICT_4X4_50",
                         marker_id=world.marker.marker_id if world is not None else 26)

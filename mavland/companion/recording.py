@@ -111,7 +111,7 @@ def summarize(rec: Recording) -> dict:
         "outcome": s.get("outcome"),
         "touchdown_error_m": s.get("touchdown_error_m", td_traj),
         "touchdown_error_from_trajectory_m": td_traj,
-        "decisions": len(rec.scalars.get("/policy/action", [])),
+        "decisions": len(rec.scalars.get("/setpoint/vx", [])),  # one setpoint per decision (policy or controller)
         "policy_actions": len(acts),
         "action_histogram": hist,
         "failsafes": failsafes,

@@ -10,7 +10,13 @@ Entities (the contract `mavland replay --summary` and the tests read back):
     world/trajectory              LineStrips3D of the flown path so far
     policy/q_values, policy/advantages   BarChart per decision (advantage = Q - mean Q)
     policy/q/a<i>                 Scalars, Q of each action over time
-    policy/action                 Scalars, chosen action index (-1: failsafe/no policy action)
+    policy/action                 Scalars, chosen action index (-1: failsafe/no policy action); for a
+                                  controller only the quantised variant logs it (its 9-action index)
+    controller/mode               Scalars (Mode index: 0 acquire 1 track 2 final 3 hold 4 climb 5 abort)
+    controller/mode_log           TextLog on change (controller flights only)
+    controller/target/n|e|d       Scalars: the controller's filtered marker estimate, local NED (m)
+    controller/target_error_m     Scalars: horizontal distance estimate -> true marker centre (sim)
+    world/target_estimate         Points3D: the same estimate in the 3D view
     setpoint/vx|vy|vz             Scalars, the body-frame velocity setpoint sent (m/s, vz down)
     vehicle/altitude_m, vehicle/horizontal_error_m   Scalars
     status/flight_mode, status/armed                 TextLog on change, Scalars armed (0/1)
@@ -42,7 +48,7 @@ TIMELINE = "sim_time"
 
 class FlightLog:
     def __init__(self, save: str | None = None, spawn: bool = False, app_id: str = "mavland_fly",
-                 jpeg_quality: int = 90, enabled: bool = True) -> None:
+                 jpeg_quality: int = 90, enabled: bool = True, controller: bool = False) -> None:
         self.enabled = enabled and (save is not None or spawn)
         self.rec = None
         self.traj: list[list[float]] = []
@@ -50,10 +56,11 @@ class FlightLog:
         self._mode = None
         self._armed = None
         self.last_log_ms = 0.0
+        self._ctrl_mode = None
         if not self.enabled:
             return
         self.rec = rr.RecordingStream(app_id)
-        bp = flight_blueprint()
+        bp = flight_blueprint(controller=controller)
         if save is not None:
             self.rec.save(save, default_blueprint=bp)
         if spawn:
@@ -107,13 +114,14 @@ class FlightLog:
         if not self.enabled:
             return
         self.t(t_s)
-        img = image if bgr else cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+        img = image if (bgr or image.ndim == 2) else cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
         if ok:
             self.rec.log("world/vehicle/camera/image", rr.EncodedImage(contents=buf.tobytes(), media_type="image/jpeg"))
 
-    def decision(self, t_s: float, q: np.ndarray | None, action: int, setpoint: tuple[float, float, float],
+    def decision(self, t_s: float, q: np.ndarray | None, action: int | None, setpoint: tuple[float, float, float],
                  latency_ms: float) -> None:
+        """`action` None: not logged (a continuous controller has no action index)."""
         if not self.enabled:
             return
         t0 = time.perf_counter()
@@ -124,7 +132,8 @@ class FlightLog:
             self.rec.log("policy/advantages", rr.BarChart(q - q.mean()))
             for i, v in enumerate(q):
                 self.rec.log(f"policy/q/a{i}", rr.Scalars(float(v)))
-        self.rec.log("policy/action", rr.Scalars(float(action)))
+        if action is not None:
+            self.rec.log("policy/action", rr.Scalars(float(action)))
         vx, vy, vz = setpoint
         self.rec.log("setpoint/vx", rr.Scalars(float(vx)))
         self.rec.log("setpoint/vy", rr.Scalars(float(vy)))
@@ -132,6 +141,27 @@ class FlightLog:
         self.rec.log("timing/latency_ms", rr.Scalars(float(latency_ms)))
         self.rec.log("timing/log_ms", rr.Scalars(self.last_log_ms))
         self.last_log_ms = (time.perf_counter() - t0) * 1e3
+
+    MODES = ("acquire", "track", "final", "hold", "climb", "abort")
+
+    def controller(self, t_s: float, mode: str, target_ned, marker_ne=None) -> None:  # noqa: ANN001
+        """A classical controller's state at a decision: its mode and its target estimate."""
+        if not self.enabled:
+            return
+        self.t(t_s)
+        self.rec.log("controller/mode", rr.Scalars(float(self.MODES.index(mode)) if mode in self.MODES else -1.0))
+        if mode != self._ctrl_mode:
+            lvl = "WARN" if mode in ("hold", "climb") else ("ERROR" if mode == "abort" else "INFO")
+            self.rec.log("controller/mode_log", rr.TextLog(f"mode {mode.upper()}", level=lvl))
+            self._ctrl_mode = mode
+        if target_ned is not None:
+            n, e, d = (float(v) for v in target_ned)
+            self.rec.log("controller/target/n", rr.Scalars(n))
+            self.rec.log("controller/target/e", rr.Scalars(e))
+            self.rec.log("controller/target/d", rr.Scalars(d))
+            self.rec.log("world/target_estimate", rr.Points3D([[n, e, d]], colors=[[0, 200, 255]], radii=[0.03]))
+            if marker_ne is not None:
+                self.rec.log("controller/target_error_m", rr.Scalars(float(np.hypot(n - marker_ne[0], e - marker_ne[1]))))
 
     def status(self, t_s: float, mode: str, armed: bool) -> None:
         if not self.enabled:
