@@ -223,6 +223,8 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
         online.load_state_dict(ck["online"])
         target.load_state_dict(ck["target"])
         optimizer.load_state_dict(ck["optimizer"])
+        for group in optimizer.param_groups:  # the (possibly overridden) config's lr wins over the saved one
+            group["lr"] = cfg.lr
         state.update(ck["state"])
         _set_rng_state(ck["rng"])
         rng.bit_generator.state = ck["eps_rng"]
