@@ -1,7 +1,7 @@
 """`mavland fly --controller aruco-pbvs[-quantised]`: the classical baseline flown by the companion.
 
 End to end: the SITL (`python -m sitl`) and `mavland fly` as separate processes over MAVLink/UDP on
-127.0.0.1, on instances of their own (150+, apart from tests/test_fly_sitl.py's 40-105). Plus fast
+127.0.0.1, on instances of their own (150-189, apart from tests/test_fly_sitl.py's 40-105). Plus fast
 checks of the CLI (`--controller` and `--policy` are exclusive, one is required).
 """
 
@@ -18,7 +18,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
-INSTANCE = 150 + (os.getpid() % 20) * 2  # two per run: the flight and the benchmark episode
+INSTANCE = 150 + (os.getpid() % 10) * 4  # four per run: one per SITL flight below
 
 
 def _fly_cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
@@ -120,6 +120,7 @@ def test_fly_controller_lands_on_marker_via_mavlink(tmp_path):  # noqa: ANN001
     assert not any(e.startswith("/policy/") for e in rec.entities), sorted(rec.entities)
     assert rec.images > 100
     assert rec.summary["controller"] == "aruco-pbvs" and rec.summary["outcome"] == "landed"
+    print(f"aruco-pbvs via MAVLink: touchdown error {rec.summary['touchdown_error_m']:.4f} m (recording)")
     s = summarize(rec)
     assert s["decisions"] > 100 and abs(s["touchdown_error_from_trajectory_m"] - err) < 0.006
     # the controller's target estimate ends on the marker (the world's marker centre is the origin)
@@ -145,3 +146,38 @@ def test_benchmark_via_sitl_runs_a_quantised_controller_cell(tmp_path):  # noqa:
     print(f"aruco-pbvs-quantised via benchmark --via sitl: touchdown error {rec['touchdown_error_m']:.3f} m")
     assert rec["touchdown_error_m"] < 0.2
     assert rec["controller_stats"]["aborts"] == 0 and rec["controller_stats"]["detections"] > 100, rec["controller_stats"]
+
+
+def _fly_with_sitl(instance: int, *args: str) -> tuple[subprocess.CompletedProcess, str]:
+    from sitl.mavlink_testing import SitlProcess
+
+    with SitlProcess("--gt-rate", "50", "--start-ned", "0.5", "0.3", "0", instance=instance, speed=3.0) as sitl:
+        r = _fly_cli("--connect", f"udpin://0.0.0.0:{14540 + instance}", *args, timeout=80.0)
+        sitl.stop()
+        return r, sitl.output
+
+
+def test_controller_handles_marker_loss_itself_and_reacquires():
+    """A 2 s occlusion: the controller's own HOLD -> CLIMB -> TRACK, never the policy's marker_lost."""
+    r, _ = _fly_with_sitl(INSTANCE + 2, "--controller", "aruco-pbvs", "--fault", "occlude@2:2", "--no-images")
+    out = r.stdout + r.stderr
+    assert r.returncode == 0, out[-4000:]
+    assert "controller mode TRACK -> HOLD" in out and "-> TRACK: marker tracked" in out.split("TRACK -> HOLD", 1)[1], out[-4000:]
+    assert "failsafe marker_lost" not in out and "failsafe controller_abort" not in out
+    err = _touchdown(r.stdout)
+    print(f"aruco-pbvs with a 2 s occlusion: touchdown error {err:.3f} m")
+    assert err < 0.2
+
+
+def test_controller_abort_is_the_apps_abort_action():
+    """Occluded for good: the controller's ABORT (search timeout) -> CMP_MKR_ACT (LAND), exit 4."""
+    r, sitl_out = _fly_with_sitl(INSTANCE + 3, "--controller", "aruco-pbvs", "--fault", "occlude@2:60", "--no-images")
+    out = r.stdout + r.stderr
+    assert r.returncode == 4, out[-4000:]
+    assert "controller mode CLIMB -> ABORT" in out and "failsafe controller_abort" in out, out[-4000:]
+    assert "failsafe marker_lost" not in out and "failsafe marker_abort" not in out  # the policy's rule is off
+    assert "aborted_land" in r.stdout and "AUTO.LAND" in sitl_out
+    import json
+
+    stats = json.loads(re.search(r"^controller stats: (\{.*\})$", r.stdout, re.M).group(1))
+    assert stats["aborts"] == 1 and stats["failsafes"] == 1 and stats["losses"] == 1, stats
