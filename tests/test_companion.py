@@ -18,9 +18,15 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def card(tmp_path_factory) -> Path:  # noqa: ANN001
-    from mavland.companion.centroid_policy import build_centroid_policy
+    """A private copy of the shipped policy (card + ONNX), so tests may tamper with it."""
+    import shutil
 
-    return build_centroid_policy(tmp_path_factory.mktemp("pol") / "centroid")
+    src = ROOT / "policies" / "ddqn_landing.json"
+    assert src.exists(), f"the shipped policy {src} is missing"
+    d = tmp_path_factory.mktemp("pol")
+    shutil.copy(src, d / src.name)
+    shutil.copy(src.with_suffix(".onnx"), d / src.with_suffix(".onnx").name)
+    return d / src.name
 
 
 def run_fs(mon: FailsafeMonitor, seq):  # noqa: ANN001

@@ -27,12 +27,10 @@ _inst = itertools.count(40 + (os.getpid() % 20) * 3)
 
 
 def shipped_or_fixture_policy(tmp_path_factory) -> Path:  # noqa: ANN001
-    cards = sorted((ROOT / "policies").glob("*.json"))
-    if cards:
-        return cards[0]
-    from mavland.companion.centroid_policy import build_centroid_policy
-
-    return build_centroid_policy(tmp_path_factory.mktemp("pol") / "centroid")
+    """The shipped, trained policy: these end-to-end tests fly what users fly."""
+    card = ROOT / "policies" / "ddqn_landing.json"
+    assert card.exists(), f"the shipped policy {card} is missing"
+    return card
 
 
 @pytest.fixture(scope="module")
@@ -118,10 +116,11 @@ def test_lands_on_marker_records_and_replays(sitl, policy, tmp_path):  # noqa: A
     # parity with the in-process env (same world, same start as the SITL: 0.5 m N, 0.3 m E, 2.8 m, yaw 0)
     acts = [int(v) for _, v in rec.scalars["/policy/action"]]
     from mavland.companion.card_check import load_policy
-    from mavland.landing_env import LandingEnv
+    from mavland.evaluate import config_for_policy
+    from mavland.landing_env import LandingEnv, LandingEnvConfig
 
     pol = load_policy(policy)
-    env = LandingEnv(preset="paper")
+    env = LandingEnv(config_for_policy(LandingEnvConfig.paper(), pol.card["observation"]))
     obs, _ = env.reset(seed=0)
     env_acts = []
     for _ in range(30):

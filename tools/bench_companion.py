@@ -35,12 +35,10 @@ sys.path.insert(0, str(ROOT))
 def _policy(arg: str | None) -> Path:
     if arg:
         return Path(arg)
-    cards = sorted((ROOT / "policies").glob("*.json"))
-    if cards:
-        return cards[0]
-    from mavland.companion.centroid_policy import build_centroid_policy
-
-    return build_centroid_policy(Path(tempfile.mkdtemp()) / "centroid")
+    card = ROOT / "policies" / "ddqn_landing.json"
+    if not card.exists():
+        raise SystemExit(f"the shipped policy {card} is missing; pass --policy CARD.json")
+    return card
 
 
 def pct(xs, q):  # noqa: ANN001

@@ -20,7 +20,7 @@ DEMO_WORLD = Path(__file__).resolve().parents[1] / "companion" / "demo_world.tom
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--policy", help="policy card (default: the first card in policies/)")
+    p.add_argument("--policy", help="policy card (default: the shipped policies/ddqn_landing.json)")
     p.add_argument("--world", default=str(DEMO_WORLD), help="world + SITL TOML shared by the SITL and the sim camera")
     p.add_argument("--speed", type=float, default=3.0, help="SITL speed (sim seconds per wall second, default 3)")
     p.add_argument("--instance", type=int, default=0, help="SITL instance (ports +N)")
@@ -30,15 +30,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _policy(arg: str | None) -> Path:
     if arg:
         return Path(arg)
-    root = Path(__file__).resolve().parents[2]
-    cards = sorted((root / "policies").glob("*.json"))
-    if cards:
-        return cards[0]
-    from mavland.companion.centroid_policy import build_centroid_policy
-
-    p = build_centroid_policy(root / "out" / "demo" / "centroid_baseline")
-    print(f"no trained policy in policies/: flying the hand-written centroid baseline {p}", flush=True)
-    return p
+    card = Path(__file__).resolve().parents[2] / "policies" / "ddqn_landing.json"
+    if not card.exists():
+        raise SystemExit(f"mavland demo: the shipped policy {card} is missing; pass --policy CARD.json")
+    return card
 
 
 def run(args: argparse.Namespace) -> int:
