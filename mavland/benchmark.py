@@ -327,11 +327,11 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
     controller (`--controller NAME` for a controller spec) and hands over to AUTO.LAND at its
     terminal altitude. A controller's own statistics come from the companion's
     `controller stats: {json}` line."""
-    import signal
     import subprocess
     import sys
 
     from mavland.landing_env import LandingEnv
+    from sitl.process import stop_process
 
     cond = suite.conditions[cond_index]
     env = LandingEnv(cond.env_config)
@@ -359,12 +359,7 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
             text = (exc.stdout or "") + (exc.stderr or "") if isinstance(exc.stdout, str) else ""
             text += "\nflight outcome: timeout (harness)"
         finally:
-            if sitl.poll() is None:
-                sitl.send_signal(signal.SIGINT)
-                try:
-                    sitl.wait(5)
-                except subprocess.TimeoutExpired:
-                    sitl.kill()
+            stop_process(sitl)
     (work_dir / f"{suite.name}_{index}.fly.log").write_text(text, encoding="utf-8")
     mo = re.search(r"flight outcome: (\w+)", text)
     outcome_raw = mo.group(1) if mo else "error"

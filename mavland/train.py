@@ -39,7 +39,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from mavland.agent import LinearSchedule, QNetwork, ReplayBuffer, TorchPolicy, td_loss
+from mavland.agent import LinearSchedule, QNetwork, ReplayBuffer, td_loss
 from mavland.train_config import TrainConfig, load_config
 
 log = logging.getLogger(__name__)

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -20,6 +19,7 @@ import time
 from pathlib import Path
 
 from sitl.mavlink_wire import ParseStats, parse_datagram
+from sitl.process import stop_process
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -65,13 +65,7 @@ class SitlProcess:
         p = self.proc
         if p is None:
             return None
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
-            try:
-                p.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(5)
+        stop_process(p, timeout_s)
         self.output = self.read_output()
         for line in self.output.splitlines():
             if line.startswith("SITL_SUMMARY "):

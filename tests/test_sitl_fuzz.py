@@ -6,7 +6,6 @@ import math
 import os
 import random
 import socket
-import struct
 import time
 
 os.environ.setdefault("MAVLINK20", "1")

@@ -19,7 +19,6 @@ import argparse
 import asyncio
 import json
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -30,6 +29,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from sitl.process import stop_process  # noqa: E402
 
 
 def _policy(arg: str | None) -> Path:
@@ -191,12 +192,7 @@ def bench_flight(card: Path, soak_s: float, speed: float, instance: int) -> dict
         c.flog.close()
         return res
     finally:
-        if sitl.poll() is None:
-            sitl.send_signal(signal.SIGINT)
-            try:
-                sitl.wait(5)
-            except subprocess.TimeoutExpired:
-                sitl.kill()
+        stop_process(sitl)
         log.close()
 
 

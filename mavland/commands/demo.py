@@ -8,11 +8,12 @@ marker the SITL flies over is the marker the sim camera renders.
 from __future__ import annotations
 
 import argparse
-import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from sitl.process import stop_process
 
 HELP = "start the SITL, fly the shipped landing policy through MAVLink, write a rerun recording"
 
@@ -55,12 +56,7 @@ def run(args: argparse.Namespace) -> int:
             rc = subprocess.call([py, "-m", "mavland", "fly", "--connect", f"udpin://0.0.0.0:{14540 + n}", "--policy", str(policy),
                                   "--world", args.world, "--save", str(out)])
         finally:
-            if sitl.poll() is None:
-                sitl.send_signal(signal.SIGINT)
-                try:
-                    sitl.wait(5)
-                except subprocess.TimeoutExpired:
-                    sitl.kill()
+            stop_process(sitl)
     if rc == 0:
         print(f"open the replay: .venv/bin/mavland replay {out}   (text summary: .venv/bin/mavland replay --summary {out})")
     return rc
