@@ -1,11 +1,14 @@
 """`mavland benchmark`: controllers x suites x seeded episodes -> per-cell JSON, summary, table, PNGs.
 
-    mavland benchmark --controllers aruco-pbvs aruco-pbvs-quantised ddqn=policy:policies/ddqn.json \\
+    mavland benchmark --controllers aruco-pbvs aruco-pbvs-quantised ddqn=policy:policies/ddqn_landing.json \\
         --suites paper randomized wind image latency marker --episodes 40 --workers 2 --out out/benchmark
-    mavland benchmark --via sitl --controllers ddqn=policy:policies/ddqn.json --suites paper wind --episodes 4
+    mavland benchmark --via sitl --controllers ddqn=policy:policies/ddqn_landing.json aruco-pbvs \\
+        --suites paper wind --episodes 4
 
-`--via sitl` flies each episode through `python -m sitl` + `mavland fly` (policy cards only: the
-companion has no --controller hook yet; suites without image effects), cells `<label>@sitl__<suite>`.
+`--via sitl` flies each episode through `python -m sitl` + `mavland fly` (policy cards with
+`--policy CARD`, the companion's controllers `aruco-pbvs` / `aruco-pbvs-quantised` with
+`mavland fly --controller NAME`; other registered controllers, e.g. `oracle`, are in-process only;
+suites without image effects), cells `<label>@sitl__<suite>`.
 
 Cells accumulate in OUT/cells, so a late policy can be added with a second run on the same OUT;
 `--report-only` re-renders summary.json, results.md and the PNGs from the cells already there.
