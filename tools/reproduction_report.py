@@ -16,7 +16,9 @@ along x and y (Fig. 13), each in top view and 3D, flown by the policy card's ONN
 from __future__ import annotations
 
 import argparse
+import functools
 import json
+import logging
 import os
 import sys
 from pathlib import Path
@@ -33,11 +35,19 @@ import matplotlib.pyplot as plt  # noqa: E402
 TAGS = {"return": "charts/episode_return", "td_error": "losses/td_error", "episodes": "charts/episodes"}
 
 
-def load_scalars(run_dir: Path, tag: str) -> tuple[np.ndarray, np.ndarray]:
+@functools.lru_cache(maxsize=None)
+def _accumulator(run_dir: Path):
+    """Events of one run. A resumed run restarts at its checkpoint's step; TensorBoard's purge
+    drops the events logged between that checkpoint and the kill, which the run really lost."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     acc = EventAccumulator(str(run_dir / "tb"), size_guidance={"scalars": 0})
     acc.Reload()
+    return acc
+
+
+def load_scalars(run_dir: Path, tag: str) -> tuple[np.ndarray, np.ndarray]:
+    acc = _accumulator(run_dir)
     if tag not in acc.Tags().get("scalars", []):
         raise SystemExit(f"{run_dir}: no TensorBoard scalar {tag!r}; is this a `mavland train` run directory?")
     ev = acc.Scalars(tag)
@@ -63,17 +73,17 @@ def band(runs: list[Path], tag: str, grid: np.ndarray) -> np.ndarray:
     return np.array(rows)
 
 
-def plot_curves(ddqn: list[Path], dqn: list[Path], out: Path) -> dict:
+COLOURS = ["tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange"]
+
+
+def plot_curves(groups: dict[str, list[Path]], out: Path) -> dict:
     summary: dict = {}
     for key, ylabel, fname in (("return", "episode return (eq. 8, unscaled)", "fig7_8_return.png"),
                                ("td_error", "mean |TD error| per update", "fig9_10_td_error.png")):
-        ends = []
-        for runs in (ddqn, dqn):
-            for r in runs:
-                ends.append(load_scalars(r, TAGS[key])[0].max())
-        grid = np.linspace(0, min(ends), 200)
+        xs = [load_scalars(r, TAGS[key])[0] for runs in groups.values() for r in runs]
+        grid = np.linspace(max(x.min() for x in xs), min(x.max() for x in xs), 200)
         fig, ax = plt.subplots(figsize=(7, 4))
-        for label, runs, colour in (("DDQN + dueling (improved)", ddqn, "tab:blue"), ("DQN (original)", dqn, "tab:red")):
+        for (label, runs), colour in zip(groups.items(), COLOURS):
             if not runs:
                 continue
             m = band(runs, TAGS[key], grid)
@@ -134,17 +144,28 @@ def plot_trajectories(flights: list[dict], title: str, out_png: Path, marker_ne=
 
 
 def main() -> None:
+    logging.getLogger("tensorboard").setLevel(logging.ERROR)  # the purge notice on resumed runs is expected
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--ddqn", nargs="*", type=Path, default=[], help="DDQN + dueling run directories")
     ap.add_argument("--dqn", nargs="*", type=Path, default=[], help="original-DQN run directories")
+    ap.add_argument("--group", action="append", default=[], metavar="LABEL=DIR[,DIR...]",
+                    help="a further group of run directories for the curves (e.g. 1-step variants)")
     ap.add_argument("--policy", type=Path, help="policy card whose network flies the trajectory figures")
     ap.add_argument("--out", type=Path, default=Path("docs/figures"))
     ap.add_argument("--offset", type=float, default=0.6, help="Fig. 13 start offset along +-x and +-y, metres")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    report: dict = {"ddqn_runs": [str(p) for p in args.ddqn], "dqn_runs": [str(p) for p in args.dqn]}
-    if args.ddqn or args.dqn:
-        report["curves"] = plot_curves(args.ddqn, args.dqn, args.out)
+    report: dict = {}
+    groups = {"DDQN + dueling (improved)": args.ddqn, "DQN (original)": args.dqn}
+    for g in args.group:
+        label, _, dirs = g.partition("=")
+        if not dirs:
+            raise SystemExit(f"--group {g!r}: expected LABEL=DIR[,DIR...]")
+        groups[label] = [Path(d) for d in dirs.split(",")]
+    groups = {k: v for k, v in groups.items() if v}
+    report["groups"] = {k: [str(p) for p in v] for k, v in groups.items()}
+    if groups:
+        report["curves"] = plot_curves(groups, args.out)
     if args.policy:
         import dataclasses
 
