@@ -40,11 +40,11 @@ import numpy as np
 import torch
 
 from mavland.agent import LinearSchedule, QNetwork, ReplayBuffer, td_loss
+from mavland.metrics import is_success
 from mavland.train_config import TrainConfig, load_config
 
 log = logging.getLogger(__name__)
 
-SUCCESS_RADIUS_M = 0.2  # success = landed with horizontal touchdown error <= 0.2 m (issue 3)
 
 
 # ------------------------------------------------------------------------------------ helpers
@@ -128,10 +128,10 @@ def env_frame_stack(env: gym.Env, obs_shape: tuple[int, ...]) -> int:
 
 
 def episode_success(info: dict[str, Any]) -> bool:
+    """The evaluator's success rule (`mavland.metrics.is_success`), or an env's own `success` flag."""
     if "success" in info:
         return bool(info["success"])
-    err = info.get("touchdown_error_m", info.get("touchdown_error"))
-    return info.get("outcome") == "landed" and err is not None and float(err) <= SUCCESS_RADIUS_M
+    return is_success(info)
 
 
 def evaluate_greedy(
