@@ -15,34 +15,23 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import time
 
 
 def machine_info() -> dict:
+    """The harness's machine description plus what skews env timings (load, library versions)."""
     import cv2
     import gymnasium
     import jsbsim
     import numpy
 
-    cpu = platform.processor()
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
+    from mavland.benchmark import machine_info as base
+
     return {
-        "platform": platform.platform(),
-        "cpu": cpu,
-        "cpu_count": os.cpu_count(),
+        **base(),
         "loadavg_1m_5m_15m": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
-        "python": sys.version.split()[0],
         "numpy": numpy.__version__,
-        "opencv": cv2.__version__,
         "jsbsim": getattr(jsbsim, "__version__", "?"),
         "gymnasium": gymnasium.__version__,
         "cv2_threads": cv2.getNumThreads(),

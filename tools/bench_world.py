@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import sys
 import time
@@ -27,14 +26,9 @@ from sitl.world import World, WorldConfig  # noqa: E402
 
 
 def machine() -> dict:
-    return {
-        "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(),
-        "cpu_count": os.cpu_count(),
-        "python": platform.python_version(),
-        "opencv": cv2.__version__,
-        "cv2_threads": cv2.getNumThreads(),
-    }
+    from mavland.benchmark import machine_info
+
+    return {**machine_info(), "cv2_threads": cv2.getNumThreads()}
 
 
 def rate(fn, n: int, repeats: int) -> float:
