@@ -237,7 +237,7 @@ def load_checkpoint_policy(path: str | Path) -> TorchPolicy:
             raise FileNotFoundError(f"{path}: no best.pt, final.pt or checkpoint.pt in this run directory")
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # noqa: BLE001 - a torn or foreign file
+    except Exception as exc:  # a torn or foreign file
         raise ValueError(f"{path}: not a readable mavland checkpoint ({type(exc).__name__}: {exc})") from exc
     if not isinstance(ckpt, dict) or "net_kwargs" not in ckpt or "online" not in ckpt:
         raise ValueError(f"{path}: not a mavland checkpoint (missing 'net_kwargs' / 'online')")

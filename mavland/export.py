@@ -37,7 +37,7 @@ OUTPUT_NAME = "q_values"
 
 def export_onnx(net: QNetwork, path: str | Path, opset: int = OPSET) -> None:
     """Write `net` (uint8 obs in, Q-values out) to `path` and check it with onnx.checker."""
-    import onnx  # noqa: PLC0415
+    import onnx
 
     if opset < 17:
         raise ValueError(f"opset={opset}: mavland exports opset >= 17")
@@ -57,15 +57,15 @@ def export_onnx(net: QNetwork, path: str | Path, opset: int = OPSET) -> None:
 
 
 def env_config_from_train_config(train_cfg: dict[str, Any], preset: str | None = None):
-    from mavland.landing_env import LandingEnvConfig  # noqa: PLC0415
+    from mavland.landing_env import LandingEnvConfig
 
     return LandingEnvConfig.from_preset(preset or train_cfg.get("env_preset", "randomized"), **train_cfg.get("env", {}))
 
 
 def build_card(ckpt: dict[str, Any], onnx_path: Path, evals: dict[str, Any] | None, name: str) -> dict[str, Any]:
-    from mavland import actions as A  # noqa: PLC0415
-    from mavland.landing_env import observation_spec  # noqa: PLC0415
-    from mavland.train import git_sha  # noqa: PLC0415
+    from mavland import actions as A
+    from mavland.landing_env import observation_spec
+    from mavland.train import git_sha
 
     cfg = ckpt.get("config") or {}
     env_cfg = env_config_from_train_config(cfg)
@@ -73,7 +73,7 @@ def build_card(ckpt: dict[str, Any], onnx_path: Path, evals: dict[str, Any] | No
     nk = ckpt["net_kwargs"]
     if list(obs["shape"]) != list(nk["obs_shape"]):
         raise ValueError(f"checkpoint network input {nk['obs_shape']} != env observation {obs['shape']} of its config")
-    import onnx  # noqa: PLC0415
+    import onnx
 
     opset = max(o.version for o in onnx.load(str(onnx_path)).opset_import if o.domain in ("", "ai.onnx"))
     net = QNetwork(**nk)
@@ -150,8 +150,8 @@ def export_policy(
     if not np.allclose(ref, got, rtol=1e-4, atol=1e-5):
         raise RuntimeError(f"ONNX / torch Q-values differ by {np.abs(ref - got).max():.3g} on probe inputs")
     if eval_episodes > 0:
-        from mavland.evaluate import PolicySource, evaluate  # noqa: PLC0415
-        from mavland.landing_env import LandingEnvConfig  # noqa: PLC0415
+        from mavland.evaluate import PolicySource, evaluate
+        from mavland.landing_env import LandingEnvConfig
 
         evals: dict[str, Any] = {}
         for preset in eval_presets:

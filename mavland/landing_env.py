@@ -182,14 +182,14 @@ class LandingEnvConfig:
 
     # ---------------------------------------------------------------- presets
     @classmethod
-    def paper(cls, **overrides: Any) -> "LandingEnvConfig":
+    def paper(cls, **overrides: Any) -> LandingEnvConfig:
         """Fixed start: 2.8 m, 0.5 m N / 0.3 m E of the marker, yaw 0, no wind, clean images."""
         return cls(**{"preset": "paper", **overrides})
 
     @classmethod
     def randomized(
-        cls, wind: bool = False, image_effects: "bool | ImageEffectsConfig | None" = False, **overrides: Any
-    ) -> "LandingEnvConfig":
+        cls, wind: bool = False, image_effects: bool | ImageEffectsConfig | None = False, **overrides: Any
+    ) -> LandingEnvConfig:
         """Random start over the marker-fully-in-view cone, random yaw.
 
         `wind=True`: steady wind 0..1 m/s from a random direction plus 0.2 m/s gusts.
@@ -214,7 +214,7 @@ class LandingEnvConfig:
         return cls(**kw)
 
     @classmethod
-    def from_preset(cls, name: str, **overrides: Any) -> "LandingEnvConfig":
+    def from_preset(cls, name: str, **overrides: Any) -> LandingEnvConfig:
         if name == "paper":
             return cls.paper(**overrides)
         if name == "randomized":
@@ -223,7 +223,7 @@ class LandingEnvConfig:
             return cls(**{"preset": "custom", **overrides})
         raise ConfigError(f"landing_env.preset: got {name!r}; use one of {', '.join(PRESETS)}")
 
-    def replace(self, **changes: Any) -> "LandingEnvConfig":
+    def replace(self, **changes: Any) -> LandingEnvConfig:
         return dataclasses.replace(self, **changes)
 
     # ---------------------------------------------------------------- derived

@@ -88,7 +88,7 @@ class ObservationSpec:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "ObservationSpec":
+    def from_dict(cls, d: dict[str, Any]) -> ObservationSpec:
         names = {f.name for f in fields(cls)}
         missing = names - set(d)
         if missing:

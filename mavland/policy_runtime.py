@@ -79,7 +79,7 @@ class OnnxPolicy:
                 f"{self.onnx_path}: sha256 {got_sha[:16]}... does not match the card's {want_sha[:16]}... "
                 "(corrupt, truncated or a different model than the card describes)"
             )
-        import onnxruntime as ort  # noqa: PLC0415
+        import onnxruntime as ort
 
         so = ort.SessionOptions()
         so.intra_op_num_threads = int(threads)

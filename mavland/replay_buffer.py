@@ -210,7 +210,7 @@ class ReplayBuffer:
         steps = np.zeros(a.size, dtype=np.int64)
         alive = np.ones(a.size, dtype=bool)  # still folding steps in
         cur = a.copy()
-        for k in range(self.n_step):
+        for _k in range(self.n_step):
             j = cur % cap
             ok = alive & self.is_step[j]
             rewards[ok] += disc[ok] * self.rewards[j[ok]]
@@ -260,7 +260,7 @@ class ReplayBuffer:
         os.replace(tmp, path)
 
     @classmethod
-    def load(cls, path: str | os.PathLike, check_stack: bool = True) -> "ReplayBuffer":
+    def load(cls, path: str | os.PathLike, check_stack: bool = True) -> ReplayBuffer:
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
             buf = cls(meta["capacity"], tuple(meta["obs_shape"]), frame_stack=meta["frame_stack"], n_step=meta["n_step"], gamma=meta["gamma"], check_stack=check_stack)

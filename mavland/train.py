@@ -32,8 +32,9 @@ import os
 import random
 import subprocess
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -98,7 +99,7 @@ def config_to_toml(cfg: TrainConfig) -> str:
 def make_env(cfg: TrainConfig, preset: str) -> gym.Env:
     """The training / eval env: `gymnasium.make(env_id, preset=..., **cfg.env)`."""
     if cfg.env_id.startswith("mavland/"):
-        import mavland.landing_env  # noqa: F401,PLC0415 - registers mavland/Landing-v0
+        import mavland.landing_env  # noqa: F401 - registers mavland/Landing-v0
     return gym.make(cfg.env_id, preset=preset, **cfg.env, disable_env_checker=True)
 
 
@@ -237,7 +238,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
             log.warning("resume without a saved replay buffer: refilling %d random-free steps", cfg.learning_starts)
         log.info("resumed %s at step %d (%d episodes)", run_dir, state["global_step"], state["episodes"])
 
-    from torch.utils.tensorboard import SummaryWriter  # noqa: PLC0415 - heavy import
+    from torch.utils.tensorboard import SummaryWriter  # heavy import
 
     writer = SummaryWriter(str(run_dir / "tb"), purge_step=state["global_step"] if resume else None)
     if not resume:
@@ -271,7 +272,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
         with torch.no_grad():
             return online(torch.from_numpy(obs)[None])[0].numpy()
 
-    from tqdm import tqdm  # noqa: PLC0415
+    from tqdm import tqdm
 
     bar = tqdm(total=cfg.total_steps, initial=state["global_step"], disable=not progress, unit="step", dynamic_ncols=True)
     t_wall0 = time.perf_counter() - state["train_wall_s"]
@@ -405,7 +406,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
 def final_pick(cfg: TrainConfig, run_dir: Path, eval_env: gym.Env, state: dict[str, Any]) -> dict[str, Any]:
     """Re-judge the periodic candidates and the final weights on final_eval_episodes fresh seeded
     episodes (seeds eval_seed + 100000 + i, disjoint from the periodic eval) and keep the best as best.pt."""
-    from mavland.agent import load_checkpoint_policy  # noqa: PLC0415
+    from mavland.agent import load_checkpoint_policy
 
     names = [c["path"] for c in state["candidates"]] + ["final.pt"]
     judged = []

@@ -113,7 +113,7 @@ class TrainConfig:
             raise bad("max_train_minutes", "must be >= 0 (0 = no limit)")
         if self.target_update not in ("hard", "soft"):
             raise bad("target_update", "must be 'hard' or 'soft'")
-        from mavland.agent import NET_SIZES, OBS_LAYOUTS  # noqa: PLC0415 - torch only when validating a train config
+        from mavland.agent import NET_SIZES, OBS_LAYOUTS  # torch only when validating a train config
 
         if self.net_size not in NET_SIZES:
             raise bad("net_size", f"must be one of {sorted(NET_SIZES)}")

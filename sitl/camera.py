@@ -148,7 +148,7 @@ class CameraConfig:
         fx, fy, _, _ = self.intrinsics
         return math.degrees(2.0 * math.atan(0.5 * self.height_px / fy))
 
-    def with_resolution(self, width_px: int, height_px: int) -> "CameraConfig":
+    def with_resolution(self, width_px: int, height_px: int) -> CameraConfig:
         """Same horizontal FOV (and mount) at another resolution, e.g. 640x480 full-res mode."""
         if self.fx is None:
             return replace(self, width_px=width_px, height_px=height_px)
@@ -169,7 +169,7 @@ def camera_to_body_rotation(mount_rpy_deg: tuple[float, float, float]) -> np.nda
     return rpy_to_rotmat(r, p, y) @ _R_CAM_TO_BODY_NOMINAL
 
 
-def aruco_dictionary(name: str) -> "cv2.aruco.Dictionary":
+def aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
     """The predefined cv2.aruco dictionary called ``name`` (e.g. "DICT_4X4_50")."""
     code = getattr(cv2.aruco, name, None) if isinstance(name, str) and name.startswith("DICT_") else None
     if not isinstance(code, int):

@@ -100,7 +100,7 @@ def _aircraft_dir() -> str:
     return str(root)
 
 
-def geodetic_to_ned(lat_deg: float, lon_deg: float, alt_m: float, home: "GeodeticOrigin") -> np.ndarray:
+def geodetic_to_ned(lat_deg: float, lon_deg: float, alt_m: float, home: GeodeticOrigin) -> np.ndarray:
     """Inverse of `ned_to_geodetic`, with the same flat-earth radii at home."""
     lat0 = math.radians(home.lat_deg)
     m, n = _radii_m(lat0)

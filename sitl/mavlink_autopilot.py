@@ -15,8 +15,8 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 from sitl.flight_controller import Frame, LandStage, Primitive, VelocitySetpoint
 from sitl.mavlink_params import ParamStore

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 from sitl.world import WorldConfig
 
@@ -55,14 +55,14 @@ class ParamDef:
 
 def default_params(world: WorldConfig, speed: float, battery_cells: int, sysid: int) -> list[ParamDef]:
     c, land = world.controller, world.land
-    F, I = MAV_PARAM_TYPE_REAL32, MAV_PARAM_TYPE_INT32
+    F, INT = MAV_PARAM_TYPE_REAL32, MAV_PARAM_TYPE_INT32
     return [
         ParamDef("COM_DISARM_LAND", F, land.disarm_after_land_s, -1.0, 20.0, doc="auto-disarm delay after landing, s (sim time); <= 0 off"),
         ParamDef("COM_DISARM_PRFLT", F, land.disarm_preflight_s, -1.0, 60.0, doc="auto-disarm when armed but never took off, s"),
-        ParamDef("COM_OBL_RC_ACT", I, 0, 0, 7, doc="offboard-loss action: 0 Position (= Hold without RC, then Land), 4 Land, 5 Hold (then Land)"),
+        ParamDef("COM_OBL_RC_ACT", INT, 0, 0, 7, doc="offboard-loss action: 0 Position (= Hold without RC, then Land), 4 Land, 5 Hold (then Land)"),
         ParamDef("COM_OF_LOSS_T", F, 1.0, 0.0, 60.0, doc="offboard setpoint timeout, s (sim time)"),
-        ParamDef("MAV_SYS_ID", I, sysid, 1, 250, read_only=True, doc="system id (set with --instance / --sysid)"),
-        ParamDef("MAV_TYPE", I, 2, 2, 2, read_only=True, doc="MAV_TYPE_QUADROTOR"),
+        ParamDef("MAV_SYS_ID", INT, sysid, 1, 250, read_only=True, doc="system id (set with --instance / --sysid)"),
+        ParamDef("MAV_TYPE", INT, 2, 2, 2, read_only=True, doc="MAV_TYPE_QUADROTOR"),
         ParamDef("MIS_TAKEOFF_ALT", F, 2.5, 0.1, 80.0, doc="takeoff altitude above home, m"),
         ParamDef("MPC_LAND_SPEED", F, land.land_speed_mps, 0.1, 3.0, doc="landing descent speed, m/s"),
         ParamDef("MPC_MAN_Y_MAX", F, c.max_yaw_rate_deg_s, 1.0, c.max_yaw_rate_deg_s, doc="max yaw rate, deg/s (offboard envelope)"),
@@ -70,8 +70,8 @@ def default_params(world: WorldConfig, speed: float, battery_cells: int, sysid: 
         ParamDef("MPC_XY_VEL_MAX", F, c.max_speed_xy_mps, 0.1, 12.0, doc="max horizontal speed, m/s (offboard envelope)"),
         ParamDef("MPC_Z_VEL_MAX_DN", F, c.max_speed_down_mps, 0.1, 4.0, doc="max descent speed, m/s (offboard envelope)"),
         ParamDef("MPC_Z_VEL_MAX_UP", F, c.max_speed_up_mps, 0.1, 8.0, doc="max climb speed, m/s (offboard envelope)"),
-        ParamDef("BAT1_N_CELLS", I, battery_cells, 1, 14, read_only=True, doc="battery cells (from the battery model)"),
-        ParamDef("SYS_AUTOSTART", I, 4001, 4001, 4001, read_only=True, doc="PX4 generic quadrotor airframe"),
+        ParamDef("BAT1_N_CELLS", INT, battery_cells, 1, 14, read_only=True, doc="battery cells (from the battery model)"),
+        ParamDef("SYS_AUTOSTART", INT, 4001, 4001, 4001, read_only=True, doc="PX4 generic quadrotor airframe"),
         ParamDef("SITL_OBL_LAND_T", F, 5.0, 0.0, 600.0, doc="emulator: Hold this long after offboard loss, then Land (s, sim time); 0 lands at once"),
         ParamDef("SITL_SPEED", F, speed, 0.0, 1e6, read_only=True, doc="emulator: sim-time speed-up (0 = as fast as possible)"),
     ]

@@ -27,10 +27,13 @@ from sitl.mavlink_wire import IDS
 from sitl.sitl_config import SitlConfig
 from sitl.world import World
 
-log = logging.getLogger("sitl.mavlink")
+log = logging.getLogger(__name__)
 
 COMPID_AUTOPILOT = 1
-_CMD_SET_MESSAGE_INTERVAL, _CMD_REQUEST_MESSAGE, _CMD_REQUEST_CAPS, _CMD_GET_HOME = 511, 512, 520, 410
+# MAV_CMD numbers (common.xml)
+MAV_CMD_NAV_LAND, MAV_CMD_NAV_TAKEOFF, MAV_CMD_DO_SET_MODE = 21, 22, 176
+MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_GET_HOME_POSITION = 400, 410
+MAV_CMD_SET_MESSAGE_INTERVAL, MAV_CMD_REQUEST_MESSAGE, MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 511, 512, 520
 _ID_COMMAND_LONG, _ID_COMMAND_INT = IDS["COMMAND_LONG"], IDS["COMMAND_INT"]
 _ID_SETPOINT = IDS["SET_POSITION_TARGET_LOCAL_NED"]
 _ID_PARAM_REQUEST_READ, _ID_PARAM_REQUEST_LIST, _ID_PARAM_SET = IDS["PARAM_REQUEST_READ"], IDS["PARAM_REQUEST_LIST"], IDS["PARAM_SET"]
@@ -83,7 +86,7 @@ class SitlServer:
             raise
         self._hb_now = False
         self._stop = False
-        self._socks = [l.sock for l in self.links.values()]
+        self._socks = [link.sock for link in self.links.values()]
         self.tel.update(0.0, apm.custom_mode(self.ap.mode))
 
     # ------------------------------------------------------------ callbacks
@@ -156,31 +159,29 @@ class SitlServer:
     def _command(self, link: UdpLink, m) -> None:
         self.ap.stats.commands += 1
         cmd = m.command
-        p1, p2, p3, p4 = m.param1, m.param2, m.param3, m.param4
-        if m.mid == _ID_COMMAND_INT:
-            p5, p6, p7 = m.x / 1e7, m.y / 1e7, m.z
-        else:
-            p5, p6, p7 = m.param5, m.param6, m.param7
+        p1, p2, p3 = m.param1, m.param2, m.param3
+        p7 = m.z if m.mid == _ID_COMMAND_INT else m.param7  # altitude: COMMAND_INT carries it in z
         ap = self.ap
-        if cmd == 400:
+        if cmd == MAV_CMD_COMPONENT_ARM_DISARM:
             res = ap.arm_disarm(p1, p2)
-        elif cmd == 22:
+        elif cmd == MAV_CMD_NAV_TAKEOFF:
             res = ap.takeoff(p7)
-        elif cmd == 21:
+        elif cmd == MAV_CMD_NAV_LAND:
             res = ap.land()
-        elif cmd == 176:
+        elif cmd == MAV_CMD_DO_SET_MODE:
             res = ap.do_set_mode(p1, p2, p3)
-        elif cmd in (_CMD_REQUEST_MESSAGE, _CMD_REQUEST_CAPS, _CMD_GET_HOME):
-            want = tm.AUTOPILOT_VERSION if cmd == _CMD_REQUEST_CAPS else tm.HOME_POSITION if cmd == _CMD_GET_HOME else p1
+        elif cmd in (MAV_CMD_REQUEST_MESSAGE, MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, MAV_CMD_GET_HOME_POSITION):
+            caps = cmd == MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES
+            want = tm.AUTOPILOT_VERSION if caps else tm.HOME_POSITION if cmd == MAV_CMD_GET_HOME_POSITION else p1
             builder = self.tel.builders.get(int(want)) if math.isfinite(want) else None
-            if cmd == _CMD_REQUEST_CAPS and not (math.isfinite(p1) and p1 >= 1):
+            if caps and not (math.isfinite(p1) and p1 >= 1):
                 builder = None
             res = apm.ACCEPTED if builder else apm.DENIED
             link.send(tm.COMMAND_ACK, cmd, res, 0, 0, m.src_sys, m.src_comp)
             if builder:
                 link.send_frame(builder(link.encoder))
             return
-        elif cmd == _CMD_SET_MESSAGE_INTERVAL:
+        elif cmd == MAV_CMD_SET_MESSAGE_INTERVAL:
             res = self._set_interval(link, p1, p2)
         else:
             res = apm.UNSUPPORTED
@@ -202,7 +203,7 @@ class SitlServer:
     # ---------------------------------------------------------------- loop
     def _send_heartbeats(self) -> None:
         self._hb_now = False
-        for name, link in self.links.items():
+        for _name, link in self.links.items():
             link.send_frame(self.tel.heartbeat(link.encoder))
 
     def poll(self, ready: list | None = None) -> int:
@@ -218,7 +219,7 @@ class SitlServer:
                 n += 1
                 try:
                     self.handle(link, m)
-                except Exception:  # noqa: BLE001 - one bad message must never stop the emulator
+                except Exception:  # one bad message must never stop the emulator
                     self.stats.handler_errors += 1
                     log.exception("error handling %s", m.mname)
         self.stats.messages_in += n
@@ -245,7 +246,7 @@ class SitlServer:
                 for mid in due:
                     try:
                         link.send_frame(builders[mid](enc))
-                    except Exception:  # noqa: BLE001 - a bad value must not stop the loop
+                    except Exception:  # a bad value must not stop the loop
                         self.stats.handler_errors += 1
                         log.exception("error building message %d", mid)
                 self.stats.telemetry_sent += len(due)
@@ -256,8 +257,9 @@ class SitlServer:
     def run(self) -> dict:
         cfg = self.cfg
         speed = cfg.speed
-        socks = [l.sock for l in self.links.values()]
-        ports = ", ".join(f"{n} {l.addr.bind_host}:{l.addr.bind_port}->{l.addr.remote_host}:{l.addr.remote_port}" for n, l in self.links.items())
+        socks = [link.sock for link in self.links.values()]
+        ports = ", ".join(f"{n} {k.addr.bind_host}:{k.addr.bind_port}->{k.addr.remote_host}:{k.addr.remote_port}"
+                          for n, k in self.links.items())
         log.info("SITL ready: sysid %d, speed %s, links %s", self.sysid, f"{speed:g}x" if speed else "max", ports)
         wall0 = time.monotonic()
         sim0 = self.t_s
@@ -304,8 +306,8 @@ class SitlServer:
             "real_time_factor": None if not wall_s else round(self.t_s / wall_s, 2),
             "server": dict(self.stats.__dict__),
             "autopilot": dict(self.ap.stats.__dict__),
-            "links": {n: {"sent": l.sent, "send_errors": l.send_errors, "datagrams": l.datagrams, **l.stats.as_dict()}
-                      for n, l in self.links.items()},
+            "links": {n: {"sent": k.sent, "send_errors": k.send_errors, "datagrams": k.datagrams, **k.stats.as_dict()}
+                      for n, k in self.links.items()},
         }
         return out
 

@@ -42,7 +42,7 @@ class SitlProcess:
         self.summary: dict | None = None
         self._log = tempfile.NamedTemporaryFile("w+", prefix=f"sitl{instance}-", suffix=".log", delete=False)
 
-    def __enter__(self) -> "SitlProcess":
+    def __enter__(self) -> SitlProcess:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen([sys.executable, "-m", "sitl", *self.args], cwd=REPO, stdout=self._log,
                                      stderr=subprocess.STDOUT, env=env)
@@ -92,7 +92,7 @@ class LinkListener:
         self._stop = threading.Event()
         self._t = threading.Thread(target=self._run, daemon=True)
 
-    def __enter__(self) -> "LinkListener":
+    def __enter__(self) -> LinkListener:
         self._t.start()
         return self
 
@@ -100,7 +100,7 @@ class LinkListener:
         while not self._stop.is_set():
             try:
                 data, _ = self.sock.recvfrom(65536)
-            except (socket.timeout, OSError):
+            except (TimeoutError, OSError):
                 continue
             now = time.monotonic()
             for m in parse_datagram(data, self.stats):

@@ -20,7 +20,7 @@ import struct
 from dataclasses import dataclass, field
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as _dialect  # noqa: E402
+from pymavlink.dialects.v20 import common as _dialect
 
 MAGIC_V2 = 0xFD
 MAGIC_V1 = 0xFE

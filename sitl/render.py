@@ -141,7 +141,7 @@ class Scene:
 
     @staticmethod
     @functools.lru_cache(maxsize=4)
-    def cached(marker: MarkerConfig, ground: GroundConfig) -> "Scene":
+    def cached(marker: MarkerConfig, ground: GroundConfig) -> Scene:
         """Shared Scene per (marker, ground) config: building one takes ~0.3 s and ~25 MB."""
         return Scene(marker, ground)
 

@@ -33,8 +33,8 @@ def _fractal(rng: np.random.Generator, n: int, ppm: float, features_m: list[floa
 def _colourise(field: np.ndarray, dark: tuple[float, float, float], light: tuple[float, float, float]) -> np.ndarray:
     t = np.clip(0.5 + 0.9 * field, 0.0, 1.0)[..., None]
     d = np.asarray(dark, np.float32)
-    l = np.asarray(light, np.float32)
-    return d + t * (l - d)
+    lt = np.asarray(light, np.float32)
+    return d + t * (lt - d)
 
 
 def _noise(rng: np.random.Generator, n: int, ppm: float) -> np.ndarray:

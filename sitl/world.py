@@ -78,7 +78,7 @@ class WorldConfig:
     def controller_steps_per_control(self) -> int:
         return self.controller.rate_hz // self.control_rate_hz
 
-    def replace(self, **changes: Any) -> "WorldConfig":
+    def replace(self, **changes: Any) -> WorldConfig:
         return dataclasses.replace(self, **changes)
 
 

@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def card(tmp_path_factory) -> Path:  # noqa: ANN001
+def card(tmp_path_factory) -> Path:
     """A private copy of the shipped policy (card + ONNX), so tests may tamper with it."""
     import shutil
 
@@ -29,7 +29,7 @@ def card(tmp_path_factory) -> Path:  # noqa: ANN001
     return d / src.name
 
 
-def run_fs(mon: FailsafeMonitor, seq):  # noqa: ANN001
+def run_fs(mon: FailsafeMonitor, seq):
     out = []
     for t, kw in seq:
         cmd, evs = mon.update(Observation(t_s=t, **{"marker_visible": True, "frame_age_s": 0.0, **kw}))
@@ -81,7 +81,7 @@ def test_bad_parameter_names_rejected():
         FailsafeParams.parse_overrides(["CMP_NOPE=1"])
 
 
-def test_card_validates_and_mismatches_are_listed(card, tmp_path):  # noqa: ANN001
+def test_card_validates_and_mismatches_are_listed(card, tmp_path):
     from sitl.world import WorldConfig
 
     w = WorldConfig()
@@ -111,7 +111,7 @@ def test_card_validates_and_mismatches_are_listed(card, tmp_path):  # noqa: ANN0
         load_policy(bad)
 
 
-def test_recorded_video_drives_the_pipeline_offline(card, tmp_path):  # noqa: ANN001
+def test_recorded_video_drives_the_pipeline_offline(card, tmp_path):
     import cv2
 
     from sitl.render import CameraRenderer, Scene
@@ -142,7 +142,7 @@ def test_recorded_video_drives_the_pipeline_offline(card, tmp_path):  # noqa: AN
     assert sum(s["action_histogram"][:3]) > 0
 
 
-def test_companion_never_imports_torch(card):  # noqa: ANN001
+def test_companion_never_imports_torch(card):
     code = (
         "import sys, asyncio\n"
         "import mavland.cli, mavland.commands.fly, mavland.commands.replay\n"

@@ -219,7 +219,7 @@ def test_vector_env_same_step_autoreset_final_obs():
     obs, _ = venv.reset(seed=7)
     r0, _ = ref.reset(seed=7)
     assert np.array_equal(obs[0], r0)
-    for t in range(5):
+    for _t in range(5):
         obs, rew, term, trunc, info = venv.step(np.array([8, 4]))
         ro, rr, rt, rtr, _ = ref.step(8)
         assert rew[0] == rr

@@ -26,7 +26,7 @@ def _fly_cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
 
 
 # ------------------------------------------------------------------------------------- fast
-def test_policy_and_controller_together_is_a_clear_error(tmp_path):  # noqa: ANN001
+def test_policy_and_controller_together_is_a_clear_error(tmp_path):
     r = _fly_cli("--policy", str(tmp_path / "card.json"), "--controller", "aruco-pbvs", "--connect", "udpin://0.0.0.0:1")
     assert r.returncode == 2, r.stdout + r.stderr
     assert "argument --controller: not allowed with argument --policy" in r.stderr, r.stderr
@@ -87,7 +87,7 @@ def _touchdown(out: str) -> float:
     return float(m.group(1))
 
 
-def test_fly_controller_lands_on_marker_via_mavlink(tmp_path):  # noqa: ANN001
+def test_fly_controller_lands_on_marker_via_mavlink(tmp_path):
     from sitl.mavlink_testing import SitlProcess
 
     rrd = tmp_path / "pbvs.rrd"
@@ -130,7 +130,7 @@ def test_fly_controller_lands_on_marker_via_mavlink(tmp_path):  # noqa: ANN001
     assert abs(vx - (-0.257)) < 0.04 and abs(vy - (-0.154)) < 0.04, (vx, vy)
 
 
-def test_benchmark_via_sitl_runs_a_quantised_controller_cell(tmp_path):  # noqa: ANN001
+def test_benchmark_via_sitl_runs_a_quantised_controller_cell(tmp_path):
     """`mavland benchmark --via sitl` builds `mavland fly --controller ...` for controller specs."""
     from mavland.benchmark import parse_controller, run_sitl_episode, sitl_unsupported
     from mavland.suites import load_suite

@@ -25,7 +25,7 @@ SPEED = "3"
 _inst = itertools.count(40 + (os.getpid() % 20) * 3)
 
 
-def shipped_or_fixture_policy(tmp_path_factory) -> Path:  # noqa: ANN001
+def shipped_or_fixture_policy(tmp_path_factory) -> Path:
     """The shipped, trained policy: these end-to-end tests fly what users fly."""
     card = ROOT / "policies" / "ddqn_landing.json"
     assert card.exists(), f"the shipped policy {card} is missing"
@@ -33,7 +33,7 @@ def shipped_or_fixture_policy(tmp_path_factory) -> Path:  # noqa: ANN001
 
 
 @pytest.fixture(scope="module")
-def policy(tmp_path_factory) -> Path:  # noqa: ANN001
+def policy(tmp_path_factory) -> Path:
     return shipped_or_fixture_policy(tmp_path_factory)
 
 
@@ -68,7 +68,7 @@ class Sitl:
 
 
 @pytest.fixture
-def sitl(tmp_path):  # noqa: ANN001
+def sitl(tmp_path):
     s = Sitl(tmp_path)
     yield s
     s.stop()
@@ -85,7 +85,7 @@ def touchdown(out: str) -> float:
     return float(m.group(1))
 
 
-def test_lands_on_marker_records_and_replays(sitl, policy, tmp_path):  # noqa: ANN001
+def test_lands_on_marker_records_and_replays(sitl, policy, tmp_path):
     rrd = tmp_path / "run.rrd"
     r = fly(sitl, policy, "--save", str(rrd))
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
@@ -133,7 +133,7 @@ def test_lands_on_marker_records_and_replays(sitl, policy, tmp_path):  # noqa: A
     assert same >= n - 2, (acts[:n], env_acts[:n])
 
 
-def test_marker_occluded_reacquires_and_lands(sitl, policy, tmp_path):  # noqa: ANN001
+def test_marker_occluded_reacquires_and_lands(sitl, policy, tmp_path):
     rrd = tmp_path / "occ.rrd"
     r = fly(sitl, policy, "--save", str(rrd), "--fault", "occlude@3:1.5", "--no-images")
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
@@ -145,7 +145,7 @@ def test_marker_occluded_reacquires_and_lands(sitl, policy, tmp_path):  # noqa: 
     assert any("marker_lost" in f["text"] for f in s["failsafes"])
 
 
-def test_marker_occluded_too_long_aborts_to_land(sitl, policy):  # noqa: ANN001
+def test_marker_occluded_too_long_aborts_to_land(sitl, policy):
     r = fly(sitl, policy, "--fault", "occlude@2:60", "--param", "CMP_MKR_ACQ_T=2", "--param", "CMP_MKR_ACT=land")
     assert r.returncode == 4, r.stdout[-2000:] + r.stderr[-3000:]
     assert "failsafe marker_abort" in r.stderr
@@ -153,13 +153,13 @@ def test_marker_occluded_too_long_aborts_to_land(sitl, policy):  # noqa: ANN001
     assert "aborted_land" in r.stdout
 
 
-def test_camera_stall_holds_then_recovers(sitl, policy):  # noqa: ANN001
+def test_camera_stall_holds_then_recovers(sitl, policy):
     r = fly(sitl, policy, "--fault", "stall@3:1.5", "--no-images")
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
     assert "failsafe camera_stale" in r.stderr and "failsafe camera_recovered" in r.stderr
 
 
-def test_sitl_killed_stops_commanding_and_exits_nonzero(sitl, policy):  # noqa: ANN001
+def test_sitl_killed_stops_commanding_and_exits_nonzero(sitl, policy):
     cmd = [PY, "-m", "mavland", "fly", "--connect", sitl.connect, "--policy", str(policy), "--no-images"]
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines = []
@@ -183,7 +183,7 @@ def test_sitl_killed_stops_commanding_and_exits_nonzero(sitl, policy):  # noqa: 
     assert "link lost" in out and "stopped commanding" in out
 
 
-def test_card_mismatching_camera_refused_before_arming(sitl, policy, tmp_path):  # noqa: ANN001
+def test_card_mismatching_camera_refused_before_arming(sitl, policy, tmp_path):
     card = json.loads(Path(policy).read_text())
     card["observation"]["hfov_deg"] = 75.0  # trained on a wider camera than the world's 60 deg
     bad = tmp_path / Path(policy).name
@@ -196,7 +196,7 @@ def test_card_mismatching_camera_refused_before_arming(sitl, policy, tmp_path): 
     assert "Armed" not in sitl.text()
 
 
-def test_corrupt_onnx_refused_before_arming(sitl, policy, tmp_path):  # noqa: ANN001
+def test_corrupt_onnx_refused_before_arming(sitl, policy, tmp_path):
     card = json.loads(Path(policy).read_text())
     data = bytearray((Path(policy).parent / card["onnx"]["file"]).read_bytes())
     data[len(data) // 2: len(data) // 2 + 64] = b"\x00" * 64
@@ -217,7 +217,7 @@ def test_corrupt_onnx_refused_before_arming(sitl, policy, tmp_path):  # noqa: AN
     assert "Armed" not in sitl.text()
 
 
-def test_ctrl_c_leaves_vehicle_landing(sitl, policy):  # noqa: ANN001
+def test_ctrl_c_leaves_vehicle_landing(sitl, policy):
     cmd = [PY, "-m", "mavland", "fly", "--connect", sitl.connect, "--policy", str(policy), "--no-images"]
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines = []

@@ -7,8 +7,7 @@ import argparse
 import pytest
 
 from sitl.errors import ConfigError
-from sitl.sitl_config import (SitlConfig, add_sitl_arguments, config_from_args, load_sitl_config,
-                              load_world_config)
+from sitl.sitl_config import SitlConfig, add_sitl_arguments, config_from_args, load_sitl_config, load_world_config
 from sitl.world import WorldConfig
 
 TOML = """

@@ -11,13 +11,13 @@ import os
 import time
 
 os.environ.setdefault("MAVLINK20", "1")
-import pytest  # noqa: E402
+import pytest
 
-from sitl import mavlink_autopilot as apm  # noqa: E402
-from sitl.mavlink_server import SitlServer  # noqa: E402
-from sitl.mavlink_testing import SitlProcess, ports  # noqa: E402
-from sitl.mavlink_wire import Encoder, ParseStats, parse_datagram  # noqa: E402
-from sitl.sitl_config import SitlConfig  # noqa: E402
+from sitl import mavlink_autopilot as apm
+from sitl.mavlink_server import SitlServer
+from sitl.mavlink_testing import SitlProcess, ports
+from sitl.mavlink_wire import Encoder, ParseStats, parse_datagram
+from sitl.sitl_config import SitlConfig
 
 pytestmark = pytest.mark.timeout(120)
 NAN = float("nan")
@@ -110,13 +110,13 @@ def test_setpoint_envelope_rejected_not_clipped(srv):
     assert srv.ap.request_mode(apm.MODE_OFFBOARD) == apm.ACCEPTED
     good = srv.world.fc.setpoint
     texts = []
-    srv._statustext = lambda sev, t: texts.append(t)  # noqa: SLF001
-    srv.ap._statustext = srv._statustext  # noqa: SLF001
+    srv._statustext = lambda sev, t: texts.append(t)
+    srv.ap._statustext = srv._statustext
     bad = [dict(vx=NAN), dict(vx=math.inf), dict(vz=-math.inf), dict(vx=3.5), dict(vx=2.5, vy=2.5), dict(vz=1.2),
            dict(vz=-1.6), dict(yaw_rate=math.radians(60)), dict(frame=9), dict(frame=0), dict(mask=0),
            dict(frame=1, mask=NED, yaw=NAN), dict(frame=1, mask=NED, yaw=100.0), dict(mask=0x0FF8)]
     for kw in bad:
-        srv.ap._reject_note_s.clear()  # noqa: SLF001 - one STATUSTEXT per reason per second otherwise
+        srv.ap._reject_note_s.clear()  # one STATUSTEXT per reason per second otherwise
         sp(srv, **{"vx": 0.0, **kw})
         assert srv.world.fc.setpoint is good, kw
     assert srv.ap.stats.setpoints_rejected == len(bad) and len(texts) == len(bad)

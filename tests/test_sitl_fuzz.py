@@ -9,11 +9,11 @@ import socket
 import time
 
 os.environ.setdefault("MAVLINK20", "1")
-import pytest  # noqa: E402
-from pymavlink import mavutil  # noqa: E402
+import pytest
+from pymavlink import mavutil
 
-from sitl.mavlink_testing import SitlProcess, ports  # noqa: E402
-from sitl.mavlink_wire import SPECS, Encoder  # noqa: E402
+from sitl.mavlink_testing import SitlProcess, ports
+from sitl.mavlink_wire import SPECS, Encoder
 
 INSTANCE = 44
 SYSID = INSTANCE + 1
@@ -64,7 +64,7 @@ def fuzz_frames(rng: random.Random, n: int):
             mid = rng.choice(known)
             s = SPECS[mid]
             payload = bytearray(rng.randrange(256) for _ in range(s.struct.size))
-            for name, off in (("target_system", None),):
+            for _name, _off in (("target_system", None),):
                 pass
             f = enc.pack(mid, *s.struct.unpack(bytes(payload)))
             frames = [f] if not any(n in ("target_system",) for n in s.fields) else [

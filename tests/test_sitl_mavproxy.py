@@ -10,10 +10,10 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
-import pytest  # noqa: E402
-from pymavlink import mavutil  # noqa: E402
+import pytest
+from pymavlink import mavutil
 
-from sitl.mavlink_testing import SitlProcess, ports  # noqa: E402
+from sitl.mavlink_testing import SitlProcess, ports
 
 INSTANCE = 42
 GCS_PORT = 15042

@@ -9,10 +9,10 @@ import struct
 import time
 
 os.environ.setdefault("MAVLINK20", "1")
-import pytest  # noqa: E402
-from pymavlink import mavutil  # noqa: E402
+import pytest
+from pymavlink import mavutil
 
-from sitl.mavlink_testing import LinkListener, SitlProcess, ports  # noqa: E402
+from sitl.mavlink_testing import LinkListener, SitlProcess, ports
 
 INSTANCE = 11
 SPEED = 2.0

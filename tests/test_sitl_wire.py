@@ -7,11 +7,11 @@ import random
 import struct
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
-from pymavlink.generator.mavcrc import x25crc  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink
+from pymavlink.generator.mavcrc import x25crc
 
-from sitl.mavlink_params import MAV_PARAM_TYPE_INT32, decode_value, encode_value  # noqa: E402
-from sitl.mavlink_wire import Encoder, ParseStats, parse_datagram, x25_crc  # noqa: E402
+from sitl.mavlink_params import MAV_PARAM_TYPE_INT32, decode_value, encode_value
+from sitl.mavlink_wire import Encoder, ParseStats, parse_datagram, x25_crc
 
 
 def test_crc_matches_pymavlink():

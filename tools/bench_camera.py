@@ -18,11 +18,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
+import cv2
+import numpy as np
 
-from sitl.camera import CameraConfig, GroundConfig, MarkerConfig  # noqa: E402
-from sitl.render import CameraRenderer, Scene  # noqa: E402
+from sitl.camera import CameraConfig, GroundConfig, MarkerConfig
+from sitl.render import CameraRenderer, Scene
 
 
 def _poses(n: int, alt_lo: float, alt_hi: float, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -42,7 +42,7 @@ def _policy(arg: str | None) -> Path:
     return card
 
 
-def pct(xs, q):  # noqa: ANN001
+def pct(xs, q):
     return round(float(np.percentile(np.asarray(xs), q)), 4) if len(xs) else None
 
 
@@ -78,7 +78,7 @@ def bench_inference(card: Path, n: int) -> dict:
         net = None
         card_d = pol.card
         if "network" in card_d and card_d["network"].get("size"):
-            from mavland.agent import QNetwork  # noqa: F401  (torch side)
+            from mavland.agent import QNetwork  # torch side
             ck = next((p for p in (card.with_suffix(".pt"), card.parent / "best.pt") if p.exists()), None)
             if ck is not None:
                 blob = torch.load(ck, map_location="cpu", weights_only=False)
@@ -157,10 +157,10 @@ def bench_flight(card: Path, soak_s: float, speed: float, instance: int) -> dict
             import mavland.actions as acts
 
             orig = acts.action_to_velocity
-            acts.action_to_velocity = lambda a, *x, **k: (*orig(a)[:2], 0.0)  # noqa: E731
+            acts.action_to_velocity = lambda a, *x, **k: (*orig(a)[:2], 0.0)
             orig_send = c.send
 
-            def send(vx, vy, vz):  # noqa: ANN001
+            def send(vx, vy, vz):
                 ticks.append(time.perf_counter())
                 orig_send(vx, vy, vz)
 

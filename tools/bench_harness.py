@@ -39,17 +39,17 @@ def main() -> int:
         act_s = [0.0]
         orig = B._env_and_policy
 
-        def timed(ci, si, ki, _orig=orig):
+        def timed(ci, si, ki, _orig=orig, _acc=act_s):
             env, pol = _orig(ci, si, ki)
             if not getattr(pol, "_timed", False):
                 f = pol.act
 
-                def act(obs, _f=f):
+                def act(obs, _f=f, _acc=_acc):
                     t = time.perf_counter()
                     try:
                         return _f(obs)
                     finally:
-                        act_s[0] += time.perf_counter() - t
+                        _acc[0] += time.perf_counter() - t
 
                 pol.act = act
                 pol._timed = True

@@ -24,10 +24,10 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 os.environ.setdefault("MAVLINK20", "1")
 
-from sitl.mavlink_server import SitlServer  # noqa: E402
-from sitl.mavlink_testing import SitlProcess, ports  # noqa: E402
-from sitl.mavlink_wire import Encoder, ParseStats, parse_datagram  # noqa: E402
-from sitl.sitl_config import SitlConfig  # noqa: E402
+from sitl.mavlink_server import SitlServer
+from sitl.mavlink_testing import SitlProcess, ports
+from sitl.mavlink_wire import Encoder, ParseStats, parse_datagram
+from sitl.sitl_config import SitlConfig
 
 
 def _airborne(srv: SitlServer) -> None:
@@ -42,14 +42,14 @@ def bench_no_client(sim_s: float, instance: int) -> dict:
     srv = SitlServer(SitlConfig(instance=instance, speed=0))  # api + gcs + gt links, default remotes
     try:
         _airborne(srv)
-        sent0 = sum(l.sent for l in srv.links.values())
+        sent0 = sum(link.sent for link in srv.links.values())
         t0, s0 = time.perf_counter(), srv.t_s
         n = int(sim_s * 50)
         for _ in range(n):
             srv.poll()
             srv.step()
         wall = time.perf_counter() - t0
-        sent = sum(l.sent for l in srv.links.values()) - sent0
+        sent = sum(link.sent for link in srv.links.values()) - sent0
         return {"rtf": (srv.t_s - s0) / wall, "telemetry_msgs_per_sim_s": sent / (srv.t_s - s0),
                 "telemetry_msgs_per_wall_s": sent / wall}
     finally:

@@ -21,8 +21,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from sitl.flight_controller import VelocitySetpoint  # noqa: E402
-from sitl.world import World, WorldConfig  # noqa: E402
+from sitl.flight_controller import VelocitySetpoint
+from sitl.world import World, WorldConfig
 
 
 def machine() -> dict:
@@ -71,7 +71,7 @@ def main() -> None:
     sp = VelocitySetpoint(0.0, 0.0, 0.0)
 
     def control(n: int) -> None:
-        for i in range(n):
+        for _i in range(n):
             st = world.step_control(sp)
             r84.render(st.pos_ned_m, st.quat_wxyz)
 

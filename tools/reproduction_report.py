@@ -27,15 +27,15 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-import matplotlib  # noqa: E402
+import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
 TAGS = {"return": "charts/episode_return", "td_error": "losses/td_error", "episodes": "charts/episodes"}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _accumulator(run_dir: Path):
     """Events of one run. A resumed run restarts at its checkpoint's step; TensorBoard's purge
     drops the events logged between that checkpoint and the kill, which the run really lost."""
@@ -122,7 +122,7 @@ def plot_trajectories(flights: list[dict], title: str, out_png: Path, marker_ne=
     ax2 = fig.add_subplot(1, 2, 2, projection="3d")
     h = marker_size / 2
     ax1.add_patch(plt.Rectangle((marker_ne[1] - h, marker_ne[0] - h), 2 * h, 2 * h, fill=False, color="k"))
-    for i, f in enumerate(flights):
+    for _i, f in enumerate(flights):
         t = np.array(f["trajectory_ned_m"])
         lbl = f"{f['outcome']}, {f['touchdown_error_m']:.2f} m" if f["touchdown_error_m"] is not None else f["outcome"]
         ax1.plot(t[:, 1], t[:, 0], label=lbl)

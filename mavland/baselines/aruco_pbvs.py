@@ -466,7 +466,7 @@ class _EnvAdapter:
         self.actions.clear()
         self.commands.clear()
 
-    def act(self, obs: np.ndarray) -> "int | VelocitySetpoint":
+    def act(self, obs: np.ndarray) -> int | VelocitySetpoint:
         """An action index (quantised) or a body-frame VelocitySetpoint (continuous, for
         `LandingEnv.step_setpoint`, which `mavland.evaluate.run_episode` calls)."""
         s = self.env.state

@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     marker_ne = np.array(cfg.marker.centre_ne_m, dtype=float)
     full_cam = cfg.camera.with_resolution(640, 480)
     states, frames = [], []
-    for step in range(2000):
+    for _step in range(2000):
         s = world.state()
         if s.altitude_m <= 0.35 or s.on_ground:
             break

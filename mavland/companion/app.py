@@ -179,7 +179,7 @@ class Companion:
 
     # ------------------------------------------------------------- set-up (1)
     @property
-    def flier(self):  # noqa: ANN201 - the policy card or the controller: start/land altitudes, rate
+    def flier(self):  # the policy card or the controller: start/land altitudes, rate
         return self.ctrl if self.ctrl is not None else self.pol
 
     async def prepare(self) -> None:
@@ -261,7 +261,7 @@ class Companion:
 
             mav_log = logging.getLogger("mavsdk")
 
-            def _cb(level, msg, _file, _line):  # noqa: ANN001
+            def _cb(level, msg, _file, _line):
                 name = getattr(level, "name", str(level)).upper()
                 mav_log.log(logging.WARNING if name in ("WARN", "WARNING", "ERR", "ERROR") else logging.DEBUG, "%s", msg)
                 return True  # handled: not printed to stdout
@@ -287,26 +287,26 @@ class Companion:
         self.param = ParamAsync(system)
         t = self.tel
 
-        def on_pv(pv, _ud=None):  # noqa: ANN001
+        def on_pv(pv, _ud=None):
             t.pos_ned = (pv.position.north_m, pv.position.east_m, pv.position.down_m)
             t.vel_ned = (pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s)
             t.stamp = time.perf_counter()
 
-        def on_mode(m, _ud=None):  # noqa: ANN001
+        def on_mode(m, _ud=None):
             name = getattr(m, "name", str(m))
             if name != t.mode:
                 t.mode_changes.append((time.perf_counter(), name))
             t.mode = name
             t.stamp = time.perf_counter()
 
-        def on_att(q, _ud=None):  # noqa: ANN001
+        def on_att(q, _ud=None):
             t.quat_wxyz = (q.w, q.x, q.y, q.z)
 
-        def on_armed(a, _ud=None):  # noqa: ANN001
+        def on_armed(a, _ud=None):
             t.armed = bool(a)
             t.stamp = time.perf_counter()
 
-        def on_landed(s, _ud=None):  # noqa: ANN001
+        def on_landed(s, _ud=None):
             t.landed = getattr(s, "name", str(s))
 
         ts = self.tel_sync
@@ -504,7 +504,7 @@ class Companion:
                 self.event(f"no landing after {self.o.max_flight_s:.0f} s of {who} control: LAND", "ERROR", name="timeout")
                 return "timeout"
 
-    def _controller_decide(self, frame, t_dec: float):  # noqa: ANN001, ANN202
+    def _controller_decide(self, frame, t_dec: float):
         """One controller decision. The vehicle pose: in sim the true pose the frame was rendered
         from (a perfect EKF, as in-process), else the autopilot's telemetry (PX4's
         landing_target_estimator also combines the camera with the autopilot's attitude/position)."""
@@ -700,7 +700,7 @@ async def fly(opts: FlyOptions) -> int:
         outcome, code = "interrupted", EXIT_INTERRUPTED
         log.error("interrupted")
         await c.safe_state("interrupt")
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         outcome, code = "error", EXIT_ERROR
         log.exception("flight failed: %s", exc)
         c.event(f"error: {type(exc).__name__}: {exc}", "ERROR", name="error")

@@ -143,7 +143,7 @@ def load_policy(card_path: str | Path, threads: int = 1) -> LoadedPolicy:
         try:
             from mavland.policy_runtime import OnnxPolicy  # the learning side's torch-free runtime
         except ImportError:
-            OnnxPolicy = None  # noqa: N806
+            OnnxPolicy = None
         if OnnxPolicy is not None:
             runtime = OnnxPolicy(p)
         else:
@@ -168,7 +168,7 @@ def load_policy(card_path: str | Path, threads: int = 1) -> LoadedPolicy:
     return pol
 
 
-def validate_card(pol: LoadedPolicy, *, source_hfov_deg: float | None, sim_camera=None,  # noqa: ANN001
+def validate_card(pol: LoadedPolicy, *, source_hfov_deg: float | None, sim_camera=None,
                   world_control_rate_hz: float | None = None, app_rate_hz: float | None = None,
                   speed_mps: float = A.SPEED_MPS, descent_mps: float = A.DESCENT_MPS) -> list[str]:
     """Every way the card disagrees with this flight's camera and actions; raises if any."""

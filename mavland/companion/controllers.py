@@ -58,8 +58,8 @@ class Decision:
 class CompanionController:
     """`ArucoPBVS` (continuous or quantised) fed by the companion's frames and the vehicle pose."""
 
-    def __init__(self, name: str, world, takeoff_alt_m: float | None = None, config=None,  # noqa: ANN001
-                 camera=None) -> None:  # noqa: ANN001
+    def __init__(self, name: str, world, takeoff_alt_m: float | None = None, config=None,
+                 camera=None) -> None:
         from mavland.baselines.aruco_pbvs import ArucoPBVS, ArucoPBVSController, PBVSConfig
 
         if name not in CONTROLLERS:
@@ -88,7 +88,7 @@ class CompanionController:
     def mode(self) -> str:
         return self.core.mode.value
 
-    def decide(self, frame: np.ndarray | None, t_s: float, pos_ned, quat_wxyz, vel_ned) -> Decision:  # noqa: ANN001
+    def decide(self, frame: np.ndarray | None, t_s: float, pos_ned, quat_wxyz, vel_ned) -> Decision:
         """One decision: `frame` grey (or RGB) at `self.camera`'s resolution, None = no new frame."""
         n_det = self.core.stats.detections
         cmd, e_pred = self.core.update(frame, float(t_s), np.asarray(pos_ned, float), np.asarray(quat_wxyz, float),
@@ -109,7 +109,7 @@ class CompanionController:
         return d
 
 
-def camera_for_source(world, frame_size: tuple[int, int], K: np.ndarray | None, hfov_deg: float | None):  # noqa: ANN001, ANN201
+def camera_for_source(world, frame_size: tuple[int, int], K: np.ndarray | None, hfov_deg: float | None):
     """A real camera's CameraConfig for the detector: its frame size and (undistorted) intrinsics,
     the world camera's mount. Needs a calibration (K) or a horizontal FOV."""
     w, h = int(frame_size[0]), int(frame_size[1])
@@ -121,5 +121,5 @@ def camera_for_source(world, frame_size: tuple[int, int], K: np.ndarray | None, 
     raise ControllerError("a controller on a real camera needs its intrinsics: --calibration FILE or --hfov DEG")
 
 
-def load_controller(name: str, world, takeoff_alt_m: float | None = None, camera=None) -> CompanionController:  # noqa: ANN001
+def load_controller(name: str, world, takeoff_alt_m: float | None = None, camera=None) -> CompanionController:
     return CompanionController(name, world, takeoff_alt_m=takeoff_alt_m, camera=camera)

@@ -71,7 +71,7 @@ class FailsafeParams:
             raise ValueError(f"CMP_MKR_ACT = {self.CMP_MKR_ACT}: 0 hold, 1 land, 2 rtl")
 
     @classmethod
-    def parse_overrides(cls, items: list[str] | None) -> "FailsafeParams":
+    def parse_overrides(cls, items: list[str] | None) -> FailsafeParams:
         """`["CMP_MKR_ACQ_T=3", "CMP_MKR_ACT=rtl"]` -> params (names checked)."""
         kw: dict[str, float | int] = {}
         names = {f for f in cls.__dataclass_fields__}

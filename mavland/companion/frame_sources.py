@@ -96,8 +96,8 @@ class SimCamera(FrameSource):
 
     name = "sim"
 
-    def __init__(self, world, ground_truth, faults: list[Fault] | None = None, marker_lost_rule: str = "center",  # noqa: ANN001
-                 camera=None, gray: bool = False) -> None:  # noqa: ANN001
+    def __init__(self, world, ground_truth, faults: list[Fault] | None = None, marker_lost_rule: str = "center",
+                 camera=None, gray: bool = False) -> None:
         from sitl.render import CameraRenderer, Scene
 
         self.world = world
@@ -129,7 +129,7 @@ class SimCamera(FrameSource):
         self._last = Frame(img, pose.t_s, visible, pose, time.perf_counter())
         return self._last
 
-    def _occlude(self, img: np.ndarray, pose) -> None:  # noqa: ANN001
+    def _occlude(self, img: np.ndarray, pose) -> None:
         pad = self.renderer.scene.pad_corners_ned
         uv, front = self.renderer.project_points_ned(pad, pose.pos_ned_m, pose.quat_wxyz)
         if not np.all(front):
@@ -251,8 +251,8 @@ class OpenCVSource(FrameSource):
         self.cap.release()
 
 
-def open_frame_source(spec: str, *, world=None, ground_truth=None, calibration: str | None = None,  # noqa: ANN001
-                      faults: list[Fault] | None = None, hfov_deg: float | None = None, camera=None,  # noqa: ANN001
+def open_frame_source(spec: str, *, world=None, ground_truth=None, calibration: str | None = None,
+                      faults: list[Fault] | None = None, hfov_deg: float | None = None, camera=None,
                       gray: bool = False) -> FrameSource:
     """`camera` / `gray` (sim only): render this CameraConfig instead of the world's, in grey."""
     if spec == "sim":

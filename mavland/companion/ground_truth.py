@@ -32,12 +32,12 @@ class TruePose:
 
 
 class _Proto(asyncio.DatagramProtocol):
-    def __init__(self, feed: "GroundTruthFeed") -> None:
+    def __init__(self, feed: GroundTruthFeed) -> None:
         self.feed = feed
         self.mav = mavlink2.MAVLink(None)
         self.mav.robust_parsing = True
 
-    def datagram_received(self, data: bytes, addr) -> None:  # noqa: ANN001
+    def datagram_received(self, data: bytes, addr) -> None:
         try:
             msgs = self.mav.parse_buffer(data) or []
         except Exception:  # noqa: BLE001 - a bad datagram must never kill the feed
@@ -69,7 +69,7 @@ class GroundTruthFeed:
             self._transport.close()
             self._transport = None
 
-    def _on_msg(self, m) -> None:  # noqa: ANN001
+    def _on_msg(self, m) -> None:
         t = m.time_usec * 1e-6
         if self.poses and t <= self.poses[-1].t_s:
             if t < self.poses[-1].t_s - 1.0:  # the SITL restarted: start over
@@ -109,7 +109,7 @@ class GroundTruthFeed:
         self._waiters.append((t_s, fut))
         try:
             return await asyncio.wait_for(fut, timeout_s)
-        except asyncio.TimeoutError:
+        except TimeoutError:
             return None
 
     def pose_at(self, t_s: float) -> TruePose | None:

@@ -30,7 +30,7 @@ class Recording:
     t_max: float = math.nan
 
 
-def _flat(v):  # noqa: ANN001
+def _flat(v):
     while isinstance(v, list) and len(v) == 1:
         v = v[0]
     return v

@@ -68,7 +68,7 @@ class FlightLog:
         self.rec.log("world", rr.ViewCoordinates.FRD, static=True)
 
     # ---------------------------------------------------------------- static
-    def static_world(self, marker, camera) -> None:  # noqa: ANN001
+    def static_world(self, marker, camera) -> None:
         if not self.enabled:
             return
         n, e = marker.centre_ne_m
@@ -80,7 +80,7 @@ class FlightLog:
         self.static_camera(camera.rotation_cam_to_body(), camera.mount_offset_body_m,
                            camera.intrinsics, (camera.width_px, camera.height_px))
 
-    def static_camera(self, r_c2b, offset, intrinsics, size) -> None:  # noqa: ANN001
+    def static_camera(self, r_c2b, offset, intrinsics, size) -> None:
         if not self.enabled:
             return
         fx, fy, cx, cy = intrinsics
@@ -94,7 +94,7 @@ class FlightLog:
         if self.enabled:
             self.rec.set_time(TIMELINE, duration=float(t_s))
 
-    def pose(self, t_s: float, pos_ned, quat_wxyz, marker_ne=None, trail_every: int = 10, trail_max: int = 400) -> None:  # noqa: ANN001
+    def pose(self, t_s: float, pos_ned, quat_wxyz, marker_ne=None, trail_every: int = 10, trail_max: int = 400) -> None:
         if not self.enabled:
             return
         self.t(t_s)
@@ -144,7 +144,7 @@ class FlightLog:
 
     MODES = ("acquire", "track", "final", "hold", "climb", "abort")
 
-    def controller(self, t_s: float, mode: str, target_ned, marker_ne=None) -> None:  # noqa: ANN001
+    def controller(self, t_s: float, mode: str, target_ned, marker_ne=None) -> None:
         """A classical controller's state at a decision: its mode and its target estimate."""
         if not self.enabled:
             return
