@@ -12,7 +12,7 @@ Episodes: episode i of suite S runs condition i % len(conditions) with reset see
 `episode_seed(S.seed, i)` (`mavland.suites`), through `mavland.evaluate.run_episode` on a
 `LandingEnv` built from the condition's config, so every controller flies the very same episodes
 and a result does not depend on the number of workers. Statistics come from
-`mavland.metrics.summarize_episodes` (success = landed within 0.2 m, Wilson 95% interval,
+`mavland.metrics.summarize_episodes` (success = landed within `SUCCESS_RADIUS_M`, Wilson 95% interval,
 touchdown error, time to land, env `marker_lost` outcomes); controllers that keep episode
 statistics (`episode_stats()`, the baselines do) add detector-loss events and failsafes.
 
@@ -26,6 +26,7 @@ Outputs under `out_dir`:
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -37,7 +38,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from mavland.controller_registry import CONTROLLERS, companion_controllers
+from mavland.metrics import SUCCESS_RADIUS_M, summarize_episodes
+from mavland.pool import run_jobs, single_thread_libraries
 from mavland.suites import Suite, load_suite
+from mavland.task import LAND_ALTITUDE_M
 
 __all__ = [
     "ControllerSpec",
@@ -84,13 +89,9 @@ def parse_controller(text: str) -> ControllerSpec:
         kind, ref = m.group(1), m.group(2)
         if not os.path.isfile(ref):
             raise ValueError(f"controller {text!r}: no such file {ref}")
-    else:
-        from mavland.evaluate import CONTROLLERS, _load_controller_plugins
-
-        _load_controller_plugins()
-        if ref not in CONTROLLERS:
-            raise ValueError(f"controller {text!r}: unknown controller {ref!r}; known: {', '.join(sorted(CONTROLLERS))} "
-                             "(or policy:CARD.json / checkpoint:CKPT.pt)")
+    elif ref not in CONTROLLERS:
+        raise ValueError(f"controller {text!r}: unknown controller {ref!r}; known: {', '.join(sorted(CONTROLLERS))} "
+                         "(or policy:CARD.json / checkpoint:CKPT.pt)")
     if label is None:
         label = ref if kind == "controller" else Path(ref).stem
     if not label or not re.fullmatch(r"[A-Za-z0-9._-]+", label):
@@ -103,64 +104,48 @@ def cell_filename(controller: str, suite: str) -> str:
 
 
 # --------------------------------------------------------------------------- episodes
-_W: dict[str, Any] = {}
+class _CellWorker:
+    """Runs benchmark jobs (controller, suite, condition, index, seed) in one process (`mavland.pool`),
+    keeping one env + policy per (controller, suite, condition) and one loaded policy per controller."""
 
+    def __init__(self, specs: Sequence[ControllerSpec], suites: Sequence[Suite]) -> None:
+        single_thread_libraries()
+        self.specs, self.suites = list(specs), list(suites)
+        self.envs: dict[tuple[int, int, int], tuple[Any, Any]] = {}
+        self.static: dict[int, Any] = {}
 
-def _worker_init(specs: Sequence[ControllerSpec], suites: Sequence[Suite]) -> None:
-    try:
-        import torch
+    def env_and_policy(self, ci: int, si: int, ki: int) -> tuple[Any, Any]:
+        from mavland.evaluate import _policy_obs_spec, config_for_policy
+        from mavland.landing_env import LandingEnv
 
-        torch.set_num_threads(1)
-    except ImportError:
-        pass
-    try:
-        import cv2
+        key = (ci, si, ki)
+        hit = self.envs.get(key)
+        if hit is not None:
+            return hit
+        src = self.specs[ci].source()
+        if ci not in self.static:
+            self.static[ci] = src.load_static()
+        static = self.static[ci]
+        cfg = self.suites[si].conditions[ki].env_config
+        if static is not None:
+            cfg = config_for_policy(cfg, _policy_obs_spec(static, src))
+        env = LandingEnv(cfg)
+        self.envs[key] = (env, src.build(env, static))
+        return self.envs[key]
 
-        cv2.setNumThreads(1)
-    except ImportError:
-        pass
-    from mavland.evaluate import _load_controller_plugins
+    def __call__(self, job: tuple[int, int, int, int, int]) -> dict[str, Any]:
+        from mavland.evaluate import run_episode
 
-    _load_controller_plugins()
-    _W.clear()
-    _W.update(specs=list(specs), suites=list(suites), envs={}, static={})
-
-
-def _env_and_policy(ci: int, si: int, ki: int) -> tuple[Any, Any]:
-    from mavland.evaluate import _policy_obs_spec, config_for_policy
-    from mavland.landing_env import LandingEnv
-
-    key = (ci, si, ki)
-    hit = _W["envs"].get(key)
-    if hit is not None:
-        return hit
-    spec: ControllerSpec = _W["specs"][ci]
-    src = spec.source()
-    if ci not in _W["static"]:
-        _W["static"][ci] = src.load_static()
-    static = _W["static"][ci]
-    cfg = _W["suites"][si].conditions[ki].env_config
-    if static is not None:
-        cfg = config_for_policy(cfg, _policy_obs_spec(static, src))
-    env = LandingEnv(cfg)
-    pol = src.build(env, static)
-    _W["envs"][key] = (env, pol)
-    return env, pol
-
-
-def _run_job(job: tuple[int, int, int, int, int]) -> dict[str, Any]:
-    from mavland.evaluate import run_episode
-
-    ci, si, ki, index, seed = job
-    env, pol = _env_and_policy(ci, si, ki)
-    t0 = time.perf_counter()
-    rec = run_episode(env, pol, seed, index)
-    rec["wall_s"] = time.perf_counter() - t0
-    rec["condition"] = _W["suites"][si].conditions[ki].name
-    stats = getattr(pol, "episode_stats", None)
-    if callable(stats):
-        rec["controller_stats"] = stats()
-    return rec
+        ci, si, ki, index, seed = job
+        env, pol = self.env_and_policy(ci, si, ki)
+        t0 = time.perf_counter()
+        rec = run_episode(env, pol, seed, index)
+        rec["wall_s"] = time.perf_counter() - t0
+        rec["condition"] = self.suites[si].conditions[ki].name
+        stats = getattr(pol, "episode_stats", None)
+        if callable(stats):
+            rec["controller_stats"] = stats()
+        return rec
 
 
 def run_cells(specs: Sequence[ControllerSpec], suites: Sequence[Suite], episodes: int | None = None,
@@ -173,30 +158,11 @@ def run_cells(specs: Sequence[ControllerSpec], suites: Sequence[Suite], episodes
         for ci in range(len(specs)):
             jobs.extend((ci, si, k, i, seed) for i, k, seed in plan)
     out: dict[tuple[int, int], list[dict[str, Any]]] = {(ci, si): [] for ci in range(len(specs)) for si in range(len(suites))}
-    workers = max(1, min(int(workers), len(jobs)))
-    done = 0
-    if workers == 1:
-        _worker_init(specs, suites)
-        it = map(_run_job, jobs)
-        for job, rec in zip(jobs, it):
-            out[(job[0], job[1])].append(rec)
-            done += 1
-            if progress:
-                progress(done, len(jobs))
-        _W.clear()
-    else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        # Jobs grouped so a worker keeps reusing one env (same controller, suite, condition).
-        ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init,
-                                 initargs=(list(specs), list(suites))) as pool:
-            for job, rec in zip(jobs, pool.map(_run_job, jobs, chunksize=1)):
-                out[(job[0], job[1])].append(rec)
-                done += 1
-                if progress:
-                    progress(done, len(jobs))
+    make_worker = functools.partial(_CellWorker, list(specs), list(suites))
+    for done, (job, rec) in enumerate(zip(jobs, run_jobs(make_worker, jobs, workers)), start=1):
+        out[(job[0], job[1])].append(rec)
+        if progress:
+            progress(done, len(jobs))
     for recs in out.values():
         recs.sort(key=lambda r: r["index"])
     return out
@@ -215,8 +181,6 @@ def _episodes_with(records: Sequence[dict[str, Any]], key: str) -> int | None:
 
 def summarize_cell(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """`mavland.metrics.summarize_episodes` plus the controller's loss/failsafe counts."""
-    from mavland.metrics import summarize_episodes
-
     s = summarize_episodes(records)
     s["detector_loss_events"] = _stat_sum(records, "losses")  # TRACK -> HOLD transitions (baselines)
     s["failsafe_count"] = _episodes_with(records, "failsafes")  # episodes with a failsafe (abort)
@@ -272,19 +236,13 @@ def machine_info() -> dict[str, Any]:
 SITL_SUPPORTED_KINDS = ("policy", "controller")
 
 
-def _companion_controllers() -> tuple[str, ...]:
-    from mavland.companion.controllers import CONTROLLERS
-
-    return tuple(CONTROLLERS)
-
-
 def sitl_unsupported(spec: ControllerSpec, suite: Suite) -> str | None:
     """Why a cell cannot run through SITL + companion (None: it can)."""
     if spec.kind not in SITL_SUPPORTED_KINDS:
         return (f"{spec.label}: `mavland fly` flies policy cards (--policy) and the classical controllers "
-                f"(--controller {' / '.join(_companion_controllers())}), not a {spec.kind}")
-    if spec.kind == "controller" and spec.ref not in _companion_controllers():
-        return (f"{spec.label}: `mavland fly --controller` flies {', '.join(_companion_controllers())}; "
+                f"(--controller {' / '.join(companion_controllers())}), not a {spec.kind}")
+    if spec.kind == "controller" and spec.ref not in companion_controllers():
+        return (f"{spec.label}: `mavland fly --controller` flies {', '.join(companion_controllers())}; "
                 f"{spec.ref!r} runs in-process only")
     for c in suite.conditions:
         if c.env_config.image_effects is not None:
@@ -331,6 +289,7 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
     import sys
 
     from mavland.landing_env import LandingEnv
+    from sitl.ports import companion_url
     from sitl.process import stop_process
 
     cond = suite.conditions[cond_index]
@@ -351,7 +310,7 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
             time.sleep(1.0)
             who = (["--policy", spec.ref] if spec.kind == "policy" else
                    ["--controller", spec.ref, "--takeoff-alt", repr(float(env.config.start_altitude_m))])
-            cp = subprocess.run([py, "-m", "mavland", "fly", "--connect", f"udpin://0.0.0.0:{14540 + instance}",
+            cp = subprocess.run([py, "-m", "mavland", "fly", "--connect", companion_url(instance),
                                  *who, "--world", str(world), "--no-images"],
                                 capture_output=True, text=True, timeout=timeout_s)
             text = cp.stdout + cp.stderr
@@ -509,7 +468,7 @@ def render_table(summary: dict[str, Any]) -> str:
     cells = sorted(summary["cells"], key=lambda c: (_suite_order(c["suite"]), c["controller"]))
     lines = [TABLE_HEADER, _sep()]
     lines += [table_row(c) for c in cells]
-    notes = ("\nSuccess: landed (CG <= 0.2 m) within 0.2 m of the marker centre; CI: Wilson 95%. "
+    notes = (f"\nSuccess: landed (CG <= {LAND_ALTITUDE_M:g} m) within {SUCCESS_RADIUS_M:g} m of the marker centre; CI: Wilson 95%. "
              "Touchdown error and time to land over landed episodes. Marker lost / left cube: env outcomes. "
              "Detector losses: the baseline's TRACK -> HOLD transitions; failsafes: episodes in which it aborted "
              "(– = the controller does not report them).\n")

@@ -6,7 +6,8 @@ so stochastic policies are reproducible too). Policies come from a `PolicySource
 
   kind "policy"      a policy card JSON -> `mavland.policy_runtime.OnnxPolicy(card)` (no torch)
   kind "checkpoint"  a training checkpoint -> `mavland.agent.load_checkpoint_policy(path)` (torch)
-  kind "controller"  a name in `CONTROLLERS`: a factory `factory(env) -> policy`, given the
+  kind "controller"  a name in `mavland.controller_registry.CONTROLLERS`: a factory
+                     `factory(env) -> policy`, given the
                      (unwrapped) env so privileged or classical controllers can read the true
                      state (`env.state`) or render their own camera (`env.render_camera`).
 
@@ -17,26 +18,26 @@ fresh world, so every episode's result depends only on (S, i): results are ident
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
 
 from mavland import actions as A
+from mavland.controller_registry import controller_factory
 from mavland.landing_env import LandingEnv, LandingEnvConfig, observation_spec
-from mavland.metrics import summarize_episodes
+from mavland.metrics import is_success, summarize_episodes
+from mavland.pool import run_jobs
 from sitl.flight_controller import VelocitySetpoint
 
 __all__ = [
     "Policy",
-    "CONTROLLERS",
-    "register_controller",
     "PolicySource",
     "episode_seed",
     "run_episode",
@@ -102,35 +103,6 @@ class HoverPolicy:
         return A.HOVER_ACTION
 
 
-CONTROLLERS: dict[str, Callable[[LandingEnv], Any]] = {
-    "oracle": OracleController,
-    "random": RandomPolicy,
-    "descend": HoverPolicy,
-}
-
-
-def register_controller(name: str, factory: Callable[[LandingEnv], Any]) -> None:
-    """Add a controller (e.g. a classical `aruco-pbvs` baseline) usable as `--controller NAME`.
-
-    The factory must be importable at module level (a class or function) so worker processes
-    can find it; register it in the module that defines it, and import that module from
-    `_load_controller_plugins` or before calling `evaluate`.
-    """
-    CONTROLLERS[name] = factory
-
-
-def _load_controller_plugins() -> None:
-    """Import optional modules that register controllers (absent modules are skipped)."""
-    import importlib
-
-    for mod in ("mavland.baselines",):
-        try:
-            importlib.import_module(mod)
-        except ModuleNotFoundError as exc:
-            if exc.name is None or not mod.startswith(exc.name):
-                raise
-
-
 # ------------------------------------------------------------------------------- sources
 @dataclass(frozen=True)
 class PolicySource:
@@ -157,10 +129,7 @@ class PolicySource:
 
     def build(self, env: LandingEnv, static: Any | None = None) -> Any:
         if self.kind == "controller":
-            _load_controller_plugins()
-            if self.ref not in CONTROLLERS:
-                raise KeyError(f"unknown controller {self.ref!r}; known: {', '.join(sorted(CONTROLLERS))}")
-            return CONTROLLERS[self.ref](env)
+            return controller_factory(self.ref)(env)
         return static if static is not None else self.load_static()
 
     def describe(self) -> dict[str, str]:
@@ -258,25 +227,16 @@ def run_episode(env: LandingEnv, policy: Any, seed: int, index: int = 0,
     return rec
 
 
-# worker-process state
-_W: dict[str, Any] = {}
+class _EpisodeWorker:
+    """One env and one policy per process (`mavland.pool`); a job is (index, seed)."""
 
+    def __init__(self, source: PolicySource | _FactorySource, config: LandingEnvConfig, static: Any | None = None) -> None:
+        self.env = LandingEnv(config)
+        self.policy = source.build(self.env, static)
 
-def _init_worker(source: PolicySource, config: LandingEnvConfig) -> None:
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:
-        pass
-    env = LandingEnv(config)
-    _W["env"] = env
-    _W["policy"] = source.build(env)
-
-
-def _work(job: tuple[int, int]) -> dict[str, Any]:
-    index, seed = job
-    return run_episode(_W["env"], _W["policy"], seed, index)
+    def __call__(self, job: tuple[int, int]) -> dict[str, Any]:
+        index, seed = job
+        return run_episode(self.env, self.policy, seed, index)
 
 
 def evaluate(
@@ -314,30 +274,15 @@ def evaluate(
         from tqdm import tqdm
 
         bar = tqdm(total=episodes, desc="eval", unit="ep", dynamic_ncols=True)
+    src = source if isinstance(source, PolicySource) else _FactorySource(source)
+    # in this process the loaded policy is reused; worker processes load their own
+    make_worker = functools.partial(_EpisodeWorker, src, cfg, static if workers == 1 else None)
     try:
-        if workers == 1:
-            env = LandingEnv(cfg)
-            policy = source.build(env, static) if isinstance(source, PolicySource) else source(env)
-            for i, s in jobs:
-                records.append(run_episode(env, policy, s, i))
-                if bar is not None:
-                    bar.update(1)
-                    bar.set_postfix(success=f"{_rate(records):.2f}")
-        else:
-            if not isinstance(source, PolicySource):
-                source_for_workers = _FactorySource(source)
-            else:
-                source_for_workers = source
-            import multiprocessing as mp
-
-            ctx = mp.get_context("spawn")  # no fork: torch/onnxruntime threads do not survive fork
-            with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
-                                     initargs=(source_for_workers, cfg)) as pool:
-                for rec in pool.map(_work, jobs, chunksize=max(1, min(8, episodes // (4 * workers)))):
-                    records.append(rec)
-                    if bar is not None:
-                        bar.update(1)
-                        bar.set_postfix(success=f"{_rate(records):.2f}")
+        for rec in run_jobs(make_worker, jobs, workers, chunksize=max(1, min(8, episodes // (4 * workers)))):
+            records.append(rec)
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(success=f"{_rate(records):.2f}")
     finally:
         if bar is not None:
             bar.close()
@@ -368,6 +313,4 @@ class _FactorySource:
 
 
 def _rate(records: list[dict[str, Any]]) -> float:
-    from mavland.metrics import is_success
-
     return sum(is_success(r) for r in records) / max(1, len(records))

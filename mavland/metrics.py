@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from mavland.task import OUTCOMES, Outcome
+
 __all__ = [
     "Z95",
     "SUCCESS_RADIUS_M",
@@ -21,7 +23,6 @@ __all__ = [
 Z95 = 1.959963984540054  # two-sided 95% normal quantile
 SUCCESS_RADIUS_M = 0.2  # success = landed with horizontal touchdown error <= 0.2 m
 TIGHT_SUCCESS_RADIUS_M = 0.1
-OUTCOMES = ("landed", "marker_lost", "left_cube", "timeout")
 
 
 def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
@@ -63,7 +64,7 @@ def describe(values: Iterable[float]) -> dict[str, Any]:
 
 def is_success(record: Mapping[str, Any], radius_m: float = SUCCESS_RADIUS_M) -> bool:
     err = record.get("touchdown_error_m")
-    return record.get("outcome") == "landed" and err is not None and math.isfinite(err) and err <= radius_m
+    return record.get("outcome") == Outcome.LANDED and err is not None and math.isfinite(err) and err <= radius_m
 
 
 def summarize_episodes(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
@@ -74,7 +75,7 @@ def summarize_episodes(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     outcomes = {o: 0 for o in OUTCOMES}
     for r in records:
         outcomes[str(r.get("outcome"))] = outcomes.get(str(r.get("outcome")), 0) + 1
-    landed = [r for r in records if r.get("outcome") == "landed"]
+    landed = [r for r in records if r.get("outcome") == Outcome.LANDED]
     lo, hi = wilson_interval(k, n)
     lo1, hi1 = wilson_interval(k1, n)
     return {
@@ -88,7 +89,7 @@ def summarize_episodes(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "success_0p1_ci95": [lo1, hi1],
         "landed": len(landed),
         "outcomes": outcomes,
-        "marker_loss_count": outcomes.get("marker_lost", 0),
+        "marker_loss_count": outcomes.get(Outcome.MARKER_LOST, 0),
         "touchdown_error_m": describe(r["touchdown_error_m"] for r in landed),
         "time_to_land_s": describe(r["time_s"] for r in landed),
         "episode_return": describe(r["return"] for r in records),

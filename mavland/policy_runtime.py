@@ -1,6 +1,7 @@
 """Torch-free policy runtime: a policy card (JSON) + its ONNX Q-network, run with onnxruntime.
 
-Used by `mavland eval --policy CARD.json` and the companion app. Nothing here imports torch.
+The one loader of policy cards: `mavland eval --policy CARD.json`, the benchmark and the companion
+app all read cards through `OnnxPolicy` / `load_policy`. Nothing here imports torch.
 
     pol = OnnxPolicy("policies/ddqn_landing.json")
     a = pol.act(obs)          # greedy action index, obs = the env's observation array (uint8)
@@ -10,22 +11,28 @@ Before the first inference the card and the model are cross-checked, and any mis
 `PolicyCardError` (a ValueError) naming the file: the card's `onnx.sha256` must equal the file's
 sha256 (a corrupt, truncated or swapped model fails here), onnxruntime must load the file, and
 the model's input (name, uint8, shape) and output (n_actions) must equal the card's
-`onnx.input` / `onnx.output` and `observation.shape`.
+`onnx.input` / `onnx.output` and `observation.shape`; the observation spec must parse, the card
+must carry its action table and the task altitudes it was trained for (`observation.task`:
+start, low and land altitude), which the companion flies by and never guesses.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["OnnxPolicy", "PolicyCardError", "CARD_FORMAT", "CARD_VERSION", "sha256_file"]
+from mavland.observation import ObservationSpec
+
+__all__ = ["OnnxPolicy", "PolicyCardError", "CARD_FORMAT", "CARD_VERSION", "TASK_ALTITUDE_KEYS", "load_policy", "sha256_file"]
 
 CARD_FORMAT = "mavland-policy-card"
 CARD_VERSION = 1
+TASK_ALTITUDE_KEYS = ("start_altitude_m", "low_altitude_m", "land_altitude_m")  # required in observation.task
 
 
 class PolicyCardError(ValueError):
@@ -71,6 +78,11 @@ class OnnxPolicy:
         if in_shape[1:] != obs_shape:
             raise PolicyCardError(f"{self.card_path}: onnx.input.shape {in_shape} disagrees with observation.shape {obs_shape}")
         self.obs_shape = tuple(obs_shape)
+        self.obs_spec = self._parse_observation(card, obs_shape)
+        self.actions: dict[str, Any] = self._parse_actions(card)
+        self.task: dict[str, Any] = self._parse_task(card)
+        cam = card["observation"].get("camera", card.get("camera"))
+        self.camera: dict[str, Any] = cam if isinstance(cam, dict) else {}
         if not self.onnx_path.exists():
             raise PolicyCardError(f"{self.card_path}: model file {self.onnx_path} not found")
         got_sha = sha256_file(self.onnx_path)
@@ -89,11 +101,13 @@ class OnnxPolicy:
             self.session = ort.InferenceSession(str(self.onnx_path), so, providers=["CPUExecutionProvider"])
         except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own exception types
             raise PolicyCardError(f"{self.onnx_path}: onnxruntime cannot load the model ({exc})") from None
+        self.threads = int(threads)
         inputs, outputs = self.session.get_inputs(), self.session.get_outputs()
         if len(inputs) != 1 or inputs[0].name != self.input_name:
             raise PolicyCardError(f"{self.onnx_path}: model inputs {[i.name for i in inputs]} != card's [{self.input_name!r}]")
         if inputs[0].type != "tensor(uint8)":
             raise PolicyCardError(f"{self.onnx_path}: model input type {inputs[0].type}, the card says uint8")
+        self.input_shape = list(inputs[0].shape)
         model_shape = [d if isinstance(d, int) else None for d in inputs[0].shape]
         if model_shape[1:] != obs_shape:
             raise PolicyCardError(f"{self.onnx_path}: model input shape {inputs[0].shape} != card observation.shape {obs_shape}")
@@ -107,10 +121,54 @@ class OnnxPolicy:
         if int(n_card_actions) != self.n_actions:
             raise PolicyCardError(f"{self.card_path}: action table has {n_card_actions} actions, the model outputs {self.n_actions}")
 
+    def _parse_observation(self, card: dict[str, Any], obs_shape: list[int]) -> ObservationSpec:
+        try:
+            spec = ObservationSpec.from_dict(card["observation"])
+        except (ValueError, TypeError) as exc:
+            raise PolicyCardError(f"{self.card_path}: bad observation spec: {exc}") from None
+        if list(spec.shape) != obs_shape:
+            raise PolicyCardError(f"{self.card_path}: observation.shape {obs_shape} disagrees with its spec {spec.shape}")
+        return spec
+
+    def _parse_actions(self, card: dict[str, Any]) -> dict[str, Any]:
+        acts = card.get("actions")
+        if not isinstance(acts, dict):
+            raise PolicyCardError(f"{self.card_path}: no action table ('actions')")
+        return acts
+
+    def _parse_task(self, card: dict[str, Any]) -> dict[str, Any]:
+        task = card["observation"].get("task")
+        if not isinstance(task, dict):
+            raise PolicyCardError(f"{self.card_path}: no task section (observation.task): the altitudes to fly by are unknown")
+        for key in TASK_ALTITUDE_KEYS:
+            v = task.get(key)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise PolicyCardError(f"{self.card_path}: observation.task.{key} = {v!r}; must be a finite altitude >= 0 m")
+        if not task["land_altitude_m"] < task["start_altitude_m"]:
+            raise PolicyCardError(f"{self.card_path}: observation.task.land_altitude_m {task['land_altitude_m']} is not below "
+                                  f"start_altitude_m {task['start_altitude_m']}")
+        return task
+
     # ------------------------------------------------------------------ API
     @property
     def observation_spec(self) -> dict[str, Any]:
         return self.card["observation"]
+
+    @property
+    def start_altitude_m(self) -> float:
+        return float(self.task["start_altitude_m"])
+
+    @property
+    def low_altitude_m(self) -> float:
+        return float(self.task["low_altitude_m"])
+
+    @property
+    def land_altitude_m(self) -> float:
+        return float(self.task["land_altitude_m"])
+
+    @property
+    def decision_rate_hz(self) -> float:
+        return float(self.obs_spec.decision_rate_hz)
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs)
@@ -132,3 +190,20 @@ class OnnxPolicy:
 
     def __repr__(self) -> str:
         return f"OnnxPolicy({str(self.card_path)!r}, obs {self.obs_shape}, {self.n_actions} actions)"
+
+
+def load_policy(card_path: str | Path, threads: int = 1) -> OnnxPolicy:
+    """`OnnxPolicy` from a card (an `.onnx` path means the card beside it) after a dry run: the graph
+    must take the card's observation and give one finite Q-value per action. `PolicyCardError` otherwise."""
+    p = Path(card_path)
+    if p.suffix == ".onnx":
+        p = p.with_suffix(".json")
+    pol = OnnxPolicy(p, threads=threads)
+    try:
+        q = pol.q_values(np.zeros(pol.obs_shape, np.uint8))
+    except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own types; all mean "cannot fly"
+        raise PolicyCardError(f"{pol.onnx_path}: inference on a {pol.obs_shape} uint8 observation (the card's) failed: "
+                              f"{type(exc).__name__}: {exc}") from None
+    if q.shape != (pol.n_actions,) or not np.all(np.isfinite(q)):
+        raise PolicyCardError(f"{pol.onnx_path}: output {q.shape} is not {pol.n_actions} finite Q-values")
+    return pol

@@ -24,12 +24,6 @@ from sitl.process import stop_process
 REPO = Path(__file__).resolve().parent.parent
 
 
-def ports(instance: int) -> dict[str, int]:
-    """PX4 SITL port layout for an instance (remote = where the emulator sends)."""
-    return {"api_remote": 14540 + instance, "api_local": 14580 + instance, "gcs_local": 18570 + instance,
-            "gt_remote": 19410 + instance, "gt_local": 19450 + instance}
-
-
 class SitlProcess:
     def __init__(self, *args: str, instance: int, speed: float = 1.0, ready_timeout_s: float = 30.0,
                  gcs_port: int | None = None) -> None:

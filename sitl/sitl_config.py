@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from sitl.errors import ConfigError
+from sitl.ports import GCS_REMOTE, MAX_INSTANCE, px4_ports
 from sitl.world import WorldConfig
 
 SITL_TABLE = "sitl"
@@ -76,7 +77,7 @@ class SitlConfig:
     remote_host: str = "127.0.0.1"
     api_port: int | None = None  # remote port of the offboard/API link, default 14540 + instance
     api_local_port: int | None = None  # default 14580 + instance
-    gcs_port: int | None = 14550  # None/0 disables the GCS link
+    gcs_port: int | None = GCS_REMOTE  # None/0 disables the GCS link
     gcs_local_port: int | None = None  # default 18570 + instance
     gt_port: int | None = None  # ground truth remote, default 19410 + instance; 0 disables
     gt_local_port: int | None = None  # default 19450 + instance
@@ -89,8 +90,8 @@ class SitlConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.speed, (int, float)) or not math.isfinite(self.speed) or self.speed < 0:
             raise ConfigError(f"sitl.speed = {self.speed!r}: must be >= 0 (0 = as fast as possible)")
-        if isinstance(self.instance, bool) or not isinstance(self.instance, int) or not 0 <= self.instance <= 200:
-            raise ConfigError(f"sitl.instance = {self.instance!r}: must be an integer in 0..200")
+        if isinstance(self.instance, bool) or not isinstance(self.instance, int) or not 0 <= self.instance <= MAX_INSTANCE:
+            raise ConfigError(f"sitl.instance = {self.instance!r}: must be an integer in 0..{MAX_INSTANCE}")
         if self.sysid is not None and (not isinstance(self.sysid, int) or not 1 <= self.sysid <= 250):
             raise ConfigError(f"sitl.sysid = {self.sysid!r}: must be an integer in 1..250")
         for name in ("api_port", "api_local_port", "gcs_port", "gcs_local_port", "gt_port", "gt_local_port"):
@@ -121,13 +122,13 @@ class SitlConfig:
 
     def ports(self) -> dict[str, tuple[int, int]]:
         """{link: (local bind port, remote port)}; links with remote port 0 are disabled."""
-        i = self.instance
-        out = {"api": (self.api_local_port or 14580 + i, 14540 + i if self.api_port is None else self.api_port)}
+        p = px4_ports(self.instance)
+        out = {"api": (self.api_local_port or p.api_local, p.api_remote if self.api_port is None else self.api_port)}
         if self.gcs_port:
-            out["gcs"] = (self.gcs_local_port or 18570 + i, self.gcs_port)
-        gt = 19410 + i if self.gt_port is None else self.gt_port
+            out["gcs"] = (self.gcs_local_port or p.gcs_local, self.gcs_port)
+        gt = p.gt_remote if self.gt_port is None else self.gt_port
         if gt:
-            out["gt"] = (self.gt_local_port or 19450 + i, gt)
+            out["gt"] = (self.gt_local_port or p.gt_local, gt)
         return out
 
 

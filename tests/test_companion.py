@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mavland.companion.card_check import PolicyCardError, load_policy, validate_card
+from mavland.companion.card_check import validate_card
 from mavland.companion.failsafes import FailsafeMonitor, FailsafeParams, Observation, State
+from mavland.policy_runtime import PolicyCardError, load_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -147,7 +148,8 @@ def test_companion_never_imports_torch(card):
         "import sys, asyncio\n"
         "import mavland.cli, mavland.commands.fly, mavland.commands.replay\n"
         "from mavland.companion import app, frame_sources, failsafes, rerun_log, blueprint, card_check, recording, ground_truth\n"
-        f"pol = card_check.load_policy({str(card)!r})\n"
+        "from mavland.policy_runtime import load_policy\n"
+        f"pol = load_policy({str(card)!r}, threads=1)\n"
         "import numpy as np; pol.q_values(np.zeros(pol.obs_spec.shape, np.uint8))\n"
         "c = app.Companion(app.FlyOptions(policy=%r))\n"
         "assert 'torch' not in sys.modules, 'torch imported'\n"

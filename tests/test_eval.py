@@ -8,13 +8,12 @@ import json
 import pytest
 
 from mavland import cli
+from mavland.controller_registry import CONTROLLERS, register_controller
 from mavland.evaluate import (
-    CONTROLLERS,
     PolicySource,
     config_for_policy,
     episode_seed,
     evaluate,
-    register_controller,
 )
 from mavland.landing_env import LandingEnvConfig, observation_spec
 from mavland.metrics import describe, summarize_episodes, wilson_interval
@@ -104,6 +103,8 @@ def test_factory_policy_and_registration():
     register_controller("test-scripted", _Scripted)
     try:
         assert "test-scripted" in CONTROLLERS
+        r2 = evaluate(PolicySource("controller", "test-scripted"), cfg, episodes=2, seed=0, progress=False)
+        assert r2["outcomes"] == r["outcomes"]
     finally:
         CONTROLLERS.pop("test-scripted")
 
@@ -135,5 +136,5 @@ def test_cli_eval_json(capsys):
 def test_cli_eval_errors(capsys):
     assert cli.main(["eval", "--controller", "no-such", "--no-progress"]) == 2
     assert "unknown controller" in capsys.readouterr().err
-    assert cli.main(["eval", "--policy", "/nonexistent/card.json", "--episodes", "1", "--no-progress"]) == 1
+    assert cli.main(["eval", "--policy", "/nonexistent/card.json", "--episodes", "1", "--no-progress"]) == 2  # USAGE
     assert "no such file" in capsys.readouterr().err

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+from sitl.ports import companion_url
+
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
 INSTANCE = 150 + (os.getpid() % 10) * 4  # four per run: one per SITL flight below
@@ -50,13 +52,14 @@ def test_controller_matches_the_in_process_task_and_core():
 
     from mavland import actions as A
     from mavland.baselines.aruco_pbvs import ArucoPBVSController, ArucoPBVSQuantisedController
-    from mavland.companion.controllers import DEFAULT_TAKEOFF_ALT_M, LAND_ALTITUDE_M, ControllerError, load_controller
+    from mavland.companion.controllers import ControllerError, load_controller
     from mavland.landing_env import LandingEnv, LandingEnvConfig
     from sitl.sitl_config import load_world_config
 
     cfg = LandingEnvConfig()
-    assert (DEFAULT_TAKEOFF_ALT_M, LAND_ALTITUDE_M) == (cfg.start_altitude_m, cfg.land_altitude_m)
     world = load_world_config(None)
+    flier = load_controller("aruco-pbvs", world)
+    assert (flier.start_altitude_m, flier.land_altitude_m) == (cfg.start_altitude_m, cfg.land_altitude_m)
     with pytest.raises(ControllerError, match="takeoff-alt"):
         load_controller("aruco-pbvs", world, takeoff_alt_m=0.3)
     env = LandingEnv(preset="paper")
@@ -92,7 +95,7 @@ def test_fly_controller_lands_on_marker_via_mavlink(tmp_path):
 
     rrd = tmp_path / "pbvs.rrd"
     with SitlProcess("--gt-rate", "50", "--start-ned", "0.5", "0.3", "0", instance=INSTANCE, speed=3.0) as sitl:
-        r = _fly_cli("--connect", f"udpin://0.0.0.0:{14540 + INSTANCE}", "--controller", "aruco-pbvs",
+        r = _fly_cli("--connect", companion_url(INSTANCE), "--controller", "aruco-pbvs",
                      "--save", str(rrd), timeout=80.0)
         sitl.stop()
         sitl_out = sitl.output
@@ -152,7 +155,7 @@ def _fly_with_sitl(instance: int, *args: str) -> tuple[subprocess.CompletedProce
     from sitl.mavlink_testing import SitlProcess
 
     with SitlProcess("--gt-rate", "50", "--start-ned", "0.5", "0.3", "0", instance=instance, speed=3.0) as sitl:
-        r = _fly_cli("--connect", f"udpin://0.0.0.0:{14540 + instance}", *args, timeout=80.0)
+        r = _fly_cli("--connect", companion_url(instance), *args, timeout=80.0)
         sitl.stop()
         return r, sitl.output
 

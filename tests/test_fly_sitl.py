@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from sitl.ports import companion_url
+
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
 SPEED = "3"
@@ -50,7 +52,7 @@ class Sitl:
 
     @property
     def connect(self) -> str:
-        return f"udpin://0.0.0.0:{14540 + self.instance}"
+        return companion_url(self.instance)
 
     def text(self) -> str:
         self.fh.flush()
@@ -114,9 +116,9 @@ def test_lands_on_marker_records_and_replays(sitl, policy, tmp_path):
     assert sum(s["action_histogram"]) > 100
     # parity with the in-process env (same world, same start as the SITL: 0.5 m N, 0.3 m E, 2.8 m, yaw 0)
     acts = [int(v) for _, v in rec.scalars["/policy/action"]]
-    from mavland.companion.card_check import load_policy
     from mavland.evaluate import config_for_policy
     from mavland.landing_env import LandingEnv, LandingEnvConfig
+    from mavland.policy_runtime import load_policy
 
     pol = load_policy(policy)
     env = LandingEnv(config_for_policy(LandingEnvConfig.paper(), pol.card["observation"]))

@@ -15,8 +15,9 @@ import pytest
 
 from sitl import mavlink_autopilot as apm
 from sitl.mavlink_server import SitlServer
-from sitl.mavlink_testing import SitlProcess, ports
+from sitl.mavlink_testing import SitlProcess
 from sitl.mavlink_wire import Encoder, ParseStats, parse_datagram
+from sitl.ports import px4_ports
 from sitl.sitl_config import SitlConfig
 
 pytestmark = pytest.mark.timeout(120)
@@ -132,7 +133,7 @@ def test_failsafe_over_udp_with_pymavlink():
 
     inst, speed = 33, 2.0
     with SitlProcess(instance=inst, speed=speed) as sitl:
-        m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{ports(inst)['api_remote']}", source_system=255,
+        m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{px4_ports(inst).api_remote}", source_system=255,
                                        source_component=190, dialect="common")
         assert m.wait_heartbeat(timeout=10)
         sysid = inst + 1

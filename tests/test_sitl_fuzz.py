@@ -12,8 +12,9 @@ os.environ.setdefault("MAVLINK20", "1")
 import pytest
 from pymavlink import mavutil
 
-from sitl.mavlink_testing import SitlProcess, ports
+from sitl.mavlink_testing import SitlProcess
 from sitl.mavlink_wire import SPECS, Encoder
+from sitl.ports import px4_ports
 
 INSTANCE = 44
 SYSID = INSTANCE + 1
@@ -82,7 +83,7 @@ def fuzz_frames(rng: random.Random, n: int):
 def test_fuzz_while_flying():
     rng = random.Random(1234)
     with SitlProcess(instance=INSTANCE, speed=2.0) as sitl:
-        m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{ports(INSTANCE)['api_remote']}", source_system=1,
+        m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{px4_ports(INSTANCE).api_remote}", source_system=1,
                                        source_component=195, dialect="common")
         assert m.wait_heartbeat(timeout=10)
 
@@ -107,7 +108,7 @@ def test_fuzz_while_flying():
             pass
 
         fz = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        targets = [("127.0.0.1", ports(INSTANCE)["api_local"]), ("127.0.0.1", ports(INSTANCE)["gt_local"])]
+        targets = [("127.0.0.1", px4_ports(INSTANCE).api_local), ("127.0.0.1", px4_ports(INSTANCE).gt_local)]
         sent_frames = sent_dgrams = 0
         max_speed = 0.0
         alt = []

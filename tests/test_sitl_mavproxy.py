@@ -13,7 +13,8 @@ os.environ.setdefault("MAVLINK20", "1")
 import pytest
 from pymavlink import mavutil
 
-from sitl.mavlink_testing import SitlProcess, ports
+from sitl.mavlink_testing import SitlProcess
+from sitl.ports import px4_ports
 
 INSTANCE = 42
 GCS_PORT = 15042
@@ -47,7 +48,7 @@ def test_mavproxy_reports_mode_and_armed(tmp_path):
             assert seen(f"Detected vehicle {INSTANCE + 1}:1", 30), (tmp_path / "mavproxy.out").read_text()
             assert seen("Mode LOITER", 10)
             # arm and change mode from the companion's API link; the GCS link reports both
-            m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{ports(INSTANCE)['api_remote']}", source_system=1,
+            m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{px4_ports(INSTANCE).api_remote}", source_system=1,
                                            source_component=195, dialect="common")
             assert m.wait_heartbeat(timeout=10)
             m.mav.command_long_send(INSTANCE + 1, 0, 400, 0, 1, 0, 0, 0, 0, 0, 0)

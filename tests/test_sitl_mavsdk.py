@@ -12,7 +12,8 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, Veloci
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 
-from sitl.mavlink_testing import LinkListener, SitlProcess, ports
+from sitl.mavlink_testing import LinkListener, SitlProcess
+from sitl.ports import px4_ports
 
 INSTANCE = 21
 HOME = (47.1, 8.2, 420.0)
@@ -43,7 +44,7 @@ async def fly(lis: LinkListener) -> dict:
     out: dict = {}
     cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
     async with Mavsdk(cfg) as mavsdk:
-        await mavsdk.add_any_connection(f"udpin://127.0.0.1:{ports(INSTANCE)['api_remote']}")
+        await mavsdk.add_any_connection(f"udpin://127.0.0.1:{px4_ports(INSTANCE).api_remote}")
         system = await mavsdk.first_autopilot(timeout_s=15)
         assert system is not None
         tel, act, off, par = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system), ParamAsync(system)
@@ -122,8 +123,8 @@ async def fly(lis: LinkListener) -> dict:
 
 def test_mavsdk_companion_full_flight():
     with SitlProcess("--home", *map(str, HOME), "--start-yaw-deg", "90", instance=INSTANCE, speed=1.0) as sitl:
-        gt = ports(INSTANCE)
-        with LinkListener(gt["gt_remote"], keep=("HIL_STATE_QUATERNION", "LOCAL_POSITION_NED")) as lis:
+        gt = px4_ports(INSTANCE)
+        with LinkListener(gt.gt_remote, keep=("HIL_STATE_QUATERNION", "LOCAL_POSITION_NED")) as lis:
             try:
                 out = asyncio.run(asyncio.wait_for(fly(lis), 150))
             except BaseException:

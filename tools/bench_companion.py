@@ -30,6 +30,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from sitl.ports import companion_url  # noqa: E402
 from sitl.process import stop_process  # noqa: E402
 
 
@@ -47,8 +48,8 @@ def pct(xs, q):
 
 
 def bench_inference(card: Path, n: int) -> dict:
-    from mavland.companion.card_check import load_policy
     from mavland.observation import FrameStacker
+    from mavland.policy_runtime import load_policy
     from sitl.render import CameraRenderer, Scene
     from sitl.world import WorldConfig
 
@@ -144,7 +145,7 @@ def bench_flight(card: Path, soak_s: float, speed: float, instance: int) -> dict
         time.sleep(1.0)
         from mavland.companion import app as A
 
-        opts = A.FlyOptions(policy=str(card), connect=f"udpin://0.0.0.0:{14540 + instance}", max_flight_s=soak_s,
+        opts = A.FlyOptions(policy=str(card), connect=companion_url(instance), max_flight_s=soak_s,
                             save=str(Path(tempfile.mkdtemp()) / "soak.rrd"))
         c = A.Companion(opts)
         ticks: list[float] = []

@@ -37,10 +37,10 @@ def main() -> int:
         spec = B.parse_controller(name)
         # time the controller's act() inside the worker (workers=1 runs in this process)
         act_s = [0.0]
-        orig = B._env_and_policy
+        orig = B._CellWorker.env_and_policy
 
-        def timed(ci, si, ki, _orig=orig, _acc=act_s):
-            env, pol = _orig(ci, si, ki)
+        def timed(self, ci, si, ki, _orig=orig, _acc=act_s):
+            env, pol = _orig(self, ci, si, ki)
             if not getattr(pol, "_timed", False):
                 f = pol.act
 
@@ -56,11 +56,11 @@ def main() -> int:
             return env, pol
 
         B.run_cells([spec], [suite], 1, 1)  # warm-up: imports, scene textures, detector (not timed)
-        B._env_and_policy = timed if a.workers == 1 else orig
+        B._CellWorker.env_and_policy = timed if a.workers == 1 else orig
         t0 = time.perf_counter()
         res = B.run_cells([spec], [suite], a.episodes, a.workers)
         wall = time.perf_counter() - t0
-        B._env_and_policy = orig
+        B._CellWorker.env_and_policy = orig
         recs = res[(0, 0)]
         steps = sum(r["steps"] for r in recs)
         out["controllers"][spec.label] = {

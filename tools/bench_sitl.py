@@ -25,8 +25,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 os.environ.setdefault("MAVLINK20", "1")
 
 from sitl.mavlink_server import SitlServer
-from sitl.mavlink_testing import SitlProcess, ports
+from sitl.mavlink_testing import SitlProcess
 from sitl.mavlink_wire import Encoder, ParseStats, parse_datagram
+from sitl.ports import px4_ports
 from sitl.sitl_config import SitlConfig
 
 
@@ -82,7 +83,7 @@ async def _mavsdk_flight(instance: int, stream_s: float) -> None:
 
     cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
     async with Mavsdk(cfg) as mavsdk:
-        await mavsdk.add_any_connection(f"udpin://127.0.0.1:{ports(instance)['api_remote']}")
+        await mavsdk.add_any_connection(f"udpin://127.0.0.1:{px4_ports(instance).api_remote}")
         system = await mavsdk.first_autopilot(timeout_s=15)
         act, off, par = ActionAsync(system), OffboardAsync(system), ParamAsync(system)
         await par.set_param_float("COM_OF_LOSS_T", 60.0)

@@ -1,4 +1,4 @@
-"""Classical baselines, registered in `mavland.evaluate.CONTROLLERS` on import.
+"""Classical baselines (registered by name in `mavland.controller_registry`).
 
 `aruco-pbvs`            ArUco detection + solvePnP + filter + PI velocity law (continuous velocity)
 `aruco-pbvs-quantised`  the same, quantised to the policy's 9 actions
@@ -30,23 +30,4 @@ __all__ = [
     "PBVSConfig",
     "detector_camera",
     "quantise_command",
-    "BASELINES",
-    "register",
 ]
-
-BASELINES = {
-    "aruco-pbvs": ArucoPBVSController,
-    "aruco-pbvs-quantised": ArucoPBVSQuantisedController,
-}
-
-
-def register() -> None:
-    """Add the baselines to `mavland.evaluate.CONTROLLERS` (idempotent)."""
-    from mavland import evaluate
-
-    for name, factory in BASELINES.items():
-        if evaluate.CONTROLLERS.get(name) is not factory:
-            evaluate.register_controller(name, factory)
-
-
-register()

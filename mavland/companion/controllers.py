@@ -25,17 +25,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from mavland import actions as A
-from mavland.companion.card_check import PolicyCardError
+from mavland.controller_registry import CONTROLLERS, companion_controllers
+from mavland.policy_runtime import PolicyCardError
+from mavland.task import LAND_ALTITUDE_M, START_ALTITUDE_M
 
-__all__ = ["CONTROLLERS", "ControllerError", "Decision", "CompanionController", "load_controller",
-           "DEFAULT_TAKEOFF_ALT_M", "LAND_ALTITUDE_M"]
-
-# name -> quantised? (the controllers `mavland fly --controller` can fly)
-CONTROLLERS: dict[str, bool] = {"aruco-pbvs": False, "aruco-pbvs-quantised": True}
-# The in-process episode's start altitude and terminal altitude (mavland.landing_env.LandingEnvConfig
-# defaults: start_altitude_m, land_altitude_m); tests/test_fly_controller.py checks they agree.
-DEFAULT_TAKEOFF_ALT_M = 2.8
-LAND_ALTITUDE_M = 0.20
+__all__ = ["ControllerError", "Decision", "CompanionController", "load_controller"]
 
 
 class ControllerError(PolicyCardError):
@@ -62,17 +56,18 @@ class CompanionController:
                  camera=None) -> None:
         from mavland.baselines.aruco_pbvs import ArucoPBVS, ArucoPBVSController, PBVSConfig
 
-        if name not in CONTROLLERS:
-            raise ControllerError(f"unknown controller {name!r}; mavland fly can fly: {', '.join(CONTROLLERS)}")
+        if name not in companion_controllers():
+            raise ControllerError(f"unknown controller {name!r}; mavland fly can fly: {', '.join(companion_controllers())}")
         self.name = name
-        self.quantised = CONTROLLERS[name]
+        self.quantised = CONTROLLERS[name].quantised
         self.cfg = config or PBVSConfig()
         # the frame the controller needs: for the sim camera the world camera's FOV and mount at the
         # detector resolution (640x640 grey); a real camera passes its own calibrated CameraConfig
         self.camera = camera if camera is not None else ArucoPBVSController.required_camera(world.camera, self.cfg)
         self.core = ArucoPBVS(world.marker, self.camera, self.cfg)
         self.decision_rate_hz = float(world.control_rate_hz)
-        alt = DEFAULT_TAKEOFF_ALT_M if takeoff_alt_m is None else float(takeoff_alt_m)
+        # a controller has no card: it flies the in-process task's start and hand-over altitudes
+        alt = START_ALTITUDE_M if takeoff_alt_m is None else float(takeoff_alt_m)
         if not (math.isfinite(alt) and LAND_ALTITUDE_M + 0.3 <= alt <= self.cfg.search_alt_m):
             raise ControllerError(f"--takeoff-alt {alt!r}: must be between {LAND_ALTITUDE_M + 0.3:.2f} m and the "
                                   f"controller's search altitude {self.cfg.search_alt_m:.1f} m")

@@ -18,6 +18,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from sitl.jsbsim_fdm import GeodeticOrigin, geodetic_to_ned
+from sitl.ports import px4_ports
 
 __all__ = ["TruePose", "GroundTruthFeed", "geodetic_to_ned"]
 
@@ -50,7 +51,7 @@ class _Proto(asyncio.DatagramProtocol):
 class GroundTruthFeed:
     """Binds the ground-truth port and keeps the recent true poses (sim-time ordered)."""
 
-    def __init__(self, home: GeodeticOrigin, port: int = 19410, host: str = "0.0.0.0", keep: int = 256) -> None:
+    def __init__(self, home: GeodeticOrigin, port: int = px4_ports(0).gt_remote, host: str = "0.0.0.0", keep: int = 256) -> None:
         self.home = home
         self.port = port
         self.host = host

@@ -1,0 +1,85 @@
+"""The one registry of controllers (everything that flies besides a policy card), by name.
+
+Light on purpose: it imports nothing heavy, so `mavland fly --help` and the companion can list
+names without loading a baseline. Each entry says where its in-process factory lives
+(`factory(env) -> policy`, resolved only when used), whether the companion can fly it through
+MAVLink (`mavland fly --controller NAME`: it needs only camera frames and the vehicle pose), and
+whether it answers with one of the policy's 9 action indices.
+
+    from mavland.controller_registry import CONTROLLERS, companion_controllers, controller_factory
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+__all__ = ["ControllerInfo", "CONTROLLERS", "register_controller", "controller_factory", "companion_controllers",
+           "UnknownControllerError", "is_quantised"]
+
+
+class UnknownControllerError(KeyError):
+    """A controller name that is not registered."""
+
+    def __str__(self) -> str:  # KeyError quotes its message; this one is a sentence
+        return str(self.args[0])
+
+
+@dataclass(frozen=True)
+class ControllerInfo:
+    name: str
+    factory: str | Callable[[Any], Any]  # "module:attribute" (resolved lazily) or the factory itself
+    companion: bool  # `mavland fly --controller NAME` can fly it
+    quantised: bool  # emits one of the 9 `mavland.actions` indices (else a continuous VelocitySetpoint)
+    doc: str = ""
+
+    def resolve(self) -> Callable[[Any], Any]:
+        if callable(self.factory):
+            return self.factory
+        module, attr = self.factory.split(":")
+        return getattr(importlib.import_module(module), attr)
+
+
+CONTROLLERS: dict[str, ControllerInfo] = {c.name: c for c in (
+    ControllerInfo("aruco-pbvs", "mavland.baselines.aruco_pbvs:ArucoPBVSController", companion=True, quantised=False,
+                   doc="ArUco detection + solvePnP + filter + PI velocity law (continuous velocity)"),
+    ControllerInfo("aruco-pbvs-quantised", "mavland.baselines.aruco_pbvs:ArucoPBVSQuantisedController", companion=True,
+                   quantised=True, doc="aruco-pbvs quantised to the policy's 9 actions"),
+    ControllerInfo("oracle", "mavland.evaluate:OracleController", companion=False, quantised=True,
+                   doc="privileged: flies from the TRUE state (proves the task is feasible)"),
+    ControllerInfo("random", "mavland.evaluate:RandomPolicy", companion=False, quantised=True,
+                   doc="uniform random actions, reseeded per episode"),
+    ControllerInfo("descend", "mavland.evaluate:HoverPolicy", companion=False, quantised=True,
+                   doc="straight descent, no horizontal command"),
+)}
+
+
+def register_controller(name: str, factory: str | Callable[[Any], Any], *, companion: bool = False,
+                        quantised: bool = True, doc: str = "") -> None:
+    """Add an in-process controller usable as `--controller NAME` in eval and benchmark. With worker
+    processes the factory must be importable at module level ("module:attribute" or a module-level
+    class or function) so the workers can find it."""
+    CONTROLLERS[name] = ControllerInfo(name, factory, companion=companion, quantised=quantised, doc=doc)
+
+
+def _info(name: str) -> ControllerInfo:
+    info = CONTROLLERS.get(name)
+    if info is None:
+        raise UnknownControllerError(f"unknown controller {name!r}; known: {', '.join(sorted(CONTROLLERS))}")
+    return info
+
+
+def controller_factory(name: str) -> Callable[[Any], Any]:
+    """The in-process factory `factory(env) -> policy` of a registered controller."""
+    return _info(name).resolve()
+
+
+def companion_controllers() -> tuple[str, ...]:
+    """The controllers the companion (`mavland fly --controller`) can fly."""
+    return tuple(n for n, c in CONTROLLERS.items() if c.companion)
+
+
+def is_quantised(name: str) -> bool:
+    return _info(name).quantised

@@ -1,0 +1,65 @@
+"""The one process-pool runner of `mavland eval` and `mavland benchmark`.
+
+A *worker* is a callable `worker(job) -> result` built once per process by a picklable
+`make_worker()` (a class, or a `functools.partial` of one) and kept for all the jobs that
+process runs, so a worker can cache its envs and loaded policies. With `workers=1` the jobs run
+here, in order; otherwise in `workers` spawned processes (no fork: torch and onnxruntime threads
+do not survive it), each limited to one torch / OpenCV thread. Results come back in job order,
+so a run's result never depends on the worker count as long as each job is self-contained.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any, TypeVar
+
+__all__ = ["run_jobs", "single_thread_libraries"]
+
+J = TypeVar("J")
+R = TypeVar("R")
+
+_worker: Callable[[Any], Any] | None = None  # this process's worker (set by the pool initializer)
+
+
+def single_thread_libraries() -> None:
+    """One thread for torch and OpenCV in a worker: N workers on N cores, not N x threads."""
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+    try:
+        import cv2
+
+        cv2.setNumThreads(1)
+    except ImportError:
+        pass
+
+
+def _init(make_worker: Callable[[], Callable[[Any], Any]]) -> None:
+    global _worker
+    single_thread_libraries()
+    _worker = make_worker()
+
+
+def _call(job: Any) -> Any:
+    assert _worker is not None, "pool worker used before its initializer ran"
+    return _worker(job)
+
+
+def run_jobs(make_worker: Callable[[], Callable[[J], R]], jobs: Sequence[J], workers: int = 1,
+             chunksize: int = 1) -> Iterator[R]:
+    """Yield `worker(job)` for every job, in job order."""
+    workers = max(1, min(int(workers), len(jobs)))
+    if workers == 1:
+        worker = make_worker()
+        for job in jobs:
+            yield worker(job)
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init,
+                             initargs=(make_worker,)) as pool:
+        yield from pool.map(_call, jobs, chunksize=max(1, int(chunksize)))

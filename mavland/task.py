@@ -1,0 +1,58 @@
+"""The landing task's facts, in one place (pure Python: the env, the companion and the metrics import it).
+
+The paper's numbers and the values the project chose where the paper is silent
+(docs/TRAINING.md lists every choice and why):
+
+  START_ALTITUDE_M     2.8 m   the paper's start (and the companion's take-off for a controller)
+  LOW_ALTITUDE_M       0.53 m  below it the cube zone applies and the marker no longer fits the view
+  LAND_ALTITUDE_M      0.20 m  CG height at which an episode counts as landed (gear ~5 cm above ground);
+                               the companion hands over to AUTO.LAND here
+  CUBE_HALF_WIDTH_M    0.15 m  half width of the cube zone around the marker centre (project choice)
+  MAX_STEPS            650     decisions per episode at most
+  MARKER_LOST_PENALTY  -10     reward when the marker leaves the view (above LOW_ALTITUDE_M)
+  LEFT_CUBE_PENALTY    -5      reward when the vehicle is below LOW_ALTITUDE_M outside the cube
+
+`landing_reward` is eq. (8); `Outcome` names how an episode ends.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+
+__all__ = [
+    "START_ALTITUDE_M",
+    "LOW_ALTITUDE_M",
+    "LAND_ALTITUDE_M",
+    "CUBE_HALF_WIDTH_M",
+    "MAX_STEPS",
+    "MARKER_LOST_PENALTY",
+    "LEFT_CUBE_PENALTY",
+    "Outcome",
+    "OUTCOMES",
+    "landing_reward",
+]
+
+START_ALTITUDE_M = 2.8
+LOW_ALTITUDE_M = 0.53
+LAND_ALTITUDE_M = 0.20
+CUBE_HALF_WIDTH_M = 0.15
+MAX_STEPS = 650
+MARKER_LOST_PENALTY = -10.0
+LEFT_CUBE_PENALTY = -5.0
+
+
+class Outcome(StrEnum):
+    """How an episode ends (a str: records and JSON carry the plain value)."""
+
+    LANDED = "landed"
+    MARKER_LOST = "marker_lost"
+    LEFT_CUBE = "left_cube"
+    TIMEOUT = "timeout"
+
+
+OUTCOMES: tuple[str, ...] = tuple(o.value for o in Outcome)
+
+
+def landing_reward(z_m: float, d_m: float, init_z_m: float, max_r: float = 1.0, alpha: float = 1.0, beta: float = 1.0) -> float:
+    """Eq. (8): MAX_R * (z / init_z) * alpha - d * beta (z: height, d: horizontal distance to the marker)."""
+    return max_r * (z_m / init_z_m) * alpha - d_m * beta
