@@ -58,6 +58,7 @@ from mavland.observation import FrameStacker, ObservationSpec
 from sitl.camera import CameraConfig
 from sitl.errors import ConfigError
 from sitl.flight_controller import Frame, VelocitySetpoint
+from sitl.geometry import pinhole_half_fov_rad, yaw_quat
 from sitl.image_effects import ImageEffects, ImageEffectsConfig
 from sitl.render import CameraRenderer, Scene
 from sitl.state import VehicleState
@@ -243,10 +244,9 @@ class LandingEnvConfig:
     @property
     def observation(self) -> ObservationSpec:
         cam = self.camera
-        hfov = float(cam.hfov_deg) if cam.fx is None else math.degrees(2.0 * math.atan(0.5 * cam.width_px / cam.intrinsics[0]))
         return ObservationSpec(
             width_px=self.resolution_px, height_px=self.resolution_px, grayscale=bool(self.grayscale),
-            frame_stack=self.frame_stack, hfov_deg=hfov, decision_rate_hz=float(self.world.control_rate_hz),
+            frame_stack=self.frame_stack, hfov_deg=cam.effective_hfov_deg, decision_rate_hz=float(self.world.control_rate_hz),
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -288,10 +288,6 @@ def observation_spec(config: LandingEnvConfig | None = None) -> dict[str, Any]:
                    "size_m": cfg.world.marker.size_m, "pad_size_m": cfg.world.marker.pad_size_m},
     }
     return d
-
-
-def _yaw_quat(yaw: float) -> np.ndarray:
-    return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
 
 
 class LandingEnv(gym.Env):
@@ -492,9 +488,9 @@ class LandingEnv(gym.Env):
         """Uniform over the offsets where all marker corners are in view (with margin), level attitude."""
         r = self._renderer
         cam = self._camera
-        half_fov = math.atan(0.5 * cam.width_px / cam.intrinsics[0])
+        half_fov = pinhole_half_fov_rad(cam.width_px, cam.intrinsics[0])
         reach = (alt + 1.0) * math.tan(half_fov) * math.sqrt(2.0)
-        q = _yaw_quat(yaw)
+        q = yaw_quat(yaw)
         mg = self.config.start_margin_px
         w, h = cam.width_px, cam.height_px
         for _ in range(_MAX_SPAWN_TRIES):

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from sitl.errors import ConfigError
+from sitl.geometry import pinhole_fov_deg
 
 __all__ = [
     "CameraConfig",
@@ -144,9 +145,17 @@ class CameraConfig:
         return np.zeros(5)
 
     @property
+    def effective_hfov_deg(self) -> float:
+        """The horizontal FOV the images really have: ``hfov_deg`` unless explicit intrinsics
+        override it, then the pinhole FOV of ``fx`` (``sitl.geometry.pinhole_fov_deg``)."""
+        if self.fx is None:
+            return float(self.hfov_deg)
+        return pinhole_fov_deg(self.width_px, self.intrinsics[0])
+
+    @property
     def vfov_deg(self) -> float:
         fx, fy, _, _ = self.intrinsics
-        return math.degrees(2.0 * math.atan(0.5 * self.height_px / fy))
+        return pinhole_fov_deg(self.height_px, fy)
 
     def with_resolution(self, width_px: int, height_px: int) -> CameraConfig:
         """Same horizontal FOV (and mount) at another resolution, e.g. 640x480 full-res mode."""

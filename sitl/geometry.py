@@ -1,4 +1,5 @@
-"""Small, fast rotation helpers (pure numpy; scipy's Rotation is too slow for hot loops).
+"""The one home of the small rotation and pinhole facts (pure numpy; scipy's Rotation is too slow
+for hot loops).
 
 Quaternions are (w, x, y, z) and rotate body FRD vectors into NED: v_ned = R(q) @ v_body.
 Euler angles are ZYX (yaw, pitch, roll) aerospace angles.
@@ -25,44 +26,50 @@ def euler_to_quat(roll: float, pitch: float, yaw: float) -> np.ndarray:
     )
 
 
-def quat_to_rotmat(q_wxyz: np.ndarray) -> np.ndarray:
-    w, x, y, z = (float(v) for v in q_wxyz)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
+def quat_to_rotmat_rows(q_wxyz) -> tuple[tuple[float, float, float], ...]:
+    """Body->NED rotation from a (w, x, y, z) quaternion as three row tuples of Python floats.
+
+    The quaternion is normalised here (s = 2 / |q|^2, tolerant to integration drift); a zero
+    quaternion raises ValueError. This is the one formula: `quat_to_rotmat` wraps it in an array
+    and `sitl.render.CameraRenderer._pose_scalars` unpacks it in the render hot loop.
+    """
+    w, x, y, z = float(q_wxyz[0]), float(q_wxyz[1]), float(q_wxyz[2]), float(q_wxyz[3])
+    n = w * w + x * x + y * y + z * z
+    if not n > 1e-12:
+        raise ValueError(f"quat_wxyz {tuple(q_wxyz)!r} has zero norm")
+    s = 2.0 / n
+    return (
+        (1.0 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)),
+        (s * (x * y + w * z), 1.0 - s * (x * x + z * z), s * (y * z - w * x)),
+        (s * (x * z - w * y), s * (y * z + w * x), 1.0 - s * (x * x + y * y)),
     )
 
 
-def quat_to_euler(q_wxyz: np.ndarray) -> np.ndarray:
+def quat_to_rotmat(q_wxyz) -> np.ndarray:
+    """3x3 body->NED rotation matrix R(q), v_ned = R @ v_body (q normalised; see `quat_to_rotmat_rows`)."""
+    return np.array(quat_to_rotmat_rows(q_wxyz))
+
+
+def yaw_quat(yaw_rad: float) -> np.ndarray:
+    """Level attitude with heading `yaw_rad` (rotation about NED down): (cos(yaw/2), 0, 0, sin(yaw/2))."""
+    return np.array([math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2)])
+
+
+def quat_yaw(q_wxyz) -> float:
+    """ZYX yaw (heading, rad, in (-pi, pi]) of a unit (w, x, y, z) quaternion."""
     w, x, y, z = (float(v) for v in q_wxyz)
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return np.array([roll, pitch, yaw])
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
-def rotmat_to_quat(r: np.ndarray) -> np.ndarray:
-    tr = r[0, 0] + r[1, 1] + r[2, 2]
-    if tr > 0:
-        s = math.sqrt(tr + 1.0) * 2
-        q = [0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
-    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
-        s = math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2]) * 2
-        q = [(r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s]
-    elif r[1, 1] > r[2, 2]:
-        s = math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2]) * 2
-        q = [(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s]
-    else:
-        s = math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1]) * 2
-        q = [(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s]
-    qa = np.array(q)
-    return qa / np.linalg.norm(qa) * (1 if qa[0] >= 0 else -1)
+def pinhole_half_fov_rad(size_px: float, focal_px: float) -> float:
+    """Half the field of view (rad) of a pinhole camera along one image axis: atan(size / 2 / focal).
+
+    Horizontal: (width_px, fx); vertical: (height_px, fy).
+    """
+    return math.atan(0.5 * size_px / focal_px)
 
 
-def yaw_rotmat(yaw: float) -> np.ndarray:
-    """2x2 rotation taking body-horizontal (forward, right) into (north, east)."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s], [s, c]])
+def pinhole_fov_deg(size_px: float, focal_px: float) -> float:
+    """Full field of view (deg) of a pinhole camera along one image axis: (width_px, fx) gives the
+    horizontal FOV, (height_px, fy) the vertical one."""
+    return math.degrees(2.0 * pinhole_half_fov_rad(size_px, focal_px))

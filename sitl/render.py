@@ -28,9 +28,10 @@ import cv2
 import numpy as np
 
 from sitl.camera import CameraConfig, GroundConfig, MarkerConfig, aruco_dictionary
+from sitl.geometry import quat_to_rotmat, quat_to_rotmat_rows
 from sitl.textures import make_ground_texture
 
-__all__ = ["Scene", "CameraRenderer", "quat_to_rotmat_fast", "MARKER_TEXTURE_PX"]
+__all__ = ["Scene", "CameraRenderer", "MARKER_TEXTURE_PX"]
 
 MARKER_TEXTURE_PX = 1025  # 1463 texels/m for a 0.7 m pad: sharp at 640x480 down to ~0.4 m.
 _MIN_LEVEL_PX = 9  # stop the pyramid when a level would be smaller than this
@@ -40,22 +41,6 @@ _MIP_BIAS = 0.5  # level = floor(log2(texels per pixel) + bias), i.e. round to n
 _BAKE_MIN_TPP = 2.0  # baked ground is used when it has >= this many texels per pixel at the marker
 _LOG2_BAKE_MIN_TPP = math.log2(_BAKE_MIN_TPP)
 _GRAY_W = (0.299, 0.587, 0.114)
-
-
-def quat_to_rotmat_fast(q_wxyz) -> np.ndarray:
-    """Body->NED rotation from a (w, x, y, z) quaternion (normalised here; tolerant to drift)."""
-    w, x, y, z = float(q_wxyz[0]), float(q_wxyz[1]), float(q_wxyz[2]), float(q_wxyz[3])
-    n = w * w + x * x + y * y + z * z
-    if not n > 1e-12:
-        raise ValueError(f"quat_wxyz {tuple(q_wxyz)!r} has zero norm")
-    s = 2.0 / n
-    return np.array(
-        (
-            (1.0 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)),
-            (s * (x * y + w * z), 1.0 - s * (x * x + z * z), s * (y * z - w * x)),
-            (s * (x * z - w * y), s * (y * z + w * x), 1.0 - s * (x * x + y * y)),
-        )
-    )
 
 
 def _pyramid(img: np.ndarray, min_px: int, max_levels: int) -> list[np.ndarray]:
@@ -237,7 +222,7 @@ class CameraRenderer:
     # ----------------------------------------------------------------------------- pose math
     def camera_pose(self, pos_ned_m, quat_wxyz) -> tuple[np.ndarray, np.ndarray]:
         """(R_cam_to_ned 3x3, camera centre in NED): vehicle pose composed with the mount."""
-        r_b2n = quat_to_rotmat_fast(quat_wxyz)
+        r_b2n = quat_to_rotmat(quat_wxyz)
         r_c2n = r_b2n @ self._R_c2b
         c = np.asarray(pos_ned_m, dtype=np.float64) + r_b2n @ self._offset
         return r_c2n, c
@@ -389,14 +374,7 @@ class CameraRenderer:
 
     def _pose_scalars(self, pos_ned_m, quat_wxyz):
         """Camera-to-NED rotation (9 floats, row-major) and camera centre, from the vehicle pose."""
-        w, x, y, z = float(quat_wxyz[0]), float(quat_wxyz[1]), float(quat_wxyz[2]), float(quat_wxyz[3])
-        nq = w * w + x * x + y * y + z * z
-        if not nq > 1e-12:
-            raise ValueError(f"quat_wxyz {tuple(quat_wxyz)!r} has zero norm")
-        s = 2.0 / nq
-        b00, b01, b02 = 1.0 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)
-        b10, b11, b12 = s * (x * y + w * z), 1.0 - s * (x * x + z * z), s * (y * z - w * x)
-        b20, b21, b22 = s * (x * z - w * y), s * (y * z + w * x), 1.0 - s * (x * x + y * y)
+        (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = quat_to_rotmat_rows(quat_wxyz)  # scalars: hot loop
         (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = self._R_c2b_rows
         ox, oy, oz = self._offset_t
         return (

@@ -50,6 +50,7 @@ from mavland import actions as A
 from sitl.camera import CameraConfig, MarkerConfig, aruco_dictionary
 from sitl.errors import ConfigError
 from sitl.flight_controller import Frame, VelocitySetpoint
+from sitl.geometry import quat_to_rotmat, quat_yaw
 
 __all__ = [
     "PBVSConfig",
@@ -255,19 +256,6 @@ def quantise_command(cmd_body_e: tuple[float, float], deadband_m: float) -> int:
     return A.velocity_to_action(vx, vy)
 
 
-def _quat_to_rot(q) -> np.ndarray:
-    w, x, y, z = (float(v) for v in q)
-    n = w * w + x * x + y * y + z * z
-    s = 2.0 / n
-    return np.array(
-        [
-            [1 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)],
-            [s * (x * y + w * z), 1 - s * (x * x + z * z), s * (y * z - w * x)],
-            [s * (x * z - w * y), s * (y * z + w * x), 1 - s * (x * x + y * y)],
-        ]
-    )
-
-
 @dataclass
 class EpisodeStats:
     frames: int = 0
@@ -315,7 +303,7 @@ class ArucoPBVS:
         m = self.detector.detect(frame)
         if m is None:
             return None
-        r_b2n = _quat_to_rot(quat_wxyz)
+        r_b2n = quat_to_rotmat(quat_wxyz)
         cam_ned = np.asarray(pos_ned, float) + r_b2n @ self._offset
         target = cam_ned + r_b2n @ (self._R_c2b @ m.t_cam_m)
         return m, target
@@ -387,7 +375,7 @@ class ArucoPBVS:
         st.mode_steps[mode.value] = st.mode_steps.get(mode.value, 0) + 1
 
         # ---- command (NED horizontal, then body)
-        yaw = _yaw_of(quat_wxyz)
+        yaw = quat_yaw(quat_wxyz)
         cy, sy = math.cos(yaw), math.sin(yaw)
         v_ne = np.zeros(2)
         e_pred_body = np.zeros(2)
@@ -422,11 +410,6 @@ class ArucoPBVS:
         if mode in (Mode.TRACK, Mode.FINAL, Mode.CLIMB):
             return quantise_command((float(e_pred_body[0]), float(e_pred_body[1])), self.cfg.deadband_m)
         return A.HOVER_ACTION
-
-
-def _yaw_of(q) -> float:
-    w, x, y, z = (float(v) for v in q)
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 # ------------------------------------------------------------------------ env adapters

@@ -25,13 +25,14 @@
 from __future__ import annotations
 
 import asyncio
-import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
+
+from sitl.geometry import pinhole_fov_deg
 
 __all__ = ["Frame", "FrameSource", "SimCamera", "OpenCVSource", "Fault", "parse_faults", "load_calibration", "open_frame_source"]
 
@@ -106,8 +107,7 @@ class SimCamera(FrameSource):
         self.camera = cam
         self.gray = bool(gray)
         self.renderer = CameraRenderer(cam, Scene.cached(world.marker, world.ground), channels=1 if self.gray else 3)
-        fx = cam.intrinsics[0]
-        self.hfov_deg = math.degrees(2.0 * math.atan(0.5 * cam.width_px / fx))
+        self.hfov_deg = cam.effective_hfov_deg
         self.faults = list(faults or [])
         self.rule = marker_lost_rule
         self._last: Frame | None = None
@@ -179,7 +179,7 @@ class OpenCVSource(FrameSource):
         if calibration:
             self.K, self.dist, _ = load_calibration(calibration)
             w = int(self.cap.get(cv2.CAP_PROP_FRAME_WIDTH)) or int(2 * self.K[0, 2])
-            self.hfov_deg = math.degrees(2.0 * math.atan(0.5 * w / self.K[0, 0]))
+            self.hfov_deg = pinhole_fov_deg(w, float(self.K[0, 0]))
         w, h = int(self.cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(self.cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
         self.frame_size = (w, h) if w > 0 and h > 0 else None
         self._t0 = time.perf_counter()
