@@ -11,6 +11,8 @@ import importlib
 import logging
 import sys
 
+from sitl.errors import ExitCode
+
 COMMANDS: dict[str, str] = {
     "demo": "mavland.commands.demo",
     "world-demo": "mavland.commands.world_demo",
@@ -56,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     if not args.command:
         parser.print_help()
-        return 2
+        return ExitCode.USAGE
     return int(_load(args.command).run(args) or 0)
 
 

@@ -86,10 +86,6 @@ class Suite:
     conditions: tuple[Condition, ...]
     path: str
 
-    def condition_of(self, index: int) -> Condition:
-        """The condition episode `index` runs (round-robin)."""
-        return self.conditions[index % len(self.conditions)]
-
     def episode_seed(self, index: int) -> int:
         from mavland.evaluate import episode_seed
 

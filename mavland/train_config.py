@@ -167,8 +167,7 @@ def _apply(base: dict[str, Any], updates: dict[str, Any], known: set[str]) -> No
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | list[str] | None = None) -> TrainConfig:
     """Defaults <- TOML file <- overrides (a dict, or `key=value` strings)."""
     known = {f.name for f in dataclasses.fields(TrainConfig)}
-    base = TrainConfig.__new__(TrainConfig)  # defaults without validation
-    values: dict[str, Any] = {}
+    values: dict[str, Any] = {}  # the defaults, validated once by TrainConfig(**values)
     for f in dataclasses.fields(TrainConfig):
         values[f.name] = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
     if path is not None:
@@ -181,5 +180,4 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | list
     if isinstance(overrides, list):
         overrides = parse_overrides(overrides)
     _apply(values, overrides or {}, known)
-    del base
     return TrainConfig(**values)

@@ -1,6 +1,8 @@
-"""Shared exception types for the simulated world."""
+"""Shared exception types and exit codes for the simulated world and the `mavland` commands."""
 
 from __future__ import annotations
+
+from enum import IntEnum
 
 
 class ConfigError(ValueError):
@@ -9,3 +11,19 @@ class ConfigError(ValueError):
     The message names the offending field (e.g. ``camera.hfov_deg``), says what was wrong and
     what to do, so a bad YAML/CLI value fails loudly at construction instead of deep in a run.
     """
+
+
+class ExitCode(IntEnum):
+    """The process exit codes of `python -m sitl` and every `mavland` command (docs/COMPANION.md, "Exit codes").
+
+    One table for both packages: a command returns the member that says what happened, never a bare number.
+    """
+
+    OK = 0
+    ERROR = 1  # runtime failure (I/O, a failed run, a missing runtime dependency)
+    USAGE = 2  # bad argument, config value or input file (argparse's own code for a bad command line)
+    REFUSED = 3  # the companion refused before arming (card, config, autopilot health)
+    ABORTED = 4  # failsafe abort to LAND / RTL / HOLD: safe, but not a policy landing
+    LINK_LOST = 5  # no autopilot heartbeat, or the MAVLink link was lost in flight
+    TAKEOVER = 6  # the flight mode was taken over (pilot / GCS / autopilot failsafe)
+    INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)

@@ -310,9 +310,3 @@ class JSBSimQuad:
             )
             * FT,
         )
-
-    def motor_thrusts_n(self) -> np.ndarray:
-        return np.array([self._get(f"propulsion/engine[{i}]/thrust-lbs") * LBF for i in range(_N_MOTORS)])
-
-    def mass_kg(self) -> float:
-        return float(self._get("inertia/weight-lbs") * LBF / 9.80665)

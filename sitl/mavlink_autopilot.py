@@ -22,7 +22,7 @@ from sitl.flight_controller import Frame, LandStage, Primitive, VelocitySetpoint
 from sitl.mavlink_params import ParamStore
 from sitl.world import World
 
-log = logging.getLogger("sitl.mavlink")
+log = logging.getLogger(__name__)
 
 # --- PX4 custom modes: custom_mode = main << 16 | sub << 24
 MANUAL, ALTCTL, POSCTL, AUTO, ACRO, OFFBOARD, STABILIZED = 1, 2, 3, 4, 5, 6, 7

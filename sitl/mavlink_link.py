@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 from sitl.mavlink_wire import Encoder, Message, ParseStats, parse_datagram
 
-log = logging.getLogger("sitl.mavlink")
+log = logging.getLogger(__name__)
 
 MAX_PEERS = 8
 
@@ -81,10 +81,6 @@ class UdpLink:
 
     def send(self, msgid: int, *values) -> None:
         self.send_frame(self.encoder.pack(msgid, *values))
-
-    @property
-    def has_peer(self) -> bool:
-        return bool(self._peers)
 
     # -------------------------------------------------------------- receiving
     def receive(self, max_datagrams: int = 256) -> list[Message]:

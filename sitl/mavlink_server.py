@@ -14,6 +14,7 @@ import logging
 import math
 import select
 import signal
+import sys
 import time
 from dataclasses import dataclass
 
@@ -21,6 +22,7 @@ import numpy as np
 
 from sitl import mavlink_autopilot as apm
 from sitl import mavlink_telemetry as tm
+from sitl.errors import ExitCode
 from sitl.mavlink_link import LinkAddress, PortInUseError, UdpLink
 from sitl.mavlink_params import ParamStore, decode_value, default_params
 from sitl.mavlink_wire import IDS
@@ -316,14 +318,16 @@ class SitlServer:
             link.close()
 
 
-def run_sitl(cfg: SitlConfig) -> int:
-    """Run until interrupted (or `cfg.duration_s`); prints a JSON summary line. Exit code."""
+def run_sitl(cfg: SitlConfig, prog: str = "python -m sitl") -> int:
+    """Run until interrupted (or `cfg.duration_s`); prints a JSON summary line. Exit code (`ExitCode`).
+
+    A port already in use is one `<prog>: error: ...` line on stderr and `ExitCode.USAGE`.
+    """
     try:
         server = SitlServer(cfg)
     except PortInUseError as exc:
-        log.error("%s", exc)
-        print(f"error: {exc}", flush=True)
-        return 2
+        print(f"{prog}: error: {exc}", file=sys.stderr, flush=True)
+        return ExitCode.USAGE
     prev = {}
     for sig in (signal.SIGINT, signal.SIGTERM):
         try:
@@ -337,4 +341,4 @@ def run_sitl(cfg: SitlConfig) -> int:
         for sig, h in prev.items():
             signal.signal(sig, h)
     print("SITL_SUMMARY " + json.dumps(summary), flush=True)
-    return 0
+    return ExitCode.OK

@@ -12,7 +12,8 @@ os.environ.setdefault("MAVLINK20", "1")
 import pytest
 from pymavlink import mavutil
 
-from sitl.mavlink_testing import LinkListener, SitlProcess, ports
+from sitl.mavlink_testing import LinkListener, SitlProcess
+from sitl.ports import px4_ports
 
 INSTANCE = 11
 SPEED = 2.0
@@ -27,7 +28,7 @@ def sitl():
 
 @pytest.fixture(scope="module")
 def mav(sitl):
-    m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{ports(INSTANCE)['api_remote']}", source_system=255,
+    m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{px4_ports(INSTANCE).api_remote}", source_system=255,
                                    source_component=190, dialect="common")
     hb = m.wait_heartbeat(timeout=10)
     assert hb is not None
@@ -184,11 +185,11 @@ def test_set_message_interval_and_ping(mav):
 
 
 def test_ground_truth_link(sitl):
-    with LinkListener(ports(INSTANCE)["gt_remote"] + 100, keep=("HIL_STATE_QUATERNION",)) as lis:
+    with LinkListener(px4_ports(INSTANCE).gt_remote + 100, keep=("HIL_STATE_QUATERNION",)) as lis:
         # the GT link answers any peer that talks to it; ask from the listener's socket
         from sitl.mavlink_wire import Encoder
         lis.sock.sendto(Encoder(255, 190).pack_fields("HEARTBEAT", type=6, autopilot=8, mavlink_version=3),
-                        ("127.0.0.1", ports(INSTANCE)["gt_local"]))
+                        ("127.0.0.1", px4_ports(INSTANCE).gt_local))
         deadline = time.monotonic() + 5
         while time.monotonic() < deadline and len(lis.samples["HIL_STATE_QUATERNION"]) < 20:
             time.sleep(0.05)
@@ -205,9 +206,10 @@ def test_second_instance_on_same_port_fails_clearly(sitl):
     import sys
     r = subprocess.run([sys.executable, "-m", "sitl", "--instance", str(INSTANCE), "--gcs-port", "0", "--duration", "1"],
                        capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2
-    assert "already in use" in r.stdout and str(14580 + INSTANCE) in r.stdout
+    assert r.returncode == 2  # ExitCode.USAGE
+    assert "already in use" in r.stderr and str(px4_ports(INSTANCE).api_local) in r.stderr
+    assert r.stderr.startswith("python -m sitl: error: ") and len(r.stderr.strip().splitlines()) == 1
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     with pytest.raises(OSError):
-        s.bind(("127.0.0.1", 14580 + INSTANCE))  # no SO_REUSEADDR sharing
+        s.bind(("127.0.0.1", px4_ports(INSTANCE).api_local))  # no SO_REUSEADDR sharing
     s.close()

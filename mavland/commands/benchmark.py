@@ -21,6 +21,8 @@ import json
 import sys
 from pathlib import Path
 
+from sitl.errors import ExitCode
+
 HELP = "benchmark controllers/policies over condition suites; writes per-cell JSON, a summary, a Markdown table and PNGs"
 
 
@@ -48,22 +50,22 @@ def run(args: argparse.Namespace) -> int:
     if args.report_only:
         if not (args.out / "cells").is_dir():
             print(f"mavland benchmark: no cells in {args.out}/cells", file=sys.stderr)
-            return 1
+            return ExitCode.USAGE
         summary = write_reports(args.out)
         print(json.dumps({"out": str(args.out), "cells": len(summary["cells"])}))
-        return 0
+        return ExitCode.OK
     if args.episodes is not None and args.episodes < 1:
         print("mavland benchmark: --episodes must be >= 1", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     if args.workers < 1:
         print("mavland benchmark: --workers must be >= 1", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     try:
         specs = [parse_controller(c) for c in args.controllers]
         suites = [load_suite(s) for s in (args.suites or list_suites())]
     except (SuiteError, ValueError) as exc:
         print(f"mavland benchmark: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     bar = None
     progress = None
     if not args.no_progress:
@@ -80,10 +82,10 @@ def run(args: argparse.Namespace) -> int:
                                 via=args.via, progress=progress, sitl_speed=args.sitl_speed)
     except (OSError, ValueError, KeyError, ImportError) as exc:
         print(f"mavland benchmark: {exc}", file=sys.stderr)
-        return 1
+        return ExitCode.ERROR
     finally:
         if bar is not None:
             bar.close()
     print((args.out / "results.md").read_text(encoding="utf-8"))
     print(json.dumps({"out": str(args.out), "cells": len(summary["cells"]), "last_run": summary["last_run"]}))
-    return 0
+    return ExitCode.OK

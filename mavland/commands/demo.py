@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+from sitl.errors import ExitCode
 from sitl.process import stop_process
 
 HELP = "start the SITL, fly the shipped landing policy through MAVLink, write a rerun recording"
@@ -51,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
             time.sleep(1.0)
             if sitl.poll() is not None:
                 print(f"mavland demo: the SITL exited at once; see {sitl_log}", file=sys.stderr)
-                return 1
+                return ExitCode.ERROR
             print(f"SITL running (instance {n}, speed x{args.speed}, world {args.world}); flying {policy}", flush=True)
             rc = subprocess.call([py, "-m", "mavland", "fly", "--connect", f"udpin://0.0.0.0:{14540 + n}", "--policy", str(policy),
                                   "--world", args.world, "--save", str(out)])

@@ -6,6 +6,8 @@ import argparse
 import json
 import sys
 
+from sitl.errors import ExitCode
+
 HELP = "evaluate a policy (card, checkpoint or named controller) over seeded episodes; prints JSON"
 
 
@@ -26,38 +28,38 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mavland.evaluate import CONTROLLERS, PolicySource, _load_controller_plugins, evaluate
+    from mavland.controller_registry import CONTROLLERS
+    from mavland.evaluate import PolicySource, evaluate
     from mavland.landing_env import LandingEnvConfig
 
     if args.episodes < 1:
         print("mavland eval: --episodes must be >= 1", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     if args.workers < 1:
         print("mavland eval: --workers must be >= 1", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     import os
 
     path = args.policy or args.checkpoint
     if path and not os.path.exists(path):
         print(f"mavland eval: no such file: {path}", file=sys.stderr)
-        return 1
+        return ExitCode.USAGE
     if args.policy:
         source = PolicySource("policy", args.policy)
     elif args.checkpoint:
         source = PolicySource("checkpoint", args.checkpoint)
     else:
-        _load_controller_plugins()
         if args.controller not in CONTROLLERS:
             print(f"mavland eval: unknown controller {args.controller!r}; known: {', '.join(sorted(CONTROLLERS))}",
                   file=sys.stderr)
-            return 2
+            return ExitCode.USAGE
         source = PolicySource("controller", args.controller)
     if args.preset == "randomized":
         cfg = LandingEnvConfig.randomized(wind=args.wind, image_effects=args.image_effects)
     else:
         if args.wind or args.image_effects:
             print("mavland eval: --wind/--image-effects apply to the randomized preset only", file=sys.stderr)
-            return 2
+            return ExitCode.USAGE
         cfg = LandingEnvConfig.paper()
     try:
         result = evaluate(source, cfg, episodes=args.episodes, seed=args.seed, workers=args.workers,
@@ -65,14 +67,14 @@ def run(args: argparse.Namespace) -> int:
     except ImportError as exc:
         print(f"mavland eval: cannot load the policy runtime ({exc}); "
               "policy cards need mavland.policy_runtime, checkpoints need torch + mavland.agent", file=sys.stderr)
-        return 1
+        return ExitCode.ERROR
     except (OSError, ValueError, KeyError) as exc:
         print(f"mavland eval: {exc}", file=sys.stderr)
-        return 1
+        return ExitCode.ERROR
     result["preset_options"] = {"wind": bool(args.wind), "image_effects": bool(args.image_effects)}
     text = json.dumps(result, indent=2)
     print(text)
     if args.output:
         with open(args.output, "w", encoding="utf-8") as fh:
             fh.write(text + "\n")
-    return 0
+    return ExitCode.OK

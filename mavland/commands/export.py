@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
+
+from sitl.errors import ExitCode
 
 HELP = "export a checkpoint to ONNX + a policy card (evaluates the exported policy and records it in the card)"
 
@@ -27,19 +30,19 @@ def run(args: argparse.Namespace) -> int:
     if ck.is_dir():
         ck = ck / "best.pt"
     if not ck.exists():
-        print(f"mavland export: error: {ck} not found")
-        return 1
+        print(f"mavland export: error: {ck} not found", file=sys.stderr)
+        return ExitCode.USAGE
     if args.eval_episodes < 0:
-        print("mavland export: error: --eval-episodes must be >= 0")
-        return 2
+        print("mavland export: error: --eval-episodes must be >= 0", file=sys.stderr)
+        return ExitCode.USAGE
     try:
         card = export_policy(ck, args.out, eval_episodes=args.eval_episodes, eval_seed=args.eval_seed,
                              eval_presets=tuple(p for p in args.presets.split(",") if p), workers=args.workers,
                              progress=not args.no_progress)
     except ValueError as exc:
-        print(f"mavland export: error: {exc}")
-        return 2
+        print(f"mavland export: error: {exc}", file=sys.stderr)
+        return ExitCode.USAGE
     summary = {p: {k: e.get(k) for k in ("success_rate", "episodes", "seed") if k in e} for p, e in card["eval"].items()}
     print(json.dumps({"card": str(Path(args.out).with_suffix(".json")), "onnx": card["onnx"]["file"],
                       "sha256": card["onnx"]["sha256"], "bytes": card["onnx"]["bytes"], "eval": summary}, indent=2))
-    return 0
+    return ExitCode.OK

@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from sitl.errors import ExitCode
+
 HELP = "open a flight recording (.rrd) in the rerun viewer, or print what the flight did (--summary)"
 
 
@@ -27,19 +29,19 @@ def run(args: argparse.Namespace) -> int:
     path = Path(args.recording)
     if not path.is_file():
         print(f"mavland replay: {path} does not exist", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     if not args.summary:
         exe = rerun_binary()
         if exe is None:
             print("mavland replay: the `rerun` viewer binary (ships with rerun-sdk) was not found", file=sys.stderr)
-            return 2
+            return ExitCode.ERROR
         return subprocess.call([exe, str(path)])
     from mavland.companion.recording import read_recording, summarize
 
     s = summarize(read_recording(path))
     if args.json:
         print(json.dumps(s, indent=1))
-        return 0
+        return ExitCode.OK
     td = s["touchdown_error_m"]
     print(f"recording: {s['recording']}")
     print(f"outcome: {s['outcome']}")
@@ -51,4 +53,4 @@ def run(args: argparse.Namespace) -> int:
     print(f"failsafes / warnings: {len(s['failsafes'])}")
     for f in s["failsafes"]:
         print(f"  t={f['t_s']} [{f['level']}] {f['text']}")
-    return 0
+    return ExitCode.OK

@@ -1,27 +1,14 @@
-"""`mavland sitl`: run the shared world behind a PX4-compatible MAVLink SITL autopilot emulator."""
+"""`mavland sitl`: the MAVLink SITL autopilot emulator; the command itself lives in `sitl.cli` (= `python -m sitl`)."""
 
 from __future__ import annotations
 
-import logging
+import argparse
 
-HELP = "run the MAVLink SITL autopilot emulator (PX4 SITL ports, offboard velocity control)"
+from sitl import cli as _sitl_cli
 
-
-def add_arguments(parser) -> None:
-    from sitl.sitl_config import add_sitl_arguments
-
-    add_sitl_arguments(parser)
+HELP = _sitl_cli.HELP
+add_arguments = _sitl_cli.add_arguments
 
 
-def run(args) -> int:
-    from sitl.errors import ConfigError
-    from sitl.mavlink_server import run_sitl
-    from sitl.sitl_config import config_from_args
-
-    try:
-        cfg = config_from_args(args)
-    except ConfigError as exc:
-        logging.getLogger("sitl.mavlink").error("bad configuration: %s", exc)
-        print(f"error: {exc}", flush=True)
-        return 2
-    return run_sitl(cfg)
+def run(args: argparse.Namespace) -> int:
+    return _sitl_cli.run(args, prog="mavland sitl")

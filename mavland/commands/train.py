@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
+
+from sitl.errors import ExitCode
 
 HELP = "train a DDQN / DQN landing policy (config TOML + --set overrides, TensorBoard, checkpoints, --resume)"
 
@@ -36,8 +39,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         result = main_train(args.config, overrides, args.run_dir, args.seed, args.resume, progress=not args.no_progress)
     except (ValueError, FileNotFoundError, FileExistsError) as exc:
-        print(f"mavland train: error: {exc}")
-        return 2
+        print(f"mavland train: error: {exc}", file=sys.stderr)
+        return ExitCode.USAGE
     print(json.dumps({k: result[k] for k in ("run_dir", "algorithm", "seed", "global_step", "train_wall_s",
                                               "best_checkpoint", "stopped_early")} | {"eval": result["eval"]}, indent=2))
-    return 0
+    return ExitCode.OK

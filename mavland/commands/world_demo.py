@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sitl.errors import ExitCode
+
 HELP = "fly a scripted descent over the marker; write a PNG strip of camera frames and a top-view plot"
 
 
@@ -98,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
         "marker_detected_full_res": _detect(world.render(camera=full_cam, state=states[len(states) // 2]), cfg),
     }
     print(json.dumps(summary, indent=2))
-    return 0
+    return ExitCode.OK
 
 
 def _detect(img_rgb: np.ndarray, cfg) -> list[int]:

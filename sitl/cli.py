@@ -1,0 +1,46 @@
+"""`python -m sitl` (and `mavland sitl`): the shared world behind a PX4-compatible MAVLink SITL autopilot emulator.
+
+The command lives here, in the `sitl` package, so the emulator runs without importing `mavland`;
+`mavland.commands.sitl` only re-exports it. Exit codes: `sitl.errors.ExitCode`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from sitl.errors import ExitCode
+
+HELP = "run the MAVLink SITL autopilot emulator (PX4 SITL ports, offboard velocity control)"
+PROG = "python -m sitl"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from sitl.sitl_config import add_sitl_arguments
+
+    add_sitl_arguments(parser)
+
+
+def run(args: argparse.Namespace, prog: str = PROG) -> int:
+    """Build the config from `args` and run the emulator; errors are one `<prog>: error: ...` line on stderr."""
+    from sitl.errors import ConfigError
+    from sitl.mavlink_server import run_sitl
+    from sitl.sitl_config import config_from_args
+
+    try:
+        cfg = config_from_args(args)
+    except ConfigError as exc:
+        print(f"{prog}: error: bad configuration: {exc}", file=sys.stderr, flush=True)
+        return ExitCode.USAGE
+    return run_sitl(cfg, prog=prog)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog=PROG, description=HELP)
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stdout)
+    return run(args)

@@ -1,0 +1,130 @@
+"""Project conventions: `sitl` stands alone, one exit-code table, errors are one stderr line."""
+
+from __future__ import annotations
+
+import ast
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mavland import cli
+from sitl.errors import ExitCode
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# run `python -m sitl ARGS` as runpy does, then report every imported module of the `mavland` package
+_RUN_SITL = (
+    "import runpy, sys\n"
+    "sys.argv = ['sitl', *sys.argv[1:]]\n"
+    "try:\n"
+    "    runpy.run_module('sitl', run_name='__main__', alter_sys=True)\n"
+    "except SystemExit as exc:\n"
+    "    code = exc.code\n"
+    "else:\n"
+    "    code = 0\n"
+    "print('MAVLAND_MODULES', sorted(m for m in sys.modules if m == 'mavland' or m.startswith('mavland.')))\n"
+    "sys.exit(code)\n"
+)
+
+
+def _run_sitl(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", _RUN_SITL, *args], cwd=ROOT, capture_output=True, text=True, timeout=120)
+
+
+def test_python_m_sitl_help_imports_no_mavland():
+    r = _run_sitl("--help")
+    assert r.returncode == 0, r.stderr
+    assert "usage: python -m sitl" in r.stdout and "--instance" in r.stdout
+    assert "MAVLAND_MODULES []" in r.stdout, r.stdout
+
+
+def test_python_m_sitl_bad_config_is_one_stderr_line_without_mavland(tmp_path):
+    r = _run_sitl("--config", str(tmp_path / "missing.toml"))
+    assert r.returncode == ExitCode.USAGE
+    assert r.stderr.startswith("python -m sitl: error: bad configuration: ")
+    assert "missing.toml" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "MAVLAND_MODULES []" in r.stdout and "error" not in r.stdout, r.stdout
+
+
+def _imports(path: Path) -> list[str]:
+    names: list[str] = []
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            names += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.append(node.module)
+    return names
+
+
+def test_no_sitl_file_imports_mavland():
+    offenders = []
+    for path in sorted((ROOT / "sitl").rglob("*.py")):
+        text = path.read_text(encoding="utf-8")
+        if any(n == "mavland" or n.startswith("mavland.") for n in _imports(path)) or re.search(
+                r"import_module\(\s*[\"']mavland", text):
+            offenders.append(str(path.relative_to(ROOT)))
+    assert offenders == []
+
+
+def test_exit_code_table():
+    assert {c.name: int(c) for c in ExitCode} == {"OK": 0, "ERROR": 1, "USAGE": 2, "REFUSED": 3, "ABORTED": 4,
+                                                   "LINK_LOST": 5, "TAKEOVER": 6, "INTERRUPTED": 130}
+    doc = (ROOT / "docs" / "COMPANION.md").read_text(encoding="utf-8")
+    table = doc[doc.index("## Exit codes"):]
+    for c in ExitCode:
+        assert re.search(rf"^\| {int(c)} \| `{c.name}` \|", table, re.M), f"{c.name} missing from the Exit codes table"
+
+
+# `fly` returns the companion's codes (mavland.companion.app); converted there
+_BARE_RETURN_EXEMPT = {"fly.py"}
+
+
+def test_commands_return_exit_codes_not_numbers():
+    bare = []
+    for path in sorted((ROOT / "mavland" / "commands").glob("*.py")):
+        if path.name in _BARE_RETURN_EXEMPT:
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Return) and isinstance(node.value, ast.Constant) and type(node.value.value) is int:
+                bare.append(f"{path.name}:{node.lineno}: return {node.value.value}")
+    assert bare == [], "use sitl.errors.ExitCode"
+
+
+def _one_stderr_line(capsys, prefix: str) -> str:
+    cap = capsys.readouterr()
+    assert cap.out == "", cap.out
+    lines = cap.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(prefix), cap.err
+    return lines[0]
+
+
+def test_mavland_sitl_bad_config(capsys, tmp_path):
+    assert cli.main(["sitl", "--config", str(tmp_path / "missing.toml")]) == ExitCode.USAGE
+    assert "missing.toml" in _one_stderr_line(capsys, "mavland sitl: error: bad configuration: ")
+
+
+def test_export_errors_go_to_stderr(capsys, tmp_path):
+    pytest.importorskip("torch")
+    missing = tmp_path / "none.pt"
+    assert cli.main(["export", "--checkpoint", str(missing), "--out", str(tmp_path / "p")]) == ExitCode.USAGE
+    assert str(missing) in _one_stderr_line(capsys, "mavland export: error: ")
+    missing.write_bytes(b"")
+    assert cli.main(["export", "--checkpoint", str(missing), "--out", str(tmp_path / "p"),
+                     "--eval-episodes", "-1"]) == ExitCode.USAGE
+    assert "--eval-episodes" in _one_stderr_line(capsys, "mavland export: error: ")
+
+
+def test_train_errors_go_to_stderr(capsys, tmp_path):
+    pytest.importorskip("torch")
+    rc = cli.main(["train", "--run-dir", str(tmp_path / "run"), "--set", "no_such_key=1", "--no-progress"])
+    assert rc == ExitCode.USAGE
+    assert "no_such_key" in _one_stderr_line(capsys, "mavland train: error: ")
+    assert not (tmp_path / "run").exists()
+
+
+def test_benchmark_report_only_without_cells_is_usage(capsys, tmp_path):
+    assert cli.main(["benchmark", "--report-only", "--out", str(tmp_path)]) == ExitCode.USAGE
+    _one_stderr_line(capsys, "mavland benchmark: ")
