@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import select
 import signal
 import sys
@@ -26,6 +27,7 @@ from sitl.errors import ExitCode
 from sitl.mavlink_link import LinkAddress, PortInUseError, UdpLink
 from sitl.mavlink_params import ParamStore, decode_value, default_params
 from sitl.mavlink_wire import IDS
+from sitl.process import READY_SCHEMA, write_ready_file
 from sitl.sitl_config import SitlConfig
 from sitl.world import World
 
@@ -263,6 +265,8 @@ class SitlServer:
         ports = ", ".join(f"{n} {k.addr.bind_host}:{k.addr.bind_port}->{k.addr.remote_host}:{k.addr.remote_port}"
                           for n, k in self.links.items())
         log.info("SITL ready: sysid %d, speed %s, links %s", self.sysid, f"{speed:g}x" if speed else "max", ports)
+        if cfg.ready_file:
+            write_ready_file(cfg.ready_file, self.readiness())
         wall0 = time.monotonic()
         sim0 = self.t_s
         status_wall, status_sim = wall0, self.t_s
@@ -312,6 +316,14 @@ class SitlServer:
                       for n, k in self.links.items()},
         }
         return out
+
+    def readiness(self) -> dict:
+        """What a supervisor needs to know it talks to this SITL: pid, system id, bound ports, world."""
+        return {
+            "schema": READY_SCHEMA, "pid": os.getpid(), "sysid": self.sysid, "instance": self.cfg.instance,
+            "speed": self.cfg.speed,
+            "links": {n: {"bind_port": k.addr.bind_port, "remote_port": k.addr.remote_port} for n, k in self.links.items()},
+        }
 
     def close(self) -> None:
         for link in self.links.values():

@@ -1,7 +1,7 @@
 """Helpers for tests and benchmarks: run the emulator as a subprocess, listen to a link.
 
 `SitlProcess` starts `python -m sitl` with the given options, waits (bounded) for its
-"SITL ready" log line, and on exit interrupts it and collects its output and the JSON
+readiness record (`sitl.process.start_sitl`), and on exit interrupts it and collects its output and the JSON
 summary it prints. `LinkListener` is a tiny raw-socket MAVLink receiver on a thread, built on
 the emulator's own parser, used to timestamp ground-truth samples in wall and sim time.
 """
@@ -12,16 +12,13 @@ import json
 import os
 import socket
 import subprocess
-import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
 
 from sitl.mavlink_wire import ParseStats, parse_datagram
-from sitl.process import stop_process
-
-REPO = Path(__file__).resolve().parent.parent
+from sitl.process import SitlStartError, start_sitl, stop_process
 
 
 class SitlProcess:
@@ -34,23 +31,17 @@ class SitlProcess:
         self.proc: subprocess.Popen | None = None
         self.output = ""
         self.summary: dict | None = None
+        self.ready: dict | None = None  # the SITL's readiness record (sitl.process.READY_SCHEMA)
         self._log = tempfile.NamedTemporaryFile("w+", prefix=f"sitl{instance}-", suffix=".log", delete=False)
 
     def __enter__(self) -> SitlProcess:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
-        self.proc = subprocess.Popen([sys.executable, "-m", "sitl", *self.args], cwd=REPO, stdout=self._log,
-                                     stderr=subprocess.STDOUT, env=env)
-        deadline = time.monotonic() + self.ready_timeout_s
-        while time.monotonic() < deadline:
-            text = Path(self._log.name).read_text()
-            if "SITL ready" in text:
-                return self
-            if self.proc.poll() is not None:
-                self.output = text
-                raise RuntimeError(f"SITL exited early (rc {self.proc.returncode}):\n{text}")
-            time.sleep(0.05)
-        self.stop()
-        raise RuntimeError(f"SITL not ready within {self.ready_timeout_s} s:\n{self.output}")
+        try:
+            self.proc, self.ready = start_sitl(self.args, self._log, self.ready_timeout_s, env)
+        except SitlStartError:
+            self.output = self.read_output()
+            raise
+        return self
 
     def read_output(self) -> str:
         return Path(self._log.name).read_text()

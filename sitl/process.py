@@ -1,13 +1,80 @@
-"""Stopping a child process the way a flight stack should be stopped: SIGINT first.
+"""Starting a SITL and knowing it is ready; stopping a child the way a flight stack should be stopped.
 
-The SITL and the companion both turn SIGINT into an orderly shutdown (the SITL prints its
-summary, the companion leaves the vehicle in a safe state); SIGKILL is the last resort.
+`start_sitl` runs `python -m sitl ... --ready-file F` and waits (bounded) for the JSON readiness
+record the SITL writes once every link is bound: no sleeps, no scraped log lines. The SITL and the
+companion both turn SIGINT into an orderly shutdown (the SITL prints its summary, the companion
+leaves the vehicle in a safe state); SIGKILL is the last resort (`stop_process`).
 """
 
 from __future__ import annotations
 
+import json
+import os
 import signal
 import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import IO, Any
+
+__all__ = ["READY_SCHEMA", "SitlStartError", "start_sitl", "stop_process", "write_ready_file"]
+
+READY_SCHEMA = "mavland.sitl-ready/1"
+REPO = Path(__file__).resolve().parent.parent
+
+
+class SitlStartError(RuntimeError):
+    """The SITL exited or did not become ready in time (the message carries the end of its log)."""
+
+
+def write_ready_file(path: str | Path, record: dict[str, Any]) -> None:
+    """Write the readiness JSON atomically (a reader never sees half a record)."""
+    p = Path(path)
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(json.dumps(record, sort_keys=True) + "\n", encoding="utf-8")
+    os.replace(tmp, p)
+
+
+def start_sitl(args: list[str], log: IO[str] | None = None, ready_timeout_s: float = 30.0,
+               env: dict[str, str] | None = None) -> tuple[subprocess.Popen, dict[str, Any]]:
+    """Start `python -m sitl *args`, output to `log` (default: discarded), and wait for its readiness
+    record; returns (process, record). `SitlStartError` (the process stopped) if it exits first or
+    is not ready within `ready_timeout_s` wall seconds."""
+    fd, ready = tempfile.mkstemp(prefix="mavland-sitl-ready-", suffix=".json")
+    os.close(fd)
+    os.unlink(ready)  # the SITL creates it when ready
+    proc = subprocess.Popen([sys.executable, "-m", "sitl", *args, "--ready-file", ready], cwd=REPO,
+                            stdout=log if log is not None else subprocess.DEVNULL, stderr=subprocess.STDOUT,
+                            env=env)
+    try:
+        deadline = time.monotonic() + ready_timeout_s
+        while time.monotonic() < deadline:
+            if os.path.exists(ready):
+                record = json.loads(Path(ready).read_text(encoding="utf-8"))
+                if record.get("schema") != READY_SCHEMA or record.get("pid") != proc.pid:
+                    raise SitlStartError(f"readiness record {record!r} is not from the SITL started here (pid {proc.pid})")
+                return proc, record
+            if proc.poll() is not None:
+                raise SitlStartError(f"the SITL exited before it was ready (exit {proc.returncode}){_tail(log)}")
+            time.sleep(0.02)
+        raise SitlStartError(f"the SITL was not ready within {ready_timeout_s:g} s{_tail(log)}")
+    except BaseException:
+        stop_process(proc)
+        raise
+    finally:
+        for f in (ready, ready + ".tmp"):
+            if os.path.exists(f):
+                os.unlink(f)
+
+
+def _tail(log: IO[str] | None, n: int = 2000) -> str:
+    name = getattr(log, "name", None)
+    if not isinstance(name, str) or not os.path.exists(name):
+        return ""
+    if hasattr(log, "flush"):
+        log.flush()
+    return f"; its log ({name}) ends:\n" + Path(name).read_text(encoding="utf-8", errors="replace")[-n:]
 
 
 def stop_process(proc: subprocess.Popen, timeout_s: float = 5.0) -> int | None:

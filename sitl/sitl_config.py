@@ -86,6 +86,7 @@ class SitlConfig:
     start_yaw_deg: float = 0.0
     duration_s: float | None = None  # sim seconds to run, then exit (None: until interrupted)
     status_interval_s: float = 10.0  # wall seconds between real-time-factor log lines
+    ready_file: str | None = None  # once every link is bound, write the readiness JSON (sitl.process.READY_SCHEMA) here
 
     def __post_init__(self) -> None:
         if not isinstance(self.speed, (int, float)) or not math.isfinite(self.speed) or self.speed < 0:
@@ -212,6 +213,8 @@ def add_sitl_arguments(p) -> None:
     g.add_argument("--seed", type=int, help="world seed (wind gusts)")
     g.add_argument("--duration", type=float, metavar="S", help="run this many sim seconds, then exit")
     g.add_argument("--status-interval", type=float, metavar="S", help="wall seconds between real-time-factor log lines (default 10)")
+    g.add_argument("--ready-file", metavar="PATH", help="when every link is bound, write a JSON readiness record here "
+                   "(pid, system id, the links' ports, the world fingerprint); what a supervisor waits for")
     g.add_argument("--start-ned", type=float, nargs=3, metavar=("N", "E", "D"), help="start position, m (default: on the ground at home)")
     g.add_argument("--start-yaw-deg", type=float, help="start heading, deg")
     w = p.add_argument_group("world")
@@ -267,7 +270,7 @@ def config_from_args(args) -> SitlConfig:
                       ("start_yaw_deg", "start_yaw_deg"), ("instance", "instance"), ("sysid", "sysid"), ("bind_host", "bind_host"),
                       ("remote_host", "remote_host"), ("api_port", "api_port"), ("api_local_port", "api_local_port"),
                       ("gcs_port", "gcs_port"), ("gcs_local_port", "gcs_local_port"), ("gt_port", "gt_port"),
-                      ("gt_local_port", "gt_local_port"), ("gt_rate_hz", "gt_rate")):
+                      ("gt_local_port", "gt_local_port"), ("gt_rate_hz", "gt_rate"), ("ready_file", "ready_file")):
         if g(attr) is not None:
             kw[key] = g(attr)
     if g("start_ned") is not None:
