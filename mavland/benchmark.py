@@ -39,10 +39,11 @@ from pathlib import Path
 from typing import Any
 
 from mavland.controller_registry import CONTROLLERS, companion_controllers
+from mavland.evaluate import PolicySource, SourceKind
 from mavland.metrics import SUCCESS_RADIUS_M, summarize_episodes
 from mavland.pool import run_jobs, single_thread_libraries
 from mavland.suites import Suite, load_suite
-from mavland.task import LAND_ALTITUDE_M
+from mavland.task import LAND_ALTITUDE_M, Outcome
 
 __all__ = [
     "ControllerSpec",
@@ -65,12 +66,13 @@ SCHEMA = "mavland.benchmark/1"
 @dataclass(frozen=True)
 class ControllerSpec:
     label: str
-    kind: str  # "controller" | "policy" | "checkpoint"
+    kind: SourceKind
     ref: str
 
-    def source(self):
-        from mavland.evaluate import PolicySource
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kind", SourceKind(self.kind))
 
+    def source(self) -> PolicySource:
         return PolicySource(self.kind, self.ref)
 
     def describe(self) -> dict[str, str]:
@@ -83,17 +85,17 @@ def parse_controller(text: str) -> ControllerSpec:
     body = text.strip()
     if "=" in body:
         label, body = (s.strip() for s in body.split("=", 1))
-    kind, ref = "controller", body
+    kind, ref = SourceKind.CONTROLLER, body
     m = re.match(r"^(policy|checkpoint):(.+)$", body)
     if m:
-        kind, ref = m.group(1), m.group(2)
+        kind, ref = SourceKind(m.group(1)), m.group(2)
         if not os.path.isfile(ref):
             raise ValueError(f"controller {text!r}: no such file {ref}")
     elif ref not in CONTROLLERS:
         raise ValueError(f"controller {text!r}: unknown controller {ref!r}; known: {', '.join(sorted(CONTROLLERS))} "
                          "(or policy:CARD.json / checkpoint:CKPT.pt)")
     if label is None:
-        label = ref if kind == "controller" else Path(ref).stem
+        label = ref if kind is SourceKind.CONTROLLER else Path(ref).stem
     if not label or not re.fullmatch(r"[A-Za-z0-9._-]+", label):
         raise ValueError(f"controller {text!r}: label {label!r} must be letters, digits, . _ -")
     return ControllerSpec(label, kind, ref)
@@ -233,7 +235,7 @@ def machine_info() -> dict[str, Any]:
 
 
 # --------------------------------------------------------------------------- via SITL
-SITL_SUPPORTED_KINDS = ("policy", "controller")
+SITL_SUPPORTED_KINDS = (SourceKind.POLICY, SourceKind.CONTROLLER)
 
 
 def sitl_unsupported(spec: ControllerSpec, suite: Suite) -> str | None:
@@ -241,7 +243,7 @@ def sitl_unsupported(spec: ControllerSpec, suite: Suite) -> str | None:
     if spec.kind not in SITL_SUPPORTED_KINDS:
         return (f"{spec.label}: `mavland fly` flies policy cards (--policy) and the classical controllers "
                 f"(--controller {' / '.join(companion_controllers())}), not a {spec.kind}")
-    if spec.kind == "controller" and spec.ref not in companion_controllers():
+    if spec.kind is SourceKind.CONTROLLER and spec.ref not in companion_controllers():
         return (f"{spec.label}: `mavland fly --controller` flies {', '.join(companion_controllers())}; "
                 f"{spec.ref!r} runs in-process only")
     for c in suite.conditions:
@@ -283,14 +285,14 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
     companion takes off from the ground below the start point to the policy's start altitude
     (a controller: `--takeoff-alt` = the episode's start altitude), flies the policy or
     controller (`--controller NAME` for a controller spec) and hands over to AUTO.LAND at its
-    terminal altitude. A controller's own statistics come from the companion's
-    `controller stats: {json}` line."""
+    terminal altitude. The SITL is waited for through its readiness record (`sitl.process.start_sitl`)
+    and the flight's outcome, touchdown and statistics come from the companion's `--result-json`."""
     import subprocess
     import sys
 
     from mavland.landing_env import LandingEnv
     from sitl.ports import companion_url
-    from sitl.process import stop_process
+    from sitl.process import start_sitl, stop_process
 
     cond = suite.conditions[cond_index]
     env = LandingEnv(cond.env_config)
@@ -301,41 +303,37 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
     work_dir.mkdir(parents=True, exist_ok=True)
     world = work_dir / f"{suite.name}_{index}.toml"
     world.write_text(toml, encoding="utf-8")
-    py = sys.executable
     t0 = time.perf_counter()
-    with open(work_dir / f"{suite.name}_{index}.sitl.log", "w") as fh:
-        sitl = subprocess.Popen([py, "-m", "sitl", "--config", str(world), "--speed", str(speed), "--gcs-port", "0"],
-                                stdout=fh, stderr=subprocess.STDOUT)
+    stem = work_dir / f"{suite.name}_{index}"
+    result_path = stem.with_suffix(".result.json")
+    result_path.unlink(missing_ok=True)
+    harness_note = None
+    with open(stem.with_suffix(".sitl.log"), "w") as fh:
+        sitl, _ = start_sitl(["--config", str(world), "--speed", str(speed), "--gcs-port", "0"], fh)  # SitlStartError: loud
         try:
-            time.sleep(1.0)
-            who = (["--policy", spec.ref] if spec.kind == "policy" else
+            who = (["--policy", spec.ref] if spec.kind is SourceKind.POLICY else
                    ["--controller", spec.ref, "--takeoff-alt", repr(float(env.config.start_altitude_m))])
-            cp = subprocess.run([py, "-m", "mavland", "fly", "--connect", companion_url(instance),
-                                 *who, "--world", str(world), "--no-images"],
-                                capture_output=True, text=True, timeout=timeout_s)
-            text = cp.stdout + cp.stderr
-        except subprocess.TimeoutExpired as exc:
-            text = (exc.stdout or "") + (exc.stderr or "") if isinstance(exc.stdout, str) else ""
-            text += "\nflight outcome: timeout (harness)"
+            with open(stem.with_suffix(".fly.log"), "w") as fly_log:
+                subprocess.run([sys.executable, "-m", "mavland", "fly", "--connect", companion_url(instance), *who,
+                                "--world", str(world), "--no-images", "--result-json", str(result_path)],
+                               stdout=fly_log, stderr=subprocess.STDOUT, timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            harness_note = "timeout"
         finally:
             stop_process(sitl)
-    (work_dir / f"{suite.name}_{index}.fly.log").write_text(text, encoding="utf-8")
-    mo = re.search(r"flight outcome: (\w+)", text)
-    outcome_raw = mo.group(1) if mo else "error"
-    mt = re.search(r"touchdown error: ([0-9.]+) m", text)
-    md = re.search(r"decisions (\d+)", text)
-    steps = int(md.group(1)) if md else 0
-    err = float(mt.group(1)) if (mt and outcome_raw == "landed") else None
-    stats: dict[str, Any] = {"failsafes": len(re.findall(r"failsafe \w+:", text)), "losses": 0, "reacquisitions": 0}
-    ms = re.search(r"^controller stats: (\{.*\})$", text, re.M)
-    if ms:
-        try:
-            stats = json.loads(ms.group(1))
-        except ValueError:
-            pass
+    try:
+        result = json.loads(result_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):  # the companion died (or was stopped) before writing its result
+        result = {"outcome": harness_note or "error", "decisions": 0, "failsafes": [], "touchdown_error_m": None}
+    outcome_raw = str(result["outcome"])
+    landed = outcome_raw == Outcome.LANDED
+    err = result.get("touchdown_error_m") if landed else None
+    steps = int(result.get("decisions") or 0)
+    stats = result.get("controller_stats") or {"failsafes": len(result.get("failsafes") or []), "losses": 0,
+                                                "reacquisitions": 0}
     return {
         "index": int(index), "seed": int(seed), "condition": cond.name,
-        "outcome": "landed" if outcome_raw == "landed" else f"sitl_{outcome_raw}",
+        "outcome": Outcome.LANDED if landed else f"sitl_{outcome_raw}",
         "steps": steps, "time_s": steps / float(env.config.world.control_rate_hz), "return": None,
         "touchdown_error_m": err, "final_distance_m": err, "final_altitude_m": None,
         "start": {"offset_ne_m": [float(v) for v in off], "yaw_rad": float(info["start_yaw_rad"])},

@@ -25,6 +25,7 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import Any, Protocol
 
 import numpy as np
@@ -39,6 +40,7 @@ from sitl.flight_controller import VelocitySetpoint
 __all__ = [
     "Policy",
     "PolicySource",
+    "SourceKind",
     "episode_seed",
     "run_episode",
     "evaluate",
@@ -104,31 +106,39 @@ class HoverPolicy:
 
 
 # ------------------------------------------------------------------------------- sources
+class SourceKind(StrEnum):
+    POLICY = "policy"  # a policy card (ONNX, torch-free)
+    CHECKPOINT = "checkpoint"  # a training checkpoint (torch)
+    CONTROLLER = "controller"  # a name in `mavland.controller_registry`
+
+
 @dataclass(frozen=True)
 class PolicySource:
     """Picklable description of where a policy comes from (rebuilt inside each worker)."""
 
-    kind: str  # "policy" | "checkpoint" | "controller"
+    kind: SourceKind
     ref: str
 
     def __post_init__(self) -> None:
-        if self.kind not in ("policy", "checkpoint", "controller"):
-            raise ValueError(f"PolicySource.kind must be policy, checkpoint or controller, got {self.kind!r}")
+        try:
+            object.__setattr__(self, "kind", SourceKind(self.kind))
+        except ValueError:
+            raise ValueError(f"PolicySource.kind must be policy, checkpoint or controller, got {self.kind!r}") from None
 
     def load_static(self) -> Any | None:
         """The policy for file sources (needs no env); None for controllers."""
-        if self.kind == "policy":
+        if self.kind is SourceKind.POLICY:
             from mavland.policy_runtime import OnnxPolicy
 
             return OnnxPolicy(self.ref)
-        if self.kind == "checkpoint":
+        if self.kind is SourceKind.CHECKPOINT:
             from mavland.agent import load_checkpoint_policy
 
             return load_checkpoint_policy(self.ref)
         return None
 
     def build(self, env: LandingEnv, static: Any | None = None) -> Any:
-        if self.kind == "controller":
+        if self.kind is SourceKind.CONTROLLER:
             return controller_factory(self.ref)(env)
         return static if static is not None else self.load_static()
 
@@ -147,7 +157,7 @@ def _policy_obs_spec(policy: Any, source: PolicySource) -> dict[str, Any] | None
         if isinstance(spec, dict):
             return spec
     card = getattr(policy, "card", None)
-    if card is None and source.kind == "policy":
+    if card is None and source.kind is SourceKind.POLICY:
         with open(source.ref, encoding="utf-8") as fh:
             card = json.load(fh)
     if isinstance(card, dict):

@@ -54,7 +54,9 @@ import numpy as np
 from gymnasium import spaces
 
 from mavland import actions as A
+from mavland import task as T
 from mavland.observation import FrameStacker, ObservationSpec
+from mavland.task import OUTCOMES, Outcome, landing_reward  # re-exported: the env's outcomes and reward
 from sitl.camera import CameraConfig
 from sitl.errors import ConfigError
 from sitl.flight_controller import Frame, VelocitySetpoint
@@ -77,7 +79,6 @@ __all__ = [
 ]
 
 ENV_ID = "mavland/Landing-v0"
-OUTCOMES = ("landed", "marker_lost", "left_cube", "timeout")
 PRESETS = ("paper", "randomized", "custom")
 _MAX_SPAWN_TRIES = 10_000
 
@@ -118,7 +119,7 @@ class LandingEnvConfig:
     grayscale: bool = False
     frame_stack: int = 4
     # start
-    start_altitude_m: float = 2.8
+    start_altitude_m: float = T.START_ALTITUDE_M
     start_offset_ne_m: tuple[float, float] | None = (0.5, 0.3)  # from the marker centre; None = random
     start_yaw_deg: float | None = 0.0  # None = uniform in [-180, 180)
     start_margin_px: float = 4.0  # random starts: marker corners at least this far inside the image
@@ -130,13 +131,13 @@ class LandingEnvConfig:
     max_r: float = 1.0
     alpha: float = 1.0
     beta: float = 1.0
-    marker_lost_penalty: float = -10.0
-    left_cube_penalty: float = -5.0
-    low_altitude_m: float = 0.53
-    cube_half_width_m: float = 0.15
-    land_altitude_m: float = 0.20
+    marker_lost_penalty: float = T.MARKER_LOST_PENALTY
+    left_cube_penalty: float = T.LEFT_CUBE_PENALTY
+    low_altitude_m: float = T.LOW_ALTITUDE_M
+    cube_half_width_m: float = T.CUBE_HALF_WIDTH_M
+    land_altitude_m: float = T.LAND_ALTITUDE_M
     marker_lost_rule: str = "center"  # "center" or "all_corners" (sitl.render.CameraRenderer)
-    max_steps: int = 650
+    max_steps: int = T.MAX_STEPS
     # disturbances (per episode, drawn from the env's np_random)
     wind_speed_range_mps: tuple[float, float] = (0.0, 0.0)  # steady wind, uniform; direction uniform
     wind_gust_std_mps: float = 0.0
@@ -251,11 +252,6 @@ class LandingEnvConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
-
-
-def landing_reward(z_m: float, d_m: float, init_z_m: float, max_r: float = 1.0, alpha: float = 1.0, beta: float = 1.0) -> float:
-    """Eq. (8): MAX_R * (z / init_z) * alpha - d * beta."""
-    return max_r * (z_m / init_z_m) * alpha - d_m * beta
 
 
 def observation_spec(config: LandingEnvConfig | None = None) -> dict[str, Any]:
@@ -412,17 +408,17 @@ class LandingEnv(gym.Env):
         outcome = None
         touchdown: float | None = None
         if z < cfg.low_altitude_m and not self._in_cube(dn, de):
-            reward, terminated, outcome = cfg.left_cube_penalty, True, "left_cube"
+            reward, terminated, outcome = cfg.left_cube_penalty, True, Outcome.LEFT_CUBE
         elif z <= cfg.land_altitude_m or s.on_ground:
-            reward, terminated, outcome = self._eq8(z, d), True, "landed"
+            reward, terminated, outcome = self._eq8(z, d), True, Outcome.LANDED
             touchdown = d
         elif z >= cfg.low_altitude_m and not self._renderer.marker_in_view(p, s.quat_wxyz, cfg.marker_lost_rule):
-            reward, terminated, outcome = cfg.marker_lost_penalty, True, "marker_lost"
+            reward, terminated, outcome = cfg.marker_lost_penalty, True, Outcome.MARKER_LOST
         else:
             reward = self._eq8(z, d)
         truncated = not terminated and self._steps >= cfg.max_steps
         if truncated:
-            outcome = "timeout"
+            outcome = Outcome.TIMEOUT
         self._done = terminated or truncated
         self.episode_return += reward
         info = self._info(s, outcome, touchdown, z=z, d=d)
@@ -446,7 +442,7 @@ class LandingEnv(gym.Env):
     # ------------------------------------------------------------ internals
     def _eq8(self, z: float, d: float) -> float:
         c = self.config
-        return c.max_r * (z / self._init_z) * c.alpha - d * c.beta
+        return landing_reward(z, d, self._init_z, c.max_r, c.alpha, c.beta)
 
     def _in_cube(self, dn: float, de: float) -> bool:
         h = self.config.cube_half_width_m

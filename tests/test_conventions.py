@@ -79,14 +79,9 @@ def test_exit_code_table():
 
 
 # `fly` returns the companion's codes (mavland.companion.app); converted there
-_BARE_RETURN_EXEMPT = {"fly.py"}
-
-
 def test_commands_return_exit_codes_not_numbers():
     bare = []
     for path in sorted((ROOT / "mavland" / "commands").glob("*.py")):
-        if path.name in _BARE_RETURN_EXEMPT:
-            continue
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
             if isinstance(node, ast.Return) and isinstance(node.value, ast.Constant) and type(node.value.value) is int:
                 bare.append(f"{path.name}:{node.lineno}: return {node.value.value}")

@@ -39,10 +39,11 @@ def test_policy_and_controller_together_is_a_clear_error(tmp_path):
     r = _fly_cli("--policy", str(tmp_path / "card.json"), "--takeoff-alt", "2.0")
     assert r.returncode == 2 and "--takeoff-alt is for --controller" in r.stderr, r.stderr
     # the app itself refuses both (or neither) before connecting: exit 3, never armed
-    from mavland.companion.app import EXIT_REFUSED, FlyOptions, fly
+    from mavland.companion.app import FlyOptions, fly
+    from sitl.errors import ExitCode
 
     for kw in ({"policy": "x.json", "controller": "aruco-pbvs"}, {}):
-        assert asyncio.run(fly(FlyOptions(connect="udpin://0.0.0.0:1", **kw))) == EXIT_REFUSED
+        assert asyncio.run(fly(FlyOptions(connect="udpin://0.0.0.0:1", **kw))) == ExitCode.REFUSED
 
 
 def test_controller_matches_the_in_process_task_and_core():
@@ -96,7 +97,7 @@ def test_fly_controller_lands_on_marker_via_mavlink(tmp_path):
     rrd = tmp_path / "pbvs.rrd"
     with SitlProcess("--gt-rate", "50", "--start-ned", "0.5", "0.3", "0", instance=INSTANCE, speed=3.0) as sitl:
         r = _fly_cli("--connect", companion_url(INSTANCE), "--controller", "aruco-pbvs",
-                     "--save", str(rrd), timeout=80.0)
+                     "--save", str(rrd), "--result-json", str(tmp_path / "result.json"), timeout=80.0)
         sitl.stop()
         sitl_out = sitl.output
     out = r.stdout + r.stderr
@@ -106,11 +107,12 @@ def test_fly_controller_lands_on_marker_via_mavlink(tmp_path):
     assert err < 0.2
     assert "disarmed" in sitl_out.lower(), sitl_out[-2000:]
     assert "controller aruco-pbvs in command" in out and "controller mode ACQUIRE -> TRACK" in out
-    m = re.search(r"^controller stats: (\{.*\})$", r.stdout, re.M)
-    assert m, r.stdout[-2000:]
     import json
 
-    stats = json.loads(m.group(1))
+    result = json.loads((tmp_path / "result.json").read_text())  # `--result-json`: the flight result as data
+    assert result["schema"] == "mavland.flight-result/1" and result["outcome"] == "landed" and result["exit_code"] == 0
+    assert abs(result["touchdown_error_m"] - err) <= 0.005 and result["controller"] == "aruco-pbvs", result
+    stats = result["controller_stats"]
     assert stats["aborts"] == 0 and stats["detections"] > 100, stats
     # the recording: frames, setpoints, mode and target estimate; no Q-values, no action index
     from mavland.companion.recording import read_recording, summarize
@@ -172,9 +174,10 @@ def test_controller_handles_marker_loss_itself_and_reacquires():
     assert err < 0.2
 
 
-def test_controller_abort_is_the_apps_abort_action():
+def test_controller_abort_is_the_apps_abort_action(tmp_path):
     """Occluded for good: the controller's ABORT (search timeout) -> CMP_MKR_ACT (LAND), exit 4."""
-    r, sitl_out = _fly_with_sitl(INSTANCE + 3, "--controller", "aruco-pbvs", "--fault", "occlude@2:60", "--no-images")
+    r, sitl_out = _fly_with_sitl(INSTANCE + 3, "--controller", "aruco-pbvs", "--fault", "occlude@2:60", "--no-images",
+                                 "--result-json", str(tmp_path / "result.json"))
     out = r.stdout + r.stderr
     assert r.returncode == 4, out[-4000:]
     assert "controller mode CLIMB -> ABORT" in out and "failsafe controller_abort" in out, out[-4000:]
@@ -182,5 +185,7 @@ def test_controller_abort_is_the_apps_abort_action():
     assert "aborted_land" in r.stdout and "AUTO.LAND" in sitl_out
     import json
 
-    stats = json.loads(re.search(r"^controller stats: (\{.*\})$", r.stdout, re.M).group(1))
+    result = json.loads((tmp_path / "result.json").read_text())
+    assert result["outcome"] == "aborted_land" and result["exit_code"] == 4, result
+    stats = result["controller_stats"]
     assert stats["aborts"] == 1 and stats["failsafes"] == 1 and stats["losses"] == 1, stats

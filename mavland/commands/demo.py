@@ -8,13 +8,14 @@ marker the SITL flies over is the marker the sim camera renders.
 from __future__ import annotations
 
 import argparse
+import json
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 from sitl.errors import ExitCode
-from sitl.process import stop_process
+from sitl.ports import companion_url
+from sitl.process import SitlStartError, start_sitl, stop_process
 
 HELP = "start the SITL, fly the shipped landing policy through MAVLink, write a rerun recording"
 
@@ -42,22 +43,30 @@ def run(args: argparse.Namespace) -> int:
     policy = _policy(args.policy)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    py = sys.executable
     n = args.instance
     sitl_log = out.with_suffix(".sitl.log")
+    result_path = out.with_suffix(".result.json")
+    result_path.unlink(missing_ok=True)
     with open(sitl_log, "w") as fh:
-        sitl = subprocess.Popen([py, "-m", "sitl", "--config", args.world, "--speed", str(args.speed), "--instance", str(n),
-                                 "--gcs-port", "0"], stdout=fh, stderr=subprocess.STDOUT)
         try:
-            time.sleep(1.0)
-            if sitl.poll() is not None:
-                print(f"mavland demo: the SITL exited at once; see {sitl_log}", file=sys.stderr)
-                return ExitCode.ERROR
+            sitl, _ = start_sitl(["--config", args.world, "--speed", str(args.speed), "--instance", str(n), "--gcs-port", "0"], fh)
+        except SitlStartError as exc:
+            print(f"mavland demo: {exc.args[0].splitlines()[0]} (see {sitl_log})", file=sys.stderr)
+            return ExitCode.ERROR
+        try:
             print(f"SITL running (instance {n}, speed x{args.speed}, world {args.world}); flying {policy}", flush=True)
-            rc = subprocess.call([py, "-m", "mavland", "fly", "--connect", f"udpin://0.0.0.0:{14540 + n}", "--policy", str(policy),
-                                  "--world", args.world, "--save", str(out)])
+            rc = subprocess.call([sys.executable, "-m", "mavland", "fly", "--connect", companion_url(n), "--policy", str(policy),
+                                  "--world", args.world, "--save", str(out), "--result-json", str(result_path)])
         finally:
             stop_process(sitl)
+    try:
+        result = json.loads(result_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        print(f"mavland demo: the companion left no flight result ({result_path}); exit {rc}", file=sys.stderr)
+        return rc or ExitCode.ERROR
+    td = result.get("touchdown_error_m")
+    print(f"demo: {result['outcome']}" + (f", touchdown error {td:.2f} m" if td is not None and result["outcome"] == "landed" else "")
+          + f" (flight result: {result_path})")
     if rc == 0:
         print(f"open the replay: .venv/bin/mavland replay {out}   (text summary: .venv/bin/mavland replay --summary {out})")
     return rc

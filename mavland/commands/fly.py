@@ -9,17 +9,16 @@ import sys
 HELP = ("fly a landing policy (or the classical aruco-pbvs controller) on a PX4-style vehicle through MAVLink "
         "offboard (MAVSDK 4), log to rerun")
 
-# the controllers the companion can fly (mavland.companion.controllers.CONTROLLERS; listed here so
-# `mavland fly --help` needs no import of the baseline)
-CONTROLLER_NAMES = ("aruco-pbvs", "aruco-pbvs-quantised")
-
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--connect", default="udpin://0.0.0.0:14540",
-                   help="MAVSDK connection URL (default: the PX4 SITL offboard link udpin://0.0.0.0:14540)")
+    from mavland.controller_registry import companion_controllers  # light: names only, no baseline import
+    from sitl.ports import companion_url
+
+    p.add_argument("--connect", default=companion_url(0),
+                   help=f"MAVSDK connection URL (default: the PX4 SITL offboard link {companion_url(0)})")
     who = p.add_mutually_exclusive_group(required=True)
     who.add_argument("--policy", help="policy card JSON (its ONNX sits next to it), e.g. policies/<name>.json")
-    who.add_argument("--controller", choices=CONTROLLER_NAMES,
+    who.add_argument("--controller", choices=companion_controllers(),
                      help="fly a classical controller instead of a policy: aruco-pbvs (continuous velocity) or "
                           "aruco-pbvs-quantised (the policy's 9 actions); see docs/BASELINE.md")
     p.add_argument("--takeoff-alt", type=float, metavar="M", dest="takeoff_alt_m",
@@ -44,36 +43,40 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--offline", action="store_true", help="no vehicle: run a recorded video through the policy and log it")
     p.add_argument("--no-images", action="store_true", help="do not log camera frames")
     p.add_argument("--connect-timeout", type=float, default=20.0, metavar="S")
+    p.add_argument("--result-json", metavar="PATH",
+                   help="write the flight result (outcome, exit code, touchdown error, decisions, failsafes, controller "
+                        "statistics) here as JSON when the flight ends; what `mavland benchmark --via sitl` and `mavland demo` read")
 
 
 def run(args: argparse.Namespace) -> int:
-    from mavland.companion.app import EXIT_INTERRUPTED, EXIT_REFUSED, FlyOptions, fly
+    from mavland.companion.app import FlyOptions, fly
     from mavland.companion.failsafes import FailsafeParams
     from mavland.companion.frame_sources import parse_faults
+    from sitl.errors import ExitCode
 
     try:
         params = FailsafeParams.parse_overrides(args.param)
         faults = parse_faults(args.fault)
     except ValueError as exc:
         print(f"mavland fly: {exc}", file=sys.stderr)
-        return EXIT_REFUSED
+        return ExitCode.REFUSED
     if args.takeoff_alt_m is not None and args.controller is None:
         print("mavland fly: --takeoff-alt is for --controller; a policy takes off to its card's start altitude",
               file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     if args.offline and args.controller is not None:
         print("mavland fly: --offline replays a video through a policy; a controller needs the vehicle's pose",
               file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     if args.offline and args.camera == "sim":
         print("mavland fly: --offline needs a recorded video as --camera", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     opts = FlyOptions(policy=args.policy, controller=args.controller, takeoff_alt_m=args.takeoff_alt_m, connect=args.connect, camera=args.camera, calibration=args.calibration,
                       hfov_deg=args.hfov_deg, world=args.world, save=args.save, spawn_viewer=args.spawn_viewer,
                       gt_port=args.gt_port, failsafe=params, faults=faults, final=args.final,
                       max_flight_s=args.max_flight, offline=args.offline, log_images=not args.no_images,
-                      connect_timeout_s=args.connect_timeout)
+                      connect_timeout_s=args.connect_timeout, result_json=args.result_json)
     try:
         return asyncio.run(fly(opts))
     except KeyboardInterrupt:
-        return EXIT_INTERRUPTED
+        return ExitCode.INTERRUPTED

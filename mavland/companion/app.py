@@ -42,32 +42,32 @@ import asyncio
 import json
 import logging
 import math
+import os
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import cv2
 import numpy as np
 
 from mavland import actions as A
-from mavland.companion.card_check import LoadedPolicy, PolicyCardError, load_policy, validate_card
-from mavland.companion.failsafes import AbortAction, FailsafeMonitor, FailsafeParams, Observation, State
+from mavland.companion.card_check import validate_card
+from mavland.companion.failsafes import AbortAction, CommandKind, FailsafeMonitor, FailsafeParams, Observation, State
 from mavland.companion.frame_sources import Fault, FrameSource, open_frame_source
 from mavland.companion.rerun_log import FlightLog
 from mavland.observation import FrameStacker
+from mavland.policy_runtime import OnnxPolicy, PolicyCardError, load_policy
+from sitl.errors import ExitCode
+from sitl.ports import companion_url, instance_for_api_port, px4_ports
 
-log = logging.getLogger("mavland.fly")
+log = logging.getLogger(__name__)
 
-EXIT_OK = 0
-EXIT_ERROR = 1
-EXIT_REFUSED = 3  # card / config refused before arming
-EXIT_ABORTED = 4  # failsafe abort to LAND / RTL / HOLD: safe, but not a policy landing
-EXIT_LINK_LOST = 5
-EXIT_TAKEOVER = 6
-EXIT_INTERRUPTED = 130
+
+RESULT_SCHEMA = "mavland.flight-result/1"  # `mavland fly --result-json`: `Companion.summary` + this tag
 
 
 class FlightError(RuntimeError):
-    def __init__(self, msg: str, code: int = EXIT_ERROR) -> None:
+    def __init__(self, msg: str, code: int = ExitCode.ERROR) -> None:
         super().__init__(msg)
         self.code = code
 
@@ -77,14 +77,14 @@ class FlyOptions:
     policy: str | None = None  # a policy card, or ...
     controller: str | None = None  # ... a classical controller (mavland.companion.controllers.CONTROLLERS)
     takeoff_alt_m: float | None = None  # controller only: take-off altitude (default 2.8 m)
-    connect: str = "udpin://0.0.0.0:14540"
+    connect: str = companion_url(0)
     camera: str = "sim"
     calibration: str | None = None
     hfov_deg: float | None = None
     world: str | None = None
     save: str | None = None
     spawn_viewer: bool = False
-    gt_port: int | None = None  # default 19410 + (api port - 14540)
+    gt_port: int | None = None  # default: the ground-truth port of the SITL instance of `connect` (sitl.ports)
     failsafe: FailsafeParams = field(default_factory=FailsafeParams)
     faults: list[Fault] = field(default_factory=list)
     final: str = "land"  # "land" (hand over to AUTO.LAND) | "descend" (keep descending in offboard)
@@ -95,6 +95,7 @@ class FlyOptions:
     land_timeout_s: float = 60.0  # wall seconds waiting for disarm after the hand-over
     frame_wait_s: float = 0.3  # wall seconds to wait for a frame / ground-truth sample
     threads: int = 1
+    result_json: str | None = None  # write the flight result (`Companion.summary`) here as JSON
     log_images: bool = True
     offline: bool = False  # no vehicle: a recorded video drives the pipeline
 
@@ -124,9 +125,8 @@ def _gt_port_for(connect: str) -> int:
     try:
         port = int(connect.rsplit(":", 1)[1])
     except (IndexError, ValueError):
-        return 19410
-    inst = port - 14540 if 14540 <= port < 14540 + 200 else (port - 14580 if 14580 <= port < 14780 else 0)
-    return 19410 + inst
+        port = -1
+    return px4_ports(instance_for_api_port(port) or 0).gt_remote
 
 
 class Companion:
@@ -136,7 +136,7 @@ class Companion:
         self.o = opts
         self.world = load_world_config(opts.world)
         self.marker_ne = tuple(float(v) for v in self.world.marker.centre_ne_m)
-        self.pol: LoadedPolicy | None = None
+        self.pol: OnnxPolicy | None = None
         self.ctrl = None  # CompanionController when flying a classical controller
         self.src: FrameSource | None = None
         self.gt = None
@@ -276,15 +276,12 @@ class Companion:
         log.info("waiting for an autopilot on %s", o.connect)
         system = await self.mavsdk.first_autopilot(timeout_s=o.connect_timeout_s)
         if system is None:
-            raise FlightError(f"no autopilot heartbeat on {o.connect} within {o.connect_timeout_s:.0f} s", EXIT_LINK_LOST)
+            raise FlightError(f"no autopilot heartbeat on {o.connect} within {o.connect_timeout_s:.0f} s", ExitCode.LINK_LOST)
         self.system = system
         self.action = ActionAsync(system)
         self.offboard = OffboardAsync(system)
         self.offboard_sync = self.offboard._plugin  # the same plugin instance, called directly: non-blocking sends
         self.tel_sync = TelemetrySync(system._system)
-        from mavsdk.asyncio.plugins.param import ParamAsync
-
-        self.param = ParamAsync(system)
         t = self.tel
 
         def on_pv(pv, _ud=None):
@@ -324,12 +321,12 @@ class Companion:
             if ok:
                 break
             if time.perf_counter() - t0 > o.health_timeout_s:
-                raise FlightError(f"autopilot not healthy (health_all_ok false) after {o.health_timeout_s:.0f} s", EXIT_REFUSED)
+                raise FlightError(f"autopilot not healthy (health_all_ok false) after {o.health_timeout_s:.0f} s", ExitCode.REFUSED)
             await asyncio.sleep(0.1)
         if self.gt is not None:
             if await self.gt.wait_until(-1e9, 5.0) is None:
                 raise FlightError(f"no ground truth (HIL_STATE_QUATERNION) on udp port {self.gt.port}: the sim camera "
-                                  "needs the SITL's ground-truth link", EXIT_REFUSED)
+                                  "needs the SITL's ground-truth link", ExitCode.REFUSED)
         self.event(f"connected: autopilot healthy, mode {self.tel.mode}", name="connected")
 
     # ------------------------------------------------------- take off (3, 4)
@@ -346,7 +343,7 @@ class Companion:
             await self._sleep_sim(0.05)
             self._status()
             if not self.tel.armed and time.perf_counter() - t_start > 2.0:
-                raise FlightError("the vehicle disarmed during take-off", EXIT_TAKEOVER)
+                raise FlightError("the vehicle disarmed during take-off", ExitCode.TAKEOVER)
             p, v = self.tel.pos_ned, self.tel.vel_ned
             ok = abs(-p[2] - alt) < 0.15 and math.sqrt(sum(x * x for x in v)) < 0.15 and self.tel.mode in ("HOLD", "TAKEOFF")
             now = self.sim_now()
@@ -448,10 +445,10 @@ class Companion:
             for ev in evs:
                 lvl = "INFO" if ev.name.endswith(("reacquired", "recovered")) else ("ERROR" if ev.state in (State.ABORT, State.LINK_LOST, State.TAKEOVER) else "WARN")
                 self.event(f"failsafe {ev.name}: {ev.detail}", lvl, t_dec, name=ev.name)
-            if cmd.kind == "stop":
+            if cmd.kind is CommandKind.STOP:
                 self.commanding = False
                 return "link_lost" if fs.state is State.LINK_LOST else "takeover"
-            if cmd.kind == "abort":
+            if cmd.kind is CommandKind.ABORT:
                 return "abort"
             if dec is not None and dec.abort:
                 st = ctrl.stats()
@@ -467,14 +464,14 @@ class Companion:
                     act = int(np.argmax(q))
                 except Exception:  # noqa: BLE001
                     q, act = None, -1
-            if cmd.kind == "policy" and ctrl is not None and dec is not None:
+            if cmd.kind is CommandKind.POLICY and ctrl is not None and dec is not None:
                 sp = dec.setpoint
                 if act >= 0:
                     self.actions_hist[act] += 1
-            elif cmd.kind == "policy" and ctrl is None and act >= 0:
+            elif cmd.kind is CommandKind.POLICY and ctrl is None and act >= 0:
                 sp = A.action_to_velocity(act)
                 self.actions_hist[act] += 1
-            elif cmd.kind == "policy":  # no fresh frame this tick but nominal: keep the last setpoint
+            elif cmd.kind is CommandKind.POLICY:  # no fresh frame this tick but nominal: keep the last setpoint
                 sp = getattr(self, "_last_sp", (0.0, 0.0, 0.0))
             else:
                 sp = (cmd.vx, cmd.vy, cmd.vz)
@@ -661,9 +658,27 @@ class Companion:
         return s
 
 
+def write_result_json(path: str | Path, result: dict) -> None:
+    """The flight result as strict JSON (NaN -> null), written atomically: a reader sees all or nothing."""
+    def clean(v):
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [clean(x) for x in v]
+        return v
+
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(json.dumps(clean({"schema": RESULT_SCHEMA, **result}), indent=1, sort_keys=True, default=str) + "\n", encoding="utf-8")
+    os.replace(tmp, p)
+
+
 async def fly(opts: FlyOptions) -> int:
     c = Companion(opts)
-    outcome, code = "error", EXIT_ERROR
+    outcome, code = "error", ExitCode.ERROR
     try:
         await c.prepare()
         if opts.offline:
@@ -675,33 +690,33 @@ async def fly(opts: FlyOptions) -> int:
         how = await c.control_loop()
         if how == "handover":
             await c.finish_landing()
-            outcome, code = "landed", EXIT_OK
+            outcome, code = "landed", ExitCode.OK
         elif how in ("abort", "timeout"):
             await c.abort(AbortAction(opts.failsafe.CMP_MKR_ACT) if how == "abort" else AbortAction.LAND)
-            outcome, code = f"aborted_{AbortAction(opts.failsafe.CMP_MKR_ACT).name.lower()}" if how == "abort" else "aborted_timeout", EXIT_ABORTED
+            outcome, code = f"aborted_{AbortAction(opts.failsafe.CMP_MKR_ACT).name.lower()}" if how == "abort" else "aborted_timeout", ExitCode.ABORTED
         elif how == "link_lost":
             raise FlightError(f"autopilot link lost (no telemetry for > {opts.failsafe.CMP_LINK_T} s): stopped commanding; "
-                              "the autopilot's offboard-loss failsafe (COM_OF_LOSS_T / COM_OBL_RC_ACT) takes over", EXIT_LINK_LOST)
+                              "the autopilot's offboard-loss failsafe (COM_OF_LOSS_T / COM_OBL_RC_ACT) takes over", ExitCode.LINK_LOST)
         else:
-            raise FlightError(f"flight mode taken over ({c.tel.mode}): the companion stopped commanding", EXIT_TAKEOVER)
+            raise FlightError(f"flight mode taken over ({c.tel.mode}): the companion stopped commanding", ExitCode.TAKEOVER)
     except PolicyCardError as exc:
-        outcome, code = "refused", EXIT_REFUSED
+        outcome, code = "refused", ExitCode.REFUSED
         log.error("REFUSED before arming: %s", exc)
         c.event(f"refused before arming: {exc}", "ERROR", name="refused")
     except FlightError as exc:
-        outcome, code = outcome if outcome != "error" else ("link_lost" if exc.code == EXIT_LINK_LOST else "error"), exc.code
-        if exc.code == EXIT_TAKEOVER:
+        outcome, code = outcome if outcome != "error" else ("link_lost" if exc.code == ExitCode.LINK_LOST else "error"), exc.code
+        if exc.code == ExitCode.TAKEOVER:
             outcome = "takeover"
         log.error("%s", exc)
         c.event(str(exc), "ERROR", name=outcome)
-        if exc.code not in (EXIT_LINK_LOST, EXIT_TAKEOVER):
+        if exc.code not in (ExitCode.LINK_LOST, ExitCode.TAKEOVER):
             await c.safe_state(str(exc))
     except (KeyboardInterrupt, asyncio.CancelledError):
-        outcome, code = "interrupted", EXIT_INTERRUPTED
+        outcome, code = "interrupted", ExitCode.INTERRUPTED
         log.error("interrupted")
         await c.safe_state("interrupt")
     except Exception as exc:
-        outcome, code = "error", EXIT_ERROR
+        outcome, code = "error", ExitCode.ERROR
         log.exception("flight failed: %s", exc)
         c.event(f"error: {type(exc).__name__}: {exc}", "ERROR", name="error")
         await c.safe_state(f"{type(exc).__name__}")
@@ -713,8 +728,8 @@ async def fly(opts: FlyOptions) -> int:
         await c.close()
         if summary.get("touchdown_error_m") is not None and outcome == "landed":
             print(f"touchdown error: {summary['touchdown_error_m']:.2f} m", flush=True)
-        if summary.get("controller_stats") is not None:  # one JSON line (mavland benchmark --via sitl reads it)
-            print("controller stats: " + json.dumps(summary["controller_stats"], sort_keys=True), flush=True)
+        if opts.result_json:
+            write_result_json(opts.result_json, summary)
         print(f"flight outcome: {outcome} (exit {code}); decisions {summary.get('decisions', 0)}; "
               f"latency p50 {summary.get('latency_ms_p50', math.nan):.2f} ms p99 {summary.get('latency_ms_p99', math.nan):.2f} ms", flush=True)
         if opts.save:
@@ -746,4 +761,4 @@ async def _offline(c: Companion) -> int:
         c.flog.frame(frame.t_s, frame.image, bgr=src.bgr)
         k += 1
     c.event(f"offline replay of {c.o.camera}: {c.steps} decisions", name="offline")
-    return EXIT_OK
+    return ExitCode.OK

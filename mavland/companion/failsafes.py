@@ -30,7 +30,7 @@ from __future__ import annotations
 import enum
 from dataclasses import asdict, dataclass, field
 
-__all__ = ["FailsafeParams", "State", "Command", "Observation", "FailsafeMonitor", "AbortAction"]
+__all__ = ["FailsafeParams", "State", "Command", "CommandKind", "Observation", "FailsafeMonitor", "AbortAction"]
 
 
 class AbortAction(enum.IntEnum):
@@ -102,11 +102,18 @@ class Observation:
     altitude_m: float = 0.0
 
 
+class CommandKind(enum.StrEnum):
+    POLICY = "policy"  # fly the policy's (or controller's) setpoint
+    VELOCITY = "velocity"  # fly the given (vx, vy, vz)
+    ABORT = "abort"  # leave offboard: the `abort` action
+    STOP = "stop"  # stop commanding (link lost / taken over)
+
+
 @dataclass(frozen=True)
 class Command:
     """What the app should do this decision."""
 
-    kind: str  # "policy", "velocity" (vx, vy, vz given), "abort", "stop"
+    kind: CommandKind
     vx: float = 0.0
     vy: float = 0.0
     vz: float = 0.0  # down positive
@@ -145,37 +152,37 @@ class FailsafeMonitor:
         n0 = len(self.events)
         t = o.t_s
         if self.state in (State.LINK_LOST, State.TAKEOVER):
-            return Command("stop"), []
+            return Command(CommandKind.STOP), []
         if self.state is State.ABORT:
-            return Command("abort", abort=AbortAction(p.CMP_MKR_ACT)), []
+            return Command(CommandKind.ABORT, abort=AbortAction(p.CMP_MKR_ACT)), []
         # 1. autopilot side: never fight the pilot / autopilot, never command a vehicle we cannot hear
         if o.link_age_s > p.CMP_LINK_T:
             self._enter(t, State.LINK_LOST, "link_lost", f"no autopilot telemetry for {o.link_age_s:.1f} s (> CMP_LINK_T {p.CMP_LINK_T} s)")
-            return Command("stop"), self.events[n0:]
+            return Command(CommandKind.STOP), self.events[n0:]
         if not o.offboard_mode:
             self._enter(t, State.TAKEOVER, "mode_takeover", "the autopilot left OFFBOARD; the companion stops commanding")
-            return Command("stop"), self.events[n0:]
+            return Command(CommandKind.STOP), self.events[n0:]
         # 2. camera
         if o.frame_age_s > p.CMP_CAM_LOSS_T:
             if self.state is not State.CAMERA_HOLD:
                 self._enter(t, State.CAMERA_HOLD, "camera_stale", f"newest frame {o.frame_age_s:.2f} s old (> CMP_CAM_LOSS_T {p.CMP_CAM_LOSS_T} s): hold")
             elif t - self._state_since > p.CMP_CAM_ABRT_T:
                 self._enter(t, State.ABORT, "camera_abort", f"camera stale > CMP_CAM_ABRT_T {p.CMP_CAM_ABRT_T} s: {AbortAction(p.CMP_MKR_ACT).name}")
-                return Command("abort", abort=AbortAction(p.CMP_MKR_ACT)), self.events[n0:]
-            return Command("velocity"), self.events[n0:]
+                return Command(CommandKind.ABORT, abort=AbortAction(p.CMP_MKR_ACT)), self.events[n0:]
+            return Command(CommandKind.VELOCITY), self.events[n0:]
         if self.state is State.CAMERA_HOLD:
             self._enter(t, State.NOMINAL, "camera_recovered", "fresh frames again")
             self._lost_since = None if o.marker_visible else t
-            return Command("policy", reset_stack=True), self.events[n0:]
+            return Command(CommandKind.POLICY, reset_stack=True), self.events[n0:]
         # 3. inference
         if not o.inference_ok:
             self._inf_errors += 1
             if self._inf_errors >= p.CMP_INF_ERR_N:
                 self._enter(t, State.ABORT, "inference_abort", f"{self._inf_errors} consecutive inference errors: {AbortAction(p.CMP_MKR_ACT).name}")
-                return Command("abort", abort=AbortAction(p.CMP_MKR_ACT)), self.events[n0:]
+                return Command(CommandKind.ABORT, abort=AbortAction(p.CMP_MKR_ACT)), self.events[n0:]
             if self.state is not State.INFERENCE_HOLD:
                 self._enter(t, State.INFERENCE_HOLD, "inference_error", "policy inference failed: hold")
-            return Command("velocity"), self.events[n0:]
+            return Command(CommandKind.VELOCITY), self.events[n0:]
         self._inf_errors = 0
         if self.state is State.INFERENCE_HOLD:
             self._enter(t, State.NOMINAL, "inference_recovered", "")
@@ -192,18 +199,18 @@ class FailsafeMonitor:
             if self._lost_since is not None and t - self._lost_since >= p.CMP_MKR_LOST_T:
                 self._enter(t, State.REACQUIRE, "marker_lost", f"marker out of view {t - self._lost_since:.2f} s: stop lateral, hold/climb to re-acquire")
                 return self._reacquire_cmd(t, o), self.events[n0:]
-            return Command("policy"), self.events[n0:]
+            return Command(CommandKind.POLICY), self.events[n0:]
         if self.state is State.REACQUIRE:
             if self._seen_since is not None and t - self._seen_since >= p.CMP_MKR_SEEN_T:
                 self._enter(t, State.NOMINAL, "marker_reacquired", f"after {t - self._state_since:.2f} s")
-                return Command("policy", reset_stack=True), self.events[n0:]
+                return Command(CommandKind.POLICY, reset_stack=True), self.events[n0:]
             if t - self._state_since > p.CMP_MKR_ACQ_T:
                 self._enter(t, State.ABORT, "marker_abort", f"not re-acquired within CMP_MKR_ACQ_T {p.CMP_MKR_ACQ_T} s: {AbortAction(p.CMP_MKR_ACT).name}")
-                return Command("abort", abort=AbortAction(p.CMP_MKR_ACT)), self.events[n0:]
+                return Command(CommandKind.ABORT, abort=AbortAction(p.CMP_MKR_ACT)), self.events[n0:]
             return self._reacquire_cmd(t, o), self.events[n0:]
-        return Command("policy"), self.events[n0:]
+        return Command(CommandKind.POLICY), self.events[n0:]
 
     def _reacquire_cmd(self, t: float, o: Observation) -> Command:
         p = self.params
         climb = t - self._state_since > p.CMP_MKR_HOLD_T and o.altitude_m < p.CMP_MKR_MAX_ALT
-        return Command("velocity", vz=-p.CMP_MKR_CLIMB if climb else 0.0)
+        return Command(CommandKind.VELOCITY, vz=-p.CMP_MKR_CLIMB if climb else 0.0)

@@ -25,8 +25,10 @@
 from __future__ import annotations
 
 import asyncio
+import math
 import time
 from dataclasses import dataclass
+from enum import StrEnum
 from pathlib import Path
 
 import cv2
@@ -46,9 +48,14 @@ class Frame:
     wall_s: float = 0.0
 
 
+class FaultKind(StrEnum):
+    OCCLUDE = "occlude"  # something covers the pad: the marker is not visible
+    STALL = "stall"  # the camera stops delivering new frames
+
+
 @dataclass(frozen=True)
 class Fault:
-    kind: str  # "occlude" | "stall"
+    kind: FaultKind
     start_s: float
     duration_s: float
 
@@ -63,10 +70,10 @@ def parse_faults(items: list[str] | None) -> list[Fault]:
         try:
             kind, rest = it.split("@", 1)
             a, b = rest.split(":", 1)
-            f = Fault(kind.strip().lower(), float(a), float(b))
+            f = Fault(FaultKind(kind.strip().lower()), float(a), float(b))
         except ValueError:
-            raise ValueError(f"fault {it!r}: expected KIND@START:DURATION, e.g. occlude@3:2") from None
-        if f.kind not in ("occlude", "stall") or f.duration_s <= 0 or f.start_s < 0:
+            raise ValueError(f"fault {it!r}: expected KIND@START:DURATION with KIND occlude or stall, e.g. occlude@3:2") from None
+        if not (math.isfinite(f.start_s) and math.isfinite(f.duration_s) and f.start_s >= 0 and f.duration_s > 0):
             raise ValueError(f"fault {it!r}: kind must be occlude or stall, start >= 0, duration > 0")
         out.append(f)
     return out
@@ -86,7 +93,7 @@ class FrameSource:
     def close(self) -> None:
         pass
 
-    def fault_active(self, kind: str, t_s: float) -> bool:
+    def fault_active(self, kind: FaultKind, t_s: float) -> bool:
         if self.fault_t0 is None:
             return False
         return any(f.kind == kind and f.active(t_s - self.fault_t0) for f in self.faults)
@@ -116,14 +123,14 @@ class SimCamera(FrameSource):
         pose = await self.gt.wait_until(t_s, timeout_s)
         if pose is None:
             return None
-        if self.fault_active("stall", pose.t_s):
+        if self.fault_active(FaultKind.STALL, pose.t_s):
             return self._last  # the camera stalls: the newest frame stays the old one
         if self.gray:
             img = self.renderer.render_gray(pose.pos_ned_m, pose.quat_wxyz)
         else:
             img = self.renderer.render_rgb(pose.pos_ned_m, pose.quat_wxyz)
         visible = self.renderer.marker_in_view(pose.pos_ned_m, pose.quat_wxyz, self.rule)
-        if self.fault_active("occlude", pose.t_s):
+        if self.fault_active(FaultKind.OCCLUDE, pose.t_s):
             self._occlude(img, pose)
             visible = False
         self._last = Frame(img, pose.t_s, visible, pose, time.perf_counter())
@@ -234,7 +241,7 @@ class OpenCVSource(FrameSource):
                 got = Frame(nxt[1], nxt[0], None, None, time.perf_counter())
             if got is None:
                 return None
-            if got is not self._last and not self.fault_active("stall", got.t_s):
+            if got is not self._last and not self.fault_active(FaultKind.STALL, got.t_s):
                 got.marker_visible = self.marker_visible(got.image)
                 self._last = got
             return self._last
