@@ -501,16 +501,9 @@ def plot_charts(summary: dict[str, Any], out_dir: str | Path) -> list[Path]:
             lo.append(100 * (r - c["success_ci95"][0]) if c and r is not None else 0.0)
             hi.append(100 * (c["success_ci95"][1] - r) if c and r is not None else 0.0)
         ax.bar(x + (j - (len(ctrls) - 1) / 2) * width, rates, width, yerr=[lo, hi], capsize=3, label=ctl)
-    ax.set_xticks(x)
-    ax.set_xticklabels(suites)
     ax.set_ylim(0, 105)
-    ax.set_ylabel("success % (Wilson 95%)")
-    ax.set_title("Landing success by suite")
-    ax.legend(fontsize=8, loc="lower left")
-    fig.tight_layout()
-    p1 = out / "success_by_suite.png"
-    fig.savefig(p1, dpi=110)
-    plt.close(fig)
+    p1 = _finish_chart(plt, fig, ax, suites, "success % (Wilson 95%)", "Landing success by suite", "lower left",
+                       out / "success_by_suite.png")
 
     fig, ax = plt.subplots(figsize=(max(6.0, 1.4 * len(suites) * max(1, len(ctrls)) / 2 + 3), 4.2))
     for j, ctl in enumerate(ctrls):
@@ -530,17 +523,23 @@ def plot_charts(summary: dict[str, Any], out_dir: str | Path) -> list[Path]:
                 b.set_facecolor(col)
                 b.set_alpha(0.6)
             ax.plot([], [], "s", color=col, label=ctl)
-    ax.set_xticks(np.arange(len(suites)))
-    ax.set_xticklabels(suites)
-    ax.axhline(20.0, color="k", ls="--", lw=0.8, label="success radius")
-    ax.set_ylabel("touchdown error, cm (landed episodes)")
-    ax.set_title("Touchdown error by suite")
-    ax.legend(fontsize=8, loc="upper left")
-    fig.tight_layout()
-    p2 = out / "touchdown_error.png"
-    fig.savefig(p2, dpi=110)
-    plt.close(fig)
+    ax.axhline(100 * SUCCESS_RADIUS_M, color="k", ls="--", lw=0.8, label="success radius")
+    p2 = _finish_chart(plt, fig, ax, suites, "touchdown error, cm (landed episodes)", "Touchdown error by suite",
+                       "upper left", out / "touchdown_error.png")
     return [p1, p2]
+
+
+def _finish_chart(plt, fig, ax, suites: list[str], ylabel: str, title: str, legend_loc: str, path: Path) -> Path:
+    """Suite ticks, labels, legend; saved at 110 dpi and closed."""
+    ax.set_xticks(range(len(suites)))
+    ax.set_xticklabels(suites)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(fontsize=8, loc=legend_loc)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 _ORDER = ("paper", "randomized", "wind", "image", "latency", "marker")

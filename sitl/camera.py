@@ -47,6 +47,13 @@ def _vec(name: str, value: object, n: int) -> tuple[float, ...]:
     return tuple(_finite(f"{name}[{i}]", v) for i, v in enumerate(items))
 
 
+def _positive(name: str, value: object, unit_and_example: str) -> float:
+    v = _finite(name, value)
+    if v <= 0:
+        raise ConfigError(f"{name}: got {value!r}; must be > 0{unit_and_example}")
+    return v
+
+
 def _pos_int(name: str, value: object) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or int(value) <= 0:
         raise ConfigError(f"{name}: got {value!r}; must be a positive integer number of pixels")
@@ -215,9 +222,7 @@ class MarkerConfig:
             raise ConfigError(
                 f"marker.marker_id: got {self.marker_id!r}; {self.dictionary} holds ids 0..{n - 1}"
             )
-        size = _finite("marker.size_m", self.size_m)
-        if size <= 0:
-            raise ConfigError(f"marker.size_m: got {self.size_m!r}; must be > 0 m (e.g. 0.5)")
+        size = _positive("marker.size_m", self.size_m, " m (e.g. 0.5)")
         pad = _finite("marker.pad_size_m", self.pad_size_m)
         if pad < size:
             raise ConfigError(
@@ -253,12 +258,8 @@ class GroundConfig:
             raise ConfigError(
                 f"ground.texture: unknown texture {self.texture!r}; use one of {', '.join(GROUND_TEXTURES)}"
             )
-        size = _finite("ground.size_m", self.size_m)
-        if size <= 0:
-            raise ConfigError(f"ground.size_m: got {self.size_m!r}; must be > 0 m (e.g. 16)")
-        ppm = _finite("ground.px_per_m", self.px_per_m)
-        if ppm <= 0:
-            raise ConfigError(f"ground.px_per_m: got {self.px_per_m!r}; must be > 0 (e.g. 128)")
+        size = _positive("ground.size_m", self.size_m, " m (e.g. 16)")
+        ppm = _positive("ground.px_per_m", self.px_per_m, " (e.g. 128)")
         if size * ppm > 8192:
             raise ConfigError(
                 f"ground.px_per_m: size_m*px_per_m = {size * ppm:.0f} px exceeds 8192; lower one of them"

@@ -245,7 +245,7 @@ def add_sitl_arguments(p) -> None:
 def config_from_args(args) -> SitlConfig:
     cfg = load_sitl_config(getattr(args, "config", None))
     w = cfg.world
-    g = lambda name: getattr(args, name, None)  # noqa: E731
+    g = lambda name: getattr(args, name, None)  # noqa: E731 - a one-letter accessor keeps the override table readable
     if g("marker_ne") is not None or g("marker_size") is not None or g("marker_yaw_deg") is not None:
         m = w.marker
         w = dataclasses.replace(w, marker=dataclasses.replace(

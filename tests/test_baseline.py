@@ -136,14 +136,19 @@ def test_marker_loss_state_machine_hold_climb_abort():
     assert core.stats.losses == 1 and core.stats.aborts == 1
 
 
-def test_reacquire_after_loss():
+def _core_and_view(pos_ned_m: tuple[float, float, float]):
+    """A fresh baseline core on the default world, and its detector camera's view from a level pose."""
     wc = WorldConfig()
     cam = detector_camera(wc.camera)
     core = ArucoPBVS(wc.marker, cam, PBVSConfig())
     rend = CameraRenderer(cam, Scene.cached(wc.marker, wc.ground), channels=1)
     q = np.array([1.0, 0, 0, 0])
-    pos = np.array([0.2, 0.1, -2.0])
-    img = rend.render_gray(pos, q)
+    pos = np.array(pos_ned_m)
+    return core, pos, q, rend.render_gray(pos, q)
+
+
+def test_reacquire_after_loss():
+    core, pos, q, img = _core_and_view((0.2, 0.1, -2.0))
     blank = np.full_like(img, 128)
     t = 0.0
     core.update(img, t, pos, q)
@@ -158,13 +163,7 @@ def test_reacquire_after_loss():
 
 
 def test_below_final_approach_loss_keeps_descending_to_the_last_target():
-    wc = WorldConfig()
-    cam = detector_camera(wc.camera)
-    core = ArucoPBVS(wc.marker, cam, PBVSConfig())
-    rend = CameraRenderer(cam, Scene.cached(wc.marker, wc.ground), channels=1)
-    q = np.array([1.0, 0, 0, 0])
-    pos = np.array([0.06, 0.03, -0.75])
-    img = rend.render_gray(pos, q)
+    core, pos, q, img = _core_and_view((0.06, 0.03, -0.75))
     cmd, _ = core.update(img, 0.0, pos, q)
     assert cmd.mode is Mode.FINAL
     blank = np.full_like(img, 128)

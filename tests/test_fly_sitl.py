@@ -161,10 +161,11 @@ def test_camera_stall_holds_then_recovers(sitl, policy):
     assert "failsafe camera_stale" in r.stderr and "failsafe camera_recovered" in r.stderr
 
 
-def test_sitl_killed_stops_commanding_and_exits_nonzero(sitl, policy):
+def _fly_until_in_command(sitl, policy) -> tuple[subprocess.Popen, list[str]]:
+    """Start `mavland fly` and read its output until the policy is in command (bounded: 60 s)."""
     cmd = [PY, "-m", "mavland", "fly", "--connect", sitl.connect, "--policy", str(policy), "--no-images"]
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    lines = []
+    lines: list[str] = []
     t0 = time.time()
     try:
         for line in p.stdout:
@@ -172,6 +173,16 @@ def test_sitl_killed_stops_commanding_and_exits_nonzero(sitl, policy):
             if "policy in command" in line:
                 break
             assert time.time() - t0 < 60, "".join(lines)
+    except BaseException:
+        p.kill()
+        p.wait(5)
+        raise
+    return p, lines
+
+
+def test_sitl_killed_stops_commanding_and_exits_nonzero(sitl, policy):
+    p, lines = _fly_until_in_command(sitl, policy)
+    try:
         time.sleep(1.0)
         sitl.proc.kill()  # the autopilot dies mid-flight
         sitl.proc.wait(5)
@@ -220,16 +231,8 @@ def test_corrupt_onnx_refused_before_arming(sitl, policy, tmp_path):
 
 
 def test_ctrl_c_leaves_vehicle_landing(sitl, policy):
-    cmd = [PY, "-m", "mavland", "fly", "--connect", sitl.connect, "--policy", str(policy), "--no-images"]
-    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    lines = []
-    t0 = time.time()
+    p, lines = _fly_until_in_command(sitl, policy)
     try:
-        for line in p.stdout:
-            lines.append(line)
-            if "policy in command" in line:
-                break
-            assert time.time() - t0 < 60, "".join(lines)
         time.sleep(1.0)
         p.send_signal(signal.SIGINT)
         out, _ = p.communicate(timeout=30)

@@ -30,8 +30,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sitl.ports import companion_url  # noqa: E402
-from sitl.process import stop_process  # noqa: E402
+from sitl.ports import companion_url  # noqa: E402 - after the sys.path line: the tool runs from a checkout
+from sitl.process import stop_process  # noqa: E402 - after the sys.path line: the tool runs from a checkout
 
 
 def _policy(arg: str | None) -> Path:
@@ -93,7 +93,7 @@ def bench_inference(card: Path, n: int) -> dict:
             try:
                 net = QNetwork(obs_shape=list(pol.obs_spec.shape), n_actions=9)
                 out["torch_source"] = "untrained mavland.agent.QNetwork with the card's input shape (timing stand-in)"
-            except Exception as exc:  # noqa: BLE001
+            except Exception as exc:  # noqa: BLE001 - the torch comparison is optional: report why it is missing
                 out["torch_source"] = f"unavailable: {exc}"
         if net is not None:
             net.eval()

@@ -268,7 +268,7 @@ class Companion:
 
             self._mav_log_cb = _cb
             mlog.log_subscribe(_cb)
-        except Exception:  # noqa: BLE001
+        except Exception:  # noqa: BLE001 - logging hook is optional: MAVSDK builds without log_subscribe still fly
             pass
         cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
         self.mavsdk = Mavsdk(cfg)
@@ -421,7 +421,7 @@ class Companion:
                 try:
                     dec = self._controller_decide(frame if fresh else None, t_dec)
                     act = dec.action
-                except Exception as exc:  # noqa: BLE001
+                except Exception as exc:  # noqa: BLE001 - any controller failure is an inference failure: the failsafe monitor decides
                     inf_ok = False
                     log.warning("controller error: %s", exc)
                 visible = True
@@ -433,7 +433,7 @@ class Companion:
                         if not np.all(np.isfinite(q)):
                             raise ValueError("non-finite Q-values")
                         act = int(np.argmax(q))
-                    except Exception as exc:  # noqa: BLE001
+                    except Exception as exc:  # noqa: BLE001 - any runtime failure is an inference failure: the failsafe monitor decides
                         inf_ok = False
                         q = None
                         log.warning("inference error: %s", exc)
@@ -462,7 +462,7 @@ class Companion:
                 try:
                     q = pol.q_values(obs)
                     act = int(np.argmax(q))
-                except Exception:  # noqa: BLE001
+                except Exception:  # noqa: BLE001 - a failed re-inference only skips this tick's Q-values
                     q, act = None, -1
             if cmd.kind is CommandKind.POLICY and ctrl is not None and dec is not None:
                 sp = dec.setpoint
@@ -565,7 +565,7 @@ class Companion:
                     self.event("landed but still armed: disarming", "WARN", name="disarm")
                     try:
                         await self.action.disarm()
-                    except Exception as exc:  # noqa: BLE001
+                    except Exception as exc:  # noqa: BLE001 - LAND already holds the vehicle on the ground; a refused disarm is logged, not fatal
                         log.warning("disarm: %s", exc)
                     t_ground = self.sim_now()
             if time.perf_counter() - t_start > self.o.land_timeout_s:
@@ -607,19 +607,19 @@ class Companion:
             else:
                 try:
                     await asyncio.wait_for(self.offboard.stop(), 3.0)
-                except Exception:  # noqa: BLE001
+                except Exception:  # noqa: BLE001 - offboard may already be off (mode taken over); LAND is sent regardless
                     pass
                 await asyncio.wait_for(self.action.land(), 3.0)
                 log.warning("safe state (%s): offboard stopped, LAND", why)
             self.event(f"safe state after {why}: offboard stopped, LAND/disarm", "ERROR", name="safe_state")
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:  # noqa: BLE001 - the safe state must never raise out of an exit path; the failure is logged
             log.error("safe state (%s) failed: %s", why, exc)
 
     async def close(self) -> None:
         for unsub, h in self._subs:
             try:
                 unsub(h)
-            except Exception:  # noqa: BLE001
+            except Exception:  # noqa: BLE001 - an unsubscribe on a dead link must not stop the shutdown
                 pass
         self._subs = []
         if self.gt is not None:
@@ -630,7 +630,7 @@ class Companion:
             try:
                 self.offboard_sync = None
                 await asyncio.wait_for(asyncio.get_running_loop().run_in_executor(None, self.mavsdk._mavsdk.destroy), 5.0)
-            except Exception:  # noqa: BLE001
+            except Exception:  # noqa: BLE001 - destroying MAVSDK on a dead link must not stop the shutdown
                 pass
             self.mavsdk = None
 
