@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mavland.task import START_ALTITUDE_M
 from sitl.errors import ExitCode
 
 HELP = "fly a scripted descent over the marker; write a PNG strip of camera frames and a top-view plot"
@@ -21,7 +22,7 @@ HELP = "fly a scripted descent over the marker; write a PNG strip of camera fram
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("out/world-demo"), help="output folder")
-    p.add_argument("--start", type=float, nargs=3, default=(0.6, -0.4, 2.8), metavar=("N", "E", "ALT"),
+    p.add_argument("--start", type=float, nargs=3, default=(0.6, -0.4, START_ALTITUDE_M), metavar=("N", "E", "ALT"),
                    help="start north/east offset from the marker and altitude, metres")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--texture", default="noise", help="ground texture: noise, grass, asphalt, checker, tiles")
