@@ -26,4 +26,15 @@ class ExitCode(IntEnum):
     ABORTED = 4  # failsafe abort to LAND / RTL / HOLD: safe, but not a policy landing
     LINK_LOST = 5  # no autopilot heartbeat, or the MAVLink link was lost in flight
     TAKEOVER = 6  # the flight mode was taken over (pilot / GCS / autopilot failsafe)
+    HANGUP = 129  # SIGHUP (128 + 1): the terminal or supervisor went away; handled like Ctrl-C
     INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
+    TERMINATED = 143  # SIGTERM (128 + 15): systemd / docker / a supervisor asked us to stop; handled like Ctrl-C
+
+
+class WorldDivergedError(RuntimeError):
+    """The simulated vehicle state left the physical envelope (non-finite or absurd values).
+
+    Raised by `sitl.world.World.controller_step` (see `sitl.world.check_kinematics`) so that no
+    consumer (the training env, the SITL's telemetry) ever sees a NaN or a vehicle 10 km away;
+    the message holds the state. The SITL stops on it with `ExitCode.ERROR`.
+    """

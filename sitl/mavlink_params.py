@@ -15,6 +15,7 @@ import struct
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from sitl.fingerprint import FINGERPRINT_PARAM, world_fingerprint
 from sitl.world import WorldConfig
 
 MAV_PARAM_TYPE_INT32 = 6
@@ -74,6 +75,8 @@ def default_params(world: WorldConfig, speed: float, battery_cells: int, sysid: 
         ParamDef("SYS_AUTOSTART", INT, 4001, 4001, 4001, read_only=True, doc="PX4 generic quadrotor airframe"),
         ParamDef("SITL_OBL_LAND_T", F, 5.0, 0.0, 600.0, doc="emulator: Hold this long after offboard loss, then Land (s, sim time); 0 lands at once"),
         ParamDef("SITL_SPEED", F, speed, 0.0, 1e6, read_only=True, doc="emulator: sim-time speed-up (0 = as fast as possible)"),
+        ParamDef(FINGERPRINT_PARAM, INT, world_fingerprint(world), 0, 2**31 - 1, read_only=True,
+                 doc="emulator: fingerprint of the world a sim camera must render (sitl.fingerprint); mavland fly checks it"),
     ]
 
 

@@ -23,7 +23,8 @@ import numpy as np
 
 from sitl import mavlink_autopilot as apm
 from sitl import mavlink_telemetry as tm
-from sitl.errors import ExitCode
+from sitl.errors import ExitCode, WorldDivergedError
+from sitl.fingerprint import FINGERPRINT_PARAM
 from sitl.mavlink_link import LinkAddress, PortInUseError, UdpLink
 from sitl.mavlink_params import ParamStore, decode_value, default_params
 from sitl.mavlink_wire import IDS
@@ -274,9 +275,15 @@ class SitlServer:
         next_expire = wall0 + 1.0
         end_t = None if cfg.duration_s is None else self.t_s + cfg.duration_s
         lag_warned = False
+        self.diverged: str | None = None  # the WorldDivergedError that stopped the run (run_sitl: ExitCode.ERROR)
         while not self._stop:
             self.poll()
-            self.step()
+            try:
+                self.step()  # raises before any telemetry of the diverged state is built
+            except WorldDivergedError as exc:
+                log.error("%s; stopping the SITL", exc)
+                self.diverged = str(exc)
+                break
             if end_t is not None and self.t_s >= end_t - 1e-9:
                 break
             now = time.monotonic()
@@ -321,7 +328,7 @@ class SitlServer:
         """What a supervisor needs to know it talks to this SITL: pid, system id, bound ports, world."""
         return {
             "schema": READY_SCHEMA, "pid": os.getpid(), "sysid": self.sysid, "instance": self.cfg.instance,
-            "speed": self.cfg.speed,
+            "speed": self.cfg.speed, "world_fingerprint": int(self.params[FINGERPRINT_PARAM]),
             "links": {n: {"bind_port": k.addr.bind_port, "remote_port": k.addr.remote_port} for n, k in self.links.items()},
         }
 
@@ -352,5 +359,10 @@ def run_sitl(cfg: SitlConfig, prog: str = "python -m sitl") -> int:
         server.close()
         for sig, h in prev.items():
             signal.signal(sig, h)
+    if server.diverged:
+        summary["error"] = server.diverged
     print("SITL_SUMMARY " + json.dumps(summary), flush=True)
+    if server.diverged:
+        print(f"{prog}: error: {server.diverged}", file=sys.stderr, flush=True)
+        return ExitCode.ERROR
     return ExitCode.OK

@@ -151,7 +151,7 @@ def test_companion_never_imports_torch(card):
         "from mavland.policy_runtime import load_policy\n"
         f"pol = load_policy({str(card)!r}, threads=1)\n"
         "import numpy as np; pol.q_values(np.zeros(pol.obs_spec.shape, np.uint8))\n"
-        "c = app.Companion(app.FlyOptions(policy=%r))\n"
+        "c = app.Flight(app.FlyOptions(policy=%r))\n"
         "assert 'torch' not in sys.modules, 'torch imported'\n"
         "print('ok')\n" % str(card)
     )

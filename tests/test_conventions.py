@@ -71,7 +71,8 @@ def test_no_sitl_file_imports_mavland():
 
 def test_exit_code_table():
     assert {c.name: int(c) for c in ExitCode} == {"OK": 0, "ERROR": 1, "USAGE": 2, "REFUSED": 3, "ABORTED": 4,
-                                                   "LINK_LOST": 5, "TAKEOVER": 6, "INTERRUPTED": 130}
+                                                   "LINK_LOST": 5, "TAKEOVER": 6, "HANGUP": 129, "INTERRUPTED": 130,
+                                                   "TERMINATED": 143}
     doc = (ROOT / "docs" / "COMPANION.md").read_text(encoding="utf-8")
     table = doc[doc.index("## Exit codes"):]
     for c in ExitCode:

@@ -130,13 +130,13 @@ def test_policy_runtime_honours_threads_and_requires_task_altitudes(tmp_path):
 def test_companion_threads_option_reaches_the_runtime():
     import asyncio
 
-    from mavland.companion.app import Companion, FlyOptions
+    from mavland.companion.app import Flight, FlyOptions
 
     async def prepared_threads() -> int:
-        c = Companion(FlyOptions(policy=str(ROOT / "policies" / "ddqn_landing.json"), threads=2))
-        await c.prepare()
+        c = Flight(FlyOptions(policy=str(ROOT / "policies" / "ddqn_landing.json"), threads=2))
+        await c.run_state_prepare()
         try:
-            return c.pol.threads
+            return c.decider.policy.threads
         finally:
             await c.close()
 

@@ -19,7 +19,6 @@ import argparse
 import asyncio
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -31,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from sitl.ports import companion_url  # noqa: E402 - after the sys.path line: the tool runs from a checkout
-from sitl.process import stop_process  # noqa: E402 - after the sys.path line: the tool runs from a checkout
+from sitl.process import start_sitl, stop_process  # noqa: E402 - after the sys.path line: the tool runs from a checkout
 
 
 def _policy(arg: str | None) -> Path:
@@ -137,41 +136,44 @@ def bench_rerun(n: int) -> dict:
 def bench_flight(card: Path, soak_s: float, speed: float, instance: int) -> dict:
     """One long policy flight against the SITL: hover-altitude soak (descent disabled by a high
     takeoff and a long max-flight), then the loop's latency and deadline statistics."""
-    py = sys.executable
     log = open(Path(tempfile.mkdtemp()) / "sitl.log", "w")
-    sitl = subprocess.Popen([py, "-m", "sitl", "--speed", str(speed), "--gt-rate", "50", "--instance", str(instance),
-                             "--gcs-port", "0", "--start-ned", "0.5", "0.3", "0"], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+    sitl, _ = start_sitl(["--speed", str(speed), "--gt-rate", "50", "--instance", str(instance), "--gcs-port", "0",
+                          "--start-ned", "0.5", "0.3", "0"], log)
     try:
-        time.sleep(1.0)
         from mavland.companion import app as A
 
         opts = A.FlyOptions(policy=str(card), connect=companion_url(instance), max_flight_s=soak_s,
                             save=str(Path(tempfile.mkdtemp()) / "soak.rrd"))
-        c = A.Companion(opts)
+        c = A.Flight(opts)
         ticks: list[float] = []
 
         async def go() -> dict:
-            await c.prepare()
-            await c.connect()
-            await c.takeoff()
-            # soak: keep the policy in the loop at hover (the descent is replaced by 0 so the flight lasts soak_s)
+            # soak: keep the policy in the loop at hover (the descent is replaced by 0 so the flight lasts
+            # soak_s); the state machine ends it with its max-flight LAND
             import mavland.actions as acts
 
             orig = acts.action_to_velocity
             acts.action_to_velocity = lambda a, *x, **k: (*orig(a)[:2], 0.0)
-            orig_send = c.send
+            orig_run = c.run_state_descend
 
-            def send(vx, vy, vz):
-                ticks.append(time.perf_counter())
-                orig_send(vx, vy, vz)
+            async def descend():  # time-stamp every setpoint the loop sends
+                orig_send = c.vehicle.send_velocity_body
 
-            c.send = send
-            try:
-                how = await c.control_loop()
-            finally:
-                acts.action_to_velocity = orig
-            await c.abort(A.AbortAction.LAND)
-            return {"ended": how}
+                async def send(vx, vy, vz):
+                    ticks.append(time.perf_counter())
+                    await orig_send(vx, vy, vz)
+
+                c.vehicle.send_velocity_body = send
+                try:
+                    return await orig_run()
+                finally:
+                    c.vehicle.send_velocity_body = orig_send
+                    acts.action_to_velocity = orig
+
+            c.run_state_descend = descend
+            await c.run()
+            await c.close()
+            return {"ended": c.outcome, "states": [f"{a}->{b}" for a, b, _ in c.history]}
 
         t0 = time.perf_counter()
         res = asyncio.run(go())

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import re
 import sys
 
 HELP = ("fly a landing policy (or the classical aruco-pbvs controller) on a PX4-style vehicle through MAVLink "
@@ -42,10 +43,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-flight", type=float, default=150.0, metavar="S", help="sim seconds of policy control before LAND")
     p.add_argument("--offline", action="store_true", help="no vehicle: run a recorded video through the policy and log it")
     p.add_argument("--no-images", action="store_true", help="do not log camera frames")
-    p.add_argument("--connect-timeout", type=float, default=20.0, metavar="S")
+    p.add_argument("--connect-timeout", type=float, default=20.0, metavar="S",
+                   help="wall seconds to wait for the autopilot's heartbeat (default 20)")
+    p.add_argument("--on-interrupt", choices=("land", "hold", "rtl"), default="land",
+                   help="in the air on Ctrl-C / SIGTERM / SIGHUP / an error: LAND (default), HOLD or RTL, and wait "
+                        "(bounded) until landed and disarmed; a second signal stops waiting")
     p.add_argument("--result-json", metavar="PATH",
                    help="write the flight result (outcome, exit code, touchdown error, decisions, failsafes, controller "
                         "statistics) here as JSON when the flight ends; what `mavland benchmark --via sitl` and `mavland demo` read")
+
+
+_URL = re.compile(r"^(udpin|udpout|tcpin|tcpout)://[^:/\s]*:\d{1,5}$|^serial://[^:\s]+(:\d+)?$")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -58,8 +66,12 @@ def run(args: argparse.Namespace) -> int:
         params = FailsafeParams.parse_overrides(args.param)
         faults = parse_faults(args.fault)
     except ValueError as exc:
-        print(f"mavland fly: {exc}", file=sys.stderr)
+        print(f"mavland fly: error: {exc}", file=sys.stderr)
         return ExitCode.REFUSED
+    if not _URL.match(args.connect):
+        print(f"mavland fly: error: --connect {args.connect!r}: expected a MAVSDK URL such as udpin://0.0.0.0:14540, "
+              "udpout://HOST:PORT, tcpout://HOST:PORT or serial:///dev/ttyACM0:921600", file=sys.stderr)
+        return ExitCode.USAGE
     if args.takeoff_alt_m is not None and args.controller is None:
         print("mavland fly: --takeoff-alt is for --controller; a policy takes off to its card's start altitude",
               file=sys.stderr)
@@ -71,12 +83,18 @@ def run(args: argparse.Namespace) -> int:
     if args.offline and args.camera == "sim":
         print("mavland fly: --offline needs a recorded video as --camera", file=sys.stderr)
         return ExitCode.USAGE
-    opts = FlyOptions(policy=args.policy, controller=args.controller, takeoff_alt_m=args.takeoff_alt_m, connect=args.connect, camera=args.camera, calibration=args.calibration,
-                      hfov_deg=args.hfov_deg, world=args.world, save=args.save, spawn_viewer=args.spawn_viewer,
-                      gt_port=args.gt_port, failsafe=params, faults=faults, final=args.final,
-                      max_flight_s=args.max_flight, offline=args.offline, log_images=not args.no_images,
-                      connect_timeout_s=args.connect_timeout, result_json=args.result_json)
+    try:
+        opts = FlyOptions(policy=args.policy, controller=args.controller, takeoff_alt_m=args.takeoff_alt_m,
+                          connect=args.connect, camera=args.camera, calibration=args.calibration,
+                          hfov_deg=args.hfov_deg, world=args.world, save=args.save, spawn_viewer=args.spawn_viewer,
+                          gt_port=args.gt_port, failsafe=params, faults=faults, final=args.final,
+                          on_interrupt=args.on_interrupt, max_flight_s=args.max_flight, offline=args.offline,
+                          log_images=not args.no_images, connect_timeout_s=args.connect_timeout,
+                          result_json=args.result_json)
+    except ValueError as exc:
+        print(f"mavland fly: error: {exc}", file=sys.stderr)
+        return ExitCode.USAGE
     try:
         return asyncio.run(fly(opts))
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # only before / after the flight's own signal handlers are in place
         return ExitCode.INTERRUPTED

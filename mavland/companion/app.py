@@ -1,82 +1,128 @@
-"""The offboard companion app: fly the exported landing policy (or a classical controller,
-`--controller aruco-pbvs`) through MAVLink (MAVSDK 4).
+"""The offboard companion app as one explicit flight state machine (`mavland fly`).
 
-Sequence (`fly(opts)`):
- 1. load the world (the same TOML the SITL was started with) and the policy (torch-free
-    onnxruntime + card); open the frame source; validate the card against camera + actions.
-    Any problem -> `PolicyCardError`, exit 3, the vehicle is never armed;
- 2. connect as ComponentType.COMPANION_COMPUTER, wait for the autopilot and `health_all_ok`;
- 3. MIS_TAKEOFF_ALT := the policy's start altitude (action.set_takeoff_altitude), arm, take off,
-    stabilise (altitude within 0.15 m and speed < 0.15 m/s for `stabilise_s` sim seconds);
- 4. zero-velocity setpoint first, then offboard.start();
- 5. the control loop at the policy's decision rate in SIM time: decision k happens at
-    t0 + k / rate on the ground-truth clock (the sim camera renders the true pose at that
-    timestamp), so an accelerated SITL runs the policy at its trained rate in sim seconds; the
-    companion sends one BODY_NED velocity setpoint per decision (vx, vy from the action, vz the
-    fixed descent) and MAVSDK repeats the latest at 20 Hz wall, both feeding PX4's offboard
-    watchdog (COM_OF_LOSS_T);
- 6. landing hand-over: once the vehicle's altitude is <= the policy's terminal altitude
-    (card task.land_altitude_m, 0.20 m: the training episode's end; the policy never saw lower)
-    the companion switches to the autopilot's LAND (PX4 AUTO.LAND: holds x-y, descends at
-    MPC_LAND_SPEED, land detector, auto-disarm after COM_DISARM_LAND); it then waits for disarm
-    and disarms itself if the vehicle sits landed but armed. `--final descend` instead keeps
-    descending in offboard at zero lateral speed until landed, then disarms;
- 7. touchdown error = horizontal distance of the TRUE position (ground-truth stream) from the
-    marker centre once disarmed; printed as `touchdown error: 0.07 m` and stored in the .rrd.
+Modelled on PX4's navigator/precland.cpp: an explicit state enum, one `run_state_*` coroutine per
+state that returns the next state, every transition through one guarded function (`_transition`,
+checked against `TRANSITIONS`), each fallback logged once.
 
-A classical controller (`FlyOptions.controller`, `mavland.companion.controllers`) flies the same
-sequence: take-off to `takeoff_alt_m` (2.8 m, the in-process start), hand-over at 0.20 m; the sim
-camera renders the controller's `required_camera` (640x640 grey) from the same true pose, and the
-controller gets the vehicle pose the frame was rendered from (sim) or the telemetry (real camera).
-It handles marker loss itself (HOLD/CLIMB/ABORT): the policy's marker-lost failsafe is not run for
-it, and its ABORT mode is the app's abort (CMP_MKR_ACT). The other failsafes apply unchanged.
+    PREPARE -> CONNECT -> HEALTH -> ARM -> TAKEOFF -> OFFBOARD -> DESCEND -> HANDOVER -> LANDED
+                                                                    |-> ABORT (failsafe: LAND / RTL / HOLD) -> ABORTED
+    any armed state, on a signal or an error:  SAFE_LAND (in the air) / SAFE_DISARM (on the ground)
+    terminal: LANDED, ABORTED, REFUSED, LINK_LOST, TAKEOVER, INTERRUPTED, FAILED
 
-Ctrl-C / any exception -> `_safe_state`: if we are commanding in offboard, stop offboard and
-LAND (in the air) or disarm (on the ground); the vehicle is never left in offboard with nobody
-feeding it. Link loss and mode take-over only stop commanding (never fight the pilot).
+ PREPARE   load the world (the TOML the SITL got), the policy card or the controller, the frame
+           source; validate the card against camera and actions. Any problem: REFUSED (exit 3),
+           nothing is connected, the vehicle is never armed.
+ CONNECT   MAVSDK as a companion computer; wait (bounded) for the autopilot's heartbeat.
+ HEALTH    `health_all_ok`; with `--camera sim` also the ground-truth stream and the SITL's world
+           fingerprint (`sitl.fingerprint`): a SITL flying another world is REFUSED.
+ ARM       MIS_TAKEOFF_ALT := the card's start altitude, arm.
+ TAKEOFF   take off, stabilise (within 0.15 m and < 0.15 m/s for `stabilise_s` sim seconds, Hold).
+ OFFBOARD  zero setpoint, `offboard.start()`.
+ DESCEND   the control loop at the decision rate in SIM time (`_decide_once`); hand-over when the
+           altitude is <= the card's land altitude; failsafes (`FailsafeMonitor`) may abort.
+ HANDOVER  AUTO.LAND (or `--final descend`: keep descending in offboard), wait until disarmed.
+ ABORT     the failsafe's action (CMP_MKR_ACT: LAND / RTL / HOLD); LAND and RTL wait for disarm.
+ SAFE_LAND / SAFE_DISARM   the way out of a signal or an error (table in docs/COMPANION.md).
+
+Ways out: SIGINT, SIGTERM and SIGHUP are handled in every state (`_on_signal`): before arming the
+app just exits; armed on the ground it disarms; in the air it lands (`--on-interrupt land|hold|rtl`)
+and waits, bounded, until landed and disarmed or the link is lost. In HANDOVER / ABORT / SAFE_*
+the vehicle is already in the autopilot's hands: the first signal lets the landing finish, a second
+stops waiting (the autopilot's LAND continues). Link loss and a mode take-over only stop
+commanding (never fight the pilot). A touchdown error is reported only for a flight seen landed and
+disarmed on the ground.
 """
 
 from __future__ import annotations
 
 import asyncio
+import enum
 import json
 import logging
 import math
 import os
+import signal
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from mavland import actions as A
 from mavland.companion.card_check import validate_card
+from mavland.companion.deciders import ControllerDecider, Decider, Decision, PolicyDecider
 from mavland.companion.failsafes import AbortAction, CommandKind, FailsafeMonitor, FailsafeParams, Observation, State
 from mavland.companion.frame_sources import Fault, FrameSource, open_frame_source
 from mavland.companion.rerun_log import FlightLog
+from mavland.companion.vehicle import Telemetry, Vehicle, VehicleError
 from mavland.observation import FrameStacker
-from mavland.policy_runtime import OnnxPolicy, PolicyCardError, load_policy
-from sitl.errors import ExitCode
+from mavland.policy_runtime import PolicyCardError, load_policy
+from sitl.errors import ConfigError, ExitCode
 from sitl.ports import companion_url, instance_for_api_port, px4_ports
 
 log = logging.getLogger(__name__)
 
-
-RESULT_SCHEMA = "mavland.flight-result/1"  # `mavland fly --result-json`: `Companion.summary` + this tag
+RESULT_SCHEMA = "mavland.flight-result/1"  # `mavland fly --result-json`: `Flight.summary` + this tag
+ON_INTERRUPT = ("land", "hold", "rtl")
 
 
 class FlightError(RuntimeError):
+    """A flight step failed; `code` is the exit code it means (`ExitCode`)."""
+
     def __init__(self, msg: str, code: int = ExitCode.ERROR) -> None:
         super().__init__(msg)
         self.code = code
 
 
+class FlightState(enum.Enum):
+    PREPARE = "prepare"
+    CONNECT = "connect"
+    HEALTH = "health"
+    ARM = "arm"
+    TAKEOFF = "takeoff"
+    OFFBOARD = "offboard"
+    DESCEND = "descend"
+    HANDOVER = "handover"
+    ABORT = "abort"
+    SAFE_LAND = "safe_land"
+    SAFE_DISARM = "safe_disarm"
+    # terminal
+    LANDED = "landed"
+    ABORTED = "aborted"
+    REFUSED = "refused"
+    LINK_LOST = "link_lost"
+    TAKEOVER = "takeover"
+    INTERRUPTED = "interrupted"
+    FAILED = "failed"
+
+
+S = FlightState
+TERMINAL = frozenset({S.LANDED, S.ABORTED, S.REFUSED, S.LINK_LOST, S.TAKEOVER, S.INTERRUPTED, S.FAILED})
+_OUT = frozenset({S.INTERRUPTED, S.FAILED, S.LINK_LOST})  # every state may end in these
+TRANSITIONS: dict[FlightState, frozenset[FlightState]] = {
+    S.PREPARE: frozenset({S.CONNECT, S.REFUSED}) | _OUT,
+    S.CONNECT: frozenset({S.HEALTH}) | _OUT,
+    S.HEALTH: frozenset({S.ARM, S.REFUSED}) | _OUT,
+    S.ARM: frozenset({S.TAKEOFF, S.SAFE_DISARM, S.TAKEOVER}) | _OUT,
+    S.TAKEOFF: frozenset({S.OFFBOARD, S.SAFE_LAND, S.SAFE_DISARM, S.TAKEOVER}) | _OUT,
+    S.OFFBOARD: frozenset({S.DESCEND, S.SAFE_LAND, S.SAFE_DISARM, S.TAKEOVER}) | _OUT,
+    S.DESCEND: frozenset({S.HANDOVER, S.ABORT, S.SAFE_LAND, S.SAFE_DISARM, S.TAKEOVER}) | _OUT,
+    S.HANDOVER: frozenset({S.LANDED, S.SAFE_LAND, S.SAFE_DISARM, S.TAKEOVER}) | _OUT,
+    S.ABORT: frozenset({S.ABORTED, S.SAFE_DISARM}) | _OUT,
+    S.SAFE_LAND: frozenset({S.SAFE_DISARM}) | _OUT,
+    S.SAFE_DISARM: _OUT,
+}
+# States whose work is the autopilot's already (LAND / RTL / HOLD in progress): a first signal
+# lets them finish, a second one stops waiting.
+_LET_FINISH = frozenset({S.ABORT, S.SAFE_LAND, S.SAFE_DISARM})
+_SIGNAL_CODES = {signal.SIGINT: ExitCode.INTERRUPTED, signal.SIGTERM: ExitCode.TERMINATED, signal.SIGHUP: ExitCode.HANGUP}
+
+
 @dataclass
 class FlyOptions:
     policy: str | None = None  # a policy card, or ...
-    controller: str | None = None  # ... a classical controller (mavland.companion.controllers.CONTROLLERS)
-    takeoff_alt_m: float | None = None  # controller only: take-off altitude (default 2.8 m)
+    controller: str | None = None  # ... a classical controller (mavland.controller_registry)
+    takeoff_alt_m: float | None = None  # controller only: take-off altitude (default: mavland.task.START_ALTITUDE_M)
     connect: str = companion_url(0)
     camera: str = "sim"
     calibration: str | None = None
@@ -88,37 +134,31 @@ class FlyOptions:
     failsafe: FailsafeParams = field(default_factory=FailsafeParams)
     faults: list[Fault] = field(default_factory=list)
     final: str = "land"  # "land" (hand over to AUTO.LAND) | "descend" (keep descending in offboard)
+    on_interrupt: str = "land"  # in the air on a signal / error: "land" | "hold" | "rtl"
     connect_timeout_s: float = 20.0  # wall
     health_timeout_s: float = 30.0  # wall
     stabilise_s: float = 1.0  # sim
     max_flight_s: float = 150.0  # sim seconds of policy control before giving up (-> LAND)
-    land_timeout_s: float = 60.0  # wall seconds waiting for disarm after the hand-over
+    land_timeout_s: float = 60.0  # wall seconds waiting for disarm after LAND / RTL
     frame_wait_s: float = 0.3  # wall seconds to wait for a frame / ground-truth sample
     threads: int = 1
-    result_json: str | None = None  # write the flight result (`Companion.summary`) here as JSON
+    result_json: str | None = None  # write the flight result (`Flight.summary`) here as JSON
     log_images: bool = True
     offline: bool = False  # no vehicle: a recorded video drives the pipeline
 
-
-@dataclass
-class Telemetry:
-    """Latest vehicle telemetry from MAVSDK callbacks (its own thread; plain attribute stores)."""
-
-    pos_ned: tuple[float, float, float] = (math.nan, math.nan, math.nan)
-    vel_ned: tuple[float, float, float] = (math.nan, math.nan, math.nan)
-    quat_wxyz: tuple[float, float, float, float] = (math.nan, math.nan, math.nan, math.nan)
-    mode: str = "UNKNOWN"
-    armed: bool = False
-    landed: str = "UNKNOWN"
-    stamp: float = 0.0  # perf_counter of the latest telemetry of any kind
-    mode_changes: list[tuple[float, str]] = field(default_factory=list)
-
-    @property
-    def altitude_m(self) -> float:
-        return -self.pos_ned[2]
-
-    def age_s(self) -> float:
-        return time.perf_counter() - self.stamp if self.stamp else math.inf
+    def __post_init__(self) -> None:
+        if self.final not in ("land", "descend"):
+            raise ValueError(f"final = {self.final!r}: use land or descend")
+        if self.on_interrupt not in ON_INTERRUPT:
+            raise ValueError(f"on_interrupt = {self.on_interrupt!r}: use {', '.join(ON_INTERRUPT)}")
+        for name in ("connect_timeout_s", "health_timeout_s", "max_flight_s", "land_timeout_s", "frame_wait_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} = {v!r}: must be a finite number of seconds > 0")
+        if not (math.isfinite(self.stabilise_s) and self.stabilise_s >= 0):
+            raise ValueError(f"stabilise_s = {self.stabilise_s!r}: must be >= 0")
+        if isinstance(self.threads, bool) or not isinstance(self.threads, int) or not 1 <= self.threads <= 64:
+            raise ValueError(f"threads = {self.threads!r}: must be an integer in 1..64")
 
 
 def _gt_port_for(connect: str) -> int:
@@ -129,34 +169,174 @@ def _gt_port_for(connect: str) -> int:
     return px4_ports(instance_for_api_port(port) or 0).gt_remote
 
 
-class Companion:
-    def __init__(self, opts: FlyOptions) -> None:
-        from sitl.sitl_config import load_world_config
+class Flight:
+    """One flight of `mavland fly`: resources, the state machine, the result."""
 
+    def __init__(self, opts: FlyOptions) -> None:
         self.o = opts
-        self.world = load_world_config(opts.world)
-        self.marker_ne = tuple(float(v) for v in self.world.marker.centre_ne_m)
-        self.pol: OnnxPolicy | None = None
-        self.ctrl = None  # CompanionController when flying a classical controller
+        self.state = S.PREPARE
+        self.world = None
+        self.decider: Decider | None = None
         self.src: FrameSource | None = None
         self.gt = None
-        self.flog = FlightLog(opts.save, opts.spawn_viewer, controller=opts.controller is not None)
+        self.vehicle: Vehicle | None = None
         self.tel = Telemetry()
+        self.flog = FlightLog(opts.save, opts.spawn_viewer, controller=opts.controller is not None)
         self.fs = FailsafeMonitor(opts.failsafe)
-        self.mavsdk = None
-        self.action = self.offboard = self.offboard_sync = None
-        self.commanding = False  # offboard started by us and not yet handed back
-        self.armed_by_us = False
+        self.marker_ne = (0.0, 0.0)
+        self.commanding = False  # offboard started by us and not handed back
+        self.touched_down = False  # seen landed and disarmed on the ground
+        self.touchdown_error_m: float | None = None
+        self.outcome = "error"
+        self.code: int = ExitCode.ERROR
+        self.signals: list[str] = []
+        self.error: BaseException | None = None
+        self.abort_action = AbortAction(opts.failsafe.CMP_MKR_ACT)
+        self.abort_reason = "abort"
         self.steps = 0
         self.latencies_ms: list[float] = []
         self.actions_hist = [0] * A.N_ACTIONS
-        self.modes_hist: dict[str, int] = {}
         self.events: list[dict] = []
-        self.result: dict = {}
-        self._subs: list = []
-        self._t_sim0 = None
+        self.history: list[tuple[str, str, str]] = []  # (from, to, why)
+        self._task: asyncio.Task | None = None
+        self._t_sim0: float | None = None
+        self._last_sp = (0.0, 0.0, 0.0)
+        self._logged_pose = None
 
-    # ------------------------------------------------------------------ helpers
+    # ================================================================ the machine
+    async def run(self) -> int:
+        """Run the state machine to a terminal state; returns the exit code. Errors never escape:
+        each has a defined way out (`_after_error`); signals reach it through `_on_signal`."""
+        while self.state not in TERMINAL:
+            handler = getattr(self, f"run_state_{self.state.value}")
+            self._task = asyncio.create_task(handler())
+            try:
+                nxt, why = await self._task
+            except asyncio.CancelledError:
+                if not self.signals:
+                    raise  # cancelled from outside (not by a signal): the caller owns this task
+                nxt, why = self._after_signal()
+            except Exception as exc:  # noqa: BLE001 - every error of a state has a defined way out (_after_error)
+                nxt, why = self._after_error(exc)
+            finally:
+                self._task = None
+            self._transition(nxt, why)
+        return self.code
+
+    def install_signal_handlers(self) -> list[int]:
+        """SIGINT / SIGTERM / SIGHUP -> `_on_signal` (the running loop must be in the main thread)."""
+        loop = asyncio.get_running_loop()
+        installed = []
+        for sig in _SIGNAL_CODES:
+            try:
+                loop.add_signal_handler(sig, self._on_signal, sig)
+                installed.append(sig)
+            except (NotImplementedError, RuntimeError, ValueError):  # not the main thread: the caller handles signals
+                pass
+        return installed
+
+    def _transition(self, to: FlightState, why: str) -> None:
+        """The one place the state changes: checked against TRANSITIONS, logged once."""
+        frm = self.state
+        if to not in TRANSITIONS.get(frm, frozenset()):
+            # a transition the table does not allow is a bug: fail safe, never silently continue
+            log.error("illegal transition %s -> %s (%s): failing safe", frm.name, to.name, why)
+            self.error = self.error or RuntimeError(f"illegal transition {frm.name} -> {to.name}")
+            to = S.FAILED if frm in _LET_FINISH else self._safe_state_for(frm, why)
+            if to not in TRANSITIONS.get(frm, frozenset()):
+                to = S.FAILED
+        self.history.append((frm.name, to.name, why))
+        log.info("state %s -> %s: %s", frm.name, to.name, why)
+        self.flog.event(self.sim_now(), f"state {frm.name} -> {to.name}: {why}", "INFO")
+        self.state = to
+        if to in TERMINAL:
+            self._finish_terminal(to)
+
+    def _finish_terminal(self, to: FlightState) -> None:
+        sig = self.signals[0] if self.signals else None
+        sig_code = _SIGNAL_CODES.get(getattr(signal, sig)) if sig else None
+        if to is S.LANDED:
+            self.outcome, self.code = "landed", ExitCode.OK
+        elif to is S.ABORTED:
+            self.outcome = "aborted_timeout" if self.abort_reason == "timeout" else f"aborted_{self.abort_action.name.lower()}"
+            self.code = ExitCode.ABORTED
+        elif to is S.REFUSED:
+            self.outcome, self.code = "refused", ExitCode.REFUSED
+        elif to is S.LINK_LOST:
+            self.outcome, self.code = "link_lost", ExitCode.LINK_LOST
+        elif to is S.TAKEOVER:
+            self.outcome, self.code = "takeover", ExitCode.TAKEOVER
+        elif to is S.INTERRUPTED:
+            self.outcome, self.code = "interrupted", sig_code or ExitCode.INTERRUPTED
+        else:
+            self.outcome = "error"
+            self.code = getattr(self.error, "code", ExitCode.ERROR) if self.error is not None else ExitCode.ERROR
+
+    # ------------------------------------------------------------- ways out
+    def _on_signal(self, sig: int) -> None:
+        name = signal.Signals(sig).name
+        self.signals.append(name)
+        st = self.state
+        if len(self.signals) == 1:
+            if st in _LET_FINISH or (st is S.HANDOVER and not self.commanding):
+                log.warning("%s in %s: the autopilot is landing the vehicle; waiting for it (again to stop waiting)", name, st.name)
+                self.event(f"{name}: letting the autopilot finish ({st.name})", "WARN", name="signal")
+                return
+            log.warning("%s in %s: going to the safe state", name, st.name)
+            self.event(f"{name} in {st.name}: safe state", "WARN", name="signal")
+        else:
+            log.warning("%s again in %s: stop waiting", name, st.name)
+            self.event(f"{name} again: stop waiting (the autopilot keeps its mode)", "WARN", name="signal")
+        if self._task is not None and not self._task.done():
+            self._task.cancel()
+
+    def _in_air(self) -> bool:
+        return self.tel.armed and self.tel.in_air
+
+    def _safe_state_for(self, st: FlightState, why: str) -> FlightState:
+        """The safe action of state `st` (docs/COMPANION.md, 'State x event -> action')."""
+        if st in (S.PREPARE, S.CONNECT, S.HEALTH) or self.vehicle is None:
+            return S.INTERRUPTED if self.signals else S.FAILED
+        if self._in_air():
+            return S.SAFE_LAND
+        if self.tel.armed:
+            return S.SAFE_DISARM
+        return S.INTERRUPTED if self.signals else S.FAILED
+
+    def _after_signal(self) -> tuple[FlightState, str]:
+        st = self.state
+        why = f"{self.signals[-1]} in {st.name}"
+        if len(self.signals) > 1 or st in _LET_FINISH:
+            self.commanding = False
+            return S.INTERRUPTED, why + ": stopped waiting; the autopilot keeps its mode"
+        return self._safe_state_for(st, why), why
+
+    def _after_error(self, exc: BaseException) -> tuple[FlightState, str]:
+        st = self.state
+        self.error = exc
+        code = getattr(exc, "code", None)
+        if isinstance(exc, (PolicyCardError, ConfigError)) or (code == ExitCode.REFUSED and not self.tel.armed):
+            log.error("REFUSED before arming: %s", exc)
+            self.event(f"refused before arming: {exc}", "ERROR", name="refused")
+            return S.REFUSED, str(exc)
+        if isinstance(exc, (FlightError, VehicleError)):
+            log.error("%s", exc)
+        else:
+            log.exception("flight failed in %s: %s", st.name, exc)
+        self.event(f"error in {st.name}: {type(exc).__name__}: {exc}", "ERROR", name="error")
+        if code == ExitCode.LINK_LOST:
+            self.commanding = False
+            return S.LINK_LOST, str(exc)
+        if code == ExitCode.TAKEOVER:
+            self.commanding = False
+            return S.TAKEOVER, str(exc)
+        if st in _LET_FINISH:  # the safe action itself failed: nothing more we can command
+            self.commanding = False
+            return S.FAILED, f"{st.name} failed: {exc}"
+        nxt = self._safe_state_for(st, str(exc))
+        return nxt, f"{type(exc).__name__} in {st.name}"
+
+    # ================================================================ helpers
     def sim_now(self) -> float:
         if self.gt is not None and self.gt.latest is not None:
             return self.gt.latest.t_s
@@ -170,54 +350,125 @@ class Companion:
         self.events.append({"t_s": round(t, 3), "name": name or "info", "level": level, "text": text})
         self.flog.event(t, text, level)
 
-    def _status(self, pose: bool = True) -> None:
+    def _status(self) -> None:
         self.flog.status(self.sim_now(), self.tel.mode, self.tel.armed)
-        if pose and self.gt is not None and self.gt.latest is not None and self.gt.latest is not getattr(self, "_logged_pose", None):
-            g = self.gt.latest
+        g = self.gt.latest if self.gt is not None else None
+        if g is not None and g is not self._logged_pose:
             self._logged_pose = g
             self.flog.pose(g.t_s, g.pos_ned_m, g.quat_wxyz, self.marker_ne)
 
-    # ------------------------------------------------------------- set-up (1)
-    @property
-    def flier(self):  # the policy card or the controller: start/land altitudes, rate
-        return self.ctrl if self.ctrl is not None else self.pol
+    async def _sleep_sim(self, dt: float) -> None:
+        if self.gt is not None and self.gt.latest is not None:
+            await self.gt.wait_until(self.gt.latest.t_s + dt, max(1.0, 5 * dt))
+        else:
+            await asyncio.sleep(dt)
 
-    async def prepare(self) -> None:
+    def _speed_estimate(self) -> float:
+        if self.gt is None or len(self.gt.poses) < 10:
+            return 1.0
+        a, b = self.gt.poses[0], self.gt.poses[-1]
+        return max(0.1, (b.t_s - a.t_s) / max(1e-3, b.wall_s - a.wall_s))
+
+    def _link_lost(self) -> bool:
+        return self.tel.age_s() > self.o.failsafe.CMP_LINK_T
+
+    async def _wait_landed_disarmed(self, what: str) -> None:
+        """Bounded wait (land_timeout_s wall) until the vehicle is disarmed on the ground; disarms it
+        after 4 s sim landed-but-armed. Sets the touchdown; FlightError on timeout / link loss."""
+        t_start = time.perf_counter()
+        t_ground = None
+        while self.tel.armed:
+            await self._sleep_sim(0.1)
+            self._status()
+            if self._link_lost():
+                raise FlightError(f"autopilot link lost during {what}: the autopilot's own land detector decides",
+                                  ExitCode.LINK_LOST)
+            if self.tel.landed == "ON_GROUND":
+                t_ground = t_ground or self.sim_now()
+                if self.sim_now() - t_ground > 4.0:  # landed but the autopilot did not auto-disarm
+                    self.event("landed but still armed: disarming", "WARN", name="disarm")
+                    try:
+                        await self.vehicle.disarm()
+                    except Exception as exc:  # noqa: BLE001 - LAND holds the vehicle on the ground; a refused disarm is retried
+                        log.warning("disarm: %s", exc)
+                    t_ground = self.sim_now()
+            if time.perf_counter() - t_start > self.o.land_timeout_s:
+                raise FlightError(f"not disarmed {self.o.land_timeout_s:.0f} s after {what}")
+        self.commanding = False
+        await self._sleep_sim(0.1)
+        self._status()
+        if self.tel.landed == "ON_GROUND" or self.tel.altitude_m < 0.15:
+            self.touched_down = True
+            self.touchdown_error_m = self._horizontal_error()
+        self.event("disarmed", name="disarmed")
+
+    def _horizontal_error(self) -> float | None:
+        if self.gt is None or self.gt.latest is None:
+            return None
+        p = self.gt.latest.pos_ned_m
+        return float(math.hypot(p[0] - self.marker_ne[0], p[1] - self.marker_ne[1]))
+
+    async def _land_like(self, how: str) -> None:
+        """Hand the vehicle to the autopilot: LAND / RTL / HOLD (offboard stops with it)."""
+        v = self.vehicle
+        self.commanding = False
+        if how == "hold":
+            await v.hold()
+        elif how == "rtl":
+            await v.return_to_launch()
+        else:
+            await v.land()
+
+    # ================================================================ the states
+    async def run_state_prepare(self) -> tuple[FlightState, str]:
+        from sitl.sitl_config import load_world_config
+
         o = self.o
         if (o.policy is None) == (o.controller is None):
             raise PolicyCardError("give exactly one of --policy CARD or --controller NAME")
+        self.world = load_world_config(o.world)
+        self.marker_ne = (float(self.world.marker.centre_ne_m[0]), float(self.world.marker.centre_ne_m[1]))
         if o.controller is not None:
             await self._prepare_controller()
-            return
-        self.pol = load_policy(o.policy, o.threads)
+        else:
+            await self._prepare_policy()
+        if self.gt is not None:
+            try:
+                await self.gt.start()
+            except OSError as exc:
+                raise PolicyCardError(f"ground-truth port udp {self.gt.port} cannot be bound ({exc.strerror}): another "
+                                      "`mavland fly` on this SITL instance? (--gt-port to choose another)") from None
+        return S.CONNECT, "world, decider and camera ready"
+
+    async def _prepare_policy(self) -> None:
+        o = self.o
+        pol = load_policy(o.policy, o.threads)
         cam = None
         if o.camera == "sim":
             from mavland.companion.ground_truth import GroundTruthFeed
 
             self.gt = GroundTruthFeed(self.world.home, port=o.gt_port or _gt_port_for(o.connect))
             cam = self.world.camera
-        self.src = open_frame_source(o.camera, world=self.world, ground_truth=self.gt, calibration=o.calibration,
+        self.src = self._open_source(o.camera, world=self.world, ground_truth=self.gt, calibration=o.calibration,
                                      faults=o.faults, hfov_deg=o.hfov_deg)
-        validate_card(self.pol, source_hfov_deg=self.src.hfov_deg, sim_camera=cam,
+        validate_card(pol, source_hfov_deg=self.src.hfov_deg, sim_camera=cam,
                       world_control_rate_hz=self.world.control_rate_hz if o.camera == "sim" else None,
-                      app_rate_hz=self.pol.decision_rate_hz)
+                      app_rate_hz=pol.decision_rate_hz)
         size = getattr(self.src, "frame_size", None)
         if size:  # an OpenCV source: the policy image must be cut from its frames (FOV and aspect)
             from mavland.observation import preprocess
 
             try:
-                preprocess(np.zeros((size[1], size[0], 3), np.uint8), self.pol.obs_spec, self.src.hfov_deg, self.src.bgr)
+                preprocess(np.zeros((size[1], size[0], 3), np.uint8), pol.obs_spec, self.src.hfov_deg, self.src.bgr)
             except ValueError as exc:
                 raise PolicyCardError(f"camera {o.camera} ({size[0]}x{size[1]}) cannot feed the policy: {exc}") from None
-        self.stacker = FrameStacker(self.pol.obs_spec, src_hfov_deg=None if o.camera == "sim" else self.src.hfov_deg,
-                                    bgr=self.src.bgr)
+        stacker = FrameStacker(pol.obs_spec, src_hfov_deg=None if o.camera == "sim" else self.src.hfov_deg, bgr=self.src.bgr)
+        self.decider = PolicyDecider(pol, stacker)
         log.info("policy %s: obs %s at %.0f Hz, start %.2f m, hand-over below %.2f m; camera %s (hfov %.1f deg)",
-                 self.pol.card_path.name, self.pol.obs_spec.shape, self.pol.decision_rate_hz, self.pol.start_altitude_m,
-                 self.pol.land_altitude_m, o.camera, self.src.hfov_deg or float("nan"))
+                 pol.card_path.name, pol.obs_spec.shape, pol.decision_rate_hz, pol.start_altitude_m,
+                 pol.land_altitude_m, o.camera, self.src.hfov_deg or float("nan"))
         if cam is not None:
             self.flog.static_world(self.world.marker, cam)
-        if self.gt is not None:
-            await self.gt.start()
 
     async def _prepare_controller(self) -> None:
         from mavland.companion.controllers import camera_for_source, load_controller
@@ -230,96 +481,43 @@ class Companion:
             from mavland.companion.ground_truth import GroundTruthFeed
 
             self.gt = GroundTruthFeed(self.world.home, port=o.gt_port or _gt_port_for(o.connect))
-            self.src = open_frame_source("sim", world=self.world, ground_truth=self.gt, faults=o.faults,
+            self.src = self._open_source("sim", world=self.world, ground_truth=self.gt, faults=o.faults,
                                          camera=ctrl.camera, gray=True)
         else:
-            self.src = open_frame_source(o.camera, world=self.world, calibration=o.calibration, faults=o.faults,
+            self.src = self._open_source(o.camera, world=self.world, calibration=o.calibration, faults=o.faults,
                                          hfov_deg=o.hfov_deg)
             size = getattr(self.src, "frame_size", None)
             if not size:
                 raise PolicyCardError(f"camera {o.camera}: frame size unknown; a controller needs it for its intrinsics")
             ctrl = load_controller(o.controller, self.world, takeoff_alt_m=o.takeoff_alt_m,
                                    camera=camera_for_source(self.world, size, self.src.K, self.src.hfov_deg))
-        self.ctrl = ctrl
+        self.decider = ControllerDecider(ctrl, self.gt, self.tel, self.src.bgr)
         log.info("controller %s: %dx%d detector camera (hfov %.1f deg) at %.0f Hz, take-off %.2f m, hand-over below "
                  "%.2f m; camera %s", ctrl.name, ctrl.camera.width_px, ctrl.camera.height_px, ctrl.camera.hfov_deg,
                  ctrl.decision_rate_hz, ctrl.start_altitude_m, ctrl.land_altitude_m, o.camera)
         self.flog.static_world(self.world.marker, ctrl.camera)
-        if self.gt is not None:
-            await self.gt.start()
 
-    # ---------------------------------------------------------- connect (2)
-    async def connect(self) -> None:
-        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
-        from mavsdk.asyncio.plugins.action import ActionAsync
-        from mavsdk.asyncio.plugins.offboard import OffboardAsync
-        from mavsdk.plugins.telemetry import Telemetry as TelemetrySync
+    @staticmethod
+    def _open_source(spec: str, **kw) -> FrameSource:
+        try:
+            return open_frame_source(spec, **kw)
+        except ValueError as exc:  # a camera that does not open, a bad calibration file
+            raise PolicyCardError(str(exc)) from None
 
+    async def run_state_connect(self) -> tuple[FlightState, str]:
         o = self.o
-        try:  # MAVSDK's own log -> python logging (debug; warnings and errors stay visible)
-            from mavsdk import logging as mlog
-
-            mav_log = logging.getLogger("mavsdk")
-
-            def _cb(level, msg, _file, _line):
-                name = getattr(level, "name", str(level)).upper()
-                mav_log.log(logging.WARNING if name in ("WARN", "WARNING", "ERR", "ERROR") else logging.DEBUG, "%s", msg)
-                return True  # handled: not printed to stdout
-
-            self._mav_log_cb = _cb
-            mlog.log_subscribe(_cb)
-        except Exception:  # noqa: BLE001 - logging hook is optional: MAVSDK builds without log_subscribe still fly
-            pass
-        cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
-        self.mavsdk = Mavsdk(cfg)
-        await self.mavsdk.add_any_connection(o.connect)
+        self.vehicle = Vehicle(o.connect)
+        self.tel = self.vehicle.tel
+        if isinstance(self.decider, ControllerDecider):
+            self.decider.tel = self.tel
         log.info("waiting for an autopilot on %s", o.connect)
-        system = await self.mavsdk.first_autopilot(timeout_s=o.connect_timeout_s)
-        if system is None:
-            raise FlightError(f"no autopilot heartbeat on {o.connect} within {o.connect_timeout_s:.0f} s", ExitCode.LINK_LOST)
-        self.system = system
-        self.action = ActionAsync(system)
-        self.offboard = OffboardAsync(system)
-        self.offboard_sync = self.offboard._plugin  # the same plugin instance, called directly: non-blocking sends
-        self.tel_sync = TelemetrySync(system._system)
-        t = self.tel
+        await self.vehicle.connect(o.connect_timeout_s, want_attitude=isinstance(self.decider, ControllerDecider))
+        return S.HEALTH, f"heartbeat on {o.connect}"
 
-        def on_pv(pv, _ud=None):
-            t.pos_ned = (pv.position.north_m, pv.position.east_m, pv.position.down_m)
-            t.vel_ned = (pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s)
-            t.stamp = time.perf_counter()
-
-        def on_mode(m, _ud=None):
-            name = getattr(m, "name", str(m))
-            if name != t.mode:
-                t.mode_changes.append((time.perf_counter(), name))
-            t.mode = name
-            t.stamp = time.perf_counter()
-
-        def on_att(q, _ud=None):
-            t.quat_wxyz = (q.w, q.x, q.y, q.z)
-
-        def on_armed(a, _ud=None):
-            t.armed = bool(a)
-            t.stamp = time.perf_counter()
-
-        def on_landed(s, _ud=None):
-            t.landed = getattr(s, "name", str(s))
-
-        ts = self.tel_sync
-        self._subs = [
-            (ts.unsubscribe_position_velocity_ned, ts.subscribe_position_velocity_ned(on_pv)),
-            (ts.unsubscribe_flight_mode, ts.subscribe_flight_mode(on_mode)),
-            (ts.unsubscribe_armed, ts.subscribe_armed(on_armed)),
-            (ts.unsubscribe_landed_state, ts.subscribe_landed_state(on_landed)),
-        ]
-        if self.ctrl is not None:  # the controller uses the autopilot's attitude (real cameras)
-            self._subs.append((ts.unsubscribe_attitude_quaternion, ts.subscribe_attitude_quaternion(on_att)))
+    async def run_state_health(self) -> tuple[FlightState, str]:
+        o = self.o
         t0 = time.perf_counter()
-        while True:
-            ok = await asyncio.get_running_loop().run_in_executor(None, self.tel_sync.health_all_ok)
-            if ok:
-                break
+        while not await self.vehicle.healthy():
             if time.perf_counter() - t0 > o.health_timeout_s:
                 raise FlightError(f"autopilot not healthy (health_all_ok false) after {o.health_timeout_s:.0f} s", ExitCode.REFUSED)
             await asyncio.sleep(0.1)
@@ -327,334 +525,273 @@ class Companion:
             if await self.gt.wait_until(-1e9, 5.0) is None:
                 raise FlightError(f"no ground truth (HIL_STATE_QUATERNION) on udp port {self.gt.port}: the sim camera "
                                   "needs the SITL's ground-truth link", ExitCode.REFUSED)
+            await self._check_world_fingerprint()
         self.event(f"connected: autopilot healthy, mode {self.tel.mode}", name="connected")
+        return S.ARM, "autopilot healthy"
 
-    # ------------------------------------------------------- take off (3, 4)
-    async def takeoff(self) -> None:
-        alt = self.flier.start_altitude_m
-        await self.action.set_takeoff_altitude(float(alt))
-        await self.action.arm()
-        self.armed_by_us = True
+    async def _check_world_fingerprint(self) -> None:
+        """The sim camera renders this companion's world: the SITL must fly the same one."""
+        from sitl.fingerprint import FINGERPRINT_PARAM, world_fingerprint
+
+        ours = world_fingerprint(self.world)
+        theirs = await self.vehicle.get_param_int(FINGERPRINT_PARAM)
+        if theirs is None:
+            raise FlightError(f"the autopilot has no {FINGERPRINT_PARAM} parameter: --camera sim needs the mavland SITL "
+                              "(a real vehicle flies with a real camera)", ExitCode.REFUSED)
+        if theirs != ours:
+            raise FlightError(f"world mismatch: the SITL's world fingerprint {theirs} != this companion's {ours} "
+                              f"({self.o.world or 'the built-in world'}): start both with the same world file "
+                              "(python -m sitl --config F / mavland fly --world F)", ExitCode.REFUSED)
+
+    async def run_state_arm(self) -> tuple[FlightState, str]:
+        alt = self.decider.start_altitude_m
+        await self.vehicle.set_takeoff_altitude(alt)
+        await self.vehicle.arm()
         self.event(f"armed; take off to {alt:.2f} m (MIS_TAKEOFF_ALT)", name="armed")
-        await self.action.takeoff()
+        return S.TAKEOFF, "armed"
+
+    async def run_state_takeoff(self) -> tuple[FlightState, str]:
+        alt = self.decider.start_altitude_m
+        await self.vehicle.takeoff()
         t_ok = None
         t_start = time.perf_counter()
         while True:
             await self._sleep_sim(0.05)
             self._status()
+            if self._link_lost():
+                raise FlightError("autopilot link lost during take-off", ExitCode.LINK_LOST)
             if not self.tel.armed and time.perf_counter() - t_start > 2.0:
                 raise FlightError("the vehicle disarmed during take-off", ExitCode.TAKEOVER)
-            p, v = self.tel.pos_ned, self.tel.vel_ned
-            ok = abs(-p[2] - alt) < 0.15 and math.sqrt(sum(x * x for x in v)) < 0.15 and self.tel.mode in ("HOLD", "TAKEOFF")
+            p = self.tel.pos_ned_m
+            ok = abs(-p[2] - alt) < 0.15 and self.tel.speed_mps < 0.15 and self.tel.mode in ("HOLD", "TAKEOFF")
             now = self.sim_now()
             if ok:
                 t_ok = now if t_ok is None else t_ok
                 if now - t_ok >= self.o.stabilise_s:
-                    break
+                    return S.OFFBOARD, f"stable at {-p[2]:.2f} m"
             else:
                 t_ok = None
             if time.perf_counter() - t_start > 60.0:
                 raise FlightError(f"take-off did not settle at {alt:.2f} m within 60 s (altitude {-p[2]:.2f} m, mode {self.tel.mode})")
-        from mavsdk.plugins.offboard import VelocityBodyYawspeed
 
-        self._vb = VelocityBodyYawspeed
-        self.offboard_sync.set_velocity_body(VelocityBodyYawspeed(0.0, 0.0, 0.0, 0.0))
-        await self.offboard.start()
+    async def run_state_offboard(self) -> tuple[FlightState, str]:
+        await self.vehicle.start_offboard()
         self.commanding = True
         for _ in range(100):
             if self.tel.mode == "OFFBOARD":
                 break
             await asyncio.sleep(0.02)
-        who = "policy" if self.ctrl is None else f"controller {self.ctrl.name}"
+        who = "policy" if isinstance(self.decider, PolicyDecider) else f"controller {self.decider.name}"
         self.event(f"offboard started at {self.tel.altitude_m:.2f} m; {who} in command", name="offboard")
+        return S.DESCEND, "offboard"
 
-    async def _sleep_sim(self, dt: float) -> None:
-        if self.gt is not None and self.gt.latest is not None:
-            await self.gt.wait_until(self.gt.latest.t_s + dt, max(1.0, 5 * dt))
-        else:
-            await asyncio.sleep(dt)
-
-    def send(self, vx: float, vy: float, vz: float) -> None:
-        self.offboard_sync.set_velocity_body(self._vb(float(vx), float(vy), float(vz), 0.0))
-
-    # ------------------------------------------------------------ the loop (5)
-    async def control_loop(self) -> str:
-        """Returns the reason it ended: 'handover', 'abort', 'link_lost', 'takeover', 'timeout'."""
-        pol, ctrl, src, fs = self.pol, self.ctrl, self.src, self.fs
-        flier = self.flier
-        dt = 1.0 / flier.decision_rate_hz
+    async def run_state_descend(self) -> tuple[FlightState, str]:
+        d, src = self.decider, self.src
+        dt = 1.0 / d.decision_rate_hz
         t0 = self.sim_now()
         src.fault_t0 = t0
-        if ctrl is None:
-            self.stacker.reset()
-        else:
-            ctrl.reset()
-        k = 0
-        last_frame_t = -math.inf
-        last_frame_wall = time.perf_counter()
+        d.reset()
+        self._k, self._last_frame_t, self._last_frame_wall = 0, -math.inf, time.perf_counter()
         while True:
-            t_k = t0 + k * dt
-            frame = await src.frame_at(t_k, self.o.frame_wait_s)
-            t_in = time.perf_counter()
-            if frame is not None and frame.t_s > last_frame_t:
-                fresh = True
-                last_frame_t = frame.t_s
-                last_frame_wall = t_in
-            else:
-                fresh = False
-            if frame is not None and (self.gt is None or self.gt.latest.t_s >= t_k - 1e-9):
-                t_dec = t_k
-                k += 1
-                frame_age = t_dec - last_frame_t
-            else:  # no ground truth (clock) in time: judge by wall time
-                t_dec = self.sim_now()
-                frame_age = (t_in - last_frame_wall) * self._speed_estimate()
-            alt = self.tel.altitude_m
-            q = None
-            act = -1
-            inf_ok = True
-            dec = None
-            if ctrl is not None:
-                # The controller decides every tick (its loss timers run in sim time); no fresh frame
-                # = no measurement. Its marker loss is its own (HOLD/CLIMB/ABORT), so the monitor's
-                # marker-lost rule is off for it (visible=True); camera/error/link/take-over stay.
-                try:
-                    dec = self._controller_decide(frame if fresh else None, t_dec)
-                    act = dec.action
-                except Exception as exc:  # noqa: BLE001 - any controller failure is an inference failure: the failsafe monitor decides
-                    inf_ok = False
-                    log.warning("controller error: %s", exc)
-                visible = True
-            else:
-                if fresh:
-                    try:
-                        obs = self.stacker.push(frame.image)
-                        q = pol.q_values(obs)
-                        if not np.all(np.isfinite(q)):
-                            raise ValueError("non-finite Q-values")
-                        act = int(np.argmax(q))
-                    except Exception as exc:  # noqa: BLE001 - any runtime failure is an inference failure: the failsafe monitor decides
-                        inf_ok = False
-                        q = None
-                        log.warning("inference error: %s", exc)
-                visible = bool(frame.marker_visible) if frame is not None and frame.marker_visible is not None else True
-                if alt < pol.low_altitude_m:
-                    visible = True  # below the low threshold the marker outgrows the image (training has no marker-lost rule there)
-            cmd, evs = fs.update(Observation(t_dec, visible, frame_age, inf_ok, self.tel.mode == "OFFBOARD",
-                                             self.tel.age_s(), alt))
-            for ev in evs:
-                lvl = "INFO" if ev.name.endswith(("reacquired", "recovered")) else ("ERROR" if ev.state in (State.ABORT, State.LINK_LOST, State.TAKEOVER) else "WARN")
-                self.event(f"failsafe {ev.name}: {ev.detail}", lvl, t_dec, name=ev.name)
-            if cmd.kind is CommandKind.STOP:
-                self.commanding = False
-                return "link_lost" if fs.state is State.LINK_LOST else "takeover"
-            if cmd.kind is CommandKind.ABORT:
-                return "abort"
-            if dec is not None and dec.abort:
-                st = ctrl.stats()
-                self.event(f"failsafe controller_abort: {ctrl.name} did not (re-)acquire the marker in time "
-                           f"({st['losses']} losses, {st['reacquisitions']} re-acquisitions): "
-                           f"{AbortAction(self.o.failsafe.CMP_MKR_ACT).name}", "ERROR", t_dec, name="controller_abort")
-                return "abort"
-            if ctrl is None and cmd.reset_stack and frame is not None:
-                self.stacker.reset()
-                obs = self.stacker.push(frame.image)
-                try:
-                    q = pol.q_values(obs)
-                    act = int(np.argmax(q))
-                except Exception:  # noqa: BLE001 - a failed re-inference only skips this tick's Q-values
-                    q, act = None, -1
-            if cmd.kind is CommandKind.POLICY and ctrl is not None and dec is not None:
-                sp = dec.setpoint
-                if act >= 0:
-                    self.actions_hist[act] += 1
-            elif cmd.kind is CommandKind.POLICY and ctrl is None and act >= 0:
-                sp = A.action_to_velocity(act)
-                self.actions_hist[act] += 1
-            elif cmd.kind is CommandKind.POLICY:  # no fresh frame this tick but nominal: keep the last setpoint
-                sp = getattr(self, "_last_sp", (0.0, 0.0, 0.0))
-            else:
-                sp = (cmd.vx, cmd.vy, cmd.vz)
-                act = -1
-            self.send(*sp)
-            self._last_sp = sp
-            lat_ms = (time.perf_counter() - t_in) * 1e3
-            self.steps += 1
-            if fresh:
-                self.latencies_ms.append(lat_ms)
-            # ---- logging after the command is out
-            if ctrl is None:
-                self.flog.decision(t_dec, q, act, sp, lat_ms)
-            else:  # no Q-values; an action index only for the quantised variant
-                self.flog.decision(t_dec, None, act if ctrl.quantised else None, sp, lat_ms)
-                if dec is not None:
-                    self.flog.controller(t_dec, dec.mode, dec.target_ned, self.marker_ne if self.gt is not None else None)
-            if frame is not None and fresh and self.o.log_images:
-                self.flog.frame(frame.t_s, frame.image, bgr=src.bgr)
-            self._status()
-            # ---- landing hand-over
-            if fs.state is State.NOMINAL and alt <= flier.land_altitude_m:
-                self.event(f"altitude {alt:.2f} m <= {flier.land_altitude_m:.2f} m: landing hand-over ({self.o.final})", name="handover")
-                return "handover"
-            if t_dec - t0 > self.o.max_flight_s:
-                who = "policy" if ctrl is None else "controller"
-                self.event(f"no landing after {self.o.max_flight_s:.0f} s of {who} control: LAND", "ERROR", name="timeout")
-                return "timeout"
+            ended = await self._decide_once(t0, dt)
+            if ended is None:
+                continue
+            how, why = ended
+            if how == "handover":
+                return S.HANDOVER, why
+            if how in ("abort", "timeout"):
+                self.abort_reason = how
+                self.abort_action = AbortAction(self.o.failsafe.CMP_MKR_ACT) if how == "abort" else AbortAction.LAND
+                return S.ABORT, why
+            self.commanding = False
+            if how == "link_lost":
+                self.error = FlightError(f"autopilot link lost (no telemetry for > {self.o.failsafe.CMP_LINK_T} s): stopped "
+                                         "commanding; the autopilot's offboard-loss failsafe (COM_OF_LOSS_T / COM_OBL_RC_ACT) "
+                                         "takes over", ExitCode.LINK_LOST)
+                log.error("%s", self.error)
+                self.event(str(self.error), "ERROR", name="link_lost")
+                return S.LINK_LOST, "link lost"
+            self.event(f"flight mode taken over ({self.tel.mode}): the companion stopped commanding", "ERROR", name="takeover")
+            return S.TAKEOVER, f"mode {self.tel.mode}"
 
-    def _controller_decide(self, frame, t_dec: float):
-        """One controller decision. The vehicle pose: in sim the true pose the frame was rendered
-        from (a perfect EKF, as in-process), else the autopilot's telemetry (PX4's
-        landing_target_estimator also combines the camera with the autopilot's attitude/position)."""
-        ctrl = self.ctrl
-        truth = getattr(frame, "truth", None) if frame is not None else None
-        if truth is None and self.gt is not None:
-            truth = self.gt.pose_at(t_dec) or self.gt.latest
-        if truth is not None:
-            pos, quat, vel = truth.pos_ned_m, truth.quat_wxyz, truth.vel_ned_mps
+    async def _decide_once(self, t0: float, dt: float) -> tuple[str, str] | None:
+        """One decision of the control loop; (how, why) when the loop ends."""
+        d, src, fs, o = self.decider, self.src, self.fs, self.o
+        t_k = t0 + self._k * dt
+        frame = await src.frame_at(t_k, o.frame_wait_s)
+        t_in = time.perf_counter()
+        fresh = frame is not None and frame.t_s > self._last_frame_t
+        if fresh:
+            self._last_frame_t, self._last_frame_wall = frame.t_s, t_in
+        if frame is not None and (self.gt is None or self.gt.latest.t_s >= t_k - 1e-9):
+            t_dec = t_k
+            self._k += 1
+            frame_age = t_dec - self._last_frame_t
+        else:  # no ground truth (clock) in time: judge by wall time
+            t_dec = self.sim_now()
+            frame_age = (t_in - self._last_frame_wall) * self._speed_estimate()
+        alt = self.tel.altitude_m
+        dec, inf_ok = Decision(None), True
+        try:
+            # a controller decides every tick (its loss timers run in sim time; no fresh frame = no
+            # measurement); a policy only on a fresh frame
+            if d.owns_marker_loss or fresh:
+                dec = d.decide(frame if fresh else None, t_dec)
+        except Exception as exc:  # noqa: BLE001 - any decider failure is an inference failure: the failsafe monitor decides
+            inf_ok = False
+            log.warning("%s error: %s", "controller" if d.owns_marker_loss else "inference", exc)
+        if d.owns_marker_loss:
+            visible = True  # the controller's marker loss is its own (HOLD/CLIMB/ABORT)
+            if dec.mode_changed_from is not None:
+                self._log_mode_change(dec.mode_changed_from, dec.mode, t_dec)
         else:
-            pos, quat, vel = self.tel.pos_ned, self.tel.quat_wxyz, self.tel.vel_ned
-            if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(quat))):
-                raise ValueError("no vehicle position/attitude telemetry yet")
-        img = None
-        if frame is not None:
-            img = frame.image
-            if img.ndim == 3:
-                img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY if self.src.bgr else cv2.COLOR_RGB2GRAY)
-        prev = ctrl.mode
-        dec = ctrl.decide(img, t_dec, pos, quat, vel)
-        self.modes_hist[dec.mode] = self.modes_hist.get(dec.mode, 0) + 1
-        if dec.mode != prev:
-            lvl = "WARN" if dec.mode in ("hold", "climb") else ("ERROR" if dec.mode == "abort" else "INFO")
-            why = {"hold": "marker lost: hover", "climb": "still lost: climb to re-acquire", "track": "marker tracked",
-                   "final": "final approach to the last estimate", "abort": "re-acquisition timed out"}.get(dec.mode, "")
-            self.event(f"controller mode {prev.upper()} -> {dec.mode.upper()}: {why}", lvl, t_dec,
-                       name=f"controller_{dec.mode}")
-        return dec
+            visible = True if frame is None or frame.marker_visible is None else bool(frame.marker_visible)
+            if alt < d.low_altitude_m:
+                visible = True  # below the low threshold the marker outgrows the image (training has no marker-lost rule there)
+        cmd, evs = fs.update(Observation(t_dec, visible, frame_age, inf_ok, self.tel.mode == "OFFBOARD", self.tel.age_s(), alt))
+        for ev in evs:
+            lvl = "INFO" if ev.name.endswith(("reacquired", "recovered")) else ("ERROR" if ev.state in (State.ABORT, State.LINK_LOST, State.TAKEOVER) else "WARN")
+            self.event(f"failsafe {ev.name}: {ev.detail}", lvl, t_dec, name=ev.name)
+        if cmd.kind is CommandKind.STOP:
+            return ("link_lost" if fs.state is State.LINK_LOST else "takeover"), "failsafe"
+        if cmd.kind is CommandKind.ABORT:
+            return "abort", "failsafe abort"
+        if dec.abort:
+            st = d.stats()
+            self.event(f"failsafe controller_abort: {d.name} did not (re-)acquire the marker in time "
+                       f"({st['losses']} losses, {st['reacquisitions']} re-acquisitions): "
+                       f"{AbortAction(o.failsafe.CMP_MKR_ACT).name}", "ERROR", t_dec, name="controller_abort")
+            return "abort", "controller abort"
+        if cmd.reset_stack:
+            try:
+                dec = d.reset_stack(frame) or dec
+            except Exception:  # noqa: BLE001 - a failed re-inference only skips this tick's Q-values
+                dec = Decision(None)
+        if cmd.kind is CommandKind.POLICY:
+            sp = dec.setpoint if dec.setpoint is not None else self._last_sp  # no fresh decision: keep the last
+            act = dec.action if dec.setpoint is not None else -1
+        else:
+            sp, act = (cmd.vx, cmd.vy, cmd.vz), -1
+        await self.vehicle.send_velocity_body(*sp)
+        self._last_sp = sp
+        lat_ms = (time.perf_counter() - t_in) * 1e3
+        self.steps += 1
+        if act >= 0 and cmd.kind is CommandKind.POLICY:
+            self.actions_hist[act] += 1
+        if fresh:
+            self.latencies_ms.append(lat_ms)
+        # ---- logging after the command is out
+        if d.owns_marker_loss:  # no Q-values; an action index only for the quantised variant
+            self.flog.decision(t_dec, None, act if d.quantised else None, sp, lat_ms)
+            if dec.mode is not None:
+                self.flog.controller(t_dec, dec.mode, dec.target_ned, self.marker_ne if self.gt is not None else None)
+        else:
+            self.flog.decision(t_dec, dec.q_values if dec.setpoint is not None else None, act, sp, lat_ms)
+        if frame is not None and fresh and o.log_images:
+            self.flog.frame(frame.t_s, frame.image, bgr=src.bgr)
+        self._status()
+        if fs.state is State.NOMINAL and alt <= d.land_altitude_m:
+            self.event(f"altitude {alt:.2f} m <= {d.land_altitude_m:.2f} m: landing hand-over ({o.final})", name="handover")
+            return "handover", f"altitude {alt:.2f} m"
+        if t_dec - t0 > o.max_flight_s:
+            who = "policy" if not d.owns_marker_loss else "controller"
+            self.event(f"no landing after {o.max_flight_s:.0f} s of {who} control: LAND", "ERROR", name="timeout")
+            return "timeout", "max flight time"
+        return None
 
-    def _speed_estimate(self) -> float:
-        if self.gt is None or len(self.gt.poses) < 10:
-            return 1.0
-        a, b = self.gt.poses[0], self.gt.poses[-1]
-        return max(0.1, (b.t_s - a.t_s) / max(1e-3, b.wall_s - a.wall_s))
+    def _log_mode_change(self, prev: str, mode: str, t: float) -> None:
+        lvl = "WARN" if mode in ("hold", "climb") else ("ERROR" if mode == "abort" else "INFO")
+        why = {"hold": "marker lost: hover", "climb": "still lost: climb to re-acquire", "track": "marker tracked",
+               "final": "final approach to the last estimate", "abort": "re-acquisition timed out"}.get(mode, "")
+        self.event(f"controller mode {prev.upper()} -> {mode.upper()}: {why}", lvl, t, name=f"controller_{mode}")
 
-    # ---------------------------------------------------------- landing (6, 7)
-    async def finish_landing(self) -> None:
+    async def run_state_handover(self) -> tuple[FlightState, str]:
         if self.o.final == "descend":
             t_start = time.perf_counter()
             while time.perf_counter() - t_start < self.o.land_timeout_s:
-                self.send(0.0, 0.0, A.DESCENT_MPS)
+                await self.vehicle.send_velocity_body(0.0, 0.0, A.DESCENT_MPS)
                 await self._sleep_sim(0.1)
                 self._status()
                 if self.tel.landed == "ON_GROUND" or not self.tel.armed:
                     break
-            self.send(0.0, 0.0, 0.0)
+            await self.vehicle.send_velocity_body(0.0, 0.0, 0.0)
         else:
-            await self.action.land()
-            self.commanding = False
-        await self._wait_disarmed()
+            await self._land_like("land")
+        await self._wait_landed_disarmed("the landing hand-over")
+        return S.LANDED, "disarmed on the ground"
 
-    async def _wait_disarmed(self) -> None:
-        t_start = time.perf_counter()
-        t_ground = None
-        while self.tel.armed:
-            await self._sleep_sim(0.1)
-            self._status()
-            if self.tel.landed == "ON_GROUND":
-                t_ground = t_ground or self.sim_now()
-                if self.sim_now() - t_ground > 4.0:  # landed but the autopilot did not auto-disarm
-                    self.event("landed but still armed: disarming", "WARN", name="disarm")
-                    try:
-                        await self.action.disarm()
-                    except Exception as exc:  # noqa: BLE001 - LAND already holds the vehicle on the ground; a refused disarm is logged, not fatal
-                        log.warning("disarm: %s", exc)
-                    t_ground = self.sim_now()
-            if time.perf_counter() - t_start > self.o.land_timeout_s:
-                raise FlightError(f"not disarmed {self.o.land_timeout_s:.0f} s after the landing hand-over")
-        self.commanding = False
-        await self._sleep_sim(0.1)
-        self._status()
-        self.event("disarmed", name="disarmed")
-
-    def touchdown_error(self) -> float | None:
-        if self.gt is None or self.gt.latest is None:
-            return None
-        p = self.gt.latest.pos_ned_m
-        return float(math.hypot(p[0] - self.marker_ne[0], p[1] - self.marker_ne[1]))
-
-    async def abort(self, how: AbortAction) -> None:
+    async def run_state_abort(self) -> tuple[FlightState, str]:
+        how = self.abort_action
         self.event(f"abort: {how.name}", "ERROR", name="abort")
-        try:
-            if how is AbortAction.LAND:
-                await self.action.land()
-            elif how is AbortAction.RTL:
-                await self.action.return_to_launch()
-            else:
-                await self.action.hold()
-        finally:
-            self.commanding = False
+        await self._land_like(how.name.lower())
         if how is not AbortAction.HOLD:
-            await self._wait_disarmed()
+            await self._wait_landed_disarmed(f"the abort ({how.name})")
+        return S.ABORTED, how.name
 
-    async def safe_state(self, why: str) -> None:
-        """Never leave a vehicle in offboard with nobody commanding it."""
-        if self.action is None or not self.commanding:
-            return
-        self.commanding = False
-        try:
-            if self.tel.landed == "ON_GROUND" or self.tel.altitude_m < 0.15:
-                await asyncio.wait_for(self.action.disarm(), 3.0)
-                log.warning("safe state (%s): disarmed on the ground", why)
-            else:
-                try:
-                    await asyncio.wait_for(self.offboard.stop(), 3.0)
-                except Exception:  # noqa: BLE001 - offboard may already be off (mode taken over); LAND is sent regardless
-                    pass
-                await asyncio.wait_for(self.action.land(), 3.0)
-                log.warning("safe state (%s): offboard stopped, LAND", why)
-            self.event(f"safe state after {why}: offboard stopped, LAND/disarm", "ERROR", name="safe_state")
-        except Exception as exc:  # noqa: BLE001 - the safe state must never raise out of an exit path; the failure is logged
-            log.error("safe state (%s) failed: %s", why, exc)
-
-    async def close(self) -> None:
-        for unsub, h in self._subs:
+    async def run_state_safe_land(self) -> tuple[FlightState, str]:
+        why = self._safe_why()
+        how = self.o.on_interrupt
+        if self.commanding:
             try:
-                unsub(h)
-            except Exception:  # noqa: BLE001 - an unsubscribe on a dead link must not stop the shutdown
-                pass
-        self._subs = []
+                await self.vehicle.stop_offboard()
+            except Exception as exc:  # noqa: BLE001 - offboard may already be off (mode taken over); LAND is sent regardless
+                log.debug("offboard stop: %s", exc)
+        await self._land_like(how)
+        log.warning("safe state (%s): offboard stopped, %s", why, how.upper())
+        self.event(f"safe state after {why}: offboard stopped, {how.upper()}", "ERROR", name="safe_state")
+        if how != "hold":
+            await self._wait_landed_disarmed(f"the safe {how.upper()}")
+        return (S.INTERRUPTED if self.signals else S.FAILED), f"safe {how.upper()} done"
+
+    async def run_state_safe_disarm(self) -> tuple[FlightState, str]:
+        why = self._safe_why()
+        self.commanding = False
+        await self.vehicle.disarm()
+        log.warning("safe state (%s): disarmed on the ground", why)
+        self.event(f"safe state after {why}: disarmed on the ground", "ERROR", name="safe_state")
+        return (S.INTERRUPTED if self.signals else S.FAILED), "disarmed"
+
+    def _safe_why(self) -> str:
+        if self.signals:
+            return "interrupt" if self.signals[0] == "SIGINT" else self.signals[0]
+        return type(self.error).__name__ if self.error is not None else "error"
+
+    # ================================================================ result
+    async def close(self) -> None:
+        if self.vehicle is not None:
+            await self.vehicle.close()
         if self.gt is not None:
             self.gt.close()
         if self.src is not None:
             self.src.close()
-        if self.mavsdk is not None:
-            try:
-                self.offboard_sync = None
-                await asyncio.wait_for(asyncio.get_running_loop().run_in_executor(None, self.mavsdk._mavsdk.destroy), 5.0)
-            except Exception:  # noqa: BLE001 - destroying MAVSDK on a dead link must not stop the shutdown
-                pass
-            self.mavsdk = None
 
-    def summary(self, outcome: str, code: int) -> dict:
+    def summary(self) -> dict:
         lat = np.array(self.latencies_ms) if self.latencies_ms else np.array([math.nan])
-        td = self.touchdown_error()
+        d = self.decider
+        td = self.touchdown_error_m if self.touched_down else None
         s = {
-            "outcome": outcome,
-            "exit_code": code,
+            "outcome": self.outcome,
+            "exit_code": int(self.code),
+            "state": self.state.name,
+            "touched_down": self.touched_down,
             "touchdown_error_m": None if td is None else round(td, 4),
-            "policy": str(self.pol.card_path) if self.pol else None,
-            "controller": self.ctrl.name if self.ctrl is not None else None,
+            "signal": self.signals[0] if self.signals else None,
+            "error": None if self.error is None else f"{type(self.error).__name__}: {self.error}",
+            "policy": str(self.o.policy) if self.o.policy else None,
+            "controller": self.o.controller,
             "camera": self.o.camera,
             "decisions": self.steps,
-            "action_histogram": self.actions_hist if (self.ctrl is None or self.ctrl.quantised) else None,
+            "action_histogram": self.actions_hist if (d is None or d.quantised) else None,
             "failsafes": [e for e in self.events if e["name"] not in ("info", "connected", "armed", "offboard", "handover", "disarmed",
                                                                       "controller_acquire", "controller_track", "controller_final")],
             "latency_ms_p50": float(np.percentile(lat, 50)) if self.latencies_ms else math.nan,
             "latency_ms_p99": float(np.percentile(lat, 99)) if self.latencies_ms else math.nan,
             "final": self.o.final,
+            "states": [f"{a}->{b}" for a, b, _ in self.history],
         }
-        if self.ctrl is not None:
-            s["controller_stats"] = self.ctrl.stats()
-            s["controller_modes"] = dict(self.modes_hist)
+        if isinstance(d, ControllerDecider):
+            s["controller_stats"] = d.stats()
+            s["controller_modes"] = dict(d.modes)
         return s
 
 
@@ -672,75 +809,52 @@ def write_result_json(path: str | Path, result: dict) -> None:
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(json.dumps(clean({"schema": RESULT_SCHEMA, **result}), indent=1, sort_keys=True, default=str) + "\n", encoding="utf-8")
+    tmp.write_text(json.dumps(clean({"schema": RESULT_SCHEMA, **result}), indent=1, sort_keys=True, default=str) + "\n",
+                   encoding="utf-8")
     os.replace(tmp, p)
 
 
 async def fly(opts: FlyOptions) -> int:
-    c = Companion(opts)
-    outcome, code = "error", ExitCode.ERROR
+    """Fly (or, with `opts.offline`, replay a video through the policy); returns the exit code."""
+    f = Flight(opts)
+    installed = f.install_signal_handlers()  # from here to the last line of the result
     try:
-        await c.prepare()
         if opts.offline:
-            code = await _offline(c)
-            outcome = "offline"
-            return code
-        await c.connect()
-        await c.takeoff()
-        how = await c.control_loop()
-        if how == "handover":
-            await c.finish_landing()
-            outcome, code = "landed", ExitCode.OK
-        elif how in ("abort", "timeout"):
-            await c.abort(AbortAction(opts.failsafe.CMP_MKR_ACT) if how == "abort" else AbortAction.LAND)
-            outcome, code = f"aborted_{AbortAction(opts.failsafe.CMP_MKR_ACT).name.lower()}" if how == "abort" else "aborted_timeout", ExitCode.ABORTED
-        elif how == "link_lost":
-            raise FlightError(f"autopilot link lost (no telemetry for > {opts.failsafe.CMP_LINK_T} s): stopped commanding; "
-                              "the autopilot's offboard-loss failsafe (COM_OF_LOSS_T / COM_OBL_RC_ACT) takes over", ExitCode.LINK_LOST)
+            await _offline(f)
         else:
-            raise FlightError(f"flight mode taken over ({c.tel.mode}): the companion stopped commanding", ExitCode.TAKEOVER)
-    except PolicyCardError as exc:
-        outcome, code = "refused", ExitCode.REFUSED
-        log.error("REFUSED before arming: %s", exc)
-        c.event(f"refused before arming: {exc}", "ERROR", name="refused")
-    except FlightError as exc:
-        outcome, code = outcome if outcome != "error" else ("link_lost" if exc.code == ExitCode.LINK_LOST else "error"), exc.code
-        if exc.code == ExitCode.TAKEOVER:
-            outcome = "takeover"
-        log.error("%s", exc)
-        c.event(str(exc), "ERROR", name=outcome)
-        if exc.code not in (ExitCode.LINK_LOST, ExitCode.TAKEOVER):
-            await c.safe_state(str(exc))
-    except (KeyboardInterrupt, asyncio.CancelledError):
-        outcome, code = "interrupted", ExitCode.INTERRUPTED
-        log.error("interrupted")
-        await c.safe_state("interrupt")
-    except Exception as exc:
-        outcome, code = "error", ExitCode.ERROR
-        log.exception("flight failed: %s", exc)
-        c.event(f"error: {type(exc).__name__}: {exc}", "ERROR", name="error")
-        await c.safe_state(f"{type(exc).__name__}")
+            await f.run()
     finally:
-        summary = c.summary(outcome, code)
-        c.result = summary
-        c.flog.summary(summary)
-        c.flog.close()
-        await c.close()
-        if summary.get("touchdown_error_m") is not None and outcome == "landed":
-            print(f"touchdown error: {summary['touchdown_error_m']:.2f} m", flush=True)
+        summary = f.summary()
+        f.flog.summary(summary)
+        f.flog.close()
+        await f.close()
         if opts.result_json:
             write_result_json(opts.result_json, summary)
-        print(f"flight outcome: {outcome} (exit {code}); decisions {summary.get('decisions', 0)}; "
-              f"latency p50 {summary.get('latency_ms_p50', math.nan):.2f} ms p99 {summary.get('latency_ms_p99', math.nan):.2f} ms", flush=True)
+        if summary["touchdown_error_m"] is not None:
+            print(f"touchdown error: {summary['touchdown_error_m']:.2f} m", flush=True)
+        print(f"flight outcome: {f.outcome} (exit {int(f.code)}); decisions {summary.get('decisions', 0)}; "
+              f"latency p50 {summary.get('latency_ms_p50', math.nan):.2f} ms p99 {summary.get('latency_ms_p99', math.nan):.2f} ms",
+              flush=True)
         if opts.save:
-            print(f"recording: {opts.save}  (open it: mavland replay {opts.save}; summary: mavland replay --summary {opts.save})", flush=True)
-    return code
+            print(f"recording: {opts.save}  (open it: mavland replay {opts.save}; summary: mavland replay --summary {opts.save})",
+                  flush=True)
+        loop = asyncio.get_running_loop()
+        for sig in installed:
+            loop.remove_signal_handler(sig)
+    return int(f.code)
 
 
-async def _offline(c: Companion) -> int:
-    """A recorded video drives frame source -> observation -> policy -> (logged) setpoints."""
-    src, pol = c.src, c.pol
-    dt = 1.0 / pol.decision_rate_hz
+async def _offline(f: Flight) -> None:
+    """A recorded video drives frame source -> observation -> policy -> (logged) setpoints; no vehicle."""
+    try:
+        await f.run_state_prepare()
+    except (PolicyCardError, ConfigError) as exc:
+        f._after_error(exc)
+        f.state = S.REFUSED
+        f._finish_terminal(S.REFUSED)
+        return
+    d, src = f.decider, f.src
+    dt = 1.0 / d.decision_rate_hz
     src.fault_t0 = 0.0
     k = 0
     while True:
@@ -749,16 +863,13 @@ async def _offline(c: Companion) -> int:
         if frame is None or (getattr(src, "eof", False) and frame.t_s < t_k - dt):
             break
         t_in = time.perf_counter()
-        obs = c.stacker.push(frame.image)
-        q = pol.q_values(obs)
-        act = int(np.argmax(q))
-        sp = A.action_to_velocity(act)
+        dec = d.decide(frame, t_k)
         lat = (time.perf_counter() - t_in) * 1e3
-        c.latencies_ms.append(lat)
-        c.actions_hist[act] += 1
-        c.steps += 1
-        c.flog.decision(t_k, q, act, sp, lat)
-        c.flog.frame(frame.t_s, frame.image, bgr=src.bgr)
+        f.latencies_ms.append(lat)
+        f.actions_hist[dec.action] += 1
+        f.steps += 1
+        f.flog.decision(t_k, dec.q_values, dec.action, dec.setpoint, lat)
+        f.flog.frame(frame.t_s, frame.image, bgr=src.bgr)
         k += 1
-    c.event(f"offline replay of {c.o.camera}: {c.steps} decisions", name="offline")
-    return ExitCode.OK
+    f.event(f"offline replay of {f.o.camera}: {f.steps} decisions", name="offline")
+    f.outcome, f.code = "offline", ExitCode.OK

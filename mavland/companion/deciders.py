@@ -1,0 +1,140 @@
+"""What decides the setpoint: a policy card or a classical controller, behind one small interface.
+
+    d = PolicyDecider(policy, stacker)  or  ControllerDecider(controller, ground_truth, telemetry, bgr)
+    d.reset()
+    dec = d.decide(frame, t_s)    # frame: the newest camera frame, None when none is fresh this tick
+
+A `Decision` carries the body-velocity setpoint (None: no opinion this tick, keep the last one),
+the action index (-1: none), the Q-values (policy only), the controller's mode and target estimate,
+and whether the marker was visible. Both deciders are the only place where the stack -> Q-values
+-> argmax path (policy) or the frame -> detector -> PBVS path (controller) runs in the companion.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+
+from mavland import actions as A
+
+__all__ = ["Decision", "Decider", "PolicyDecider", "ControllerDecider"]
+
+
+@dataclass
+class Decision:
+    setpoint: tuple[float, float, float] | None  # body frame (forward, right, down) m/s; None: keep the last
+    action: int = -1  # the 9-action index (-1: none)
+    q_values: np.ndarray | None = None
+    mode: str | None = None  # a controller's mode (acquire | track | final | hold | climb | abort)
+    mode_changed_from: str | None = None
+    target_ned: np.ndarray | None = None
+    marker_visible: bool = True  # as far as this decider can tell (feeds the marker-lost failsafe)
+    abort: bool = False  # the decider itself gave up (a controller's ABORT mode)
+
+
+class Decider:
+    """Interface: altitudes and rate to fly by, `reset`, `decide`, `stats`."""
+
+    name: str
+    start_altitude_m: float
+    land_altitude_m: float
+    decision_rate_hz: float
+    quantised: bool = True  # emits action indices (a continuous controller does not)
+    owns_marker_loss: bool = False  # handles marker loss itself: the app's marker-lost rule is off
+
+    def reset(self) -> None:
+        raise NotImplementedError
+
+    def decide(self, frame: Any | None, t_s: float) -> Decision:
+        raise NotImplementedError
+
+    def reset_stack(self, frame: Any | None) -> Decision | None:
+        """After a re-acquisition: forget the history; a fresh decision from `frame` if there is one."""
+        return None
+
+    def stats(self) -> dict | None:
+        return None
+
+
+class PolicyDecider(Decider):
+    """A policy card: frame -> `FrameStacker` -> onnxruntime Q-values -> greedy action."""
+
+    def __init__(self, policy: Any, stacker: Any) -> None:
+        self.policy, self.stacker = policy, stacker
+        self.name = "policy"
+        self.start_altitude_m = policy.start_altitude_m
+        self.land_altitude_m = policy.land_altitude_m
+        self.low_altitude_m = policy.low_altitude_m
+        self.decision_rate_hz = policy.decision_rate_hz
+
+    def reset(self) -> None:
+        self.stacker.reset()
+
+    def _act(self, image: np.ndarray, visible: bool) -> Decision:
+        q = self.policy.q_values(self.stacker.push(image))
+        if not np.all(np.isfinite(q)):
+            raise ValueError("non-finite Q-values")
+        act = int(np.argmax(q))
+        return Decision(A.action_to_velocity(act), act, q, marker_visible=visible)
+
+    def decide(self, frame: Any | None, t_s: float) -> Decision:
+        if frame is None:
+            return Decision(None)
+        visible = True if frame.marker_visible is None else bool(frame.marker_visible)
+        return self._act(frame.image, visible)
+
+    def reset_stack(self, frame: Any | None) -> Decision | None:
+        self.stacker.reset()
+        return None if frame is None else self._act(frame.image, True)
+
+
+class ControllerDecider(Decider):
+    """A classical controller (`mavland.companion.controllers`): frame + vehicle pose -> body velocity.
+
+    The pose: in sim the true pose the frame was rendered from (a perfect EKF, as in-process), else
+    the autopilot's telemetry (PX4's landing_target_estimator also combines the camera with the
+    autopilot's attitude and position)."""
+
+    owns_marker_loss = True
+
+    def __init__(self, controller: Any, ground_truth: Any | None, telemetry: Any, bgr: bool) -> None:
+        self.ctrl, self.gt, self.tel, self.bgr = controller, ground_truth, telemetry, bool(bgr)
+        self.name = controller.name
+        self.quantised = bool(controller.quantised)
+        self.start_altitude_m = controller.start_altitude_m
+        self.land_altitude_m = controller.land_altitude_m
+        self.decision_rate_hz = controller.decision_rate_hz
+        self.modes: dict[str, int] = {}
+
+    def reset(self) -> None:
+        self.ctrl.reset()
+
+    def _pose(self, frame: Any | None, t_s: float) -> tuple[Any, Any, Any]:
+        truth = getattr(frame, "truth", None) if frame is not None else None
+        if truth is None and self.gt is not None:
+            truth = self.gt.pose_at(t_s) or self.gt.latest
+        if truth is not None:
+            return truth.pos_ned_m, truth.quat_wxyz, truth.vel_ned_mps
+        t = self.tel
+        if not (np.all(np.isfinite(t.pos_ned_m)) and np.all(np.isfinite(t.quat_wxyz))):
+            raise ValueError("no vehicle position/attitude telemetry yet")
+        return t.pos_ned_m, t.quat_wxyz, t.vel_ned_mps
+
+    def decide(self, frame: Any | None, t_s: float) -> Decision:
+        pos, quat, vel = self._pose(frame, t_s)
+        img = None
+        if frame is not None:
+            img = frame.image
+            if img.ndim == 3:
+                img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY if self.bgr else cv2.COLOR_RGB2GRAY)
+        prev = self.ctrl.mode
+        d = self.ctrl.decide(img, t_s, pos, quat, vel)
+        self.modes[d.mode] = self.modes.get(d.mode, 0) + 1
+        return Decision(d.setpoint, d.action, None, d.mode, prev if d.mode != prev else None, d.target_ned,
+                        abort=d.abort)
+
+    def stats(self) -> dict:
+        return self.ctrl.stats()

@@ -1,0 +1,40 @@
+"""A short fingerprint of the world facts a companion's sim camera depends on.
+
+The SITL publishes it (parameter `SITL_WORLD_FP`, and its readiness record); `mavland fly --camera
+sim` computes the same number from its own world file and refuses to take off when they differ, so
+a companion never renders a marker where the SITL has none (a silent wrong result otherwise).
+
+Covered: the marker (dictionary, id, size, pad, centre, yaw), the camera (resolution, FOV or
+intrinsics, mount), the ground (texture, size, resolution, seed, colours), the home position
+(the geodetic origin of the ground-truth stream) and the control rate. Not covered: the start
+position, wind, battery and gains: the companion's camera does not depend on them (the
+companion flies from wherever the vehicle is).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import zlib
+
+from sitl.world import WorldConfig
+
+__all__ = ["world_fingerprint", "FINGERPRINT_PARAM"]
+
+FINGERPRINT_PARAM = "SITL_WORLD_FP"
+
+
+def _facts(world: WorldConfig) -> dict:
+    return {
+        "marker": dataclasses.asdict(world.marker),
+        "camera": dataclasses.asdict(world.camera),
+        "ground": dataclasses.asdict(world.ground),
+        "home": dataclasses.asdict(world.home),
+        "control_rate_hz": float(world.control_rate_hz),
+    }
+
+
+def world_fingerprint(world: WorldConfig) -> int:
+    """CRC-32 of the canonical JSON of the covered facts, as a non-negative int32 (a MAVLink INT32 parameter)."""
+    text = json.dumps(_facts(world), sort_keys=True, default=repr, separators=(",", ":"))
+    return zlib.crc32(text.encode("utf-8")) & 0x7FFFFFFF
