@@ -54,7 +54,7 @@ from mavland.companion.deciders import ControllerDecider, Decider, Decision, Pol
 from mavland.companion.failsafes import AbortAction, CommandKind, FailsafeMonitor, FailsafeParams, Observation, State
 from mavland.companion.frame_sources import Fault, FrameSource, open_frame_source
 from mavland.companion.rerun_log import FlightLog
-from mavland.companion.vehicle import Telemetry, Vehicle, VehicleError
+from mavland.companion.vehicle import GROUND_ALTITUDE_M, Telemetry, Vehicle, VehicleError
 from mavland.observation import FrameStacker
 from mavland.policy_runtime import PolicyCardError, load_policy
 from sitl.errors import ConfigError, ExitCode
@@ -397,7 +397,7 @@ class Flight:
         self.commanding = False
         await self._sleep_sim(0.1)
         self._status()
-        if self.tel.landed == "ON_GROUND" or self.tel.altitude_m < 0.15:
+        if self.tel.landed == "ON_GROUND" or self.tel.altitude_m < GROUND_ALTITUDE_M:
             self.touched_down = True
             self.touchdown_error_m = self._horizontal_error()
         self.event("disarmed", name="disarmed")

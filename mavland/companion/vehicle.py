@@ -22,7 +22,9 @@ from sitl.errors import ExitCode
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Telemetry", "Vehicle", "VehicleError"]
+__all__ = ["Telemetry", "Vehicle", "VehicleError", "GROUND_ALTITUDE_M"]
+
+GROUND_ALTITUDE_M = 0.3  # below this CG height (and no land detector state) the vehicle counts as on the ground
 
 
 class VehicleError(RuntimeError):
@@ -56,8 +58,13 @@ class Telemetry:
 
     @property
     def in_air(self) -> bool:
-        """Airborne as far as we know: the land detector says so, or we are clearly above the ground."""
-        return self.landed in ("IN_AIR", "TAKING_OFF", "LANDING") or self.altitude_m > 0.15
+        """Airborne as far as we know: the autopilot's land detector, else clearly above the ground
+        (the F450's CG rests 0.15 m above it)."""
+        if self.landed == "ON_GROUND":
+            return False
+        if self.landed in ("IN_AIR", "TAKING_OFF", "LANDING"):
+            return True
+        return self.altitude_m > GROUND_ALTITUDE_M
 
     @property
     def on_ground_disarmed(self) -> bool:

@@ -1,0 +1,241 @@
+"""Every state x every way out of `mavland fly`, with real processes and real signals.
+
+Each test starts the SITL (`python -m sitl`, readiness via its JSON record) and `mavland fly` as
+separate processes, reads the companion's log until it is in the state under test, sends the
+signal, and then checks the exit code, the flight result (`--result-json`), and what the SITL did
+(its log: disarmed, AUTO.LAND). docs/COMPANION.md "State x event -> action" points at these.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from sitl.mavlink_testing import SitlProcess
+from sitl.ports import companion_url
+
+ROOT = Path(__file__).resolve().parents[1]
+PY = sys.executable
+POLICY = ROOT / "policies" / "ddqn_landing.json"
+SPEED = 4.0
+_BASE = 110 + (os.getpid() % 8) * 5
+_next = iter(range(_BASE, _BASE + 5 * 8))  # one instance per flight, never reused in a run
+CODE = {"SIGINT": 130, "SIGTERM": 143, "SIGHUP": 129}
+
+
+class Fly:
+    """`mavland fly` as a child; `wait_for(text)` reads its merged output (bounded)."""
+
+    def __init__(self, instance: int, tmp: Path, *args: str, policy: bool = True) -> None:
+        self.result_path = tmp / f"result{instance}.json"
+        who = ["--policy", str(POLICY)] if policy else []
+        cmd = [PY, "-m", "mavland", "fly", "--connect", companion_url(instance), *who, "--no-images",
+               "--result-json", str(self.result_path), *args]
+        self.p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                  env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        self.lines: list[str] = []
+
+    def wait_for(self, text: str, timeout_s: float = 60.0) -> None:
+        t0 = time.time()
+        for line in self.p.stdout:
+            self.lines.append(line)
+            if text in line:
+                return
+            if time.time() - t0 > timeout_s:
+                break
+        self.kill()
+        raise AssertionError(f"never saw {text!r}:\n" + "".join(self.lines)[-4000:])
+
+    def signal(self, name: str) -> None:
+        self.p.send_signal(getattr(signal, name))
+
+    def finish(self, timeout_s: float = 60.0) -> tuple[int, str, dict]:
+        try:
+            out, _ = self.p.communicate(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.kill()
+            raise
+        text = "".join(self.lines) + (out or "")
+        assert "Traceback" not in text, text[-4000:]
+        return self.p.returncode, text, json.loads(self.result_path.read_text())
+
+    def kill(self) -> None:
+        if self.p.poll() is None:
+            self.p.kill()
+            self.p.wait(5)
+
+
+def _sitl(*args: str) -> SitlProcess:
+    return SitlProcess("--gt-rate", "50", "--start-ned", "0.5", "0.3", "0", *args, instance=next(_next), speed=SPEED)
+
+
+def _settled(sitl: SitlProcess, timeout_s: float = 30.0) -> str:
+    """The SITL's log once the vehicle is disarmed (bounded)."""
+    t0 = time.time()
+    while time.time() - t0 < timeout_s:
+        text = sitl.read_output()
+        if "disarmed" in text.lower().split("armed", 1)[-1]:
+            return text
+        time.sleep(0.2)
+    return sitl.read_output()
+
+
+# ------------------------------------------------------------------- before arming: just exit
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_signal_while_connecting_just_exits(tmp_path, sig):
+    f = Fly(next(_next), tmp_path)  # no SITL: waits for a heartbeat
+    f.wait_for("waiting for an autopilot")
+    f.signal(sig)
+    rc, out, res = f.finish(30)
+    assert rc == CODE[sig] and res["outcome"] == "interrupted" and res["signal"] == sig, out[-3000:]
+    assert res["states"][-1] == "CONNECT->INTERRUPTED" and res["touched_down"] is False and res["touchdown_error_m"] is None
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_signal_in_health_just_exits_never_arms(tmp_path, sig):
+    with _sitl("--gt-port", "0") as sitl:  # no ground truth: the companion waits in HEALTH
+        f = Fly(sitl.instance, tmp_path)
+        f.wait_for("state CONNECT -> HEALTH")
+        f.signal(sig)
+        rc, out, res = f.finish(30)
+        text = sitl.read_output()
+    assert rc == CODE[sig] and res["states"][-1] == "HEALTH->INTERRUPTED", out[-3000:]
+    assert "Armed" not in text and "armed" not in text.lower().replace("disarmed", "")
+
+
+# ------------------------------------------------------------------- in the air: LAND and wait
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_signal_during_takeoff_lands_and_disarms(tmp_path, sig):
+    with _sitl() as sitl:
+        f = Fly(sitl.instance, tmp_path)
+        f.wait_for("state ARM -> TAKEOFF")
+        time.sleep(0.5)  # climbing
+        f.signal(sig)
+        rc, out, res = f.finish(60)
+        text = _settled(sitl)
+    assert rc == CODE[sig] and res["outcome"] == "interrupted", out[-3000:]
+    assert any(s in res["states"] for s in ("TAKEOFF->SAFE_LAND", "TAKEOFF->SAFE_DISARM")), res["states"]
+    assert "disarmed" in text.lower(), text[-2000:]
+    assert res["touched_down"] is True  # it came down and disarmed; the error is where it came down
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM", "SIGHUP"])
+def test_signal_during_descent_lands_and_disarms(tmp_path, sig):
+    with _sitl() as sitl:
+        f = Fly(sitl.instance, tmp_path)
+        f.wait_for("policy in command")
+        time.sleep(0.5)
+        f.signal(sig)
+        rc, out, res = f.finish(60)
+        text = _settled(sitl)
+    assert rc == CODE[sig] and res["outcome"] == "interrupted", out[-3000:]
+    assert "DESCEND->SAFE_LAND" in res["states"] and res["states"][-1] == "SAFE_LAND->INTERRUPTED", res["states"]
+    assert "AUTO.LAND" in text.split("OFFBOARD")[-1] and "disarmed" in text.lower(), text[-2000:]
+    assert res["touched_down"] is True
+
+
+def test_second_ctrl_c_stops_waiting_and_the_autopilot_keeps_landing(tmp_path):
+    with _sitl() as sitl:
+        f = Fly(sitl.instance, tmp_path)
+        f.wait_for("policy in command")
+        f.signal("SIGINT")
+        f.wait_for("safe state (interrupt)")
+        f.signal("SIGINT")
+        rc, out, res = f.finish(30)
+        assert rc == 130 and res["states"][-1] == "SAFE_LAND->INTERRUPTED", (out[-3000:], res["states"])
+        assert "stop waiting" in out and res["touched_down"] is False and res["touchdown_error_m"] is None
+        text = _settled(sitl)  # nobody commands any more: the autopilot's LAND brings it down by itself
+    assert "disarmed" in text.lower().split("auto.land")[-1], text[-2000:]
+
+
+# ------------------------------------------------------------------- the autopilot already lands
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_signal_during_handover_lets_the_landing_finish(tmp_path, sig):
+    with _sitl() as sitl:
+        f = Fly(sitl.instance, tmp_path)
+        f.wait_for("landing hand-over", timeout_s=120)
+        f.signal(sig)
+        rc, out, res = f.finish(60)
+    assert rc == 0 and res["outcome"] == "landed" and res["signal"] == sig, out[-3000:]
+    assert res["touched_down"] is True and res["touchdown_error_m"] < 0.2 and res["states"][-1] == "HANDOVER->LANDED"
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_signal_during_failsafe_abort_lets_the_land_finish(tmp_path, sig):
+    with _sitl() as sitl:
+        f = Fly(sitl.instance, tmp_path, "--fault", "occlude@1:60", "--param", "CMP_MKR_ACQ_T=1.5")
+        f.wait_for("abort: LAND", timeout_s=120)
+        f.signal(sig)
+        rc, out, res = f.finish(60)
+    assert rc == 4 and res["outcome"] == "aborted_land" and res["states"][-1] == "ABORT->ABORTED", out[-3000:]
+    assert res["touched_down"] is True
+
+
+def test_dead_camera_aborts_to_land(tmp_path):
+    with _sitl() as sitl:
+        f = Fly(sitl.instance, tmp_path, "--fault", "stall@1:60", "--param", "CMP_CAM_ABRT_T=1")
+        rc, out, res = f.finish(120)
+    assert rc == 4 and res["outcome"] == "aborted_land", out[-3000:]
+    assert [e["name"] for e in res["failsafes"]][:2] == ["camera_stale", "camera_abort"], res["failsafes"]
+
+
+# ------------------------------------------------------------------- in-process: exceptions, armed on the ground
+def _run_flight(sitl: SitlProcess, tmp: Path, patch) -> dict:
+    from mavland.companion.app import Flight, FlyOptions
+
+    async def go() -> dict:
+        f = Flight(FlyOptions(policy=str(POLICY), connect=companion_url(sitl.instance), log_images=False,
+                              save=str(tmp / "x.rrd")))
+        installed = f.install_signal_handlers()
+        patch(f)
+        try:
+            code = await asyncio.wait_for(f.run(), 120)
+        finally:
+            for s in installed:
+                asyncio.get_running_loop().remove_signal_handler(s)
+            f.flog.close()
+            await f.close()
+        return {"code": code, **f.summary()}
+
+    return asyncio.run(go())
+
+
+def test_exception_in_the_air_lands(tmp_path):
+    with _sitl() as sitl:
+        def patch(f):
+            orig = f.run_state_offboard
+
+            async def broken():
+                await orig()
+                raise RuntimeError("injected failure after offboard started")
+
+            f.run_state_offboard = broken
+
+        res = _run_flight(sitl, tmp_path, patch)
+        text = _settled(sitl)
+    assert res["code"] == 1 and res["outcome"] == "error" and "injected failure" in res["error"], res
+    assert "OFFBOARD->SAFE_LAND" in res["states"] and res["touched_down"] is True, res["states"]
+    assert "disarmed" in text.lower()
+
+
+def test_signal_armed_on_the_ground_disarms(tmp_path):
+    with _sitl() as sitl:
+        def patch(f):
+            async def never_takes_off():  # armed, still on the ground, then SIGTERM
+                os.kill(os.getpid(), signal.SIGTERM)
+                await asyncio.sleep(30)
+
+            f.run_state_takeoff = never_takes_off
+
+        res = _run_flight(sitl, tmp_path, patch)
+        text = sitl.read_output()
+    assert res["code"] == 143 and res["states"][-2:] == ["TAKEOFF->SAFE_DISARM", "SAFE_DISARM->INTERRUPTED"], res
+    assert "disarmed" in text.lower()
