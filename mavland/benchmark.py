@@ -277,8 +277,39 @@ def _world_toml(env: Any, start_ne: tuple[float, float], yaw_rad: float, seed: i
     ])
 
 
+class SitlPortsBusy(RuntimeError):
+    """The ports of a SITL instance are taken (another SITL or companion): never fly someone else's vehicle."""
+
+
+def _ports_free(instance: int) -> list[int]:
+    """The UDP ports of `instance` (both ends of the API and ground-truth links) that cannot be bound now."""
+    import socket
+
+    from sitl.ports import px4_ports
+
+    p = px4_ports(instance)
+    busy = []
+    for port in (p.api_local, p.api_remote, p.gt_local, p.gt_remote):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            s.bind(("0.0.0.0", port))
+        except OSError:
+            busy.append(port)
+        finally:
+            s.close()
+    return busy
+
+
+def free_sitl_instance(first: int = 7, last: int = 39) -> int:
+    """The first SITL instance in first..last whose ports are all free (`SitlPortsBusy` if none)."""
+    for i in range(first, last + 1):
+        if i != 10 and not _ports_free(i):  # instance 10 sends its API link to the GCS port 14550
+            return i
+    raise SitlPortsBusy(f"no SITL instance in {first}..{last} has free UDP ports")
+
+
 def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index: int, seed: int, work_dir: Path,
-                     speed: float = 3.0, instance: int = 7, timeout_s: float = 240.0) -> dict[str, Any]:
+                     speed: float = 3.0, instance: int | None = None, timeout_s: float = 240.0) -> dict[str, Any]:
     """One suite episode through `python -m sitl` + `mavland fly` (two processes, MAVLink over UDP).
 
     The start (offset, yaw) and the drawn wind are those of the same episode in-process; the
@@ -286,7 +317,11 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
     (a controller: `--takeoff-alt` = the episode's start altitude), flies the policy or
     controller (`--controller NAME` for a controller spec) and hands over to AUTO.LAND at its
     terminal altitude. The SITL is waited for through its readiness record (`sitl.process.start_sitl`)
-    and the flight's outcome, touchdown and statistics come from the companion's `--result-json`."""
+    and the flight's outcome, touchdown and statistics come from the companion's `--result-json`.
+
+    `instance=None` picks the first instance whose ports are free (`free_sitl_instance`); an explicit
+    instance whose ports are taken raises `SitlPortsBusy`. The companion checks the SITL's world
+    fingerprint, so a SITL flying another world is refused, never flown."""
     import subprocess
     import sys
 
@@ -294,6 +329,11 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
     from sitl.ports import companion_url
     from sitl.process import start_sitl, stop_process
 
+    if instance is None:
+        instance = free_sitl_instance()
+    elif busy := _ports_free(instance):
+        raise SitlPortsBusy(f"SITL instance {instance}: UDP ports {busy} are in use (another SITL or companion?); "
+                            "the benchmark never flies a vehicle it did not start")
     cond = suite.conditions[cond_index]
     env = LandingEnv(cond.env_config)
     _, info = env.reset(seed=seed)
@@ -339,6 +379,7 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
         "start": {"offset_ne_m": [float(v) for v in off], "yaw_rad": float(info["start_yaw_rad"])},
         "wall_s": time.perf_counter() - t0,
         "controller_stats": stats,
+        "sitl_instance": int(instance),
     }
 
 

@@ -37,16 +37,17 @@ def write_ready_file(path: str | Path, record: dict[str, Any]) -> None:
 
 
 def start_sitl(args: list[str], log: IO[str] | None = None, ready_timeout_s: float = 30.0,
-               env: dict[str, str] | None = None) -> tuple[subprocess.Popen, dict[str, Any]]:
+               env: dict[str, str] | None = None, new_session: bool = False) -> tuple[subprocess.Popen, dict[str, Any]]:
     """Start `python -m sitl *args`, output to `log` (default: discarded), and wait for its readiness
     record; returns (process, record). `SitlStartError` (the process stopped) if it exits first or
-    is not ready within `ready_timeout_s` wall seconds."""
+    is not ready within `ready_timeout_s` wall seconds. `new_session`: the SITL does not get the
+    terminal's Ctrl-C (a supervisor that forwards signals itself stops it last, after the companion)."""
     fd, ready = tempfile.mkstemp(prefix="mavland-sitl-ready-", suffix=".json")
     os.close(fd)
     os.unlink(ready)  # the SITL creates it when ready
     proc = subprocess.Popen([sys.executable, "-m", "sitl", *args, "--ready-file", ready], cwd=REPO,
                             stdout=log if log is not None else subprocess.DEVNULL, stderr=subprocess.STDOUT,
-                            env=env)
+                            env=env, start_new_session=new_session)
     try:
         deadline = time.monotonic() + ready_timeout_s
         while time.monotonic() < deadline:

@@ -239,3 +239,47 @@ def test_signal_armed_on_the_ground_disarms(tmp_path):
         text = sitl.read_output()
     assert res["code"] == 143 and res["states"][-2:] == ["TAKEOFF->SAFE_DISARM", "SAFE_DISARM->INTERRUPTED"], res
     assert "disarmed" in text.lower()
+
+
+# ------------------------------------------------------------------- mavland demo passes signals on
+def _processes_with(needle: str) -> list[int]:
+    """PIDs whose NUL-separated command line contains `needle` (read from /proc)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if needle.encode() in (d / "cmdline").read_bytes():
+                    out.append(int(d.name))
+            except OSError:
+                continue
+    return out
+
+
+def test_demo_forwards_ctrl_c_and_leaves_nothing_running(tmp_path):
+    inst = next(_next)
+    out = tmp_path / "demo.rrd"
+    p = subprocess.Popen([PY, "-m", "mavland", "demo", "--speed", str(SPEED), "--instance", str(inst), "--out", str(out)],
+                         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                         env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    lines = []
+    t0 = time.time()
+    try:
+        for line in p.stdout:
+            lines.append(line)
+            if "policy in command" in line:
+                break
+            assert time.time() - t0 < 90, "".join(lines)
+        sitl_pids = [q for q in _processes_with(f"--instance\0{inst}\0") if q != p.pid]
+        assert len(sitl_pids) == 1, sitl_pids  # the demo's SITL: so the check below can fail
+        p.send_signal(signal.SIGINT)
+        rest, _ = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(5)
+    text = "".join(lines) + rest
+    assert p.returncode == 130 and "Traceback" not in text, text[-4000:]
+    res = json.loads(out.with_suffix(".result.json").read_text())
+    assert res["outcome"] == "interrupted" and "DESCEND->SAFE_LAND" in res["states"] and res["touched_down"] is True, res
+    assert "disarmed" in out.with_suffix(".sitl.log").read_text().lower()
+    assert _processes_with(f"--instance\0{inst}\0") == [], "processes left behind"

@@ -8,7 +8,9 @@ marker the SITL flies over is the marker the sim camera renders.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -30,6 +32,31 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="out/demo/run.rrd", help="recording to write")
 
 
+_SIGNAL_EXIT = {signal.SIGINT: ExitCode.INTERRUPTED, signal.SIGTERM: ExitCode.TERMINATED, signal.SIGHUP: ExitCode.HANGUP}
+
+
+@contextlib.contextmanager
+def _forward_signals(got: list[int]):
+    """SIGINT / SIGTERM / SIGHUP are recorded in `got` and forwarded to every child appended to the
+    yielded list (the companion decides the safe action: docs/COMPANION.md); restored on exit."""
+    children: list[subprocess.Popen] = []
+
+    def handler(sig, _frame):
+        got.append(sig)
+        print(f"mavland demo: {signal.Signals(sig).name}: passed to the companion; waiting for its safe state",
+              file=sys.stderr, flush=True)
+        for c in children:
+            if c.poll() is None:
+                c.send_signal(sig)
+
+    prev = {s: signal.signal(s, handler) for s in _SIGNAL_EXIT}
+    try:
+        yield children
+    finally:
+        for s, h in prev.items():
+            signal.signal(s, h)
+
+
 def _policy(arg: str | None) -> Path:
     if arg:
         return Path(arg)
@@ -47,16 +74,28 @@ def run(args: argparse.Namespace) -> int:
     sitl_log = out.with_suffix(".sitl.log")
     result_path = out.with_suffix(".result.json")
     result_path.unlink(missing_ok=True)
-    with open(sitl_log, "w") as fh:
-        try:
-            sitl, _ = start_sitl(["--config", args.world, "--speed", str(args.speed), "--instance", str(n), "--gcs-port", "0"], fh)
+    got: list[int] = []
+    with open(sitl_log, "w") as fh, _forward_signals(got) as forward:
+        try:  # both children in sessions of their own: the terminal's Ctrl-C reaches only this process,
+            # which forwards it once to the companion and stops the SITL only after the companion is done
+            sitl, _ = start_sitl(["--config", args.world, "--speed", str(args.speed), "--instance", str(n), "--gcs-port", "0"],
+                                 fh, new_session=True)
         except SitlStartError as exc:
-            print(f"mavland demo: {exc.args[0].splitlines()[0]} (see {sitl_log})", file=sys.stderr)
+            print(f"mavland demo: error: {exc.args[0].splitlines()[0]} (see {sitl_log})", file=sys.stderr)
             return ExitCode.ERROR
         try:
+            if got:  # a signal while the SITL was starting: nothing flew
+                return _SIGNAL_EXIT.get(got[0], ExitCode.INTERRUPTED)
             print(f"SITL running (instance {n}, speed x{args.speed}, world {args.world}); flying {policy}", flush=True)
-            rc = subprocess.call([sys.executable, "-m", "mavland", "fly", "--connect", companion_url(n), "--policy", str(policy),
-                                  "--world", args.world, "--save", str(out), "--result-json", str(result_path)])
+            fly = subprocess.Popen([sys.executable, "-m", "mavland", "fly", "--connect", companion_url(n), "--policy", str(policy),
+                                    "--world", args.world, "--save", str(out), "--result-json", str(result_path)],
+                                   start_new_session=True)
+            forward.append(fly)
+            for sig in got:  # arrived between the SITL and the companion starting
+                fly.send_signal(sig)
+            rc = fly.wait()
+            if rc < 0:  # killed by a signal it did not handle (SIGKILL): 128 + N, as a shell reports it
+                rc = 128 - rc
         finally:
             stop_process(sitl)
     try:

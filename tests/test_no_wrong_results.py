@@ -1,0 +1,64 @@
+"""No silent wrong results: a SITL flying another world is refused; a benchmark never flies a foreign SITL."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sitl.mavlink_testing import SitlProcess
+from sitl.ports import companion_url
+
+ROOT = Path(__file__).resolve().parents[1]
+POLICY = ROOT / "policies" / "ddqn_landing.json"
+
+
+def test_world_fingerprint_covers_the_camera_facts_only():
+    import dataclasses
+
+    from sitl.fingerprint import world_fingerprint
+    from sitl.wind import WindConfig
+    from sitl.world import WorldConfig
+
+    w = WorldConfig()
+    fp = world_fingerprint(w)
+    assert 0 <= fp < 2**31 and fp == world_fingerprint(WorldConfig())
+    moved = dataclasses.replace(w, marker=dataclasses.replace(w.marker, centre_ne_m=(2.0, 0.0)))
+    assert world_fingerprint(moved) != fp
+    wider = dataclasses.replace(w, camera=dataclasses.replace(w.camera, hfov_deg=70.0))
+    assert world_fingerprint(wider) != fp
+    windy = dataclasses.replace(w, wind=WindConfig(speed_mps=3.0))  # the camera does not depend on the wind
+    assert world_fingerprint(windy) == fp
+
+
+def test_sitl_with_another_world_is_refused_before_arming(tmp_path):
+    with SitlProcess("--gt-rate", "50", "--marker-ne", "2", "0", instance=171, speed=3.0) as sitl:
+        r = subprocess.run([sys.executable, "-m", "mavland", "fly", "--connect", companion_url(171), "--policy", str(POLICY),
+                            "--no-images", "--result-json", str(tmp_path / "r.json")],
+                           cwd=ROOT, capture_output=True, text=True, timeout=90)
+        text = sitl.read_output()
+        ready = sitl.ready
+    res = json.loads((tmp_path / "r.json").read_text())
+    assert r.returncode == 3 and res["outcome"] == "refused", r.stdout[-2000:] + r.stderr[-3000:]
+    assert "world mismatch" in r.stderr and str(ready["world_fingerprint"]) in r.stderr, r.stderr[-3000:]
+    assert res["touchdown_error_m"] is None and res["touched_down"] is False
+    assert "armed" not in text.lower().replace("disarmed", ""), text[-2000:]
+
+
+def test_benchmark_never_flies_a_foreign_sitl(tmp_path):
+    from mavland.benchmark import SitlPortsBusy, free_sitl_instance, parse_controller, run_sitl_episode
+    from mavland.suites import load_suite
+
+    spec = parse_controller("aruco-pbvs-quantised")
+    suite = load_suite("paper")
+    (i, k, seed), *_ = suite.episode_plan(1)
+    with SitlProcess("--gt-rate", "50", instance=7, speed=3.0):  # someone else's SITL on the default instance
+        with pytest.raises(SitlPortsBusy, match="instance 7"):
+            run_sitl_episode(spec, suite, i, k, seed, tmp_path, instance=7)
+        auto = free_sitl_instance()
+        assert auto != 7
+        rec = run_sitl_episode(spec, suite, i, k, seed, tmp_path)  # picks free ports by itself
+    assert rec["sitl_instance"] != 7 and rec["outcome"] == "landed" and rec["touchdown_error_m"] < 0.2, rec
