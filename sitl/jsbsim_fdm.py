@@ -25,6 +25,7 @@ import atexit
 import contextlib
 import ctypes
 import functools
+import hashlib
 import io
 import logging
 import math
@@ -80,24 +81,54 @@ def ned_to_geodetic(
     m, n = _radii_m(lat0)
     lat = home_lat_deg + math.degrees(float(pos_ned_m[0]) / m)
     lon = home_lon_deg + math.degrees(float(pos_ned_m[1]) / (n * math.cos(lat0)))
-    return lat, lon, home_alt_m - float(pos_ned_m[2])
+    return lat, _wrap_deg(lon), home_alt_m - float(pos_ned_m[2])
 
 
-@functools.lru_cache(maxsize=1)
-def _aircraft_dir() -> str:
-    """A per-process aircraft folder: the wrapper XML plus links to the wheel's F450 files."""
-    src = Path(jsbsim.get_default_root_dir()) / "aircraft" / "F450"
-    if not src.is_dir():
-        raise RuntimeError(f"the jsbsim wheel has no F450 model at {src}; reinstall jsbsim (pip install 'jsbsim>=1.2,<1.4')")
-    root = Path(tempfile.mkdtemp(prefix="mavland-aircraft-"))
-    atexit.register(shutil.rmtree, root, True)
+def _wrap_deg(lon_deg: float) -> float:
+    """Longitude in [-180, 180): east of a home near the antimeridian is a small negative longitude.
+
+    Values already in range come back bit-identical (the modulo would round them by ~1e-14 deg).
+    """
+    return lon_deg if -180.0 <= lon_deg < 180.0 else (lon_deg + 180.0) % 360.0 - 180.0
+
+
+def _fill_aircraft_dir(root: Path, src: Path) -> None:
     ac = root / MODEL
     ac.mkdir()
     for f in src.iterdir():
         if f.name != "F450.xml":
             (ac / f.name).symlink_to(f)
     (ac / f"{MODEL}.xml").symlink_to(_WRAPPER_XML.resolve())
-    return str(root)
+
+
+@functools.lru_cache(maxsize=1)
+def _aircraft_dir() -> str:
+    """The aircraft folder JSBSim loads: the wrapper XML plus links to the wheel's F450 files.
+
+    One shared folder per (wheel, wrapper) in the user's cache (`$XDG_CACHE_HOME/mavland`, else
+    ~/.cache/mavland), created atomically (a rename), so no process leaves a folder behind, even
+    when it is killed. Where the cache is not writable: a temp folder removed at exit (not after SIGKILL)."""
+    src = Path(jsbsim.get_default_root_dir()) / "aircraft" / "F450"
+    if not src.is_dir():
+        raise RuntimeError(f"the jsbsim wheel has no F450 model at {src}; reinstall jsbsim (pip install 'jsbsim>=1.2,<1.4')")
+    key = hashlib.sha256(f"{src.resolve()}|{_WRAPPER_XML.resolve()}|{jsbsim.__version__}".encode()).hexdigest()[:16]
+    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "mavland"
+    final = cache / f"aircraft-{key}"
+    try:
+        if not (final / MODEL / f"{MODEL}.xml").exists():
+            cache.mkdir(parents=True, exist_ok=True)
+            tmp = Path(tempfile.mkdtemp(prefix=".aircraft-", dir=cache))
+            _fill_aircraft_dir(tmp, src)
+            try:
+                os.rename(tmp, final)
+            except OSError:  # another process created it first: use theirs
+                shutil.rmtree(tmp, ignore_errors=True)
+        return str(final)
+    except OSError:
+        root = Path(tempfile.mkdtemp(prefix="mavland-aircraft-"))
+        atexit.register(shutil.rmtree, root, True)
+        _fill_aircraft_dir(root, src)
+        return str(root)
 
 
 def geodetic_to_ned(lat_deg: float, lon_deg: float, alt_m: float, home: GeodeticOrigin) -> np.ndarray:
@@ -105,7 +136,7 @@ def geodetic_to_ned(lat_deg: float, lon_deg: float, alt_m: float, home: Geodetic
     lat0 = math.radians(home.lat_deg)
     m, n = _radii_m(lat0)
     dn = math.radians(lat_deg - home.lat_deg) * m
-    de = math.radians(lon_deg - home.lon_deg) * n * math.cos(lat0)
+    de = math.radians(_wrap_deg(lon_deg - home.lon_deg)) * n * math.cos(lat0)
     return np.array([dn, de, -(alt_m - home.alt_m)])
 
 
@@ -278,9 +309,12 @@ class JSBSimQuad:
         """
         g = self._get
         psi = g("attitude/psi-rad")
+        dlon = g("position/long-gc-rad") - self._lon0_rad
+        if dlon >= math.pi or dlon < -math.pi:  # crossed the antimeridian: JSBSim wraps the longitude
+            dlon = (dlon + math.pi) % (2.0 * math.pi) - math.pi
         return (
             (g("position/lat-geod-rad") - self._lat0_rad) * self._m_radius,
-            (g("position/long-gc-rad") - self._lon0_rad) * self._n_radius * self._cos_lat0,
+            dlon * self._n_radius * self._cos_lat0,
             -g("position/h-agl-ft") * FT,
             g("velocities/v-north-fps") * FT,
             g("velocities/v-east-fps") * FT,

@@ -18,10 +18,19 @@ import time
 from pathlib import Path
 from typing import IO, Any
 
-__all__ = ["READY_SCHEMA", "SitlStartError", "start_sitl", "stop_process", "write_ready_file"]
+__all__ = ["READY_SCHEMA", "SitlStartError", "start_sitl", "stop_process", "write_ready_file", "die_with_parent"]
 
 READY_SCHEMA = "mavland.sitl-ready/1"
 REPO = Path(__file__).resolve().parent.parent
+
+
+def die_with_parent() -> None:
+    """`preexec_fn` for a child in a session of its own: SIGTERM to it when its parent dies (Linux
+    PR_SET_PDEATHSIG), so a supervisor killed with SIGKILL leaves no SITL or companion behind."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
 
 
 class SitlStartError(RuntimeError):
@@ -47,7 +56,7 @@ def start_sitl(args: list[str], log: IO[str] | None = None, ready_timeout_s: flo
     os.unlink(ready)  # the SITL creates it when ready
     proc = subprocess.Popen([sys.executable, "-m", "sitl", *args, "--ready-file", ready], cwd=REPO,
                             stdout=log if log is not None else subprocess.DEVNULL, stderr=subprocess.STDOUT,
-                            env=env, start_new_session=new_session)
+                            env=env, start_new_session=new_session, preexec_fn=die_with_parent if new_session else None)
     try:
         deadline = time.monotonic() + ready_timeout_s
         while time.monotonic() < deadline:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from sitl.errors import ExitCode
 from sitl.ports import companion_url
-from sitl.process import SitlStartError, start_sitl, stop_process
+from sitl.process import SitlStartError, die_with_parent, start_sitl, stop_process
 
 HELP = "start the SITL, fly the shipped landing policy through MAVLink, write a rerun recording"
 
@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"SITL running (instance {n}, speed x{args.speed}, world {args.world}); flying {policy}", flush=True)
             fly = subprocess.Popen([sys.executable, "-m", "mavland", "fly", "--connect", companion_url(n), "--policy", str(policy),
                                     "--world", args.world, "--save", str(out), "--result-json", str(result_path)],
-                                   start_new_session=True)
+                                   start_new_session=True, preexec_fn=die_with_parent)
             forward.append(fly)
             for sig in got:  # arrived between the SITL and the companion starting
                 fly.send_signal(sig)
