@@ -23,16 +23,29 @@ Entities (the contract `mavland replay --summary` and the tests read back):
     events                        TextLog: failsafes, phases, errors (level WARN/ERROR)
     timing/latency_ms             Scalars: frame-in -> setpoint-out of each decision
     timing/log_ms                 Scalars: time spent logging the previous decision
-    flight/summary                TextDocument (JSON), static, written at the end
+    flight/summary                TextDocument (JSON), static, written at the end: `outcome`,
+                                  `touched_down` (seen landed and disarmed on the ground) and
+                                  `touchdown_error_m` (null unless touched_down), ...
 
 Logging happens after the setpoint is sent, so it never delays the command; the rerun SDK batches
 and writes on its own thread.
+
+Surviving a crash (SIGKILL, power cut): the file sink writes each flushed chunk straight to the
+file, so what has left the batcher is on disk. Two things bound what a kill loses:
+- the batcher's own tick, pinned to `BATCHER_TICK_S` (rerun's default 0.2 s) for a file unless the
+  user set `RERUN_FLUSH_TICK_SECS` (rerun reads it then);
+- a non-blocking `flush(timeout_sec=0)` from the logging calls at most once per `FLUSH_INTERVAL_S`
+  of wall time, which holds whatever the batcher is configured to (it starts a flush on the SDK's
+  threads and returns; it never waits for the disk on the control path).
+`mavland.companion.recording.read_recording` reads a file cut short and marks it `truncated`.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import time
+from datetime import timedelta
 from typing import Any
 
 import cv2
@@ -41,9 +54,20 @@ import rerun as rr
 
 from mavland.companion.blueprint import flight_blueprint
 
-__all__ = ["FlightLog", "TIMELINE"]
+__all__ = ["FlightLog", "TIMELINE", "FLUSH_INTERVAL_S", "BATCHER_TICK_S"]
 
 TIMELINE = "sim_time"
+FLUSH_INTERVAL_S = 1.0  # wall seconds between the non-blocking flushes the logging calls start
+BATCHER_TICK_S = 0.2  # the batcher's periodic flush (rerun 0.41's default), pinned for a file
+
+
+def _batcher_config() -> rr.ChunkBatcherConfig:
+    """rerun's batcher with the tick pinned to BATCHER_TICK_S, unless RERUN_FLUSH_TICK_SECS says otherwise.
+
+    Fields left None are read by rerun from RERUN_FLUSH_* (or its defaults), as for no config at all.
+    """
+    tick = None if os.environ.get("RERUN_FLUSH_TICK_SECS") else timedelta(seconds=BATCHER_TICK_S)
+    return rr.ChunkBatcherConfig(flush_tick=tick)
 
 
 class FlightLog:
@@ -57,9 +81,12 @@ class FlightLog:
         self._armed = None
         self.last_log_ms = 0.0
         self._ctrl_mode = None
+        self.flushes = 0  # non-blocking flushes started by the logging calls
+        self._clock = time.monotonic  # wall clock of the flush interval (a test may replace it)
+        self._last_flush = self._clock()
         if not self.enabled:
             return
-        self.rec = rr.RecordingStream(app_id)
+        self.rec = rr.RecordingStream(app_id, batcher_config=_batcher_config() if save is not None else None)
         bp = flight_blueprint(controller=controller)
         if save is not None:
             self.rec.save(save, default_blueprint=bp)
@@ -90,6 +117,14 @@ class FlightLog:
             image_plane_distance=0.3), static=True)
 
     # --------------------------------------------------------------- per step
+    def _maybe_flush(self) -> None:
+        """Start (never wait for) a flush to the file, at most once per FLUSH_INTERVAL_S of wall time."""
+        now = self._clock()
+        if now - self._last_flush >= FLUSH_INTERVAL_S:
+            self._last_flush = now
+            self.rec.flush(timeout_sec=0.0)  # 0: start the flush on rerun's threads and return
+            self.flushes += 1
+
     def t(self, t_s: float) -> None:
         if self.enabled:
             self.rec.set_time(TIMELINE, duration=float(t_s))
@@ -109,6 +144,7 @@ class FlightLog:
         self.rec.log("vehicle/altitude_m", rr.Scalars(-p[2]))
         if marker_ne is not None:
             self.rec.log("vehicle/horizontal_error_m", rr.Scalars(float(np.hypot(p[0] - marker_ne[0], p[1] - marker_ne[1]))))
+        self._maybe_flush()  # poses also arrive during take-off and the landing hand-over, without decisions
 
     def frame(self, t_s: float, image: np.ndarray, bgr: bool = False) -> None:
         if not self.enabled:
@@ -140,6 +176,7 @@ class FlightLog:
         self.rec.log("setpoint/vz", rr.Scalars(float(vz)))
         self.rec.log("timing/latency_ms", rr.Scalars(float(latency_ms)))
         self.rec.log("timing/log_ms", rr.Scalars(self.last_log_ms))
+        self._maybe_flush()
         self.last_log_ms = (time.perf_counter() - t0) * 1e3
 
     MODES = ("acquire", "track", "final", "hold", "climb", "abort")
@@ -181,11 +218,18 @@ class FlightLog:
             return
         self.t(t_s)
         self.rec.log("events", rr.TextLog(text, level=level))
+        self._maybe_flush()
 
     def summary(self, data: dict[str, Any]) -> None:
+        """The flight result, once, at the end of every flight: `outcome`, `touched_down` (bool: seen landed and
+        disarmed on the ground), `touchdown_error_m` (null unless touched_down), decisions, failsafes, ...
+
+        Its presence is what makes a recording complete (`recording.Recording.complete`).
+        """
         if not self.enabled:
             return
-        self.rec.log("flight/summary", rr.TextDocument(json.dumps(data, indent=1), media_type="text/plain"), static=True)
+        text = json.dumps(data, indent=1, default=str)  # default=str: a Path or enum must not lose the summary
+        self.rec.log("flight/summary", rr.TextDocument(text, media_type="text/plain"), static=True)
 
     def close(self) -> None:
         if self.enabled and self.rec is not None:
