@@ -338,8 +338,10 @@ class Flight:
 
     # ================================================================ helpers
     def sim_now(self) -> float:
-        if self.gt is not None and self.gt.latest is not None:
-            return self.gt.latest.t_s
+        """The SITL's clock (ground truth); 0 before its first sample; without ground truth
+        (a real vehicle) wall seconds since the first call."""
+        if self.gt is not None:
+            return self.gt.latest.t_s if self.gt.latest is not None else 0.0
         if self._t_sim0 is None:
             self._t_sim0 = time.perf_counter()
         return time.perf_counter() - self._t_sim0
