@@ -199,6 +199,7 @@ class Flight:
         self.events: list[dict] = []
         self.history: list[tuple[str, str, str]] = []  # (from, to, why)
         self._task: asyncio.Task | None = None
+        self._signal_pending = False  # a signal that asks the current state to stop, not yet acted on
         self._t_sim0: float | None = None
         self._last_sp = (0.0, 0.0, 0.0)
         self._logged_pose = None
@@ -208,6 +209,9 @@ class Flight:
         """Run the state machine to a terminal state; returns the exit code. Errors never escape:
         each has a defined way out (`_after_error`); signals reach it through `_on_signal`."""
         while self.state not in TERMINAL:
+            if self._signal_pending:  # arrived between two states
+                self._transition(*self._after_signal())
+                continue
             handler = getattr(self, f"run_state_{self.state.value}")
             self._task = asyncio.create_task(handler())
             try:
@@ -220,6 +224,10 @@ class Flight:
                 nxt, why = self._after_error(exc)
             finally:
                 self._task = None
+            if self._signal_pending and nxt not in TERMINAL:
+                # the state finished in the same instant the signal cancelled it (asyncio.wait_for in
+                # Python 3.11 can swallow a cancellation): the signal still decides what comes next
+                nxt, why = self._after_signal()
             self._transition(nxt, why)
         return self.code
 
@@ -287,8 +295,14 @@ class Flight:
         else:
             log.warning("%s again in %s: stop waiting", name, st.name)
             self.event(f"{name} again: stop waiting (the autopilot keeps its mode)", "WARN", name="signal")
+        self._signal_pending = True
         if self._task is not None and not self._task.done():
             self._task.cancel()
+
+    def _stop_if_signalled(self) -> None:
+        """Called by every state loop: a signal whose cancellation was lost still stops the state."""
+        if self._signal_pending:
+            raise asyncio.CancelledError
 
     def _in_air(self) -> bool:
         return self.tel.armed and self.tel.in_air
@@ -304,6 +318,7 @@ class Flight:
         return S.INTERRUPTED if self.signals else S.FAILED
 
     def _after_signal(self) -> tuple[FlightState, str]:
+        self._signal_pending = False
         st = self.state
         why = f"{self.signals[-1]} in {st.name}"
         if len(self.signals) > 1 or st in _LET_FINISH:
@@ -381,6 +396,7 @@ class Flight:
         t_ground = None
         while self.tel.armed:
             await self._sleep_sim(0.1)
+            self._stop_if_signalled()  # here only a second signal is pending: a first one lets the landing finish
             self._status()
             if self._link_lost():
                 raise FlightError(f"autopilot link lost during {what}: the autopilot's own land detector decides",
@@ -520,6 +536,7 @@ class Flight:
         o = self.o
         t0 = time.perf_counter()
         while not await self.vehicle.healthy():
+            self._stop_if_signalled()
             if time.perf_counter() - t0 > o.health_timeout_s:
                 raise FlightError(f"autopilot not healthy (health_all_ok false) after {o.health_timeout_s:.0f} s", ExitCode.REFUSED)
             await asyncio.sleep(0.1)
@@ -559,6 +576,7 @@ class Flight:
         t_start = time.perf_counter()
         while True:
             await self._sleep_sim(0.05)
+            self._stop_if_signalled()
             self._status()
             if self._link_lost():
                 raise FlightError("autopilot link lost during take-off", ExitCode.LINK_LOST)
@@ -595,6 +613,7 @@ class Flight:
         d.reset()
         self._k, self._last_frame_t, self._last_frame_wall = 0, -math.inf, time.perf_counter()
         while True:
+            self._stop_if_signalled()
             ended = await self._decide_once(t0, dt)
             if ended is None:
                 continue
@@ -711,6 +730,7 @@ class Flight:
         if self.o.final == "descend":
             t_start = time.perf_counter()
             while time.perf_counter() - t_start < self.o.land_timeout_s:
+                self._stop_if_signalled()
                 await self.vehicle.send_velocity_body(0.0, 0.0, A.DESCENT_MPS)
                 await self._sleep_sim(0.1)
                 self._status()
