@@ -34,6 +34,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from mavland.replay_buffer import ReplayBuffer, ReplaySamples  # re-exported: the agent's memory
+from sitl.errors import one_line
 
 __all__ = [
     "NET_SIZES",
@@ -46,6 +47,7 @@ __all__ = [
     "LinearSchedule",
     "TorchPolicy",
     "load_checkpoint_policy",
+    "read_checkpoint",
     "ReplayBuffer",
     "ReplaySamples",
 ]
@@ -225,6 +227,29 @@ class TorchPolicy:
         return int(np.argmax(self.q_values(obs)))
 
 
+def read_checkpoint(path: str | Path) -> tuple[dict[str, Any], QNetwork]:
+    """A `mavland train` checkpoint file and its online network, or one ValueError naming the file.
+
+    Every way a file can fail to be a checkpoint ends here: unreadable, torn or truncated (the zip
+    container), random bytes (the pickle), a foreign object, or weights that do not fit the
+    network the checkpoint itself describes.
+    """
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # a torn or foreign file; the message says which
+        why = f"{type(exc).__name__}: {one_line(exc, 200)}"
+        raise ValueError(f"{path}: not a readable mavland checkpoint, corrupt or truncated? ({why})") from exc
+    if not isinstance(ckpt, dict) or "net_kwargs" not in ckpt or "online" not in ckpt:
+        raise ValueError(f"{path}: not a mavland checkpoint (missing 'net_kwargs' / 'online')")
+    try:
+        net = QNetwork(**ckpt["net_kwargs"])
+        net.load_state_dict(ckpt["online"])
+    except Exception as exc:  # wrong kwargs, shapes or keys; re-raised with the file name
+        why = f"{type(exc).__name__}: {one_line(exc, 200)}"
+        raise ValueError(f"{path}: the weights do not fit the checkpoint's network ({why})") from exc
+    return ckpt, net
+
+
 def load_checkpoint_policy(path: str | Path) -> TorchPolicy:
     """Greedy policy from a `mavland train` checkpoint (`checkpoint.pt`, `best.pt`, ...) or a run dir."""
     path = Path(path)
@@ -235,14 +260,7 @@ def load_checkpoint_policy(path: str | Path) -> TorchPolicy:
                 break
         else:
             raise FileNotFoundError(f"{path}: no best.pt, final.pt or checkpoint.pt in this run directory")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # a torn or foreign file
-        raise ValueError(f"{path}: not a readable mavland checkpoint ({type(exc).__name__}: {exc})") from exc
-    if not isinstance(ckpt, dict) or "net_kwargs" not in ckpt or "online" not in ckpt:
-        raise ValueError(f"{path}: not a mavland checkpoint (missing 'net_kwargs' / 'online')")
-    net = QNetwork(**ckpt["net_kwargs"])
-    net.load_state_dict(ckpt["online"])
+    ckpt, net = read_checkpoint(path)
     meta = {k: ckpt.get(k) for k in ("config", "global_step", "seed", "git_sha", "train_wall_s") if k in ckpt}
     meta["checkpoint"] = str(path)
     return TorchPolicy(net, meta)

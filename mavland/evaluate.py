@@ -33,7 +33,7 @@ import numpy as np
 from mavland import actions as A
 from mavland.controller_registry import controller_factory
 from mavland.landing_env import LandingEnv, LandingEnvConfig, observation_spec
-from mavland.metrics import is_success, summarize_episodes
+from mavland.metrics import MAX_EPISODES, is_success, summarize_episodes  # MAX_EPISODES re-exported
 from mavland.pool import run_jobs
 from sitl.flight_controller import VelocitySetpoint
 
@@ -47,6 +47,7 @@ __all__ = [
     "OracleController",
     "RandomPolicy",
     "config_for_policy",
+    "MAX_EPISODES",
 ]
 
 
@@ -264,8 +265,8 @@ def evaluate(
     `factory(env) -> policy`. With a policy card / checkpoint whose observation spec is known,
     the env's observation format is taken from it.
     """
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if not 1 <= episodes <= MAX_EPISODES:
+        raise ValueError(f"episodes must be in 1..{MAX_EPISODES}, got {episodes}")
     cfg = config or LandingEnvConfig.randomized()
     static = None
     if isinstance(source, PolicySource):

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from mavland.agent import QNetwork
+from mavland.agent import QNetwork, read_checkpoint
 from mavland.policy_runtime import CARD_FORMAT, CARD_VERSION, OnnxPolicy, sha256_file
 
 __all__ = ["OPSET", "export_onnx", "build_card", "export_policy", "env_config_from_train_config"]
@@ -131,12 +131,8 @@ def export_policy(
     out = Path(out)
     if out.suffix in (".json", ".onnx"):
         out = out.with_suffix("")
+    ckpt, net = read_checkpoint(checkpoint)  # one ValueError naming the file for a torn / foreign file
     out.parent.mkdir(parents=True, exist_ok=True)
-    ckpt = torch.load(checkpoint, map_location="cpu", weights_only=False)
-    if not isinstance(ckpt, dict) or "net_kwargs" not in ckpt:
-        raise ValueError(f"{checkpoint}: not a mavland checkpoint")
-    net = QNetwork(**ckpt["net_kwargs"])
-    net.load_state_dict(ckpt["online"])
     onnx_path = out.with_suffix(".onnx")
     card_path = out.with_suffix(".json")
     export_onnx(net, onnx_path)

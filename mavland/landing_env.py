@@ -57,14 +57,14 @@ from mavland import actions as A
 from mavland import task as T
 from mavland.observation import FrameStacker, ObservationSpec
 from mavland.task import OUTCOMES, Outcome, landing_reward  # re-exported: the env's outcomes and reward
-from sitl.camera import CameraConfig
+from sitl.camera import MAX_IMAGE_PX, CameraConfig
 from sitl.errors import ConfigError
 from sitl.flight_controller import Frame, VelocitySetpoint
 from sitl.geometry import pinhole_half_fov_rad, yaw_quat
 from sitl.image_effects import ImageEffects, ImageEffectsConfig
 from sitl.render import CameraRenderer, Scene
 from sitl.state import VehicleState
-from sitl.wind import WindConfig
+from sitl.wind import MAX_GUST_STD_MPS, MAX_WIND_SPEED_MPS, WindConfig
 from sitl.world import World, WorldConfig
 
 __all__ = [
@@ -94,9 +94,11 @@ def _num(name: str, v: Any, *, lo: float | None = None, lo_open: bool = False, h
     return v
 
 
-def _int(name: str, v: Any, lo: int = 1) -> int:
+def _int(name: str, v: Any, lo: int = 1, hi: int | None = None) -> int:
     if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or int(v) < lo:
         raise ConfigError(f"landing_env.{name}: got {v!r}; must be an integer >= {lo}")
+    if hi is not None and int(v) > hi:
+        raise ConfigError(f"landing_env.{name}: got {v!r}; must be an integer in {lo}..{hi}")
     return int(v)
 
 
@@ -148,7 +150,7 @@ class LandingEnvConfig:
             raise ConfigError(f"landing_env.preset: got {self.preset!r}; use one of {', '.join(PRESETS)}")
         if not isinstance(self.world, WorldConfig):
             raise ConfigError(f"landing_env.world: got {type(self.world).__name__}; must be a sitl.world.WorldConfig")
-        _int("resolution_px", self.resolution_px, 8)
+        _int("resolution_px", self.resolution_px, 8, MAX_IMAGE_PX)  # the camera's own limit
         if not isinstance(self.grayscale, (bool, np.bool_)):
             raise ConfigError(f"landing_env.grayscale: got {self.grayscale!r}; must be true or false")
         _int("frame_stack", self.frame_stack, 1)
@@ -174,11 +176,13 @@ class LandingEnvConfig:
         if self.marker_lost_rule not in ("center", "all_corners"):
             raise ConfigError(f"landing_env.marker_lost_rule: got {self.marker_lost_rule!r}; use 'center' or 'all_corners'")
         _int("max_steps", self.max_steps, 1)
+        # the same limits as sitl.wind.WindConfig, checked here so a bad range fails now, not at reset()
         lo, hi = _pair("wind_speed_range_mps", self.wind_speed_range_mps)
-        if lo < 0 or hi < lo:
-            raise ConfigError(f"landing_env.wind_speed_range_mps: got {self.wind_speed_range_mps!r}; need 0 <= low <= high")
+        if lo < 0 or hi < lo or hi > MAX_WIND_SPEED_MPS:
+            raise ConfigError(f"landing_env.wind_speed_range_mps: got {self.wind_speed_range_mps!r}; "
+                              f"need 0 <= low <= high <= {MAX_WIND_SPEED_MPS:g} m/s")
         object.__setattr__(self, "wind_speed_range_mps", (lo, hi))
-        _num("wind_gust_std_mps", self.wind_gust_std_mps, lo=0.0)
+        _num("wind_gust_std_mps", self.wind_gust_std_mps, lo=0.0, hi=MAX_GUST_STD_MPS)
         if self.image_effects is not None and not isinstance(self.image_effects, ImageEffectsConfig):
             raise ConfigError("landing_env.image_effects: must be a sitl.image_effects.ImageEffectsConfig or None")
 

@@ -10,6 +10,11 @@ import numpy as np
 
 from mavland.task import OUTCOMES, Outcome
 
+# The most episodes one evaluation (`mavland eval`, a suite cell, a training eval) runs: at 100000
+# episodes a success rate's 95 % interval is at most +-0.3 %, so more buys no information, and at
+# ~3 episodes/s per worker (oracle, randomized preset, one core) it already takes hours.
+MAX_EPISODES = 100_000
+
 __all__ = [
     "Z95",
     "SUCCESS_RADIUS_M",

@@ -10,10 +10,20 @@ so a run's result never depends on the worker count as long as each job is self-
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, TypeVar
 
-__all__ = ["run_jobs", "single_thread_libraries"]
+__all__ = ["run_jobs", "single_thread_libraries", "max_workers"]
+
+# More worker processes than 4 per CPU only costs memory: each holds its own env, renderer and
+# policy (~0.3 GB) and results never depend on the count. 100000 workers would be a fork bomb.
+WORKERS_PER_CPU = 4
+
+
+def max_workers() -> int:
+    """The largest `workers` a command accepts on this machine (`WORKERS_PER_CPU` x the CPUs)."""
+    return WORKERS_PER_CPU * (os.cpu_count() or 1)
 
 J = TypeVar("J")
 R = TypeVar("R")

@@ -50,6 +50,14 @@ class ReplaySamples(NamedTuple):
     indices: np.ndarray  # (B,) int64, absolute slot indices (for debugging)
 
 
+def physical_memory_bytes() -> int | None:
+    """This machine's physical memory (None where the OS does not say)."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (AttributeError, ValueError, OSError):  # no sysconf (Windows) or no such name
+        return None
+
+
 class ReplayBuffer:
     """Circular frame buffer (see module docstring).
 
@@ -95,6 +103,12 @@ class ReplayBuffer:
         self.gamma = float(gamma)
         self.check_stack = check_stack
         self.rng = np.random.default_rng(seed)
+        need, have = self.capacity * self.bytes_per_slot, physical_memory_bytes()
+        if have is not None and need > have:  # refuse now rather than a MemoryError or the OOM killer later
+            raise ValueError(
+                f"capacity={self.capacity}: the buffer needs {need / 2**30:.1f} GiB ({self.bytes_per_slot} B per slot) "
+                f"but this machine has {have / 2**30:.1f} GiB of memory"
+            )
         self.frames = np.zeros((self.capacity, *self.frame_shape), dtype=np.uint8)
         self.actions = np.zeros(self.capacity, dtype=np.int64)
         self.rewards = np.zeros(self.capacity, dtype=np.float32)

@@ -132,6 +132,8 @@ def load_suite(name_or_path: str | Path, directory: Path | str = SUITES_DIR) -> 
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise SuiteError(f"{path}: cannot read ({exc})") from None
+    except UnicodeDecodeError as exc:
+        raise SuiteError(f"{path}: not UTF-8 text (byte {exc.object[exc.start]:#04x} at offset {exc.start})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -183,8 +185,10 @@ def parse_suite(data: dict[str, Any], src: str = "<suite>", expected_name: str |
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise _err(src, "suite.seed", f"got {seed!r}; must be an integer >= 0")
     episodes = head["episodes"]
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-        raise _err(src, "suite.episodes", f"got {episodes!r}; must be an integer >= 1")
+    from mavland.metrics import MAX_EPISODES
+
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or not 1 <= episodes <= MAX_EPISODES:
+        raise _err(src, "suite.episodes", f"got {episodes!r}; must be an integer in 1..{MAX_EPISODES}")
     base = head.get("base", "paper")
     if base not in BASES:
         raise _err(src, "suite.base", f"got {base!r}; use one of {', '.join(BASES)}")

@@ -212,7 +212,11 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
     for p in target.parameters():
         p.requires_grad_(False)
     optimizer = torch.optim.Adam(online.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
-    buffer = ReplayBuffer(cfg.buffer_size, obs_shape, frame_stack=frame_stack, n_step=cfg.n_step, gamma=cfg.gamma, seed=cfg.seed)
+    try:
+        buffer = ReplayBuffer(cfg.buffer_size, obs_shape, frame_stack=frame_stack, n_step=cfg.n_step, gamma=cfg.gamma,
+                              seed=cfg.seed)
+    except ValueError as exc:  # too small for the frame stack, or larger than this machine's memory
+        raise ValueError(f"config key 'buffer_size' = {cfg.buffer_size}: {exc}") from None
     epsilon = LinearSchedule(cfg.eps_start, cfg.eps_end, cfg.eps_decay_steps)
 
     state: dict[str, Any] = {

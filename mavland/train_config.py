@@ -18,6 +18,10 @@ from typing import Any
 
 __all__ = ["TrainConfig", "load_config", "parse_overrides"]
 
+# No machine gives one process more cores than this; more threads only oversubscribe (and 100000
+# hung torch.set_num_threads). A fixed bound, so a config valid on a big machine stays valid here.
+MAX_TORCH_THREADS = 256
+
 
 @dataclass
 class TrainConfig:
@@ -96,6 +100,15 @@ class TrainConfig:
         for k in positive:
             if getattr(self, k) < 1:
                 raise bad(k, "must be >= 1")
+        from mavland.metrics import MAX_EPISODES
+
+        for k in ("eval_episodes", "final_eval_episodes"):
+            if getattr(self, k) > MAX_EPISODES:
+                raise bad(k, f"must be in 1..{MAX_EPISODES} (mavland.metrics.MAX_EPISODES)")
+        if self.torch_threads > MAX_TORCH_THREADS:  # 100000 threads hung torch.set_num_threads
+            raise bad("torch_threads", f"must be in 1..{MAX_TORCH_THREADS}")
+        if self.lr > 1.0:  # Adam steps ~lr per update in every weight: above 1 it is no longer learning
+            raise bad("lr", "must be in (0, 1]")
         for k in ("learning_starts", "eps_decay_steps", "seed", "eval_seed"):
             if getattr(self, k) < 0:
                 raise bad(k, "must be >= 0")
@@ -164,6 +177,24 @@ def _apply(base: dict[str, Any], updates: dict[str, Any], known: set[str]) -> No
         base[key] = value
 
 
+def _read_toml(path: str | Path) -> dict[str, Any]:
+    """The parsed config file; each way it can be unreadable is one error naming the file."""
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"config file {path} does not exist") from None
+    except IsADirectoryError:
+        raise ValueError(f"config file {path} is a directory; give a TOML file") from None
+    except OSError as exc:
+        raise ValueError(f"config file {path}: cannot read it ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"config file {path}: not UTF-8 text (byte {exc.object[exc.start]:#04x} at offset {exc.start}); "
+                         "TOML files must be UTF-8") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML ({exc})") from None
+
+
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | list[str] | None = None) -> TrainConfig:
     """Defaults <- TOML file <- overrides (a dict, or `key=value` strings)."""
     known = {f.name for f in dataclasses.fields(TrainConfig)}
@@ -171,12 +202,7 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | list
     for f in dataclasses.fields(TrainConfig):
         values[f.name] = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
     if path is not None:
-        with open(path, "rb") as fh:
-            try:
-                data = tomllib.load(fh)
-            except tomllib.TOMLDecodeError as exc:
-                raise ValueError(f"{path}: not valid TOML ({exc})") from exc
-        _apply(values, data, known)
+        _apply(values, _read_toml(path), known)
     if isinstance(overrides, list):
         overrides = parse_overrides(overrides)
     _apply(values, overrides or {}, known)

@@ -26,6 +26,18 @@ __all__ = [
 
 GROUND_TEXTURES = ("noise", "grass", "asphalt", "checker", "tiles", "plain")
 
+# Limits (docs/WORLD.md, "Limits").
+# 8192 px a side: beyond 8K sensors; one 8192^2 RGB frame is already 200 MB, and the ground
+# texture is capped at the same 8192 texels a side.
+MAX_IMAGE_PX = 8192
+# The optical centre within 1 m of the CG: the F450 is 0.45 m motor to motor.
+MAX_MOUNT_OFFSET_M = 1.0
+# Mount roll/pitch within +-90 deg (further, a "down-looking" camera looks at the sky); yaw +-180.
+MAX_MOUNT_TILT_DEG = 90.0
+# Ground patch at most 1 km a side: the flat-earth NED <-> geodetic mapping is exact to
+# millimetres over tens of metres and to ~2 cm at 500 m; the SITL's divergence guard is at 10 km.
+MAX_GROUND_SIZE_M = 1000.0
+
 
 def _finite(name: str, value: object) -> float:
     try:
@@ -55,8 +67,8 @@ def _positive(name: str, value: object, unit_and_example: str) -> float:
 
 
 def _pos_int(name: str, value: object) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or int(value) <= 0:
-        raise ConfigError(f"{name}: got {value!r}; must be a positive integer number of pixels")
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 0 < int(value) <= MAX_IMAGE_PX:
+        raise ConfigError(f"{name}: got {value!r}; must be an integer number of pixels in 1..{MAX_IMAGE_PX}")
     return int(value)
 
 
@@ -127,10 +139,25 @@ class CameraConfig:
             for name in ("fx", "fy"):
                 if _finite(f"camera.{name}", getattr(self, name)) <= 0:
                     raise ConfigError(f"camera.{name}: got {getattr(self, name)!r}; must be > 0 px")
-            _finite("camera.cx", self.cx)
-            _finite("camera.cy", self.cy)
-        object.__setattr__(self, "mount_offset_body_m", _vec("camera.mount_offset_body_m", self.mount_offset_body_m, 3))
-        object.__setattr__(self, "mount_rpy_deg", _vec("camera.mount_rpy_deg", self.mount_rpy_deg, 3))
+            # The principal point lies on the sensor (pixel centres 0..w-1, edges -0.5..w-0.5).
+            for name, n_px in (("cx", self.width_px), ("cy", self.height_px)):
+                v = _finite(f"camera.{name}", getattr(self, name))
+                if not -0.5 <= v <= n_px - 0.5:
+                    raise ConfigError(f"camera.{name}: got {v!r}; the principal point must lie in [-0.5, {n_px - 0.5:g}] px")
+        off = _vec("camera.mount_offset_body_m", self.mount_offset_body_m, 3)
+        if any(abs(v) > MAX_MOUNT_OFFSET_M for v in off):
+            raise ConfigError(
+                f"camera.mount_offset_body_m: got {list(off)}; each component must be in "
+                f"[-{MAX_MOUNT_OFFSET_M:g}, {MAX_MOUNT_OFFSET_M:g}] m (the F450 is 0.45 m across)"
+            )
+        object.__setattr__(self, "mount_offset_body_m", off)
+        rpy = _vec("camera.mount_rpy_deg", self.mount_rpy_deg, 3)
+        if abs(rpy[0]) > MAX_MOUNT_TILT_DEG or abs(rpy[1]) > MAX_MOUNT_TILT_DEG or abs(rpy[2]) > 180.0:
+            raise ConfigError(
+                f"camera.mount_rpy_deg: got {list(rpy)}; roll and pitch must be in [-{MAX_MOUNT_TILT_DEG:g}, "
+                f"{MAX_MOUNT_TILT_DEG:g}] deg (the camera looks down), yaw in [-180, 180] deg"
+            )
+        object.__setattr__(self, "mount_rpy_deg", rpy)
 
     @property
     def intrinsics(self) -> tuple[float, float, float, float]:
@@ -259,10 +286,12 @@ class GroundConfig:
                 f"ground.texture: unknown texture {self.texture!r}; use one of {', '.join(GROUND_TEXTURES)}"
             )
         size = _positive("ground.size_m", self.size_m, " m (e.g. 16)")
+        if size > MAX_GROUND_SIZE_M:
+            raise ConfigError(f"ground.size_m: got {self.size_m!r}; must be in (0, {MAX_GROUND_SIZE_M:g}] m")
         ppm = _positive("ground.px_per_m", self.px_per_m, " (e.g. 128)")
-        if size * ppm > 8192:
+        if size * ppm > MAX_IMAGE_PX:
             raise ConfigError(
-                f"ground.px_per_m: size_m*px_per_m = {size * ppm:.0f} px exceeds 8192; lower one of them"
+                f"ground.px_per_m: size_m*px_per_m = {size * ppm:.0f} px exceeds {MAX_IMAGE_PX}; lower one of them"
             )
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
             raise ConfigError(f"ground.seed: got {self.seed!r}; must be a non-negative integer")

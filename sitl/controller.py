@@ -21,6 +21,29 @@ from sitl.jsbsim_fdm import MAX_BODY_RATE_RADPS
 
 GRAVITY_MPS2 = 9.80665
 
+# Limits (docs/WORLD.md, "Limits"). Rate: the cascade must run at least as often as the policy
+# decides (10 Hz; measured: a 0.3 m/s step is tracked alike at 10 and 50 Hz) and gains nothing
+# above 500 Hz (10x PX4's 50 Hz velocity loop) while costing Python time per sim second.
+CONTROLLER_RATE_RANGE_HZ = (10, 500)
+# Upper bounds of each gain / limit: the @max of the PX4 parameter named in the field comment
+# (mc_pos_control_params.c, mc_att_control_params.c); every value must also be > 0.
+CONTROLLER_MAXIMA = {
+    "max_speed_xy_mps": 20.0,  # MPC_XY_VEL_MAX
+    "max_speed_up_mps": 8.0,  # MPC_Z_VEL_MAX_UP
+    "max_speed_down_mps": 4.0,  # MPC_Z_VEL_MAX_DN
+    "pos_p_xy": 2.0,  # MPC_XY_P
+    "pos_p_z": 1.5,  # MPC_Z_P
+    "vel_p_xy": 5.0,  # MPC_XY_VEL_P_ACC
+    "vel_i_xy": 60.0,  # MPC_XY_VEL_I_ACC
+    "vel_d_xy": 2.0,  # MPC_XY_VEL_D_ACC
+    "vel_p_z": 15.0,  # MPC_Z_VEL_P_ACC
+    "vel_i_z": 3.0,  # MPC_Z_VEL_I_ACC
+    "att_p_rp": 12.0,  # MC_ROLL_P / MC_PITCH_P
+    "att_p_yaw": 5.0,  # MC_YAW_P
+    "max_accel_xy_mps2": 15.0,  # MPC_ACC_HOR_MAX
+}
+HOVER_THROTTLE_RANGE = (0.1, 0.8)  # MPC_THR_HOVER
+
 
 @dataclass(frozen=True)
 class ControllerConfig:
@@ -47,16 +70,23 @@ class ControllerConfig:
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ConfigError(f"controller.{f.name} = {v!r}: must be a finite number > 0")
+        if not isinstance(self.rate_hz, int) or not CONTROLLER_RATE_RANGE_HZ[0] <= self.rate_hz <= CONTROLLER_RATE_RANGE_HZ[1]:
+            lo, hi = CONTROLLER_RATE_RANGE_HZ
+            raise ConfigError(f"controller.rate_hz = {self.rate_hz!r}: must be an integer in {lo}..{hi} Hz")
+        for name, hi in CONTROLLER_MAXIMA.items():
+            if getattr(self, name) > hi:
+                raise ConfigError(f"controller.{name} = {getattr(self, name)!r}: must be in (0, {hi:g}] (PX4's own range)")
         if self.max_tilt_deg >= 60:
-            raise ConfigError(f"controller.max_tilt_deg = {self.max_tilt_deg}: must be < 60 degrees")
-        if self.hover_throttle >= 1:
-            raise ConfigError(f"controller.hover_throttle = {self.hover_throttle}: must be in (0, 1)")
+            raise ConfigError(f"controller.max_tilt_deg = {self.max_tilt_deg}: must be in (0, 60) degrees")
+        lo, hi = HOVER_THROTTLE_RANGE
+        if not lo <= self.hover_throttle <= hi:
+            raise ConfigError(f"controller.hover_throttle = {self.hover_throttle}: must be in [{lo:g}, {hi:g}] (PX4 MPC_THR_HOVER)")
         if math.radians(self.max_yaw_rate_deg_s) > MAX_BODY_RATE_RADPS:
             raise ConfigError(
-                f"controller.max_yaw_rate_deg_s = {self.max_yaw_rate_deg_s}: the F450 rate loop caps body rates at "
-                f"{math.degrees(MAX_BODY_RATE_RADPS):.1f} deg/s; choose a smaller value"
+                f"controller.max_yaw_rate_deg_s = {self.max_yaw_rate_deg_s}: must be in (0, "
+                f"{math.degrees(MAX_BODY_RATE_RADPS):.1f}] deg/s (the F450 rate loop caps body rates there)"
             )
 
 

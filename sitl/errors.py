@@ -38,3 +38,13 @@ class WorldDivergedError(RuntimeError):
     consumer (the training env, the SITL's telemetry) ever sees a NaN or a vehicle 10 km away;
     the message holds the state. The SITL stops on it with `ExitCode.ERROR`.
     """
+
+
+def one_line(exc: BaseException, limit: int = 300) -> str:
+    """`exc`'s message on one line (lines joined with " | ", at most `limit` characters).
+
+    For the one-line `<prog>: error: <message>` convention when a message (a subprocess log, a
+    library's error) spans several lines.
+    """
+    text = " | ".join(line.strip() for line in str(exc).splitlines() if line.strip()) or type(exc).__name__
+    return text if len(text) <= limit else text[: limit - 3] + "..."

@@ -46,6 +46,17 @@ class VelocitySetpoint:
         return all(math.isfinite(v) for v in vals)
 
 
+# Limits (docs/WORLD.md, "Limits"): speeds at most PX4's @max (MPC_LAND_SPEED has none; 3 m/s is
+# the SITL's own parameter range, and a harder touchdown than any landing gear takes), the land
+# detector's speed thresholds at most 5 m/s (above that "landed" would be declared in flight), its
+# stage times at most 10 s (PX4 uses fractions of a second).
+LAND_MAXIMA = {
+    "land_speed_mps": 3.0, "takeoff_speed_mps": 5.0,  # MPC_LAND_SPEED (SITL param range), MPC_TKO_SPEED
+    "land_vz_max_mps": 5.0, "land_xy_max_mps": 5.0,  # LNDMC_Z_VEL_MAX, LNDMC_XY_VEL_MAX
+    "ground_contact_s": 10.0, "maybe_landed_s": 10.0, "landed_s": 10.0,
+}
+
+
 @dataclass(frozen=True)
 class LandConfig:
     land_speed_mps: float = 0.7  # [MPC_LAND_SPEED]
@@ -59,14 +70,14 @@ class LandConfig:
     disarm_preflight_s: float = 10.0  # [COM_DISARM_PRFLT]: armed on the ground but never took off
 
     def __post_init__(self) -> None:
-        for name in ("land_speed_mps", "takeoff_speed_mps", "land_vz_max_mps", "land_xy_max_mps",
-                     "ground_contact_s", "maybe_landed_s", "landed_s"):
+        for name, hi in LAND_MAXIMA.items():
             v = getattr(self, name)
-            if not math.isfinite(v) or v <= 0:
-                raise ConfigError(f"land.{name} = {v!r}: must be a finite number > 0")
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 0 < v <= hi:
+                raise ConfigError(f"land.{name} = {v!r}: must be in (0, {hi:g}]")
         for name in ("disarm_after_land_s", "disarm_preflight_s"):
-            if not math.isfinite(getattr(self, name)):
-                raise ConfigError(f"land.{name} = {getattr(self, name)!r}: must be finite (<= 0 disables)")
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ConfigError(f"land.{name} = {v!r}: must be finite (<= 0 disables)")
 
 
 class LandStage(enum.IntEnum):

@@ -17,6 +17,18 @@ from sitl.errors import ConfigError
 
 __all__ = ["ImageEffectsConfig", "ImageEffects", "FrameDelay"]
 
+# Limits (docs/WORLD.md, "Limits"), in 8-bit grey levels and pixels: noise sigma at most 255 and
+# brightness offsets within +-255 (beyond, every pixel saturates); contrast gains at most 10;
+# blurs at most 1000 px (wider than any frame mavland renders: 84 px for the policy, 640 px for
+# the controllers, which scale an 84 px config by their pixel ratio; the kernel cost grows with
+# its area); a latency of at most 100 frames (10 s at 10 Hz; one copy per frame is held, and
+# 1e9 frames would fill the memory before the first step).
+MAX_NOISE_SIGMA = 255.0
+MAX_BLUR_PX = 1000.0
+MAX_BRIGHTNESS_OFFSET = 255.0
+MAX_CONTRAST_GAIN = 10.0
+MAX_LATENCY_FRAMES = 100
+
 
 def _range(name: str, value: object, neutral: float) -> tuple[float, float]:
     try:
@@ -44,19 +56,22 @@ class ImageEffectsConfig:
     latency_frames: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("noise_sigma", "motion_blur_px", "defocus_radius_px"):
+        for name, hi in (("noise_sigma", MAX_NOISE_SIGMA), ("motion_blur_px", MAX_BLUR_PX), ("defocus_radius_px", MAX_BLUR_PX)):
             v = getattr(self, name)
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v < 0:
-                raise ConfigError(f"image_effects.{name}: got {v!r}; must be a finite number >= 0 (0 = off)")
-        object.__setattr__(self, "brightness_offset_range",
-                           _range("image_effects.brightness_offset_range", self.brightness_offset_range, 0.0))
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or not 0 <= v <= hi:
+                raise ConfigError(f"image_effects.{name}: got {v!r}; must be a finite number in [0, {hi:g}] (0 = off)")
+        b = _range("image_effects.brightness_offset_range", self.brightness_offset_range, 0.0)
+        if b[0] < -MAX_BRIGHTNESS_OFFSET or b[1] > MAX_BRIGHTNESS_OFFSET:
+            raise ConfigError(f"image_effects.brightness_offset_range: got {b!r}; offsets must be in "
+                              f"[-{MAX_BRIGHTNESS_OFFSET:g}, {MAX_BRIGHTNESS_OFFSET:g}] grey levels")
+        object.__setattr__(self, "brightness_offset_range", b)
         g = _range("image_effects.contrast_gain_range", self.contrast_gain_range, 1.0)
-        if g[0] < 0:
-            raise ConfigError(f"image_effects.contrast_gain_range: got {g!r}; gains must be >= 0")
+        if g[0] < 0 or g[1] > MAX_CONTRAST_GAIN:
+            raise ConfigError(f"image_effects.contrast_gain_range: got {g!r}; gains must be in [0, {MAX_CONTRAST_GAIN:g}]")
         object.__setattr__(self, "contrast_gain_range", g)
         lat = self.latency_frames
-        if isinstance(lat, bool) or not isinstance(lat, (int, np.integer)) or lat < 0:
-            raise ConfigError(f"image_effects.latency_frames: got {lat!r}; must be an integer >= 0")
+        if isinstance(lat, bool) or not isinstance(lat, (int, np.integer)) or not 0 <= lat <= MAX_LATENCY_FRAMES:
+            raise ConfigError(f"image_effects.latency_frames: got {lat!r}; must be an integer in 0..{MAX_LATENCY_FRAMES}")
 
 
 class FrameDelay:

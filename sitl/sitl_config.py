@@ -38,6 +38,30 @@ from sitl.world import WorldConfig
 SITL_TABLE = "sitl"
 
 
+# Limits (docs/WORLD.md, "Limits").
+# Battery: 100 mAh .. 30 Ah (an F450 flies 2.2..5 Ah packs; 30 Ah of LiPo weighs ~3 kg more than
+# the airframe lifts); cell voltages of LiPo / LiHV / Li-ion / LiFePO4 (full 3.4..4.45 V, empty
+# 2.5..4.0 V); currents up to 100 A (four F450 motors draw ~80 A at full throttle) and idle
+# current at most the hover current; 1..10 cells (an F450 runs on 3-4S).
+BATTERY_RANGES = {
+    "capacity_mah": (100.0, 30_000.0),
+    "cell_full_v": (3.4, 4.45),
+    "cell_empty_v": (2.5, 4.0),
+    "hover_current_a": (0.1, 100.0),
+}
+# The start position: within 1 km of home (the largest ground patch) and at most 50 m up
+# (LandingEnvConfig.start_altitude_m allows the same); "down" must be <= 0 (not under ground).
+MAX_START_HORIZONTAL_M = 1000.0
+MAX_START_ALTITUDE_M = 50.0
+# The ground-truth stream: at least 1 Hz (a sim camera rendering from it at the policy's 10 Hz
+# needs several Hz; below 1 Hz it is no stream), at most the controller rate the state updates at.
+MIN_GT_RATE_HZ = 1.0
+
+
+def _number(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
 @dataclass(frozen=True)
 class BatteryConfig:
     """Simple drain model: current = idle + (hover - idle) * throttle / hover_throttle while armed."""
@@ -51,17 +75,21 @@ class BatteryConfig:
     start_percent: float = 100.0
 
     def __post_init__(self) -> None:
-        for name in ("capacity_mah", "cell_full_v", "cell_empty_v", "hover_current_a"):
+        for name, (lo, hi) in BATTERY_RANGES.items():
             v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise ConfigError(f"sitl.battery.{name} = {v!r}: must be a finite number > 0")
-        if not isinstance(self.idle_current_a, (int, float)) or not math.isfinite(self.idle_current_a) or self.idle_current_a < 0:
-            raise ConfigError(f"sitl.battery.idle_current_a = {self.idle_current_a!r}: must be >= 0")
+            if not _number(v) or not lo <= v <= hi:
+                raise ConfigError(f"sitl.battery.{name} = {v!r}: must be in [{lo:g}, {hi:g}]")
+        if not _number(self.idle_current_a) or not 0 <= self.idle_current_a <= self.hover_current_a:
+            raise ConfigError(
+                f"sitl.battery.idle_current_a = {self.idle_current_a!r}: must be in [0, hover_current_a = {self.hover_current_a:g}] A"
+            )
         if isinstance(self.cells, bool) or not isinstance(self.cells, int) or not 1 <= self.cells <= 10:
             raise ConfigError(f"sitl.battery.cells = {self.cells!r}: must be an integer in 1..10")
         if self.cell_empty_v >= self.cell_full_v:
-            raise ConfigError("sitl.battery.cell_empty_v must be below cell_full_v")
-        if not isinstance(self.start_percent, (int, float)) or not 0 <= self.start_percent <= 100:
+            raise ConfigError(
+                f"sitl.battery.cell_empty_v = {self.cell_empty_v!r}: must be below cell_full_v = {self.cell_full_v!r}"
+            )
+        if not _number(self.start_percent) or not 0 <= self.start_percent <= 100:
             raise ConfigError(f"sitl.battery.start_percent = {self.start_percent!r}: must be in [0, 100]")
 
 
@@ -99,22 +127,31 @@ class SitlConfig:
             v = getattr(self, name)
             if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 65535):
                 raise ConfigError(f"sitl.{name} = {v!r}: must be a UDP port 0..65535")
-        if not math.isfinite(self.gt_rate_hz) or not 0 < self.gt_rate_hz <= self.world.controller.rate_hz:
+        if not _number(self.gt_rate_hz) or not MIN_GT_RATE_HZ <= self.gt_rate_hz <= self.world.controller.rate_hz:
             raise ConfigError(
-                f"sitl.gt_rate_hz = {self.gt_rate_hz!r}: must be in (0, {self.world.controller.rate_hz}] "
+                f"sitl.gt_rate_hz = {self.gt_rate_hz!r}: must be in [{MIN_GT_RATE_HZ:g}, {self.world.controller.rate_hz}] Hz "
                 "(the state updates at controller.rate_hz)"
             )
         if self.start_ned_m is not None:
-            v = tuple(float(x) for x in self.start_ned_m)
+            try:
+                v = tuple(float(x) for x in self.start_ned_m)
+            except (TypeError, ValueError):
+                raise ConfigError(f"sitl.start_ned_m = {self.start_ned_m!r}: must be 3 finite numbers [n, e, d]") from None
             if len(v) != 3 or not all(math.isfinite(x) for x in v):
                 raise ConfigError(f"sitl.start_ned_m = {self.start_ned_m!r}: must be 3 finite numbers [n, e, d]")
+            h, (n, e, d) = MAX_START_HORIZONTAL_M, v
+            if abs(n) > h or abs(e) > h or not -MAX_START_ALTITUDE_M <= d <= 0:
+                raise ConfigError(
+                    f"sitl.start_ned_m = {list(v)}: north and east must be in [-{h:g}, {h:g}] m and down in "
+                    f"[-{MAX_START_ALTITUDE_M:g}, 0] m (0 = on the ground; positive is under it)"
+                )
             object.__setattr__(self, "start_ned_m", v)
-        if not math.isfinite(self.start_yaw_deg):
-            raise ConfigError("sitl.start_yaw_deg must be finite")
-        if self.duration_s is not None and (not math.isfinite(self.duration_s) or self.duration_s <= 0):
-            raise ConfigError(f"sitl.duration_s = {self.duration_s!r}: must be > 0")
-        if not math.isfinite(self.status_interval_s) or self.status_interval_s <= 0:
-            raise ConfigError("sitl.status_interval_s must be > 0")
+        if not _number(self.start_yaw_deg):
+            raise ConfigError(f"sitl.start_yaw_deg = {self.start_yaw_deg!r}: must be a finite number (degrees)")
+        if self.duration_s is not None and (not _number(self.duration_s) or self.duration_s <= 0):
+            raise ConfigError(f"sitl.duration_s = {self.duration_s!r}: must be a finite number > 0 (sim seconds)")
+        if not _number(self.status_interval_s) or self.status_interval_s <= 0:
+            raise ConfigError(f"sitl.status_interval_s = {self.status_interval_s!r}: must be a finite number > 0 (s)")
 
     # ----------------------------------------------------------- ports (PX4)
     @property
@@ -165,12 +202,20 @@ def _build(cls: type, prefix: str, table: dict, defaults: Any | None = None) -> 
 
 
 def _read_toml(path: str | Path) -> dict:
+    """The parsed file; every way it can be unreadable is one ConfigError naming the file."""
     p = Path(path)
     try:
         with p.open("rb") as fh:
             return tomllib.load(fh)
     except FileNotFoundError:
         raise ConfigError(f"config file {p} does not exist") from None
+    except IsADirectoryError:
+        raise ConfigError(f"config file {p} is a directory; give a TOML file") from None
+    except OSError as exc:  # permissions, I/O errors
+        raise ConfigError(f"config file {p}: cannot read it ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"config file {p}: not UTF-8 text (byte {exc.object[exc.start]:#04x} at offset {exc.start}); "
+                          "TOML files must be UTF-8") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config file {p}: invalid TOML: {exc}") from None
 
@@ -190,9 +235,10 @@ def load_world_config(path: str | Path | None) -> WorldConfig:
 
 def sitl_config_from_dict(data: dict) -> SitlConfig:
     world = world_config_from_dict(data)
-    table = dict(data.get(SITL_TABLE, {}) or {})
+    table = data.get(SITL_TABLE, {})
     if not isinstance(table, dict):
-        raise ConfigError("sitl: expected a table")
+        raise ConfigError(f"sitl: expected a table, got {type(table).__name__}")
+    table = dict(table)
     if "world" in table:
         raise ConfigError("sitl.world: describe the world at top level, not under [sitl]")
     return _build(SitlConfig, "sitl", table, SitlConfig(world=world))

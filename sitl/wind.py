@@ -14,6 +14,23 @@ import numpy as np
 
 from sitl.errors import ConfigError
 
+# Limits (docs/WORLD.md, "Limits").
+# Steady wind: 15 m/s (Beaufort 7, "near gale"). The default F450 cascade holds position up to
+# ~11 m/s (measured: 10 m/s holds within 1 cm, 12 m/s drifts at 1.6 m/s: the tilt-limited
+# horizontal acceleration, 3 m/s^2, no longer beats the rotor drag), so 11..15 m/s still lets one
+# test a vehicle being blown away; beyond 15 m/s the low-speed aero model (linear rotor drag, no
+# body drag) means nothing, and 1e6 m/s blew the state up to 2e17 m.
+MAX_WIND_SPEED_MPS = 15.0
+# Gusts: the MIL-F-8785C / MIL-HDBK-1797 low-altitude Dryden model for *severe* turbulence
+# (W20 = 45 kt = 23 m/s) gives sigma_w = 0.1 * W20 = 2.3 m/s vertically and
+# sigma_u = sigma_w / (0.177 + 0.000823 h)^0.4 = 4.5 m/s horizontally at h = 3 m.
+MAX_GUST_STD_MPS = 5.0
+MAX_GUST_VERTICAL_STD_MPS = 2.5
+# Correlation time: 0.1 s (5 controller periods) is already near-white noise that the vehicle
+# filters out; 60 s is longer than any episode, i.e. a slowly wandering steady wind. The Dryden
+# length scale at low altitude (~20-200 m) over the 1..10 m/s airspeeds we fly is 2..200 s.
+GUST_TAU_RANGE_S = (0.1, 60.0)
+
 
 @dataclass(frozen=True)
 class WindConfig:
@@ -24,20 +41,26 @@ class WindConfig:
     gust_tau_s: float = 2.0  # correlation time of the gusts
 
     def __post_init__(self) -> None:
-        for name in ("speed_mps", "gust_std_mps", "gust_vertical_std_mps"):
+        for name, hi in (("speed_mps", MAX_WIND_SPEED_MPS), ("gust_std_mps", MAX_GUST_STD_MPS),
+                         ("gust_vertical_std_mps", MAX_GUST_VERTICAL_STD_MPS)):
             v = getattr(self, name)
-            if not math.isfinite(v) or v < 0:
-                raise ConfigError(f"wind.{name} = {v!r}: must be a finite number >= 0")
-        if not math.isfinite(self.from_deg):
-            raise ConfigError(f"wind.from_deg = {self.from_deg!r}: must be finite")
-        if not math.isfinite(self.gust_tau_s) or self.gust_tau_s <= 0:
-            raise ConfigError(f"wind.gust_tau_s = {self.gust_tau_s!r}: must be > 0")
+            if not _is_number(v) or not 0 <= v <= hi:
+                raise ConfigError(f"wind.{name} = {v!r}: must be in [0, {hi:g}] m/s")
+        if not _is_number(self.from_deg):
+            raise ConfigError(f"wind.from_deg = {self.from_deg!r}: must be a finite number (degrees)")
+        lo, hi = GUST_TAU_RANGE_S
+        if not _is_number(self.gust_tau_s) or not lo <= self.gust_tau_s <= hi:
+            raise ConfigError(f"wind.gust_tau_s = {self.gust_tau_s!r}: must be in [{lo:g}, {hi:g}] s")
 
     @property
     def steady_ned_mps(self) -> np.ndarray:
         # Wind FROM the north blows TOWARD the south: velocity points opposite the "from" bearing.
         a = math.radians(self.from_deg)
         return np.array([-self.speed_mps * math.cos(a), -self.speed_mps * math.sin(a), 0.0])
+
+
+def _is_number(v: object) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 class WindModel:

@@ -21,13 +21,57 @@ import numpy as np
 
 from sitl.camera import CameraConfig, GroundConfig, MarkerConfig
 from sitl.controller import ControllerConfig
-from sitl.errors import ConfigError
+from sitl.errors import ConfigError, WorldDivergedError
 from sitl.flight_controller import FlightController, LandConfig, Primitive, VelocitySetpoint
 from sitl.jsbsim_fdm import GeodeticOrigin, JSBSimQuad
 from sitl.state import TouchdownEvent, VehicleState
 from sitl.wind import WindConfig, WindModel
 
 MIN_PHYSICS_RATE_HZ = 200
+# 2 kHz: ten times the default. JSBSim's motor and rate-loop dynamics (time constants of tens of
+# ms) are resolved long before that; more only multiplies the cost of every sim second.
+MAX_PHYSICS_RATE_HZ = 2000
+# Linear rotor drag: 0.3 N/(m/s) gives the F450 a drag time constant of ~5 s; 3 N/(m/s) (0.5 s,
+# ten times the values reported for small multicopters) is the most the linear model is meant for.
+MAX_ROTOR_DRAG_N_PER_MPS = 3.0
+# Home. Latitude: the flat-earth east scale 1/cos(lat) is singular at the poles; 85 deg keeps the
+# NED <-> geodetic mapping well conditioned. Altitude (AMSL): from the Dead Sea shore (-430 m) to
+# 5000 m, where the F450 still hovers at 3 m (throttle 0.51, measured); at 7000 m it sags to
+# 2.2 m and at 9000 m it cannot hold altitude (thin air).
+MAX_HOME_ABS_LAT_DEG = 85.0
+HOME_ALT_RANGE_M = (-500.0, 5000.0)
+
+# Divergence guard (`check_kinematics`): beyond these the state is a numerical blow-up, not a
+# flight. 10 km is far outside any ground patch (<= 1 km) and the flat-earth mapping; 100 m/s is
+# ~3x the most the accepted limits allow (20 m/s commanded + 15 m/s wind); 1 m below ground is deeper than any gear
+# compression (the ground plane is down = 0, the CG rests 0.15 m above it).
+DIVERGED_MAX_DISTANCE_M = 10_000.0
+DIVERGED_MAX_SPEED_MPS = 100.0
+DIVERGED_MAX_DEPTH_M = 1.0
+
+
+def check_kinematics(k: tuple[float, ...], time_s: float) -> None:
+    """Raise `WorldDivergedError` if `k` = (n, e, d, vn, ve, vd, roll, pitch, yaw) is non-finite or absurd.
+
+    Cheap on purpose (one sum, three comparisons): it runs after every controller period. The
+    attitude quaternion is built from these Euler angles, so it is a unit quaternion whenever they
+    are finite.
+    """
+    n, e, d, vn, ve, vd = k[0], k[1], k[2], k[3], k[4], k[5]
+    why = None
+    if not math.isfinite(n + e + d + vn + ve + vd + k[6] + k[7] + k[8]):
+        why = "non-finite state"
+    elif n * n + e * e + d * d > DIVERGED_MAX_DISTANCE_M**2:
+        why = f"more than {DIVERGED_MAX_DISTANCE_M:g} m from home"
+    elif vn * vn + ve * ve + vd * vd > DIVERGED_MAX_SPEED_MPS**2:
+        why = f"faster than {DIVERGED_MAX_SPEED_MPS:g} m/s"
+    elif d > DIVERGED_MAX_DEPTH_M:
+        why = f"more than {DIVERGED_MAX_DEPTH_M:g} m below the ground"
+    if why is not None:
+        raise WorldDivergedError(
+            f"world diverged at sim time {time_s:.2f} s ({why}): position NED [{n:.6g}, {e:.6g}, {d:.6g}] m, "
+            f"velocity NED [{vn:.6g}, {ve:.6g}, {vd:.6g}] m/s, roll/pitch/yaw [{k[6]:.4g}, {k[7]:.4g}, {k[8]:.4g}] rad"
+        )
 
 
 @dataclass(frozen=True)
@@ -50,8 +94,9 @@ class WorldConfig:
         for name, v in (("physics_rate_hz", p), ("control_rate_hz", c)):
             if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
                 raise ConfigError(f"world.{name} = {v!r}: must be a positive integer (Hz)")
-        if p < MIN_PHYSICS_RATE_HZ:
-            raise ConfigError(f"world.physics_rate_hz = {p}: must be >= {MIN_PHYSICS_RATE_HZ} Hz for stable rate loops")
+        if not MIN_PHYSICS_RATE_HZ <= p <= MAX_PHYSICS_RATE_HZ:
+            raise ConfigError(f"world.physics_rate_hz = {p}: must be in {MIN_PHYSICS_RATE_HZ}..{MAX_PHYSICS_RATE_HZ} Hz "
+                              f"(>= {MIN_PHYSICS_RATE_HZ} for stable rate loops)")
         if p % k:
             raise ConfigError(
                 f"world.physics_rate_hz = {p} is not a whole multiple of controller.rate_hz = {k}; "
@@ -62,13 +107,24 @@ class WorldConfig:
                 f"controller.rate_hz = {k} is not a whole multiple of world.control_rate_hz = {c}; "
                 "the policy's decision period must be a whole number of controller periods"
             )
-        if not math.isfinite(self.rotor_drag_n_per_mps) or self.rotor_drag_n_per_mps < 0:
-            raise ConfigError(f"world.rotor_drag_n_per_mps = {self.rotor_drag_n_per_mps!r}: must be a finite number >= 0")
-        for name in ("lat_deg", "lon_deg", "alt_m"):
-            if not math.isfinite(getattr(self.home, name)):
-                raise ConfigError(f"world.home.{name} must be finite")
-        if not -90 <= self.home.lat_deg <= 90 or not -180 <= self.home.lon_deg <= 180:
-            raise ConfigError(f"world.home = {self.home}: latitude must be in [-90, 90], longitude in [-180, 180]")
+        drag = self.rotor_drag_n_per_mps
+        if not isinstance(drag, (int, float)) or not math.isfinite(drag) or not 0 <= drag <= MAX_ROTOR_DRAG_N_PER_MPS:
+            raise ConfigError(f"world.rotor_drag_n_per_mps = {drag!r}: must be in [0, {MAX_ROTOR_DRAG_N_PER_MPS:g}] N per m/s")
+        lat_max, (alt_lo, alt_hi) = MAX_HOME_ABS_LAT_DEG, HOME_ALT_RANGE_M
+        for name, lo, hi in (("lat_deg", -lat_max, lat_max), ("lon_deg", -180.0, 180.0), ("alt_m", alt_lo, alt_hi)):
+            v = getattr(self.home, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
+                raise ConfigError(f"world.home.{name} = {v!r}: must be in [{lo:g}, {hi:g}]")
+        # The marker pad must lie on the ground patch the camera renders (bounding circle of the
+        # turned pad inside the ground square), or the scene is a marker floating off the world.
+        m, g = self.marker, self.ground
+        reach = max(abs(m.centre_ne_m[0]), abs(m.centre_ne_m[1])) + m.pad_size_m / math.sqrt(2.0)
+        if reach > g.size_m / 2:
+            raise ConfigError(
+                f"marker.pad_size_m = {m.pad_size_m!r} at marker.centre_ne_m = {list(m.centre_ne_m)}: the pad reaches "
+                f"{reach:.3g} m from home but ground.size_m = {g.size_m!r} covers only {g.size_m / 2:g} m; "
+                "shrink the marker or enlarge the ground"
+            )
 
     @property
     def physics_steps_per_controller(self) -> int:
@@ -136,6 +192,7 @@ class World:
         fdm.update_rotor_drag()
         fdm.step(self.config.physics_steps_per_controller)
         k = fdm.kinematics()
+        check_kinematics(k, fdm.time_s)
         on_ground = fdm.on_ground()
         if on_ground and not self._was_on_ground:
             self.touchdown = TouchdownEvent(fdm.time_s, np.array(k[:3]), self._last_vd)

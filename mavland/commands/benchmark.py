@@ -21,7 +21,7 @@ import json
 import sys
 from pathlib import Path
 
-from sitl.errors import ExitCode
+from sitl.errors import ExitCode, one_line
 
 HELP = "benchmark controllers/policies over condition suites; writes per-cell JSON, a summary, a Markdown table and PNGs"
 
@@ -43,28 +43,47 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true")
 
 
+# --via sitl pacing: 0 < speed <= 20. The companion decides at 10 Hz of sim time from frames it
+# renders, in wall time: "as fast as possible" (0, ~150x) leaves it 1500 decisions per wall
+# second, so the offboard-loss failsafe, not the controller, would fly; at 20x it already needs
+# 200 per wall second. Beyond that a cell measures the machine, not the controller.
+MAX_SITL_SPEED = 20.0
+
+
+def _error(message: str) -> None:
+    print(f"mavland benchmark: error: {message}", file=sys.stderr)
+
+
 def run(args: argparse.Namespace) -> int:
+    import math
+
     from mavland.benchmark import parse_controller, run_benchmark, write_reports
+    from mavland.metrics import MAX_EPISODES
+    from mavland.pool import max_workers
     from mavland.suites import SuiteError, list_suites, load_suite
+    from sitl.process import SitlStartError
 
     if args.report_only:
         if not (args.out / "cells").is_dir():
-            print(f"mavland benchmark: no cells in {args.out}/cells", file=sys.stderr)
+            _error(f"no cells in {args.out}/cells")
             return ExitCode.USAGE
         summary = write_reports(args.out)
         print(json.dumps({"out": str(args.out), "cells": len(summary["cells"])}))
         return ExitCode.OK
-    if args.episodes is not None and args.episodes < 1:
-        print("mavland benchmark: --episodes must be >= 1", file=sys.stderr)
+    if args.episodes is not None and not 1 <= args.episodes <= MAX_EPISODES:
+        _error(f"--episodes = {args.episodes}: must be in 1..{MAX_EPISODES}")
         return ExitCode.USAGE
-    if args.workers < 1:
-        print("mavland benchmark: --workers must be >= 1", file=sys.stderr)
+    if not 1 <= args.workers <= max_workers():
+        _error(f"--workers = {args.workers}: must be in 1..{max_workers()} (4 per CPU; more only costs memory)")
+        return ExitCode.USAGE
+    if not (math.isfinite(args.sitl_speed) and 0 < args.sitl_speed <= MAX_SITL_SPEED):
+        _error(f"--sitl-speed = {args.sitl_speed:g}: must be in (0, {MAX_SITL_SPEED:g}] (sim seconds per wall second)")
         return ExitCode.USAGE
     try:
         specs = [parse_controller(c) for c in args.controllers]
         suites = [load_suite(s) for s in (args.suites or list_suites())]
     except (SuiteError, ValueError) as exc:
-        print(f"mavland benchmark: {exc}", file=sys.stderr)
+        _error(one_line(exc))
         return ExitCode.USAGE
     bar = None
     progress = None
@@ -80,8 +99,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         summary = run_benchmark(specs, suites, args.out, episodes=args.episodes, workers=args.workers,
                                 via=args.via, progress=progress, sitl_speed=args.sitl_speed)
-    except (OSError, ValueError, KeyError, ImportError) as exc:
-        print(f"mavland benchmark: {exc}", file=sys.stderr)
+    except (OSError, ValueError, KeyError, ImportError, SitlStartError) as exc:
+        _error(one_line(exc))
         return ExitCode.ERROR
     finally:
         if bar is not None:

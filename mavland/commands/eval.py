@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from sitl.errors import ExitCode
+from sitl.errors import ExitCode, one_line
 
 HELP = "evaluate a policy (card, checkpoint or named controller) over seeded episodes; prints JSON"
 
@@ -27,22 +27,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
 
 
+def _error(message: str) -> None:
+    print(f"mavland eval: error: {message}", file=sys.stderr)
+
+
 def run(args: argparse.Namespace) -> int:
     from mavland.controller_registry import CONTROLLERS
     from mavland.evaluate import PolicySource, evaluate
     from mavland.landing_env import LandingEnvConfig
+    from mavland.metrics import MAX_EPISODES
+    from mavland.pool import max_workers
 
-    if args.episodes < 1:
-        print("mavland eval: --episodes must be >= 1", file=sys.stderr)
+    if not 1 <= args.episodes <= MAX_EPISODES:
+        _error(f"--episodes = {args.episodes}: must be in 1..{MAX_EPISODES}")
         return ExitCode.USAGE
-    if args.workers < 1:
-        print("mavland eval: --workers must be >= 1", file=sys.stderr)
+    if not 1 <= args.workers <= max_workers():
+        _error(f"--workers = {args.workers}: must be in 1..{max_workers()} (4 per CPU; more only costs memory)")
         return ExitCode.USAGE
     import os
 
     path = args.policy or args.checkpoint
     if path and not os.path.exists(path):
-        print(f"mavland eval: no such file: {path}", file=sys.stderr)
+        _error(f"no such file: {path}")
+        return ExitCode.USAGE
+    if args.output and (os.path.isdir(args.output) or not os.path.isdir(os.path.dirname(args.output) or ".")):
+        _error(f"--output {args.output}: not a file in an existing directory")  # found now, not after the run
         return ExitCode.USAGE
     if args.policy:
         source = PolicySource("policy", args.policy)
@@ -50,31 +59,34 @@ def run(args: argparse.Namespace) -> int:
         source = PolicySource("checkpoint", args.checkpoint)
     else:
         if args.controller not in CONTROLLERS:
-            print(f"mavland eval: unknown controller {args.controller!r}; known: {', '.join(sorted(CONTROLLERS))}",
-                  file=sys.stderr)
+            _error(f"unknown controller {args.controller!r}; known: {', '.join(sorted(CONTROLLERS))}")
             return ExitCode.USAGE
         source = PolicySource("controller", args.controller)
     if args.preset == "randomized":
         cfg = LandingEnvConfig.randomized(wind=args.wind, image_effects=args.image_effects)
     else:
         if args.wind or args.image_effects:
-            print("mavland eval: --wind/--image-effects apply to the randomized preset only", file=sys.stderr)
+            _error("--wind/--image-effects apply to the randomized preset only")
             return ExitCode.USAGE
         cfg = LandingEnvConfig.paper()
     try:
         result = evaluate(source, cfg, episodes=args.episodes, seed=args.seed, workers=args.workers,
                           progress=not args.no_progress, keep_episodes=args.episodes_detail)
     except ImportError as exc:
-        print(f"mavland eval: cannot load the policy runtime ({exc}); "
-              "policy cards need mavland.policy_runtime, checkpoints need torch + mavland.agent", file=sys.stderr)
+        _error(f"cannot load the policy runtime ({exc}); "
+               "policy cards need mavland.policy_runtime, checkpoints need torch + mavland.agent")
         return ExitCode.ERROR
     except (OSError, ValueError, KeyError) as exc:
-        print(f"mavland eval: {exc}", file=sys.stderr)
+        _error(one_line(exc))
         return ExitCode.ERROR
     result["preset_options"] = {"wind": bool(args.wind), "image_effects": bool(args.image_effects)}
     text = json.dumps(result, indent=2)
     print(text)
     if args.output:
-        with open(args.output, "w", encoding="utf-8") as fh:
-            fh.write(text + "\n")
+        try:
+            with open(args.output, "w", encoding="utf-8") as fh:
+                fh.write(text + "\n")
+        except OSError as exc:
+            _error(f"--output {args.output}: cannot write it ({exc.strerror or exc})")
+            return ExitCode.ERROR
     return ExitCode.OK

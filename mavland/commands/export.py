@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from sitl.errors import ExitCode
+from sitl.errors import ExitCode, one_line
 
 HELP = "export a checkpoint to ONNX + a policy card (evaluates the exported policy and records it in the card)"
 
@@ -32,16 +32,29 @@ def run(args: argparse.Namespace) -> int:
     if not ck.exists():
         print(f"mavland export: error: {ck} not found", file=sys.stderr)
         return ExitCode.USAGE
-    if args.eval_episodes < 0:
-        print("mavland export: error: --eval-episodes must be >= 0", file=sys.stderr)
+    from mavland.metrics import MAX_EPISODES
+    from mavland.pool import max_workers
+
+    if not 0 <= args.eval_episodes <= MAX_EPISODES:
+        print(f"mavland export: error: --eval-episodes = {args.eval_episodes}: must be in 0..{MAX_EPISODES} (0: skip)",
+              file=sys.stderr)
+        return ExitCode.USAGE
+    if not 1 <= args.workers <= max_workers():
+        print(f"mavland export: error: --workers = {args.workers}: must be in 1..{max_workers()} (4 per CPU)", file=sys.stderr)
+        return ExitCode.USAGE
+    if ck.is_dir():
+        print(f"mavland export: error: {ck} is a directory, not a checkpoint file", file=sys.stderr)
         return ExitCode.USAGE
     try:
         card = export_policy(ck, args.out, eval_episodes=args.eval_episodes, eval_seed=args.eval_seed,
                              eval_presets=tuple(p for p in args.presets.split(",") if p), workers=args.workers,
                              progress=not args.no_progress)
     except ValueError as exc:
-        print(f"mavland export: error: {exc}", file=sys.stderr)
+        print(f"mavland export: error: {one_line(exc)}", file=sys.stderr)
         return ExitCode.USAGE
+    except OSError as exc:  # the output cannot be written (a read error of the checkpoint is a ValueError above)
+        print(f"mavland export: error: {exc.filename or args.out}: {exc.strerror or exc}", file=sys.stderr)
+        return ExitCode.ERROR
     summary = {p: {k: e.get(k) for k in ("success_rate", "episodes", "seed") if k in e} for p, e in card["eval"].items()}
     print(json.dumps({"card": str(Path(args.out).with_suffix(".json")), "onnx": card["onnx"]["file"],
                       "sha256": card["onnx"]["sha256"], "bytes": card["onnx"]["bytes"], "eval": summary}, indent=2))

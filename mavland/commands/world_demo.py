@@ -8,16 +8,22 @@ oracle), so this shows the world, not a controller.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from mavland.task import START_ALTITUDE_M
-from sitl.errors import ExitCode
+from sitl.errors import ConfigError, ExitCode
 
 HELP = "fly a scripted descent over the marker; write a PNG strip of camera frames and a top-view plot"
+PROG = "mavland world-demo"
+STOP_ALTITUDE_M = 0.35  # the scripted descent ends here (the strip needs at least one frame above it)
+MAX_START_ALTITUDE_M = 50.0  # as LandingEnvConfig.start_altitude_m and the SITL's start position
+MAX_FRAMES = 64  # the strip is 480 px wide per frame: 64 frames are a 30720 px PNG
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -25,13 +31,51 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--start", type=float, nargs=3, default=(0.6, -0.4, START_ALTITUDE_M), metavar=("N", "E", "ALT"),
                    help="start north/east offset from the marker and altitude, metres")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--texture", default="noise", help="ground texture: noise, grass, asphalt, checker, tiles")
-    p.add_argument("--frames", type=int, default=8, help="camera frames in the strip")
+    p.add_argument("--texture", default="noise", help="ground texture: noise, grass, asphalt, checker, tiles, plain")
+    p.add_argument("--frames", type=int, default=8, help=f"camera frames in the strip (1..{MAX_FRAMES})")
+
+
+def _check_args(args: argparse.Namespace, ground_half_m: float) -> str | None:
+    """What is wrong with the command line, or None."""
+    n0, e0, alt0 = args.start
+    if not all(math.isfinite(v) for v in args.start):
+        return f"--start = {list(args.start)}: must be three finite numbers (north, east, altitude in m)"
+    if not STOP_ALTITUDE_M < alt0 <= MAX_START_ALTITUDE_M:
+        return (f"--start altitude = {alt0:g} m: must be in ({STOP_ALTITUDE_M:g}, {MAX_START_ALTITUDE_M:g}] m "
+                f"(the descent stops at {STOP_ALTITUDE_M:g} m; 0 is the ground)")
+    if abs(n0) > ground_half_m or abs(e0) > ground_half_m:
+        return f"--start north/east = {n0:g}, {e0:g} m: must be within +-{ground_half_m:g} m (over the ground patch)"
+    if not 1 <= args.frames <= MAX_FRAMES:
+        return f"--frames = {args.frames}: must be in 1..{MAX_FRAMES}"
+    if args.seed < 0:
+        return f"--seed = {args.seed}: must be >= 0"
+    if args.out.exists() and not args.out.is_dir():
+        return f"--out {args.out}: exists and is not a directory"
+    return None
 
 
 def run(args: argparse.Namespace) -> int:
-    import dataclasses
+    """Errors: one `mavland world-demo: error: ...` line; bad arguments / world values are `ExitCode.USAGE`."""
+    from sitl.world import WorldConfig
 
+    cfg = WorldConfig()
+    problem = _check_args(args, cfg.ground.size_m / 2)
+    if problem is not None:
+        print(f"{PROG}: error: {problem}", file=sys.stderr)
+        return ExitCode.USAGE
+    try:
+        cfg = cfg.replace(ground=dataclasses.replace(cfg.ground, texture=args.texture, seed=args.seed))
+    except ConfigError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return ExitCode.USAGE
+    try:
+        return _fly(args, cfg)
+    except OSError as exc:  # the output folder or files cannot be written
+        print(f"{PROG}: error: {exc.filename or args.out}: {exc.strerror or exc}", file=sys.stderr)
+        return ExitCode.ERROR
+
+
+def _fly(args: argparse.Namespace, cfg) -> int:
     import cv2
     import matplotlib
 
@@ -39,10 +83,8 @@ def run(args: argparse.Namespace) -> int:
     import matplotlib.pyplot as plt
 
     from sitl.flight_controller import Frame, VelocitySetpoint
-    from sitl.world import World, WorldConfig
+    from sitl.world import World
 
-    cfg = WorldConfig()
-    cfg = cfg.replace(ground=dataclasses.replace(cfg.ground, texture=args.texture, seed=args.seed))
     world = World(cfg, seed=args.seed)
     n0, e0, alt0 = args.start
     world.reset(seed=args.seed, pos_ned_m=np.array([n0, e0, -alt0]), airborne=True, settle_s=0.5)
@@ -51,11 +93,13 @@ def run(args: argparse.Namespace) -> int:
     states, frames = [], []
     for _step in range(2000):
         s = world.state()
-        if s.altitude_m <= 0.35 or s.on_ground:
+        if s.altitude_m <= STOP_ALTITUDE_M or s.on_ground:
             break
         err = marker_ne - s.pos_ned_m[:2]
         v = np.clip(0.6 * err, -0.3, 0.3)
         world.step_control(VelocitySetpoint(float(v[0]), float(v[1]), 0.25, Frame.NED, yaw_rad=0.0))
+        states.append(world.state())
+    if not states:  # started (after the settle) at or below the stop altitude: show where it is
         states.append(world.state())
     picks = np.linspace(0, len(states) - 1, args.frames).astype(int)
     for i in picks:
@@ -69,7 +113,8 @@ def run(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     strip = np.concatenate(frames, axis=1)
     strip_path = args.out / "camera_strip.png"
-    cv2.imwrite(str(strip_path), cv2.cvtColor(strip, cv2.COLOR_RGB2BGR))
+    if not cv2.imwrite(str(strip_path), cv2.cvtColor(strip, cv2.COLOR_RGB2BGR)):
+        raise OSError(0, "OpenCV could not write the PNG", str(strip_path))
 
     pos = np.array([s.pos_ned_m for s in states])
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4.5))
