@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from sitl.sitl_config import read_toml
+
 __all__ = ["TrainConfig", "load_config", "parse_overrides"]
 
 # No machine gives one process more cores than this; more threads only oversubscribe (and 100000
@@ -177,24 +179,6 @@ def _apply(base: dict[str, Any], updates: dict[str, Any], known: set[str]) -> No
         base[key] = value
 
 
-def _read_toml(path: str | Path) -> dict[str, Any]:
-    """The parsed config file; each way it can be unreadable is one error naming the file."""
-    try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise FileNotFoundError(f"config file {path} does not exist") from None
-    except IsADirectoryError:
-        raise ValueError(f"config file {path} is a directory; give a TOML file") from None
-    except OSError as exc:
-        raise ValueError(f"config file {path}: cannot read it ({exc.strerror or exc})") from None
-    except UnicodeDecodeError as exc:
-        raise ValueError(f"config file {path}: not UTF-8 text (byte {exc.object[exc.start]:#04x} at offset {exc.start}); "
-                         "TOML files must be UTF-8") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: not valid TOML ({exc})") from None
-
-
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | list[str] | None = None) -> TrainConfig:
     """Defaults <- TOML file <- overrides (a dict, or `key=value` strings)."""
     known = {f.name for f in dataclasses.fields(TrainConfig)}
@@ -202,7 +186,7 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | list
     for f in dataclasses.fields(TrainConfig):
         values[f.name] = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
     if path is not None:
-        _apply(values, _read_toml(path), known)
+        _apply(values, read_toml(path), known)  # sitl.sitl_config: one TOML reader, one error per way it fails
     if isinstance(overrides, list):
         overrides = parse_overrides(overrides)
     _apply(values, overrides or {}, known)

@@ -201,7 +201,7 @@ def _build(cls: type, prefix: str, table: dict, defaults: Any | None = None) -> 
         raise ConfigError(f"{prefix}: {exc}") from None
 
 
-def _read_toml(path: str | Path) -> dict:
+def read_toml(path: str | Path) -> dict:
     """The parsed file; every way it can be unreadable is one ConfigError naming the file."""
     p = Path(path)
     try:
@@ -230,7 +230,7 @@ def load_world_config(path: str | Path | None) -> WorldConfig:
     """The shared world description from a TOML file (`None`: the defaults)."""
     if path is None:
         return WorldConfig()
-    return world_config_from_dict(_read_toml(path))
+    return world_config_from_dict(read_toml(path))
 
 
 def sitl_config_from_dict(data: dict) -> SitlConfig:
@@ -247,7 +247,7 @@ def sitl_config_from_dict(data: dict) -> SitlConfig:
 def load_sitl_config(path: str | Path | None) -> SitlConfig:
     if path is None:
         return SitlConfig()
-    return sitl_config_from_dict(_read_toml(path))
+    return sitl_config_from_dict(read_toml(path))
 
 
 # ------------------------------------------------------------ command line

@@ -34,11 +34,11 @@ CODE = {"SIGINT": 130, "SIGTERM": 143, "SIGHUP": 129}
 class Fly:
     """`mavland fly` as a child; `wait_for(text)` reads its merged output (bounded)."""
 
-    def __init__(self, instance: int, tmp: Path, *args: str, policy: bool = True) -> None:
-        self.result_path = tmp / f"result{instance}.json"
-        who = ["--policy", str(POLICY)] if policy else []
-        cmd = [PY, "-m", "mavland", "fly", "--connect", companion_url(instance), *who, "--no-images",
-               "--result-json", str(self.result_path), *args]
+    def __init__(self, instance: int, tmp: Path, *args: str, cmd: list[str] | None = None,
+                 result_path: Path | None = None) -> None:
+        self.result_path = result_path or tmp / f"result{instance}.json"
+        cmd = cmd or [PY, "-m", "mavland", "fly", "--connect", companion_url(instance), "--policy", str(POLICY),
+                      "--no-images", "--result-json", str(self.result_path), *args]
         self.p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                   env=dict(os.environ, PYTHONUNBUFFERED="1"))
         self.lines: list[str] = []
@@ -258,28 +258,14 @@ def _processes_with(needle: str) -> list[int]:
 def test_demo_forwards_ctrl_c_and_leaves_nothing_running(tmp_path):
     inst = next(_next)
     out = tmp_path / "demo.rrd"
-    p = subprocess.Popen([PY, "-m", "mavland", "demo", "--speed", str(SPEED), "--instance", str(inst), "--out", str(out)],
-                         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                         env=dict(os.environ, PYTHONUNBUFFERED="1"))
-    lines = []
-    t0 = time.time()
-    try:
-        for line in p.stdout:
-            lines.append(line)
-            if "policy in command" in line:
-                break
-            assert time.time() - t0 < 90, "".join(lines)
-        sitl_pids = [q for q in _processes_with(f"--instance\0{inst}\0") if q != p.pid]
-        assert len(sitl_pids) == 1, sitl_pids  # the demo's SITL: so the check below can fail
-        p.send_signal(signal.SIGINT)
-        rest, _ = p.communicate(timeout=60)
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait(5)
-    text = "".join(lines) + rest
-    assert p.returncode == 130 and "Traceback" not in text, text[-4000:]
-    res = json.loads(out.with_suffix(".result.json").read_text())
+    demo = Fly(inst, tmp_path, result_path=out.with_suffix(".result.json"),
+               cmd=[PY, "-m", "mavland", "demo", "--speed", str(SPEED), "--instance", str(inst), "--out", str(out)])
+    demo.wait_for("policy in command", timeout_s=90)
+    sitl_pids = [q for q in _processes_with(f"--instance\0{inst}\0") if q != demo.p.pid]
+    assert len(sitl_pids) == 1, sitl_pids  # the demo's SITL: so the check below can fail
+    demo.signal("SIGINT")
+    rc, text, res = demo.finish(60)  # also: no traceback
+    assert rc == 130, text[-4000:]
     assert res["outcome"] == "interrupted" and "DESCEND->SAFE_LAND" in res["states"] and res["touched_down"] is True, res
     assert "disarmed" in out.with_suffix(".sitl.log").read_text().lower()
     assert _processes_with(f"--instance\0{inst}\0") == [], "processes left behind"

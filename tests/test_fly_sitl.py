@@ -180,18 +180,25 @@ def _fly_until_in_command(sitl, policy) -> tuple[subprocess.Popen, list[str]]:
     return p, lines
 
 
+def _output_when_done(p: subprocess.Popen, lines: list[str], timeout: float = 30.0) -> str:
+    """Everything `p` printed, once it exits (killed after `timeout` s)."""
+    try:
+        out, _ = p.communicate(timeout=timeout)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(5)
+    return "".join(lines) + (out or "")
+
+
 def test_sitl_killed_stops_commanding_and_exits_nonzero(sitl, policy):
     p, lines = _fly_until_in_command(sitl, policy)
     try:
         time.sleep(1.0)
         sitl.proc.kill()  # the autopilot dies mid-flight
         sitl.proc.wait(5)
-        out, _ = p.communicate(timeout=30)
     finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait(5)
-    out = "".join(lines) + out
+        out = _output_when_done(p, lines)
     assert p.returncode == 5, out[-3000:]
     assert "link lost" in out and "stopped commanding" in out
 
@@ -235,12 +242,8 @@ def test_ctrl_c_leaves_vehicle_landing(sitl, policy):
     try:
         time.sleep(1.0)
         p.send_signal(signal.SIGINT)
-        out, _ = p.communicate(timeout=30)
     finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait(5)
-    out = "".join(lines) + out
+        out = _output_when_done(p, lines)
     assert p.returncode == 130, out[-3000:]
     assert "safe state (interrupt)" in out
     time.sleep(0.5)
