@@ -80,7 +80,8 @@ def test_world_demo_bad_arguments(tmp_path, args, needle):
 # ------------------------------------------------------------------ mavland export
 @pytest.fixture(scope="module")
 def truncated_checkpoint(tmp_path_factory):
-    torch = pytest.importorskip("torch")
+    import torch  # the train extra is part of the test install: no torch is a broken install
+
     from mavland.agent import QNetwork
     from mavland.train_config import TrainConfig
 
@@ -96,7 +97,7 @@ def truncated_checkpoint(tmp_path_factory):
 
 
 def test_export_random_bytes_checkpoint(tmp_path, bad_files):
-    pytest.importorskip("torch")
+    import torch  # noqa: F401 - the train extra is part of the test install: no torch is a broken install
     ck = bad_files / "random.pt"
     r = _run("mavland", "export", "--checkpoint", str(ck), "--out", str(tmp_path / "p"), "--eval-episodes", "0")
     _one_error_line(r, "mavland export", ExitCode.USAGE, str(ck), "not a readable mavland checkpoint")
@@ -110,7 +111,8 @@ def test_export_truncated_checkpoint(tmp_path, truncated_checkpoint):
 
 
 def test_read_checkpoint_refuses_weights_that_do_not_fit(tmp_path):
-    torch = pytest.importorskip("torch")
+    import torch  # the train extra is part of the test install: no torch is a broken install
+
     from mavland.agent import QNetwork, read_checkpoint
 
     net = QNetwork((4, 64, 64), 9, obs_layout="CHW")
@@ -159,7 +161,7 @@ def test_sitl_refuses_absurd_wind(bad_files):
 
 
 def test_train_config_file_errors(tmp_path, bad_files):
-    pytest.importorskip("torch")
+    import torch  # noqa: F401 - the train extra is part of the test install: no torch is a broken install
     for name, needle in (("not_utf8.toml", "not UTF-8"), ("a_directory.toml", "is a directory")):
         r = _run("mavland", "train", "--config", str(bad_files / name), "--run-dir", str(tmp_path / "run"), "--no-progress")
         _one_error_line(r, "mavland train", ExitCode.USAGE, str(bad_files / name), needle)
@@ -180,7 +182,7 @@ def test_train_config_file_errors(tmp_path, bad_files):
 ])
 def test_command_counts_and_values(tmp_path, args, prog, needle):
     if args[0] == "train":
-        pytest.importorskip("torch")
+        import torch  # noqa: F401 - the train extra is part of the test install: no torch is a broken install
         args = [*args, "--run-dir", str(tmp_path / "run")]
     if args[0] == "benchmark":
         args = [*args, "--out", str(tmp_path / "bench")]
@@ -191,8 +193,7 @@ def test_command_counts_and_values(tmp_path, args, prog, needle):
 def test_replay_buffer_larger_than_memory_is_refused():
     from mavland.replay_buffer import ReplayBuffer, physical_memory_bytes
 
-    if physical_memory_bytes() is None:
-        pytest.skip("this OS does not report its memory")
+    assert physical_memory_bytes() is not None  # Linux reports it (/proc/meminfo): the refusal below depends on it
     with pytest.raises(ValueError, match="GiB"):
         ReplayBuffer(10**12, (4, 64, 64), frame_stack=4)
 

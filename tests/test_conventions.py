@@ -8,8 +8,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 from mavland import cli
 from sitl.errors import ExitCode
 
@@ -103,7 +101,7 @@ def test_mavland_sitl_bad_config(capsys, tmp_path):
 
 
 def test_export_errors_go_to_stderr(capsys, tmp_path):
-    pytest.importorskip("torch")
+    import torch  # noqa: F401 - the train extra is part of the test install: no torch is a broken install
     missing = tmp_path / "none.pt"
     assert cli.main(["export", "--checkpoint", str(missing), "--out", str(tmp_path / "p")]) == ExitCode.USAGE
     assert str(missing) in _one_stderr_line(capsys, "mavland export: error: ")
@@ -114,7 +112,7 @@ def test_export_errors_go_to_stderr(capsys, tmp_path):
 
 
 def test_train_errors_go_to_stderr(capsys, tmp_path):
-    pytest.importorskip("torch")
+    import torch  # noqa: F401 - the train extra is part of the test install: no torch is a broken install
     rc = cli.main(["train", "--run-dir", str(tmp_path / "run"), "--set", "no_such_key=1", "--no-progress"])
     assert rc == ExitCode.USAGE
     assert "no_such_key" in _one_stderr_line(capsys, "mavland train: error: ")
