@@ -161,7 +161,7 @@ def test_second_ctrl_c_stops_waiting_and_the_autopilot_keeps_landing(tmp_path):
 def test_signal_during_handover_lets_the_landing_finish(tmp_path, sig):
     with _sitl() as sitl:
         f = Fly(sitl.instance, tmp_path)
-        f.wait_for("landing hand-over", timeout_s=120)
+        f.wait_for("LAND acknowledged", timeout_s=120)
         f.signal(sig)
         rc, out, res = f.finish(60)
     assert rc == 0 and res["outcome"] == "landed" and res["signal"] == sig, out[-3000:]
@@ -269,3 +269,30 @@ def test_demo_forwards_ctrl_c_and_leaves_nothing_running(tmp_path):
     assert res["outcome"] == "interrupted" and "DESCEND->SAFE_LAND" in res["states"] and res["touched_down"] is True, res
     assert "disarmed" in out.with_suffix(".sitl.log").read_text().lower()
     assert _processes_with(f"--instance\0{inst}\0") == [], "processes left behind"
+
+
+def test_two_signals_at_once_still_send_land_first(tmp_path):
+    """SIGINT and SIGTERM in the same instant in DESCEND: LAND goes out before the app stops waiting."""
+    with _sitl() as sitl:
+        def patch(f):
+            orig = f.run_state_descend
+
+            async def descend_then_two_signals():
+                async def fire():
+                    await asyncio.sleep(1.0)
+                    os.kill(os.getpid(), signal.SIGINT)
+                    os.kill(os.getpid(), signal.SIGTERM)
+
+                t = asyncio.create_task(fire())
+                try:
+                    return await orig()
+                finally:
+                    t.cancel()
+
+            f.run_state_descend = descend_then_two_signals
+
+        res = _run_flight(sitl, tmp_path, patch)
+        text = _settled(sitl)
+    assert res["code"] == 130 and "DESCEND->SAFE_LAND" in res["states"], res["states"]
+    assert res["states"][-1] == "SAFE_LAND->INTERRUPTED", res["states"]
+    assert "AUTO.LAND" in text.split("OFFBOARD")[-1] and "disarmed" in text.lower(), text[-2000:]

@@ -200,6 +200,10 @@ class Flight:
         self.history: list[tuple[str, str, str]] = []  # (from, to, why)
         self._task: asyncio.Task | None = None
         self._signal_pending = False  # a signal that asks the current state to stop, not yet acted on
+        self._handed_over = False  # the current safe / abort state's command is acknowledged
+        self._stop_after_handover = False  # a second signal arrived before that
+        self._arm_sent = False
+        self._takeoff_sent = False
         self._t_sim0: float | None = None
         self._last_sp = (0.0, 0.0, 0.0)
         self._logged_pose = None
@@ -293,6 +297,11 @@ class Flight:
             log.warning("%s in %s: going to the safe state", name, st.name)
             self.event(f"{name} in {st.name}: safe state", "WARN", name="signal")
         else:
+            if st in _LET_FINISH and not self._handed_over:
+                log.warning("%s again in %s: the safe command is being sent; stopping once it is out", name, st.name)
+                self.event(f"{name} again: stopping once the safe command is out", "WARN", name="signal")
+                self._stop_after_handover = True
+                return
             log.warning("%s again in %s: stop waiting", name, st.name)
             self.event(f"{name} again: stop waiting (the autopilot keeps its mode)", "WARN", name="signal")
         self._signal_pending = True
@@ -311,9 +320,13 @@ class Flight:
         """The safe action of state `st` (docs/COMPANION.md, 'State x event -> action')."""
         if st in (S.PREPARE, S.CONNECT, S.HEALTH) or self.vehicle is None:
             return S.INTERRUPTED if self.signals else S.FAILED
+        # armed: as the autopilot reports it, or as we commanded it (a real PX4's 1 Hz heartbeat lags the ACK)
+        armed = self.tel.armed or self._arm_sent
+        if self._takeoff_sent and armed:
+            return S.SAFE_LAND  # LAND is safe on the ground too (the land detector disarms), a disarm in the air is not
         if self._in_air():
             return S.SAFE_LAND
-        if self.tel.armed:
+        if armed:
             return S.SAFE_DISARM
         return S.INTERRUPTED if self.signals else S.FAILED
 
@@ -321,10 +334,18 @@ class Flight:
         self._signal_pending = False
         st = self.state
         why = f"{self.signals[-1]} in {st.name}"
-        if len(self.signals) > 1 or st in _LET_FINISH:
-            self.commanding = False
+        if (st in _LET_FINISH and self._handed_over) or (st is S.HANDOVER and not self.commanding):
             return S.INTERRUPTED, why + ": stopped waiting; the autopilot keeps its mode"
+        # the vehicle is not in the autopilot's hands yet (two signals at once included): the safe state first
         return self._safe_state_for(st, why), why
+
+    def _handed(self) -> None:
+        """The safe command (LAND / RTL / HOLD / disarm) is acknowledged: a second signal may stop waiting."""
+        self._handed_over = True
+        if self._stop_after_handover:
+            self._stop_after_handover = False
+            self._signal_pending = True
+            self._stop_if_signalled()
 
     def _after_error(self, exc: BaseException) -> tuple[FlightState, str]:
         st = self.state
@@ -339,7 +360,7 @@ class Flight:
         else:
             log.exception("flight failed in %s: %s", st.name, exc)
         self.event(f"error in {st.name}: {type(exc).__name__}: {exc}", "ERROR", name="error")
-        if code == ExitCode.LINK_LOST:
+        if code == ExitCode.LINK_LOST and (self._link_lost() or not (self.tel.armed or self._arm_sent)):
             self.commanding = False
             return S.LINK_LOST, str(exc)
         if code == ExitCode.TAKEOVER:
@@ -401,7 +422,9 @@ class Flight:
             if self._link_lost():
                 raise FlightError(f"autopilot link lost during {what}: the autopilot's own land detector decides",
                                   ExitCode.LINK_LOST)
-            if self.tel.landed == "ON_GROUND":
+            if self.tel.landed != "ON_GROUND":
+                t_ground = None  # a bounce: the landed timer starts again
+            else:
                 t_ground = t_ground or self.sim_now()
                 if self.sim_now() - t_ground > 4.0:  # landed but the autopilot did not auto-disarm
                     self.event("landed but still armed: disarming", "WARN", name="disarm")
@@ -429,13 +452,13 @@ class Flight:
     async def _land_like(self, how: str) -> None:
         """Hand the vehicle to the autopilot: LAND / RTL / HOLD (offboard stops with it)."""
         v = self.vehicle
-        self.commanding = False
         if how == "hold":
             await v.hold()
         elif how == "rtl":
             await v.return_to_launch()
         else:
             await v.land()
+        self.commanding = False
 
     # ================================================================ the states
     async def run_state_prepare(self) -> tuple[FlightState, str]:
@@ -565,12 +588,14 @@ class Flight:
     async def run_state_arm(self) -> tuple[FlightState, str]:
         alt = self.decider.start_altitude_m
         await self.vehicle.set_takeoff_altitude(alt)
+        self._arm_sent = True
         await self.vehicle.arm()
         self.event(f"armed; take off to {alt:.2f} m (MIS_TAKEOFF_ALT)", name="armed")
         return S.TAKEOFF, "armed"
 
     async def run_state_takeoff(self) -> tuple[FlightState, str]:
         alt = self.decider.start_altitude_m
+        self._takeoff_sent = True
         await self.vehicle.takeoff()
         t_ok = None
         t_start = time.perf_counter()
@@ -595,8 +620,8 @@ class Flight:
                 raise FlightError(f"take-off did not settle at {alt:.2f} m within 60 s (altitude {-p[2]:.2f} m, mode {self.tel.mode})")
 
     async def run_state_offboard(self) -> tuple[FlightState, str]:
+        self.commanding = True  # from the first setpoint on: any way out stops offboard
         await self.vehicle.start_offboard()
-        self.commanding = True
         for _ in range(100):
             if self.tel.mode == "OFFBOARD":
                 break
@@ -639,7 +664,13 @@ class Flight:
         """One decision of the control loop; (how, why) when the loop ends."""
         d, src, fs, o = self.decider, self.src, self.fs, self.o
         t_k = t0 + self._k * dt
-        frame = await src.frame_at(t_k, o.frame_wait_s)
+        try:
+            frame = await src.frame_at(t_k, o.frame_wait_s)
+        except TimeoutError:  # a live camera that does not answer: no frame (the camera failsafe decides)
+            frame = None
+        if self.gt is not None and self.gt.latest is not None and asyncio.get_running_loop().time() - self.gt.latest.wall_s > 2.0:
+            raise FlightError("the SITL's ground-truth clock stopped for > 2 s wall (the sim camera and every sim-time "
+                              "timer depend on it)")
         t_in = time.perf_counter()
         fresh = frame is not None and frame.t_s > self._last_frame_t
         if fresh:
@@ -739,13 +770,18 @@ class Flight:
             await self.vehicle.send_velocity_body(0.0, 0.0, 0.0)
         else:
             await self._land_like("land")
+            self.event("LAND acknowledged: the autopilot lands; waiting for disarm", name="land_commanded")
         await self._wait_landed_disarmed("the landing hand-over")
+        if not self.touched_down:
+            raise FlightError("disarmed after the hand-over, but not seen on the ground: no landing to report")
         return S.LANDED, "disarmed on the ground"
 
     async def run_state_abort(self) -> tuple[FlightState, str]:
         how = self.abort_action
+        self._handed_over = False
         self.event(f"abort: {how.name}", "ERROR", name="abort")
         await self._land_like(how.name.lower())
+        self._handed()
         if how is not AbortAction.HOLD:
             await self._wait_landed_disarmed(f"the abort ({how.name})")
         return S.ABORTED, how.name
@@ -753,6 +789,7 @@ class Flight:
     async def run_state_safe_land(self) -> tuple[FlightState, str]:
         why = self._safe_why()
         how = self.o.on_interrupt
+        self._handed_over = False
         if self.commanding:
             try:
                 await self.vehicle.stop_offboard()
@@ -761,14 +798,17 @@ class Flight:
         await self._land_like(how)
         log.warning("safe state (%s): offboard stopped, %s", why, how.upper())
         self.event(f"safe state after {why}: offboard stopped, {how.upper()}", "ERROR", name="safe_state")
+        self._handed()
         if how != "hold":
             await self._wait_landed_disarmed(f"the safe {how.upper()}")
         return (S.INTERRUPTED if self.signals else S.FAILED), f"safe {how.upper()} done"
 
     async def run_state_safe_disarm(self) -> tuple[FlightState, str]:
         why = self._safe_why()
+        self._handed_over = False
         self.commanding = False
         await self.vehicle.disarm()
+        self._handed()
         log.warning("safe state (%s): disarmed on the ground", why)
         self.event(f"safe state after {why}: disarmed on the ground", "ERROR", name="safe_state")
         return (S.INTERRUPTED if self.signals else S.FAILED), "disarmed"
@@ -804,7 +844,7 @@ class Flight:
             "camera": self.o.camera,
             "decisions": self.steps,
             "action_histogram": self.actions_hist if (d is None or d.quantised) else None,
-            "failsafes": [e for e in self.events if e["name"] not in ("info", "connected", "armed", "offboard", "handover", "disarmed",
+            "failsafes": [e for e in self.events if e["name"] not in ("info", "connected", "armed", "offboard", "handover", "land_commanded", "disarmed",
                                                                       "controller_acquire", "controller_track", "controller_final")],
             "latency_ms_p50": float(np.percentile(lat, 50)) if self.latencies_ms else math.nan,
             "latency_ms_p99": float(np.percentile(lat, 99)) if self.latencies_ms else math.nan,
@@ -846,12 +886,24 @@ async def fly(opts: FlyOptions) -> int:
         else:
             await f.run()
     finally:
+        # the result first (a reader waits for it), then the vehicle link, then the recording: each
+        # step runs even if one before it fails
         summary = f.summary()
-        f.flog.summary(summary)
-        f.flog.close()
-        await f.close()
-        if opts.result_json:
-            write_result_json(opts.result_json, summary)
+        steps = [("result", lambda: write_result_json(opts.result_json, summary) if opts.result_json else None),
+                 ("recording summary", lambda: f.flog.summary(summary))]
+        for what, step in steps:
+            try:
+                step()
+            except Exception as exc:  # noqa: BLE001 - one failed shutdown step must not skip the others
+                log.error("writing the %s failed: %s", what, exc)
+        try:
+            await f.close()
+        except Exception as exc:  # noqa: BLE001 - one failed shutdown step must not skip the others
+            log.error("closing the vehicle link failed: %s", exc)
+        try:
+            f.flog.close()
+        except Exception as exc:  # noqa: BLE001 - one failed shutdown step must not skip the others
+            log.error("closing the recording failed: %s", exc)
         if summary["touchdown_error_m"] is not None:
             print(f"touchdown error: {summary['touchdown_error_m']:.2f} m", flush=True)
         print(f"flight outcome: {f.outcome} (exit {int(f.code)}); decisions {summary.get('decisions', 0)}; "
@@ -879,13 +931,22 @@ async def _offline(f: Flight) -> None:
     dt = 1.0 / d.decision_rate_hz
     src.fault_t0 = 0.0
     k = 0
-    while True:
+    while not f.signals:  # a signal ends the replay (there is no vehicle to make safe)
         t_k = k * dt
-        frame = await src.frame_at(t_k, 1.0)
+        try:
+            frame = await src.frame_at(t_k, 1.0)
+        except TimeoutError:
+            frame = None
         if frame is None or (getattr(src, "eof", False) and frame.t_s < t_k - dt):
             break
         t_in = time.perf_counter()
-        dec = d.decide(frame, t_k)
+        try:
+            dec = d.decide(frame, t_k)
+        except Exception as exc:  # noqa: BLE001 - an offline replay reports any failure as one error line
+            log.error("offline replay failed at t=%.2f s: %s: %s", t_k, type(exc).__name__, exc)
+            f.error = exc
+            f.outcome, f.code = "error", ExitCode.ERROR
+            return
         lat = (time.perf_counter() - t_in) * 1e3
         f.latencies_ms.append(lat)
         f.actions_hist[dec.action] += 1
@@ -894,4 +955,7 @@ async def _offline(f: Flight) -> None:
         f.flog.frame(frame.t_s, frame.image, bgr=src.bgr)
         k += 1
     f.event(f"offline replay of {f.o.camera}: {f.steps} decisions", name="offline")
-    f.outcome, f.code = "offline", ExitCode.OK
+    if f.signals:
+        f.outcome, f.code = "interrupted", _SIGNAL_CODES.get(getattr(signal, f.signals[0]), ExitCode.INTERRUPTED)
+    else:
+        f.outcome, f.code = "offline", ExitCode.OK

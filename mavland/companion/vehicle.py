@@ -78,7 +78,8 @@ def _route_mavsdk_log() -> None:
     """MAVSDK's own log -> Python logging (warnings stay visible, the rest at debug)."""
     try:
         from mavsdk import logging as mlog
-    except ImportError:  # a MAVSDK build without the logging module: its lines stay on stdout
+    except Exception as exc:  # noqa: BLE001 - optional: a MAVSDK build without the log hook still flies (lines on stdout)
+        log.debug("mavsdk log hook unavailable: %s", exc)
         return
     mav_log = logging.getLogger("mavsdk")
 
@@ -88,7 +89,10 @@ def _route_mavsdk_log() -> None:
         return True  # handled: not printed
 
     _route_mavsdk_log.cb = _cb  # keep a reference: the C library holds only a pointer
-    mlog.log_subscribe(_cb)
+    try:
+        mlog.log_subscribe(_cb)
+    except Exception as exc:  # noqa: BLE001 - optional: without the hook MAVSDK's lines stay on stdout
+        log.debug("mavsdk log hook: %s", exc)
 
 
 class Vehicle:
@@ -181,8 +185,8 @@ class Vehicle:
         try:
             return await asyncio.wait_for(coro, self.command_timeout_s)
         except TimeoutError:
-            raise VehicleError(f"autopilot did not answer {what or 'a command'} within {self.command_timeout_s:g} s",
-                               ExitCode.LINK_LOST) from None
+            raise VehicleError(f"autopilot did not answer {what or 'a command'} within {self.command_timeout_s:g} s "
+                               "(the flight decides from the telemetry whether the link is lost)", ExitCode.LINK_LOST) from None
 
     async def set_takeoff_altitude(self, alt_m: float) -> None:
         await self._bounded(self.action.set_takeoff_altitude(float(alt_m)), "set_takeoff_altitude")
