@@ -159,9 +159,9 @@ def bench_flight(card: Path, soak_s: float, speed: float, instance: int) -> dict
             async def descend():  # time-stamp every setpoint the loop sends
                 orig_send = c.vehicle.send_velocity_body
 
-                async def send(vx, vy, vz):
+                def send(vx, vy, vz):
                     ticks.append(time.perf_counter())
-                    await orig_send(vx, vy, vz)
+                    orig_send(vx, vy, vz)
 
                 c.vehicle.send_velocity_body = send
                 try:

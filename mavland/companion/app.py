@@ -724,7 +724,7 @@ class Flight:
             act = dec.action if dec.setpoint is not None else -1
         else:
             sp, act = (cmd.vx, cmd.vy, cmd.vz), -1
-        await self.vehicle.send_velocity_body(*sp)
+        self.vehicle.send_velocity_body(*sp)
         self._last_sp = sp
         lat_ms = (time.perf_counter() - t_in) * 1e3
         self.steps += 1
@@ -762,12 +762,12 @@ class Flight:
             t_start = time.perf_counter()
             while time.perf_counter() - t_start < self.o.land_timeout_s:
                 self._stop_if_signalled()
-                await self.vehicle.send_velocity_body(0.0, 0.0, A.DESCENT_MPS)
+                self.vehicle.send_velocity_body(0.0, 0.0, A.DESCENT_MPS)
                 await self._sleep_sim(0.1)
                 self._status()
                 if self.tel.landed == "ON_GROUND" or not self.tel.armed:
                     break
-            await self.vehicle.send_velocity_body(0.0, 0.0, 0.0)
+            self.vehicle.send_velocity_body(0.0, 0.0, 0.0)
         else:
             await self._land_like("land")
             self.event("LAND acknowledged: the autopilot lands; waiting for disarm", name="land_commanded")

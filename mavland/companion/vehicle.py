@@ -5,9 +5,16 @@ the `Action`, `Offboard`, `Telemetry` and `Param` plugins. Telemetry arrives thr
 async-generator subscriptions, each consumed by one task that writes the latest value into
 `Telemetry` (plain attribute stores, read by the flight state machine).
 
-The one MAVSDK 4 workaround lives here, in `_route_mavsdk_log`: MAVSDK prints its own log lines on
-stdout unless a subscriber takes them; `mavsdk.logging.log_subscribe` (public, but not in the
-asyncio package) hands them to Python logging instead.
+Two MAVSDK 4 workarounds, both here and nowhere else:
+  * `_route_mavsdk_log`: MAVSDK prints its own log lines on stdout unless a subscriber takes them;
+    `mavsdk.logging.log_subscribe` (public, but not in the asyncio package) hands them to logging.
+  * `send_velocity_body` calls the offboard plugin's synchronous `set_velocity_body` on the very
+    plugin instance `OffboardAsync` wraps (`OffboardAsync._plugin`, the only private attribute
+    used): the asyncio API sends every setpoint through the default thread pool, and that hop put
+    the control loop's frame-in -> setpoint-out at p50 1.09 / p99 3.74 ms, 631 of 6,002 decisions
+    over the 2 ms budget, against p50 0.71 / p99 1.52 ms and 24 with the direct call
+    (tools/bench_companion.py, same idle machine, one run each). MAVSDK's C++ `set_velocity_body`
+    only stores the setpoint and sends one message; its own 20 Hz resend thread does the rest.
 """
 
 from __future__ import annotations
@@ -211,16 +218,17 @@ class Vehicle:
 
     async def start_offboard(self) -> None:
         """Offboard needs a setpoint first: a zero body velocity, then start."""
-        await self.send_velocity_body(0.0, 0.0, 0.0)
+        self.send_velocity_body(0.0, 0.0, 0.0)
         await self._bounded(self.offboard.start(), "offboard start")
 
     async def stop_offboard(self) -> None:
         await self._bounded(self.offboard.stop(), "offboard stop")
 
-    async def send_velocity_body(self, vx_mps: float, vy_mps: float, vz_down_mps: float) -> None:
-        """One BODY velocity setpoint; MAVSDK repeats the latest at 20 Hz (PX4's offboard watchdog)."""
-        await self._bounded(self.offboard.set_velocity_body(
-            self._velocity_body(float(vx_mps), float(vy_mps), float(vz_down_mps), 0.0)), "setpoint")
+    def send_velocity_body(self, vx_mps: float, vy_mps: float, vz_down_mps: float) -> None:
+        """One BODY velocity setpoint, sent now (no thread hop: see the module docstring); MAVSDK
+        repeats the latest at 20 Hz, which feeds PX4's offboard watchdog."""
+        self.offboard._plugin.set_velocity_body(  # the one private attribute (module docstring)
+            self._velocity_body(float(vx_mps), float(vy_mps), float(vz_down_mps), 0.0))
 
     # --------------------------------------------------------------- close
     async def close(self) -> None:
