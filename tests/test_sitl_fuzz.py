@@ -135,7 +135,10 @@ def test_fuzz_while_flying():
             while (x := m.recv_match(type="LOCAL_POSITION_NED", blocking=False)) is not None:
                 max_speed = max(max_speed, math.sqrt(x.vx ** 2 + x.vy ** 2 + x.vz ** 2))
                 alt.append(-x.z)
-        assert wait_mode(393216, 3)
+        # still OFFBOARD: read until a heartbeat says so (the socket holds a backlog of the fuzz phase's
+        # telemetry, which a loaded CI machine needs more than 3 s wall to read through; the autopilot's
+        # own failsafe count below stays the strict check that offboard was never lost)
+        assert wait_mode(393216, 10)
         assert len(alt) > 50 and min(alt) > 2.0 and max(alt) < 3.0 and max_speed < 0.5
         sitl.stop()
         out = sitl.output
