@@ -6,6 +6,7 @@ import math
 import os
 import random
 import socket
+import threading
 import time
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -16,7 +17,7 @@ from sitl.mavlink_testing import SitlProcess
 from sitl.mavlink_wire import SPECS, Encoder
 from sitl.ports import px4_ports
 
-INSTANCE = 44
+INSTANCE = 36  # no other test uses it (the flight tests pick theirs from 40 up, the benchmark from 7 up while free)
 SYSID = INSTANCE + 1
 N_FRAMES = 12000
 pytestmark = pytest.mark.timeout(150)
@@ -112,20 +113,33 @@ def test_fuzz_while_flying():
         sent_frames = sent_dgrams = 0
         max_speed = 0.0
         alt = []
-        next_sp = 0.0
-        for dgram, nf in fuzz_frames(rng, N_FRAMES):
-            fz.sendto(dgram, targets[sent_dgrams % 7 == 0])
-            sent_frames += nf
-            sent_dgrams += 1
-            if sent_dgrams % 20 == 0:
-                time.sleep(0.004)  # ~ 5000 datagrams/s: fuzz, do not just overflow the socket buffer
-            now = time.monotonic()
-            if now >= next_sp:
+        # the offboard setpoint stream at 20 Hz wall on a thread of its own, so a slow fuzz loop (a
+        # loaded machine) can never starve it: the test is about the emulator surviving the fuzz
+        stop_sp = threading.Event()
+
+        def stream_setpoints():
+            while not stop_sp.wait(0.05):
                 setpoint()
-                next_sp = now + 0.05
-                while (x := m.recv_match(type="LOCAL_POSITION_NED", blocking=False)) is not None:
-                    max_speed = max(max_speed, math.sqrt(x.vx ** 2 + x.vy ** 2 + x.vz ** 2))
-                    alt.append(-x.z)
+
+        sp_thread = threading.Thread(target=stream_setpoints, daemon=True)
+        sp_thread.start()
+        next_rx = 0.0
+        try:
+            for dgram, nf in fuzz_frames(rng, N_FRAMES):
+                fz.sendto(dgram, targets[sent_dgrams % 7 == 0])
+                sent_frames += nf
+                sent_dgrams += 1
+                if sent_dgrams % 20 == 0:
+                    time.sleep(0.004)  # ~ 5000 datagrams/s: fuzz, do not just overflow the socket buffer
+                now = time.monotonic()
+                if now >= next_rx:
+                    next_rx = now + 0.05
+                    while (x := m.recv_match(type="LOCAL_POSITION_NED", blocking=False)) is not None:
+                        max_speed = max(max_speed, math.sqrt(x.vx ** 2 + x.vy ** 2 + x.vz ** 2))
+                        alt.append(-x.z)
+        finally:
+            stop_sp.set()
+            sp_thread.join(2)
         fz.close()
         assert sent_frames >= 10000
         # telemetry still streaming, still flying offboard, inside the envelope
@@ -138,7 +152,7 @@ def test_fuzz_while_flying():
         # still OFFBOARD: read until a heartbeat says so (the socket holds a backlog of the fuzz phase's
         # telemetry, which a loaded CI machine needs more than 3 s wall to read through; the autopilot's
         # own failsafe count below stays the strict check that offboard was never lost)
-        assert wait_mode(393216, 10)
+        assert wait_mode(393216, 10), sitl.read_output()[-3000:]
         assert len(alt) > 50 and min(alt) > 2.0 and max(alt) < 3.0 and max_speed < 0.5
         sitl.stop()
         out = sitl.output
