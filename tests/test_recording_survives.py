@@ -158,7 +158,9 @@ def test_truncated_copy_reads_what_is_complete(complete_rrd, tmp_path, frac):
     rec = read_recording(cut)
     s = summarize(rec)
     assert rec.truncated and not rec.complete
-    assert rec.read_error and "\n" not in rec.read_error
+    # a cut inside a frame stops the read with a reason; one that falls exactly between two frames
+    # (chunk sizes follow the batcher's wall-clock ticks) reads every frame and only lacks the footer
+    assert rec.read_error is None or "\n" not in rec.read_error
     assert s["outcome"] == "incomplete" and s["touchdown_error_m"] is None and s["complete"] is False
     assert s["decisions"] > 0 and 0 < s["camera_frames"] < 80  # frames are most of the bytes: the cut loses some
     if frac == 0.9:  # more of the file, more of the flight
@@ -166,19 +168,23 @@ def test_truncated_copy_reads_what_is_complete(complete_rrd, tmp_path, frac):
         half.write_bytes(data[: len(data) // 2])
         assert s["camera_frames"] > summarize(read_recording(half))["camera_frames"]
     r = _replay("--summary", str(cut))
-    assert r.returncode == ExitCode.OK and "flight incomplete" in r.stdout and "recording cut short" in r.stdout, r
+    assert r.returncode == ExitCode.OK and "flight incomplete" in r.stdout, r
+    assert ("recording cut short" if rec.read_error else "not closed") in r.stdout, r
 
 
 def test_cut_anywhere_never_raises_and_keeps_what_came_before(complete_rrd, tmp_path):
     data = complete_rrd.read_bytes()
-    frames = []
+    frames, reasons = [], 0
     for i in range(1, 20):  # every 5 % of the file, and one byte short of the whole
         cut = tmp_path / f"c{i}.rrd"
         cut.write_bytes(data[: len(data) * i // 20])
         rec = read_recording(cut)
         assert rec.truncated and not rec.complete
+        assert rec.read_error is None or "\n" not in rec.read_error
         frames.append(rec.images)
+        reasons += rec.read_error is not None
     assert frames == sorted(frames) and frames[-1] > 0, frames  # a longer prefix never reads less
+    assert reasons >= 15, reasons  # most cuts fall inside a frame: the read stops there with a one-line reason
     short = tmp_path / "short.rrd"
     short.write_bytes(data[:-1])
     assert read_recording(short).truncated
