@@ -171,6 +171,21 @@ class FlightController:
         self.primitive = Primitive.LAND
         self.events.append("land")
 
+    def hold_at(self, n_m: float, e_m: float, d_m: float) -> None:
+        """Position hold at a given NED point, heading kept (PX4 position setpoint; precision landing)."""
+        if self.primitive is not Primitive.HOLD:
+            self.hold_yaw = self.fdm.kinematics()[8]
+        self.hold_ned = (float(n_m), float(e_m), float(d_m))
+        self.primitive = Primitive.HOLD if not self.landed else Primitive.IDLE
+
+    def land_at(self, n_m: float, e_m: float) -> None:
+        """Land (descend at the land speed, land detector) holding x-y on a moving point (PX4 precision descent)."""
+        if self.landed:
+            return
+        if self.primitive is not Primitive.LAND:
+            self.land()
+        self.hold_ned = (float(n_m), float(e_m), self.hold_ned[2])
+
     # ----------------------------------------------------------------- update
     def update(self) -> RateCommand:
         """One controller period: run the active primitive and the land detector."""

@@ -2,7 +2,8 @@
 
 Modes -> primitives (`sitl.flight_controller`): Hold (AUTO.LOITER) and Position -> `hold()`,
 Offboard -> `set_velocity()` from the latest valid setpoint, Land -> `land()`, Takeoff ->
-`takeoff(MIS_TAKEOFF_ALT)` then Hold. This module owns the *policy*: mode entry rules, the
+`takeoff(MIS_TAKEOFF_ALT)` then Hold, Precision land (AUTO.PRECLAND, or NAV_LAND with param2
+1 / 2) -> `sitl.precland.PrecLand` fed by the LANDING_TARGET estimator (docs/PRECLAND.md). This module owns the *policy*: mode entry rules, the
 offboard-loss failsafe (COM_OF_LOSS_T, then COM_OBL_RC_ACT: Hold, and Land after
 SITL_OBL_LAND_T), disarm-in-air refusal, command results, and the setpoint envelope
 (NaN/inf/out-of-frame/over-limit setpoints are rejected with a STATUSTEXT, never clipped).
@@ -19,28 +20,31 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from sitl.flight_controller import Frame, LandStage, Primitive, VelocitySetpoint
+from sitl.geometry import euler_to_quat, quat_to_rotmat_rows
 from sitl.mavlink_params import ParamStore
+from sitl.precland import LandingTargetEstimator, PrecLand, PrecLandMode, PrecLandState
 from sitl.world import World
 
 log = logging.getLogger(__name__)
 
 # --- PX4 custom modes: custom_mode = main << 16 | sub << 24
 MANUAL, ALTCTL, POSCTL, AUTO, ACRO, OFFBOARD, STABILIZED = 1, 2, 3, 4, 5, 6, 7
-SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 2, 3, 4, 5, 6
+SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND, SUB_PRECLAND = 2, 3, 4, 5, 6, 9
 
 MODE_TAKEOFF = (AUTO, SUB_TAKEOFF)
 MODE_HOLD = (AUTO, SUB_LOITER)
 MODE_LAND = (AUTO, SUB_LAND)
 MODE_OFFBOARD = (OFFBOARD, 0)
 MODE_POSCTL = (POSCTL, 0)
+MODE_PRECLAND = (AUTO, SUB_PRECLAND)
 
 MODE_NAMES = {
     (MANUAL, 0): "MANUAL", (ALTCTL, 0): "ALTCTL", (POSCTL, 0): "POSCTL", (ACRO, 0): "ACRO",
     (OFFBOARD, 0): "OFFBOARD", (STABILIZED, 0): "STABILIZED", (AUTO, SUB_TAKEOFF): "AUTO.TAKEOFF",
     (AUTO, SUB_LOITER): "AUTO.LOITER", (AUTO, SUB_MISSION): "AUTO.MISSION", (AUTO, SUB_RTL): "AUTO.RTL",
-    (AUTO, SUB_LAND): "AUTO.LAND",
+    (AUTO, SUB_LAND): "AUTO.LAND", (AUTO, SUB_PRECLAND): "AUTO.PRECLAND",
 }
-SUPPORTED_MODES = {MODE_TAKEOFF, MODE_HOLD, MODE_LAND, MODE_OFFBOARD, MODE_POSCTL}
+SUPPORTED_MODES = {MODE_TAKEOFF, MODE_HOLD, MODE_LAND, MODE_OFFBOARD, MODE_POSCTL, MODE_PRECLAND}
 
 
 def custom_mode(mode: tuple[int, int]) -> int:
@@ -99,6 +103,9 @@ class Autopilot:
         self.stats = AutopilotStats()
         self._reject_note_s: dict[str, float] = {}
         self._reject_suppressed: dict[str, int] = {}
+        self.lte = LandingTargetEstimator(params)
+        self.precland = PrecLand(self.fc, params, self.lte, self.text)
+        self._target_note_s: dict[str, float] = {}
 
     # --------------------------------------------------------------- helpers
     def text(self, severity: int, msg: str) -> None:
@@ -116,7 +123,7 @@ class Autopilot:
             return LANDED_ON_GROUND
         if fc.primitive is Primitive.TAKEOFF:
             return LANDED_TAKEOFF
-        if fc.primitive is Primitive.LAND:
+        if fc.primitive is Primitive.LAND or (self.mode == MODE_PRECLAND and self.precland.state is PrecLandState.DESCEND_ABOVE_TARGET):
             return LANDED_LANDING
         return LANDED_IN_AIR
 
@@ -126,6 +133,8 @@ class Autopilot:
 
     def _set_mode(self, mode: tuple[int, int]) -> None:
         if mode != self.mode:
+            if self.mode == MODE_PRECLAND:
+                self.precland.deactivate()
             self.mode = mode
             log.info("mode -> %s", self.mode_name)
             self._state_changed()
@@ -149,6 +158,8 @@ class Autopilot:
             return ACCEPTED
         if mode == MODE_TAKEOFF:
             return self.takeoff(math.nan)
+        if mode == MODE_PRECLAND:
+            return self.precision_land(PrecLandMode.REQUIRED)  # PX4: the AUTO.PRECLAND mode requires the target
         self.failsafe = None
         if mode in (MODE_HOLD, MODE_POSCTL):
             self._set_mode(mode)
@@ -178,7 +189,7 @@ class Autopilot:
                 self.text(SEV_CRITICAL, "Arming denied: vehicle not on the ground")
                 return TEMPORARILY_REJECTED
             fc.arm()
-            if self.mode == MODE_LAND:
+            if self.mode in (MODE_LAND, MODE_PRECLAND):
                 self.mode = MODE_HOLD  # a fresh flight starts in Hold, not in the previous Land
             elif self.mode == MODE_OFFBOARD and self.last_sp is not None and self._setpoint_fresh():
                 fc.set_velocity(self.last_sp)
@@ -214,11 +225,43 @@ class Autopilot:
         self.text(SEV_INFO, f"Takeoff to {alt:.2f} m above home")
         return ACCEPTED
 
-    def land(self) -> int:
+    def land(self, p2_precision: float = math.nan) -> int:
+        """MAV_CMD_NAV_LAND; param2 (PRECISION_LAND_MODE) 1 opportunistic / 2 required flies AUTO.PRECLAND."""
         if not self.fc.armed:
             self.text(SEV_CRITICAL, "Land denied: disarmed")
             return TEMPORARILY_REJECTED
+        if math.isfinite(p2_precision) and p2_precision != 0:
+            if p2_precision not in (1.0, 2.0):
+                self.text(SEV_CRITICAL, f"Land denied: precision land mode {p2_precision:g} (use 0, 1 or 2)")
+                return DENIED
+            return self.precision_land(PrecLandMode(int(p2_precision)))
         return self.request_mode(MODE_LAND)
+
+    def precision_land(self, mode: PrecLandMode) -> int:
+        fc = self.fc
+        if not fc.armed:
+            self.text(SEV_CRITICAL, "Precision land denied: disarmed")
+            return TEMPORARILY_REJECTED
+        if self.mode == MODE_PRECLAND and self.precland.active:
+            return ACCEPTED  # already landing precisely (a repeated command must not restart the search)
+        self.failsafe = None
+        self._set_mode(MODE_PRECLAND)
+        if fc.landed:
+            fc.land()  # on the ground: nothing to search for, the land detector finishes it
+            return ACCEPTED
+        self.precland.activate(mode, self.now_s)
+        return ACCEPTED
+
+    # -------------------------------------------------------- landing target
+    def handle_landing_target(self, m) -> None:
+        """LANDING_TARGET (149) from a companion: into the estimator (any mode, as PX4's estimator runs always)."""
+        k = self.fc.fdm.kinematics()
+        why = self.lte.handle(m, self.now_s, k, quat_to_rotmat_rows(euler_to_quat(k[6], k[7], k[8])))
+        if why is not None:
+            last = self._target_note_s.get(why)
+            if last is None or self.now_s - last >= 1.0:  # at most one note per reason per sim second
+                self.text(SEV_WARNING, f"Landing target: {why}"[:200])
+                self._target_note_s[why] = self.now_s
 
     def do_set_mode(self, p1: float, p2: float, p3: float) -> int:
         if not (math.isfinite(p1) and math.isfinite(p2)):
@@ -334,6 +377,9 @@ class Autopilot:
         if fc.armed != self._armed:
             self._armed = fc.armed
             self._state_changed()
+        self.lte.predict(now_s)
+        if self.mode == MODE_PRECLAND and fc.armed:
+            self.precland.step(now_s)
         # --- offboard loss failsafe (sim time)
         if self.mode == MODE_OFFBOARD and self.failsafe is None and fc.armed:
             age = now_s - (self.last_sp_time_s if self.last_sp_time_s is not None else -1e9)

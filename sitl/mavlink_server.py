@@ -41,6 +41,7 @@ MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_GET_HOME_POSITION = 400, 410
 MAV_CMD_SET_MESSAGE_INTERVAL, MAV_CMD_REQUEST_MESSAGE, MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 511, 512, 520
 _ID_COMMAND_LONG, _ID_COMMAND_INT = IDS["COMMAND_LONG"], IDS["COMMAND_INT"]
 _ID_SETPOINT = IDS["SET_POSITION_TARGET_LOCAL_NED"]
+_ID_LANDING_TARGET = IDS["LANDING_TARGET"]  # no target fields: PX4 takes it from any sender (docs/PRECLAND.md)
 _ID_PARAM_REQUEST_READ, _ID_PARAM_REQUEST_LIST, _ID_PARAM_SET = IDS["PARAM_REQUEST_READ"], IDS["PARAM_REQUEST_LIST"], IDS["PARAM_SET"]
 _ID_PING, _ID_TIMESYNC, _ID_SET_MODE = IDS["PING"], IDS["TIMESYNC"], IDS["SET_MODE"]
 
@@ -114,6 +115,8 @@ class SitlServer:
         if mid == _ID_SETPOINT:
             if self._for_us(m.target_system, m.target_component):
                 self.ap.handle_setpoint(m)
+        elif mid == _ID_LANDING_TARGET:
+            self.ap.handle_landing_target(m)
         elif mid == _ID_COMMAND_LONG or mid == _ID_COMMAND_INT:
             if not self._for_us(m.target_system, m.target_component):
                 self.stats.commands_ignored_other_target += 1
@@ -172,7 +175,7 @@ class SitlServer:
         elif cmd == MAV_CMD_NAV_TAKEOFF:
             res = ap.takeoff(p7)
         elif cmd == MAV_CMD_NAV_LAND:
-            res = ap.land()
+            res = ap.land(p2)  # param2: PRECISION_LAND_MODE (0 normal, 1 opportunistic, 2 required)
         elif cmd == MAV_CMD_DO_SET_MODE:
             res = ap.do_set_mode(p1, p2, p3)
         elif cmd in (MAV_CMD_REQUEST_MESSAGE, MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, MAV_CMD_GET_HOME_POSITION):

@@ -23,7 +23,7 @@ PARAM_VALUE = 22
 ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, GLOBAL_POSITION_INT = 30, 31, 32, 33
 VFR_HUD, COMMAND_ACK = 74, 77
 TIMESYNC, HIL_STATE_QUATERNION = 111, 115
-BATTERY_STATUS, AUTOPILOT_VERSION = 147, 148
+BATTERY_STATUS, AUTOPILOT_VERSION, LANDING_TARGET = 147, 148, 149
 HOME_POSITION, EXTENDED_SYS_STATE, STATUSTEXT = 242, 245, 253
 
 MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4 = 2, 12
@@ -43,7 +43,9 @@ GCS_RATES = {
     GLOBAL_POSITION_INT: 5.0, ATTITUDE: 15.0, ATTITUDE_QUATERNION: 10.0, HOME_POSITION: 0.5,
     BATTERY_STATUS: 0.5, SYSTEM_TIME: 1.0, VFR_HUD: 4.0,
 }
-GT_RATES = {HEARTBEAT: 1.0, HIL_STATE_QUATERNION: 25.0, LOCAL_POSITION_NED: 25.0}
+# LANDING_TARGET on the ground-truth (debug) link: the SITL's landing-target estimate (docs/PRECLAND.md)
+GT_RATES = {HEARTBEAT: 1.0, HIL_STATE_QUATERNION: 25.0, LOCAL_POSITION_NED: 25.0, LANDING_TARGET: 10.0}
+MAV_FRAME_LOCAL_NED, LANDING_TARGET_TYPE_VISION_FIDUCIAL = 1, 2
 
 # PX4 capability bits advertised in AUTOPILOT_VERSION
 CAPABILITIES = (
@@ -117,6 +119,7 @@ class Telemetry:
             ATTITUDE: self.attitude, ATTITUDE_QUATERNION: self.attitude_quaternion, HOME_POSITION: self.home_position,
             BATTERY_STATUS: self.battery_status, HIL_STATE_QUATERNION: self.hil_state_quaternion,
             SYSTEM_TIME: self.system_time, VFR_HUD: self.vfr_hud, AUTOPILOT_VERSION: self.autopilot_version,
+            LANDING_TARGET: self.landing_target,
         }
 
     def update(self, t_s: float, custom_mode: int) -> None:
@@ -200,6 +203,20 @@ class Telemetry:
                       _i32(s.lat * 1e7), _i32(s.lon * 1e7), _i32(s.alt * 1000),
                       _i16(v[0] * 100), _i16(v[1] * 100), _i16(v[2] * 100), int(min(spd, 65535)), int(min(spd, 65535)),
                       _i16(sf[0] * g), _i16(sf[1] * g), _i16(sf[2] * g))
+
+    def landing_target(self, e: Encoder) -> bytes:
+        """The estimator's target (LOCAL_NED, position_valid 1), or position_valid 0 with NaN fields: no estimate.
+
+        time_usec is the sim time of the last fused measurement; distance the range from the vehicle now."""
+        pose = self.ap.lte.pose
+        nan = math.nan
+        if pose is None or not self.ap.lte.initialized:
+            return e.pack(LANDING_TARGET, self.snap.usec, nan, nan, nan, 0.0, 0.0, 0, MAV_FRAME_LOCAL_NED,
+                          nan, nan, nan, 1.0, 0.0, 0.0, 0.0, LANDING_TARGET_TYPE_VISION_FIDUCIAL, 0)
+        p = self.snap.pos
+        dist = math.dist(p, (pose.n_m, pose.e_m, pose.d_m))
+        return e.pack(LANDING_TARGET, int(pose.t_s * 1e6), nan, nan, dist, 0.0, 0.0, 0, MAV_FRAME_LOCAL_NED,
+                      pose.n_m, pose.e_m, pose.d_m, 1.0, 0.0, 0.0, 0.0, LANDING_TARGET_TYPE_VISION_FIDUCIAL, 1)
 
     def system_time(self, e: Encoder) -> bytes:
         return e.pack(SYSTEM_TIME, int(time.time() * 1e6), self.snap.ms)

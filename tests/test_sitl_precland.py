@@ -1,0 +1,210 @@
+"""Precision landing in the SITL, driven by a pymavlink-only client (no mavland code in the client path).
+
+The client does what a vision companion such as vision_landing does: it streams LANDING_TARGET
+computed from the known marker position and the vehicle's telemetry, and asks the autopilot to
+land precisely (MAV_CMD_NAV_LAND param2 = 2, or the AUTO.PRECLAND mode). Each test flies its own
+SITL (instances 60.. of `sitl.ports`, used by no other test file) from a start 1.2 m north and
+0.9 m east of the marker, over real MAVLink on 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import struct
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+import numpy as np
+import pytest
+from pymavlink import mavutil
+
+from sitl.mavlink_testing import LinkListener, SitlProcess
+from sitl.ports import px4_ports
+
+SPEED = 5.0
+MARKER_NE = (1.2, 0.9)  # the vehicle starts at the origin
+PRECLAND_CUSTOM_MODE = (4 << 16) | (9 << 24)  # PX4 AUTO.PRECLAND (main 4, sub 9)
+MAV_CMD_NAV_LAND, MAV_CMD_NAV_TAKEOFF, MAV_CMD_DO_SET_MODE, MAV_CMD_ARM = 21, 22, 176, 400
+pytestmark = pytest.mark.timeout(120)
+
+
+class Client:
+    """A bare pymavlink GCS/companion on the SITL's API link."""
+
+    def __init__(self, instance: int) -> None:
+        self.sysid = instance + 1
+        self.mav = mavutil.mavlink_connection(f"udpin:127.0.0.1:{px4_ports(instance).api_remote}", source_system=255,
+                                              source_component=191, dialect="common")
+        assert self.mav.wait_heartbeat(timeout=10) is not None
+        self.pos = self.att = None
+        self.texts: list[str] = []
+        self.modes: set[int] = set()
+        self.armed = False
+        self.max_alt_m = 0.0
+
+    def pump(self, timeout_s: float = 0.0) -> None:
+        """Read everything pending (blocking up to `timeout_s` for the first message)."""
+        m = self.mav.recv_match(blocking=timeout_s > 0, timeout=timeout_s or None)
+        while m is not None:
+            self._note(m)
+            m = self.mav.recv_match(blocking=False)
+
+    def _note(self, m) -> None:
+        t = m.get_type()
+        if t == "LOCAL_POSITION_NED":
+            self.pos = m
+            self.max_alt_m = max(self.max_alt_m, -m.z)
+        elif t == "ATTITUDE":
+            self.att = m
+        elif t == "STATUSTEXT":
+            self.texts.append(m.text)
+        elif t == "HEARTBEAT" and m.get_srcSystem() == self.sysid:
+            self.modes.add(m.custom_mode)
+            self.armed = bool(m.base_mode & 128)
+
+    def command(self, cmd: int, *params: float) -> int | None:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.mav.mav.command_long_send(self.sysid, 1, cmd, 0, *p)
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline:
+            a = self.mav.recv_match(blocking=True, timeout=0.2)
+            if a is None:
+                continue
+            self._note(a)
+            if a.get_type() == "COMMAND_ACK" and a.command == cmd:
+                return a.result
+        return None
+
+    def param(self, name: str, value: float | None = None, int32: bool = False) -> float:
+        """PARAM_SET (if `value`) or PARAM_REQUEST_READ; the PARAM_VALUE that comes back (INT32 decoded)."""
+        if value is None:
+            self.mav.mav.param_request_read_send(self.sysid, 1, name.encode(), -1)
+        else:
+            raw = struct.unpack("<f", struct.pack("<i", int(value)))[0] if int32 else float(value)
+            self.mav.mav.param_set_send(self.sysid, 1, name.encode(), raw, 6 if int32 else 9)
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline:
+            m = self.mav.recv_match(blocking=True, timeout=0.2)
+            if m is None:
+                continue
+            self._note(m)
+            if m.get_type() == "PARAM_VALUE" and m.param_id == name:
+                return float(struct.unpack("<i", struct.pack("<f", m.param_value))[0]) if m.param_type == 6 else m.param_value
+        raise AssertionError(f"no PARAM_VALUE for {name}")
+
+    def take_off(self) -> None:
+        assert self.command(MAV_CMD_ARM, 1) == 0
+        assert self.command(MAV_CMD_NAV_TAKEOFF, *([math.nan] * 7)) == 0
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and not (self.pos is not None and -self.pos.z > 2.4 and abs(self.pos.vz) < 0.1):
+            self.pump(0.1)
+        assert self.pos is not None and -self.pos.z > 2.4, "take-off did not reach 2.4 m"
+
+    # ------------------------------------------------------------ LANDING_TARGET forms
+    def send_local_ned(self) -> None:
+        """Position form: the marker in MAV_FRAME_LOCAL_NED, position_valid = 1 (PX4's position form)."""
+        self.mav.mav.landing_target_send(int(time.monotonic() * 1e6), 0, mavutil.mavlink.MAV_FRAME_LOCAL_NED,
+                                         0.0, 0.0, 0.0, 0.0, 0.0, MARKER_NE[0], MARKER_NE[1], 0.0,
+                                         [1.0, 0.0, 0.0, 0.0], 2, 1)
+
+    def send_angles(self) -> None:
+        """Angle form (PX4 irlock / ArduPilot): angle_x right, angle_y back of a down camera, line-of-sight distance."""
+        p, a = self.pos, self.att
+        rel_ned = np.array([MARKER_NE[0] - p.x, MARKER_NE[1] - p.y, 0.0 - p.z])
+        cr, sr, cp, sp, cy, sy = (f(v) for v in (a.roll, a.pitch, a.yaw) for f in (math.cos, math.sin))
+        # body->NED = Rz(yaw) Ry(pitch) Rx(roll); NED->body is its transpose
+        r = np.array([[cp * cy, sr * sp * cy - cr * sy, cr * sp * cy + sr * sy],
+                      [cp * sy, sr * sp * sy + cr * cy, cr * sp * sy - sr * cy],
+                      [-sp, sr * cp, cr * cp]])
+        fwd, right, down = r.T @ rel_ned
+        self.mav.mav.landing_target_send(int(time.monotonic() * 1e6), 0, mavutil.mavlink.MAV_FRAME_BODY_FRD,
+                                         math.atan2(right, down), math.atan2(-fwd, down), float(np.linalg.norm(rel_ned)),
+                                         0.0, 0.0)
+
+    def fly(self, send, stream_for_s: float | None = None, timeout_s: float = 60.0) -> None:
+        """Stream LANDING_TARGET at 20 Hz wall (4 Hz sim at x5) with `send` until disarmed (or for `stream_for_s`)."""
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout_s:
+            self.pump(0.05)
+            if stream_for_s is None or time.monotonic() - t0 < stream_for_s:
+                if self.pos is not None and self.att is not None:
+                    send()
+            if not self.armed and time.monotonic() - t0 > 1.0:
+                return
+        raise AssertionError(f"still armed after {timeout_s} s wall; texts: {self.texts[-10:]}")
+
+    def touchdown_error_m(self) -> float:
+        self.pump(0.3)
+        return math.hypot(self.pos.x - MARKER_NE[0], self.pos.y - MARKER_NE[1])
+
+    def close(self) -> None:
+        self.mav.close()
+
+
+@pytest.fixture
+def sitl(request):
+    instance = 60 + request.param
+    with SitlProcess("--marker-ne", str(MARKER_NE[0]), str(MARKER_NE[1]), instance=instance, speed=SPEED) as p:
+        c = Client(instance)
+        yield p, c
+        c.close()
+
+
+def states(c: Client) -> list[str]:
+    return [t.split(" (")[0].removeprefix("Precland: ") for t in c.texts if t.startswith("Precland: ")]
+
+
+@pytest.mark.parametrize("sitl", [0], indirect=True)
+def test_local_ned_target_lands_within_10_cm(sitl):
+    p, c = sitl
+    gt = px4_ports(p.instance)
+    with LinkListener(gt.gt_remote, keep=("LANDING_TARGET",)) as echo:
+        c.take_off()
+        assert c.command(MAV_CMD_NAV_LAND, 0, 2) == 0  # param2 = 2: precision landing required
+        c.fly(c.send_local_ned)
+        err = c.touchdown_error_m()
+        assert err < 0.10, (err, c.texts[-10:])
+        assert PRECLAND_CUSTOM_MODE in c.modes
+        assert states(c) == ["start", "horizontal approach", "descend above target", "done"], c.texts
+        # the estimator's state on the ground-truth (debug) link
+        valid = [m for _, m in echo.samples["LANDING_TARGET"] if m.position_valid]
+        assert valid and math.hypot(valid[-1].x - MARKER_NE[0], valid[-1].y - MARKER_NE[1]) < 0.01
+    assert c.param("PLD_HACC_RAD") == pytest.approx(0.2) and c.param("LTEST_ACC_UNC") == pytest.approx(10.0)
+    assert c.param("PLD_MAX_SRCH") == 3 and c.param("LTEST_MODE") == 0
+
+
+@pytest.mark.parametrize("sitl", [1], indirect=True)
+def test_body_frame_angle_target_lands_within_10_cm(sitl):
+    _, c = sitl
+    c.take_off()
+    assert c.command(MAV_CMD_DO_SET_MODE, 1, 4, 9) == 0  # AUTO.PRECLAND (custom main 4, sub 9)
+    c.fly(c.send_angles)
+    err = c.touchdown_error_m()
+    assert err < 0.10, (err, c.texts[-10:])
+    assert states(c) == ["start", "horizontal approach", "descend above target", "done"], c.texts
+
+
+@pytest.mark.parametrize("sitl", [2], indirect=True)
+def test_lost_target_searches_then_lands_normally(sitl):
+    _, c = sitl
+    # shorter PX4 limits, set over MAVLink (and read back): 1 s target timeout, search at 4.5 m for 4 s, one search
+    assert c.param("PLD_BTOUT", 1.0) == pytest.approx(1.0)
+    assert c.param("PLD_SRCH_ALT", 4.5) == pytest.approx(4.5)
+    assert c.param("PLD_SRCH_TOUT", 4.0) == pytest.approx(4.0)
+    assert c.param("PLD_MAX_SRCH", 1, int32=True) == 1
+    assert c.param("PLD_MAX_SRCH", 101, int32=True) == 1  # out of PX4's range: refused, unchanged
+    c.take_off()
+    assert c.command(MAV_CMD_NAV_LAND, 0, 2) == 0
+    c.fly(c.send_local_ned, stream_for_s=0.2)  # a glimpse of the target, then nothing
+    s = states(c)
+    assert s[:3] == ["start", "horizontal approach", "start"], c.texts
+    assert "search" in s and s[-2:] == ["fallback", "done"], c.texts
+    assert any("search timed out" in t for t in c.texts), c.texts
+    assert c.max_alt_m > 4.0  # the search climb (take-off altitude 2.5 m)
+    # opportunistic without a target: a normal landing at once
+    c.texts.clear()
+    c.take_off()
+    assert c.command(MAV_CMD_NAV_LAND, 0, 1) == 0
+    c.fly(lambda: None)
+    assert states(c) == ["start", "fallback", "done"], c.texts
