@@ -57,6 +57,7 @@ __all__ = [
     "cell_filename",
     "run_sitl_episode",
     "run_cells_sitl",
+    "episode_world_toml",
     "sitl_unsupported",
 ]
 
@@ -246,35 +247,45 @@ def sitl_unsupported(spec: ControllerSpec, suite: Suite) -> str | None:
     if spec.kind is SourceKind.CONTROLLER and spec.ref not in companion_controllers():
         return (f"{spec.label}: `mavland fly --controller` flies {', '.join(companion_controllers())}; "
                 f"{spec.ref!r} runs in-process only")
-    for c in suite.conditions:
-        if c.env_config.image_effects is not None:
-            return f"suite {suite.name}: condition {c.name} has image effects, which the companion's sim camera does not apply"
     return None
 
 
-def _world_toml(env: Any, start_ne: tuple[float, float], yaw_rad: float, seed: int, instance: int) -> str:
-    """The world + [sitl] TOML for one episode: the env's world (marker, ground, wind as drawn for
-    this episode), the episode's start on the ground below its in-process start point."""
-    w = env.world.config
-    m, g, wd = w.marker, w.ground, w.wind
+def episode_world_toml(spec: ControllerSpec, env: Any, seed: int, instance: int, lockstep: bool) -> str:
+    """The world + `[sitl]` (+ `[camera_effects]`) TOML that rebuilds the episode `env` was just reset
+    to (`env.reset(seed=seed)`), for the SITL and the companion alike:
 
-    def f(x: float) -> str:
-        return repr(float(x))
+    * the world of the episode, every field (`sitl_config.world_config_to_toml`): the condition's
+      marker, ground and rates, the wind as drawn for it; a policy's camera at the policy resolution
+      (the pixels the env renders), a controller's as the world's (it renders its own camera from it);
+    * `[sitl]`: the world seed the env drew (wind gusts), the start pose it drew, hovering in Hold after
+      the env's `settle_s`, so that sim time 0 in the SITL is the env's first observation;
+    * `[camera_effects]`: the condition's image effects with the env's seed (a policy), or scaled to
+      the detector camera with the in-process adapter's seed (a controller), so the companion's sim
+      camera degrades the very frames the in-process episode saw."""
+    from sitl.sitl_config import config_to_dict, world_config_to_toml
 
-    return "\n".join([
-        f"control_rate_hz = {int(w.control_rate_hz)}",
-        "[marker]",
-        f'dictionary = "{m.dictionary}"', f"marker_id = {int(m.marker_id)}", f"size_m = {f(m.size_m)}",
-        f"pad_size_m = {f(m.pad_size_m)}", f"yaw_deg = {f(m.yaw_deg)}",
-        f"centre_ne_m = [{f(m.centre_ne_m[0])}, {f(m.centre_ne_m[1])}]",
-        "[ground]", f'texture = "{g.texture}"', f"seed = {int(g.seed)}",
-        "[wind]", f"speed_mps = {f(wd.speed_mps)}", f"from_deg = {f(wd.from_deg)}",
-        f"gust_std_mps = {f(wd.gust_std_mps)}", f"gust_vertical_std_mps = {f(wd.gust_vertical_std_mps)}",
-        f"gust_tau_s = {f(wd.gust_tau_s)}",
-        "[sitl]", f"seed = {int(seed) % (2**31)}", f"instance = {int(instance)}", "gt_rate_hz = 50.0",
-        f"start_ned_m = [{f(start_ne[0])}, {f(start_ne[1])}, 0.0]", f"start_yaw_deg = {f(math.degrees(yaw_rad))}",
-        "",
-    ])
+    cfg = env.config
+    world = env.world.config  # the episode's world: the condition's, with the wind drawn for this episode
+    if spec.kind is not SourceKind.CONTROLLER:
+        world = world.replace(camera=cfg.camera)
+    mn, me = env.marker_centre_ne_m
+    st = env.episode_start
+    off, yaw, alt = st["offset_ne_m"], st["yaw_rad"], st["altitude_m"]
+    extra: dict[str, Any] = {"sitl": {
+        "seed": int(env.world_seed), "instance": int(instance), "gt_rate_hz": float(world.controller.rate_hz),
+        "start_ned_m": [mn + float(off[0]), me + float(off[1]), -float(alt)], "start_yaw_deg": math.degrees(yaw),
+        "start_settle_s": float(cfg.settle_s), "lockstep": bool(lockstep),
+    }}
+    fx = cfg.image_effects
+    if fx is not None:
+        if spec.kind is SourceKind.CONTROLLER:
+            from mavland.baselines.aruco_pbvs import camera_effects
+
+            fx, fx_seed = camera_effects(fx, cfg, seed)
+        else:
+            fx_seed = int(env.image_effects_seed)
+        extra["camera_effects"] = {**config_to_dict(fx), "seed": fx_seed}
+    return world_config_to_toml(world, extra)
 
 
 class SitlPortsBusy(RuntimeError):
@@ -300,71 +311,121 @@ def _ports_free(instance: int) -> list[int]:
     return busy
 
 
-def free_sitl_instance(first: int = 7, last: int = 39) -> int:
+def free_sitl_instance(first: int = 7, last: int = 39, skip: Sequence[int] = ()) -> int:
     """The first SITL instance in first..last whose ports are all free (`SitlPortsBusy` if none)."""
     for i in range(first, last + 1):
-        if i != 10 and not _ports_free(i):  # instance 10 sends its API link to the GCS port 14550
+        if i != 10 and i not in skip and not _ports_free(i):  # instance 10 sends its API link to the GCS port 14550
             return i
     raise SitlPortsBusy(f"no SITL instance in {first}..{last} has free UDP ports")
 
 
-def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index: int, seed: int, work_dir: Path,
-                     speed: float = 3.0, instance: int | None = None, timeout_s: float = 240.0) -> dict[str, Any]:
-    """One suite episode through `python -m sitl` + `mavland fly` (two processes, MAVLink over UDP).
+# The SITL's pace in `--via sitl`: lockstep runs as fast as both processes go (0 = no cap); real time
+# at 3x is what a loaded 2-vCPU machine keeps up with (docs/SITL.md).
+LOCKSTEP_SPEED, REALTIME_SPEED = 0.0, 3.0
+_START_TRIES = 4  # parallel workers may pick the same free instance at once: the loser tries the next
 
-    The start (offset, yaw) and the drawn wind are those of the same episode in-process; the
-    companion takes off from the ground below the start point to the policy's start altitude
-    (a controller: `--takeoff-alt` = the episode's start altitude), flies the policy or
-    controller (`--controller NAME` for a controller spec) and hands over to AUTO.LAND at its
-    terminal altitude. The SITL is waited for through its readiness record (`sitl.process.start_sitl`)
-    and the flight's outcome, touchdown and statistics come from the companion's `--result-json`.
+
+def _fly_here(opts: Any, log_path: Path, timeout_s: float) -> str | None:
+    """`mavland fly` in this process (the worker imported the companion once): its log lines and
+    prints go to `log_path`; a wall-clock timeout cancels the flight (it lands and writes its result)."""
+    import asyncio
+    import contextlib
+    import logging
+
+    from mavland.companion.app import fly
+
+    root = logging.getLogger()
+    with open(log_path, "w", encoding="utf-8") as fh, contextlib.redirect_stdout(fh):
+        handler = logging.StreamHandler(fh)
+        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+        old_level = root.level
+        root.addHandler(handler)
+        root.setLevel(logging.INFO)
+        try:
+            asyncio.run(asyncio.wait_for(fly(opts), timeout_s))
+        except TimeoutError:
+            return "timeout"
+        finally:
+            root.removeHandler(handler)
+            root.setLevel(old_level)
+    return None
+
+
+def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index: int, seed: int, work_dir: Path,
+                     speed: float | None = None, instance: int | None = None, timeout_s: float = 240.0,
+                     lockstep: bool = True) -> dict[str, Any]:
+    """One suite episode through the MAVLink SITL (`python -m sitl`, its own process) and the companion
+    (`mavland.companion.app.fly`, run in this process so a worker imports it once for all its episodes),
+    over MAVLink on UDP like any `mavland fly`.
+
+    The episode is the in-process one (`episode_world_toml`): same world, wind draw, start pose and
+    image effects; the SITL spawns the vehicle hovering at the start, the companion finds it airborne
+    and starts offboard at sim time 0, flies the policy or controller and hands over to AUTO.LAND at its
+    terminal altitude. `lockstep=True` (default): the SITL runs `--lockstep`, so sim time advances only
+    on the companion's grants and the result does not depend on the machine or its load; `speed`
+    (default 0 = no cap in lockstep, 3 in real time) is the SITL's `--speed`.
 
     `instance=None` picks the first instance whose ports are free (`free_sitl_instance`); an explicit
     instance whose ports are taken raises `SitlPortsBusy`. The companion checks the SITL's world
     fingerprint, so a SITL flying another world is refused, never flown."""
-    import subprocess
-    import sys
-
+    from mavland.companion.app import FlyOptions
     from mavland.landing_env import LandingEnv
     from sitl.ports import companion_url
-    from sitl.process import start_sitl, stop_process
+    from sitl.process import SitlStartError, start_sitl, stop_process
 
-    if instance is None:
-        instance = free_sitl_instance()
-    elif busy := _ports_free(instance):
+    if speed is None:
+        speed = LOCKSTEP_SPEED if lockstep else REALTIME_SPEED
+    if instance is not None and (busy := _ports_free(instance)):
         raise SitlPortsBusy(f"SITL instance {instance}: UDP ports {busy} are in use (another SITL or companion?); "
                             "the benchmark never flies a vehicle it did not start")
     cond = suite.conditions[cond_index]
-    env = LandingEnv(cond.env_config)
+    cfg = cond.env_config
+    if spec.kind is SourceKind.POLICY:  # the env the in-process cell flies: the card's observation
+        from mavland.evaluate import _policy_obs_spec, config_for_policy
+
+        src = spec.source()
+        cfg = config_for_policy(cfg, _policy_obs_spec(src.load_static(), src))
+    env = LandingEnv(cfg)
     _, info = env.reset(seed=seed)
-    mn, me = env.marker_centre_ne_m
-    off = info["start_offset_ne_m"]
-    toml = _world_toml(env, (mn + float(off[0]), me + float(off[1])), float(info["start_yaw_rad"]), seed, instance)
     work_dir.mkdir(parents=True, exist_ok=True)
-    world = work_dir / f"{suite.name}_{index}.toml"
-    world.write_text(toml, encoding="utf-8")
-    t0 = time.perf_counter()
     stem = work_dir / f"{suite.name}_{index}"
+    world = stem.with_suffix(".toml")
     result_path = stem.with_suffix(".result.json")
-    result_path.unlink(missing_ok=True)
-    harness_note = None
+    sitl_summary = stem.with_suffix(".sitl.json")
+    t0 = time.perf_counter()
+    tried: list[int] = []
     with open(stem.with_suffix(".sitl.log"), "w") as fh:
-        sitl, _ = start_sitl(["--config", str(world), "--speed", str(speed), "--gcs-port", "0"], fh)  # SitlStartError: loud
+        for attempt in range(_START_TRIES):
+            inst = instance if instance is not None else free_sitl_instance(skip=tried)
+            tried.append(inst)
+            world.write_text(episode_world_toml(spec, env, seed, inst, lockstep), encoding="utf-8")
+            try:
+                sitl, _ = start_sitl(["--config", str(world), "--speed", repr(float(speed)), "--gcs-port", "0",
+                                      "--summary-json", str(sitl_summary)], fh)
+                break
+            except SitlStartError:
+                if instance is not None or attempt == _START_TRIES - 1 or not _ports_free(inst):
+                    raise  # not a lost race for the ports: loud
+        result_path.unlink(missing_ok=True)
         try:
-            who = (["--policy", spec.ref] if spec.kind is SourceKind.POLICY else
-                   ["--controller", spec.ref, "--takeoff-alt", repr(float(env.config.start_altitude_m))])
-            with open(stem.with_suffix(".fly.log"), "w") as fly_log:
-                subprocess.run([sys.executable, "-m", "mavland", "fly", "--connect", companion_url(instance), *who,
-                                "--world", str(world), "--no-images", "--result-json", str(result_path)],
-                               stdout=fly_log, stderr=subprocess.STDOUT, timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            harness_note = "timeout"
+            opts = FlyOptions(policy=spec.ref if spec.kind is SourceKind.POLICY else None,
+                              controller=spec.ref if spec.kind is SourceKind.CONTROLLER else None,
+                              takeoff_alt_m=float(env.config.start_altitude_m) if spec.kind is SourceKind.CONTROLLER else None,
+                              connect=companion_url(inst), world=str(world), log_images=False,
+                              result_json=str(result_path), lockstep="on" if lockstep else "off")
+            harness_note = _fly_here(opts, stem.with_suffix(".fly.log"), timeout_s)
         finally:
             stop_process(sitl)
     try:
         result = json.loads(result_path.read_text(encoding="utf-8"))
     except (OSError, ValueError):  # the companion died (or was stopped) before writing its result
         result = {"outcome": harness_note or "error", "decisions": 0, "failsafes": [], "touchdown_error_m": None}
+    if result.get("signal"):  # Ctrl-C / SIGTERM reached the flight: it made the vehicle safe; stop the benchmark
+        raise KeyboardInterrupt(f"{result['signal']} during episode {index} of {suite.name}")
+    try:
+        sitl_doc = json.loads(sitl_summary.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        sitl_doc = {}
     outcome_raw = str(result["outcome"])
     landed = outcome_raw == Outcome.LANDED
     err = result.get("touchdown_error_m") if landed else None
@@ -376,43 +437,72 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
         "outcome": Outcome.LANDED if landed else f"sitl_{outcome_raw}",
         "steps": steps, "time_s": steps / float(env.config.world.control_rate_hz), "return": None,
         "touchdown_error_m": err, "final_distance_m": err, "final_altitude_m": None,
-        "start": {"offset_ne_m": [float(v) for v in off], "yaw_rad": float(info["start_yaw_rad"])},
+        "start": {"offset_ne_m": [float(v) for v in info["start_offset_ne_m"]], "yaw_rad": float(info["start_yaw_rad"])},
         "wall_s": time.perf_counter() - t0,
         "controller_stats": stats,
-        "sitl_instance": int(instance),
+        "sitl_instance": int(inst),
+        "handover_error_m": result.get("handover_error_m"), "handover_t_s": result.get("handover_t_s"),
+        "sitl": {"lockstep": bool(lockstep), "speed": float(speed), "sim_time_s": sitl_doc.get("sim_time_s"),
+                 "lockstep_stats": sitl_doc.get("lockstep"), "companion_lockstep": result.get("lockstep"),
+                 "sim_lag_ms_max": result.get("sim_lag_ms_max"), "failsafes": [f.get("name") for f in result.get("failsafes") or []]},
     }
 
 
+class _SitlWorker:
+    """Runs via-SITL jobs (controller, suite, condition, index, seed) in one process (`mavland.pool`):
+    the companion is imported once here and flies every episode of this worker; each episode gets a
+    fresh SITL process on free ports."""
+
+    def __init__(self, specs: Sequence[ControllerSpec], suites: Sequence[Suite], work_dir: Path, speed: float | None,
+                 lockstep: bool, timeout_s: float) -> None:
+        import mavland.companion.app  # noqa: F401 - the companion's imports once per worker, not once per episode
+
+        self.specs, self.suites = list(specs), list(suites)
+        self.work_dir, self.speed, self.lockstep, self.timeout_s = Path(work_dir), speed, lockstep, timeout_s
+
+    def __call__(self, job: tuple[int, int, int, int, int]) -> dict[str, Any]:
+        ci, si, ki, index, seed = job
+        spec = self.specs[ci]
+        return run_sitl_episode(spec, self.suites[si], index, ki, seed, self.work_dir / spec.label, speed=self.speed,
+                                lockstep=self.lockstep, timeout_s=self.timeout_s)
+
+
 def run_cells_sitl(specs: Sequence[ControllerSpec], suites: Sequence[Suite], episodes: int | None, work_dir: Path,
-                   progress: Callable[[int, int], None] | None = None, speed: float = 3.0
+                   progress: Callable[[int, int], None] | None = None, speed: float | None = None,
+                   lockstep: bool = True, workers: int = 1, timeout_s: float = 240.0
                    ) -> dict[tuple[int, int], list[dict[str, Any]]]:
+    """Every episode of every cell through SITL + companion, `workers` SITL + companion pairs at once;
+    records keyed and ordered as `run_cells` (episode i is the same episode for every worker count)."""
     for spec in specs:
         for s in suites:
             why = sitl_unsupported(spec, s)
             if why:
                 raise ValueError(f"--via sitl: {why}")
-    out: dict[tuple[int, int], list[dict[str, Any]]] = {}
-    total = sum(len(s.episode_plan(episodes)) for s in suites) * len(specs)
-    done = 0
-    for ci, spec in enumerate(specs):
-        for si, s in enumerate(suites):
-            recs = []
-            for i, k, seed in s.episode_plan(episodes):
-                recs.append(run_sitl_episode(spec, s, i, k, seed, work_dir / spec.label, speed=speed))
-                done += 1
-                if progress:
-                    progress(done, total)
-            out[(ci, si)] = recs
+    jobs = []
+    for si, s in enumerate(suites):
+        plan = s.episode_plan(episodes)
+        for ci in range(len(specs)):
+            jobs.extend((ci, si, k, i, seed) for i, k, seed in plan)
+    out: dict[tuple[int, int], list[dict[str, Any]]] = {(ci, si): [] for ci in range(len(specs)) for si in range(len(suites))}
+    make_worker = functools.partial(_SitlWorker, list(specs), list(suites), Path(work_dir), speed, lockstep, timeout_s)
+    for done, (job, rec) in enumerate(zip(jobs, run_jobs(make_worker, jobs, workers)), start=1):
+        out[(job[0], job[1])].append(rec)
+        if progress:
+            progress(done, len(jobs))
+    for recs in out.values():
+        recs.sort(key=lambda r: r["index"])
     return out
 
 
 def run_benchmark(specs: Sequence[ControllerSpec], suites: Sequence[str | Suite], out_dir: str | Path,
                   episodes: int | None = None, workers: int = 1, via: str = "inprocess",
-                  progress: Callable[[int, int], None] | None = None, sitl_speed: float = 3.0) -> dict[str, Any]:
+                  progress: Callable[[int, int], None] | None = None, sitl_speed: float | None = None,
+                  sitl_lockstep: bool = True) -> dict[str, Any]:
     """Run the cells, write one JSON per cell, then the summary, table and charts of out_dir.
 
     `via="sitl"`: every episode through the MAVLink SITL and the companion (`run_sitl_episode`),
-    one at a time; cells are written as `<label>@sitl__<suite>.json` so they sit beside the
+    `workers` pairs at once, in lockstep unless `sitl_lockstep=False` (then paced at `sitl_speed`,
+    default 3x real time); cells are written as `<label>@sitl__<suite>.json` so they sit beside the
     in-process cells of the same controller."""
     if via not in ("inprocess", "sitl"):
         raise ValueError(f"via={via!r}: use 'inprocess' or 'sitl'")
@@ -426,9 +516,8 @@ def run_benchmark(specs: Sequence[ControllerSpec], suites: Sequence[str | Suite]
     (out / "cells").mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     if via == "sitl":
-        res = run_cells_sitl(specs, suite_objs, episodes, out / "sitl", progress, sitl_speed)
+        res = run_cells_sitl(specs, suite_objs, episodes, out / "sitl", progress, sitl_speed, sitl_lockstep, workers)
         specs = [ControllerSpec(f"{s.label}@sitl", s.kind, s.ref) for s in specs]
-        workers = 1
     else:
         res = run_cells(specs, suite_objs, episodes, workers, progress)
     wall = time.perf_counter() - t0

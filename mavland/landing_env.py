@@ -338,6 +338,11 @@ class LandingEnv(gym.Env):
         return self._state
 
     @property
+    def episode_start(self) -> dict[str, Any]:
+        """The current episode's start: offset_ne_m (from the marker), yaw_rad, altitude_m."""
+        return dict(self._start)
+
+    @property
     def marker_centre_ne_m(self) -> tuple[float, float]:
         return self._marker_ne
 
@@ -367,6 +372,9 @@ class LandingEnv(gym.Env):
             ))
         world_seed = int(rng.integers(0, 2**31 - 1))
         fx_seed = int(rng.integers(0, 2**31 - 1))
+        # what rebuilds this episode elsewhere (`mavland benchmark --via sitl`: the SITL's world seed,
+        # the companion camera's image-effects seed)
+        self.world_seed, self.image_effects_seed = world_seed, fx_seed
         # A fresh World per episode: the episode then depends on its seed only (see module doc).
         self.world = World(wcfg, seed=world_seed)
         pos = np.array([self._marker_ne[0] + offset[0], self._marker_ne[1] + offset[1], -alt])

@@ -11,6 +11,7 @@ so a run's result never depends on the worker count as long as each job is self-
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, TypeVar
 
@@ -32,13 +33,16 @@ _worker: Callable[[Any], Any] | None = None  # this process's worker (set by the
 
 
 def single_thread_libraries() -> None:
-    """One thread for torch and OpenCV in a worker: N workers on N cores, not N x threads."""
-    try:
-        import torch
+    """One thread for torch and OpenCV in a worker: N workers on N cores, not N x threads.
 
+    torch is not imported for this (a worker that flies the companion must never load it): if it is
+    loaded already it gets one thread, else OMP_NUM_THREADS=1 gives it one thread when a worker
+    imports it later (a checkpoint policy)."""
+    torch = sys.modules.get("torch")
+    if torch is not None:
         torch.set_num_threads(1)
-    except ImportError:
-        pass
+    else:
+        os.environ["OMP_NUM_THREADS"] = "1"
     try:
         import cv2
 

@@ -334,8 +334,13 @@ class Autopilot:
         if sp is None:
             return  # the vehicle keeps its last valid behaviour
         self.stats.setpoints_ok += 1
-        self.last_sp = sp
+        self.use_setpoint(sp)
         self.last_sp_time_s = self.now_s  # refreshes the watchdog in any mode
+
+    def use_setpoint(self, sp: VelocitySetpoint) -> None:
+        """Make `sp` (an accepted setpoint) the one offboard flies. Lockstep (sitl.lockstep) calls it
+        again at a grant with the granted setpoint when a stale resend arrived after it."""
+        self.last_sp = sp
         if self.mode == MODE_OFFBOARD and self.failsafe is None and self.fc.armed:
             self.fc.set_velocity(sp)
 

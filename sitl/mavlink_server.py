@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sitl import lockstep as ls
 from sitl import mavlink_autopilot as apm
 from sitl import mavlink_telemetry as tm
 from sitl.errors import ExitCode, WorldDivergedError
@@ -44,8 +45,11 @@ _ID_SETPOINT = IDS["SET_POSITION_TARGET_LOCAL_NED"]
 _ID_LANDING_TARGET = IDS["LANDING_TARGET"]  # no target fields: PX4 takes it from any sender (docs/PRECLAND.md)
 _ID_PARAM_REQUEST_READ, _ID_PARAM_REQUEST_LIST, _ID_PARAM_SET = IDS["PARAM_REQUEST_READ"], IDS["PARAM_REQUEST_LIST"], IDS["PARAM_SET"]
 _ID_PING, _ID_TIMESYNC, _ID_SET_MODE = IDS["PING"], IDS["TIMESYNC"], IDS["SET_MODE"]
+_ID_DEBUG_VECT = IDS["DEBUG_VECT"]
 
-__all__ = ["SitlServer", "PortInUseError", "run_sitl"]
+__all__ = ["SitlServer", "PortInUseError", "run_sitl", "SUMMARY_SCHEMA"]
+
+SUMMARY_SCHEMA = "mavland.sitl-summary/1"  # --summary-json: the SITL_SUMMARY record
 
 
 @dataclass
@@ -67,7 +71,8 @@ class SitlServer:
             n, e, d = cfg.start_ned_m
             airborne = d < -self.world.fdm.rest_height_m - 0.05
             self.world.reset(cfg.seed, np.array([n, e, d if airborne else -self.world.fdm.rest_height_m]),
-                             math.radians(cfg.start_yaw_deg), airborne=airborne, settle_s=1.0 if airborne else 0.0)
+                             math.radians(cfg.start_yaw_deg), airborne=airborne,
+                             settle_s=cfg.start_settle_s if airborne else 0.0)
         elif cfg.start_yaw_deg:
             self.world.reset(cfg.seed, None, math.radians(cfg.start_yaw_deg))
         self.dt_s = 1.0 / wc.controller.rate_hz
@@ -92,6 +97,8 @@ class SitlServer:
             raise
         self._hb_now = False
         self._stop = False
+        # lockstep (sitl.lockstep): sim time advances only up to the client's grant
+        self.gate = ls.LockstepGate(cfg.lockstep_timeout_s) if cfg.lockstep else None
         self._socks = [link.sock for link in self.links.values()]
         self.tel.update(0.0, apm.custom_mode(self.ap.mode))
 
@@ -114,7 +121,10 @@ class SitlServer:
         mid = m.mid
         if mid == _ID_SETPOINT:
             if self._for_us(m.target_system, m.target_component):
+                ok = self.ap.stats.setpoints_ok
                 self.ap.handle_setpoint(m)
+                if self.gate is not None and self.ap.stats.setpoints_ok > ok:
+                    self.gate.accepted(self.ap.last_sp)
         elif mid == _ID_LANDING_TARGET:
             self.ap.handle_landing_target(m)
         elif mid == _ID_COMMAND_LONG or mid == _ID_COMMAND_INT:
@@ -150,6 +160,9 @@ class SitlServer:
         elif mid == _ID_TIMESYNC:
             if m.tc1 == 0:
                 link.send(tm.TIMESYNC, int(self.t_s * 1e9), m.ts1)
+        elif mid == _ID_DEBUG_VECT:
+            if self.gate is not None and link.name == "gt" and ls.is_lockstep(m):
+                self.gate.on_message(m, self.t_s)
         elif mid == _ID_SET_MODE:
             if m.target_system == self.sysid:
                 res = self.ap.request_mode(apm.mode_from_custom(m.custom_mode)) if m.base_mode & 1 else apm.UNSUPPORTED
@@ -268,19 +281,30 @@ class SitlServer:
         socks = [link.sock for link in self.links.values()]
         ports = ", ".join(f"{n} {k.addr.bind_host}:{k.addr.bind_port}->{k.addr.remote_host}:{k.addr.remote_port}"
                           for n, k in self.links.items())
-        log.info("SITL ready: sysid %d, speed %s, links %s", self.sysid, f"{speed:g}x" if speed else "max", ports)
+        pacing = f"{speed:g}x" if speed else "max"
+        if self.gate is not None:
+            pacing = (f"LOCKSTEP (time advances on the ground-truth client's grants, at most {pacing}; "
+                      f"real time after {self.gate.timeout_s:g} s wall without one)")
+        log.info("SITL ready: sysid %d, speed %s, links %s", self.sysid, pacing, ports)
         if cfg.ready_file:
             write_ready_file(cfg.ready_file, self.readiness())
-        wall0 = time.monotonic()
+        wall0 = wall_start = time.monotonic()
         sim0 = self.t_s
         status_wall, status_sim = wall0, self.t_s
         next_status = wall0 + cfg.status_interval_s
         next_expire = wall0 + 1.0
+        next_notice = wall0
         end_t = None if cfg.duration_s is None else self.t_s + cfg.duration_s
         lag_warned = False
         self.diverged: str | None = None  # the WorldDivergedError that stopped the run (run_sitl: ExitCode.ERROR)
+        gate = self.gate
         while not self._stop:
-            self.poll()
+            if gate is None or not gate.engaged:
+                self.poll()  # lockstep: messages are read while holding only, so a period flies one setpoint
+            if gate is not None and gate.blocked(self.t_s):
+                self._wait_for_grant()
+                wall0, sim0 = time.monotonic(), self.t_s  # pacing starts over after a wait
+                continue
             try:
                 self.step()  # raises before any telemetry of the diverged state is built
             except WorldDivergedError as exc:
@@ -304,16 +328,90 @@ class SitlServer:
                     wall0, sim0 = now, self.t_s
             if now >= next_status:
                 rtf = (self.t_s - status_sim) / max(1e-9, now - status_wall)
-                log.info("sim %.1f s, real-time factor %.1fx, mode %s, %s, alt %.2f m, msgs in %d", self.t_s, rtf,
-                         self.ap.mode_name, "armed" if self.ap.armed else "disarmed", -self.tel.snap.pos[2], self.stats.messages_in)
+                extra = ""
+                if gate is not None:
+                    st = gate.stats
+                    extra = f", lockstep grants {st.grants} waits {st.waits} timeouts {st.timeouts}"
+                log.info("sim %.1f s, real-time factor %.1fx, mode %s, %s, alt %.2f m, msgs in %d%s", self.t_s, rtf,
+                         self.ap.mode_name, "armed" if self.ap.armed else "disarmed", -self.tel.snap.pos[2],
+                         self.stats.messages_in, extra)
                 status_wall, status_sim = now, self.t_s
                 next_status = now + cfg.status_interval_s
             if now >= next_expire:
                 for link in self.links.values():
                     link.expire_peers()
                 next_expire = now + 1.0
-        wall = time.monotonic() - wall0
+            if gate is not None and not gate.engaged and now >= next_notice:  # lockstep available: say so
+                self._send_hold(holding=False)
+                next_notice = now + ls.KEEPALIVE_S
+        wall = time.monotonic() - wall_start
         return self.summary(wall)
+
+    def _wait_for_grant(self) -> None:
+        """Lockstep: hold sim time until the client grants more, answering every message meanwhile.
+
+        Returns when granted (and the granted setpoint has arrived, or `SETPOINT_WAIT_S` passed),
+        on the timeout (`gate.timed_out`: real time from now on), or when stopped."""
+        gate = self.gate
+        t0 = now = time.monotonic()
+        gate.last_contact_wall = max(gate.last_contact_wall, t0)
+        socks = self._socks
+        gt = self.links.get("gt")
+        if gt is not None:  # the clock sample of this instant, whatever the gt rate (a repeat is harmless)
+            for mid in (tm.LOCAL_POSITION_NED, tm.HIL_STATE_QUATERNION):
+                gt.send_frame(self.tel.builders[mid](gt.encoder))
+        self._send_hold()
+        next_keepalive = t0 + ls.KEEPALIVE_S
+        while not self._stop and gate.blocked(self.t_s):
+            deadline = gate.last_contact_wall + gate.timeout_s
+            if now >= deadline:
+                gate.timed_out(self.t_s)
+                break
+            r, _, _ = select.select(socks, [], [], max(0.0, min(deadline, next_keepalive) - now))
+            if r:
+                self.poll(r)
+            now = time.monotonic()
+            if now >= next_keepalive:
+                self._send_keepalive()
+                next_keepalive = now + ls.KEEPALIVE_S
+        if not gate.blocked(self.t_s):
+            self.poll()  # whatever arrived with the grant
+            sp = gate.granted_setpoint()
+            t_sp = time.monotonic()
+            while sp is False and not self._stop and time.monotonic() - t_sp < ls.SETPOINT_WAIT_S:
+                r, _, _ = select.select(socks, [], [], 0.01)
+                if r:
+                    self.poll(r)
+                sp = gate.granted_setpoint()
+            if sp is False:
+                if not self._stop:
+                    gate.stats.setpoint_mismatches += 1
+                    log.warning("lockstep: the granted setpoint %s did not arrive on the API link by sim %.2f s",
+                                gate.pending_setpoint, self.t_s)
+            elif sp is not None and sp is not self.ap.last_sp:
+                gate.stats.stale_setpoints += 1  # a resend of the previous one came after it: fly the granted one
+                self.ap.use_setpoint(sp)
+        gate.end_hold()
+        gate.waited(time.monotonic() - t0)
+
+    def _send_hold(self, holding: bool = True) -> None:
+        link = self.links.get("gt")
+        if link is not None:
+            link.send_frame(ls.pack_hold(link.encoder, self.t_s, self.gate.timeout_s, holding))
+
+    def _send_keepalive(self) -> None:
+        """While time stands still: every stream of every link once more (same sim timestamps), so a
+        client connects, reads parameters and sees health; then the hold notice on the gt link."""
+        builders = self.tel.builders
+        for name, link in self.links.items():
+            enc = link.encoder
+            for mid in self.streams[name].interval:
+                try:
+                    link.send_frame(builders[mid](enc))
+                except Exception:  # a bad value must not stop the loop
+                    self.stats.handler_errors += 1
+                    log.exception("error building message %d", mid)
+        self._send_hold()
 
     def summary(self, wall_s: float | None = None) -> dict:
         out = {
@@ -324,6 +422,7 @@ class SitlServer:
             "autopilot": dict(self.ap.stats.__dict__),
             "links": {n: {"sent": k.sent, "send_errors": k.send_errors, "datagrams": k.datagrams, **k.stats.as_dict()}
                       for n, k in self.links.items()},
+            "lockstep": None if self.gate is None else self.gate.stats.as_dict(),
         }
         return out
 
@@ -332,6 +431,7 @@ class SitlServer:
         return {
             "schema": READY_SCHEMA, "pid": os.getpid(), "sysid": self.sysid, "instance": self.cfg.instance,
             "speed": self.cfg.speed, "world_fingerprint": int(self.params[FINGERPRINT_PARAM]),
+            "lockstep": self.cfg.lockstep, "lockstep_timeout_s": self.cfg.lockstep_timeout_s if self.cfg.lockstep else None,
             "links": {n: {"bind_port": k.addr.bind_port, "remote_port": k.addr.remote_port} for n, k in self.links.items()},
         }
 
@@ -365,6 +465,11 @@ def run_sitl(cfg: SitlConfig, prog: str = "python -m sitl") -> int:
     if server.diverged:
         summary["error"] = server.diverged
     print("SITL_SUMMARY " + json.dumps(summary), flush=True)
+    if cfg.summary_file:
+        try:
+            write_ready_file(cfg.summary_file, {"schema": SUMMARY_SCHEMA, **summary})
+        except OSError as exc:
+            print(f"{prog}: error: cannot write the summary to {cfg.summary_file}: {exc.strerror or exc}", file=sys.stderr, flush=True)
     if server.diverged:
         print(f"{prog}: error: {server.diverged}", file=sys.stderr, flush=True)
         return ExitCode.ERROR

@@ -15,6 +15,7 @@ import math
 import time
 
 from sitl.jsbsim_fdm import ned_to_geodetic
+from sitl.lockstep import usec
 from sitl.mavlink_wire import Encoder
 from sitl.sitl_config import BatteryConfig
 
@@ -44,8 +45,9 @@ GCS_RATES = {
     BATTERY_STATUS: 0.5, SYSTEM_TIME: 1.0, VFR_HUD: 4.0,
 }
 # LANDING_TARGET on the ground-truth (debug) link: the SITL's landing-target estimate (docs/PRECLAND.md)
-GT_RATES = {HEARTBEAT: 1.0, HIL_STATE_QUATERNION: 25.0, LOCAL_POSITION_NED: 25.0, LANDING_TARGET: 10.0}
-MAV_FRAME_LOCAL_NED, LANDING_TARGET_TYPE_VISION_FIDUCIAL = 1, 2
+# LOCAL_POSITION_NED before HIL_STATE_QUATERNION in each step: the companion pairs them by time and
+# takes the position from LPN (float32 metres, sub-micrometre here) rather than HIL's 1e-7 deg (~1 cm)
+GT_RATES = {HEARTBEAT: 1.0, LOCAL_POSITION_NED: 25.0, HIL_STATE_QUATERNION: 25.0, LANDING_TARGET: 10.0}
 
 # PX4 capability bits advertised in AUTOPILOT_VERSION
 CAPABILITIES = (
@@ -126,8 +128,8 @@ class Telemetry:
         s = self.world.state()
         sn = self.snap
         sn.t_s = t_s
-        sn.ms = int(t_s * 1000.0) & 0xFFFFFFFF
-        sn.usec = int(t_s * 1e6)
+        sn.usec = usec(t_s)  # rounded: the sample at 3 * 0.1 s is stamped 300000 us (lockstep grants match it)
+        sn.ms = (sn.usec // 1000) & 0xFFFFFFFF
         sn.pos, sn.vel, sn.q, sn.rpy, sn.rates = s.pos_ned_m.tolist(), s.vel_ned_mps.tolist(), s.quat_wxyz.tolist(), s.euler_rpy_rad.tolist(), s.rates_body_radps.tolist()
         sn.sf = s.specific_force_body_mps2.tolist()
         h = self.home
@@ -208,6 +210,8 @@ class Telemetry:
         """The estimator's target (LOCAL_NED, position_valid 1), or position_valid 0 with NaN fields: no estimate.
 
         time_usec is the sim time of the last fused measurement; distance the range from the vehicle now."""
+        from sitl.precland import LANDING_TARGET_TYPE_VISION_FIDUCIAL, MAV_FRAME_LOCAL_NED
+
         pose = self.ap.lte.pose
         nan = math.nan
         if pose is None or not self.ap.lte.initialized:

@@ -25,6 +25,8 @@ Unknown keys and bad values raise `sitl.errors.ConfigError` naming the key.
 from __future__ import annotations
 
 import dataclasses
+import enum
+import json
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -32,10 +34,15 @@ from pathlib import Path
 from typing import Any
 
 from sitl.errors import ConfigError
+from sitl.lockstep import DEFAULT_TIMEOUT_S as DEFAULT_LOCKSTEP_TIMEOUT_S
+from sitl.lockstep import MAX_TIMEOUT_S as MAX_LOCKSTEP_TIMEOUT_S
 from sitl.ports import GCS_REMOTE, MAX_INSTANCE, px4_ports
 from sitl.world import WorldConfig
 
 SITL_TABLE = "sitl"
+# The companion's sim camera applies these `sitl.image_effects` (plus `seed`) to each frame it renders;
+# the SITL and the world loader skip the table (`mavland benchmark --via sitl` writes it per episode).
+CAMERA_EFFECTS_TABLE = "camera_effects"
 
 
 # Limits (docs/WORLD.md, "Limits").
@@ -56,6 +63,7 @@ MAX_START_ALTITUDE_M = 50.0
 # The ground-truth stream: at least 1 Hz (a sim camera rendering from it at the policy's 10 Hz
 # needs several Hz; below 1 Hz it is no stream), at most the controller rate the state updates at.
 MIN_GT_RATE_HZ = 1.0
+MAX_START_SETTLE_S = 10.0
 
 
 def _number(v: object) -> bool:
@@ -112,9 +120,16 @@ class SitlConfig:
     gt_rate_hz: float = 25.0
     start_ned_m: tuple[float, float, float] | None = None  # None: on the ground at home
     start_yaw_deg: float = 0.0
+    # an airborne start (start_ned_m above the ground) spawns armed in Hold and hovers this long
+    # before t = 0, so motors and attitude are steady (the training env's settle_s, 0.5 s, for
+    # `mavland benchmark --via sitl`; 1 s by default)
+    start_settle_s: float = 1.0
+    lockstep: bool = False  # sim time advances only on the ground-truth client's grants (sitl.lockstep)
+    lockstep_timeout_s: float = DEFAULT_LOCKSTEP_TIMEOUT_S  # wall seconds without a grant -> real time until the next
     duration_s: float | None = None  # sim seconds to run, then exit (None: until interrupted)
     status_interval_s: float = 10.0  # wall seconds between real-time-factor log lines
     ready_file: str | None = None  # once every link is bound, write the readiness JSON (sitl.process.READY_SCHEMA) here
+    summary_file: str | None = None  # on exit, write the run's summary JSON (the SITL_SUMMARY line's record) here
 
     def __post_init__(self) -> None:
         if not isinstance(self.speed, (int, float)) or not math.isfinite(self.speed) or self.speed < 0:
@@ -146,6 +161,13 @@ class SitlConfig:
                     f"[-{MAX_START_ALTITUDE_M:g}, 0] m (0 = on the ground; positive is under it)"
                 )
             object.__setattr__(self, "start_ned_m", v)
+        if not _number(self.start_settle_s) or not 0 <= self.start_settle_s <= MAX_START_SETTLE_S:
+            raise ConfigError(f"sitl.start_settle_s = {self.start_settle_s!r}: must be in [0, {MAX_START_SETTLE_S:g}] sim seconds")
+        if not isinstance(self.lockstep, bool):
+            raise ConfigError(f"sitl.lockstep = {self.lockstep!r}: must be true or false")
+        if not _number(self.lockstep_timeout_s) or not 0 < self.lockstep_timeout_s <= MAX_LOCKSTEP_TIMEOUT_S:
+            raise ConfigError(f"sitl.lockstep_timeout_s = {self.lockstep_timeout_s!r}: must be in "
+                              f"(0, {MAX_LOCKSTEP_TIMEOUT_S:g}] wall seconds")
         if not _number(self.start_yaw_deg):
             raise ConfigError(f"sitl.start_yaw_deg = {self.start_yaw_deg!r}: must be a finite number (degrees)")
         if self.duration_s is not None and (not _number(self.duration_s) or self.duration_s <= 0):
@@ -201,6 +223,74 @@ def _build(cls: type, prefix: str, table: dict, defaults: Any | None = None) -> 
         raise ConfigError(f"{prefix}: {exc}") from None
 
 
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ConfigError(f"cannot write the non-finite value {v!r} to TOML")
+        return repr(v)  # repr round-trips every float exactly
+    if isinstance(v, str):
+        return json.dumps(v)  # a TOML basic string (JSON escapes are TOML escapes)
+    if isinstance(v, (tuple, list)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, enum.Enum):
+        return _toml_value(v.value)
+    raise ConfigError(f"cannot write {type(v).__name__} {v!r} to TOML")
+
+
+def to_toml(doc: dict, _prefix: str = "") -> str:
+    """A TOML document from nested dicts of scalars, strings and lists (None values are left out,
+    i.e. their defaults); the inverse of `read_toml` for what the config dataclasses hold."""
+    lines, tables = [], []
+    for k, v in doc.items():
+        if v is None:
+            continue
+        if isinstance(v, dict):
+            tables.append((k, v))
+        else:
+            lines.append(f"{k} = {_toml_value(v)}")
+    out = "\n".join(lines)
+    for k, v in tables:
+        name = f"{_prefix}{k}"
+        body = to_toml(v, name + ".")
+        out += ("\n\n" if out else "") + f"[{name}]" + ("\n" + body if body and not body.startswith("[") else ("\n\n" + body if body else ""))
+    return out
+
+
+def config_to_dict(obj: Any) -> dict:
+    """A config dataclass as the nested dict `_build` reads back (tuples stay lists in TOML)."""
+    return {f.name: (config_to_dict(getattr(obj, f.name)) if dataclasses.is_dataclass(getattr(obj, f.name))
+                     else getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+
+
+def world_config_to_toml(world: WorldConfig, extra: dict | None = None) -> str:
+    """The whole `WorldConfig` as TOML (every field, so the file does not depend on defaults), plus
+    `extra` tables such as `[sitl]`; `world_config_from_dict(tomllib.loads(text)) == world`."""
+    doc = config_to_dict(world)
+    doc.update(extra or {})
+    return to_toml(doc) + "\n"
+
+
+def load_camera_effects(path: str | Path | None):
+    """The `[camera_effects]` table of a world file: (ImageEffectsConfig, seed) or None."""
+    if path is None:
+        return None
+    table = read_toml(path).get(CAMERA_EFFECTS_TABLE)
+    if table is None:
+        return None
+    if not isinstance(table, dict):
+        raise ConfigError(f"{CAMERA_EFFECTS_TABLE}: expected a table, got {type(table).__name__}")
+    from sitl.image_effects import ImageEffectsConfig
+
+    table = dict(table)
+    seed = table.pop("seed", 0)  # an int, or a list of ints (numpy SeedSequence entropy)
+    ok = lambda v: not isinstance(v, bool) and isinstance(v, int) and 0 <= v < 2**63  # noqa: E731 - one check, used twice
+    if not (ok(seed) or (isinstance(seed, list) and seed and all(ok(v) for v in seed))):
+        raise ConfigError(f"{CAMERA_EFFECTS_TABLE}.seed = {seed!r}: must be an integer >= 0 or a list of them")
+    return _build(ImageEffectsConfig, CAMERA_EFFECTS_TABLE, table), seed
+
+
 def read_toml(path: str | Path) -> dict:
     """The parsed file; every way it can be unreadable is one ConfigError naming the file."""
     p = Path(path)
@@ -222,7 +312,7 @@ def read_toml(path: str | Path) -> dict:
 
 def world_config_from_dict(data: dict) -> WorldConfig:
     """`WorldConfig` from a parsed TOML document (the `[sitl]` table is skipped)."""
-    data = {k: v for k, v in data.items() if k != SITL_TABLE}
+    data = {k: v for k, v in data.items() if k not in (SITL_TABLE, CAMERA_EFFECTS_TABLE)}
     return _build(WorldConfig, "world", data)
 
 
@@ -261,8 +351,16 @@ def add_sitl_arguments(p) -> None:
     g.add_argument("--status-interval", type=float, metavar="S", help="wall seconds between real-time-factor log lines (default 10)")
     g.add_argument("--ready-file", metavar="PATH", help="when every link is bound, write a JSON readiness record here "
                    "(pid, system id, the links' ports, the world fingerprint); what a supervisor waits for")
+    g.add_argument("--summary-json", metavar="PATH", help="on exit, write the run's summary (sim time, message and "
+                   "lockstep counters; the SITL_SUMMARY line) here as JSON, atomically")
     g.add_argument("--start-ned", type=float, nargs=3, metavar=("N", "E", "D"), help="start position, m (default: on the ground at home)")
     g.add_argument("--start-yaw-deg", type=float, help="start heading, deg")
+    g.add_argument("--lockstep", action="store_true", default=None,
+                   help="lockstep: sim time advances only when the ground-truth client (mavland fly) has answered the "
+                        "current frame (docs/SITL.md, 'Lockstep'); --speed then caps the pace. Without a client: real "
+                        "time after --lockstep-timeout")
+    g.add_argument("--lockstep-timeout", type=float, metavar="S",
+                   help=f"wall seconds a lockstep SITL waits for a grant before it runs in real time (default {DEFAULT_LOCKSTEP_TIMEOUT_S:g})")
     w = p.add_argument_group("world")
     w.add_argument("--marker-ne", type=float, nargs=2, metavar=("N", "E"), help="marker centre, m")
     w.add_argument("--marker-size", type=float, metavar="M", help="marker side, m")
@@ -316,7 +414,8 @@ def config_from_args(args) -> SitlConfig:
                       ("start_yaw_deg", "start_yaw_deg"), ("instance", "instance"), ("sysid", "sysid"), ("bind_host", "bind_host"),
                       ("remote_host", "remote_host"), ("api_port", "api_port"), ("api_local_port", "api_local_port"),
                       ("gcs_port", "gcs_port"), ("gcs_local_port", "gcs_local_port"), ("gt_port", "gt_port"),
-                      ("gt_local_port", "gt_local_port"), ("gt_rate_hz", "gt_rate"), ("ready_file", "ready_file")):
+                      ("gt_local_port", "gt_local_port"), ("gt_rate_hz", "gt_rate"), ("ready_file", "ready_file"), ("summary_file", "summary_json"),
+                      ("lockstep", "lockstep"), ("lockstep_timeout_s", "lockstep_timeout")):
         if g(attr) is not None:
             kw[key] = g(attr)
     if g("start_ned") is not None:

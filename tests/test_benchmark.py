@@ -96,27 +96,53 @@ def test_cli_rejects_bad_suite(capsys):
 
 
 def test_via_sitl_world_file_reproduces_the_in_process_episode(tmp_path):
-    """The per-episode world TOML for --via sitl holds the condition's world, the drawn wind and the start."""
-    from mavland.benchmark import ControllerSpec, _world_toml, sitl_unsupported
+    """The per-episode world TOML for --via sitl holds the episode's whole world (the drawn wind, the
+    policy's camera), the env's world seed and start pose, and its image effects with the env's seed."""
+    import dataclasses
+    import math
+
+    from mavland.benchmark import ControllerSpec, episode_world_toml, sitl_unsupported
     from mavland.landing_env import LandingEnv
     from mavland.suites import load_suite
-    from sitl.sitl_config import load_sitl_config, load_world_config
+    from sitl.sitl_config import load_camera_effects, load_sitl_config, load_world_config
 
     wind = load_suite("wind")
     cond = wind.conditions[3]
     env = LandingEnv(cond.env_config)
     _, info = env.reset(seed=wind.episode_seed(3))
     off = info["start_offset_ne_m"]
+    pol = ControllerSpec("x", "policy", "card.json")
     p = tmp_path / "w.toml"
-    p.write_text(_world_toml(env, (float(off[0]), float(off[1])), 0.25, 123, 7))
+    p.write_text(episode_world_toml(pol, env, wind.episode_seed(3), 7, lockstep=True))
     w = load_world_config(p)
     s = load_sitl_config(p)
-    assert w.wind == env.world.config.wind and w.wind.speed_mps == 1.0 and w.wind.gust_std_mps == 0.3
-    assert w.marker == env.world.config.marker and w.ground == env.world.config.ground
-    assert s.start_ned_m == (float(off[0]), float(off[1]), 0.0) and s.instance == 7
-    pol = ControllerSpec("x", "policy", "card.json")
+    assert w == env.world.config.replace(camera=env.config.camera)  # every field, not only the ones that differ
+    assert w.wind.speed_mps == 1.0 and w.wind.gust_std_mps == 0.3
+    mn, me = env.marker_centre_ne_m
+    alt = env.config.start_altitude_m
+    assert s.start_ned_m == (mn + float(off[0]), me + float(off[1]), -alt) and s.instance == 7
+    assert s.seed == env.world_seed and s.lockstep and s.start_settle_s == env.config.settle_s
+    assert math.isclose(math.radians(s.start_yaw_deg), info["start_yaw_rad"], abs_tol=1e-12)
+    assert load_camera_effects(p) is None  # no image effects in this suite
+    # the image suite: the env's effects and seed travel with the world file
+    img = load_suite("image")
+    c = next(c for c in img.conditions if c.env_config.image_effects is not None)
+    env2 = LandingEnv(c.env_config)
+    env2.reset(seed=5)
+    p2 = tmp_path / "img.toml"
+    p2.write_text(episode_world_toml(pol, env2, 5, 8, lockstep=False))
+    fx, seed = load_camera_effects(p2)
+    assert fx == c.env_config.image_effects and seed == env2.image_effects_seed
+    # a controller gets the detector camera's scaled effects and the in-process adapter's seed
+    ctl = ControllerSpec("b", "controller", "aruco-pbvs")
+    p3 = tmp_path / "ctl.toml"
+    p3.write_text(episode_world_toml(ctl, env2, 5, 8, lockstep=False))
+    fx3, seed3 = load_camera_effects(p3)
+    assert seed3 == [5, 0xBA5E] and fx3 == dataclasses.replace(
+        fx, motion_blur_px=fx3.motion_blur_px, defocus_radius_px=fx3.defocus_radius_px)
+    assert load_world_config(p3).camera == env2.world.config.camera
     assert sitl_unsupported(pol, wind) is None
-    assert "image effects" in sitl_unsupported(pol, load_suite("image"))
+    assert sitl_unsupported(pol, load_suite("image")) is None  # the companion's sim camera applies image effects
     # the classical controllers fly through the companion (`mavland fly --controller`); others do not
     assert sitl_unsupported(ControllerSpec("b", "controller", "aruco-pbvs"), wind) is None
     assert sitl_unsupported(ControllerSpec("q", "controller", "aruco-pbvs-quantised"), wind) is None

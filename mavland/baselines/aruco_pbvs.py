@@ -444,8 +444,7 @@ class _EnvAdapter:
         from sitl.image_effects import ImageEffects
 
         self.core.reset()
-        self._effects = ImageEffects(self._fx_cfg, np.random.default_rng([int(seed) & 0xFFFFFFFF, 0xBA5E])) \
-            if self._fx_cfg else None
+        self._effects = ImageEffects(self._fx_cfg, np.random.default_rng(effects_seed(seed))) if self._fx_cfg else None
         self.actions.clear()
         self.commands.clear()
 
@@ -482,6 +481,19 @@ class ArucoPBVSQuantisedController(_EnvAdapter):
 
     quantised = True
     name = "aruco-pbvs-quantised"
+
+
+def effects_seed(seed: int) -> list[int]:
+    """The RNG entropy of the detector camera's image effects in episode `seed` (not the policy
+    frame's stream, so adding a controller never changes what a policy sees)."""
+    return [int(seed) & 0xFFFFFFFF, 0xBA5E]
+
+
+def camera_effects(fx: Any, env_config: Any, seed: int, config: PBVSConfig | None = None) -> tuple[Any, list[int]]:
+    """(effects, seed) the in-process adapter applies to its detector frames in episode `seed`:
+    what the companion's sim camera applies to the same frames (`mavland benchmark --via sitl`)."""
+    cam = detector_camera(env_config.world.camera, (config or PBVSConfig()).resolution)
+    return _scale_effects(fx, cam.width_px / env_config.camera.width_px), effects_seed(seed)
 
 
 def _scale_effects(fx: Any, k: float) -> Any:

@@ -5,10 +5,11 @@
     mavland benchmark --via sitl --controllers ddqn=policy:policies/ddqn_landing.json aruco-pbvs \\
         --suites paper wind --episodes 4
 
-`--via sitl` flies each episode through `python -m sitl` + `mavland fly` (policy cards with
-`--policy CARD`, the companion's controllers `aruco-pbvs` / `aruco-pbvs-quantised` with
-`mavland fly --controller NAME`; other registered controllers, e.g. `oracle`, are in-process only;
-suites without image effects), cells `<label>@sitl__<suite>`.
+`--via sitl` flies each episode through `python -m sitl` + the companion (policy cards, and the
+companion's controllers `aruco-pbvs` / `aruco-pbvs-quantised`; other registered controllers, e.g.
+`oracle`, are in-process only), the same episodes as in-process, cells `<label>@sitl__<suite>`. By
+default in lockstep (the result does not depend on the machine's load), `--workers` SITL +
+companion pairs at once; `--sitl-realtime` paces the SITL at `--sitl-speed` (default 3) instead.
 
 Cells accumulate in OUT/cells, so a late policy can be added with a second run on the same OUT;
 `--report-only` re-renders summary.json, results.md and the PNGs from the cells already there.
@@ -38,16 +39,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("out/benchmark"), help="output folder (cells accumulate)")
     parser.add_argument("--via", choices=("inprocess", "sitl"), default="inprocess",
                         help="inprocess: LandingEnv in this process; sitl: through the MAVLink SITL + companion")
-    parser.add_argument("--sitl-speed", type=float, default=3.0, help="--via sitl: SITL speed (sim s per wall s, default 3)")
+    parser.add_argument("--sitl-speed", type=float, default=None,
+                        help="--via sitl: SITL --speed (sim s per wall s); lockstep: a cap, default 0 = none; "
+                             "--sitl-realtime: the pace, default 3")
+    parser.add_argument("--sitl-realtime", action="store_true",
+                        help="--via sitl: no lockstep; the SITL runs at --sitl-speed in wall time and the result depends "
+                             "on how fast the machine keeps up (what a real vehicle's timing looks like)")
     parser.add_argument("--report-only", action="store_true", help="only re-render the summary/table/PNGs from OUT/cells")
     parser.add_argument("--no-progress", action="store_true")
 
 
-# --via sitl pacing: 0 < speed <= 20. The companion decides at 10 Hz of sim time from frames it
-# renders, in wall time: "as fast as possible" (0, ~150x) leaves it 1500 decisions per wall
+# --via sitl --sitl-realtime pacing: 0 < speed <= 20. The companion decides at 10 Hz of sim time from
+# frames it renders, in wall time: "as fast as possible" (0, ~150x) leaves it 1500 decisions per wall
 # second, so the offboard-loss failsafe, not the controller, would fly; at 20x it already needs
-# 200 per wall second. Beyond that a cell measures the machine, not the controller.
+# 200 per wall second. Beyond that a cell measures the machine, not the controller. In lockstep the
+# speed is only a cap (0 = none, up to 1000x).
 MAX_SITL_SPEED = 20.0
+MAX_LOCKSTEP_SPEED = 1000.0
 
 
 def _error(message: str) -> None:
@@ -76,8 +84,11 @@ def run(args: argparse.Namespace) -> int:
     if not 1 <= args.workers <= max_workers():
         _error(f"--workers = {args.workers}: must be in 1..{max_workers()} (4 per CPU; more only costs memory)")
         return ExitCode.USAGE
-    if not (math.isfinite(args.sitl_speed) and 0 < args.sitl_speed <= MAX_SITL_SPEED):
-        _error(f"--sitl-speed = {args.sitl_speed:g}: must be in (0, {MAX_SITL_SPEED:g}] (sim seconds per wall second)")
+    if args.sitl_speed is not None and args.sitl_realtime and not (math.isfinite(args.sitl_speed) and 0 < args.sitl_speed <= MAX_SITL_SPEED):
+        _error(f"--sitl-speed = {args.sitl_speed:g} with --sitl-realtime: must be in (0, {MAX_SITL_SPEED:g}] (sim seconds per wall second)")
+        return ExitCode.USAGE
+    if args.sitl_speed is not None and not args.sitl_realtime and not (math.isfinite(args.sitl_speed) and 0 <= args.sitl_speed <= MAX_LOCKSTEP_SPEED):
+        _error(f"--sitl-speed = {args.sitl_speed:g} in lockstep: must be in [0, {MAX_LOCKSTEP_SPEED:g}] (a cap; 0 = none)")
         return ExitCode.USAGE
     try:
         specs = [parse_controller(c) for c in args.controllers]
@@ -98,7 +109,8 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         summary = run_benchmark(specs, suites, args.out, episodes=args.episodes, workers=args.workers,
-                                via=args.via, progress=progress, sitl_speed=args.sitl_speed)
+                                via=args.via, progress=progress, sitl_speed=args.sitl_speed,
+                                sitl_lockstep=not args.sitl_realtime)
     except (OSError, ValueError, KeyError, ImportError, SitlStartError) as exc:
         _error(one_line(exc))
         return ExitCode.ERROR

@@ -48,6 +48,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--on-interrupt", choices=("land", "hold", "rtl"), default="land",
                    help="in the air on Ctrl-C / SIGTERM / SIGHUP / an error: LAND (default), HOLD or RTL, and wait "
                         "(bounded) until landed and disarmed; a second signal stops waiting")
+    p.add_argument("--lockstep", choices=("auto", "on", "off"), default="auto",
+                   help="lockstep with a SITL started with --lockstep (sim camera only): auto (default) joins when the "
+                        "SITL announces it, on requires it, off never grants (the SITL then runs in real time after its "
+                        "timeout). In lockstep sim time advances only when this companion has answered the current "
+                        "frame: flights repeat exactly on any machine load (docs/SITL.md, 'Lockstep')")
     p.add_argument("--result-json", metavar="PATH",
                    help="write the flight result (outcome, exit code, touchdown error, decisions, failsafes, controller "
                         "statistics) here as JSON when the flight ends; what `mavland benchmark --via sitl` and `mavland demo` read")
@@ -90,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
                           gt_port=args.gt_port, failsafe=params, faults=faults, final=args.final,
                           on_interrupt=args.on_interrupt, max_flight_s=args.max_flight, offline=args.offline,
                           log_images=not args.no_images, connect_timeout_s=args.connect_timeout,
-                          result_json=args.result_json)
+                          result_json=args.result_json, lockstep=args.lockstep)
     except ValueError as exc:
         print(f"mavland fly: error: {exc}", file=sys.stderr)
         return ExitCode.USAGE

@@ -53,6 +53,7 @@ from mavland.companion.card_check import validate_card
 from mavland.companion.deciders import ControllerDecider, Decider, Decision, PolicyDecider
 from mavland.companion.failsafes import AbortAction, CommandKind, FailsafeMonitor, FailsafeParams, Observation, State
 from mavland.companion.frame_sources import Fault, FrameSource, open_frame_source
+from mavland.companion.lockstep import LockstepClient
 from mavland.companion.rerun_log import FlightLog
 from mavland.companion.vehicle import GROUND_ALTITUDE_M, Telemetry, Vehicle, VehicleError
 from mavland.observation import FrameStacker
@@ -64,6 +65,10 @@ log = logging.getLogger(__name__)
 
 RESULT_SCHEMA = "mavland.flight-result/1"  # `mavland fly --result-json`: `Flight.summary` + this tag
 ON_INTERRUPT = ("land", "hold", "rtl")
+LOCKSTEP_MODES = ("auto", "on", "off")
+# In lockstep the next frame comes as soon as the SITL has stepped one period (milliseconds); wait
+# up to the SITL's own grant timeout plus a margin before calling the frame missing.
+LOCKSTEP_FRAME_WAIT_S = 3.0
 
 
 class FlightError(RuntimeError):
@@ -83,6 +88,7 @@ class FlightState(enum.Enum):
     OFFBOARD = "offboard"
     DESCEND = "descend"
     HANDOVER = "handover"
+    PRECLAND = "precland"  # --controller precland: the autopilot's precision landing flies (mavland/companion/precland.py)
     ABORT = "abort"
     SAFE_LAND = "safe_land"
     SAFE_DISARM = "safe_disarm"
@@ -103,8 +109,9 @@ TRANSITIONS: dict[FlightState, frozenset[FlightState]] = {
     S.PREPARE: frozenset({S.CONNECT, S.REFUSED}) | _OUT,
     S.CONNECT: frozenset({S.HEALTH}) | _OUT,
     S.HEALTH: frozenset({S.ARM, S.REFUSED}) | _OUT,
-    S.ARM: frozenset({S.TAKEOFF, S.SAFE_DISARM, S.TAKEOVER}) | _OUT,
-    S.TAKEOFF: frozenset({S.OFFBOARD, S.SAFE_LAND, S.SAFE_DISARM, S.TAKEOVER}) | _OUT,
+    S.ARM: frozenset({S.TAKEOFF, S.OFFBOARD, S.PRECLAND, S.SAFE_DISARM, S.TAKEOVER}) | _OUT,  # OFFBOARD: already airborne
+    S.TAKEOFF: frozenset({S.OFFBOARD, S.PRECLAND, S.SAFE_LAND, S.SAFE_DISARM, S.TAKEOVER}) | _OUT,
+    S.PRECLAND: frozenset({S.LANDED, S.SAFE_LAND, S.SAFE_DISARM, S.TAKEOVER}) | _OUT,
     S.OFFBOARD: frozenset({S.DESCEND, S.SAFE_LAND, S.SAFE_DISARM, S.TAKEOVER}) | _OUT,
     S.DESCEND: frozenset({S.HANDOVER, S.ABORT, S.SAFE_LAND, S.SAFE_DISARM, S.TAKEOVER}) | _OUT,
     S.HANDOVER: frozenset({S.LANDED, S.SAFE_LAND, S.SAFE_DISARM, S.TAKEOVER}) | _OUT,
@@ -145,12 +152,19 @@ class FlyOptions:
     result_json: str | None = None  # write the flight result (`Flight.summary`) here as JSON
     log_images: bool = True
     offline: bool = False  # no vehicle: a recorded video drives the pipeline
+    # lockstep with the SITL (sitl.lockstep; sim camera only): "auto" joins when the SITL announces
+    # it on the ground-truth link, "on" requires it (refused otherwise), "off" never grants
+    lockstep: str = "auto"
 
     def __post_init__(self) -> None:
         if self.final not in ("land", "descend"):
             raise ValueError(f"final = {self.final!r}: use land or descend")
         if self.on_interrupt not in ON_INTERRUPT:
             raise ValueError(f"on_interrupt = {self.on_interrupt!r}: use {', '.join(ON_INTERRUPT)}")
+        if self.lockstep not in LOCKSTEP_MODES:
+            raise ValueError(f"lockstep = {self.lockstep!r}: use {', '.join(LOCKSTEP_MODES)}")
+        if self.lockstep == "on" and self.camera != "sim":
+            raise ValueError("lockstep = 'on' needs --camera sim (lockstep runs on the SITL's ground-truth link)")
         for name in ("connect_timeout_s", "health_timeout_s", "max_flight_s", "land_timeout_s", "frame_wait_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -187,6 +201,8 @@ class Flight:
         self.commanding = False  # offboard started by us and not handed back
         self.touched_down = False  # seen landed and disarmed on the ground
         self.touchdown_error_m: float | None = None
+        self.handover_error_m: float | None = None  # horizontal distance to the marker at the landing hand-over
+        self.handover_t_s: float | None = None
         self.outcome = "error"
         self.code: int = ExitCode.ERROR
         self.signals: list[str] = []
@@ -207,6 +223,8 @@ class Flight:
         self._t_sim0: float | None = None
         self._last_sp = (0.0, 0.0, 0.0)
         self._logged_pose = None
+        self.ls: LockstepClient | None = None  # lockstep with the SITL (None: real time)
+        self.sim_lags_ms: list[float] = []  # sim time between a frame and its setpoint (0 in lockstep)
 
     # ================================================================ the machine
     async def run(self) -> int:
@@ -395,9 +413,41 @@ class Flight:
             self._logged_pose = g
             self.flog.pose(g.t_s, g.pos_ned_m, g.quat_wxyz, self.marker_ne)
 
+    @property
+    def lockstep(self) -> bool:
+        return self.ls is not None and self.ls.active
+
+    def _join_lockstep(self, hold_s: float | None = None) -> None:
+        """Start granting: from now on sim time advances only when this flight lets it."""
+        if self.ls is None or self.ls.active:
+            return
+        self.ls.start()
+        self.tel.clock = self.sim_now
+        if self.tel.stamp is not None:
+            self.tel.stamp = self.sim_now()
+        at = self.sim_now() if hold_s is None else hold_s
+        self.event(f"lockstep: the SITL holds sim time at {at:.2f} s for this companion; time advances on its grants "
+                   "(timers, failsafes and latencies in sim time)", name="lockstep")
+
+    def _alt_m(self) -> float:
+        """Altitude for the flight's decisions: in lockstep the SITL's true state at this very sim
+        instant (the API link's LOCAL_POSITION_NED carries the same value, but reaches us through MAVSDK's
+        threads after a load-dependent delay); otherwise the autopilot's telemetry."""
+        if self.lockstep and self.gt.latest is not None:
+            return -float(self.gt.latest.pos_ned_m[2])
+        return self.tel.altitude_m
+
+    def _speed_mps(self) -> float:
+        if self.lockstep and self.gt.latest is not None:
+            return float(np.linalg.norm(self.gt.latest.vel_ned_mps))
+        return self.tel.speed_mps
+
     async def _sleep_sim(self, dt: float) -> None:
         if self.gt is not None and self.gt.latest is not None:
-            await self.gt.wait_until(self.gt.latest.t_s + dt, max(1.0, 5 * dt))
+            target = self.gt.latest.t_s + dt
+            if self.lockstep:
+                self.ls.grant(target)
+            await self.gt.wait_until(target, LOCKSTEP_FRAME_WAIT_S if self.lockstep else max(1.0, 5 * dt))
         else:
             await asyncio.sleep(dt)
 
@@ -438,7 +488,7 @@ class Flight:
         self.commanding = False
         await self._sleep_sim(0.1)
         self._status()
-        if self.tel.landed == "ON_GROUND" or self.tel.altitude_m < GROUND_ALTITUDE_M:
+        if self.tel.landed == "ON_GROUND" or self._alt_m() < GROUND_ALTITUDE_M:
             self.touched_down = True
             self.touchdown_error_m = self._horizontal_error()
         self.event("disarmed", name="disarmed")
@@ -479,6 +529,15 @@ class Flight:
             except OSError as exc:
                 raise PolicyCardError(f"ground-truth port udp {self.gt.port} cannot be bound ({exc.strerror}): another "
                                       "`mavland fly` on this SITL instance? (--gt-port to choose another)") from None
+            if o.lockstep != "off":
+                self.ls = LockstepClient(self.gt)
+                if o.lockstep == "on":
+                    self.gt.on_lockstep = None
+                    self._join_lockstep()
+                else:
+                    self.gt.on_lockstep = self._join_lockstep
+        log.info("lockstep: %s", {"auto": "auto (joins if the SITL runs in lockstep)", "on": "on (required)",
+                                  "off": "off (real time)"}[o.lockstep] if self.gt is not None else "off (no sim camera)")
         return S.CONNECT, "world, decider and camera ready"
 
     async def _prepare_policy(self) -> None:
@@ -491,7 +550,7 @@ class Flight:
             self.gt = GroundTruthFeed(self.world.home, port=o.gt_port or _gt_port_for(o.connect))
             cam = self.world.camera
         self.src = self._open_source(o.camera, world=self.world, ground_truth=self.gt, calibration=o.calibration,
-                                     faults=o.faults, hfov_deg=o.hfov_deg)
+                                     faults=o.faults, hfov_deg=o.hfov_deg, effects=self._camera_effects())
         validate_card(pol, source_hfov_deg=self.src.hfov_deg, sim_camera=cam,
                       world_control_rate_hz=self.world.control_rate_hz if o.camera == "sim" else None,
                       app_rate_hz=pol.decision_rate_hz)
@@ -523,7 +582,7 @@ class Flight:
 
             self.gt = GroundTruthFeed(self.world.home, port=o.gt_port or _gt_port_for(o.connect))
             self.src = self._open_source("sim", world=self.world, ground_truth=self.gt, faults=o.faults,
-                                         camera=ctrl.camera, gray=True)
+                                         camera=ctrl.camera, gray=True, effects=self._camera_effects())
         else:
             self.src = self._open_source(o.camera, world=self.world, calibration=o.calibration, faults=o.faults,
                                          hfov_deg=o.hfov_deg)
@@ -538,6 +597,17 @@ class Flight:
                  ctrl.decision_rate_hz, ctrl.start_altitude_m, ctrl.land_altitude_m, o.camera)
         self.flog.static_world(self.world.marker, ctrl.camera)
 
+    def _camera_effects(self):
+        """The world file's `[camera_effects]` (sim camera only): (ImageEffectsConfig, seed) or None."""
+        if self.o.camera != "sim":
+            return None
+        from sitl.sitl_config import load_camera_effects
+
+        eff = load_camera_effects(self.o.world)
+        if eff is not None:
+            log.info("sim camera: image effects %s (seed %s)", eff[0], eff[1])
+        return eff
+
     @staticmethod
     def _open_source(spec: str, **kw) -> FrameSource:
         try:
@@ -549,6 +619,8 @@ class Flight:
         o = self.o
         self.vehicle = Vehicle(o.connect)
         self.tel = self.vehicle.tel
+        if self.lockstep:
+            self.tel.clock = self.sim_now
         if isinstance(self.decider, ControllerDecider):
             self.decider.tel = self.tel
         log.info("waiting for an autopilot on %s", o.connect)
@@ -568,7 +640,11 @@ class Flight:
                 raise FlightError(f"no ground truth (HIL_STATE_QUATERNION) on udp port {self.gt.port}: the sim camera "
                                   "needs the SITL's ground-truth link", ExitCode.REFUSED)
             await self._check_world_fingerprint()
-        self.event(f"connected: autopilot healthy, mode {self.tel.mode}", name="connected")
+            if o.lockstep == "on" and self.gt.lockstep_hold_s is None:
+                raise FlightError("--lockstep on, but the SITL does not run in lockstep (no hold notice on the ground-truth "
+                                  "link): start it with --lockstep", ExitCode.REFUSED)
+        self.event(f"connected: autopilot healthy, mode {self.tel.mode}"
+                   f"{', lockstep' if self.lockstep else ''}", name="connected")
         return S.ARM, "autopilot healthy"
 
     async def _check_world_fingerprint(self) -> None:
@@ -587,6 +663,12 @@ class Flight:
 
     async def run_state_arm(self) -> tuple[FlightState, str]:
         alt = self.decider.start_altitude_m
+        if self.tel.armed and self._in_air() and self._alt_m() > GROUND_ALTITUDE_M:
+            # already flying (a pilot's take-off, or a SITL spawned in the air): no arming, no take-off
+            self._arm_sent = self._takeoff_sent = True  # every way out from here is a landing
+            self.event(f"already airborne at {self._alt_m():.2f} m (armed, mode {self.tel.mode}; start altitude "
+                       f"{alt:.2f} m): no take-off", name="airborne")
+            return self._after_takeoff(), "already airborne"
         await self.vehicle.set_takeoff_altitude(alt)
         self._arm_sent = True
         await self.vehicle.arm()
@@ -607,17 +689,17 @@ class Flight:
                 raise FlightError("autopilot link lost during take-off", ExitCode.LINK_LOST)
             if not self.tel.armed and time.perf_counter() - t_start > 2.0:
                 raise FlightError("the vehicle disarmed during take-off", ExitCode.TAKEOVER)
-            p = self.tel.pos_ned_m
-            ok = abs(-p[2] - alt) < 0.15 and self.tel.speed_mps < 0.15 and self.tel.mode in ("HOLD", "TAKEOFF")
+            z = self._alt_m()
+            ok = abs(z - alt) < 0.15 and self._speed_mps() < 0.15 and self.tel.mode in ("HOLD", "TAKEOFF")
             now = self.sim_now()
             if ok:
                 t_ok = now if t_ok is None else t_ok
                 if now - t_ok >= self.o.stabilise_s:
-                    return S.OFFBOARD, f"stable at {-p[2]:.2f} m"
+                    return self._after_takeoff(), f"stable at {z:.2f} m"
             else:
                 t_ok = None
             if time.perf_counter() - t_start > 60.0:
-                raise FlightError(f"take-off did not settle at {alt:.2f} m within 60 s (altitude {-p[2]:.2f} m, mode {self.tel.mode})")
+                raise FlightError(f"take-off did not settle at {alt:.2f} m within 60 s (altitude {z:.2f} m, mode {self.tel.mode})")
 
     async def run_state_offboard(self) -> tuple[FlightState, str]:
         self.commanding = True  # from the first setpoint on: any way out stops offboard
@@ -627,7 +709,7 @@ class Flight:
                 break
             await asyncio.sleep(0.02)
         who = "policy" if isinstance(self.decider, PolicyDecider) else f"controller {self.decider.name}"
-        self.event(f"offboard started at {self.tel.altitude_m:.2f} m; {who} in command", name="offboard")
+        self.event(f"offboard started at {self._alt_m():.2f} m; {who} in command", name="offboard")
         return S.DESCEND, "offboard"
 
     async def run_state_descend(self) -> tuple[FlightState, str]:
@@ -665,7 +747,7 @@ class Flight:
         d, src, fs, o = self.decider, self.src, self.fs, self.o
         t_k = t0 + self._k * dt
         try:
-            frame = await src.frame_at(t_k, o.frame_wait_s)
+            frame = await src.frame_at(t_k, LOCKSTEP_FRAME_WAIT_S if self.lockstep else o.frame_wait_s)
         except TimeoutError:  # a live camera that does not answer: no frame (the camera failsafe decides)
             frame = None
         if self.gt is not None and self.gt.latest is not None and asyncio.get_running_loop().time() - self.gt.latest.wall_s > 2.0:
@@ -682,7 +764,7 @@ class Flight:
         else:  # no ground truth (clock) in time: judge by wall time
             t_dec = self.sim_now()
             frame_age = (t_in - self._last_frame_wall) * self._speed_estimate()
-        alt = self.tel.altitude_m
+        alt = self._alt_m()
         dec, inf_ok = Decision(None), True
         try:
             # a controller decides every tick (its loss timers run in sim time; no fresh frame = no
@@ -732,6 +814,8 @@ class Flight:
             self.actions_hist[act] += 1
         if fresh:
             self.latencies_ms.append(lat_ms)
+            if self.gt is not None and self.gt.latest is not None:  # how far sim time ran on meanwhile
+                self.sim_lags_ms.append(max(0.0, self.gt.latest.t_s - frame.t_s) * 1e3)
         # ---- logging after the command is out
         if d.owns_marker_loss:  # no Q-values; an action index only for the quantised variant
             self.flog.decision(t_dec, None, act if d.quantised else None, sp, lat_ms)
@@ -743,12 +827,16 @@ class Flight:
             self.flog.frame(frame.t_s, frame.image, bgr=src.bgr)
         self._status()
         if fs.state is State.NOMINAL and alt <= d.land_altitude_m:
+            # where the companion's part ends: the in-process env's touchdown error is this distance
+            self.handover_error_m, self.handover_t_s = self._horizontal_error(), t_dec
             self.event(f"altitude {alt:.2f} m <= {d.land_altitude_m:.2f} m: landing hand-over ({o.final})", name="handover")
             return "handover", f"altitude {alt:.2f} m"
         if t_dec - t0 > o.max_flight_s:
             who = "policy" if not d.owns_marker_loss else "controller"
             self.event(f"no landing after {o.max_flight_s:.0f} s of {who} control: LAND", "ERROR", name="timeout")
             return "timeout", "max flight time"
+        if self.lockstep:  # the loop goes on: the next period may start (an ending loop grants nothing)
+            self.ls.grant(t0 + self._k * dt, sp)
         return None
 
     def _log_mode_change(self, prev: str, mode: str, t: float) -> None:
@@ -756,6 +844,17 @@ class Flight:
         why = {"hold": "marker lost: hover", "climb": "still lost: climb to re-acquire", "track": "marker tracked",
                "final": "final approach to the last estimate", "abort": "re-acquisition timed out"}.get(mode, "")
         self.event(f"controller mode {prev.upper()} -> {mode.upper()}: {why}", lvl, t, name=f"controller_{mode}")
+
+    def _after_takeoff(self) -> FlightState:
+        """OFFBOARD (the companion flies), or PRECLAND for a controller the autopilot flies (`sitl_only`)."""
+        from mavland.controller_registry import is_sitl_only
+
+        return S.PRECLAND if self.o.controller is not None and is_sitl_only(self.o.controller) else S.OFFBOARD
+
+    async def run_state_precland(self) -> tuple[FlightState, str]:
+        from mavland.companion.precland import run_precland  # stream LANDING_TARGET, command, watch (docs/PRECLAND.md)
+
+        return await run_precland(self)
 
     async def run_state_handover(self) -> tuple[FlightState, str]:
         if self.o.final == "descend":
@@ -820,6 +919,8 @@ class Flight:
 
     # ================================================================ result
     async def close(self) -> None:
+        if self.ls is not None:
+            self.ls.stop()
         if self.vehicle is not None:
             await self.vehicle.close()
         if self.gt is not None:
@@ -837,6 +938,8 @@ class Flight:
             "state": self.state.name,
             "touched_down": self.touched_down,
             "touchdown_error_m": None if td is None else round(td, 4),
+            "handover_error_m": None if self.handover_error_m is None else round(self.handover_error_m, 6),
+            "handover_t_s": self.handover_t_s,
             "signal": self.signals[0] if self.signals else None,
             "error": None if self.error is None else f"{type(self.error).__name__}: {self.error}",
             "policy": str(self.o.policy) if self.o.policy else None,
@@ -844,10 +947,13 @@ class Flight:
             "camera": self.o.camera,
             "decisions": self.steps,
             "action_histogram": self.actions_hist if (d is None or d.quantised) else None,
-            "failsafes": [e for e in self.events if e["name"] not in ("info", "connected", "armed", "offboard", "handover", "land_commanded", "disarmed",
+            "failsafes": [e for e in self.events if e["name"] not in ("info", "connected", "armed", "airborne", "lockstep", "offboard", "handover", "land_commanded", "disarmed",
                                                                       "controller_acquire", "controller_track", "controller_final")],
             "latency_ms_p50": float(np.percentile(lat, 50)) if self.latencies_ms else math.nan,
             "latency_ms_p99": float(np.percentile(lat, 99)) if self.latencies_ms else math.nan,
+            "sim_lag_ms_p50": float(np.percentile(self.sim_lags_ms, 50)) if self.sim_lags_ms else math.nan,
+            "sim_lag_ms_max": float(np.max(self.sim_lags_ms)) if self.sim_lags_ms else math.nan,
+            "lockstep": None if self.ls is None else self.ls.stats(),
             "final": self.o.final,
             "states": [f"{a}->{b}" for a, b, _ in self.history],
         }

@@ -105,7 +105,7 @@ class SimCamera(FrameSource):
     name = "sim"
 
     def __init__(self, world, ground_truth, faults: list[Fault] | None = None, marker_lost_rule: str = "center",
-                 camera=None, gray: bool = False) -> None:
+                 camera=None, gray: bool = False, effects=None) -> None:
         from sitl.render import CameraRenderer, Scene
 
         self.world = world
@@ -118,6 +118,12 @@ class SimCamera(FrameSource):
         self.faults = list(faults or [])
         self.rule = marker_lost_rule
         self._last: Frame | None = None
+        self.effects = None  # sitl.image_effects.ImageEffects: the training env's image effects, frame by frame
+        if effects is not None:
+            from sitl.image_effects import ImageEffects
+
+            cfg, seed = effects
+            self.effects = ImageEffects(cfg, np.random.default_rng(seed))
 
     async def frame_at(self, t_s: float, timeout_s: float) -> Frame | None:
         pose = await self.gt.wait_until(t_s, timeout_s)
@@ -130,6 +136,8 @@ class SimCamera(FrameSource):
         else:
             img = self.renderer.render_rgb(pose.pos_ned_m, pose.quat_wxyz)
         visible = self.renderer.marker_in_view(pose.pos_ned_m, pose.quat_wxyz, self.rule)
+        if self.effects is not None:  # as LandingEnv: on the rendered frame, before anything else sees it
+            img = self.effects.apply(img)
         if self.fault_active(FaultKind.OCCLUDE, pose.t_s):
             self._occlude(img, pose)
             visible = False
@@ -260,12 +268,13 @@ class OpenCVSource(FrameSource):
 
 def open_frame_source(spec: str, *, world=None, ground_truth=None, calibration: str | None = None,
                       faults: list[Fault] | None = None, hfov_deg: float | None = None, camera=None,
-                      gray: bool = False) -> FrameSource:
-    """`camera` / `gray` (sim only): render this CameraConfig instead of the world's, in grey."""
+                      gray: bool = False, effects=None) -> FrameSource:
+    """`camera` / `gray` (sim only): render this CameraConfig instead of the world's, in grey;
+    `effects` (sim only): (ImageEffectsConfig, seed) applied to every rendered frame."""
     if spec == "sim":
         if world is None or ground_truth is None:
             raise ValueError("the sim camera needs the world config and the SITL ground-truth feed")
-        return SimCamera(world, ground_truth, faults, camera=camera, gray=gray)
+        return SimCamera(world, ground_truth, faults, camera=camera, gray=gray, effects=effects)
     return OpenCVSource(spec, calibration=calibration, hfov_deg=hfov_deg, faults=faults,
                         aruco_dict=world.marker.dictionary if world is not None else "DICT_4X4_50",
                         marker_id=world.marker.marker_id if world is not None else 26)

@@ -6,6 +6,9 @@ the true pose at its `time_usec` (sim time). The companion uses it for three thi
   * pacing: with the SITL accelerated, the control loop steps on these sim timestamps;
   * measuring the touchdown error against the marker centre (what a motion-capture system
     would give on a real test stand). The policy itself never sees it.
+It also carries the lockstep protocol (`sitl.lockstep`): the SITL's hold notices arrive here
+(`lockstep_hold_s`, `on_lockstep`), and `send` answers on the same socket to the address the
+SITL streams from.
 """
 
 from __future__ import annotations
@@ -18,9 +21,12 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from sitl.jsbsim_fdm import GeodeticOrigin, geodetic_to_ned
+from sitl.lockstep import is_lockstep
 from sitl.ports import px4_ports
 
-__all__ = ["TruePose", "GroundTruthFeed", "geodetic_to_ned"]
+__all__ = ["TruePose", "GroundTruthFeed", "geodetic_to_ned", "TIME_TOL_S"]
+
+TIME_TOL_S = 0.5e-6  # half the wire's time resolution (time_usec)
 
 
 @dataclass(frozen=True)
@@ -44,8 +50,18 @@ class _Proto(asyncio.DatagramProtocol):
         except Exception:  # noqa: BLE001 - a bad datagram must never kill the feed
             return
         for m in msgs:
-            if m.get_msgId() == mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
+            mid = m.get_msgId()
+            if mid == mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
+                self.feed.sitl_addr = addr
                 self.feed._on_msg(m)
+            elif mid == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+                self.feed._lpn = m
+            elif mid == mavlink2.MAVLINK_MSG_ID_DEBUG_VECT and is_lockstep(m):
+                self.feed.sitl_addr = addr
+                self.feed._on_lockstep(m)
+
+    def error_received(self, exc: Exception) -> None:  # ICMP port unreachable: the SITL is not (yet) there
+        self.feed.send_errors += 1
 
 
 class GroundTruthFeed:
@@ -60,6 +76,14 @@ class GroundTruthFeed:
         self._waiters: list[tuple[float, asyncio.Future]] = []
         self.received = 0
         self.out_of_order = 0
+        self.repeats = 0  # the same sample again (a lockstep SITL's keep-alive while time stands still)
+        self.sitl_addr: tuple[str, int] | None = None  # where the SITL streams from (lockstep replies go there)
+        self.lockstep_hold_s: float | None = None  # the newest lockstep hold notice: the SITL waits at this sim time
+        self.lockstep_timeout_s: float | None = None
+        self.on_lockstep = None  # callback(hold_s) at each hold notice
+        self.send_errors = 0
+        self._lpn = None  # the newest true LOCAL_POSITION_NED on this link
+        self.precise = 0  # samples whose position came from LOCAL_POSITION_NED
 
     async def start(self) -> None:
         loop = asyncio.get_running_loop()
@@ -75,12 +99,22 @@ class GroundTruthFeed:
         if self.poses and t <= self.poses[-1].t_s:
             if t < self.poses[-1].t_s - 1.0:  # the SITL restarted: start over
                 self.poses.clear()
+            elif t == self.poses[-1].t_s:
+                self.repeats += 1
+                return
             else:
                 self.out_of_order += 1
                 return
-        pos = geodetic_to_ned(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, self.home)
+        lpn = self._lpn
+        if lpn is not None and lpn.time_boot_ms == m.time_usec // 1000:
+            # the true LOCAL_POSITION_NED of the same step (the SITL sends it first): float32 metres
+            pos = np.array([lpn.x, lpn.y, lpn.z], dtype=float)
+            v = np.array([lpn.vx, lpn.vy, lpn.vz], dtype=float)
+            self.precise += 1
+        else:  # HIL_STATE_QUATERNION alone: 1e-7 deg (~1 cm) and 1 cm/s
+            pos = geodetic_to_ned(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, self.home)
+            v = np.array([m.vx, m.vy, m.vz], dtype=float) * 0.01
         q = np.array(m.attitude_quaternion, dtype=float)
-        v = np.array([m.vx, m.vy, m.vz], dtype=float) * 0.01
         loop = asyncio.get_running_loop()
         p = TruePose(t, pos, q, v, loop.time())
         self.poses.append(p)
@@ -96,12 +130,27 @@ class GroundTruthFeed:
                     keep.append((t_need, fut))
             self._waiters = keep
 
+    def _on_lockstep(self, m) -> None:
+        self.lockstep_hold_s = m.time_usec * 1e-6
+        self.lockstep_timeout_s = float(m.x)
+        if self.on_lockstep is not None:
+            self.on_lockstep(self.lockstep_hold_s)
+
+    def send(self, data: bytes) -> bool:
+        """One datagram to the SITL's ground-truth port (False: no SITL address known yet / closed)."""
+        if self._transport is None or self.sitl_addr is None:
+            return False
+        self._transport.sendto(data, self.sitl_addr)
+        return True
+
     @property
     def latest(self) -> TruePose | None:
         return self.poses[-1] if self.poses else None
 
     async def wait_until(self, t_s: float, timeout_s: float) -> TruePose | None:
-        """The first true pose with sim time >= t_s (None on a wall-clock timeout)."""
+        """The first true pose with sim time >= t_s (None on a wall-clock timeout). Times compare
+        to the wire's resolution (1 us): t = 3 * 0.1 s is the sample stamped 300000 us."""
+        t_s -= TIME_TOL_S
         if self.poses and self.poses[-1].t_s >= t_s:
             for p in self.poses:
                 if p.t_s >= t_s:

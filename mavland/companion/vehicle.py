@@ -23,6 +23,7 @@ import asyncio
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from sitl.errors import ExitCode
@@ -52,8 +53,11 @@ class Telemetry:
     mode: str = "UNKNOWN"
     armed: bool = False
     landed: str = "UNKNOWN"  # MAVSDK LandedState name: ON_GROUND, IN_AIR, TAKING_OFF, LANDING
-    stamp: float = 0.0  # perf_counter of the latest telemetry of any kind
+    stamp: float | None = None  # `clock()` at the latest telemetry of any kind (None: none yet)
     mode_changes: list[tuple[float, str]] = field(default_factory=list)
+    # the clock telemetry age is measured in: wall (perf_counter) by default; a lockstep flight
+    # sets the SITL's sim clock, so the link-loss failsafe counts sim seconds as PX4's does
+    clock: Callable[[], float] = time.perf_counter
 
     @property
     def altitude_m(self) -> float:
@@ -78,7 +82,7 @@ class Telemetry:
         return not self.armed and self.landed == "ON_GROUND"
 
     def age_s(self) -> float:
-        return time.perf_counter() - self.stamp if self.stamp else math.inf
+        return self.clock() - self.stamp if self.stamp is not None else math.inf
 
 
 def _route_mavsdk_log() -> None:
@@ -143,18 +147,18 @@ class Vehicle:
         def on_pv(pv):
             t.pos_ned_m = (pv.position.north_m, pv.position.east_m, pv.position.down_m)
             t.vel_ned_mps = (pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s)
-            t.stamp = time.perf_counter()
+            t.stamp = t.clock()
 
         def on_mode(m):
             name = getattr(m, "name", str(m))
             if name != t.mode:
                 t.mode_changes.append((time.perf_counter(), name))
             t.mode = name
-            t.stamp = time.perf_counter()
+            t.stamp = t.clock()
 
         def on_armed(a):
             t.armed = bool(a)
-            t.stamp = time.perf_counter()
+            t.stamp = t.clock()
 
         def on_landed(s):
             t.landed = getattr(s, "name", str(s))
