@@ -3,8 +3,9 @@
 Light on purpose: it imports nothing heavy, so `mavland fly --help` and the companion can list
 names without loading a baseline. Each entry says where its in-process factory lives
 (`factory(env) -> policy`, resolved only when used), whether the companion can fly it through
-MAVLink (`mavland fly --controller NAME`: it needs only camera frames and the vehicle pose), and
-whether it answers with one of the policy's 9 action indices.
+MAVLink (`mavland fly --controller NAME`: it needs only camera frames and the vehicle pose),
+whether it answers with one of the policy's 9 action indices, and whether it exists only through
+MAVLink (`sitl_only`: the autopilot flies it, e.g. `precland`; in-process eval/benchmark refuse it).
 
     from mavland.controller_registry import CONTROLLERS, companion_controllers, controller_factory
 """
@@ -17,7 +18,7 @@ from dataclasses import dataclass
 from typing import Any
 
 __all__ = ["ControllerInfo", "CONTROLLERS", "register_controller", "controller_factory", "companion_controllers",
-           "UnknownControllerError", "is_quantised"]
+           "UnknownControllerError", "MavlinkOnlyControllerError", "is_quantised", "is_sitl_only"]
 
 
 class UnknownControllerError(KeyError):
@@ -27,6 +28,10 @@ class UnknownControllerError(KeyError):
         return str(self.args[0])
 
 
+class MavlinkOnlyControllerError(ValueError):
+    """A controller that exists only through MAVLink (`sitl_only`) asked for in-process."""
+
+
 @dataclass(frozen=True)
 class ControllerInfo:
     name: str
@@ -34,6 +39,7 @@ class ControllerInfo:
     companion: bool  # `mavland fly --controller NAME` can fly it
     quantised: bool  # emits one of the 9 `mavland.actions` indices (else a continuous VelocitySetpoint)
     doc: str = ""
+    sitl_only: bool = False  # only through MAVLink: the autopilot flies it (no in-process factory)
 
     def resolve(self) -> Callable[[Any], Any]:
         if callable(self.factory):
@@ -47,6 +53,10 @@ CONTROLLERS: dict[str, ControllerInfo] = {c.name: c for c in (
                    doc="ArUco detection + solvePnP + filter + PI velocity law (continuous velocity)"),
     ControllerInfo("aruco-pbvs-quantised", "mavland.baselines.aruco_pbvs:ArucoPBVSQuantisedController", companion=True,
                    quantised=True, doc="aruco-pbvs quantised to the policy's 9 actions"),
+    ControllerInfo("precland", "mavland.companion.precland:in_process_refused", companion=True, quantised=False,
+                   sitl_only=True,
+                   doc="target-only companion: aruco-pbvs's detector + filter streamed as LANDING_TARGET, the autopilot's "
+                       "precision landing (AUTO.PRECLAND) flies (docs/PRECLAND.md)"),
     ControllerInfo("oracle", "mavland.evaluate:OracleController", companion=False, quantised=True,
                    doc="privileged: flies from the TRUE state (proves the task is feasible)"),
     ControllerInfo("random", "mavland.evaluate:RandomPolicy", companion=False, quantised=True,
@@ -72,8 +82,14 @@ def _info(name: str) -> ControllerInfo:
 
 
 def controller_factory(name: str) -> Callable[[Any], Any]:
-    """The in-process factory `factory(env) -> policy` of a registered controller."""
-    return _info(name).resolve()
+    """The in-process factory `factory(env) -> policy` of a registered controller; a `sitl_only` one raises
+    `MavlinkOnlyControllerError` (it has no in-process form)."""
+    info = _info(name)
+    if info.sitl_only:
+        raise MavlinkOnlyControllerError(
+            f"controller {name!r} exists only through MAVLink (the autopilot flies it): use `mavland fly --controller "
+            f"{name}` or `mavland benchmark --via sitl`, not in-process eval/benchmark")
+    return info.resolve()
 
 
 def companion_controllers() -> tuple[str, ...]:
@@ -83,3 +99,8 @@ def companion_controllers() -> tuple[str, ...]:
 
 def is_quantised(name: str) -> bool:
     return _info(name).quantised
+
+
+def is_sitl_only(name: str) -> bool:
+    """The autopilot flies it; the companion only streams what it sees (`mavland fly` enters PRECLAND, not OFFBOARD)."""
+    return _info(name).sitl_only

@@ -17,6 +17,7 @@ import time
 from sitl.jsbsim_fdm import ned_to_geodetic
 from sitl.lockstep import usec
 from sitl.mavlink_wire import Encoder
+from sitl.precland import LANDING_TARGET_TYPE_VISION_FIDUCIAL, MAV_FRAME_LOCAL_NED
 from sitl.sitl_config import BatteryConfig
 
 HEARTBEAT, SYS_STATUS, SYSTEM_TIME, PING = 0, 1, 2, 4
@@ -210,8 +211,6 @@ class Telemetry:
         """The estimator's target (LOCAL_NED, position_valid 1), or position_valid 0 with NaN fields: no estimate.
 
         time_usec is the sim time of the last fused measurement; distance the range from the vehicle now."""
-        from sitl.precland import LANDING_TARGET_TYPE_VISION_FIDUCIAL, MAV_FRAME_LOCAL_NED
-
         pose = self.ap.lte.pose
         nan = math.nan
         if pose is None or not self.ap.lte.initialized:

@@ -38,15 +38,19 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from pymavlink.dialects.v20 import common as mavlink  # the MAVLink XML: one home for its numbers
+
 from sitl.flight_controller import FlightController
 from sitl.mavlink_params import ParamStore
 
 log = logging.getLogger(__name__)
 
 __all__ = ["PrecLandMode", "PrecLandState", "TargetPose", "LandingTargetEstimator", "PrecLand",
-           "MAV_FRAME_LOCAL_NED", "MAV_FRAME_LOCAL_OFFSET_NED", "MAV_FRAME_BODY_FRD"]
+           "MAV_FRAME_LOCAL_NED", "MAV_FRAME_LOCAL_OFFSET_NED", "MAV_FRAME_BODY_FRD", "LANDING_TARGET_TYPE_VISION_FIDUCIAL"]
 
-MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_OFFSET_NED, MAV_FRAME_BODY_FRD = 1, 7, 12
+MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_OFFSET_NED = mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED
+MAV_FRAME_BODY_FRD = mavlink.MAV_FRAME_BODY_FRD
+LANDING_TARGET_TYPE_VISION_FIDUCIAL = mavlink.LANDING_TARGET_TYPE_VISION_FIDUCIAL
 
 # PX4 constants that are not parameters (landing_target_estimator / precland.cpp)
 ESTIMATOR_TIMEOUT_S = 2.0  # landing_target_estimator: reset when nothing was fused this long
@@ -63,9 +67,9 @@ MIN_RAY_DOWN = 1e-6  # a ray this flat never meets the ground (PX4 drops it too)
 class PrecLandMode(enum.IntEnum):
     """MAV_CMD_NAV_LAND param2 (PRECISION_LAND_MODE)."""
 
-    DISABLED = 0
-    OPPORTUNISTIC = 1  # use the target if it is seen at once, else land normally
-    REQUIRED = 2  # search for the target if it is not seen (AUTO.PRECLAND)
+    DISABLED = mavlink.PRECISION_LAND_MODE_DISABLED
+    OPPORTUNISTIC = mavlink.PRECISION_LAND_MODE_OPPORTUNISTIC  # use the target if it is seen at once, else land normally
+    REQUIRED = mavlink.PRECISION_LAND_MODE_REQUIRED  # search for the target if it is not seen (AUTO.PRECLAND)
 
 
 class PrecLandState(enum.Enum):

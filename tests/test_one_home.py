@@ -80,7 +80,7 @@ def test_outcomes_and_reward_have_one_definition():
 def test_controller_names_come_from_the_registry():
     from mavland.controller_registry import CONTROLLERS, companion_controllers
 
-    assert set(companion_controllers()) == {"aruco-pbvs", "aruco-pbvs-quantised"}
+    assert set(companion_controllers()) == {"aruco-pbvs", "aruco-pbvs-quantised", "precland"}
     for name, info in CONTROLLERS.items():
         assert callable(info.resolve()), name
     offenders = [f"{_rel(p)}:{line}" for p in (ROOT / "mavland").rglob("*.py") if _rel(p) != "mavland/controller_registry.py"
@@ -91,7 +91,7 @@ def test_controller_names_come_from_the_registry():
     assert not offenders, f"controller lists outside mavland/controller_registry.py: {offenders}"
     # `mavland fly --help` lists exactly the registry's companion controllers
     r = subprocess.run([sys.executable, "-m", "mavland", "fly", "--help"], cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert r.returncode == 0 and "{aruco-pbvs,aruco-pbvs-quantised}" in r.stdout.replace("\n", "").replace(" ", ""), r.stdout
+    assert r.returncode == 0 and "{aruco-pbvs,aruco-pbvs-quantised,precland}" in r.stdout.replace("\n", "").replace(" ", ""), r.stdout
 
 
 def test_rotation_and_fov_math_live_in_sitl_geometry():

@@ -61,6 +61,10 @@ def run(args: argparse.Namespace) -> int:
         if args.controller not in CONTROLLERS:
             _error(f"unknown controller {args.controller!r}; known: {', '.join(sorted(CONTROLLERS))}")
             return ExitCode.USAGE
+        if CONTROLLERS[args.controller].sitl_only:  # the autopilot flies it: there is no in-process form
+            _error(f"controller {args.controller!r} exists only through MAVLink: use `mavland fly --controller "
+                   f"{args.controller}` or `mavland benchmark --via sitl`")
+            return ExitCode.USAGE
         source = PolicySource("controller", args.controller)
     if args.preset == "randomized":
         cfg = LandingEnvConfig.randomized(wind=args.wind, image_effects=args.image_effects)

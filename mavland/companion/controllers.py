@@ -73,6 +73,7 @@ class CompanionController:
                                   f"controller's search altitude {self.cfg.search_alt_m:.1f} m")
         self.start_altitude_m = alt
         self.land_altitude_m = LAND_ALTITUDE_M
+        self.extra_stats: dict = {}
         if not (self.decision_rate_hz > 0):
             raise ControllerError(f"world control_rate_hz {world.control_rate_hz!r}: must be > 0")
 
@@ -101,6 +102,7 @@ class CompanionController:
         """The core's episode statistics (the benchmark's `controller_stats`), failsafes = aborts."""
         d = self.core.stats.to_dict()
         d["failsafes"] = d["aborts"]
+        d.update(self.extra_stats)  # e.g. the precland streamer's (mavland.companion.precland)
         return d
 
 

@@ -133,8 +133,10 @@ class ControllerDecider(Decider):
         prev = self.ctrl.mode
         d = self.ctrl.decide(img, t_s, pos, quat, vel)
         self.modes[d.mode] = self.modes.get(d.mode, 0) + 1
+        # marker_visible: detected in this frame (the app's marker-lost rule stays off for a controller;
+        # the precland streamer sends a LANDING_TARGET only for a detection)
         return Decision(d.setpoint, d.action, None, d.mode, prev if d.mode != prev else None, d.target_ned,
-                        abort=d.abort)
+                        marker_visible=d.detected, abort=d.abort)
 
     def stats(self) -> dict:
         return self.ctrl.stats()

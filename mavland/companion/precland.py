@@ -1,0 +1,245 @@
+"""The companion's target-only mode (`mavland fly --controller precland`): it sees, the autopilot flies.
+
+The architecture of PX4 / ArduPilot precision landing with a vision companion (goodrobots'
+vision_landing): the companion detects the marker and streams MAVLink LANDING_TARGET (id 149);
+the autopilot's own precision-landing mode (PX4 AUTO.PRECLAND and its landing-target estimator)
+flies the vehicle with its own failsafes. Here:
+
+* the detector and filter are `aruco-pbvs`'s (`mavland.baselines.aruco_pbvs.ArucoPBVS`, through
+  the same `ControllerDecider` as `--controller aruco-pbvs`); its velocity command is not used;
+* each frame in which the marker is detected sends one LANDING_TARGET: the filtered marker centre
+  in MAV_FRAME_LOCAL_NED with `position_valid = 1` (PX4's position form), stamped with the frame's
+  sim time; no detection, no message (the autopilot's PLD_BTOUT decides when the target is lost);
+* after the take-off the companion sends MAV_CMD_NAV_LAND with param2 = 2 (precision landing
+  required) and from then on only watches: link loss, a mode taken over (anything but AUTO.PRECLAND
+  while armed), the flight time limit; the app's usual recording, touchdown and result follow.
+
+Raw MAVLink goes through MAVSDK's MavlinkDirect plugin on the companion's own connection (one
+link, one system id), so the autopilot sees a single companion, as with vision_landing.
+
+`run_precland(flight)` is the flight state machine's PRECLAND state (`mavland/companion/app.py`);
+docs/PRECLAND.md has the design and the measured figures.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+import time
+
+from sitl.errors import ExitCode
+from sitl.mavlink_autopilot import MODE_PRECLAND, custom_mode
+from sitl.mavlink_server import MAV_CMD_NAV_LAND
+from sitl.precland import LANDING_TARGET_TYPE_VISION_FIDUCIAL, MAV_FRAME_LOCAL_NED, PrecLandMode
+
+log = logging.getLogger(__name__)
+
+__all__ = ["TargetStreamer", "run_precland", "in_process_refused", "PRECLAND_CUSTOM_MODE"]
+
+PRECLAND_CUSTOM_MODE = custom_mode(MODE_PRECLAND)  # PX4 AUTO.PRECLAND: main 4, sub 9
+ACK_TRIES, ACK_WAIT_S = 3, 0.5  # as MAVSDK's own command retries (wall)
+MODE_CONFIRM_S = 3.0  # wall: AUTO.PRECLAND must show in a HEARTBEAT this soon after the ACK (MAVSDK's rule for modes)
+
+
+def in_process_refused(env):  # the registry's factory slot: there is no in-process form
+    from mavland.controller_registry import controller_factory
+
+    return controller_factory("precland")(env)  # raises MavlinkOnlyControllerError with the explanation
+
+
+class TargetStreamer:
+    """LANDING_TARGET out, COMMAND_LONG with ACK, HEARTBEAT custom mode and the autopilot's precland STATUSTEXTs in."""
+
+    def __init__(self, system, target_sysid: int) -> None:
+        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync, MavlinkMessage
+
+        self._md = MavlinkDirectAsync(system)
+        self._msg = MavlinkMessage
+        self.target_sysid = int(target_sysid)
+        self.custom_mode: int | None = None
+        self.acks: dict[int, int] = {}
+        self.texts: list[str] = []
+        self.sent = 0
+        self.send_errors = 0
+        self._texts_read = 0
+        self._tasks: list[asyncio.Task] = []
+
+    async def start(self) -> None:
+        self._tasks = [asyncio.create_task(self._consume(name, cb)) for name, cb in
+                       (("HEARTBEAT", self._on_heartbeat), ("COMMAND_ACK", self._on_ack), ("STATUSTEXT", self._on_text))]
+        await asyncio.sleep(0)
+
+    async def _consume(self, name: str, cb) -> None:
+        try:
+            async for m in self._md.subscribe_message(name):
+                if m.system_id == self.target_sysid:
+                    try:
+                        cb(json.loads(m.fields_json))
+                    except (ValueError, KeyError, TypeError) as exc:
+                        log.debug("precland: unreadable %s: %s", name, exc)
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - a lost subscription is visible as a missing mode / ACK
+            log.warning("precland: %s subscription ended: %s", name, exc)
+
+    def _on_heartbeat(self, f: dict) -> None:
+        self.custom_mode = int(f["custom_mode"])
+
+    def _on_ack(self, f: dict) -> None:
+        self.acks[int(f["command"])] = int(f["result"])
+
+    def _on_text(self, f: dict) -> None:
+        text = str(f.get("text", ""))
+        if text.startswith("Precland"):
+            self.texts.append(text)
+
+    def new_texts(self) -> list[str]:
+        """The autopilot's precland STATUSTEXTs not returned before."""
+        new = self.texts[self._texts_read:]
+        self._texts_read = len(self.texts)
+        return new
+
+    async def send_target(self, t_s: float, target_ned) -> None:
+        """One LANDING_TARGET: the target in MAV_FRAME_LOCAL_NED, position_valid 1, stamped `t_s` (sim)."""
+        n, e, d = (float(v) for v in target_ned)
+        fields = {"time_usec": int(round(t_s * 1e6)), "target_num": 0, "frame": MAV_FRAME_LOCAL_NED,
+                  "angle_x": 0.0, "angle_y": 0.0, "distance": 0.0, "size_x": 0.0, "size_y": 0.0,
+                  "x": n, "y": e, "z": d, "q": [1.0, 0.0, 0.0, 0.0], "type": LANDING_TARGET_TYPE_VISION_FIDUCIAL,
+                  "position_valid": 1}
+        try:
+            await self._md.send_message(self._msg("LANDING_TARGET", 0, 0, 0, 0, json.dumps(fields)))
+            self.sent += 1
+        except Exception as exc:  # noqa: BLE001 - UDP is best effort: the autopilot's PLD_BTOUT covers a lost one
+            self.send_errors += 1
+            log.debug("LANDING_TARGET not sent: %s", exc)
+
+    async def command_long(self, command: int, *params: float) -> int | None:
+        """COMMAND_LONG to the autopilot (1/1), retried like MAVSDK; the COMMAND_ACK result or None (no answer)."""
+        p = [float(v) for v in params] + [0.0] * (7 - len(params))
+        self.acks.pop(command, None)
+        for attempt in range(ACK_TRIES):
+            fields = {"target_system": self.target_sysid, "target_component": 1, "command": command,
+                      "confirmation": attempt, **{f"param{i + 1}": v for i, v in enumerate(p)}}
+            await self._md.send_message(self._msg("COMMAND_LONG", 0, 0, self.target_sysid, 1, json.dumps(fields)))
+            t0 = time.perf_counter()
+            while time.perf_counter() - t0 < ACK_WAIT_S:
+                if command in self.acks:
+                    return self.acks[command]
+                await asyncio.sleep(0.01)
+        return None
+
+    async def close(self) -> None:
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            try:
+                await t
+            except (asyncio.CancelledError, Exception):  # noqa: BLE001 - shutting down
+                pass
+        self._tasks = []
+
+    def stats(self) -> dict:
+        return {"landing_targets_sent": self.sent, "landing_target_send_errors": self.send_errors,
+                "autopilot_precland": [t.removeprefix("Precland: ") for t in self.texts]}
+
+
+async def run_precland(flight):
+    """The PRECLAND state of `mavland.companion.app.Flight`: stream, command the precision landing, watch.
+
+    Returns (next state, why); raises FlightError (link lost / take-over / no landing) for the app's ways out."""
+    from mavland.companion.app import FlightError, FlightState
+
+    o, d, src = flight.o, flight.decider, flight.src
+    system = flight.vehicle._system  # the MAVSDK System of the vehicle adapter (one link, one companion)
+    streamer = TargetStreamer(system, _autopilot_sysid(system, flight.o.connect))
+    await streamer.start()
+    dt = 1.0 / d.decision_rate_hz
+    t0 = flight.sim_now()
+    src.fault_t0 = t0
+    d.reset()
+    k, last_frame_t = 0, -math.inf
+    commanded_wall: float | None = None
+    seen_mode = False
+    t_wall0 = time.perf_counter()
+    try:
+        while True:
+            flight._stop_if_signalled()
+            t_k = t0 + k * dt
+            try:
+                frame = await src.frame_at(t_k, o.frame_wait_s)
+            except TimeoutError:
+                frame = None
+            t_in = time.perf_counter()
+            fresh = frame is not None and frame.t_s > last_frame_t
+            t_dec = flight.sim_now()
+            if frame is not None and (flight.gt is None or flight.gt.latest.t_s >= t_k - 1e-9):
+                t_dec = t_k
+                k += 1
+            if fresh:
+                last_frame_t = frame.t_s
+                dec = d.decide(frame, t_dec)
+                if dec.mode_changed_from is not None:
+                    flight._log_mode_change(dec.mode_changed_from, dec.mode, t_dec)
+                if dec.marker_visible and dec.target_ned is not None:
+                    await streamer.send_target(frame.t_s, dec.target_ned)
+                flight.latencies_ms.append((time.perf_counter() - t_in) * 1e3)
+                flight.steps += 1
+                flight.flog.controller(t_dec, dec.mode or "precland", dec.target_ned,
+                                       flight.marker_ne if flight.gt is not None else None)
+                if o.log_images:
+                    flight.flog.frame(frame.t_s, frame.image, bgr=src.bgr)
+            flight._status()
+            for text in streamer.new_texts():
+                flight.event(f"autopilot: {text}", "WARN" if ("search" in text or "fallback" in text) else "INFO",
+                             name="autopilot_precland")
+            if flight._link_lost():
+                raise FlightError(f"autopilot link lost during the precision landing (no telemetry for > "
+                                  f"{o.failsafe.CMP_LINK_T} s): the autopilot's own failsafes decide", ExitCode.LINK_LOST)
+            if commanded_wall is None and streamer.sent > 0:
+                res = await streamer.command_long(MAV_CMD_NAV_LAND, 0.0, float(PrecLandMode.REQUIRED))
+                if res != 0:
+                    raise FlightError(f"MAV_CMD_NAV_LAND (precision land required) {'not answered' if res is None else f'refused ({res})'}: "
+                                      "does the autopilot do precision landing (PX4 AUTO.PRECLAND)?")
+                commanded_wall = time.perf_counter()
+                flight.event("NAV_LAND with precision landing (param2 = 2) acknowledged: the autopilot flies; "
+                             "the companion streams LANDING_TARGET and watches", name="precland_commanded")
+            if commanded_wall is not None:
+                if streamer.custom_mode == PRECLAND_CUSTOM_MODE:
+                    seen_mode = True
+                elif flight.tel.armed and (seen_mode or time.perf_counter() - commanded_wall > MODE_CONFIRM_S):
+                    raise FlightError(f"the autopilot left AUTO.PRECLAND (custom mode {streamer.custom_mode}, "
+                                      f"{flight.tel.mode}): taken over", ExitCode.TAKEOVER)
+                if flight.tel.landed == "ON_GROUND" or not flight.tel.armed:
+                    break
+            elif t_dec - t0 > 10.0:  # as the core's own acquisition timeout: no target ever seen
+                flight.event("no marker detected in 10 s: a normal LAND", "ERROR", name="precland_no_target")
+                raise FlightError("no marker detected in 10 s after the take-off: landing normally")
+            if t_dec - t0 > o.max_flight_s or time.perf_counter() - t_wall0 > o.land_timeout_s + o.max_flight_s:
+                raise FlightError(f"no precision landing after {o.max_flight_s:.0f} s: LAND")
+            if flight.lockstep:
+                flight.ls.grant(t0 + k * dt)
+    finally:
+        d.ctrl.extra_stats = streamer.stats()
+        await streamer.close()
+    flight.commanding = False
+    await flight._wait_landed_disarmed("the precision landing")
+    if not flight.touched_down:
+        raise FlightError("disarmed during the precision landing, but not seen on the ground: no landing to report")
+    return FlightState.LANDED, "precision landing: disarmed on the ground"
+
+
+def _autopilot_sysid(system, connect: str) -> int:
+    """The autopilot's system id: MAVSDK's, else the SITL's instance + 1 (sitl.ports) from the URL's port."""
+    raw = getattr(system, "_system", system)
+    try:
+        return int(raw.get_system_id())
+    except Exception:  # noqa: BLE001 - an older binding: derive it as the SITL numbers its instances
+        from sitl.ports import instance_for_api_port
+
+        try:
+            port = int(connect.rsplit(":", 1)[1])
+        except (IndexError, ValueError):
+            port = -1
+        return (instance_for_api_port(port) or 0) + 1

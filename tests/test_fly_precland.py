@@ -1,0 +1,60 @@
+"""`mavland fly --controller precland`: the companion only sees (LANDING_TARGET), the SITL's AUTO.PRECLAND flies.
+
+End to end over MAVLink/UDP on 127.0.0.1: the SITL (`python -m sitl`, demo world, x3) and `mavland fly`
+as separate processes on instance 63 (60..79 belong to the precision-landing tests). Plus the
+registry's refusal of the in-process form.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sitl.mavlink_testing import SitlProcess
+from sitl.ports import companion_url
+
+ROOT = Path(__file__).resolve().parents[1]
+PY = sys.executable
+WORLD = ROOT / "mavland" / "companion" / "demo_world.toml"
+INSTANCE = 63
+pytestmark = pytest.mark.timeout(150)
+
+
+def test_precland_is_mavlink_only():
+    from mavland.controller_registry import MavlinkOnlyControllerError, companion_controllers, controller_factory
+
+    assert "precland" in companion_controllers()
+    with pytest.raises(MavlinkOnlyControllerError, match="exists only through MAVLink"):
+        controller_factory("precland")
+    r = subprocess.run([PY, "-m", "mavland", "eval", "--controller", "precland", "--episodes", "1"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "exists only through MAVLink" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_fly_precland_lands_within_10_cm_and_replays(tmp_path):
+    rrd, result = tmp_path / "precland.rrd", tmp_path / "result.json"
+    with SitlProcess("--config", str(WORLD), instance=INSTANCE, speed=3.0) as sitl:
+        r = subprocess.run([PY, "-m", "mavland", "fly", "--connect", companion_url(INSTANCE), "--controller", "precland",
+                            "--world", str(WORLD), "--save", str(rrd), "--result-json", str(result)],
+                           cwd=ROOT, capture_output=True, text=True, timeout=120)
+        log = sitl.read_output()
+    out = r.stdout + r.stderr
+    assert r.returncode == 0, out[-3000:] + log[-2000:]
+    res = json.loads(result.read_text())
+    assert res["outcome"] == "landed" and res["touchdown_error_m"] < 0.10, res
+    assert [s for s in res["states"] if "PRECLAND" in s] == ["TAKEOFF->PRECLAND", "PRECLAND->LANDED"], res["states"]
+    st = res["controller_stats"]
+    assert st["landing_targets_sent"] > 20 and st["landing_target_send_errors"] == 0, st
+    assert [s.split(" (")[0] for s in st["autopilot_precland"]] == ["start", "horizontal approach", "descend above target",
+                                                                   "done"], st
+    assert "Precland: descend above target" in log  # the SITL flew it, not the companion
+    names = [e["name"] for e in res["failsafes"]]
+    assert "precland_commanded" in names and "offboard" not in names, names  # never in offboard
+    rep = subprocess.run([PY, "-m", "mavland", "replay", "--summary", str(rrd)], cwd=ROOT, capture_output=True, text=True,
+                         timeout=60)
+    assert rep.returncode == 0, rep.stdout + rep.stderr
+    assert "outcome: landed" in rep.stdout and f"touchdown error: {res['touchdown_error_m']:.2f} m" in rep.stdout, rep.stdout
