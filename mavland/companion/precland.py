@@ -149,7 +149,7 @@ async def run_precland(flight):
     """The PRECLAND state of `mavland.companion.app.Flight`: stream, command the precision landing, watch.
 
     Returns (next state, why); raises FlightError (link lost / take-over / no landing) for the app's ways out."""
-    from mavland.companion.app import FlightError, FlightState
+    from mavland.companion.app import LOCKSTEP_FRAME_WAIT_S, FlightError, FlightState
 
     o, d, src = flight.o, flight.decider, flight.src
     system = flight.vehicle._system  # the MAVSDK System of the vehicle adapter (one link, one companion)
@@ -157,7 +157,7 @@ async def run_precland(flight):
     await streamer.start()
     dt = 1.0 / d.decision_rate_hz
     t0 = flight.sim_now()
-    src.fault_t0 = t0
+    src.fault_t0 = flight.offboard_t_s = t0  # fault windows (--fault) count from here, as from offboard's start
     d.reset()
     k, last_frame_t = 0, -math.inf
     commanded_wall: float | None = None
@@ -168,7 +168,7 @@ async def run_precland(flight):
             flight._stop_if_signalled()
             t_k = t0 + k * dt
             try:
-                frame = await src.frame_at(t_k, o.frame_wait_s)
+                frame = await src.frame_at(t_k, LOCKSTEP_FRAME_WAIT_S if flight.lockstep else o.frame_wait_s)
             except TimeoutError:
                 frame = None
             t_in = time.perf_counter()
@@ -185,12 +185,18 @@ async def run_precland(flight):
                 if dec.marker_visible and dec.target_ned is not None:
                     await streamer.send_target(frame.t_s, dec.target_ned)
                 flight.latencies_ms.append((time.perf_counter() - t_in) * 1e3)
-                flight.steps += 1
+                if flight.handover_t_s is None:  # decisions = frames until the offboard hand-over altitude: comparable
+                    flight.steps += 1
                 flight.flog.controller(t_dec, dec.mode or "precland", dec.target_ned,
                                        flight.marker_ne if flight.gt is not None else None)
                 if o.log_images:
                     flight.flog.frame(frame.t_s, frame.image, bgr=src.bgr)
             flight._status()
+            if flight.handover_t_s is None and commanded_wall is not None and flight._alt_m() <= d.land_altitude_m:
+                # where an offboard flight hands over to AUTO.LAND: the same figures (time, distance) for comparison
+                flight.handover_error_m, flight.handover_t_s = flight._horizontal_error(), t_dec
+                flight.event(f"altitude {flight._alt_m():.2f} m <= {d.land_altitude_m:.2f} m (the offboard hand-over altitude)",
+                             name="precland_low")
             for text in streamer.new_texts():
                 flight.event(f"autopilot: {text}", "WARN" if ("search" in text or "fallback" in text) else "INFO",
                              name="autopilot_precland")
