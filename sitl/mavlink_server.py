@@ -316,8 +316,9 @@ class SitlServer:
             now = time.monotonic()
             if speed > 0:
                 target = wall0 + (self.t_s - sim0) / speed
+                held = gate is not None and gate.engaged  # lockstep: messages wait for the hold (one setpoint a period)
                 while now < target and not self._stop:
-                    r, _, _ = select.select(socks, [], [], target - now)
+                    r, _, _ = select.select([] if held else socks, [], [], target - now)
                     if r:
                         self.poll(r)
                     now = time.monotonic()

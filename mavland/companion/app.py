@@ -203,6 +203,7 @@ class Flight:
         self.touchdown_error_m: float | None = None
         self.handover_error_m: float | None = None  # horizontal distance to the marker at the landing hand-over
         self.handover_t_s: float | None = None
+        self.offboard_t_s: float | None = None  # sim time the control loop started (fault windows count from it)
         self.outcome = "error"
         self.code: int = ExitCode.ERROR
         self.signals: list[str] = []
@@ -419,7 +420,7 @@ class Flight:
 
     def _join_lockstep(self, hold_s: float | None = None) -> None:
         """Start granting: from now on sim time advances only when this flight lets it."""
-        if self.ls is None or self.ls.active:
+        if self.ls is None or self.ls.active or self.ls.closed:
             return
         self.ls.start()
         self.tel.clock = self.sim_now
@@ -630,11 +631,15 @@ class Flight:
     async def run_state_health(self) -> tuple[FlightState, str]:
         o = self.o
         t0 = time.perf_counter()
-        while not await self.vehicle.healthy():
+        # healthy, and the telemetry the next states decide from (mode, armed, landed, position) is in:
+        # ARM tells an airborne vehicle from one on the ground by it
+        while not (await self.vehicle.healthy() and self.tel.complete):
             self._stop_if_signalled()
             if time.perf_counter() - t0 > o.health_timeout_s:
-                raise FlightError(f"autopilot not healthy (health_all_ok false) after {o.health_timeout_s:.0f} s", ExitCode.REFUSED)
-            await asyncio.sleep(0.1)
+                what = "not healthy (health_all_ok false)" if self.tel.complete else \
+                    f"telemetry incomplete (mode {self.tel.mode}, armed seen {self.tel.armed_seen}, landed {self.tel.landed})"
+                raise FlightError(f"autopilot {what} after {o.health_timeout_s:.0f} s", ExitCode.REFUSED)
+            await asyncio.sleep(0.05)
         if self.gt is not None:
             if await self.gt.wait_until(-1e9, 5.0) is None:
                 raise FlightError(f"no ground truth (HIL_STATE_QUATERNION) on udp port {self.gt.port}: the sim camera "
@@ -716,7 +721,7 @@ class Flight:
         d, src = self.decider, self.src
         dt = 1.0 / d.decision_rate_hz
         t0 = self.sim_now()
-        src.fault_t0 = t0
+        src.fault_t0 = self.offboard_t_s = t0
         d.reset()
         self._k, self._last_frame_t, self._last_frame_wall = 0, -math.inf, time.perf_counter()
         while True:
@@ -940,6 +945,7 @@ class Flight:
             "touchdown_error_m": None if td is None else round(td, 4),
             "handover_error_m": None if self.handover_error_m is None else round(self.handover_error_m, 6),
             "handover_t_s": self.handover_t_s,
+            "offboard_t_s": self.offboard_t_s,
             "signal": self.signals[0] if self.signals else None,
             "error": None if self.error is None else f"{type(self.error).__name__}: {self.error}",
             "policy": str(self.o.policy) if self.o.policy else None,

@@ -52,6 +52,7 @@ class Telemetry:
     quat_wxyz: tuple[float, float, float, float] = (math.nan, math.nan, math.nan, math.nan)
     mode: str = "UNKNOWN"
     armed: bool = False
+    armed_seen: bool = False  # `armed` came from the autopilot (not the default)
     landed: str = "UNKNOWN"  # MAVSDK LandedState name: ON_GROUND, IN_AIR, TAKING_OFF, LANDING
     stamp: float | None = None  # `clock()` at the latest telemetry of any kind (None: none yet)
     mode_changes: list[tuple[float, str]] = field(default_factory=list)
@@ -80,6 +81,12 @@ class Telemetry:
     @property
     def on_ground_disarmed(self) -> bool:
         return not self.armed and self.landed == "ON_GROUND"
+
+    @property
+    def complete(self) -> bool:
+        """Mode, armed state, land-detector state and position have all been reported once."""
+        return (self.mode != "UNKNOWN" and self.armed_seen and self.landed != "UNKNOWN"
+                and all(math.isfinite(v) for v in self.pos_ned_m))
 
     def age_s(self) -> float:
         return self.clock() - self.stamp if self.stamp is not None else math.inf
@@ -158,6 +165,7 @@ class Vehicle:
 
         def on_armed(a):
             t.armed = bool(a)
+            t.armed_seen = True
             t.stamp = t.clock()
 
         def on_landed(s):
