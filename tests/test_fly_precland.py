@@ -58,3 +58,10 @@ def test_fly_precland_lands_within_10_cm_and_replays(tmp_path):
                          timeout=60)
     assert rep.returncode == 0, rep.stdout + rep.stderr
     assert "outcome: landed" in rep.stdout and f"touchdown error: {res['touchdown_error_m']:.2f} m" in rep.stdout, rep.stdout
+    # the recording shows the companion's target and the autopilot's own estimate (its LANDING_TARGET), both on the marker
+    from mavland.companion.recording import read_recording
+
+    rec = read_recording(rrd)
+    assert rec.complete and "/world/autopilot_target" in rec.entities and "/world/target_estimate" in rec.entities
+    ap_err = rec.scalars["/autopilot/target_error_m"]
+    assert len(ap_err) > 20 and ap_err[-1][1] < 0.05, ap_err[-5:]

@@ -31,7 +31,8 @@ import time
 
 from sitl.errors import ExitCode
 from sitl.mavlink_autopilot import MODE_PRECLAND, custom_mode
-from sitl.mavlink_server import MAV_CMD_NAV_LAND
+from sitl.mavlink_server import MAV_CMD_NAV_LAND, MAV_CMD_SET_MESSAGE_INTERVAL
+from sitl.mavlink_telemetry import LANDING_TARGET as LANDING_TARGET_ID
 from sitl.precland import LANDING_TARGET_TYPE_VISION_FIDUCIAL, MAV_FRAME_LOCAL_NED, PrecLandMode
 
 log = logging.getLogger(__name__)
@@ -40,6 +41,7 @@ __all__ = ["TargetStreamer", "run_precland", "in_process_refused", "PRECLAND_CUS
 
 PRECLAND_CUSTOM_MODE = custom_mode(MODE_PRECLAND)  # PX4 AUTO.PRECLAND: main 4, sub 9
 ACK_TRIES, ACK_WAIT_S = 3, 0.5  # as MAVSDK's own command retries (wall)
+AUTOPILOT_TARGET_HZ = 10.0  # the autopilot's estimate, for the recording (sim Hz)
 MODE_CONFIRM_S = 3.0  # wall: AUTO.PRECLAND must show in a HEARTBEAT this soon after the ACK (MAVSDK's rule for modes)
 
 
@@ -61,6 +63,7 @@ class TargetStreamer:
         self.custom_mode: int | None = None
         self.acks: dict[int, int] = {}
         self.texts: list[str] = []
+        self.autopilot_target: tuple[float, float, float, float] | None = None  # (t_s, n, e, d): the autopilot's estimate
         self.sent = 0
         self.send_errors = 0
         self._texts_read = 0
@@ -68,7 +71,8 @@ class TargetStreamer:
 
     async def start(self) -> None:
         self._tasks = [asyncio.create_task(self._consume(name, cb)) for name, cb in
-                       (("HEARTBEAT", self._on_heartbeat), ("COMMAND_ACK", self._on_ack), ("STATUSTEXT", self._on_text))]
+                       (("HEARTBEAT", self._on_heartbeat), ("COMMAND_ACK", self._on_ack), ("STATUSTEXT", self._on_text),
+                        ("LANDING_TARGET", self._on_target))]
         await asyncio.sleep(0)
 
     async def _consume(self, name: str, cb) -> None:
@@ -89,6 +93,10 @@ class TargetStreamer:
 
     def _on_ack(self, f: dict) -> None:
         self.acks[int(f["command"])] = int(f["result"])
+
+    def _on_target(self, f: dict) -> None:
+        if int(f.get("position_valid", 0)) == 1:
+            self.autopilot_target = (int(f["time_usec"]) / 1e6, float(f["x"]), float(f["y"]), float(f["z"]))
 
     def _on_text(self, f: dict) -> None:
         text = str(f.get("text", ""))
@@ -155,6 +163,10 @@ async def run_precland(flight):
     system = flight.vehicle._system  # the MAVSDK System of the vehicle adapter (one link, one companion)
     streamer = TargetStreamer(system, _autopilot_sysid(system, flight.o.connect))
     await streamer.start()
+    # the autopilot's estimate on our link too, for the recording (the SITL streams it on its ground-truth link)
+    if await streamer.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, LANDING_TARGET_ID, 1e6 / AUTOPILOT_TARGET_HZ) != 0:
+        log.info("precland: the autopilot does not stream its landing-target estimate (SET_MESSAGE_INTERVAL refused)")
+    logged_target = None
     dt = 1.0 / d.decision_rate_hz
     t0 = flight.sim_now()
     src.fault_t0 = flight.offboard_t_s = t0  # fault windows (--fault) count from here, as from offboard's start
@@ -192,6 +204,9 @@ async def run_precland(flight):
                 if o.log_images:
                     flight.flog.frame(frame.t_s, frame.image, bgr=src.bgr)
             flight._status()
+            if streamer.autopilot_target is not None and streamer.autopilot_target is not logged_target:
+                logged_target = streamer.autopilot_target
+                flight.flog.autopilot_target(t_dec, logged_target[1:], flight.marker_ne if flight.gt is not None else None)
             if flight.handover_t_s is None and commanded_wall is not None and flight._alt_m() <= d.land_altitude_m:
                 # where an offboard flight hands over to AUTO.LAND: the same figures (time, distance) for comparison
                 flight.handover_error_m, flight.handover_t_s = flight._horizontal_error(), t_dec

@@ -200,6 +200,18 @@ class FlightLog:
             if marker_ne is not None:
                 self.rec.log("controller/target_error_m", rr.Scalars(float(np.hypot(n - marker_ne[0], e - marker_ne[1]))))
 
+    def autopilot_target(self, t_s: float, target_ned, marker_ne=None) -> None:
+        """The autopilot's own landing-target estimate (--controller precland: its LANDING_TARGET, docs/PRECLAND.md)."""
+        if not self.enabled:
+            return
+        self.t(t_s)
+        n, e, d = (float(v) for v in target_ned)
+        self.rec.log("autopilot/target/n", rr.Scalars(n))
+        self.rec.log("autopilot/target/e", rr.Scalars(e))
+        self.rec.log("world/autopilot_target", rr.Points3D([[n, e, d]], colors=[[255, 140, 0]], radii=[0.03]))
+        if marker_ne is not None:
+            self.rec.log("autopilot/target_error_m", rr.Scalars(float(np.hypot(n - marker_ne[0], e - marker_ne[1]))))
+
     def status(self, t_s: float, mode: str, armed: bool) -> None:
         if not self.enabled:
             return
