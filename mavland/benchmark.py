@@ -442,6 +442,7 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
         "controller_stats": stats,
         "sitl_instance": int(inst),
         "handover_error_m": result.get("handover_error_m"), "handover_t_s": result.get("handover_t_s"),
+        "actions": result.get("actions"),
         "sitl": {"lockstep": bool(lockstep), "speed": float(speed), "sim_time_s": sitl_doc.get("sim_time_s"),
                  "lockstep_stats": sitl_doc.get("lockstep"), "companion_lockstep": result.get("lockstep"),
                  "sim_lag_ms_max": result.get("sim_lag_ms_max"), "failsafes": [f.get("name") for f in result.get("failsafes") or []]},

@@ -262,3 +262,34 @@ def test_lockstep_on_against_a_real_time_sitl_is_refused(tmp_path):
     assert r.returncode == 3 and res["outcome"] == "refused", r.stderr[-3000:]
     assert "does not run in lockstep" in r.stderr
     assert "Armed by external command" not in text
+
+
+def test_sitl_killed_mid_flight_in_lockstep_is_a_link_loss(tmp_path):
+    """The companion's sim-time timers stop with the SITL's clock; a SITL that is gone (no holds, no
+    samples) is still noticed within seconds of wall time: LINK_LOST (exit 5), no hang."""
+    import threading
+
+    inst = INSTANCE + 2
+    with SitlProcess("--config", str(DEMO_WORLD), "--lockstep", instance=inst, speed=10.0) as sitl:
+        p = subprocess.Popen([sys.executable, "-m", "mavland", "fly", "--connect", companion_url(inst), "--policy",
+                              str(CARD), "--world", str(DEMO_WORLD), "--no-images",
+                              "--result-json", str(tmp_path / "r.json")],
+                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        lines: list[str] = []
+        reader = threading.Thread(target=lambda: lines.extend(iter(p.stderr.readline, "")), daemon=True)
+        reader.start()
+        deadline = time.monotonic() + 60
+        while not any("OFFBOARD -> DESCEND" in x for x in lines):
+            assert time.monotonic() < deadline and p.poll() is None, "".join(lines)[-3000:]
+            time.sleep(0.02)
+        time.sleep(0.5)  # mid-descent (x10 cap: 5 s of the 26 s descent)
+        sitl.proc.kill()
+        t_kill = time.monotonic()
+        p.wait(60)
+        took = time.monotonic() - t_kill
+        reader.join(5)
+        seen, rest = "".join(lines), ""
+    res = json.loads((tmp_path / "r.json").read_text())
+    assert p.returncode == 5 and res["outcome"] == "link_lost", (seen + rest)[-3000:]
+    assert res["touchdown_error_m"] is None and not res["touched_down"]
+    assert took < 15, took

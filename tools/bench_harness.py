@@ -134,8 +134,10 @@ def via_sitl(a) -> int:
             })
         if a.compare:
             t0 = time.perf_counter()
-            inproc = B.run_cells([spec], [suite], a.episodes, 1)[(0, 0)]
+            inproc = _inprocess_with_actions(spec, suite, a.episodes)
             res["inprocess_wall_s"] = round(time.perf_counter() - t0, 1)
+            same = [s_.get("actions") is not None and s_["actions"][:len(i_["actions"])] == i_["actions"]
+                    for s_, i_ in zip(first, inproc)]
             both = [(s_, i_) for s_, i_ in zip(first, inproc)
                     if i_["outcome"] == "landed" and s_["handover_error_m"] is not None]
             d_hand = [abs(s_["handover_error_m"] - i_["touchdown_error_m"]) for s_, i_ in both]
@@ -149,6 +151,9 @@ def via_sitl(a) -> int:
                 "inprocess_outcomes": _count(r["outcome"] for r in inproc),
                 "sitl_outcomes": _count(r["outcome"] for r in first),
                 "landed_in_both": len(both),
+                # decision for decision, the via-SITL flight chose the in-process episode's actions until
+                # that episode ended (the env ends at the land altitude or on its marker-lost / cube rules)
+                "same_decisions_until_the_inprocess_end": sum(same),
                 "handover_within_1cm_of_inprocess_touchdown": sum(1 for d in d_hand if d <= 0.01),
                 "handover_diff_m_p50_p95_max": [_pct(d_hand, 50), _pct(d_hand, 95), max(d_hand) if d_hand else None],
                 "touchdown_within_1cm_of_inprocess": sum(1 for d in d_td if d <= 0.01),
@@ -166,6 +171,41 @@ def via_sitl(a) -> int:
     out["load_avg_1min_at_end"] = round(os.getloadavg()[0], 2)
     print(json.dumps(out, indent=1))
     return 0
+
+
+def _inprocess_with_actions(spec, suite, episodes: int) -> list[dict]:
+    """The suite's first episodes in-process (`mavland.evaluate.run_episode`, as `run_cells` runs them),
+    with the policy's action indices recorded per decision."""
+    from mavland.evaluate import _policy_obs_spec, config_for_policy, run_episode
+    from mavland.landing_env import LandingEnv
+
+    src = spec.source()
+    static = src.load_static()
+    out, envs = [], {}
+    for i, k, seed in suite.episode_plan(episodes):
+        if k not in envs:
+            cfg = suite.conditions[k].env_config
+            if static is not None:
+                cfg = config_for_policy(cfg, _policy_obs_spec(static, src))
+            env = LandingEnv(cfg)
+            envs[k] = (env, src.build(env, static))
+        env, pol = envs[k]
+        acts: list[str] = []
+        act = pol.act
+
+        def recording(obs, _act=act, _acts=acts):
+            a_ = _act(obs)
+            _acts.append(str(int(a_)))
+            return a_
+
+        pol.act = recording
+        try:
+            rec = run_episode(env, pol, seed, i)
+        finally:
+            pol.act = act
+        rec["actions"] = "".join(acts)
+        out.append(rec)
+    return out
 
 
 def _count(items) -> dict:

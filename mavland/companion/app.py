@@ -69,6 +69,10 @@ LOCKSTEP_MODES = ("auto", "on", "off")
 # In lockstep the next frame comes as soon as the SITL has stepped one period (milliseconds); wait
 # up to the SITL's own grant timeout plus a margin before calling the frame missing.
 LOCKSTEP_FRAME_WAIT_S = 3.0
+# The SITL's ground-truth clock silent this long (wall): it is gone or stopped. In lockstep the
+# telemetry-age timer runs on that clock, so this is how a lockstep flight notices a lost SITL.
+SITL_SILENT_S = 2.0
+TELEMETRY_CATCHUP_S = 0.2  # lockstep: wall seconds a grant waits for MAVSDK's telemetry to catch up
 
 
 class FlightError(RuntimeError):
@@ -213,6 +217,7 @@ class Flight:
         self.steps = 0
         self.latencies_ms: list[float] = []
         self.actions_hist = [0] * A.N_ACTIONS
+        self.action_log: list[str] = []  # per decision: the action index, "-" for a failsafe's or a continuous command
         self.events: list[dict] = []
         self.history: list[tuple[str, str, str]] = []  # (from, to, why)
         self._task: asyncio.Task | None = None
@@ -226,6 +231,9 @@ class Flight:
         self._logged_pose = None
         self.ls: LockstepClient | None = None  # lockstep with the SITL (None: real time)
         self.sim_lags_ms: list[float] = []  # sim time between a frame and its setpoint (0 in lockstep)
+        self._tel_updates_at_grant = 0
+        self.tel_catchup_waits = 0  # lockstep grants that waited for MAVSDK's telemetry
+        self.tel_catchup_timeouts = 0  # ... and did not get it within TELEMETRY_CATCHUP_S
 
     # ================================================================ the machine
     async def run(self) -> int:
@@ -447,8 +455,14 @@ class Flight:
         if self.gt is not None and self.gt.latest is not None:
             target = self.gt.latest.t_s + dt
             if self.lockstep:
-                self.ls.grant(target)
-            await self.gt.wait_until(target, LOCKSTEP_FRAME_WAIT_S if self.lockstep else max(1.0, 5 * dt))
+                await self._grant(target)
+                if await self.gt.wait_until(target, LOCKSTEP_FRAME_WAIT_S) is None:
+                    # granted, and the SITL's clock did not move: it is gone (or stopped); the sim-time
+                    # link-loss timer cannot run without its clock, so this is the link loss
+                    raise FlightError(f"lockstep: the SITL did not advance sim time for {LOCKSTEP_FRAME_WAIT_S:g} s "
+                                      f"wall after a grant to {target:.2f} s (SITL stopped?)", ExitCode.LINK_LOST)
+            else:
+                await self.gt.wait_until(target, max(1.0, 5 * dt))
         else:
             await asyncio.sleep(dt)
 
@@ -459,7 +473,12 @@ class Flight:
         return max(0.1, (b.t_s - a.t_s) / max(1e-3, b.wall_s - a.wall_s))
 
     def _link_lost(self) -> bool:
-        return self.tel.age_s() > self.o.failsafe.CMP_LINK_T
+        if self.tel.age_s() > self.o.failsafe.CMP_LINK_T:
+            return True
+        # lockstep: telemetry age runs on the SITL's clock, which stops with the SITL; a holding SITL
+        # still sends its hold notices, a gone one sends nothing
+        heard = self.gt.heard_wall_s if self.lockstep else None
+        return heard is not None and asyncio.get_running_loop().time() - heard > SITL_SILENT_S
 
     async def _wait_landed_disarmed(self, what: str) -> None:
         """Bounded wait (land_timeout_s wall) until the vehicle is disarmed on the ground; disarms it
@@ -755,9 +774,9 @@ class Flight:
             frame = await src.frame_at(t_k, LOCKSTEP_FRAME_WAIT_S if self.lockstep else o.frame_wait_s)
         except TimeoutError:  # a live camera that does not answer: no frame (the camera failsafe decides)
             frame = None
-        if self.gt is not None and self.gt.latest is not None and asyncio.get_running_loop().time() - self.gt.latest.wall_s > 2.0:
-            raise FlightError("the SITL's ground-truth clock stopped for > 2 s wall (the sim camera and every sim-time "
-                              "timer depend on it)")
+        if self.gt is not None and self.gt.latest is not None and asyncio.get_running_loop().time() - self.gt.latest.wall_s > SITL_SILENT_S:
+            raise FlightError(f"the SITL's ground-truth clock stopped for > {SITL_SILENT_S:g} s wall (the sim camera and every "
+                              "sim-time timer depend on it)", ExitCode.LINK_LOST)
         t_in = time.perf_counter()
         fresh = frame is not None and frame.t_s > self._last_frame_t
         if fresh:
@@ -817,6 +836,7 @@ class Flight:
         self.steps += 1
         if act >= 0 and cmd.kind is CommandKind.POLICY:
             self.actions_hist[act] += 1
+        self.action_log.append(str(act) if act >= 0 and cmd.kind is CommandKind.POLICY else "-")
         if fresh:
             self.latencies_ms.append(lat_ms)
             if self.gt is not None and self.gt.latest is not None:  # how far sim time ran on meanwhile
@@ -841,8 +861,29 @@ class Flight:
             self.event(f"no landing after {o.max_flight_s:.0f} s of {who} control: LAND", "ERROR", name="timeout")
             return "timeout", "max flight time"
         if self.lockstep:  # the loop goes on: the next period may start (an ending loop grants nothing)
-            self.ls.grant(t0 + self._k * dt, sp)
+            await self._grant(t0 + self._k * dt, sp)
         return None
+
+    async def _grant(self, until_s: float, setpoint: tuple[float, float, float] | None = None) -> None:
+        """Lockstep: let the SITL run to `until_s` once MAVSDK's telemetry has caught up."""
+        await self._telemetry_caught_up()
+        self.ls.grant(until_s, setpoint)
+
+    async def _telemetry_caught_up(self) -> None:
+        """Lockstep: MAVSDK's telemetry arrives through its own threads, in wall time, while the SITL may
+        run 50x real time; a MAVSDK thread that falls 30 ms behind would be 1.5 s of sim time without
+        telemetry, a false link loss. So before each grant, wait (at most TELEMETRY_CATCHUP_S wall)
+        for a position message newer than the previous grant: telemetry keeps pace with sim time, and
+        a dead API link still runs out of telemetry in sim time (CMP_LINK_T) after a few wall seconds."""
+        n0 = self._tel_updates_at_grant
+        if self.tel.position_updates <= n0:
+            t_end = time.perf_counter() + TELEMETRY_CATCHUP_S
+            self.tel_catchup_waits += 1
+            while self.tel.position_updates <= n0 and time.perf_counter() < t_end:
+                await asyncio.sleep(0.001)
+            if self.tel.position_updates <= n0:
+                self.tel_catchup_timeouts += 1
+        self._tel_updates_at_grant = self.tel.position_updates
 
     def _log_mode_change(self, prev: str, mode: str, t: float) -> None:
         lvl = "WARN" if mode in ("hold", "climb") else ("ERROR" if mode == "abort" else "INFO")
@@ -953,13 +994,15 @@ class Flight:
             "camera": self.o.camera,
             "decisions": self.steps,
             "action_histogram": self.actions_hist if (d is None or d.quantised) else None,
+            "actions": "".join(self.action_log) if (d is None or d.quantised) else None,
             "failsafes": [e for e in self.events if e["name"] not in ("info", "connected", "armed", "airborne", "lockstep", "offboard", "handover", "land_commanded", "disarmed",
                                                                       "controller_acquire", "controller_track", "controller_final")],
             "latency_ms_p50": float(np.percentile(lat, 50)) if self.latencies_ms else math.nan,
             "latency_ms_p99": float(np.percentile(lat, 99)) if self.latencies_ms else math.nan,
             "sim_lag_ms_p50": float(np.percentile(self.sim_lags_ms, 50)) if self.sim_lags_ms else math.nan,
             "sim_lag_ms_max": float(np.max(self.sim_lags_ms)) if self.sim_lags_ms else math.nan,
-            "lockstep": None if self.ls is None else self.ls.stats(),
+            "lockstep": None if self.ls is None else {**self.ls.stats(), "telemetry_catchup_waits": self.tel_catchup_waits,
+                                                      "telemetry_catchup_timeouts": self.tel_catchup_timeouts},
             "final": self.o.final,
             "states": [f"{a}->{b}" for a, b, _ in self.history],
         }

@@ -49,6 +49,8 @@ class _Proto(asyncio.DatagramProtocol):
             msgs = self.mav.parse_buffer(data) or []
         except Exception:  # noqa: BLE001 - a bad datagram must never kill the feed
             return
+        if msgs:
+            self.feed.heard_wall_s = asyncio.get_running_loop().time()
         for m in msgs:
             mid = m.get_msgId()
             if mid == mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
@@ -82,6 +84,7 @@ class GroundTruthFeed:
         self.lockstep_timeout_s: float | None = None
         self.on_lockstep = None  # callback(hold_s) at each hold notice
         self.send_errors = 0
+        self.heard_wall_s: float | None = None  # loop time of the newest message of any kind (holds and repeats too)
         self._lpn = None  # the newest true LOCAL_POSITION_NED on this link
         self.precise = 0  # samples whose position came from LOCAL_POSITION_NED
 

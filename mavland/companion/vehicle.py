@@ -53,6 +53,7 @@ class Telemetry:
     mode: str = "UNKNOWN"
     armed: bool = False
     armed_seen: bool = False  # `armed` came from the autopilot (not the default)
+    position_updates: int = 0  # position/velocity messages received so far
     landed: str = "UNKNOWN"  # MAVSDK LandedState name: ON_GROUND, IN_AIR, TAKING_OFF, LANDING
     stamp: float | None = None  # `clock()` at the latest telemetry of any kind (None: none yet)
     mode_changes: list[tuple[float, str]] = field(default_factory=list)
@@ -155,6 +156,7 @@ class Vehicle:
             t.pos_ned_m = (pv.position.north_m, pv.position.east_m, pv.position.down_m)
             t.vel_ned_mps = (pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s)
             t.stamp = t.clock()
+            t.position_updates += 1
 
         def on_mode(m):
             name = getattr(m, "name", str(m))
