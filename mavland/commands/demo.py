@@ -30,6 +30,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--speed", type=float, default=3.0, help="SITL speed (sim seconds per wall second, default 3)")
     p.add_argument("--instance", type=int, default=0, help="SITL instance (ports +N)")
     p.add_argument("--out", default="out/demo/run.rrd", help="recording to write")
+    p.add_argument("--lockstep", action="store_true",
+                   help="run the SITL in lockstep with the companion (--speed becomes a cap; 0 = none): the flight "
+                        "is the same on any machine load (docs/SITL.md, 'Lockstep')")
 
 
 _SIGNAL_EXIT = {signal.SIGINT: ExitCode.INTERRUPTED, signal.SIGTERM: ExitCode.TERMINATED, signal.SIGHUP: ExitCode.HANGUP}
@@ -78,7 +81,8 @@ def run(args: argparse.Namespace) -> int:
     with open(sitl_log, "w") as fh, _forward_signals(got) as forward:
         try:  # both children in sessions of their own: the terminal's Ctrl-C reaches only this process,
             # which forwards it once to the companion and stops the SITL only after the companion is done
-            sitl, _ = start_sitl(["--config", args.world, "--speed", str(args.speed), "--instance", str(n), "--gcs-port", "0"],
+            sitl, _ = start_sitl(["--config", args.world, "--speed", str(args.speed), "--instance", str(n), "--gcs-port", "0",
+                                  *(["--lockstep", "--lockstep-timeout", "30"] if args.lockstep else [])],
                                  fh, new_session=True)
         except SitlStartError as exc:
             print(f"mavland demo: error: {exc.args[0].splitlines()[0]} (see {sitl_log})", file=sys.stderr)
@@ -86,7 +90,8 @@ def run(args: argparse.Namespace) -> int:
         try:
             if got:  # a signal while the SITL was starting: nothing flew
                 return _SIGNAL_EXIT.get(got[0], ExitCode.INTERRUPTED)
-            print(f"SITL running (instance {n}, speed x{args.speed}, world {args.world}); flying {policy}", flush=True)
+            pace = f"lockstep, at most x{args.speed:g}" if args.lockstep else f"speed x{args.speed:g}"
+            print(f"SITL running (instance {n}, {pace}, world {args.world}); flying {policy}", flush=True)
             fly = subprocess.Popen([sys.executable, "-m", "mavland", "fly", "--connect", companion_url(n), "--policy", str(policy),
                                     "--world", args.world, "--save", str(out), "--result-json", str(result_path)],
                                    start_new_session=True, preexec_fn=die_with_parent)
