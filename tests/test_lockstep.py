@@ -293,3 +293,31 @@ def test_sitl_killed_mid_flight_in_lockstep_is_a_link_loss(tmp_path):
     assert p.returncode == 5 and res["outcome"] == "link_lost", (seen + rest)[-3000:]
     assert res["touchdown_error_m"] is None and not res["touched_down"]
     assert took < 15, took
+
+
+def test_benchmark_realtime_pacing_stays_available(tmp_path):
+    """`--sitl-realtime`: no lockstep, the SITL paced at --sitl-speed; still the in-process episode's
+    start and world, flown by the companion in real time."""
+    from mavland.benchmark import parse_controller, run_sitl_episode
+    from mavland.suites import load_suite
+
+    suite = load_suite("paper")
+    (i, k, seed), = suite.episode_plan(1)
+    rec = run_sitl_episode(parse_controller(f"policy:{CARD}"), suite, i, k, seed, tmp_path, speed=4.0, lockstep=False,
+                           timeout_s=120.0)
+    assert rec["outcome"] == "landed" and rec["touchdown_error_m"] < 0.2, rec
+    assert rec["sitl"]["lockstep"] is False and rec["sitl"]["lockstep_stats"] is None
+    assert rec["sitl"]["companion_lockstep"] is None and rec["sitl"]["speed"] == 4.0
+    assert "already airborne" in (tmp_path / f"{suite.name}_{i}.fly.log").read_text()
+
+
+@pytest.mark.parametrize("args, text", [
+    (["--sitl-realtime", "--sitl-speed", "30"], "--sitl-speed = 30 with --sitl-realtime"),
+    (["--sitl-speed", "-1"], "--sitl-speed = -1 in lockstep"),
+    (["--sitl-speed", "nan"], "--sitl-speed = nan in lockstep"),
+])
+def test_benchmark_rejects_absurd_sitl_speeds(args, text, tmp_path):
+    r = subprocess.run([sys.executable, "-m", "mavland", "benchmark", "--via", "sitl", "--controllers", f"policy:{CARD}",
+                        "--suites", "paper", "--episodes", "1", "--out", str(tmp_path), *args],
+                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and text in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
