@@ -152,9 +152,10 @@ class _CellWorker:
 
 
 def run_cells(specs: Sequence[ControllerSpec], suites: Sequence[Suite], episodes: int | None = None,
-              workers: int = 1, progress: Callable[[int, int], None] | None = None
+              workers: int = 1, progress: Callable[[int, int], None] | None = None, ray: str | None = None
               ) -> dict[tuple[int, int], list[dict[str, Any]]]:
-    """All episodes of every (controller, suite) cell; records keyed by (controller idx, suite idx)."""
+    """All episodes of every (controller, suite) cell; records keyed by (controller idx, suite idx).
+    `ray`: the episodes run as Ray tasks (`mavland.pool.run_jobs`), with the same records."""
     jobs = []
     for si, s in enumerate(suites):
         plan = s.episode_plan(episodes)
@@ -162,7 +163,7 @@ def run_cells(specs: Sequence[ControllerSpec], suites: Sequence[Suite], episodes
             jobs.extend((ci, si, k, i, seed) for i, k, seed in plan)
     out: dict[tuple[int, int], list[dict[str, Any]]] = {(ci, si): [] for ci in range(len(specs)) for si in range(len(suites))}
     make_worker = functools.partial(_CellWorker, list(specs), list(suites))
-    for done, (job, rec) in enumerate(zip(jobs, run_jobs(make_worker, jobs, workers)), start=1):
+    for done, (job, rec) in enumerate(zip(jobs, run_jobs(make_worker, jobs, workers, ray=ray)), start=1):
         out[(job[0], job[1])].append(rec)
         if progress:
             progress(done, len(jobs))
@@ -498,7 +499,7 @@ def run_cells_sitl(specs: Sequence[ControllerSpec], suites: Sequence[Suite], epi
 def run_benchmark(specs: Sequence[ControllerSpec], suites: Sequence[str | Suite], out_dir: str | Path,
                   episodes: int | None = None, workers: int = 1, via: str = "inprocess",
                   progress: Callable[[int, int], None] | None = None, sitl_speed: float | None = None,
-                  sitl_lockstep: bool = True) -> dict[str, Any]:
+                  sitl_lockstep: bool = True, ray: str | None = None) -> dict[str, Any]:
     """Run the cells, write one JSON per cell, then the summary, table and charts of out_dir.
 
     `via="sitl"`: every episode through the MAVLink SITL and the companion (`run_sitl_episode`),
@@ -507,6 +508,8 @@ def run_benchmark(specs: Sequence[ControllerSpec], suites: Sequence[str | Suite]
     in-process cells of the same controller."""
     if via not in ("inprocess", "sitl"):
         raise ValueError(f"via={via!r}: use 'inprocess' or 'sitl'")
+    if ray is not None and via != "inprocess":
+        raise ValueError("ray: only in-process episodes run on Ray (not --via sitl)")
     if episodes is not None and episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     labels = [s.label for s in specs]
@@ -520,7 +523,7 @@ def run_benchmark(specs: Sequence[ControllerSpec], suites: Sequence[str | Suite]
         res = run_cells_sitl(specs, suite_objs, episodes, out / "sitl", progress, sitl_speed, sitl_lockstep, workers)
         specs = [ControllerSpec(f"{s.label}@sitl", s.kind, s.ref) for s in specs]
     else:
-        res = run_cells(specs, suite_objs, episodes, workers, progress)
+        res = run_cells(specs, suite_objs, episodes, workers, progress, ray=ray)
     wall = time.perf_counter() - t0
     n_cells = len(res)
     for (ci, si), recs in res.items():

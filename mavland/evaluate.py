@@ -258,8 +258,12 @@ def evaluate(
     workers: int = 1,
     progress: bool = True,
     keep_episodes: bool = False,
+    ray: str | None = None,
 ) -> dict[str, Any]:
     """Run `episodes` seeded episodes and return the JSON-able result.
+
+    `ray`: run the episodes as Ray tasks (`mavland.cluster`; "local" or a cluster address,
+    `workers` 0 = one actor per cluster CPU); the records are the same as with the local pool.
 
     `source` is a PolicySource or, in-process only (workers=1 or a picklable factory), any
     `factory(env) -> policy`. With a policy card / checkpoint whose observation spec is known,
@@ -277,7 +281,7 @@ def evaluate(
             if want is not None and tuple(want) != cfg.observation.shape:
                 raise ValueError(f"policy input shape {tuple(want)} != env observation shape {cfg.observation.shape}")
     jobs = [(i, episode_seed(seed, i)) for i in range(episodes)]
-    workers = max(1, min(int(workers), episodes))
+    workers = max(1, min(int(workers), episodes)) if ray is None else max(0, min(int(workers), episodes))
     t0 = time.perf_counter()
     records: list[dict[str, Any]] = []
     bar = None
@@ -287,9 +291,9 @@ def evaluate(
         bar = tqdm(total=episodes, desc="eval", unit="ep", dynamic_ncols=True)
     src = source if isinstance(source, PolicySource) else _FactorySource(source)
     # in this process the loaded policy is reused; worker processes load their own
-    make_worker = functools.partial(_EpisodeWorker, src, cfg, static if workers == 1 else None)
+    make_worker = functools.partial(_EpisodeWorker, src, cfg, static if workers == 1 and ray is None else None)
     try:
-        for rec in run_jobs(make_worker, jobs, workers, chunksize=max(1, min(8, episodes // (4 * workers)))):
+        for rec in run_jobs(make_worker, jobs, workers, chunksize=max(1, min(8, episodes // (4 * max(1, workers)))), ray=ray):
             records.append(rec)
             if bar is not None:
                 bar.update(1)
@@ -305,7 +309,7 @@ def evaluate(
         "policy": source.describe() if isinstance(source, PolicySource) else {"kind": "factory", "ref": repr(source)},
         **summarize_episodes(records),
         "observation": {k: observation_spec(cfg)[k] for k in ("shape", "layout", "grayscale", "frame_stack")},
-        "run": {"workers": workers, "wall_s": wall, "episodes_per_s": episodes / wall if wall > 0 else None,
+        "run": {"workers": workers, "ray": ray, "wall_s": wall, "episodes_per_s": episodes / wall if wall > 0 else None,
                 "cpu_count": os.cpu_count()},
     }
     if keep_episodes:

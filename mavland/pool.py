@@ -6,6 +6,8 @@ process runs, so a worker can cache its envs and loaded policies. With `workers=
 here, in order; otherwise in `workers` spawned processes (no fork: torch and onnxruntime threads
 do not survive it), each limited to one torch / OpenCV thread. Results come back in job order,
 so a run's result never depends on the worker count as long as each job is self-contained.
+`ray=ADDRESS` runs the same jobs on Ray actors instead (`mavland.cluster`: "local" starts a local
+Ray, anything else is a cluster address; `workers` 0 = one actor per cluster CPU), same contract.
 """
 
 from __future__ import annotations
@@ -63,8 +65,13 @@ def _call(job: Any) -> Any:
 
 
 def run_jobs(make_worker: Callable[[], Callable[[J], R]], jobs: Sequence[J], workers: int = 1,
-             chunksize: int = 1) -> Iterator[R]:
-    """Yield `worker(job)` for every job, in job order."""
+             chunksize: int = 1, ray: str | None = None) -> Iterator[R]:
+    """Yield `worker(job)` for every job, in job order (`ray`: on Ray actors, see `mavland.cluster`)."""
+    if ray is not None:
+        from mavland.cluster import run_jobs_ray
+
+        yield from run_jobs_ray(make_worker, jobs, workers, address=ray)
+        return
     workers = max(1, min(int(workers), len(jobs)))
     if workers == 1:
         worker = make_worker()

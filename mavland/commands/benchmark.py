@@ -35,7 +35,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="suite names (suites/NAME.toml) or .toml paths (default: every suite in suites/)")
     parser.add_argument("--episodes", type=int, default=None,
                         help="episodes per cell (default: each suite's own count); episode i is the same for every controller")
-    parser.add_argument("--workers", type=int, default=1, help="parallel worker processes (results do not depend on it)")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="parallel worker processes, default 1 (with --ray: Ray actors, default one per cluster CPU); "
+                             "results do not depend on it")
+    parser.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                        help="run the episodes as Ray tasks (`pip install -e \".[cluster]\"`): no value starts a local Ray, "
+                             "ADDRESS (auto, HOST:6379, ray://HOST:10001) joins a cluster; same results (docs/CLUSTER.md)")
     parser.add_argument("--out", type=Path, default=Path("out/benchmark"), help="output folder (cells accumulate)")
     parser.add_argument("--via", choices=("inprocess", "sitl"), default="inprocess",
                         help="inprocess: LandingEnv in this process; sitl: through the MAVLink SITL + companion")
@@ -81,7 +86,24 @@ def run(args: argparse.Namespace) -> int:
     if args.episodes is not None and not 1 <= args.episodes <= MAX_EPISODES:
         _error(f"--episodes = {args.episodes}: must be in 1..{MAX_EPISODES}")
         return ExitCode.USAGE
-    if not 1 <= args.workers <= max_workers():
+    from mavland.cluster import MAX_RAY_WORKERS, RayMissing, require_ray
+
+    if args.ray is not None and args.via != "inprocess":
+        _error("--ray runs in-process episodes only; --via sitl runs on this machine (--workers SITL + companion pairs)")
+        return ExitCode.USAGE
+    if args.ray is not None:
+        try:
+            require_ray()
+        except RayMissing as exc:
+            _error(str(exc))
+            return ExitCode.USAGE
+        if args.workers is not None and not 1 <= args.workers <= MAX_RAY_WORKERS:
+            _error(f"--workers = {args.workers} with --ray: must be in 1..{MAX_RAY_WORKERS} (Ray actors)")
+            return ExitCode.USAGE
+        args.workers = args.workers or 0  # 0: one actor per cluster CPU
+    elif args.workers is None:
+        args.workers = 1
+    elif not 1 <= args.workers <= max_workers():
         _error(f"--workers = {args.workers}: must be in 1..{max_workers()} (4 per CPU; more only costs memory)")
         return ExitCode.USAGE
     if args.sitl_speed is not None and args.sitl_realtime and not (math.isfinite(args.sitl_speed) and 0 < args.sitl_speed <= MAX_SITL_SPEED):
@@ -110,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         summary = run_benchmark(specs, suites, args.out, episodes=args.episodes, workers=args.workers,
                                 via=args.via, progress=progress, sitl_speed=args.sitl_speed,
-                                sitl_lockstep=not args.sitl_realtime)
+                                sitl_lockstep=not args.sitl_realtime, ray=args.ray)
     except (OSError, ValueError, KeyError, ImportError, SitlStartError) as exc:
         _error(one_line(exc))
         return ExitCode.ERROR

@@ -19,7 +19,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preset", choices=("randomized", "paper"), default="randomized", help="start distribution")
     parser.add_argument("--episodes", type=int, default=200, help="number of episodes (default 200)")
     parser.add_argument("--seed", type=int, default=0, help="run seed; episode i resets with a seed derived from (seed, i)")
-    parser.add_argument("--workers", type=int, default=1, help="parallel worker processes (results do not depend on it)")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="parallel worker processes, default 1 (with --ray: Ray actors, default one per cluster CPU); "
+                             "results do not depend on it")
+    parser.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                        help="run the episodes as Ray tasks (`pip install -e \".[cluster]\"`): no value starts a local Ray, "
+                             "ADDRESS (auto, HOST:6379, ray://HOST:10001) joins a cluster; same results (docs/CLUSTER.md)")
     parser.add_argument("--wind", action="store_true", help="randomized preset with wind (0..1 m/s + gusts)")
     parser.add_argument("--image-effects", action="store_true", help="randomized preset with sensor noise/exposure/blur")
     parser.add_argument("--episodes-detail", action="store_true", help="include per-episode records in the JSON")
@@ -41,7 +46,21 @@ def run(args: argparse.Namespace) -> int:
     if not 1 <= args.episodes <= MAX_EPISODES:
         _error(f"--episodes = {args.episodes}: must be in 1..{MAX_EPISODES}")
         return ExitCode.USAGE
-    if not 1 <= args.workers <= max_workers():
+    from mavland.cluster import MAX_RAY_WORKERS, RayMissing, require_ray
+
+    if args.ray is not None:
+        try:
+            require_ray()
+        except RayMissing as exc:
+            _error(str(exc))
+            return ExitCode.USAGE
+        if args.workers is not None and not 1 <= args.workers <= MAX_RAY_WORKERS:
+            _error(f"--workers = {args.workers} with --ray: must be in 1..{MAX_RAY_WORKERS} (Ray actors)")
+            return ExitCode.USAGE
+        args.workers = args.workers or 0  # 0: one actor per cluster CPU
+    elif args.workers is None:
+        args.workers = 1
+    elif not 1 <= args.workers <= max_workers():
         _error(f"--workers = {args.workers}: must be in 1..{max_workers()} (4 per CPU; more only costs memory)")
         return ExitCode.USAGE
     import os
@@ -75,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
         cfg = LandingEnvConfig.paper()
     try:
         result = evaluate(source, cfg, episodes=args.episodes, seed=args.seed, workers=args.workers,
-                          progress=not args.no_progress, keep_episodes=args.episodes_detail)
+                          progress=not args.no_progress, keep_episodes=args.episodes_detail, ray=args.ray)
     except ImportError as exc:
         _error(f"cannot load the policy runtime ({exc}); "
                "policy cards need mavland.policy_runtime, checkpoints need torch + mavland.agent")
