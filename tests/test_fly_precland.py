@@ -1,15 +1,18 @@
 """`mavland fly --controller precland`: the companion only sees (LANDING_TARGET), the SITL's AUTO.PRECLAND flies.
 
 End to end over MAVLink/UDP on 127.0.0.1: the SITL (`python -m sitl`, demo world, x3) and `mavland fly`
-as separate processes on instance 63 (60..79 belong to the precision-landing tests). Plus the
-registry's refusal of the in-process form.
+as separate processes on instances 63 and 64 (60..79 belong to the precision-landing tests). Plus
+the registry's refusal of the in-process form.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -65,3 +68,35 @@ def test_fly_precland_lands_within_10_cm_and_replays(tmp_path):
     assert rec.complete and "/world/autopilot_target" in rec.entities and "/world/target_estimate" in rec.entities
     ap_err = rec.scalars["/autopilot/target_error_m"]
     assert len(ap_err) > 20 and ap_err[-1][1] < 0.05, ap_err[-5:]
+
+
+def test_ctrl_c_in_precland_lands_normally(tmp_path):
+    """A signal in PRECLAND: the companion stops streaming, so it switches the autopilot to a normal LAND
+    (SAFE_LAND) instead of leaving AUTO.PRECLAND to search for a target that no longer comes."""
+    result = tmp_path / "result.json"
+    with SitlProcess("--config", str(WORLD), instance=INSTANCE + 1, speed=3.0) as sitl:
+        p = subprocess.Popen([PY, "-m", "mavland", "fly", "--connect", companion_url(INSTANCE + 1), "--controller",
+                              "precland", "--world", str(WORLD), "--no-images", "--result-json", str(result)],
+                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                             env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        lines: list[str] = []
+        t0 = time.time()
+        try:
+            for line in p.stdout:
+                lines.append(line)
+                if "Precland: horizontal approach" in line or time.time() - t0 > 60:
+                    break
+            assert any("Precland: horizontal approach" in s for s in lines), "".join(lines)[-3000:]
+            p.send_signal(signal.SIGINT)
+            out, _ = p.communicate(timeout=60)
+        finally:
+            if p.poll() is None:
+                p.kill()
+                p.wait(5)
+        log = sitl.read_output()
+    text = "".join(lines) + out
+    res = json.loads(result.read_text())
+    assert p.returncode == 130 and res["outcome"] == "interrupted", text[-3000:]
+    assert "PRECLAND->SAFE_LAND" in res["states"] and res["states"][-1] == "SAFE_LAND->INTERRUPTED", res["states"]
+    assert res["touched_down"] is True and "Traceback" not in text
+    assert "mode -> AUTO.LAND" in log.split("mode -> AUTO.PRECLAND")[-1], log[-2000:]
