@@ -208,3 +208,68 @@ def test_lost_target_searches_then_lands_normally(sitl):
     assert c.command(MAV_CMD_NAV_LAND, 0, 1) == 0
     c.fly(lambda: None)
     assert states(c) == ["start", "fallback", "done"], c.texts
+
+
+# ------------------------------------------------------------------ the estimator alone (no SITL)
+def _estimator():
+    from sitl.mavlink_params import ParamStore, default_params
+    from sitl.precland import LandingTargetEstimator
+    from sitl.world import WorldConfig
+
+    params = ParamStore(default_params(WorldConfig(), 1.0, 4, 1))
+    return LandingTargetEstimator(params), params
+
+
+def _lt(**kw):
+    import types
+
+    base = dict(position_valid=0, frame=12, x=0.0, y=0.0, z=0.0, angle_x=0.0, angle_y=0.0, distance=0.0)
+    return types.SimpleNamespace(**{**base, **kw})
+
+
+def test_estimator_measurement_forms():
+    from sitl.geometry import euler_to_quat, quat_to_rotmat_rows
+
+    est, _ = _estimator()
+    yaw = math.radians(90)  # nose east: body forward = east, body right = south
+    kin = (1.0, 2.0, -3.0, 0.0, 0.0, 0.0, 0.0, 0.0, yaw)
+    rot = quat_to_rotmat_rows(euler_to_quat(0.0, 0.0, yaw))
+    got = est.measurement_ned(_lt(position_valid=1, frame=1, x=5.0, y=6.0, z=0.0), kin, rot)
+    assert got[0] == (5.0, 6.0, 0.0) and got[1] == pytest.approx(3.0)
+    got = est.measurement_ned(_lt(position_valid=1, frame=7, x=0.5, y=-0.5, z=3.0), kin, rot)
+    assert got[0] == pytest.approx((1.5, 1.5, 0.0))
+    got = est.measurement_ned(_lt(position_valid=1, frame=12, x=1.0, y=0.5, z=3.0), kin, rot)  # 1 m ahead, 0.5 right
+    assert got[0] == pytest.approx((0.5, 3.0, 0.0))
+    # angle form: target 1 m ahead and 0.5 m right of a vehicle 3 m up; with distance, then from the height
+    ax, ay = math.atan2(0.5, 3.0), math.atan2(-1.0, 3.0)
+    for dist in (math.sqrt(1.0 + 0.25 + 9.0), 0.0, float("nan")):
+        got = est.measurement_ned(_lt(angle_x=ax, angle_y=ay, distance=dist), kin, rot)
+        assert got[0] == pytest.approx((0.5, 3.0, 0.0), abs=1e-9), dist
+    assert "frame 9 unsupported" in est.measurement_ned(_lt(position_valid=1, frame=9), kin, rot)
+    assert "not finite" in est.measurement_ned(_lt(angle_x=float("inf")), kin, rot)
+    assert "does not point down" in est.measurement_ned(_lt(angle_x=1.5), kin, quat_to_rotmat_rows(euler_to_quat(-1.2, 0.0, 0.0)))  # rolled left: right is up
+
+
+def test_estimator_gate_timeout_and_stationary_mode():
+    from sitl.geometry import euler_to_quat, quat_to_rotmat_rows
+
+    est, params = _estimator()
+    kin = (0.0, 0.0, -3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    rot = quat_to_rotmat_rows(euler_to_quat(0.0, 0.0, 0.0))
+    t = 0.0
+    for _ in range(20):  # 2 s of a target at (1, 1) at 10 Hz
+        t += 0.1
+        est.predict(t)
+        assert est.handle(_lt(position_valid=1, frame=1, x=1.0, y=1.0), t, kin, rot) is None
+    assert est.pose.n_m == pytest.approx(1.0) and est.fused == 20
+    assert est.handle(_lt(position_valid=1, frame=1, x=4.0, y=1.0), t + 0.1, kin, rot) is None  # a 3 m jump
+    assert est.rejected == 1 and est.pose.n_m == pytest.approx(1.0)  # gated out (chi-square 3.84)
+    est.predict(t + 2.2)  # 2 s without a fused measurement: reset (PX4's estimator timeout)
+    assert not est.initialized and est.resets == 1
+    assert est.handle(_lt(position_valid=1, frame=1, x=4.0, y=1.0), t + 2.3, kin, rot) is None
+    assert est.pose.n_m == pytest.approx(4.0)  # re-initialised on the new position
+    assert params.set("LTEST_MODE", 1.0)[0]
+    for i in range(10):
+        est.predict(t + 2.4 + 0.1 * i)
+        est.handle(_lt(position_valid=1, frame=1, x=4.0 + 0.05 * i, y=1.0), t + 2.4 + 0.1 * i, kin, rot)
+    assert est.pose.vn_mps == 0.0  # stationary: no velocity state
