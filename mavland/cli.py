@@ -23,6 +23,7 @@ COMMANDS: dict[str, str] = {
     "fly": "mavland.commands.fly",
     "replay": "mavland.commands.replay",
     "benchmark": "mavland.commands.benchmark",
+    "sweep": "mavland.commands.sweep",
 }
 
 

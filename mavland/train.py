@@ -179,7 +179,12 @@ def _set_rng_state(s: dict[str, Any]) -> None:
 
 
 # -------------------------------------------------------------------------------------- train
-def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progress: bool = True) -> dict[str, Any]:
+def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progress: bool = True,
+          on_progress: Callable[[str, dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """Train into `run_dir` (or continue it: `resume`). `on_progress(event, metrics)`, if given, is
+    called with "log" every log_interval steps (the TensorBoard scalars of that moment), "eval" after
+    each periodic eval and "checkpoint" right after checkpoint.pt is written (`mavland.sweep` reports
+    them to Ray Tune); it only observes and must not change anything."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.torch_threads)
@@ -355,6 +360,11 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
             sr = float(np.mean(state["recent_success"])) if state["recent_success"] else float("nan")
             bar.set_postfix(eps=f"{eps:.2f}", ret=f"{np.mean(state['recent_return'] or [0]):.1f}", succ=f"{sr:.2f}",
                             loss=f"{np.mean(losses) if losses else 0:.4f}", sps=f"{sps:.0f}")
+            if on_progress is not None:
+                on_progress("log", {"global_step": step, "episodes": state["episodes"], "epsilon": eps, "steps_per_s": sps,
+                                    "success_rate_train100": sr, "td_error": float(np.mean(tds)) if tds else float("nan"),
+                                    "episode_return_mean100": float(np.mean(state["recent_return"] or [float("nan")])),
+                                    "train_wall_s": time.perf_counter() - t_wall0})
             losses, tds, qs = [], [], []
 
         # ---- periodic greedy eval and best-candidate rule
@@ -387,10 +397,16 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
                       + (f" confirm {ev['confirm']['success_rate']:.2f}" if "confirm" in ev else "")
                       + f" ({time.perf_counter() - t_ev:.1f}s)")
             t_log = time.perf_counter()  # keep eval time out of steps/s
+            if on_progress is not None:
+                on_progress("eval", {"global_step": step, "eval_success_rate": ev["success_rate"],
+                                     "eval_mean_return": ev["mean_return"], "train_wall_s": state["train_wall_s"]})
 
         if step % cfg.checkpoint_interval == 0:
             state["train_wall_s"] = time.perf_counter() - t_wall0
             save_checkpoint()
+            if on_progress is not None:
+                on_progress("checkpoint", {"global_step": step, "episodes": state["episodes"],
+                                           "train_wall_s": state["train_wall_s"]})
         if cfg.max_train_minutes > 0 and time.perf_counter() - t_wall0 >= 60 * cfg.max_train_minutes:
             log.info("max_train_minutes reached at step %d", step)
             break
@@ -438,7 +454,7 @@ def final_pick(cfg: TrainConfig, run_dir: Path, eval_env: gym.Env, state: dict[s
 
 
 def main_train(config_path: str | None, overrides: list[str], run_dir: str, seed: int | None, resume: bool,
-               progress: bool = True) -> dict[str, Any]:
+               progress: bool = True, on_progress: Callable[[str, dict[str, Any]], None] | None = None) -> dict[str, Any]:
     if resume:
         saved = Path(run_dir) / "config.toml"
         if not saved.exists():
@@ -449,7 +465,7 @@ def main_train(config_path: str | None, overrides: list[str], run_dir: str, seed
     if seed is not None:
         cfg.seed = int(seed)
         cfg.validate()
-    return train(cfg, run_dir, resume=resume, progress=progress)
+    return train(cfg, run_dir, resume=resume, progress=progress, on_progress=on_progress)
 
 
 __all__ = ["train", "final_pick", "evaluate_greedy", "make_env", "main_train", "git_sha", "episode_success"]

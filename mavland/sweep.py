@@ -1,0 +1,402 @@
+"""`mavland sweep`: a training sweep (variants x grid x seeds) as Ray Tune trials of the project's trainer.
+
+A sweep TOML (e.g. configs/sweeps/reproduction.toml; paths relative to the file):
+
+    [sweep]
+    name = "reproduction"
+    base_config = "../ddqn.toml"        # a `mavland train` config
+    seeds = [0, 1, 2]
+    set = { total_steps = 250000 }      # overrides for every trial (`--set` keys, env.* for [env])
+
+    [[variant]]                         # optional; each a label + its overrides
+    name = "ddqn_dueling"
+    set = { double = true, dueling = true }
+
+    [grid]                              # optional; every combination of these values
+    n_step = [1, 3]
+
+    [heldout]                           # the final table's evaluation (seeds disjoint from training's)
+    preset = "randomized"
+    episodes = 100
+    seed = 7
+
+    [run]
+    cpus_per_trial = 1
+    max_failures = 3                    # a trial whose worker dies is retried this often
+
+Each trial is `mavland.train.main_train` (the trainer itself, not a copy) in OUT/runs/<trial>, a normal
+run directory (config.toml, checkpoint.pt, replay.npz, best.pt, eval.json, tb/). The trainer's
+`on_progress` hook reports its log / eval scalars to Tune and, after each checkpoint.pt, a Tune
+checkpoint that names the step. A trial that starts again (Tune's retry after a lost worker, or a
+second `mavland sweep` on the same OUT) resumes from its run directory's checkpoint.pt with the
+trainer's own `--resume`, and a finished trial is not trained again. OUT must be one path seen by every
+node (shared storage) on a multi-node cluster.
+
+Seeds: trial seed S trains on reset seeds S*1000003+e (episode e), picks its checkpoint on
+eval_seed+i (periodic) and eval_seed+100000+i (final judge); the held-out table uses
+`mavland.evaluate.episode_seed(heldout.seed, i)` and every trial checks that none of those equals a
+seed it trained or picked on (`heldout_overlap`, must be 0, else the trial fails).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import itertools
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = ["Sweep", "SweepTrial", "load_sweep", "run_sweep", "render_table", "heldout_seeds", "training_seeds"]
+
+ROOT = Path(__file__).resolve().parent.parent
+ATTEMPTS = "sweep_attempts.jsonl"  # one line per start of a trial in its run directory
+PROGRESS = "sweep_progress.json"  # the trainer's last checkpoint step (written by the hook)
+HELDOUT = "heldout.json"
+
+
+@dataclass(frozen=True)
+class SweepTrial:
+    name: str
+    group: str  # the trial's name without the seed: the seed band it belongs to
+    seed: int
+    overrides: dict[str, Any]
+    values: dict[str, Any]  # the varied values (variant + grid), for the table
+
+
+@dataclass
+class Sweep:
+    name: str
+    path: Path
+    base_config: Path
+    seeds: list[int]
+    trials: list[SweepTrial]
+    heldout_preset: str = "randomized"
+    heldout_episodes: int = 100
+    heldout_seed: int = 7
+    cpus_per_trial: float = 1.0
+    max_failures: int = 3
+    common: dict[str, Any] = field(default_factory=dict)
+
+
+def _label(v: Any) -> str:
+    return ("true" if v else "false") if isinstance(v, bool) else str(v)
+
+
+def load_sweep(path: str | Path, override: list[str] | None = None, seeds: list[int] | None = None) -> Sweep:
+    """Read and check a sweep TOML (and every trial's train config: a bad key fails here, not on a worker).
+    `override`: extra `key=value` overrides for every trial (after the file's); `seeds` replaces the file's."""
+    from mavland.train_config import load_config, parse_overrides
+    from sitl.sitl_config import read_toml
+
+    path = Path(path)
+    doc = read_toml(path)
+    unknown = set(doc) - {"sweep", "variant", "grid", "heldout", "run"}
+    if unknown:
+        raise ValueError(f"{path}: unknown table(s) {sorted(unknown)}; known: sweep, variant, grid, heldout, run")
+    sw = doc.get("sweep") or {}
+    for key in ("name", "base_config", "seeds"):
+        if key not in sw:
+            raise ValueError(f"{path}: [sweep] needs {key!r}")
+    name = str(sw["name"])
+    if not name or not all(c.isalnum() or c in "._-" for c in name):
+        raise ValueError(f"{path}: [sweep] name {name!r}: letters, digits, . _ - only")
+    base = (path.parent / sw["base_config"]).resolve()
+    if not base.is_file():
+        raise ValueError(f"{path}: base_config {sw['base_config']!r}: no such file ({base})")
+    seed_list = [int(s) for s in (seeds if seeds is not None else sw["seeds"])]
+    if not seed_list or len(set(seed_list)) != len(seed_list) or min(seed_list) < 0:
+        raise ValueError(f"{path}: seeds {seed_list}: a non-empty list of distinct integers >= 0")
+    common = dict(sw.get("set") or {})
+    common.update(parse_overrides(override))
+    variants = doc.get("variant") or [{"name": "base", "set": {}}]
+    vnames = [str(v.get("name", "")) for v in variants]
+    if any(not n for n in vnames) or len(set(vnames)) != len(vnames):
+        raise ValueError(f"{path}: every [[variant]] needs a distinct name, got {vnames}")
+    grid = doc.get("grid") or {}
+    for k, vals in grid.items():
+        if not isinstance(vals, list) or not vals:
+            raise ValueError(f"{path}: [grid] {k} must be a non-empty list of values")
+    trials: list[SweepTrial] = []
+    for v in variants:
+        for combo in itertools.product(*grid.values()) if grid else [()]:
+            gvals = dict(zip(grid.keys(), combo))
+            group = "_".join([str(v["name"])] + [f"{k.replace('env.', '')}{_label(x)}" for k, x in gvals.items()])
+            values = {"variant": str(v["name"]), **gvals}
+            ov = {**common, **dict(v.get("set") or {}), **gvals}
+            for s in seed_list:
+                load_config(base, copy.deepcopy(ov))  # validates every key and value now
+                trials.append(SweepTrial(f"{group}_s{s}", group, s, ov, values))
+    held = doc.get("heldout") or {}
+    run = doc.get("run") or {}
+    sweep = Sweep(name=name, path=path, base_config=base, seeds=seed_list, trials=trials, common=common,
+                  heldout_preset=str(held.get("preset", "randomized")), heldout_episodes=int(held.get("episodes", 100)),
+                  heldout_seed=int(held.get("seed", 7)), cpus_per_trial=float(run.get("cpus_per_trial", 1)),
+                  max_failures=int(run.get("max_failures", 3)))
+    from mavland.metrics import MAX_EPISODES
+
+    if not 1 <= sweep.heldout_episodes <= MAX_EPISODES:
+        raise ValueError(f"{path}: [heldout] episodes {sweep.heldout_episodes}: must be in 1..{MAX_EPISODES}")
+    if sweep.heldout_preset not in ("randomized", "paper"):
+        raise ValueError(f"{path}: [heldout] preset {sweep.heldout_preset!r}: randomized or paper")
+    if not 0 < sweep.cpus_per_trial <= 256 or not 0 <= sweep.max_failures <= 100:
+        raise ValueError(f"{path}: [run] cpus_per_trial in (0, 256], max_failures in 0..100")
+    return sweep
+
+
+# ------------------------------------------------------------------------------------ seeds
+def training_seeds(cfg: Any, episodes: int) -> set[int]:
+    """Every reset seed a `mavland train` run with `cfg` used: its training episodes (as in train.py)
+    and the periodic, final-judge and confirm evaluations."""
+    seeds = {(cfg.seed * 1_000_003 + e) % (2**31) for e in range(episodes + 1)}
+    seeds |= set(range(cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes))
+    seeds |= set(range(cfg.eval_seed + 100_000, cfg.eval_seed + 100_000 + cfg.final_eval_episodes))
+    seeds |= set(range(cfg.eval_seed + 500_000, cfg.eval_seed + 500_000 + cfg.final_eval_episodes))
+    return seeds
+
+
+def heldout_seeds(seed: int, episodes: int) -> list[int]:
+    from mavland.evaluate import episode_seed
+
+    return [episode_seed(seed, i) for i in range(episodes)]
+
+
+# ------------------------------------------------------------------------------- the trial
+def _append_json_line(path: Path, doc: dict[str, Any]) -> None:
+    with open(path, "a", encoding="utf-8") as fh:
+        fh.write(json.dumps(doc) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def _finite(metrics: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in metrics.items() if isinstance(v, (int, float)) and math.isfinite(v)}
+
+
+def run_trial(spec: dict[str, Any], report: Any = None, make_checkpoint: Any = None) -> dict[str, Any]:
+    """One trial, start to finish or resumed: train (or resume) in spec["run_dir"], then the held-out
+    evaluation of best.pt. `report(metrics, checkpoint_step=None)` receives the trainer's progress."""
+    import torch
+
+    from mavland.evaluate import PolicySource, evaluate
+    from mavland.landing_env import LandingEnvConfig
+    from mavland.train import atomic_write_text, main_train
+    from mavland.train_config import load_config
+
+    torch.set_num_threads(1)
+    run_dir = Path(spec["run_dir"])
+    run_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    resumed_from = None
+    if (run_dir / "checkpoint.pt").exists():
+        ck = torch.load(run_dir / "checkpoint.pt", map_location="cpu", weights_only=False)
+        resumed_from = int(ck["global_step"])
+        del ck
+    _append_json_line(run_dir / ATTEMPTS, {"pid": os.getpid(), "host": os.uname().nodename, "started": t0,
+                                           "resumed_from_step": resumed_from,
+                                           "tune_checkpoint_step": spec.get("tune_checkpoint_step")})
+
+    def on_progress(event: str, metrics: dict[str, Any]) -> None:
+        if event == "checkpoint":
+            atomic_write_text(run_dir / PROGRESS, json.dumps({"global_step": metrics["global_step"], "pid": os.getpid()}))
+        if report is not None:
+            report(_finite(metrics), metrics["global_step"] if event == "checkpoint" else None)
+
+    if (run_dir / "eval.json").exists():
+        result = json.loads((run_dir / "eval.json").read_text())  # trained already (a rerun of the sweep)
+    else:
+        overrides = copy.deepcopy(spec["overrides"])
+        try:
+            result = main_train(spec["base_config"], overrides, str(run_dir), spec["seed"], resumed_from is not None,
+                                progress=False, on_progress=on_progress)
+        except ValueError as exc:
+            if resumed_from is None or "does not match" not in str(exc):
+                raise
+            # killed between writing replay.npz and checkpoint.pt: resume with an empty buffer (train.py's
+            # documented fallback) rather than fail every retry
+            os.replace(run_dir / "replay.npz", run_dir / "replay.npz.stale")
+            result = main_train(spec["base_config"], overrides, str(run_dir), spec["seed"], True,
+                                progress=False, on_progress=on_progress)
+    cfg = load_config(run_dir / "config.toml")
+    if (run_dir / HELDOUT).exists():
+        held = json.loads((run_dir / HELDOUT).read_text())
+    else:
+        seeds = heldout_seeds(spec["heldout_seed"], spec["heldout_episodes"])
+        overlap = len(set(seeds) & training_seeds(cfg, int(result["episodes"])))
+        if overlap:
+            raise ValueError(f"{run_dir}: {overlap} held-out seeds were used in training; choose another [heldout] seed")
+        env_cfg = LandingEnvConfig.from_preset(spec["heldout_preset"], **cfg.env)
+        held = evaluate(PolicySource("checkpoint", str(run_dir / "best.pt")), env_cfg, episodes=spec["heldout_episodes"],
+                        seed=spec["heldout_seed"], workers=1, progress=False)
+        held["heldout_overlap"] = overlap
+        atomic_write_text(run_dir / HELDOUT, json.dumps(held, indent=1) + "\n")
+    attempts = [json.loads(line) for line in (run_dir / ATTEMPTS).read_text().splitlines() if line.strip()]
+    row = {
+        "trial": spec["name"], "group": spec["group"], "seed": spec["seed"], **spec["values"],
+        "algorithm": cfg.algorithm, "global_step": result["global_step"], "episodes": result["episodes"],
+        "train_wall_s": result["train_wall_s"], "best_checkpoint": result["best_checkpoint"],
+        "judge_success_rate": result["eval"]["success_rate"],
+        "heldout_success_rate": held["success_rate"], "heldout_success_ci95": held["success_ci95"],
+        "heldout_episodes": held["episodes"], "heldout_touchdown_error_mean_m": held["touchdown_error_m"]["mean"],
+        "heldout_outcomes": held["outcomes"], "heldout_overlap": held.get("heldout_overlap", 0),
+        "attempts": len(attempts), "resumed_from_step": [a["resumed_from_step"] for a in attempts if a["resumed_from_step"]],
+        "last_attempt_wall_s": round(time.time() - t0, 1), "run_dir": str(run_dir),
+    }
+    atomic_write_text(run_dir / "sweep_row.json", json.dumps(row, indent=1) + "\n")
+    return row
+
+
+def _tune_trainable(config: dict[str, Any]) -> None:
+    """The Ray Tune function trainable: `run_trial` with Tune's report/checkpoint."""
+    import tempfile
+
+    from ray import tune
+
+    spec = config["spec"]
+    ck = tune.get_checkpoint()
+    if ck is not None:
+        with ck.as_directory() as d:
+            spec = {**spec, "tune_checkpoint_step": json.loads((Path(d) / "trial.json").read_text())["global_step"]}
+
+    def report(metrics: dict[str, Any], checkpoint_step: int | None) -> None:
+        if checkpoint_step is None:
+            tune.report(metrics)
+            return
+        with tempfile.TemporaryDirectory() as d:
+            (Path(d) / "trial.json").write_text(json.dumps({"global_step": checkpoint_step, "run_dir": spec["run_dir"]}))
+            tune.report(metrics, checkpoint=tune.Checkpoint.from_directory(d))
+
+    row = run_trial(spec, report)
+    tune.report({"global_step": row["global_step"], "heldout_success_rate": row["heldout_success_rate"], "done_trial": 1})
+
+
+# ----------------------------------------------------------------------------- the sweep
+def _specs(sweep: Sweep, out: Path) -> list[dict[str, Any]]:
+    return [{"name": t.name, "group": t.group, "seed": t.seed, "overrides": t.overrides, "values": t.values,
+             "base_config": str(sweep.base_config), "run_dir": str((out / "runs" / t.name).resolve()),
+             "heldout_preset": sweep.heldout_preset, "heldout_episodes": sweep.heldout_episodes,
+             "heldout_seed": sweep.heldout_seed} for t in sweep.trials]
+
+
+def run_sweep(sweep: Sweep, out_dir: str | Path, address: str | None = "local", num_cpus: int | None = None,
+              log: Any = None) -> dict[str, Any]:
+    """Every trial as a Ray Tune trial; then OUT/sweep.json, OUT/sweep.md and OUT/figures (seed bands)."""
+    from mavland.cluster import ray_session
+
+    out = Path(out_dir).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    specs = _specs(sweep, out)
+    log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    t0 = time.time()
+    with ray_session(address, num_cpus=num_cpus):
+        from ray import tune
+
+        class _Say(tune.Callback):
+            def on_trial_start(self, iteration, trials, trial, **info):
+                log(f"sweep: start {trial.config['spec']['name']}")
+
+            def on_trial_error(self, iteration, trials, trial, **info):
+                log(f"sweep: {trial.config['spec']['name']} failed (Tune retries up to {sweep.max_failures} times)")
+
+            def on_trial_complete(self, iteration, trials, trial, **info):
+                log(f"sweep: done {trial.config['spec']['name']}")
+
+        trainable = tune.with_resources(_tune_trainable, {"cpu": sweep.cpus_per_trial})
+        tuner = tune.Tuner(
+            trainable,
+            param_space={"spec": tune.grid_search(specs)},
+            tune_config=tune.TuneConfig(trial_name_creator=lambda t: t.config["spec"]["name"],
+                                        trial_dirname_creator=lambda t: t.config["spec"]["name"]),
+            run_config=tune.RunConfig(
+                name=f"{sweep.name}-{time.strftime('%Y%m%d-%H%M%S')}", storage_path=str(out / "tune"), verbose=0,
+                failure_config=tune.FailureConfig(max_failures=sweep.max_failures),
+                checkpoint_config=tune.CheckpointConfig(num_to_keep=2), callbacks=[_Say()],
+            ),
+        )
+        grid = tuner.fit()
+        errors = [str(r.error).splitlines()[0] for r in grid if r.error is not None]
+    rows = []
+    for s in specs:
+        p = Path(s["run_dir"]) / "sweep_row.json"
+        if p.exists():
+            rows.append(json.loads(p.read_text()))
+    doc = {"sweep": sweep.name, "file": str(sweep.path), "base_config": str(sweep.base_config), "seeds": sweep.seeds,
+           "common_overrides": sweep.common, "address": address, "wall_s": round(time.time() - t0, 1),
+           "trials": rows, "groups": _groups(rows), "failed_trials": len(specs) - len(rows), "errors": errors,
+           "heldout": {"preset": sweep.heldout_preset, "episodes": sweep.heldout_episodes, "seed": sweep.heldout_seed,
+                       "seed_rule": "mavland.evaluate.episode_seed(seed, i)"}}
+    figures = _curves(rows, out / "figures", log)
+    doc["figures"] = figures
+    (out / "sweep.json").write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+    (out / "sweep.md").write_text(render_table(doc), encoding="utf-8")
+    return doc
+
+
+def _groups(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    import numpy as np
+
+    out = []
+    for g in dict.fromkeys(r["group"] for r in rows):
+        rs = [r for r in rows if r["group"] == g]
+        sr = np.array([r["heldout_success_rate"] for r in rs], dtype=float)
+        td = [r["heldout_touchdown_error_mean_m"] for r in rs if r["heldout_touchdown_error_mean_m"] is not None]
+        out.append({"group": g, "seeds": [r["seed"] for r in rs], "heldout_success_mean": float(sr.mean()),
+                    "heldout_success_min": float(sr.min()), "heldout_success_max": float(sr.max()),
+                    "touchdown_error_mean_m": float(np.mean(td)) if td else None,
+                    "train_wall_s_mean": float(np.mean([r["train_wall_s"] for r in rs])),
+                    "global_step": sorted({r["global_step"] for r in rs})})
+    return out
+
+
+def _curves(rows: list[dict[str, Any]], out: Path, log: Any) -> dict[str, Any] | None:
+    """Return and TD-error curves with seed bands: tools/reproduction_report.plot_curves, reused."""
+    import importlib.util
+
+    path = ROOT / "tools" / "reproduction_report.py"
+    if not rows or not path.exists():
+        return None
+    spec = importlib.util.spec_from_file_location("_mavland_reproduction_report", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    groups: dict[str, list[Path]] = {}
+    for r in rows:
+        groups.setdefault(r["group"], []).append(Path(r["run_dir"]))
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        with contextlib.redirect_stdout(sys.stderr):
+            return mod.plot_curves(groups, out)
+    except (SystemExit, ValueError) as exc:  # a run too short to have logged both scalars
+        log(f"sweep: no curves ({exc})")
+        return None
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.0f} %"
+
+
+def render_table(doc: dict[str, Any]) -> str:
+    h = doc["heldout"]
+    lines = [f"# sweep `{doc['sweep']}`", "",
+             f"{len(doc['trials'])} trials ({doc['failed_trials']} failed), wall {doc['wall_s'] / 60:.1f} min; held-out: "
+             f"{h['episodes']} `{h['preset']}` episodes, seeds episode_seed({h['seed']}, i), disjoint from training.", "",
+             "| trial | seed | steps | train wall | judge success | held-out success (Wilson 95 %) | touchdown mean | attempts |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in doc["trials"]:
+        lo, hi = r["heldout_success_ci95"]
+        td = r["heldout_touchdown_error_mean_m"]
+        res = f" (resumed at {', '.join(str(s) for s in r['resumed_from_step'])})" if r["resumed_from_step"] else ""
+        lines.append(f"| {r['trial']} | {r['seed']} | {r['global_step']} | {r['train_wall_s'] / 60:.1f} min | "
+                     f"{_pct(r['judge_success_rate'])} | {_pct(r['heldout_success_rate'])} ({_pct(lo)}-{_pct(hi)}) | "
+                     f"{'-' if td is None else f'{td:.3f} m'} | {r['attempts']}{res} |")
+    lines += ["", "| group | seeds | held-out success mean (min-max) | touchdown mean | train wall mean |", "|---|---|---|---|---|"]
+    for g in doc["groups"]:
+        td = g["touchdown_error_mean_m"]
+        lines.append(f"| {g['group']} | {len(g['seeds'])} | {_pct(g['heldout_success_mean'])} "
+                     f"({_pct(g['heldout_success_min'])}-{_pct(g['heldout_success_max'])}) | "
+                     f"{'-' if td is None else f'{td:.3f} m'} | {g['train_wall_s_mean'] / 60:.1f} min |")
+    return "\n".join(lines) + "\n"
