@@ -1,0 +1,149 @@
+"""Ray on a local 2-CPU Ray: `mavland benchmark --ray` gives the local pool's per-episode JSON, a 2-trial
+`mavland sweep` of tiny training runs writes its table and curves, and a trial whose worker process is
+SIGKILLed mid-run is retried by Tune and finishes from its checkpoint. Every Ray here is started by a
+`mavland` subprocess (local Ray, shut down at its end); the last test checks none is left behind."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+ENV = {**os.environ, "OMP_WAIT_POLICY": "PASSIVE", "OMP_NUM_THREADS": "1"}
+
+# A tiny run of the real trainer on the real env (configs/ddqn.toml with these overrides): ~1-2 min of
+# the 2 trials together here, most of it the greedy evaluations of an untrained net (up to 650 steps each).
+TINY = ("total_steps = 1500, learning_starts = 100, buffer_size = 3000, eval_interval = 500, eval_episodes = 1, "
+        "final_eval_episodes = 2, final_candidates = 1, checkpoint_interval = 300, log_interval = 100, "
+        "eps_decay_steps = 1000, target_update_interval = 200, early_stop_success = 0.0")
+
+
+def _raylets() -> set[int]:
+    out = subprocess.run(["pgrep", "-x", "raylet"], capture_output=True, text=True).stdout
+    return {int(p) for p in out.split()}
+
+
+@pytest.fixture(scope="module")
+def raylets_before():
+    return _raylets()
+
+
+def _mavland(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "mavland", *args], cwd=ROOT, env=ENV, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def test_benchmark_via_ray_equals_local_pool(tmp_path, raylets_before):
+    """Same episodes (seeds), same outcomes and touchdowns, through Ray (2 actors) and the local pool (2 processes)."""
+    common = ["benchmark", "--controllers", "oracle", "ddqn=policy:policies/ddqn_landing.json", "--suites", "randomized",
+              "--episodes", "3", "--workers", "2", "--no-progress"]
+    local = _mavland(*common, "--out", str(tmp_path / "local"))
+    assert local.returncode == 0, local.stderr[-2000:]
+    viaray = _mavland(*common, "--ray", "--out", str(tmp_path / "ray"))
+    assert viaray.returncode == 0, viaray.stderr[-2000:]
+    for label in ("oracle", "ddqn"):
+        a = json.loads((tmp_path / "local" / "cells" / f"{label}__randomized.json").read_text())["episodes_detail"]
+        b = json.loads((tmp_path / "ray" / "cells" / f"{label}__randomized.json").read_text())["episodes_detail"]
+        assert len(a) == len(b) == 3
+        assert len({r["seed"] for r in a}) == 3  # three different episodes, not one repeated
+        strip = lambda rs: [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]  # noqa: E731
+        assert strip(a) == strip(b), label
+        assert [r["touchdown_error_m"] for r in a] == [r["touchdown_error_m"] for r in b]
+
+
+def test_ray_flag_refusals(tmp_path):
+    """No Ray installed -> one line, exit 2; --ray with --via sitl -> exit 2; neither starts anything."""
+    code = ("import sys; sys.modules['ray'] = None\n"
+            "from mavland.cli import main\n"
+            "sys.exit(main(['eval', '--controller', 'oracle', '--episodes', '2', '--ray', '--no-progress']))")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip().count("\n") == 0 and "--ray needs Ray" in r.stderr and "[cluster]" in r.stderr
+    r = _mavland("benchmark", "--via", "sitl", "--ray", "--controllers", "aruco-pbvs", "--suites", "paper",
+                 "--out", str(tmp_path / "b"), timeout=60)
+    assert r.returncode == 2 and "--ray runs in-process episodes only" in r.stderr
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[sweep]\nname = "x"\nbase_config = "../nope.toml"\nseeds = [0]\n')
+    r = _mavland("sweep", str(bad), timeout=60)
+    assert r.returncode == 2 and "base_config" in r.stderr
+
+
+def test_sweep_dry_run_lists_the_reproduction_study():
+    r = _mavland("sweep", "configs/sweeps/reproduction.toml", "--dry-run", timeout=60)
+    assert r.returncode == 0, r.stderr
+    trials = json.loads(r.stdout)["trials"]
+    names = {t["name"] for t in trials}
+    assert {"ddqn_dueling_s0", "ddqn_dueling_s1", "ddqn_dueling_s2", "dqn_s0", "dqn_s1", "dqn_s2"} <= names
+    dqn = next(t for t in trials if t["name"] == "dqn_s1")
+    assert dqn["seed"] == 1 and dqn["overrides"]["double"] is False and dqn["overrides"]["dueling"] is False
+    assert all(t["overrides"]["total_steps"] == 250_000 for t in trials if t["name"].startswith(("ddqn_dueling_s", "dqn_s")))
+
+
+def test_sweep_two_trials_one_worker_killed_resumes(tmp_path, raylets_before):
+    """2 trials (DDQN, DQN) of 1500 steps on 2 CPUs; the DDQN trial's worker is SIGKILLed after its first
+    checkpoint; Tune retries it, it resumes from checkpoint.pt and both finish; table + curves are written."""
+    sweep = tmp_path / "tiny.toml"
+    sweep.write_text(f'[sweep]\nname = "tiny"\nbase_config = "{ROOT / "configs" / "ddqn.toml"}"\nseeds = [0]\n'
+                     f"set = {{ {TINY} }}\n\n"
+                     '[[variant]]\nname = "ddqn"\nset = { double = true, dueling = true }\n\n'
+                     '[[variant]]\nname = "dqn"\nset = { double = false, dueling = false }\n\n'
+                     "[heldout]\nepisodes = 2\nseed = 7\n\n[run]\nmax_failures = 2\n")
+    out = tmp_path / "out"
+    t0 = time.monotonic()
+    proc = subprocess.Popen([sys.executable, "-m", "mavland", "sweep", str(sweep), "--out", str(out), "--num-cpus", "2"],
+                            cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        progress = out / "runs" / "ddqn_s0" / "sweep_progress.json"
+        killed = None
+        while time.monotonic() - t0 < 150 and proc.poll() is None:
+            if progress.exists():
+                p = json.loads(progress.read_text())
+                if 300 <= p["global_step"] < 1500:
+                    os.kill(p["pid"], signal.SIGKILL)
+                    killed = p
+                    break
+            time.sleep(0.05)
+        assert killed is not None, "the DDQN trial never checkpointed mid-run"
+        stdout, stderr = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)  # Ray's own shutdown path, then kill
+            try:
+                proc.wait(30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+    assert proc.returncode == 0, stderr[-3000:]
+    assert json.loads(stdout.strip().splitlines()[-1])["trials"] == 2
+    doc = json.loads((out / "sweep.json").read_text())
+    rows = {r["trial"]: r for r in doc["trials"]}
+    assert set(rows) == {"ddqn_s0", "dqn_s0"} and doc["failed_trials"] == 0
+    for r in rows.values():
+        assert r["global_step"] == 1500 and r["heldout_episodes"] == 2 and r["heldout_overlap"] == 0
+    ddqn = rows["ddqn_s0"]
+    attempts = [json.loads(x) for x in (out / "runs" / "ddqn_s0" / "sweep_attempts.jsonl").read_text().splitlines()]
+    assert ddqn["attempts"] == 2 and len(attempts) == 2
+    assert attempts[0]["pid"] == killed["pid"] and attempts[1]["pid"] != killed["pid"]
+    # resumed from the trainer's last checkpoint (at or after the step seen when it was killed), not from 0
+    assert attempts[1]["resumed_from_step"] is not None and killed["global_step"] <= attempts[1]["resumed_from_step"] < 1500
+    assert attempts[1]["tune_checkpoint_step"] is not None and attempts[1]["tune_checkpoint_step"] >= 300
+    assert rows["dqn_s0"]["attempts"] == 1 and rows["dqn_s0"]["algorithm"] == "dqn" and ddqn["algorithm"] == "ddqn_dueling"
+    md = (out / "sweep.md").read_text()
+    assert "| ddqn_s0 | 0 | 1500 |" in md and f"resumed at {attempts[1]['resumed_from_step']}" in md
+    for f in ("fig7_8_return.png", "fig9_10_td_error.png"):
+        assert (out / "figures" / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert list((out / "runs" / "ddqn_s0" / "tb").glob("events.out.tfevents.*"))
+    assert time.monotonic() - t0 < 240
+
+
+def test_no_raylet_left_behind(raylets_before):
+    deadline = time.monotonic() + 20
+    while _raylets() - raylets_before and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert not (_raylets() - raylets_before)
