@@ -1,7 +1,7 @@
 """`mavland fly --controller precland`: the companion only sees (LANDING_TARGET), the SITL's AUTO.PRECLAND flies.
 
 End to end over MAVLink/UDP on 127.0.0.1: the SITL (`python -m sitl`, demo world, x3) and `mavland fly`
-as separate processes on instances 63 and 64 (60..79 belong to the precision-landing tests). Plus
+as separate processes on the first free instances from 63 / 64 (60..79 belong to the precision-landing tests). Plus
 the registry's refusal of the in-process form.
 """
 
@@ -21,9 +21,16 @@ from sitl.mavlink_testing import SitlProcess
 from sitl.ports import companion_url
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_instance(first: int) -> int:
+    from mavland.benchmark import free_sitl_instance
+
+    return free_sitl_instance(first, 79)
+
+
 PY = sys.executable
 WORLD = ROOT / "mavland" / "companion" / "demo_world.toml"
-INSTANCE = 63
 pytestmark = pytest.mark.timeout(150)
 
 
@@ -40,8 +47,9 @@ def test_precland_is_mavlink_only():
 
 def test_fly_precland_lands_within_10_cm_and_replays(tmp_path):
     rrd, result = tmp_path / "precland.rrd", tmp_path / "result.json"
-    with SitlProcess("--config", str(WORLD), instance=INSTANCE, speed=3.0) as sitl:
-        r = subprocess.run([PY, "-m", "mavland", "fly", "--connect", companion_url(INSTANCE), "--controller", "precland",
+    inst = free_instance(63)
+    with SitlProcess("--config", str(WORLD), instance=inst, speed=3.0) as sitl:
+        r = subprocess.run([PY, "-m", "mavland", "fly", "--connect", companion_url(inst), "--controller", "precland",
                             "--world", str(WORLD), "--save", str(rrd), "--result-json", str(result)],
                            cwd=ROOT, capture_output=True, text=True, timeout=120)
         log = sitl.read_output()
@@ -74,8 +82,9 @@ def test_ctrl_c_in_precland_lands_normally(tmp_path):
     """A signal in PRECLAND: the companion stops streaming, so it switches the autopilot to a normal LAND
     (SAFE_LAND) instead of leaving AUTO.PRECLAND to search for a target that no longer comes."""
     result = tmp_path / "result.json"
-    with SitlProcess("--config", str(WORLD), instance=INSTANCE + 1, speed=3.0) as sitl:
-        p = subprocess.Popen([PY, "-m", "mavland", "fly", "--connect", companion_url(INSTANCE + 1), "--controller",
+    inst = free_instance(64)
+    with SitlProcess("--config", str(WORLD), instance=inst, speed=3.0) as sitl:
+        p = subprocess.Popen([PY, "-m", "mavland", "fly", "--connect", companion_url(inst), "--controller",
                               "precland", "--world", str(WORLD), "--no-images", "--result-json", str(result)],
                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                              env=dict(os.environ, PYTHONUNBUFFERED="1"))
