@@ -122,12 +122,15 @@ class Client:
                                          math.atan2(right, down), math.atan2(-fwd, down), float(np.linalg.norm(rel_ned)),
                                          0.0, 0.0)
 
-    def fly(self, send, stream_for_s: float | None = None, timeout_s: float = 60.0) -> None:
-        """Stream LANDING_TARGET at 20 Hz wall (4 Hz sim at x5) with `send` until disarmed (or for `stream_for_s`)."""
+    def fly(self, send, stream_for_s: float | None = None, timeout_s: float = 60.0, visible=None) -> None:
+        """Stream LANDING_TARGET at 20 Hz wall (4 Hz sim at x5) with `send` until disarmed: always, for the first
+        `stream_for_s` wall seconds, or while `visible(client, wall_s_since_start)`."""
         t0 = time.monotonic()
+        if visible is None:
+            visible = (lambda c, t: True) if stream_for_s is None else (lambda c, t: t < stream_for_s)
         while time.monotonic() - t0 < timeout_s:
             self.pump(0.05)
-            if stream_for_s is None or time.monotonic() - t0 < stream_for_s:
+            if visible(self, time.monotonic() - t0):
                 if self.pos is not None and self.att is not None:
                     send()
             if not self.armed and time.monotonic() - t0 > 1.0:
@@ -217,6 +220,21 @@ def test_lost_target_searches_then_lands_normally(sitl):
     c.fly(lambda: None)
     assert states(c) == ["start", "fallback", "done"], c.texts
 
+
+
+@pytest.mark.parametrize("sitl", [3], indirect=True)
+def test_lost_target_found_again_by_the_search_lands_within_10_cm(sitl):
+    _, c = sitl
+    assert c.param("PLD_BTOUT", 1.0) == pytest.approx(1.0)
+    assert c.param("PLD_SRCH_ALT", 4.5) == pytest.approx(4.5)
+    c.take_off()
+    assert c.command(MAV_CMD_NAV_LAND, 0, 2) == 0
+    # a glimpse, then nothing until the search climb has passed 3.5 m (the marker "comes back into view")
+    c.fly(c.send_local_ned, visible=lambda cl, t: t < 0.2 or cl.max_alt_m > 3.5)
+    assert states(c) == ["start", "horizontal approach", "start", "search", "horizontal approach",
+                         "descend above target", "done"], c.texts
+    err = c.touchdown_error_m()
+    assert err < 0.10 and 3.5 < c.max_alt_m < 4.6, (err, c.max_alt_m, c.texts[-10:])
 
 # ------------------------------------------------------------------ the estimator alone (no SITL)
 def _estimator():
