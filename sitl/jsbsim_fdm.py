@@ -326,7 +326,8 @@ class JSBSimQuad:
 
     def on_ground(self) -> bool:
         g = self._get
-        return g("gear/unit[0]/WOW") > 0.5 or g("gear/unit[1]/WOW") > 0.5 or g("gear/unit[2]/WOW") > 0.5
+        # the skids are STRUCTURE contacts (sitl/aircraft/mavland_f450.xml): JSBSim lists them under contact/
+        return g("contact/unit[0]/WOW") > 0.5 or g("contact/unit[1]/WOW") > 0.5 or g("contact/unit[2]/WOW") > 0.5
 
     def state(self) -> VehicleState:
         g = self._get

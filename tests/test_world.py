@@ -104,6 +104,27 @@ def test_land_primitive_detects_landing_and_disarms(world: World) -> None:
     assert world.fc.primitive is Primitive.IDLE
 
 
+def test_a_landing_vehicle_does_not_roll_on_in_gusty_wind() -> None:
+    """Skids, not wheels: after an AUTO.LAND touchdown in 1 m/s wind with 0.3 m/s gusts the F450 stays
+    where it touched down until it disarms. The wheel's BOGEY gear (2 % rolling friction) let it roll
+    on like a cart: 0.2-0.45 m between contact and disarm on the `wind` suite's gusty episodes."""
+    moved = []
+    for seed in (1, 2, 3):
+        w = World(WorldConfig(wind=WindConfig(speed_mps=1.0, from_deg=60.0 * seed, gust_std_mps=0.3)), seed=seed)
+        w.reset(seed, np.array([0.0, 0.0, -0.5]), 0.0, airborne=True, settle_s=1.0)
+        w.fc.land()
+        contact = None
+        for _ in range(50 * 10):
+            w.controller_step()
+            if contact is None and w.fdm.on_ground():
+                contact = w.state().pos_ned_m.copy()
+            if not w.fc.armed:
+                break
+        assert contact is not None and not w.fc.armed, "no touchdown and auto-disarm within 10 s"
+        moved.append(float(np.hypot(*(w.state().pos_ned_m - contact)[:2])))
+    assert max(moved) < 0.1, moved  # skids 1.7-4.2 cm (settling on the springs); wheels rolled 0.6 m on seed 3
+
+
 def test_takeoff_then_hold_and_disarm_in_air_refused(world: World) -> None:
     world.reset(seed=0)
     world.fc.arm()

@@ -7,6 +7,10 @@
   time. What this wrapper adds:
   - version="2.0", the format JSBSim 1.2/1.3 reads (the wheel's F450.xml says 3.0 and JSBSim
     warns that results are unpredictable);
+  - skids, not wheels: the wheel's Gear.xml has three BOGEY (wheel) contacts with 2 % rolling
+    friction, so a landed F450 rolled like a cart in the wind (45 cm in 3 s of 1 m/s gusty wind
+    before its auto-disarm); here the same three points, friction and springs as STRUCTURE
+    contacts (static 0.8 / dynamic 0.5 friction in every direction: landing-gear skids on the ground);
   - two forces along the body x and y axes (the rotor plane) whose magnitudes mavland sets each
     controller period to model rotor (induced) drag, -k * body-frame airspeed. The F450 aero
     model alone has a 0.016 m^2 reference area and no rotor drag, so wind would barely move it.
@@ -18,7 +22,29 @@
     </fileheader>
     <metrics file="Metrics.xml"/>
     <mass_balance file="Mass.xml"/>
-    <ground_reactions file="Gear.xml"/>
+    <ground_reactions>
+        <contact name="Front_Center" type="STRUCTURE">
+            <location unit="M"><x>-0.1016</x><y>0.0</y><z>-0.1524</z></location>
+            <static_friction>0.8</static_friction>
+            <dynamic_friction>0.5</dynamic_friction>
+            <spring_coeff unit="N/M">3000</spring_coeff>
+            <damping_coeff unit="N/M/SEC">100</damping_coeff>
+        </contact>
+        <contact name="Aft_Left" type="STRUCTURE">
+            <location unit="M"><x>0.1016</x><y>-0.1016</y><z>-0.1524</z></location>
+            <static_friction>0.8</static_friction>
+            <dynamic_friction>0.5</dynamic_friction>
+            <spring_coeff unit="N/M">3000</spring_coeff>
+            <damping_coeff unit="N/M/SEC">100</damping_coeff>
+        </contact>
+        <contact name="Aft_Right" type="STRUCTURE">
+            <location unit="M"><x>0.1016</x><y>0.1016</y><z>-0.1524</z></location>
+            <static_friction>0.8</static_friction>
+            <dynamic_friction>0.5</dynamic_friction>
+            <spring_coeff unit="N/M">3000</spring_coeff>
+            <damping_coeff unit="N/M/SEC">100</damping_coeff>
+        </contact>
+    </ground_reactions>
     <external_reactions>
         <force name="rotor_drag_x" frame="BODY" unit="LBS">
             <location unit="M"><x>0</x><y>0</y><z>0</z></location>
