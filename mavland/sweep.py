@@ -88,9 +88,11 @@ def _label(v: Any) -> str:
     return ("true" if v else "false") if isinstance(v, bool) else str(v)
 
 
-def load_sweep(path: str | Path, override: list[str] | None = None, seeds: list[int] | None = None) -> Sweep:
+def load_sweep(path: str | Path, override: list[str] | None = None, seeds: list[int] | None = None,
+               heldout_episodes: int | None = None) -> Sweep:
     """Read and check a sweep TOML (and every trial's train config: a bad key fails here, not on a worker).
-    `override`: extra `key=value` overrides for every trial (after the file's); `seeds` replaces the file's."""
+    `override`: extra `key=value` overrides for every trial (after the file's); `seeds`, `heldout_episodes`
+    replace the file's."""
     from mavland.train_config import load_config, parse_overrides
     from sitl.sitl_config import read_toml
 
@@ -135,7 +137,7 @@ def load_sweep(path: str | Path, override: list[str] | None = None, seeds: list[
     held = doc.get("heldout") or {}
     run = doc.get("run") or {}
     sweep = Sweep(name=name, path=path, base_config=base, seeds=seed_list, trials=trials, common=common,
-                  heldout_preset=str(held.get("preset", "randomized")), heldout_episodes=int(held.get("episodes", 100)),
+                  heldout_preset=str(held.get("preset", "randomized")), heldout_episodes=int(held.get("episodes", 100) if heldout_episodes is None else heldout_episodes),
                   heldout_seed=int(held.get("seed", 7)), cpus_per_trial=float(run.get("cpus_per_trial", 1)),
                   max_failures=int(run.get("max_failures", 3)))
     from mavland.metrics import MAX_EPISODES

@@ -2,7 +2,7 @@
 
     mavland sweep configs/sweeps/reproduction.toml --out out/sweeps/reproduction
     mavland sweep configs/sweeps/reproduction.toml --ray auto          # on the cluster this node belongs to
-    mavland sweep configs/sweeps/reproduction.toml --seeds 0 1 --set total_steps=3000 --dry-run
+    mavland sweep configs/sweeps/reproduction.toml --seeds 0 1 --set total_steps=3000 --heldout-episodes 20 --dry-run
 
 Writes OUT/runs/<trial>/ (normal `mavland train` run directories), OUT/tune/ (Ray Tune's state),
 OUT/sweep.json, OUT/sweep.md and OUT/figures/ (fig7_8_return.png, fig9_10_td_error.png); prints the
@@ -33,6 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a train config key in every trial (after the sweep file's); repeatable")
     parser.add_argument("--seeds", type=int, nargs="+", default=None, help="replace the sweep file's seeds")
+    parser.add_argument("--heldout-episodes", type=int, default=None, help="replace the sweep file's [heldout] episodes")
     parser.add_argument("--dry-run", action="store_true", help="print the trials as JSON and stop")
 
 
@@ -52,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
         _error(f"--num-cpus = {args.num_cpus}: must be in 1..4096")
         return ExitCode.USAGE
     try:
-        sweep = load_sweep(args.sweep, args.overrides, args.seeds)
+        sweep = load_sweep(args.sweep, args.overrides, args.seeds, args.heldout_episodes)
     except (ValueError, OSError) as exc:
         _error(one_line(exc))
         return ExitCode.USAGE
