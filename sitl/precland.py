@@ -363,7 +363,7 @@ class PrecLand:
             self.search_count += 1
             self._acquired_s = None
             self._search_d_m = -self.params["PLD_SRCH_ALT"]  # above home; home is the local origin
-            fc.hold_at(n, e, min(d, self._search_d_m))  # PX4 never descends to search
+            fc.hold_at(n, e, self._search_d_m)  # as PX4: to PLD_SRCH_ALT, also downwards from higher up
         elif state is PrecLandState.FALLBACK:
             fc.land()  # a normal landing where the vehicle is
 
