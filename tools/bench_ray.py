@@ -55,7 +55,8 @@ def main() -> None:
             rounds.append({"local_pool_s": round(local_s, 2), "ray_s": round(ray_s, 2),
                            "local_pool_episodes_per_min": round(60 * args.episodes / local_s, 1),
                            "ray_episodes_per_min": round(60 * args.episodes / ray_s, 1),
-                           "ray_over_local_wall": round(ray_s / local_s, 3), "same_results": same})
+                           "ray_over_local_wall": round(ray_s / local_s, 3), "same_results": same,
+                           "load_avg_1min_after": round(os.getloadavg()[0], 2)})
     ratio = statistics.median(r["ray_over_local_wall"] for r in rounds)
     doc = {
         "tool": "tools/bench_ray.py", "controller": args.controller, "suite": args.suite, "episodes": args.episodes,
