@@ -34,7 +34,7 @@ WORLD = ROOT / "mavland" / "companion" / "demo_world.toml"
 pytestmark = pytest.mark.timeout(150)
 
 
-def test_precland_is_mavlink_only():
+def test_precland_is_mavlink_only(tmp_path):
     from mavland.controller_registry import MavlinkOnlyControllerError, companion_controllers, controller_factory
 
     assert "precland" in companion_controllers()
@@ -43,6 +43,9 @@ def test_precland_is_mavlink_only():
     r = subprocess.run([PY, "-m", "mavland", "eval", "--controller", "precland", "--episodes", "1"], cwd=ROOT,
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "exists only through MAVLink" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    r = subprocess.run([PY, "-m", "mavland", "benchmark", "--controllers", "precland", "--suites", "paper", "--episodes", "1",
+                        "--out", str(tmp_path / "bench"), "--no-progress"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode != 0 and "exists only through MAVLink" in r.stderr, r.stderr  # in-process: refused, one line
 
 
 def test_fly_precland_lands_within_10_cm_and_replays(tmp_path):
