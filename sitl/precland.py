@@ -62,6 +62,7 @@ FINAL_APPROACH_TARGET_AGE_S = 0.5  # precland.cpp: below PLD_FAPPR_ALT the targe
 # Chosen here (PX4's KalmanFilter gates the normalised innovation too): chi-square, 1 dof, 5 % false alarms.
 INNOVATION_GATE = 3.84
 MIN_RAY_DOWN = 1e-6  # a ray this flat never meets the ground (PX4 drops it too)
+TRANSITIONS_KEPT = 100  # PrecLand.transitions: the last state changes, for tests and logs
 
 
 class PrecLandMode(enum.IntEnum):
@@ -346,6 +347,7 @@ class PrecLand:
         self._state_since_s = self.now_s
         self._point_reached_s = None
         self.transitions.append((round(self.now_s, 3), frm.value, to.value))
+        del self.transitions[:-TRANSITIONS_KEPT]  # a SITL flies many landings: bounded
         severity = 4 if to in (PrecLandState.FALLBACK, PrecLandState.SEARCH) else 6  # WARNING / INFO
         log.info("precision land: %s -> %s (%s)", frm.value, to.value, why)
         self._text(severity, f"Precland: {to.value} ({why})")
