@@ -239,8 +239,8 @@ async def run_precland(flight):
                 raise FlightError("no marker detected in 10 s after the take-off: landing normally")
             if t_dec - t0 > o.max_flight_s or time.perf_counter() - t_wall0 > o.land_timeout_s + o.max_flight_s:
                 raise FlightError(f"no precision landing after {o.max_flight_s:.0f} s: LAND")
-            if flight.lockstep:
-                flight.ls.grant(t0 + k * dt)
+            if flight.lockstep:  # the app's grant: it waits for MAVSDK's telemetry to catch up first
+                await flight._grant(t0 + k * dt)
     finally:
         d.ctrl.extra_stats = streamer.stats()
         await streamer.close()
