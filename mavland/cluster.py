@@ -66,11 +66,28 @@ def ray_session(address: str | None = LOCAL, num_cpus: int | None = None) -> Ite
         ray.init(num_cpus=num_cpus or os.cpu_count() or 1, include_dashboard=False, runtime_env=runtime_env,
                  object_store_memory=LOCAL_OBJECT_STORE_BYTES, log_to_driver=False, configure_logging=False)
     else:
+        _check_reachable(address)
         ray.init(address=address, runtime_env=runtime_env, log_to_driver=False, configure_logging=False)
     try:
         yield ray
     finally:
         ray.shutdown()
+
+
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """A HOST:PORT (or ray://HOST:PORT) nobody listens on fails here in seconds; Ray itself keeps
+    retrying its GCS connection for minutes. "auto" is left to Ray (it reads the local node's address)."""
+    import socket
+
+    hostport = address.removeprefix("ray://")
+    host, sep, port = hostport.rpartition(":")
+    if address == "auto" or not sep or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise ConnectionError(f"--ray {address}: nothing answers there ({exc.strerror or exc}); "
+                              f"start the head with `ray start --head --port={port}`") from None
 
 
 def cluster_cpus(ray: Any) -> int:

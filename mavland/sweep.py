@@ -295,6 +295,9 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, address: str | None = "local", 
     specs = _specs(sweep, out)
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     t0 = time.time()
+    # Tune's own console output (experiment box, status tables) would go to stdout between our table and
+    # JSON; its legacy reporter at verbose=0 prints nothing, and the callbacks below say what happens.
+    os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
     with ray_session(address, num_cpus=num_cpus):
         from ray import tune
 
@@ -358,7 +361,9 @@ def _groups(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 def _curves(rows: list[dict[str, Any]], out: Path, log: Any) -> dict[str, Any] | None:
     """Return and TD-error curves with seed bands: tools/reproduction_report.plot_curves, reused."""
     import importlib.util
+    import logging
 
+    logging.getLogger("tensorboard").setLevel(logging.ERROR)  # as reproduction_report's main: resumed runs' purge notes
     path = ROOT / "tools" / "reproduction_report.py"
     if not rows or not path.exists():
         return None

@@ -75,6 +75,28 @@ def test_ray_flag_refusals(tmp_path):
     assert r.returncode == 2 and "base_config" in r.stderr
 
 
+def test_no_ray_in_sitl_or_companion_and_no_ray_at_import():
+    """sitl/ and mavland/companion/ never import Ray; mavland.pool / cluster / sweep import it only when run."""
+    import ast
+
+    for path in [*(ROOT / "sitl").rglob("*.py"), *(ROOT / "mavland" / "companion").rglob("*.py")]:
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            assert not any(n == "ray" or n.startswith("ray.") for n in names), path
+    code = ("import sys; import mavland.pool, mavland.cluster, mavland.sweep, mavland.commands.sweep, mavland.evaluate; "
+            "print('ray' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=60)
+    assert r.stdout.strip() == "False", r.stderr
+
+
+def test_unreachable_ray_address_is_one_line_in_seconds():
+    t0 = time.monotonic()
+    r = _mavland("eval", "--controller", "oracle", "--episodes", "1", "--ray", "127.0.0.1:1", "--no-progress", timeout=60)
+    assert r.returncode == 1 and "nothing answers there" in r.stderr and r.stderr.strip().count("\n") == 0
+    assert time.monotonic() - t0 < 30
+
+
 def test_sweep_dry_run_lists_the_reproduction_study():
     r = _mavland("sweep", "configs/sweeps/reproduction.toml", "--dry-run", timeout=60)
     assert r.returncode == 0, r.stderr
@@ -103,7 +125,8 @@ def test_sweep_two_trials_one_worker_killed_resumes(tmp_path, raylets_before):
         progress = out / "runs" / "ddqn_s0" / "sweep_progress.json"
         killed = None
         while time.monotonic() - t0 < 150 and proc.poll() is None:
-            if progress.exists():
+            # kill once the trainer has written checkpoint.pt and Tune has stored the checkpoint it reported
+            if progress.exists() and list((out / "tune").glob("*/ddqn_s0/checkpoint_*")):
                 p = json.loads(progress.read_text())
                 if 300 <= p["global_step"] < 1500:
                     os.kill(p["pid"], signal.SIGKILL)
@@ -132,7 +155,9 @@ def test_sweep_two_trials_one_worker_killed_resumes(tmp_path, raylets_before):
     assert attempts[0]["pid"] == killed["pid"] and attempts[1]["pid"] != killed["pid"]
     # resumed from the trainer's last checkpoint (at or after the step seen when it was killed), not from 0
     assert attempts[1]["resumed_from_step"] is not None and killed["global_step"] <= attempts[1]["resumed_from_step"] < 1500
-    assert attempts[1]["tune_checkpoint_step"] is not None and attempts[1]["tune_checkpoint_step"] >= 300
+    # Tune handed the retry its last stored checkpoint (a step the trainer's checkpoint.pt had reached)
+    assert attempts[1]["tune_checkpoint_step"] is not None
+    assert 300 <= attempts[1]["tune_checkpoint_step"] <= attempts[1]["resumed_from_step"]
     assert rows["dqn_s0"]["attempts"] == 1 and rows["dqn_s0"]["algorithm"] == "dqn" and ddqn["algorithm"] == "ddqn_dueling"
     md = (out / "sweep.md").read_text()
     assert "| ddqn_s0 | 0 | 1500 |" in md and f"resumed at {attempts[1]['resumed_from_step']}" in md
