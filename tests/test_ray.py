@@ -41,12 +41,13 @@ def _mavland(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
 
 
 def test_benchmark_via_ray_equals_local_pool(tmp_path, raylets_before):
-    """Same episodes (seeds), same outcomes and touchdowns, through Ray (2 actors) and the local pool (2 processes)."""
+    """Same episodes (seeds), same outcomes and touchdowns, through Ray (2 actors) and the local pool (here 1
+    process; tests/test_eval.py shows the pool gives the same for 1 and 2)."""
     common = ["benchmark", "--controllers", "oracle", "ddqn=policy:policies/ddqn_landing.json", "--suites", "randomized",
-              "--episodes", "3", "--workers", "2", "--no-progress"]
-    local = _mavland(*common, "--out", str(tmp_path / "local"))
+              "--episodes", "3", "--no-progress"]
+    local = _mavland(*common, "--workers", "1", "--out", str(tmp_path / "local"))
     assert local.returncode == 0, local.stderr[-2000:]
-    viaray = _mavland(*common, "--ray", "--out", str(tmp_path / "ray"))
+    viaray = _mavland(*common, "--ray", "--workers", "2", "--out", str(tmp_path / "ray"))
     assert viaray.returncode == 0, viaray.stderr[-2000:]
     for label in ("oracle", "ddqn"):
         a = json.loads((tmp_path / "local" / "cells" / f"{label}__randomized.json").read_text())["episodes_detail"]
