@@ -276,6 +276,9 @@ def episode_world_toml(spec: ControllerSpec, env: Any, seed: int, instance: int,
         "seed": int(env.world_seed), "instance": int(instance), "gt_rate_hz": float(world.controller.rate_hz),
         "start_ned_m": [mn + float(off[0]), me + float(off[1]), -float(alt)], "start_yaw_deg": math.degrees(yaw),
         "start_settle_s": float(cfg.settle_s), "lockstep": bool(lockstep),
+        # the companion (already imported in the worker) joins within a second; 30 s covers a machine
+        # loaded far beyond that before the SITL gives up holding t = 0 (a timeout is counted, never silent)
+        "lockstep_timeout_s": BENCH_LOCKSTEP_TIMEOUT_S,
     }}
     fx = cfg.image_effects
     if fx is not None:
@@ -323,6 +326,7 @@ def free_sitl_instance(first: int = 7, last: int = 39, skip: Sequence[int] = ())
 # The SITL's pace in `--via sitl`: lockstep runs as fast as both processes go (0 = no cap); real time
 # at 3x is what a loaded 2-vCPU machine keeps up with (docs/SITL.md).
 LOCKSTEP_SPEED, REALTIME_SPEED = 0.0, 3.0
+BENCH_LOCKSTEP_TIMEOUT_S = 30.0  # wall seconds a benchmark SITL holds for its companion (sitl.lockstep)
 _START_TRIES = 4  # parallel workers may pick the same free instance at once: the loser tries the next
 
 

@@ -221,7 +221,8 @@ def test_same_episodes_same_touchdowns_quiet_or_loaded(tmp_path):
 
 
 def _fly_stall(tmp_path: Path, name: str, inst: int, speed: float, lockstep: bool) -> dict:
-    args = ["--config", str(DEMO_WORLD), "--gt-rate", "50"] + (["--lockstep"] if lockstep else [])
+    # lockstep: a long hold at t = 0, so a companion that starts slowly on a loaded machine still flies from t = 0
+    args = ["--config", str(DEMO_WORLD), "--gt-rate", "50"] + (["--lockstep", "--lockstep-timeout", "60"] if lockstep else [])
     res = tmp_path / f"{name}.json"
     with SitlProcess(*args, instance=inst, speed=speed):
         r = subprocess.run([sys.executable, "-m", "mavland", "fly", "--connect", companion_url(inst), "--policy",

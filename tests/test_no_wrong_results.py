@@ -55,10 +55,11 @@ def test_benchmark_never_flies_a_foreign_sitl(tmp_path):
     spec = parse_controller("aruco-pbvs-quantised")
     suite = load_suite("paper")
     (i, k, seed), *_ = suite.episode_plan(1)
-    with SitlProcess("--gt-rate", "50", instance=7, speed=3.0):  # someone else's SITL on the default instance
-        with pytest.raises(SitlPortsBusy, match="instance 7"):
-            run_sitl_episode(spec, suite, i, k, seed, tmp_path, instance=7)
+    foreign = free_sitl_instance()  # the instance the benchmark would pick (7 on an idle machine)
+    with SitlProcess("--gt-rate", "50", instance=foreign, speed=3.0):  # someone else's SITL there
+        with pytest.raises(SitlPortsBusy, match=f"instance {foreign}"):
+            run_sitl_episode(spec, suite, i, k, seed, tmp_path, instance=foreign)
         auto = free_sitl_instance()
-        assert auto != 7
+        assert auto != foreign
         rec = run_sitl_episode(spec, suite, i, k, seed, tmp_path)  # picks free ports by itself
-    assert rec["sitl_instance"] != 7 and rec["outcome"] == "landed" and rec["touchdown_error_m"] < 0.2, rec
+    assert rec["sitl_instance"] != foreign and rec["outcome"] == "landed" and rec["touchdown_error_m"] < 0.2, rec

@@ -438,6 +438,13 @@ class Flight:
         self.event(f"lockstep: the SITL holds sim time at {at:.2f} s for this companion; time advances on its grants "
                    "(timers, failsafes and latencies in sim time)", name="lockstep")
 
+    def _armed_now(self) -> bool:
+        """Armed? In lockstep from the SITL's HEARTBEATs on the ground-truth link (in order with its
+        samples, so the landing wait ends at the same sim instant on every run); else MAVSDK's report."""
+        if self.lockstep and self.gt.armed is not None:
+            return self.gt.armed
+        return self.tel.armed
+
     def _alt_m(self) -> float:
         """Altitude for the flight's decisions: in lockstep the SITL's true state at this very sim
         instant (the API link's LOCAL_POSITION_NED carries the same value, but reaches us through MAVSDK's
@@ -485,7 +492,7 @@ class Flight:
         after 4 s sim landed-but-armed. Sets the touchdown; FlightError on timeout / link loss."""
         t_start = time.perf_counter()
         t_ground = None
-        while self.tel.armed:
+        while self._armed_now():
             await self._sleep_sim(0.1)
             self._stop_if_signalled()  # here only a second signal is pending: a first one lets the landing finish
             self._status()

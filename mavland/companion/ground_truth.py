@@ -58,6 +58,8 @@ class _Proto(asyncio.DatagramProtocol):
                 self.feed._on_msg(m)
             elif mid == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
                 self.feed._lpn = m
+            elif mid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:  # in order with the samples: armed as of the newest one
+                self.feed.armed = bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
             elif mid == mavlink2.MAVLINK_MSG_ID_DEBUG_VECT and is_lockstep(m):
                 self.feed.sitl_addr = addr
                 self.feed._on_lockstep(m)
@@ -86,6 +88,7 @@ class GroundTruthFeed:
         self.send_errors = 0
         self.heard_wall_s: float | None = None  # loop time of the newest message of any kind (holds and repeats too)
         self._lpn = None  # the newest true LOCAL_POSITION_NED on this link
+        self.armed: bool | None = None  # the SITL's armed flag from its HEARTBEATs on this link (None: none yet)
         self.precise = 0  # samples whose position came from LOCAL_POSITION_NED
 
     async def start(self) -> None:
