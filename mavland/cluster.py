@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import sys
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, TypeVar
 
@@ -35,6 +36,7 @@ LOCAL_OBJECT_STORE_BYTES = 256 * 1024 * 1024
 # `--workers` with --ray counts actors on the whole cluster, not this machine's CPUs; a bound only so
 # that a typo (100000) is refused before Ray queues that many actors.
 MAX_RAY_WORKERS = 4096
+ACTOR_RETRIES = 3  # restarts of a lost actor, and retries of the job it was running
 
 J = TypeVar("J")
 R = TypeVar("R")
@@ -61,6 +63,13 @@ def ray_session(address: str | None = LOCAL, num_cpus: int | None = None) -> Ite
     if ray.is_initialized():
         yield ray
         return
+    with contextlib.redirect_stdout(sys.stderr):  # Ray prints "(raylet) A worker died ..." to stdout: keep it JSON-clean
+        with _session(ray, address, num_cpus):
+            yield ray
+
+
+@contextlib.contextmanager
+def _session(ray: Any, address: str | None, num_cpus: int | None) -> Iterator[None]:
     runtime_env = {"env_vars": dict(WORKER_ENV)}
     if address in (None, "", LOCAL):
         ray.init(num_cpus=num_cpus or os.cpu_count() or 1, include_dashboard=False, runtime_env=runtime_env,
@@ -69,7 +78,7 @@ def ray_session(address: str | None = LOCAL, num_cpus: int | None = None) -> Ite
         _check_reachable(address)
         ray.init(address=address, runtime_env=runtime_env, log_to_driver=False, configure_logging=False)
     try:
-        yield ray
+        yield
     finally:
         ray.shutdown()
 
@@ -118,7 +127,9 @@ def run_jobs_ray(make_worker: Callable[[], Callable[[J], R]], jobs: Sequence[J],
 
         n = int(workers) if workers and workers > 0 else cluster_cpus(ray)
         n = max(1, min(n, len(jobs)))
-        actor_cls = ray.remote(num_cpus=1)(_Actor)
+        # a lost actor (killed process, lost node) is started again and its job retried: a job depends
+        # only on itself (episode i on (seed, i)), so a retry gives the same record
+        actor_cls = ray.remote(num_cpus=1, max_restarts=ACTOR_RETRIES, max_task_retries=ACTOR_RETRIES)(_Actor)
         actors = [actor_cls.remote(make_worker) for _ in range(n)]
         try:
             yield from ActorPool(actors).map(lambda a, job: a.run.remote(job), jobs)

@@ -59,6 +59,59 @@ def test_benchmark_via_ray_equals_local_pool(tmp_path, raylets_before):
         assert [r["touchdown_error_m"] for r in a] == [r["touchdown_error_m"] for r in b]
 
 
+def _descendants(pid: int) -> list[int]:
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    out, todo = [], [pid]
+    while todo:
+        for c in children.get(todo.pop(), []):
+            out.append(c)
+            todo.append(c)
+    return out
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return ""
+
+
+def test_eval_via_ray_survives_a_killed_actor():
+    """One of the 2 actors is SIGKILLed mid-run: Ray restarts it, its episode is retried, and the 24 records are
+    the local run's; stdout stays one JSON document."""
+    args = ["eval", "--controller", "oracle", "--preset", "randomized", "--episodes", "24", "--seed", "3", "--no-progress",
+            "--episodes-detail"]
+    proc = subprocess.Popen([sys.executable, "-m", "mavland", *args, "--ray", "--workers", "2"], cwd=ROOT, env=ENV,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        t0, victim = time.monotonic(), None
+        while victim is None and time.monotonic() - t0 < 60 and proc.poll() is None:
+            actors = [p for p in _descendants(proc.pid) if "ray::_Actor" in _cmdline(p)]
+            if len(actors) == 2:
+                time.sleep(2.0)  # both are flying episodes by now
+                victim = actors[0]
+                os.kill(victim, signal.SIGKILL)
+            time.sleep(0.1)
+        assert victim is not None, "no actor seen"
+        stdout, stderr = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, stderr[-2000:]
+    viaray = json.loads(stdout)
+    local = _mavland(*args, "--workers", "1")
+    assert local.returncode == 0, local.stderr[-2000:]
+    assert viaray["episodes_detail"] == json.loads(local.stdout)["episodes_detail"]
+    assert viaray["run"]["ray"] == "local" and viaray["episodes"] == 24
+
+
 def test_ray_flag_refusals(tmp_path):
     """No Ray installed -> one line, exit 2; --ray with --via sitl -> exit 2; neither starts anything."""
     code = ("import sys; sys.modules['ray'] = None\n"
