@@ -193,6 +193,8 @@ def run_trial(spec: dict[str, Any], report: Any = None, make_checkpoint: Any = N
     torch.set_num_threads(1)
     run_dir = Path(spec["run_dir"])
     run_dir.mkdir(parents=True, exist_ok=True)
+    if all((run_dir / f).exists() for f in ("eval.json", HELDOUT, "sweep_row.json")):
+        return json.loads((run_dir / "sweep_row.json").read_text())  # finished in an earlier run of the sweep
     t0 = time.time()
     resumed_from = None
     if (run_dir / "checkpoint.pt").exists():
