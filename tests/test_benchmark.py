@@ -148,3 +148,15 @@ def test_via_sitl_world_file_reproduces_the_in_process_episode(tmp_path):
     assert sitl_unsupported(ControllerSpec("q", "controller", "aruco-pbvs-quantised"), wind) is None
     assert "in-process only" in sitl_unsupported(ControllerSpec("o", "controller", "oracle"), wind)
     assert "not a checkpoint" in sitl_unsupported(ControllerSpec("c", "checkpoint", "x.pt"), wind)
+
+
+def test_in_process_benchmark_refuses_a_mavlink_only_controller(tmp_path):
+    """`precland` exists only through MAVLink: in-process it is a usage error (exit 2, one line), as in eval."""
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "mavland", "benchmark", "--controllers", "precland", "--suites", "paper",
+                        "--episodes", "1", "--no-progress", "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "exists only through MAVLink" in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "cells").exists()

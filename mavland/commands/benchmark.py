@@ -118,6 +118,12 @@ def run(args: argparse.Namespace) -> int:
     except (SuiteError, ValueError) as exc:
         _error(one_line(exc))
         return ExitCode.USAGE
+    from mavland.controller_registry import CONTROLLERS
+
+    only = [s.label for s in specs if s.kind == "controller" and CONTROLLERS[s.ref].sitl_only]
+    if only and args.via != "sitl":  # the same refusal (and exit code) as `mavland eval`
+        _error(f"controller {only[0]!r} exists only through MAVLink (the autopilot flies it): use --via sitl")
+        return ExitCode.USAGE
     bar = None
     progress = None
     if not args.no_progress:
