@@ -156,13 +156,21 @@ def run_cells(specs: Sequence[ControllerSpec], suites: Sequence[Suite], episodes
               ) -> dict[tuple[int, int], list[dict[str, Any]]]:
     """All episodes of every (controller, suite) cell; records keyed by (controller idx, suite idx).
     `ray`: the episodes run as Ray tasks (`mavland.pool.run_jobs`), with the same records."""
+    make_worker = functools.partial(_CellWorker, list(specs), list(suites))
+    return _run_cell_jobs(make_worker, specs, suites, episodes, workers, progress, ray=ray)
+
+
+def _run_cell_jobs(make_worker: Callable[[], Any], specs: Sequence[ControllerSpec], suites: Sequence[Suite],
+                   episodes: int | None, workers: int, progress: Callable[[int, int], None] | None,
+                   ray: str | None = None) -> dict[tuple[int, int], list[dict[str, Any]]]:
+    """The jobs (controller, suite, condition, index, seed) of every cell through `run_jobs`, the records
+    grouped by cell and ordered by episode index (in-process and via SITL alike)."""
     jobs = []
     for si, s in enumerate(suites):
         plan = s.episode_plan(episodes)
         for ci in range(len(specs)):
             jobs.extend((ci, si, k, i, seed) for i, k, seed in plan)
     out: dict[tuple[int, int], list[dict[str, Any]]] = {(ci, si): [] for ci in range(len(specs)) for si in range(len(suites))}
-    make_worker = functools.partial(_CellWorker, list(specs), list(suites))
     for done, (job, rec) in enumerate(zip(jobs, run_jobs(make_worker, jobs, workers, ray=ray)), start=1):
         out[(job[0], job[1])].append(rec)
         if progress:
@@ -484,20 +492,8 @@ def run_cells_sitl(specs: Sequence[ControllerSpec], suites: Sequence[Suite], epi
             why = sitl_unsupported(spec, s)
             if why:
                 raise ValueError(f"--via sitl: {why}")
-    jobs = []
-    for si, s in enumerate(suites):
-        plan = s.episode_plan(episodes)
-        for ci in range(len(specs)):
-            jobs.extend((ci, si, k, i, seed) for i, k, seed in plan)
-    out: dict[tuple[int, int], list[dict[str, Any]]] = {(ci, si): [] for ci in range(len(specs)) for si in range(len(suites))}
     make_worker = functools.partial(_SitlWorker, list(specs), list(suites), Path(work_dir), speed, lockstep, timeout_s)
-    for done, (job, rec) in enumerate(zip(jobs, run_jobs(make_worker, jobs, workers)), start=1):
-        out[(job[0], job[1])].append(rec)
-        if progress:
-            progress(done, len(jobs))
-    for recs in out.values():
-        recs.sort(key=lambda r: r["index"])
-    return out
+    return _run_cell_jobs(make_worker, specs, suites, episodes, workers, progress)
 
 
 def run_benchmark(specs: Sequence[ControllerSpec], suites: Sequence[str | Suite], out_dir: str | Path,
