@@ -46,6 +46,26 @@ class RayMissing(ImportError):
     """Ray is not installed (the `cluster` extra)."""
 
 
+def resolve_workers(workers: int | None, ray: str | None) -> int:
+    """`--workers` of `mavland eval` / `benchmark`: with `--ray` the Ray actors (default 0 = one per
+    cluster CPU; Ray must be installed), else local processes (default 1). ValueError: one line."""
+    from mavland.pool import max_workers
+
+    if ray is not None:
+        try:
+            require_ray()
+        except RayMissing as exc:
+            raise ValueError(str(exc)) from None
+        if workers is not None and not 1 <= workers <= MAX_RAY_WORKERS:
+            raise ValueError(f"--workers = {workers} with --ray: must be in 1..{MAX_RAY_WORKERS} (Ray actors)")
+        return workers or 0  # 0: one actor per cluster CPU
+    if workers is None:
+        return 1
+    if not 1 <= workers <= max_workers():
+        raise ValueError(f"--workers = {workers}: must be in 1..{max_workers()} (4 per CPU; more only costs memory)")
+    return workers
+
+
 def require_ray() -> Any:
     try:
         import ray

@@ -41,27 +41,16 @@ def run(args: argparse.Namespace) -> int:
     from mavland.evaluate import PolicySource, evaluate
     from mavland.landing_env import LandingEnvConfig
     from mavland.metrics import MAX_EPISODES
-    from mavland.pool import max_workers
 
     if not 1 <= args.episodes <= MAX_EPISODES:
         _error(f"--episodes = {args.episodes}: must be in 1..{MAX_EPISODES}")
         return ExitCode.USAGE
-    from mavland.cluster import MAX_RAY_WORKERS, RayMissing, require_ray
+    from mavland.cluster import resolve_workers
 
-    if args.ray is not None:
-        try:
-            require_ray()
-        except RayMissing as exc:
-            _error(str(exc))
-            return ExitCode.USAGE
-        if args.workers is not None and not 1 <= args.workers <= MAX_RAY_WORKERS:
-            _error(f"--workers = {args.workers} with --ray: must be in 1..{MAX_RAY_WORKERS} (Ray actors)")
-            return ExitCode.USAGE
-        args.workers = args.workers or 0  # 0: one actor per cluster CPU
-    elif args.workers is None:
-        args.workers = 1
-    elif not 1 <= args.workers <= max_workers():
-        _error(f"--workers = {args.workers}: must be in 1..{max_workers()} (4 per CPU; more only costs memory)")
+    try:
+        args.workers = resolve_workers(args.workers, args.ray)
+    except ValueError as exc:
+        _error(str(exc))
         return ExitCode.USAGE
     import os
 
