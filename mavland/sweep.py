@@ -32,8 +32,8 @@ second `mavland sweep` on the same OUT) resumes from its run directory's checkpo
 trainer's own `--resume`, and a finished trial is not trained again. OUT must be one path seen by every
 node (shared storage) on a multi-node cluster.
 
-Seeds: trial seed S trains on reset seeds S*1000003+e (episode e), picks its checkpoint on
-eval_seed+i (periodic) and eval_seed+100000+i (final judge); the held-out table uses
+Seeds (`mavland.seeds`): trial seed S trains, evaluates periodically, confirms and picks its checkpoint on
+reset seeds at or above 2**64, disjoint by construction; the held-out table uses
 `mavland.evaluate.episode_seed(heldout.seed, i)` and every trial checks that none of those equals a
 seed it trained or picked on (`heldout_overlap`, must be 0, else the trial fails).
 """
@@ -152,14 +152,14 @@ def load_sweep(path: str | Path, override: list[str] | None = None, seeds: list[
 
 
 # ------------------------------------------------------------------------------------ seeds
-def training_seeds(cfg: Any, episodes: int) -> set[int]:
-    """Every reset seed a `mavland train` run with `cfg` used: its training episodes (as in train.py)
-    and the periodic, final-judge and confirm evaluations."""
-    seeds = {(cfg.seed * 1_000_003 + e) % (2**31) for e in range(episodes + 1)}
-    seeds |= set(range(cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes))
-    seeds |= set(range(cfg.eval_seed + 100_000, cfg.eval_seed + 100_000 + cfg.final_eval_episodes))
-    seeds |= set(range(cfg.eval_seed + 500_000, cfg.eval_seed + 500_000 + cfg.final_eval_episodes))
-    return seeds
+def training_seeds(cfg: Any, result: dict[str, Any]) -> set[int]:
+    """Every reset seed a `mavland train` run with `cfg` used (`mavland.seeds.training_run_seeds`;
+    the counts come from its eval.json)."""
+    from mavland.seeds import training_run_seeds
+
+    return training_run_seeds(cfg.seed, episodes=int(result["episodes"]), periodic_evals=int(result.get("periodic_evals", 0)),
+                              eval_episodes=cfg.eval_episodes, confirms=int(result.get("confirms", 0)),
+                              final_eval_episodes=cfg.final_eval_episodes)
 
 
 def heldout_seeds(seed: int, episodes: int) -> list[int]:
@@ -231,7 +231,7 @@ def run_trial(spec: dict[str, Any], report: Any = None, make_checkpoint: Any = N
         held = json.loads((run_dir / HELDOUT).read_text())
     else:
         seeds = heldout_seeds(spec["heldout_seed"], spec["heldout_episodes"])
-        overlap = len(set(seeds) & training_seeds(cfg, int(result["episodes"])))
+        overlap = len(set(seeds) & training_seeds(cfg, result))
         if overlap:
             raise ValueError(f"{run_dir}: {overlap} held-out seeds were used in training; choose another [heldout] seed")
         env_cfg = LandingEnvConfig.from_preset(spec["heldout_preset"], **cfg.env)

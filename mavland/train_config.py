@@ -23,6 +23,11 @@ __all__ = ["TrainConfig", "load_config", "parse_overrides"]
 # No machine gives one process more cores than this; more threads only oversubscribe (and 100000
 # hung torch.set_num_threads). A fixed bound, so a config valid on a big machine stays valid here.
 MAX_TORCH_THREADS = 256
+# Keys earlier versions accepted, and what replaced them (a stale config fails with this, not silently).
+RETIRED_KEYS = {
+    "eval_seed": "periodic-eval, confirm and selection episodes come from mavland.seeds (disjoint per purpose); "
+                 "remove the line",
+}
 
 
 @dataclass
@@ -30,6 +35,9 @@ class TrainConfig:
     # --- environment
     env_id: str = "mavland/Landing-v0"
     env_preset: str = "randomized"  # training starts; LandingEnvConfig preset
+    # per-episode ranges of every randomization (mavland.train_distribution; a name in
+    # configs/distributions/ or a path); "" = plain env_preset episodes. Its base must equal env_preset.
+    train_distribution: str = ""
     eval_preset: str = "randomized"  # preset of the periodic and final greedy evaluation
     env: dict[str, Any] = field(default_factory=dict)  # overrides of LandingEnvConfig fields (train and eval)
     obs_layout: str = "auto"  # "auto": read from the env; else one of agent.OBS_LAYOUTS
@@ -61,7 +69,6 @@ class TrainConfig:
     # --- evaluation and checkpoints
     eval_interval: int = 10_000  # env steps between greedy evaluations
     eval_episodes: int = 20
-    eval_seed: int = 1_000_000  # eval episode i uses seed eval_seed + i
     final_eval_episodes: int = 100  # the best-checkpoint pick is judged on this many episodes
     final_candidates: int = 3  # best periodic checkpoints re-judged at the end
     early_stop_success: float = 0.0  # > 0: stop once a confirm eval (final_eval_episodes) reaches it
@@ -111,7 +118,7 @@ class TrainConfig:
             raise bad("torch_threads", f"must be in 1..{MAX_TORCH_THREADS}")
         if self.lr > 1.0:  # Adam steps ~lr per update in every weight: above 1 it is no longer learning
             raise bad("lr", "must be in (0, 1]")
-        for k in ("learning_starts", "eps_decay_steps", "seed", "eval_seed"):
+        for k in ("learning_starts", "eps_decay_steps"):
             if getattr(self, k) < 0:
                 raise bad(k, "must be >= 0")
         if not 0.0 <= self.gamma <= 1.0:
@@ -124,6 +131,10 @@ class TrainConfig:
         for k in ("lr", "adam_eps", "huber_delta", "max_grad_norm", "reward_scale"):
             if getattr(self, k) <= 0:
                 raise bad(k, "must be > 0")
+        from mavland.seeds import SEED_BITS
+
+        if not 0 <= self.seed < 2**SEED_BITS:
+            raise bad("seed", f"must be in 0..{2**SEED_BITS - 1} (mavland.seeds)")
         if self.max_train_minutes < 0:
             raise bad("max_train_minutes", "must be >= 0 (0 = no limit)")
         if self.target_update not in ("hard", "soft"):
@@ -134,6 +145,15 @@ class TrainConfig:
             raise bad("net_size", f"must be one of {sorted(NET_SIZES)}")
         if self.obs_layout != "auto" and self.obs_layout not in OBS_LAYOUTS:
             raise bad("obs_layout", f"must be 'auto' or one of {OBS_LAYOUTS}")
+        if self.train_distribution:
+            from mavland.train_distribution import load_distribution
+
+            if not self.env_id.startswith("mavland/"):
+                raise bad("train_distribution", f"needs a mavland env, not env_id {self.env_id!r}")
+            dist = load_distribution(self.train_distribution)  # DistributionError (a ValueError) naming file and key
+            if dist.base != self.env_preset:
+                raise bad("train_distribution", f"its base preset {dist.base!r} differs from env_preset "
+                          f"{self.env_preset!r}; set env_preset = {dist.base!r}")
         if self.buffer_size < 4 * (self.batch_size + 8):
             raise bad("buffer_size", f"must be >= {4 * (self.batch_size + 8)} for batch_size={self.batch_size}")
 
@@ -174,6 +194,8 @@ def _apply(base: dict[str, Any], updates: dict[str, Any], known: set[str]) -> No
             else:
                 base["env"][key[4:]] = value
             continue
+        if key in RETIRED_KEYS:
+            raise ValueError(f"config key {key!r}: retired; {RETIRED_KEYS[key]}")
         if key not in known:
             raise ValueError(f"config key {key!r}: unknown; known keys: {', '.join(sorted(known))}")
         base[key] = value
