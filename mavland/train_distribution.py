@@ -1,0 +1,404 @@
+"""The training distribution as data: per-episode ranges of every randomization the landing env has.
+
+A distribution file (``configs/distributions/<name>.toml``, named by `train_distribution` in a
+training config)::
+
+    [distribution]
+    name = "randomized"                 # must equal the file's stem
+    description = "what it trains on and why"
+    base = "randomized"                 # LandingEnvConfig preset of every episode: paper | randomized
+
+    [start]
+    altitude_m = [2.8, 2.8]             # uniform per episode (m above ground)
+    offset_ne_m = "view-cone"           # "view-cone": uniform where the whole marker is in view; or [n, e]
+    yaw_deg = "random"                  # "random": uniform in [-180, 180); or [low, high]
+
+    [wind]
+    speed_mps = [0.0, 0.0]              # steady wind, uniform per episode, from a uniform direction
+    gust_std_mps = [0.0, 0.0]           # gust strength, uniform per episode
+
+    [image]                             # sitl.image_effects, per episode (84 px units, like suites/)
+    probability = 1.0                   # share of episodes that get image effects at all
+    noise_sigma = [0.0, 0.0]            # grey levels
+    motion_blur_px = [0.0, 0.0]
+    defocus_radius_px = [0.0, 0.0]
+    brightness_offset = [0.0, 0.0]      # the episode's exposure offset (grey levels) ...
+    brightness_jitter = 0.0             # ... +- this per frame around it
+    contrast_gain = [1.0, 1.0]          # the episode's contrast gain ...
+    contrast_jitter = 0.0               # ... +- this per frame
+    latency_frames = [0, 0]             # integer, inclusive
+
+    [marker]                            # one choice per episode, uniform over the list
+    size_m = [0.5]                      # the pad is 1.4 x the marker side (the default 0.7 / 0.5)
+    yaw_deg = [0.0]
+
+    [ground]
+    texture = ["noise"]                 # sitl.camera.GROUND_TEXTURES
+
+Every key is optional (the defaults above are the `randomized` preset: no disturbance). A range is
+``[low, high]`` with low <= high (equal ends: a fixed value). Marker and ground are lists of choices
+rather than ranges because each distinct (marker, ground) builds its own scene once (~20 MB).
+
+Seeding: an episode's draws come from a generator seeded with (reset seed, DRAW_TAG), not from the
+env's own `np_random`, so an episode still depends only on its reset seed, and a distribution
+without any variation replays `LandingEnv(base)` episode for episode (tested).
+
+`load_distribution(name_or_path)` validates everything up front; a malformed file raises
+`DistributionError` whose message names the file and the key, e.g.
+``configs/distributions/x.toml: wind.speed_mps: got [2, 1]; need low <= high``.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+__all__ = [
+    "DISTRIBUTIONS_DIR",
+    "DistributionError",
+    "TrainDistribution",
+    "DistributionEnv",
+    "load_distribution",
+    "parse_distribution",
+    "find_distribution",
+]
+
+DISTRIBUTIONS_DIR = Path(__file__).resolve().parent.parent / "configs" / "distributions"
+DRAW_TAG = 0x7D157  # second word of the draw generator's seed (any constant other than the env's)
+PAD_PER_MARKER = 1.4  # pad side / marker side (MarkerConfig's 0.7 / 0.5)
+VIEW_CONE = "view-cone"
+RANDOM = "random"
+_TABLES: dict[str, set[str]] = {
+    "distribution": {"name", "description", "base"},
+    "start": {"altitude_m", "offset_ne_m", "yaw_deg"},
+    "wind": {"speed_mps", "gust_std_mps"},
+    "image": {"probability", "noise_sigma", "motion_blur_px", "defocus_radius_px", "brightness_offset",
+              "brightness_jitter", "contrast_gain", "contrast_jitter", "latency_frames"},
+    "marker": {"size_m", "yaw_deg"},
+    "ground": {"texture"},
+}
+
+
+class DistributionError(ValueError):
+    """A distribution file is missing, unreadable or malformed; the message names the file and key."""
+
+
+Range = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class TrainDistribution:
+    name: str
+    description: str
+    base: str = "randomized"
+    altitude_m: Range = (2.8, 2.8)
+    offset_ne_m: tuple[float, float] | None = None  # None = view cone
+    yaw_deg: Range | None = None  # None = uniform over the circle
+    wind_speed_mps: Range = (0.0, 0.0)
+    gust_std_mps: Range = (0.0, 0.0)
+    image_probability: float = 1.0
+    noise_sigma: Range = (0.0, 0.0)
+    motion_blur_px: Range = (0.0, 0.0)
+    defocus_radius_px: Range = (0.0, 0.0)
+    brightness_offset: Range = (0.0, 0.0)
+    brightness_jitter: float = 0.0
+    contrast_gain: Range = (1.0, 1.0)
+    contrast_jitter: float = 0.0
+    latency_frames: tuple[int, int] = (0, 0)
+    marker_size_m: tuple[float, ...] = (0.5,)
+    marker_yaw_deg: tuple[float, ...] = (0.0,)
+    ground_texture: tuple[str, ...] = ("noise",)
+    path: str = field(default="", compare=False)
+
+    @property
+    def has_image_effects(self) -> bool:
+        return self.image_probability > 0 and (
+            self.noise_sigma[1] > 0 or self.motion_blur_px[1] > 0 or self.defocus_radius_px[1] > 0
+            or self.brightness_offset != (0.0, 0.0) or self.brightness_jitter > 0
+            or self.contrast_gain != (1.0, 1.0) or self.contrast_jitter > 0 or self.latency_frames[1] > 0)
+
+    def draw(self, rng: np.random.Generator) -> dict[str, Any]:
+        """One episode's values (JSON-able); every field is drawn, in a fixed order, so adding
+        variation to one key does not change the draws of the others."""
+        u = lambda r: float(rng.uniform(r[0], r[1]))  # noqa: E731
+        ep: dict[str, Any] = {
+            "altitude_m": u(self.altitude_m),
+            "yaw_deg": None if self.yaw_deg is None else u(self.yaw_deg),
+            "wind_speed_mps": u(self.wind_speed_mps),
+            "gust_std_mps": u(self.gust_std_mps),
+        }
+        with_fx = bool(rng.random() < self.image_probability)
+        fx = {
+            "noise_sigma": u(self.noise_sigma), "motion_blur_px": u(self.motion_blur_px),
+            "defocus_radius_px": u(self.defocus_radius_px), "brightness_offset": u(self.brightness_offset),
+            "contrast_gain": u(self.contrast_gain),
+            "latency_frames": int(rng.integers(self.latency_frames[0], self.latency_frames[1] + 1)),
+        }
+        ep["image"] = fx if with_fx and self.has_image_effects else None
+        ep["marker_size_m"] = float(self.marker_size_m[int(rng.integers(len(self.marker_size_m)))])
+        ep["marker_yaw_deg"] = float(self.marker_yaw_deg[int(rng.integers(len(self.marker_yaw_deg)))])
+        ep["ground_texture"] = str(self.ground_texture[int(rng.integers(len(self.ground_texture)))])
+        return ep
+
+    def image_effects(self, fx: dict[str, Any] | None):
+        from sitl.image_effects import ImageEffectsConfig
+
+        if fx is None:
+            return None
+        b, c = fx["brightness_offset"], fx["contrast_gain"]
+        return ImageEffectsConfig(
+            noise_sigma=fx["noise_sigma"], motion_blur_px=fx["motion_blur_px"], defocus_radius_px=fx["defocus_radius_px"],
+            brightness_offset_range=(b - self.brightness_jitter, b + self.brightness_jitter),
+            contrast_gain_range=(max(0.0, c - self.contrast_jitter), c + self.contrast_jitter),
+            latency_frames=fx["latency_frames"],
+        )
+
+    def describe(self) -> dict[str, Any]:
+        from dataclasses import asdict
+
+        return {k: v for k, v in asdict(self).items() if k != "path"} | {"path": self.path}
+
+
+# ------------------------------------------------------------------------------ loading
+def find_distribution(name_or_path: str, directory: Path | str = DISTRIBUTIONS_DIR) -> Path:
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists() or "/" in name_or_path:
+        return p
+    return Path(directory) / f"{name_or_path}.toml"
+
+
+def load_distribution(name_or_path: str | Path, directory: Path | str = DISTRIBUTIONS_DIR) -> TrainDistribution:
+    path = find_distribution(str(name_or_path), directory)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        known = sorted(p.stem for p in Path(directory).glob("*.toml"))
+        raise DistributionError(f"{path}: no such distribution file (known: {', '.join(known) or 'none'})") from None
+    except OSError as exc:
+        raise DistributionError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise DistributionError(f"{path}: not UTF-8 text (byte {exc.object[exc.start]:#04x} at offset {exc.start})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise DistributionError(f"{path}: not valid TOML ({exc})") from None
+    return parse_distribution(data, str(path), expected_name=path.stem)
+
+
+def parse_distribution(data: dict[str, Any], src: str = "<distribution>", expected_name: str | None = None) -> TrainDistribution:
+    """Validate a parsed distribution document."""
+    from mavland.landing_env import PRESETS
+    from mavland.task import LAND_ALTITUDE_M
+    from sitl.camera import GROUND_TEXTURES
+    from sitl.image_effects import MAX_BLUR_PX, MAX_BRIGHTNESS_OFFSET, MAX_CONTRAST_GAIN, MAX_LATENCY_FRAMES, MAX_NOISE_SIGMA
+    from sitl.wind import MAX_GUST_STD_MPS, MAX_WIND_SPEED_MPS
+
+    def err(key: str, msg: str) -> DistributionError:
+        return DistributionError(f"{src}: {key}: {msg}")
+
+    for k, v in data.items():
+        if k not in _TABLES:
+            raise err(k, f"unknown table; allowed: {', '.join(_TABLES)}")
+        if not isinstance(v, dict):
+            raise err(k, f"must be a table, got {v!r}")
+        for kk in v:
+            if kk not in _TABLES[k]:
+                raise err(f"{k}.{kk}", f"unknown key; allowed: {', '.join(sorted(_TABLES[k]))}")
+    head = data.get("distribution")
+    if head is None:
+        raise err("distribution", "missing [distribution] table (name, description)")
+    name = head.get("name")
+    if not isinstance(name, str) or not name or not all(ch.isalnum() or ch in "-_" for ch in name):
+        raise err("distribution.name", f"got {name!r}; must be a non-empty word (letters, digits, - or _)")
+    if expected_name is not None and name != expected_name:
+        raise err("distribution.name", f"got {name!r}; must equal the file name {expected_name!r}")
+    desc = head.get("description")
+    if not isinstance(desc, str) or not desc.strip():
+        raise err("distribution.description", "must be a non-empty string saying what it trains on")
+    base = head.get("base", "randomized")
+    if base not in PRESETS or base == "custom":
+        raise err("distribution.base", f"got {base!r}; use paper or randomized")
+
+    def num(key: str, v: Any, lo: float, hi: float, lo_open: bool = False) -> float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise err(key, f"got {v!r}; must be a finite number")
+        if (v <= lo if lo_open else v < lo) or v > hi:
+            raise err(key, f"got {v!r}; must be in {'(' if lo_open else '['}{lo:g}, {hi:g}]")
+        return float(v)
+
+    def rng_(table: str, key: str, default: Range, lo: float, hi: float, lo_open: bool = False) -> Range:
+        v = data.get(table, {}).get(key)
+        if v is None:
+            return default
+        full = f"{table}.{key}"
+        if not isinstance(v, list) or len(v) != 2:
+            raise err(full, f"got {v!r}; must be [low, high]")
+        a, b = (num(full, x, lo, hi, lo_open) for x in v)
+        if a > b:
+            raise err(full, f"got {v!r}; need low <= high")
+        return (a, b)
+
+    def choices(table: str, key: str, default: tuple, check) -> tuple:
+        v = data.get(table, {}).get(key)
+        if v is None:
+            return default
+        full = f"{table}.{key}"
+        if not isinstance(v, list) or not v:
+            raise err(full, f"got {v!r}; must be a non-empty list of choices")
+        return tuple(check(full, x) for x in v)
+
+    start = data.get("start", {})
+    off = start.get("offset_ne_m", VIEW_CONE)
+    if off == VIEW_CONE:
+        offset = None
+    elif isinstance(off, list) and len(off) == 2:
+        offset = tuple(num("start.offset_ne_m", x, -50.0, 50.0) for x in off)
+    else:
+        raise err("start.offset_ne_m", f"got {off!r}; \"{VIEW_CONE}\" or [north, east] in m")
+    yaw = start.get("yaw_deg", RANDOM)
+    yaw_r = None if yaw == RANDOM else rng_("start", "yaw_deg", (0.0, 0.0), -360.0, 360.0)
+    if isinstance(yaw, str) and yaw != RANDOM:
+        raise err("start.yaw_deg", f"got {yaw!r}; \"{RANDOM}\" or [low, high] in degrees")
+    image = data.get("image", {})
+    lat = image.get("latency_frames", [0, 0])
+    if (not isinstance(lat, list) or len(lat) != 2 or any(isinstance(x, bool) or not isinstance(x, int) for x in lat)
+            or not 0 <= lat[0] <= lat[1] <= MAX_LATENCY_FRAMES):
+        raise err("image.latency_frames", f"got {lat!r}; must be [low, high] integers, 0 <= low <= high <= {MAX_LATENCY_FRAMES}")
+
+    def size(full: str, x: Any) -> float:
+        return num(full, x, 0.0, 10.0, lo_open=True)
+
+    def yaw_choice(full: str, x: Any) -> float:
+        return num(full, x, -360.0, 360.0)
+
+    def texture(full: str, x: Any) -> str:
+        if x not in GROUND_TEXTURES:
+            raise err(full, f"got {x!r}; use one of {', '.join(GROUND_TEXTURES)}")
+        return str(x)
+
+    dist = TrainDistribution(
+        name=name, description=desc, base=base,
+        altitude_m=rng_("start", "altitude_m", (2.8, 2.8), LAND_ALTITUDE_M, 50.0, lo_open=True),
+        offset_ne_m=offset, yaw_deg=yaw_r,
+        wind_speed_mps=rng_("wind", "speed_mps", (0.0, 0.0), 0.0, MAX_WIND_SPEED_MPS),
+        gust_std_mps=rng_("wind", "gust_std_mps", (0.0, 0.0), 0.0, MAX_GUST_STD_MPS),
+        image_probability=num("image.probability", image.get("probability", 1.0), 0.0, 1.0),
+        noise_sigma=rng_("image", "noise_sigma", (0.0, 0.0), 0.0, MAX_NOISE_SIGMA),
+        motion_blur_px=rng_("image", "motion_blur_px", (0.0, 0.0), 0.0, MAX_BLUR_PX),
+        defocus_radius_px=rng_("image", "defocus_radius_px", (0.0, 0.0), 0.0, MAX_BLUR_PX),
+        brightness_offset=rng_("image", "brightness_offset", (0.0, 0.0), -MAX_BRIGHTNESS_OFFSET, MAX_BRIGHTNESS_OFFSET),
+        brightness_jitter=num("image.brightness_jitter", image.get("brightness_jitter", 0.0), 0.0, MAX_BRIGHTNESS_OFFSET),
+        contrast_gain=rng_("image", "contrast_gain", (1.0, 1.0), 0.0, MAX_CONTRAST_GAIN),
+        contrast_jitter=num("image.contrast_jitter", image.get("contrast_jitter", 0.0), 0.0, MAX_CONTRAST_GAIN),
+        latency_frames=(int(lat[0]), int(lat[1])),
+        marker_size_m=choices("marker", "size_m", (0.5,), size),
+        marker_yaw_deg=choices("marker", "yaw_deg", (0.0,), yaw_choice),
+        ground_texture=choices("ground", "texture", ("noise",), texture),
+        path=src,
+    )
+    b = dist.brightness_offset
+    if b[0] - dist.brightness_jitter < -MAX_BRIGHTNESS_OFFSET or b[1] + dist.brightness_jitter > MAX_BRIGHTNESS_OFFSET:
+        raise err("image.brightness_jitter", f"offset +- jitter must stay within +-{MAX_BRIGHTNESS_OFFSET:g} grey levels")
+    if dist.contrast_gain[1] + dist.contrast_jitter > MAX_CONTRAST_GAIN:
+        raise err("image.contrast_jitter", f"gain + jitter must stay <= {MAX_CONTRAST_GAIN:g}")
+    # every choice must build (and fit the view at every start altitude): fail now, not mid-training
+    try:
+        for m in dist.marker_size_m:
+            for y in dist.marker_yaw_deg:
+                for g in dist.ground_texture:
+                    _base_config(dist, m, y, g, {})
+    except (ValueError, TypeError) as exc:
+        raise err("marker", str(exc)) from None
+    return dist
+
+
+def _base_config(dist: TrainDistribution, size_m: float, yaw_deg: float, texture: str, env_overrides: dict[str, Any]):
+    import dataclasses
+
+    from mavland.landing_env import LandingEnvConfig
+
+    cfg = LandingEnvConfig.from_preset(dist.base, **env_overrides)
+    world = cfg.world
+    marker = dataclasses.replace(world.marker, size_m=size_m, pad_size_m=PAD_PER_MARKER * size_m, yaw_deg=yaw_deg)
+    world = world.replace(marker=marker, ground=dataclasses.replace(world.ground, texture=texture))
+    kw: dict[str, Any] = {"world": world}
+    if dist.offset_ne_m is not None:
+        kw["start_offset_ne_m"] = dist.offset_ne_m
+    return cfg.replace(**kw)
+
+
+# ----------------------------------------------------------------------------------- env
+class DistributionEnv(gym.Env):
+    """A LandingEnv whose every episode is drawn from a TrainDistribution.
+
+    One LandingEnv per (marker size, marker yaw, ground texture) choice, built on first use; each reset
+    draws the episode's values (from (seed, DRAW_TAG)), sets that env's wind / image effects and resets
+    it with the drawn start altitude and yaw. `info["distribution"]` at reset holds the drawn values.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, distribution: TrainDistribution | str, env_overrides: dict[str, Any] | None = None) -> None:
+        self.distribution = load_distribution(distribution) if isinstance(distribution, (str, Path)) else distribution
+        self._overrides = dict(env_overrides or {})
+        self._envs: dict[tuple[float, float, str], Any] = {}
+        d = self.distribution
+        self._env = self._inner(d.marker_size_m[0], d.marker_yaw_deg[0], d.ground_texture[0])
+        self.observation_space = self._env.observation_space
+        self.action_space = self._env.action_space
+        self._fallback_rng = np.random.default_rng()
+        self.episode: dict[str, Any] | None = None
+
+    def _inner(self, size_m: float, yaw_deg: float, texture: str):
+        from mavland.landing_env import LandingEnv
+
+        key = (size_m, yaw_deg, texture)
+        if key not in self._envs:
+            self._envs[key] = LandingEnv(_base_config(self.distribution, size_m, yaw_deg, texture, self._overrides))
+        return self._envs[key]
+
+    @property
+    def config(self):
+        return self._env.config
+
+    @property
+    def unwrapped_env(self):
+        return self._env
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        d = self.distribution
+        rng = self._fallback_rng if seed is None else np.random.default_rng(np.random.SeedSequence([int(seed), DRAW_TAG]))
+        ep = d.draw(rng)
+        env = self._inner(ep["marker_size_m"], ep["marker_yaw_deg"], ep["ground_texture"])
+        g = ep["gust_std_mps"]
+        env.config = env.config.replace(
+            wind_speed_range_mps=(ep["wind_speed_mps"], ep["wind_speed_mps"]), wind_gust_std_mps=g,
+            image_effects=d.image_effects(ep["image"]),
+        )
+        opts = {"start_altitude_m": ep["altitude_m"]}
+        if ep["yaw_deg"] is not None:
+            opts["start_yaw_deg"] = ep["yaw_deg"]
+        opts.update(options or {})
+        self._env = env
+        self.episode = ep
+        obs, info = env.reset(seed=seed, options=opts)
+        info["distribution"] = ep
+        return obs, info
+
+    def step(self, action):
+        return self._env.step(action)
+
+    def close(self) -> None:
+        for e in self._envs.values():
+            e.close()
+
+    def __getattr__(self, name: str) -> Any:  # state, world, episode_start, ... of the current episode's env
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return getattr(self._env, name)

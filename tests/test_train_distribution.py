@@ -1,0 +1,98 @@
+"""The training distribution file format (mavland.train_distribution) and its env."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mavland.landing_env import LandingEnv
+from mavland.train_distribution import (
+    DISTRIBUTIONS_DIR,
+    DistributionEnv,
+    DistributionError,
+    load_distribution,
+    parse_distribution,
+)
+
+HEAD = {"distribution": {"name": "t", "description": "test"}}
+OBS = {"grayscale": True, "resolution_px": 64}
+
+
+def test_randomized_file_replays_the_randomized_preset_episode_for_episode():
+    dist = load_distribution("randomized")
+    assert dist.path.endswith("configs/distributions/randomized.toml")
+    de, le = DistributionEnv(dist, OBS), LandingEnv(preset="randomized", **OBS)
+    for seed in (3, 2**65 + 7):
+        o1, _ = de.reset(seed=seed)
+        o2, _ = le.reset(seed=seed)
+        assert np.array_equal(o1, o2)
+        for a in [0, 4, 8, 2] * 8:
+            r1, r2 = de.step(a), le.step(a)
+            assert np.array_equal(r1[0], r2[0]) and r1[1] == r2[1] and r1[2:4] == r2[2:4]
+
+
+def test_every_randomization_is_drawn_per_episode_from_the_reset_seed():
+    dist = parse_distribution({
+        **HEAD, "start": {"altitude_m": [2.0, 3.5]}, "wind": {"speed_mps": [0.0, 1.5], "gust_std_mps": [0.0, 0.4]},
+        "image": {"noise_sigma": [0, 8], "motion_blur_px": [0, 3], "defocus_radius_px": [0, 1.5], "latency_frames": [0, 2],
+                  "brightness_offset": [-60, 30], "contrast_gain": [0.4, 1.3], "brightness_jitter": 5},
+        "marker": {"size_m": [0.4, 0.5]}, "ground": {"texture": ["noise", "grass"]},
+    })
+    env = DistributionEnv(dist, OBS)
+    draws = []
+    for seed in range(12):
+        obs, info = env.reset(seed=seed)
+        ep = info["distribution"]
+        assert 2.0 <= ep["altitude_m"] <= 3.5 and abs(info["altitude_m"] - ep["altitude_m"]) < 0.1
+        assert env.config.wind_speed_range_mps == (ep["wind_speed_mps"],) * 2
+        assert env.config.image_effects.latency_frames == ep["image"]["latency_frames"]
+        assert env.config.world.marker.size_m == ep["marker_size_m"]
+        assert env.config.world.ground.texture == ep["ground_texture"]
+        draws.append(ep)
+    assert len({d["ground_texture"] for d in draws}) == 2 and len({d["marker_size_m"] for d in draws}) == 2
+    assert len({round(d["altitude_m"], 6) for d in draws}) == 12
+    _, again = env.reset(seed=5)
+    assert again["distribution"] == draws[5]  # an episode depends on its seed only
+
+
+@pytest.mark.parametrize("doc, key", [
+    ({"wind": {"speed_mps": [2.0, 1.0]}}, "wind.speed_mps"),
+    ({"wind": {"speed_mps": [0.0, 99.0]}}, "wind.speed_mps"),
+    ({"start": {"altitude_m": [0.1, 3.0]}}, "start.altitude_m"),
+    ({"start": {"offset_ne_m": "sideways"}}, "start.offset_ne_m"),
+    ({"image": {"noise_sigma": [0, float("nan")]}}, "image.noise_sigma"),
+    ({"image": {"latency_frames": [0, 1.5]}}, "image.latency_frames"),
+    ({"image": {"probability": 2}}, "image.probability"),
+    ({"image": {"sharpness": [0, 1]}}, "image.sharpness"),
+    ({"ground": {"texture": ["lava"]}}, "ground.texture"),
+    ({"marker": {"size_m": []}}, "marker.size_m"),
+    ({"weather": {}}, "weather"),
+])
+def test_bad_values_get_one_error_naming_the_key(doc, key):
+    with pytest.raises(DistributionError) as exc:
+        parse_distribution({**HEAD, **doc}, "x.toml")
+    assert str(exc.value).startswith(f"x.toml: {key}: ") and "\n" not in str(exc.value)
+
+
+def test_missing_unreadable_and_misnamed_files(tmp_path):
+    with pytest.raises(DistributionError, match="no such distribution file .*known: randomized"):
+        load_distribution("nope")
+    bad = tmp_path / "b.toml"
+    bad.write_text("[distribution\n")
+    with pytest.raises(DistributionError, match="b.toml: not valid TOML"):
+        load_distribution(bad)
+    bad.write_text('[distribution]\nname = "c"\ndescription = "d"\n')
+    with pytest.raises(DistributionError, match="must equal the file name 'b'"):
+        load_distribution(bad)
+    assert (DISTRIBUTIONS_DIR / "randomized.toml").exists()
+
+
+def test_train_config_points_to_a_distribution_and_refuses_a_conflicting_preset():
+    from mavland.train_config import load_config
+
+    cfg = load_config("configs/ddqn.toml")
+    assert cfg.train_distribution == "randomized" and cfg.env_preset == "randomized"
+    with pytest.raises(ValueError, match="'train_distribution'.*base preset 'randomized' differs"):
+        load_config("configs/ddqn.toml", ["env_preset=paper"])
+    with pytest.raises(ValueError, match="no such distribution file"):
+        load_config(None, ["train_distribution=" + str(DISTRIBUTIONS_DIR / "missing.toml")])
