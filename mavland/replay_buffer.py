@@ -273,6 +273,70 @@ class ReplayBuffer:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
 
+    # Incremental persistence: a directory of chunk files, each holding the slots written since the
+    # previous save, so a checkpoint writes ~interval slots instead of the whole buffer (a full
+    # 100k-slot save of 64 px frames is 411 MB). The buffer's counters live with the caller's
+    # checkpoint (`state_dict()`); `load_chunks` rebuilds the buffer as it was at that state.
+    _CHUNK = "chunk_{:014d}_{:014d}.npz"
+
+    def save_chunks(self, directory: str | os.PathLike, since_t: int) -> int:
+        """Write slots [since_t - 1, t) (the slot before since_t again: it was the open newest frame
+        and has since got its step) as one chunk, atomically. Returns this save's t (the next call's
+        since_t). Call `prune_chunks` once the checkpoint that refers to this state is on disk."""
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        lo, hi = max(0, since_t - 1, self.t - self.capacity), self.t
+        if hi > lo:
+            idx = np.arange(lo, hi) % self.capacity
+            path = directory / self._CHUNK.format(lo, hi)
+            tmp = path.with_name(path.name + ".tmp")
+            with open(tmp, "wb") as fh:
+                np.savez(fh, **{name: getattr(self, name)[idx] for name in self._ARRAYS})
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)
+        return self.t
+
+    def prune_chunks(self, directory: str | os.PathLike) -> None:
+        """Delete the chunks this state no longer needs: slots the ring has overwritten, and chunks
+        from after this state (a save whose checkpoint never landed)."""
+        for old in Path(directory).glob("chunk_*.npz"):
+            _, _a, b = old.stem.split("_")
+            if int(b) <= self.t - self.capacity or int(b) > self.t:
+                old.unlink(missing_ok=True)
+
+    @classmethod
+    def load_chunks(cls, directory: str | os.PathLike, state: dict, check_stack: bool = True) -> ReplayBuffer:
+        """The buffer described by `state` (a `state_dict()`), from the chunks of `save_chunks`. Chunks
+        that end after state["t"] (written by a save whose checkpoint never landed) are ignored;
+        a missing slot range raises ValueError."""
+        buf = cls(state["capacity"], tuple(state["obs_shape"]), frame_stack=state["frame_stack"], n_step=state["n_step"],
+                  gamma=state["gamma"], check_stack=check_stack)
+        t = int(state["t"])
+        chunks = []
+        for p in Path(directory).glob("chunk_*.npz"):
+            _, a, b = p.stem.split("_")
+            if int(b) <= t:
+                chunks.append((int(a), int(b), p))
+        covered = max(0, t - buf.capacity)
+        for a, b, p in sorted(chunks):
+            if b <= covered:
+                continue
+            if a > covered:
+                raise ValueError(f"{directory}: replay slots {covered}..{a - 1} are missing (chunk files deleted?)")
+            with np.load(p, allow_pickle=False) as z:
+                idx = np.arange(a, b) % buf.capacity
+                for name in cls._ARRAYS:
+                    getattr(buf, name)[idx] = z[name]
+            covered = b
+        if covered < t:
+            raise ValueError(f"{directory}: replay slots {covered}..{t - 1} are missing (chunk files deleted?)")
+        buf.t = t
+        buf.num_transitions = int(state["num_transitions"])
+        buf._episode_open = bool(state["episode_open"])
+        buf.rng.bit_generator.state = state["rng"]
+        return buf
+
     @classmethod
     def load(cls, path: str | os.PathLike, check_stack: bool = True) -> ReplayBuffer:
         with np.load(path, allow_pickle=False) as z:

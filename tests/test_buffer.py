@@ -199,3 +199,35 @@ def test_incompatible_inputs_raise_value_error():
         buf.add(o, not_shifted, 0, 0.0, False, False)
     with pytest.raises(ValueError, match="no complete transition"):
         ReplayBuffer(100, (4, 8, 8)).sample(4)
+
+
+def test_chunked_saves_rebuild_the_buffer_and_survive_a_save_whose_checkpoint_never_landed(tmp_path):
+    """save_chunks writes only the slots since the last save; load_chunks of any saved state gives
+    the same arrays as the live buffer had then, across ring wrap-around, and ignores a later chunk."""
+    rng = np.random.default_rng(3)
+    shape = (4, 8, 8)
+    buf = ReplayBuffer(300, shape, frame_stack=4, n_step=3, gamma=0.9, seed=1)
+    d = tmp_path / "replay"
+    saved_t, snaps = 0, []
+    o = rng.integers(0, 256, shape, dtype=np.uint8)
+    for i in range(1, 1000):
+        n = np.concatenate([o[1:], rng.integers(0, 256, (1, 8, 8), dtype=np.uint8)])
+        end = i % 37 == 0
+        buf.add(o, n, int(rng.integers(9)), float(i), end and i % 2 == 0, end and i % 2 == 1)
+        o = rng.integers(0, 256, shape, dtype=np.uint8) if end else n
+        if i % 90 == 0:
+            saved_t = buf.save_chunks(d, saved_t)
+            snaps.append((buf.state_dict(), {k: getattr(buf, k).copy() for k in ReplayBuffer._ARRAYS}))
+            buf.prune_chunks(d)
+    state, arrays = snaps[-1]
+    buf.save_chunks(d, saved_t)  # a save whose checkpoint never landed: ignored by the last state
+    back = ReplayBuffer.load_chunks(d, state)
+    for k, v in arrays.items():
+        assert np.array_equal(getattr(back, k), v), k
+    assert back.t == state["t"] and back.num_transitions == state["num_transitions"]
+    sizes = [p.stat().st_size for p in d.glob("chunk_*.npz")]
+    assert max(sizes) < 0.5 * buf.nbytes  # a chunk holds one interval, not the buffer
+    for p in sorted(d.glob("chunk_*.npz"))[:1]:
+        p.unlink()
+    with pytest.raises(ValueError, match="missing"):
+        ReplayBuffer.load_chunks(d, state)
