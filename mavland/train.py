@@ -14,13 +14,14 @@ The algorithm reads top to bottom in `train()`:
 Run directory:
     config.toml      resolved config (what `--resume` reads back)
     checkpoint.pt    latest full training state (nets, optimizer, counters, RNGs), atomically replaced
-    replay.npz       replay buffer at that checkpoint (if save_replay), atomically replaced
+    replay/          replay buffer (if save_replay): chunk files of the slots each checkpoint added, so a
+                     checkpoint writes ~checkpoint_interval slots, not the whole buffer
     cand_<step>.pt   best periodic-eval weights (kept: final_candidates)
     best.pt          the picked policy; final.pt the last weights
     eval.json        the final judgement; evals.jsonl every periodic eval
     tb/              TensorBoard event files
 A SIGKILLed run loses only the steps since the last checkpoint: `--resume` reloads checkpoint.pt and
-replay.npz and starts a fresh episode (the interrupted one is cut; its stored steps stay valid
+replay/ and starts a fresh episode (the interrupted one is cut; its stored steps stay valid
 because their bootstrap frames were stored).
 """
 
@@ -40,8 +41,10 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from mavland.agent import LinearSchedule, QNetwork, ReplayBuffer, td_loss
+from mavland.agent import LinearSchedule, QNetwork, ReplayBuffer, gradient_step, make_optimizer
 from mavland.metrics import is_success
+from mavland.seeds import Purpose, reset_seed, run_seeds
+from mavland.seeds import describe as describe_seeds
 from mavland.train_config import TrainConfig, load_config
 
 log = logging.getLogger(__name__)
@@ -96,8 +99,13 @@ def config_to_toml(cfg: TrainConfig) -> str:
     return "\n".join(lines) + "\n"
 
 
-def make_env(cfg: TrainConfig, preset: str) -> gym.Env:
-    """The training / eval env: `gymnasium.make(env_id, preset=..., **cfg.env)`."""
+def make_env(cfg: TrainConfig, preset: str, distribution: str = "") -> gym.Env:
+    """The training / eval env: `gymnasium.make(env_id, preset=..., **cfg.env)`, or with `distribution`
+    (a training distribution's name or path) a `mavland.train_distribution.DistributionEnv`."""
+    if distribution:
+        from mavland.train_distribution import DistributionEnv
+
+        return DistributionEnv(distribution, cfg.env)
     if cfg.env_id.startswith("mavland/"):
         import mavland.landing_env  # noqa: F401 - registers mavland/Landing-v0
     return gym.make(cfg.env_id, preset=preset, **cfg.env, disable_env_checker=True)
@@ -135,36 +143,62 @@ def episode_success(info: dict[str, Any]) -> bool:
     return is_success(info)
 
 
+# Greedy evaluations step this many episodes side by side, one batched forward pass per step
+# (a batch of 32 costs ~5x one observation on one core, not 32x); each episode still depends only on
+# its reset seed, so the result is the one a sequential loop gives.
+EVAL_BATCH = 32
+
+
 def evaluate_greedy(
-    q_fn: Callable[[np.ndarray], np.ndarray], env: gym.Env, episodes: int, seed: int
+    q_fn: Callable[[np.ndarray], np.ndarray], envs: gym.Env | list[gym.Env], seeds: list[int]
 ) -> dict[str, Any]:
-    """Greedy rollouts; episode i is reset with seed `seed + i` (the same episodes every call)."""
-    returns, lengths, successes, outcomes, errors = [], [], [], {}, []
-    for i in range(episodes):
-        obs, info = env.reset(seed=seed + i)
-        done, ret, n = False, 0.0, 0
-        while not done:
-            obs, r, term, trunc, info = env.step(int(np.argmax(q_fn(obs))))
-            ret += float(r)
-            n += 1
-            done = term or trunc
-        returns.append(ret)
-        lengths.append(n)
-        successes.append(episode_success(info))
-        out = str(info.get("outcome", "terminated" if term else "truncated"))
-        outcomes[out] = outcomes.get(out, 0) + 1
-        err = info.get("touchdown_error_m", info.get("touchdown_error"))
-        if err is not None and info.get("outcome") == "landed":
-            errors.append(float(err))
+    """Greedy rollouts of the episodes reset with `seeds`, stepped side by side on `envs` (one env
+    per running episode; a single env runs them one after another). `q_fn` maps a batch of
+    observations (B, *obs_shape) to Q-values (B, n_actions)."""
+    envs = list(envs) if isinstance(envs, (list, tuple)) else [envs]
+    seeds = [int(s) for s in seeds]
+    n = len(seeds)
+    returns, lengths = np.zeros(n), np.zeros(n, dtype=np.int64)
+    successes = np.zeros(n, dtype=bool)
+    outcomes: dict[str, int] = {}
+    errors: list[float] = []
+    slots: list[tuple[int, gym.Env]] = []  # (episode index, its env) for the running episodes
+    obs_of: dict[int, np.ndarray] = {}
+    free, nxt = list(envs), 0
+    while nxt < n or slots:
+        while free and nxt < n:  # start the next episodes on the free envs
+            env = free.pop()
+            obs_of[nxt], _ = env.reset(seed=seeds[nxt])
+            slots.append((nxt, env))
+            nxt += 1
+        acts = np.argmax(q_fn(np.stack([obs_of[i] for i, _ in slots])), axis=1)
+        running = []
+        for (i, env), a in zip(slots, acts):
+            obs_of[i], r, term, trunc, info = env.step(int(a))
+            returns[i] += float(r)
+            lengths[i] += 1
+            if not (term or trunc):
+                running.append((i, env))
+                continue
+            del obs_of[i]
+            free.append(env)
+            successes[i] = episode_success(info)
+            out = str(info.get("outcome", "terminated" if term else "truncated"))
+            outcomes[out] = outcomes.get(out, 0) + 1
+            err = info.get("touchdown_error_m", info.get("touchdown_error"))
+            if err is not None and info.get("outcome") == "landed":
+                errors.append(float(err))
+        slots = running
     return {
-        "episodes": episodes,
-        "seed": seed,
+        "episodes": n,
+        "seeds": [seeds[0], seeds[-1]] if seeds else [],
         "success_rate": float(np.mean(successes)),
         "mean_return": float(np.mean(returns)),
         "std_return": float(np.std(returns)),
         "mean_length": float(np.mean(lengths)),
         "outcomes": outcomes,
         "touchdown_error_mean_m": float(np.mean(errors)) if errors else None,
+        "touchdown_error_median_m": float(np.median(errors)) if errors else None,
     }
 
 
@@ -188,7 +222,8 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.torch_threads)
-    ckpt_path, replay_path = run_dir / "checkpoint.pt", run_dir / "replay.npz"
+    ckpt_path, replay_dir = run_dir / "checkpoint.pt", run_dir / "replay"
+    replay_npz = run_dir / "replay.npz"  # a whole-buffer snapshot, as runs before chunked saves wrote it
     if resume and not ckpt_path.exists():
         raise FileNotFoundError(f"--resume: {ckpt_path} does not exist")
     if not resume and ckpt_path.exists():
@@ -202,8 +237,9 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
     rng = np.random.default_rng(cfg.seed)  # epsilon-greedy draws
 
     # --- env
-    env = make_env(cfg, cfg.env_preset)
-    eval_env = make_env(cfg, cfg.eval_preset)
+    env = make_env(cfg, cfg.env_preset, cfg.train_distribution)
+    # greedy evaluations run up to EVAL_BATCH episodes side by side (see evaluate_greedy)
+    eval_envs = [make_env(cfg, cfg.eval_preset) for _ in range(min(EVAL_BATCH, max(cfg.eval_episodes, cfg.final_eval_episodes)))]
     obs_shape = tuple(env.observation_space.shape)
     n_actions = int(env.action_space.n)
     layout = infer_obs_layout(env, obs_shape) if cfg.obs_layout == "auto" else cfg.obs_layout
@@ -216,7 +252,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
     target.load_state_dict(online.state_dict())
     for p in target.parameters():
         p.requires_grad_(False)
-    optimizer = torch.optim.Adam(online.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
+    optimizer = make_optimizer(online, cfg.lr, cfg.adam_eps)
     try:
         buffer = ReplayBuffer(cfg.buffer_size, obs_shape, frame_stack=frame_stack, n_step=cfg.n_step, gamma=cfg.gamma,
                               seed=cfg.seed)
@@ -227,7 +263,9 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
     state: dict[str, Any] = {
         "global_step": 0, "episodes": 0, "updates": 0, "train_wall_s": 0.0,
         "best_score": None, "candidates": [], "recent_success": [], "recent_return": [], "stopped_early": False,
+        "periodic_evals": 0, "confirms": 0, "eval_s_per_episode": None,
     }
+    saved_t = 0  # replay slots below this are on disk as chunks
     if resume:
         ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
         online.load_state_dict(ck["online"])
@@ -238,10 +276,14 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
         state.update(ck["state"])
         _set_rng_state(ck["rng"])
         rng.bit_generator.state = ck["eps_rng"]
-        if replay_path.exists() and ck.get("replay_t") is not None:
-            buffer = ReplayBuffer.load(replay_path)
+        if ck.get("replay_state") is not None:
+            buffer = ReplayBuffer.load_chunks(replay_dir, ck["replay_state"])
+            buffer.end_episode()
+            saved_t = buffer.t
+        elif replay_npz.exists() and ck.get("replay_t") is not None:
+            buffer = ReplayBuffer.load(replay_npz)
             if buffer.t != ck["replay_t"]:
-                raise ValueError(f"{replay_path} (t={buffer.t}) does not match {ckpt_path} (t={ck['replay_t']})")
+                raise ValueError(f"{replay_npz} (t={buffer.t}) does not match {ckpt_path} (t={ck['replay_t']})")
             buffer.end_episode()
         else:
             log.warning("resume without a saved replay buffer: refilling %d random-free steps", cfg.learning_starts)
@@ -255,19 +297,23 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
         log.info("%s: %s, %d parameters, obs %s (%s), buffer %.0f MB (%d B/transition)", run_dir, cfg.algorithm,
                  online.num_parameters(), obs_shape, layout, buffer.nbytes / 1e6, buffer.bytes_per_slot)
 
+
     def save_checkpoint() -> None:
-        if cfg.save_replay:
-            buffer.save(replay_path)
+        nonlocal saved_t
+        if cfg.save_replay:  # only the slots written since the last checkpoint (ReplayBuffer.save_chunks)
+            saved_t = buffer.save_chunks(replay_dir, saved_t)
         atomic_torch_save(
             {
                 "online": online.state_dict(), "target": target.state_dict(), "optimizer": optimizer.state_dict(),
                 "net_kwargs": net_kwargs, "config": cfg.to_dict(), "state": state, "rng": _rng_state(),
-                "eps_rng": rng.bit_generator.state, "replay_t": buffer.t if cfg.save_replay else None,
+                "eps_rng": rng.bit_generator.state, "replay_state": buffer.state_dict() if cfg.save_replay else None,
                 "global_step": state["global_step"], "seed": cfg.seed, "git_sha": git_sha(),
                 "train_wall_s": state["train_wall_s"],
             },
             ckpt_path,
         )
+        if cfg.save_replay:
+            buffer.prune_chunks(replay_dir)
 
     def save_policy(path: Path, extra: dict[str, Any] | None = None) -> None:
         atomic_torch_save(
@@ -278,10 +324,30 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
         )
 
     def greedy_q(obs: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
+        """Q-values of one observation (action selection)."""
+        with torch.inference_mode():
             return online(torch.from_numpy(obs)[None])[0].numpy()
 
+    def greedy_q_batch(obs: np.ndarray) -> np.ndarray:
+        with torch.inference_mode():
+            return online(torch.from_numpy(obs)).numpy()
+
+    def timed_eval(q_fn: Callable[[np.ndarray], np.ndarray], seeds: list[int]) -> dict[str, Any]:
+        """evaluate_greedy, and the measured seconds per episode (what the final judge will cost)."""
+        t = time.perf_counter()
+        ev = evaluate_greedy(q_fn, eval_envs, seeds)
+        state["eval_s_per_episode"] = (time.perf_counter() - t) / max(1, len(seeds))
+        return ev
+
     from tqdm import tqdm
+
+    def judge_reserve_s() -> float:
+        """Wall seconds the final judge will take: the measured cost of an eval episode times the
+        episodes it runs (candidates + final weights), plus a 10 % margin."""
+        per = state["eval_s_per_episode"]
+        if per is None:
+            return 0.0
+        return 1.1 * per * cfg.final_eval_episodes * (len(state["candidates"]) + 1)
 
     bar = tqdm(total=cfg.total_steps, initial=state["global_step"], disable=not progress, unit="step", dynamic_ncols=True)
     t_wall0 = time.perf_counter() - state["train_wall_s"]
@@ -289,7 +355,10 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
     losses: list[float] = []
     tds: list[float] = []
     qs: list[float] = []
-    ep_seed = lambda e: (cfg.seed * 1_000_003 + e) % (2**31)  # noqa: E731 - one seed per training episode
+    ep_seed = lambda e: reset_seed(Purpose.TRAIN, cfg.seed, e)  # noqa: E731 - one seed per training episode (mavland.seeds)
+    state.setdefault("periodic_evals", 0)  # a checkpoint written before these counters existed
+    state.setdefault("confirms", 0)
+    state.setdefault("eval_s_per_episode", None)
     obs, _ = env.reset(seed=ep_seed(state["episodes"]))
     ep_ret, ep_len = 0.0, 0
 
@@ -324,21 +393,12 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
         # ---- learn
         if step >= cfg.learning_starts and step % cfg.train_freq == 0:
             for _ in range(cfg.gradient_steps):
-                b = buffer.sample(cfg.batch_size)
-                loss, td, q_sa = td_loss(
-                    online, target,
-                    torch.from_numpy(b.observations), torch.from_numpy(b.actions), torch.from_numpy(b.rewards),
-                    torch.from_numpy(b.next_observations), torch.from_numpy(b.discounts),
-                    double=cfg.double, huber_delta=cfg.huber_delta,
-                )
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(online.parameters(), cfg.max_grad_norm)
-                optimizer.step()
+                st = gradient_step(online, target, optimizer, buffer.sample(cfg.batch_size), double=cfg.double,
+                                   huber_delta=cfg.huber_delta, max_grad_norm=cfg.max_grad_norm)
                 state["updates"] += 1
-                losses.append(loss.detach().item())
-                tds.append(float(td.abs().mean()))
-                qs.append(float(q_sa.mean()))
+                losses.append(st.loss)
+                tds.append(st.td_abs_mean)
+                qs.append(st.q_mean)
                 if cfg.target_update == "soft":
                     with torch.no_grad():
                         for pt, po in zip(target.parameters(), online.parameters()):
@@ -371,7 +431,9 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
         if step % cfg.eval_interval == 0 and step >= cfg.learning_starts:
             state["train_wall_s"] = time.perf_counter() - t_wall0
             t_ev = time.perf_counter()
-            ev = evaluate_greedy(greedy_q, eval_env, cfg.eval_episodes, cfg.eval_seed)
+            k = state["periodic_evals"]  # fresh episodes every time (mavland.seeds)
+            ev = timed_eval(greedy_q_batch, run_seeds(Purpose.PERIODIC_EVAL, cfg.seed, k * cfg.eval_episodes, cfg.eval_episodes))
+            state["periodic_evals"] = k + 1
             ev.update(step=step, train_wall_s=state["train_wall_s"])
             writer.add_scalar("eval/success_rate", ev["success_rate"], step)
             writer.add_scalar("eval/mean_return", ev["mean_return"], step)
@@ -386,7 +448,10 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
                     (run_dir / c["path"]).unlink(missing_ok=True)
                 del cands[cfg.final_candidates:]
             if cfg.early_stop_success > 0 and ev["success_rate"] >= cfg.early_stop_success:
-                conf = evaluate_greedy(greedy_q, eval_env, cfg.final_eval_episodes, cfg.eval_seed + 500_000)
+                c = state["confirms"]
+                conf = timed_eval(greedy_q_batch, run_seeds(Purpose.CONFIRM, cfg.seed, c * cfg.final_eval_episodes,
+                                                            cfg.final_eval_episodes))
+                state["confirms"] = c + 1
                 ev["confirm"] = conf
                 writer.add_scalar("eval/confirm_success_rate", conf["success_rate"], step)
                 if conf["success_rate"] >= cfg.early_stop_success:
@@ -407,47 +472,62 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
             if on_progress is not None:
                 on_progress("checkpoint", {"global_step": step, "episodes": state["episodes"],
                                            "train_wall_s": state["train_wall_s"]})
-        if cfg.max_train_minutes > 0 and time.perf_counter() - t_wall0 >= 60 * cfg.max_train_minutes:
-            log.info("max_train_minutes reached at step %d", step)
+        if cfg.max_train_minutes > 0 and time.perf_counter() - t_wall0 + judge_reserve_s() >= 60 * cfg.max_train_minutes:
+            log.info("max_train_minutes: stopping at step %d to leave %.0f s for the final judge", step, judge_reserve_s())
             break
 
     bar.close()
     state["train_wall_s"] = time.perf_counter() - t_wall0
     save_checkpoint()
     save_policy(run_dir / "final.pt")
-    result = final_pick(cfg, run_dir, eval_env, state)
+    result = final_pick(cfg, run_dir, eval_envs, state, t_wall0)
     writer.add_scalar("eval/final_success_rate", result["eval"]["success_rate"], state["global_step"])
     writer.close()
     env.close()
-    eval_env.close()
+    for e in eval_envs:
+        e.close()
     return result
 
 
-def final_pick(cfg: TrainConfig, run_dir: Path, eval_env: gym.Env, state: dict[str, Any]) -> dict[str, Any]:
-    """Re-judge the periodic candidates and the final weights on final_eval_episodes fresh seeded
-    episodes (seeds eval_seed + 100000 + i, disjoint from the periodic eval) and keep the best as best.pt."""
+def final_pick(cfg: TrainConfig, run_dir: Path, eval_envs: list[gym.Env], state: dict[str, Any],
+               t_wall0: float | None = None) -> dict[str, Any]:
+    """Re-judge the periodic candidates and the final weights on the same final_eval_episodes
+    checkpoint-selection episodes (mavland.seeds Purpose.SELECT, disjoint from every other range) and
+    keep the best as best.pt. The winner's score is a maximum over candidates, not an estimate: report
+    a policy with `mavland eval` on report seeds. With max_train_minutes, candidates are judged best
+    periodic score first and the judge stops once the cap is reached (at least one is always judged)."""
     from mavland.agent import load_checkpoint_policy
 
     names = [c["path"] for c in state["candidates"]] + ["final.pt"]
-    judged = []
+    seeds = run_seeds(Purpose.SELECT, cfg.seed, 0, cfg.final_eval_episodes)
+    judged, skipped = [], []
     for name in names:
         if not (run_dir / name).exists():
             continue
+        if (judged and t_wall0 is not None and cfg.max_train_minutes > 0
+                and time.perf_counter() - t_wall0 >= 60 * cfg.max_train_minutes):
+            skipped.append(name)
+            continue
         pol = load_checkpoint_policy(run_dir / name)
-        ev = evaluate_greedy(pol.q_values, eval_env, cfg.final_eval_episodes, cfg.eval_seed + 100_000)
+        ev = evaluate_greedy(pol.q_values_batch, eval_envs, seeds)
         ev["checkpoint"] = name
         ev["step"] = pol.meta.get("global_step")
         judged.append(ev)
         log.info("final judge %s: success %.3f return %.1f", name, ev["success_rate"], ev["mean_return"])
+    if skipped:
+        log.warning("max_train_minutes reached during the final judge: not judged %s", ", ".join(skipped))
     best = max(judged, key=lambda e: (e["success_rate"], e["mean_return"]))
     ck = torch.load(run_dir / best["checkpoint"], map_location="cpu", weights_only=False)
     ck["final_eval"] = best
     atomic_torch_save(ck, run_dir / "best.pt")
+    wall = state["train_wall_s"] if t_wall0 is None else time.perf_counter() - t_wall0
     result = {
         "run_dir": str(run_dir), "algorithm": cfg.algorithm, "seed": cfg.seed, "global_step": state["global_step"],
         "episodes": state["episodes"], "updates": state["updates"], "train_wall_s": round(state["train_wall_s"], 1),
-        "stopped_early": state["stopped_early"], "best_checkpoint": best["checkpoint"], "eval": best,
-        "candidates": judged, "git_sha": git_sha(),
+        "command_wall_s": round(wall, 1), "stopped_early": state["stopped_early"], "periodic_evals": state["periodic_evals"],
+        "confirms": state["confirms"], "best_checkpoint": best["checkpoint"],
+        "eval": best, "candidates": judged, "not_judged": skipped, "seed_ranges": describe_seeds(cfg.seed),
+        "git_sha": git_sha(),
     }
     atomic_write_text(run_dir / "eval.json", json.dumps(result, indent=2) + "\n")
     return result

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import torch
 
+from mavland.seeds import Purpose, run_seeds
 from mavland.train import evaluate_greedy, make_env, train
 from mavland.train_config import TrainConfig, load_config, parse_overrides
 
@@ -70,12 +71,12 @@ def test_smoke_training_beats_random_policy(tmp_path):
     assert time.perf_counter() - t0 < 180
     env = make_env(cfg, cfg.eval_preset)
     rng = np.random.default_rng(0)
-    rand = evaluate_greedy(lambda o: rng.random(9), env, cfg.final_eval_episodes, cfg.eval_seed + 100_000)
+    rand = evaluate_greedy(lambda o: rng.random((len(o), 9)), env, run_seeds(Purpose.SELECT, cfg.seed, 0, cfg.final_eval_episodes))
     learned = res["eval"]
     assert learned["mean_return"] > rand["mean_return"] + 5.0, (learned, rand)
     assert learned["success_rate"] > rand["success_rate"] + 0.2
     run = tmp_path / "run"
-    for f in ("config.toml", "checkpoint.pt", "replay.npz", "best.pt", "final.pt", "eval.json", "evals.jsonl"):
+    for f in ("config.toml", "checkpoint.pt", "replay", "best.pt", "final.pt", "eval.json", "evals.jsonl"):
         assert (run / f).exists(), f
     assert list((run / "tb").glob("events.out.tfevents.*"))
     assert json.loads((run / "eval.json").read_text())["eval"]["episodes"] == 50
@@ -136,6 +137,6 @@ def test_resume_after_sigkill_continues_from_checkpoint(tmp_path):
     assert final["state"]["episodes"] > ck["state"]["episodes"]
     from mavland.replay_buffer import ReplayBuffer
 
-    buf = ReplayBuffer.load(run / "replay.npz")
+    buf = ReplayBuffer.load_chunks(run / "replay", final["replay_state"])
     assert buf.num_transitions == killed_at + 1500  # the restored buffer kept all pre-kill transitions
     assert json.loads(out.stdout[out.stdout.index("{"):])["global_step"] == killed_at + 1500

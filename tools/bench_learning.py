@@ -1,14 +1,20 @@
 #!/usr/bin/env python
 """Learning-side benchmark (1 torch thread), printed as JSON:
 
-  - gradient updates/s at batch 32 (sample from the frame-once replay buffer + DDQN loss + Adam step),
-  - end-to-end training env steps/s (the `mavland train` loop: epsilon-greedy inference, env step,
-    buffer add, an update every train_freq steps) on the real LandingEnv,
-  - greedy inference latency, onnxruntime vs torch eager (1 thread, batch 1),
-  - machine info.
+  - gradient updates/s at the config's batch size (sample from the frame-once replay buffer + the
+    trainer's own `mavland.agent.gradient_step`: DDQN loss, clip, Adam step),
+  - end-to-end training env steps/s, updates/s and wall minutes per 10k env steps (the real
+    `mavland train` loop of configs/ddqn.toml: epsilon-greedy inference, env step, buffer add, an
+    update every train_freq steps) on the real LandingEnv,
+  - greedy inference latency, onnxruntime vs torch eager (1 thread, batch 1) and a batch of 32,
+  - machine info and the 1-minute load average at start and end.
 
     python tools/bench_learning.py [--net small|nature] [--res 64] [--rgb] [--seconds 20]
+    python tools/bench_learning.py --baseline-rev a4f4a31 --rounds 2   # before / after, in one run
 
+`--baseline-rev REV` checks REV out into a temporary git worktree and runs that tree's own
+tools/bench_learning.py (its code and its configs/ddqn.toml) alternately with this tree's, `--rounds`
+times each, and reports both and their ratios: load that changes during the run hits both sides.
 Run it on an otherwise idle machine: it measures wall-clock rates.
 """
 
@@ -52,14 +58,25 @@ def machine() -> dict:
     return info
 
 
-def bench_updates(obs_shape, net_size, seconds, batch=32):
+def _config():
+    from mavland.train_config import load_config
+
+    return load_config(Path(__file__).resolve().parent.parent / "configs" / "ddqn.toml")
+
+
+def bench_updates(obs_shape, net_size, seconds):
     from mavland.agent import QNetwork, td_loss
     from mavland.replay_buffer import ReplayBuffer
 
     online = QNetwork(obs_shape, 9, obs_layout="CHW", size=net_size)
     target = QNetwork(obs_shape, 9, obs_layout="CHW", size=net_size)
-    opt = torch.optim.Adam(online.parameters(), lr=2.5e-4, eps=1.5e-4)
-    buf = ReplayBuffer(20_000, obs_shape, frame_stack=4, n_step=3, gamma=0.99, seed=0)
+    from mavland import agent
+
+    cfg = _config()
+    batch = cfg.batch_size
+    opt = agent.make_optimizer(online, cfg.lr, cfg.adam_eps) if hasattr(agent, "make_optimizer") else \
+        torch.optim.Adam(online.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
+    buf = ReplayBuffer(20_000, obs_shape, frame_stack=4, n_step=cfg.n_step, gamma=cfg.gamma, seed=0)
     rng = np.random.default_rng(0)
     per = obs_shape[0] // 4
     o = rng.integers(0, 256, obs_shape, dtype=np.uint8)
@@ -72,6 +89,9 @@ def bench_updates(obs_shape, net_size, seconds, batch=32):
 
     def update():
         b = buf.sample(batch)
+        if hasattr(agent, "gradient_step"):
+            agent.gradient_step(online, target, opt, b, double=True, huber_delta=1.0, max_grad_norm=10.0)
+            return
         loss, _, _ = td_loss(online, target, torch.from_numpy(b.observations), torch.from_numpy(b.actions),
                              torch.from_numpy(b.rewards), torch.from_numpy(b.next_observations),
                              torch.from_numpy(b.discounts), double=True)
@@ -119,7 +139,13 @@ def bench_inference(net, obs_shape, n=500):
         for _ in range(n):
             net(xt)
         torch_ms = 1e3 * (time.perf_counter() - t0) / n
-    return {"onnxruntime_ms": ort_ms, "torch_eager_ms": torch_ms, "speedup": torch_ms / ort_ms, "batch": 1}
+        xb = torch.from_numpy(np.repeat(x[None], 32, axis=0))
+        t0 = time.perf_counter()
+        for _ in range(n // 10):
+            net(xb)
+        batch32_ms = 1e3 * (time.perf_counter() - t0) / (n // 10)
+    return {"onnxruntime_ms": ort_ms, "torch_eager_ms": torch_ms, "speedup": torch_ms / ort_ms, "batch": 1,
+            "torch_eager_batch32_ms": batch32_ms}
 
 
 def bench_train_loop(res, rgb, net_size, seconds):
@@ -139,9 +165,11 @@ def bench_train_loop(res, rgb, net_size, seconds):
         t0 = time.perf_counter()
         r = train(cfg, Path(d) / "run", progress=False)
         wall = time.perf_counter() - t0
-    return {"env_steps": r["global_step"], "train_wall_s": r["train_wall_s"], "train_steps_per_s": r["global_step"] / r["train_wall_s"],
-            "updates": r["updates"], "note": "1000 random warm-up steps included; final 1-episode judge excluded",
-            "wall_s_incl_setup": wall}
+    sps = r["global_step"] / r["train_wall_s"]
+    return {"env_steps": r["global_step"], "train_wall_s": r["train_wall_s"], "train_steps_per_s": sps,
+            "updates": r["updates"], "updates_per_s": r["updates"] / r["train_wall_s"],
+            "wall_min_per_10k_steps": 1e4 / sps / 60, "train_freq": cfg.train_freq, "batch_size": cfg.batch_size,
+            "note": "1000 random warm-up steps included; final 1-episode judge excluded", "wall_s_incl_setup": wall}
 
 
 def bench_env(res, rgb, seconds):
@@ -159,14 +187,7 @@ def bench_env(res, rgb, seconds):
     return {"env_steps_per_s_random_actions": n / (time.perf_counter() - t0)}
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--net", default="small", choices=("small", "nature"))
-    ap.add_argument("--res", type=int, default=64)
-    ap.add_argument("--rgb", action="store_true")
-    ap.add_argument("--seconds", type=float, default=20.0, help="per measurement")
-    ap.add_argument("--skip-train-loop", action="store_true")
-    args = ap.parse_args()
+def measure(args) -> dict:
     torch.set_num_threads(1)
     obs_shape = ((12 if args.rgb else 4), args.res, args.res)
     out = {"machine": machine(), "config": vars(args), "obs_shape": list(obs_shape)}
@@ -176,6 +197,70 @@ def main() -> None:
     if not args.skip_train_loop:
         out["train_loop"] = bench_train_loop(args.res, args.rgb, args.net, args.seconds * 2)
     out["machine"]["loadavg_1m_at_end"] = os.getloadavg()[0]
+    return out
+
+
+def _run_tree(tree: Path, args) -> dict:
+    """That tree's own bench (its code, its configs/ddqn.toml) in a subprocess; its JSON."""
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, str(tree / "tools" / "bench_learning.py"), "--net", args.net, "--res", str(args.res),
+           "--seconds", str(args.seconds)] + (["--rgb"] if args.rgb else []) + (["--skip-train-loop"] if args.skip_train_loop else [])
+    env = dict(os.environ, PYTHONPATH=str(tree), OMP_WAIT_POLICY="PASSIVE")
+    out = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True, check=True)
+    return json.loads(out.stdout[out.stdout.index("{"):])
+
+
+def compare(args) -> dict:
+    """Alternate REV's bench and this tree's, `rounds` times each; medians and after/before ratios."""
+    import statistics
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    keys = {"updates_per_s": ("updates", "updates_per_s"), "ms_per_update": ("updates", "ms_per_update"),
+            "train_steps_per_s": ("train_loop", "train_steps_per_s"), "torch_eager_ms": ("inference", "torch_eager_ms"),
+            "env_steps_per_s": ("env", "env_steps_per_s_random_actions")}
+    runs: dict[str, list[dict]] = {"before": [], "after": []}
+    with tempfile.TemporaryDirectory() as d:
+        tree = Path(d) / "before"
+        subprocess.run(["git", "worktree", "add", "--detach", str(tree), args.baseline_rev], cwd=root, check=True,
+                       capture_output=True)
+        try:
+            for _ in range(args.rounds):
+                runs["before"].append(_run_tree(tree, args))
+                runs["after"].append(_run_tree(root, args))
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=root, capture_output=True)
+    summary: dict[str, dict] = {}
+    for side, rs in runs.items():
+        summary[side] = {}
+        for k, (a, b) in keys.items():
+            vals = [r[a][b] for r in rs if a in r and b in r[a]]
+            if vals:
+                summary[side][k] = statistics.median(vals)
+        tl = [r["train_loop"] for r in rs if "train_loop" in r]
+        if tl:
+            sps = summary[side]["train_steps_per_s"]
+            summary[side]["wall_min_per_10k_steps"] = 1e4 / sps / 60
+            summary[side]["train_loop_updates_per_s"] = statistics.median(t["updates"] / t["train_wall_s"] for t in tl)
+    ratios = {k: summary["after"][k] / summary["before"][k] for k in summary["after"] if k in summary["before"] and summary["before"][k]}
+    loads = [r["machine"].get(x) for side in runs.values() for r in side for x in ("loadavg_1m_at_start", "loadavg_1m_at_end")]
+    return {"baseline_rev": args.baseline_rev, "after": "working tree", "rounds": args.rounds, "summary": summary,
+            "after_over_before": ratios, "loadavg_1m_range": [min(loads), max(loads)], "runs": runs}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--net", default="small", choices=("small", "nature"))
+    ap.add_argument("--res", type=int, default=64)
+    ap.add_argument("--rgb", action="store_true")
+    ap.add_argument("--seconds", type=float, default=20.0, help="per measurement")
+    ap.add_argument("--skip-train-loop", action="store_true")
+    ap.add_argument("--baseline-rev", default=None, help="git revision to compare against (before / after)")
+    ap.add_argument("--rounds", type=int, default=2, help="with --baseline-rev: runs of each side, alternated")
+    args = ap.parse_args()
+    out = compare(args) if args.baseline_rev else measure(args)
     print(json.dumps(out, indent=2))
 
 
