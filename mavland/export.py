@@ -27,6 +27,8 @@ import torch
 
 from mavland.agent import QNetwork, read_checkpoint
 from mavland.policy_runtime import CARD_FORMAT, CARD_VERSION, OnnxPolicy, sha256_file
+from mavland.seeds import CARD_REPORT_EPISODES, CARD_REPORT_SEED, DEVELOPMENT_SEEDS
+from mavland.seeds import describe as describe_seeds
 
 __all__ = ["OPSET", "export_onnx", "build_card", "export_policy", "env_config_from_train_config"]
 
@@ -114,6 +116,8 @@ def build_card(ckpt: dict[str, Any], onnx_path: Path, evals: dict[str, Any] | No
         "code_version": {"train_git_sha": ckpt.get("git_sha"), "export_git_sha": git_sha(),
                          "action_table": A.__name__, "torch": torch.__version__},
         "eval": evals or {},
+        "seed_ranges": {"training_run": describe_seeds(int(ckpt.get("seed") or 0)),
+                        "development_eval_seeds": list(DEVELOPMENT_SEEDS)},
     }
 
 
@@ -121,8 +125,8 @@ def export_policy(
     checkpoint: str | Path,
     out: str | Path,
     *,
-    eval_episodes: int = 200,
-    eval_seed: int = 0,
+    eval_episodes: int = CARD_REPORT_EPISODES,
+    eval_seed: int = CARD_REPORT_SEED,
     eval_presets: tuple[str, ...] = ("randomized", "paper"),
     workers: int = 1,
     progress: bool = True,
@@ -154,6 +158,12 @@ def export_policy(
             evals[preset] = evaluate(PolicySource("policy", str(card_path)), LandingEnvConfig.from_preset(preset),
                                      episodes=eval_episodes, seed=eval_seed, workers=workers, progress=progress)
         card["eval"] = evals
+        card["seed_ranges"]["report"] = (
+            f"mavland eval --seed {eval_seed}: episodes mavland.evaluate.episode_seed({eval_seed}, i), i < {eval_episodes}, "
+            "per preset; below 2**32, never a training, periodic-eval, confirm or selection episode of any mavland "
+            "train run (mavland.seeds)")
+        if eval_seed in DEVELOPMENT_SEEDS:
+            card["seed_ranges"]["report"] += f"; NOTE: seed {eval_seed} is a development seed (read while tuning)"
         _write_json(card_path, card)
     return card
 

@@ -17,6 +17,7 @@ Run directory:
     replay/          replay buffer (if save_replay): chunk files of the slots each checkpoint added, so a
                      checkpoint writes ~checkpoint_interval slots, not the whole buffer
     cand_<step>.pt   best periodic-eval weights (kept: final_candidates)
+    snap_<step>.pt   the weights of every periodic eval (if save_eval_snapshots; tools/training_curve.py)
     best.pt          the picked policy; final.pt the last weights
     eval.json        the final judgement; evals.jsonl every periodic eval
     tb/              TensorBoard event files
@@ -447,6 +448,8 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
                 for c in cands[cfg.final_candidates:]:
                     (run_dir / c["path"]).unlink(missing_ok=True)
                 del cands[cfg.final_candidates:]
+            if cfg.save_eval_snapshots:  # the weights behind this eval (tools/training_curve.py)
+                save_policy(run_dir / f"snap_{step}.pt", {"periodic_eval": ev})
             if cfg.early_stop_success > 0 and ev["success_rate"] >= cfg.early_stop_success:
                 c = state["confirms"]
                 conf = timed_eval(greedy_q_batch, run_seeds(Purpose.CONFIRM, cfg.seed, c * cfg.final_eval_episodes,

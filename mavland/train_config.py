@@ -74,6 +74,7 @@ class TrainConfig:
     early_stop_success: float = 0.0  # > 0: stop once a confirm eval (final_eval_episodes) reaches it
     checkpoint_interval: int = 10_000
     save_replay: bool = True  # persist the replay buffer with each checkpoint (for --resume)
+    save_eval_snapshots: bool = False  # keep the weights of every periodic eval (snap_<step>.pt, ~1 MB) for curves
     log_interval: int = 1_000
     seed: int = 0
     torch_threads: int = 1

@@ -68,6 +68,8 @@ def test_onnx_checker_opset_and_card_fields(exported):
     assert card["observation"]["shape"] == [4, 64, 64] and card["frame_stack"] == 4
     assert len(card["actions"]["vx_vy_mps"]) == 9 and card["descent_mps"] == 0.1 and card["control_rate_hz"] == 10
     assert card["camera"]["hfov_deg"] > 0
+    assert card["seed_ranges"]["training_run"]["train"].startswith(f"{(1 << 64) + (3 << 32)} + index")  # mavland.seeds, named in the card
+    assert "report" not in card["seed_ranges"]  # nothing was evaluated (eval_episodes=0)
     assert card["training"]["seed"] == 3 and card["training"]["train_wall_s"] == 4.5
     assert card["training"]["config"]["env"] == ENV and card["code_version"]["train_git_sha"] == "abc"
     assert (d / "pol.onnx").stat().st_size < 5e6

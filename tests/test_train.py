@@ -140,3 +140,28 @@ def test_resume_after_sigkill_continues_from_checkpoint(tmp_path):
     buf = ReplayBuffer.load_chunks(run / "replay", final["replay_state"])
     assert buf.num_transitions == killed_at + 1500  # the restored buffer kept all pre-kill transitions
     assert json.loads(out.stdout[out.stdout.index("{"):])["global_step"] == killed_at + 1500
+
+
+def test_max_train_minutes_caps_the_whole_command_and_every_range_is_fresh(tmp_path):
+    """The cap covers the final judge (the loop stops early enough, measured eval cost), periodic evals
+    draw fresh episodes (mavland.seeds), and save_eval_snapshots keeps one weights file per eval."""
+    torch.set_num_threads(1)
+    cap_s = 20.0
+    cfg = TrainConfig(**dict(SMALL, eval_interval=1_000, final_eval_episodes=200, final_candidates=3),
+                      total_steps=10**7, max_train_minutes=cap_s / 60, save_eval_snapshots=True, seed=4)
+    t0 = time.perf_counter()
+    res = train(cfg, tmp_path / "run", progress=False)
+    wall = time.perf_counter() - t0
+    assert res["command_wall_s"] <= cap_s + 2.0 and wall <= cap_s + 6.0, (res["command_wall_s"], wall)
+    assert res["candidates"] and res["global_step"] < 10**7
+    evals = [json.loads(line) for line in (tmp_path / "run" / "evals.jsonl").read_text().splitlines()]
+    assert len(evals) == res["periodic_evals"] >= 2
+    firsts = [e["seeds"][0] for e in evals]
+    assert len(set(firsts)) == len(firsts)  # each periodic eval flew other episodes
+    assert len(list((tmp_path / "run").glob("snap_*.pt"))) == len(evals)
+    from mavland.seeds import training_run_seeds
+
+    used = training_run_seeds(4, episodes=res["episodes"], periodic_evals=res["periodic_evals"],
+                              eval_episodes=cfg.eval_episodes, confirms=res["confirms"],
+                              final_eval_episodes=cfg.final_eval_episodes)
+    assert res["eval"]["seeds"][0] in used and all(f in used for f in firsts)

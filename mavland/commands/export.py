@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 
+from mavland.seeds import CARD_REPORT_EPISODES, CARD_REPORT_SEED
 from sitl.errors import ExitCode, one_line
 
 HELP = "export a checkpoint to ONNX + a policy card (evaluates the exported policy and records it in the card)"
@@ -14,8 +15,10 @@ HELP = "export a checkpoint to ONNX + a policy card (evaluates the exported poli
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", required=True, help="checkpoint (.pt) or run directory (uses best.pt)")
     parser.add_argument("--out", required=True, help="output stem, e.g. policies/ddqn_landing (-> .onnx + .json)")
-    parser.add_argument("--eval-episodes", type=int, default=200, help="seeded episodes per preset for the card (0: skip)")
-    parser.add_argument("--eval-seed", type=int, default=0, help="eval run seed")
+    parser.add_argument("--eval-episodes", type=int, default=CARD_REPORT_EPISODES,
+                        help=f"report-range episodes per preset for the card (default {CARD_REPORT_EPISODES}; 0: skip)")
+    parser.add_argument("--eval-seed", type=int, default=CARD_REPORT_SEED,
+                        help=f"report seed T (episodes mavland.evaluate.episode_seed(T, i); default {CARD_REPORT_SEED}, mavland.seeds)")
     parser.add_argument("--presets", default="randomized,paper", help="comma-separated presets to evaluate")
     parser.add_argument("--workers", type=int, default=1, help="eval worker processes")
     parser.add_argument("--no-progress", action="store_true")

@@ -1,0 +1,105 @@
+#!/usr/bin/env python
+"""Held-out success against training wall minutes, for one or more `mavland train` run directories.
+
+Each run must have been trained with `save_eval_snapshots = true` (snap_<step>.pt: the weights of
+every periodic eval, with the train wall time at that moment). Every snapshot flies the same
+`--episodes` report-range episodes (`mavland.evaluate.episode_seed(--seed, i)`, below 2**32: never a
+training, periodic-eval, confirm or selection episode of any run, `mavland.seeds`) of the run's eval
+preset, greedily, and the curve is success (with a Wilson 95 % interval) against train wall minutes.
+
+    python tools/training_curve.py runs/s1 runs/s2 runs/s3 --seed 18200 --episodes 100 \
+        --json docs/figures/training_curve.json --png docs/figures/training_curve.png
+
+The JSON holds every point (run, step, train_wall_s, successes, episodes, interval) and the command.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+
+def curve(run_dir: Path, seed: int, episodes: int) -> list[dict]:
+    from mavland.agent import load_checkpoint_policy
+    from mavland.metrics import wilson_interval
+    from mavland.seeds import report_seed
+    from mavland.train import EVAL_BATCH, evaluate_greedy, make_env
+    from mavland.train_config import load_config
+
+    cfg = load_config(run_dir / "config.toml")
+    envs = [make_env(cfg, cfg.eval_preset) for _ in range(min(EVAL_BATCH, episodes))]
+    seeds = [report_seed(seed, i) for i in range(episodes)]
+    snaps = sorted(run_dir.glob("snap_*.pt"), key=lambda p: int(p.stem.split("_")[1]))
+    if not snaps:
+        raise SystemExit(f"{run_dir}: no snap_<step>.pt (train with --set save_eval_snapshots=true)")
+    points = []
+    for p in snaps:
+        pol = load_checkpoint_policy(p)
+        ev = evaluate_greedy(pol.q_values_batch, envs, seeds)
+        k = round(ev["success_rate"] * episodes)
+        lo, hi = wilson_interval(k, episodes)
+        points.append({"run": str(run_dir), "step": pol.meta["global_step"], "train_wall_s": pol.meta["train_wall_s"],
+                       "train_wall_min": pol.meta["train_wall_s"] / 60, "successes": k, "episodes": episodes,
+                       "success_rate": ev["success_rate"], "wilson95": [lo, hi],
+                       "touchdown_error_median_m": ev["touchdown_error_median_m"]})
+        print(f"{run_dir.name} step {points[-1]['step']:>7} {points[-1]['train_wall_min']:5.1f} min  "
+              f"success {ev['success_rate']:.3f}", file=sys.stderr, flush=True)
+    for e in envs:
+        e.close()
+    return points
+
+
+def plot(points: list[dict], png: Path, seed: int, episodes: int) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for run in dict.fromkeys(p["run"] for p in points):
+        ps = [p for p in points if p["run"] == run]
+        x = [p["train_wall_min"] for p in ps]
+        ax.plot(x, [100 * p["success_rate"] for p in ps], marker="o", ms=3, label=Path(run).name)
+        ax.fill_between(x, [100 * p["wilson95"][0] for p in ps], [100 * p["wilson95"][1] for p in ps], alpha=0.12)
+    ax.axhline(95, color="grey", lw=0.8, ls="--")
+    ax.set_xlabel("training wall time (min)")
+    ax.set_ylabel("success (%)")
+    ax.set_ylim(0, 100)
+    ax.set_title(f"greedy success on {episodes} report episodes (mavland eval --seed {seed}), randomized", fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png, dpi=120)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", nargs="+", type=Path)
+    ap.add_argument("--seed", type=int, required=True, help="report seed T (never used to train, select or tune)")
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--json", type=Path, required=True)
+    ap.add_argument("--png", type=Path, default=None)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    points = [p for r in args.runs for p in curve(r, args.seed, args.episodes)]
+    out = {"command": "python tools/training_curve.py " + " ".join(sys.argv[1:]), "seed": args.seed,
+           "episodes_per_point": args.episodes, "points": points, "wall_s": time.perf_counter() - t0}
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(out, indent=1) + "\n")
+    if args.png:
+        plot(points, args.png, args.seed, args.episodes)
+
+
+if __name__ == "__main__":
+    main()
