@@ -298,7 +298,6 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
         log.info("%s: %s, %d parameters, obs %s (%s), buffer %.0f MB (%d B/transition)", run_dir, cfg.algorithm,
                  online.num_parameters(), obs_shape, layout, buffer.nbytes / 1e6, buffer.bytes_per_slot)
 
-
     def save_checkpoint() -> None:
         nonlocal saved_t
         if cfg.save_replay:  # only the slots written since the last checkpoint (ReplayBuffer.save_chunks)
@@ -324,14 +323,14 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
             path,
         )
 
-    def greedy_q(obs: np.ndarray) -> np.ndarray:
-        """Q-values of one observation (action selection)."""
-        with torch.inference_mode():
-            return online(torch.from_numpy(obs)[None])[0].numpy()
-
     def greedy_q_batch(obs: np.ndarray) -> np.ndarray:
+        """Q-values (B, n_actions) of a batch of observations."""
         with torch.inference_mode():
             return online(torch.from_numpy(obs)).numpy()
+
+    def greedy_q(obs: np.ndarray) -> np.ndarray:
+        """Q-values of one observation (action selection)."""
+        return greedy_q_batch(obs[None])[0]
 
     def timed_eval(q_fn: Callable[[np.ndarray], np.ndarray], seeds: list[int]) -> dict[str, Any]:
         """evaluate_greedy, and the measured seconds per episode (what the final judge will cost)."""
