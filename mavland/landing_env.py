@@ -28,7 +28,8 @@ Termination, checked in this order after each step:
 Presets      `paper`: start 2.8 m above ground, 0.5 m north and 0.3 m east of the marker centre,
              yaw 0 (the paper's start is fixed but unstated); the marker is fully in view there.
              `randomized`: 2.8 m, yaw uniform in [-pi, pi), x-y uniform over the set where all
-             four marker corners are in the image at least `start_margin_px` (4 px, ~0.1 m) from
+             four marker corners are in the image at least `start_margin_px` (4 px of a 64 px image,
+             START_MARGIN_REFERENCE_PX, whatever the env renders; ~0.1 m) from
              its border, at level attitude; optional wind and image effects.
 Seeding      `reset(seed=...)` seeds `self.np_random` (gymnasium); every random draw of an
              episode (start, yaw, wind, image noise, the world's gust RNG) comes from it, and each
@@ -79,6 +80,9 @@ __all__ = [
 ]
 
 ENV_ID = "mavland/Landing-v0"
+# `start_margin_px` is in pixels of an image this wide (the shipped policy's 64 px), whatever the
+# env renders: a policy at 48 px or a controller at 84 px get the same random starts for a seed.
+START_MARGIN_REFERENCE_PX = 64
 PRESETS = ("paper", "randomized", "custom")
 _MAX_SPAWN_TRIES = 10_000
 
@@ -124,7 +128,9 @@ class LandingEnvConfig:
     start_altitude_m: float = T.START_ALTITUDE_M
     start_offset_ne_m: tuple[float, float] | None = (0.5, 0.3)  # from the marker centre; None = random
     start_yaw_deg: float | None = 0.0  # None = uniform in [-180, 180)
-    start_margin_px: float = 4.0  # random starts: marker corners at least this far inside the image
+    # random starts: marker corners at least this far inside the image, in pixels of a
+    # START_MARGIN_REFERENCE_PX-wide image (scaled with the resolution: the same starts at every resolution)
+    start_margin_px: float = 4.0
     settle_s: float = 0.5  # hover this long at the start before the first observation
     # actions
     speed_mps: float = A.SPEED_MPS
@@ -499,8 +505,9 @@ class LandingEnv(gym.Env):
         half_fov = pinhole_half_fov_rad(cam.width_px, cam.intrinsics[0])
         reach = (alt + 1.0) * math.tan(half_fov) * math.sqrt(2.0)
         q = yaw_quat(yaw)
-        mg = self.config.start_margin_px
         w, h = cam.width_px, cam.height_px
+        # the margin is an angle, not a pixel count: the same starts at every policy resolution
+        mg = self.config.start_margin_px * w / START_MARGIN_REFERENCE_PX
         for _ in range(_MAX_SPAWN_TRIES):
             n, e = (float(v) for v in self.np_random.uniform(-reach, reach, 2))
             pos = (self._marker_ne[0] + n, self._marker_ne[1] + e, -alt)
@@ -510,7 +517,7 @@ class LandingEnv(gym.Env):
                 return (n, e)
         raise ConfigError(
             f"landing_env.start_altitude_m = {alt}: the marker never fits in view with margin "
-            f"{mg} px; start higher or lower start_margin_px"
+            f"{self.config.start_margin_px} px (of {START_MARGIN_REFERENCE_PX}); start higher or lower start_margin_px"
         )
 
 

@@ -428,7 +428,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
             losses, tds, qs = [], [], []
 
         # ---- periodic greedy eval and best-candidate rule
-        if step % cfg.eval_interval == 0 and step >= cfg.learning_starts:
+        if step % cfg.eval_interval == 0 and step >= max(cfg.learning_starts, cfg.eval_start):
             state["train_wall_s"] = time.perf_counter() - t_wall0
             t_ev = time.perf_counter()
             k = state["periodic_evals"]  # fresh episodes every time (mavland.seeds)

@@ -68,6 +68,7 @@ class TrainConfig:
     max_train_minutes: float = 0.0  # 0 = no wall-clock limit
     # --- evaluation and checkpoints
     eval_interval: int = 10_000  # env steps between greedy evaluations
+    eval_start: int = 0  # no periodic evaluation before this env step (nor before learning_starts)
     eval_episodes: int = 20
     final_eval_episodes: int = 100  # the best-checkpoint pick is judged on this many episodes
     final_candidates: int = 3  # best periodic checkpoints re-judged at the end
@@ -119,7 +120,7 @@ class TrainConfig:
             raise bad("torch_threads", f"must be in 1..{MAX_TORCH_THREADS}")
         if self.lr > 1.0:  # Adam steps ~lr per update in every weight: above 1 it is no longer learning
             raise bad("lr", "must be in (0, 1]")
-        for k in ("learning_starts", "eps_decay_steps"):
+        for k in ("learning_starts", "eps_decay_steps", "eval_start"):
             if getattr(self, k) < 0:
                 raise bad(k, "must be >= 0")
         if not 0.0 <= self.gamma <= 1.0:
