@@ -215,8 +215,11 @@ def _set_rng_state(s: dict[str, Any]) -> None:
 
 # -------------------------------------------------------------------------------------- train
 def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progress: bool = True,
-          on_progress: Callable[[str, dict[str, Any]], None] | None = None) -> dict[str, Any]:
-    """Train into `run_dir` (or continue it: `resume`). `on_progress(event, metrics)`, if given, is
+          on_progress: Callable[[str, dict[str, Any]], None] | None = None,
+          started_s: float | None = None) -> dict[str, Any]:
+    """Train into `run_dir` (or continue it: `resume`). `started_s` (a `time.perf_counter()` value,
+    e.g. `mavland.STARTED_PERF_S`): the instant this command started, from which `train_wall_s` and
+    max_train_minutes count (default: now, so imports and set-up before the call are not counted). `on_progress(event, metrics)`, if given, is
     called with "log" every log_interval steps (the TensorBoard scalars of that moment), "eval" after
     each periodic eval and "checkpoint" right after checkpoint.pt is written (`mavland.sweep` reports
     them to Ray Tune); it only observes and must not change anything."""
@@ -347,10 +350,10 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
         per = state["eval_s_per_episode"]
         if per is None:
             return 0.0
-        return 1.1 * per * cfg.final_eval_episodes * (len(state["candidates"]) + 1)
+        return 1.1 * per * cfg.final_eval_episodes * (len(state["candidates"]) + 1) + 5.0  # + saving the files
 
     bar = tqdm(total=cfg.total_steps, initial=state["global_step"], disable=not progress, unit="step", dynamic_ncols=True)
-    t_wall0 = time.perf_counter() - state["train_wall_s"]
+    t_wall0 = (time.perf_counter() if started_s is None else started_s) - state["train_wall_s"]
     t_log, step_log = time.perf_counter(), state["global_step"]
     losses: list[float] = []
     tds: list[float] = []
@@ -460,9 +463,8 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
                     state["stopped_early"] = True
             with open(run_dir / "evals.jsonl", "a") as fh:
                 fh.write(json.dumps(ev) + "\n")
-            bar.write(f"eval @ {step}: success {ev['success_rate']:.2f} return {ev['mean_return']:.1f}"
-                      + (f" confirm {ev['confirm']['success_rate']:.2f}" if "confirm" in ev else "")
-                      + f" ({time.perf_counter() - t_ev:.1f}s)")
+            log.info("eval @ %d: success %.2f return %.1f%s (%.1f s)", step, ev["success_rate"], ev["mean_return"],
+                     f" confirm {ev['confirm']['success_rate']:.2f}" if "confirm" in ev else "", time.perf_counter() - t_ev)
             t_log = time.perf_counter()  # keep eval time out of steps/s
             if on_progress is not None:
                 on_progress("eval", {"global_step": step, "eval_success_rate": ev["success_rate"],
@@ -536,7 +538,8 @@ def final_pick(cfg: TrainConfig, run_dir: Path, eval_envs: list[gym.Env], state:
 
 
 def main_train(config_path: str | None, overrides: list[str], run_dir: str, seed: int | None, resume: bool,
-               progress: bool = True, on_progress: Callable[[str, dict[str, Any]], None] | None = None) -> dict[str, Any]:
+               progress: bool = True, on_progress: Callable[[str, dict[str, Any]], None] | None = None,
+               started_s: float | None = None) -> dict[str, Any]:
     if resume:
         saved = Path(run_dir) / "config.toml"
         if not saved.exists():
@@ -547,7 +550,7 @@ def main_train(config_path: str | None, overrides: list[str], run_dir: str, seed
     if seed is not None:
         cfg.seed = int(seed)
         cfg.validate()
-    return train(cfg, run_dir, resume=resume, progress=progress, on_progress=on_progress)
+    return train(cfg, run_dir, resume=resume, progress=progress, on_progress=on_progress, started_s=started_s)
 
 
 __all__ = ["train", "final_pick", "evaluate_greedy", "make_env", "main_train", "git_sha", "episode_success"]

@@ -278,3 +278,14 @@ def test_step_setpoint_matches_step_with_the_same_velocity() -> None:
         assert np.array_equal(oa, ob) and ra == rb and ta == tb
     with pytest.raises(ValueError, match="finite"):
         b_env.step_setpoint(VelocitySetpoint(float("inf"), 0.0, 0.1))
+
+
+def test_random_starts_do_not_depend_on_the_render_resolution():
+    """start_margin_px is in pixels of a START_MARGIN_REFERENCE_PX image: a 48 px policy, the 64 px
+    shipped one and an 84 px controller fly the same starts for a seed."""
+    from mavland.landing_env import LandingEnv
+
+    for seed in (1, 2, 3, 99):
+        starts = [LandingEnv(preset="randomized", grayscale=True, resolution_px=res).reset(seed=seed)[1]["start_offset_ne_m"]
+                  for res in (48, 64, 84)]
+        assert all(np.allclose(starts[0], s, atol=1e-9) for s in starts[1:]), starts

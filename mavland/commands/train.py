@@ -37,7 +37,10 @@ def run(args: argparse.Namespace) -> int:
         if v is not None:
             overrides.append(f"{flag}={'true' if v else 'false'}")
     try:
-        result = main_train(args.config, overrides, args.run_dir, args.seed, args.resume, progress=not args.no_progress)
+        from mavland import STARTED_PERF_S
+
+        result = main_train(args.config, overrides, args.run_dir, args.seed, args.resume, progress=not args.no_progress,
+                            started_s=STARTED_PERF_S)  # max_train_minutes caps the whole command
     except (ValueError, FileNotFoundError, FileExistsError) as exc:
         print(f"mavland train: error: {exc}", file=sys.stderr)
         return ExitCode.USAGE
