@@ -104,9 +104,14 @@ def make_env(cfg: TrainConfig, preset: str, distribution: str = "") -> gym.Env:
     """The training / eval env: `gymnasium.make(env_id, preset=..., **cfg.env)`, or with `distribution`
     (a training distribution's name or path) a `mavland.train_distribution.DistributionEnv`."""
     if distribution:
-        from mavland.train_distribution import DistributionEnv
+        from mavland.train_distribution import DistributionEnv, load_distribution
 
-        return DistributionEnv(distribution, cfg.env)
+        dist = load_distribution(distribution)
+        if dist.base != preset:
+            raise ValueError(f"config key 'train_distribution' = {distribution!r}: its base preset {dist.base!r} differs "
+                             f"from env_preset {preset!r}; set env_preset = {dist.base!r}, or train_distribution = \"\" "
+                             "to train on the plain preset")
+        return DistributionEnv(dist, cfg.env)
     if cfg.env_id.startswith("mavland/"):
         import mavland.landing_env  # noqa: F401 - registers mavland/Landing-v0
     return gym.make(cfg.env_id, preset=preset, **cfg.env, disable_env_checker=True)

@@ -36,7 +36,8 @@ class TrainConfig:
     env_id: str = "mavland/Landing-v0"
     env_preset: str = "randomized"  # training starts; LandingEnvConfig preset
     # per-episode ranges of every randomization (mavland.train_distribution; a name in
-    # configs/distributions/ or a path); "" = plain env_preset episodes. Its base must equal env_preset.
+    # configs/distributions/ or a path); "" = plain env_preset episodes. Its base must equal env_preset
+    # (else training refuses to start, naming both).
     train_distribution: str = ""
     eval_preset: str = "randomized"  # preset of the periodic and final greedy evaluation
     env: dict[str, Any] = field(default_factory=dict)  # overrides of LandingEnvConfig fields (train and eval)
@@ -152,10 +153,8 @@ class TrainConfig:
 
             if not self.env_id.startswith("mavland/"):
                 raise bad("train_distribution", f"needs a mavland env, not env_id {self.env_id!r}")
-            dist = load_distribution(self.train_distribution)  # DistributionError (a ValueError) naming file and key
-            if dist.base != self.env_preset:
-                raise bad("train_distribution", f"its base preset {dist.base!r} differs from env_preset "
-                          f"{self.env_preset!r}; set env_preset = {dist.base!r}")
+            load_distribution(self.train_distribution)  # DistributionError (a ValueError) naming file and key
+            # (its base preset must equal env_preset: checked where the env is built, train.make_env)
         if self.buffer_size < 4 * (self.batch_size + 8):
             raise bad("buffer_size", f"must be >= {4 * (self.batch_size + 8)} for batch_size={self.batch_size}")
 

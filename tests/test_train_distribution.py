@@ -87,12 +87,14 @@ def test_missing_unreadable_and_misnamed_files(tmp_path):
     assert (DISTRIBUTIONS_DIR / "randomized.toml").exists()
 
 
-def test_train_config_points_to_a_distribution_and_refuses_a_conflicting_preset():
+def test_train_config_points_to_a_distribution_and_refuses_a_conflicting_preset(tmp_path):
+    from mavland.train import train
     from mavland.train_config import load_config
 
     cfg = load_config("configs/ddqn.toml")
     assert cfg.train_distribution == "randomized" and cfg.env_preset == "randomized"
-    with pytest.raises(ValueError, match="'train_distribution'.*base preset 'randomized' differs"):
-        load_config("configs/ddqn.toml", ["env_preset=paper"])
+    with pytest.raises(ValueError, match="'train_distribution'.*base preset 'randomized' differs from env_preset 'paper'"):
+        train(load_config("configs/ddqn.toml", ["env_preset=paper"]), tmp_path / "run", progress=False)
+    assert not (tmp_path / "run" / "checkpoint.pt").exists()
     with pytest.raises(ValueError, match="no such distribution file"):
         load_config(None, ["train_distribution=" + str(DISTRIBUTIONS_DIR / "missing.toml")])
