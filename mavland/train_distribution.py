@@ -51,7 +51,6 @@ without any variation replays `LandingEnv(base)` episode for episode (tested).
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -174,20 +173,17 @@ def find_distribution(name_or_path: str, directory: Path | str = DISTRIBUTIONS_D
 
 
 def load_distribution(name_or_path: str | Path, directory: Path | str = DISTRIBUTIONS_DIR) -> TrainDistribution:
+    from sitl.errors import ConfigError
+    from sitl.sitl_config import read_toml  # one TOML reader, one error per way a file fails
+
     path = find_distribution(str(name_or_path), directory)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
+    if not path.exists():
         known = sorted(p.stem for p in Path(directory).glob("*.toml"))
-        raise DistributionError(f"{path}: no such distribution file (known: {', '.join(known) or 'none'})") from None
-    except OSError as exc:
-        raise DistributionError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    except UnicodeDecodeError as exc:
-        raise DistributionError(f"{path}: not UTF-8 text (byte {exc.object[exc.start]:#04x} at offset {exc.start})") from None
+        raise DistributionError(f"{path}: no such distribution file (known: {', '.join(known) or 'none'})")
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise DistributionError(f"{path}: not valid TOML ({exc})") from None
+        data = read_toml(path)
+    except ConfigError as exc:
+        raise DistributionError(str(exc)) from None
     return parse_distribution(data, str(path), expected_name=path.stem)
 
 

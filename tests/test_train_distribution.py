@@ -79,7 +79,7 @@ def test_missing_unreadable_and_misnamed_files(tmp_path):
         load_distribution("nope")
     bad = tmp_path / "b.toml"
     bad.write_text("[distribution\n")
-    with pytest.raises(DistributionError, match="b.toml: not valid TOML"):
+    with pytest.raises(DistributionError, match="b.toml: invalid TOML"):
         load_distribution(bad)
     bad.write_text('[distribution]\nname = "c"\ndescription = "d"\n')
     with pytest.raises(DistributionError, match="must equal the file name 'b'"):
