@@ -158,11 +158,6 @@ class TrainDistribution:
             latency_frames=fx["latency_frames"],
         )
 
-    def describe(self) -> dict[str, Any]:
-        from dataclasses import asdict
-
-        return {k: v for k, v in asdict(self).items() if k != "path"} | {"path": self.path}
-
 
 # ------------------------------------------------------------------------------ loading
 def find_distribution(name_or_path: str, directory: Path | str = DISTRIBUTIONS_DIR) -> Path:
@@ -362,10 +357,6 @@ class DistributionEnv(gym.Env):
     @property
     def config(self):
         return self._env.config
-
-    @property
-    def unwrapped_env(self):
-        return self._env
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         d = self.distribution
