@@ -58,6 +58,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from mavland.task import START_ALTITUDE_M
+
 __all__ = [
     "DISTRIBUTIONS_DIR",
     "DistributionError",
@@ -96,7 +98,7 @@ class TrainDistribution:
     name: str
     description: str
     base: str = "randomized"
-    altitude_m: Range = (2.8, 2.8)
+    altitude_m: Range = (START_ALTITUDE_M, START_ALTITUDE_M)
     offset_ne_m: tuple[float, float] | None = None  # None = view cone
     yaw_deg: Range | None = None  # None = uniform over the circle
     wind_speed_mps: Range = (0.0, 0.0)
@@ -275,7 +277,7 @@ def parse_distribution(data: dict[str, Any], src: str = "<distribution>", expect
 
     dist = TrainDistribution(
         name=name, description=desc, base=base,
-        altitude_m=rng_("start", "altitude_m", (2.8, 2.8), LAND_ALTITUDE_M, 50.0, lo_open=True),
+        altitude_m=rng_("start", "altitude_m", (START_ALTITUDE_M, START_ALTITUDE_M), LAND_ALTITUDE_M, 50.0, lo_open=True),
         offset_ne_m=offset, yaw_deg=yaw_r,
         wind_speed_mps=rng_("wind", "speed_mps", (0.0, 0.0), 0.0, MAX_WIND_SPEED_MPS),
         gust_std_mps=rng_("wind", "gust_std_mps", (0.0, 0.0), 0.0, MAX_GUST_STD_MPS),
