@@ -55,8 +55,8 @@ _LIMIT = 1 << SEED_BITS
 # The policy card's report (`mavland export`): this many episodes of `mavland eval --seed CARD_REPORT_SEED`.
 CARD_REPORT_SEED = 2027
 CARD_REPORT_EPISODES = 500
-# `mavland eval --seed T` values read while tuning earlier recipes (docs, sweeps, suites): not report seeds.
-DEVELOPMENT_SEEDS = (0, 1, 7)
+# `mavland eval --seed T` values read while tuning recipes (docs, sweeps, suites): not report seeds.
+DEVELOPMENT_SEEDS = (0, 1, 7, 18101)  # 18101: read while choosing the 12-minute recipe (docs/TRAINING.md)
 
 
 class Purpose(IntEnum):
