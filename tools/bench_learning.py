@@ -65,17 +65,14 @@ def _config():
 
 
 def bench_updates(obs_shape, net_size, seconds):
-    from mavland.agent import QNetwork, td_loss
+    from mavland.agent import QNetwork, gradient_step, make_optimizer
     from mavland.replay_buffer import ReplayBuffer
 
     online = QNetwork(obs_shape, 9, obs_layout="CHW", size=net_size)
     target = QNetwork(obs_shape, 9, obs_layout="CHW", size=net_size)
-    from mavland import agent
-
     cfg = _config()
     batch = cfg.batch_size
-    opt = agent.make_optimizer(online, cfg.lr, cfg.adam_eps) if hasattr(agent, "make_optimizer") else \
-        torch.optim.Adam(online.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
+    opt = make_optimizer(online, cfg.lr, cfg.adam_eps)
     buf = ReplayBuffer(20_000, obs_shape, frame_stack=4, n_step=cfg.n_step, gamma=cfg.gamma, seed=0)
     rng = np.random.default_rng(0)
     per = obs_shape[0] // 4
@@ -87,18 +84,9 @@ def bench_updates(obs_shape, net_size, seconds):
         if i % 260 == 259:
             o = rng.integers(0, 256, obs_shape, dtype=np.uint8)
 
-    def update():
-        b = buf.sample(batch)
-        if hasattr(agent, "gradient_step"):
-            agent.gradient_step(online, target, opt, b, double=True, huber_delta=1.0, max_grad_norm=10.0)
-            return
-        loss, _, _ = td_loss(online, target, torch.from_numpy(b.observations), torch.from_numpy(b.actions),
-                             torch.from_numpy(b.rewards), torch.from_numpy(b.next_observations),
-                             torch.from_numpy(b.discounts), double=True)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(online.parameters(), 10.0)
-        opt.step()
+    def update():  # the trainer's own update (mavland.agent.gradient_step)
+        gradient_step(online, target, opt, buf.sample(batch), double=True, huber_delta=cfg.huber_delta,
+                      max_grad_norm=cfg.max_grad_norm)
 
     for _ in range(5):
         update()
