@@ -17,6 +17,10 @@ Network sizes (`NET_SIZES`), for K stacked frames of C channels at H x W pixels:
     nature : conv 32 8x8/4, conv 64 4x4/2, conv 64 3x3/1 (ReLU), each stream FC 512 -> out
              84x84 grey x4: 3.3 M parameters (dueling) -- the Nature-DQN trunk
 
+Telemetry inputs (`telemetry_scale` non-empty; `mavland.observation.TELEMETRY_FIELDS`): the float32
+vector is divided by its scales, embedded by one FC layer of 64 units (ReLU) and concatenated to the
+flattened conv features before the head; the exported ONNX graph then takes it as a second input.
+
 The dueling head is two FC streams each `hidden -> hidden -> {1 | n_actions}`; the plain head is one
 stream `hidden -> n_actions`. `small` is the default: it learned as well per env step as `nature`
 on this task and is 4-5x faster per wall-clock minute on a 1-core CPU (see docs/TRAINING.md).
@@ -33,6 +37,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from mavland.observation import split_observation
 from mavland.replay_buffer import ReplayBuffer, ReplaySamples  # re-exported: the agent's memory
 from sitl.errors import one_line
 
@@ -49,6 +54,7 @@ __all__ = [
     "gradient_step",
     "LinearSchedule",
     "TorchPolicy",
+    "as_network_input",
     "load_checkpoint_policy",
     "read_checkpoint",
     "ReplayBuffer",
@@ -60,6 +66,8 @@ NET_SIZES: dict[str, tuple[tuple[int, int, int], tuple[int, int, int], tuple[int
     "small": ((16, 32, 32), (8, 4, 3), (4, 2, 1), 256),
     "nature": ((32, 64, 64), (8, 4, 3), (4, 2, 1), 512),
 }
+
+TELEMETRY_EMBED = 64  # units of the telemetry embedding layer
 
 # How the env lays out one observation (no batch axis): K = frame stack, C = colour channels.
 OBS_LAYOUTS = ("KHW", "KHWC", "KCHW", "HWC", "CHW")
@@ -106,14 +114,21 @@ class QNetwork(nn.Module):
         obs_layout: str = "KHW",
         dueling: bool = True,
         size: str = "small",
+        telemetry_scale: tuple[float, ...] = (),
     ) -> None:
         super().__init__()
+        telemetry_scale = tuple(float(v) for v in telemetry_scale)
+        if any(not (v > 0 and np.isfinite(v)) for v in telemetry_scale):
+            raise ValueError(f"telemetry_scale={telemetry_scale}: every scale must be a finite number > 0")
         if size not in NET_SIZES:
             raise ValueError(f"net_size={size!r}: must be one of {sorted(NET_SIZES)}")
         if n_actions < 1:
             raise ValueError(f"n_actions={n_actions}: must be >= 1")
         channels, kernels, strides, hidden = NET_SIZES[size]
         self.kwargs = dict(obs_shape=tuple(int(s) for s in obs_shape), n_actions=int(n_actions), obs_layout=obs_layout, dueling=bool(dueling), size=size)
+        if telemetry_scale:  # absent from camera-only kwargs: their checkpoints stay as they were
+            self.kwargs["telemetry_scale"] = telemetry_scale
+        self.telemetry_dim = len(telemetry_scale)
         self.dueling = bool(dueling)
         self.n_actions = int(n_actions)
         self.preprocess = Preprocess(obs_shape, obs_layout)
@@ -129,6 +144,10 @@ class QNetwork(nn.Module):
         with torch.no_grad():
             dummy = torch.zeros(1, self.preprocess.out_channels, self.preprocess.height, self.preprocess.width)
             n_flat = int(self.trunk(dummy).shape[1])
+        if self.telemetry_dim:
+            self.register_buffer("telemetry_inv_scale", torch.tensor([1.0 / v for v in telemetry_scale]))
+            self.telemetry_embed = nn.Sequential(nn.Linear(self.telemetry_dim, TELEMETRY_EMBED), nn.ReLU())
+            n_flat += TELEMETRY_EMBED
         if self.dueling:
             self.value = nn.Sequential(nn.Linear(n_flat, hidden), nn.ReLU(), nn.Linear(hidden, 1))
             self.advantage = nn.Sequential(nn.Linear(n_flat, hidden), nn.ReLU(), nn.Linear(hidden, n_actions))
@@ -140,9 +159,15 @@ class QNetwork(nn.Module):
         """Dueling aggregation Q(s, a) = V(s) + A(s, a) - mean_a' A(s, a') (Wang et al. eq. 9)."""
         return value + advantage - advantage.mean(dim=1, keepdim=True)
 
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        """uint8 observations (B, *obs_shape) -> Q-values (B, n_actions)."""
+    def forward(self, obs: torch.Tensor, telemetry: torch.Tensor | None = None) -> torch.Tensor:
+        """uint8 observations (B, *obs_shape) [+ float32 telemetry (B, telemetry_dim)] -> Q-values (B, n_actions)."""
         h = self.trunk(self.preprocess(obs))
+        if self.telemetry_dim:
+            if telemetry is None:
+                raise ValueError(f"this network takes {self.telemetry_dim} telemetry inputs beside the frames")
+            h = torch.cat([h, self.telemetry_embed(telemetry.to(torch.float32) * self.telemetry_inv_scale)], dim=1)
+        elif telemetry is not None:
+            raise ValueError("this network takes no telemetry input")
         if self.dueling:
             return self.aggregate(self.value(h), self.advantage(h))
         return self.q(h)
@@ -181,15 +206,17 @@ def td_loss(
     *,
     double: bool,
     huber_delta: float = 1.0,
+    telemetry: torch.Tensor | None = None,
+    next_telemetry: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Huber TD loss for one minibatch. Returns (loss, td_error per sample, Q(s, a) per sample)."""
     with torch.no_grad():
-        next_q_target = target(next_obs)
+        next_q_target = target(next_obs, next_telemetry)
         if double:
-            y = double_dqn_target(rewards, discounts, online(next_obs), next_q_target)
+            y = double_dqn_target(rewards, discounts, online(next_obs, next_telemetry), next_q_target)
         else:
             y = dqn_target(rewards, discounts, next_q_target)
-    q_sa = online(obs).gather(1, actions.long().unsqueeze(1)).squeeze(1)
+    q_sa = online(obs, telemetry).gather(1, actions.long().unsqueeze(1)).squeeze(1)
     td = y - q_sa
     loss = F.huber_loss(q_sa, y, delta=huber_delta)
     return loss, td.detach(), q_sa.detach()
@@ -215,6 +242,8 @@ def gradient_step(online: QNetwork, target: QNetwork, optimizer: torch.optim.Opt
         torch.from_numpy(b.observations), torch.from_numpy(b.actions), torch.from_numpy(b.rewards),
         torch.from_numpy(b.next_observations), torch.from_numpy(b.discounts),
         double=double, huber_delta=huber_delta,
+        telemetry=None if b.telemetry is None else torch.from_numpy(b.telemetry),
+        next_telemetry=None if b.next_telemetry is None else torch.from_numpy(b.next_telemetry),
     )
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
@@ -238,6 +267,27 @@ class LinearSchedule:
 
 
 # ------------------------------------------------------------------------------------ 5. policy
+def as_network_input(obs: Any, net: QNetwork, batched: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """An env observation (or a batch: a stacked array, or a dict of stacked arrays) -> the network's
+    (frames uint8, telemetry float32 or None) tensors, with a batch axis; ValueError on a wrong shape."""
+    frames, tel = split_observation(obs)
+    frames = np.ascontiguousarray(frames, dtype=np.uint8)
+    want = tuple(net.kwargs["obs_shape"])
+    got = frames.shape[1:] if batched else frames.shape
+    if got != want:
+        raise ValueError(f"observation shape {frames.shape} != policy input {'(B, *' + str(want) + ')' if batched else want}")
+    if (tel is None) != (net.telemetry_dim == 0):
+        raise ValueError(f"the policy takes {net.telemetry_dim} telemetry inputs; the observation has "
+                         f"{'none' if tel is None else 'some'}")
+    x = torch.from_numpy(frames if batched else frames[None])
+    if tel is None:
+        return x, None
+    t = np.ascontiguousarray(tel, dtype=np.float32)
+    if t.shape[-1] != net.telemetry_dim or not np.all(np.isfinite(t)):
+        raise ValueError(f"telemetry {t.shape} must hold {net.telemetry_dim} finite values")
+    return x, torch.from_numpy(t if batched else t[None])
+
+
 class TorchPolicy:
     """Greedy policy around a QNetwork. `obs` is exactly one env observation (no batch axis)."""
 
@@ -248,20 +298,13 @@ class TorchPolicy:
         self.n_actions = net.n_actions
 
     @torch.no_grad()
-    def q_values(self, obs: np.ndarray) -> np.ndarray:
-        obs = np.asarray(obs)
-        if obs.shape != tuple(self.obs_shape):
-            raise ValueError(f"observation shape {obs.shape} != policy input {tuple(self.obs_shape)}")
-        x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.uint8))[None]
-        return self.net(x)[0].numpy().astype(np.float32)
+    def q_values(self, obs: Any) -> np.ndarray:
+        return self.net(*as_network_input(obs, self.net, batched=False))[0].numpy().astype(np.float32)
 
     @torch.inference_mode()
-    def q_values_batch(self, obs: np.ndarray) -> np.ndarray:
-        """(B, *obs_shape) uint8 observations -> (B, n_actions) Q-values."""
-        obs = np.asarray(obs)
-        if obs.shape[1:] != tuple(self.obs_shape):
-            raise ValueError(f"observation batch shape {obs.shape} != (B, *{tuple(self.obs_shape)})")
-        return self.net(torch.from_numpy(np.ascontiguousarray(obs, dtype=np.uint8))).numpy().astype(np.float32)
+    def q_values_batch(self, obs: Any) -> np.ndarray:
+        """(B, *obs_shape) uint8 observations (a dict of batches with telemetry) -> (B, n_actions) Q-values."""
+        return self.net(*as_network_input(obs, self.net, batched=True)).numpy().astype(np.float32)
 
     def act(self, obs: np.ndarray) -> int:
         return int(np.argmax(self.q_values(obs)))

@@ -171,19 +171,21 @@ def _policy_obs_spec(policy: Any, source: PolicySource) -> dict[str, Any] | None
         base = LandingEnvConfig()
         res = int(env.get("resolution_px", base.resolution_px))
         return {"width_px": res, "height_px": res, "grayscale": bool(env.get("grayscale", base.grayscale)),
-                "frame_stack": int(env.get("frame_stack", base.frame_stack))}
+                "frame_stack": int(env.get("frame_stack", base.frame_stack)),
+                "telemetry": list(env.get("telemetry", base.telemetry))}
     return None
 
 
 def config_for_policy(config: LandingEnvConfig, spec: dict[str, Any] | None) -> LandingEnvConfig:
-    """The env config with the policy's observation format (resolution, grey, stack); refuses
+    """The env config with the policy's observation format (resolution, grey, stack, telemetry inputs); refuses
     a camera FOV or decision rate that differs from the policy's."""
     if not spec:
         return config
     w, h = int(spec["width_px"]), int(spec["height_px"])
     if w != h:
         raise ValueError(f"policy expects a {w}x{h} image; LandingEnv renders square images")
-    cfg = config.replace(resolution_px=w, grayscale=bool(spec["grayscale"]), frame_stack=int(spec["frame_stack"]))
+    cfg = config.replace(resolution_px=w, grayscale=bool(spec["grayscale"]), frame_stack=int(spec["frame_stack"]),
+                         telemetry=tuple(spec.get("telemetry", ())))
     ours = cfg.observation
     if abs(float(spec.get("hfov_deg", ours.hfov_deg)) - ours.hfov_deg) > 1e-6:
         raise ValueError(f"policy was trained with hfov {spec['hfov_deg']} deg, the env camera has {ours.hfov_deg}")

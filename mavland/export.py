@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from mavland.agent import QNetwork, read_checkpoint
+from mavland.observation import FRAMES_KEY, TELEMETRY_KEY
 from mavland.policy_runtime import CARD_FORMAT, CARD_VERSION, OnnxPolicy, sha256_file
 from mavland.seeds import CARD_REPORT_EPISODES, CARD_REPORT_SEED, DEVELOPMENT_SEEDS
 from mavland.seeds import describe as describe_seeds
@@ -34,6 +35,7 @@ __all__ = ["OPSET", "export_onnx", "build_card", "export_policy", "env_config_fr
 
 OPSET = 17
 INPUT_NAME = "obs"
+TELEMETRY_INPUT_NAME = "telemetry"  # the second input of a network with telemetry inputs (float32, SI units)
 OUTPUT_NAME = "q_values"
 
 
@@ -44,12 +46,16 @@ def export_onnx(net: QNetwork, path: str | Path, opset: int = OPSET) -> None:
     if opset < 17:
         raise ValueError(f"opset={opset}: mavland exports opset >= 17")
     net = net.eval()
-    dummy = torch.zeros((1, *net.kwargs["obs_shape"]), dtype=torch.uint8)
+    dummy: tuple[torch.Tensor, ...] = (torch.zeros((1, *net.kwargs["obs_shape"]), dtype=torch.uint8),)
+    names = [INPUT_NAME]
+    if net.telemetry_dim:
+        dummy += (torch.zeros((1, net.telemetry_dim), dtype=torch.float32),)
+        names.append(TELEMETRY_INPUT_NAME)
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     torch.onnx.export(
-        net, (dummy,), str(tmp), input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
-        dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}}, opset_version=opset, dynamo=False,
+        net, dummy, str(tmp), input_names=names, output_names=[OUTPUT_NAME],
+        dynamic_axes={**{n: {0: "batch"} for n in names}, OUTPUT_NAME: {0: "batch"}}, opset_version=opset, dynamo=False,
     )
     model = onnx.load(str(tmp))
     onnx.checker.check_model(model, full_check=True)
@@ -73,6 +79,9 @@ def build_card(ckpt: dict[str, Any], onnx_path: Path, evals: dict[str, Any] | No
     env_cfg = env_config_from_train_config(cfg)
     obs = observation_spec(env_cfg)
     nk = ckpt["net_kwargs"]
+    n_tel = len(nk.get("telemetry_scale", ()))
+    if len(obs["telemetry"]) != n_tel:
+        raise ValueError(f"checkpoint network takes {n_tel} telemetry inputs, its config's env {obs['telemetry']}")
     if list(obs["shape"]) != list(nk["obs_shape"]):
         raise ValueError(f"checkpoint network input {nk['obs_shape']} != env observation {obs['shape']} of its config")
     import onnx
@@ -93,6 +102,9 @@ def build_card(ckpt: dict[str, Any], onnx_path: Path, evals: dict[str, Any] | No
                       "layout": obs["layout"], "preprocessing_in_graph": "float(x) / 255, reshape to (N, K*C, H, W)"},
             "output": {"name": OUTPUT_NAME, "dtype": "float32", "shape": [None, nk["n_actions"]],
                        "meaning": "Q-values in reward_scale units; greedy action = argmax"},
+            **({"telemetry_input": {"name": TELEMETRY_INPUT_NAME, "dtype": "float32", "shape": [None, len(obs["telemetry"])],
+                                    "fields": obs["telemetry"], "scaling_in_graph": "x / scale, per field"}}
+               if obs["telemetry"] else {}),
         },
         "observation": obs,
         "frame_stack": obs["frame_stack"],
@@ -143,9 +155,15 @@ def export_policy(
     card = build_card(ckpt, onnx_path, None, out.name)
     _write_json(card_path, card)
     pol = OnnxPolicy(card_path)  # the card and model agree
-    probe = np.random.default_rng(0).integers(0, 256, (4, *pol.obs_shape), dtype=np.uint8)
+    rng = np.random.default_rng(0)
+    probe: Any = rng.integers(0, 256, (4, *pol.obs_shape), dtype=np.uint8)
     with torch.no_grad():
-        ref = net(torch.from_numpy(probe)).numpy()
+        if net.telemetry_dim:
+            tel = rng.uniform(-1.0, 3.0, (4, net.telemetry_dim)).astype(np.float32)
+            ref = net(torch.from_numpy(probe), torch.from_numpy(tel)).numpy()
+            probe = {FRAMES_KEY: probe, TELEMETRY_KEY: tel}
+        else:
+            ref = net(torch.from_numpy(probe)).numpy()
     got = pol.q_values_batch(probe)
     if not np.allclose(ref, got, rtol=1e-4, atol=1e-5):
         raise RuntimeError(f"ONNX / torch Q-values differ by {np.abs(ref - got).max():.3g} on probe inputs")

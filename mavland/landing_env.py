@@ -7,13 +7,17 @@ Observation  uint8 Box, channel-first frame stack (see `mavland.observation`):
              `grayscale=True` -> C=1, `resolution_px=64` -> 64x64. One frame per decision,
              rendered from the true 6-DoF pose (tilt included) at the policy resolution and FOV,
              optional `sitl.image_effects`, then `mavland.observation.preprocess`.
+             With `telemetry` (names of mavland.observation.TELEMETRY_FIELDS) the observation is a
+             Dict {"frames": that stack, "telemetry": (n,) float32} from the true state.
 Action       Discrete(9), `mavland.actions`: (vx, vy) in {-0.15, 0, +0.15} m/s, body frame
              (vx forward, vy right), constant 0.1 m/s descent, held for one 10 Hz period.
 Reward       eq. (8) each step, r = MAX_R * (z / init_z) * alpha - d * beta, with
              MAX_R = alpha = beta = 1 (the paper leaves them unstated; with these a clean landing
              from 2.8 m returns ~120-140, the paper's plateau is ~140), z = CG height above
              ground after the step, init_z = start_altitude_m, d = horizontal distance CG ->
-             marker centre (m).
+             marker centre (m). Optional precision terms (off by default, the paper's reward):
+             `landing_bonus` graded by touchdown error on landing, and potential-based shaping
+             `shaping_gamma * Phi(s') - Phi(s)` with Phi = -shaping_weight * d (0 at a terminal).
 Termination, checked in this order after each step:
   left_cube   z < low_altitude_m (0.53 m, the paper's threshold) and the CG is outside the cube
               |x|, |y| <= cube_half_width_m (0.15 m) around the marker centre, in the marker's
@@ -56,12 +60,12 @@ from gymnasium import spaces
 
 from mavland import actions as A
 from mavland import task as T
-from mavland.observation import FrameStacker, ObservationSpec
-from mavland.task import OUTCOMES, Outcome, landing_reward  # re-exported: the env's outcomes and reward
+from mavland.observation import FRAMES_KEY, TELEMETRY_KEY, FrameStacker, ObservationSpec, telemetry_vector
+from mavland.task import OUTCOMES, Outcome, landing_bonus, landing_reward  # re-exported: the env's outcomes and reward
 from sitl.camera import MAX_IMAGE_PX, CameraConfig
 from sitl.errors import ConfigError
 from sitl.flight_controller import Frame, VelocitySetpoint
-from sitl.geometry import pinhole_half_fov_rad, yaw_quat
+from sitl.geometry import pinhole_half_fov_rad, quat_yaw, yaw_quat
 from sitl.image_effects import ImageEffects, ImageEffectsConfig
 from sitl.render import CameraRenderer, Scene
 from sitl.state import VehicleState
@@ -124,6 +128,8 @@ class LandingEnvConfig:
     resolution_px: int = 84
     grayscale: bool = False
     frame_stack: int = 4
+    # autopilot telemetry fed beside the frames (mavland.observation.TELEMETRY_FIELDS); () = camera only
+    telemetry: tuple[str, ...] = ()
     # start
     start_altitude_m: float = T.START_ALTITUDE_M
     start_offset_ne_m: tuple[float, float] | None = (0.5, 0.3)  # from the marker centre; None = random
@@ -144,6 +150,14 @@ class LandingEnvConfig:
     low_altitude_m: float = T.LOW_ALTITUDE_M
     cube_half_width_m: float = T.CUBE_HALF_WIDTH_M
     land_altitude_m: float = T.LAND_ALTITUDE_M
+    # precision incentives on top of eq. (8) (0 = off, the paper's reward; docs/TRAINING.md):
+    # landed: + landing_bonus * max(0, 1 - d / landing_bonus_radius_m)
+    landing_bonus: float = 0.0
+    landing_bonus_radius_m: float = T.CUBE_HALF_WIDTH_M
+    # each step: + shaping_gamma * Phi(s') - Phi(s), Phi = -shaping_weight * d (Ng et al. 1999; Phi = 0 at
+    # the terminal state, so it changes no optimal policy when shaping_gamma is the learner's gamma)
+    shaping_weight: float = 0.0
+    shaping_gamma: float = 1.0
     marker_lost_rule: str = "center"  # "center" or "all_corners" (sitl.render.CameraRenderer)
     max_steps: int = T.MAX_STEPS
     # disturbances (per episode, drawn from the env's np_random)
@@ -160,6 +174,13 @@ class LandingEnvConfig:
         if not isinstance(self.grayscale, (bool, np.bool_)):
             raise ConfigError(f"landing_env.grayscale: got {self.grayscale!r}; must be true or false")
         _int("frame_stack", self.frame_stack, 1)
+        from mavland.observation import TELEMETRY_FIELDS
+
+        tel = self.telemetry
+        if isinstance(tel, str) or not isinstance(tel, (list, tuple)) or any(t not in TELEMETRY_FIELDS for t in tel) \
+                or len(set(tel)) != len(tel):
+            raise ConfigError(f"landing_env.telemetry: got {tel!r}; a list of distinct names from {', '.join(TELEMETRY_FIELDS)}")
+        object.__setattr__(self, "telemetry", tuple(tel))
         _num("start_altitude_m", self.start_altitude_m, lo=0.0, lo_open=True, hi=50.0)
         if self.start_offset_ne_m is not None:
             object.__setattr__(self, "start_offset_ne_m", _pair("start_offset_ne_m", self.start_offset_ne_m))
@@ -171,6 +192,10 @@ class LandingEnvConfig:
         _num("descent_mps", self.descent_mps, lo=0.0, hi=1.0)
         for name in ("max_r", "alpha", "beta", "marker_lost_penalty", "left_cube_penalty"):
             _num(name, getattr(self, name))
+        _num("landing_bonus", self.landing_bonus, lo=0.0, hi=1000.0)
+        _num("landing_bonus_radius_m", self.landing_bonus_radius_m, lo=0.0, lo_open=True, hi=10.0)
+        _num("shaping_weight", self.shaping_weight, lo=0.0, hi=1000.0)
+        _num("shaping_gamma", self.shaping_gamma, lo=0.0, hi=1.0)
         _num("low_altitude_m", self.low_altitude_m, lo=0.0)
         _num("cube_half_width_m", self.cube_half_width_m, lo=0.0, lo_open=True)
         _num("land_altitude_m", self.land_altitude_m, lo=0.0)
@@ -258,6 +283,7 @@ class LandingEnvConfig:
         return ObservationSpec(
             width_px=self.resolution_px, height_px=self.resolution_px, grayscale=bool(self.grayscale),
             frame_stack=self.frame_stack, hfov_deg=cam.effective_hfov_deg, decision_rate_hz=float(self.world.control_rate_hz),
+            telemetry=self.telemetry,
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -316,7 +342,15 @@ class LandingEnv(gym.Env):
         self.render_mode = render_mode
         self.metadata = {**LandingEnv.metadata, "render_fps": cfg.world.control_rate_hz}
         self.spec_obs = cfg.observation
-        self.observation_space = spaces.Box(0, 255, self.spec_obs.shape, np.uint8)
+        frames_space = spaces.Box(0, 255, self.spec_obs.shape, np.uint8)
+        if cfg.telemetry:
+            n = len(cfg.telemetry)
+            self.observation_space = spaces.Dict({
+                FRAMES_KEY: frames_space,
+                TELEMETRY_KEY: spaces.Box(-np.inf, np.inf, (n,), np.float32),
+            })
+        else:
+            self.observation_space = frames_space
         self.action_space = spaces.Discrete(A.N_ACTIONS)
         self._table = A.action_table(cfg.speed_mps)
         self._setpoints = tuple(VelocitySetpoint(vx, vy, cfg.descent_mps, Frame.BODY) for vx, vy in self._table)
@@ -332,6 +366,7 @@ class LandingEnv(gym.Env):
         self._state: VehicleState | None = None
         self._frame: np.ndarray | None = None
         self._steps = 0
+        self._d = 0.0  # horizontal distance to the marker at the last observation (for shaping)
         self._done = True
         self.episode_return = 0.0
 
@@ -390,6 +425,8 @@ class LandingEnv(gym.Env):
         self._done = False
         self.episode_return = 0.0
         self._start = {"offset_ne_m": offset, "yaw_rad": yaw, "altitude_m": alt}
+        p0 = self._state.pos_ned_m
+        self._d = math.hypot(float(p0[0]) - self._marker_ne[0], float(p0[1]) - self._marker_ne[1])  # shaping's Phi(s_0)
         self._stacker.reset()
         obs = self._observe()
         info = self._info(self._state, None, None)
@@ -429,11 +466,15 @@ class LandingEnv(gym.Env):
             reward, terminated, outcome = cfg.left_cube_penalty, True, Outcome.LEFT_CUBE
         elif z <= cfg.land_altitude_m or s.on_ground:
             reward, terminated, outcome = self._eq8(z, d), True, Outcome.LANDED
+            reward += landing_bonus(d, cfg.landing_bonus, cfg.landing_bonus_radius_m)
             touchdown = d
         elif z >= cfg.low_altitude_m and not self._renderer.marker_in_view(p, s.quat_wxyz, cfg.marker_lost_rule):
             reward, terminated, outcome = cfg.marker_lost_penalty, True, Outcome.MARKER_LOST
         else:
             reward = self._eq8(z, d)
+        if cfg.shaping_weight > 0.0:  # Phi(s) = -w d; Phi(terminal) = 0
+            reward += (0.0 if terminated else -cfg.shaping_gamma * cfg.shaping_weight * d) + cfg.shaping_weight * self._d
+        self._d = d
         truncated = not terminated and self._steps >= cfg.max_steps
         if truncated:
             outcome = Outcome.TIMEOUT
@@ -468,13 +509,16 @@ class LandingEnv(gym.Env):
         v = -self._msin * dn + self._mcos * de
         return abs(u) <= h and abs(v) <= h
 
-    def _observe(self) -> np.ndarray:
+    def _observe(self) -> Any:
         s = self._state
         frame = self._renderer.render_rgb(s.pos_ned_m, s.quat_wxyz)  # type: ignore[union-attr]
         if self._effects is not None:
             frame = self._effects.apply(frame)
         self._frame = frame
-        return self._stacker.push(frame)
+        tel = None
+        if self.config.telemetry:  # what the autopilot reports, here from the true state (a perfect EKF)
+            tel = telemetry_vector(self.config.telemetry, s.vel_ned_mps, quat_yaw(s.quat_wxyz), float(s.pos_ned_m[2]))  # type: ignore[union-attr]
+        return self._stacker.push(frame, tel)
 
     def _info(self, s: VehicleState, outcome: str | None, touchdown: float | None,
               z: float | None = None, d: float | None = None) -> dict[str, Any]:

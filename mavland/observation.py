@@ -17,6 +17,14 @@ frame fills all slots (the stack is never padded with zeros).
 
 Image orientation: the camera looks straight down; image "up" is the vehicle's nose (body +x),
 image "right" is the vehicle's right (body +y).
+
+Telemetry inputs (optional, `ObservationSpec.telemetry`; a documented deviation from the paper's
+camera-only input, docs/TRAINING.md): a float32 vector of autopilot telemetry at the decision,
+in SI units, built by `telemetry_vector` from what a companion gets over MAVLink (local NED
+velocity, attitude, local position) and what the training env reads from the true state. With
+telemetry the observation is a dict `{"frames": <the stack above>, "telemetry": (n,) float32}`
+(`FRAMES_KEY`, `TELEMETRY_KEY`); without it, the plain stack array as before. The fields, their
+order and their scales (the network divides by them) are `TELEMETRY_FIELDS`.
 """
 
 from __future__ import annotations
@@ -28,10 +36,51 @@ from typing import Any
 import cv2
 import numpy as np
 
-__all__ = ["ObservationSpec", "preprocess", "FrameStacker", "LAYOUT", "SPEC_VERSION"]
+__all__ = [
+    "ObservationSpec", "preprocess", "FrameStacker", "LAYOUT", "SPEC_VERSION", "TELEMETRY_FIELDS",
+    "FRAMES_KEY", "TELEMETRY_KEY", "telemetry_vector", "split_observation", "stack_observations",
+]
 
 LAYOUT = "stack_chw"  # (frame_stack*C, H, W), oldest frame first, RGB or luma channels
 SPEC_VERSION = 1
+FRAMES_KEY, TELEMETRY_KEY = "frames", "telemetry"
+
+# name -> (scale the network divides by, what it is). Velocities in the heading frame, the frame the
+# actions command (mavland.actions: body forward/right, rotated by yaw only, PX4's BODY_NED).
+TELEMETRY_FIELDS: dict[str, tuple[float, str]] = {
+    "vel_fwd_mps": (0.3, "horizontal velocity along the nose (heading frame), m/s"),
+    "vel_right_mps": (0.3, "horizontal velocity to the right (heading frame), m/s"),
+    "vel_down_mps": (0.3, "vertical velocity, down positive, m/s"),
+    "height_m": (3.0, "height above the take-off point (local NED -down), m"),
+}
+
+
+def telemetry_vector(fields_: tuple[str, ...], vel_ned_mps, yaw_rad: float, pos_down_m: float) -> np.ndarray:
+    """The telemetry inputs `fields_` (names of TELEMETRY_FIELDS, in that order) as float32, from local
+    NED velocity (m/s), yaw (rad) and local NED down position (m). The one conversion training and flight
+    share; a non-finite input raises ValueError (a policy is never fed NaN)."""
+    vn, ve, vd = (float(v) for v in vel_ned_mps)
+    vals = (vn, ve, vd, float(yaw_rad), float(pos_down_m))
+    if not all(math.isfinite(v) for v in vals):
+        raise ValueError(f"telemetry not finite: vel_ned_mps={tuple(vel_ned_mps)}, yaw_rad={yaw_rad}, pos_down_m={pos_down_m}")
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    have = {"vel_fwd_mps": c * vn + s * ve, "vel_right_mps": -s * vn + c * ve, "vel_down_mps": vd, "height_m": -pos_down_m}
+    return np.array([have[f] for f in fields_], dtype=np.float32)
+
+
+def stack_observations(obs_list: list[Any]) -> Any:
+    """A batch from single observations: one stacked array, or a dict of stacked arrays with telemetry."""
+    if obs_list and isinstance(obs_list[0], dict):
+        return {FRAMES_KEY: np.stack([o[FRAMES_KEY] for o in obs_list]),
+                TELEMETRY_KEY: np.stack([o[TELEMETRY_KEY] for o in obs_list])}
+    return np.stack(obs_list)
+
+
+def split_observation(obs: Any) -> tuple[np.ndarray, np.ndarray | None]:
+    """(frames, telemetry or None) of one observation or a batch: a dict with telemetry, or a plain array."""
+    if isinstance(obs, dict):
+        return obs[FRAMES_KEY], obs[TELEMETRY_KEY]
+    return obs, None
 
 
 @dataclass(frozen=True)
@@ -44,8 +93,14 @@ class ObservationSpec:
     frame_stack: int = 4
     hfov_deg: float = 60.0  # horizontal FOV of the policy image (after any crop)
     decision_rate_hz: float = 10.0  # one frame is pushed per decision
+    telemetry: tuple[str, ...] = ()  # TELEMETRY_FIELDS names fed beside the frames; () = camera only (the paper)
 
     def __post_init__(self) -> None:
+        tel = tuple(self.telemetry) if isinstance(self.telemetry, (list, tuple)) else self.telemetry
+        if not isinstance(tel, tuple) or any(t not in TELEMETRY_FIELDS for t in tel) or len(set(tel)) != len(tel):
+            raise ValueError(f"observation.telemetry: got {self.telemetry!r}; a list of distinct names from "
+                             f"{', '.join(TELEMETRY_FIELDS)}")
+        object.__setattr__(self, "telemetry", tel)
         for name in ("width_px", "height_px", "frame_stack"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0:
@@ -85,15 +140,21 @@ class ObservationSpec:
             "(INTER_LINEAR when upscaling), then RGB->luma if grayscale",
             image_orientation="down-looking; image up = vehicle nose (body +x), image right = body +y",
         )
+        d["telemetry"] = list(self.telemetry)
+        if self.telemetry:
+            d["telemetry_inputs"] = [
+                {"name": t, "scale": TELEMETRY_FIELDS[t][0], "doc": TELEMETRY_FIELDS[t][1]} for t in self.telemetry
+            ]
         return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ObservationSpec:
         names = {f.name for f in fields(cls)}
+        d = {"telemetry": [], **d}  # a card from before telemetry inputs: camera only
         missing = names - set(d)
         if missing:
             raise ValueError(f"observation spec lacks {sorted(missing)}")
-        spec = cls(**{k: d[k] for k in names})
+        spec = cls(**{k: (tuple(d[k]) if k == "telemetry" and isinstance(d[k], list) else d[k]) for k in names})
         if "shape" in d and list(d["shape"]) != list(spec.shape):
             raise ValueError(f"observation spec shape {d['shape']} does not match its fields ({list(spec.shape)})")
         if d.get("layout", LAYOUT) != LAYOUT:
@@ -188,12 +249,20 @@ class FrameStacker:
         self._head = -1
         self.frames_pushed = 0
 
-    def push(self, frame: np.ndarray) -> np.ndarray:
-        """Preprocess `frame`, append it, return the stacked observation."""
-        return self.push_preprocessed(preprocess(frame, self.spec, self.src_hfov_deg, self.bgr))
+    def push(self, frame: np.ndarray, telemetry: np.ndarray | None = None) -> Any:
+        """Preprocess `frame`, append it, return the observation: the stacked frames, or with a
+        telemetry spec `{"frames": stack, "telemetry": telemetry}` (`telemetry` from `telemetry_vector`)."""
+        return self.push_preprocessed(preprocess(frame, self.spec, self.src_hfov_deg, self.bgr), telemetry)
 
-    def push_preprocessed(self, pf: np.ndarray) -> np.ndarray:
-        """Append a frame already in policy format (C, H, W) uint8."""
+    def push_preprocessed(self, pf: np.ndarray, telemetry: np.ndarray | None = None) -> Any:
+        """Append a frame already in policy format (C, H, W) uint8 (telemetry as in `push`)."""
+        n = len(self.spec.telemetry)
+        if n:
+            tel = np.asarray(telemetry if telemetry is not None else (), dtype=np.float32)
+            if tel.shape != (n,) or not np.all(np.isfinite(tel)):
+                raise ValueError(f"this observation needs {n} finite telemetry values {self.spec.telemetry}, got {telemetry!r}")
+        elif telemetry is not None:
+            raise ValueError("telemetry given, but this observation spec takes none")
         if pf.shape != self.spec.frame_shape:
             raise ValueError(f"frame shape {pf.shape} != {self.spec.frame_shape}")
         k = self.spec.frame_stack
@@ -204,6 +273,8 @@ class FrameStacker:
             self._head = (self._head + 1) % k
             self._ring[self._head] = pf
         self.frames_pushed += 1
+        if n:
+            return {FRAMES_KEY: self.observation(), TELEMETRY_KEY: tel.copy()}
         return self.observation()
 
     def observation(self) -> np.ndarray:

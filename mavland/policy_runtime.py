@@ -4,14 +4,16 @@ The one loader of policy cards: `mavland eval --policy CARD.json`, the benchmark
 app all read cards through `OnnxPolicy` / `load_policy`. Nothing here imports torch.
 
     pol = OnnxPolicy("policies/ddqn_landing.json")
-    a = pol.act(obs)          # greedy action index, obs = the env's observation array (uint8)
+    a = pol.act(obs)          # greedy action index, obs = the env's observation (uint8 array, or the
+                              # {"frames", "telemetry"} dict of a card with telemetry inputs)
     q = pol.q_values(obs)     # (n_actions,) float32
 
 Before the first inference the card and the model are cross-checked, and any mismatch raises
 `PolicyCardError` (a ValueError) naming the file: the card's `onnx.sha256` must equal the file's
 sha256 (a corrupt, truncated or swapped model fails here), onnxruntime must load the file, and
 the model's input (name, uint8, shape) and output (n_actions) must equal the card's
-`onnx.input` / `onnx.output` and `observation.shape`; the observation spec must parse, the card
+`onnx.input` / `onnx.output` and `observation.shape` (and, for a card with telemetry inputs, the
+second input float32 (N, n) equal to `onnx.telemetry_input` and `observation.telemetry`); the observation spec must parse, the card
 must carry its action table and the task altitudes it was trained for (`observation.task`:
 start, low and land altitude), which the companion flies by and never guesses.
 """
@@ -26,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from mavland.observation import ObservationSpec
+from mavland.observation import FRAMES_KEY, TELEMETRY_KEY, ObservationSpec, split_observation
 
 __all__ = ["OnnxPolicy", "PolicyCardError", "CARD_FORMAT", "CARD_VERSION", "TASK_ALTITUDE_KEYS", "load_policy", "sha256_file"]
 
@@ -75,6 +77,16 @@ class OnnxPolicy:
             obs_shape = [int(s) for s in card["observation"]["shape"]]
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             raise PolicyCardError(f"{self.card_path}: policy card lacks or mangles a required field ({exc!r})") from None
+        tel = card["onnx"].get("telemetry_input")
+        self.telemetry_fields: tuple[str, ...] = tuple(card.get("observation", {}).get("telemetry", []) or ())
+        try:
+            self.telemetry_input_name = None if tel is None else str(tel["name"])
+            tel_fields = () if tel is None else tuple(tel["fields"])
+        except (KeyError, TypeError) as exc:
+            raise PolicyCardError(f"{self.card_path}: onnx.telemetry_input mangled ({exc!r})") from None
+        if tel_fields != self.telemetry_fields:
+            raise PolicyCardError(f"{self.card_path}: onnx.telemetry_input fields {list(tel_fields)} disagree with "
+                                  f"observation.telemetry {list(self.telemetry_fields)}")
         if in_shape[1:] != obs_shape:
             raise PolicyCardError(f"{self.card_path}: onnx.input.shape {in_shape} disagrees with observation.shape {obs_shape}")
         self.obs_shape = tuple(obs_shape)
@@ -103,8 +115,14 @@ class OnnxPolicy:
             raise PolicyCardError(f"{self.onnx_path}: onnxruntime cannot load the model ({exc})") from None
         self.threads = int(threads)
         inputs, outputs = self.session.get_inputs(), self.session.get_outputs()
-        if len(inputs) != 1 or inputs[0].name != self.input_name:
-            raise PolicyCardError(f"{self.onnx_path}: model inputs {[i.name for i in inputs]} != card's [{self.input_name!r}]")
+        want_names = [self.input_name] + ([self.telemetry_input_name] if self.telemetry_input_name else [])
+        if [i.name for i in inputs] != want_names:
+            raise PolicyCardError(f"{self.onnx_path}: model inputs {[i.name for i in inputs]} != card's {want_names}")
+        if self.telemetry_input_name:
+            ti = inputs[1]
+            if ti.type != "tensor(float)" or not isinstance(ti.shape[-1], int) or ti.shape[-1] != len(self.telemetry_fields):
+                raise PolicyCardError(f"{self.onnx_path}: telemetry input {ti.type} {ti.shape}, the card says float32 "
+                                      f"(N, {len(self.telemetry_fields)})")
         if inputs[0].type != "tensor(uint8)":
             raise PolicyCardError(f"{self.onnx_path}: model input type {inputs[0].type}, the card says uint8")
         self.input_shape = list(inputs[0].shape)
@@ -170,22 +188,34 @@ class OnnxPolicy:
     def decision_rate_hz(self) -> float:
         return float(self.obs_spec.decision_rate_hz)
 
-    def q_values(self, obs: np.ndarray) -> np.ndarray:
-        obs = np.asarray(obs)
-        if obs.shape != self.obs_shape:
-            raise ValueError(f"observation shape {obs.shape} != policy input {self.obs_shape} (card {self.card_path})")
-        if obs.dtype != np.uint8:
-            raise ValueError(f"observation dtype {obs.dtype}: the policy takes the env's uint8 array")
-        out = self.session.run([self.output_name], {self.input_name: np.ascontiguousarray(obs)[None]})[0]
+    def _feeds(self, obs: Any, batched: bool) -> dict[str, np.ndarray]:
+        frames, tel = split_observation(obs)
+        frames = np.asarray(frames)
+        got = frames.shape[1:] if batched else frames.shape
+        if got != self.obs_shape:
+            raise ValueError(f"observation shape {frames.shape} != policy input {self.obs_shape} (card {self.card_path})")
+        if frames.dtype != np.uint8:
+            raise ValueError(f"observation dtype {frames.dtype}: the policy takes the env's uint8 array")
+        feeds = {self.input_name: np.ascontiguousarray(frames if batched else frames[None])}
+        if (tel is None) != (self.telemetry_input_name is None):
+            raise ValueError(f"the card takes telemetry {list(self.telemetry_fields)}; the observation has "
+                             f"{'none' if tel is None else 'some'} (card {self.card_path})")
+        if tel is not None:
+            t = np.asarray(tel, dtype=np.float32)
+            if t.shape[-1:] != (len(self.telemetry_fields),) or not np.all(np.isfinite(t)):
+                raise ValueError(f"telemetry {t.shape} must hold {len(self.telemetry_fields)} finite values "
+                                 f"{list(self.telemetry_fields)}")
+            feeds[self.telemetry_input_name] = np.ascontiguousarray(t if batched else t[None])  # type: ignore[index]
+        return feeds
+
+    def q_values(self, obs: Any) -> np.ndarray:
+        out = self.session.run([self.output_name], self._feeds(obs, batched=False))[0]
         return out[0].astype(np.float32, copy=False)
 
-    def q_values_batch(self, obs: np.ndarray) -> np.ndarray:
-        obs = np.ascontiguousarray(obs, dtype=np.uint8)
-        if obs.shape[1:] != self.obs_shape:
-            raise ValueError(f"batch shape {obs.shape} != (N, *{self.obs_shape})")
-        return self.session.run([self.output_name], {self.input_name: obs})[0]
+    def q_values_batch(self, obs: Any) -> np.ndarray:
+        return self.session.run([self.output_name], self._feeds(obs, batched=True))[0]
 
-    def act(self, obs: np.ndarray) -> int:
+    def act(self, obs: Any) -> int:
         return int(np.argmax(self.q_values(obs)))
 
     def __repr__(self) -> str:
@@ -199,8 +229,11 @@ def load_policy(card_path: str | Path, threads: int = 1) -> OnnxPolicy:
     if p.suffix == ".onnx":
         p = p.with_suffix(".json")
     pol = OnnxPolicy(p, threads=threads)
+    probe: Any = np.zeros(pol.obs_shape, np.uint8)
+    if pol.telemetry_fields:
+        probe = {FRAMES_KEY: probe, TELEMETRY_KEY: np.zeros(len(pol.telemetry_fields), np.float32)}
     try:
-        q = pol.q_values(np.zeros(pol.obs_shape, np.uint8))
+        q = pol.q_values(probe)
     except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own types; all mean "cannot fly"
         raise PolicyCardError(f"{pol.onnx_path}: inference on a {pol.obs_shape} uint8 observation (the card's) failed: "
                               f"{type(exc).__name__}: {exc}") from None

@@ -23,6 +23,10 @@ float32) + 3 (flags) bytes, plus `K` extra slots per episode (the K-1 prefix fra
 final frame). `bytes_per_slot` gives the exact number; `nbytes` the whole buffer. With 64x64
 grey frames that is 4111 B per transition against 32768 B for `(obs, next_obs)` pairs.
 
+Telemetry (`telemetry_dim` > 0, for `mavland.observation` dict observations): one float32 vector
+per slot, the telemetry of the observation whose newest frame is that slot; `add` then takes the
+dict observations and samples carry `telemetry` / `next_telemetry` (None without).
+
 Samples are `ReplaySamples` NamedTuples of numpy arrays; n-step returns are folded in at
 sample time (`n_step`, `gamma`), truncated early at episode ends and at the newest stored
 frame, and `discounts` carries the matching `gamma ** k` per sample (0 where terminated).
@@ -48,6 +52,8 @@ class ReplaySamples(NamedTuple):
     discounts: np.ndarray  # (B,) float32, gamma**k, or 0 where the episode terminated
     n_steps: np.ndarray  # (B,) int64, steps folded in (1..n_step)
     indices: np.ndarray  # (B,) int64, absolute slot indices (for debugging)
+    telemetry: np.ndarray | None = None  # (B, telemetry_dim) float32, or None (camera-only observations)
+    next_telemetry: np.ndarray | None = None
 
 
 def physical_memory_bytes() -> int | None:
@@ -79,6 +85,7 @@ class ReplayBuffer:
         gamma: float = 0.99,
         check_stack: bool = True,
         seed: int | None = None,
+        telemetry_dim: int = 0,
     ) -> None:
         obs_shape = tuple(int(s) for s in obs_shape)
         k = obs_shape[0] if frame_stack is None else frame_stack
@@ -94,6 +101,10 @@ class ReplayBuffer:
             raise ValueError(f"n_step={n_step!r}: must be an integer >= 1")
         if not 0.0 <= float(gamma) <= 1.0:
             raise ValueError(f"gamma={gamma!r}: must be in [0, 1]")
+        if isinstance(telemetry_dim, bool) or not isinstance(telemetry_dim, (int, np.integer)) or not 0 <= telemetry_dim <= 64:
+            raise ValueError(f"telemetry_dim={telemetry_dim!r}: must be an integer in 0..64")
+        self.telemetry_dim = int(telemetry_dim)
+        self._arrays = self._ARRAYS + (("telemetry",) if self.telemetry_dim else ())
         self.capacity = int(capacity)
         self.obs_shape = obs_shape
         self.frame_stack = k
@@ -115,6 +126,8 @@ class ReplayBuffer:
         self.terminated = np.zeros(self.capacity, dtype=bool)
         self.truncated = np.zeros(self.capacity, dtype=bool)
         self.is_step = np.zeros(self.capacity, dtype=bool)
+        if self.telemetry_dim:
+            self.telemetry = np.zeros((self.capacity, self.telemetry_dim), dtype=np.float32)
         self.t = 0  # absolute number of slots written; the next write goes to t % capacity
         self.num_transitions = 0  # total steps ever added
         self._episode_open = False  # True while slot t-1 is the pending newest frame of an episode
@@ -122,11 +135,11 @@ class ReplayBuffer:
     # ------------------------------------------------------------------ sizes
     @property
     def bytes_per_slot(self) -> int:
-        return int(np.prod(self.frame_shape)) + 8 + 4 + 3
+        return int(np.prod(self.frame_shape)) + 8 + 4 + 3 + 4 * self.telemetry_dim
 
     @property
     def nbytes(self) -> int:
-        return sum(getattr(self, a).nbytes for a in self._ARRAYS)
+        return sum(getattr(self, a).nbytes for a in self._arrays)
 
     def __len__(self) -> int:
         """Number of transitions that can currently be sampled."""
@@ -137,9 +150,11 @@ class ReplayBuffer:
         return int(self.is_step[idx].sum())
 
     # ------------------------------------------------------------------ write
-    def _write_frame(self, frame: np.ndarray) -> None:
+    def _write_frame(self, frame: np.ndarray, telemetry: np.ndarray | None = None) -> None:
         i = self.t % self.capacity
         self.frames[i] = frame
+        if self.telemetry_dim:
+            self.telemetry[i] = telemetry
         self.is_step[i] = False
         self.terminated[i] = False
         self.truncated[i] = False
@@ -154,6 +169,17 @@ class ReplayBuffer:
         terminated: bool,
         truncated: bool,
     ) -> None:
+        tel = next_tel = None
+        if self.telemetry_dim:
+            if not (isinstance(obs, dict) and isinstance(next_obs, dict)):
+                raise ValueError("this buffer stores telemetry: obs and next_obs must be {'frames', 'telemetry'} dicts")
+            obs, tel = obs["frames"], np.asarray(obs["telemetry"], dtype=np.float32)
+            next_obs, next_tel = next_obs["frames"], np.asarray(next_obs["telemetry"], dtype=np.float32)
+            for name, v in (("obs", tel), ("next_obs", next_tel)):
+                if v.shape != (self.telemetry_dim,):
+                    raise ValueError(f"{name} telemetry shape {v.shape} != ({self.telemetry_dim},)")
+        elif isinstance(obs, dict) or isinstance(next_obs, dict):
+            raise ValueError("dict observation given to a buffer built with telemetry_dim=0")
         obs = np.asarray(obs)
         next_obs = np.asarray(next_obs)
         for name, o in (("obs", obs), ("next_obs", next_obs)):
@@ -171,7 +197,7 @@ class ReplayBuffer:
             )
         if not self._episode_open:
             for f in range(k):
-                self._write_frame(obs[f])
+                self._write_frame(obs[f], tel)
             self._episode_open = True
         elif self.check_stack and not np.array_equal(obs[-1], self.frames[(self.t - 1) % self.capacity]):
             raise ValueError(
@@ -184,7 +210,7 @@ class ReplayBuffer:
         self.terminated[i] = bool(terminated)
         self.truncated[i] = bool(truncated)
         self.is_step[i] = True
-        self._write_frame(next_obs[-1])
+        self._write_frame(next_obs[-1], next_tel)
         self.num_transitions += 1
         if terminated or truncated:
             self._episode_open = False
@@ -242,6 +268,8 @@ class ReplayBuffer:
             discounts=disc,
             n_steps=steps,
             indices=a,
+            telemetry=self.telemetry[a % cap] if self.telemetry_dim else None,
+            next_telemetry=self.telemetry[cur % cap] if self.telemetry_dim else None,
         )
 
     # ------------------------------------------------------------ persistence
@@ -252,6 +280,7 @@ class ReplayBuffer:
             "frame_stack": self.frame_stack,
             "n_step": self.n_step,
             "gamma": self.gamma,
+            "telemetry_dim": self.telemetry_dim,
             "t": self.t,
             "num_transitions": self.num_transitions,
             "episode_open": self._episode_open,
@@ -267,7 +296,7 @@ class ReplayBuffer:
             np.savez(
                 fh,
                 meta=np.array(json.dumps(self.state_dict())),
-                **{name: getattr(self, name)[:used] for name in self._ARRAYS},
+                **{name: getattr(self, name)[:used] for name in self._arrays},
             )
             fh.flush()
             os.fsync(fh.fileno())
@@ -291,7 +320,7 @@ class ReplayBuffer:
             path = directory / self._CHUNK.format(lo, hi)
             tmp = path.with_name(path.name + ".tmp")
             with open(tmp, "wb") as fh:
-                np.savez(fh, **{name: getattr(self, name)[idx] for name in self._ARRAYS})
+                np.savez(fh, **{name: getattr(self, name)[idx] for name in self._arrays})
                 fh.flush()
                 os.fsync(fh.fileno())
             os.replace(tmp, path)
@@ -311,7 +340,7 @@ class ReplayBuffer:
         that end after state["t"] (written by a save whose checkpoint never landed) are ignored;
         a missing slot range raises ValueError."""
         buf = cls(state["capacity"], tuple(state["obs_shape"]), frame_stack=state["frame_stack"], n_step=state["n_step"],
-                  gamma=state["gamma"], check_stack=check_stack)
+                  gamma=state["gamma"], check_stack=check_stack, telemetry_dim=int(state.get("telemetry_dim", 0)))
         t = int(state["t"])
         chunks = []
         for p in Path(directory).glob("chunk_*.npz"):
@@ -326,7 +355,7 @@ class ReplayBuffer:
                 raise ValueError(f"{directory}: replay slots {covered}..{a - 1} are missing (chunk files deleted?)")
             with np.load(p, allow_pickle=False) as z:
                 idx = np.arange(a, b) % buf.capacity
-                for name in cls._ARRAYS:
+                for name in buf._arrays:
                     getattr(buf, name)[idx] = z[name]
             covered = b
         if covered < t:
@@ -341,8 +370,9 @@ class ReplayBuffer:
     def load(cls, path: str | os.PathLike, check_stack: bool = True) -> ReplayBuffer:
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
-            buf = cls(meta["capacity"], tuple(meta["obs_shape"]), frame_stack=meta["frame_stack"], n_step=meta["n_step"], gamma=meta["gamma"], check_stack=check_stack)
-            for name in cls._ARRAYS:
+            buf = cls(meta["capacity"], tuple(meta["obs_shape"]), frame_stack=meta["frame_stack"], n_step=meta["n_step"],
+                      gamma=meta["gamma"], check_stack=check_stack, telemetry_dim=int(meta.get("telemetry_dim", 0)))
+            for name in buf._arrays:
                 arr = z[name]
                 getattr(buf, name)[: arr.shape[0]] = arr
         buf.t = int(meta["t"])

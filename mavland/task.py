@@ -30,6 +30,7 @@ __all__ = [
     "Outcome",
     "OUTCOMES",
     "landing_reward",
+    "landing_bonus",
 ]
 
 START_ALTITUDE_M = 2.8
@@ -56,3 +57,11 @@ OUTCOMES: tuple[str, ...] = tuple(o.value for o in Outcome)
 def landing_reward(z_m: float, d_m: float, init_z_m: float, max_r: float = 1.0, alpha: float = 1.0, beta: float = 1.0) -> float:
     """Eq. (8): MAX_R * (z / init_z) * alpha - d * beta (z: height, d: horizontal distance to the marker)."""
     return max_r * (z_m / init_z_m) * alpha - d_m * beta
+
+
+def landing_bonus(d_m: float, bonus: float, radius_m: float) -> float:
+    """A landing bonus graded by touchdown error (project addition to eq. 8, docs/TRAINING.md):
+    `bonus` at d = 0, falling linearly to 0 at d = `radius_m` and staying 0 beyond."""
+    if bonus == 0.0:
+        return 0.0
+    return bonus * max(0.0, 1.0 - d_m / radius_m)

@@ -42,8 +42,9 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from mavland.agent import LinearSchedule, QNetwork, ReplayBuffer, gradient_step, make_optimizer
+from mavland.agent import LinearSchedule, QNetwork, ReplayBuffer, as_network_input, gradient_step, make_optimizer
 from mavland.metrics import is_success
+from mavland.observation import FRAMES_KEY, TELEMETRY_FIELDS, stack_observations
 from mavland.seeds import Purpose, reset_seed, run_seeds
 from mavland.seeds import describe as describe_seeds
 from mavland.train_config import TrainConfig, load_config
@@ -177,7 +178,7 @@ def evaluate_greedy(
             obs_of[nxt], _ = env.reset(seed=seeds[nxt])
             slots.append((nxt, env))
             nxt += 1
-        acts = np.argmax(q_fn(np.stack([obs_of[i] for i, _ in slots])), axis=1)
+        acts = np.argmax(q_fn(stack_observations([obs_of[i] for i, _ in slots])), axis=1)
         running = []
         for (i, env), a in zip(slots, acts):
             obs_of[i], r, term, trunc, info = env.step(int(a))
@@ -249,13 +250,20 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
     env = make_env(cfg, cfg.env_preset, cfg.train_distribution)
     # greedy evaluations run up to EVAL_BATCH episodes side by side (see evaluate_greedy)
     eval_envs = [make_env(cfg, cfg.eval_preset) for _ in range(min(EVAL_BATCH, max(cfg.eval_episodes, cfg.final_eval_episodes)))]
-    obs_shape = tuple(env.observation_space.shape)
+    obs_space = env.observation_space
+    telemetry_fields: tuple[str, ...] = ()
+    if isinstance(obs_space, gym.spaces.Dict):  # frames + telemetry (mavland.observation)
+        telemetry_fields = tuple(env.unwrapped.config.telemetry)
+        obs_space = obs_space[FRAMES_KEY]
+    obs_shape = tuple(obs_space.shape)
     n_actions = int(env.action_space.n)
     layout = infer_obs_layout(env, obs_shape) if cfg.obs_layout == "auto" else cfg.obs_layout
     frame_stack = env_frame_stack(env, obs_shape)
 
     # --- networks, optimiser, memory
     net_kwargs = dict(obs_shape=obs_shape, n_actions=n_actions, obs_layout=layout, dueling=cfg.dueling, size=cfg.net_size)
+    if telemetry_fields:
+        net_kwargs["telemetry_scale"] = tuple(TELEMETRY_FIELDS[f][0] for f in telemetry_fields)
     online = QNetwork(**net_kwargs)
     target = QNetwork(**net_kwargs)
     target.load_state_dict(online.state_dict())
@@ -264,7 +272,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
     optimizer = make_optimizer(online, cfg.lr, cfg.adam_eps)
     try:
         buffer = ReplayBuffer(cfg.buffer_size, obs_shape, frame_stack=frame_stack, n_step=cfg.n_step, gamma=cfg.gamma,
-                              seed=cfg.seed)
+                              seed=cfg.seed, telemetry_dim=len(telemetry_fields))
     except ValueError as exc:  # too small for the frame stack, or larger than this machine's memory
         raise ValueError(f"config key 'buffer_size' = {cfg.buffer_size}: {exc}") from None
     epsilon = LinearSchedule(cfg.eps_start, cfg.eps_end, cfg.eps_decay_steps)
@@ -331,14 +339,15 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
             path,
         )
 
-    def greedy_q_batch(obs: np.ndarray) -> np.ndarray:
+    def greedy_q_batch(obs: Any) -> np.ndarray:
         """Q-values (B, n_actions) of a batch of observations."""
         with torch.inference_mode():
-            return online(torch.from_numpy(obs)).numpy()
+            return online(*as_network_input(obs, online, batched=True)).numpy()
 
-    def greedy_q(obs: np.ndarray) -> np.ndarray:
+    def greedy_q(obs: Any) -> np.ndarray:
         """Q-values of one observation (action selection)."""
-        return greedy_q_batch(obs[None])[0]
+        with torch.inference_mode():
+            return online(*as_network_input(obs, online, batched=False)).numpy()[0]
 
     def timed_eval(q_fn: Callable[[np.ndarray], np.ndarray], seeds: list[int]) -> dict[str, Any]:
         """evaluate_greedy, and the measured seconds per episode (what the final judge will cost)."""

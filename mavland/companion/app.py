@@ -590,7 +590,10 @@ class Flight:
             except ValueError as exc:
                 raise PolicyCardError(f"camera {o.camera} ({size[0]}x{size[1]}) cannot feed the policy: {exc}") from None
         stacker = FrameStacker(pol.obs_spec, src_hfov_deg=None if o.camera == "sim" else self.src.hfov_deg, bgr=self.src.bgr)
-        self.decider = PolicyDecider(pol, stacker)
+        try:
+            self.decider = PolicyDecider(pol, stacker, None if o.offline else self.tel)
+        except ValueError as exc:
+            raise PolicyCardError(f"{pol.card_path}: {exc}") from None
         log.info("policy %s: obs %s at %.0f Hz, start %.2f m, hand-over below %.2f m; camera %s (hfov %.1f deg)",
                  pol.card_path.name, pol.obs_spec.shape, pol.decision_rate_hz, pol.start_altitude_m,
                  pol.land_altitude_m, o.camera, self.src.hfov_deg or float("nan"))
@@ -651,7 +654,8 @@ class Flight:
         if isinstance(self.decider, ControllerDecider):
             self.decider.tel = self.tel
         log.info("waiting for an autopilot on %s", o.connect)
-        await self.vehicle.connect(o.connect_timeout_s, want_attitude=isinstance(self.decider, ControllerDecider))
+        await self.vehicle.connect(o.connect_timeout_s, want_attitude=isinstance(self.decider, ControllerDecider)
+                                   or bool(getattr(self.decider, "telemetry_fields", ())))
         return S.HEALTH, f"heartbeat on {o.connect}"
 
     async def run_state_health(self) -> tuple[FlightState, str]:
@@ -854,7 +858,8 @@ class Flight:
             if dec.mode is not None:
                 self.flog.controller(t_dec, dec.mode, dec.target_ned, self.marker_ne if self.gt is not None else None)
         else:
-            self.flog.decision(t_dec, dec.q_values if dec.setpoint is not None else None, act, sp, lat_ms)
+            self.flog.decision(t_dec, dec.q_values if dec.setpoint is not None else None, act, sp, lat_ms,
+                               dec.telemetry if dec.setpoint is not None else None)
         if frame is not None and fresh and o.log_images:
             self.flog.frame(frame.t_s, frame.image, bgr=src.bgr)
         self._status()

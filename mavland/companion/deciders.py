@@ -19,6 +19,8 @@ import cv2
 import numpy as np
 
 from mavland import actions as A
+from mavland.observation import telemetry_vector
+from sitl.geometry import quat_yaw
 
 __all__ = ["Decision", "Decider", "PolicyDecider", "ControllerDecider"]
 
@@ -33,6 +35,7 @@ class Decision:
     target_ned: np.ndarray | None = None
     marker_visible: bool = True  # as far as this decider can tell (feeds the marker-lost failsafe)
     abort: bool = False  # the decider itself gave up (a controller's ABORT mode)
+    telemetry: dict[str, float] | None = None  # the telemetry inputs the policy was fed (cards with telemetry)
 
 
 class Decider:
@@ -60,10 +63,19 @@ class Decider:
 
 
 class PolicyDecider(Decider):
-    """A policy card: frame -> `FrameStacker` -> onnxruntime Q-values -> greedy action."""
+    """A policy card: frame [+ autopilot telemetry] -> `FrameStacker` -> onnxruntime Q-values -> greedy action.
 
-    def __init__(self, policy: Any, stacker: Any) -> None:
-        self.policy, self.stacker = policy, stacker
+    A card with telemetry inputs (`policy.telemetry_fields`) reads them at each decision from
+    `telemetry` (the vehicle's MAVSDK `Telemetry`: local NED position and velocity, attitude) through
+    `mavland.observation.telemetry_vector`, the conversion the training env uses; telemetry not yet
+    received (NaN) raises ValueError, like a non-finite Q-value."""
+
+    def __init__(self, policy: Any, stacker: Any, telemetry: Any | None = None) -> None:
+        self.policy, self.stacker, self.tel = policy, stacker, telemetry
+        self.telemetry_fields: tuple[str, ...] = tuple(getattr(policy, "telemetry_fields", ()) or ())
+        if self.telemetry_fields and telemetry is None:
+            raise ValueError(f"the policy takes autopilot telemetry {list(self.telemetry_fields)}; none is available "
+                             "(an offline replay has no vehicle)")
         self.name = "policy"
         self.start_altitude_m = policy.start_altitude_m
         self.land_altitude_m = policy.land_altitude_m
@@ -73,12 +85,21 @@ class PolicyDecider(Decider):
     def reset(self) -> None:
         self.stacker.reset()
 
+    def telemetry_now(self) -> np.ndarray | None:
+        """The card's telemetry inputs from the latest vehicle telemetry (None for a camera-only card)."""
+        if not self.telemetry_fields:
+            return None
+        t = self.tel
+        return telemetry_vector(self.telemetry_fields, t.vel_ned_mps, quat_yaw(t.quat_wxyz), t.pos_ned_m[2])
+
     def _act(self, image: np.ndarray, visible: bool) -> Decision:
-        q = self.policy.q_values(self.stacker.push(image))
+        tel = self.telemetry_now()
+        q = self.policy.q_values(self.stacker.push(image, tel))
         if not np.all(np.isfinite(q)):
             raise ValueError("non-finite Q-values")
         act = int(np.argmax(q))
-        return Decision(A.action_to_velocity(act), act, q, marker_visible=visible)
+        fed = None if tel is None else {k: float(v) for k, v in zip(self.telemetry_fields, tel)}
+        return Decision(A.action_to_velocity(act), act, q, marker_visible=visible, telemetry=fed)
 
     def decide(self, frame: Any | None, t_s: float) -> Decision:
         if frame is None:

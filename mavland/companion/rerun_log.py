@@ -9,6 +9,7 @@ Entities (the contract `mavland replay --summary` and the tests read back):
     world/vehicle/camera/image    Pinhole (static) + EncodedImage (JPEG of the camera frame)
     world/trajectory              LineStrips3D of the flown path so far
     policy/q_values, policy/advantages   BarChart per decision (advantage = Q - mean Q)
+    policy/telemetry/<name>              Scalars: the telemetry inputs a card with them was fed
     policy/q/a<i>                 Scalars, Q of each action over time
     policy/action                 Scalars, chosen action index (-1: failsafe/no policy action); for a
                                   controller only the quantised variant logs it (its 9-action index)
@@ -156,8 +157,9 @@ class FlightLog:
             self.rec.log("world/vehicle/camera/image", rr.EncodedImage(contents=buf.tobytes(), media_type="image/jpeg"))
 
     def decision(self, t_s: float, q: np.ndarray | None, action: int | None, setpoint: tuple[float, float, float],
-                 latency_ms: float) -> None:
-        """`action` None: not logged (a continuous controller has no action index)."""
+                 latency_ms: float, telemetry: dict[str, float] | None = None) -> None:
+        """`action` None: not logged (a continuous controller has no action index); `telemetry`: the
+        policy's telemetry inputs at this decision, logged as policy/telemetry/<name>."""
         if not self.enabled:
             return
         t0 = time.perf_counter()
@@ -170,6 +172,8 @@ class FlightLog:
                 self.rec.log(f"policy/q/a{i}", rr.Scalars(float(v)))
         if action is not None:
             self.rec.log("policy/action", rr.Scalars(float(action)))
+        for name, v in (telemetry or {}).items():
+            self.rec.log(f"policy/telemetry/{name}", rr.Scalars(float(v)))
         vx, vy, vz = setpoint
         self.rec.log("setpoint/vx", rr.Scalars(float(vx)))
         self.rec.log("setpoint/vy", rr.Scalars(float(vy)))
