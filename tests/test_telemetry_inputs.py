@@ -15,7 +15,13 @@ from mavland.agent import QNetwork, TorchPolicy
 from mavland.export import export_policy
 from mavland.landing_env import LandingEnv, LandingEnvConfig
 from mavland.observation import (
-    FRAMES_KEY, TELEMETRY_FIELDS, TELEMETRY_KEY, FrameStacker, ObservationSpec, stack_observations, telemetry_vector,
+    FRAMES_KEY,
+    TELEMETRY_FIELDS,
+    TELEMETRY_KEY,
+    FrameStacker,
+    ObservationSpec,
+    stack_observations,
+    telemetry_vector,
 )
 from mavland.policy_runtime import OnnxPolicy, PolicyCardError, load_policy
 from mavland.replay_buffer import ReplayBuffer
