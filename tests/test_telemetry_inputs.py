@@ -193,3 +193,28 @@ def test_companion_decider_reads_mavsdk_telemetry(tmp_path):
     assert dec.action == int(np.argmax(q))
     with pytest.raises(ValueError, match="offline"):
         PolicyDecider(pol, FrameStacker(pol.obs_spec), None)
+
+
+def test_training_with_telemetry_checkpoints_resumes_and_exports(tmp_path):
+    """The real trainer on the real env with telemetry inputs: it learns from the Dict observations,
+    its checkpoint resumes with the telemetry of every stored transition, and the result exports."""
+    from mavland.train import train
+
+    cfg = dict(env=dict(ENV), env_preset="randomized", eval_preset="randomized", buffer_size=5_000,
+               learning_starts=200, train_freq=4, eval_interval=400, eval_start=0, eval_episodes=2,
+               final_eval_episodes=2, final_candidates=1, checkpoint_interval=400, log_interval=200, seed=5)
+    run = tmp_path / "run"
+    train(TrainConfig(**cfg, total_steps=400), run, progress=False)
+    ck = torch.load(run / "checkpoint.pt", weights_only=False)
+    assert ck["net_kwargs"]["telemetry_scale"] == tuple(TELEMETRY_FIELDS[t][0] for t in TEL)
+    buf = ReplayBuffer.load_chunks(run / "replay", ck["replay_state"])
+    assert buf.telemetry_dim == 3
+    heights = buf.telemetry[: buf.t, 2]
+    assert 0.15 < heights.min() and heights.max() < 3.0 and np.ptp(heights) > 0.2  # real altitudes, not zeros
+    train(TrainConfig(**cfg, total_steps=800), run, resume=True, progress=False)
+    ck2 = torch.load(run / "checkpoint.pt", weights_only=False)
+    assert ck2["global_step"] == 800 and ck2["state"]["updates"] > ck["state"]["updates"]
+    buf2 = ReplayBuffer.load_chunks(run / "replay", ck2["replay_state"])
+    np.testing.assert_array_equal(buf2.telemetry[: buf.t], buf.telemetry[: buf.t])  # the resumed run kept them
+    card = export_policy(run / "best.pt", tmp_path / "pol", eval_episodes=0)
+    assert card["observation"]["telemetry"] == list(TEL)
