@@ -24,6 +24,7 @@ import sys
 import numpy as np
 
 BANDS_M = ((0.0, 0.53), (0.53, 1.0), (1.0, 2.0), (2.0, 10.0))
+CROSSINGS_M = (2.0, 1.0, 0.53)  # horizontal distance to the marker when the descent first passes these heights
 
 
 def _pct(x: list[float]) -> dict[str, float | None]:
@@ -62,9 +63,13 @@ def main(argv: list[str] | None = None) -> int:
     hist = np.zeros(pol.n_actions, dtype=np.int64)
     outcomes: dict[str, int] = {}
     lost: list[dict[str, float]] = []
+    at_height: dict[str, list[float]] = {f"{h:g} m": [] for h in CROSSINGS_M}
+    speed_at_053: list[float] = []
+    touchdowns: list[float] = []
     for i in range(args.episodes):
         obs, info = env.reset(seed=episode_seed(args.seed, i))
         q = pol.q_values(obs)
+        passed: set[float] = set()
         while True:
             a = int(np.argmax(q))
             hist[a] += 1
@@ -82,8 +87,16 @@ def main(argv: list[str] | None = None) -> int:
                     band = by_band[f"{lo:g}-{hi:g} m"]
                     band["gap"].append(gaps[-1])
                     band["td"].append(td)
+            for h in CROSSINGS_M:
+                if h not in passed and float(info["altitude_m"]) < h:
+                    passed.add(h)
+                    at_height[f"{h:g} m"].append(float(info["distance_m"]))
+                    if h == 0.53:
+                        speed_at_053.append(float(np.hypot(*info["vel_ned_mps"][:2])))
             q, obs = q_next, nxt
             if term or trunc:
+                if info.get("touchdown_error_m") is not None:
+                    touchdowns.append(float(info["touchdown_error_m"]))
                 out = str(info["outcome"])
                 outcomes[out] = outcomes.get(out, 0) + 1
                 if out == "marker_lost":
@@ -99,6 +112,9 @@ def main(argv: list[str] | None = None) -> int:
         "q_gap": _pct(gaps), "q_spread": _pct(spreads), "td_abs": _pct(tds),
         "gap_over_td_median": (float(np.median(gaps)) / max(float(np.median(tds)), 1e-12)) if tds else None,
         "by_altitude": {k: {"q_gap": _pct(v["gap"]), "td_abs": _pct(v["td"])} for k, v in by_band.items()},
+        "distance_m_when_passing": {k: _pct(v) for k, v in at_height.items()},
+        "horizontal_speed_mps_at_0.53m": _pct(speed_at_053),
+        "touchdown_error_m": _pct(touchdowns),
         "greedy_action_histogram": hist.tolist(),
         "greedy_action_top_share": float(hist.max() / max(1, hist.sum())),
         "marker_lost": {"episodes": len(lost), "step": _pct([x["step"] for x in lost]),
