@@ -651,8 +651,7 @@ class Flight:
         self.tel = self.vehicle.tel
         if self.lockstep:
             self.tel.clock = self.sim_now
-        if isinstance(self.decider, ControllerDecider):
-            self.decider.tel = self.tel
+        self.decider.tel = self.tel  # the vehicle's telemetry from here on (a controller's pose, a card's telemetry inputs)
         log.info("waiting for an autopilot on %s", o.connect)
         await self.vehicle.connect(o.connect_timeout_s, want_attitude=isinstance(self.decider, ControllerDecider)
                                    or bool(getattr(self.decider, "telemetry_fields", ())))

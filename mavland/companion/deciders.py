@@ -47,6 +47,7 @@ class Decider:
     decision_rate_hz: float
     quantised: bool = True  # emits action indices (a continuous controller does not)
     owns_marker_loss: bool = False  # handles marker loss itself: the app's marker-lost rule is off
+    tel: Any = None  # the vehicle's telemetry (mavland.companion.vehicle.Telemetry); the app sets it at connect
 
     def reset(self) -> None:
         raise NotImplementedError
