@@ -338,9 +338,16 @@ BENCH_LOCKSTEP_TIMEOUT_S = 30.0  # wall seconds a benchmark SITL holds for its c
 _START_TRIES = 4  # parallel workers may pick the same free instance at once: the loser tries the next
 
 
+# After the deadline's stop request the flight still needs its LAND and the disarm (~10 s of sim time in
+# lockstep, more in real time); past this grace the flight task is cancelled outright (a hung flight).
+FLY_STOP_GRACE_S = 60.0
+
+
 def _fly_here(opts: Any, log_path: Path, timeout_s: float) -> str | None:
     """`mavland fly` in this process (the worker imported the companion once): its log lines and
-    prints go to `log_path`; a wall-clock timeout cancels the flight (it lands and writes its result)."""
+    prints go to `log_path`. After `timeout_s` wall seconds the flight is stopped as by a SIGTERM
+    (`Flight.request_stop`: it sends LAND, waits for the landing and writes its result) and "timeout"
+    is returned; a flight that still has not finished FLY_STOP_GRACE_S later is cancelled (no result)."""
     import asyncio
     import contextlib
     import logging
@@ -348,6 +355,7 @@ def _fly_here(opts: Any, log_path: Path, timeout_s: float) -> str | None:
     from mavland.companion.app import fly
 
     root = logging.getLogger()
+    t0 = time.perf_counter()
     with open(log_path, "w", encoding="utf-8") as fh, contextlib.redirect_stdout(fh):
         handler = logging.StreamHandler(fh)
         handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
@@ -355,13 +363,13 @@ def _fly_here(opts: Any, log_path: Path, timeout_s: float) -> str | None:
         root.addHandler(handler)
         root.setLevel(logging.INFO)
         try:
-            asyncio.run(asyncio.wait_for(fly(opts), timeout_s))
+            asyncio.run(asyncio.wait_for(fly(opts, stop_after_s=timeout_s), timeout_s + FLY_STOP_GRACE_S))
         except TimeoutError:
             return "timeout"
         finally:
             root.removeHandler(handler)
             root.setLevel(old_level)
-    return None
+    return "timeout" if time.perf_counter() - t0 >= timeout_s else None
 
 
 def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index: int, seed: int, work_dir: Path,
@@ -440,6 +448,8 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
     except (OSError, ValueError):
         sitl_doc = {}
     outcome_raw = str(result["outcome"])
+    if harness_note == "timeout" and outcome_raw != Outcome.LANDED:
+        outcome_raw = "timeout"  # stopped by the wall-clock deadline (it was made safe: LAND, result written)
     landed = outcome_raw == Outcome.LANDED
     err = result.get("touchdown_error_m") if landed else None
     steps = int(result.get("decisions") or 0)

@@ -322,3 +322,25 @@ def test_benchmark_rejects_absurd_sitl_speeds(args, text, tmp_path):
                         "--suites", "paper", "--episodes", "1", "--out", str(tmp_path), *args],
                        cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and text in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_benchmark_deadline_lands_the_vehicle_and_writes_the_result(tmp_path):
+    """A --via sitl episode past its wall-clock deadline is stopped as by a SIGTERM: the companion sends
+    LAND, waits for the landing and writes its result; the episode reads `sitl_timeout`, not `error`,
+    and the benchmark goes on (the result carries no signal)."""
+    from mavland.benchmark import parse_controller, run_sitl_episode
+    from mavland.suites import load_suite
+
+    suite = load_suite("paper")
+    (i, k, seed), = suite.episode_plan(1)
+    t0 = time.monotonic()
+    rec = run_sitl_episode(parse_controller(f"policy:{CARD}"), suite, i, k, seed, tmp_path, speed=1.0, lockstep=False,
+                           timeout_s=4.0)
+    took = time.monotonic() - t0
+    assert rec["outcome"] == "sitl_timeout", rec
+    res = json.loads((tmp_path / f"{suite.name}_{i}.result.json").read_text())
+    assert res["outcome"] == "interrupted" and res["signal"] is None, res
+    log = (tmp_path / f"{suite.name}_{i}.fly.log").read_text()
+    assert "deadline of 4 s in DESCEND: safe state" in log and "offboard stopped, LAND" in log, log[-3000:]
+    assert "disarmed" in log, log[-3000:]  # it waited for the landing (the autopilot's auto-disarm)
+    assert took < 4.0 + 40.0, took

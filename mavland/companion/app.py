@@ -210,7 +210,9 @@ class Flight:
         self.offboard_t_s: float | None = None  # sim time the control loop started (fault windows count from it)
         self.outcome = "error"
         self.code: int = ExitCode.ERROR
-        self.signals: list[str] = []
+        self.signals: list[str] = []  # OS signals received (SIGINT / SIGTERM / SIGHUP), in order
+        # every request to stop: those signals and `request_stop` (a harness's deadline); decides the way out
+        self.stops: list[str] = []
         self.error: BaseException | None = None
         self.abort_action = AbortAction(opts.failsafe.CMP_MKR_ACT)
         self.abort_reason = "abort"
@@ -248,8 +250,8 @@ class Flight:
             try:
                 nxt, why = await self._task
             except asyncio.CancelledError:
-                if not self.signals:
-                    raise  # cancelled from outside (not by a signal): the caller owns this task
+                if not self.stops:
+                    raise  # cancelled from outside (not by a signal or request_stop): the caller owns this task
                 nxt, why = self._after_signal()
             except Exception as exc:  # noqa: BLE001 - every error of a state has a defined way out (_after_error)
                 nxt, why = self._after_error(exc)
@@ -312,11 +314,21 @@ class Flight:
             self.code = getattr(self.error, "code", ExitCode.ERROR) if self.error is not None else ExitCode.ERROR
 
     # ------------------------------------------------------------- ways out
+    def request_stop(self, reason: str) -> None:
+        """Stop the flight the way a first SIGTERM does (the safe state: LAND in the air, the result is
+        written), without being a signal: the outcome is `interrupted` and the result's `signal` stays
+        None. For a harness's wall-clock deadline (`mavland benchmark --via sitl`)."""
+        self._stop(reason)
+
     def _on_signal(self, sig: int) -> None:
         name = signal.Signals(sig).name
         self.signals.append(name)
+        self._stop(name)
+
+    def _stop(self, name: str) -> None:
+        self.stops.append(name)
         st = self.state
-        if len(self.signals) == 1:
+        if len(self.stops) == 1:
             if st in _LET_FINISH or (st is S.HANDOVER and not self.commanding):
                 log.warning("%s in %s: the autopilot is landing the vehicle; waiting for it (again to stop waiting)", name, st.name)
                 self.event(f"{name}: letting the autopilot finish ({st.name})", "WARN", name="signal")
@@ -346,7 +358,7 @@ class Flight:
     def _safe_state_for(self, st: FlightState, why: str) -> FlightState:
         """The safe action of state `st` (docs/COMPANION.md, 'State x event -> action')."""
         if st in (S.PREPARE, S.CONNECT, S.HEALTH) or self.vehicle is None:
-            return S.INTERRUPTED if self.signals else S.FAILED
+            return S.INTERRUPTED if self.stops else S.FAILED
         # armed: as the autopilot reports it, or as we commanded it (a real PX4's 1 Hz heartbeat lags the ACK)
         armed = self.tel.armed or self._arm_sent
         if self._takeoff_sent and armed:
@@ -355,12 +367,12 @@ class Flight:
             return S.SAFE_LAND
         if armed:
             return S.SAFE_DISARM
-        return S.INTERRUPTED if self.signals else S.FAILED
+        return S.INTERRUPTED if self.stops else S.FAILED
 
     def _after_signal(self) -> tuple[FlightState, str]:
         self._signal_pending = False
         st = self.state
-        why = f"{self.signals[-1]} in {st.name}"
+        why = f"{self.stops[-1]} in {st.name}"
         if (st in _LET_FINISH and self._handed_over) or (st is S.HANDOVER and not self.commanding):
             return S.INTERRUPTED, why + ": stopped waiting; the autopilot keeps its mode"
         # the vehicle is not in the autopilot's hands yet (two signals at once included): the safe state first
@@ -957,7 +969,7 @@ class Flight:
         self._handed()
         if how != "hold":
             await self._wait_landed_disarmed(f"the safe {how.upper()}")
-        return (S.INTERRUPTED if self.signals else S.FAILED), f"safe {how.upper()} done"
+        return (S.INTERRUPTED if self.stops else S.FAILED), f"safe {how.upper()} done"
 
     async def run_state_safe_disarm(self) -> tuple[FlightState, str]:
         why = self._safe_why()
@@ -967,11 +979,11 @@ class Flight:
         self._handed()
         log.warning("safe state (%s): disarmed on the ground", why)
         self.event(f"safe state after {why}: disarmed on the ground", "ERROR", name="safe_state")
-        return (S.INTERRUPTED if self.signals else S.FAILED), "disarmed"
+        return (S.INTERRUPTED if self.stops else S.FAILED), "disarmed"
 
     def _safe_why(self) -> str:
-        if self.signals:
-            return "interrupt" if self.signals[0] == "SIGINT" else self.signals[0]
+        if self.stops:
+            return "interrupt" if self.stops[0] == "SIGINT" else self.stops[0]
         return type(self.error).__name__ if self.error is not None else "error"
 
     # ================================================================ result
@@ -1042,10 +1054,15 @@ def write_result_json(path: str | Path, result: dict) -> None:
     os.replace(tmp, p)
 
 
-async def fly(opts: FlyOptions) -> int:
-    """Fly (or, with `opts.offline`, replay a video through the policy); returns the exit code."""
+async def fly(opts: FlyOptions, stop_after_s: float | None = None) -> int:
+    """Fly (or, with `opts.offline`, replay a video through the policy); returns the exit code.
+    `stop_after_s`: wall seconds after which the flight is stopped as by a first SIGTERM
+    (`Flight.request_stop`: the safe state, LAND in the air, and the result written)."""
     f = Flight(opts)
     installed = f.install_signal_handlers()  # from here to the last line of the result
+    deadline = None
+    if stop_after_s is not None:
+        deadline = asyncio.get_running_loop().call_later(stop_after_s, f.request_stop, f"deadline of {stop_after_s:.0f} s")
     try:
         if opts.offline:
             await _offline(f)
@@ -1078,6 +1095,8 @@ async def fly(opts: FlyOptions) -> int:
         if opts.save:
             print(f"recording: {opts.save}  (open it: mavland replay {opts.save}; summary: mavland replay --summary {opts.save})",
                   flush=True)
+        if deadline is not None:
+            deadline.cancel()
         loop = asyncio.get_running_loop()
         for sig in installed:
             loop.remove_signal_handler(sig)
@@ -1097,7 +1116,7 @@ async def _offline(f: Flight) -> None:
     dt = 1.0 / d.decision_rate_hz
     src.fault_t0 = 0.0
     k = 0
-    while not f.signals:  # a signal ends the replay (there is no vehicle to make safe)
+    while not f.stops:  # a signal (or a stop request) ends the replay (there is no vehicle to make safe)
         t_k = k * dt
         try:
             frame = await src.frame_at(t_k, 1.0)
