@@ -344,3 +344,19 @@ def test_benchmark_deadline_lands_the_vehicle_and_writes_the_result(tmp_path):
     assert "deadline of 4 s in DESCEND: safe state" in log and "offboard stopped, LAND" in log, log[-3000:]
     assert "disarmed" in log, log[-3000:]  # it waited for the landing (the autopilot's auto-disarm)
     assert took < 4.0 + 40.0, took
+
+
+def test_demo_is_the_same_flight_every_run(tmp_path):
+    """`mavland demo` runs in lockstep by default: two runs land with the same touchdown error (in real
+    time it varied by centimetres from run to run)."""
+    tds = []
+    for k in range(2):
+        out = tmp_path / f"d{k}" / "run.rrd"
+        r = subprocess.run([sys.executable, "-m", "mavland", "demo", "--instance", str(INSTANCE + 1), "--speed", "0",
+                            "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=240)
+        assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+        assert "lockstep" in r.stdout, r.stdout
+        res = json.loads(out.with_suffix(".result.json").read_text())
+        assert res["outcome"] == "landed" and res["lockstep"] is not None, res
+        tds.append(res["touchdown_error_m"])
+    assert tds[0] == tds[1] and tds[0] < 0.2, tds

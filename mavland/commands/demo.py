@@ -27,12 +27,14 @@ DEMO_WORLD = Path(__file__).resolve().parents[1] / "companion" / "demo_world.tom
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", help="policy card (default: the shipped policies/ddqn_landing.json)")
     p.add_argument("--world", default=str(DEMO_WORLD), help="world + SITL TOML shared by the SITL and the sim camera")
-    p.add_argument("--speed", type=float, default=3.0, help="SITL speed (sim seconds per wall second, default 3)")
+    p.add_argument("--speed", type=float, default=3.0,
+                   help="SITL speed cap in lockstep, or its pace with --no-lockstep (sim seconds per wall second, default 3)")
     p.add_argument("--instance", type=int, default=0, help="SITL instance (ports +N)")
     p.add_argument("--out", default="out/demo/run.rrd", help="recording to write")
-    p.add_argument("--lockstep", action="store_true",
-                   help="run the SITL in lockstep with the companion (--speed becomes a cap; 0 = none): the flight "
-                        "is the same on any machine load (docs/SITL.md, 'Lockstep')")
+    p.add_argument("--lockstep", action=argparse.BooleanOptionalAction, default=True,
+                   help="run the SITL in lockstep with the companion (default; --speed is a cap, 0 = none): the same "
+                        "flight and touchdown on every run and any machine load (docs/SITL.md, 'Lockstep'); "
+                        "--no-lockstep paces it in real time at --speed, as a real vehicle flies")
 
 
 _SIGNAL_EXIT = {signal.SIGINT: ExitCode.INTERRUPTED, signal.SIGTERM: ExitCode.TERMINATED, signal.SIGHUP: ExitCode.HANGUP}
