@@ -41,9 +41,10 @@ from typing import Any
 from mavland.controller_registry import CONTROLLERS, companion_controllers
 from mavland.evaluate import PolicySource, SourceKind
 from mavland.metrics import SUCCESS_RADIUS_M, summarize_episodes
-from mavland.pool import run_jobs, single_thread_libraries
+from mavland.pool import run_jobs
 from mavland.suites import Suite, load_suite
 from mavland.task import LAND_ALTITUDE_M, Outcome
+from mavland.workers import single_thread_libraries
 
 __all__ = [
     "ControllerSpec",

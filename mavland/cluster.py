@@ -49,7 +49,7 @@ class RayMissing(ImportError):
 def resolve_workers(workers: int | None, ray: str | None) -> int:
     """`--workers` of `mavland eval` / `benchmark`: with `--ray` the Ray actors (default 0 = one per
     cluster CPU; Ray must be installed), else local processes (default 1). ValueError: one line."""
-    from mavland.pool import max_workers
+    from mavland.workers import max_workers
 
     if ray is not None:
         try:
@@ -127,7 +127,7 @@ class _Actor:
     """One Ray actor = one pool process: the worker is built once and kept for every job it runs."""
 
     def __init__(self, make_worker: Callable[[], Callable[[Any], Any]]) -> None:
-        from mavland.pool import single_thread_libraries
+        from mavland.workers import single_thread_libraries
 
         single_thread_libraries()
         self.worker = make_worker()

@@ -12,45 +12,17 @@ Ray, anything else is a cluster address; `workers` 0 = one actor per cluster CPU
 
 from __future__ import annotations
 
-import os
-import sys
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, TypeVar
 
-__all__ = ["run_jobs", "single_thread_libraries", "max_workers"]
+from mavland.workers import single_thread_libraries
 
-# More worker processes than 4 per CPU only costs memory: each holds its own env, renderer and
-# policy (~0.3 GB) and results never depend on the count. 100000 workers would be a fork bomb.
-WORKERS_PER_CPU = 4
-
-
-def max_workers() -> int:
-    """The largest `workers` a command accepts on this machine (`WORKERS_PER_CPU` x the CPUs)."""
-    return WORKERS_PER_CPU * (os.cpu_count() or 1)
+__all__ = ["run_jobs"]
 
 J = TypeVar("J")
 R = TypeVar("R")
 
 _worker: Callable[[Any], Any] | None = None  # this process's worker (set by the pool initializer)
-
-
-def single_thread_libraries() -> None:
-    """One thread for torch and OpenCV in a worker: N workers on N cores, not N x threads.
-
-    torch is not imported for this (a worker that flies the companion must never load it): if it is
-    loaded already it gets one thread, else OMP_NUM_THREADS=1 gives it one thread when a worker
-    imports it later (a checkpoint policy)."""
-    torch = sys.modules.get("torch")
-    if torch is not None:
-        torch.set_num_threads(1)
-    else:
-        os.environ["OMP_NUM_THREADS"] = "1"
-    try:
-        import cv2
-
-        cv2.setNumThreads(1)
-    except ImportError:
-        pass
 
 
 def _init(make_worker: Callable[[], Callable[[Any], Any]]) -> None:

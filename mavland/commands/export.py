@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"mavland export: error: {ck} not found", file=sys.stderr)
         return ExitCode.USAGE
     from mavland.metrics import MAX_EPISODES
-    from mavland.pool import max_workers
+    from mavland.workers import max_workers
 
     if not 0 <= args.eval_episodes <= MAX_EPISODES:
         print(f"mavland export: error: --eval-episodes = {args.eval_episodes}: must be in 0..{MAX_EPISODES} (0: skip)",
