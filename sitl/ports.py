@@ -14,7 +14,8 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-__all__ = ["Px4Ports", "px4_ports", "instance_for_api_port", "companion_url", "MAX_INSTANCE"]
+__all__ = ["Px4Ports", "px4_ports", "instance_for_api_port", "instance_for_url", "sysid_for_instance", "companion_url",
+           "MAX_INSTANCE"]
 
 API_REMOTE_BASE = 14540
 API_LOCAL_BASE = 14580
@@ -55,3 +56,18 @@ def instance_for_api_port(port: int) -> int | None:
 def companion_url(instance: int) -> str:
     """The MAVSDK connection URL on which a companion listens to instance `instance`."""
     return f"udpin://0.0.0.0:{px4_ports(instance).api_remote}"
+
+
+def instance_for_url(url: str) -> int | None:
+    """The instance whose API link a MAVSDK URL (`udpin://0.0.0.0:14540`) names by its port, or None."""
+    try:
+        port = int(str(url).rsplit(":", 1)[1])
+    except (IndexError, ValueError):
+        return None
+    return instance_for_api_port(port)
+
+
+def sysid_for_instance(instance: int) -> int:
+    """The MAVLink system id of SITL instance `instance` unless configured: instance + 1, as PX4's
+    multi-vehicle SITL numbers them."""
+    return int(instance) + 1

@@ -36,7 +36,7 @@ from typing import Any
 from sitl.errors import ConfigError
 from sitl.lockstep import DEFAULT_TIMEOUT_S as DEFAULT_LOCKSTEP_TIMEOUT_S
 from sitl.lockstep import MAX_TIMEOUT_S as MAX_LOCKSTEP_TIMEOUT_S
-from sitl.ports import GCS_REMOTE, MAX_INSTANCE, px4_ports
+from sitl.ports import GCS_REMOTE, MAX_INSTANCE, px4_ports, sysid_for_instance
 from sitl.world import WorldConfig
 
 SITL_TABLE = "sitl"
@@ -178,7 +178,7 @@ class SitlConfig:
     # ----------------------------------------------------------- ports (PX4)
     @property
     def system_id(self) -> int:
-        return self.sysid if self.sysid is not None else self.instance + 1
+        return self.sysid if self.sysid is not None else sysid_for_instance(self.instance)
 
     def ports(self) -> dict[str, tuple[int, int]]:
         """{link: (local bind port, remote port)}; links with remote port 0 are disabled."""

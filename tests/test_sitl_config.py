@@ -93,3 +93,13 @@ def test_px4_port_layout():
     assert SitlConfig().ports() == {"api": (14580, 14540), "gcs": (18570, 14550), "gt": (19450, 19410)}
     c = SitlConfig(instance=3, gcs_port=0, gt_port=0)
     assert c.ports() == {"api": (14583, 14543)} and c.system_id == 4
+
+
+def test_url_to_instance_and_sysid_have_one_home():
+    from sitl.ports import companion_url, instance_for_url, sysid_for_instance
+
+    for n in (0, 3, 39):
+        assert instance_for_url(companion_url(n)) == n
+        assert sysid_for_instance(n) == n + 1
+    assert instance_for_url("udpin://0.0.0.0:14580") == 0  # the autopilot's end of instance 0
+    assert instance_for_url("serial:///dev/ttyACM0:57600") is None and instance_for_url("udpin://0.0.0.0:9") is None

@@ -59,7 +59,7 @@ from mavland.companion.vehicle import GROUND_ALTITUDE_M, Telemetry, Vehicle, Veh
 from mavland.observation import FrameStacker
 from mavland.policy_runtime import PolicyCardError, load_policy
 from sitl.errors import ConfigError, ExitCode
-from sitl.ports import companion_url, instance_for_api_port, px4_ports
+from sitl.ports import companion_url, instance_for_url, px4_ports
 
 log = logging.getLogger(__name__)
 
@@ -180,11 +180,7 @@ class FlyOptions:
 
 
 def _gt_port_for(connect: str) -> int:
-    try:
-        port = int(connect.rsplit(":", 1)[1])
-    except (IndexError, ValueError):
-        port = -1
-    return px4_ports(instance_for_api_port(port) or 0).gt_remote
+    return px4_ports(instance_for_url(connect) or 0).gt_remote
 
 
 class Flight:

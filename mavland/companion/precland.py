@@ -257,10 +257,6 @@ def _autopilot_sysid(system, connect: str) -> int:
     try:
         return int(raw.get_system_id())
     except Exception:  # noqa: BLE001 - an older binding: derive it as the SITL numbers its instances
-        from sitl.ports import instance_for_api_port
+        from sitl.ports import instance_for_url, sysid_for_instance
 
-        try:
-            port = int(connect.rsplit(":", 1)[1])
-        except (IndexError, ValueError):
-            port = -1
-        return (instance_for_api_port(port) or 0) + 1
+        return sysid_for_instance(instance_for_url(connect) or 0)
