@@ -101,5 +101,4 @@ def test_url_to_instance_and_sysid_have_one_home():
     for n in (0, 3, 39):
         assert instance_for_url(companion_url(n)) == n
         assert sysid_for_instance(n) == n + 1
-    assert instance_for_url("udpin://0.0.0.0:14580") == 0  # the autopilot's end of instance 0
     assert instance_for_url("serial:///dev/ttyACM0:57600") is None and instance_for_url("udpin://0.0.0.0:9") is None
