@@ -29,9 +29,10 @@ import logging
 import math
 import time
 
+from pymavlink.dialects.v20.common import MAV_CMD_NAV_LAND, MAV_CMD_SET_MESSAGE_INTERVAL
+
 from sitl.errors import ExitCode
 from sitl.mavlink_autopilot import MODE_PRECLAND, custom_mode
-from sitl.mavlink_server import MAV_CMD_NAV_LAND, MAV_CMD_SET_MESSAGE_INTERVAL
 from sitl.mavlink_telemetry import LANDING_TARGET as LANDING_TARGET_ID
 from sitl.precland import LANDING_TARGET_TYPE_VISION_FIDUCIAL, MAV_FRAME_LOCAL_NED, PrecLandMode
 
