@@ -218,6 +218,13 @@ class OnnxPolicy:
     def act(self, obs: Any) -> int:
         return int(np.argmax(self.q_values(obs)))
 
+    def zero_observation(self) -> Any:
+        """An all-zero observation this card takes (frames, and telemetry where it has inputs): for dry runs."""
+        frames = np.zeros(self.obs_shape, np.uint8)
+        if not self.telemetry_fields:
+            return frames
+        return {FRAMES_KEY: frames, TELEMETRY_KEY: np.zeros(len(self.telemetry_fields), np.float32)}
+
     def __repr__(self) -> str:
         return f"OnnxPolicy({str(self.card_path)!r}, obs {self.obs_shape}, {self.n_actions} actions)"
 
@@ -229,11 +236,8 @@ def load_policy(card_path: str | Path, threads: int = 1) -> OnnxPolicy:
     if p.suffix == ".onnx":
         p = p.with_suffix(".json")
     pol = OnnxPolicy(p, threads=threads)
-    probe: Any = np.zeros(pol.obs_shape, np.uint8)
-    if pol.telemetry_fields:
-        probe = {FRAMES_KEY: probe, TELEMETRY_KEY: np.zeros(len(pol.telemetry_fields), np.float32)}
     try:
-        q = pol.q_values(probe)
+        q = pol.q_values(pol.zero_observation())
     except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own types; all mean "cannot fly"
         raise PolicyCardError(f"{pol.onnx_path}: inference on a {pol.obs_shape} uint8 observation (the card's) failed: "
                               f"{type(exc).__name__}: {exc}") from None

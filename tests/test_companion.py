@@ -150,7 +150,7 @@ def test_companion_never_imports_torch(card):
         "from mavland.companion import app, frame_sources, failsafes, rerun_log, blueprint, card_check, recording, ground_truth\n"
         "from mavland.policy_runtime import load_policy\n"
         f"pol = load_policy({str(card)!r}, threads=1)\n"
-        "import numpy as np; pol.q_values(np.zeros(pol.obs_spec.shape, np.uint8))\n"
+        "pol.q_values(pol.zero_observation())\n"
         "c = app.Flight(app.FlyOptions(policy=%r))\n"
         "assert 'torch' not in sys.modules, 'torch imported'\n"
         "print('ok')\n" % str(card)

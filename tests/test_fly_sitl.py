@@ -105,6 +105,16 @@ def test_lands_on_marker_records_and_replays(sitl, policy, tmp_path):
                 "/status/flight_mode", "/status/armed", "/events", "/timing/latency_ms", "/flight/summary"):
         assert ent in rec.entities, (ent, sorted(rec.entities))
     assert rec.images > 100
+    # the card's telemetry inputs came from MAVSDK telemetry (LOCAL_POSITION_NED, ATTITUDE_QUATERNION):
+    # the height fed at each decision follows the 0.1 m/s descent from 2.8 m down to the hand-over
+    fields = json.loads(Path(policy).read_text())["observation"]["telemetry"]
+    assert "height_m" in fields and "vel_fwd_mps" in fields, fields
+    heights = [v for _, v in rec.scalars["/policy/telemetry/height_m"]]
+    assert len(heights) > 200 and abs(heights[0] - 2.8) < 0.05 and heights[-1] < 0.3, (heights[:3], heights[-3:])
+    rate = (heights[0] - heights[-1]) / (len(heights) - 1) * 10.0  # m/s at 10 decisions per second
+    assert 0.08 < rate < 0.12, rate
+    speeds = [abs(v) for _, v in rec.scalars["/policy/telemetry/vel_fwd_mps"]]
+    assert max(speeds) < 0.3 and max(speeds) > 0.0, max(speeds)
     modes = [t for _, t, _ in rec.texts["/status/flight_mode"]]
     assert any("OFFBOARD" in m for m in modes) and any("LAND" in m for m in modes), modes
     # replay --summary reads the same touchdown error back from the recording

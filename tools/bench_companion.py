@@ -59,9 +59,11 @@ def bench_inference(card: Path, n: int) -> dict:
     st = FrameStacker(pol.obs_spec)
     st.reset()
     pre, inf = [], []
+    # a card with telemetry inputs: a hovering vehicle's (the values do not change the cost)
+    tel = np.array([0.0] * (len(pol.telemetry_fields) - 1) + [2.5], np.float32) if pol.telemetry_fields else None
     for k in range(n):
         t0 = time.perf_counter()
-        obs = st.push(frames[k % 64])
+        obs = st.push(frames[k % 64], tel)
         t1 = time.perf_counter()
         pol.q_values(obs)
         t2 = time.perf_counter()
@@ -90,18 +92,23 @@ def bench_inference(card: Path, n: int) -> dict:
             from mavland.agent import QNetwork
 
             try:
-                net = QNetwork(obs_shape=list(pol.obs_spec.shape), n_actions=9)
+                from mavland.observation import TELEMETRY_FIELDS
+
+                net = QNetwork(obs_shape=list(pol.obs_spec.shape), n_actions=9,
+                               telemetry_scale=tuple(TELEMETRY_FIELDS[f][0] for f in pol.telemetry_fields))
                 out["torch_source"] = "untrained mavland.agent.QNetwork with the card's input shape (timing stand-in)"
             except Exception as exc:  # noqa: BLE001 - the torch comparison is optional: report why it is missing
                 out["torch_source"] = f"unavailable: {exc}"
         if net is not None:
             net.eval()
-            obs_t = torch.from_numpy(obs[None].copy())
+            from mavland.agent import as_network_input
+
+            inputs = as_network_input(obs, net, batched=False)
             ts = []
             with torch.inference_mode():
                 for _ in range(min(n, 2000)):
                     t0 = time.perf_counter()
-                    net(obs_t)
+                    net(*inputs)
                     ts.append((time.perf_counter() - t0) * 1e3)
             out["torch_ms_p50"], out["torch_ms_p99"] = pct(ts, 50), pct(ts, 99)
     except ImportError:
