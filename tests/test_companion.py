@@ -112,7 +112,9 @@ def test_card_validates_and_mismatches_are_listed(card, tmp_path):
         load_policy(bad)
 
 
-def test_recorded_video_drives_the_pipeline_offline(card, tmp_path):
+def test_recorded_video_drives_the_pipeline_offline(tmp_path):
+    """A recorded video through a camera-only card (an offline replay has no autopilot telemetry); a card
+    with telemetry inputs is refused with one line naming the camera-only card."""
     import cv2
 
     from sitl.render import CameraRenderer, Scene
@@ -131,9 +133,15 @@ def test_recorded_video_drives_the_pipeline_offline(card, tmp_path):
     vw.release()
     rrd = tmp_path / "offline.rrd"
     hfov = float(np.degrees(2 * np.arctan(0.5 * 320 / cam.intrinsics[0])))
+    camera_only = ROOT / "policies" / "ddqn_camera_only.json"
     res = subprocess.run([sys.executable, "-m", "mavland", "fly", "--offline", "--camera", str(vid), "--hfov", str(hfov),
-                          "--policy", str(card), "--save", str(rrd)], cwd=ROOT, capture_output=True, text=True, timeout=120)
+                          "--policy", str(camera_only), "--save", str(rrd)], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr[-3000:]
+    shipped = ROOT / "policies" / "ddqn_landing.json"
+    assert json.loads(shipped.read_text())["observation"]["telemetry"], "the shipped card takes telemetry inputs"
+    ref = subprocess.run([sys.executable, "-m", "mavland", "fly", "--offline", "--camera", str(vid), "--hfov", str(hfov),
+                          "--policy", str(shipped)], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert ref.returncode == 2 and "ddqn_camera_only.json" in ref.stderr, (ref.returncode, ref.stderr[-2000:])
     from mavland.companion.recording import read_recording, summarize
 
     s = summarize(read_recording(rrd))
