@@ -45,7 +45,8 @@ def test_precland_is_mavlink_only(tmp_path):
     assert r.returncode == 2 and "exists only through MAVLink" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     r = subprocess.run([PY, "-m", "mavland", "benchmark", "--controllers", "precland", "--suites", "paper", "--episodes", "1",
                         "--out", str(tmp_path / "bench"), "--no-progress"], cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert r.returncode != 0 and "exists only through MAVLink" in r.stderr, r.stderr  # in-process: refused, one line
+    # in-process: refused with the usage exit code and one line
+    assert r.returncode == 2 and "exists only through MAVLink" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
 
 
 def test_fly_precland_lands_within_10_cm_and_replays(tmp_path):
