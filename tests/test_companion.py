@@ -165,3 +165,23 @@ def test_companion_never_imports_torch(card):
     )
     r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and "ok" in r.stdout, r.stderr
+
+
+def test_an_illegal_transition_fails_safe(card):
+    """A transition TRANSITIONS does not allow is a bug: the flight takes the state's safe action instead
+    (SAFE_LAND in the air, FAILED with nothing connected) and records the error; it never follows it."""
+    from mavland.companion import app
+
+    f = app.Flight(app.FlyOptions(policy=str(card)))
+    f.state = app.FlightState.DESCEND
+    f.vehicle = object()  # connected (the safe action needs a vehicle to command)
+    f.tel.armed, f.tel.armed_seen, f.tel.landed = True, True, "IN_AIR"
+    f._transition(app.FlightState.ARM, "a bug")
+    assert f.state is app.FlightState.SAFE_LAND and "illegal transition DESCEND -> ARM" in str(f.error)
+    assert f.history[-1] == ("DESCEND", "SAFE_LAND", "a bug")
+    g = app.Flight(app.FlyOptions(policy=str(card)))
+    g.state = app.FlightState.HEALTH  # nothing armed, no vehicle: there is nothing to make safe
+    g._transition(app.FlightState.HANDOVER, "a bug")
+    from sitl.errors import ExitCode
+
+    assert g.state is app.FlightState.FAILED and g.outcome == "error" and g.code == ExitCode.ERROR
