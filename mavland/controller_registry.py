@@ -35,13 +35,16 @@ class MavlinkOnlyControllerError(ValueError):
 @dataclass(frozen=True)
 class ControllerInfo:
     name: str
-    factory: str | Callable[[Any], Any]  # "module:attribute" (resolved lazily) or the factory itself
+    factory: str | Callable[[Any], Any] | None  # "module:attribute" (resolved lazily), the factory itself, or
+    # None for a `sitl_only` controller (it has no in-process form)
     companion: bool  # `mavland fly --controller NAME` can fly it
     quantised: bool  # emits one of the 9 `mavland.actions` indices (else a continuous VelocitySetpoint)
     doc: str = ""
     sitl_only: bool = False  # only through MAVLink: the autopilot flies it (no in-process factory)
 
     def resolve(self) -> Callable[[Any], Any]:
+        if self.factory is None:
+            raise MavlinkOnlyControllerError(f"controller {self.name!r} has no in-process factory")
         if callable(self.factory):
             return self.factory
         module, attr = self.factory.split(":")
@@ -53,7 +56,7 @@ CONTROLLERS: dict[str, ControllerInfo] = {c.name: c for c in (
                    doc="ArUco detection + solvePnP + filter + PI velocity law (continuous velocity)"),
     ControllerInfo("aruco-pbvs-quantised", "mavland.baselines.aruco_pbvs:ArucoPBVSQuantisedController", companion=True,
                    quantised=True, doc="aruco-pbvs quantised to the policy's 9 actions"),
-    ControllerInfo("precland", "mavland.companion.precland:in_process_refused", companion=True, quantised=False,
+    ControllerInfo("precland", None, companion=True, quantised=False,
                    sitl_only=True,
                    doc="target-only companion: aruco-pbvs's detector + filter streamed as LANDING_TARGET, the autopilot's "
                        "precision landing (AUTO.PRECLAND) flies (docs/PRECLAND.md)"),

@@ -38,18 +38,12 @@ from sitl.precland import LANDING_TARGET_TYPE_VISION_FIDUCIAL, MAV_FRAME_LOCAL_N
 
 log = logging.getLogger(__name__)
 
-__all__ = ["TargetStreamer", "run_precland", "in_process_refused", "PRECLAND_CUSTOM_MODE"]
+__all__ = ["TargetStreamer", "run_precland", "PRECLAND_CUSTOM_MODE"]
 
 PRECLAND_CUSTOM_MODE = custom_mode(MODE_PRECLAND)  # PX4 AUTO.PRECLAND: main 4, sub 9
 ACK_TRIES, ACK_WAIT_S = 3, 0.5  # as MAVSDK's own command retries (wall)
 AUTOPILOT_TARGET_HZ = 10.0  # the autopilot's estimate, for the recording (sim Hz)
 MODE_CONFIRM_S = 3.0  # wall: AUTO.PRECLAND must show in a HEARTBEAT this soon after the ACK (MAVSDK's rule for modes)
-
-
-def in_process_refused(env):  # the registry's factory slot: there is no in-process form
-    from mavland.controller_registry import controller_factory
-
-    return controller_factory("precland")(env)  # raises MavlinkOnlyControllerError with the explanation
 
 
 class TargetStreamer:
