@@ -11,6 +11,13 @@ preset, greedily, and the curve is success (with a Wilson 95 % interval) against
         --json docs/figures/training_curve.json --png docs/figures/training_curve.png
 
 The JSON holds every point (run, step, train_wall_s, successes, episodes, interval) and the command.
+
+`--periodic` instead reads each run's own periodic evaluations (`evals.jsonl`: fresh episodes of the
+run's periodic-eval range each time, disjoint from its training episodes, 20 per point by default),
+for runs trained without snapshots. Those episodes are held out from training but the trainer read
+them to pick its checkpoint candidates, so the curve is labelled as such; it needs no torch run.
+
+    python tools/training_curve.py runs/a runs/b runs/c --periodic --json out.json --png out.png
 """
 
 from __future__ import annotations
@@ -58,7 +65,24 @@ def curve(run_dir: Path, seed: int, episodes: int) -> list[dict]:
     return points
 
 
-def plot(points: list[dict], png: Path, seed: int, episodes: int) -> None:
+def periodic_curve(run_dir: Path) -> list[dict]:
+    """The run's periodic evaluations (evals.jsonl) as curve points."""
+    from mavland.metrics import wilson_interval
+
+    points = []
+    for line in (run_dir / "evals.jsonl").read_text(encoding="utf-8").splitlines():
+        ev = json.loads(line)
+        n = int(ev["episodes"])
+        k = round(ev["success_rate"] * n)
+        lo, hi = wilson_interval(k, n)
+        points.append({"run": str(run_dir), "step": ev["step"], "train_wall_s": ev["train_wall_s"],
+                       "train_wall_min": ev["train_wall_s"] / 60, "successes": k, "episodes": n,
+                       "success_rate": ev["success_rate"], "wilson95": [lo, hi],
+                       "touchdown_error_median_m": ev.get("touchdown_error_median_m")})
+    return points
+
+
+def plot(points: list[dict], png: Path, seed: int | None, episodes: int) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -74,7 +98,11 @@ def plot(points: list[dict], png: Path, seed: int, episodes: int) -> None:
     ax.set_xlabel("training wall time (min)")
     ax.set_ylabel("success (%)")
     ax.set_ylim(0, 100)
-    ax.set_title(f"greedy success on {episodes} report episodes (mavland eval --seed {seed}), randomized", fontsize=9)
+    if seed is None:
+        ax.set_title(f"greedy success, each run's periodic evals ({episodes} fresh periodic-eval episodes per point)",
+                     fontsize=9)
+    else:
+        ax.set_title(f"greedy success on {episodes} report episodes (mavland eval --seed {seed}), randomized", fontsize=9)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -85,20 +113,29 @@ def plot(points: list[dict], png: Path, seed: int, episodes: int) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("runs", nargs="+", type=Path)
-    ap.add_argument("--seed", type=int, required=True, help="report seed T (never used to train, select or tune)")
+    ap.add_argument("--seed", type=int, help="report seed T (never used to train, select or tune); not with --periodic")
     ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--periodic", action="store_true", help="plot each run's own periodic evals (evals.jsonl)")
     ap.add_argument("--json", type=Path, required=True)
     ap.add_argument("--png", type=Path, default=None)
     args = ap.parse_args()
+    if args.periodic == (args.seed is not None):
+        ap.error("give either --seed T (fly the snapshots on report episodes) or --periodic")
     torch.set_num_threads(1)
     t0 = time.perf_counter()
-    points = [p for r in args.runs for p in curve(r, args.seed, args.episodes)]
+    if args.periodic:
+        points = [p for r in args.runs for p in periodic_curve(r)]
+        per = points[0]["episodes"] if points else 0
+    else:
+        points = [p for r in args.runs for p in curve(r, args.seed, args.episodes)]
+        per = args.episodes
     out = {"command": "python tools/training_curve.py " + " ".join(sys.argv[1:]), "seed": args.seed,
-           "episodes_per_point": args.episodes, "points": points, "wall_s": time.perf_counter() - t0}
+           "source": "periodic evals (evals.jsonl)" if args.periodic else "snapshots on report episodes",
+           "episodes_per_point": per, "points": points, "wall_s": time.perf_counter() - t0}
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(out, indent=1) + "\n")
     if args.png:
-        plot(points, args.png, args.seed, args.episodes)
+        plot(points, args.png, args.seed, per)
 
 
 if __name__ == "__main__":
