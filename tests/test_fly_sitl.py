@@ -89,7 +89,9 @@ def touchdown(out: str) -> float:
 
 def test_lands_on_marker_records_and_replays(sitl, policy, tmp_path):
     rrd = tmp_path / "run.rrd"
-    r = fly(sitl, policy, "--save", str(rrd))
+    # --policy-telemetry mavsdk: the card's telemetry inputs from MAVSDK telemetry, as on a real vehicle
+    # (by default a sim flight feeds the frame's true state, which lockstep needs to repeat exactly)
+    r = fly(sitl, policy, "--save", str(rrd), "--result-json", str(tmp_path / "r.json"), "--policy-telemetry", "mavsdk")
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     err = touchdown(r.stdout)
     assert err < 0.2
@@ -105,6 +107,8 @@ def test_lands_on_marker_records_and_replays(sitl, policy, tmp_path):
                 "/status/flight_mode", "/status/armed", "/events", "/timing/latency_ms", "/flight/summary"):
         assert ent in rec.entities, (ent, sorted(rec.entities))
     assert rec.images > 100
+    res = json.loads((tmp_path / "r.json").read_text())
+    assert res["policy_telemetry"]["source"] == "mavsdk" and set(res["policy_telemetry"]["telemetry_from"]) == {"mavsdk"}
     # the card's telemetry inputs came from MAVSDK telemetry (LOCAL_POSITION_NED, ATTITUDE_QUATERNION):
     # the height fed at each decision follows the 0.1 m/s descent from 2.8 m down to the hand-over
     fields = json.loads(Path(policy).read_text())["observation"]["telemetry"]

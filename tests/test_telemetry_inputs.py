@@ -218,3 +218,27 @@ def test_training_with_telemetry_checkpoints_resumes_and_exports(tmp_path):
     np.testing.assert_array_equal(buf2.telemetry[: buf.t], buf.telemetry[: buf.t])  # the resumed run kept them
     card = export_policy(run / "best.pt", tmp_path / "pol", eval_episodes=0)
     assert card["observation"]["telemetry"] == list(TEL)
+
+
+def test_in_sim_the_decider_reads_the_frames_true_state_unless_told_mavsdk(tmp_path):
+    """`auto`: a sim frame's true state (the pose it was rendered from; lockstep flights repeat exactly);
+    `mavsdk`: the vehicle's telemetry even then. The result says which fed how many decisions."""
+    from mavland.companion.deciders import PolicyDecider
+    from mavland.companion.vehicle import Telemetry
+
+    ck, _ = _telemetry_checkpoint(tmp_path)
+    export_policy(ck, tmp_path / "pol", eval_episodes=0)
+    pol = load_policy(tmp_path / "pol.json")
+    tel = Telemetry()
+    tel.pos_ned_m, tel.vel_ned_mps, tel.quat_wxyz = (0.0, 0.0, -2.0), (0.1, 0.0, 0.1), (1.0, 0.0, 0.0, 0.0)
+    truth = SimpleNamespace(pos_ned_m=(0.0, 0.0, -1.0), vel_ned_mps=(0.0, -0.1, 0.1), quat_wxyz=(1.0, 0.0, 0.0, 0.0))
+    frame = SimpleNamespace(image=np.zeros((48, 48, 3), np.uint8), marker_visible=True, truth=truth)
+    auto = PolicyDecider(pol, FrameStacker(pol.obs_spec), tel, "auto")
+    fed = auto.decide(frame, 0.0).telemetry
+    assert [fed[k] for k in TEL] == pytest.approx([0.0, -0.1, 1.0])
+    mav = PolicyDecider(pol, FrameStacker(pol.obs_spec), tel, "mavsdk")
+    fed = mav.decide(frame, 0.0).telemetry
+    assert [fed[k] for k in TEL] == pytest.approx([0.1, 0.0, 2.0])
+    assert auto.stats() == {"telemetry_from": {"truth": 1}} and mav.stats() == {"telemetry_from": {"mavsdk": 1}}
+    with pytest.raises(ValueError, match="telemetry source"):
+        PolicyDecider(pol, FrameStacker(pol.obs_spec), tel, "gps")

@@ -53,6 +53,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "SITL announces it, on requires it, off never grants (the SITL then runs in real time after its "
                         "timeout). In lockstep sim time advances only when this companion has answered the current "
                         "frame: flights repeat exactly on any machine load (docs/SITL.md, 'Lockstep')")
+    p.add_argument("--policy-telemetry", choices=("auto", "mavsdk"), default="auto",
+                   help="where a card's telemetry inputs (velocity, height) come from: auto (default) = the sim camera's "
+                        "true state (a perfect EKF, as in training; lockstep flights repeat exactly) and MAVSDK "
+                        "telemetry for any other camera; mavsdk = MAVSDK telemetry always")
     p.add_argument("--result-json", metavar="PATH",
                    help="write the flight result (outcome, exit code, touchdown error, decisions, failsafes, controller "
                         "statistics) here as JSON when the flight ends; what `mavland benchmark --via sitl` and `mavland demo` read")
@@ -95,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
                           gt_port=args.gt_port, failsafe=params, faults=faults, final=args.final,
                           on_interrupt=args.on_interrupt, max_flight_s=args.max_flight, offline=args.offline,
                           log_images=not args.no_images, connect_timeout_s=args.connect_timeout,
-                          result_json=args.result_json, lockstep=args.lockstep)
+                          result_json=args.result_json, lockstep=args.lockstep, policy_telemetry=args.policy_telemetry)
     except ValueError as exc:
         print(f"mavland fly: error: {exc}", file=sys.stderr)
         return ExitCode.USAGE

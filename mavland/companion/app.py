@@ -50,7 +50,7 @@ import numpy as np
 
 from mavland import actions as A
 from mavland.companion.card_check import validate_card
-from mavland.companion.deciders import ControllerDecider, Decider, Decision, PolicyDecider
+from mavland.companion.deciders import TELEMETRY_SOURCES, ControllerDecider, Decider, Decision, PolicyDecider
 from mavland.companion.failsafes import AbortAction, CommandKind, FailsafeMonitor, FailsafeParams, Observation, State
 from mavland.companion.frame_sources import Fault, FrameSource, open_frame_source
 from mavland.companion.lockstep import LockstepClient
@@ -159,8 +159,13 @@ class FlyOptions:
     # lockstep with the SITL (sitl.lockstep; sim camera only): "auto" joins when the SITL announces
     # it on the ground-truth link, "on" requires it (refused otherwise), "off" never grants
     lockstep: str = "auto"
+    # where a card's telemetry inputs come from (mavland.companion.deciders.PolicyDecider): "auto" = the sim
+    # camera's true state (lockstep flights repeat exactly), MAVSDK telemetry for any other camera; "mavsdk" always
+    policy_telemetry: str = "auto"
 
     def __post_init__(self) -> None:
+        if self.policy_telemetry not in TELEMETRY_SOURCES:
+            raise ValueError(f"policy_telemetry = {self.policy_telemetry!r}: use {', '.join(TELEMETRY_SOURCES)}")
         if self.final not in ("land", "descend"):
             raise ValueError(f"final = {self.final!r}: use land or descend")
         if self.on_interrupt not in ON_INTERRUPT:
@@ -599,7 +604,7 @@ class Flight:
                 raise PolicyCardError(f"camera {o.camera} ({size[0]}x{size[1]}) cannot feed the policy: {exc}") from None
         stacker = FrameStacker(pol.obs_spec, src_hfov_deg=None if o.camera == "sim" else self.src.hfov_deg, bgr=self.src.bgr)
         try:
-            self.decider = PolicyDecider(pol, stacker, None if o.offline else self.tel)
+            self.decider = PolicyDecider(pol, stacker, None if o.offline else self.tel, o.policy_telemetry)
         except ValueError as exc:
             raise PolicyCardError(f"{pol.card_path}: {exc}") from None
         log.info("policy %s: obs %s at %.0f Hz, start %.2f m, hand-over below %.2f m; camera %s (hfov %.1f deg)",
@@ -1028,6 +1033,8 @@ class Flight:
         if isinstance(d, ControllerDecider):
             s["controller_stats"] = d.stats()
             s["controller_modes"] = dict(d.modes)
+        elif isinstance(d, PolicyDecider) and d.telemetry_fields:
+            s["policy_telemetry"] = {"source": d.telemetry_source, "fields": list(d.telemetry_fields), **d.stats()}
         return s
 
 

@@ -22,7 +22,7 @@ from mavland import actions as A
 from mavland.observation import telemetry_vector
 from sitl.geometry import quat_yaw
 
-__all__ = ["Decision", "Decider", "PolicyDecider", "ControllerDecider"]
+__all__ = ["Decision", "Decider", "PolicyDecider", "ControllerDecider", "TELEMETRY_SOURCES"]
 
 
 @dataclass
@@ -63,16 +63,25 @@ class Decider:
         return None
 
 
+TELEMETRY_SOURCES = ("auto", "mavsdk")
+
+
 class PolicyDecider(Decider):
-    """A policy card: frame [+ autopilot telemetry] -> `FrameStacker` -> onnxruntime Q-values -> greedy action.
+    """A policy card: frame [+ vehicle telemetry] -> `FrameStacker` -> onnxruntime Q-values -> greedy action.
 
-    A card with telemetry inputs (`policy.telemetry_fields`) reads them at each decision from
-    `telemetry` (the vehicle's MAVSDK `Telemetry`: local NED position and velocity, attitude) through
-    `mavland.observation.telemetry_vector`, the conversion the training env uses; telemetry not yet
-    received (NaN) raises ValueError, like a non-finite Q-value."""
+    A card with telemetry inputs (`policy.telemetry_fields`) gets them at each decision through
+    `mavland.observation.telemetry_vector`, the conversion the training env uses, from
+    `telemetry_source`:
+      "mavsdk"  the vehicle's MAVSDK telemetry (`position_velocity_ned`, `attitude_quaternion`), always;
+      "auto"    the true state the sim camera rendered the frame from (a perfect EKF, as in-process and
+                as the classical controllers' pose in sim: lockstep flights then repeat exactly, since
+                MAVSDK's messages carry no sim time to pair with a frame), and MAVSDK for any other camera.
+    Telemetry not yet received (NaN) raises ValueError, like a non-finite Q-value."""
 
-    def __init__(self, policy: Any, stacker: Any, telemetry: Any | None = None) -> None:
-        self.policy, self.stacker, self.tel = policy, stacker, telemetry
+    def __init__(self, policy: Any, stacker: Any, telemetry: Any | None = None, telemetry_source: str = "auto") -> None:
+        if telemetry_source not in TELEMETRY_SOURCES:
+            raise ValueError(f"telemetry source {telemetry_source!r}: use {' or '.join(TELEMETRY_SOURCES)}")
+        self.policy, self.stacker, self.tel, self.telemetry_source = policy, stacker, telemetry, telemetry_source
         self.telemetry_fields: tuple[str, ...] = tuple(getattr(policy, "telemetry_fields", ()) or ())
         if self.telemetry_fields and telemetry is None:
             raise ValueError(f"the policy takes autopilot telemetry {list(self.telemetry_fields)}; none is available "
@@ -83,19 +92,23 @@ class PolicyDecider(Decider):
         self.land_altitude_m = policy.land_altitude_m
         self.low_altitude_m = policy.low_altitude_m
         self.decision_rate_hz = policy.decision_rate_hz
+        self.telemetry_from: dict[str, int] = {}  # decisions fed from each source ("truth", "mavsdk")
 
     def reset(self) -> None:
         self.stacker.reset()
 
-    def telemetry_now(self) -> np.ndarray | None:
-        """The card's telemetry inputs from the latest vehicle telemetry (None for a camera-only card)."""
+    def telemetry_now(self, frame: Any | None = None) -> np.ndarray | None:
+        """The card's telemetry inputs for a decision on `frame` (None for a camera-only card)."""
         if not self.telemetry_fields:
             return None
-        t = self.tel
-        return telemetry_vector(self.telemetry_fields, t.vel_ned_mps, quat_yaw(t.quat_wxyz), t.pos_ned_m[2])
+        truth = getattr(frame, "truth", None) if self.telemetry_source == "auto" else None
+        src, t = ("truth", truth) if truth is not None else ("mavsdk", self.tel)
+        vec = telemetry_vector(self.telemetry_fields, t.vel_ned_mps, quat_yaw(t.quat_wxyz), t.pos_ned_m[2])
+        self.telemetry_from[src] = self.telemetry_from.get(src, 0) + 1
+        return vec
 
-    def _act(self, image: np.ndarray, visible: bool) -> Decision:
-        tel = self.telemetry_now()
+    def _act(self, image: np.ndarray, visible: bool, frame: Any | None = None) -> Decision:
+        tel = self.telemetry_now(frame)
         q = self.policy.q_values(self.stacker.push(image, tel))
         if not np.all(np.isfinite(q)):
             raise ValueError("non-finite Q-values")
@@ -107,11 +120,14 @@ class PolicyDecider(Decider):
         if frame is None:
             return Decision(None)
         visible = True if frame.marker_visible is None else bool(frame.marker_visible)
-        return self._act(frame.image, visible)
+        return self._act(frame.image, visible, frame)
 
     def reset_stack(self, frame: Any | None) -> Decision | None:
         self.stacker.reset()
-        return None if frame is None else self._act(frame.image, True)
+        return None if frame is None else self._act(frame.image, True, frame)
+
+    def stats(self) -> dict | None:
+        return {"telemetry_from": dict(self.telemetry_from)} if self.telemetry_fields else None
 
 
 class ControllerDecider(Decider):
