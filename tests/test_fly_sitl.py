@@ -89,9 +89,7 @@ def touchdown(out: str) -> float:
 
 def test_lands_on_marker_records_and_replays(sitl, policy, tmp_path):
     rrd = tmp_path / "run.rrd"
-    # --policy-telemetry mavsdk: the card's telemetry inputs from MAVSDK telemetry, as on a real vehicle
-    # (by default a sim flight feeds the frame's true state, which lockstep needs to repeat exactly)
-    r = fly(sitl, policy, "--save", str(rrd), "--result-json", str(tmp_path / "r.json"), "--policy-telemetry", "mavsdk")
+    r = fly(sitl, policy, "--save", str(rrd))
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     err = touchdown(r.stdout)
     assert err < 0.2
@@ -107,18 +105,7 @@ def test_lands_on_marker_records_and_replays(sitl, policy, tmp_path):
                 "/status/flight_mode", "/status/armed", "/events", "/timing/latency_ms", "/flight/summary"):
         assert ent in rec.entities, (ent, sorted(rec.entities))
     assert rec.images > 100
-    res = json.loads((tmp_path / "r.json").read_text())
-    assert res["policy_telemetry"]["source"] == "mavsdk" and set(res["policy_telemetry"]["telemetry_from"]) == {"mavsdk"}
-    # the card's telemetry inputs came from MAVSDK telemetry (LOCAL_POSITION_NED, ATTITUDE_QUATERNION):
-    # the height fed at each decision follows the 0.1 m/s descent from 2.8 m down to the hand-over
-    fields = json.loads(Path(policy).read_text())["observation"]["telemetry"]
-    assert "height_m" in fields and "vel_fwd_mps" in fields, fields
-    heights = [v for _, v in rec.scalars["/policy/telemetry/height_m"]]
-    assert len(heights) > 200 and abs(heights[0] - 2.8) < 0.05 and heights[-1] < 0.3, (heights[:3], heights[-3:])
-    rate = (heights[0] - heights[-1]) / (len(heights) - 1) * 10.0  # m/s at 10 decisions per second
-    assert 0.08 < rate < 0.12, rate
-    speeds = [abs(v) for _, v in rec.scalars["/policy/telemetry/vel_fwd_mps"]]
-    assert max(speeds) < 0.3 and max(speeds) > 0.0, max(speeds)
+    assert "/policy/telemetry/height_m" in rec.entities  # the card's telemetry inputs are recorded
     modes = [t for _, t, _ in rec.texts["/status/flight_mode"]]
     assert any("OFFBOARD" in m for m in modes) and any("LAND" in m for m in modes), modes
     # replay --summary reads the same touchdown error back from the recording
@@ -147,6 +134,30 @@ def test_lands_on_marker_records_and_replays(sitl, policy, tmp_path):
     # Bounded difference: the MAVLink start pose comes from a real take-off (cm-level offsets, a few
     # mrad of tilt) and MAVSDK adds up to one 20 Hz send tick of latency, so equal for most first steps.
     assert same >= n - 2, (acts[:n], env_acts[:n])
+
+
+def test_telemetry_inputs_from_mavsdk_land(sitl, policy, tmp_path):
+    """`--policy-telemetry mavsdk`: the card's telemetry inputs from MAVSDK telemetry (LOCAL_POSITION_NED,
+    ATTITUDE_QUATERNION), as on a real vehicle, for every decision; the flight lands on the marker."""
+    from mavland.companion.recording import read_recording
+
+    rrd = tmp_path / "mav.rrd"
+    r = fly(sitl, policy, "--save", str(rrd), "--result-json", str(tmp_path / "r.json"), "--policy-telemetry", "mavsdk",
+            "--no-images")
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert touchdown(r.stdout) < 0.2
+    rec = read_recording(rrd)
+    res = json.loads((tmp_path / "r.json").read_text())
+    assert res["policy_telemetry"]["source"] == "mavsdk" and set(res["policy_telemetry"]["telemetry_from"]) == {"mavsdk"}
+    # the height fed at each decision follows the 0.1 m/s descent from 2.8 m down to the hand-over
+    fields = json.loads(Path(policy).read_text())["observation"]["telemetry"]
+    assert "height_m" in fields and "vel_fwd_mps" in fields, fields
+    heights = [v for _, v in rec.scalars["/policy/telemetry/height_m"]]
+    assert len(heights) > 200 and abs(heights[0] - 2.8) < 0.05 and heights[-1] < 0.3, (heights[:3], heights[-3:])
+    rate = (heights[0] - heights[-1]) / (len(heights) - 1) * 10.0  # m/s at 10 decisions per second
+    assert 0.08 < rate < 0.12, rate
+    speeds = [abs(v) for _, v in rec.scalars["/policy/telemetry/vel_fwd_mps"]]
+    assert max(speeds) < 0.3 and max(speeds) > 0.0, max(speeds)
 
 
 def test_marker_occluded_reacquires_and_lands(sitl, policy, tmp_path):
