@@ -56,7 +56,9 @@ _LIMIT = 1 << SEED_BITS
 CARD_REPORT_SEED = 2027
 CARD_REPORT_EPISODES = 500
 # `mavland eval --seed T` values read while tuning recipes (docs, sweeps, suites): not report seeds.
-DEVELOPMENT_SEEDS = (0, 1, 7, 18101)  # 18101: read while choosing the 12-minute recipe (docs/TRAINING.md)
+# 18101: read while choosing the 12-minute recipe; 19101: the precision ablations; 19201: their diagnostics
+# (tools/q_diagnostics.py); docs/TRAINING.md
+DEVELOPMENT_SEEDS = (0, 1, 7, 18101, 19101, 19201)
 
 
 class Purpose(IntEnum):
