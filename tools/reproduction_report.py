@@ -143,11 +143,19 @@ def plot_trajectories(flights: list[dict], title: str, out_png: Path, marker_ne=
     plt.close(fig)
 
 
+def _n_step(runs: list[Path]) -> str:
+    """"N-step" from the runs' own config.toml (the label says what the runs used), "mixed" if they differ."""
+    import tomllib
+
+    ns = {tomllib.loads((r / "config.toml").read_text()).get("n_step") for r in runs if (r / "config.toml").exists()}
+    return f"{ns.pop()}-step" if len(ns) == 1 else "mixed n-step"
+
+
 def main() -> None:
     logging.getLogger("tensorboard").setLevel(logging.ERROR)  # the purge notice on resumed runs is expected
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--ddqn", nargs="*", type=Path, default=[], help="DDQN + dueling run directories (the shipped recipe, 3-step)")
-    ap.add_argument("--dqn", nargs="*", type=Path, default=[], help="DQN run directories (--no-double --no-dueling, 3-step)")
+    ap.add_argument("--ddqn", nargs="*", type=Path, default=[], help="DDQN + dueling run directories (the shipped recipe)")
+    ap.add_argument("--dqn", nargs="*", type=Path, default=[], help="DQN run directories (--no-double --no-dueling)")
     ap.add_argument("--group", action="append", default=[], metavar="LABEL=DIR[,DIR...]",
                     help="a further group of run directories for the curves (e.g. 1-step variants)")
     ap.add_argument("--policy", type=Path, help="policy card whose network flies the trajectory figures")
@@ -156,7 +164,7 @@ def main() -> None:
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     report: dict = {}
-    groups = {"DDQN + dueling, 3-step": args.ddqn, "DQN, 3-step": args.dqn}
+    groups = {f"DDQN + dueling, {_n_step(args.ddqn)}": args.ddqn, f"DQN, {_n_step(args.dqn)}": args.dqn}
     for g in args.group:
         label, _, dirs = g.partition("=")
         if not dirs:
