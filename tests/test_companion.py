@@ -141,7 +141,10 @@ def test_recorded_video_drives_the_pipeline_offline(tmp_path):
     assert json.loads(shipped.read_text())["observation"]["telemetry"], "the shipped card takes telemetry inputs"
     ref = subprocess.run([sys.executable, "-m", "mavland", "fly", "--offline", "--camera", str(vid), "--hfov", str(hfov),
                           "--policy", str(shipped)], cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert ref.returncode == 2 and "ddqn_camera_only.json" in ref.stderr, (ref.returncode, ref.stderr[-2000:])
+    from sitl.errors import ExitCode
+
+    # a card problem before arming: REFUSED (docs/COMPANION.md, exit codes), naming the camera-only card
+    assert ref.returncode == ExitCode.REFUSED and "ddqn_camera_only.json" in ref.stderr, (ref.returncode, ref.stderr[-2000:])
     from mavland.companion.recording import read_recording, summarize
 
     s = summarize(read_recording(rrd))
