@@ -114,7 +114,7 @@ def test_card_validates_and_mismatches_are_listed(card, tmp_path):
 
 def test_recorded_video_drives_the_pipeline_offline(tmp_path):
     """A recorded video through a camera-only card (an offline replay has no autopilot telemetry); a card
-    with telemetry inputs is refused with one line naming the camera-only card."""
+    with telemetry inputs is refused (exit 3) naming the camera-only card."""
     import cv2
 
     from sitl.render import CameraRenderer, Scene
