@@ -81,8 +81,15 @@ def test_controller_names_come_from_the_registry():
     from mavland.controller_registry import CONTROLLERS, companion_controllers
 
     assert set(companion_controllers()) == {"aruco-pbvs", "aruco-pbvs-quantised", "precland"}
+    from mavland.controller_registry import MavlinkOnlyControllerError
+
     for name, info in CONTROLLERS.items():
-        assert callable(info.resolve()), name
+        if info.sitl_only:  # only through MAVLink: no in-process factory, and resolving says so
+            assert info.factory is None, name
+            with pytest.raises(MavlinkOnlyControllerError):
+                info.resolve()
+        else:
+            assert callable(info.resolve()), name
     offenders = [f"{_rel(p)}:{line}" for p in (ROOT / "mavland").rglob("*.py") if _rel(p) != "mavland/controller_registry.py"
                  for line, v in _code_literals(p) if isinstance(v, tuple) and "aruco-pbvs" in v]
     offenders += [f"{_rel(p)}" for p in (ROOT / "mavland").rglob("*.py")
