@@ -60,7 +60,14 @@ from gymnasium import spaces
 
 from mavland import actions as A
 from mavland import task as T
-from mavland.observation import FRAMES_KEY, TELEMETRY_KEY, FrameStacker, ObservationSpec, telemetry_vector
+from mavland.observation import (
+    FRAMES_KEY,
+    TELEMETRY_KEY,
+    FrameStacker,
+    ObservationSpec,
+    telemetry_fields,
+    telemetry_vector,
+)
 from mavland.task import OUTCOMES, Outcome, landing_bonus, landing_reward  # re-exported: the env's outcomes and reward
 from sitl.camera import MAX_IMAGE_PX, CameraConfig
 from sitl.errors import ConfigError
@@ -174,13 +181,10 @@ class LandingEnvConfig:
         if not isinstance(self.grayscale, (bool, np.bool_)):
             raise ConfigError(f"landing_env.grayscale: got {self.grayscale!r}; must be true or false")
         _int("frame_stack", self.frame_stack, 1)
-        from mavland.observation import TELEMETRY_FIELDS
-
-        tel = self.telemetry
-        if isinstance(tel, str) or not isinstance(tel, (list, tuple)) or any(t not in TELEMETRY_FIELDS for t in tel) \
-                or len(set(tel)) != len(tel):
-            raise ConfigError(f"landing_env.telemetry: got {tel!r}; a list of distinct names from {', '.join(TELEMETRY_FIELDS)}")
-        object.__setattr__(self, "telemetry", tuple(tel))
+        try:
+            object.__setattr__(self, "telemetry", telemetry_fields(self.telemetry, "landing_env.telemetry"))
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
         _num("start_altitude_m", self.start_altitude_m, lo=0.0, lo_open=True, hi=50.0)
         if self.start_offset_ne_m is not None:
             object.__setattr__(self, "start_offset_ne_m", _pair("start_offset_ne_m", self.start_offset_ne_m))

@@ -38,7 +38,7 @@ import numpy as np
 
 __all__ = [
     "ObservationSpec", "preprocess", "FrameStacker", "LAYOUT", "SPEC_VERSION", "TELEMETRY_FIELDS",
-    "FRAMES_KEY", "TELEMETRY_KEY", "telemetry_vector", "split_observation", "stack_observations",
+    "FRAMES_KEY", "TELEMETRY_KEY", "telemetry_fields", "telemetry_vector", "split_observation", "stack_observations",
 ]
 
 LAYOUT = "stack_chw"  # (frame_stack*C, H, W), oldest frame first, RGB or luma channels
@@ -53,6 +53,14 @@ TELEMETRY_FIELDS: dict[str, tuple[float, str]] = {
     "vel_down_mps": (0.3, "vertical velocity, down positive, m/s"),
     "height_m": (3.0, "height above the take-off point (local NED -down), m"),
 }
+
+
+def telemetry_fields(value: Any, what: str = "observation.telemetry") -> tuple[str, ...]:
+    """`value` as a tuple of distinct TELEMETRY_FIELDS names, or ValueError naming `what` (the one check)."""
+    if isinstance(value, str) or not isinstance(value, (list, tuple)) or any(t not in TELEMETRY_FIELDS for t in value) \
+            or len(set(value)) != len(value):
+        raise ValueError(f"{what}: got {value!r}; a list of distinct names from {', '.join(TELEMETRY_FIELDS)}")
+    return tuple(value)
 
 
 def telemetry_vector(fields_: tuple[str, ...], vel_ned_mps, yaw_rad: float, pos_down_m: float) -> np.ndarray:
@@ -96,11 +104,7 @@ class ObservationSpec:
     telemetry: tuple[str, ...] = ()  # TELEMETRY_FIELDS names fed beside the frames; () = camera only (the paper)
 
     def __post_init__(self) -> None:
-        tel = tuple(self.telemetry) if isinstance(self.telemetry, (list, tuple)) else self.telemetry
-        if not isinstance(tel, tuple) or any(t not in TELEMETRY_FIELDS for t in tel) or len(set(tel)) != len(tel):
-            raise ValueError(f"observation.telemetry: got {self.telemetry!r}; a list of distinct names from "
-                             f"{', '.join(TELEMETRY_FIELDS)}")
-        object.__setattr__(self, "telemetry", tel)
+        object.__setattr__(self, "telemetry", telemetry_fields(self.telemetry))
         for name in ("width_px", "height_px", "frame_stack"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0:
