@@ -17,7 +17,8 @@ Reward       eq. (8) each step, r = MAX_R * (z / init_z) * alpha - d * beta, wit
              ground after the step, init_z = start_altitude_m, d = horizontal distance CG ->
              marker centre (m). Optional precision terms (off by default, the paper's reward):
              `landing_bonus` graded by touchdown error on landing, and potential-based shaping
-             `shaping_gamma * Phi(s') - Phi(s)` with Phi = -shaping_weight * d (0 at a terminal).
+             `shaping_gamma * Phi(s') - Phi(s)` with Phi = -shaping_weight * d (0 at a terminal), and
+             a per-step `centring_reward * max(0, 1 - d / centring_radius_m)` while flying or landing.
 Termination, checked in this order after each step:
   left_cube   z < low_altitude_m (0.53 m, the paper's threshold) and the CG is outside the cube
               |x|, |y| <= cube_half_width_m (0.15 m) around the marker centre, in the marker's
@@ -165,6 +166,11 @@ class LandingEnvConfig:
     # the terminal state, so it changes no optimal policy when shaping_gamma is the learner's gamma)
     shaping_weight: float = 0.0
     shaping_gamma: float = 1.0
+    # each step that does not end the episode badly (flying or landed): + centring_reward *
+    # max(0, 1 - d / centring_radius_m): pays for being over the marker all the way down. Positive, so
+    # unlike a larger beta it never makes ending the episode early (-10 / -5) worth more than flying on.
+    centring_reward: float = 0.0
+    centring_radius_m: float = 0.05
     marker_lost_rule: str = "center"  # "center" or "all_corners" (sitl.render.CameraRenderer)
     max_steps: int = T.MAX_STEPS
     # disturbances (per episode, drawn from the env's np_random)
@@ -200,6 +206,8 @@ class LandingEnvConfig:
         _num("landing_bonus_radius_m", self.landing_bonus_radius_m, lo=0.0, lo_open=True, hi=10.0)
         _num("shaping_weight", self.shaping_weight, lo=0.0, hi=1000.0)
         _num("shaping_gamma", self.shaping_gamma, lo=0.0, hi=1.0)
+        _num("centring_reward", self.centring_reward, lo=0.0, hi=100.0)
+        _num("centring_radius_m", self.centring_radius_m, lo=0.0, lo_open=True, hi=10.0)
         _num("low_altitude_m", self.low_altitude_m, lo=0.0)
         _num("cube_half_width_m", self.cube_half_width_m, lo=0.0, lo_open=True)
         _num("land_altitude_m", self.land_altitude_m, lo=0.0)
@@ -476,6 +484,8 @@ class LandingEnv(gym.Env):
             reward, terminated, outcome = cfg.marker_lost_penalty, True, Outcome.MARKER_LOST
         else:
             reward = self._eq8(z, d)
+        if outcome in (None, Outcome.LANDED):
+            reward += landing_bonus(d, cfg.centring_reward, cfg.centring_radius_m)  # the same graded form
         if cfg.shaping_weight > 0.0:  # Phi(s) = -w d; Phi(terminal) = 0
             reward += (0.0 if terminated else -cfg.shaping_gamma * cfg.shaping_weight * d) + cfg.shaping_weight * self._d
         self._d = d

@@ -101,7 +101,7 @@ def config_to_toml(cfg: TrainConfig) -> str:
     return "\n".join(lines) + "\n"
 
 
-def make_env(cfg: TrainConfig, preset: str, distribution: str = "") -> gym.Env:
+def make_env(cfg: TrainConfig, preset: str, distribution: str = "", key: str = "train_distribution") -> gym.Env:
     """The training / eval env: `gymnasium.make(env_id, preset=..., **cfg.env)`, or with `distribution`
     (a training distribution's name or path) a `mavland.train_distribution.DistributionEnv`."""
     if distribution:
@@ -109,9 +109,10 @@ def make_env(cfg: TrainConfig, preset: str, distribution: str = "") -> gym.Env:
 
         dist = load_distribution(distribution)
         if dist.base != preset:
-            raise ValueError(f"config key 'train_distribution' = {distribution!r}: its base preset {dist.base!r} differs "
-                             f"from env_preset {preset!r}; set env_preset = {dist.base!r}, or train_distribution = \"\" "
-                             "to train on the plain preset")
+            preset_key = "env_preset" if key == "train_distribution" else "eval_preset"
+            raise ValueError(f"config key {key!r} = {distribution!r}: its base preset {dist.base!r} differs "
+                             f"from {preset_key} {preset!r}; set {preset_key} = {dist.base!r}, or {key} = \"\" "
+                             "to use the plain preset")
         return DistributionEnv(dist, cfg.env)
     if cfg.env_id.startswith("mavland/"):
         import mavland.landing_env  # noqa: F401 - registers mavland/Landing-v0
@@ -249,7 +250,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
     # --- env
     env = make_env(cfg, cfg.env_preset, cfg.train_distribution)
     # greedy evaluations run up to EVAL_BATCH episodes side by side (see evaluate_greedy)
-    eval_envs = [make_env(cfg, cfg.eval_preset) for _ in range(min(EVAL_BATCH, max(cfg.eval_episodes, cfg.final_eval_episodes)))]
+    eval_envs = [make_env(cfg, cfg.eval_preset, cfg.eval_distribution, "eval_distribution") for _ in range(min(EVAL_BATCH, max(cfg.eval_episodes, cfg.final_eval_episodes)))]
     obs_space = env.observation_space
     telemetry_fields: tuple[str, ...] = ()
     if isinstance(obs_space, gym.spaces.Dict):  # frames + telemetry (mavland.observation)

@@ -40,6 +40,10 @@ class TrainConfig:
     # (else training refuses to start, naming both).
     train_distribution: str = ""
     eval_preset: str = "randomized"  # preset of the periodic and final greedy evaluation
+    # the periodic evals' and the final judge's episodes drawn from a distribution (as train_distribution;
+    # its base must equal eval_preset); "" = plain eval_preset episodes. A robust card is picked on the
+    # disturbances it must fly in, not on clean frames (docs/TRAINING.md).
+    eval_distribution: str = ""
     env: dict[str, Any] = field(default_factory=dict)  # overrides of LandingEnvConfig fields (train and eval)
     obs_layout: str = "auto"  # "auto": read from the env; else one of agent.OBS_LAYOUTS
     # --- algorithm (paper's improved DQN = double + dueling; paper's baseline = both false)
@@ -148,12 +152,17 @@ class TrainConfig:
             raise bad("net_size", f"must be one of {sorted(NET_SIZES)}")
         if self.obs_layout != "auto" and self.obs_layout not in OBS_LAYOUTS:
             raise bad("obs_layout", f"must be 'auto' or one of {OBS_LAYOUTS}")
-        if self.train_distribution:
+        for key in ("train_distribution", "eval_distribution"):
+            if not getattr(self, key):
+                continue
             from mavland.train_distribution import load_distribution
 
             if not self.env_id.startswith("mavland/"):
-                raise bad("train_distribution", f"needs a mavland env, not env_id {self.env_id!r}")
-            load_distribution(self.train_distribution)  # DistributionError (a ValueError) naming file and key
+                raise bad(key, f"needs a mavland env, not env_id {self.env_id!r}")
+            try:
+                load_distribution(getattr(self, key))
+            except ValueError as exc:  # DistributionError: names the file and the key inside it
+                raise bad(key, str(exc)) from None
             # (its base preset must equal env_preset: checked where the env is built, train.make_env)
         if self.buffer_size < 4 * (self.batch_size + 8):
             raise bad("buffer_size", f"must be >= {4 * (self.batch_size + 8)} for batch_size={self.batch_size}")

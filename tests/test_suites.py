@@ -68,6 +68,41 @@ def test_shipped_suites_set_what_they_claim():
     assert p.start_offset_ne_m == (0.5, 0.3) and p.start_yaw_deg == 0.0
 
 
+RANDOMIZED_SUITES = ("randomized_wind", "randomized_image", "randomized_latency", "randomized_marker",
+                     "randomized_altitude", "randomized_all")
+
+
+def test_randomized_start_suites_apply_each_disturbance():
+    suites = {n: load_suite(n) for n in RANDOMIZED_SUITES}
+    seeds = {s.seed for s in suites.values()} | {load_suite(n).seed for n in REQUIRED}
+    assert len(seeds) == len(RANDOMIZED_SUITES) + len(REQUIRED)  # no two suites share episodes
+    for s in suites.values():
+        assert s.episodes >= 100 * len(s.conditions), s.name  # >= 100 episodes per condition
+        for c in s.conditions:  # randomized starts: anywhere in the view cone, any heading
+            assert c.env_config.start_offset_ne_m is None and c.env_config.start_yaw_deg is None, (s.name, c.name)
+    wind = [c.env_config for c in suites["randomized_wind"].conditions]
+    assert max(w.wind_speed_range_mps[1] for w in wind) == 1.5 and any(w.wind_gust_std_mps > 0 for w in wind)
+    fx = {c.name: c.env_config.image_effects for c in suites["randomized_image"].conditions}
+    assert fx["motion-blur-strong"].motion_blur_px > fx["motion-blur"].motion_blur_px > 0
+    assert fx["defocus-strong"].defocus_radius_px > fx["defocus"].defocus_radius_px > 0
+    assert fx["noise-strong"].noise_sigma > fx["noise"].noise_sigma > 0
+    assert fx["dim"].brightness_offset_range[1] < 0 and fx["low-contrast"].contrast_gain_range[1] < 1
+    c = fx["combined"]
+    assert c.noise_sigma > 0 and c.motion_blur_px > 0 and c.defocus_radius_px > 0 and c.contrast_gain_range[1] < 1
+    lat = sorted(c.env_config.image_effects.latency_frames for c in suites["randomized_latency"].conditions)
+    assert lat == [1, 2]
+    worlds = [c.env_config.world for c in suites["randomized_marker"].conditions]
+    assert {w.marker.size_m for w in worlds} == {0.4, 0.5, 0.6}
+    assert {w.ground.texture for w in worlds} == {"grass", "asphalt", "checker", "tiles", "plain", "noise"}
+    assert any(w.marker.yaw_deg == 45.0 for w in worlds)
+    alts = sorted(c.env_config.start_altitude_m for c in suites["randomized_altitude"].conditions)
+    assert alts == [2.0, 3.5]
+    (a,) = suites["randomized_all"].conditions
+    e = a.env_config
+    assert e.wind_gust_std_mps > 0 and e.image_effects.latency_frames == 1 and e.image_effects.motion_blur_px > 0
+    assert e.world.ground.texture == "grass" and e.world.marker.size_m == 0.4
+
+
 def test_good_file_parses(tmp_path):
     s = load_suite(_write(tmp_path, GOOD))
     a, b = s.conditions

@@ -96,5 +96,11 @@ def test_train_config_points_to_a_distribution_and_refuses_a_conflicting_preset(
     with pytest.raises(ValueError, match="'train_distribution'.*base preset 'randomized' differs from env_preset 'paper'"):
         train(load_config("configs/ddqn.toml", ["env_preset=paper"]), tmp_path / "run", progress=False)
     assert not (tmp_path / "run" / "checkpoint.pt").exists()
+    with pytest.raises(ValueError, match="'eval_distribution'.*base preset 'randomized' differs from eval_preset 'paper'"):
+        train(load_config("configs/ddqn.toml", ["eval_distribution='robust'", "eval_preset='paper'"]), tmp_path / "run2",
+              progress=False)
+    assert not (tmp_path / "run2" / "checkpoint.pt").exists()
     with pytest.raises(ValueError, match="no such distribution file"):
         load_config(None, ["train_distribution=" + str(DISTRIBUTIONS_DIR / "missing.toml")])
+    with pytest.raises(ValueError, match="eval_distribution.*no such distribution file"):
+        load_config(None, ["eval_distribution=" + str(DISTRIBUTIONS_DIR / "missing.toml")])
