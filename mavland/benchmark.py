@@ -348,7 +348,8 @@ def _fly_here(opts: Any, log_path: Path, timeout_s: float) -> str | None:
     """`mavland fly` in this process (the worker imported the companion once): its log lines and
     prints go to `log_path`. After `timeout_s` wall seconds the flight is stopped as by a SIGTERM
     (`Flight.request_stop`: it sends LAND, waits for the landing and writes its result) and "timeout"
-    is returned; a flight that still has not finished FLY_STOP_GRACE_S later is cancelled (no result)."""
+    is returned; a flight that still has not finished FLY_STOP_GRACE_S later is cancelled, which the flight
+    handles as a second stop (it stops waiting for the autopilot and writes its result)."""
     import asyncio
     import contextlib
     import logging

@@ -208,6 +208,41 @@ def _run_flight(sitl: SitlProcess, tmp: Path, patch) -> dict:
     return asyncio.run(go())
 
 
+def test_a_cancel_from_outside_lands_like_sigterm(tmp_path):
+    """A caller cancelling `Flight.run` (a harness's timeout) gets the way out of a first SIGTERM: LAND,
+    the landing watched to the ground, the result final; then the cancel reaches the caller."""
+    from mavland.companion.app import Flight, FlyOptions
+
+    with _sitl() as sitl:
+        async def go() -> tuple[bool, dict]:
+            f = Flight(FlyOptions(policy=str(POLICY), connect=companion_url(sitl.instance), log_images=False,
+                                  save=str(tmp_path / "x.rrd")))
+            task = asyncio.create_task(f.run())
+            orig = f.run_state_descend
+
+            async def descend_then_cancelled():
+                asyncio.get_running_loop().call_later(1.0, task.cancel)
+                return await orig()
+
+            f.run_state_descend = descend_then_cancelled
+            cancelled = False
+            try:
+                await task
+            except asyncio.CancelledError:
+                cancelled = True
+            finally:
+                f.flog.close()
+                await f.close()
+            return cancelled, {"code": f.code, **f.summary()}
+
+        cancelled, res = asyncio.run(go())
+        text = _settled(sitl)
+    assert cancelled, res
+    assert res["outcome"] == "interrupted" and res["signal"] is None and res["code"] == 130, res
+    assert "DESCEND->SAFE_LAND" in res["states"] and res["states"][-1] == "SAFE_LAND->INTERRUPTED", res["states"]
+    assert res["touched_down"] is True and "disarmed" in text.lower(), res
+
+
 def test_exception_in_the_air_lands(tmp_path):
     with _sitl() as sitl:
         def patch(f):

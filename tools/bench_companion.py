@@ -166,9 +166,9 @@ def bench_flight(card: Path, soak_s: float, speed: float, instance: int) -> dict
             async def descend():  # time-stamp every setpoint the loop sends
                 orig_send = c.vehicle.send_velocity_body
 
-                def send(vx, vy, vz):
+                async def send(vx, vy, vz):
                     ticks.append(time.perf_counter())
-                    orig_send(vx, vy, vz)
+                    await orig_send(vx, vy, vz)
 
                 c.vehicle.send_velocity_body = send
                 try:
@@ -188,7 +188,7 @@ def bench_flight(card: Path, soak_s: float, speed: float, instance: int) -> dict
         lat = c.latencies_ms
         period_wall = 0.1 / speed
         gaps = np.diff(ticks) if len(ticks) > 1 else np.array([])
-        budget_ms = 2.0
+        budget_ms = 5.0  # the control-loop goal: p99 frame-in -> setpoint-out <= 5 ms at 10 Hz (docs/COMPANION.md)
         res.update({
             "soak_sim_s": soak_s, "sitl_speed": speed, "wall_s": round(wall, 1), "decisions": c.steps,
             "frame_in_to_setpoint_out_ms_p50": pct(lat, 50), "frame_in_to_setpoint_out_ms_p99": pct(lat, 99),

@@ -36,152 +36,35 @@ disarmed on the ground.
 from __future__ import annotations
 
 import asyncio
-import enum
 import json
 import logging
 import math
 import os
 import signal
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from mavland import actions as A
 from mavland.companion.card_check import validate_card
-from mavland.companion.deciders import TELEMETRY_SOURCES, ControllerDecider, Decider, Decision, PolicyDecider
-from mavland.companion.failsafes import AbortAction, CommandKind, FailsafeMonitor, FailsafeParams, Observation, State
-from mavland.companion.frame_sources import Fault, FrameSource, open_frame_source
-from mavland.companion.lockstep import LockstepClient
+from mavland.companion.deciders import ControllerDecider, Decider, Decision, PolicyDecider
+from mavland.companion.failsafes import AbortAction, CommandKind, FailsafeMonitor, Observation, State
+from mavland.companion.frame_sources import FrameSource, open_frame_source
+from mavland.companion.lockstep import LOCKSTEP_FRAME_WAIT_S, SITL_SILENT_S, TELEMETRY_CATCHUP_S, LockstepClient
+from mavland.companion.options import FlyOptions
+from mavland.companion.precland import run_precland
 from mavland.companion.rerun_log import FlightLog
+from mavland.companion.states import LET_FINISH, SIGNAL_CODES, TERMINAL, TRANSITIONS, FlightError, FlightState, S
 from mavland.companion.vehicle import GROUND_ALTITUDE_M, Telemetry, Vehicle, VehicleError
 from mavland.observation import FrameStacker
 from mavland.policy_runtime import PolicyCardError, load_policy
 from sitl.errors import ConfigError, ExitCode
-from sitl.ports import companion_url, instance_for_url, px4_ports
+from sitl.ports import instance_for_url, px4_ports
 
 log = logging.getLogger(__name__)
 
 RESULT_SCHEMA = "mavland.flight-result/1"  # `mavland fly --result-json`: `Flight.summary` + this tag
-ON_INTERRUPT = ("land", "hold", "rtl")
-LOCKSTEP_MODES = ("auto", "on", "off")
-# In lockstep the next frame comes as soon as the SITL has stepped one period (milliseconds); wait
-# up to the SITL's own grant timeout plus a margin before calling the frame missing.
-LOCKSTEP_FRAME_WAIT_S = 3.0
-# The SITL's ground-truth clock silent this long (wall): it is gone or stopped. In lockstep the
-# telemetry-age timer runs on that clock, so this is how a lockstep flight notices a lost SITL.
-SITL_SILENT_S = 2.0
-TELEMETRY_CATCHUP_S = 0.2  # lockstep: wall seconds a grant waits for MAVSDK's telemetry to catch up
-
-
-class FlightError(RuntimeError):
-    """A flight step failed; `code` is the exit code it means (`ExitCode`)."""
-
-    def __init__(self, msg: str, code: int = ExitCode.ERROR) -> None:
-        super().__init__(msg)
-        self.code = code
-
-
-class FlightState(enum.Enum):
-    PREPARE = "prepare"
-    CONNECT = "connect"
-    HEALTH = "health"
-    ARM = "arm"
-    TAKEOFF = "takeoff"
-    OFFBOARD = "offboard"
-    DESCEND = "descend"
-    HANDOVER = "handover"
-    PRECLAND = "precland"  # --controller precland: the autopilot's precision landing flies (mavland/companion/precland.py)
-    ABORT = "abort"
-    SAFE_LAND = "safe_land"
-    SAFE_DISARM = "safe_disarm"
-    # terminal
-    LANDED = "landed"
-    ABORTED = "aborted"
-    REFUSED = "refused"
-    LINK_LOST = "link_lost"
-    TAKEOVER = "takeover"
-    INTERRUPTED = "interrupted"
-    FAILED = "failed"
-
-
-S = FlightState
-TERMINAL = frozenset({S.LANDED, S.ABORTED, S.REFUSED, S.LINK_LOST, S.TAKEOVER, S.INTERRUPTED, S.FAILED})
-_OUT = frozenset({S.INTERRUPTED, S.FAILED, S.LINK_LOST})  # every state may end in these
-TRANSITIONS: dict[FlightState, frozenset[FlightState]] = {
-    S.PREPARE: frozenset({S.CONNECT, S.REFUSED}) | _OUT,
-    S.CONNECT: frozenset({S.HEALTH}) | _OUT,
-    S.HEALTH: frozenset({S.ARM, S.REFUSED}) | _OUT,
-    S.ARM: frozenset({S.TAKEOFF, S.OFFBOARD, S.PRECLAND, S.SAFE_DISARM, S.TAKEOVER}) | _OUT,  # OFFBOARD: already airborne
-    S.TAKEOFF: frozenset({S.OFFBOARD, S.PRECLAND, S.SAFE_LAND, S.SAFE_DISARM, S.TAKEOVER}) | _OUT,
-    S.PRECLAND: frozenset({S.LANDED, S.SAFE_LAND, S.SAFE_DISARM, S.TAKEOVER}) | _OUT,
-    S.OFFBOARD: frozenset({S.DESCEND, S.SAFE_LAND, S.SAFE_DISARM, S.TAKEOVER}) | _OUT,
-    S.DESCEND: frozenset({S.HANDOVER, S.ABORT, S.SAFE_LAND, S.SAFE_DISARM, S.TAKEOVER}) | _OUT,
-    S.HANDOVER: frozenset({S.LANDED, S.SAFE_LAND, S.SAFE_DISARM, S.TAKEOVER}) | _OUT,
-    S.ABORT: frozenset({S.ABORTED, S.SAFE_DISARM}) | _OUT,
-    S.SAFE_LAND: frozenset({S.SAFE_DISARM}) | _OUT,
-    S.SAFE_DISARM: _OUT,
-}
-# States whose work is the autopilot's already (LAND / RTL / HOLD in progress): a first signal
-# lets them finish, a second one stops waiting.
-_LET_FINISH = frozenset({S.ABORT, S.SAFE_LAND, S.SAFE_DISARM})
-_SIGNAL_CODES = {signal.SIGINT: ExitCode.INTERRUPTED, signal.SIGTERM: ExitCode.TERMINATED, signal.SIGHUP: ExitCode.HANGUP}
-
-
-@dataclass
-class FlyOptions:
-    policy: str | None = None  # a policy card, or ...
-    controller: str | None = None  # ... a classical controller (mavland.controller_registry)
-    takeoff_alt_m: float | None = None  # controller only: take-off altitude (default: mavland.task.START_ALTITUDE_M)
-    connect: str = companion_url(0)
-    camera: str = "sim"
-    calibration: str | None = None
-    hfov_deg: float | None = None
-    world: str | None = None
-    save: str | None = None
-    spawn_viewer: bool = False
-    gt_port: int | None = None  # default: the ground-truth port of the SITL instance of `connect` (sitl.ports)
-    failsafe: FailsafeParams = field(default_factory=FailsafeParams)
-    faults: list[Fault] = field(default_factory=list)
-    final: str = "land"  # "land" (hand over to AUTO.LAND) | "descend" (keep descending in offboard)
-    on_interrupt: str = "land"  # in the air on a signal / error: "land" | "hold" | "rtl"
-    connect_timeout_s: float = 20.0  # wall
-    health_timeout_s: float = 30.0  # wall
-    stabilise_s: float = 1.0  # sim
-    max_flight_s: float = 150.0  # sim seconds of policy control before giving up (-> LAND)
-    land_timeout_s: float = 60.0  # wall seconds waiting for disarm after LAND / RTL
-    frame_wait_s: float = 0.3  # wall seconds to wait for a frame / ground-truth sample
-    threads: int = 1
-    result_json: str | None = None  # write the flight result (`Flight.summary`) here as JSON
-    log_images: bool = True
-    offline: bool = False  # no vehicle: a recorded video drives the pipeline
-    # lockstep with the SITL (sitl.lockstep; sim camera only): "auto" joins when the SITL announces
-    # it on the ground-truth link, "on" requires it (refused otherwise), "off" never grants
-    lockstep: str = "auto"
-    # where a card's telemetry inputs come from (mavland.companion.deciders.PolicyDecider): "auto" = the sim
-    # camera's true state (lockstep flights repeat exactly), MAVSDK telemetry for any other camera; "mavsdk" always
-    policy_telemetry: str = "auto"
-
-    def __post_init__(self) -> None:
-        if self.policy_telemetry not in TELEMETRY_SOURCES:
-            raise ValueError(f"policy_telemetry = {self.policy_telemetry!r}: use {', '.join(TELEMETRY_SOURCES)}")
-        if self.final not in ("land", "descend"):
-            raise ValueError(f"final = {self.final!r}: use land or descend")
-        if self.on_interrupt not in ON_INTERRUPT:
-            raise ValueError(f"on_interrupt = {self.on_interrupt!r}: use {', '.join(ON_INTERRUPT)}")
-        if self.lockstep not in LOCKSTEP_MODES:
-            raise ValueError(f"lockstep = {self.lockstep!r}: use {', '.join(LOCKSTEP_MODES)}")
-        if self.lockstep == "on" and self.camera != "sim":
-            raise ValueError("lockstep = 'on' needs --camera sim (lockstep runs on the SITL's ground-truth link)")
-        for name in ("connect_timeout_s", "health_timeout_s", "max_flight_s", "land_timeout_s", "frame_wait_s"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} = {v!r}: must be a finite number of seconds > 0")
-        if not (math.isfinite(self.stabilise_s) and self.stabilise_s >= 0):
-            raise ValueError(f"stabilise_s = {self.stabilise_s!r}: must be >= 0")
-        if isinstance(self.threads, bool) or not isinstance(self.threads, int) or not 1 <= self.threads <= 64:
-            raise ValueError(f"threads = {self.threads!r}: must be an integer in 1..64")
 
 
 def _gt_port_for(connect: str) -> int:
@@ -225,6 +108,7 @@ class Flight:
         self.history: list[tuple[str, str, str]] = []  # (from, to, why)
         self._task: asyncio.Task | None = None
         self._signal_pending = False  # a signal that asks the current state to stop, not yet acted on
+        self._cancelled_from_outside = False  # run() was cancelled by its caller: lands first, re-raises at the end
         self._handed_over = False  # the current safe / abort state's command is acknowledged
         self._stop_after_handover = False  # a second signal arrived before that
         self._arm_sent = False
@@ -251,11 +135,20 @@ class Flight:
             try:
                 nxt, why = await self._task
             except asyncio.CancelledError:
-                if not self.stops:
-                    raise  # cancelled from outside (not by a signal or request_stop): the caller owns this task
+                if not self._signal_pending:
+                    # cancelled from outside (a harness's timeout, a caller's task group): the way out of a
+                    # first SIGTERM (LAND in the air, the result written); the cancel is re-raised at the end
+                    self._cancelled_from_outside = True
+                    self.stops.append("cancelled")
+                    st = self.state
+                    if len(self.stops) == 1 and (st in LET_FINISH or (st is S.HANDOVER and not self.commanding)):
+                        self.event(f"cancelled in {st.name}: letting the autopilot finish", "WARN", name="signal")
+                        continue  # the same state again: its command is re-sent and the wait goes on
+                    self.event(f"cancelled in {st.name}: safe state (as a SIGTERM)", "WARN", name="signal")
+                    self._signal_pending = True
                 nxt, why = self._after_signal()
             except Exception as exc:  # noqa: BLE001 - every error of a state has a defined way out (_after_error)
-                nxt, why = self._after_error(exc)
+                nxt, why = self.after_error(exc)
             finally:
                 self._task = None
             if self._signal_pending and nxt not in TERMINAL:
@@ -263,13 +156,15 @@ class Flight:
                 # Python 3.11 can swallow a cancellation): the signal still decides what comes next
                 nxt, why = self._after_signal()
             self._transition(nxt, why)
+        if self._cancelled_from_outside:
+            raise asyncio.CancelledError  # landed (or as safe as it gets) and the result is final: honour the cancel
         return self.code
 
     def install_signal_handlers(self) -> list[int]:
         """SIGINT / SIGTERM / SIGHUP -> `_on_signal` (the running loop must be in the main thread)."""
         loop = asyncio.get_running_loop()
         installed = []
-        for sig in _SIGNAL_CODES:
+        for sig in SIGNAL_CODES:
             try:
                 loop.add_signal_handler(sig, self._on_signal, sig)
                 installed.append(sig)
@@ -284,7 +179,7 @@ class Flight:
             # a transition the table does not allow is a bug: fail safe, never silently continue
             log.error("illegal transition %s -> %s (%s): failing safe", frm.name, to.name, why)
             self.error = self.error or RuntimeError(f"illegal transition {frm.name} -> {to.name}")
-            to = S.FAILED if frm in _LET_FINISH else self._safe_state_for(frm, why)
+            to = S.FAILED if frm in LET_FINISH else self._safe_state_for(frm, why)
             if to not in TRANSITIONS.get(frm, frozenset()):
                 to = S.FAILED
         self.history.append((frm.name, to.name, why))
@@ -292,11 +187,11 @@ class Flight:
         self.flog.event(self.sim_now(), f"state {frm.name} -> {to.name}: {why}", "INFO")
         self.state = to
         if to in TERMINAL:
-            self._finish_terminal(to)
+            self.finish_terminal(to)
 
-    def _finish_terminal(self, to: FlightState) -> None:
+    def finish_terminal(self, to: FlightState) -> None:
         sig = self.signals[0] if self.signals else None
-        sig_code = _SIGNAL_CODES.get(getattr(signal, sig)) if sig else None
+        sig_code = SIGNAL_CODES.get(getattr(signal, sig)) if sig else None
         if to is S.LANDED:
             self.outcome, self.code = "landed", ExitCode.OK
         elif to is S.ABORTED:
@@ -330,14 +225,14 @@ class Flight:
         self.stops.append(name)
         st = self.state
         if len(self.stops) == 1:
-            if st in _LET_FINISH or (st is S.HANDOVER and not self.commanding):
+            if st in LET_FINISH or (st is S.HANDOVER and not self.commanding):
                 log.warning("%s in %s: the autopilot is landing the vehicle; waiting for it (again to stop waiting)", name, st.name)
                 self.event(f"{name}: letting the autopilot finish ({st.name})", "WARN", name="signal")
                 return
             log.warning("%s in %s: going to the safe state", name, st.name)
             self.event(f"{name} in {st.name}: safe state", "WARN", name="signal")
         else:
-            if st in _LET_FINISH and not self._handed_over:
+            if st in LET_FINISH and not self._handed_over:
                 log.warning("%s again in %s: the safe command is being sent; stopping once it is out", name, st.name)
                 self.event(f"{name} again: stopping once the safe command is out", "WARN", name="signal")
                 self._stop_after_handover = True
@@ -348,7 +243,7 @@ class Flight:
         if self._task is not None and not self._task.done():
             self._task.cancel()
 
-    def _stop_if_signalled(self) -> None:
+    def check_stop(self) -> None:
         """Called by every state loop: a signal whose cancellation was lost still stops the state."""
         if self._signal_pending:
             raise asyncio.CancelledError
@@ -374,7 +269,7 @@ class Flight:
         self._signal_pending = False
         st = self.state
         why = f"{self.stops[-1]} in {st.name}"
-        if (st in _LET_FINISH and self._handed_over) or (st is S.HANDOVER and not self.commanding):
+        if (st in LET_FINISH and self._handed_over) or (st is S.HANDOVER and not self.commanding):
             return S.INTERRUPTED, why + ": stopped waiting; the autopilot keeps its mode"
         # the vehicle is not in the autopilot's hands yet (two signals at once included): the safe state first
         return self._safe_state_for(st, why), why
@@ -385,9 +280,9 @@ class Flight:
         if self._stop_after_handover:
             self._stop_after_handover = False
             self._signal_pending = True
-            self._stop_if_signalled()
+            self.check_stop()
 
-    def _after_error(self, exc: BaseException) -> tuple[FlightState, str]:
+    def after_error(self, exc: BaseException) -> tuple[FlightState, str]:
         st = self.state
         self.error = exc
         code = getattr(exc, "code", None)
@@ -400,13 +295,13 @@ class Flight:
         else:
             log.exception("flight failed in %s: %s", st.name, exc)
         self.event(f"error in {st.name}: {type(exc).__name__}: {exc}", "ERROR", name="error")
-        if code == ExitCode.LINK_LOST and (self._link_lost() or not (self.tel.armed or self._arm_sent)):
+        if code == ExitCode.LINK_LOST and (self.link_is_lost() or not (self.tel.armed or self._arm_sent)):
             self.commanding = False
             return S.LINK_LOST, str(exc)
         if code == ExitCode.TAKEOVER:
             self.commanding = False
             return S.TAKEOVER, str(exc)
-        if st in _LET_FINISH:  # the safe action itself failed: nothing more we can command
+        if st in LET_FINISH:  # the safe action itself failed: nothing more we can command
             self.commanding = False
             return S.FAILED, f"{st.name} failed: {exc}"
         nxt = self._safe_state_for(st, str(exc))
@@ -428,7 +323,7 @@ class Flight:
         self.events.append({"t_s": round(t, 3), "name": name or "info", "level": level, "text": text})
         self.flog.event(t, text, level)
 
-    def _status(self) -> None:
+    def log_status(self) -> None:
         self.flog.status(self.sim_now(), self.tel.mode, self.tel.armed)
         g = self.gt.latest if self.gt is not None else None
         if g is not None and g is not self._logged_pose:
@@ -458,7 +353,7 @@ class Flight:
             return self.gt.armed
         return self.tel.armed
 
-    def _alt_m(self) -> float:
+    def altitude_now_m(self) -> float:
         """Altitude for the flight's decisions: in lockstep the SITL's true state at this very sim
         instant (the API link's LOCAL_POSITION_NED carries the same value, but reaches us through MAVSDK's
         threads after a load-dependent delay); otherwise the autopilot's telemetry."""
@@ -475,7 +370,7 @@ class Flight:
         if self.gt is not None and self.gt.latest is not None:
             target = self.gt.latest.t_s + dt
             if self.lockstep:
-                await self._grant(target)
+                await self.grant_until(target)
                 if await self.gt.wait_until(target, LOCKSTEP_FRAME_WAIT_S) is None:
                     # granted, and the SITL's clock did not move: it is gone (or stopped); the sim-time
                     # link-loss timer cannot run without its clock, so this is the link loss
@@ -492,7 +387,7 @@ class Flight:
         a, b = self.gt.poses[0], self.gt.poses[-1]
         return max(0.1, (b.t_s - a.t_s) / max(1e-3, b.wall_s - a.wall_s))
 
-    def _link_lost(self) -> bool:
+    def link_is_lost(self) -> bool:
         if self.tel.age_s() > self.o.failsafe.CMP_LINK_T:
             return True
         # lockstep: telemetry age runs on the SITL's clock, which stops with the SITL; a holding SITL
@@ -500,16 +395,16 @@ class Flight:
         heard = self.gt.heard_wall_s if self.lockstep else None
         return heard is not None and asyncio.get_running_loop().time() - heard > SITL_SILENT_S
 
-    async def _wait_landed_disarmed(self, what: str) -> None:
+    async def wait_landed_disarmed(self, what: str) -> None:
         """Bounded wait (land_timeout_s wall) until the vehicle is disarmed on the ground; disarms it
         after 4 s sim landed-but-armed. Sets the touchdown; FlightError on timeout / link loss."""
         t_start = time.perf_counter()
         t_ground = None
         while self._armed_now():
             await self._sleep_sim(0.1)
-            self._stop_if_signalled()  # here only a second signal is pending: a first one lets the landing finish
-            self._status()
-            if self._link_lost():
+            self.check_stop()  # here only a second signal is pending: a first one lets the landing finish
+            self.log_status()
+            if self.link_is_lost():
                 raise FlightError(f"autopilot link lost during {what}: the autopilot's own land detector decides",
                                   ExitCode.LINK_LOST)
             if self.tel.landed != "ON_GROUND":
@@ -527,13 +422,13 @@ class Flight:
                 raise FlightError(f"not disarmed {self.o.land_timeout_s:.0f} s after {what}")
         self.commanding = False
         await self._sleep_sim(0.1)
-        self._status()
-        if self.tel.landed == "ON_GROUND" or self._alt_m() < GROUND_ALTITUDE_M:
+        self.log_status()
+        if self.tel.landed == "ON_GROUND" or self.altitude_now_m() < GROUND_ALTITUDE_M:
             self.touched_down = True
-            self.touchdown_error_m = self._horizontal_error()
+            self.touchdown_error_m = self.horizontal_error_m()
         self.event("disarmed", name="disarmed")
 
-    def _horizontal_error(self) -> float | None:
+    def horizontal_error_m(self) -> float | None:
         if self.gt is None or self.gt.latest is None:
             return None
         p = self.gt.latest.pos_ned_m
@@ -676,7 +571,7 @@ class Flight:
         # healthy, and the telemetry the next states decide from (mode, armed, landed, position) is in:
         # ARM tells an airborne vehicle from one on the ground by it
         while not (await self.vehicle.healthy() and self.tel.complete):
-            self._stop_if_signalled()
+            self.check_stop()
             if time.perf_counter() - t0 > o.health_timeout_s:
                 what = "not healthy (health_all_ok false)" if self.tel.complete else \
                     f"telemetry incomplete (mode {self.tel.mode}, armed seen {self.tel.armed_seen}, landed {self.tel.landed})"
@@ -710,10 +605,10 @@ class Flight:
 
     async def run_state_arm(self) -> tuple[FlightState, str]:
         alt = self.decider.start_altitude_m
-        if self.tel.armed and self._in_air() and self._alt_m() > GROUND_ALTITUDE_M:
+        if self.tel.armed and self._in_air() and self.altitude_now_m() > GROUND_ALTITUDE_M:
             # already flying (a pilot's take-off, or a SITL spawned in the air): no arming, no take-off
             self._arm_sent = self._takeoff_sent = True  # every way out from here is a landing
-            self.event(f"already airborne at {self._alt_m():.2f} m (armed, mode {self.tel.mode}; start altitude "
+            self.event(f"already airborne at {self.altitude_now_m():.2f} m (armed, mode {self.tel.mode}; start altitude "
                        f"{alt:.2f} m): no take-off", name="airborne")
             return self._after_takeoff(), "already airborne"
         await self.vehicle.set_takeoff_altitude(alt)
@@ -730,13 +625,13 @@ class Flight:
         t_start = time.perf_counter()
         while True:
             await self._sleep_sim(0.05)
-            self._stop_if_signalled()
-            self._status()
-            if self._link_lost():
+            self.check_stop()
+            self.log_status()
+            if self.link_is_lost():
                 raise FlightError("autopilot link lost during take-off", ExitCode.LINK_LOST)
             if not self.tel.armed and time.perf_counter() - t_start > 2.0:
                 raise FlightError("the vehicle disarmed during take-off", ExitCode.TAKEOVER)
-            z = self._alt_m()
+            z = self.altitude_now_m()
             ok = abs(z - alt) < 0.15 and self._speed_mps() < 0.15 and self.tel.mode in ("HOLD", "TAKEOFF")
             now = self.sim_now()
             if ok:
@@ -756,7 +651,7 @@ class Flight:
                 break
             await asyncio.sleep(0.02)
         who = "policy" if isinstance(self.decider, PolicyDecider) else f"controller {self.decider.name}"
-        self.event(f"offboard started at {self._alt_m():.2f} m; {who} in command", name="offboard")
+        self.event(f"offboard started at {self.altitude_now_m():.2f} m; {who} in command", name="offboard")
         return S.DESCEND, "offboard"
 
     async def run_state_descend(self) -> tuple[FlightState, str]:
@@ -767,7 +662,7 @@ class Flight:
         d.reset()
         self._k, self._last_frame_t, self._last_frame_wall = 0, -math.inf, time.perf_counter()
         while True:
-            self._stop_if_signalled()
+            self.check_stop()
             ended = await self._decide_once(t0, dt)
             if ended is None:
                 continue
@@ -811,7 +706,7 @@ class Flight:
         else:  # no ground truth (clock) in time: judge by wall time
             t_dec = self.sim_now()
             frame_age = (t_in - self._last_frame_wall) * self._speed_estimate()
-        alt = self._alt_m()
+        alt = self.altitude_now_m()
         dec, inf_ok = Decision(None), True
         try:
             # a controller decides every tick (its loss timers run in sim time; no fresh frame = no
@@ -824,7 +719,7 @@ class Flight:
         if d.owns_marker_loss:
             visible = True  # the controller's marker loss is its own (HOLD/CLIMB/ABORT)
             if dec.mode_changed_from is not None:
-                self._log_mode_change(dec.mode_changed_from, dec.mode, t_dec)
+                self.log_mode_change(dec.mode_changed_from, dec.mode, t_dec)
         else:
             visible = True if frame is None or frame.marker_visible is None else bool(frame.marker_visible)
             if alt < d.low_altitude_m:
@@ -853,7 +748,7 @@ class Flight:
             act = dec.action if dec.setpoint is not None else -1
         else:
             sp, act = (cmd.vx, cmd.vy, cmd.vz), -1
-        self.vehicle.send_velocity_body(*sp)
+        await self.vehicle.send_velocity_body(*sp)
         self._last_sp = sp
         lat_ms = (time.perf_counter() - t_in) * 1e3
         self.steps += 1
@@ -874,10 +769,10 @@ class Flight:
                                dec.telemetry if dec.setpoint is not None else None)
         if frame is not None and fresh and o.log_images:
             self.flog.frame(frame.t_s, frame.image, bgr=src.bgr)
-        self._status()
+        self.log_status()
         if fs.state is State.NOMINAL and alt <= d.land_altitude_m:
             # where the companion's part ends: the in-process env's touchdown error is this distance
-            self.handover_error_m, self.handover_t_s = self._horizontal_error(), t_dec
+            self.handover_error_m, self.handover_t_s = self.horizontal_error_m(), t_dec
             self.event(f"altitude {alt:.2f} m <= {d.land_altitude_m:.2f} m: landing hand-over ({o.final})", name="handover")
             return "handover", f"altitude {alt:.2f} m"
         if t_dec - t0 > o.max_flight_s:
@@ -885,10 +780,10 @@ class Flight:
             self.event(f"no landing after {o.max_flight_s:.0f} s of {who} control: LAND", "ERROR", name="timeout")
             return "timeout", "max flight time"
         if self.lockstep:  # the loop goes on: the next period may start (an ending loop grants nothing)
-            await self._grant(t0 + self._k * dt, sp)
+            await self.grant_until(t0 + self._k * dt, sp)
         return None
 
-    async def _grant(self, until_s: float, setpoint: tuple[float, float, float] | None = None) -> None:
+    async def grant_until(self, until_s: float, setpoint: tuple[float, float, float] | None = None) -> None:
         """Lockstep: let the SITL run to `until_s` once MAVSDK's telemetry has caught up."""
         await self._telemetry_caught_up()
         self.ls.grant(until_s, setpoint)
@@ -909,7 +804,7 @@ class Flight:
                 self.tel_catchup_timeouts += 1
         self._tel_updates_at_grant = self.tel.position_updates
 
-    def _log_mode_change(self, prev: str, mode: str, t: float) -> None:
+    def log_mode_change(self, prev: str, mode: str, t: float) -> None:
         lvl = "WARN" if mode in ("hold", "climb") else ("ERROR" if mode == "abort" else "INFO")
         why = {"hold": "marker lost: hover", "climb": "still lost: climb to re-acquire", "track": "marker tracked",
                "final": "final approach to the last estimate", "abort": "re-acquisition timed out"}.get(mode, "")
@@ -922,25 +817,23 @@ class Flight:
         return S.PRECLAND if self.o.controller is not None and is_sitl_only(self.o.controller) else S.OFFBOARD
 
     async def run_state_precland(self) -> tuple[FlightState, str]:
-        from mavland.companion.precland import run_precland  # stream LANDING_TARGET, command, watch (docs/PRECLAND.md)
-
-        return await run_precland(self)
+        return await run_precland(self)  # stream LANDING_TARGET, command, watch (docs/PRECLAND.md)
 
     async def run_state_handover(self) -> tuple[FlightState, str]:
         if self.o.final == "descend":
             t_start = time.perf_counter()
             while time.perf_counter() - t_start < self.o.land_timeout_s:
-                self._stop_if_signalled()
-                self.vehicle.send_velocity_body(0.0, 0.0, A.DESCENT_MPS)
+                self.check_stop()
+                await self.vehicle.send_velocity_body(0.0, 0.0, A.DESCENT_MPS)
                 await self._sleep_sim(0.1)
-                self._status()
+                self.log_status()
                 if self.tel.landed == "ON_GROUND" or not self.tel.armed:
                     break
-            self.vehicle.send_velocity_body(0.0, 0.0, 0.0)
+            await self.vehicle.send_velocity_body(0.0, 0.0, 0.0)
         else:
             await self._land_like("land")
             self.event("LAND acknowledged: the autopilot lands; waiting for disarm", name="land_commanded")
-        await self._wait_landed_disarmed("the landing hand-over")
+        await self.wait_landed_disarmed("the landing hand-over")
         if not self.touched_down:
             raise FlightError("disarmed after the hand-over, but not seen on the ground: no landing to report")
         return S.LANDED, "disarmed on the ground"
@@ -952,7 +845,7 @@ class Flight:
         await self._land_like(how.name.lower())
         self._handed()
         if how is not AbortAction.HOLD:
-            await self._wait_landed_disarmed(f"the abort ({how.name})")
+            await self.wait_landed_disarmed(f"the abort ({how.name})")
         return S.ABORTED, how.name
 
     async def run_state_safe_land(self) -> tuple[FlightState, str]:
@@ -969,7 +862,7 @@ class Flight:
         self.event(f"safe state after {why}: offboard stopped, {how.upper()}", "ERROR", name="safe_state")
         self._handed()
         if how != "hold":
-            await self._wait_landed_disarmed(f"the safe {how.upper()}")
+            await self.wait_landed_disarmed(f"the safe {how.upper()}")
         return (S.INTERRUPTED if self.stops else S.FAILED), f"safe {how.upper()} done"
 
     async def run_state_safe_disarm(self) -> tuple[FlightState, str]:
@@ -1111,9 +1004,9 @@ async def _offline(f: Flight) -> None:
     try:
         await f.run_state_prepare()
     except (PolicyCardError, ConfigError) as exc:
-        f._after_error(exc)
+        f.after_error(exc)
         f.state = S.REFUSED
-        f._finish_terminal(S.REFUSED)
+        f.finish_terminal(S.REFUSED)
         return
     d, src = f.decider, f.src
     dt = 1.0 / d.decision_rate_hz
@@ -1144,6 +1037,6 @@ async def _offline(f: Flight) -> None:
         k += 1
     f.event(f"offline replay of {f.o.camera}: {f.steps} decisions", name="offline")
     if f.signals:
-        f.outcome, f.code = "interrupted", _SIGNAL_CODES.get(getattr(signal, f.signals[0]), ExitCode.INTERRUPTED)
+        f.outcome, f.code = "interrupted", SIGNAL_CODES.get(getattr(signal, f.signals[0]), ExitCode.INTERRUPTED)
     else:
         f.outcome, f.code = "offline", ExitCode.OK

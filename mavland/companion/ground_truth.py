@@ -55,14 +55,14 @@ class _Proto(asyncio.DatagramProtocol):
             mid = m.get_msgId()
             if mid == mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
                 self.feed.sitl_addr = addr
-                self.feed._on_msg(m)
+                self.feed.on_pose_msg(m)
             elif mid == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-                self.feed._lpn = m
+                self.feed.local_position = m
             elif mid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:  # in order with the samples: armed as of the newest one
                 self.feed.armed = bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
             elif mid == mavlink2.MAVLINK_MSG_ID_DEBUG_VECT and is_lockstep(m):
                 self.feed.sitl_addr = addr
-                self.feed._on_lockstep(m)
+                self.feed.on_lockstep_msg(m)
 
     def error_received(self, exc: Exception) -> None:  # ICMP port unreachable: the SITL is not (yet) there
         self.feed.send_errors += 1
@@ -87,7 +87,7 @@ class GroundTruthFeed:
         self.on_lockstep = None  # callback(hold_s) at each hold notice
         self.send_errors = 0
         self.heard_wall_s: float | None = None  # loop time of the newest message of any kind (holds and repeats too)
-        self._lpn = None  # the newest true LOCAL_POSITION_NED on this link
+        self.local_position = None  # the newest true LOCAL_POSITION_NED on this link
         self.armed: bool | None = None  # the SITL's armed flag from its HEARTBEATs on this link (None: none yet)
         self.precise = 0  # samples whose position came from LOCAL_POSITION_NED
 
@@ -100,7 +100,7 @@ class GroundTruthFeed:
             self._transport.close()
             self._transport = None
 
-    def _on_msg(self, m) -> None:
+    def on_pose_msg(self, m) -> None:
         t = m.time_usec * 1e-6
         if self.poses and t <= self.poses[-1].t_s:
             if t < self.poses[-1].t_s - 1.0:  # the SITL restarted: start over
@@ -111,7 +111,7 @@ class GroundTruthFeed:
             else:
                 self.out_of_order += 1
                 return
-        lpn = self._lpn
+        lpn = self.local_position
         if lpn is not None and lpn.time_boot_ms == m.time_usec // 1000:
             # the true LOCAL_POSITION_NED of the same step (the SITL sends it first): float32 metres
             pos = np.array([lpn.x, lpn.y, lpn.z], dtype=float)
@@ -136,7 +136,7 @@ class GroundTruthFeed:
                     keep.append((t_need, fut))
             self._waiters = keep
 
-    def _on_lockstep(self, m) -> None:
+    def on_lockstep_msg(self, m) -> None:
         self.lockstep_hold_s = m.time_usec * 1e-6
         self.lockstep_timeout_s = float(m.x)
         if self.on_lockstep is not None:

@@ -22,7 +22,16 @@ from sitl.mavlink_wire import Encoder
 
 log = logging.getLogger(__name__)
 
-__all__ = ["LockstepClient", "COMPANION_SYSID", "COMPANION_COMPID"]
+__all__ = ["LockstepClient", "COMPANION_SYSID", "COMPANION_COMPID", "LOCKSTEP_FRAME_WAIT_S", "SITL_SILENT_S",
+           "TELEMETRY_CATCHUP_S"]
+
+# In lockstep the next frame comes as soon as the SITL has stepped one period (milliseconds); wait
+# up to the SITL's own grant timeout plus a margin before calling the frame missing.
+LOCKSTEP_FRAME_WAIT_S = 3.0
+# The SITL's ground-truth clock silent this long (wall): it is gone or stopped. In lockstep the
+# telemetry-age timer runs on that clock, so this is how a lockstep flight notices a lost SITL.
+SITL_SILENT_S = 2.0
+TELEMETRY_CATCHUP_S = 0.2  # lockstep: wall seconds a grant waits for MAVSDK's telemetry to catch up
 
 # The ground-truth link is private to the SITL and its client, so the ids only label the frames:
 # system 245 (outside PX4's vehicle ids 1..200 of sitl.ports), MAV_COMP_ID_ONBOARD_COMPUTER (191).

@@ -31,6 +31,8 @@ import time
 
 from pymavlink.dialects.v20.common import MAV_CMD_NAV_LAND, MAV_CMD_SET_MESSAGE_INTERVAL
 
+from mavland.companion.lockstep import LOCKSTEP_FRAME_WAIT_S
+from mavland.companion.states import FlightError, FlightState
 from sitl.errors import ExitCode
 from sitl.mavlink_autopilot import MODE_PRECLAND, custom_mode
 from sitl.mavlink_telemetry import LANDING_TARGET as LANDING_TARGET_ID
@@ -49,10 +51,10 @@ MODE_CONFIRM_S = 3.0  # wall: AUTO.PRECLAND must show in a HEARTBEAT this soon a
 class TargetStreamer:
     """LANDING_TARGET out, COMMAND_LONG with ACK, HEARTBEAT custom mode and the autopilot's precland STATUSTEXTs in."""
 
-    def __init__(self, system, target_sysid: int) -> None:
-        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync, MavlinkMessage
+    def __init__(self, mavlink_direct, target_sysid: int) -> None:
+        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkMessage
 
-        self._md = MavlinkDirectAsync(system)
+        self._md = mavlink_direct  # `Vehicle.mavlink_direct()`: the companion's own link
         self._msg = MavlinkMessage
         self.target_sysid = int(target_sysid)
         self.custom_mode: int | None = None
@@ -152,11 +154,8 @@ async def run_precland(flight):
     """The PRECLAND state of `mavland.companion.app.Flight`: stream, command the precision landing, watch.
 
     Returns (next state, why); raises FlightError (link lost / take-over / no landing) for the app's ways out."""
-    from mavland.companion.app import LOCKSTEP_FRAME_WAIT_S, FlightError, FlightState
-
     o, d, src = flight.o, flight.decider, flight.src
-    system = flight.vehicle._system  # the MAVSDK System of the vehicle adapter (one link, one companion)
-    streamer = TargetStreamer(system, _autopilot_sysid(system, flight.o.connect))
+    streamer = TargetStreamer(flight.vehicle.mavlink_direct(), await _autopilot_sysid(flight.vehicle, flight.o.connect))
     await streamer.start()
     # the autopilot's estimate on our link too, for the recording (the SITL streams it on its ground-truth link)
     if await streamer.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, LANDING_TARGET_ID, 1e6 / AUTOPILOT_TARGET_HZ) != 0:
@@ -172,7 +171,7 @@ async def run_precland(flight):
     t_wall0 = time.perf_counter()
     try:
         while True:
-            flight._stop_if_signalled()
+            flight.check_stop()
             t_k = t0 + k * dt
             try:
                 frame = await src.frame_at(t_k, LOCKSTEP_FRAME_WAIT_S if flight.lockstep else o.frame_wait_s)
@@ -188,7 +187,7 @@ async def run_precland(flight):
                 last_frame_t = frame.t_s
                 dec = d.decide(frame, t_dec)
                 if dec.mode_changed_from is not None:
-                    flight._log_mode_change(dec.mode_changed_from, dec.mode, t_dec)
+                    flight.log_mode_change(dec.mode_changed_from, dec.mode, t_dec)
                 if dec.marker_visible and dec.target_ned is not None:
                     await streamer.send_target(frame.t_s, dec.target_ned)
                 flight.latencies_ms.append((time.perf_counter() - t_in) * 1e3)
@@ -198,19 +197,19 @@ async def run_precland(flight):
                                        flight.marker_ne if flight.gt is not None else None)
                 if o.log_images:
                     flight.flog.frame(frame.t_s, frame.image, bgr=src.bgr)
-            flight._status()
+            flight.log_status()
             if streamer.autopilot_target is not None and streamer.autopilot_target is not logged_target:
                 logged_target = streamer.autopilot_target
                 flight.flog.autopilot_target(t_dec, logged_target[1:], flight.marker_ne if flight.gt is not None else None)
-            if flight.handover_t_s is None and commanded_wall is not None and flight._alt_m() <= d.land_altitude_m:
+            if flight.handover_t_s is None and commanded_wall is not None and flight.altitude_now_m() <= d.land_altitude_m:
                 # where an offboard flight hands over to AUTO.LAND: the same figures (time, distance) for comparison
-                flight.handover_error_m, flight.handover_t_s = flight._horizontal_error(), t_dec
-                flight.event(f"altitude {flight._alt_m():.2f} m <= {d.land_altitude_m:.2f} m (the offboard hand-over altitude)",
+                flight.handover_error_m, flight.handover_t_s = flight.horizontal_error_m(), t_dec
+                flight.event(f"altitude {flight.altitude_now_m():.2f} m <= {d.land_altitude_m:.2f} m (the offboard hand-over altitude)",
                              name="precland_low")
             for text in streamer.new_texts():
                 flight.event(f"autopilot: {text}", "WARN" if ("search" in text or "fallback" in text) else "INFO",
                              name="autopilot_precland")
-            if flight._link_lost():
+            if flight.link_is_lost():
                 raise FlightError(f"autopilot link lost during the precision landing (no telemetry for > "
                                   f"{o.failsafe.CMP_LINK_T} s): the autopilot's own failsafes decide", ExitCode.LINK_LOST)
             if commanded_wall is None and streamer.sent > 0:
@@ -235,23 +234,23 @@ async def run_precland(flight):
             if t_dec - t0 > o.max_flight_s or time.perf_counter() - t_wall0 > o.land_timeout_s + o.max_flight_s:
                 raise FlightError(f"no precision landing after {o.max_flight_s:.0f} s: LAND")
             if flight.lockstep:  # the app's grant: it waits for MAVSDK's telemetry to catch up first
-                await flight._grant(t0 + k * dt)
+                await flight.grant_until(t0 + k * dt)
     finally:
         d.ctrl.extra_stats = streamer.stats()
         await streamer.close()
     flight.commanding = False
-    await flight._wait_landed_disarmed("the precision landing")
+    await flight.wait_landed_disarmed("the precision landing")
     if not flight.touched_down:
         raise FlightError("disarmed during the precision landing, but not seen on the ground: no landing to report")
     return FlightState.LANDED, "precision landing: disarmed on the ground"
 
 
-def _autopilot_sysid(system, connect: str) -> int:
+async def _autopilot_sysid(vehicle, connect: str) -> int:
     """The autopilot's system id: MAVSDK's, else the SITL's instance + 1 (sitl.ports) from the URL's port."""
-    raw = getattr(system, "_system", system)
     try:
-        return int(raw.get_system_id())
-    except Exception:  # noqa: BLE001 - an older binding: derive it as the SITL numbers its instances
+        return await vehicle.autopilot_sysid()
+    except Exception as exc:  # noqa: BLE001 - MAVSDK could not say: derive it as the SITL numbers its instances
         from sitl.ports import instance_for_url, sysid_for_instance
 
+        log.info("precland: MAVSDK gave no system id (%s); using the SITL's numbering", exc)
         return sysid_for_instance(instance_for_url(connect) or 0)

@@ -5,16 +5,17 @@ the `Action`, `Offboard`, `Telemetry` and `Param` plugins. Telemetry arrives thr
 async-generator subscriptions, each consumed by one task that writes the latest value into
 `Telemetry` (plain attribute stores, read by the flight state machine).
 
-Two MAVSDK 4 workarounds, both here and nowhere else:
-  * `_route_mavsdk_log`: MAVSDK prints its own log lines on stdout unless a subscriber takes them;
-    `mavsdk.logging.log_subscribe` (public, but not in the asyncio package) hands them to logging.
-  * `send_velocity_body` calls the offboard plugin's synchronous `set_velocity_body` on the very
-    plugin instance `OffboardAsync` wraps (`OffboardAsync._plugin`, the only private attribute
-    used): the asyncio API sends every setpoint through the default thread pool, and that hop put
-    the control loop's frame-in -> setpoint-out at p50 1.09 / p99 3.74 ms, 631 of 6,002 decisions
-    over the 2 ms budget, against p50 0.71 / p99 1.52 ms and 24 with the direct call
-    (tools/bench_companion.py, same idle machine, one run each). MAVSDK's C++ `set_velocity_body`
-    only stores the setpoint and sends one message; its own 20 Hz resend thread does the rest.
+One MAVSDK 4 workaround, here and nowhere else: `_route_mavsdk_log`. MAVSDK prints its own log
+lines on stdout unless a subscriber takes them; `mavsdk.logging.log_subscribe` (public, but not in
+the asyncio package) hands them to logging.
+
+No private MAVSDK attribute is used anywhere in the companion (tests/test_companion_api.py fails on
+one). Setpoints go through the public `OffboardAsync.set_velocity_body`, which hops to the default
+thread pool; an earlier direct call on the plugin's private synchronous instance saved ~0.4 ms p50
+and ~2 ms p99 of frame-in -> setpoint-out, well inside the 5 ms p99 goal that the public call is
+measured against (tools/bench_companion.py, docs/COMPANION.md). Raw MAVLink (the precision-landing
+state's LANDING_TARGET / COMMAND_LONG) goes through the public MavlinkDirect plugin of the same
+system (`mavlink_direct`), so the autopilot sees one companion.
 """
 
 from __future__ import annotations
@@ -232,17 +233,30 @@ class Vehicle:
 
     async def start_offboard(self) -> None:
         """Offboard needs a setpoint first: a zero body velocity, then start."""
-        self.send_velocity_body(0.0, 0.0, 0.0)
+        await self._bounded(self.send_velocity_body(0.0, 0.0, 0.0), "offboard setpoint")
         await self._bounded(self.offboard.start(), "offboard start")
 
     async def stop_offboard(self) -> None:
         await self._bounded(self.offboard.stop(), "offboard stop")
 
-    def send_velocity_body(self, vx_mps: float, vy_mps: float, vz_down_mps: float) -> None:
-        """One BODY velocity setpoint, sent now (no thread hop: see the module docstring); MAVSDK
-        repeats the latest at 20 Hz, which feeds PX4's offboard watchdog."""
-        self.offboard._plugin.set_velocity_body(  # the one private attribute (module docstring)
-            self._velocity_body(float(vx_mps), float(vy_mps), float(vz_down_mps), 0.0))
+    async def send_velocity_body(self, vx_mps: float, vy_mps: float, vz_down_mps: float) -> None:
+        """One BODY velocity setpoint, sent when this returns (public API: see the module docstring);
+        MAVSDK repeats the latest at 20 Hz, which feeds PX4's offboard watchdog."""
+        await self.offboard.set_velocity_body(self._velocity_body(float(vx_mps), float(vy_mps), float(vz_down_mps), 0.0))
+
+    def mavlink_direct(self):
+        """MAVSDK's MavlinkDirect plugin on this vehicle's system (raw MAVLink on the same link)."""
+        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+
+        if self._system is None:
+            raise VehicleError("not connected: no MAVLink link for raw messages", ExitCode.LINK_LOST)
+        return MavlinkDirectAsync(self._system)
+
+    async def autopilot_sysid(self) -> int:
+        """The autopilot's MAVLink system id, as MAVSDK discovered it."""
+        if self._system is None:
+            raise VehicleError("not connected: no autopilot system id", ExitCode.LINK_LOST)
+        return int(await self._system.get_system_id())
 
     # --------------------------------------------------------------- close
     async def close(self) -> None:

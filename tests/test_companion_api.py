@@ -1,0 +1,126 @@
+"""Architecture rules read from the source: the companion uses only public interfaces (MAVSDK's and
+its own parts'), and the project's modules import each other without circles (lazy imports included)."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("mavland", "sitl")
+
+
+def _private_reaches(path: Path, root: Path = ROOT) -> list[str]:
+    """`x._name` where x is not `self` / `cls`: a private attribute of another object."""
+    out = []
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__"):
+            if isinstance(node.value, ast.Name) and node.value.id in ("self", "cls"):
+                continue
+            out.append(f"{path.relative_to(root)}:{node.lineno}: {ast.unparse(node)}")
+    return out
+
+
+def test_the_companion_touches_no_private_attribute_of_another_object():
+    # MAVSDK's private `_plugin` / `System._system` included: the vehicle adapter (vehicle.py) uses
+    # the public asyncio API only, and the states use Flight's public methods only
+    found = [hit for p in sorted((ROOT / "mavland" / "companion").glob("*.py")) for hit in _private_reaches(p)]
+    assert found == []
+
+
+def test_the_private_reach_check_catches_one(tmp_path):
+    p = tmp_path / "probe.py"
+    p.write_text("def f(vehicle, self):\n    return vehicle.offboard._plugin, self._mine\n", encoding="utf-8")
+    assert _private_reaches(p, tmp_path) == ["probe.py:2: vehicle.offboard._plugin"]
+
+
+def _module_graph() -> dict[str, set[str]]:
+    mods: dict[str, Path] = {}
+    for pkg in PACKAGES:
+        for p in (ROOT / pkg).rglob("*.py"):
+            parts = list(p.relative_to(ROOT).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts.pop()
+            mods[".".join(parts)] = p
+
+    def resolve(name: str) -> str | None:
+        while name and name not in mods:
+            name = name.rpartition(".")[0]
+        return name or None
+
+    graph: dict[str, set[str]] = {}
+    for mod, path in mods.items():
+        package = mod if path.name == "__init__.py" else mod.rpartition(".")[0]
+        deps: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):  # every import, lazy ones too
+            if isinstance(node, ast.Import):
+                deps |= {r for a in node.names if (r := resolve(a.name))}
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    up = package.split(".")[: len(package.split(".")) - node.level + 1]
+                    base = ".".join(up + ([base] if base else []))
+                for a in node.names:
+                    r = f"{base}.{a.name}" if f"{base}.{a.name}" in mods else resolve(base)
+                    if r:
+                        deps.add(r)
+        deps.discard(mod)
+        graph[mod] = deps
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Strongly connected components with more than one module (Tarjan, iterative)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    out: list[list[str]] = []
+    counter = 0
+    for root in graph:
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = counter
+        counter += 1
+        stack.append(root)
+        on.add(root)
+        while work:
+            v, it = work[-1]
+            w = next(it, None)
+            if w is not None:
+                if w not in index:
+                    index[w] = low[w] = counter
+                    counter += 1
+                    stack.append(w)
+                    on.add(w)
+                    work.append((w, iter(sorted(graph[w]))))
+                elif w in on:
+                    low[v] = min(low[v], index[w])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[v])
+            if low[v] == index[v]:
+                comp = []
+                while True:
+                    x = stack.pop()
+                    on.discard(x)
+                    comp.append(x)
+                    if x == v:
+                        break
+                if len(comp) > 1:
+                    out.append(sorted(comp))
+    return out
+
+
+def test_no_import_circles_among_the_projects_modules():
+    graph = _module_graph()
+    assert "mavland.companion.app" in graph and "sitl.world" in graph  # the graph is the real one
+    assert "mavland.companion.states" in graph["mavland.companion.precland"]
+    assert _cycles(graph) == []
+
+
+def test_the_cycle_finder_finds_a_circle():
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert _cycles({"a": {"b"}, "b": set()}) == []
