@@ -45,6 +45,7 @@ from mavland.pool import run_jobs
 from mavland.suites import Suite, load_suite
 from mavland.task import LAND_ALTITUDE_M, Outcome
 from mavland.workers import single_thread_libraries
+from sitl.ports import busy_ports
 
 __all__ = [
     "ControllerSpec",
@@ -305,29 +306,10 @@ class SitlPortsBusy(RuntimeError):
     """The ports of a SITL instance are taken (another SITL or companion): never fly someone else's vehicle."""
 
 
-def _ports_free(instance: int) -> list[int]:
-    """The UDP ports of `instance` (both ends of the API and ground-truth links) that cannot be bound now."""
-    import socket
-
-    from sitl.ports import px4_ports
-
-    p = px4_ports(instance)
-    busy = []
-    for port in (p.api_local, p.api_remote, p.gt_local, p.gt_remote):
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            s.bind(("0.0.0.0", port))
-        except OSError:
-            busy.append(port)
-        finally:
-            s.close()
-    return busy
-
-
 def free_sitl_instance(first: int = 7, last: int = 39, skip: Sequence[int] = ()) -> int:
     """The first SITL instance in first..last whose ports are all free (`SitlPortsBusy` if none)."""
     for i in range(first, last + 1):
-        if i != 10 and i not in skip and not _ports_free(i):  # instance 10 sends its API link to the GCS port 14550
+        if i != 10 and i not in skip and not busy_ports(i):  # instance 10 sends its API link to the GCS port 14550
             return i
     raise SitlPortsBusy(f"no SITL instance in {first}..{last} has free UDP ports")
 
@@ -398,7 +380,7 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
 
     if speed is None:
         speed = LOCKSTEP_SPEED if lockstep else REALTIME_SPEED
-    if instance is not None and (busy := _ports_free(instance)):
+    if instance is not None and (busy := busy_ports(instance)):
         raise SitlPortsBusy(f"SITL instance {instance}: UDP ports {busy} are in use (another SITL or companion?); "
                             "the benchmark never flies a vehicle it did not start")
     cond = suite.conditions[cond_index]
@@ -427,7 +409,7 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
                                       "--summary-json", str(sitl_summary)], fh)
                 break
             except SitlStartError:
-                if instance is not None or attempt == _START_TRIES - 1 or not _ports_free(inst):
+                if instance is not None or attempt == _START_TRIES - 1 or not busy_ports(inst):
                     raise  # not a lost race for the ports: loud
         result_path.unlink(missing_ok=True)
         try:

@@ -15,7 +15,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 __all__ = ["Px4Ports", "px4_ports", "instance_for_api_port", "instance_for_url", "sysid_for_instance", "companion_url",
-           "MAX_INSTANCE"]
+           "MAX_INSTANCE", "bound_ports", "busy_ports", "instances_clash"]
 
 API_REMOTE_BASE = 14540
 API_LOCAL_BASE = 14580
@@ -71,3 +71,31 @@ def sysid_for_instance(instance: int) -> int:
     """The MAVLink system id of SITL instance `instance` unless configured: instance + 1, as PX4's
     multi-vehicle SITL numbers them."""
     return int(instance) + 1
+
+
+def bound_ports(instance: int) -> tuple[int, ...]:
+    """The UDP ports a SITL instance and its companion bind: both ends of the API and ground-truth links."""
+    p = px4_ports(instance)
+    return (p.api_local, p.api_remote, p.gt_local, p.gt_remote)
+
+
+def instances_clash(a: int, b: int) -> bool:
+    """Two instances that bind a common port (N and N + 40: 14540 + 40 = 14580), or one that sends its
+    API link to the GCS port 14550 (instance 10) paired with anything."""
+    return a == b or bool(set(bound_ports(a)) & set(bound_ports(b))) or GCS_REMOTE in bound_ports(a) + bound_ports(b)
+
+
+def busy_ports(instance: int) -> list[int]:
+    """The ports of `bound_ports(instance)` that cannot be bound now (another SITL or companion has them)."""
+    import socket
+
+    busy = []
+    for port in bound_ports(instance):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            s.bind(("0.0.0.0", port))
+        except OSError:
+            busy.append(port)
+        finally:
+            s.close()
+    return busy

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
 from sitl.camera import CameraConfig, GroundConfig, MarkerConfig
 from sitl.controller import ControllerConfig
@@ -133,7 +134,7 @@ def test_read_checkpoint_refuses_weights_that_do_not_fit(tmp_path):
 ])
 def test_sitl_config_file_errors(bad_files, name, needle):
     path = str(bad_files / name)
-    r = _run("sitl", "--config", path, "--duration", "1", *SITL_QUIET, "--instance", "35")
+    r = _run("sitl", "--config", path, "--duration", "1", *SITL_QUIET, "--instance", str(next_instance()))
     _one_error_line(r, "python -m sitl", ExitCode.USAGE, path, needle)
 
 
@@ -155,7 +156,7 @@ def test_sitl_table_that_is_not_a_table():
 
 
 def test_sitl_refuses_absurd_wind(bad_files):
-    r = _run("sitl", "--config", str(bad_files / "wind_1e6.toml"), "--duration", "1", *SITL_QUIET, "--instance", "35")
+    r = _run("sitl", "--config", str(bad_files / "wind_1e6.toml"), "--duration", "1", *SITL_QUIET, "--instance", str(next_instance()))
     _one_error_line(r, "python -m sitl", ExitCode.USAGE, "wind.speed_mps", "1000000.0", "[0, 15]")
     assert "SITL ready" not in r.stdout
 
@@ -326,7 +327,7 @@ def _diverge_after(fdm, n_good: int):
 
 
 def test_server_step_raises_and_sends_nothing_of_the_diverged_state():
-    srv = _server(36)
+    srv = _server(next_instance())
     try:
         for _ in range(5):
             srv.step()
@@ -343,7 +344,7 @@ def test_server_step_raises_and_sends_nothing_of_the_diverged_state():
 
 
 def test_server_run_stops_on_divergence():
-    srv = _server(36)
+    srv = _server(next_instance())
     try:
         _diverge_after(srv.world.fdm, 60)
         summary = srv.run()
@@ -364,7 +365,7 @@ def test_run_sitl_exits_error_closes_links_and_prints_summary(monkeypatch, capsy
         k = real(self)
         return k if self.time_s < 3.0 else (k[0], k[1], 5.0, *k[3:])  # 5 m under the ground
     monkeypatch.setattr(JSBSimQuad, "kinematics", kinematics)
-    rc = run_sitl(SitlConfig(instance=37, gcs_port=0, gt_port=0, speed=0, duration_s=30.0))
+    rc = run_sitl(SitlConfig(instance=next_instance(), gcs_port=0, gt_port=0, speed=0, duration_s=30.0))
     cap = capsys.readouterr()
     assert rc == ExitCode.ERROR
     err = cap.err.strip().splitlines()
@@ -382,7 +383,7 @@ def test_sitl_process_blown_away_exits_error(tmp_path):
     cfg = tmp_path / "blown.toml"
     cfg.write_text("[wind]\nspeed_mps = 15\n[controller]\nmax_accel_xy_mps2 = 0.01\n"
                    "[sitl]\nstart_ned_m = [0.0, 0.0, -3.0]\n", encoding="utf-8")
-    r = _run("sitl", "--config", str(cfg), *SITL_QUIET, "--instance", "35", "--status-interval", "60", timeout=240)
+    r = _run("sitl", "--config", str(cfg), *SITL_QUIET, "--instance", str(next_instance()), "--status-interval", "60", timeout=240)
     line = _one_error_line(r, "python -m sitl", ExitCode.ERROR, "world diverged", "10000 m from home")
     assert "position NED" in line
     summary = json.loads(next(ln for ln in r.stdout.splitlines() if ln.startswith("SITL_SUMMARY "))[len("SITL_SUMMARY "):])

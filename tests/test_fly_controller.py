@@ -8,19 +8,18 @@ checks of the CLI (`--controller` and `--policy` are exclusive, one is required)
 from __future__ import annotations
 
 import asyncio
-import os
 import re
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
 from sitl.ports import companion_url
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
-INSTANCE = 150 + (os.getpid() % 10) * 4  # four per run: one per SITL flight below
 
 
 def _fly_cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
@@ -95,8 +94,8 @@ def test_fly_controller_lands_on_marker_via_mavlink(tmp_path):
     from sitl.mavlink_testing import SitlProcess
 
     rrd = tmp_path / "pbvs.rrd"
-    with SitlProcess("--gt-rate", "50", "--start-ned", "0.5", "0.3", "0", instance=INSTANCE, speed=3.0) as sitl:
-        r = _fly_cli("--connect", companion_url(INSTANCE), "--controller", "aruco-pbvs",
+    with SitlProcess("--gt-rate", "50", "--start-ned", "0.5", "0.3", "0", instance=(inst := next_instance()), speed=3.0) as sitl:
+        r = _fly_cli("--connect", companion_url(inst), "--controller", "aruco-pbvs",
                      "--save", str(rrd), "--result-json", str(tmp_path / "result.json"), timeout=80.0)
         sitl.stop()
         sitl_out = sitl.output
@@ -144,7 +143,7 @@ def test_benchmark_via_sitl_runs_a_quantised_controller_cell(tmp_path):
     suite = load_suite("paper")
     assert sitl_unsupported(spec, suite) is None
     (i, k, seed), = suite.episode_plan(1)
-    rec = run_sitl_episode(spec, suite, i, k, seed, tmp_path, speed=3.0, instance=INSTANCE + 1, timeout_s=80.0)
+    rec = run_sitl_episode(spec, suite, i, k, seed, tmp_path, speed=3.0, instance=next_instance(), timeout_s=80.0)
     log = (tmp_path / f"{suite.name}_{i}.fly.log").read_text()
     assert "--controller" not in log  # the companion's output, not a usage error
     assert rec["outcome"] == "landed", log[-3000:]
@@ -164,7 +163,7 @@ def _fly_with_sitl(instance: int, *args: str) -> tuple[subprocess.CompletedProce
 
 def test_controller_handles_marker_loss_itself_and_reacquires():
     """A 2 s occlusion: the controller's own HOLD -> CLIMB -> TRACK, never the policy's marker_lost."""
-    r, _ = _fly_with_sitl(INSTANCE + 2, "--controller", "aruco-pbvs", "--fault", "occlude@2:2", "--no-images")
+    r, _ = _fly_with_sitl(next_instance(), "--controller", "aruco-pbvs", "--fault", "occlude@2:2", "--no-images")
     out = r.stdout + r.stderr
     assert r.returncode == 0, out[-4000:]
     assert "controller mode TRACK -> HOLD" in out and "-> TRACK: marker tracked" in out.split("TRACK -> HOLD", 1)[1], out[-4000:]
@@ -176,7 +175,7 @@ def test_controller_handles_marker_loss_itself_and_reacquires():
 
 def test_controller_abort_is_the_apps_abort_action(tmp_path):
     """Occluded for good: the controller's ABORT (search timeout) -> CMP_MKR_ACT (LAND), exit 4."""
-    r, sitl_out = _fly_with_sitl(INSTANCE + 3, "--controller", "aruco-pbvs", "--fault", "occlude@2:60", "--no-images",
+    r, sitl_out = _fly_with_sitl(next_instance(), "--controller", "aruco-pbvs", "--fault", "occlude@2:60", "--no-images",
                                  "--result-json", str(tmp_path / "result.json"))
     out = r.stdout + r.stderr
     assert r.returncode == 4, out[-4000:]

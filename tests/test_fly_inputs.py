@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
+from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
 from sitl.mavlink_testing import SitlProcess
 from sitl.ports import companion_url, px4_ports
@@ -46,7 +47,7 @@ def test_non_utf8_world_file_is_refused(tmp_path):
 
 
 def test_second_companion_on_the_same_sitl_is_refused_with_the_port_named(tmp_path):
-    inst = 172
+    inst = next_instance()
     with SitlProcess("--gt-rate", "50", "--start-ned", "0.5", "0.3", "0", instance=inst, speed=3.0):
         first = subprocess.Popen([sys.executable, "-m", "mavland", "fly", "--connect", companion_url(inst), "--policy",
                                   str(POLICY), "--no-images"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,

@@ -16,17 +16,12 @@ import time
 from pathlib import Path
 
 import pytest
+from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
 from sitl.mavlink_testing import SitlProcess
 from sitl.ports import companion_url
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def free_instance(first: int) -> int:
-    from mavland.benchmark import free_sitl_instance
-
-    return free_sitl_instance(first, 79)
 
 
 PY = sys.executable
@@ -51,7 +46,7 @@ def test_precland_is_mavlink_only(tmp_path):
 
 def test_fly_precland_lands_within_10_cm_and_replays(tmp_path):
     rrd, result = tmp_path / "precland.rrd", tmp_path / "result.json"
-    inst = free_instance(63)
+    inst = next_instance()
     with SitlProcess("--config", str(WORLD), instance=inst, speed=3.0) as sitl:
         r = subprocess.run([PY, "-m", "mavland", "fly", "--connect", companion_url(inst), "--controller", "precland",
                             "--world", str(WORLD), "--save", str(rrd), "--result-json", str(result)],
@@ -86,7 +81,7 @@ def test_ctrl_c_in_precland_lands_normally(tmp_path):
     """A signal in PRECLAND: the companion stops streaming, so it switches the autopilot to a normal LAND
     (SAFE_LAND) instead of leaving AUTO.PRECLAND to search for a target that no longer comes."""
     result = tmp_path / "result.json"
-    inst = free_instance(64)
+    inst = next_instance()
     with SitlProcess("--config", str(WORLD), instance=inst, speed=3.0) as sitl:
         p = subprocess.Popen([PY, "-m", "mavland", "fly", "--connect", companion_url(inst), "--controller",
                               "precland", "--world", str(WORLD), "--no-images", "--result-json", str(result)],

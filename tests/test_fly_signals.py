@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
+from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
 from sitl.mavlink_testing import SitlProcess
 from sitl.ports import companion_url
@@ -26,8 +27,6 @@ ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
 POLICY = ROOT / "policies" / "ddqn_landing.json"
 SPEED = 4.0
-_BASE = 110 + (os.getpid() % 8) * 5
-_next = iter(range(_BASE, _BASE + 5 * 8))  # one instance per flight, never reused in a run
 CODE = {"SIGINT": 130, "SIGTERM": 143, "SIGHUP": 129}
 
 
@@ -74,7 +73,7 @@ class Fly:
 
 
 def _sitl(*args: str) -> SitlProcess:
-    return SitlProcess("--gt-rate", "50", "--start-ned", "0.5", "0.3", "0", *args, instance=next(_next), speed=SPEED)
+    return SitlProcess("--gt-rate", "50", "--start-ned", "0.5", "0.3", "0", *args, instance=next_instance(), speed=SPEED)
 
 
 def _settled(sitl: SitlProcess, timeout_s: float = 30.0) -> str:
@@ -91,7 +90,7 @@ def _settled(sitl: SitlProcess, timeout_s: float = 30.0) -> str:
 # ------------------------------------------------------------------- before arming: just exit
 @pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
 def test_signal_while_connecting_just_exits(tmp_path, sig):
-    f = Fly(next(_next), tmp_path)  # no SITL: waits for a heartbeat
+    f = Fly(next_instance(), tmp_path)  # no SITL: waits for a heartbeat
     f.wait_for("waiting for an autopilot")
     f.signal(sig)
     rc, out, res = f.finish(30)
@@ -291,7 +290,7 @@ def _processes_with(needle: str) -> list[int]:
 
 
 def test_demo_forwards_ctrl_c_and_leaves_nothing_running(tmp_path):
-    inst = next(_next)
+    inst = next_instance()
     out = tmp_path / "demo.rrd"
     demo = Fly(inst, tmp_path, result_path=out.with_suffix(".result.json"),
                cmd=[PY, "-m", "mavland", "demo", "--speed", str(SPEED), "--instance", str(inst), "--out", str(out)])

@@ -6,9 +6,7 @@ Each flight runs the SITL accelerated (--speed 3, ground truth at 50 Hz) on its 
 
 from __future__ import annotations
 
-import itertools
 import json
-import os
 import re
 import signal
 import subprocess
@@ -18,13 +16,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
 from sitl.ports import companion_url
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
 SPEED = "3"
-_inst = itertools.count(40 + (os.getpid() % 20) * 3)
 
 
 def shipped_or_fixture_policy(tmp_path_factory) -> Path:
@@ -41,7 +39,7 @@ def policy(tmp_path_factory) -> Path:
 
 class Sitl:
     def __init__(self, tmp: Path, extra: list[str] | None = None) -> None:
-        self.instance = next(_inst)
+        self.instance = next_instance()
         self.log = tmp / f"sitl{self.instance}.log"
         self.fh = open(self.log, "w")
         cmd = [PY, "-m", "sitl", "--speed", SPEED, "--gt-rate", "50", "--instance", str(self.instance), "--gcs-port", "0",

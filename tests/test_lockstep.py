@@ -27,6 +27,7 @@ from types import SimpleNamespace
 
 os.environ.setdefault("MAVLINK20", "1")
 import pytest
+from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
 from sitl import lockstep as ls
 from sitl.flight_controller import VelocitySetpoint
@@ -36,7 +37,6 @@ from sitl.ports import companion_url, px4_ports
 ROOT = Path(__file__).resolve().parents[1]
 CARD = ROOT / "policies" / "ddqn_landing.json"
 DEMO_WORLD = ROOT / "mavland" / "companion" / "demo_world.toml"
-INSTANCE = 86  # 86..89: no other test uses them
 pytestmark = pytest.mark.timeout(300)
 
 
@@ -79,7 +79,7 @@ def test_gate_grants_keepalives_timeout_release():
 def test_bad_lockstep_options_are_refused_with_a_usage_error():
     for args, text in ((["--lockstep", "--lockstep-timeout", "0"], "lockstep_timeout_s"),
                        (["--lockstep-timeout", "nan"], "lockstep_timeout_s")):
-        r = subprocess.run([sys.executable, "-m", "sitl", *args, "--instance", str(INSTANCE), "--duration", "1"],
+        r = subprocess.run([sys.executable, "-m", "sitl", *args, "--instance", str(next_instance()), "--duration", "1"],
                            cwd=ROOT, capture_output=True, text=True, timeout=60)
         assert r.returncode == 2 and text in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
 
@@ -120,7 +120,7 @@ async def _plain_mavsdk_flight(instance: int) -> dict:
 def test_plain_mavsdk_client_flies_a_lockstep_sitl_and_a_gcs_sees_it_while_time_stands_still():
     """No grants ever: the SITL holds t = 0 for its timeout, keeping the links alive (MAVSDK connects
     and reports health at sim time 0, a GCS sees heartbeats), then runs in real time; no deadlock."""
-    inst = INSTANCE
+    inst = next_instance()
     gcs = 15086
     with LinkListener(gcs, keep=("HEARTBEAT", "HIL_STATE_QUATERNION")) as lis, \
             SitlProcess("--lockstep", "--lockstep-timeout", "3", instance=inst, speed=4.0, gcs_port=gcs) as sitl:
@@ -145,7 +145,7 @@ def _mavproxy() -> str | None:
 
 def test_fly_joins_a_lockstep_sitl_lands_and_mavproxy_sees_the_vehicle(tmp_path):
     assert _mavproxy() is not None, "mavproxy.py not found: install the dev extra (pip install -e '.[dev]')"
-    inst, gcs = INSTANCE + 1, 15087
+    inst, gcs = next_instance(), 15087
     # a long hold at t = 0: MAVProxy and the companion start while sim time stands still
     with SitlProcess("--config", str(DEMO_WORLD), "--lockstep", "--lockstep-timeout", "60", instance=inst, speed=0.0,
                      gcs_port=gcs) as sitl:
@@ -237,9 +237,9 @@ def _fly_stall(tmp_path: Path, name: str, inst: int, speed: float, lockstep: boo
 def test_failsafes_run_in_sim_time_in_lockstep(tmp_path):
     """A 1.5 s camera stall: CMP_CAM_LOSS_T (0.5 s sim) -> camera hold, then recovery. In lockstep the
     events come at the same sim times on every run; a real-time flight (4x) sees them within a period."""
-    a = _fly_stall(tmp_path, "a", INSTANCE + 2, 0.0, True)
-    b = _fly_stall(tmp_path, "b", INSTANCE + 2, 0.0, True)
-    rt = _fly_stall(tmp_path, "rt", INSTANCE + 3, 4.0, False)
+    a = _fly_stall(tmp_path, "a", next_instance(), 0.0, True)
+    b = _fly_stall(tmp_path, "b", next_instance(), 0.0, True)
+    rt = _fly_stall(tmp_path, "rt", next_instance(), 4.0, False)
     ev = lambda res: [(e["name"], e["t_s"]) for e in res["failsafes"] if e["name"].startswith("camera")]  # noqa: E731
     assert ev(a) and ev(a) == ev(b), (ev(a), ev(b))
     assert a["touchdown_error_m"] == b["touchdown_error_m"] and a["decisions"] == b["decisions"]
@@ -253,7 +253,7 @@ def test_failsafes_run_in_sim_time_in_lockstep(tmp_path):
 
 
 def test_lockstep_on_against_a_real_time_sitl_is_refused(tmp_path):
-    inst = INSTANCE + 3
+    inst = next_instance()
     with SitlProcess("--config", str(DEMO_WORLD), instance=inst, speed=2.0) as sitl:
         r = subprocess.run([sys.executable, "-m", "mavland", "fly", "--connect", companion_url(inst), "--policy",
                             str(CARD), "--world", str(DEMO_WORLD), "--no-images", "--lockstep", "on",
@@ -270,7 +270,7 @@ def test_sitl_killed_mid_flight_in_lockstep_is_a_link_loss(tmp_path):
     samples) is still noticed within seconds of wall time: LINK_LOST (exit 5), no hang."""
     import threading
 
-    inst = INSTANCE + 2
+    inst = next_instance()
     with SitlProcess("--config", str(DEMO_WORLD), "--lockstep", instance=inst, speed=10.0) as sitl:
         p = subprocess.Popen([sys.executable, "-m", "mavland", "fly", "--connect", companion_url(inst), "--policy",
                               str(CARD), "--world", str(DEMO_WORLD), "--no-images",
@@ -352,7 +352,7 @@ def test_demo_is_the_same_flight_every_run(tmp_path):
     tds = []
     for k in range(2):
         out = tmp_path / f"d{k}" / "run.rrd"
-        r = subprocess.run([sys.executable, "-m", "mavland", "demo", "--instance", str(INSTANCE + 1), "--speed", "0",
+        r = subprocess.run([sys.executable, "-m", "mavland", "demo", "--instance", str(next_instance()), "--speed", "0",
                             "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=240)
         assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
         assert "lockstep" in r.stdout, r.stdout

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
 from sitl.mavlink_testing import SitlProcess
 from sitl.ports import companion_url
@@ -35,7 +36,7 @@ def test_world_fingerprint_covers_the_camera_facts_only():
 
 
 def test_sitl_with_another_world_is_refused_before_arming(tmp_path):
-    with SitlProcess("--gt-rate", "50", "--marker-ne", "2", "0", instance=171, speed=3.0) as sitl:
+    with SitlProcess("--gt-rate", "50", "--marker-ne", "2", "0", instance=next_instance(), speed=3.0) as sitl:
         r = subprocess.run([sys.executable, "-m", "mavland", "fly", "--connect", companion_url(171), "--policy", str(POLICY),
                             "--no-images", "--result-json", str(tmp_path / "r.json")],
                            cwd=ROOT, capture_output=True, text=True, timeout=90)

@@ -157,3 +157,18 @@ def test_stored_benchmark_cells_reproduce_in_process():
                         "--episodes", "3"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     out = json.loads(r.stdout)
     assert r.returncode == 0 and out["episodes"] == 6 and out["differ"] == 0, r.stdout[-3000:] + r.stderr[-2000:]
+
+
+def test_test_sitl_instances_never_share_a_port():
+    """tests/sitl_instances.py's pool: no two instances bind a common port, none clashes with the range the
+    benchmark picks from, and instance 10 (its API link sends to the GCS port) is not in it."""
+    from sitl_instances import BENCHMARK_RANGE, POOL
+
+    from mavland.benchmark import free_sitl_instance
+    from sitl.ports import instances_clash
+
+    assert len(set(POOL)) == len(POOL) >= 60
+    assert not any(instances_clash(a, b) for i, a in enumerate(POOL) for b in POOL[i + 1:])
+    assert not any(instances_clash(a, b) for a in POOL for b in BENCHMARK_RANGE if b != 10)  # it skips 10
+    assert instances_clash(110, 150) and instances_clash(10, 3) and not instances_clash(3, 4)  # the rule can fail
+    assert free_sitl_instance.__defaults__[:2] == (BENCHMARK_RANGE.start, BENCHMARK_RANGE.stop - 1)

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
 from mavland.companion.recording import NotARecordingError, Recording, read_recording, summarize
 from mavland.companion.rerun_log import FLUSH_INTERVAL_S, FlightLog
@@ -34,7 +35,6 @@ from sitl.ports import companion_url
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
 POLICY = ROOT / "policies" / "ddqn_landing.json"
-INSTANCE = 190 + os.getpid() % 10
 SPEED = 3.0
 
 
@@ -71,8 +71,9 @@ def _lines_until(p: subprocess.Popen, text: str, timeout_s: float) -> list[str]:
 # ------------------------------------------------------------------------------------------ SIGKILL mid-descent
 def test_sigkill_mid_descent_recording_reads_as_incomplete(tmp_path):
     rrd = tmp_path / "killed.rrd"
-    with SitlProcess("--gt-rate", "50", instance=INSTANCE, speed=SPEED):
-        p = subprocess.Popen([PY, "-m", "mavland", "fly", "--connect", companion_url(INSTANCE), "--policy", str(POLICY),
+    inst = next_instance()
+    with SitlProcess("--gt-rate", "50", instance=inst, speed=SPEED):
+        p = subprocess.Popen([PY, "-m", "mavland", "fly", "--connect", companion_url(inst), "--policy", str(POLICY),
                               "--save", str(rrd)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                              env=dict(os.environ, PYTHONUNBUFFERED="1"))
         try:

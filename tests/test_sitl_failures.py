@@ -12,6 +12,7 @@ import time
 
 os.environ.setdefault("MAVLINK20", "1")
 import pytest
+from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
 from sitl import mavlink_autopilot as apm
 from sitl.mavlink_server import SitlServer
@@ -33,7 +34,7 @@ def msg(name, **kw):
 
 @pytest.fixture
 def srv():
-    s = SitlServer(SitlConfig(instance=31, gcs_port=0, gt_port=0, speed=0))
+    s = SitlServer(SitlConfig(instance=next_instance(), gcs_port=0, gt_port=0, speed=0))
     yield s
     s.close()
 
@@ -131,7 +132,7 @@ def test_setpoint_envelope_rejected_not_clipped(srv):
 def test_failsafe_over_udp_with_pymavlink():
     from pymavlink import mavutil
 
-    inst, speed = 33, 2.0
+    inst, speed = next_instance(), 2.0
     with SitlProcess(instance=inst, speed=speed) as sitl:
         m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{px4_ports(inst).api_remote}", source_system=255,
                                        source_component=190, dialect="common")

@@ -12,12 +12,13 @@ import time
 os.environ.setdefault("MAVLINK20", "1")
 import pytest
 from pymavlink import mavutil
+from sitl_instances import next_instance
 
 from sitl.mavlink_testing import SitlProcess
 from sitl.mavlink_wire import SPECS, Encoder
 from sitl.ports import px4_ports
 
-INSTANCE = 36  # no other test uses it (the flight tests pick theirs from 40 up, the benchmark from 7 up while free)
+INSTANCE = next_instance()  # tests/sitl_instances.py: no two tests share a port
 SYSID = INSTANCE + 1
 N_FRAMES = 12000
 pytestmark = pytest.mark.timeout(150)

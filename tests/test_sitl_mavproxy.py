@@ -12,11 +12,12 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 import pytest
 from pymavlink import mavutil
+from sitl_instances import next_instance
 
 from sitl.mavlink_testing import SitlProcess
 from sitl.ports import px4_ports
 
-INSTANCE = 42
+INSTANCE = next_instance()  # tests/sitl_instances.py: no two tests share a port
 GCS_PORT = 15042
 pytestmark = pytest.mark.timeout(120)
 

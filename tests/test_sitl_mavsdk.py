@@ -11,11 +11,12 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, VelocityBodyYawspeed, VelocityNedYaw
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
+from sitl_instances import next_instance
 
 from sitl.mavlink_testing import LinkListener, SitlProcess
 from sitl.ports import px4_ports
 
-INSTANCE = 21
+INSTANCE = next_instance()  # tests/sitl_instances.py: no two tests share a port
 HOME = (47.1, 8.2, 420.0)
 pytestmark = pytest.mark.timeout(170)
 

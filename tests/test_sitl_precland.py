@@ -3,7 +3,7 @@
 The client does what a vision companion such as vision_landing does: it streams LANDING_TARGET
 computed from the known marker position and the vehicle's telemetry, and asks the autopilot to
 land precisely (MAV_CMD_NAV_LAND param2 = 2, or the AUTO.PRECLAND mode). Each test flies its own
-SITL (the first free instance from 60 + k of `sitl.ports`, range 60..79) from a start 1.2 m north and
+SITL (a fresh instance from `tests/sitl_instances.py`) from a start 1.2 m north and
 0.9 m east of the marker, over real MAVLink on 127.0.0.1.
 """
 
@@ -18,6 +18,7 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np
 import pytest
 from pymavlink import mavutil
+from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
 from sitl.mavlink_testing import LinkListener, SitlProcess
 from sitl.ports import px4_ports
@@ -145,17 +146,9 @@ class Client:
         self.mav.close()
 
 
-def free_instance(first: int) -> int:
-    """The first instance from `first` to 79 (this file's range) whose UDP ports are free now (a parallel
-    developer run may hold some); the benchmark's own probe, the one home of it."""
-    from mavland.benchmark import free_sitl_instance
-
-    return free_sitl_instance(first, 79)
-
-
 @pytest.fixture
 def sitl(request):
-    instance = free_instance(60 + request.param)
+    instance = next_instance()
     with SitlProcess("--marker-ne", str(MARKER_NE[0]), str(MARKER_NE[1]), instance=instance, speed=SPEED) as p:
         c = Client(instance)
         yield p, c

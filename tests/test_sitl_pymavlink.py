@@ -11,11 +11,12 @@ import time
 os.environ.setdefault("MAVLINK20", "1")
 import pytest
 from pymavlink import mavutil
+from sitl_instances import next_instance
 
 from sitl.mavlink_testing import LinkListener, SitlProcess
 from sitl.ports import px4_ports
 
-INSTANCE = 11
+INSTANCE = next_instance()  # tests/sitl_instances.py: no two tests share a port
 SPEED = 2.0
 pytestmark = pytest.mark.timeout(120)
 

@@ -1,0 +1,27 @@
+"""SITL instances for the tests: every call hands out a fresh one, so no two tests share a port.
+
+`next_instance()` walks `POOL` once per pytest run: instances that never bind a common port with
+each other (`sitl.ports.instances_clash`: N and N + 40 share one) nor with the range the benchmark
+picks its own from (`mavland.benchmark.free_sitl_instance`, 7..39), skipping any whose ports are
+busy right now (a SITL of someone else's). A test that needs several SITLs calls it once for each.
+"""
+
+from __future__ import annotations
+
+from sitl.ports import busy_ports
+
+__all__ = ["POOL", "BENCHMARK_RANGE", "next_instance"]
+
+BENCHMARK_RANGE = range(7, 40)  # mavland.benchmark.free_sitl_instance's default first..last
+POOL = (*range(80, 120), *range(160, 200))  # 80 instances; N +- 40 of any of them is outside the pool and 7..39
+_handed: list[int] = []
+
+
+def next_instance() -> int:
+    for inst in POOL:
+        if inst in _handed:
+            continue
+        _handed.append(inst)
+        if not busy_ports(inst):
+            return inst
+    raise RuntimeError(f"tests/sitl_instances.py: all {len(POOL)} test SITL instances used in this run")
