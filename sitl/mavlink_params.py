@@ -15,12 +15,15 @@ import struct
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from pymavlink.dialects.v20 import common as _m
+
 from sitl.fingerprint import FINGERPRINT_PARAM, world_fingerprint
 from sitl.world import WorldConfig
 
-MAV_PARAM_TYPE_INT32 = 6
-MAV_PARAM_TYPE_REAL32 = 9
-_INT_TYPES = {1, 2, 3, 4, 5, 6}  # UINT8 .. INT32: all arrive byte-wise from PX4-aware clients
+MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32 = _m.MAV_PARAM_TYPE_INT32, _m.MAV_PARAM_TYPE_REAL32
+# UINT8 .. INT32: all arrive byte-wise from PX4-aware clients
+_INT_TYPES = {_m.MAV_PARAM_TYPE_UINT8, _m.MAV_PARAM_TYPE_INT8, _m.MAV_PARAM_TYPE_UINT16, _m.MAV_PARAM_TYPE_INT16,
+              _m.MAV_PARAM_TYPE_UINT32, _m.MAV_PARAM_TYPE_INT32}
 
 
 def encode_value(value: float, ptype: int) -> float:

@@ -124,3 +124,25 @@ def test_no_import_circles_among_the_projects_modules():
 def test_the_cycle_finder_finds_a_circle():
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
     assert _cycles({"a": {"b"}, "b": set()}) == []
+
+
+def _hand_coded_mavlink_numbers(path: Path, root: Path = ROOT) -> list[str]:
+    """`MAV_X = 6` / `MAVLINK_MSG_ID_X = 149`: a MAVLink enum or message id typed in, not taken from the dialect."""
+    out = []
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, (ast.Assign, ast.AnnAssign)):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            names = [e.id for t in targets for e in (t.elts if isinstance(t, ast.Tuple) else [t]) if isinstance(e, ast.Name)]
+            values = node.value.elts if isinstance(node.value, ast.Tuple) else [node.value]
+            if any(n.startswith(("MAV_", "MAVLINK_MSG_ID_")) for n in names) and any(
+                    isinstance(v, ast.Constant) and isinstance(v.value, int) for v in values):
+                out.append(f"{path.relative_to(root)}:{node.lineno}")
+    return out
+
+
+def test_mavlink_numbers_come_from_pymavlinks_dialect(tmp_path):
+    files = [p for pkg in PACKAGES for p in sorted((ROOT / pkg).rglob("*.py"))] + sorted((ROOT / "tools").glob("*.py"))
+    assert [hit for p in files for hit in _hand_coded_mavlink_numbers(p)] == []
+    probe = tmp_path / "probe.py"
+    probe.write_text("MAV_FRAME_LOCAL_NED = 1\nMAV_A, B = 3, 4\nMAV_OK = m.MAV_OK\n", encoding="utf-8")
+    assert _hand_coded_mavlink_numbers(probe, tmp_path) == ["probe.py:1", "probe.py:2"]  # the check can fail

@@ -29,14 +29,19 @@ import logging
 import math
 import time
 
-from pymavlink.dialects.v20.common import MAV_CMD_NAV_LAND, MAV_CMD_SET_MESSAGE_INTERVAL
+from pymavlink.dialects.v20.common import (
+    LANDING_TARGET_TYPE_VISION_FIDUCIAL,
+    MAV_CMD_NAV_LAND,
+    MAV_CMD_SET_MESSAGE_INTERVAL,
+    MAV_FRAME_LOCAL_NED,
+)
+from pymavlink.dialects.v20.common import MAVLINK_MSG_ID_LANDING_TARGET as LANDING_TARGET_ID
 
 from mavland.companion.lockstep import LOCKSTEP_FRAME_WAIT_S
 from mavland.companion.states import FlightError, FlightState
 from sitl.errors import ExitCode
 from sitl.mavlink_autopilot import MODE_PRECLAND, custom_mode
-from sitl.mavlink_telemetry import LANDING_TARGET as LANDING_TARGET_ID
-from sitl.precland import LANDING_TARGET_TYPE_VISION_FIDUCIAL, MAV_FRAME_LOCAL_NED, PrecLandMode
+from sitl.precland import PrecLandMode
 
 log = logging.getLogger(__name__)
 
