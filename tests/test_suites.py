@@ -68,8 +68,8 @@ def test_shipped_suites_set_what_they_claim():
     assert p.start_offset_ne_m == (0.5, 0.3) and p.start_yaw_deg == 0.0
 
 
-RANDOMIZED_SUITES = ("randomized_wind", "randomized_image", "randomized_latency", "randomized_marker",
-                     "randomized_altitude", "randomized_all")
+RANDOMIZED_SUITES = ("randomized_wind", "randomized_image", "randomized_image_strong", "randomized_latency",
+                     "randomized_marker", "randomized_altitude", "randomized_all")
 
 
 def test_randomized_start_suites_apply_each_disturbance():
@@ -82,7 +82,10 @@ def test_randomized_start_suites_apply_each_disturbance():
             assert c.env_config.start_offset_ne_m is None and c.env_config.start_yaw_deg is None, (s.name, c.name)
     wind = [c.env_config for c in suites["randomized_wind"].conditions]
     assert max(w.wind_speed_range_mps[1] for w in wind) == 1.5 and any(w.wind_gust_std_mps > 0 for w in wind)
-    fx = {c.name: c.env_config.image_effects for c in suites["randomized_image"].conditions}
+    fx = {c.name: c.env_config.image_effects for n in ("randomized_image", "randomized_image_strong")
+          for c in suites[n].conditions}
+    assert {c.name for c in suites["randomized_image_strong"].conditions} == {"noise-strong", "motion-blur-strong",
+                                                                             "defocus-strong"}
     assert fx["motion-blur-strong"].motion_blur_px > fx["motion-blur"].motion_blur_px > 0
     assert fx["defocus-strong"].defocus_radius_px > fx["defocus"].defocus_radius_px > 0
     assert fx["noise-strong"].noise_sigma > fx["noise"].noise_sigma > 0
