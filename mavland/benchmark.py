@@ -199,7 +199,22 @@ def summarize_cell(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
     s["detector_loss_events"] = _stat_sum(records, "losses")  # TRACK -> HOLD transitions (baselines)
     s["failsafe_count"] = _episodes_with(records, "failsafes")  # episodes with a failsafe (abort)
     s["reacquisitions"] = _stat_sum(records, "reacquisitions")
+    if records and all("env_cube_exit" in r for r in records):  # via SITL: the same episodes under the env's rule too
+        s["env_rule"] = env_rule_success(records)
     return s
+
+
+def env_rule_success(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Success of MAVLink flights under the in-process env's rule: landed within the radius AND never below
+    0.53 m outside the cube zone (`mavland.task.left_cube`, noted by the companion: `env_cube_exit`)."""
+    from mavland.metrics import is_success, wilson_interval
+
+    n = len(records)
+    k = sum(1 for r in records if is_success(r) and r.get("env_cube_exit") is None)
+    lo, hi = wilson_interval(k, n)
+    return {"rule": "landed within the success radius and never left the cube zone below 0.53 m (the env's rule)",
+            "episodes": n, "successes": k, "success_rate": (k / n) if n else None, "success_ci95": [lo, hi],
+            "cube_exits": sum(1 for r in records if r.get("env_cube_exit") is not None)}
 
 
 def _cell_doc(spec: ControllerSpec, suite: Suite, records: list[dict[str, Any]], wall_s: float, workers: int,
@@ -449,6 +464,7 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
         "controller_stats": stats,
         "sitl_instance": int(inst),
         "handover_error_m": result.get("handover_error_m"), "handover_t_s": result.get("handover_t_s"),
+        "env_cube_exit": result.get("env_cube_exit"),  # where the env's cube rule would have ended it (None: never)
         "actions": result.get("actions"),
         "sitl": {"lockstep": bool(lockstep), "speed": float(speed), "sim_time_s": sitl_doc.get("sim_time_s"),
                  "lockstep_stats": sitl_doc.get("lockstep"), "companion_lockstep": result.get("lockstep"),

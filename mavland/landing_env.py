@@ -69,7 +69,7 @@ from mavland.observation import (
     telemetry_fields,
     telemetry_vector,
 )
-from mavland.task import OUTCOMES, Outcome, landing_bonus, landing_reward  # re-exported: the env's outcomes and reward
+from mavland.task import OUTCOMES, Outcome, in_cube, landing_bonus, landing_reward  # re-exported: the env's outcomes and reward
 from sitl.camera import MAX_IMAGE_PX, CameraConfig
 from sitl.errors import ConfigError
 from sitl.flight_controller import Frame, VelocitySetpoint
@@ -372,7 +372,7 @@ class LandingEnv(gym.Env):
         m = cfg.world.marker
         self._marker_ne = (float(m.centre_ne_m[0]), float(m.centre_ne_m[1]))
         psi = math.radians(m.yaw_deg)
-        self._mcos, self._msin = math.cos(psi), math.sin(psi)
+        self._marker_yaw_rad = psi  # the cube zone is in the marker's axes (mavland.task.in_cube)
         self.world: World | None = None
         self._effects: ImageEffects | None = None
         self._state: VehicleState | None = None
@@ -518,10 +518,7 @@ class LandingEnv(gym.Env):
         return landing_reward(z, d, self._init_z, c.max_r, c.alpha, c.beta)
 
     def _in_cube(self, dn: float, de: float) -> bool:
-        h = self.config.cube_half_width_m
-        u = self._mcos * dn + self._msin * de
-        v = -self._msin * dn + self._mcos * de
-        return abs(u) <= h and abs(v) <= h
+        return in_cube(dn, de, self._marker_yaw_rad, self.config.cube_half_width_m)  # mavland.task: one rule
 
     def _observe(self) -> Any:
         s = self._state

@@ -12,11 +12,13 @@ The paper's numbers and the values the project chose where the paper is silent
   MARKER_LOST_PENALTY  -10     reward when the marker leaves the view (above LOW_ALTITUDE_M)
   LEFT_CUBE_PENALTY    -5      reward when the vehicle is below LOW_ALTITUDE_M outside the cube
 
-`landing_reward` is eq. (8); `Outcome` names how an episode ends.
+`landing_reward` is eq. (8); `Outcome` names how an episode ends; `in_cube` / `left_cube` are the
+cube-zone rule (the env ends an episode by it; a MAVLink flight only notes where it would have).
 """
 
 from __future__ import annotations
 
+import math
 from enum import StrEnum
 
 __all__ = [
@@ -31,6 +33,8 @@ __all__ = [
     "OUTCOMES",
     "landing_reward",
     "landing_bonus",
+    "in_cube",
+    "left_cube",
 ]
 
 START_ALTITUDE_M = 2.8
@@ -65,3 +69,16 @@ def landing_bonus(d_m: float, bonus: float, radius_m: float) -> float:
     if bonus == 0.0:
         return 0.0
     return bonus * max(0.0, 1.0 - d_m / radius_m)
+
+
+def in_cube(dn_m: float, de_m: float, marker_yaw_rad: float, half_width_m: float = CUBE_HALF_WIDTH_M) -> bool:
+    """Is the offset (north, east) from the marker centre inside the cube zone, |x|, |y| <= half width
+    in the marker's own axes (turned by its yaw)?"""
+    c, s = math.cos(marker_yaw_rad), math.sin(marker_yaw_rad)
+    return abs(c * dn_m + s * de_m) <= half_width_m and abs(-s * dn_m + c * de_m) <= half_width_m
+
+
+def left_cube(height_m: float, dn_m: float, de_m: float, marker_yaw_rad: float,
+              low_altitude_m: float = LOW_ALTITUDE_M, half_width_m: float = CUBE_HALF_WIDTH_M) -> bool:
+    """The paper's cube rule: below `low_altitude_m` (CG height) and outside the cube zone."""
+    return height_m < low_altitude_m and not in_cube(dn_m, de_m, marker_yaw_rad, half_width_m)

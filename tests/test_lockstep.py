@@ -218,6 +218,8 @@ def test_same_episodes_same_touchdowns_quiet_or_loaded(tmp_path):
         assert b["sitl"]["speed"] == 7.0 and a["sitl"]["speed"] == 0.0
         # the in-process episode: its touchdown error is the distance at the hand-over altitude
         assert c["outcome"] == "landed" and abs(a["handover_error_m"] - c["touchdown_error_m"]) <= 0.01, (a, c)
+        # landed in-process, so the env's cube rule never fired: nor did the companion's note of it
+        assert "env_cube_exit" in a and a["env_cube_exit"] is None and b["env_cube_exit"] is None, (a, b)
 
 
 def _fly_stall(tmp_path: Path, name: str, inst: int, speed: float, lockstep: bool) -> dict:

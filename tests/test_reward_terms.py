@@ -87,3 +87,47 @@ def test_centring_reward_stays_off_on_a_failed_episode():
 def test_absurd_reward_terms_are_refused(field, value):
     with pytest.raises(ConfigError, match=field):
         LandingEnvConfig.paper(**{field: value})
+
+
+def test_the_cube_rule_has_one_home_and_turns_with_the_marker():
+    import math as m
+
+    from mavland.task import CUBE_HALF_WIDTH_M, LOW_ALTITUDE_M, in_cube, left_cube
+
+    assert in_cube(0.14, -0.14, 0.0) and not in_cube(0.16, 0.0, 0.0)
+    assert not in_cube(0.14, 0.14, m.radians(45.0))  # 0.198 m along the marker's own x axis
+    assert in_cube(0.2, 0.0, m.radians(45.0))  # (0.141, -0.141) in the marker's axes
+    assert left_cube(LOW_ALTITUDE_M - 0.01, 0.2, 0.0, 0.0) and not left_cube(LOW_ALTITUDE_M + 0.01, 0.2, 0.0, 0.0)
+    assert not left_cube(0.1, CUBE_HALF_WIDTH_M, 0.0, 0.0)
+    # the env ends its episode by the same rule: 0.13 m N and E is inside the cube of an unturned marker,
+    # and 0.184 m along the x axis of a marker turned 45 deg: outside
+    from dataclasses import replace
+
+    from sitl.world import WorldConfig
+
+    def outcome(marker_yaw_deg):
+        w = WorldConfig()
+        w = replace(w, marker=replace(w.marker, yaw_deg=marker_yaw_deg))
+        env = LandingEnv(LandingEnvConfig.paper(world=w, start_altitude_m=0.6, start_offset_ne_m=(0.13, 0.13),
+                                                resolution_px=32))
+        env.reset(seed=1)
+        while True:
+            _, r, term, trunc, info = env.step(HOVER_ACTION)
+            if term or trunc:
+                return info["outcome"], r
+
+    assert outcome(0.0)[0] == "landed"
+    assert outcome(45.0) == ("left_cube", -5.0)
+
+
+def test_via_sitl_cells_report_the_env_rule_beside_their_own():
+    from mavland.benchmark import summarize_cell
+
+    def rec(outcome, err, cube):
+        return {"outcome": outcome, "touchdown_error_m": err, "steps": 1, "time_s": 0.1, "return": None,
+                "env_cube_exit": cube, "controller_stats": {}}
+
+    recs = [rec("landed", 0.05, None), rec("landed", 0.12, {"t_s": 20.0}), rec("sitl_link_lost", None, None)]
+    s = summarize_cell(recs)
+    assert s["successes"] == 2 and s["env_rule"]["successes"] == 1 and s["env_rule"]["cube_exits"] == 1
+    assert "env_rule" not in summarize_cell([{k: v for k, v in r.items() if k != "env_cube_exit"} for r in recs])

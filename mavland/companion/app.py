@@ -59,6 +59,7 @@ from mavland.companion.states import LET_FINISH, SIGNAL_CODES, TERMINAL, TRANSIT
 from mavland.companion.vehicle import GROUND_ALTITUDE_M, Telemetry, Vehicle, VehicleError
 from mavland.observation import FrameStacker
 from mavland.policy_runtime import PolicyCardError, load_policy
+from mavland.task import LOW_ALTITUDE_M, left_cube
 from sitl.errors import ConfigError, ExitCode
 from sitl.ports import instance_for_url, px4_ports
 
@@ -91,6 +92,9 @@ class Flight:
         self.touchdown_error_m: float | None = None
         self.handover_error_m: float | None = None  # horizontal distance to the marker at the landing hand-over
         self.handover_t_s: float | None = None
+        # where the training env's cube rule (mavland.task.left_cube) would have ended this flight as an
+        # episode: below 0.53 m outside the cube zone; the flight itself goes on (None: never)
+        self.env_cube_exit: dict | None = None
         self.offboard_t_s: float | None = None  # sim time the control loop started (fault windows count from it)
         self.outcome = "error"
         self.code: int = ExitCode.ERROR
@@ -427,6 +431,17 @@ class Flight:
             self.touched_down = True
             self.touchdown_error_m = self.horizontal_error_m()
         self.event("disarmed", name="disarmed")
+
+    def note_cube_rule(self, t_s: float) -> None:
+        """Ground truth only: the first instant the env's cube rule would have ended this flight (logged once)."""
+        if self.env_cube_exit is not None or self.gt is None or self.gt.latest is None:
+            return
+        p = self.gt.latest.pos_ned_m
+        dn, de, h = float(p[0]) - self.marker_ne[0], float(p[1]) - self.marker_ne[1], -float(p[2])
+        if left_cube(h, dn, de, math.radians(self.world.marker.yaw_deg)):  # checked as the env does, every decision
+            self.env_cube_exit = {"t_s": round(t_s, 3), "height_m": round(h, 4), "offset_ne_m": [round(dn, 4), round(de, 4)]}
+            self.event(f"below {LOW_ALTITUDE_M} m at {math.hypot(dn, de):.3f} m from the marker, outside the cube zone: "
+                       "the training env would end this episode (left_cube); the flight goes on", name="env_cube_rule")
 
     def horizontal_error_m(self) -> float | None:
         if self.gt is None or self.gt.latest is None:
@@ -770,6 +785,7 @@ class Flight:
         if frame is not None and fresh and o.log_images:
             self.flog.frame(frame.t_s, frame.image, bgr=src.bgr)
         self.log_status()
+        self.note_cube_rule(t_dec)
         if fs.state is State.NOMINAL and alt <= d.land_altitude_m:
             # where the companion's part ends: the in-process env's touchdown error is this distance
             self.handover_error_m, self.handover_t_s = self.horizontal_error_m(), t_dec
@@ -903,6 +919,7 @@ class Flight:
             "touchdown_error_m": None if td is None else round(td, 4),
             "handover_error_m": None if self.handover_error_m is None else round(self.handover_error_m, 6),
             "handover_t_s": self.handover_t_s,
+            "env_cube_exit": self.env_cube_exit,
             "offboard_t_s": self.offboard_t_s,
             "signal": self.signals[0] if self.signals else None,
             "error": None if self.error is None else f"{type(self.error).__name__}: {self.error}",
@@ -912,7 +929,7 @@ class Flight:
             "decisions": self.steps,
             "action_histogram": self.actions_hist if (d is None or d.quantised) else None,
             "actions": "".join(self.action_log) if (d is None or d.quantised) else None,
-            "failsafes": [e for e in self.events if e["name"] not in ("info", "connected", "armed", "airborne", "lockstep", "offboard", "handover", "land_commanded", "disarmed",
+            "failsafes": [e for e in self.events if e["name"] not in ("info", "connected", "armed", "airborne", "lockstep", "offboard", "handover", "land_commanded", "disarmed", "env_cube_rule",
                                                                       "controller_acquire", "controller_track", "controller_final")],
             "latency_ms_p50": float(np.percentile(lat, 50)) if self.latencies_ms else math.nan,
             "latency_ms_p99": float(np.percentile(lat, 99)) if self.latencies_ms else math.nan,

@@ -203,6 +203,7 @@ async def run_precland(flight):
                 if o.log_images:
                     flight.flog.frame(frame.t_s, frame.image, bgr=src.bgr)
             flight.log_status()
+            flight.note_cube_rule(t_dec)
             if streamer.autopilot_target is not None and streamer.autopilot_target is not logged_target:
                 logged_target = streamer.autopilot_target
                 flight.flog.autopilot_target(t_dec, logged_target[1:], flight.marker_ne if flight.gt is not None else None)
