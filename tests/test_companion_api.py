@@ -146,3 +146,17 @@ def test_mavlink_numbers_come_from_pymavlinks_dialect(tmp_path):
     probe = tmp_path / "probe.py"
     probe.write_text("MAV_FRAME_LOCAL_NED = 1\nMAV_A, B = 3, 4\nMAV_OK = m.MAV_OK\n", encoding="utf-8")
     assert _hand_coded_mavlink_numbers(probe, tmp_path) == ["probe.py:1", "probe.py:2"]  # the check can fail
+
+
+def test_flight_creates_every_attribute_in_its_init():
+    tree = ast.parse((ROOT / "mavland" / "companion" / "app.py").read_text(encoding="utf-8"))
+    (flight,) = [c for c in tree.body if isinstance(c, ast.ClassDef) and c.name == "Flight"]
+    made: dict[str, set[str]] = {}
+    for f in flight.body:
+        if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            for n in ast.walk(f):
+                if (isinstance(n, ast.Attribute) and isinstance(n.ctx, ast.Store) and isinstance(n.value, ast.Name)
+                        and n.value.id == "self"):
+                    made.setdefault(f.name, set()).add(n.attr)
+    later = set().union(*(v for k, v in made.items() if k != "__init__")) - made["__init__"]
+    assert later == set()

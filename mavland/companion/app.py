@@ -55,7 +55,7 @@ from mavland.companion.lockstep import LOCKSTEP_FRAME_WAIT_S, SITL_SILENT_S, TEL
 from mavland.companion.options import FlyOptions
 from mavland.companion.precland import run_precland
 from mavland.companion.rerun_log import FlightLog
-from mavland.companion.states import LET_FINISH, SIGNAL_CODES, TERMINAL, TRANSITIONS, FlightError, FlightState, S
+from mavland.companion.states import LET_FINISH, SIGNAL_CODES, TERMINAL, TRANSITIONS, FlightError, FlightState, S, WayOut
 from mavland.companion.vehicle import GROUND_ALTITUDE_M, Telemetry, Vehicle, VehicleError
 from mavland.observation import FrameStacker
 from mavland.policy_runtime import PolicyCardError, load_policy
@@ -87,7 +87,6 @@ class Flight:
         self.flog = FlightLog(opts.save, opts.spawn_viewer, controller=opts.controller is not None)
         self.fs = FailsafeMonitor(opts.failsafe)
         self.marker_ne = (0.0, 0.0)
-        self.commanding = False  # offboard started by us and not handed back
         self.touched_down = False  # seen landed and disarmed on the ground
         self.touchdown_error_m: float | None = None
         self.handover_error_m: float | None = None  # horizontal distance to the marker at the landing hand-over
@@ -103,7 +102,7 @@ class Flight:
         self.stops: list[str] = []
         self.error: BaseException | None = None
         self.abort_action = AbortAction(opts.failsafe.CMP_MKR_ACT)
-        self.abort_reason = "abort"
+        self.way_out = WayOut()  # the flags beside the state that decide how the flight ends (states.WayOut)
         self.steps = 0
         self.latencies_ms: list[float] = []
         self.actions_hist = [0] * A.N_ACTIONS
@@ -111,14 +110,10 @@ class Flight:
         self.events: list[dict] = []
         self.history: list[tuple[str, str, str]] = []  # (from, to, why)
         self._task: asyncio.Task | None = None
-        self._signal_pending = False  # a signal that asks the current state to stop, not yet acted on
-        self._cancelled_from_outside = False  # run() was cancelled by its caller: lands first, re-raises at the end
-        self._handed_over = False  # the current safe / abort state's command is acknowledged
-        self._stop_after_handover = False  # a second signal arrived before that
-        self._arm_sent = False
-        self._takeoff_sent = False
         self._t_sim0: float | None = None
         self._last_sp = (0.0, 0.0, 0.0)
+        # the decision loop's schedule (DESCEND resets them): period index, newest frame's sim time and its wall arrival
+        self._k, self._last_frame_t, self._last_frame_wall = 0, -math.inf, 0.0
         self._logged_pose = None
         self.ls: LockstepClient | None = None  # lockstep with the SITL (None: real time)
         self.sim_lags_ms: list[float] = []  # sim time between a frame and its setpoint (0 in lockstep)
@@ -131,7 +126,7 @@ class Flight:
         """Run the state machine to a terminal state; returns the exit code. Errors never escape:
         each has a defined way out (`_after_error`); signals reach it through `_on_signal`."""
         while self.state not in TERMINAL:
-            if self._signal_pending:  # arrived between two states
+            if self.way_out.stop_pending:  # arrived between two states
                 self._transition(*self._after_signal())
                 continue
             handler = getattr(self, f"run_state_{self.state.value}")
@@ -139,28 +134,28 @@ class Flight:
             try:
                 nxt, why = await self._task
             except asyncio.CancelledError:
-                if not self._signal_pending:
+                if not self.way_out.stop_pending:
                     # cancelled from outside (a harness's timeout, a caller's task group): the way out of a
                     # first SIGTERM (LAND in the air, the result written); the cancel is re-raised at the end
-                    self._cancelled_from_outside = True
+                    self.way_out.cancelled_from_outside = True
                     self.stops.append("cancelled")
                     st = self.state
-                    if len(self.stops) == 1 and (st in LET_FINISH or (st is S.HANDOVER and not self.commanding)):
+                    if len(self.stops) == 1 and (st in LET_FINISH or (st is S.HANDOVER and not self.way_out.commanding)):
                         self.event(f"cancelled in {st.name}: letting the autopilot finish", "WARN", name="signal")
                         continue  # the same state again: its command is re-sent and the wait goes on
                     self.event(f"cancelled in {st.name}: safe state (as a SIGTERM)", "WARN", name="signal")
-                    self._signal_pending = True
+                    self.way_out.stop_pending = True
                 nxt, why = self._after_signal()
             except Exception as exc:  # noqa: BLE001 - every error of a state has a defined way out (_after_error)
                 nxt, why = self.after_error(exc)
             finally:
                 self._task = None
-            if self._signal_pending and nxt not in TERMINAL:
+            if self.way_out.stop_pending and nxt not in TERMINAL:
                 # the state finished in the same instant the signal cancelled it (asyncio.wait_for in
                 # Python 3.11 can swallow a cancellation): the signal still decides what comes next
                 nxt, why = self._after_signal()
             self._transition(nxt, why)
-        if self._cancelled_from_outside:
+        if self.way_out.cancelled_from_outside:
             raise asyncio.CancelledError  # landed (or as safe as it gets) and the result is final: honour the cancel
         return self.code
 
@@ -199,7 +194,7 @@ class Flight:
         if to is S.LANDED:
             self.outcome, self.code = "landed", ExitCode.OK
         elif to is S.ABORTED:
-            self.outcome = "aborted_timeout" if self.abort_reason == "timeout" else f"aborted_{self.abort_action.name.lower()}"
+            self.outcome = "aborted_timeout" if self.way_out.abort_reason == "timeout" else f"aborted_{self.abort_action.name.lower()}"
             self.code = ExitCode.ABORTED
         elif to is S.REFUSED:
             self.outcome, self.code = "refused", ExitCode.REFUSED
@@ -229,27 +224,27 @@ class Flight:
         self.stops.append(name)
         st = self.state
         if len(self.stops) == 1:
-            if st in LET_FINISH or (st is S.HANDOVER and not self.commanding):
+            if st in LET_FINISH or (st is S.HANDOVER and not self.way_out.commanding):
                 log.warning("%s in %s: the autopilot is landing the vehicle; waiting for it (again to stop waiting)", name, st.name)
                 self.event(f"{name}: letting the autopilot finish ({st.name})", "WARN", name="signal")
                 return
             log.warning("%s in %s: going to the safe state", name, st.name)
             self.event(f"{name} in {st.name}: safe state", "WARN", name="signal")
         else:
-            if st in LET_FINISH and not self._handed_over:
+            if st in LET_FINISH and not self.way_out.handed_over:
                 log.warning("%s again in %s: the safe command is being sent; stopping once it is out", name, st.name)
                 self.event(f"{name} again: stopping once the safe command is out", "WARN", name="signal")
-                self._stop_after_handover = True
+                self.way_out.stop_after_handover = True
                 return
             log.warning("%s again in %s: stop waiting", name, st.name)
             self.event(f"{name} again: stop waiting (the autopilot keeps its mode)", "WARN", name="signal")
-        self._signal_pending = True
+        self.way_out.stop_pending = True
         if self._task is not None and not self._task.done():
             self._task.cancel()
 
     def check_stop(self) -> None:
         """Called by every state loop: a signal whose cancellation was lost still stops the state."""
-        if self._signal_pending:
+        if self.way_out.stop_pending:
             raise asyncio.CancelledError
 
     def _in_air(self) -> bool:
@@ -260,8 +255,8 @@ class Flight:
         if st in (S.PREPARE, S.CONNECT, S.HEALTH) or self.vehicle is None:
             return S.INTERRUPTED if self.stops else S.FAILED
         # armed: as the autopilot reports it, or as we commanded it (a real PX4's 1 Hz heartbeat lags the ACK)
-        armed = self.tel.armed or self._arm_sent
-        if self._takeoff_sent and armed:
+        armed = self.tel.armed or self.way_out.arm_sent
+        if self.way_out.takeoff_sent and armed:
             return S.SAFE_LAND  # LAND is safe on the ground too (the land detector disarms), a disarm in the air is not
         if self._in_air():
             return S.SAFE_LAND
@@ -270,20 +265,20 @@ class Flight:
         return S.INTERRUPTED if self.stops else S.FAILED
 
     def _after_signal(self) -> tuple[FlightState, str]:
-        self._signal_pending = False
+        self.way_out.stop_pending = False
         st = self.state
         why = f"{self.stops[-1]} in {st.name}"
-        if (st in LET_FINISH and self._handed_over) or (st is S.HANDOVER and not self.commanding):
+        if (st in LET_FINISH and self.way_out.handed_over) or (st is S.HANDOVER and not self.way_out.commanding):
             return S.INTERRUPTED, why + ": stopped waiting; the autopilot keeps its mode"
         # the vehicle is not in the autopilot's hands yet (two signals at once included): the safe state first
         return self._safe_state_for(st, why), why
 
     def _handed(self) -> None:
         """The safe command (LAND / RTL / HOLD / disarm) is acknowledged: a second signal may stop waiting."""
-        self._handed_over = True
-        if self._stop_after_handover:
-            self._stop_after_handover = False
-            self._signal_pending = True
+        self.way_out.handed_over = True
+        if self.way_out.stop_after_handover:
+            self.way_out.stop_after_handover = False
+            self.way_out.stop_pending = True
             self.check_stop()
 
     def after_error(self, exc: BaseException) -> tuple[FlightState, str]:
@@ -299,14 +294,14 @@ class Flight:
         else:
             log.exception("flight failed in %s: %s", st.name, exc)
         self.event(f"error in {st.name}: {type(exc).__name__}: {exc}", "ERROR", name="error")
-        if code == ExitCode.LINK_LOST and (self.link_is_lost() or not (self.tel.armed or self._arm_sent)):
-            self.commanding = False
+        if code == ExitCode.LINK_LOST and (self.link_is_lost() or not (self.tel.armed or self.way_out.arm_sent)):
+            self.way_out.commanding = False
             return S.LINK_LOST, str(exc)
         if code == ExitCode.TAKEOVER:
-            self.commanding = False
+            self.way_out.commanding = False
             return S.TAKEOVER, str(exc)
         if st in LET_FINISH:  # the safe action itself failed: nothing more we can command
-            self.commanding = False
+            self.way_out.commanding = False
             return S.FAILED, f"{st.name} failed: {exc}"
         nxt = self._safe_state_for(st, str(exc))
         return nxt, f"{type(exc).__name__} in {st.name}"
@@ -424,7 +419,7 @@ class Flight:
                     t_ground = self.sim_now()
             if time.perf_counter() - t_start > self.o.land_timeout_s:
                 raise FlightError(f"not disarmed {self.o.land_timeout_s:.0f} s after {what}")
-        self.commanding = False
+        self.way_out.commanding = False
         await self._sleep_sim(0.1)
         self.log_status()
         if self.tel.landed == "ON_GROUND" or self.altitude_now_m() < GROUND_ALTITUDE_M:
@@ -458,7 +453,7 @@ class Flight:
             await v.return_to_launch()
         else:
             await v.land()
-        self.commanding = False
+        self.way_out.commanding = False
 
     # ================================================================ the states
     async def run_state_prepare(self) -> tuple[FlightState, str]:
@@ -622,19 +617,19 @@ class Flight:
         alt = self.decider.start_altitude_m
         if self.tel.armed and self._in_air() and self.altitude_now_m() > GROUND_ALTITUDE_M:
             # already flying (a pilot's take-off, or a SITL spawned in the air): no arming, no take-off
-            self._arm_sent = self._takeoff_sent = True  # every way out from here is a landing
+            self.way_out.arm_sent = self.way_out.takeoff_sent = True  # every way out from here is a landing
             self.event(f"already airborne at {self.altitude_now_m():.2f} m (armed, mode {self.tel.mode}; start altitude "
                        f"{alt:.2f} m): no take-off", name="airborne")
             return self._after_takeoff(), "already airborne"
         await self.vehicle.set_takeoff_altitude(alt)
-        self._arm_sent = True
+        self.way_out.arm_sent = True
         await self.vehicle.arm()
         self.event(f"armed; take off to {alt:.2f} m (MIS_TAKEOFF_ALT)", name="armed")
         return S.TAKEOFF, "armed"
 
     async def run_state_takeoff(self) -> tuple[FlightState, str]:
         alt = self.decider.start_altitude_m
-        self._takeoff_sent = True
+        self.way_out.takeoff_sent = True
         await self.vehicle.takeoff()
         t_ok = None
         t_start = time.perf_counter()
@@ -659,7 +654,7 @@ class Flight:
                 raise FlightError(f"take-off did not settle at {alt:.2f} m within 60 s (altitude {z:.2f} m, mode {self.tel.mode})")
 
     async def run_state_offboard(self) -> tuple[FlightState, str]:
-        self.commanding = True  # from the first setpoint on: any way out stops offboard
+        self.way_out.commanding = True  # from the first setpoint on: any way out stops offboard
         await self.vehicle.start_offboard()
         for _ in range(100):
             if self.tel.mode == "OFFBOARD":
@@ -685,10 +680,10 @@ class Flight:
             if how == "handover":
                 return S.HANDOVER, why
             if how in ("abort", "timeout"):
-                self.abort_reason = how
+                self.way_out.abort_reason = how
                 self.abort_action = AbortAction(self.o.failsafe.CMP_MKR_ACT) if how == "abort" else AbortAction.LAND
                 return S.ABORT, why
-            self.commanding = False
+            self.way_out.commanding = False
             if how == "link_lost":
                 self.error = FlightError(f"autopilot link lost (no telemetry for > {self.o.failsafe.CMP_LINK_T} s): stopped "
                                          "commanding; the autopilot's offboard-loss failsafe (COM_OF_LOSS_T / COM_OBL_RC_ACT) "
@@ -856,7 +851,7 @@ class Flight:
 
     async def run_state_abort(self) -> tuple[FlightState, str]:
         how = self.abort_action
-        self._handed_over = False
+        self.way_out.handed_over = False
         self.event(f"abort: {how.name}", "ERROR", name="abort")
         await self._land_like(how.name.lower())
         self._handed()
@@ -867,8 +862,8 @@ class Flight:
     async def run_state_safe_land(self) -> tuple[FlightState, str]:
         why = self._safe_why()
         how = self.o.on_interrupt
-        self._handed_over = False
-        if self.commanding:
+        self.way_out.handed_over = False
+        if self.way_out.commanding:
             try:
                 await self.vehicle.stop_offboard()
             except Exception as exc:  # noqa: BLE001 - offboard may already be off (mode taken over); LAND is sent regardless
@@ -883,8 +878,8 @@ class Flight:
 
     async def run_state_safe_disarm(self) -> tuple[FlightState, str]:
         why = self._safe_why()
-        self._handed_over = False
-        self.commanding = False
+        self.way_out.handed_over = False
+        self.way_out.commanding = False
         await self.vehicle.disarm()
         self._handed()
         log.warning("safe state (%s): disarmed on the ground", why)

@@ -244,7 +244,7 @@ async def run_precland(flight):
     finally:
         d.ctrl.extra_stats = streamer.stats()
         await streamer.close()
-    flight.commanding = False
+    flight.way_out.commanding = False
     await flight.wait_landed_disarmed("the precision landing")
     if not flight.touched_down:
         raise FlightError("disarmed during the precision landing, but not seen on the ground: no landing to report")

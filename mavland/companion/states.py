@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import enum
 import signal
+from dataclasses import dataclass
 
 from sitl.errors import ExitCode
 
-__all__ = ["FlightError", "FlightState", "S", "TERMINAL", "OUT", "TRANSITIONS", "LET_FINISH", "SIGNAL_CODES"]
+__all__ = ["FlightError", "FlightState", "S", "TERMINAL", "OUT", "TRANSITIONS", "LET_FINISH", "SIGNAL_CODES", "WayOut"]
 
 
 class FlightError(RuntimeError):
@@ -68,3 +69,28 @@ TRANSITIONS: dict[FlightState, frozenset[FlightState]] = {
 # lets them finish, a second one stops waiting.
 LET_FINISH = frozenset({S.ABORT, S.SAFE_LAND, S.SAFE_DISARM})
 SIGNAL_CODES = {signal.SIGINT: ExitCode.INTERRUPTED, signal.SIGTERM: ExitCode.TERMINATED, signal.SIGHUP: ExitCode.HANGUP}
+
+
+@dataclass
+class WayOut:
+    """Everything beside the state that decides how a flight ends: one explicit context, read by the
+    safe-state rule (`Flight._safe_state_for`) and the stop handling (`Flight._stop`, `_after_signal`).
+
+    commanding            offboard was started by us and not handed back: a way out must stop it
+    arm_sent              the arm command went out (a real PX4's 1 Hz heartbeat lags its ACK)
+    takeoff_sent          the take-off command went out: every way out from here is a landing
+    stop_pending          a stop (signal, `request_stop`, an outside cancel) the current state has not acted on
+    handed_over           the current safe / abort state's command (LAND, RTL, HOLD, disarm) is acknowledged
+    stop_after_handover   a second stop came before that: stop waiting once the command is out
+    cancelled_from_outside  `Flight.run` was cancelled by its caller: it lands first, then re-raises
+    abort_reason          why DESCEND aborted: "abort" (a failsafe) or "timeout" (max flight time)
+    """
+
+    commanding: bool = False
+    arm_sent: bool = False
+    takeoff_sent: bool = False
+    stop_pending: bool = False
+    handed_over: bool = False
+    stop_after_handover: bool = False
+    cancelled_from_outside: bool = False
+    abort_reason: str = "abort"
