@@ -31,6 +31,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import pickle
 import random
 import subprocess
 import time
@@ -117,6 +118,28 @@ def make_env(cfg: TrainConfig, preset: str, distribution: str = "", key: str = "
     if cfg.env_id.startswith("mavland/"):
         import mavland.landing_env  # noqa: F401 - registers mavland/Landing-v0
     return gym.make(cfg.env_id, preset=preset, **cfg.env, disable_env_checker=True)
+
+
+def load_init_weights(path: str | Path, net_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """The online weights of checkpoint `path` (a run's best.pt / cand_*.pt / final.pt / checkpoint.pt) for a
+    network built with `net_kwargs`; ValueError naming the key and the difference when it was built otherwise."""
+    p = Path(path)
+    try:
+        ck = torch.load(p, map_location="cpu", weights_only=False)
+        weights = ck["online"]
+    except (OSError, KeyError, TypeError, RuntimeError, EOFError, pickle.UnpicklingError) as exc:
+        raise ValueError(f"config key 'init_from' = {str(path)!r}: not a readable mavland checkpoint ({exc})") from None
+    theirs = ck.get("net_kwargs")
+    if theirs is not None:
+        diff = {k: (theirs.get(k), v) for k, v in net_kwargs.items() if _plain(theirs.get(k)) != _plain(v)}
+        if diff:
+            raise ValueError(f"config key 'init_from' = {str(path)!r}: its network differs from this run's "
+                             + ", ".join(f"{k}: {a!r} there, {b!r} here" for k, (a, b) in diff.items()))
+    return weights
+
+
+def _plain(v: Any) -> Any:
+    return list(v) if isinstance(v, (tuple, list)) else v
 
 
 def infer_obs_layout(env: gym.Env, obs_shape: tuple[int, ...]) -> str:
@@ -266,6 +289,8 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
     if telemetry_fields:
         net_kwargs["telemetry_scale"] = tuple(TELEMETRY_FIELDS[f][0] for f in telemetry_fields)
     online = QNetwork(**net_kwargs)
+    if cfg.init_from and not resume:  # fine-tuning: start from another run's weights (docs/TRAINING.md)
+        online.load_state_dict(load_init_weights(cfg.init_from, net_kwargs))
     target = QNetwork(**net_kwargs)
     target.load_state_dict(online.state_dict())
     for p in target.parameters():

@@ -46,6 +46,10 @@ class TrainConfig:
     eval_distribution: str = ""
     env: dict[str, Any] = field(default_factory=dict)  # overrides of LandingEnvConfig fields (train and eval)
     obs_layout: str = "auto"  # "auto": read from the env; else one of agent.OBS_LAYOUTS
+    # start from another run's network weights (a checkpoint path: best.pt, cand_*.pt, ...) instead of random
+    # ones; the rest (optimiser, replay, epsilon schedule, step count) starts fresh. "" = from scratch.
+    # The robust recipe fine-tunes the precision card this way (docs/TRAINING.md).
+    init_from: str = ""
     # --- algorithm (paper's improved DQN = double + dueling; paper's baseline = both false)
     double: bool = True
     dueling: bool = True
@@ -152,6 +156,8 @@ class TrainConfig:
             raise bad("net_size", f"must be one of {sorted(NET_SIZES)}")
         if self.obs_layout != "auto" and self.obs_layout not in OBS_LAYOUTS:
             raise bad("obs_layout", f"must be 'auto' or one of {OBS_LAYOUTS}")
+        if self.init_from and not Path(self.init_from).is_file():
+            raise bad("init_from", "no such checkpoint file (a run's best.pt, cand_<step>.pt, final.pt or checkpoint.pt)")
         for key in ("train_distribution", "eval_distribution"):
             if not getattr(self, key):
                 continue
