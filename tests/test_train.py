@@ -93,6 +93,27 @@ def test_seeded_runs_are_reproducible(tmp_path):
     assert all(torch.equal(w[0][k], w[1][k]) for k in w[0])
 
 
+def test_init_from_starts_from_another_runs_weights(tmp_path):
+    cfg = dict(SMALL, total_steps=900, learning_starts=800, eval_interval=10_000, final_eval_episodes=3,
+               checkpoint_interval=10_000, train_freq=1000)
+    train(TrainConfig(**cfg, seed=7), tmp_path / "a", progress=False)
+    src = torch.load(tmp_path / "a" / "final.pt", weights_only=False)["online"]
+    # no update before learning_starts + train_freq: the weights are exactly the source's, then and at the end
+    train(TrainConfig(**dict(cfg, total_steps=801), seed=8, init_from=str(tmp_path / "a" / "final.pt")), tmp_path / "b",
+          progress=False)
+    got = torch.load(tmp_path / "b" / "final.pt", weights_only=False)["online"]
+    assert all(torch.equal(src[k], got[k]) for k in src)
+    fresh = TrainConfig(**dict(cfg, total_steps=801), seed=8)
+    train(fresh, tmp_path / "c", progress=False)
+    other = torch.load(tmp_path / "c" / "final.pt", weights_only=False)["online"]
+    assert not all(torch.equal(src[k], other[k]) for k in src)  # without it: seed 8's own random weights
+    with pytest.raises(ValueError, match="'init_from'.*its network differs from this run's.*dueling"):
+        train(TrainConfig(**dict(cfg, total_steps=801), seed=8, dueling=False, init_from=str(tmp_path / "a" / "final.pt")),
+              tmp_path / "d", progress=False)
+    with pytest.raises(ValueError, match="'init_from'.*no such checkpoint"):
+        TrainConfig(**cfg, init_from=str(tmp_path / "missing.pt")).validate()
+
+
 def _env_for_subprocess():
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).parent), OMP_WAIT_POLICY="PASSIVE")
     return env
