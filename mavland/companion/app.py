@@ -43,6 +43,7 @@ import os
 import signal
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -50,7 +51,7 @@ from mavland import actions as A
 from mavland.companion.card_check import validate_card
 from mavland.companion.deciders import ControllerDecider, Decider, Decision, PolicyDecider
 from mavland.companion.failsafes import AbortAction, CommandKind, FailsafeMonitor, Observation, State
-from mavland.companion.frame_sources import FrameSource, open_frame_source
+from mavland.companion.frame_sources import Frame, FrameSource, open_frame_source
 from mavland.companion.lockstep import LOCKSTEP_FRAME_WAIT_S, SITL_SILENT_S, TELEMETRY_CATCHUP_S, LockstepClient
 from mavland.companion.options import FlyOptions
 from mavland.companion.precland import run_precland
@@ -70,6 +71,17 @@ RESULT_SCHEMA = "mavland.flight-result/1"  # `mavland fly --result-json`: `Fligh
 
 def _gt_port_for(connect: str) -> int:
     return px4_ports(instance_for_url(connect) or 0).gt_remote
+
+
+class FrameTick(NamedTuple):
+    """One decision period's input (`Flight.next_frame`)."""
+
+    frame: Frame | None  # the frame for this period (None: none came in time)
+    fresh: bool  # newer than the last one the loop saw
+    t_dec: float  # the decision's sim time (the period's start when the clock kept up)
+    t_in: float  # perf_counter() when it arrived (latency is measured from here)
+    frame_age_s: float  # sim seconds since the newest frame
+    t_next: float  # the next period's start: what a lockstep grant runs the SITL to
 
 
 class Flight:
@@ -670,7 +682,7 @@ class Flight:
         t0 = self.sim_now()
         src.fault_t0 = self.offboard_t_s = t0
         d.reset()
-        self._k, self._last_frame_t, self._last_frame_wall = 0, -math.inf, time.perf_counter()
+        self.start_schedule()
         while True:
             self.check_stop()
             ended = await self._decide_once(t0, dt)
@@ -694,12 +706,16 @@ class Flight:
             self.event(f"flight mode taken over ({self.tel.mode}): the companion stopped commanding", "ERROR", name="takeover")
             return S.TAKEOVER, f"mode {self.tel.mode}"
 
-    async def _decide_once(self, t0: float, dt: float) -> tuple[str, str] | None:
-        """One decision of the control loop; (how, why) when the loop ends."""
-        d, src, fs, o = self.decider, self.src, self.fs, self.o
+    def start_schedule(self) -> None:
+        """A control loop starts (DESCEND, PRECLAND): decision periods count from its t0 again."""
+        self._k, self._last_frame_t, self._last_frame_wall = 0, -math.inf, time.perf_counter()
+
+    async def next_frame(self, t0: float, dt: float) -> FrameTick:
+        """The frame of the next decision period of a loop that started at sim time `t0` (period `dt`): the one
+        frame schedule of every control loop (DESCEND's policy or controller, PRECLAND's target stream)."""
         t_k = t0 + self._k * dt
         try:
-            frame = await src.frame_at(t_k, LOCKSTEP_FRAME_WAIT_S if self.lockstep else o.frame_wait_s)
+            frame = await self.src.frame_at(t_k, LOCKSTEP_FRAME_WAIT_S if self.lockstep else self.o.frame_wait_s)
         except TimeoutError:  # a live camera that does not answer: no frame (the camera failsafe decides)
             frame = None
         if self.gt is not None and self.gt.latest is not None and asyncio.get_running_loop().time() - self.gt.latest.wall_s > SITL_SILENT_S:
@@ -716,6 +732,12 @@ class Flight:
         else:  # no ground truth (clock) in time: judge by wall time
             t_dec = self.sim_now()
             frame_age = (t_in - self._last_frame_wall) * self._speed_estimate()
+        return FrameTick(frame, fresh, t_dec, t_in, frame_age, t0 + self._k * dt)
+
+    async def _decide_once(self, t0: float, dt: float) -> tuple[str, str] | None:
+        """One decision of the control loop; (how, why) when the loop ends."""
+        d, fs, o, src = self.decider, self.fs, self.o, self.src
+        frame, fresh, t_dec, t_in, frame_age, t_next = await self.next_frame(t0, dt)
         alt = self.altitude_now_m()
         dec, inf_ok = Decision(None), True
         try:
@@ -791,7 +813,7 @@ class Flight:
             self.event(f"no landing after {o.max_flight_s:.0f} s of {who} control: LAND", "ERROR", name="timeout")
             return "timeout", "max flight time"
         if self.lockstep:  # the loop goes on: the next period may start (an ending loop grants nothing)
-            await self.grant_until(t0 + self._k * dt, sp)
+            await self.grant_until(t_next, sp)
         return None
 
     async def grant_until(self, until_s: float, setpoint: tuple[float, float, float] | None = None) -> None:

@@ -26,7 +26,6 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-import math
 import time
 
 from pymavlink.dialects.v20.common import (
@@ -37,7 +36,6 @@ from pymavlink.dialects.v20.common import (
 )
 from pymavlink.dialects.v20.common import MAVLINK_MSG_ID_LANDING_TARGET as LANDING_TARGET_ID
 
-from mavland.companion.lockstep import LOCKSTEP_FRAME_WAIT_S
 from mavland.companion.states import FlightError, FlightState
 from sitl.errors import ExitCode
 from sitl.mavlink_autopilot import MODE_PRECLAND, custom_mode
@@ -170,26 +168,16 @@ async def run_precland(flight):
     t0 = flight.sim_now()
     src.fault_t0 = flight.offboard_t_s = t0  # fault windows (--fault) count from here, as from offboard's start
     d.reset()
-    k, last_frame_t = 0, -math.inf
+    flight.start_schedule()
+    acquire_s = float(d.ctrl.cfg.acquire_timeout_s)  # one home: the detector core's PBVSConfig
     commanded_wall: float | None = None
     seen_mode = False
     t_wall0 = time.perf_counter()
     try:
         while True:
             flight.check_stop()
-            t_k = t0 + k * dt
-            try:
-                frame = await src.frame_at(t_k, LOCKSTEP_FRAME_WAIT_S if flight.lockstep else o.frame_wait_s)
-            except TimeoutError:
-                frame = None
-            t_in = time.perf_counter()
-            fresh = frame is not None and frame.t_s > last_frame_t
-            t_dec = flight.sim_now()
-            if frame is not None and (flight.gt is None or flight.gt.latest.t_s >= t_k - 1e-9):
-                t_dec = t_k
-                k += 1
+            frame, fresh, t_dec, t_in, _, t_next = await flight.next_frame(t0, dt)  # the loops' one frame schedule
             if fresh:
-                last_frame_t = frame.t_s
                 dec = d.decide(frame, t_dec)
                 if dec.mode_changed_from is not None:
                     flight.log_mode_change(dec.mode_changed_from, dec.mode, t_dec)
@@ -234,13 +222,13 @@ async def run_precland(flight):
                                       f"{flight.tel.mode}): taken over", ExitCode.TAKEOVER)
                 if flight.tel.landed == "ON_GROUND" or not flight.tel.armed:
                     break
-            elif t_dec - t0 > 10.0:  # as the core's own acquisition timeout: no target ever seen
-                flight.event("no marker detected in 10 s: a normal LAND", "ERROR", name="precland_no_target")
-                raise FlightError("no marker detected in 10 s after the take-off: landing normally")
+            elif t_dec - t0 > acquire_s:  # the core's own acquisition timeout (PBVSConfig): no target ever seen
+                flight.event(f"no marker detected in {acquire_s:g} s: a normal LAND", "ERROR", name="precland_no_target")
+                raise FlightError(f"no marker detected in {acquire_s:g} s after the take-off: landing normally")
             if t_dec - t0 > o.max_flight_s or time.perf_counter() - t_wall0 > o.land_timeout_s + o.max_flight_s:
                 raise FlightError(f"no precision landing after {o.max_flight_s:.0f} s: LAND")
             if flight.lockstep:  # the app's grant: it waits for MAVSDK's telemetry to catch up first
-                await flight.grant_until(t0 + k * dt)
+                await flight.grant_until(t_next)
     finally:
         d.ctrl.extra_stats = streamer.stats()
         await streamer.close()
