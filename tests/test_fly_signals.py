@@ -111,7 +111,7 @@ def test_signal_in_health_just_exits_never_arms(tmp_path, sig):
 
 
 # ------------------------------------------------------------------- in the air: LAND and wait
-@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM", "SIGHUP"])
 def test_signal_during_takeoff_lands_and_disarms(tmp_path, sig):
     with _sitl() as sitl:
         f = Fly(sitl.instance, tmp_path)
@@ -258,6 +258,39 @@ def test_exception_in_the_air_lands(tmp_path):
     assert res["code"] == 1 and res["outcome"] == "error" and "injected failure" in res["error"], res
     assert "OFFBOARD->SAFE_LAND" in res["states"] and res["touched_down"] is True, res["states"]
     assert "disarmed" in text.lower()
+
+
+def test_exception_during_takeoff_lands(tmp_path):
+    """An exception outside OFFBOARD (here: right after the take-off, before offboard starts): LAND, not a disarm."""
+    with _sitl() as sitl:
+        def patch(f):
+            orig = f.run_state_takeoff
+
+            async def broken():
+                await orig()
+                raise RuntimeError("injected failure after the take-off")
+
+            f.run_state_takeoff = broken
+
+        res = _run_flight(sitl, tmp_path, patch)
+        text = _settled(sitl)
+    assert res["code"] == 1 and res["outcome"] == "error" and "injected failure" in res["error"], res
+    assert "TAKEOFF->SAFE_LAND" in res["states"] and res["touched_down"] is True, res["states"]
+    assert "OFFBOARD" not in res["states"][-1] and "disarmed" in text.lower()
+
+
+def test_link_lost_during_handover_stops_waiting(tmp_path):
+    """Link loss outside DESCEND: the SITL dies while AUTO.LAND lands; the companion stops (LINK_LOST, 5) and
+    reports no touchdown it did not see."""
+    with _sitl() as sitl:
+        f = Fly(sitl.instance, tmp_path)
+        f.wait_for("LAND acknowledged", timeout_s=120)
+        sitl.proc.kill()
+        sitl.proc.wait(5)
+        rc, out, res = f.finish(60)
+    assert rc == 5 and res["outcome"] == "link_lost", out[-3000:]
+    assert res["states"][-1] == "HANDOVER->LINK_LOST", res["states"]
+    assert res["touched_down"] is False and res["touchdown_error_m"] is None
 
 
 def test_signal_armed_on_the_ground_disarms(tmp_path):
