@@ -4,7 +4,6 @@ each adds exactly its formula to the paper's reward, at the steps it claims, and
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import pytest
 
@@ -133,31 +132,3 @@ def test_via_sitl_cells_report_the_env_rule_beside_their_own():
     assert s["successes"] == 2 and s["env_rule"]["successes"] == 1 and s["env_rule"]["cube_exits"] == 1
     assert "env_rule" not in summarize_cell([{k: v for k, v in r.items() if k != "env_cube_exit"} for r in recs])
 
-
-def test_sitl_parity_compares_the_same_episodes_under_one_rule(tmp_path):
-    import json as _json
-    import subprocess
-    import sys
-
-    def cell(via, recs):
-        return {"via": via, "suite": {"name": "s"}, "controller": {"label": "p"}, "episodes_detail": recs}
-
-    def r(i, outcome, err, **kw):
-        return {"index": i, "seed": 100 + i, "outcome": outcome, "touchdown_error_m": err, **kw}
-
-    inproc = cell("inprocess", [r(0, "landed", 0.05), r(1, "left_cube", None), r(2, "landed", 0.1), r(3, "landed", 0.1)])
-    sitl = cell("sitl", [r(0, "landed", 0.05, env_cube_exit=None), r(1, "landed", 0.1, env_cube_exit={"t_s": 9.0}),
-                         r(2, "landed", 0.12, env_cube_exit=None)])
-    a, b = tmp_path / "a.json", tmp_path / "b.json"
-    a.write_text(_json.dumps(inproc))
-    b.write_text(_json.dumps(sitl))
-    tool = str(Path(__file__).resolve().parents[1] / "tools" / "sitl_parity.py")
-    out = subprocess.run([sys.executable, tool, str(a), str(b)], capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr
-    doc = _json.loads(out.stdout)
-    assert doc["episodes"] == 3  # index 3 is in-process only
-    assert doc["inprocess"]["successes"] == 2 and doc["sitl"]["successes"] == 3 and doc["sitl_env_rule"]["successes"] == 2
-    assert doc["difference_points"] == 0.0 and doc["episodes_that_differ_under_one_rule"] == []
-    b.write_text(_json.dumps(dict(sitl, via="inprocess")))
-    bad = subprocess.run([sys.executable, tool, str(a), str(b)], capture_output=True, text=True)
-    assert bad.returncode == 2 and bad.stderr.startswith("sitl_parity: error:") and bad.stderr.count("\n") == 1

@@ -1,0 +1,60 @@
+"""The report tools (tools/sitl_parity.py, tools/condition_table.py) on small hand-made cells: each
+figure is the one its docstring promises, and bad input is one error line with exit 2."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+TOOLS = Path(__file__).resolve().parents[1] / "tools"
+
+
+def test_sitl_parity_compares_the_same_episodes_under_one_rule(tmp_path):
+    def cell(via, recs):
+        return {"via": via, "suite": {"name": "s"}, "controller": {"label": "p"}, "episodes_detail": recs}
+
+    def r(i, outcome, err, **kw):
+        return {"index": i, "seed": 100 + i, "outcome": outcome, "touchdown_error_m": err, **kw}
+
+    inproc = cell("inprocess", [r(0, "landed", 0.05), r(1, "left_cube", None), r(2, "landed", 0.1), r(3, "landed", 0.1)])
+    sitl = cell("sitl", [r(0, "landed", 0.05, env_cube_exit=None), r(1, "landed", 0.1, env_cube_exit={"t_s": 9.0}),
+                         r(2, "landed", 0.12, env_cube_exit=None)])
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    a.write_text(json.dumps(inproc))
+    b.write_text(json.dumps(sitl))
+    tool = str(TOOLS / "sitl_parity.py")
+    out = subprocess.run([sys.executable, tool, str(a), str(b)], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    doc = json.loads(out.stdout)
+    assert doc["episodes"] == 3  # index 3 is in-process only
+    assert doc["inprocess"]["successes"] == 2 and doc["sitl"]["successes"] == 3 and doc["sitl_env_rule"]["successes"] == 2
+    assert doc["difference_points"] == 0.0 and doc["episodes_that_differ_under_one_rule"] == []
+    b.write_text(json.dumps(dict(sitl, via="inprocess")))
+    bad = subprocess.run([sys.executable, tool, str(a), str(b)], capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.startswith("sitl_parity: error:") and bad.stderr.count("\n") == 1
+
+
+def test_condition_table_has_one_row_per_condition_and_a_column_per_controller(tmp_path):
+    cells = tmp_path / "cells"
+    cells.mkdir()
+
+    def cell(label, suite, per):
+        doc = {"suite": {"name": suite}, "per_condition": {
+            c: {"successes": k, "episodes": n, "success_ci95": [0.5, 0.9], "touchdown_error_m": {"median": m},
+                "outcomes": {}} for c, (k, n, m) in per.items()}}
+        (cells / f"{label}__{suite}.json").write_text(json.dumps(doc))
+
+    cell("a", "s1", {"x": (9, 10, 0.042), "y": (10, 10, 0.01)})
+    cell("b", "s1", {"x": (5, 10, None)})
+    out = subprocess.run([sys.executable, str(TOOLS / "condition_table.py"), str(tmp_path), "--json", str(tmp_path / "t.json")],
+                         capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.strip().splitlines()
+    assert lines[0].startswith("| suite | condition | a: ") and "| b: " in lines[0]
+    assert lines[2] == "| s1 | x | 9/10 (50-90), 4.2 cm | 5/10 (50-90), - |"
+    assert lines[3] == "| s1 | y | 10/10 (50-90), 1.0 cm | - |"
+    assert json.loads((tmp_path / "t.json").read_text())["s1/x"]["b"]["successes"] == 5
+    bad = subprocess.run([sys.executable, str(TOOLS / "condition_table.py"), str(tmp_path / "none")], capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.startswith("condition_table: error:")
