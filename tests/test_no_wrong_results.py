@@ -36,8 +36,9 @@ def test_world_fingerprint_covers_the_camera_facts_only():
 
 
 def test_sitl_with_another_world_is_refused_before_arming(tmp_path):
-    with SitlProcess("--gt-rate", "50", "--marker-ne", "2", "0", instance=next_instance(), speed=3.0) as sitl:
-        r = subprocess.run([sys.executable, "-m", "mavland", "fly", "--connect", companion_url(171), "--policy", str(POLICY),
+    inst = next_instance()
+    with SitlProcess("--gt-rate", "50", "--marker-ne", "2", "0", instance=inst, speed=3.0) as sitl:
+        r = subprocess.run([sys.executable, "-m", "mavland", "fly", "--connect", companion_url(inst), "--policy", str(POLICY),
                             "--no-images", "--result-json", str(tmp_path / "r.json")],
                            cwd=ROOT, capture_output=True, text=True, timeout=90)
         text = sitl.read_output()

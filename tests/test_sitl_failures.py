@@ -39,14 +39,15 @@ def srv():
     s.close()
 
 
-def cmd(s, command, *p, target_system=32, target_component=1):
+def cmd(s, command, *p, target_system=None, target_component=1):
     p = list(p) + [0.0] * (7 - len(p))
+    target_system = s.sysid if target_system is None else target_system  # instance + 1 (sitl.ports)
     s.handle(s.links["api"], msg("COMMAND_LONG", target_system=target_system, target_component=target_component,
                                  command=command, **{f"param{i + 1}": v for i, v in enumerate(p)}))
 
 
 def sp(s, vx=0.0, vy=0.0, vz=0.0, frame=8, mask=BODY, yaw=0.0, yaw_rate=0.0):
-    s.handle(s.links["api"], msg("SET_POSITION_TARGET_LOCAL_NED", target_system=32, target_component=1,
+    s.handle(s.links["api"], msg("SET_POSITION_TARGET_LOCAL_NED", target_system=s.sysid, target_component=1,
                                  coordinate_frame=frame, type_mask=mask, vx=vx, vy=vy, vz=vz, yaw=yaw, yaw_rate=yaw_rate))
 
 

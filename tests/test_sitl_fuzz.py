@@ -16,10 +16,10 @@ from sitl_instances import next_instance
 
 from sitl.mavlink_testing import SitlProcess
 from sitl.mavlink_wire import SPECS, Encoder
-from sitl.ports import px4_ports
+from sitl.ports import px4_ports, sysid_for_instance
 
 INSTANCE = next_instance()  # tests/sitl_instances.py: no two tests share a port
-SYSID = INSTANCE + 1
+SYSID = sysid_for_instance(INSTANCE)  # sitl.ports: the one system-id rule
 N_FRAMES = 12000
 pytestmark = pytest.mark.timeout(150)
 

@@ -15,9 +15,10 @@ from pymavlink import mavutil
 from sitl_instances import next_instance
 
 from sitl.mavlink_testing import SitlProcess
-from sitl.ports import px4_ports
+from sitl.ports import px4_ports, sysid_for_instance
 
 INSTANCE = next_instance()  # tests/sitl_instances.py: no two tests share a port
+SYSID = sysid_for_instance(INSTANCE)  # sitl.ports: the one system-id rule
 GCS_PORT = 15042
 pytestmark = pytest.mark.timeout(120)
 
@@ -46,18 +47,18 @@ def test_mavproxy_reports_mode_and_armed(tmp_path):
                     time.sleep(0.1)
                 return False
 
-            assert seen(f"Detected vehicle {INSTANCE + 1}:1", 30), (tmp_path / "mavproxy.out").read_text()
+            assert seen(f"Detected vehicle {SYSID}:1", 30), (tmp_path / "mavproxy.out").read_text()
             assert seen("Mode LOITER", 10)
             # arm and change mode from the companion's API link; the GCS link reports both
             m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{px4_ports(INSTANCE).api_remote}", source_system=1,
                                            source_component=195, dialect="common")
             assert m.wait_heartbeat(timeout=10)
-            m.mav.command_long_send(INSTANCE + 1, 0, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+            m.mav.command_long_send(SYSID, 0, 400, 0, 1, 0, 0, 0, 0, 0, 0)
             assert seen("ARMED", 10)
             assert seen("Armed by external command", 5)  # STATUSTEXT shown by MAVProxy
-            m.mav.command_long_send(INSTANCE + 1, 0, 176, 0, 1 | 128, 3, 0, 0, 0, 0, 0)
+            m.mav.command_long_send(SYSID, 0, 176, 0, 1 | 128, 3, 0, 0, 0, 0, 0)
             assert seen("Mode POSCTL", 10)
-            m.mav.command_long_send(INSTANCE + 1, 0, 400, 0, 0, 0, 0, 0, 0, 0, 0)
+            m.mav.command_long_send(SYSID, 0, 400, 0, 0, 0, 0, 0, 0, 0, 0)
             assert seen("DISARMED", 10)
             m.close()
         finally:

@@ -14,9 +14,10 @@ from pymavlink import mavutil
 from sitl_instances import next_instance
 
 from sitl.mavlink_testing import LinkListener, SitlProcess
-from sitl.ports import px4_ports
+from sitl.ports import px4_ports, sysid_for_instance
 
 INSTANCE = next_instance()  # tests/sitl_instances.py: no two tests share a port
+SYSID = sysid_for_instance(INSTANCE)  # sitl.ports: the one system-id rule
 SPEED = 2.0
 pytestmark = pytest.mark.timeout(120)
 
@@ -48,12 +49,12 @@ def recv(mav, kind, timeout=5.0, cond=lambda m: True):
 
 def command(mav, cmd, *params, target_component=0):
     p = list(params) + [0.0] * (7 - len(params))
-    mav.mav.command_long_send(INSTANCE + 1, target_component, cmd, 0, *p)
+    mav.mav.command_long_send(SYSID, target_component, cmd, 0, *p)
     return recv(mav, "COMMAND_ACK", 3, lambda a: a.command == cmd)
 
 
 def test_heartbeat_identity_and_px4_mode(mav):
-    hb = recv(mav, "HEARTBEAT", cond=lambda m: m.get_srcSystem() == INSTANCE + 1)
+    hb = recv(mav, "HEARTBEAT", cond=lambda m: m.get_srcSystem() == SYSID)
     assert hb.get_srcComponent() == 1 and hb.type == 2 and hb.autopilot == 12
     assert hb.base_mode & 1 and not hb.base_mode & 128 and hb.system_status == 3
     assert hb.custom_mode == 50593792 and mavutil.interpret_px4_mode(hb.base_mode, hb.custom_mode) == "LOITER"
@@ -85,7 +86,7 @@ def test_nan_params_and_unknown_commands(mav):
 def test_command_to_other_system_ignored(mav):
     mav.mav.command_long_send(99, 0, 400, 0, 1, 0, 0, 0, 0, 0, 0)
     assert recv(mav, "COMMAND_ACK", 1.5) is None
-    mav.mav.command_long_send(INSTANCE + 1, 100, 400, 0, 1, 0, 0, 0, 0, 0, 0)  # another component (camera)
+    mav.mav.command_long_send(SYSID, 100, 400, 0, 1, 0, 0, 0, 0, 0, 0)  # another component (camera)
     assert recv(mav, "COMMAND_ACK", 1.0) is None
     assert recv(mav, "HEARTBEAT", cond=lambda m: True).base_mode & 128 == 0
 
@@ -101,7 +102,7 @@ def test_request_message_autopilot_version_and_home(mav):
 
 
 def test_param_list_complete_and_round_trip(mav):
-    mav.mav.param_request_list_send(INSTANCE + 1, 0)
+    mav.mav.param_request_list_send(SYSID, 0)
     got: dict[str, object] = {}
     count = None
     deadline = time.monotonic() + 10
@@ -117,25 +118,25 @@ def test_param_list_complete_and_round_trip(mav):
         assert name in got
     assert got["MIS_TAKEOFF_ALT"].param_value == pytest.approx(2.5) and got["MPC_LAND_SPEED"].param_value == pytest.approx(0.7)
     sysid = got["MAV_SYS_ID"]
-    assert sysid.param_type == 6 and struct.unpack("<i", struct.pack("<f", sysid.param_value))[0] == INSTANCE + 1
+    assert sysid.param_type == 6 and struct.unpack("<i", struct.pack("<f", sysid.param_value))[0] == SYSID
     # float round trip
-    mav.mav.param_set_send(INSTANCE + 1, 1, b"MIS_TAKEOFF_ALT", 3.25, 9)
+    mav.mav.param_set_send(SYSID, 1, b"MIS_TAKEOFF_ALT", 3.25, 9)
     m = recv(mav, "PARAM_VALUE", cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT")
     assert m.param_value == pytest.approx(3.25)
-    mav.mav.param_request_read_send(INSTANCE + 1, 1, b"MIS_TAKEOFF_ALT", -1)
+    mav.mav.param_request_read_send(SYSID, 1, b"MIS_TAKEOFF_ALT", -1)
     assert recv(mav, "PARAM_VALUE", cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT").param_value == pytest.approx(3.25)
     # INT32 round trip, byte-wise
     raw = struct.unpack("<f", struct.pack("<i", 4))[0]
-    mav.mav.param_set_send(INSTANCE + 1, 1, b"COM_OBL_RC_ACT", raw, 6)
+    mav.mav.param_set_send(SYSID, 1, b"COM_OBL_RC_ACT", raw, 6)
     m = recv(mav, "PARAM_VALUE", cond=lambda m: m.param_id == "COM_OBL_RC_ACT")
     assert struct.unpack("<i", struct.pack("<f", m.param_value))[0] == 4
-    mav.mav.param_set_send(INSTANCE + 1, 1, b"COM_OBL_RC_ACT", struct.unpack("<f", struct.pack("<i", 0))[0], 6)
+    mav.mav.param_set_send(SYSID, 1, b"COM_OBL_RC_ACT", struct.unpack("<f", struct.pack("<i", 0))[0], 6)
     # read by index, out-of-range value refused (value unchanged comes back)
-    mav.mav.param_request_read_send(INSTANCE + 1, 1, b"", got["COM_OF_LOSS_T"].param_index)
+    mav.mav.param_request_read_send(SYSID, 1, b"", got["COM_OF_LOSS_T"].param_index)
     assert recv(mav, "PARAM_VALUE", cond=lambda m: m.param_id == "COM_OF_LOSS_T").param_value == pytest.approx(1.0)
-    mav.mav.param_set_send(INSTANCE + 1, 1, b"MPC_XY_VEL_MAX", float("nan"), 9)
+    mav.mav.param_set_send(SYSID, 1, b"MPC_XY_VEL_MAX", float("nan"), 9)
     assert recv(mav, "PARAM_VALUE", cond=lambda m: m.param_id == "MPC_XY_VEL_MAX").param_value == pytest.approx(3.0)
-    mav.mav.param_set_send(INSTANCE + 1, 1, b"MIS_TAKEOFF_ALT", 2.5, 9)
+    mav.mav.param_set_send(SYSID, 1, b"MIS_TAKEOFF_ALT", 2.5, 9)
 
 
 def test_stream_rates_in_sim_time_and_monotonic_time(mav):
@@ -145,7 +146,7 @@ def test_stream_rates_in_sim_time_and_monotonic_time(mav):
     deadline = time.monotonic() + 3.0
     while time.monotonic() < deadline:
         m = mav.recv_match(blocking=True, timeout=0.2)
-        if m is None or m.get_srcSystem() != INSTANCE + 1:
+        if m is None or m.get_srcSystem() != SYSID:
             continue
         t = m.get_type()
         counts[t] = counts.get(t, 0) + 1
