@@ -11,9 +11,10 @@ the asyncio package) hands them to logging.
 
 No private MAVSDK attribute is used anywhere in the companion (tests/test_companion_api.py fails on
 one). Setpoints go through the public `OffboardAsync.set_velocity_body`, which hops to the default
-thread pool; an earlier direct call on the plugin's private synchronous instance saved ~0.4 ms p50
-and ~2 ms p99 of frame-in -> setpoint-out, well inside the 5 ms p99 goal that the public call is
-measured against (tools/bench_companion.py, docs/COMPANION.md). Raw MAVLink (the precision-landing
+thread pool; an earlier direct call on the plugin's private synchronous instance was faster
+(idle machine: p50 0.71 / p99 1.52 ms frame-in -> setpoint-out against 1.09 / 3.74 ms for the
+public call). The control-loop goal the public call is held to, p99 <= 5 ms at 10 Hz with no missed
+deadline, and what it measures: docs/BENCHMARKS.md (tools/bench_companion.py). Raw MAVLink (the precision-landing
 state's LANDING_TARGET / COMMAND_LONG) goes through the public MavlinkDirect plugin of the same
 system (`mavlink_direct`), so the autopilot sees one companion.
 """
