@@ -242,41 +242,27 @@ def test_a_cancel_from_outside_lands_like_sigterm(tmp_path):
     assert res["touched_down"] is True and "disarmed" in text.lower(), res
 
 
-def test_exception_in_the_air_lands(tmp_path):
+@pytest.mark.parametrize("state", ["takeoff", "offboard"])
+def test_exception_in_the_air_lands(tmp_path, state):
+    """An exception right after the take-off (before offboard starts) or after offboard started: LAND,
+    never a disarm in the air."""
     with _sitl() as sitl:
         def patch(f):
-            orig = f.run_state_offboard
+            orig = getattr(f, f"run_state_{state}")
 
             async def broken():
                 await orig()
-                raise RuntimeError("injected failure after offboard started")
+                raise RuntimeError(f"injected failure after {state}")
 
-            f.run_state_offboard = broken
+            setattr(f, f"run_state_{state}", broken)
 
         res = _run_flight(sitl, tmp_path, patch)
         text = _settled(sitl)
     assert res["code"] == 1 and res["outcome"] == "error" and "injected failure" in res["error"], res
-    assert "OFFBOARD->SAFE_LAND" in res["states"] and res["touched_down"] is True, res["states"]
+    assert f"{state.upper()}->SAFE_LAND" in res["states"] and res["touched_down"] is True, res["states"]
+    if state == "takeoff":  # offboard never started
+        assert not any("OFFBOARD" in edge for edge in res["states"]), res["states"]
     assert "disarmed" in text.lower()
-
-
-def test_exception_during_takeoff_lands(tmp_path):
-    """An exception outside OFFBOARD (here: right after the take-off, before offboard starts): LAND, not a disarm."""
-    with _sitl() as sitl:
-        def patch(f):
-            orig = f.run_state_takeoff
-
-            async def broken():
-                await orig()
-                raise RuntimeError("injected failure after the take-off")
-
-            f.run_state_takeoff = broken
-
-        res = _run_flight(sitl, tmp_path, patch)
-        text = _settled(sitl)
-    assert res["code"] == 1 and res["outcome"] == "error" and "injected failure" in res["error"], res
-    assert "TAKEOFF->SAFE_LAND" in res["states"] and res["touched_down"] is True, res["states"]
-    assert "OFFBOARD" not in res["states"][-1] and "disarmed" in text.lower()
 
 
 def test_link_lost_during_handover_stops_waiting(tmp_path):
