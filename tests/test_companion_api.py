@@ -148,15 +148,79 @@ def test_mavlink_numbers_come_from_pymavlinks_dialect(tmp_path):
     assert _hand_coded_mavlink_numbers(probe, tmp_path) == ["probe.py:1", "probe.py:2"]  # the check can fail
 
 
-def test_flight_creates_every_attribute_in_its_init():
-    tree = ast.parse((ROOT / "mavland" / "companion" / "app.py").read_text(encoding="utf-8"))
-    (flight,) = [c for c in tree.body if isinstance(c, ast.ClassDef) and c.name == "Flight"]
+def _class(path: Path, name: str) -> ast.ClassDef:
+    (cls,) = [c for c in ast.parse(path.read_text(encoding="utf-8")).body if isinstance(c, ast.ClassDef) and c.name == name]
+    return cls
+
+
+def _self_stores(cls: ast.ClassDef) -> dict[str, set[str]]:
+    """Per method: the `self.x = ...` attributes it makes."""
     made: dict[str, set[str]] = {}
-    for f in flight.body:
+    for f in cls.body:
         if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef)):
             for n in ast.walk(f):
                 if (isinstance(n, ast.Attribute) and isinstance(n.ctx, ast.Store) and isinstance(n.value, ast.Name)
                         and n.value.id == "self"):
                     made.setdefault(f.name, set()).add(n.attr)
-    later = set().union(*(v for k, v in made.items() if k != "__init__")) - made["__init__"]
-    assert later == set()
+    return made
+
+
+COMPANION = ROOT / "mavland" / "companion"
+TICK_MODULES = ("prepare.py", "control_loop.py", "precland.py", "landing.py")
+
+
+def test_flight_creates_every_attribute_in_its_init():
+    """Flight (and its engine, FlightMachine) make every attribute in __init__; no method adds one later."""
+    machine = _self_stores(_class(COMPANION / "machine.py", "FlightMachine"))
+    flight = _self_stores(_class(COMPANION / "flight.py", "Flight"))
+    init = machine["__init__"] | flight["__init__"]
+    for made in (machine, flight):
+        later = set().union(*(v for k, v in made.items() if k != "__init__")) - init
+        assert later == set()
+
+
+def _flight_uses(path: Path) -> tuple[set[str], set[str]]:
+    """In a tick module: the attributes read and written on the flight (`f.x`, `flight.x`)."""
+    reads, writes = set(), set()
+    for n in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name) and n.value.id in ("f", "flight"):
+            (writes if isinstance(n.ctx, ast.Store) else reads).add(n.attr)
+    return reads, writes
+
+
+def test_every_state_uses_only_the_narrow_interface():
+    """The states' ticks reach the flight only through `interface.FlightView`, and set only attributes
+    the flight makes in its __init__ (PRECLAND included: no private method, no private attribute)."""
+    view = _class(COMPANION / "interface.py", "FlightView")
+    allowed = {n.target.id for n in view.body if isinstance(n, ast.AnnAssign)} | {
+        n.name for n in view.body if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))}
+    init = _self_stores(_class(COMPANION / "machine.py", "FlightMachine"))["__init__"] | \
+        _self_stores(_class(COMPANION / "flight.py", "Flight"))["__init__"]
+    assert {"ctx", "command", "way_out", "schedule", "record_decision"} <= allowed  # the check reads the real protocol
+    for mod in TICK_MODULES:
+        reads, writes = _flight_uses(COMPANION / mod)
+        assert reads, mod  # the check can see this module's uses
+        assert reads - allowed == set(), mod
+        assert writes - (allowed & init) == set(), mod
+    flight = _class(COMPANION / "flight.py", "Flight")
+    members = {n.name for n in ast.walk(flight) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))}
+    members |= _self_stores(flight)["__init__"] | _self_stores(_class(COMPANION / "machine.py", "FlightMachine"))["__init__"]
+    members |= {n.name for n in _class(COMPANION / "machine.py", "FlightMachine").body if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))}
+    assert allowed - members == set()  # the flight implements every member of the interface
+
+
+def test_each_state_ticks_and_every_edge_is_guarded():
+    """Every non-terminal state has a tick; every non-terminal target of an edge has an entry condition."""
+    from mavland.companion.flight import Flight
+    from mavland.companion.options import FlyOptions
+    from mavland.companion.states import TERMINAL, TRANSITIONS, FlightState
+
+    f = Flight(FlyOptions(policy="x.json"))
+    for st in FlightState:
+        if st not in TERMINAL:
+            assert callable(getattr(f, f"run_state_{st.value}")), st
+    targets = {t for tos in TRANSITIONS.values() for t in tos if t not in TERMINAL} | {FlightState.LANDED}
+    for t in targets:
+        assert f.entry_missing(t) is not None, t  # a fresh flight meets no entry condition: each one is checked
+
+

@@ -219,8 +219,9 @@ def test_a_cancel_from_outside_lands_like_sigterm(tmp_path):
             task = asyncio.create_task(f.run())
             orig = f.run_state_descend
 
-            async def descend_then_cancelled():
-                asyncio.get_running_loop().call_later(1.0, task.cancel)
+            async def descend_then_cancelled():  # DESCEND's entry tick arms the outside cancel
+                if f.ctx.first:
+                    asyncio.get_running_loop().call_later(1.0, task.cancel)
                 return await orig()
 
             f.run_state_descend = descend_then_cancelled
@@ -250,9 +251,11 @@ def test_exception_in_the_air_lands(tmp_path, state):
         def patch(f):
             orig = getattr(f, f"run_state_{state}")
 
-            async def broken():
-                await orig()
-                raise RuntimeError(f"injected failure after {state}")
+            async def broken():  # the state's last tick (the one that leaves it) fails
+                nxt = await orig()
+                if nxt is not None:
+                    raise RuntimeError(f"injected failure after {state}")
+                return nxt
 
             setattr(f, f"run_state_{state}", broken)
 
@@ -282,9 +285,11 @@ def test_link_lost_during_handover_stops_waiting(tmp_path):
 def test_signal_armed_on_the_ground_disarms(tmp_path):
     with _sitl() as sitl:
         def patch(f):
-            async def never_takes_off():  # armed, still on the ground, then SIGTERM
-                os.kill(os.getpid(), signal.SIGTERM)
-                await asyncio.sleep(30)
+            async def never_takes_off():  # armed, still on the ground, then SIGTERM; no take-off is ever sent
+                if f.ctx.first:
+                    os.kill(os.getpid(), signal.SIGTERM)
+                await asyncio.sleep(0.05)
+                return None
 
             f.run_state_takeoff = never_takes_off
 
@@ -330,17 +335,17 @@ def test_two_signals_at_once_still_send_land_first(tmp_path):
         def patch(f):
             orig = f.run_state_descend
 
-            async def descend_then_two_signals():
+            fired: list[asyncio.Task] = []
+
+            async def descend_then_two_signals():  # DESCEND's entry tick arms both signals, 1 s on
                 async def fire():
                     await asyncio.sleep(1.0)
                     os.kill(os.getpid(), signal.SIGINT)
                     os.kill(os.getpid(), signal.SIGTERM)
 
-                t = asyncio.create_task(fire())
-                try:
-                    return await orig()
-                finally:
-                    t.cancel()
+                if f.ctx.first:
+                    fired.append(asyncio.create_task(fire()))
+                return await orig()
 
             f.run_state_descend = descend_then_two_signals
 

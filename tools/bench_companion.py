@@ -162,23 +162,27 @@ def bench_flight(card: Path, soak_s: float, speed: float, instance: int) -> dict
             orig = acts.action_to_velocity
             acts.action_to_velocity = lambda a, *x, **k: (*orig(a)[:2], 0.0)
             orig_run = c.run_state_descend
+            sends: list = []
 
-            async def descend():  # time-stamp every setpoint the loop sends
-                orig_send = c.vehicle.send_velocity_body
+            async def descend():  # time-stamp every setpoint the loop sends (wrapped on DESCEND's entry tick)
+                if c.ctx.first:
+                    orig_send = c.vehicle.send_velocity_body
+                    sends.append(orig_send)
 
-                async def send(vx, vy, vz):
-                    ticks.append(time.perf_counter())
-                    await orig_send(vx, vy, vz)
+                    async def send(vx, vy, vz):
+                        ticks.append(time.perf_counter())
+                        await orig_send(vx, vy, vz)
 
-                c.vehicle.send_velocity_body = send
-                try:
-                    return await orig_run()
-                finally:
-                    c.vehicle.send_velocity_body = orig_send
-                    acts.action_to_velocity = orig
+                    c.vehicle.send_velocity_body = send
+                return await orig_run()
 
             c.run_state_descend = descend
-            await c.run()
+            try:
+                await c.run()
+            finally:
+                if sends:
+                    c.vehicle.send_velocity_body = sends[0]
+                acts.action_to_velocity = orig
             await c.close()
             return {"ended": c.outcome, "states": [f"{a}->{b}" for a, b, _ in c.history]}
 

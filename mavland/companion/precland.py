@@ -17,7 +17,8 @@ flies the vehicle with its own failsafes. Here:
 Raw MAVLink goes through MAVSDK's MavlinkDirect plugin on the companion's own connection (one
 link, one system id), so the autopilot sees a single companion, as with vision_landing.
 
-`run_precland(flight)` is the flight state machine's PRECLAND state (`mavland/companion/app.py`);
+`precland_tick(flight)` is the PRECLAND state's tick (`mavland/companion/flight.py`), through the
+same narrow interface as every other state;
 docs/PRECLAND.md has the design and the measured figures.
 """
 
@@ -36,6 +37,8 @@ from pymavlink.dialects.v20.common import (
 )
 from pymavlink.dialects.v20.common import MAVLINK_MSG_ID_LANDING_TARGET as LANDING_TARGET_ID
 
+from mavland.companion.interface import FlightView
+from mavland.companion.landing import COMMAND_POLL_S, watch_landing
 from mavland.companion.states import FlightError, FlightState
 from sitl.errors import ExitCode
 from sitl.mavlink_autopilot import MODE_PRECLAND, custom_mode
@@ -43,7 +46,7 @@ from sitl.precland import PrecLandMode
 
 log = logging.getLogger(__name__)
 
-__all__ = ["TargetStreamer", "run_precland", "PRECLAND_CUSTOM_MODE"]
+__all__ = ["TargetStreamer", "precland_tick", "precland_exit", "PRECLAND_CUSTOM_MODE"]
 
 PRECLAND_CUSTOM_MODE = custom_mode(MODE_PRECLAND)  # PX4 AUTO.PRECLAND: main 4, sub 9
 ACK_TRIES, ACK_WAIT_S = 3, 0.5  # as MAVSDK's own command retries (wall)
@@ -88,18 +91,18 @@ class TargetStreamer:
         except Exception as exc:  # noqa: BLE001 - a lost subscription is visible as a missing mode / ACK
             log.warning("precland: %s subscription ended: %s", name, exc)
 
-    def _on_heartbeat(self, f: dict) -> None:
-        self.custom_mode = int(f["custom_mode"])
+    def _on_heartbeat(self, msg: dict) -> None:
+        self.custom_mode = int(msg["custom_mode"])
 
-    def _on_ack(self, f: dict) -> None:
-        self.acks[int(f["command"])] = int(f["result"])
+    def _on_ack(self, msg: dict) -> None:
+        self.acks[int(msg["command"])] = int(msg["result"])
 
-    def _on_target(self, f: dict) -> None:
-        if int(f.get("position_valid", 0)) == 1:
-            self.autopilot_target = (int(f["time_usec"]) / 1e6, float(f["x"]), float(f["y"]), float(f["z"]))
+    def _on_target(self, msg: dict) -> None:
+        if int(msg.get("position_valid", 0)) == 1:
+            self.autopilot_target = (int(msg["time_usec"]) / 1e6, float(msg["x"]), float(msg["y"]), float(msg["z"]))
 
-    def _on_text(self, f: dict) -> None:
-        text = str(f.get("text", ""))
+    def _on_text(self, msg: dict) -> None:
+        text = str(msg.get("text", ""))
         if text.startswith("Precland"):
             self.texts.append(text)
 
@@ -138,14 +141,10 @@ class TargetStreamer:
                 await asyncio.sleep(0.01)
         return None
 
-    async def close(self) -> None:
+    def stop(self) -> None:
+        """End the subscriptions (their tasks end on their own once cancelled)."""
         for t in self._tasks:
             t.cancel()
-        for t in self._tasks:
-            try:
-                await t
-            except (asyncio.CancelledError, Exception):  # noqa: BLE001 - shutting down
-                pass
         self._tasks = []
 
     def stats(self) -> dict:
@@ -153,90 +152,111 @@ class TargetStreamer:
                 "autopilot_precland": [t.removeprefix("Precland: ") for t in self.texts]}
 
 
-async def run_precland(flight):
-    """The PRECLAND state of `mavland.companion.app.Flight`: stream, command the precision landing, watch.
-
-    Returns (next state, why); raises FlightError (link lost / take-over / no landing) for the app's ways out."""
-    o, d, src = flight.o, flight.decider, flight.src
-    streamer = TargetStreamer(flight.vehicle.mavlink_direct(), await _autopilot_sysid(flight.vehicle, flight.o.connect))
+async def _setup(f: FlightView) -> None:
+    """The PRECLAND entry's command: the target streamer on the companion's link, and the autopilot's
+    estimate requested on it too (for the recording; the SITL streams it on its ground-truth link)."""
+    streamer = TargetStreamer(f.vehicle.mavlink_direct(), await _autopilot_sysid(f.vehicle, f.o.connect))
+    f.ctx.data["streamer"] = streamer
     await streamer.start()
-    # the autopilot's estimate on our link too, for the recording (the SITL streams it on its ground-truth link)
     if await streamer.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, LANDING_TARGET_ID, 1e6 / AUTOPILOT_TARGET_HZ) != 0:
         log.info("precland: the autopilot does not stream its landing-target estimate (SET_MESSAGE_INTERVAL refused)")
-    logged_target = None
-    dt = 1.0 / d.decision_rate_hz
-    t0 = flight.sim_now()
-    src.fault_t0 = flight.offboard_t_s = t0  # fault windows (--fault) count from here, as from offboard's start
-    d.reset()
-    flight.start_schedule()
-    acquire_s = float(d.ctrl.cfg.acquire_timeout_s)  # one home: the detector core's PBVSConfig
-    commanded_wall: float | None = None
-    seen_mode = False
-    t_wall0 = time.perf_counter()
-    try:
-        while True:
-            flight.check_stop()
-            frame, fresh, t_dec, t_in, _, t_next = await flight.next_frame(t0, dt)  # the loops' one frame schedule
-            if fresh:
-                dec = d.decide(frame, t_dec)
-                if dec.mode_changed_from is not None:
-                    flight.log_mode_change(dec.mode_changed_from, dec.mode, t_dec)
-                if dec.marker_visible and dec.target_ned is not None:
-                    await streamer.send_target(frame.t_s, dec.target_ned)
-                flight.latencies_ms.append((time.perf_counter() - t_in) * 1e3)
-                if flight.handover_t_s is None:  # decisions = frames until the offboard hand-over altitude: comparable
-                    flight.steps += 1
-                flight.flog.controller(t_dec, dec.mode or "precland", dec.target_ned,
-                                       flight.marker_ne if flight.gt is not None else None)
-                if o.log_images:
-                    flight.flog.frame(frame.t_s, frame.image, bgr=src.bgr)
-            flight.log_status()
-            flight.note_cube_rule(t_dec)
-            if streamer.autopilot_target is not None and streamer.autopilot_target is not logged_target:
-                logged_target = streamer.autopilot_target
-                flight.flog.autopilot_target(t_dec, logged_target[1:], flight.marker_ne if flight.gt is not None else None)
-            if flight.handover_t_s is None and commanded_wall is not None and flight.altitude_now_m() <= d.land_altitude_m:
-                # where an offboard flight hands over to AUTO.LAND: the same figures (time, distance) for comparison
-                flight.handover_error_m, flight.handover_t_s = flight.horizontal_error_m(), t_dec
-                flight.event(f"altitude {flight.altitude_now_m():.2f} m <= {d.land_altitude_m:.2f} m (the offboard hand-over altitude)",
-                             name="precland_low")
-            for text in streamer.new_texts():
-                flight.event(f"autopilot: {text}", "WARN" if ("search" in text or "fallback" in text) else "INFO",
-                             name="autopilot_precland")
-            if flight.link_is_lost():
-                raise FlightError(f"autopilot link lost during the precision landing (no telemetry for > "
-                                  f"{o.failsafe.CMP_LINK_T} s): the autopilot's own failsafes decide", ExitCode.LINK_LOST)
-            if commanded_wall is None and streamer.sent > 0:
-                res = await streamer.command_long(MAV_CMD_NAV_LAND, 0.0, float(PrecLandMode.REQUIRED))
-                if res != 0:
-                    raise FlightError(f"MAV_CMD_NAV_LAND (precision land required) {'not answered' if res is None else f'refused ({res})'}: "
-                                      "does the autopilot do precision landing (PX4 AUTO.PRECLAND)?")
-                commanded_wall = time.perf_counter()
-                flight.event("NAV_LAND with precision landing (param2 = 2) acknowledged: the autopilot flies; "
-                             "the companion streams LANDING_TARGET and watches", name="precland_commanded")
-            if commanded_wall is not None:
-                if streamer.custom_mode == PRECLAND_CUSTOM_MODE:
-                    seen_mode = True
-                elif flight.tel.armed and (seen_mode or time.perf_counter() - commanded_wall > MODE_CONFIRM_S):
-                    raise FlightError(f"the autopilot left AUTO.PRECLAND (custom mode {streamer.custom_mode}, "
-                                      f"{flight.tel.mode}): taken over", ExitCode.TAKEOVER)
-                if flight.tel.landed == "ON_GROUND" or not flight.tel.armed:
-                    break
-            elif t_dec - t0 > acquire_s:  # the core's own acquisition timeout (PBVSConfig): no target ever seen
-                flight.event(f"no marker detected in {acquire_s:g} s: a normal LAND", "ERROR", name="precland_no_target")
-                raise FlightError(f"no marker detected in {acquire_s:g} s after the take-off: landing normally")
-            if t_dec - t0 > o.max_flight_s or time.perf_counter() - t_wall0 > o.land_timeout_s + o.max_flight_s:
-                raise FlightError(f"no precision landing after {o.max_flight_s:.0f} s: LAND")
-            if flight.lockstep:  # the app's grant: it waits for MAVSDK's telemetry to catch up first
-                await flight.grant_until(t_next)
-    finally:
-        d.ctrl.extra_stats = streamer.stats()
-        await streamer.close()
-    flight.way_out.commanding = False
-    await flight.wait_landed_disarmed("the precision landing")
-    if not flight.touched_down:
-        raise FlightError("disarmed during the precision landing, but not seen on the ground: no landing to report")
-    return FlightState.LANDED, "precision landing: disarmed on the ground"
+
+
+async def precland_tick(f: FlightView) -> tuple[FlightState, str] | None:
+    """One tick of the PRECLAND state of `mavland.companion.flight.Flight`: stream the target, command the
+    precision landing once, watch. The next state when it ends; FlightError (link lost / take-over / no
+    landing) for the machine's ways out."""
+    c, o, d, src = f.ctx, f.o, f.decider, f.src
+    p = c.data
+    if c.first:
+        f.command(_setup(f), "precland setup")
+        return None
+    if c.phase == "":
+        if not f.command_done():
+            await asyncio.sleep(COMMAND_POLL_S)
+            return None
+        t0 = f.sim_now()
+        src.fault_t0 = f.offboard_t_s = t0  # fault windows (--fault) count from here, as from offboard's start
+        d.reset()
+        f.schedule.start(src, t0, 1.0 / d.decision_rate_hz)  # the loops' one frame schedule
+        p.update(logged_target=None, commanded_wall=None, seen_mode=False, wall0=time.perf_counter(),
+                 acquire_s=float(d.ctrl.cfg.acquire_timeout_s))  # one home: the detector core's PBVSConfig
+        c.phase = "fly"
+    if c.phase == "watch":
+        if not await watch_landing(f, "the precision landing"):
+            return None
+        if not f.touched_down:
+            raise FlightError("disarmed during the precision landing, but not seen on the ground: no landing to report")
+        return FlightState.LANDED, "precision landing: disarmed on the ground"
+    streamer: TargetStreamer = p["streamer"]
+    t0 = f.schedule.t0
+    frame, fresh, t_dec, t_in, _, t_next = await f.schedule.next()
+    if fresh:
+        dec = d.decide(frame, t_dec)
+        if dec.mode_changed_from is not None:
+            f.log_mode_change(dec.mode_changed_from, dec.mode, t_dec)
+        if dec.marker_visible and dec.target_ned is not None:
+            await streamer.send_target(frame.t_s, dec.target_ned)
+        f.latencies_ms.append((time.perf_counter() - t_in) * 1e3)
+        if f.handover_t_s is None:  # decisions = frames until the offboard hand-over altitude: comparable
+            f.steps += 1
+        f.flog.controller(t_dec, dec.mode or "precland", dec.target_ned, f.marker_ne if f.gt is not None else None)
+        if o.log_images:
+            f.flog.frame(frame.t_s, frame.image, bgr=src.bgr)
+    f.log_status()
+    f.note_cube_rule(t_dec)
+    if streamer.autopilot_target is not None and streamer.autopilot_target is not p["logged_target"]:
+        p["logged_target"] = streamer.autopilot_target
+        f.flog.autopilot_target(t_dec, p["logged_target"][1:], f.marker_ne if f.gt is not None else None)
+    if f.handover_t_s is None and p["commanded_wall"] is not None and f.altitude_now_m() <= d.land_altitude_m:
+        # where an offboard flight hands over to AUTO.LAND: the same figures (time, distance) for comparison
+        f.handover_error_m, f.handover_t_s = f.horizontal_error_m(), t_dec
+        f.event(f"altitude {f.altitude_now_m():.2f} m <= {d.land_altitude_m:.2f} m (the offboard hand-over altitude)",
+                name="precland_low")
+    for text in streamer.new_texts():
+        f.event(f"autopilot: {text}", "WARN" if ("search" in text or "fallback" in text) else "INFO",
+                name="autopilot_precland")
+    if f.link_is_lost():
+        raise FlightError(f"autopilot link lost during the precision landing (no telemetry for > "
+                          f"{o.failsafe.CMP_LINK_T} s): the autopilot's own failsafes decide", ExitCode.LINK_LOST)
+    if p["commanded_wall"] is None and streamer.sent > 0:
+        if c.command is None or c.command.what != "NAV_LAND":  # sent once, answered in a later tick
+            f.command(streamer.command_long(MAV_CMD_NAV_LAND, 0.0, float(PrecLandMode.REQUIRED)), "NAV_LAND")
+        elif c.command.done():
+            res = c.command.result()
+            if res != 0:
+                raise FlightError(f"MAV_CMD_NAV_LAND (precision land required) {'not answered' if res is None else f'refused ({res})'}: "
+                                  "does the autopilot do precision landing (PX4 AUTO.PRECLAND)?")
+            p["commanded_wall"] = time.perf_counter()
+            f.event("NAV_LAND with precision landing (param2 = 2) acknowledged: the autopilot flies; "
+                    "the companion streams LANDING_TARGET and watches", name="precland_commanded")
+    if p["commanded_wall"] is not None:
+        if streamer.custom_mode == PRECLAND_CUSTOM_MODE:
+            p["seen_mode"] = True
+        elif f.tel.armed and (p["seen_mode"] or time.perf_counter() - p["commanded_wall"] > MODE_CONFIRM_S):
+            raise FlightError(f"the autopilot left AUTO.PRECLAND (custom mode {streamer.custom_mode}, "
+                              f"{f.tel.mode}): taken over", ExitCode.TAKEOVER)
+        if f.tel.landed == "ON_GROUND" or not f.tel.armed:
+            precland_exit(f)  # the target stream ends with the autopilot's landing
+            f.way_out.commanding = False
+            c.phase = "watch"
+            return None
+    elif (c.command is None or c.command.what != "NAV_LAND") and t_dec - t0 > p["acquire_s"]:  # the core's own acquisition timeout: no target ever seen
+        f.event(f"no marker detected in {p['acquire_s']:g} s: a normal LAND", "ERROR", name="precland_no_target")
+        raise FlightError(f"no marker detected in {p['acquire_s']:g} s after the take-off: landing normally")
+    if t_dec - t0 > o.max_flight_s or time.perf_counter() - p["wall0"] > o.land_timeout_s + o.max_flight_s:
+        raise FlightError(f"no precision landing after {o.max_flight_s:.0f} s: LAND")
+    if f.lockstep:  # the machine's grant: it waits for MAVSDK's telemetry to catch up first
+        await f.clock.grant_until(t_next)
+    return None
+
+
+def precland_exit(f: FlightView) -> None:
+    """PRECLAND is left (any way): the stream stops, its figures go to the controller's stats."""
+    streamer = f.ctx.data.pop("streamer", None)
+    if streamer is not None:
+        f.decider.ctrl.extra_stats = streamer.stats()
+        streamer.stop()
 
 
 async def _autopilot_sysid(vehicle, connect: str) -> int:

@@ -1,0 +1,411 @@
+"""One flight of `mavland fly`: its resources, what it reads, the entry conditions, the states' ticks.
+
+    PREPARE -> CONNECT -> HEALTH -> ARM -> TAKEOFF -> OFFBOARD -> DESCEND -> HANDOVER -> LANDED
+                                                  \\-> PRECLAND -> LANDED    |-> ABORT (failsafe: LAND / RTL / HOLD) -> ABORTED
+    any armed state, on a stop or an error:  SAFE_LAND (in the air) / SAFE_DISARM (on the ground)
+    terminal: LANDED, ABORTED, REFUSED, LINK_LOST, TAKEOVER, INTERRUPTED, FAILED
+
+`Flight` is a `FlightMachine` (mavland/companion/machine.py: the tick loop, the guarded switch, the
+ways out). Each state is one tick function, `run_state_<name>()`, that does one bounded step and
+returns (PX4 navigator style); the longer ones live beside their concern: PREPARE in prepare.py,
+DESCEND in control_loop.py, PRECLAND in precland.py, HANDOVER / ABORT / SAFE_* in landing.py. Every
+tick reaches the flight only through the public methods and attributes below.
+
+ PREPARE   the world (the TOML the SITL got), the policy card or the controller, the frame source.
+ CONNECT   MAVSDK as a companion computer; wait (bounded) for the autopilot's heartbeat.
+ HEALTH    `health_all_ok` and complete telemetry; with `--camera sim` also the ground-truth stream,
+           the SITL's world fingerprint (`sitl.fingerprint`) and, if required, its lockstep.
+ ARM       MIS_TAKEOFF_ALT := the card's start altitude, arm (an airborne vehicle skips to OFFBOARD).
+ TAKEOFF   take off, stabilise (within 0.15 m and < 0.15 m/s for `stabilise_s` sim seconds, Hold).
+ OFFBOARD  `offboard.start()` (MAVSDK sends the zero setpoint first), wait for the mode.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+
+import numpy as np
+
+from mavland import actions as A
+from mavland.companion.clock import SimClock
+from mavland.companion.control_loop import FrameSchedule, descend_tick
+from mavland.companion.deciders import ControllerDecider, Decider, PolicyDecider
+from mavland.companion.failsafes import AbortAction, FailsafeMonitor
+from mavland.companion.frame_sources import FrameSource
+from mavland.companion.landing import abort_tick, handover_tick, safe_disarm_tick, safe_land_tick
+from mavland.companion.lockstep import SITL_SILENT_S
+from mavland.companion.machine import FlightMachine
+from mavland.companion.options import FlyOptions
+from mavland.companion.precland import precland_exit, precland_tick
+from mavland.companion.prepare import prepare_tick
+from mavland.companion.rerun_log import FlightLog
+from mavland.companion.states import FlightError, FlightState, S
+from mavland.companion.vehicle import GROUND_ALTITUDE_M, Telemetry, Vehicle
+from mavland.task import LOW_ALTITUDE_M, left_cube
+from sitl.errors import ExitCode
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Flight"]
+
+WALL_POLL_S = 0.02  # wall: the pause of a tick that waits for the vehicle without letting sim time run
+TAKEOFF_TICK_S = 0.05  # sim
+TAKEOFF_SETTLE_LIMIT_S = 60.0  # wall
+OFFBOARD_MODE_TICKS = 100  # ticks of WALL_POLL_S waiting for the OFFBOARD mode to show
+
+
+class Flight(FlightMachine):
+    """One flight of `mavland fly`: resources, the states' ticks, the result's figures."""
+
+    def __init__(self, opts: FlyOptions) -> None:
+        super().__init__(AbortAction(opts.failsafe.CMP_MKR_ACT))
+        self.o = opts
+        self.world = None
+        self.decider: Decider | None = None
+        self.src: FrameSource | None = None
+        self.vehicle: Vehicle | None = None
+        self.clock = SimClock()  # sim time, lockstep grants; holds the ground truth and the telemetry
+        self.schedule = FrameSchedule(self.clock, opts.frame_wait_s)  # DESCEND's and PRECLAND's decision periods
+        self.flog = FlightLog(opts.save, opts.spawn_viewer, controller=opts.controller is not None)
+        self.fs = FailsafeMonitor(opts.failsafe)
+        self.marker_ne = (0.0, 0.0)
+        self.touched_down = False  # seen landed and disarmed on the ground
+        self.touchdown_error_m: float | None = None
+        self.handover_error_m: float | None = None  # horizontal distance to the marker at the landing hand-over
+        self.handover_t_s: float | None = None
+        # where the training env's cube rule (mavland.task.left_cube) would have ended this flight as an
+        # episode: below 0.53 m outside the cube zone; the flight itself goes on (None: never)
+        self.env_cube_exit: dict | None = None
+        self.offboard_t_s: float | None = None  # sim time the control loop started (fault windows count from it)
+        self.steps = 0
+        self.latencies_ms: list[float] = []
+        self.actions_hist = [0] * A.N_ACTIONS
+        self.action_log: list[str] = []  # per decision: the action index, "-" for a failsafe's or a continuous command
+        self.events: list[dict] = []
+        self.last_setpoint = (0.0, 0.0, 0.0)
+        self.sim_lags_ms: list[float] = []  # sim time between a frame and its setpoint (0 in lockstep)
+        self._logged_pose = None
+
+    # ================================================================ what the states read
+    @property
+    def gt(self):
+        """The SITL's ground-truth feed (sim camera), or None."""
+        return self.clock.gt
+
+    @property
+    def tel(self) -> Telemetry:
+        return self.clock.tel
+
+    @property
+    def lockstep(self) -> bool:
+        return self.clock.lockstep
+
+    def sim_now(self) -> float:
+        return self.clock.now()
+
+    def has_vehicle(self) -> bool:
+        return self.vehicle is not None
+
+    def in_air(self) -> bool:
+        return self.tel.armed and self.tel.in_air
+
+    def armed_or_commanded(self) -> bool:
+        """Armed as the autopilot reports it, or as we commanded it (a real PX4's 1 Hz heartbeat lags the ACK)."""
+        return self.tel.armed or self.way_out.arm_sent
+
+    def armed_now(self) -> bool:
+        """Armed? In lockstep from the SITL's HEARTBEATs on the ground-truth link (in order with its
+        samples, so the landing wait ends at the same sim instant on every run); else MAVSDK's report."""
+        if self.lockstep and self.gt.armed is not None:
+            return self.gt.armed
+        return self.tel.armed
+
+    def altitude_now_m(self) -> float:
+        """Altitude for the flight's decisions: in lockstep the SITL's true state at this very sim
+        instant (the API link's LOCAL_POSITION_NED carries the same value, but reaches us through MAVSDK's
+        threads after a load-dependent delay); otherwise the autopilot's telemetry."""
+        if self.lockstep and self.gt.latest is not None:
+            return -float(self.gt.latest.pos_ned_m[2])
+        return self.tel.altitude_m
+
+    def speed_mps(self) -> float:
+        if self.lockstep and self.gt.latest is not None:
+            return float(np.linalg.norm(self.gt.latest.vel_ned_mps))
+        return self.tel.speed_mps
+
+    def link_is_lost(self) -> bool:
+        if self.tel.age_s() > self.o.failsafe.CMP_LINK_T:
+            return True
+        # lockstep: telemetry age runs on the SITL's clock, which stops with the SITL; a holding SITL
+        # still sends its hold notices, a gone one sends nothing
+        heard = self.gt.heard_wall_s if self.lockstep else None
+        return heard is not None and asyncio.get_running_loop().time() - heard > SITL_SILENT_S
+
+    def horizontal_error_m(self) -> float | None:
+        if self.gt is None or self.gt.latest is None:
+            return None
+        p = self.gt.latest.pos_ned_m
+        return float(math.hypot(p[0] - self.marker_ne[0], p[1] - self.marker_ne[1]))
+
+    def safe_why(self) -> str:
+        if self.stops:
+            return "interrupt" if self.stops[0] == "SIGINT" else self.stops[0]
+        return type(self.error).__name__ if self.error is not None else "error"
+
+    # ================================================================ entry conditions (the guarded switch's)
+    def entry_missing(self, to: FlightState) -> str | None:
+        """What state `to` needs and does not have (None: its entry conditions hold)."""
+        wo = self.way_out
+        need = {
+            S.CONNECT: (self.decider is not None and self.src is not None, "a decider and a frame source"),
+            S.HEALTH: (self.vehicle is not None, "a vehicle link"),
+            S.ARM: (self.vehicle is not None and self.tel.complete, "complete telemetry"),
+            S.TAKEOFF: (wo.arm_sent, "the arm command sent"),
+            S.OFFBOARD: (wo.takeoff_sent, "a vehicle taken off (or found airborne)"),
+            S.PRECLAND: (wo.takeoff_sent, "a vehicle taken off (or found airborne)"),
+            S.DESCEND: (wo.commanding, "offboard started"),
+            S.HANDOVER: (self.handover_t_s is not None, "the hand-over altitude reached"),
+            S.ABORT: (self.vehicle is not None, "a vehicle link"),
+            S.SAFE_LAND: (self.vehicle is not None, "a vehicle link"),
+            S.SAFE_DISARM: (self.vehicle is not None, "a vehicle link"),
+            S.LANDED: (self.touched_down, "a touchdown seen on the ground"),
+        }.get(to)
+        return None if need is None or need[0] else need[1]
+
+    def on_state_exit(self, frm: FlightState) -> None:
+        if frm is S.PRECLAND:
+            precland_exit(self)
+
+    # ================================================================ what the states do
+    def event(self, text: str, level: str = "INFO", t: float | None = None, name: str = "") -> None:
+        t = self.sim_now() if t is None else t
+        getattr(log, {"INFO": "info", "WARN": "warning", "ERROR": "error"}.get(level, "info"))("[t=%.2f] %s", t, text)
+        self.events.append({"t_s": round(t, 3), "name": name or "info", "level": level, "text": text})
+        self.flog.event(t, text, level)
+
+    def on_transition(self, text: str) -> None:
+        self.flog.event(self.sim_now(), text, "INFO")
+
+    def log_status(self) -> None:
+        self.flog.status(self.sim_now(), self.tel.mode, self.tel.armed)
+        g = self.gt.latest if self.gt is not None else None
+        if g is not None and g is not self._logged_pose:
+            self._logged_pose = g
+            self.flog.pose(g.t_s, g.pos_ned_m, g.quat_wxyz, self.marker_ne)
+
+    def log_mode_change(self, prev: str, mode: str, t: float) -> None:
+        lvl = "WARN" if mode in ("hold", "climb") else ("ERROR" if mode == "abort" else "INFO")
+        why = {"hold": "marker lost: hover", "climb": "still lost: climb to re-acquire", "track": "marker tracked",
+               "final": "final approach to the last estimate", "abort": "re-acquisition timed out"}.get(mode, "")
+        self.event(f"controller mode {prev.upper()} -> {mode.upper()}: {why}", lvl, t, name=f"controller_{mode}")
+
+    def join_lockstep(self, hold_s: float | None = None) -> None:
+        """Start granting: from now on sim time advances only when this flight lets it."""
+        if self.clock.join_lockstep():
+            at = self.sim_now() if hold_s is None else hold_s
+            self.event(f"lockstep: the SITL holds sim time at {at:.2f} s for this companion; time advances on its grants "
+                       "(timers, failsafes and latencies in sim time)", name="lockstep")
+
+    def record_decision(self, act: int, lat_ms: float | None, frame_t_s: float | None) -> None:
+        """One setpoint of the control loop: `act` the policy's action (-1: none), `lat_ms` frame-to-setpoint
+        for a fresh frame taken at sim time `frame_t_s` (None: no fresh frame this period)."""
+        self.steps += 1
+        if act >= 0:
+            self.actions_hist[act] += 1
+        self.action_log.append(str(act) if act >= 0 else "-")
+        if lat_ms is not None:
+            self.latencies_ms.append(lat_ms)
+            if self.gt is not None and self.gt.latest is not None:  # how far sim time ran on meanwhile
+                self.sim_lags_ms.append(max(0.0, self.gt.latest.t_s - frame_t_s) * 1e3)
+
+    def note_cube_rule(self, t_s: float) -> None:
+        """Ground truth only: the first instant the env's cube rule would have ended this flight (logged once)."""
+        if self.env_cube_exit is not None or self.gt is None or self.gt.latest is None:
+            return
+        p = self.gt.latest.pos_ned_m
+        dn, de, h = float(p[0]) - self.marker_ne[0], float(p[1]) - self.marker_ne[1], -float(p[2])
+        if left_cube(h, dn, de, math.radians(self.world.marker.yaw_deg)):  # checked as the env does, every decision
+            self.env_cube_exit = {"t_s": round(t_s, 3), "height_m": round(h, 4), "offset_ne_m": [round(dn, 4), round(de, 4)]}
+            self.event(f"below {LOW_ALTITUDE_M} m at {math.hypot(dn, de):.3f} m from the marker, outside the cube zone: "
+                       "the training env would end this episode (left_cube); the flight goes on", name="env_cube_rule")
+
+    async def land_like(self, how: str) -> None:
+        """Hand the vehicle to the autopilot: LAND / RTL / HOLD (offboard stops with it)."""
+        v = self.vehicle
+        if how == "hold":
+            await v.hold()
+        elif how == "rtl":
+            await v.return_to_launch()
+        else:
+            await v.land()
+        self.way_out.commanding = False
+
+    # ================================================================ the states' ticks
+    async def run_state_prepare(self) -> tuple[FlightState, str]:
+        return await prepare_tick(self)
+
+    async def run_state_connect(self) -> tuple[FlightState, str] | None:
+        if self.ctx.first:
+            self.vehicle = Vehicle(self.o.connect)
+            self.clock.tel = self.vehicle.tel
+            if self.lockstep:
+                self.tel.clock = self.sim_now
+            self.decider.tel = self.tel  # the vehicle's telemetry from here on (a controller's pose, a card's inputs)
+            log.info("waiting for an autopilot on %s", self.o.connect)
+            want_att = isinstance(self.decider, ControllerDecider) or bool(getattr(self.decider, "telemetry_fields", ()))
+            self.command(self.vehicle.connect(self.o.connect_timeout_s, want_attitude=want_att), "connect")
+        if not self.command_done():
+            await asyncio.sleep(WALL_POLL_S)
+            return None
+        return S.HEALTH, f"heartbeat on {self.o.connect}"
+
+    async def run_state_health(self) -> tuple[FlightState, str] | None:
+        o, c = self.o, self.ctx
+        if c.phase == "":
+            # healthy, and the telemetry the next states decide from (mode, armed, landed, position) is in:
+            # ARM tells an airborne vehicle from one on the ground by it
+            if not (await self.vehicle.healthy() and self.tel.complete):
+                if time.perf_counter() - c.wall0 > o.health_timeout_s:
+                    what = "not healthy (health_all_ok false)" if self.tel.complete else \
+                        f"telemetry incomplete (mode {self.tel.mode}, armed seen {self.tel.armed_seen}, landed {self.tel.landed})"
+                    raise FlightError(f"autopilot {what} after {o.health_timeout_s:.0f} s", ExitCode.REFUSED)
+                await asyncio.sleep(0.05)
+                return None
+            c.phase = "sim checks"
+            if self.gt is not None:
+                self.command(self._sim_checks(), "sim checks")
+        if not self.command_done():
+            await asyncio.sleep(WALL_POLL_S)
+            return None
+        self.event(f"connected: autopilot healthy, mode {self.tel.mode}{', lockstep' if self.lockstep else ''}", name="connected")
+        return S.ARM, "autopilot healthy"
+
+    async def _sim_checks(self) -> None:
+        """--camera sim: the ground-truth link is there, the SITL flies our world, lockstep if required."""
+        from sitl.fingerprint import FINGERPRINT_PARAM, world_fingerprint
+
+        if await self.gt.wait_until(-1e9, 5.0) is None:
+            raise FlightError(f"no ground truth (HIL_STATE_QUATERNION) on udp port {self.gt.port}: the sim camera "
+                              "needs the SITL's ground-truth link", ExitCode.REFUSED)
+        ours = world_fingerprint(self.world)
+        theirs = await self.vehicle.get_param_int(FINGERPRINT_PARAM)
+        if theirs is None:
+            raise FlightError(f"the autopilot has no {FINGERPRINT_PARAM} parameter: --camera sim needs the mavland SITL "
+                              "(a real vehicle flies with a real camera)", ExitCode.REFUSED)
+        if theirs != ours:
+            raise FlightError(f"world mismatch: the SITL's world fingerprint {theirs} != this companion's {ours} "
+                              f"({self.o.world or 'the built-in world'}): start both with the same world file "
+                              "(python -m sitl --config F / mavland fly --world F)", ExitCode.REFUSED)
+        if self.o.lockstep == "on" and self.gt.lockstep_hold_s is None:
+            raise FlightError("--lockstep on, but the SITL does not run in lockstep (no hold notice on the ground-truth "
+                              "link): start it with --lockstep", ExitCode.REFUSED)
+
+    def _after_takeoff(self) -> FlightState:
+        """OFFBOARD (the companion flies), or PRECLAND for a controller the autopilot flies (`sitl_only`)."""
+        from mavland.controller_registry import is_sitl_only
+
+        return S.PRECLAND if self.o.controller is not None and is_sitl_only(self.o.controller) else S.OFFBOARD
+
+    async def _arm(self, alt: float) -> None:
+        await self.vehicle.set_takeoff_altitude(alt)
+        self.way_out.arm_sent = True
+        await self.vehicle.arm()
+
+    async def run_state_arm(self) -> tuple[FlightState, str] | None:
+        alt = self.decider.start_altitude_m
+        if self.ctx.first:
+            if self.tel.armed and self.in_air() and self.altitude_now_m() > GROUND_ALTITUDE_M:
+                # already flying (a pilot's take-off, or a SITL spawned in the air): no arming, no take-off
+                self.way_out.arm_sent = self.way_out.takeoff_sent = True  # every way out from here is a landing
+                self.event(f"already airborne at {self.altitude_now_m():.2f} m (armed, mode {self.tel.mode}; start altitude "
+                           f"{alt:.2f} m): no take-off", name="airborne")
+                return self._after_takeoff(), "already airborne"
+            self.command(self._arm(alt), "arm")
+        if not self.command_done():
+            await asyncio.sleep(WALL_POLL_S)
+            return None
+        self.event(f"armed; take off to {alt:.2f} m (MIS_TAKEOFF_ALT)", name="armed")
+        return S.TAKEOFF, "armed"
+
+    async def run_state_takeoff(self) -> tuple[FlightState, str] | None:
+        c, alt = self.ctx, self.decider.start_altitude_m
+        if c.first:
+            self.way_out.takeoff_sent = True
+            self.command(self.vehicle.takeoff(), "takeoff")
+        if c.phase == "":
+            if not self.command_done():
+                await asyncio.sleep(WALL_POLL_S)
+                return None
+            c.phase, c.data["t_ok"], c.data["wall0"] = "climb", None, time.perf_counter()
+        await self.clock.sleep(TAKEOFF_TICK_S)
+        self.log_status()
+        if self.link_is_lost():
+            raise FlightError("autopilot link lost during take-off", ExitCode.LINK_LOST)
+        elapsed = time.perf_counter() - c.data["wall0"]
+        if not self.tel.armed and elapsed > 2.0:
+            raise FlightError("the vehicle disarmed during take-off", ExitCode.TAKEOVER)
+        z = self.altitude_now_m()
+        now = self.sim_now()
+        if abs(z - alt) < 0.15 and self.speed_mps() < 0.15 and self.tel.mode in ("HOLD", "TAKEOFF"):
+            c.data["t_ok"] = now if c.data["t_ok"] is None else c.data["t_ok"]
+            if now - c.data["t_ok"] >= self.o.stabilise_s:
+                return self._after_takeoff(), f"stable at {z:.2f} m"
+        else:
+            c.data["t_ok"] = None
+        if elapsed > TAKEOFF_SETTLE_LIMIT_S:
+            raise FlightError(f"take-off did not settle at {alt:.2f} m within {TAKEOFF_SETTLE_LIMIT_S:.0f} s "
+                              f"(altitude {z:.2f} m, mode {self.tel.mode})")
+        return None
+
+    async def run_state_offboard(self) -> tuple[FlightState, str] | None:
+        c = self.ctx
+        if c.first:
+            self.way_out.commanding = True  # from the first setpoint on: any way out stops offboard
+            self.command(self.vehicle.start_offboard(), "offboard start")
+        if c.phase == "":
+            if not self.command_done():
+                await asyncio.sleep(WALL_POLL_S)
+                return None
+            c.phase, c.data["polls"] = "mode", 0
+        if self.tel.mode != "OFFBOARD" and c.data["polls"] < OFFBOARD_MODE_TICKS:
+            c.data["polls"] += 1
+            await asyncio.sleep(WALL_POLL_S)
+            return None
+        who = "policy" if isinstance(self.decider, PolicyDecider) else f"controller {self.decider.name}"
+        self.event(f"offboard started at {self.altitude_now_m():.2f} m; {who} in command", name="offboard")
+        return S.DESCEND, "offboard"
+
+    async def run_state_descend(self) -> tuple[FlightState, str] | None:
+        return await descend_tick(self)
+
+    async def run_state_precland(self) -> tuple[FlightState, str] | None:
+        return await precland_tick(self)  # stream LANDING_TARGET, command, watch (docs/PRECLAND.md)
+
+    async def run_state_handover(self) -> tuple[FlightState, str] | None:
+        return await handover_tick(self)
+
+    async def run_state_abort(self) -> tuple[FlightState, str] | None:
+        return await abort_tick(self)
+
+    async def run_state_safe_land(self) -> tuple[FlightState, str] | None:
+        return await safe_land_tick(self)
+
+    async def run_state_safe_disarm(self) -> tuple[FlightState, str] | None:
+        return await safe_disarm_tick(self)
+
+    # ================================================================ the end
+    async def close(self) -> None:
+        self.clock.stop_lockstep()
+        if self.vehicle is not None:
+            await self.vehicle.close()
+        self.clock.close()
+        if self.src is not None:
+            self.src.close()
+
+    def summary(self) -> dict:
+        from mavland.companion.result import flight_summary
+
+        return flight_summary(self)

@@ -1,0 +1,148 @@
+"""The PREPARE state: the world, the decider (a policy card or a controller) and the frame source.
+
+Nothing here touches the vehicle: any problem is a `PolicyCardError` (the flight is REFUSED, exit 3,
+nothing connected, never armed). The world is the TOML the SITL got; a card is validated against
+the camera and the action set (`card_check.validate_card`); with `--camera sim` the SITL's ground
+truth (its clock, and the pose the sim camera renders from) is opened and, if asked, lockstep.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from mavland.companion.card_check import validate_card
+from mavland.companion.deciders import ControllerDecider, PolicyDecider
+from mavland.companion.frame_sources import FrameSource, open_frame_source
+from mavland.companion.interface import FlightView
+from mavland.companion.lockstep import LockstepClient
+from mavland.companion.states import FlightState, S
+from mavland.observation import FrameStacker
+from mavland.policy_runtime import PolicyCardError, load_policy
+from sitl.ports import instance_for_url, px4_ports
+
+log = logging.getLogger(__name__)
+
+__all__ = ["prepare_tick"]
+
+
+def _gt_port_for(connect: str) -> int:
+    return px4_ports(instance_for_url(connect) or 0).gt_remote
+
+
+async def prepare_tick(f: FlightView) -> tuple[FlightState, str]:
+    """PREPARE in one tick (local work only: files, the card, the camera)."""
+    from sitl.sitl_config import load_world_config
+
+    o = f.o
+    if (o.policy is None) == (o.controller is None):
+        raise PolicyCardError("give exactly one of --policy CARD or --controller NAME")
+    f.world = load_world_config(o.world)
+    f.marker_ne = (float(f.world.marker.centre_ne_m[0]), float(f.world.marker.centre_ne_m[1]))
+    if o.controller is not None:
+        _prepare_controller(f)
+    else:
+        _prepare_policy(f)
+    gt = f.clock.gt
+    if gt is not None:
+        try:
+            await gt.start()
+        except OSError as exc:
+            raise PolicyCardError(f"ground-truth port udp {gt.port} cannot be bound ({exc.strerror}): another "
+                                  "`mavland fly` on this SITL instance? (--gt-port to choose another)") from None
+        if o.lockstep != "off":
+            f.clock.ls = LockstepClient(gt)
+            if o.lockstep == "on":
+                gt.on_lockstep = None
+                f.join_lockstep()
+            else:
+                gt.on_lockstep = f.join_lockstep
+    log.info("lockstep: %s", {"auto": "auto (joins if the SITL runs in lockstep)", "on": "on (required)",
+                              "off": "off (real time)"}[o.lockstep] if gt is not None else "off (no sim camera)")
+    return S.CONNECT, "world, decider and camera ready"
+
+
+def _ground_truth(f: FlightView):
+    from mavland.companion.ground_truth import GroundTruthFeed
+
+    f.clock.gt = GroundTruthFeed(f.world.home, port=f.o.gt_port or _gt_port_for(f.o.connect))
+    return f.clock.gt
+
+
+def _prepare_policy(f: FlightView) -> None:
+    o = f.o
+    pol = load_policy(o.policy, o.threads)
+    cam, gt = None, None
+    if o.camera == "sim":
+        gt = _ground_truth(f)
+        cam = f.world.camera
+    f.src = _open_source(o.camera, world=f.world, ground_truth=gt, calibration=o.calibration,
+                         faults=o.faults, hfov_deg=o.hfov_deg, effects=_camera_effects(f))
+    validate_card(pol, source_hfov_deg=f.src.hfov_deg, sim_camera=cam,
+                  world_control_rate_hz=f.world.control_rate_hz if o.camera == "sim" else None,
+                  app_rate_hz=pol.decision_rate_hz)
+    size = getattr(f.src, "frame_size", None)
+    if size:  # an OpenCV source: the policy image must be cut from its frames (FOV and aspect)
+        from mavland.observation import preprocess
+
+        try:
+            preprocess(np.zeros((size[1], size[0], 3), np.uint8), pol.obs_spec, f.src.hfov_deg, f.src.bgr)
+        except ValueError as exc:
+            raise PolicyCardError(f"camera {o.camera} ({size[0]}x{size[1]}) cannot feed the policy: {exc}") from None
+    stacker = FrameStacker(pol.obs_spec, src_hfov_deg=None if o.camera == "sim" else f.src.hfov_deg, bgr=f.src.bgr)
+    try:
+        f.decider = PolicyDecider(pol, stacker, None if o.offline else f.tel, o.policy_telemetry)
+    except ValueError as exc:
+        raise PolicyCardError(f"{pol.card_path}: {exc}") from None
+    log.info("policy %s: obs %s at %.0f Hz, start %.2f m, hand-over below %.2f m; camera %s (hfov %.1f deg)",
+             pol.card_path.name, pol.obs_spec.shape, pol.decision_rate_hz, pol.start_altitude_m,
+             pol.land_altitude_m, o.camera, f.src.hfov_deg or float("nan"))
+    if cam is not None:
+        f.flog.static_world(f.world.marker, cam)
+
+
+def _prepare_controller(f: FlightView) -> None:
+    from mavland.companion.controllers import camera_for_source, load_controller
+
+    o = f.o
+    if o.offline:
+        raise PolicyCardError("--offline replays a video through a policy; a controller needs the vehicle's pose")
+    ctrl = load_controller(o.controller, f.world, takeoff_alt_m=o.takeoff_alt_m)
+    gt = None
+    if o.camera == "sim":
+        gt = _ground_truth(f)
+        f.src = _open_source("sim", world=f.world, ground_truth=gt, faults=o.faults,
+                             camera=ctrl.camera, gray=True, effects=_camera_effects(f))
+    else:
+        f.src = _open_source(o.camera, world=f.world, calibration=o.calibration, faults=o.faults,
+                             hfov_deg=o.hfov_deg)
+        size = getattr(f.src, "frame_size", None)
+        if not size:
+            raise PolicyCardError(f"camera {o.camera}: frame size unknown; a controller needs it for its intrinsics")
+        ctrl = load_controller(o.controller, f.world, takeoff_alt_m=o.takeoff_alt_m,
+                               camera=camera_for_source(f.world, size, f.src.K, f.src.hfov_deg))
+    f.decider = ControllerDecider(ctrl, gt, f.tel, f.src.bgr)
+    log.info("controller %s: %dx%d detector camera (hfov %.1f deg) at %.0f Hz, take-off %.2f m, hand-over below "
+             "%.2f m; camera %s", ctrl.name, ctrl.camera.width_px, ctrl.camera.height_px, ctrl.camera.hfov_deg,
+             ctrl.decision_rate_hz, ctrl.start_altitude_m, ctrl.land_altitude_m, o.camera)
+    f.flog.static_world(f.world.marker, ctrl.camera)
+
+
+def _camera_effects(f: FlightView):
+    """The world file's `[camera_effects]` (sim camera only): (ImageEffectsConfig, seed) or None."""
+    if f.o.camera != "sim":
+        return None
+    from sitl.sitl_config import load_camera_effects
+
+    eff = load_camera_effects(f.o.world)
+    if eff is not None:
+        log.info("sim camera: image effects %s (seed %s)", eff[0], eff[1])
+    return eff
+
+
+def _open_source(spec: str, **kw) -> FrameSource:
+    try:
+        return open_frame_source(spec, **kw)
+    except ValueError as exc:  # a camera that does not open, a bad calibration file
+        raise PolicyCardError(str(exc)) from None
