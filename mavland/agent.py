@@ -39,7 +39,7 @@ import torch.nn.functional as F
 
 from mavland.observation import split_observation
 from mavland.replay_buffer import ReplayBuffer, ReplaySamples  # re-exported: the agent's memory
-from sitl.errors import one_line
+from mavsim.errors import one_line
 
 __all__ = [
     "NET_SIZES",

@@ -288,7 +288,7 @@ def episode_world_toml(spec: ControllerSpec, env: Any, seed: int, instance: int,
     * `[camera_effects]`: the condition's image effects with the env's seed (a policy), or scaled to
       the detector camera with the in-process adapter's seed (a controller), so the companion's sim
       camera degrades the very frames the in-process episode saw."""
-    from sitl.sitl_config import config_to_dict, world_config_to_toml
+    from mavsim.config import config_to_dict, world_config_to_toml
 
     cfg = env.config
     world = env.world.config  # the episode's world: the condition's, with the wind drawn for this episode

@@ -11,7 +11,7 @@ import importlib
 import logging
 import sys
 
-from sitl.errors import ExitCode
+from mavsim.errors import ExitCode
 
 COMMANDS: dict[str, str] = {
     "demo": "mavland.commands.demo",

@@ -35,7 +35,7 @@ from mavland.controller_registry import controller_factory
 from mavland.landing_env import LandingEnv, LandingEnvConfig, observation_spec
 from mavland.metrics import MAX_EPISODES, is_success, summarize_episodes  # MAX_EPISODES re-exported
 from mavland.pool import run_jobs
-from sitl.flight_controller import VelocitySetpoint
+from mavsim.flight_controller import VelocitySetpoint
 
 __all__ = [
     "Policy",

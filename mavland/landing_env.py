@@ -1,12 +1,12 @@
 """`LandingEnv`: the paper's landing task (section 4.1) as a gymnasium 1.x environment.
 
-In-process on the shared `sitl.world.World` (JSBSim F450 + PX4-like cascade), no MAVLink.
+In-process on the shared `mavsim.world.World` (JSBSim F450 + PX4-like cascade), no MAVLink.
 
 Observation  uint8 Box, channel-first frame stack (see `mavland.observation`):
              (frame_stack*C, H, W) = (12, 84, 84) by default (4 RGB frames, oldest first);
              `grayscale=True` -> C=1, `resolution_px=64` -> 64x64. One frame per decision,
              rendered from the true 6-DoF pose (tilt included) at the policy resolution and FOV,
-             optional `sitl.image_effects`, then `mavland.observation.preprocess`.
+             optional `mavsim.image_effects`, then `mavland.observation.preprocess`.
              With `telemetry` (names of mavland.observation.TELEMETRY_FIELDS) the observation is a
              Dict {"frames": that stack, "telemetry": (n,) float32} from the true state.
 Action       Discrete(9), `mavland.actions`: (vx, vy) in {-0.15, 0, +0.15} m/s, body frame
@@ -70,15 +70,15 @@ from mavland.observation import (
     telemetry_vector,
 )
 from mavland.task import OUTCOMES, Outcome, in_cube, landing_bonus, landing_reward  # re-exported: the env's outcomes and reward
-from sitl.camera import MAX_IMAGE_PX, CameraConfig
-from sitl.errors import ConfigError
-from sitl.flight_controller import Frame, VelocitySetpoint
-from sitl.geometry import pinhole_half_fov_rad, quat_yaw, yaw_quat
-from sitl.image_effects import ImageEffects, ImageEffectsConfig
-from sitl.render import CameraRenderer, Scene
-from sitl.state import VehicleState
-from sitl.wind import MAX_GUST_STD_MPS, MAX_WIND_SPEED_MPS, WindConfig
-from sitl.world import World, WorldConfig
+from mavsim.camera import MAX_IMAGE_PX, CameraConfig
+from mavsim.errors import ConfigError
+from mavsim.flight_controller import Frame, VelocitySetpoint
+from mavsim.geometry import pinhole_half_fov_rad, quat_yaw, yaw_quat
+from mavsim.image_effects import ImageEffects, ImageEffectsConfig
+from mavsim.render import CameraRenderer, Scene
+from mavsim.state import VehicleState
+from mavsim.wind import MAX_GUST_STD_MPS, MAX_WIND_SPEED_MPS, WindConfig
+from mavsim.world import World, WorldConfig
 
 __all__ = [
     "ENV_ID",
@@ -171,7 +171,7 @@ class LandingEnvConfig:
     # unlike a larger beta it never makes ending the episode early (-10 / -5) worth more than flying on.
     centring_reward: float = 0.0
     centring_radius_m: float = 0.05
-    marker_lost_rule: str = "center"  # "center" or "all_corners" (sitl.render.CameraRenderer)
+    marker_lost_rule: str = "center"  # "center" or "all_corners" (mavsim.render.CameraRenderer)
     max_steps: int = T.MAX_STEPS
     # disturbances (per episode, drawn from the env's np_random)
     wind_speed_range_mps: tuple[float, float] = (0.0, 0.0)  # steady wind, uniform; direction uniform
@@ -182,7 +182,7 @@ class LandingEnvConfig:
         if self.preset not in PRESETS:
             raise ConfigError(f"landing_env.preset: got {self.preset!r}; use one of {', '.join(PRESETS)}")
         if not isinstance(self.world, WorldConfig):
-            raise ConfigError(f"landing_env.world: got {type(self.world).__name__}; must be a sitl.world.WorldConfig")
+            raise ConfigError(f"landing_env.world: got {type(self.world).__name__}; must be a mavsim.world.WorldConfig")
         _int("resolution_px", self.resolution_px, 8, MAX_IMAGE_PX)  # the camera's own limit
         if not isinstance(self.grayscale, (bool, np.bool_)):
             raise ConfigError(f"landing_env.grayscale: got {self.grayscale!r}; must be true or false")
@@ -219,7 +219,7 @@ class LandingEnvConfig:
         if self.marker_lost_rule not in ("center", "all_corners"):
             raise ConfigError(f"landing_env.marker_lost_rule: got {self.marker_lost_rule!r}; use 'center' or 'all_corners'")
         _int("max_steps", self.max_steps, 1)
-        # the same limits as sitl.wind.WindConfig, checked here so a bad range fails now, not at reset()
+        # the same limits as mavsim.wind.WindConfig, checked here so a bad range fails now, not at reset()
         lo, hi = _pair("wind_speed_range_mps", self.wind_speed_range_mps)
         if lo < 0 or hi < lo or hi > MAX_WIND_SPEED_MPS:
             raise ConfigError(f"landing_env.wind_speed_range_mps: got {self.wind_speed_range_mps!r}; "
@@ -227,7 +227,7 @@ class LandingEnvConfig:
         object.__setattr__(self, "wind_speed_range_mps", (lo, hi))
         _num("wind_gust_std_mps", self.wind_gust_std_mps, lo=0.0, hi=MAX_GUST_STD_MPS)
         if self.image_effects is not None and not isinstance(self.image_effects, ImageEffectsConfig):
-            raise ConfigError("landing_env.image_effects: must be a sitl.image_effects.ImageEffectsConfig or None")
+            raise ConfigError("landing_env.image_effects: must be a mavsim.image_effects.ImageEffectsConfig or None")
 
     # ---------------------------------------------------------------- presets
     @classmethod

@@ -14,9 +14,9 @@ A suite file (``suites/<name>.toml``)::
     base = "paper"                    # optional, overrides [suite].base for this condition
     [condition.env]                   # LandingEnvConfig fields (see ENV_FIELDS)
     wind_speed_range_mps = [0.5, 0.5]
-    [condition.image_effects]         # sitl.image_effects.ImageEffectsConfig fields
-    [condition.marker]                # sitl.camera.MarkerConfig fields (yaw_deg, size_m, pad_size_m, ...)
-    [condition.ground]                # sitl.camera.GroundConfig fields (texture, seed, ...)
+    [condition.image_effects]         # mavsim.image_effects.ImageEffectsConfig fields
+    [condition.marker]                # mavsim.camera.MarkerConfig fields (yaw_deg, size_m, pad_size_m, ...)
+    [condition.ground]                # mavsim.camera.GroundConfig fields (texture, seed, ...)
 
 Round-robin assignment keeps every prefix of a suite balanced over its conditions, and the
 per-index seeds make episode i the same episode for every controller (paired comparisons).
@@ -162,9 +162,9 @@ def _dataclass_fields(cls: type) -> tuple[str, ...]:
 def parse_suite(data: dict[str, Any], src: str = "<suite>", expected_name: str | None = None) -> Suite:
     """Validate a parsed suite document and build its conditions' env configs."""
     from mavland.landing_env import LandingEnvConfig
-    from sitl.camera import GroundConfig, MarkerConfig
-    from sitl.errors import ConfigError
-    from sitl.image_effects import ImageEffectsConfig
+    from mavsim.camera import GroundConfig, MarkerConfig
+    from mavsim.errors import ConfigError
+    from mavsim.image_effects import ImageEffectsConfig
 
     _check_keys(src, "", data, {"suite", "condition"})
     if "suite" not in data:

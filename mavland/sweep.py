@@ -94,7 +94,7 @@ def load_sweep(path: str | Path, override: list[str] | None = None, seeds: list[
     `override`: extra `key=value` overrides for every trial (after the file's); `seeds`, `heldout_episodes`
     replace the file's."""
     from mavland.train_config import load_config, parse_overrides
-    from sitl.sitl_config import read_toml
+    from mavsim.config import read_toml
 
     path = Path(path)
     doc = read_toml(path)

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sitl.sitl_config import read_toml
+from mavsim.config import read_toml
 
 __all__ = ["TrainConfig", "load_config", "parse_overrides"]
 
@@ -224,7 +224,7 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | list
     for f in dataclasses.fields(TrainConfig):
         values[f.name] = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
     if path is not None:
-        _apply(values, read_toml(path), known)  # sitl.sitl_config: one TOML reader, one error per way it fails
+        _apply(values, read_toml(path), known)  # mavsim.config: one TOML reader, one error per way it fails
     if isinstance(overrides, list):
         overrides = parse_overrides(overrides)
     _apply(values, overrides or {}, known)

@@ -17,7 +17,7 @@ training config)::
     speed_mps = [0.0, 0.0]              # steady wind, uniform per episode, from a uniform direction
     gust_std_mps = [0.0, 0.0]           # gust strength, uniform per episode
 
-    [image]                             # sitl.image_effects, per episode (84 px units, like suites/)
+    [image]                             # mavsim.image_effects, per episode (84 px units, like suites/)
     probability = 1.0                   # share of episodes that get image effects at all
     noise_sigma = [0.0, 0.0]            # grey levels
     motion_blur_px = [0.0, 0.0]
@@ -33,7 +33,7 @@ training config)::
     yaw_deg = [0.0]
 
     [ground]
-    texture = ["noise"]                 # sitl.camera.GROUND_TEXTURES
+    texture = ["noise"]                 # mavsim.camera.GROUND_TEXTURES
 
 Every key is optional (the defaults above are the `randomized` preset: no disturbance). A range is
 ``[low, high]`` with low <= high (equal ends: a fixed value). Marker and ground are lists of choices
@@ -148,7 +148,7 @@ class TrainDistribution:
         return ep
 
     def image_effects(self, fx: dict[str, Any] | None):
-        from sitl.image_effects import ImageEffectsConfig
+        from mavsim.image_effects import ImageEffectsConfig
 
         if fx is None:
             return None
@@ -170,8 +170,8 @@ def find_distribution(name_or_path: str, directory: Path | str = DISTRIBUTIONS_D
 
 
 def load_distribution(name_or_path: str | Path, directory: Path | str = DISTRIBUTIONS_DIR) -> TrainDistribution:
-    from sitl.errors import ConfigError
-    from sitl.sitl_config import read_toml  # one TOML reader, one error per way a file fails
+    from mavsim.config import read_toml  # one TOML reader, one error per way a file fails
+    from mavsim.errors import ConfigError
 
     path = find_distribution(str(name_or_path), directory)
     if not path.exists():
@@ -188,9 +188,9 @@ def parse_distribution(data: dict[str, Any], src: str = "<distribution>", expect
     """Validate a parsed distribution document."""
     from mavland.landing_env import PRESETS
     from mavland.task import LAND_ALTITUDE_M
-    from sitl.camera import GROUND_TEXTURES
-    from sitl.image_effects import MAX_BLUR_PX, MAX_BRIGHTNESS_OFFSET, MAX_CONTRAST_GAIN, MAX_LATENCY_FRAMES, MAX_NOISE_SIGMA
-    from sitl.wind import MAX_GUST_STD_MPS, MAX_WIND_SPEED_MPS
+    from mavsim.camera import GROUND_TEXTURES
+    from mavsim.image_effects import MAX_BLUR_PX, MAX_BRIGHTNESS_OFFSET, MAX_CONTRAST_GAIN, MAX_LATENCY_FRAMES, MAX_NOISE_SIGMA
+    from mavsim.wind import MAX_GUST_STD_MPS, MAX_WIND_SPEED_MPS
 
     def err(key: str, msg: str) -> DistributionError:
         return DistributionError(f"{src}: {key}: {msg}")

@@ -1,7 +1,7 @@
 """`python -m sitl` (and `mavland sitl`): the shared world behind a PX4-compatible MAVLink SITL autopilot emulator.
 
 The command lives here, in the `sitl` package, so the emulator runs without importing `mavland`;
-`mavland.commands.sitl` only re-exports it. Exit codes: `sitl.errors.ExitCode`.
+`mavland.commands.sitl` only re-exports it. Exit codes: `mavsim.errors.ExitCode`.
 """
 
 from __future__ import annotations
@@ -10,23 +10,23 @@ import argparse
 import logging
 import sys
 
-from sitl.errors import ExitCode
+from mavsim.errors import ExitCode
 
 HELP = "run the MAVLink SITL autopilot emulator (PX4 SITL ports, offboard velocity control)"
 PROG = "python -m sitl"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from sitl.sitl_config import add_sitl_arguments
+    from sitl.config import add_sitl_arguments
 
     add_sitl_arguments(parser)
 
 
 def run(args: argparse.Namespace, prog: str = PROG) -> int:
     """Build the config from `args` and run the emulator; errors are one `<prog>: error: ...` line on stderr."""
-    from sitl.errors import ConfigError
+    from mavsim.errors import ConfigError
+    from sitl.config import config_from_args
     from sitl.mavlink_server import run_sitl
-    from sitl.sitl_config import config_from_args
 
     try:
         cfg = config_from_args(args)

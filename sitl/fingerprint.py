@@ -17,7 +17,7 @@ import dataclasses
 import json
 import zlib
 
-from sitl.world import WorldConfig
+from mavsim.world import WorldConfig
 
 __all__ = ["world_fingerprint", "FINGERPRINT_PARAM"]
 

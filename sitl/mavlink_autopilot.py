@@ -1,6 +1,6 @@
 """PX4 flight-mode policy of the SITL emulator, mapped onto the world's flight primitives.
 
-Modes -> primitives (`sitl.flight_controller`): Hold (AUTO.LOITER) and Position -> `hold()`,
+Modes -> primitives (`mavsim.flight_controller`): Hold (AUTO.LOITER) and Position -> `hold()`,
 Offboard -> `set_velocity()` from the latest valid setpoint, Land -> `land()`, Takeoff ->
 `takeoff(MIS_TAKEOFF_ALT)` then Hold, Precision land (AUTO.PRECLAND, or NAV_LAND with param2
 1 / 2) -> `sitl.precland.PrecLand` fed by the LANDING_TARGET estimator (docs/PRECLAND.md). This module owns the *policy*: mode entry rules, the
@@ -21,41 +21,26 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as _m
 
-from sitl.flight_controller import Frame, LandStage, Primitive, VelocitySetpoint
-from sitl.geometry import euler_to_quat, quat_to_rotmat_rows
+from mavsim.flight_controller import Frame, LandStage, Primitive, VelocitySetpoint
+from mavsim.geometry import euler_to_quat, quat_to_rotmat_rows
+from mavsim.world import World
 from sitl.mavlink_params import ParamStore
 from sitl.precland import LandingTargetEstimator, PrecLand, PrecLandMode, PrecLandState
-from sitl.world import World
+from sitl.px4_modes import (
+    AUTO,
+    MODE_HOLD,
+    MODE_LAND,
+    MODE_NAMES,
+    MODE_OFFBOARD,
+    MODE_POSCTL,
+    MODE_PRECLAND,
+    MODE_TAKEOFF,
+    SUB_LOITER,
+    SUPPORTED_MODES,
+)
 
 log = logging.getLogger(__name__)
 
-# --- PX4 custom modes: custom_mode = main << 16 | sub << 24
-MANUAL, ALTCTL, POSCTL, AUTO, ACRO, OFFBOARD, STABILIZED = 1, 2, 3, 4, 5, 6, 7
-SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND, SUB_PRECLAND = 2, 3, 4, 5, 6, 9
-
-MODE_TAKEOFF = (AUTO, SUB_TAKEOFF)
-MODE_HOLD = (AUTO, SUB_LOITER)
-MODE_LAND = (AUTO, SUB_LAND)
-MODE_OFFBOARD = (OFFBOARD, 0)
-MODE_POSCTL = (POSCTL, 0)
-MODE_PRECLAND = (AUTO, SUB_PRECLAND)
-
-MODE_NAMES = {
-    (MANUAL, 0): "MANUAL", (ALTCTL, 0): "ALTCTL", (POSCTL, 0): "POSCTL", (ACRO, 0): "ACRO",
-    (OFFBOARD, 0): "OFFBOARD", (STABILIZED, 0): "STABILIZED", (AUTO, SUB_TAKEOFF): "AUTO.TAKEOFF",
-    (AUTO, SUB_LOITER): "AUTO.LOITER", (AUTO, SUB_MISSION): "AUTO.MISSION", (AUTO, SUB_RTL): "AUTO.RTL",
-    (AUTO, SUB_LAND): "AUTO.LAND", (AUTO, SUB_PRECLAND): "AUTO.PRECLAND",
-}
-SUPPORTED_MODES = {MODE_TAKEOFF, MODE_HOLD, MODE_LAND, MODE_OFFBOARD, MODE_POSCTL, MODE_PRECLAND}
-
-
-def custom_mode(mode: tuple[int, int]) -> int:
-    return (mode[0] << 16) | (mode[1] << 24)
-
-
-def mode_from_custom(value: int) -> tuple[int, int]:
-    main, sub = (value >> 16) & 0xFF, (value >> 24) & 0xFF
-    return (main, sub if main == AUTO else 0)
 
 
 # --- MAVLink constants used here

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as _m
 
+from mavsim.world import WorldConfig
 from sitl.fingerprint import FINGERPRINT_PARAM, world_fingerprint
-from sitl.world import WorldConfig
 
 MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32 = _m.MAV_PARAM_TYPE_INT32, _m.MAV_PARAM_TYPE_REAL32
 # UINT8 .. INT32: all arrive byte-wise from PX4-aware clients

@@ -22,17 +22,18 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as _m
 
+from mavsim.errors import ExitCode, WorldDivergedError
+from mavsim.world import World
 from sitl import lockstep as ls
 from sitl import mavlink_autopilot as apm
 from sitl import mavlink_telemetry as tm
-from sitl.errors import ExitCode, WorldDivergedError
+from sitl import px4_modes
+from sitl.config import SitlConfig
 from sitl.fingerprint import FINGERPRINT_PARAM
 from sitl.mavlink_link import LinkAddress, PortInUseError, UdpLink
 from sitl.mavlink_params import ParamStore, decode_value, default_params
 from sitl.mavlink_wire import IDS
 from sitl.process import READY_SCHEMA, write_ready_file
-from sitl.sitl_config import SitlConfig
-from sitl.world import World
 
 log = logging.getLogger(__name__)
 
@@ -102,7 +103,7 @@ class SitlServer:
         # lockstep (sitl.lockstep): sim time advances only up to the client's grant
         self.gate = ls.LockstepGate(cfg.lockstep_timeout_s) if cfg.lockstep else None
         self._socks = [link.sock for link in self.links.values()]
-        self.tel.update(0.0, apm.custom_mode(self.ap.mode))
+        self.tel.update(0.0, px4_modes.custom_mode(self.ap.mode))
 
     # ------------------------------------------------------------ callbacks
     def _statustext(self, severity: int, text: str) -> None:
@@ -167,7 +168,7 @@ class SitlServer:
                 self.gate.on_message(m, self.t_s)
         elif mid == _ID_SET_MODE:
             if m.target_system == self.sysid:
-                res = self.ap.request_mode(apm.mode_from_custom(m.custom_mode)) if m.base_mode & 1 else apm.UNSUPPORTED
+                res = self.ap.request_mode(px4_modes.mode_from_custom(m.custom_mode)) if m.base_mode & 1 else apm.UNSUPPORTED
                 link.send(tm.COMMAND_ACK, 176, res, 0, 0, m.src_sys, m.src_comp)
 
     def _send_param(self, link: UdpLink, name: str) -> None:

@@ -16,11 +16,11 @@ import time
 
 from pymavlink.dialects.v20 import common as _m
 
-from sitl.jsbsim_fdm import ned_to_geodetic
+from mavsim.geodesy import ned_to_geodetic
+from sitl.config import BatteryConfig
 from sitl.lockstep import usec
 from sitl.mavlink_wire import Encoder
 from sitl.precland import LANDING_TARGET_TYPE_VISION_FIDUCIAL
-from sitl.sitl_config import BatteryConfig
 
 # message ids and enums: pymavlink's common dialect (common.xml)
 HEARTBEAT, SYS_STATUS, SYSTEM_TIME, PING = (_m.MAVLINK_MSG_ID_HEARTBEAT, _m.MAVLINK_MSG_ID_SYS_STATUS,
@@ -154,7 +154,7 @@ class Telemetry:
                       1 | (128 if armed else 0), MAV_STATE_ACTIVE if armed else MAV_STATE_STANDBY, 3)
 
     def ap_custom_mode(self) -> int:
-        from sitl.mavlink_autopilot import custom_mode
+        from sitl.px4_modes import custom_mode
 
         return custom_mode(self.ap.mode)
 

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink  # the MAVLink XML: one home for its numbers
 
-from sitl.flight_controller import FlightController
+from mavsim.flight_controller import FlightController
 from sitl.mavlink_params import ParamStore
 
 log = logging.getLogger(__name__)

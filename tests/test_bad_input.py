@@ -19,15 +19,15 @@ import numpy as np
 import pytest
 from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
-from sitl.camera import CameraConfig, GroundConfig, MarkerConfig
-from sitl.controller import ControllerConfig
-from sitl.errors import ConfigError, ExitCode, WorldDivergedError
-from sitl.flight_controller import LandConfig
-from sitl.image_effects import ImageEffectsConfig
-from sitl.jsbsim_fdm import GeodeticOrigin
-from sitl.sitl_config import BatteryConfig, SitlConfig
-from sitl.wind import WindConfig
-from sitl.world import WorldConfig
+from mavsim.camera import CameraConfig, GroundConfig, MarkerConfig
+from mavsim.controller import ControllerConfig
+from mavsim.errors import ConfigError, ExitCode, WorldDivergedError
+from mavsim.flight_controller import LandConfig
+from mavsim.geodesy import GeodeticOrigin
+from mavsim.image_effects import ImageEffectsConfig
+from mavsim.wind import WindConfig
+from mavsim.world import WorldConfig
+from sitl.config import BatteryConfig, SitlConfig
 
 pytestmark = pytest.mark.timeout(300)
 ROOT = Path(__file__).resolve().parents[1]
@@ -140,7 +140,8 @@ def test_sitl_config_file_errors(bad_files, name, needle):
 
 @pytest.mark.parametrize("name", ["not_utf8.toml", "syntax.toml", "a_directory.toml", "missing.toml"])
 def test_config_loaders_raise_one_line_config_error(bad_files, name):
-    from sitl.sitl_config import load_sitl_config, load_world_config
+    from mavsim.config import load_world_config
+    from sitl.config import load_sitl_config
 
     for load in (load_world_config, load_sitl_config):
         with pytest.raises(ConfigError) as e:
@@ -149,7 +150,7 @@ def test_config_loaders_raise_one_line_config_error(bad_files, name):
 
 
 def test_sitl_table_that_is_not_a_table():
-    from sitl.sitl_config import sitl_config_from_dict
+    from sitl.config import sitl_config_from_dict
 
     with pytest.raises(ConfigError, match="sitl: expected a table, got int"):
         sitl_config_from_dict({"sitl": 5})
@@ -279,8 +280,8 @@ def test_landing_env_limits_agree_with_the_world():
 
 def test_mavlink_params_stay_inside_the_config_limits():
     """A PARAM_SET the emulator accepts must never make the world's config refuse it (ConfigError in a handler)."""
-    from sitl.controller import CONTROLLER_MAXIMA
-    from sitl.flight_controller import LAND_MAXIMA
+    from mavsim.controller import CONTROLLER_MAXIMA
+    from mavsim.flight_controller import LAND_MAXIMA
     from sitl.mavlink_params import default_params
 
     defs = {d.name: d for d in default_params(WorldConfig(), 1.0, 4, 1)}
@@ -294,7 +295,7 @@ def test_mavlink_params_stay_inside_the_config_limits():
 
 # ------------------------------------------------------------------ divergence guard
 def test_check_kinematics():
-    from sitl.world import check_kinematics
+    from mavsim.world import check_kinematics
 
     check_kinematics((1.0, 2.0, -3.0, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0), 1.0)
     for k, why in (
@@ -355,7 +356,7 @@ def test_server_run_stops_on_divergence():
 
 
 def test_run_sitl_exits_error_closes_links_and_prints_summary(monkeypatch, capsys):
-    from sitl.jsbsim_fdm import JSBSimQuad
+    from mavsim.jsbsim_fdm import JSBSimQuad
     from sitl.mavlink_server import run_sitl
     from sitl.ports import px4_ports
 
@@ -392,9 +393,9 @@ def test_sitl_process_blown_away_exits_error(tmp_path):
 
 
 def test_world_crosses_the_antimeridian_without_a_jump():
-    from sitl.flight_controller import Frame, VelocitySetpoint
-    from sitl.jsbsim_fdm import geodetic_to_ned, ned_to_geodetic
-    from sitl.world import World
+    from mavsim.flight_controller import Frame, VelocitySetpoint
+    from mavsim.geodesy import geodetic_to_ned, ned_to_geodetic
+    from mavsim.world import World
 
     home = GeodeticOrigin(0.0, 179.99999, 100.0)
     w = World(WorldConfig(home=home))

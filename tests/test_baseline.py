@@ -10,9 +10,9 @@ import pytest
 from mavland import actions as A
 from mavland.baselines import ArucoPBVS, Mode, PBVSConfig, detector_camera, quantise_command
 from mavland.baselines.aruco_pbvs import MarkerDetector
-from sitl.geometry import euler_to_quat
-from sitl.render import CameraRenderer, Scene
-from sitl.world import WorldConfig
+from mavsim.geometry import euler_to_quat
+from mavsim.render import CameraRenderer, Scene
+from mavsim.world import WorldConfig
 
 # (north, east, altitude, roll_deg, pitch_deg, yaw_deg, marker_yaw_deg)
 POSES = [

@@ -104,7 +104,8 @@ def test_via_sitl_world_file_reproduces_the_in_process_episode(tmp_path):
     from mavland.benchmark import ControllerSpec, episode_world_toml, sitl_unsupported
     from mavland.landing_env import LandingEnv
     from mavland.suites import load_suite
-    from sitl.sitl_config import load_camera_effects, load_sitl_config, load_world_config
+    from mavsim.config import load_camera_effects, load_world_config
+    from sitl.config import load_sitl_config
 
     wind = load_suite("wind")
     cond = wind.conditions[3]

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from sitl.camera import CameraConfig, GroundConfig, MarkerConfig
-from sitl.errors import ConfigError
-from sitl.image_effects import FrameDelay, ImageEffects, ImageEffectsConfig
-from sitl.render import CameraRenderer, Scene
+from mavsim.camera import CameraConfig, GroundConfig, MarkerConfig
+from mavsim.errors import ConfigError
+from mavsim.image_effects import FrameDelay, ImageEffects, ImageEffectsConfig
+from mavsim.render import CameraRenderer, Scene
 
 GROUND_PLAIN = GroundConfig(texture="plain", size_m=16.0)
 
@@ -267,7 +267,7 @@ def test_determinism_and_seed():
 
 @pytest.mark.parametrize("texture", ["noise", "grass", "asphalt", "checker", "tiles"])
 def test_textures_deterministic_and_varied(texture):
-    from sitl.textures import make_ground_texture
+    from mavsim.textures import make_ground_texture
 
     a = make_ground_texture(texture, 257, 32.0, 1)
     assert a.shape == (257, 257, 3) and a.dtype == np.uint8

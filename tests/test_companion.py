@@ -83,7 +83,7 @@ def test_bad_parameter_names_rejected():
 
 
 def test_card_validates_and_mismatches_are_listed(card, tmp_path):
-    from sitl.world import WorldConfig
+    from mavsim.world import WorldConfig
 
     w = WorldConfig()
     pol = load_policy(card)
@@ -117,8 +117,8 @@ def test_recorded_video_drives_the_pipeline_offline(tmp_path):
     with telemetry inputs is refused (exit 3) naming the camera-only card."""
     import cv2
 
-    from sitl.render import CameraRenderer, Scene
-    from sitl.world import WorldConfig
+    from mavsim.render import CameraRenderer, Scene
+    from mavsim.world import WorldConfig
 
     w = WorldConfig()
     import dataclasses
@@ -141,7 +141,7 @@ def test_recorded_video_drives_the_pipeline_offline(tmp_path):
     assert json.loads(shipped.read_text())["observation"]["telemetry"], "the shipped card takes telemetry inputs"
     ref = subprocess.run([sys.executable, "-m", "mavland", "fly", "--offline", "--camera", str(vid), "--hfov", str(hfov),
                           "--policy", str(shipped)], cwd=ROOT, capture_output=True, text=True, timeout=120)
-    from sitl.errors import ExitCode
+    from mavsim.errors import ExitCode
 
     # a card problem before arming: REFUSED (docs/COMPANION.md, exit codes), naming the camera-only card
     assert ref.returncode == ExitCode.REFUSED and "ddqn_camera_only.json" in ref.stderr, (ref.returncode, ref.stderr[-2000:])
@@ -185,6 +185,6 @@ def test_an_illegal_transition_fails_safe(card):
     g = app.Flight(app.FlyOptions(policy=str(card)))
     g.state = app.FlightState.HEALTH  # nothing armed, no vehicle: there is nothing to make safe
     g._transition(app.FlightState.HANDOVER, "a bug")
-    from sitl.errors import ExitCode
+    from mavsim.errors import ExitCode
 
     assert g.state is app.FlightState.FAILED and g.outcome == "error" and g.code == ExitCode.ERROR

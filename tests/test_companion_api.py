@@ -4,10 +4,12 @@ its own parts'), and the project's modules import each other without circles (la
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("mavland", "sitl")
+PACKAGES = ("mavland", "mavsim", "sitl")
 
 
 def _private_reaches(path: Path, root: Path = ROOT) -> list[str]:
@@ -116,7 +118,7 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 def test_no_import_circles_among_the_projects_modules():
     graph = _module_graph()
-    assert "mavland.companion.app" in graph and "sitl.world" in graph  # the graph is the real one
+    assert "mavland.companion.app" in graph and "mavsim.world" in graph  # the graph is the real one
     assert "mavland.companion.states" in graph["mavland.companion.precland"]
     assert _cycles(graph) == []
 
@@ -224,3 +226,35 @@ def test_each_state_ticks_and_every_edge_is_guarded():
         assert f.entry_missing(t) is not None, t  # a fresh flight meets no entry condition: each one is checked
 
 
+
+
+def _reaches(graph: dict[str, set[str]], mod: str) -> set[str]:
+    seen, todo = set(), [mod]
+    while todo:
+        for d in graph.get(todo.pop(), ()):
+            if d not in seen:
+                seen.add(d)
+                todo.append(d)
+    return seen
+
+
+def test_the_layout_shows_the_architecture():
+    """`mavsim` (the world training and the SITL share) imports neither the emulator nor the product;
+    the emulator (`sitl`) never imports `mavland`; training reaches no emulator module; the companion
+    does not load the physics; no test harness ships in a package."""
+    graph = _module_graph()
+    assert {"mavsim.world", "mavsim.camera", "sitl.mavlink_server", "mavland.landing_env"} <= set(graph)
+    assert [(m, d) for m, ds in graph.items() if m.startswith("mavsim") for d in ds if not d.startswith("mavsim")] == []
+    assert [(m, d) for m, ds in graph.items() if m.startswith("sitl") for d in ds if d.startswith("mavland")] == []
+    for mod in ("mavland.landing_env", "mavland.train", "mavland.evaluate"):
+        assert {m for m in _reaches(graph, mod) if m.startswith("sitl")} == set(), mod
+    companion = {m for m in graph if m.startswith("mavland.companion")}
+    assert "mavsim.jsbsim_fdm" not in set().union(*(graph[m] for m in companion))
+    assert not [p for pkg in PACKAGES for p in (ROOT / pkg).rglob("*testing*.py")]
+
+
+def test_the_real_vehicle_companion_does_not_load_jsbsim():
+    code = ("import sys\nimport mavland.companion.app, mavland.companion.ground_truth\n"
+            "assert 'jsbsim' not in sys.modules, 'jsbsim imported'\nprint('ok')\n")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "ok" in r.stdout, r.stderr

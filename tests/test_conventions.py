@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from mavland import cli
-from sitl.errors import ExitCode
+from mavsim.errors import ExitCode
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -84,7 +84,7 @@ def test_commands_return_exit_codes_not_numbers():
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
             if isinstance(node, ast.Return) and isinstance(node.value, ast.Constant) and type(node.value.value) is int:
                 bare.append(f"{path.name}:{node.lineno}: return {node.value.value}")
-    assert bare == [], "use sitl.errors.ExitCode"
+    assert bare == [], "use mavsim.errors.ExitCode"
 
 
 def _one_stderr_line(capsys, prefix: str) -> str:

@@ -12,7 +12,7 @@ from mavland import actions as A
 from mavland.evaluate import OracleController
 from mavland.landing_env import ENV_ID, LandingEnv, LandingEnvConfig, landing_reward, make_vector_env, observation_spec
 from mavland.observation import FrameStacker, ObservationSpec, preprocess
-from sitl.errors import ConfigError
+from mavsim.errors import ConfigError
 
 
 def _run(env: LandingEnv, action_fn, seed=0, options=None, max_steps=2000):
@@ -252,8 +252,8 @@ def test_config_validation_names_field():
 
 
 def test_randomized_preset_takes_an_image_effects_config_as_given() -> None:
-    from sitl.errors import ConfigError
-    from sitl.image_effects import ImageEffectsConfig
+    from mavsim.errors import ConfigError
+    from mavsim.image_effects import ImageEffectsConfig
 
     fx = ImageEffectsConfig(noise_sigma=7.0)
     assert LandingEnvConfig.randomized(image_effects=fx).image_effects == fx
@@ -266,7 +266,7 @@ def test_randomized_preset_takes_an_image_effects_config_as_given() -> None:
 def test_step_setpoint_matches_step_with_the_same_velocity() -> None:
     """The continuous-setpoint step (classical controllers) is the discrete step's twin."""
     from mavland import actions as A
-    from sitl.flight_controller import Frame, VelocitySetpoint
+    from mavsim.flight_controller import Frame, VelocitySetpoint
 
     a_env, b_env = LandingEnv(LandingEnvConfig.paper()), LandingEnv(LandingEnvConfig.paper())
     a_env.reset(seed=4)

@@ -39,7 +39,7 @@ def test_policy_and_controller_together_is_a_clear_error(tmp_path):
     assert r.returncode == 2 and "--takeoff-alt is for --controller" in r.stderr, r.stderr
     # the app itself refuses both (or neither) before connecting: exit 3, never armed
     from mavland.companion.app import FlyOptions, fly
-    from sitl.errors import ExitCode
+    from mavsim.errors import ExitCode
 
     for kw in ({"policy": "x.json", "controller": "aruco-pbvs"}, {}):
         assert asyncio.run(fly(FlyOptions(connect="udpin://0.0.0.0:1", **kw))) == ExitCode.REFUSED
@@ -54,7 +54,7 @@ def test_controller_matches_the_in_process_task_and_core():
     from mavland.baselines.aruco_pbvs import ArucoPBVSController, ArucoPBVSQuantisedController
     from mavland.companion.controllers import ControllerError, load_controller
     from mavland.landing_env import LandingEnv, LandingEnvConfig
-    from sitl.sitl_config import load_world_config
+    from mavsim.config import load_world_config
 
     cfg = LandingEnvConfig()
     world = load_world_config(None)
@@ -91,7 +91,7 @@ def _touchdown(out: str) -> float:
 
 
 def test_fly_controller_lands_on_marker_via_mavlink(tmp_path):
-    from sitl.mavlink_testing import SitlProcess
+    from sitl_harness import SitlProcess
 
     rrd = tmp_path / "pbvs.rrd"
     with SitlProcess("--gt-rate", "50", "--start-ned", "0.5", "0.3", "0", instance=(inst := next_instance()), speed=3.0) as sitl:
@@ -153,7 +153,7 @@ def test_benchmark_via_sitl_runs_a_quantised_controller_cell(tmp_path):
 
 
 def _fly_with_sitl(instance: int, *args: str) -> tuple[subprocess.CompletedProcess, str]:
-    from sitl.mavlink_testing import SitlProcess
+    from sitl_harness import SitlProcess
 
     with SitlProcess("--gt-rate", "50", "--start-ned", "0.5", "0.3", "0", instance=instance, speed=3.0) as sitl:
         r = _fly_cli("--connect", companion_url(instance), *args, timeout=80.0)

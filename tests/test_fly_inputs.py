@@ -10,9 +10,9 @@ import time
 from pathlib import Path
 
 import pytest
+from sitl_harness import SitlProcess
 from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
-from sitl.mavlink_testing import SitlProcess
 from sitl.ports import companion_url, px4_ports
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,4 +1,4 @@
-"""`sitl.geometry` is the one home of the rotation and pinhole-FOV facts (issue "one home for each fact")."""
+"""`mavsim.geometry` is the one home of the rotation and pinhole-FOV facts (issue "one home for each fact")."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from sitl import geometry as G
-from sitl.camera import CameraConfig
+from mavsim import geometry as G
+from mavsim.camera import CameraConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -42,8 +42,8 @@ def test_quat_to_rotmat_matches_scipy_and_is_bit_exact():
 
 
 def test_renderer_pose_scalars_use_the_one_rotation():
-    from sitl.camera import GroundConfig, MarkerConfig
-    from sitl.render import CameraRenderer, Scene
+    from mavsim.camera import GroundConfig, MarkerConfig
+    from mavsim.render import CameraRenderer, Scene
 
     cam = CameraConfig(mount_rpy_deg=(2.0, -5.0, 10.0), mount_offset_body_m=(0.1, -0.02, 0.05))
     r = CameraRenderer(cam, Scene.cached(MarkerConfig(), GroundConfig()))
@@ -93,7 +93,7 @@ def test_env_and_sim_camera_take_the_fov_from_the_camera():
 def test_old_copies_are_gone():
     import mavland.baselines.aruco_pbvs as pbvs
     import mavland.landing_env as env
-    import sitl.render as render
+    import mavsim.render as render
 
     assert not hasattr(pbvs, "_quat_to_rot") and not hasattr(pbvs, "_yaw_of")
     assert not hasattr(env, "_yaw_quat")
@@ -109,4 +109,4 @@ def test_formulas_live_only_in_sitl_geometry(needle):
         for p in sorted((ROOT / pkg).rglob("*.py"))
         if p != home and needle in p.read_text(encoding="utf-8")
     ]
-    assert offenders == [], f"{needle!r} re-derived outside sitl/geometry.py: {offenders}"
+    assert offenders == [], f"{needle!r} re-derived outside mavsim/geometry.py: {offenders}"

@@ -27,11 +27,11 @@ from types import SimpleNamespace
 
 os.environ.setdefault("MAVLINK20", "1")
 import pytest
+from sitl_harness import LinkListener, SitlProcess
 from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
+from mavsim.flight_controller import VelocitySetpoint
 from sitl import lockstep as ls
-from sitl.flight_controller import VelocitySetpoint
-from sitl.mavlink_testing import LinkListener, SitlProcess
 from sitl.ports import companion_url, px4_ports
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -103,8 +103,8 @@ def test_controller_names_come_from_the_registry():
 
 def test_rotation_and_fov_math_live_in_sitl_geometry():
     pat = re.compile(r"atan\(0\.5 \*|atan2\(2(\.0)? \* \(w \* z|s \* \(x \* y - w \* z\)|2 \* \(x \* y - w \* z\)")
-    offenders = [_rel(p) for p in CODE if _rel(p) != "sitl/geometry.py" and pat.search(p.read_text(encoding="utf-8"))]
-    assert not offenders, f"rotation / FOV formulas outside sitl/geometry.py: {offenders}"
+    offenders = [_rel(p) for p in CODE if _rel(p) != "mavsim/geometry.py" and pat.search(p.read_text(encoding="utf-8"))]
+    assert not offenders, f"rotation / FOV formulas outside mavsim/geometry.py: {offenders}"
 
 
 def test_one_policy_card_loader_and_error():

@@ -24,12 +24,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sitl_harness import SitlProcess
 from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
 from mavland.companion.recording import NotARecordingError, Recording, read_recording, summarize
 from mavland.companion.rerun_log import FLUSH_INTERVAL_S, FlightLog
-from sitl.errors import ExitCode
-from sitl.mavlink_testing import SitlProcess
+from mavsim.errors import ExitCode
 from sitl.ports import companion_url
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -10,7 +10,7 @@ import pytest
 from mavland.actions import HOVER_ACTION
 from mavland.landing_env import LandingEnv, LandingEnvConfig
 from mavland.task import landing_bonus
-from sitl.errors import ConfigError
+from mavsim.errors import ConfigError
 
 # a short episode: 1.0 m start, 4 cm from the marker centre, hover -> lands inside the cube
 START = dict(start_altitude_m=1.0, start_offset_ne_m=(0.04, 0.0), resolution_px=32, grayscale=True)
@@ -103,7 +103,7 @@ def test_the_cube_rule_has_one_home_and_turns_with_the_marker():
     # and 0.184 m along the x axis of a marker turned 45 deg: outside
     from dataclasses import replace
 
-    from sitl.world import WorldConfig
+    from mavsim.world import WorldConfig
 
     def outcome(marker_yaw_deg):
         w = WorldConfig()

@@ -6,9 +6,10 @@ import argparse
 
 import pytest
 
-from sitl.errors import ConfigError
-from sitl.sitl_config import SitlConfig, add_sitl_arguments, config_from_args, load_sitl_config, load_world_config
-from sitl.world import WorldConfig
+from mavsim.config import load_world_config
+from mavsim.errors import ConfigError
+from mavsim.world import WorldConfig
+from sitl.config import SitlConfig, add_sitl_arguments, config_from_args, load_sitl_config
 
 TOML = """
 physics_rate_hz = 400

@@ -12,14 +12,15 @@ import time
 
 os.environ.setdefault("MAVLINK20", "1")
 import pytest
+from sitl_harness import SitlProcess
 from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
 from sitl import mavlink_autopilot as apm
+from sitl import px4_modes
+from sitl.config import SitlConfig
 from sitl.mavlink_server import SitlServer
-from sitl.mavlink_testing import SitlProcess
 from sitl.mavlink_wire import Encoder, ParseStats, parse_datagram
 from sitl.ports import px4_ports
-from sitl.sitl_config import SitlConfig
 
 pytestmark = pytest.mark.timeout(120)
 NAN = float("nan")
@@ -62,17 +63,17 @@ def airborne(s, alt=2.5):
     cmd(s, 400, 1)
     cmd(s, 22, NAN, NAN, NAN, NAN, NAN, NAN, NAN)
     run(s, 6)
-    assert s.ap.mode == apm.MODE_HOLD and s.tel.snap.pos[2] == pytest.approx(-alt, abs=0.15)
+    assert s.ap.mode == px4_modes.MODE_HOLD and s.tel.snap.pos[2] == pytest.approx(-alt, abs=0.15)
 
 
 def test_offboard_needs_a_recent_setpoint(srv):
     airborne(srv)
-    assert srv.ap.request_mode(apm.MODE_OFFBOARD) == apm.TEMPORARILY_REJECTED  # never a setpoint
+    assert srv.ap.request_mode(px4_modes.MODE_OFFBOARD) == apm.TEMPORARILY_REJECTED  # never a setpoint
     sp(srv, 0.1)
     run(srv, 1.2)  # now older than COM_OF_LOSS_T = 1 s: a history is not enough
-    assert srv.ap.request_mode(apm.MODE_OFFBOARD) == apm.TEMPORARILY_REJECTED
+    assert srv.ap.request_mode(px4_modes.MODE_OFFBOARD) == apm.TEMPORARILY_REJECTED
     sp(srv, 0.1)  # MAVSDK sends the setpoint and DO_SET_MODE in the same millisecond
-    assert srv.ap.request_mode(apm.MODE_OFFBOARD) == apm.ACCEPTED
+    assert srv.ap.request_mode(px4_modes.MODE_OFFBOARD) == apm.ACCEPTED
     assert srv.world.fc.primitive.value == "velocity"
 
 
@@ -80,21 +81,21 @@ def test_offboard_loss_failsafe_hold_then_land_in_sim_time(srv):
     airborne(srv)
     srv.params.set("SITL_OBL_LAND_T", 3.0)
     sp(srv, 0.2)
-    assert srv.ap.request_mode(apm.MODE_OFFBOARD) == apm.ACCEPTED
+    assert srv.ap.request_mode(px4_modes.MODE_OFFBOARD) == apm.ACCEPTED
     run(srv, 2.0, feed=lambda: sp(srv, 0.2))
     t_last = srv.ap.last_sp_time_s
-    while srv.ap.mode == apm.MODE_OFFBOARD:
+    while srv.ap.mode == px4_modes.MODE_OFFBOARD:
         srv.step()
         assert srv.t_s - t_last < 2.0
     delay = srv.t_s - t_last
     assert 1.0 < delay <= 1.0 + 1.0 / 50 + 1e-9  # COM_OF_LOSS_T + one controller period
-    assert srv.ap.mode == apm.MODE_HOLD and srv.ap.failsafe == "hold"
+    assert srv.ap.mode == px4_modes.MODE_HOLD and srv.ap.failsafe == "hold"
     t_hold = srv.t_s
     sp(srv, 0.2)  # a late setpoint does not take the vehicle back into offboard
-    while srv.ap.mode == apm.MODE_HOLD:
+    while srv.ap.mode == px4_modes.MODE_HOLD:
         srv.step()
         assert srv.t_s - t_hold < 4.0
-    assert srv.t_s - t_hold == pytest.approx(3.0, abs=0.03) and srv.ap.mode == apm.MODE_LAND
+    assert srv.t_s - t_hold == pytest.approx(3.0, abs=0.03) and srv.ap.mode == px4_modes.MODE_LAND
     run(srv, 12)
     assert not srv.ap.armed and srv.ap.landed_state == apm.LANDED_ON_GROUND and srv.ap.stats.failsafes == 1
 
@@ -110,7 +111,7 @@ def test_disarm_in_air_refused_force_accepted(srv):
 def test_setpoint_envelope_rejected_not_clipped(srv):
     airborne(srv)
     sp(srv, 0.3)
-    assert srv.ap.request_mode(apm.MODE_OFFBOARD) == apm.ACCEPTED
+    assert srv.ap.request_mode(px4_modes.MODE_OFFBOARD) == apm.ACCEPTED
     good = srv.world.fc.setpoint
     texts = []
     srv._statustext = lambda sev, t: texts.append(t)
@@ -127,7 +128,7 @@ def test_setpoint_envelope_rejected_not_clipped(srv):
     sp(srv, 3.0 / math.sqrt(2), 3.0 / math.sqrt(2), 1.0, yaw_rate=math.radians(40))  # exactly at the limits: valid
     assert srv.world.fc.setpoint is not good
     run(srv, 1.0, feed=lambda: sp(srv, 0.0))
-    assert srv.ap.mode == apm.MODE_OFFBOARD and srv.ap.failsafe is None
+    assert srv.ap.mode == px4_modes.MODE_OFFBOARD and srv.ap.failsafe is None
 
 
 def test_failsafe_over_udp_with_pymavlink():

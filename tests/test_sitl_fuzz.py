@@ -12,9 +12,9 @@ import time
 os.environ.setdefault("MAVLINK20", "1")
 import pytest
 from pymavlink import mavutil
+from sitl_harness import SitlProcess
 from sitl_instances import next_instance
 
-from sitl.mavlink_testing import SitlProcess
 from sitl.mavlink_wire import SPECS, Encoder
 from sitl.ports import px4_ports, sysid_for_instance
 

@@ -12,9 +12,9 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 import pytest
 from pymavlink import mavutil
+from sitl_harness import SitlProcess
 from sitl_instances import next_instance
 
-from sitl.mavlink_testing import SitlProcess
 from sitl.ports import px4_ports, sysid_for_instance
 
 INSTANCE = next_instance()  # tests/sitl_instances.py: no two tests share a port

@@ -11,9 +11,9 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, VelocityBodyYawspeed, VelocityNedYaw
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
+from sitl_harness import LinkListener, SitlProcess
 from sitl_instances import next_instance
 
-from sitl.mavlink_testing import LinkListener, SitlProcess
 from sitl.ports import px4_ports
 
 INSTANCE = next_instance()  # tests/sitl_instances.py: no two tests share a port

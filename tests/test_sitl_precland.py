@@ -18,9 +18,9 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np
 import pytest
 from pymavlink import mavutil
+from sitl_harness import LinkListener, SitlProcess
 from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
-from sitl.mavlink_testing import LinkListener, SitlProcess
 from sitl.ports import px4_ports
 
 SPEED = 5.0
@@ -231,9 +231,9 @@ def test_lost_target_found_again_by_the_search_lands_within_10_cm(sitl):
 
 # ------------------------------------------------------------------ the estimator alone (no SITL)
 def _estimator():
+    from mavsim.world import WorldConfig
     from sitl.mavlink_params import ParamStore, default_params
     from sitl.precland import LandingTargetEstimator
-    from sitl.world import WorldConfig
 
     params = ParamStore(default_params(WorldConfig(), 1.0, 4, 1))
     return LandingTargetEstimator(params), params
@@ -247,7 +247,7 @@ def _lt(**kw):
 
 
 def test_estimator_measurement_forms():
-    from sitl.geometry import euler_to_quat, quat_to_rotmat_rows
+    from mavsim.geometry import euler_to_quat, quat_to_rotmat_rows
 
     est, _ = _estimator()
     yaw = math.radians(90)  # nose east: body forward = east, body right = south
@@ -270,7 +270,7 @@ def test_estimator_measurement_forms():
 
 
 def test_estimator_gate_timeout_and_stationary_mode():
-    from sitl.geometry import euler_to_quat, quat_to_rotmat_rows
+    from mavsim.geometry import euler_to_quat, quat_to_rotmat_rows
 
     est, params = _estimator()
     kin = (0.0, 0.0, -3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)

@@ -26,8 +26,8 @@ from mavland.observation import (
 from mavland.policy_runtime import OnnxPolicy, PolicyCardError, load_policy
 from mavland.replay_buffer import ReplayBuffer
 from mavland.train_config import TrainConfig
-from sitl.errors import ConfigError
-from sitl.geometry import yaw_quat
+from mavsim.errors import ConfigError
+from mavsim.geometry import yaw_quat
 
 TEL = ("vel_fwd_mps", "vel_right_mps", "height_m")
 ENV = {"grayscale": True, "resolution_px": 48, "telemetry": list(TEL)}

@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from sitl.controller import ControllerConfig
-from sitl.errors import ConfigError
-from sitl.flight_controller import Frame, LandStage, Primitive, VelocitySetpoint
-from sitl.wind import WindConfig
-from sitl.world import World, WorldConfig
+from mavsim.controller import ControllerConfig
+from mavsim.errors import ConfigError
+from mavsim.flight_controller import Frame, LandStage, Primitive, VelocitySetpoint
+from mavsim.wind import WindConfig
+from mavsim.world import World, WorldConfig
 
 
 @pytest.fixture(scope="module")
@@ -199,7 +199,7 @@ def test_bad_config_names_the_field(make, field: str) -> None:
 
 
 def test_geodetic_round_trip_is_exact_to_micrometres() -> None:
-    from sitl.jsbsim_fdm import GeodeticOrigin, geodetic_to_ned, ned_to_geodetic
+    from mavsim.geodesy import GeodeticOrigin, geodetic_to_ned, ned_to_geodetic
 
     home = GeodeticOrigin(47.397742, 8.545594, 488.0)
     for p in ([0.0, 0.0, 0.0], [3.2, -7.1, -2.8], [-40.0, 25.0, -10.0]):

@@ -21,8 +21,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import cv2
 import numpy as np
 
-from sitl.camera import CameraConfig, GroundConfig, MarkerConfig
-from sitl.render import CameraRenderer, Scene
+from mavsim.camera import CameraConfig, GroundConfig, MarkerConfig
+from mavsim.render import CameraRenderer, Scene
 
 
 def _poses(n: int, alt_lo: float, alt_hi: float, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -49,8 +49,8 @@ def pct(xs, q):
 def bench_inference(card: Path, n: int) -> dict:
     from mavland.observation import FrameStacker
     from mavland.policy_runtime import load_policy
-    from sitl.render import CameraRenderer, Scene
-    from sitl.world import WorldConfig
+    from mavsim.render import CameraRenderer, Scene
+    from mavsim.world import WorldConfig
 
     pol = load_policy(card)
     w = WorldConfig()
@@ -118,8 +118,8 @@ def bench_inference(card: Path, n: int) -> dict:
 
 def bench_rerun(n: int) -> dict:
     from mavland.companion.rerun_log import FlightLog
-    from sitl.render import CameraRenderer, Scene
-    from sitl.world import WorldConfig
+    from mavsim.render import CameraRenderer, Scene
+    from mavsim.world import WorldConfig
 
     w = WorldConfig()
     r = CameraRenderer(w.camera, Scene.cached(w.marker, w.ground))

@@ -22,13 +22,15 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))  # the SITL test harness (tests/sitl_harness.py)
 os.environ.setdefault("MAVLINK20", "1")
 
+from sitl_harness import SitlProcess
+
+from sitl.config import SitlConfig
 from sitl.mavlink_server import SitlServer
-from sitl.mavlink_testing import SitlProcess
 from sitl.mavlink_wire import Encoder, ParseStats, parse_datagram
 from sitl.ports import px4_ports
-from sitl.sitl_config import SitlConfig
 
 
 def _airborne(srv: SitlServer) -> None:

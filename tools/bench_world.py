@@ -21,8 +21,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from sitl.flight_controller import VelocitySetpoint
-from sitl.world import World, WorldConfig
+from mavsim.flight_controller import VelocitySetpoint
+from mavsim.world import World, WorldConfig
 
 
 def machine() -> dict:

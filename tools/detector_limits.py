@@ -25,11 +25,11 @@ from dataclasses import asdict
 import numpy as np
 
 from mavland.baselines.aruco_pbvs import MarkerDetector, PBVSConfig, _scale_effects, detector_camera
-from sitl.camera import CameraConfig, MarkerConfig
-from sitl.geometry import yaw_quat
-from sitl.image_effects import ImageEffects, ImageEffectsConfig
-from sitl.render import CameraRenderer, Scene
-from sitl.world import WorldConfig
+from mavsim.camera import CameraConfig, MarkerConfig
+from mavsim.geometry import yaw_quat
+from mavsim.image_effects import ImageEffects, ImageEffectsConfig
+from mavsim.render import CameraRenderer, Scene
+from mavsim.world import WorldConfig
 
 POLICY_PX = 84  # the suites' effect units
 SWEEPS: dict[str, tuple[str, list[float]]] = {

@@ -47,10 +47,10 @@ import cv2
 import numpy as np
 
 from mavland import actions as A
-from sitl.camera import CameraConfig, MarkerConfig, aruco_dictionary
-from sitl.errors import ConfigError
-from sitl.flight_controller import Frame, VelocitySetpoint
-from sitl.geometry import quat_to_rotmat, quat_yaw
+from mavsim.camera import CameraConfig, MarkerConfig, aruco_dictionary
+from mavsim.errors import ConfigError
+from mavsim.flight_controller import Frame, VelocitySetpoint
+from mavsim.geometry import quat_to_rotmat, quat_yaw
 
 __all__ = [
     "PBVSConfig",
@@ -420,8 +420,8 @@ class _EnvAdapter:
     name = "aruco-pbvs"
 
     def __init__(self, env: Any, config: PBVSConfig | None = None) -> None:
-        from sitl.image_effects import ImageEffects  # noqa: F401  (fail early if absent)
-        from sitl.render import CameraRenderer
+        from mavsim.image_effects import ImageEffects  # noqa: F401  (fail early if absent)
+        from mavsim.render import CameraRenderer
 
         self.env = env
         self.cfg = config or PBVSConfig()
@@ -441,7 +441,7 @@ class _EnvAdapter:
         return detector_camera(world_camera, (config or PBVSConfig()).resolution)
 
     def reset(self, seed: int) -> None:
-        from sitl.image_effects import ImageEffects
+        from mavsim.image_effects import ImageEffects
 
         self.core.reset()
         self._effects = ImageEffects(self._fx_cfg, np.random.default_rng(effects_seed(seed))) if self._fx_cfg else None

@@ -22,7 +22,7 @@ import json
 import sys
 from pathlib import Path
 
-from sitl.errors import ExitCode, one_line
+from mavsim.errors import ExitCode, one_line
 
 HELP = "benchmark controllers/policies over condition suites; writes per-cell JSON, a summary, a Markdown table and PNGs"
 

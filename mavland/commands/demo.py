@@ -15,7 +15,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from sitl.errors import ExitCode
+from mavsim.errors import ExitCode
 from sitl.ports import companion_url
 from sitl.process import SitlStartError, die_with_parent, start_sitl, stop_process
 

@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from sitl.errors import ExitCode, one_line
+from mavsim.errors import ExitCode, one_line
 
 HELP = "evaluate a policy (card, checkpoint or named controller) over seeded episodes; prints JSON"
 

@@ -7,7 +7,7 @@ import json
 import sys
 
 from mavland.seeds import CARD_REPORT_EPISODES, CARD_REPORT_SEED
-from sitl.errors import ExitCode, one_line
+from mavsim.errors import ExitCode, one_line
 
 HELP = "export a checkpoint to ONNX + a policy card (evaluates the exported policy and records it in the card)"
 

@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     from mavland.companion.app import FlyOptions, fly
     from mavland.companion.failsafes import FailsafeParams
     from mavland.companion.frame_sources import parse_faults
-    from sitl.errors import ExitCode
+    from mavsim.errors import ExitCode
 
     try:
         params = FailsafeParams.parse_overrides(args.param)

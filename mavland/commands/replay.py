@@ -1,6 +1,6 @@
 """`mavland replay run.rrd`: open a flight recording in the rerun viewer, or `--summary` it as text/JSON.
 
-Exit codes (`sitl.errors.ExitCode`):
+Exit codes (`mavsim.errors.ExitCode`):
   OK     `--summary` of a readable recording, complete or not: a flight the companion never finished
          (killed, power cut, a file cut short) prints "flight incomplete" and still exits 0, since the
          summary is what was asked for; `complete` / `outcome` say the rest (`--json`).
@@ -19,7 +19,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from sitl.errors import ExitCode
+from mavsim.errors import ExitCode
 
 HELP = "open a flight recording (.rrd) in the rerun viewer, or print what the flight did (--summary)"
 PROG = "mavland replay"

@@ -18,7 +18,7 @@ import os
 import sys
 from pathlib import Path
 
-from sitl.errors import ExitCode, one_line
+from mavsim.errors import ExitCode, one_line
 
 HELP = "train a sweep (variants x grid x seeds, from a TOML) as Ray Tune trials; writes a table and seed-band curves"
 

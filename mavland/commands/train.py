@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from sitl.errors import ExitCode
+from mavsim.errors import ExitCode
 
 HELP = "train a DDQN / DQN landing policy (config TOML + --set overrides, TensorBoard, checkpoints, --resume)"
 

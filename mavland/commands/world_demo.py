@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from mavland.task import START_ALTITUDE_M
-from sitl.errors import ConfigError, ExitCode
+from mavsim.errors import ConfigError, ExitCode
 
 HELP = "fly a scripted descent over the marker; write a PNG strip of camera frames and a top-view plot"
 PROG = "mavland world-demo"
@@ -56,7 +56,7 @@ def _check_args(args: argparse.Namespace, ground_half_m: float) -> str | None:
 
 def run(args: argparse.Namespace) -> int:
     """Errors: one `mavland world-demo: error: ...` line; bad arguments / world values are `ExitCode.USAGE`."""
-    from sitl.world import WorldConfig
+    from mavsim.world import WorldConfig
 
     cfg = WorldConfig()
     problem = _check_args(args, cfg.ground.size_m / 2)
@@ -82,8 +82,8 @@ def _fly(args: argparse.Namespace, cfg) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from sitl.flight_controller import Frame, VelocitySetpoint
-    from sitl.world import World
+    from mavsim.flight_controller import Frame, VelocitySetpoint
+    from mavsim.world import World
 
     world = World(cfg, seed=args.seed)
     n0, e0, alt0 = args.start
@@ -152,7 +152,7 @@ def _fly(args: argparse.Namespace, cfg) -> int:
 def _detect(img_rgb: np.ndarray, cfg) -> list[int]:
     import cv2
 
-    from sitl.camera import aruco_dictionary
+    from mavsim.camera import aruco_dictionary
 
     det = cv2.aruco.ArucoDetector(aruco_dictionary(cfg.marker.dictionary), cv2.aruco.DetectorParameters())
     _, ids, _ = det.detectMarkers(cv2.cvtColor(img_rgb, cv2.COLOR_RGB2GRAY))

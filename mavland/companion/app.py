@@ -30,7 +30,7 @@ from mavland.companion.options import FlyOptions
 from mavland.companion.result import RESULT_SCHEMA, write_result_json
 from mavland.companion.states import SIGNAL_CODES, FlightState, S
 from mavland.policy_runtime import PolicyCardError
-from sitl.errors import ConfigError, ExitCode
+from mavsim.errors import ConfigError, ExitCode
 
 log = logging.getLogger(__name__)
 

@@ -15,7 +15,7 @@ import time
 from mavland.companion.lockstep import LOCKSTEP_FRAME_WAIT_S, TELEMETRY_CATCHUP_S, LockstepClient
 from mavland.companion.states import FlightError
 from mavland.companion.vehicle import Telemetry
-from sitl.errors import ExitCode
+from mavsim.errors import ExitCode
 
 __all__ = ["SimClock"]
 

@@ -21,7 +21,7 @@ from mavland.companion.frame_sources import Frame
 from mavland.companion.interface import FlightView
 from mavland.companion.lockstep import LOCKSTEP_FRAME_WAIT_S, SITL_SILENT_S
 from mavland.companion.states import FlightError, FlightState, S
-from sitl.errors import ExitCode
+from mavsim.errors import ExitCode
 
 log = logging.getLogger(__name__)
 

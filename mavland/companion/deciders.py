@@ -20,7 +20,7 @@ import numpy as np
 
 from mavland import actions as A
 from mavland.observation import telemetry_vector
-from sitl.geometry import quat_yaw
+from mavsim.geometry import quat_yaw
 
 __all__ = ["Decision", "Decider", "PolicyDecider", "ControllerDecider", "TELEMETRY_SOURCES"]
 

@@ -45,7 +45,7 @@ from mavland.companion.rerun_log import FlightLog
 from mavland.companion.states import FlightError, FlightState, S
 from mavland.companion.vehicle import GROUND_ALTITUDE_M, Telemetry, Vehicle
 from mavland.task import LOW_ALTITUDE_M, left_cube
-from sitl.errors import ExitCode
+from mavsim.errors import ExitCode
 
 log = logging.getLogger(__name__)
 

@@ -5,7 +5,7 @@
     src.hfov_deg, src.bgr                          # what preprocess needs to crop/convert
     src.close()
 
-* `SimCamera`: renders with `sitl.render.CameraRenderer` from the TRUE pose in the SITL's
+* `SimCamera`: renders with `mavsim.render.CameraRenderer` from the TRUE pose in the SITL's
   ground-truth stream at the frame's sim timestamp, with the world's camera and scene (the same
   `WorldConfig` the SITL was started with, so both see one world). It also answers the policy's
   own view test (`marker_visible`: the training env's marker-lost rule on the true pose).
@@ -34,7 +34,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from sitl.geometry import pinhole_fov_deg
+from mavsim.geometry import pinhole_fov_deg
 
 __all__ = ["Frame", "FrameSource", "SimCamera", "OpenCVSource", "Fault", "parse_faults", "load_calibration", "open_frame_source"]
 
@@ -106,7 +106,7 @@ class SimCamera(FrameSource):
 
     def __init__(self, world, ground_truth, faults: list[Fault] | None = None, marker_lost_rule: str = "center",
                  camera=None, gray: bool = False, effects=None) -> None:
-        from sitl.render import CameraRenderer, Scene
+        from mavsim.render import CameraRenderer, Scene
 
         self.world = world
         self.gt = ground_truth
@@ -118,9 +118,9 @@ class SimCamera(FrameSource):
         self.faults = list(faults or [])
         self.rule = marker_lost_rule
         self._last: Frame | None = None
-        self.effects = None  # sitl.image_effects.ImageEffects: the training env's image effects, frame by frame
+        self.effects = None  # mavsim.image_effects.ImageEffects: the training env's image effects, frame by frame
         if effects is not None:
-            from sitl.image_effects import ImageEffects
+            from mavsim.image_effects import ImageEffects
 
             cfg, seed = effects
             self.effects = ImageEffects(cfg, np.random.default_rng(seed))

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from sitl.jsbsim_fdm import GeodeticOrigin, geodetic_to_ned
+from mavsim.geodesy import GeodeticOrigin, geodetic_to_ned
 from sitl.lockstep import is_lockstep
 from sitl.ports import px4_ports
 

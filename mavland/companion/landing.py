@@ -17,7 +17,7 @@ from mavland.companion.failsafes import AbortAction
 from mavland.companion.interface import FlightView
 from mavland.companion.states import FlightError, FlightState, S
 from mavland.companion.vehicle import GROUND_ALTITUDE_M
-from sitl.errors import ExitCode
+from mavsim.errors import ExitCode
 
 log = logging.getLogger(__name__)
 

@@ -33,7 +33,7 @@ from mavland.companion.failsafes import AbortAction
 from mavland.companion.states import LET_FINISH, SIGNAL_CODES, TERMINAL, TRANSITIONS, FlightError, FlightState, S, WayOut
 from mavland.companion.vehicle import VehicleError
 from mavland.policy_runtime import PolicyCardError
-from sitl.errors import ConfigError, ExitCode
+from mavsim.errors import ConfigError, ExitCode
 
 log = logging.getLogger(__name__)
 

@@ -34,15 +34,15 @@ from pymavlink.dialects.v20.common import (
     MAV_CMD_NAV_LAND,
     MAV_CMD_SET_MESSAGE_INTERVAL,
     MAV_FRAME_LOCAL_NED,
+    PRECISION_LAND_MODE_REQUIRED,
 )
 from pymavlink.dialects.v20.common import MAVLINK_MSG_ID_LANDING_TARGET as LANDING_TARGET_ID
 
 from mavland.companion.interface import FlightView
 from mavland.companion.landing import COMMAND_POLL_S, watch_landing
 from mavland.companion.states import FlightError, FlightState
-from sitl.errors import ExitCode
-from sitl.mavlink_autopilot import MODE_PRECLAND, custom_mode
-from sitl.precland import PrecLandMode
+from mavsim.errors import ExitCode
+from sitl.px4_modes import MODE_PRECLAND, custom_mode
 
 log = logging.getLogger(__name__)
 
@@ -221,7 +221,7 @@ async def precland_tick(f: FlightView) -> tuple[FlightState, str] | None:
                           f"{o.failsafe.CMP_LINK_T} s): the autopilot's own failsafes decide", ExitCode.LINK_LOST)
     if p["commanded_wall"] is None and streamer.sent > 0:
         if c.command is None or c.command.what != "NAV_LAND":  # sent once, answered in a later tick
-            f.command(streamer.command_long(MAV_CMD_NAV_LAND, 0.0, float(PrecLandMode.REQUIRED)), "NAV_LAND")
+            f.command(streamer.command_long(MAV_CMD_NAV_LAND, 0.0, float(PRECISION_LAND_MODE_REQUIRED)), "NAV_LAND")
         elif c.command.done():
             res = c.command.result()
             if res != 0:

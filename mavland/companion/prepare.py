@@ -33,7 +33,7 @@ def _gt_port_for(connect: str) -> int:
 
 async def prepare_tick(f: FlightView) -> tuple[FlightState, str]:
     """PREPARE in one tick (local work only: files, the card, the camera)."""
-    from sitl.sitl_config import load_world_config
+    from mavsim.config import load_world_config
 
     o = f.o
     if (o.policy is None) == (o.controller is None):
@@ -133,7 +133,7 @@ def _camera_effects(f: FlightView):
     """The world file's `[camera_effects]` (sim camera only): (ImageEffectsConfig, seed) or None."""
     if f.o.camera != "sim":
         return None
-    from sitl.sitl_config import load_camera_effects
+    from mavsim.config import load_camera_effects
 
     eff = load_camera_effects(f.o.world)
     if eff is not None:

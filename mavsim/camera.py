@@ -12,8 +12,8 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
-from sitl.errors import ConfigError
-from sitl.geometry import pinhole_fov_deg
+from mavsim.errors import ConfigError
+from mavsim.geometry import pinhole_fov_deg
 
 __all__ = [
     "CameraConfig",
@@ -181,7 +181,7 @@ class CameraConfig:
     @property
     def effective_hfov_deg(self) -> float:
         """The horizontal FOV the images really have: ``hfov_deg`` unless explicit intrinsics
-        override it, then the pinhole FOV of ``fx`` (``sitl.geometry.pinhole_fov_deg``)."""
+        override it, then the pinhole FOV of ``fx`` (``mavsim.geometry.pinhole_fov_deg``)."""
         if self.fx is None:
             return float(self.hfov_deg)
         return pinhole_fov_deg(self.width_px, self.intrinsics[0])

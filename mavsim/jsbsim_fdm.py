@@ -1,7 +1,7 @@
 """JSBSim F450 quadrotor physics: the ONLY module that uses JSBSim's imperial property names.
 
 We fly the F450 model that ships in the `jsbsim` wheel, loaded through a thin wrapper,
-`sitl/aircraft/mavland_f450.xml`: every component file is the wheel's own F450 file (linked
+`mavsim/aircraft/mavland_f450.xml`: every component file is the wheel's own F450 file (linked
 next to the wrapper in a per-process temporary aircraft folder), and the wrapper adds rotor
 drag as two body-axis external forces (the F450 aero model has none, so wind barely moved it)
 and declares the config format version JSBSim 1.3 reads (removing the "INCOMPATIBLE CFG FILE"
@@ -9,7 +9,7 @@ warning). Its flight-control XML already holds
 the innermost loops a PX4 rate controller would run: body-rate PIDs and the quad-X motor
 mixer, evaluated by JSBSim at the physics rate. Running them inside JSBSim (C++) rather than
 in Python is what keeps a 200 Hz physics rate affordable for training. The rest of the
-cascade (velocity -> acceleration -> attitude -> rate setpoints) lives in `sitl.controller`.
+cascade (velocity -> acceleration -> attitude -> rate setpoints) lives in `mavsim.controller`.
 
 Why the load output is silenced: JSBSim prints its banner and a model summary on load, and
 the F450's shared IMU/baro/GPS sensor systems print "Failed to tie property" for their
@@ -34,14 +34,14 @@ import re
 import shutil
 import sys
 import tempfile
-from dataclasses import dataclass
 from pathlib import Path
 
 import jsbsim
 import numpy as np
 
-from sitl.geometry import euler_to_quat
-from sitl.state import VehicleState
+from mavsim.geodesy import GeodeticOrigin, ned_to_geodetic, radii_m
+from mavsim.geometry import euler_to_quat
+from mavsim.state import VehicleState
 
 log = logging.getLogger(__name__)
 
@@ -59,38 +59,6 @@ _ALARM = re.compile(r"fail|error|incompatible|unpredictable|not found|cannot|cou
 _KNOWN_ALARM = re.compile(r"Failed to tie property fcs/(accel[xyz]|temp_c)/(malfunction/fail_(low|high|stuck)|randomseed)")
 
 _LIBC = ctypes.CDLL(None)
-
-# WGS84, used for the flat-earth NED <-> geodetic mapping around home.
-_WGS84_A = 6378137.0
-_WGS84_E2 = 6.69437999014e-3
-
-
-def _radii_m(lat_rad: float) -> tuple[float, float]:
-    """Meridian and prime-vertical radii of curvature at a latitude."""
-    s2 = math.sin(lat_rad) ** 2
-    n = _WGS84_A / math.sqrt(1.0 - _WGS84_E2 * s2)
-    m = _WGS84_A * (1.0 - _WGS84_E2) / (1.0 - _WGS84_E2 * s2) ** 1.5
-    return m, n
-
-
-def ned_to_geodetic(
-    pos_ned_m: np.ndarray, home_lat_deg: float, home_lon_deg: float, home_alt_m: float
-) -> tuple[float, float, float]:
-    """Flat-earth mapping, exact to millimetres over the few tens of metres we fly."""
-    lat0 = math.radians(home_lat_deg)
-    m, n = _radii_m(lat0)
-    lat = home_lat_deg + math.degrees(float(pos_ned_m[0]) / m)
-    lon = home_lon_deg + math.degrees(float(pos_ned_m[1]) / (n * math.cos(lat0)))
-    return lat, _wrap_deg(lon), home_alt_m - float(pos_ned_m[2])
-
-
-def _wrap_deg(lon_deg: float) -> float:
-    """Longitude in [-180, 180): east of a home near the antimeridian is a small negative longitude.
-
-    Values already in range come back bit-identical (the modulo would round them by ~1e-14 deg).
-    """
-    return lon_deg if -180.0 <= lon_deg < 180.0 else (lon_deg + 180.0) % 360.0 - 180.0
-
 
 def _fill_aircraft_dir(root: Path, src: Path) -> None:
     ac = root / MODEL
@@ -131,15 +99,6 @@ def _aircraft_dir() -> str:
         return str(root)
 
 
-def geodetic_to_ned(lat_deg: float, lon_deg: float, alt_m: float, home: GeodeticOrigin) -> np.ndarray:
-    """Inverse of `ned_to_geodetic`, with the same flat-earth radii at home."""
-    lat0 = math.radians(home.lat_deg)
-    m, n = _radii_m(lat0)
-    dn = math.radians(lat_deg - home.lat_deg) * m
-    de = math.radians(_wrap_deg(lon_deg - home.lon_deg)) * n * math.cos(lat0)
-    return np.array([dn, de, -(alt_m - home.alt_m)])
-
-
 def _quiet_create(model: str) -> tuple[jsbsim.FGFDMExec, bool]:
     """Create the executive and load the model with C++ stdout/stderr captured (see module docstring)."""
     py_sink = io.StringIO()
@@ -170,34 +129,25 @@ def _quiet_create(model: str) -> tuple[jsbsim.FGFDMExec, bool]:
     return fdm, bool(ok)
 
 
-@dataclass(frozen=True)
-class GeodeticOrigin:
-    """Home: the NED origin on the ground."""
-
-    lat_deg: float = 47.397742
-    lon_deg: float = 8.545594
-    alt_m: float = 488.0
-
-
 class JSBSimQuad:
     """One F450 in JSBSim, stepped at a fixed physics rate, read and commanded in SI/NED."""
 
     def __init__(
         self,
         physics_rate_hz: int,
-        origin: GeodeticOrigin = GeodeticOrigin(),
+        origin: GeodeticOrigin | None = None,
         rotor_drag_n_per_mps: float = DEFAULT_ROTOR_DRAG_N_PER_MPS,
     ) -> None:
         self.physics_rate_hz = int(physics_rate_hz)
         self.rotor_drag_n_per_mps = float(rotor_drag_n_per_mps)
         self.dt_s = 1.0 / self.physics_rate_hz
-        self.origin = origin
+        self.origin = origin = origin if origin is not None else GeodeticOrigin()
         self._fdm, ok = _quiet_create(MODEL)
         if not ok:
             raise RuntimeError(f"JSBSim could not load the {MODEL} model from {jsbsim.get_default_root_dir()}")
         self._fdm.set_dt(self.dt_s)
         lat0 = math.radians(origin.lat_deg)
-        self._m_radius, self._n_radius = _radii_m(lat0)
+        self._m_radius, self._n_radius = radii_m(lat0)
         self._cos_lat0 = math.cos(lat0)
         self._lat0_rad = lat0
         self._lon0_rad = math.radians(origin.lon_deg)
@@ -326,7 +276,7 @@ class JSBSimQuad:
 
     def on_ground(self) -> bool:
         g = self._get
-        # the skids are STRUCTURE contacts (sitl/aircraft/mavland_f450.xml): JSBSim lists them under contact/
+        # the skids are STRUCTURE contacts (mavsim/aircraft/mavland_f450.xml): JSBSim lists them under contact/
         return g("contact/unit[0]/WOW") > 0.5 or g("contact/unit[1]/WOW") > 0.5 or g("contact/unit[2]/WOW") > 0.5
 
     def state(self) -> VehicleState:

@@ -19,13 +19,14 @@ from typing import Any
 
 import numpy as np
 
-from sitl.camera import CameraConfig, GroundConfig, MarkerConfig
-from sitl.controller import ControllerConfig
-from sitl.errors import ConfigError, WorldDivergedError
-from sitl.flight_controller import FlightController, LandConfig, Primitive, VelocitySetpoint
-from sitl.jsbsim_fdm import GeodeticOrigin, JSBSimQuad
-from sitl.state import TouchdownEvent, VehicleState
-from sitl.wind import WindConfig, WindModel
+from mavsim.camera import CameraConfig, GroundConfig, MarkerConfig
+from mavsim.controller import ControllerConfig
+from mavsim.errors import ConfigError, WorldDivergedError
+from mavsim.flight_controller import FlightController, LandConfig, Primitive, VelocitySetpoint
+from mavsim.geodesy import GeodeticOrigin
+from mavsim.jsbsim_fdm import JSBSimQuad
+from mavsim.state import TouchdownEvent, VehicleState
+from mavsim.wind import WindConfig, WindModel
 
 MIN_PHYSICS_RATE_HZ = 200
 # 2 kHz: ten times the default. JSBSim's motor and rate-loop dynamics (time constants of tens of
@@ -230,14 +231,14 @@ class World:
     def scene(self):
         """Ground texture and marker, built once per world (the costly part of the camera)."""
         if self._scene is None:
-            from sitl.render import Scene
+            from mavsim.render import Scene
 
             self._scene = Scene(self.config.marker, self.config.ground)
         return self._scene
 
     def renderer(self, camera: CameraConfig | None = None):
         """A renderer for this world's scene; `camera` defaults to the world's camera."""
-        from sitl.render import CameraRenderer
+        from mavsim.render import CameraRenderer
 
         cam = camera or self.config.camera
         r = self._renderers.get(cam)

@@ -16,8 +16,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-from sitl.errors import ConfigError
-from sitl.jsbsim_fdm import MAX_BODY_RATE_RADPS
+from mavsim.errors import ConfigError
+from mavsim.jsbsim_fdm import MAX_BODY_RATE_RADPS
 
 GRAVITY_MPS2 = 9.80665
 

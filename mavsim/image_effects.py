@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from sitl.errors import ConfigError
+from mavsim.errors import ConfigError
 
 __all__ = ["ImageEffectsConfig", "ImageEffects", "FrameDelay"]
 

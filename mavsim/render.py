@@ -27,9 +27,9 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from sitl.camera import CameraConfig, GroundConfig, MarkerConfig, aruco_dictionary
-from sitl.geometry import quat_to_rotmat, quat_to_rotmat_rows
-from sitl.textures import make_ground_texture
+from mavsim.camera import CameraConfig, GroundConfig, MarkerConfig, aruco_dictionary
+from mavsim.geometry import quat_to_rotmat, quat_to_rotmat_rows
+from mavsim.textures import make_ground_texture
 
 __all__ = ["Scene", "CameraRenderer", "MARKER_TEXTURE_PX"]
 

@@ -12,9 +12,9 @@ import enum
 import math
 from dataclasses import dataclass
 
-from sitl.controller import CascadeController, ControllerConfig, RateCommand
-from sitl.errors import ConfigError
-from sitl.jsbsim_fdm import JSBSimQuad
+from mavsim.controller import CascadeController, ControllerConfig, RateCommand
+from mavsim.errors import ConfigError
+from mavsim.jsbsim_fdm import JSBSimQuad
 
 
 class Primitive(enum.Enum):

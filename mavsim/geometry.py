@@ -31,7 +31,7 @@ def quat_to_rotmat_rows(q_wxyz) -> tuple[tuple[float, float, float], ...]:
 
     The quaternion is normalised here (s = 2 / |q|^2, tolerant to integration drift); a zero
     quaternion raises ValueError. This is the one formula: `quat_to_rotmat` wraps it in an array
-    and `sitl.render.CameraRenderer._pose_scalars` unpacks it in the render hot loop.
+    and `mavsim.render.CameraRenderer._pose_scalars` unpacks it in the render hot loop.
     """
     w, x, y, z = float(q_wxyz[0]), float(q_wxyz[1]), float(q_wxyz[2]), float(q_wxyz[3])
     n = w * w + x * x + y * y + z * z

@@ -1,6 +1,6 @@
 """Typed vehicle state in SI units and the NED world frame.
 
-Everything outside `sitl.jsbsim_fdm` sees the vehicle only through these types, so
+Everything outside `mavsim.jsbsim_fdm` sees the vehicle only through these types, so
 JSBSim's imperial property names never leak into the rest of the code.
 """
 

@@ -1,49 +1,24 @@
-"""World and SITL options from a TOML file (and the command line).
+"""The SITL emulator's own options: the `[sitl]` table of a world file, and the command line.
 
-One file describes the world for everyone: the SITL emulator, the training env and the
-companion's simulated camera all call `load_world_config(path)` and get the same
-`sitl.world.WorldConfig`. The emulator-only options (ports, speed, start pose, battery) live
-under `[sitl]` and are ignored by `load_world_config`.
-
-File layout (every key optional; names are the dataclass field names)::
-
-    physics_rate_hz = 200        # WorldConfig scalars at top level
-    control_rate_hz = 10
-    [controller]                 # ControllerConfig
-    [land]                       # LandConfig
-    [wind]                       # WindConfig: speed_mps, from_deg, gust_std_mps, ...
-    [camera]                     # CameraConfig
-    [marker]                     # MarkerConfig: size_m, centre_ne_m = [n, e], yaw_deg, ...
-    [ground]                     # GroundConfig: texture = "grass", ...
-    [home]                       # GeodeticOrigin: lat_deg, lon_deg, alt_m
-    [sitl]                       # SitlConfig (emulator only): seed, speed, instance, start_ned_m, ...
-    [sitl.battery]               # BatteryConfig
-
-Unknown keys and bad values raise `sitl.errors.ConfigError` naming the key.
+The world itself (physics, wind, camera, marker, ground) is `mavsim.config.load_world_config`'s;
+this module adds what only the emulator has: ports and instance, speed and lockstep, the start
+pose, the battery. Unknown keys and bad values raise `mavsim.errors.ConfigError` naming the key.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import enum
-import json
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sitl.errors import ConfigError
+from mavsim.config import SITL_TABLE, build_table, is_finite_number, read_toml, world_config_from_dict
+from mavsim.errors import ConfigError
+from mavsim.world import WorldConfig
 from sitl.lockstep import DEFAULT_TIMEOUT_S as DEFAULT_LOCKSTEP_TIMEOUT_S
 from sitl.lockstep import MAX_TIMEOUT_S as MAX_LOCKSTEP_TIMEOUT_S
 from sitl.ports import GCS_REMOTE, MAX_INSTANCE, px4_ports, sysid_for_instance
-from sitl.world import WorldConfig
-
-SITL_TABLE = "sitl"
-# The companion's sim camera applies these `sitl.image_effects` (plus `seed`) to each frame it renders;
-# the SITL and the world loader skip the table (`mavland benchmark --via sitl` writes it per episode).
-CAMERA_EFFECTS_TABLE = "camera_effects"
-
 
 # Limits (docs/WORLD.md, "Limits").
 # Battery: 100 mAh .. 30 Ah (an F450 flies 2.2..5 Ah packs; 30 Ah of LiPo weighs ~3 kg more than
@@ -64,12 +39,6 @@ MAX_START_ALTITUDE_M = 50.0
 # needs several Hz; below 1 Hz it is no stream), at most the controller rate the state updates at.
 MIN_GT_RATE_HZ = 1.0
 MAX_START_SETTLE_S = 10.0
-
-
-def _number(v: object) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
 @dataclass(frozen=True)
 class BatteryConfig:
     """Simple drain model: current = idle + (hover - idle) * throttle / hover_throttle while armed."""
@@ -85,9 +54,9 @@ class BatteryConfig:
     def __post_init__(self) -> None:
         for name, (lo, hi) in BATTERY_RANGES.items():
             v = getattr(self, name)
-            if not _number(v) or not lo <= v <= hi:
+            if not is_finite_number(v) or not lo <= v <= hi:
                 raise ConfigError(f"sitl.battery.{name} = {v!r}: must be in [{lo:g}, {hi:g}]")
-        if not _number(self.idle_current_a) or not 0 <= self.idle_current_a <= self.hover_current_a:
+        if not is_finite_number(self.idle_current_a) or not 0 <= self.idle_current_a <= self.hover_current_a:
             raise ConfigError(
                 f"sitl.battery.idle_current_a = {self.idle_current_a!r}: must be in [0, hover_current_a = {self.hover_current_a:g}] A"
             )
@@ -97,10 +66,8 @@ class BatteryConfig:
             raise ConfigError(
                 f"sitl.battery.cell_empty_v = {self.cell_empty_v!r}: must be below cell_full_v = {self.cell_full_v!r}"
             )
-        if not _number(self.start_percent) or not 0 <= self.start_percent <= 100:
+        if not is_finite_number(self.start_percent) or not 0 <= self.start_percent <= 100:
             raise ConfigError(f"sitl.battery.start_percent = {self.start_percent!r}: must be in [0, 100]")
-
-
 @dataclass(frozen=True)
 class SitlConfig:
     world: WorldConfig = field(default_factory=WorldConfig)
@@ -142,7 +109,7 @@ class SitlConfig:
             v = getattr(self, name)
             if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 65535):
                 raise ConfigError(f"sitl.{name} = {v!r}: must be a UDP port 0..65535")
-        if not _number(self.gt_rate_hz) or not MIN_GT_RATE_HZ <= self.gt_rate_hz <= self.world.controller.rate_hz:
+        if not is_finite_number(self.gt_rate_hz) or not MIN_GT_RATE_HZ <= self.gt_rate_hz <= self.world.controller.rate_hz:
             raise ConfigError(
                 f"sitl.gt_rate_hz = {self.gt_rate_hz!r}: must be in [{MIN_GT_RATE_HZ:g}, {self.world.controller.rate_hz}] Hz "
                 "(the state updates at controller.rate_hz)"
@@ -161,18 +128,18 @@ class SitlConfig:
                     f"[-{MAX_START_ALTITUDE_M:g}, 0] m (0 = on the ground; positive is under it)"
                 )
             object.__setattr__(self, "start_ned_m", v)
-        if not _number(self.start_settle_s) or not 0 <= self.start_settle_s <= MAX_START_SETTLE_S:
+        if not is_finite_number(self.start_settle_s) or not 0 <= self.start_settle_s <= MAX_START_SETTLE_S:
             raise ConfigError(f"sitl.start_settle_s = {self.start_settle_s!r}: must be in [0, {MAX_START_SETTLE_S:g}] sim seconds")
         if not isinstance(self.lockstep, bool):
             raise ConfigError(f"sitl.lockstep = {self.lockstep!r}: must be true or false")
-        if not _number(self.lockstep_timeout_s) or not 0 < self.lockstep_timeout_s <= MAX_LOCKSTEP_TIMEOUT_S:
+        if not is_finite_number(self.lockstep_timeout_s) or not 0 < self.lockstep_timeout_s <= MAX_LOCKSTEP_TIMEOUT_S:
             raise ConfigError(f"sitl.lockstep_timeout_s = {self.lockstep_timeout_s!r}: must be in "
                               f"(0, {MAX_LOCKSTEP_TIMEOUT_S:g}] wall seconds")
-        if not _number(self.start_yaw_deg):
+        if not is_finite_number(self.start_yaw_deg):
             raise ConfigError(f"sitl.start_yaw_deg = {self.start_yaw_deg!r}: must be a finite number (degrees)")
-        if self.duration_s is not None and (not _number(self.duration_s) or self.duration_s <= 0):
+        if self.duration_s is not None and (not is_finite_number(self.duration_s) or self.duration_s <= 0):
             raise ConfigError(f"sitl.duration_s = {self.duration_s!r}: must be a finite number > 0 (sim seconds)")
-        if not _number(self.status_interval_s) or self.status_interval_s <= 0:
+        if not is_finite_number(self.status_interval_s) or self.status_interval_s <= 0:
             raise ConfigError(f"sitl.status_interval_s = {self.status_interval_s!r}: must be a finite number > 0 (s)")
 
     # ----------------------------------------------------------- ports (PX4)
@@ -190,139 +157,6 @@ class SitlConfig:
         if gt:
             out["gt"] = (self.gt_local_port or p.gt_local, gt)
         return out
-
-
-# ------------------------------------------------------------------ loading
-def _coerce(prefix: str, default: Any, value: Any) -> Any:
-    if isinstance(default, tuple) and isinstance(value, list):
-        return tuple(value)
-    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
-    return value
-
-
-def _build(cls: type, prefix: str, table: dict, defaults: Any | None = None) -> Any:
-    if not isinstance(table, dict):
-        raise ConfigError(f"{prefix}: expected a table, got {type(table).__name__}")
-    base = defaults if defaults is not None else cls()
-    names = {f.name for f in dataclasses.fields(cls)}
-    kw: dict[str, Any] = {}
-    for key, value in table.items():
-        if key not in names:
-            raise ConfigError(f"{prefix}.{key}: unknown key; known keys: {', '.join(sorted(names))}")
-        cur = getattr(base, key)
-        if dataclasses.is_dataclass(cur):
-            kw[key] = _build(type(cur), f"{prefix}.{key}", value, cur)
-        else:
-            kw[key] = _coerce(f"{prefix}.{key}", cur, value)
-    try:
-        return dataclasses.replace(base, **kw)
-    except ConfigError:
-        raise
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{prefix}: {exc}") from None
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        if isinstance(v, float) and not math.isfinite(v):
-            raise ConfigError(f"cannot write the non-finite value {v!r} to TOML")
-        return repr(v)  # repr round-trips every float exactly
-    if isinstance(v, str):
-        return json.dumps(v)  # a TOML basic string (JSON escapes are TOML escapes)
-    if isinstance(v, (tuple, list)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, enum.Enum):
-        return _toml_value(v.value)
-    raise ConfigError(f"cannot write {type(v).__name__} {v!r} to TOML")
-
-
-def to_toml(doc: dict, _prefix: str = "") -> str:
-    """A TOML document from nested dicts of scalars, strings and lists (None values are left out,
-    i.e. their defaults); the inverse of `read_toml` for what the config dataclasses hold."""
-    lines, tables = [], []
-    for k, v in doc.items():
-        if v is None:
-            continue
-        if isinstance(v, dict):
-            tables.append((k, v))
-        else:
-            lines.append(f"{k} = {_toml_value(v)}")
-    out = "\n".join(lines)
-    for k, v in tables:
-        name = f"{_prefix}{k}"
-        body = to_toml(v, name + ".")
-        out += ("\n\n" if out else "") + f"[{name}]" + ("\n" + body if body and not body.startswith("[") else ("\n\n" + body if body else ""))
-    return out
-
-
-def config_to_dict(obj: Any) -> dict:
-    """A config dataclass as the nested dict `_build` reads back (tuples stay lists in TOML)."""
-    return {f.name: (config_to_dict(getattr(obj, f.name)) if dataclasses.is_dataclass(getattr(obj, f.name))
-                     else getattr(obj, f.name)) for f in dataclasses.fields(obj)}
-
-
-def world_config_to_toml(world: WorldConfig, extra: dict | None = None) -> str:
-    """The whole `WorldConfig` as TOML (every field, so the file does not depend on defaults), plus
-    `extra` tables such as `[sitl]`; `world_config_from_dict(tomllib.loads(text)) == world`."""
-    doc = config_to_dict(world)
-    doc.update(extra or {})
-    return to_toml(doc) + "\n"
-
-
-def load_camera_effects(path: str | Path | None):
-    """The `[camera_effects]` table of a world file: (ImageEffectsConfig, seed) or None."""
-    if path is None:
-        return None
-    table = read_toml(path).get(CAMERA_EFFECTS_TABLE)
-    if table is None:
-        return None
-    if not isinstance(table, dict):
-        raise ConfigError(f"{CAMERA_EFFECTS_TABLE}: expected a table, got {type(table).__name__}")
-    from sitl.image_effects import ImageEffectsConfig
-
-    table = dict(table)
-    seed = table.pop("seed", 0)  # an int, or a list of ints (numpy SeedSequence entropy)
-    ok = lambda v: not isinstance(v, bool) and isinstance(v, int) and 0 <= v < 2**63  # noqa: E731 - one check, used twice
-    if not (ok(seed) or (isinstance(seed, list) and seed and all(ok(v) for v in seed))):
-        raise ConfigError(f"{CAMERA_EFFECTS_TABLE}.seed = {seed!r}: must be an integer >= 0 or a list of them")
-    return _build(ImageEffectsConfig, CAMERA_EFFECTS_TABLE, table), seed
-
-
-def read_toml(path: str | Path) -> dict:
-    """The parsed file; every way it can be unreadable is one ConfigError naming the file."""
-    p = Path(path)
-    try:
-        with p.open("rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"config file {p} does not exist") from None
-    except IsADirectoryError:
-        raise ConfigError(f"config file {p} is a directory; give a TOML file") from None
-    except OSError as exc:  # permissions, I/O errors
-        raise ConfigError(f"config file {p}: cannot read it ({exc.strerror or exc})") from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"config file {p}: not UTF-8 text (byte {exc.object[exc.start]:#04x} at offset {exc.start}); "
-                          "TOML files must be UTF-8") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"config file {p}: invalid TOML: {exc}") from None
-
-
-def world_config_from_dict(data: dict) -> WorldConfig:
-    """`WorldConfig` from a parsed TOML document (the `[sitl]` table is skipped)."""
-    data = {k: v for k, v in data.items() if k not in (SITL_TABLE, CAMERA_EFFECTS_TABLE)}
-    return _build(WorldConfig, "world", data)
-
-
-def load_world_config(path: str | Path | None) -> WorldConfig:
-    """The shared world description from a TOML file (`None`: the defaults)."""
-    if path is None:
-        return WorldConfig()
-    return world_config_from_dict(read_toml(path))
-
-
 def sitl_config_from_dict(data: dict) -> SitlConfig:
     world = world_config_from_dict(data)
     table = data.get(SITL_TABLE, {})
@@ -331,15 +165,11 @@ def sitl_config_from_dict(data: dict) -> SitlConfig:
     table = dict(table)
     if "world" in table:
         raise ConfigError("sitl.world: describe the world at top level, not under [sitl]")
-    return _build(SitlConfig, "sitl", table, SitlConfig(world=world))
-
-
+    return build_table(SitlConfig, "sitl", table, SitlConfig(world=world))
 def load_sitl_config(path: str | Path | None) -> SitlConfig:
     if path is None:
         return SitlConfig()
     return sitl_config_from_dict(read_toml(path))
-
-
 # ------------------------------------------------------------ command line
 def add_sitl_arguments(p) -> None:
     """The `mavland sitl` / `python -m sitl` options; each overrides the config file."""
@@ -384,8 +214,6 @@ def add_sitl_arguments(p) -> None:
     n.add_argument("--gt-port", type=int, help="ground-truth link remote port (default 19410 + instance; 0 disables)")
     n.add_argument("--gt-local-port", type=int, help="ground-truth link local port (default 19450 + instance)")
     n.add_argument("--gt-rate", type=float, metavar="HZ", help="HIL_STATE_QUATERNION rate, Hz of sim time (default 25)")
-
-
 def config_from_args(args) -> SitlConfig:
     cfg = load_sitl_config(getattr(args, "config", None))
     w = cfg.world

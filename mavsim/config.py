@@ -1,0 +1,178 @@
+"""The world from a TOML file: the one description the SITL, the training env and the sim camera share.
+
+One file describes the world for everyone: the SITL emulator, the training env and the
+companion's simulated camera all call `load_world_config(path)` and get the same
+`mavsim.world.WorldConfig`. The emulator-only options (ports, speed, start pose, battery) live
+under `[sitl]`: `sitl.config` reads them, `load_world_config` ignores them.
+
+File layout (every key optional; names are the dataclass field names)::
+
+    physics_rate_hz = 200        # WorldConfig scalars at top level
+    control_rate_hz = 10
+    [controller]                 # ControllerConfig
+    [land]                       # LandConfig
+    [wind]                       # WindConfig: speed_mps, from_deg, gust_std_mps, ...
+    [camera]                     # CameraConfig
+    [marker]                     # MarkerConfig: size_m, centre_ne_m = [n, e], yaw_deg, ...
+    [ground]                     # GroundConfig: texture = "grass", ...
+    [home]                       # GeodeticOrigin: lat_deg, lon_deg, alt_m
+    [sitl]                       # SitlConfig (emulator only): seed, speed, instance, start_ned_m, ...
+    [sitl.battery]               # BatteryConfig
+
+Unknown keys and bad values raise `mavsim.errors.ConfigError` naming the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import json
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from mavsim.errors import ConfigError
+from mavsim.world import WorldConfig
+
+SITL_TABLE = "sitl"
+# The companion's sim camera applies these `mavsim.image_effects` (plus `seed`) to each frame it renders;
+# the SITL and the world loader skip the table (`mavland benchmark --via sitl` writes it per episode).
+CAMERA_EFFECTS_TABLE = "camera_effects"
+
+
+def is_finite_number(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+# ------------------------------------------------------------------ loading
+def _coerce(prefix: str, default: Any, value: Any) -> Any:
+    if isinstance(default, tuple) and isinstance(value, list):
+        return tuple(value)
+    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
+def build_table(cls: type, prefix: str, table: dict, defaults: Any | None = None) -> Any:
+    if not isinstance(table, dict):
+        raise ConfigError(f"{prefix}: expected a table, got {type(table).__name__}")
+    base = defaults if defaults is not None else cls()
+    names = {f.name for f in dataclasses.fields(cls)}
+    kw: dict[str, Any] = {}
+    for key, value in table.items():
+        if key not in names:
+            raise ConfigError(f"{prefix}.{key}: unknown key; known keys: {', '.join(sorted(names))}")
+        cur = getattr(base, key)
+        if dataclasses.is_dataclass(cur):
+            kw[key] = build_table(type(cur), f"{prefix}.{key}", value, cur)
+        else:
+            kw[key] = _coerce(f"{prefix}.{key}", cur, value)
+    try:
+        return dataclasses.replace(base, **kw)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{prefix}: {exc}") from None
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ConfigError(f"cannot write the non-finite value {v!r} to TOML")
+        return repr(v)  # repr round-trips every float exactly
+    if isinstance(v, str):
+        return json.dumps(v)  # a TOML basic string (JSON escapes are TOML escapes)
+    if isinstance(v, (tuple, list)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, enum.Enum):
+        return _toml_value(v.value)
+    raise ConfigError(f"cannot write {type(v).__name__} {v!r} to TOML")
+
+
+def to_toml(doc: dict, _prefix: str = "") -> str:
+    """A TOML document from nested dicts of scalars, strings and lists (None values are left out,
+    i.e. their defaults); the inverse of `read_toml` for what the config dataclasses hold."""
+    lines, tables = [], []
+    for k, v in doc.items():
+        if v is None:
+            continue
+        if isinstance(v, dict):
+            tables.append((k, v))
+        else:
+            lines.append(f"{k} = {_toml_value(v)}")
+    out = "\n".join(lines)
+    for k, v in tables:
+        name = f"{_prefix}{k}"
+        body = to_toml(v, name + ".")
+        out += ("\n\n" if out else "") + f"[{name}]" + ("\n" + body if body and not body.startswith("[") else ("\n\n" + body if body else ""))
+    return out
+
+
+def config_to_dict(obj: Any) -> dict:
+    """A config dataclass as the nested dict `build_table` reads back (tuples stay lists in TOML)."""
+    return {f.name: (config_to_dict(getattr(obj, f.name)) if dataclasses.is_dataclass(getattr(obj, f.name))
+                     else getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+
+
+def world_config_to_toml(world: WorldConfig, extra: dict | None = None) -> str:
+    """The whole `WorldConfig` as TOML (every field, so the file does not depend on defaults), plus
+    `extra` tables such as `[sitl]`; `world_config_from_dict(tomllib.loads(text)) == world`."""
+    doc = config_to_dict(world)
+    doc.update(extra or {})
+    return to_toml(doc) + "\n"
+
+
+def load_camera_effects(path: str | Path | None):
+    """The `[camera_effects]` table of a world file: (ImageEffectsConfig, seed) or None."""
+    if path is None:
+        return None
+    table = read_toml(path).get(CAMERA_EFFECTS_TABLE)
+    if table is None:
+        return None
+    if not isinstance(table, dict):
+        raise ConfigError(f"{CAMERA_EFFECTS_TABLE}: expected a table, got {type(table).__name__}")
+    from mavsim.image_effects import ImageEffectsConfig
+
+    table = dict(table)
+    seed = table.pop("seed", 0)  # an int, or a list of ints (numpy SeedSequence entropy)
+    ok = lambda v: not isinstance(v, bool) and isinstance(v, int) and 0 <= v < 2**63  # noqa: E731 - one check, used twice
+    if not (ok(seed) or (isinstance(seed, list) and seed and all(ok(v) for v in seed))):
+        raise ConfigError(f"{CAMERA_EFFECTS_TABLE}.seed = {seed!r}: must be an integer >= 0 or a list of them")
+    return build_table(ImageEffectsConfig, CAMERA_EFFECTS_TABLE, table), seed
+
+
+def read_toml(path: str | Path) -> dict:
+    """The parsed file; every way it can be unreadable is one ConfigError naming the file."""
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"config file {p} does not exist") from None
+    except IsADirectoryError:
+        raise ConfigError(f"config file {p} is a directory; give a TOML file") from None
+    except OSError as exc:  # permissions, I/O errors
+        raise ConfigError(f"config file {p}: cannot read it ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"config file {p}: not UTF-8 text (byte {exc.object[exc.start]:#04x} at offset {exc.start}); "
+                          "TOML files must be UTF-8") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config file {p}: invalid TOML: {exc}") from None
+
+
+def world_config_from_dict(data: dict) -> WorldConfig:
+    """`WorldConfig` from a parsed TOML document (the `[sitl]` table is skipped)."""
+    data = {k: v for k, v in data.items() if k not in (SITL_TABLE, CAMERA_EFFECTS_TABLE)}
+    return build_table(WorldConfig, "world", data)
+
+
+def load_world_config(path: str | Path | None) -> WorldConfig:
+    """The shared world description from a TOML file (`None`: the defaults)."""
+    if path is None:
+        return WorldConfig()
+    return world_config_from_dict(read_toml(path))
+
+
