@@ -217,14 +217,38 @@ def _apply(base: dict[str, Any], updates: dict[str, Any], known: set[str]) -> No
         base[key] = value
 
 
+MAX_BASE_DEPTH = 4  # configs/ddqn_finetune.toml -> configs/ddqn.toml is one level; a chain this deep is a mistake
+
+
+def _config_layers(path: Path) -> list[dict[str, Any]]:
+    """A config file and the files it builds on (`base = "other.toml"`, relative to it), base first."""
+    layers: list[dict[str, Any]] = []
+    seen: list[Path] = []
+    while True:
+        if path.resolve() in seen:
+            raise ValueError(f"config {path}: `base` chain comes back to itself ({' -> '.join(str(p) for p in seen)})")
+        if len(seen) >= MAX_BASE_DEPTH:
+            raise ValueError(f"config {path}: `base` chain deeper than {MAX_BASE_DEPTH} files")
+        seen.append(path.resolve())
+        data = dict(read_toml(path))  # mavsim.config: one TOML reader, one error per way it fails
+        base = data.pop("base", None)
+        layers.append(data)
+        if base is None:
+            return layers[::-1]
+        if not isinstance(base, str) or not base:
+            raise ValueError(f"config {path}: base = {base!r}: must be the path of another config TOML")
+        path = path.parent / base
+
+
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | list[str] | None = None) -> TrainConfig:
-    """Defaults <- TOML file <- overrides (a dict, or `key=value` strings)."""
+    """Defaults <- the TOML file's `base` chain <- the TOML file <- overrides (a dict, or `key=value` strings)."""
     known = {f.name for f in dataclasses.fields(TrainConfig)}
     values: dict[str, Any] = {}  # the defaults, validated once by TrainConfig(**values)
     for f in dataclasses.fields(TrainConfig):
         values[f.name] = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
     if path is not None:
-        _apply(values, read_toml(path), known)  # mavsim.config: one TOML reader, one error per way it fails
+        for layer in _config_layers(Path(path)):
+            _apply(values, layer, known)  # base first, then each file that names it
     if isinstance(overrides, list):
         overrides = parse_overrides(overrides)
     _apply(values, overrides or {}, known)

@@ -1,0 +1,41 @@
+"""A config builds on another (`base = "other.toml"`): the fine-tune stage of the precision recipe."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from mavland.train_config import load_config
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_the_finetune_stage_is_the_recipe_with_three_values_changed():
+    stage1 = load_config(ROOT / "configs" / "ddqn.toml")
+    stage2 = load_config(ROOT / "configs" / "ddqn_finetune.toml")
+    assert (stage2.lr, stage2.eps_start, stage2.eps_end) == (2.5e-5, 0.02, 0.02)
+    assert stage1.lr == 5e-4 and stage1.eps_start == 1.0
+    changed = {k for k in vars(stage1) if getattr(stage1, k) != getattr(stage2, k)}
+    assert changed == {"lr", "eps_start"}, changed  # eps_end is stage 1's 0.02 already; everything else (env too) inherited
+    assert stage2.env == stage1.env and stage2.env["telemetry"] == ["vel_fwd_mps", "vel_right_mps", "height_m"]
+
+
+def test_a_layer_overrides_its_base_and_the_command_line_overrides_both(tmp_path):
+    (tmp_path / "a.toml").write_text('lr = 1e-3\nn_step = 3\n[env]\nresolution_px = 48\ngrayscale = true\n', encoding="utf-8")
+    (tmp_path / "b.toml").write_text('base = "a.toml"\nn_step = 5\n[env]\nresolution_px = 64\n', encoding="utf-8")
+    c = load_config(tmp_path / "b.toml", ["lr=2e-4"])
+    assert (c.lr, c.n_step, c.env["resolution_px"], c.env["grayscale"]) == (2e-4, 5, 64, True)
+
+
+def test_a_bad_base_is_refused_with_one_line(tmp_path):
+    (tmp_path / "loop1.toml").write_text('base = "loop2.toml"\n', encoding="utf-8")
+    (tmp_path / "loop2.toml").write_text('base = "loop1.toml"\n', encoding="utf-8")
+    with pytest.raises(ValueError, match="comes back to itself"):
+        load_config(tmp_path / "loop1.toml")
+    (tmp_path / "num.toml").write_text("base = 3\n", encoding="utf-8")
+    with pytest.raises(ValueError, match="must be the path of another config"):
+        load_config(tmp_path / "num.toml")
+    (tmp_path / "gone.toml").write_text('base = "missing.toml"\n', encoding="utf-8")
+    with pytest.raises(Exception, match="missing.toml"):
+        load_config(tmp_path / "gone.toml")
