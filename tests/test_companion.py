@@ -170,6 +170,31 @@ def test_companion_never_imports_torch(card):
     assert r.returncode == 0 and "ok" in r.stdout, r.stderr
 
 
+def test_an_edge_without_its_entry_condition_fails_safe(card):
+    """The guarded switch checks the target's entry conditions, not only the edge: HANDOVER -> LANDED
+    without a touchdown seen on the ground, or ARM -> TAKEOFF without the arm command sent, is a bug;
+    the flight takes the safe action and reports no landing."""
+    from mavland.companion import app
+
+    f = app.Flight(app.FlyOptions(policy=str(card)))
+    f.state = app.FlightState.HANDOVER
+    f.vehicle = object()
+    f.tel.armed, f.tel.armed_seen, f.tel.landed = True, True, "IN_AIR"
+    f._transition(app.FlightState.LANDED, "a bug")
+    assert f.state is app.FlightState.SAFE_LAND and f.outcome != "landed"
+    assert "LANDED entered from HANDOVER without its entry condition (a touchdown seen on the ground)" in str(f.error)
+    g = app.Flight(app.FlyOptions(policy=str(card)))
+    g.state, g.vehicle = app.FlightState.ARM, object()
+    g.tel.armed_seen, g.tel.landed = True, "ON_GROUND"
+    g._transition(app.FlightState.TAKEOFF, "a bug")
+    assert g.state is app.FlightState.FAILED and "TAKEOFF entered from ARM" in str(g.error)
+    h = app.Flight(app.FlyOptions(policy=str(card)))  # the same edge with its condition met is taken
+    h.state, h.vehicle = app.FlightState.ARM, object()
+    h.way_out.arm_sent = True
+    h._transition(app.FlightState.TAKEOFF, "armed")
+    assert h.state is app.FlightState.TAKEOFF and h.error is None and h.ctx.first
+
+
 def test_an_illegal_transition_fails_safe(card):
     """A transition TRANSITIONS does not allow is a bug: the flight takes the state's safe action instead
     (SAFE_LAND in the air, FAILED with nothing connected) and records the error; it never follows it."""
