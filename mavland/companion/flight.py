@@ -40,7 +40,7 @@ from mavland.companion.lockstep import SITL_SILENT_S
 from mavland.companion.machine import FlightMachine
 from mavland.companion.options import FlyOptions
 from mavland.companion.precland import precland_exit, precland_tick
-from mavland.companion.prepare import prepare_tick
+from mavland.companion.prepare import prepare_tick, sim_checks
 from mavland.companion.rerun_log import FlightLog
 from mavland.companion.states import FlightError, FlightState, S
 from mavland.companion.vehicle import GROUND_ALTITUDE_M, Telemetry, Vehicle
@@ -276,32 +276,12 @@ class Flight(FlightMachine):
                 return None
             c.phase = "sim checks"
             if self.gt is not None:
-                self.command(self._sim_checks(), "sim checks")
+                self.command(sim_checks(self), "sim checks")
         if not self.command_done():
             await asyncio.sleep(WALL_POLL_S)
             return None
         self.event(f"connected: autopilot healthy, mode {self.tel.mode}{', lockstep' if self.lockstep else ''}", name="connected")
         return S.ARM, "autopilot healthy"
-
-    async def _sim_checks(self) -> None:
-        """--camera sim: the ground-truth link is there, the SITL flies our world, lockstep if required."""
-        from sitl.fingerprint import FINGERPRINT_PARAM, world_fingerprint
-
-        if await self.gt.wait_until(-1e9, 5.0) is None:
-            raise FlightError(f"no ground truth (HIL_STATE_QUATERNION) on udp port {self.gt.port}: the sim camera "
-                              "needs the SITL's ground-truth link", ExitCode.REFUSED)
-        ours = world_fingerprint(self.world)
-        theirs = await self.vehicle.get_param_int(FINGERPRINT_PARAM)
-        if theirs is None:
-            raise FlightError(f"the autopilot has no {FINGERPRINT_PARAM} parameter: --camera sim needs the mavland SITL "
-                              "(a real vehicle flies with a real camera)", ExitCode.REFUSED)
-        if theirs != ours:
-            raise FlightError(f"world mismatch: the SITL's world fingerprint {theirs} != this companion's {ours} "
-                              f"({self.o.world or 'the built-in world'}): start both with the same world file "
-                              "(python -m sitl --config F / mavland fly --world F)", ExitCode.REFUSED)
-        if self.o.lockstep == "on" and self.gt.lockstep_hold_s is None:
-            raise FlightError("--lockstep on, but the SITL does not run in lockstep (no hold notice on the ground-truth "
-                              "link): start it with --lockstep", ExitCode.REFUSED)
 
     def _after_takeoff(self) -> FlightState:
         """OFFBOARD (the companion flies), or PRECLAND for a controller the autopilot flies (`sitl_only`)."""

@@ -4,6 +4,8 @@ Nothing here touches the vehicle: any problem is a `PolicyCardError` (the flight
 nothing connected, never armed). The world is the TOML the SITL got; a card is validated against
 the camera and the action set (`card_check.validate_card`); with `--camera sim` the SITL's ground
 truth (its clock, and the pose the sim camera renders from) is opened and, if asked, lockstep.
+`sim_checks` is the other half of "the right world", run by HEALTH once the vehicle is connected:
+the ground-truth link is live, the SITL's world fingerprint is this world's, lockstep if required.
 """
 
 from __future__ import annotations
@@ -17,14 +19,15 @@ from mavland.companion.deciders import ControllerDecider, PolicyDecider
 from mavland.companion.frame_sources import FrameSource, open_frame_source
 from mavland.companion.interface import FlightView
 from mavland.companion.lockstep import LockstepClient
-from mavland.companion.states import FlightState, S
+from mavland.companion.states import FlightError, FlightState, S
 from mavland.observation import FrameStacker
 from mavland.policy_runtime import PolicyCardError, load_policy
+from mavsim.errors import ExitCode
 from sitl.ports import instance_for_url, px4_ports
 
 log = logging.getLogger(__name__)
 
-__all__ = ["prepare_tick"]
+__all__ = ["prepare_tick", "sim_checks"]
 
 
 def _gt_port_for(connect: str) -> int:
@@ -146,3 +149,24 @@ def _open_source(spec: str, **kw) -> FrameSource:
         return open_frame_source(spec, **kw)
     except ValueError as exc:  # a camera that does not open, a bad calibration file
         raise PolicyCardError(str(exc)) from None
+
+
+async def sim_checks(f: FlightView) -> None:
+    """HEALTH's command with --camera sim: the ground-truth link is there, the SITL flies our world, lockstep if required."""
+    from sitl.fingerprint import FINGERPRINT_PARAM, world_fingerprint
+
+    if await f.gt.wait_until(-1e9, 5.0) is None:
+        raise FlightError(f"no ground truth (HIL_STATE_QUATERNION) on udp port {f.gt.port}: the sim camera "
+                          "needs the SITL's ground-truth link", ExitCode.REFUSED)
+    ours = world_fingerprint(f.world)
+    theirs = await f.vehicle.get_param_int(FINGERPRINT_PARAM)
+    if theirs is None:
+        raise FlightError(f"the autopilot has no {FINGERPRINT_PARAM} parameter: --camera sim needs the mavland SITL "
+                          "(a real vehicle flies with a real camera)", ExitCode.REFUSED)
+    if theirs != ours:
+        raise FlightError(f"world mismatch: the SITL's world fingerprint {theirs} != this companion's {ours} "
+                          f"({f.o.world or 'the built-in world'}): start both with the same world file "
+                          "(python -m sitl --config F / mavland fly --world F)", ExitCode.REFUSED)
+    if f.o.lockstep == "on" and f.gt.lockstep_hold_s is None:
+        raise FlightError("--lockstep on, but the SITL does not run in lockstep (no hold notice on the ground-truth "
+                          "link): start it with --lockstep", ExitCode.REFUSED)
