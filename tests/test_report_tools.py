@@ -58,3 +58,35 @@ def test_condition_table_has_one_row_per_condition_and_a_column_per_controller(t
     assert json.loads((tmp_path / "t.json").read_text())["s1/x"]["b"]["successes"] == 5
     bad = subprocess.run([sys.executable, str(TOOLS / "condition_table.py"), str(tmp_path / "none")], capture_output=True, text=True)
     assert bad.returncode == 2 and bad.stderr.startswith("condition_table: error:")
+
+
+def _random_checkpoint(path, res: int, seed: int):
+    import torch
+
+    from mavland.agent import QNetwork
+
+    torch.manual_seed(seed)
+    kw = dict(obs_shape=(4, res, res), n_actions=9, obs_layout="KHW", dueling=True, size="small")
+    net = QNetwork(**kw)
+    torch.save({"net_kwargs": kw, "online": net.state_dict(),
+                "config": {"env": {"resolution_px": res, "grayscale": True, "frame_stack": 4, "telemetry": []}}}, path)
+    return path
+
+
+def test_averaged_q_of_one_member_twice_flies_that_member_and_mixed_inputs_are_refused(tmp_path):
+    """tools/averaged_q_eval.py: the mean of a network with itself is that network (the same episodes,
+    the same touchdowns as `mavland eval`), and members that take different images are refused."""
+    a = _random_checkpoint(tmp_path / "a.pt", 48, 0)
+    tool = [sys.executable, str(TOOLS / "averaged_q_eval.py"), "--seed", "7", "--episodes", "2"]
+    r = subprocess.run([*tool, "--out", str(tmp_path / "avg.json"), str(a), str(a)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    e = subprocess.run([sys.executable, "-m", "mavland", "eval", "--checkpoint", str(a), "--episodes", "2", "--seed", "7",
+                        "--no-progress"], capture_output=True, text=True, timeout=300, cwd=TOOLS.parent)
+    assert e.returncode == 0, e.stderr
+    avg, single = json.loads((tmp_path / "avg.json").read_text()), json.loads(e.stdout)
+    assert avg["members"] == [str(a), str(a)]
+    assert avg["outcomes"] == single["outcomes"] and sum(avg["outcomes"].values()) == 2
+    assert avg["touchdown_error_m"] == single["touchdown_error_m"] and avg["success_rate"] == single["success_rate"]
+    b = _random_checkpoint(tmp_path / "b.pt", 64, 1)
+    r = subprocess.run([*tool, "--out", str(tmp_path / "x.json"), str(a), str(b)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "different observations" in r.stderr
