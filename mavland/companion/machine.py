@@ -61,8 +61,8 @@ class Command:
     def cancel(self) -> None:
         if not self.task.done():
             self.task.cancel()
-        else:
-            self.task.exception() if not self.task.cancelled() else None  # retrieved: no "never retrieved" warning
+        elif not self.task.cancelled():
+            self.task.exception()  # retrieved: no "exception was never retrieved" warning
 
 
 @dataclass
