@@ -213,3 +213,34 @@ def test_an_illegal_transition_fails_safe(card):
     from mavsim.errors import ExitCode
 
     assert g.state is app.FlightState.FAILED and g.outcome == "error" and g.code == ExitCode.ERROR
+
+
+def test_a_command_cancelled_under_the_flight_is_an_error_not_a_cancel_of_the_flight():
+    """`Command`: a finished command's exception reaches the tick (its way out is `after_error`); a command
+    task cancelled by something else is a FlightError, so the machine never mistakes it for an outside
+    cancel of the flight (which would land and then re-raise)."""
+    import asyncio
+
+    from mavland.companion.machine import Command
+    from mavland.companion.states import FlightError
+
+    async def go():
+        async def fails():
+            raise RuntimeError("refused")
+
+        bad = Command(fails(), "arm")
+        await asyncio.sleep(0)
+        with pytest.raises(RuntimeError, match="refused"):
+            bad.done()
+        slow = Command(asyncio.sleep(10), "land")
+        assert slow.done() is False
+        slow.task.cancel()
+        await asyncio.sleep(0)
+        with pytest.raises(FlightError, match="land: the command was cancelled"):
+            slow.done()
+        ok = Command(asyncio.sleep(0, result=7), "takeoff")
+        await asyncio.sleep(0)
+        await asyncio.sleep(0)
+        assert ok.done() is True and ok.result() == 7
+
+    asyncio.run(go())

@@ -51,11 +51,14 @@ class Command:
         """True once it finished; raises what the command raised (the tick's exception: `after_error`)."""
         if not self.task.done():
             return False
-        self.task.result()
+        self.result()
         return True
 
     def result(self):
-        """What the finished command returned (raises what it raised)."""
+        """What the finished command returned (raises what it raised). A command cancelled under the
+        flight is a FlightError, never a CancelledError (that one means a cancel of the flight itself)."""
+        if self.task.cancelled():
+            raise FlightError(f"{self.what}: the command was cancelled before it finished")
         return self.task.result()
 
     def cancel(self) -> None:
