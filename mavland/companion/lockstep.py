@@ -6,7 +6,7 @@
     ls.stop()
 
 Grants are the only way the companion lets sim time advance. Every sim-time wait of the flight
-(`Flight._sleep_sim`, the next decision's frame) grants exactly the time it waits for, so the
+(`SimClock.sleep`, the next decision's frame) grants exactly the time it waits for, so the
 flight's sim-time schedule (decision instants, take-off checks, failsafe timers) is the same on
 every run and every machine. While the companion does wall-clock work (MAVSDK connect, health,
 commands) the keep-alive task tells the SITL it is still there, without granting anything.
