@@ -6,7 +6,7 @@ Reads top to bottom, CleanRL style:
    exported ONNX graph takes the env's raw uint8 array.
 2. `QNetwork`    three conv layers, then either two fully connected streams (dueling: V and A,
    Q = V + A - mean_a A, Wang et al. 2016) or one stream (plain DQN, Mnih et al. 2015).
-3. `dqn_target` / `double_dqn_target` / `td_loss`  the bootstrap targets and the Huber loss.
+3. `dqn_target` / `double_dqn_target` / `advantage_learning_target` / `td_loss`  the bootstrap targets and the Huber loss.
 4. `LinearSchedule`  epsilon.
 5. `load_checkpoint_policy(path)`  a greedy policy (`act`, `q_values`) from a training checkpoint.
 
@@ -49,6 +49,7 @@ __all__ = [
     "dqn_target",
     "double_dqn_target",
     "td_loss",
+    "advantage_learning_target",
     "UpdateStats",
     "make_optimizer",
     "gradient_step",
@@ -195,6 +196,16 @@ def double_dqn_target(
     return rewards + discounts * next_q_target.gather(1, best).squeeze(1)
 
 
+@torch.no_grad()
+def advantage_learning_target(y: torch.Tensor, q_target: torch.Tensor, actions: torch.Tensor, alpha: float) -> torch.Tensor:
+    """Advantage learning (Bellemare et al. 2016, "Increasing the action gap"): y - alpha * (max_b Q_target(s, b)
+    - Q_target(s, a)). The greedy action's target is unchanged and every other action's is lowered by alpha
+    times its gap, so the fixed point keeps the optimal actions and widens the gaps between them and the rest
+    (by 1 / (1 - alpha)). `q_target` is the target net at s, the sample's first state (of an n-step return)."""
+    gap = q_target.max(dim=1).values - q_target.gather(1, actions.long().unsqueeze(1)).squeeze(1)
+    return y - alpha * gap
+
+
 def td_loss(
     online: QNetwork,
     target: QNetwork,
@@ -208,14 +219,18 @@ def td_loss(
     huber_delta: float = 1.0,
     telemetry: torch.Tensor | None = None,
     next_telemetry: torch.Tensor | None = None,
+    advantage_learning: float = 0.0,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Huber TD loss for one minibatch. Returns (loss, td_error per sample, Q(s, a) per sample)."""
+    """Huber TD loss for one minibatch. Returns (loss, td_error per sample, Q(s, a) per sample).
+    `advantage_learning` > 0 applies `advantage_learning_target` (one more target-net pass, at s)."""
     with torch.no_grad():
         next_q_target = target(next_obs, next_telemetry)
         if double:
             y = double_dqn_target(rewards, discounts, online(next_obs, next_telemetry), next_q_target)
         else:
             y = dqn_target(rewards, discounts, next_q_target)
+        if advantage_learning > 0.0:
+            y = advantage_learning_target(y, target(obs, telemetry), actions, advantage_learning)
     q_sa = online(obs, telemetry).gather(1, actions.long().unsqueeze(1)).squeeze(1)
     td = y - q_sa
     loss = F.huber_loss(q_sa, y, delta=huber_delta)
@@ -235,13 +250,14 @@ def make_optimizer(online: QNetwork, lr: float, adam_eps: float) -> torch.optim.
 
 
 def gradient_step(online: QNetwork, target: QNetwork, optimizer: torch.optim.Optimizer, b: ReplaySamples, *,
-                  double: bool, huber_delta: float, max_grad_norm: float) -> UpdateStats:
-    """One update on one minibatch: (double) DQN target, Huber loss, gradient-norm clip, Adam step."""
+                  double: bool, huber_delta: float, max_grad_norm: float,
+                  advantage_learning: float = 0.0) -> UpdateStats:
+    """One update on one minibatch: (double) DQN target [advantage learning], Huber loss, gradient-norm clip, Adam step."""
     loss, td, q_sa = td_loss(
         online, target,
         torch.from_numpy(b.observations), torch.from_numpy(b.actions), torch.from_numpy(b.rewards),
         torch.from_numpy(b.next_observations), torch.from_numpy(b.discounts),
-        double=double, huber_delta=huber_delta,
+        double=double, huber_delta=huber_delta, advantage_learning=advantage_learning,
         telemetry=None if b.telemetry is None else torch.from_numpy(b.telemetry),
         next_telemetry=None if b.next_telemetry is None else torch.from_numpy(b.next_telemetry),
     )

@@ -5,7 +5,7 @@ The algorithm reads top to bottom in `train()`:
     env, seeds -> online/target Q-nets, Adam, replay buffer  (or restore them all from checkpoint.pt)
     loop over env steps:
         epsilon-greedy action -> env.step -> replay_buffer.add
-        every train_freq steps: sample, (double) DQN n-step target, Huber loss, clip, Adam step
+        every train_freq steps: sample, (double) DQN n-step target [advantage learning], Huber loss, clip, Adam step
         target sync (hard copy every target_update_interval steps, or Polyak)
         TensorBoard scalars; periodic greedy eval on seeded episodes; atomic checkpoints
     final pick: the best periodic candidates and the final weights re-judged on
@@ -437,7 +437,8 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
         if step >= cfg.learning_starts and step % cfg.train_freq == 0:
             for _ in range(cfg.gradient_steps):
                 st = gradient_step(online, target, optimizer, buffer.sample(cfg.batch_size), double=cfg.double,
-                                   huber_delta=cfg.huber_delta, max_grad_norm=cfg.max_grad_norm)
+                                   huber_delta=cfg.huber_delta, max_grad_norm=cfg.max_grad_norm,
+                                   advantage_learning=cfg.advantage_learning)
                 state["updates"] += 1
                 losses.append(st.loss)
                 tds.append(st.td_abs_mean)

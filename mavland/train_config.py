@@ -68,6 +68,9 @@ class TrainConfig:
     target_update_interval: int = 2_000
     tau: float = 0.005
     huber_delta: float = 1.0
+    # advantage learning's alpha (Bellemare et al. 2016; agent.advantage_learning_target): lowers each
+    # non-greedy action's target by alpha x its gap to the greedy one; 0 = the plain (double) DQN target
+    advantage_learning: float = 0.0
     max_grad_norm: float = 10.0
     eps_start: float = 1.0
     eps_end: float = 0.02
@@ -137,6 +140,8 @@ class TrainConfig:
         for k in ("eps_start", "eps_end", "early_stop_success"):
             if not 0.0 <= getattr(self, k) <= 1.0:
                 raise bad(k, "must be in [0, 1]")
+        if not 0.0 <= self.advantage_learning < 1.0:  # at 1 the gaps grow without bound
+            raise bad("advantage_learning", "must be in [0, 1) (0 = off)")
         if not 0.0 < self.tau <= 1.0:
             raise bad("tau", "must be in (0, 1]")
         for k in ("lr", "adam_eps", "huber_delta", "max_grad_norm", "reward_scale"):

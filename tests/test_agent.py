@@ -107,6 +107,38 @@ def test_td_loss_double_vs_dqn_and_gradients():
     assert all(p.grad is None for p in target.parameters())
 
 
+def test_advantage_learning_keeps_the_greedy_target_and_lowers_the_others_by_alpha_times_their_gap():
+    torch.manual_seed(1)
+    online = QNetwork((4, 36, 36), 9, obs_layout="CHW")
+    target = QNetwork((4, 36, 36), 9, obs_layout="CHW")
+    obs = torch.randint(0, 256, (16, 4, 36, 36), dtype=torch.uint8)
+    nxt = torch.randint(0, 256, (16, 4, 36, 36), dtype=torch.uint8)
+    r, d = torch.randn(16), torch.full((16,), 0.97)
+    with torch.no_grad():
+        q_t = target(obs)
+    greedy = q_t.argmax(1)
+    a = greedy.clone()
+    a[8:] = (greedy[8:] + 1 + torch.arange(8) % 8) % 9  # the second half takes a non-greedy action
+    _, td_plain, q = td_loss(online, target, obs, a, r, nxt, d, double=True)
+    _, td_al, q_al = td_loss(online, target, obs, a, r, nxt, d, double=True, advantage_learning=0.5)
+    assert torch.equal(q, q_al)
+    lowered = td_plain - td_al  # = alpha * (max_b Q_t(s, b) - Q_t(s, a))
+    gap = q_t.max(1).values - q_t.gather(1, a.unsqueeze(1)).squeeze(1)
+    assert torch.allclose(lowered, 0.5 * gap, atol=1e-6)
+    assert torch.allclose(lowered[:8], torch.zeros(8), atol=1e-6) and (lowered[8:] > 0).all()
+    _, td_off, _ = td_loss(online, target, obs, a, r, nxt, d, double=True, advantage_learning=0.0)
+    assert torch.equal(td_off, td_plain)
+
+
+@pytest.mark.parametrize("alpha", [-0.1, 1.0, 1.5, float("nan")])
+def test_train_config_refuses_an_advantage_learning_alpha_outside_0_1(alpha):
+    from mavland.train_config import TrainConfig
+
+    with pytest.raises(ValueError, match="advantage_learning"):
+        TrainConfig(advantage_learning=alpha)
+    assert TrainConfig(advantage_learning=0.5).advantage_learning == 0.5
+
+
 def test_linear_schedule():
     s = LinearSchedule(1.0, 0.1, 100)
     assert s(0) == 1.0 and s(50) == pytest.approx(0.55) and s(100) == pytest.approx(0.1) and s(10_000) == pytest.approx(0.1)
