@@ -21,6 +21,13 @@ def test_the_finetune_stage_is_the_recipe_with_three_values_changed():
     assert stage2.env == stage1.env and stage2.env["telemetry"] == ["vel_fwd_mps", "vel_right_mps", "height_m"]
 
 
+def test_the_settle_stage_is_the_finetune_stage_at_a_lower_learning_rate():
+    stage2 = load_config(ROOT / "configs" / "ddqn_finetune.toml")
+    stage3 = load_config(ROOT / "configs" / "ddqn_stage3.toml")
+    changed = {k for k in vars(stage2) if getattr(stage2, k) != getattr(stage3, k)}
+    assert changed == {"lr"} and stage3.lr == 1e-5 < stage2.lr, changed
+
+
 def test_a_layer_overrides_its_base_and_the_command_line_overrides_both(tmp_path):
     (tmp_path / "a.toml").write_text('lr = 1e-3\nn_step = 3\n[env]\nresolution_px = 48\ngrayscale = true\n', encoding="utf-8")
     (tmp_path / "b.toml").write_text('base = "a.toml"\nn_step = 5\n[env]\nresolution_px = 64\n', encoding="utf-8")
