@@ -156,3 +156,20 @@ def test_structural_errors(tmp_path):
     with pytest.raises(SuiteError, match=r"suite.seed: missing"):
         parse_suite({"suite": {"name": "x", "description": "d", "episodes": 1}, "condition": [{"name": "a"}]}, "x.toml")
     assert SUITES_DIR.is_dir()
+
+
+def test_dev_suites_draw_only_development_seeds_and_stay_out_of_the_report_list():
+    """suites/dev/ holds selection copies of report conditions: every seed they draw is a development seed,
+    and the default suite list (what `mavland benchmark` runs without --suites) never includes them."""
+    from mavland.seeds import DEVELOPMENT_SEEDS
+
+    dev = sorted((SUITES_DIR / "dev").glob("*.toml"))
+    assert dev, "suites/dev/ is empty"
+    report_seeds = {load_suite(n).seed for n in list_suites()}
+    for path in dev:
+        s = load_suite(str(path))
+        assert s.seed in DEVELOPMENT_SEEDS and s.seed not in report_seeds, (path.name, s.seed)
+        assert path.stem not in list_suites()
+        shipped = {c.name: c for n in list_suites() for c in load_suite(n).conditions}
+        for c in s.conditions:  # copies of shipped conditions with their settings, nothing new
+            assert c == shipped[c.name], c.name
