@@ -26,6 +26,9 @@ def test_the_settle_stage_is_the_finetune_stage_at_a_lower_learning_rate():
     stage3 = load_config(ROOT / "configs" / "ddqn_stage3.toml")
     changed = {k for k in vars(stage2) if getattr(stage2, k) != getattr(stage3, k)}
     assert changed == {"lr"} and stage3.lr == 1e-5 < stage2.lr, changed
+    stage4 = load_config(ROOT / "configs" / "ddqn_stage4.toml")
+    changed = {k for k in vars(stage3) if getattr(stage3, k) != getattr(stage4, k)}
+    assert changed == {"lr"} and stage4.lr == 5e-6 < stage3.lr, changed
 
 
 def test_a_layer_overrides_its_base_and_the_command_line_overrides_both(tmp_path):
