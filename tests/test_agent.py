@@ -86,12 +86,18 @@ def test_preprocess_khwc_puts_frame_channels_in_order():
     assert float(out[0, 5].min()) == 1.0 and float(out[0, :5].max()) == 0.0
 
 
-def test_td_loss_double_vs_dqn_and_gradients():
-    torch.manual_seed(0)
+def _nets_and_frames(seed: int, n: int):
+    """Seeded online + target nets (4 x 36 x 36 CHW, 9 actions) and n random (obs, next_obs) frame stacks."""
+    torch.manual_seed(seed)
     online = QNetwork((4, 36, 36), 9, obs_layout="CHW")
     target = QNetwork((4, 36, 36), 9, obs_layout="CHW")
-    obs = torch.randint(0, 256, (8, 4, 36, 36), dtype=torch.uint8)
-    nxt = torch.randint(0, 256, (8, 4, 36, 36), dtype=torch.uint8)
+    obs = torch.randint(0, 256, (n, 4, 36, 36), dtype=torch.uint8)
+    nxt = torch.randint(0, 256, (n, 4, 36, 36), dtype=torch.uint8)
+    return online, target, obs, nxt
+
+
+def test_td_loss_double_vs_dqn_and_gradients():
+    online, target, obs, nxt = _nets_and_frames(0, 8)
     a = torch.randint(0, 9, (8,))
     r = torch.randn(8)
     d = torch.full((8,), 0.99)
@@ -108,11 +114,7 @@ def test_td_loss_double_vs_dqn_and_gradients():
 
 
 def test_advantage_learning_keeps_the_greedy_target_and_lowers_the_others_by_alpha_times_their_gap():
-    torch.manual_seed(1)
-    online = QNetwork((4, 36, 36), 9, obs_layout="CHW")
-    target = QNetwork((4, 36, 36), 9, obs_layout="CHW")
-    obs = torch.randint(0, 256, (16, 4, 36, 36), dtype=torch.uint8)
-    nxt = torch.randint(0, 256, (16, 4, 36, 36), dtype=torch.uint8)
+    online, target, obs, nxt = _nets_and_frames(1, 16)
     r, d = torch.randn(16), torch.full((16,), 0.97)
     with torch.no_grad():
         q_t = target(obs)
