@@ -31,6 +31,14 @@ def test_the_settle_stage_is_the_finetune_stage_at_a_lower_learning_rate():
     assert changed == {"lr"} and stage4.lr == 5e-6 < stage3.lr, changed
 
 
+def test_stage_five_is_stage_four_exploring_four_times_less():
+    stage4 = load_config(ROOT / "configs" / "ddqn_stage4.toml")
+    stage5 = load_config(ROOT / "configs" / "ddqn_stage5.toml")
+    changed = {k for k in vars(stage4) if getattr(stage4, k) != getattr(stage5, k)}
+    assert changed == {"eps_start", "eps_end"}, changed
+    assert stage5.eps_start == stage5.eps_end == 0.005 < stage4.eps_end and stage5.lr == stage4.lr == 5e-6
+
+
 def test_a_layer_overrides_its_base_and_the_command_line_overrides_both(tmp_path):
     (tmp_path / "a.toml").write_text('lr = 1e-3\nn_step = 3\n[env]\nresolution_px = 48\ngrayscale = true\n', encoding="utf-8")
     (tmp_path / "b.toml").write_text('base = "a.toml"\nn_step = 5\n[env]\nresolution_px = 64\n', encoding="utf-8")
@@ -49,3 +57,14 @@ def test_a_bad_base_is_refused_with_one_line(tmp_path):
     (tmp_path / "gone.toml").write_text('base = "missing.toml"\n', encoding="utf-8")
     with pytest.raises(Exception, match="missing.toml"):
         load_config(tmp_path / "gone.toml")
+
+
+def test_a_chain_deeper_than_the_limit_is_refused(tmp_path):
+    from mavland.train_config import MAX_BASE_DEPTH
+
+    (tmp_path / "c0.toml").write_text("lr = 1e-3\n", encoding="utf-8")
+    for i in range(1, MAX_BASE_DEPTH + 1):
+        (tmp_path / f"c{i}.toml").write_text(f'base = "c{i - 1}.toml"\n', encoding="utf-8")
+    assert load_config(tmp_path / f"c{MAX_BASE_DEPTH - 1}.toml").lr == 1e-3  # MAX_BASE_DEPTH files: fine
+    with pytest.raises(ValueError, match="deeper than"):
+        load_config(tmp_path / f"c{MAX_BASE_DEPTH}.toml")
