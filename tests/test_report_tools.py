@@ -90,3 +90,26 @@ def test_averaged_q_of_one_member_twice_flies_that_member_and_mixed_inputs_are_r
     b = _random_checkpoint(tmp_path / "b.pt", 64, 1)
     r = subprocess.run([*tool, "--out", str(tmp_path / "x.json"), str(a), str(b)], capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and "different observations" in r.stderr
+
+
+def test_paper_neighbourhood_flies_starts_inside_the_disc_and_the_fixed_start_as_eval_does(tmp_path):
+    """tools/paper_neighbourhood.py: every start lies within the radius of the preset's start and they
+    differ; the fixed-start figure is `mavland eval --preset paper`'s; bad arguments exit 2 in one line."""
+    tool = [sys.executable, str(TOOLS / "paper_neighbourhood.py"), "--seed", "7", "--radius-m", "0.05"]
+    out = tmp_path / "pn.json"
+    r = subprocess.run([*tool, "--episodes", "3", "--out", str(out), "oracle"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(out.read_text())
+    (c,) = doc["controllers"]
+    offs = [e["start_offset_ne_m"] for e in c["episodes"]]
+    assert len(offs) == 3 and len({tuple(o) for o in offs}) == 3
+    assert all(0.0 < ((n - 0.5) ** 2 + (e - 0.3) ** 2) ** 0.5 <= 0.05 for n, e in offs), offs
+    assert c["neighbourhood"]["episodes"] == 3 and doc["centre_ne_m"] == [0.5, 0.3]
+    e = subprocess.run([sys.executable, "-m", "mavland", "eval", "--controller", "oracle", "--preset", "paper", "--episodes", "1",
+                        "--seed", "7", "--no-progress"], capture_output=True, text=True, timeout=300, cwd=TOOLS.parent)
+    assert e.returncode == 0, e.stderr
+    assert c["fixed_start"]["touchdown_error_m"] == json.loads(e.stdout)["touchdown_error_m"]["median"]
+    bad = subprocess.run([*tool, "--episodes", "0", "--out", str(out), "oracle"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and bad.stderr.startswith("paper_neighbourhood: error:") and bad.stderr.count("\n") == 1
+    bad = subprocess.run([*tool, "--out", str(out), "no-such-controller"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "unknown controller" in bad.stderr
