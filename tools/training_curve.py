@@ -5,7 +5,7 @@ Each run must have been trained with `save_eval_snapshots = true` (snap_<step>.p
 every periodic eval, with the train wall time at that moment). Every snapshot flies the same
 `--episodes` report-range episodes (`mavland.evaluate.episode_seed(--seed, i)`, below 2**32: never a
 training, periodic-eval, confirm or selection episode of any run, `mavland.seeds`) of the run's eval
-preset, greedily, and the curve is success (with a Wilson 95 % interval) against train wall minutes.
+preset (or its `eval_distribution`, as the trainer's own evals do), greedily, and the curve is success (with a Wilson 95 % interval) against train wall minutes.
 
     python tools/training_curve.py runs/s1 runs/s2 runs/s3 --seed 18200 --episodes 100 \
         --json docs/figures/training_curve.json --png docs/figures/training_curve.png
@@ -43,7 +43,8 @@ def curve(run_dir: Path, seed: int, episodes: int) -> list[dict]:
     from mavland.train_config import load_config
 
     cfg = load_config(run_dir / "config.toml")
-    envs = [make_env(cfg, cfg.eval_preset) for _ in range(min(EVAL_BATCH, episodes))]
+    # the trainer's own eval envs: the eval preset, or the run's eval distribution (a robust run's curve is on it)
+    envs = [make_env(cfg, cfg.eval_preset, cfg.eval_distribution, "eval_distribution") for _ in range(min(EVAL_BATCH, episodes))]
     seeds = [report_seed(seed, i) for i in range(episodes)]
     snaps = sorted(run_dir.glob("snap_*.pt"), key=lambda p: int(p.stem.split("_")[1]))
     if not snaps:
