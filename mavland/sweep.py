@@ -19,10 +19,13 @@ A sweep TOML (e.g. configs/sweeps/reproduction.toml; paths relative to the file)
     preset = "randomized"
     episodes = 100
     seed = 7
+    distribution = "robust"             # optional: the same seeds again on this training distribution
 
     [run]
     cpus_per_trial = 1
     max_failures = 3                    # a trial whose worker dies is retried this often
+
+`init_from` in any `set` is a path relative to the sweep file, like `base_config`.
 
 Each trial is `mavland.train.main_train` (the trainer itself, not a copy) in OUT/runs/<trial>, a normal
 run directory (config.toml, checkpoint.pt, replay.npz, best.pt, eval.json, tb/). The trainer's
@@ -79,6 +82,7 @@ class Sweep:
     heldout_preset: str = "randomized"
     heldout_episodes: int = 100
     heldout_seed: int = 7
+    heldout_distribution: str = ""  # a training distribution's name or path: a second held-out table on it
     cpus_per_trial: float = 1.0
     max_failures: int = 3
     common: dict[str, Any] = field(default_factory=dict)
@@ -131,6 +135,8 @@ def load_sweep(path: str | Path, override: list[str] | None = None, seeds: list[
             group = "_".join([str(v["name"])] + [f"{k.replace('env.', '')}{_label(x)}" for k, x in gvals.items()])
             values = {"variant": str(v["name"]), **gvals}
             ov = {**common, **dict(v.get("set") or {}), **gvals}
+            if ov.get("init_from"):  # relative to the sweep file, as base_config is
+                ov["init_from"] = str((path.parent / str(ov["init_from"])).resolve())
             for s in seed_list:
                 load_config(base, copy.deepcopy(ov))  # validates every key and value now
                 trials.append(SweepTrial(f"{group}_s{s}", group, s, ov, values))
@@ -138,7 +144,8 @@ def load_sweep(path: str | Path, override: list[str] | None = None, seeds: list[
     run = doc.get("run") or {}
     sweep = Sweep(name=name, path=path, base_config=base, seeds=seed_list, trials=trials, common=common,
                   heldout_preset=str(held.get("preset", "randomized")), heldout_episodes=int(held.get("episodes", 100) if heldout_episodes is None else heldout_episodes),
-                  heldout_seed=int(held.get("seed", 7)), cpus_per_trial=float(run.get("cpus_per_trial", 1)),
+                  heldout_seed=int(held.get("seed", 7)), heldout_distribution=str(held.get("distribution", "")),
+                  cpus_per_trial=float(run.get("cpus_per_trial", 1)),
                   max_failures=int(run.get("max_failures", 3)))
     from mavland.metrics import MAX_EPISODES
 
@@ -146,6 +153,19 @@ def load_sweep(path: str | Path, override: list[str] | None = None, seeds: list[
         raise ValueError(f"{path}: [heldout] episodes {sweep.heldout_episodes}: must be in 1..{MAX_EPISODES}")
     if sweep.heldout_preset not in ("randomized", "paper"):
         raise ValueError(f"{path}: [heldout] preset {sweep.heldout_preset!r}: randomized or paper")
+    unknown_held = set(held) - {"preset", "episodes", "seed", "distribution"}
+    if unknown_held:
+        raise ValueError(f"{path}: [heldout] unknown key(s) {sorted(unknown_held)}; known: preset, episodes, seed, distribution")
+    if sweep.heldout_distribution:
+        from mavland.train_distribution import load_distribution
+
+        try:
+            dist = load_distribution(sweep.heldout_distribution)
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"{path}: [heldout] distribution {sweep.heldout_distribution!r}: {exc}") from None
+        if dist.base != sweep.heldout_preset:
+            raise ValueError(f"{path}: [heldout] distribution {sweep.heldout_distribution!r} is based on preset "
+                             f"{dist.base!r}, not the held-out preset {sweep.heldout_preset!r}")
     if not 0 < sweep.cpus_per_trial <= 256 or not 0 <= sweep.max_failures <= 100:
         raise ValueError(f"{path}: [run] cpus_per_trial in (0, 256], max_failures in 0..100")
     return sweep
@@ -238,7 +258,11 @@ def run_trial(spec: dict[str, Any], report: Any = None, make_checkpoint: Any = N
         held = evaluate(PolicySource("checkpoint", str(run_dir / "best.pt")), env_cfg, episodes=spec["heldout_episodes"],
                         seed=spec["heldout_seed"], workers=1, progress=False)
         held["heldout_overlap"] = overlap
+        if spec.get("heldout_distribution"):
+            held["distribution"] = heldout_on_distribution(cfg, run_dir / "best.pt", spec["heldout_preset"],
+                                                           spec["heldout_distribution"], seeds)
         atomic_write_text(run_dir / HELDOUT, json.dumps(held, indent=1) + "\n")
+    dist = held.get("distribution") or {}
     attempts = [json.loads(line) for line in (run_dir / ATTEMPTS).read_text().splitlines() if line.strip()]
     row = {
         "trial": spec["name"], "group": spec["group"], "seed": spec["seed"], **spec["values"],
@@ -247,12 +271,37 @@ def run_trial(spec: dict[str, Any], report: Any = None, make_checkpoint: Any = N
         "judge_success_rate": result["eval"]["success_rate"],
         "heldout_success_rate": held["success_rate"], "heldout_success_ci95": held["success_ci95"],
         "heldout_episodes": held["episodes"], "heldout_touchdown_error_mean_m": held["touchdown_error_m"]["mean"],
+        "heldout_touchdown_error_median_m": held["touchdown_error_m"].get("median"),
+        "heldout_distribution": dist.get("distribution"), "heldout_dist_success_rate": dist.get("success_rate"),
+        "heldout_dist_success_ci95": dist.get("success_ci95"), "heldout_dist_outcomes": dist.get("outcomes"),
+        "heldout_dist_touchdown_error_median_m": dist.get("touchdown_error_median_m"),
         "heldout_outcomes": held["outcomes"], "heldout_overlap": held.get("heldout_overlap", 0),
         "attempts": len(attempts), "resumed_from_step": [a["resumed_from_step"] for a in attempts if a["resumed_from_step"]],
         "last_attempt_wall_s": round(time.time() - t0, 1), "run_dir": str(run_dir),
     }
     atomic_write_text(run_dir / "sweep_row.json", json.dumps(row, indent=1) + "\n")
     return row
+
+
+def heldout_on_distribution(cfg: Any, checkpoint: Path, preset: str, distribution: str, seeds: list[int]) -> dict[str, Any]:
+    """The held-out episodes again, reset with the same `seeds` on a training distribution's env (the trainer's
+    own `make_env` and greedy rollouts, as its evals on `eval_distribution`); success with a Wilson interval."""
+    from mavland.agent import load_checkpoint_policy
+    from mavland.metrics import wilson_interval
+    from mavland.train import EVAL_BATCH, evaluate_greedy, make_env
+
+    pol = load_checkpoint_policy(checkpoint)
+    envs = [make_env(cfg, preset, distribution, "eval_distribution") for _ in range(min(EVAL_BATCH, len(seeds)))]
+    try:
+        ev = evaluate_greedy(pol.q_values_batch, envs, seeds)
+    finally:
+        for e in envs:
+            e.close()
+    k = round(ev["success_rate"] * len(seeds))
+    ev["successes"] = k
+    ev["success_ci95"] = list(wilson_interval(k, len(seeds)))
+    ev["distribution"] = distribution
+    return ev
 
 
 def _tune_trainable(config: dict[str, Any]) -> None:
@@ -284,7 +333,7 @@ def _specs(sweep: Sweep, out: Path) -> list[dict[str, Any]]:
     return [{"name": t.name, "group": t.group, "seed": t.seed, "overrides": t.overrides, "values": t.values,
              "base_config": str(sweep.base_config), "run_dir": str((out / "runs" / t.name).resolve()),
              "heldout_preset": sweep.heldout_preset, "heldout_episodes": sweep.heldout_episodes,
-             "heldout_seed": sweep.heldout_seed} for t in sweep.trials]
+             "heldout_seed": sweep.heldout_seed, "heldout_distribution": sweep.heldout_distribution} for t in sweep.trials]
 
 
 def run_sweep(sweep: Sweep, out_dir: str | Path, address: str | None = "local", num_cpus: int | None = None,
@@ -336,7 +385,7 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, address: str | None = "local", 
            "common_overrides": sweep.common, "address": address, "wall_s": round(time.time() - t0, 1),
            "trials": rows, "groups": _groups(rows), "failed_trials": len(specs) - len(rows), "errors": errors,
            "heldout": {"preset": sweep.heldout_preset, "episodes": sweep.heldout_episodes, "seed": sweep.heldout_seed,
-                       "seed_rule": "mavland.evaluate.episode_seed(seed, i)"}}
+                       "distribution": sweep.heldout_distribution, "seed_rule": "mavland.evaluate.episode_seed(seed, i)"}}
     figures = _curves(rows, out / "figures", log)
     doc["figures"] = figures
     (out / "sweep.json").write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
@@ -355,9 +404,19 @@ def _groups(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         out.append({"group": g, "seeds": [r["seed"] for r in rs], "heldout_success_mean": float(sr.mean()),
                     "heldout_success_min": float(sr.min()), "heldout_success_max": float(sr.max()),
                     "touchdown_error_mean_m": float(np.mean(td)) if td else None,
+                    **_dist_band(rs),
                     "train_wall_s_mean": float(np.mean([r["train_wall_s"] for r in rs])),
                     "global_step": sorted({r["global_step"] for r in rs})})
     return out
+
+
+def _dist_band(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The seed band of the second held-out table (on [heldout] distribution), when every row has it."""
+    vals = [r.get("heldout_dist_success_rate") for r in rows]
+    if not vals or any(v is None for v in vals):
+        return {}
+    return {"heldout_dist_success_mean": sum(vals) / len(vals), "heldout_dist_success_min": min(vals),
+            "heldout_dist_success_max": max(vals)}
 
 
 def _curves(rows: list[dict[str, Any]], out: Path, log: Any) -> dict[str, Any] | None:
@@ -390,22 +449,35 @@ def _pct(x: float | None) -> str:
 
 def render_table(doc: dict[str, Any]) -> str:
     h = doc["heldout"]
+    dist = h.get("distribution") or ""
+    on_dist = f" and the same seeds on distribution `{dist}`" if dist else ""
+    dcol, dsep = (f" | on `{dist}` (Wilson 95 %)", "|---") if dist else ("", "")
     lines = [f"# sweep `{doc['sweep']}`", "",
              f"{len(doc['trials'])} trials ({doc['failed_trials']} failed), wall {doc['wall_s'] / 60:.1f} min; held-out: "
-             f"{h['episodes']} `{h['preset']}` episodes, seeds episode_seed({h['seed']}, i), disjoint from training.", "",
-             "| trial | seed | steps | train wall | judge success | held-out success (Wilson 95 %) | touchdown mean | attempts |",
-             "|---|---|---|---|---|---|---|---|"]
+             f"{h['episodes']} `{h['preset']}` episodes, seeds episode_seed({h['seed']}, i), disjoint from training{on_dist}.", "",
+             f"| trial | seed | steps | train wall | judge success | held-out success (Wilson 95 %) | touchdown mean{dcol} | attempts |",
+             f"|---|---|---|---|---|---|---{dsep}|---|"]
     for r in doc["trials"]:
         lo, hi = r["heldout_success_ci95"]
         td = r["heldout_touchdown_error_mean_m"]
         res = f" (resumed at {', '.join(str(s) for s in r['resumed_from_step'])})" if r["resumed_from_step"] else ""
+        dcell = ""
+        if dist:
+            dlo, dhi = r.get("heldout_dist_success_ci95") or (None, None)
+            dcell = f" | {_pct(r.get('heldout_dist_success_rate'))} ({_pct(dlo)}-{_pct(dhi)})"
         lines.append(f"| {r['trial']} | {r['seed']} | {r['global_step']} | {r['train_wall_s'] / 60:.1f} min | "
                      f"{_pct(r['judge_success_rate'])} | {_pct(r['heldout_success_rate'])} ({_pct(lo)}-{_pct(hi)}) | "
-                     f"{'-' if td is None else f'{td:.3f} m'} | {r['attempts']}{res} |")
-    lines += ["", "| group | seeds | held-out success mean (min-max) | touchdown mean | train wall mean |", "|---|---|---|---|---|"]
+                     f"{'-' if td is None else f'{td:.3f} m'}{dcell} | {r['attempts']}{res} |")
+    gcol = f" | on `{dist}` mean (min-max)" if dist else ""
+    lines += ["", f"| group | seeds | held-out success mean (min-max) | touchdown mean{gcol} | train wall mean |",
+              f"|---|---|---|---{dsep}|---|"]
     for g in doc["groups"]:
         td = g["touchdown_error_mean_m"]
+        gcell = ""
+        if dist:
+            gcell = (f" | {_pct(g.get('heldout_dist_success_mean'))} ({_pct(g.get('heldout_dist_success_min'))}-"
+                     f"{_pct(g.get('heldout_dist_success_max'))})")
         lines.append(f"| {g['group']} | {len(g['seeds'])} | {_pct(g['heldout_success_mean'])} "
                      f"({_pct(g['heldout_success_min'])}-{_pct(g['heldout_success_max'])}) | "
-                     f"{'-' if td is None else f'{td:.3f} m'} | {g['train_wall_s_mean'] / 60:.1f} min |")
+                     f"{'-' if td is None else f'{td:.3f} m'}{gcell} | {g['train_wall_s_mean'] / 60:.1f} min |")
     return "\n".join(lines) + "\n"
