@@ -15,6 +15,8 @@ from pathlib import Path
 
 import pytest
 
+from mavland.sweep import heldout_seeds, load_sweep
+
 ROOT = Path(__file__).resolve().parent.parent
 ENV = {**os.environ, "OMP_WAIT_POLICY": "PASSIVE", "OMP_NUM_THREADS": "1"}
 
@@ -170,7 +172,7 @@ def test_sweep_two_trials_one_worker_killed_resumes(tmp_path, raylets_before):
                      f"set = {{ {TINY} }}\n\n"
                      '[[variant]]\nname = "ddqn"\nset = { double = true, dueling = true }\n\n'
                      '[[variant]]\nname = "dqn"\nset = { double = false, dueling = false }\n\n'
-                     "[heldout]\nepisodes = 2\nseed = 7\n\n[run]\nmax_failures = 2\n")
+                     '[heldout]\nepisodes = 2\nseed = 7\ndistribution = "robust"\n\n[run]\nmax_failures = 2\n')
     out = tmp_path / "out"
     t0 = time.monotonic()
     proc = subprocess.Popen([sys.executable, "-m", "mavland", "sweep", str(sweep), "--out", str(out), "--num-cpus", "2"],
@@ -203,6 +205,12 @@ def test_sweep_two_trials_one_worker_killed_resumes(tmp_path, raylets_before):
     assert set(rows) == {"ddqn_s0", "dqn_s0"} and doc["failed_trials"] == 0
     for r in rows.values():
         assert r["global_step"] == 1500 and r["heldout_episodes"] == 2 and r["heldout_overlap"] == 0
+        # the same held-out seeds again on the robust distribution's env
+        held = json.loads((out / "runs" / r["trial"] / "heldout.json").read_text())
+        assert r["heldout_distribution"] == "robust" and held["distribution"]["episodes"] == 2
+        assert held["distribution"]["seeds"] == heldout_seeds(7, 2)  # first and last: the very same episodes
+        assert r["heldout_dist_success_rate"] in (0.0, 0.5, 1.0) and len(r["heldout_dist_success_ci95"]) == 2
+        assert sum(held["distribution"]["outcomes"].values()) == 2
     ddqn = rows["ddqn_s0"]
     attempts = [json.loads(x) for x in (out / "runs" / "ddqn_s0" / "sweep_attempts.jsonl").read_text().splitlines()]
     assert ddqn["attempts"] == 2 and len(attempts) == 2
@@ -215,6 +223,8 @@ def test_sweep_two_trials_one_worker_killed_resumes(tmp_path, raylets_before):
     assert tune_step is None or 300 <= tune_step <= attempts[1]["resumed_from_step"]
     assert rows["dqn_s0"]["attempts"] == 1 and rows["dqn_s0"]["algorithm"] == "dqn" and ddqn["algorithm"] == "ddqn_dueling"
     md = (out / "sweep.md").read_text()
+    assert "on `robust` (Wilson 95 %)" in md and doc["heldout"]["distribution"] == "robust"
+    assert all("heldout_dist_success_mean" in g for g in doc["groups"])
     assert "| ddqn_s0 | 0 | 1500 |" in md and f"resumed at {attempts[1]['resumed_from_step']}" in md
     for f in ("fig7_8_return.png", "fig9_10_td_error.png"):
         assert (out / "figures" / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -227,3 +237,29 @@ def test_no_raylet_left_behind(raylets_before):
     while _raylets() - raylets_before and time.monotonic() < deadline:
         time.sleep(0.5)
     assert not (_raylets() - raylets_before)
+
+
+def test_sweep_file_paths_and_heldout_distribution_are_checked_where_the_sweep_is_read(tmp_path):
+    """init_from resolves against the sweep file (as base_config); a [heldout] distribution must exist and
+    share the held-out preset; an unknown [heldout] key is refused. All before any trial starts."""
+    (tmp_path / "ck").mkdir()
+    (tmp_path / "ck" / "best.pt").write_bytes(b"x")  # load_config checks only that the file is there
+    base = ROOT / "configs" / "ddqn.toml"
+
+    def sweep_file(held: str, init: str = "ck/best.pt") -> Path:
+        p = tmp_path / "s.toml"
+        p.write_text(f'[sweep]\nname = "s"\nbase_config = "{base}"\nseeds = [0]\n'
+                     f'set = {{ init_from = "{init}" }}\n\n[heldout]\n{held}\n')
+        return p
+
+    sw = load_sweep(sweep_file('distribution = "robust"'))
+    assert sw.heldout_distribution == "robust"
+    assert sw.trials[0].overrides["init_from"] == str((tmp_path / "ck" / "best.pt").resolve())
+    with pytest.raises(ValueError, match="init_from"):
+        load_sweep(sweep_file("", init="nope/best.pt"))
+    with pytest.raises(ValueError, match=r"\[heldout\] distribution 'no_such_dist'"):
+        load_sweep(sweep_file('distribution = "no_such_dist"'))
+    with pytest.raises(ValueError, match="based on preset 'randomized', not the held-out preset 'paper'"):
+        load_sweep(sweep_file('preset = "paper"\ndistribution = "robust"'))
+    with pytest.raises(ValueError, match=r"unknown key\(s\) \['episodez'\]"):
+        load_sweep(sweep_file("episodez = 3"))
