@@ -10,6 +10,9 @@ preset (or its `eval_distribution`, as the trainer's own evals do), greedily, an
     python tools/training_curve.py runs/s1 runs/s2 runs/s3 --seed 18200 --episodes 100 \
         --json docs/figures/training_curve.json --png docs/figures/training_curve.png
 
+`--init-point` adds the run's `init_from` weights (a fine-tune stage's starting policy) as the point at 0
+minutes, flown on the same episodes.
+
 The JSON holds every point (run, step, train_wall_s, successes, episodes, interval) and the command.
 
 `--periodic` instead reads each run's own periodic evaluations (`evals.jsonl`: fresh episodes of the
@@ -35,7 +38,7 @@ from pathlib import Path
 import torch
 
 
-def curve(run_dir: Path, seed: int, episodes: int) -> list[dict]:
+def curve(run_dir: Path, seed: int, episodes: int, init_point: bool = False) -> list[dict]:
     from mavland.agent import load_checkpoint_policy
     from mavland.metrics import wilson_interval
     from mavland.seeds import report_seed
@@ -43,6 +46,8 @@ def curve(run_dir: Path, seed: int, episodes: int) -> list[dict]:
     from mavland.train_config import load_config
 
     cfg = load_config(run_dir / "config.toml")
+    if init_point and not cfg.init_from:
+        raise SystemExit(f"{run_dir}: --init-point needs a run that started from init_from weights (a fine-tune stage)")
     # the trainer's own eval envs: the eval preset, or the run's eval distribution (a robust run's curve is on it)
     envs = [make_env(cfg, cfg.eval_preset, cfg.eval_distribution, "eval_distribution") for _ in range(min(EVAL_BATCH, episodes))]
     seeds = [report_seed(seed, i) for i in range(episodes)]
@@ -50,13 +55,18 @@ def curve(run_dir: Path, seed: int, episodes: int) -> list[dict]:
     if not snaps:
         raise SystemExit(f"{run_dir}: no snap_<step>.pt (train with --set save_eval_snapshots=true)")
     points = []
-    for p in snaps:
+    todo = [(p, None) for p in snaps]
+    if init_point:
+        todo.insert(0, (Path(cfg.init_from), 0))  # the stage's starting weights, before its first step: 0 min, step 0
+    for p, step0 in todo:
         pol = load_checkpoint_policy(p)
         ev = evaluate_greedy(pol.q_values_batch, envs, seeds)
         k = round(ev["success_rate"] * episodes)
         lo, hi = wilson_interval(k, episodes)
-        points.append({"run": str(run_dir), "step": pol.meta["global_step"], "train_wall_s": pol.meta["train_wall_s"],
-                       "train_wall_min": pol.meta["train_wall_s"] / 60, "successes": k, "episodes": episodes,
+        step = pol.meta["global_step"] if step0 is None else 0
+        wall = pol.meta["train_wall_s"] if step0 is None else 0.0
+        points.append({"run": str(run_dir), "step": step, "train_wall_s": wall, "weights": str(p),
+                       "train_wall_min": wall / 60, "successes": k, "episodes": episodes,
                        "success_rate": ev["success_rate"], "wilson95": [lo, hi],
                        "touchdown_error_median_m": ev["touchdown_error_median_m"]})
         print(f"{run_dir.name} step {points[-1]['step']:>7} {points[-1]['train_wall_min']:5.1f} min  "
@@ -117,18 +127,22 @@ def main() -> None:
     ap.add_argument("--seed", type=int, help="report seed T (never used to train, select or tune); not with --periodic")
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--periodic", action="store_true", help="plot each run's own periodic evals (evals.jsonl)")
+    ap.add_argument("--init-point", action="store_true",
+                    help="also fly the run's init_from weights, as the curve's point at 0 minutes (a fine-tune stage's start)")
     ap.add_argument("--json", type=Path, required=True)
     ap.add_argument("--png", type=Path, default=None)
     args = ap.parse_args()
     if args.periodic == (args.seed is not None):
         ap.error("give either --seed T (fly the snapshots on report episodes) or --periodic")
+    if args.periodic and args.init_point:
+        ap.error("--init-point flies weights: give it with --seed T, not --periodic")
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     if args.periodic:
         points = [p for r in args.runs for p in periodic_curve(r)]
         per = points[0]["episodes"] if points else 0
     else:
-        points = [p for r in args.runs for p in curve(r, args.seed, args.episodes)]
+        points = [p for r in args.runs for p in curve(r, args.seed, args.episodes, args.init_point)]
         per = args.episodes
     out = {"command": "python tools/training_curve.py " + " ".join(sys.argv[1:]), "seed": args.seed,
            "source": "periodic evals (evals.jsonl)" if args.periodic else "snapshots on report episodes",

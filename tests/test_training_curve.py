@@ -1,0 +1,57 @@
+"""tools/training_curve.py: a fine-tune stage's curve can start at its init_from weights (0 minutes), flown on
+the very episodes of every snapshot; a run without init_from is refused."""
+
+from __future__ import annotations
+
+import importlib.util
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from mavland.agent import load_checkpoint_policy
+from mavland.seeds import report_seed
+from mavland.train import evaluate_greedy, make_env, train
+from mavland.train_config import TrainConfig
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_agent_synthetic_env import ENV_ID
+
+ROOT = Path(__file__).resolve().parent.parent
+_spec = importlib.util.spec_from_file_location("training_curve", ROOT / "tools" / "training_curve.py")
+training_curve = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(training_curve)
+
+TINY = dict(env_id=ENV_ID, buffer_size=5_000, learning_starts=200, eps_decay_steps=500, target_update_interval=200,
+            train_freq=2, eval_episodes=3, final_eval_episodes=3, final_candidates=1, checkpoint_interval=10_000,
+            log_interval=500)
+
+
+def test_init_point_is_the_stage_start_on_the_snapshots_episodes(tmp_path):
+    torch.set_num_threads(1)
+    train(TrainConfig(**TINY, total_steps=600, eval_interval=10_000, seed=3), tmp_path / "a", progress=False)
+    init = tmp_path / "a" / "final.pt"
+    train(TrainConfig(**TINY, total_steps=900, eval_interval=300, save_eval_snapshots=True, seed=4, init_from=str(init)),
+          tmp_path / "b", progress=False)
+    snaps = sorted(int(p.stem.split("_")[1]) for p in (tmp_path / "b").glob("snap_*.pt"))
+    assert len(snaps) >= 2
+    points = training_curve.curve(tmp_path / "b", seed=5, episodes=4, init_point=True)
+    assert [p["step"] for p in points] == [0] + snaps
+    first = points[0]
+    assert first["train_wall_min"] == 0.0 and first["weights"] == str(init) and first["episodes"] == 4
+    assert all(p["train_wall_min"] > 0 for p in points[1:])
+    # the 0-minute point is the init weights themselves on the same report episodes
+    cfg = TrainConfig(**TINY, total_steps=900, seed=4)
+    envs = [make_env(cfg, cfg.eval_preset) for _ in range(2)]
+    ev = evaluate_greedy(load_checkpoint_policy(init).q_values_batch, envs, [report_seed(5, i) for i in range(4)])
+    assert first["success_rate"] == ev["success_rate"]
+    with pytest.raises(SystemExit, match="init_from"):
+        training_curve.curve(tmp_path / "a", seed=5, episodes=2, init_point=True)
+
+
+def test_init_point_with_periodic_is_refused_with_exit_2(tmp_path):
+    r = subprocess.run([sys.executable, str(ROOT / "tools" / "training_curve.py"), str(tmp_path), "--periodic",
+                        "--init-point", "--json", str(tmp_path / "x.json")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--init-point" in r.stderr
