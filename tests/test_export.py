@@ -176,11 +176,11 @@ def test_runtime_imports_no_torch(exported):
     assert out.returncode == 0 and "ok" in out.stdout, out.stderr
 
 
-def test_every_shipped_card_loads_and_the_robust_card_takes_the_landing_cards_inputs():
-    """policies/*.json: each card's ONNX matches its sha256 and its name is its file's; the robust card
-    (a second card for disturbed conditions, docs/TRAINING.md) is flown by the same companion with the same
-    observation (frames and telemetry) and the same action table as the landing card, and reports only
-    report-seed episodes."""
+def test_every_shipped_card_loads_and_each_robust_card_takes_its_clean_cards_inputs():
+    """policies/*.json: each card's ONNX matches its sha256 and its name is its file's; each robust card
+    (ddqn_robust beside ddqn_landing, dqn_robust beside the dqn_baseline it was trained from; docs/TRAINING.md)
+    is flown by the same companion with the same observation (frames and telemetry), action table and
+    algorithm as its clean card, and reports only report-seed episodes."""
     from pathlib import Path
 
     from mavland.policy_runtime import load_policy
@@ -188,12 +188,18 @@ def test_every_shipped_card_loads_and_the_robust_card_takes_the_landing_cards_in
 
     root = Path(__file__).resolve().parents[1] / "policies"
     cards = {p.stem: p for p in sorted(root.glob("*.json"))}
-    assert {"ddqn_landing", "ddqn_robust", "dqn_baseline", "ddqn_camera_only"} <= set(cards)
+    assert {"ddqn_landing", "ddqn_robust", "dqn_baseline", "dqn_robust", "ddqn_camera_only"} <= set(cards)
     for name, path in cards.items():
         pol = load_policy(path)  # refuses a sha256 mismatch
         assert pol.card["name"] == name and pol.card["onnx"]["sha256"] == sha256_file(root / pol.card["onnx"]["file"])
-    landing, robust = (json.loads(cards[n].read_text()) for n in ("ddqn_landing", "ddqn_robust"))
-    assert robust["observation"] == landing["observation"] and robust["actions"] == landing["actions"]
-    assert robust["training"]["config"]["train_distribution"] == "robust"
-    for r in robust["eval"].values():
-        assert r["seed"] == CARD_REPORT_SEED not in DEVELOPMENT_SEEDS and r["episodes"] == 500
+    landing, robust, dqn, dqn_robust = (json.loads(cards[n].read_text())
+                                        for n in ("ddqn_landing", "ddqn_robust", "dqn_baseline", "dqn_robust"))
+    # each robust card is its clean card's network on the robust distribution: same inputs, actions, algorithm
+    for clean, rob in ((landing, robust), (dqn, dqn_robust)):
+        assert rob["observation"] == clean["observation"] and rob["actions"] == clean["actions"]
+        assert rob["training"]["config"]["train_distribution"] == "robust"
+        assert (rob["training"]["config"]["double"], rob["training"]["config"]["dueling"]) == \
+            (clean["training"]["config"]["double"], clean["training"]["config"]["dueling"])
+        for r in rob["eval"].values():
+            assert r["seed"] == CARD_REPORT_SEED not in DEVELOPMENT_SEEDS and r["episodes"] == 500
+    assert dqn_robust["training"]["config"]["double"] is False and dqn_robust["training"]["config"]["dueling"] is False
