@@ -205,8 +205,6 @@ def run_trial(spec: dict[str, Any], report: Any = None, make_checkpoint: Any = N
     evaluation of best.pt. `report(metrics, checkpoint_step=None)` receives the trainer's progress."""
     import torch
 
-    from mavland.evaluate import PolicySource, evaluate
-    from mavland.landing_env import LandingEnvConfig
     from mavland.train import atomic_write_text, main_train
     from mavland.train_config import load_config
 
@@ -254,13 +252,9 @@ def run_trial(spec: dict[str, Any], report: Any = None, make_checkpoint: Any = N
         overlap = len(set(seeds) & training_seeds(cfg, result))
         if overlap:
             raise ValueError(f"{run_dir}: {overlap} held-out seeds were used in training; choose another [heldout] seed")
-        env_cfg = LandingEnvConfig.from_preset(spec["heldout_preset"], **cfg.env)
-        held = evaluate(PolicySource("checkpoint", str(run_dir / "best.pt")), env_cfg, episodes=spec["heldout_episodes"],
-                        seed=spec["heldout_seed"], workers=1, progress=False)
+        held = heldout_evaluation(cfg, run_dir / "best.pt", spec["heldout_preset"], spec["heldout_episodes"],
+                                  spec["heldout_seed"], spec.get("heldout_distribution", ""))
         held["heldout_overlap"] = overlap
-        if spec.get("heldout_distribution"):
-            held["distribution"] = heldout_on_distribution(cfg, run_dir / "best.pt", spec["heldout_preset"],
-                                                           spec["heldout_distribution"], seeds)
         atomic_write_text(run_dir / HELDOUT, json.dumps(held, indent=1) + "\n")
     dist = held.get("distribution") or {}
     attempts = [json.loads(line) for line in (run_dir / ATTEMPTS).read_text().splitlines() if line.strip()]
@@ -281,6 +275,23 @@ def run_trial(spec: dict[str, Any], report: Any = None, make_checkpoint: Any = N
     }
     atomic_write_text(run_dir / "sweep_row.json", json.dumps(row, indent=1) + "\n")
     return row
+
+
+def heldout_evaluation(cfg: Any, checkpoint: Path, preset: str, episodes: int, seed: int,
+                       distribution: str = "") -> dict[str, Any]:
+    """The sweep table's judgement of one checkpoint trained with `cfg`: `episodes` episodes
+    `episode_seed(seed, i)` of `preset` (`mavland.evaluate.evaluate`, as `mavland eval` flies them), and with
+    `distribution` the same seeds again on that training distribution's env (key "distribution")."""
+    from mavland.evaluate import PolicySource, evaluate
+    from mavland.landing_env import LandingEnvConfig
+
+    env_cfg = LandingEnvConfig.from_preset(preset, **cfg.env)
+    held = evaluate(PolicySource("checkpoint", str(checkpoint)), env_cfg, episodes=episodes, seed=seed, workers=1,
+                    progress=False)
+    if distribution:
+        held["distribution"] = heldout_on_distribution(cfg, Path(checkpoint), preset, distribution,
+                                                       heldout_seeds(seed, episodes))
+    return held
 
 
 def heldout_on_distribution(cfg: Any, checkpoint: Path, preset: str, distribution: str, seeds: list[int]) -> dict[str, Any]:

@@ -224,6 +224,16 @@ def test_sweep_two_trials_one_worker_killed_resumes(tmp_path, raylets_before):
     assert rows["dqn_s0"]["attempts"] == 1 and rows["dqn_s0"]["algorithm"] == "dqn" and ddqn["algorithm"] == "ddqn_dueling"
     md = (out / "sweep.md").read_text()
     assert "on `robust` (Wilson 95 %)" in md and doc["heldout"]["distribution"] == "robust"
+    # tools/heldout_eval.py is the same judgement for any checkpoint: on a trial's best.pt it gives its heldout.json
+    held = json.loads((out / "runs" / "dqn_s0" / "heldout.json").read_text())
+    r = subprocess.run([sys.executable, "tools/heldout_eval.py", str(out / "runs" / "dqn_s0"), "--seed", "7", "--episodes", "2",
+                        "--distribution", "robust", "--json", str(tmp_path / "again.json")], cwd=ROOT, env=ENV,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    again = json.loads((tmp_path / "again.json").read_text())
+    assert again["outcomes"] == held["outcomes"] and again["episode_return"] == held["episode_return"]
+    assert again["distribution"]["outcomes"] == held["distribution"]["outcomes"]
+    assert again["distribution"]["mean_return"] == held["distribution"]["mean_return"]
     assert all("heldout_dist_success_mean" in g for g in doc["groups"])
     assert "| ddqn_s0 | 0 | 1500 |" in md and f"resumed at {attempts[1]['resumed_from_step']}" in md
     for f in ("fig7_8_return.png", "fig9_10_td_error.png"):
@@ -263,3 +273,10 @@ def test_sweep_file_paths_and_heldout_distribution_are_checked_where_the_sweep_i
         load_sweep(sweep_file('preset = "paper"\ndistribution = "robust"'))
     with pytest.raises(ValueError, match=r"unknown key\(s\) \['episodez'\]"):
         load_sweep(sweep_file("episodez = 3"))
+
+
+def test_heldout_eval_refuses_a_missing_run_with_exit_2(tmp_path):
+    r = subprocess.run([sys.executable, "tools/heldout_eval.py", str(tmp_path / "nope"), "--seed", "7", "--json",
+                        str(tmp_path / "x.json")], cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "config.toml" in r.stderr
+    assert not (tmp_path / "x.json").exists()
