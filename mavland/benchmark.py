@@ -45,6 +45,7 @@ from mavland.pool import run_jobs
 from mavland.suites import Suite, load_suite
 from mavland.task import LAND_ALTITUDE_M, Outcome
 from mavland.workers import single_thread_libraries
+from mavsim.atomic import atomic_write_text
 from sitl.ports import busy_ports
 
 __all__ = [
@@ -538,13 +539,12 @@ def run_benchmark(specs: Sequence[ControllerSpec], suites: Sequence[str | Suite]
     n_cells = len(res)
     for (ci, si), recs in res.items():
         doc = _cell_doc(specs[ci], suite_objs[si], recs, wall / max(1, n_cells), workers, via)
-        (out / "cells" / cell_filename(specs[ci].label, suite_objs[si].name)).write_text(
-            json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+        atomic_write_text(out / "cells" / cell_filename(specs[ci].label, suite_objs[si].name), json.dumps(doc, indent=1) + "\n")
     summary = write_reports(out)
     n_eps = sum(len(v) for v in res.values())
     summary["last_run"] = {"wall_s": wall, "episodes": n_eps, "workers": workers,
                            "episodes_per_min": 60.0 * n_eps / wall if wall > 0 else None}
-    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=1) + "\n")
     return summary
 
 
@@ -558,8 +558,11 @@ def write_reports(out_dir: str | Path) -> dict[str, Any]:
     out = Path(out_dir)
     cells = []
     for p in sorted((out / "cells").glob("*.json")):
-        doc = json.loads(p.read_text(encoding="utf-8"))
-        if doc.get("schema") != SCHEMA:
+        try:
+            doc = json.loads(p.read_text(encoding="utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ValueError(f"{p}: not a benchmark cell ({exc}); rerun that cell or remove the file") from None
+        if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
             continue
         cells.append({
             "controller": doc["controller"]["label"],
@@ -569,8 +572,8 @@ def write_reports(out_dir: str | Path) -> dict[str, Any]:
             **{k: doc["summary"][k] for k in _TABLE_KEYS},
         })
     summary = {"schema": SCHEMA, "cells": cells, "machine": machine_info()}
-    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
-    (out / "results.md").write_text(render_table(summary), encoding="utf-8")
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=1) + "\n")
+    atomic_write_text(out / "results.md", render_table(summary))
     if cells:
         plot_charts(summary, out)
     return summary

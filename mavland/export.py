@@ -30,6 +30,7 @@ from mavland.observation import FRAMES_KEY, TELEMETRY_KEY
 from mavland.policy_runtime import CARD_FORMAT, CARD_VERSION, OnnxPolicy, sha256_file
 from mavland.seeds import CARD_REPORT_EPISODES, CARD_REPORT_SEED, DEVELOPMENT_SEEDS
 from mavland.seeds import describe as describe_seeds
+from mavsim.atomic import atomic_write_text
 
 __all__ = ["OPSET", "export_onnx", "build_card", "export_policy", "env_config_from_train_config"]
 
@@ -187,9 +188,7 @@ def export_policy(
 
 
 def _write_json(path: Path, obj: Any) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=_json_default) + "\n")
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(obj, indent=2, default=_json_default) + "\n")
 
 
 def _json_default(o: Any) -> Any:

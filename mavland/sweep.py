@@ -205,8 +205,9 @@ def run_trial(spec: dict[str, Any], report: Any = None, make_checkpoint: Any = N
     evaluation of best.pt. `report(metrics, checkpoint_step=None)` receives the trainer's progress."""
     import torch
 
-    from mavland.train import atomic_write_text, main_train
+    from mavland.train import main_train
     from mavland.train_config import load_config
+    from mavsim.atomic import atomic_write_text
 
     torch.set_num_threads(1)
     run_dir = Path(spec["run_dir"])

@@ -49,6 +49,7 @@ from mavland.observation import FRAMES_KEY, TELEMETRY_FIELDS, stack_observations
 from mavland.seeds import Purpose, reset_seed, run_seeds
 from mavland.seeds import describe as describe_seeds
 from mavland.train_config import TrainConfig, load_config
+from mavsim.atomic import atomic_write_text
 
 log = logging.getLogger(__name__)
 
@@ -74,12 +75,6 @@ def atomic_torch_save(obj: Any, path: Path) -> None:
         torch.save(obj, fh)
         fh.flush()
         os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
     os.replace(tmp, path)
 
 

@@ -18,6 +18,8 @@ import time
 from pathlib import Path
 from typing import IO, Any
 
+from mavsim.atomic import atomic_write_text
+
 __all__ = ["READY_SCHEMA", "SitlStartError", "start_sitl", "stop_process", "write_ready_file", "die_with_parent"]
 
 READY_SCHEMA = "mavland.sitl-ready/1"
@@ -39,10 +41,7 @@ class SitlStartError(RuntimeError):
 
 def write_ready_file(path: str | Path, record: dict[str, Any]) -> None:
     """Write the readiness JSON atomically (a reader never sees half a record)."""
-    p = Path(path)
-    tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(json.dumps(record, sort_keys=True) + "\n", encoding="utf-8")
-    os.replace(tmp, p)
+    atomic_write_text(path, json.dumps(record, sort_keys=True) + "\n")
 
 
 def start_sitl(args: list[str], log: IO[str] | None = None, ready_timeout_s: float = 30.0,

@@ -122,3 +122,16 @@ def test_train_errors_go_to_stderr(capsys, tmp_path):
 def test_benchmark_report_only_without_cells_is_usage(capsys, tmp_path):
     assert cli.main(["benchmark", "--report-only", "--out", str(tmp_path)]) == ExitCode.USAGE
     _one_stderr_line(capsys, "mavland benchmark: ")
+
+
+def test_benchmark_report_only_names_a_truncated_cell_in_one_line(capsys, tmp_path):
+    """A cell cut short (a benchmark killed while an older version wrote it) is refused by name, not a traceback;
+    cells are now written whole or not at all (mavland.atomic), and no temporary file is left beside them."""
+    from mavsim.atomic import atomic_write_text
+
+    (tmp_path / "cells").mkdir()
+    atomic_write_text(tmp_path / "cells" / "ddqn__paper.json", '{"schema": 1, "controller": {"lab')
+    assert [p.name for p in (tmp_path / "cells").iterdir()] == ["ddqn__paper.json"]
+    assert cli.main(["benchmark", "--report-only", "--out", str(tmp_path)]) == ExitCode.USAGE
+    line = _one_stderr_line(capsys, "mavland benchmark: ")
+    assert "ddqn__paper.json" in line and "not a benchmark cell" in line

@@ -66,6 +66,7 @@ def curve(run_dir: Path, seed: int, episodes: int, init_point: bool = False) -> 
         step = pol.meta["global_step"] if step0 is None else 0
         wall = pol.meta["train_wall_s"] if step0 is None else 0.0
         points.append({"run": str(run_dir), "step": step, "train_wall_s": wall, "weights": str(p),
+                       "flown_on": cfg.eval_distribution or cfg.eval_preset,
                        "train_wall_min": wall / 60, "successes": k, "episodes": episodes,
                        "success_rate": ev["success_rate"], "wilson95": [lo, hi],
                        "touchdown_error_median_m": ev["touchdown_error_median_m"]})
@@ -113,7 +114,8 @@ def plot(points: list[dict], png: Path, seed: int | None, episodes: int) -> None
         ax.set_title(f"greedy success, each run's periodic evals ({episodes} fresh periodic-eval episodes per point)",
                      fontsize=9)
     else:
-        ax.set_title(f"greedy success on {episodes} report episodes (mavland eval --seed {seed}), randomized", fontsize=9)
+        flown = ", ".join(dict.fromkeys(str(p.get("flown_on", "randomized")) for p in points))
+        ax.set_title(f"greedy success on {episodes} report episodes (seed {seed}), {flown}", fontsize=9)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()

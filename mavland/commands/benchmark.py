@@ -79,7 +79,11 @@ def run(args: argparse.Namespace) -> int:
         if not (args.out / "cells").is_dir():
             _error(f"no cells in {args.out}/cells")
             return ExitCode.USAGE
-        summary = write_reports(args.out)
+        try:
+            summary = write_reports(args.out)
+        except (OSError, ValueError) as exc:  # a truncated or foreign cell file: named, one line
+            _error(one_line(exc))
+            return ExitCode.USAGE
         print(json.dumps({"out": str(args.out), "cells": len(summary["cells"])}))
         return ExitCode.OK
     if args.episodes is not None and not 1 <= args.episodes <= MAX_EPISODES:

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 
 from mavland.companion.deciders import ControllerDecider, PolicyDecider
 from mavland.companion.interface import FlightView
+from mavsim.atomic import atomic_write_text
 
 __all__ = ["RESULT_SCHEMA", "flight_summary", "write_result_json"]
 
@@ -78,7 +78,4 @@ def write_result_json(path: str | Path, result: dict) -> None:
 
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(json.dumps(clean({"schema": RESULT_SCHEMA, **result}), indent=1, sort_keys=True, default=str) + "\n",
-                   encoding="utf-8")
-    os.replace(tmp, p)
+    atomic_write_text(p, json.dumps(clean({"schema": RESULT_SCHEMA, **result}), indent=1, sort_keys=True, default=str) + "\n")
