@@ -9,6 +9,15 @@ import tempfile
 from pathlib import Path
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+_FILE_MODE = 0o666 & ~_umask()  # what open() would give a new file (mkstemp's own is 0600), read once at import
+
+
 def atomic_write_text(path: str | Path, text: str, encoding: str = "utf-8") -> None:
     """Write `text` to `path` through a uniquely named temporary file in the same folder, fsync it and
     rename it over `path` (two writers of one path each rename a whole file; the last one wins)."""
@@ -16,6 +25,7 @@ def atomic_write_text(path: str | Path, text: str, encoding: str = "utf-8") -> N
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "w", encoding=encoding) as fh:
+            os.fchmod(fh.fileno(), _FILE_MODE)
             fh.write(text)
             fh.flush()
             os.fsync(fh.fileno())

@@ -132,6 +132,9 @@ def test_benchmark_report_only_names_a_truncated_cell_in_one_line(capsys, tmp_pa
     (tmp_path / "cells").mkdir()
     atomic_write_text(tmp_path / "cells" / "ddqn__paper.json", '{"schema": 1, "controller": {"lab')
     assert [p.name for p in (tmp_path / "cells").iterdir()] == ["ddqn__paper.json"]
+    plain = tmp_path / "plain.json"
+    plain.write_text("{}")  # an atomic write gets the mode a plain write gets (not the temporary file's 0600)
+    assert (tmp_path / "cells" / "ddqn__paper.json").stat().st_mode == plain.stat().st_mode
     assert cli.main(["benchmark", "--report-only", "--out", str(tmp_path)]) == ExitCode.USAGE
     line = _one_stderr_line(capsys, "mavland benchmark: ")
     assert "ddqn__paper.json" in line and "not a benchmark cell" in line
