@@ -104,3 +104,17 @@ def test_train_config_points_to_a_distribution_and_refuses_a_conflicting_preset(
         load_config(None, ["train_distribution=" + str(DISTRIBUTIONS_DIR / "missing.toml")])
     with pytest.raises(ValueError, match="eval_distribution.*no such distribution file"):
         load_config(None, ["eval_distribution=" + str(DISTRIBUTIONS_DIR / "missing.toml")])
+
+
+def test_every_shipped_distribution_loads_and_a_repeated_choice_is_drawn_that_much_more_often():
+    names = sorted(p.stem for p in DISTRIBUTIONS_DIR.glob("*.toml"))
+    assert {"randomized", "robust", "robust_hard"} <= set(names)
+    for name in names:
+        assert load_distribution(name).name == name  # the file's name is the distribution's
+    hard, robust = load_distribution("robust_hard"), load_distribution("robust")
+    assert set(hard.ground_texture) == set(robust.ground_texture)  # the same grounds, re-weighted
+    rng = np.random.default_rng(0)
+    grounds = [hard.draw(rng)["ground_texture"] for _ in range(4000)]
+    share = {g: grounds.count(g) / len(grounds) for g in set(grounds)}
+    assert abs(share["checker"] - 0.4) < 0.03 and abs(share["tiles"] - 0.2) < 0.03
+    assert abs(share["plain"] - 0.1) < 0.02
