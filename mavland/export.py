@@ -71,7 +71,45 @@ def env_config_from_train_config(train_cfg: dict[str, Any], preset: str | None =
     return LandingEnvConfig.from_preset(preset or train_cfg.get("env_preset", "randomized"), **train_cfg.get("env", {}))
 
 
-def build_card(ckpt: dict[str, Any], onnx_path: Path, evals: dict[str, Any] | None, name: str) -> dict[str, Any]:
+MAX_TRAINING_STAGES = 32  # a longer init_from chain is a cycle or a mistake; the lineage stops there
+STAGE_KEYS = ("train_distribution", "eval_distribution", "lr", "eps_start", "eps_end", "n_step", "max_train_minutes",
+              "double", "dueling", "seed")
+
+
+def training_stages(checkpoint: str | Path, ckpt: dict[str, Any]) -> list[dict[str, Any]]:
+    """The card's lineage: this checkpoint's training stage, then each `init_from` it was fine-tuned from,
+    newest first. A multi-stage card (the robust card: five clean stages, the robust, hard and two settle
+    stages) would otherwise show only its last stage's distribution. `init_from` paths are as the trainer
+    recorded them (relative to the directory it ran in); a stage whose file is not here ends the list with
+    `"missing": true`, and an unreadable one with its one-line error, so the card never invents a stage."""
+    stages: list[dict[str, Any]] = []
+    seen: set[str] = set()
+    path: str | Path | None = checkpoint
+    cur: dict[str, Any] | None = ckpt
+    while path is not None and len(stages) < MAX_TRAINING_STAGES:
+        if cur is None:
+            if not Path(path).is_file():
+                stages.append({"checkpoint": str(path), "missing": True})
+                break
+            try:
+                cur, _ = read_checkpoint(path)
+            except ValueError as exc:
+                stages.append({"checkpoint": str(path), "error": str(exc)})
+                break
+        cfg = cur.get("config") or {}
+        stages.append({"checkpoint": str(path), **{k: cfg.get(k) for k in STAGE_KEYS},
+                       "global_step": cur.get("global_step"), "train_wall_s": cur.get("train_wall_s")})
+        seen.add(str(Path(path).resolve()))
+        nxt = cfg.get("init_from")
+        if nxt and str(Path(nxt).resolve()) in seen:
+            stages.append({"checkpoint": str(nxt), "error": "init_from cycle"})
+            break
+        path, cur = (nxt or None), None
+    return stages
+
+
+def build_card(ckpt: dict[str, Any], onnx_path: Path, evals: dict[str, Any] | None, name: str,
+               checkpoint: str | Path | None = None) -> dict[str, Any]:
     from mavland import actions as A
     from mavland.landing_env import observation_spec
     from mavland.train import git_sha
@@ -123,6 +161,7 @@ def build_card(ckpt: dict[str, Any], onnx_path: Path, evals: dict[str, Any] | No
             "global_step": ckpt.get("global_step"),
             "train_wall_s": ckpt.get("train_wall_s"),
             "checkpoint_eval": ckpt.get("final_eval"),
+            "stages": training_stages(checkpoint, ckpt) if checkpoint is not None else [],
             "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
                         "cpu_count": os.cpu_count(), "torch_threads": cfg.get("torch_threads", 1)},
         },
@@ -153,7 +192,7 @@ def export_policy(
     onnx_path = out.with_suffix(".onnx")
     card_path = out.with_suffix(".json")
     export_onnx(net, onnx_path)
-    card = build_card(ckpt, onnx_path, None, out.name)
+    card = build_card(ckpt, onnx_path, None, out.name, checkpoint)
     _write_json(card_path, card)
     pol = OnnxPolicy(card_path)  # the card and model agree
     rng = np.random.default_rng(0)

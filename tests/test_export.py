@@ -72,6 +72,7 @@ def test_onnx_checker_opset_and_card_fields(exported):
     assert "report" not in card["seed_ranges"]  # nothing was evaluated (eval_episodes=0)
     assert card["training"]["seed"] == 3 and card["training"]["train_wall_s"] == 4.5
     assert card["training"]["config"]["env"] == ENV and card["code_version"]["train_git_sha"] == "abc"
+    assert [st["global_step"] for st in card["training"]["stages"]] == [123]  # one stage: no init_from
     assert (d / "pol.onnx").stat().st_size < 5e6
 
 
@@ -197,9 +198,45 @@ def test_every_shipped_card_loads_and_each_robust_card_takes_its_clean_cards_inp
     # each robust card is its clean card's network on the robust distribution: same inputs, actions, algorithm
     for clean, rob in ((landing, robust), (dqn, dqn_robust)):
         assert rob["observation"] == clean["observation"] and rob["actions"] == clean["actions"]
-        assert rob["training"]["config"]["train_distribution"] == "robust"
+        # the card's lineage (newest stage first) shows a robust stage, and every stage is the same algorithm
+        stages = rob["training"]["stages"]
+        assert stages and stages[0]["train_distribution"] == rob["training"]["config"]["train_distribution"]
+        assert any(st.get("train_distribution", "").startswith("robust") for st in stages)
+        assert all((st["double"], st["dueling"]) == (rob["training"]["config"]["double"],
+                                                     rob["training"]["config"]["dueling"]) for st in stages if "lr" in st)
         assert (rob["training"]["config"]["double"], rob["training"]["config"]["dueling"]) == \
             (clean["training"]["config"]["double"], clean["training"]["config"]["dueling"])
         for r in rob["eval"].values():
             assert r["seed"] == CARD_REPORT_SEED not in DEVELOPMENT_SEEDS and r["episodes"] == 500
     assert dqn_robust["training"]["config"]["double"] is False and dqn_robust["training"]["config"]["dueling"] is False
+
+
+def test_the_card_lists_every_training_stage_it_was_fine_tuned_from(tmp_path):
+    """training.stages: this checkpoint's stage, then each init_from before it, newest first; a file that is
+    not here ends the list as missing, a cycle as an error: the card never invents a stage."""
+    from mavland.export import training_stages
+
+    def stage(name, init_from, dist, lr):
+        torch.manual_seed(1)
+        net = QNetwork((4, 64, 64), 9, obs_layout="CHW")
+        cfg = TrainConfig(env=dict(ENV)).to_dict() | {"init_from": init_from, "train_distribution": dist, "lr": lr}
+        torch.save({"online": net.state_dict(), "net_kwargs": net.kwargs, "config": cfg, "seed": 3,
+                    "global_step": 10, "train_wall_s": 1.0}, tmp_path / name)
+        return tmp_path / name
+
+    first = stage("a.pt", str(tmp_path / "gone.pt"), "randomized", 5e-4)
+    second = stage("b.pt", str(first), "robust", 2.5e-5)
+    last = stage("c.pt", str(second), "randomized", 5e-6)
+    ck = torch.load(last, map_location="cpu", weights_only=False)
+    stages = training_stages(last, ck)
+    assert [(s.get("train_distribution"), s.get("lr")) for s in stages[:3]] == [
+        ("randomized", 5e-6), ("robust", 2.5e-5), ("randomized", 5e-4)]
+    assert stages[3] == {"checkpoint": str(tmp_path / "gone.pt"), "missing": True} and len(stages) == 4
+    loop = stage("d.pt", str(tmp_path / "e.pt"), "robust", 1e-5)
+    stage("e.pt", str(loop), "robust", 1e-5)
+    looped = training_stages(loop, torch.load(loop, map_location="cpu", weights_only=False))
+    assert len(looped) == 3 and looped[-1]["error"] == "init_from cycle"
+    (tmp_path / "f.pt").write_bytes(b"not a checkpoint")
+    torn = stage("g.pt", str(tmp_path / "f.pt"), "robust", 1e-5)
+    out = training_stages(torn, torch.load(torn, map_location="cpu", weights_only=False))
+    assert len(out) == 2 and "not a readable mavland checkpoint" in out[1]["error"]
