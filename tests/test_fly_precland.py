@@ -108,3 +108,27 @@ def test_ctrl_c_in_precland_lands_normally(tmp_path):
     assert "PRECLAND->SAFE_LAND" in res["states"] and res["states"][-1] == "SAFE_LAND->INTERRUPTED", res["states"]
     assert res["touched_down"] is True and "Traceback" not in text
     assert "mode -> AUTO.LAND" in log.split("mode -> AUTO.PRECLAND")[-1], log[-2000:]
+
+
+def test_precland_without_a_marker_aborts_to_land(tmp_path):
+    """The marker hidden from the start: no LANDING_TARGET ever goes out, so after the detector core's 10 s the
+    companion takes the marker failsafe (ABORT with CMP_MKR_ACT = LAND), exactly as `aruco-pbvs`'s own search
+    timeout: outcome `aborted_land`, exit 4, the vehicle on the ground, never a NAV_LAND for precision landing."""
+    result = tmp_path / "result.json"
+    inst = next_instance()
+    with SitlProcess("--config", str(WORLD), instance=inst, speed=3.0) as sitl:
+        r = subprocess.run([PY, "-m", "mavland", "fly", "--connect", companion_url(inst), "--controller", "precland",
+                            "--world", str(WORLD), "--no-images", "--fault", "occlude@0:120",
+                            "--result-json", str(result)],
+                           cwd=ROOT, capture_output=True, text=True, timeout=120)
+        log = sitl.read_output()
+    out = r.stdout + r.stderr
+    assert r.returncode == 4, out[-3000:] + log[-2000:]
+    res = json.loads(result.read_text())
+    assert res["outcome"] == "aborted_land" and res["exit_code"] == 4, res
+    assert "PRECLAND->ABORT" in res["states"] and res["states"][-1] == "ABORT->ABORTED", res["states"]
+    assert res["touched_down"] is True and "Traceback" not in out
+    names = [e["name"] for e in res["failsafes"]]
+    assert "precland_no_target" in names and "abort" in names and "precland_commanded" not in names, names
+    assert res["controller_stats"]["landing_targets_sent"] == 0, res["controller_stats"]
+    assert "mode -> AUTO.PRECLAND" not in log and "mode -> AUTO.LAND" in log, log[-2000:]

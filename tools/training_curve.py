@@ -10,6 +10,12 @@ preset (or its `eval_distribution`, as the trainer's own evals do), greedily, an
     python tools/training_curve.py runs/s1 runs/s2 runs/s3 --seed 18200 --episodes 100 \
         --json docs/figures/training_curve.json --png docs/figures/training_curve.png
 
+`--chain` reads the runs as consecutive stages of one recipe (each started from the previous one's best.pt):
+one curve, on the first stage's eval target, its minutes summed over the stages (each stage's whole command,
+final judge included), with each stage's best.pt at its end.
+
+    python tools/training_curve.py runs/QA runs/QC runs/QF --chain --seed 20900 --episodes 60 --json out.json
+
 `--init-point` adds the run's `init_from` weights (a fine-tune stage's starting policy) as the point at 0
 minutes, flown on the same episodes.
 
@@ -38,40 +44,97 @@ from pathlib import Path
 import torch
 
 
-def curve(run_dir: Path, seed: int, episodes: int, init_point: bool = False) -> list[dict]:
+def _fly(weights: Path, envs, seeds: list[int]) -> dict:
     from mavland.agent import load_checkpoint_policy
     from mavland.metrics import wilson_interval
+    from mavland.train import evaluate_greedy
+
+    pol = load_checkpoint_policy(weights)
+    ev = evaluate_greedy(pol.q_values_batch, envs, seeds)
+    n = len(seeds)
+    k = round(ev["success_rate"] * n)
+    lo, hi = wilson_interval(k, n)
+    return {"meta": pol.meta, "weights": str(weights), "successes": k, "episodes": n, "success_rate": ev["success_rate"],
+            "wilson95": [lo, hi], "touchdown_error_median_m": ev["touchdown_error_median_m"]}
+
+
+def _eval_envs(cfg, episodes: int) -> list:
+    from mavland.train import EVAL_BATCH, make_env
+
+    # the trainer's own eval envs: the eval preset, or the run's eval distribution (a robust run's curve is on it)
+    return [make_env(cfg, cfg.eval_preset, cfg.eval_distribution, "eval_distribution") for _ in range(min(EVAL_BATCH, episodes))]
+
+
+def _snapshots(run_dir: Path) -> list[Path]:
+    snaps = sorted(run_dir.glob("snap_*.pt"), key=lambda p: int(p.stem.split("_")[1]))
+    if not snaps:
+        raise SystemExit(f"{run_dir}: no snap_<step>.pt (train with --set save_eval_snapshots=true)")
+    return snaps
+
+
+def _point(run_dir: Path, flown: dict, step: int, wall_s: float, flown_on: str) -> dict:
+    pt = {"run": str(run_dir), "step": step, "train_wall_s": wall_s, "weights": flown["weights"], "flown_on": flown_on,
+          "train_wall_min": wall_s / 60, **{k: v for k, v in flown.items() if k not in ("meta", "weights")}}
+    print(f"{run_dir.name} step {step:>7} {pt['train_wall_min']:5.1f} min  success {pt['success_rate']:.3f}",
+          file=sys.stderr, flush=True)
+    return pt
+
+
+def curve(run_dir: Path, seed: int, episodes: int, init_point: bool = False) -> list[dict]:
     from mavland.seeds import report_seed
-    from mavland.train import EVAL_BATCH, evaluate_greedy, make_env
     from mavland.train_config import load_config
 
     cfg = load_config(run_dir / "config.toml")
     if init_point and not cfg.init_from:
         raise SystemExit(f"{run_dir}: --init-point needs a run that started from init_from weights (a fine-tune stage)")
-    # the trainer's own eval envs: the eval preset, or the run's eval distribution (a robust run's curve is on it)
-    envs = [make_env(cfg, cfg.eval_preset, cfg.eval_distribution, "eval_distribution") for _ in range(min(EVAL_BATCH, episodes))]
+    envs = _eval_envs(cfg, episodes)
     seeds = [report_seed(seed, i) for i in range(episodes)]
-    snaps = sorted(run_dir.glob("snap_*.pt"), key=lambda p: int(p.stem.split("_")[1]))
-    if not snaps:
-        raise SystemExit(f"{run_dir}: no snap_<step>.pt (train with --set save_eval_snapshots=true)")
+    flown_on = cfg.eval_distribution or cfg.eval_preset
     points = []
-    todo = [(p, None) for p in snaps]
-    if init_point:
-        todo.insert(0, (Path(cfg.init_from), 0))  # the stage's starting weights, before its first step: 0 min, step 0
-    for p, step0 in todo:
-        pol = load_checkpoint_policy(p)
-        ev = evaluate_greedy(pol.q_values_batch, envs, seeds)
-        k = round(ev["success_rate"] * episodes)
-        lo, hi = wilson_interval(k, episodes)
-        step = pol.meta["global_step"] if step0 is None else 0
-        wall = pol.meta["train_wall_s"] if step0 is None else 0.0
-        points.append({"run": str(run_dir), "step": step, "train_wall_s": wall, "weights": str(p),
-                       "flown_on": cfg.eval_distribution or cfg.eval_preset,
-                       "train_wall_min": wall / 60, "successes": k, "episodes": episodes,
-                       "success_rate": ev["success_rate"], "wilson95": [lo, hi],
-                       "touchdown_error_median_m": ev["touchdown_error_median_m"]})
-        print(f"{run_dir.name} step {points[-1]['step']:>7} {points[-1]['train_wall_min']:5.1f} min  "
-              f"success {ev['success_rate']:.3f}", file=sys.stderr, flush=True)
+    if init_point:  # the stage's starting weights, before its first step: 0 min, step 0
+        points.append(_point(run_dir, _fly(Path(cfg.init_from), envs, seeds), 0, 0.0, flown_on))
+    for p in _snapshots(run_dir):
+        f = _fly(p, envs, seeds)
+        points.append(_point(run_dir, f, f["meta"]["global_step"], f["meta"]["train_wall_s"], flown_on))
+    for e in envs:
+        e.close()
+    return points
+
+
+def chain_curve(run_dirs: list[Path], seed: int, episodes: int) -> list[dict]:
+    """Consecutive fine-tune stages as one recipe: stage k must start from stage k-1's best.pt. Every point flies
+    the first stage's eval target on the same report episodes; a stage's minutes count from the end of the stages
+    before it (their whole command wall, final judge included: eval.json's command_wall_s). Points: the first
+    stage's init_from weights at 0, each stage's snapshots, and each stage's best.pt (what the next stage starts
+    from, or the recipe's result) at the end of its command."""
+    from mavland.seeds import report_seed
+    from mavland.train_config import load_config
+
+    cfgs = [load_config(r / "config.toml") for r in run_dirs]
+    for k in range(1, len(run_dirs)):
+        want = (run_dirs[k - 1] / "best.pt").resolve()
+        if not cfgs[k].init_from or Path(cfgs[k].init_from).resolve() != want:
+            raise SystemExit(f"{run_dirs[k]}: init_from {cfgs[k].init_from!r} is not {run_dirs[k - 1]}/best.pt: not a chain")
+    if not cfgs[0].init_from:
+        raise SystemExit(f"{run_dirs[0]}: --chain needs a first stage that started from init_from weights")
+    walls = []
+    for r in run_dirs:
+        try:
+            walls.append(float(json.loads((r / "eval.json").read_text(encoding="utf-8"))["command_wall_s"]))
+        except (OSError, ValueError, KeyError) as exc:
+            raise SystemExit(f"{r}: no finished stage (eval.json with command_wall_s): {exc}") from None
+    envs = _eval_envs(cfgs[0], episodes)
+    seeds = [report_seed(seed, i) for i in range(episodes)]
+    flown_on = cfgs[0].eval_distribution or cfgs[0].eval_preset
+    points = [_point(run_dirs[0], _fly(Path(cfgs[0].init_from), envs, seeds), 0, 0.0, flown_on) | {"stage": "init_from"}]
+    offset = 0.0
+    for r, wall in zip(run_dirs, walls):
+        for p in _snapshots(r):
+            f = _fly(p, envs, seeds)
+            points.append(_point(r, f, f["meta"]["global_step"], offset + f["meta"]["train_wall_s"], flown_on) | {"stage": r.name})
+        f = _fly(r / "best.pt", envs, seeds)
+        points.append(_point(r, f, f["meta"]["global_step"], offset + wall, flown_on) | {"stage": r.name, "best": True})
+        offset += wall
     for e in envs:
         e.close()
     return points
@@ -131,6 +194,9 @@ def main() -> None:
     ap.add_argument("--periodic", action="store_true", help="plot each run's own periodic evals (evals.jsonl)")
     ap.add_argument("--init-point", action="store_true",
                     help="also fly the run's init_from weights, as the curve's point at 0 minutes (a fine-tune stage's start)")
+    ap.add_argument("--chain", action="store_true",
+                    help="the runs are consecutive stages of one recipe (each from the previous one's best.pt): one curve "
+                         "on the first stage's eval target, minutes summed over the stages, each stage's best.pt at its end")
     ap.add_argument("--json", type=Path, required=True)
     ap.add_argument("--png", type=Path, default=None)
     args = ap.parse_args()
@@ -138,11 +204,18 @@ def main() -> None:
         ap.error("give either --seed T (fly the snapshots on report episodes) or --periodic")
     if args.periodic and args.init_point:
         ap.error("--init-point flies weights: give it with --seed T, not --periodic")
+    if args.chain and (args.periodic or args.init_point):
+        ap.error("--chain flies snapshots (its first point is the first stage's init_from): not with --periodic or --init-point")
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     if args.periodic:
         points = [p for r in args.runs for p in periodic_curve(r)]
         per = points[0]["episodes"] if points else 0
+    elif args.chain:
+        points = chain_curve(args.runs, args.seed, args.episodes)
+        for p in points:
+            p["run"] = "chain " + " -> ".join(r.name for r in args.runs)  # one line on the plot
+        per = args.episodes
     else:
         points = [p for r in args.runs for p in curve(r, args.seed, args.episodes, args.init_point)]
         per = args.episodes

@@ -19,6 +19,7 @@ from mavland.companion.deciders import Decision
 from mavland.companion.failsafes import AbortAction, CommandKind, Observation, State
 from mavland.companion.frame_sources import Frame
 from mavland.companion.interface import FlightView
+from mavland.companion.landing import begin_abort
 from mavland.companion.lockstep import LOCKSTEP_FRAME_WAIT_S, SITL_SILENT_S
 from mavland.companion.states import FlightError, FlightState, S
 from mavsim.errors import ExitCode
@@ -114,13 +115,13 @@ async def descend_tick(f: FlightView) -> tuple[FlightState, str] | None:
     if cmd.kind is CommandKind.STOP:
         return _stop_commanding(f, link_lost=fs.state is State.LINK_LOST)
     if cmd.kind is CommandKind.ABORT:
-        return _abort(f, "abort", "failsafe abort")
+        return begin_abort(f, "abort", "failsafe abort")
     if dec.abort:
         st = d.stats()
         f.event(f"failsafe controller_abort: {d.name} did not (re-)acquire the marker in time "
                 f"({st['losses']} losses, {st['reacquisitions']} re-acquisitions): "
                 f"{AbortAction(o.failsafe.CMP_MKR_ACT).name}", "ERROR", t_dec, name="controller_abort")
-        return _abort(f, "abort", "controller abort")
+        return begin_abort(f, "abort", "controller abort")
     if cmd.reset_stack:
         try:
             dec = d.reset_stack(frame) or dec
@@ -156,16 +157,10 @@ async def descend_tick(f: FlightView) -> tuple[FlightState, str] | None:
     if t_dec - t0 > o.max_flight_s:
         who = "policy" if not d.owns_marker_loss else "controller"
         f.event(f"no landing after {o.max_flight_s:.0f} s of {who} control: LAND", "ERROR", name="timeout")
-        return _abort(f, "timeout", "max flight time")
+        return begin_abort(f, "timeout", "max flight time")
     if f.lockstep:  # the loop goes on: the next period may start (an ending loop grants nothing)
         await f.clock.grant_until(t_next, sp)
     return None
-
-
-def _abort(f: FlightView, reason: str, why: str) -> tuple[FlightState, str]:
-    f.way_out.abort_reason = reason
-    f.abort_action = AbortAction(f.o.failsafe.CMP_MKR_ACT) if reason == "abort" else AbortAction.LAND
-    return S.ABORT, why
 
 
 def _stop_commanding(f: FlightView, link_lost: bool) -> tuple[FlightState, str]:

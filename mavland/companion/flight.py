@@ -2,6 +2,7 @@
 
     PREPARE -> CONNECT -> HEALTH -> ARM -> TAKEOFF -> OFFBOARD -> DESCEND -> HANDOVER -> LANDED
                                                   \\-> PRECLAND -> LANDED    |-> ABORT (failsafe: LAND / RTL / HOLD) -> ABORTED
+                                                                \\-> ABORT (no marker seen in the first 10 s) -> ABORTED
     any armed state, on a stop or an error:  SAFE_LAND (in the air) / SAFE_DISARM (on the ground)
     terminal: LANDED, ABORTED, REFUSED, LINK_LOST, TAKEOVER, INTERRUPTED, FAILED
 

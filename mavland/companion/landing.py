@@ -104,6 +104,14 @@ async def handover_tick(f: FlightView) -> tuple[FlightState, str] | None:
     return S.LANDED, "disarmed on the ground"
 
 
+def begin_abort(f: FlightView, reason: str, why: str) -> tuple[FlightState, str]:
+    """Go to ABORT. `reason` "abort" (a failsafe: the marker's action CMP_MKR_ACT, LAND / RTL / HOLD) or
+    "timeout" (max flight time: always LAND); the outcome is aborted_<action> or aborted_timeout."""
+    f.way_out.abort_reason = reason
+    f.abort_action = AbortAction(f.o.failsafe.CMP_MKR_ACT) if reason == "abort" else AbortAction.LAND
+    return S.ABORT, why
+
+
 async def abort_tick(f: FlightView) -> tuple[FlightState, str] | None:
     """ABORT: the failsafe's action (CMP_MKR_ACT: LAND / RTL / HOLD); LAND and RTL are watched to disarm."""
     c, how = f.ctx, f.abort_action

@@ -57,7 +57,7 @@ TRANSITIONS: dict[FlightState, frozenset[FlightState]] = {
     S.HEALTH: frozenset({S.ARM, S.REFUSED}) | OUT,
     S.ARM: frozenset({S.TAKEOFF, S.OFFBOARD, S.PRECLAND, S.SAFE_DISARM, S.TAKEOVER}) | OUT,  # OFFBOARD: already airborne
     S.TAKEOFF: frozenset({S.OFFBOARD, S.PRECLAND, S.SAFE_LAND, S.SAFE_DISARM, S.TAKEOVER}) | OUT,
-    S.PRECLAND: frozenset({S.LANDED, S.SAFE_LAND, S.SAFE_DISARM, S.TAKEOVER}) | OUT,
+    S.PRECLAND: frozenset({S.LANDED, S.ABORT, S.SAFE_LAND, S.SAFE_DISARM, S.TAKEOVER}) | OUT,  # ABORT: no marker ever seen
     S.OFFBOARD: frozenset({S.DESCEND, S.SAFE_LAND, S.SAFE_DISARM, S.TAKEOVER}) | OUT,
     S.DESCEND: frozenset({S.HANDOVER, S.ABORT, S.SAFE_LAND, S.SAFE_DISARM, S.TAKEOVER}) | OUT,
     S.HANDOVER: frozenset({S.LANDED, S.SAFE_LAND, S.SAFE_DISARM, S.TAKEOVER}) | OUT,
@@ -83,7 +83,7 @@ class WayOut:
     handed_over           the current safe / abort state's command (LAND, RTL, HOLD, disarm) is acknowledged
     stop_after_handover   a second stop came before that: stop waiting once the command is out
     cancelled_from_outside  `Flight.run` was cancelled by its caller: it lands first, then re-raises
-    abort_reason          why DESCEND aborted: "abort" (a failsafe) or "timeout" (max flight time)
+    abort_reason          why DESCEND / PRECLAND aborted: "abort" (a failsafe) or "timeout" (max flight time)
     """
 
     commanding: bool = False
