@@ -138,22 +138,23 @@ def test_fuzz_while_flying():
                     while (x := m.recv_match(type="LOCAL_POSITION_NED", blocking=False)) is not None:
                         max_speed = max(max_speed, math.sqrt(x.vx ** 2 + x.vy ** 2 + x.vz ** 2))
                         alt.append(-x.z)
+            fz.close()
+            assert sent_frames >= 10000
+            # telemetry still streaming, still flying offboard, inside the envelope; the setpoint thread streams on
+            # until this is checked (reading the fuzz phase's backlog of telemetry can take a loaded machine
+            # seconds, and a stream that waited for it would trip the autopilot's offboard-loss failsafe)
+            for _ in range(40):
+                time.sleep(0.05)
+                while (x := m.recv_match(type="LOCAL_POSITION_NED", blocking=False)) is not None:
+                    max_speed = max(max_speed, math.sqrt(x.vx ** 2 + x.vy ** 2 + x.vz ** 2))
+                    alt.append(-x.z)
+            # still OFFBOARD: read until a heartbeat says so (the socket holds a backlog of the fuzz phase's
+            # telemetry, which a loaded CI machine needs more than 3 s wall to read through; the autopilot's
+            # own failsafe count below stays the strict check that offboard was never lost)
+            assert wait_mode(393216, 10), sitl.read_output()[-3000:]
         finally:
             stop_sp.set()
             sp_thread.join(2)
-        fz.close()
-        assert sent_frames >= 10000
-        # telemetry still streaming, still flying offboard, inside the envelope
-        for _ in range(40):
-            setpoint()
-            time.sleep(0.05)
-            while (x := m.recv_match(type="LOCAL_POSITION_NED", blocking=False)) is not None:
-                max_speed = max(max_speed, math.sqrt(x.vx ** 2 + x.vy ** 2 + x.vz ** 2))
-                alt.append(-x.z)
-        # still OFFBOARD: read until a heartbeat says so (the socket holds a backlog of the fuzz phase's
-        # telemetry, which a loaded CI machine needs more than 3 s wall to read through; the autopilot's
-        # own failsafe count below stays the strict check that offboard was never lost)
-        assert wait_mode(393216, 10), sitl.read_output()[-3000:]
         assert len(alt) > 50 and min(alt) > 2.0 and max(alt) < 3.0 and max_speed < 0.5
         sitl.stop()
         out = sitl.output
