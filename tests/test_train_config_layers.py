@@ -68,3 +68,20 @@ def test_a_chain_deeper_than_the_limit_is_refused(tmp_path):
     assert load_config(tmp_path / f"c{MAX_BASE_DEPTH - 1}.toml").lr == 1e-3  # MAX_BASE_DEPTH files: fine
     with pytest.raises(ValueError, match="deeper than"):
         load_config(tmp_path / f"c{MAX_BASE_DEPTH}.toml")
+
+
+def test_the_robust_rounds_stages_change_only_what_their_comments_say():
+    """configs/robust_hard*.toml: the hard stage is the fine-tune stage on robust_hard (eval on robust) at lr 5e-5
+    for 20 min; its settle stage lowers the rate and exploration; round two's hard stage is round one's, 15 min."""
+    ft = load_config(ROOT / "configs" / "ddqn_finetune.toml")
+    hard = load_config(ROOT / "configs" / "robust_hard.toml")
+    changed = {k for k in vars(ft) if getattr(ft, k) != getattr(hard, k)}
+    assert changed == {"train_distribution", "eval_distribution", "lr", "max_train_minutes"}, changed
+    assert (hard.train_distribution, hard.eval_distribution, hard.lr, hard.max_train_minutes) == ("robust_hard", "robust", 5e-5, 20.0)
+    settle = load_config(ROOT / "configs" / "robust_hard_settle.toml")
+    changed = {k for k in vars(hard) if getattr(hard, k) != getattr(settle, k)}
+    assert changed == {"lr", "eps_start", "eps_end", "max_train_minutes"}, changed
+    assert settle.lr == 1e-5 < hard.lr and settle.eps_start == settle.eps_end == 0.005 and settle.max_train_minutes == 15.0
+    round2 = load_config(ROOT / "configs" / "robust_hard_round2.toml")
+    changed = {k for k in vars(hard) if getattr(hard, k) != getattr(round2, k)}
+    assert changed == {"max_train_minutes"} and round2.max_train_minutes == 15.0, changed
