@@ -38,7 +38,6 @@ from pymavlink.dialects.v20.common import (
 )
 from pymavlink.dialects.v20.common import MAVLINK_MSG_ID_LANDING_TARGET as LANDING_TARGET_ID
 
-from mavland.companion.failsafes import AbortAction
 from mavland.companion.interface import FlightView
 from mavland.companion.landing import COMMAND_POLL_S, begin_abort, watch_landing
 from mavland.companion.states import FlightError, FlightState
@@ -244,9 +243,10 @@ async def precland_tick(f: FlightView) -> tuple[FlightState, str] | None:
             return None
     elif (c.command is None or c.command.what != "NAV_LAND") and t_dec - t0 > p["acquire_s"]:  # the core's own acquisition timeout: no target ever seen
         # the marker failsafe, as `--controller aruco-pbvs`'s own search timeout: ABORT with CMP_MKR_ACT (LAND by default)
-        f.event(f"no marker detected in {p['acquire_s']:g} s after the take-off: abort ({AbortAction(f.o.failsafe.CMP_MKR_ACT).name})",
+        nxt = begin_abort(f, "abort", f"no marker detected in {p['acquire_s']:g} s")
+        f.event(f"no marker detected in {p['acquire_s']:g} s after the take-off: abort ({f.abort_action.name})",
                 "ERROR", name="precland_no_target")
-        return begin_abort(f, "abort", f"no marker detected in {p['acquire_s']:g} s")
+        return nxt
     if t_dec - t0 > o.max_flight_s or time.perf_counter() - p["wall0"] > o.land_timeout_s + o.max_flight_s:
         raise FlightError(f"no precision landing after {o.max_flight_s:.0f} s: LAND")
     if f.lockstep:  # the machine's grant: it waits for MAVSDK's telemetry to catch up first
