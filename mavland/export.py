@@ -101,11 +101,29 @@ def training_stages(checkpoint: str | Path, ckpt: dict[str, Any]) -> list[dict[s
                        "global_step": cur.get("global_step"), "train_wall_s": cur.get("train_wall_s")})
         seen.add(str(Path(path).resolve()))
         nxt = cfg.get("init_from")
+        if nxt and str(nxt).endswith(".json"):  # fine-tuned from a shipped card: its own lineage, as it recorded it
+            stages.extend(_card_stages(nxt))
+            break
         if nxt and str(Path(nxt).resolve()) in seen:
             stages.append({"checkpoint": str(nxt), "error": "init_from cycle"})
             break
         path, cur = (nxt or None), None
     return stages
+
+
+def _card_stages(card_path: str | Path) -> list[dict[str, Any]]:
+    """A policy card's stage (its ONNX file's sha256) then the stages its `training.stages` lists; one entry with
+    `"missing": true` or the error when the card is not here or not readable."""
+    try:
+        with open(card_path, encoding="utf-8") as fh:
+            card = json.load(fh)
+        first = {"checkpoint": str(card_path), "card": card["name"], "onnx_sha256": card["onnx"]["sha256"]}
+        rest = list(card["training"]["stages"])
+    except FileNotFoundError:
+        return [{"checkpoint": str(card_path), "missing": True}]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        return [{"checkpoint": str(card_path), "error": f"not a readable policy card ({exc!r})"}]
+    return [first, *rest][:MAX_TRAINING_STAGES]
 
 
 def build_card(ckpt: dict[str, Any], onnx_path: Path, evals: dict[str, Any] | None, name: str,

@@ -45,7 +45,7 @@ import torch
 
 from mavland.agent import LinearSchedule, QNetwork, ReplayBuffer, as_network_input, gradient_step, make_optimizer
 from mavland.metrics import is_success
-from mavland.observation import FRAMES_KEY, TELEMETRY_FIELDS, stack_observations
+from mavland.observation import FRAMES_KEY, TELEMETRY_FIELDS, TELEMETRY_KEY, stack_observations
 from mavland.seeds import Purpose, reset_seed, run_seeds
 from mavland.seeds import describe as describe_seeds
 from mavland.train_config import TrainConfig, load_config
@@ -116,9 +116,12 @@ def make_env(cfg: TrainConfig, preset: str, distribution: str = "", key: str = "
 
 
 def load_init_weights(path: str | Path, net_kwargs: dict[str, Any]) -> dict[str, Any]:
-    """The online weights of checkpoint `path` (a run's best.pt / cand_*.pt / final.pt / checkpoint.pt) for a
-    network built with `net_kwargs`; ValueError naming the key and the difference when it was built otherwise."""
+    """The online weights of checkpoint `path` (a run's best.pt / cand_*.pt / final.pt / checkpoint.pt, or a
+    policy card's .json, see `card_weights`) for a network built with `net_kwargs`; ValueError naming the key
+    and the difference when it was built otherwise."""
     p = Path(path)
+    if p.suffix == ".json":
+        return card_weights(p, net_kwargs)
     try:
         ck = torch.load(p, map_location="cpu", weights_only=False)
         weights = ck["online"]
@@ -131,6 +134,59 @@ def load_init_weights(path: str | Path, net_kwargs: dict[str, Any]) -> dict[str,
             raise ValueError(f"config key 'init_from' = {str(path)!r}: its network differs from this run's "
                              + ", ".join(f"{k}: {a!r} there, {b!r} here" for k, (a, b) in diff.items()))
     return weights
+
+
+def card_net_kwargs(card: dict[str, Any]) -> dict[str, Any]:
+    """The `QNetwork` keyword arguments a policy card's network was built with (its observation, actions and
+    network sections; telemetry scales from `observation.telemetry_inputs`)."""
+    obs, net = card["observation"], card["network"]
+    kw: dict[str, Any] = dict(obs_shape=tuple(int(s) for s in obs["shape"]), n_actions=int(card["actions"]["n"]),
+                              obs_layout=str(net["obs_layout"]), dueling=bool(net["dueling"]), size=str(net["size"]))
+    if obs.get("telemetry_inputs"):
+        kw["telemetry_scale"] = tuple(float(t["scale"]) for t in obs["telemetry_inputs"])
+    return kw
+
+
+def card_weights(path: str | Path, net_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """The weights of a shipped policy card (`policies/<name>.json` + its ONNX file) as the online network's
+    state dict, so a card can be fine-tuned without the run directory that trained it (run directories are not
+    kept; cards are). The ONNX initializers carry the state dict's names (`mavland.export.export_onnx`); the
+    card's network must equal this run's, every tensor must load (strict), and the rebuilt network must give
+    the ONNX file's own Q-values (onnxruntime) on a fixed random batch to 1e-4, else ValueError."""
+    import onnx
+    from onnx import numpy_helper
+
+    from mavland.policy_runtime import OnnxPolicy, PolicyCardError
+
+    try:
+        pol = OnnxPolicy(path)
+        theirs = card_net_kwargs(pol.card)
+    except (PolicyCardError, KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"config key 'init_from' = {str(path)!r}: not a usable policy card ({exc})") from None
+    diff = {k: (theirs.get(k), v) for k, v in net_kwargs.items() if _plain(theirs.get(k)) != _plain(v)}
+    if diff:
+        raise ValueError(f"config key 'init_from' = {str(path)!r}: its network differs from this run's "
+                         + ", ".join(f"{k}: {a!r} there, {b!r} here" for k, (a, b) in diff.items()))
+    inits = {i.name: torch.from_numpy(numpy_helper.to_array(i).copy()) for i in onnx.load(str(pol.onnx_path)).graph.initializer}
+    net = QNetwork(**net_kwargs)
+    want = net.state_dict()
+    try:
+        net.load_state_dict({k: inits[k] for k in want}, strict=True)
+    except (KeyError, RuntimeError) as exc:
+        raise ValueError(f"config key 'init_from' = {str(path)!r}: its ONNX file lacks or reshapes a weight ({exc})") from None
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 256, size=(8, *net_kwargs["obs_shape"]), dtype=np.uint8)
+    n_tel = len(net_kwargs.get("telemetry_scale", ()))
+    tel = rng.uniform(-0.3, 3.0, size=(8, n_tel)).astype(np.float32)
+    obs = {FRAMES_KEY: frames, TELEMETRY_KEY: tel} if n_tel else frames
+    with torch.no_grad():
+        ours = net(*(torch.from_numpy(frames),) + ((torch.from_numpy(tel),) if n_tel else ())).numpy()
+    ref = pol.q_values_batch(obs)
+    err = float(np.max(np.abs(ours - ref)))
+    if not err <= 1e-4:
+        raise ValueError(f"config key 'init_from' = {str(path)!r}: the weights read back give Q-values "
+                         f"{err:.2g} from the ONNX file's own (expected < 1e-4)")
+    return net.state_dict()
 
 
 def _plain(v: Any) -> Any:

@@ -162,7 +162,8 @@ class TrainConfig:
         if self.obs_layout != "auto" and self.obs_layout not in OBS_LAYOUTS:
             raise bad("obs_layout", f"must be 'auto' or one of {OBS_LAYOUTS}")
         if self.init_from and not Path(self.init_from).is_file():
-            raise bad("init_from", "no such checkpoint file (a run's best.pt, cand_<step>.pt, final.pt or checkpoint.pt)")
+            raise bad("init_from", "no such checkpoint file (a run's best.pt, cand_<step>.pt, final.pt or checkpoint.pt, "
+                                  "or a policy card's .json)")
         for key in ("train_distribution", "eval_distribution"):
             if not getattr(self, key):
                 continue
