@@ -85,3 +85,20 @@ def test_the_robust_rounds_stages_change_only_what_their_comments_say():
     round2 = load_config(ROOT / "configs" / "robust_hard_round2.toml")
     changed = {k for k in vars(hard) if getattr(hard, k) != getattr(round2, k)}
     assert changed == {"max_train_minutes"} and round2.max_train_minutes == 15.0, changed
+    hard3 = load_config(ROOT / "configs" / "robust_hard3.toml")
+    changed = {k for k in vars(round2) if getattr(round2, k) != getattr(hard3, k)}
+    assert changed == {"train_distribution"} and hard3.train_distribution == "robust_hard3", changed
+
+
+def test_robust_hard3_differs_from_robust_hard_only_where_its_comments_say():
+    """configs/distributions/robust_hard3.toml: robust_hard with checker 5 / 10, tiles 1 / 10, wind to 2.0 m/s and
+    gusts to 0.6 m/s, so the gusty-1.5 condition (1.5 m/s, 0.4) lies inside both ranges; nothing else moves."""
+    import dataclasses
+
+    from mavland.train_distribution import load_distribution
+
+    a, b = load_distribution("robust_hard"), load_distribution("robust_hard3")
+    diff = {f.name for f in dataclasses.fields(a) if f.compare and getattr(a, f.name) != getattr(b, f.name)}
+    assert diff == {"name", "description", "wind_speed_mps", "gust_std_mps", "ground_texture"}, diff
+    assert b.wind_speed_mps == (0.0, 2.0) and b.gust_std_mps == (0.1, 0.6)
+    assert b.ground_texture.count("checker") == 5 and b.ground_texture.count("tiles") == 1 and len(b.ground_texture) == 10
