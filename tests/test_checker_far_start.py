@@ -1,0 +1,26 @@
+"""tools/checker_far_start.py draws the shipped robust card's own first frame of one far start, noise ground
+beside checker ground: the same start (the marker at the same pixels), different grounds."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tools"))
+from checker_far_start import main  # noqa: E402
+
+
+def test_the_figure_shows_one_start_on_two_grounds(tmp_path, capsys):
+    png = tmp_path / "f.png"
+    assert main(["--card", str(ROOT / "policies" / "ddqn_robust.json"), "--seed", "19320", "--png", str(png)]) == 0
+    img = cv2.imread(str(png), cv2.IMREAD_GRAYSCALE)
+    assert img.shape == (288, 2 * 288 + 12)  # two 48 px frames at 6x and the separator
+    noise, checker = img[:, :288].astype(float), img[:, 300:].astype(float)
+    assert checker.std() > 1.5 * noise.std()  # the 0.5 m squares, not the noise ground
+    assert "m from the marker" in capsys.readouterr().out
+    assert main(["--card", str(ROOT / "policies" / "ddqn_robust.json"), "--distance-min", "9", "--png", str(png)]) == 2
+    assert np.all(img[:, 288:300] == 255)

@@ -1,0 +1,63 @@
+"""What the robust card sees at a far start on the checker ground (PNG out): the policy's own 48 px grey frame
+at the start of one episode on the noise ground and on the checker ground, same start, upscaled 6x.
+
+    python tools/checker_far_start.py --seed 19320 --distance-min 1.1 --png docs/figures/checker_far_start.png
+
+The start is the first episode of `randomized` (report-free: `--seed` is a development seed) whose start lies at
+least --distance-min m from the marker; the checker's squares are 0.5 m, the marker's own side.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from mavland.landing_env import LandingEnv, LandingEnvConfig
+from mavland.policy_runtime import OnnxPolicy
+from mavland.seeds import report_seed
+
+
+def frame(card: OnnxPolicy, texture: str, seed: int) -> tuple[np.ndarray, float]:
+    base = LandingEnvConfig.randomized(grayscale=True, resolution_px=card.obs_shape[-1], telemetry=list(card.telemetry_fields))
+    world = dataclasses.replace(base.world, ground=dataclasses.replace(base.world.ground, texture=texture))
+    env = LandingEnv(dataclasses.replace(base, world=world))
+    obs, info = env.reset(seed=seed)
+    frames = obs["frames"] if isinstance(obs, dict) else obs
+    env.close()
+    return np.asarray(frames)[-1], float(math.hypot(*info["start_offset_ne_m"]))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--card", default="policies/ddqn_robust.json")
+    ap.add_argument("--seed", type=int, default=19320)
+    ap.add_argument("--distance-min", type=float, default=1.1)
+    ap.add_argument("--png", type=Path, required=True)
+    a = ap.parse_args(argv)
+    card = OnnxPolicy(a.card)
+    for i in range(200):
+        s = report_seed(a.seed, i)
+        img_noise, r = frame(card, "noise", s)
+        if r >= a.distance_min:
+            break
+    else:
+        print(f"checker_far_start: no start >= {a.distance_min} m in 200 episodes", file=sys.stderr)
+        return 2
+    img_checker, _ = frame(card, "checker", s)
+    up = [cv2.resize(im, None, fx=6, fy=6, interpolation=cv2.INTER_NEAREST) for im in (img_noise, img_checker)]
+    sep = np.full((up[0].shape[0], 12), 255, np.uint8)
+    out = np.hstack([up[0], sep, up[1]])
+    a.png.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(a.png), out)
+    print(f"episode {i} of seed {a.seed}: start {r:.2f} m from the marker; noise | checker -> {a.png}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
