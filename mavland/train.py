@@ -127,13 +127,16 @@ def load_init_weights(path: str | Path, net_kwargs: dict[str, Any]) -> dict[str,
         weights = ck["online"]
     except (OSError, KeyError, TypeError, RuntimeError, EOFError, pickle.UnpicklingError) as exc:
         raise ValueError(f"config key 'init_from' = {str(path)!r}: not a readable mavland checkpoint ({exc})") from None
-    theirs = ck.get("net_kwargs")
-    if theirs is not None:
-        diff = {k: (theirs.get(k), v) for k, v in net_kwargs.items() if _plain(theirs.get(k)) != _plain(v)}
-        if diff:
-            raise ValueError(f"config key 'init_from' = {str(path)!r}: its network differs from this run's "
-                             + ", ".join(f"{k}: {a!r} there, {b!r} here" for k, (a, b) in diff.items()))
+    if ck.get("net_kwargs") is not None:
+        _refuse_another_network(path, ck["net_kwargs"], net_kwargs)
     return weights
+
+
+def _refuse_another_network(path: str | Path, theirs: dict[str, Any], net_kwargs: dict[str, Any]) -> None:
+    diff = {k: (theirs.get(k), v) for k, v in net_kwargs.items() if _plain(theirs.get(k)) != _plain(v)}
+    if diff:
+        raise ValueError(f"config key 'init_from' = {str(path)!r}: its network differs from this run's "
+                         + ", ".join(f"{k}: {a!r} there, {b!r} here" for k, (a, b) in diff.items()))
 
 
 def card_net_kwargs(card: dict[str, Any]) -> dict[str, Any]:
@@ -163,10 +166,7 @@ def card_weights(path: str | Path, net_kwargs: dict[str, Any]) -> dict[str, Any]
         theirs = card_net_kwargs(pol.card)
     except (PolicyCardError, KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"config key 'init_from' = {str(path)!r}: not a usable policy card ({exc})") from None
-    diff = {k: (theirs.get(k), v) for k, v in net_kwargs.items() if _plain(theirs.get(k)) != _plain(v)}
-    if diff:
-        raise ValueError(f"config key 'init_from' = {str(path)!r}: its network differs from this run's "
-                         + ", ".join(f"{k}: {a!r} there, {b!r} here" for k, (a, b) in diff.items()))
+    _refuse_another_network(path, theirs, net_kwargs)
     inits = {i.name: torch.from_numpy(numpy_helper.to_array(i).copy()) for i in onnx.load(str(pol.onnx_path)).graph.initializer}
     net = QNetwork(**net_kwargs)
     want = net.state_dict()

@@ -18,13 +18,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from mavland.evaluate import config_for_policy
 from mavland.landing_env import LandingEnv, LandingEnvConfig
 from mavland.policy_runtime import OnnxPolicy
 from mavland.seeds import report_seed
 
 
 def frame(card: OnnxPolicy, texture: str, seed: int) -> tuple[np.ndarray, float]:
-    base = LandingEnvConfig.randomized(grayscale=True, resolution_px=card.obs_shape[-1], telemetry=list(card.telemetry_fields))
+    base = config_for_policy(LandingEnvConfig.randomized(), card.observation_spec)
     world = dataclasses.replace(base.world, ground=dataclasses.replace(base.world.ground, texture=texture))
     env = LandingEnv(dataclasses.replace(base, world=world))
     obs, info = env.reset(seed=seed)
