@@ -32,7 +32,7 @@ from mavland.seeds import CARD_REPORT_EPISODES, CARD_REPORT_SEED, DEVELOPMENT_SE
 from mavland.seeds import describe as describe_seeds
 from mavsim.atomic import atomic_write_text
 
-__all__ = ["OPSET", "export_onnx", "build_card", "export_policy", "env_config_from_train_config"]
+__all__ = ["OPSET", "export_onnx", "build_card", "export_policy", "env_config_from_train_config", "card_lineage"]
 
 OPSET = 17
 INPUT_NAME = "obs"
@@ -101,8 +101,8 @@ def training_stages(checkpoint: str | Path, ckpt: dict[str, Any]) -> list[dict[s
                        "global_step": cur.get("global_step"), "train_wall_s": cur.get("train_wall_s")})
         seen.add(str(Path(path).resolve()))
         nxt = cfg.get("init_from")
-        if nxt and str(nxt).endswith(".json"):  # fine-tuned from a shipped card: its own lineage, as it recorded it
-            stages.extend(_card_stages(nxt))
+        if nxt and str(nxt).endswith(".json"):  # fine-tuned from a shipped card: its lineage as the trainer read it
+            stages.extend(cur.get("init_card") or card_lineage(nxt))  # (the file at that path may be newer now)
             break
         if nxt and str(Path(nxt).resolve()) in seen:
             stages.append({"checkpoint": str(nxt), "error": "init_from cycle"})
@@ -111,9 +111,10 @@ def training_stages(checkpoint: str | Path, ckpt: dict[str, Any]) -> list[dict[s
     return stages
 
 
-def _card_stages(card_path: str | Path) -> list[dict[str, Any]]:
+def card_lineage(card_path: str | Path) -> list[dict[str, Any]]:
     """A policy card's stage (its ONNX file's sha256) then the stages its `training.stages` lists; one entry with
-    `"missing": true` or the error when the card is not here or not readable."""
+    `"missing": true` or the error when the card is not here or not readable. The trainer records it when a
+    run starts from a card (`init_card` in its checkpoints), since a card's path is rewritten by the next export."""
     try:
         with open(card_path, encoding="utf-8") as fh:
             card = json.load(fh)

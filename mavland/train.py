@@ -340,8 +340,13 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
     if telemetry_fields:
         net_kwargs["telemetry_scale"] = tuple(TELEMETRY_FIELDS[f][0] for f in telemetry_fields)
     online = QNetwork(**net_kwargs)
+    init_card = None  # a card's identity and lineage as read now: its path is rewritten by the next export
     if cfg.init_from and not resume:  # fine-tuning: start from another run's weights (docs/TRAINING.md)
         online.load_state_dict(load_init_weights(cfg.init_from, net_kwargs))
+        if cfg.init_from.endswith(".json"):
+            from mavland.export import card_lineage
+
+            init_card = card_lineage(cfg.init_from)
     target = QNetwork(**net_kwargs)
     target.load_state_dict(online.state_dict())
     for p in target.parameters():
@@ -357,7 +362,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
     state: dict[str, Any] = {
         "global_step": 0, "episodes": 0, "updates": 0, "train_wall_s": 0.0,
         "best_score": None, "candidates": [], "recent_success": [], "recent_return": [], "stopped_early": False,
-        "periodic_evals": 0, "confirms": 0, "eval_s_per_episode": None,
+        "periodic_evals": 0, "confirms": 0, "eval_s_per_episode": None, "init_card": init_card,
     }
     saved_t = 0  # replay slots below this are on disk as chunks
     if resume:
@@ -412,7 +417,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
         atomic_torch_save(
             {"online": online.state_dict(), "net_kwargs": net_kwargs, "config": cfg.to_dict(), "seed": cfg.seed,
              "global_step": state["global_step"], "git_sha": git_sha(), "train_wall_s": state["train_wall_s"],
-             **(extra or {})},
+             "init_card": state.get("init_card"), **(extra or {})},
             path,
         )
 

@@ -49,13 +49,36 @@ def _fly(weights: Path, envs, seeds: list[int]) -> dict:
     from mavland.metrics import wilson_interval
     from mavland.train import evaluate_greedy
 
-    pol = load_checkpoint_policy(weights)
+    if weights.suffix == ".json":  # a stage that started from a shipped card (init_from = policies/<name>.json)
+        from mavland.policy_runtime import OnnxPolicy
+
+        pol = OnnxPolicy(weights)
+        pol.meta = {"card": pol.card.get("name"), "onnx_sha256": pol.card["onnx"]["sha256"]}
+    else:
+        pol = load_checkpoint_policy(weights)
     ev = evaluate_greedy(pol.q_values_batch, envs, seeds)
     n = len(seeds)
     k = round(ev["success_rate"] * n)
     lo, hi = wilson_interval(k, n)
     return {"meta": pol.meta, "weights": str(weights), "successes": k, "episodes": n, "success_rate": ev["success_rate"],
             "wilson95": [lo, hi], "touchdown_error_median_m": ev["touchdown_error_median_m"]}
+
+
+def _init_weights(run_dir: Path, init_from: str) -> Path:
+    """A stage's init_from, refused when it names a card that is no longer the one the stage started from (the
+    next export rewrites a card's path; the trainer recorded the card it read in `init_card`)."""
+    p = Path(init_from)
+    if p.suffix == ".json":
+        import torch
+
+        rec = (torch.load(run_dir / "best.pt", map_location="cpu", weights_only=False).get("init_card") or [{}])[0]
+        from mavland.policy_runtime import OnnxPolicy
+
+        now = OnnxPolicy(p).card["onnx"]["sha256"]
+        if rec.get("onnx_sha256") != now:
+            raise SystemExit(f"{run_dir}: init_from {init_from} is now a card with ONNX sha256 {now[:8]}..., not the "
+                             f"{str(rec.get('onnx_sha256'))[:8]}... the stage started from (git show it from history)")
+    return p
 
 
 def _eval_envs(cfg, episodes: int) -> list:
@@ -92,7 +115,7 @@ def curve(run_dir: Path, seed: int, episodes: int, init_point: bool = False) -> 
     flown_on = cfg.eval_distribution or cfg.eval_preset
     points = []
     if init_point:  # the stage's starting weights, before its first step: 0 min, step 0
-        points.append(_point(run_dir, _fly(Path(cfg.init_from), envs, seeds), 0, 0.0, flown_on))
+        points.append(_point(run_dir, _fly(_init_weights(run_dir, cfg.init_from), envs, seeds), 0, 0.0, flown_on))
     for p in _snapshots(run_dir):
         f = _fly(p, envs, seeds)
         points.append(_point(run_dir, f, f["meta"]["global_step"], f["meta"]["train_wall_s"], flown_on))
@@ -126,7 +149,8 @@ def chain_curve(run_dirs: list[Path], seed: int, episodes: int) -> list[dict]:
     envs = _eval_envs(cfgs[0], episodes)
     seeds = [report_seed(seed, i) for i in range(episodes)]
     flown_on = cfgs[0].eval_distribution or cfgs[0].eval_preset
-    points = [_point(run_dirs[0], _fly(Path(cfgs[0].init_from), envs, seeds), 0, 0.0, flown_on) | {"stage": "init_from"}]
+    start = _fly(_init_weights(run_dirs[0], cfgs[0].init_from), envs, seeds)
+    points = [_point(run_dirs[0], start, 0, 0.0, flown_on) | {"stage": "init_from"}]
     offset = 0.0
     for r, wall in zip(run_dirs, walls):
         for p in _snapshots(r):
