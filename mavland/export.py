@@ -27,12 +27,12 @@ import torch
 
 from mavland.agent import QNetwork, read_checkpoint
 from mavland.observation import FRAMES_KEY, TELEMETRY_KEY
-from mavland.policy_runtime import CARD_FORMAT, CARD_VERSION, OnnxPolicy, sha256_file
+from mavland.policy_runtime import CARD_FORMAT, CARD_VERSION, OnnxPolicy, card_lineage, sha256_file
 from mavland.seeds import CARD_REPORT_EPISODES, CARD_REPORT_SEED, DEVELOPMENT_SEEDS
 from mavland.seeds import describe as describe_seeds
 from mavsim.atomic import atomic_write_text
 
-__all__ = ["OPSET", "export_onnx", "build_card", "export_policy", "env_config_from_train_config", "card_lineage"]
+__all__ = ["OPSET", "export_onnx", "build_card", "export_policy", "env_config_from_train_config"]
 
 OPSET = 17
 INPUT_NAME = "obs"
@@ -102,29 +102,13 @@ def training_stages(checkpoint: str | Path, ckpt: dict[str, Any]) -> list[dict[s
         seen.add(str(Path(path).resolve()))
         nxt = cfg.get("init_from")
         if nxt and str(nxt).endswith(".json"):  # fine-tuned from a shipped card: its lineage as the trainer read it
-            stages.extend(cur.get("init_card") or card_lineage(nxt))  # (the file at that path may be newer now)
+            stages.extend((cur.get("init_card") or card_lineage(nxt))[: MAX_TRAINING_STAGES - len(stages)])  # (the file may be newer now)
             break
         if nxt and str(Path(nxt).resolve()) in seen:
             stages.append({"checkpoint": str(nxt), "error": "init_from cycle"})
             break
         path, cur = (nxt or None), None
     return stages
-
-
-def card_lineage(card_path: str | Path) -> list[dict[str, Any]]:
-    """A policy card's stage (its ONNX file's sha256) then the stages its `training.stages` lists; one entry with
-    `"missing": true` or the error when the card is not here or not readable. The trainer records it when a
-    run starts from a card (`init_card` in its checkpoints), since a card's path is rewritten by the next export."""
-    try:
-        with open(card_path, encoding="utf-8") as fh:
-            card = json.load(fh)
-        first = {"checkpoint": str(card_path), "card": card["name"], "onnx_sha256": card["onnx"]["sha256"]}
-        rest = list(card["training"]["stages"])
-    except FileNotFoundError:
-        return [{"checkpoint": str(card_path), "missing": True}]
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        return [{"checkpoint": str(card_path), "error": f"not a readable policy card ({exc!r})"}]
-    return [first, *rest][:MAX_TRAINING_STAGES]
 
 
 def build_card(ckpt: dict[str, Any], onnx_path: Path, evals: dict[str, Any] | None, name: str,

@@ -30,7 +30,8 @@ import numpy as np
 
 from mavland.observation import FRAMES_KEY, TELEMETRY_KEY, ObservationSpec, split_observation
 
-__all__ = ["OnnxPolicy", "PolicyCardError", "CARD_FORMAT", "CARD_VERSION", "TASK_ALTITUDE_KEYS", "load_policy", "sha256_file"]
+__all__ = ["OnnxPolicy", "PolicyCardError", "CARD_FORMAT", "CARD_VERSION", "TASK_ALTITUDE_KEYS", "card_lineage", "load_policy",
+           "sha256_file"]
 
 CARD_FORMAT = "mavland-policy-card"
 CARD_VERSION = 1
@@ -47,6 +48,22 @@ def sha256_file(path: str | Path) -> str:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+def card_lineage(card_path: str | Path) -> list[dict[str, Any]]:
+    """A policy card's stage (its ONNX file's sha256) then the stages its `training.stages` lists; one entry with
+    `"missing": true` or the error when the card is not here or not readable. The trainer records it when a
+    run starts from a card (`init_card` in its checkpoints), since a card's path is rewritten by the next export."""
+    try:
+        with open(card_path, encoding="utf-8") as fh:
+            card = json.load(fh)
+        first = {"checkpoint": str(card_path), "card": card["name"], "onnx_sha256": card["onnx"]["sha256"]}
+        rest = list(card["training"]["stages"])
+    except FileNotFoundError:
+        return [{"checkpoint": str(card_path), "missing": True}]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        return [{"checkpoint": str(card_path), "error": f"not a readable policy card ({exc!r})"}]
+    return [first, *rest]
 
 
 class OnnxPolicy:

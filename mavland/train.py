@@ -344,7 +344,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
     if cfg.init_from and not resume:  # fine-tuning: start from another run's weights (docs/TRAINING.md)
         online.load_state_dict(load_init_weights(cfg.init_from, net_kwargs))
         if cfg.init_from.endswith(".json"):
-            from mavland.export import card_lineage
+            from mavland.policy_runtime import card_lineage
 
             init_card = card_lineage(cfg.init_from)
     target = QNetwork(**net_kwargs)
