@@ -71,7 +71,8 @@ def _init_weights(run_dir: Path, init_from: str) -> Path:
     if p.suffix == ".json":
         import torch
 
-        rec = (torch.load(run_dir / "best.pt", map_location="cpu", weights_only=False).get("init_card") or [{}])[0]
+        saved = [q for q in (run_dir / "best.pt", *_snapshots(run_dir)) if q.is_file()][0]  # every one records it
+        rec = (torch.load(saved, map_location="cpu", weights_only=False).get("init_card") or [{}])[0]
         from mavland.policy_runtime import OnnxPolicy
 
         now = OnnxPolicy(p).card["onnx"]["sha256"]
