@@ -145,6 +145,10 @@ class LandingEnvConfig:
     # random starts: marker corners at least this far inside the image, in pixels of a
     # START_MARGIN_REFERENCE_PX-wide image (scaled with the resolution: the same starts at every resolution)
     start_margin_px: float = 4.0
+    # random starts only: at least this far (horizontally, m) from the marker centre; 0 = the whole view cone.
+    # Rejection inside the view cone, so the far starts keep the cone's shape (issue 20: the far starts a
+    # uniform cone draws rarely are where the checker ground's failures are)
+    start_offset_min_m: float = 0.0
     settle_s: float = 0.5  # hover this long at the start before the first observation
     # actions
     speed_mps: float = A.SPEED_MPS
@@ -197,6 +201,11 @@ class LandingEnvConfig:
         if self.start_yaw_deg is not None:
             _num("start_yaw_deg", self.start_yaw_deg)
         _num("start_margin_px", self.start_margin_px, lo=0.0)
+        _num("start_offset_min_m", self.start_offset_min_m, lo=0.0, hi=50.0)
+        if self.start_offset_min_m > 0 and self.start_offset_ne_m is not None:
+            raise ConfigError(
+                f"landing_env.start_offset_min_m = {self.start_offset_min_m}: applies to random starts only, "
+                f"but start_offset_ne_m is fixed at {self.start_offset_ne_m}; set one of the two")
         _num("settle_s", self.settle_s, lo=0.0)
         _num("speed_mps", self.speed_mps, lo=0.0, lo_open=True, hi=3.0)
         _num("descent_mps", self.descent_mps, lo=0.0, hi=1.0)
@@ -563,8 +572,11 @@ class LandingEnv(gym.Env):
         w, h = cam.width_px, cam.height_px
         # the margin is an angle, not a pixel count: the same starts at every policy resolution
         mg = self.config.start_margin_px * w / START_MARGIN_REFERENCE_PX
+        d_min = self.config.start_offset_min_m
         for _ in range(_MAX_SPAWN_TRIES):
             n, e = (float(v) for v in self.np_random.uniform(-reach, reach, 2))
+            if math.hypot(n, e) < d_min:
+                continue
             pos = (self._marker_ne[0] + n, self._marker_ne[1] + e, -alt)
             uv = r.marker_corners_px(pos, q)
             if (uv[:, 0].min() >= -0.5 + mg and uv[:, 0].max() <= w - 0.5 - mg
@@ -572,7 +584,8 @@ class LandingEnv(gym.Env):
                 return (n, e)
         raise ConfigError(
             f"landing_env.start_altitude_m = {alt}: the marker never fits in view with margin "
-            f"{self.config.start_margin_px} px (of {START_MARGIN_REFERENCE_PX}); start higher or lower start_margin_px"
+            f"{self.config.start_margin_px} px (of {START_MARGIN_REFERENCE_PX}) at least {d_min} m off "
+            "(start_offset_min_m); start higher, or lower start_margin_px or start_offset_min_m"
         )
 
 

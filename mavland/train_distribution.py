@@ -11,6 +11,7 @@ training config)::
     [start]
     altitude_m = [2.8, 2.8]             # uniform per episode (m above ground)
     offset_ne_m = "view-cone"           # "view-cone": uniform where the whole marker is in view; or [n, e]
+    offset_min_m = 0.0                  # view cone only: at least this far from the marker (m); 0 = all of it
     yaw_deg = "random"                  # "random": uniform in [-180, 180); or [low, high]
 
     [wind]
@@ -77,7 +78,7 @@ VIEW_CONE = "view-cone"
 RANDOM = "random"
 _TABLES: dict[str, set[str]] = {
     "distribution": {"name", "description", "base"},
-    "start": {"altitude_m", "offset_ne_m", "yaw_deg"},
+    "start": {"altitude_m", "offset_ne_m", "offset_min_m", "yaw_deg"},
     "wind": {"speed_mps", "gust_std_mps"},
     "image": {"probability", "noise_sigma", "motion_blur_px", "defocus_radius_px", "brightness_offset",
               "brightness_jitter", "contrast_gain", "contrast_jitter", "latency_frames"},
@@ -100,6 +101,7 @@ class TrainDistribution:
     base: str = "randomized"
     altitude_m: Range = (START_ALTITUDE_M, START_ALTITUDE_M)
     offset_ne_m: tuple[float, float] | None = None  # None = view cone
+    offset_min_m: float = 0.0  # view-cone starts at least this far from the marker
     yaw_deg: Range | None = None  # None = uniform over the circle
     wind_speed_mps: Range = (0.0, 0.0)
     gust_std_mps: Range = (0.0, 0.0)
@@ -254,6 +256,11 @@ def parse_distribution(data: dict[str, Any], src: str = "<distribution>", expect
         offset = tuple(num("start.offset_ne_m", x, -50.0, 50.0) for x in off)
     else:
         raise err("start.offset_ne_m", f"got {off!r}; \"{VIEW_CONE}\" or [north, east] in m")
+    offset_min = num("start.offset_min_m", start.get("offset_min_m", 0.0), 0.0, 50.0)
+    if offset_min > 0 and offset is not None:
+        raise err("start.offset_min_m", f"got {offset_min:g}; applies to view-cone starts only, but offset_ne_m is {off!r}")
+    if offset_min > 0 and base == "paper":
+        raise err("start.offset_min_m", f"got {offset_min:g}; the paper base starts at its fixed offset: use base = \"randomized\"")
     yaw = start.get("yaw_deg", RANDOM)
     yaw_r = None if yaw == RANDOM else rng_("start", "yaw_deg", (0.0, 0.0), -360.0, 360.0)
     if isinstance(yaw, str) and yaw != RANDOM:
@@ -278,7 +285,7 @@ def parse_distribution(data: dict[str, Any], src: str = "<distribution>", expect
     dist = TrainDistribution(
         name=name, description=desc, base=base,
         altitude_m=rng_("start", "altitude_m", (START_ALTITUDE_M, START_ALTITUDE_M), LAND_ALTITUDE_M, 50.0, lo_open=True),
-        offset_ne_m=offset, yaw_deg=yaw_r,
+        offset_ne_m=offset, offset_min_m=offset_min, yaw_deg=yaw_r,
         wind_speed_mps=rng_("wind", "speed_mps", (0.0, 0.0), 0.0, MAX_WIND_SPEED_MPS),
         gust_std_mps=rng_("wind", "gust_std_mps", (0.0, 0.0), 0.0, MAX_GUST_STD_MPS),
         image_probability=num("image.probability", image.get("probability", 1.0), 0.0, 1.0),
@@ -308,6 +315,16 @@ def parse_distribution(data: dict[str, Any], src: str = "<distribution>", expect
                     _base_config(dist, m, y, g, {})
     except (ValueError, TypeError) as exc:
         raise err("marker", str(exc)) from None
+    if dist.offset_min_m > 0:  # far starts must exist at the lowest altitude with the largest marker
+        from mavland.landing_env import LandingEnv
+
+        env = LandingEnv(_base_config(dist, max(dist.marker_size_m), dist.marker_yaw_deg[0], dist.ground_texture[0], {}))
+        try:
+            env.reset(seed=0, options={"start_altitude_m": dist.altitude_m[0]})
+        except ValueError as exc:
+            raise err("start.offset_min_m", str(exc)) from None
+        finally:
+            env.close()
     return dist
 
 
@@ -323,6 +340,8 @@ def _base_config(dist: TrainDistribution, size_m: float, yaw_deg: float, texture
     kw: dict[str, Any] = {"world": world}
     if dist.offset_ne_m is not None:
         kw["start_offset_ne_m"] = dist.offset_ne_m
+    if dist.offset_min_m > 0:
+        kw["start_offset_min_m"] = dist.offset_min_m
     return cfg.replace(**kw)
 
 

@@ -243,6 +243,12 @@ def test_config_validation_names_field():
         LandingEnvConfig(start_altitude_m=0.5, land_altitude_m=0.6)
     with pytest.raises(ConfigError, match="wind_speed_range_mps"):
         LandingEnvConfig(wind_speed_range_mps=(1.0, 0.5))
+    with pytest.raises(ConfigError, match="start_offset_min_m.*random starts only"):
+        LandingEnvConfig.paper().replace(start_offset_min_m=0.5)  # a fixed start cannot also be far
+    with pytest.raises(ConfigError, match="start_offset_min_m"):
+        LandingEnvConfig.randomized().replace(start_offset_min_m=float("nan"))
+    with pytest.raises(ConfigError, match=r"start_offset_min_m\); start higher"):
+        LandingEnv(LandingEnvConfig.randomized().replace(start_offset_min_m=5.0)).reset(seed=0)  # none fits in view
     with pytest.raises(ValueError, match="not both"):
         LandingEnv(LandingEnvConfig.paper(), preset="randomized")
     r = LandingEnvConfig.randomized()

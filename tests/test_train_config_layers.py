@@ -88,6 +88,10 @@ def test_the_robust_rounds_stages_change_only_what_their_comments_say():
     hard3 = load_config(ROOT / "configs" / "robust_hard3.toml")
     changed = {k for k in vars(round2) if getattr(round2, k) != getattr(hard3, k)}
     assert changed == {"train_distribution"} and hard3.train_distribution == "robust_hard3", changed
+    for far in ("robust_far", "robust_far_checker"):  # the tenth session's hard stages: round two's on another file
+        cfg = load_config(ROOT / "configs" / f"{far}.toml")
+        changed = {k for k in vars(round2) if getattr(round2, k) != getattr(cfg, k)}
+        assert changed == {"train_distribution"} and cfg.train_distribution == far, (far, changed)
 
 
 def test_robust_hard3_differs_from_robust_hard_only_where_its_comments_say():
@@ -102,3 +106,20 @@ def test_robust_hard3_differs_from_robust_hard_only_where_its_comments_say():
     assert diff == {"name", "description", "wind_speed_mps", "gust_std_mps", "ground_texture"}, diff
     assert b.wind_speed_mps == (0.0, 2.0) and b.gust_std_mps == (0.1, 0.6)
     assert b.ground_texture.count("checker") == 5 and b.ground_texture.count("tiles") == 1 and len(b.ground_texture) == 10
+
+
+def test_the_far_start_distributions_differ_from_robust_hard3_only_where_their_comments_say():
+    """configs/distributions/robust_far*.toml: robust_hard3 with every start >= 0.8 m off the marker from 2.5-3.5 m;
+    robust_far_checker also puts the checker ground in 10 of 15 episodes (every other ground once)."""
+    import dataclasses
+
+    from mavland.train_distribution import load_distribution
+
+    h3 = load_distribution("robust_hard3")
+    for name, extra in (("robust_far", set()), ("robust_far_checker", {"ground_texture"})):
+        d = load_distribution(name)
+        diff = {f.name for f in dataclasses.fields(h3) if f.compare and getattr(h3, f.name) != getattr(d, f.name)}
+        assert diff == {"name", "description", "altitude_m", "offset_min_m"} | extra, (name, diff)
+        assert d.offset_min_m == 0.8 and d.altitude_m == (2.5, 3.5) and d.offset_ne_m is None
+    fc = load_distribution("robust_far_checker").ground_texture
+    assert fc.count("checker") == 10 and len(fc) == 15 and set(fc) == set(h3.ground_texture)

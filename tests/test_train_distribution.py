@@ -60,6 +60,9 @@ def test_every_randomization_is_drawn_per_episode_from_the_reset_seed():
     ({"wind": {"speed_mps": [0.0, 99.0]}}, "wind.speed_mps"),
     ({"start": {"altitude_m": [0.1, 3.0]}}, "start.altitude_m"),
     ({"start": {"offset_ne_m": "sideways"}}, "start.offset_ne_m"),
+    ({"start": {"offset_min_m": -1.0}}, "start.offset_min_m"),
+    ({"start": {"offset_min_m": 0.5, "offset_ne_m": [0.5, 0.3]}}, "start.offset_min_m"),
+    ({"start": {"offset_min_m": 3.0, "altitude_m": [2.0, 3.0]}}, "start.offset_min_m"),  # no start that far fits in view
     ({"image": {"noise_sigma": [0, float("nan")]}}, "image.noise_sigma"),
     ({"image": {"latency_frames": [0, 1.5]}}, "image.latency_frames"),
     ({"image": {"probability": 2}}, "image.probability"),
@@ -118,3 +121,27 @@ def test_every_shipped_distribution_loads_and_a_repeated_choice_is_drawn_that_mu
     share = {g: grounds.count(g) / len(grounds) for g in set(grounds)}
     assert abs(share["checker"] - 0.4) < 0.03 and abs(share["tiles"] - 0.2) < 0.03
     assert abs(share["plain"] - 0.1) < 0.02
+
+
+def test_a_minimum_start_offset_draws_only_far_starts_inside_the_view_cone():
+    """start.offset_min_m: every view-cone start at least that far off the marker, and still one whose whole
+    marker is in view (rejection inside the cone, not a ring outside it); an episode still depends on its seed."""
+    import math
+
+    doc = {**HEAD, "start": {"altitude_m": [2.8, 2.8], "offset_min_m": 1.0}}
+    env = DistributionEnv(parse_distribution(doc, "t.toml"), OBS)
+    near = DistributionEnv(parse_distribution({**HEAD, "start": {"altitude_m": [2.8, 2.8]}}, "t.toml"), OBS)
+    far_d, near_d = [], []
+    for seed in range(60):
+        _, info = env.reset(seed=seed)
+        far_d.append(math.hypot(*info["start_offset_ne_m"]))
+        uv = env.renderer.marker_corners_px(env.state.pos_ned_m, env.state.quat_wxyz)
+        w = env.config.resolution_px
+        assert uv.min() >= -0.5 and uv.max() <= w - 0.5, (seed, uv)  # the whole marker in view
+        _, info = near.reset(seed=seed)
+        near_d.append(math.hypot(*info["start_offset_ne_m"]))
+    assert min(far_d) >= 1.0 and max(far_d) > 1.4
+    assert min(near_d) < 0.5 and sum(d >= 1.0 for d in near_d) < 30  # the whole cone draws mostly nearer starts
+    _, again = env.reset(seed=7)
+    _, first = DistributionEnv(parse_distribution(doc, "t.toml"), OBS).reset(seed=7)
+    assert np.allclose(again["start_offset_ne_m"], first["start_offset_ne_m"])
