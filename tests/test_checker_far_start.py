@@ -13,6 +13,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tools"))
 from checker_far_start import main  # noqa: E402
 
+from mavland.task import OUTCOMES  # noqa: E402
+
 
 def test_the_figure_shows_one_start_on_two_grounds(tmp_path, capsys):
     png = tmp_path / "f.png"
@@ -24,3 +26,22 @@ def test_the_figure_shows_one_start_on_two_grounds(tmp_path, capsys):
     assert "m from the marker" in capsys.readouterr().out
     assert main(["--card", str(ROOT / "policies" / "ddqn_robust.json"), "--distance-min", "9", "--png", str(png)]) == 2
     assert np.all(img[:, 288:300] == 255)
+
+
+def test_fly_flies_the_same_start_on_both_grounds(tmp_path):
+    import json
+
+    png, out = tmp_path / "f.png", tmp_path / "fly.json"
+    card = ROOT / "policies" / "ddqn_robust.json"
+    assert main(["--card", str(card), "--seed", "19320", "--png", str(png), "--fly", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    noise, checker = doc["flights"]
+    assert (noise["ground"], checker["ground"]) == ("noise", "checker") and doc["start_distance_m"] >= 1.1
+    assert noise["distance_every_10_m"][0] == checker["distance_every_10_m"][0]  # one start, two grounds
+    assert abs(noise["distance_every_10_m"][0] - doc["start_distance_m"]) < 0.05  # (after the settle hover)
+    for f in (noise, checker):
+        assert f["outcome"] in OUTCOMES
+        assert len(f["actions"]) == f["decisions"] and set(f["actions"]) <= set(range(9))
+        assert len(f["distance_every_10_m"]) == 1 + f["decisions"] // 10
+        if f["outcome"] == "landed":
+            assert f["distance_every_10_m"][-1] < 0.3 and f["final_altitude_m"] < 0.3
