@@ -58,6 +58,8 @@ __all__ = [
     "as_network_input",
     "load_checkpoint_policy",
     "read_checkpoint",
+    "upsample_first_conv",
+    "UPSAMPLED_SIZES",
     "ReplayBuffer",
     "ReplaySamples",
 ]
@@ -66,7 +68,12 @@ __all__ = [
 NET_SIZES: dict[str, tuple[tuple[int, int, int], tuple[int, int, int], tuple[int, int, int], int]] = {
     "small": ((16, 32, 32), (8, 4, 3), (4, 2, 1), 256),
     "nature": ((32, 64, 64), (8, 4, 3), (4, 2, 1), 512),
+    # "small" for twice its input resolution: the first layer's kernel and stride doubled, so every feature map
+    # after it has "small"'s size at twice the pixels, and a "small" network carries over (`upsample_first_conv`)
+    "small_x2": ((16, 32, 32), (16, 4, 3), (8, 2, 1), 256),
 }
+# size -> (the size it upsamples, the factor): `upsample_first_conv` turns the second's weights into the first's
+UPSAMPLED_SIZES: dict[str, tuple[str, int]] = {"small_x2": ("small", 2)}
 
 TELEMETRY_EMBED = 64  # units of the telemetry embedding layer
 
@@ -140,8 +147,12 @@ class QNetwork(nn.Module):
             c_in = c
         layers.append(nn.Flatten())
         self.trunk = nn.Sequential(*layers)
-        if min(self.preprocess.height, self.preprocess.width) < 36:
-            raise ValueError(f"obs_shape={tuple(obs_shape)}: images must be at least 36x36 px for the 8/4-4/2-3/1 conv trunk")
+        min_px = 1
+        for k, s in zip(reversed(kernels), reversed(strides)):
+            min_px = (min_px - 1) * s + k
+        if min(self.preprocess.height, self.preprocess.width) < min_px:
+            spec = "-".join(f"{k}/{s}" for k, s in zip(kernels, strides))
+            raise ValueError(f"obs_shape={tuple(obs_shape)}: images must be at least {min_px}x{min_px} px for the {spec} conv trunk")
         with torch.no_grad():
             dummy = torch.zeros(1, self.preprocess.out_channels, self.preprocess.height, self.preprocess.width)
             n_flat = int(self.trunk(dummy).shape[1])
@@ -175,6 +186,20 @@ class QNetwork(nn.Module):
 
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
+
+
+def upsample_first_conv(state: dict[str, torch.Tensor], factor: int) -> dict[str, torch.Tensor]:
+    """A network's state dict for the size that upsamples it by `factor` (UPSAMPLED_SIZES): each first-layer
+    kernel weight spread over factor x factor pixels at 1 / factor^2 each; every other tensor as it was. On a
+    frame whose factor x factor blocks average to the old network's frame, the new network gives the old one's
+    Q-values (a conv is linear in its input; tested), so training at the higher resolution starts from the old
+    policy and can learn what the finer pixels show."""
+    if factor < 1:
+        raise ValueError(f"factor={factor}: must be >= 1")
+    out = dict(state)
+    w = state["trunk.0.weight"]
+    out["trunk.0.weight"] = w.repeat_interleave(factor, dim=2).repeat_interleave(factor, dim=3) / float(factor * factor)
+    return out
 
 
 # ----------------------------------------------------------------------------------- 3. targets

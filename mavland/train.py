@@ -43,7 +43,16 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from mavland.agent import LinearSchedule, QNetwork, ReplayBuffer, as_network_input, gradient_step, make_optimizer
+from mavland.agent import (
+    UPSAMPLED_SIZES,
+    LinearSchedule,
+    QNetwork,
+    ReplayBuffer,
+    as_network_input,
+    gradient_step,
+    make_optimizer,
+    upsample_first_conv,
+)
 from mavland.metrics import is_success
 from mavland.observation import FRAMES_KEY, TELEMETRY_FIELDS, TELEMETRY_KEY, stack_observations
 from mavland.seeds import Purpose, reset_seed, run_seeds
@@ -118,18 +127,44 @@ def make_env(cfg: TrainConfig, preset: str, distribution: str = "", key: str = "
 def load_init_weights(path: str | Path, net_kwargs: dict[str, Any]) -> dict[str, Any]:
     """The online weights of checkpoint `path` (a run's best.pt / cand_*.pt / final.pt / checkpoint.pt, or a
     policy card's .json, see `card_weights`) for a network built with `net_kwargs`; ValueError naming the key
-    and the difference when it was built otherwise."""
+    and the difference when it was built otherwise. The one other network it accepts is the upsampling one
+    (`mavland.agent.UPSAMPLED_SIZES`: "small_x2" at twice the pixels of a "small" one, all else equal), whose
+    first layer is then `upsample_first_conv` of the old one's."""
     p = Path(path)
     if p.suffix == ".json":
-        return card_weights(p, net_kwargs)
-    try:
-        ck = torch.load(p, map_location="cpu", weights_only=False)
-        weights = ck["online"]
-    except (OSError, KeyError, TypeError, RuntimeError, EOFError, pickle.UnpicklingError) as exc:
-        raise ValueError(f"config key 'init_from' = {str(path)!r}: not a readable mavland checkpoint ({exc})") from None
-    if ck.get("net_kwargs") is not None:
-        _refuse_another_network(path, ck["net_kwargs"], net_kwargs)
+        theirs, weights = card_weights(p)
+    else:
+        try:
+            ck = torch.load(p, map_location="cpu", weights_only=False)
+            weights = ck["online"]
+        except (OSError, KeyError, TypeError, RuntimeError, EOFError, pickle.UnpicklingError) as exc:
+            raise ValueError(f"config key 'init_from' = {str(path)!r}: not a readable mavland checkpoint ({exc})") from None
+        theirs = ck.get("net_kwargs")
+    if theirs is None:  # a checkpoint from before net_kwargs were recorded: load_state_dict judges it
+        return weights
+    factor = _upsampling_factor(theirs, net_kwargs)
+    if factor is not None:
+        log.info("init_from %s: its %s network at %s px, upsampled x%d to this run's %s at %s px (first layer spread "
+                 "over %dx%d pixels)", path, theirs["size"], theirs["obs_shape"][-1], factor, net_kwargs["size"],
+                 net_kwargs["obs_shape"][-1], factor, factor)
+        return upsample_first_conv(weights, factor)
+    _refuse_another_network(path, theirs, net_kwargs)
     return weights
+
+
+def _upsampling_factor(theirs: dict[str, Any], ours: dict[str, Any]) -> int | None:
+    """k when `ours` is UPSAMPLED_SIZES' upsampling of `theirs` by k at k x its pixels (all else equal), else None."""
+    small, k = UPSAMPLED_SIZES.get(str(ours.get("size")), (None, 0))
+    if small is None or theirs.get("size") != small:
+        return None
+    shape_t, shape_o = tuple(theirs["obs_shape"]), tuple(ours["obs_shape"])
+    layout = str(ours.get("obs_layout", "KHW"))
+    if len(shape_t) != len(layout) or len(shape_o) != len(layout):
+        return None
+    want = tuple(n * k if axis in "HW" else n for axis, n in zip(layout, shape_t))
+    rest = {key: v for key, v in ours.items() if key not in ("size", "obs_shape")}
+    same = all(_plain(theirs.get(key)) == _plain(v) for key, v in rest.items())
+    return k if shape_o == want and same else None
 
 
 def _refuse_another_network(path: str | Path, theirs: dict[str, Any], net_kwargs: dict[str, Any]) -> None:
@@ -150,12 +185,12 @@ def card_net_kwargs(card: dict[str, Any]) -> dict[str, Any]:
     return kw
 
 
-def card_weights(path: str | Path, net_kwargs: dict[str, Any]) -> dict[str, Any]:
-    """The weights of a shipped policy card (`policies/<name>.json` + its ONNX file) as the online network's
-    state dict, so a card can be fine-tuned without the run directory that trained it (run directories are not
-    kept; cards are). The ONNX initializers carry the state dict's names (`mavland.export.export_onnx`); the
-    card's network must equal this run's, every tensor must load (strict), and the rebuilt network must give
-    the ONNX file's own Q-values (onnxruntime) on a fixed random batch to 1e-4, else ValueError."""
+def card_weights(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A shipped policy card's network (`card_net_kwargs`) and its weights as that network's state dict
+    (`policies/<name>.json` + its ONNX file), so a card can be fine-tuned without the run directory that trained
+    it (run directories are not kept; cards are). The ONNX initializers carry the state dict's names
+    (`mavland.export.export_onnx`); every tensor must load (strict), and the rebuilt network must give the ONNX
+    file's own Q-values (onnxruntime) on a fixed random batch to 1e-4, else ValueError."""
     import onnx
     from onnx import numpy_helper
 
@@ -163,12 +198,11 @@ def card_weights(path: str | Path, net_kwargs: dict[str, Any]) -> dict[str, Any]
 
     try:
         pol = OnnxPolicy(path)
-        theirs = card_net_kwargs(pol.card)
+        net_kwargs = card_net_kwargs(pol.card)
+        net = QNetwork(**net_kwargs)
     except (PolicyCardError, KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"config key 'init_from' = {str(path)!r}: not a usable policy card ({exc})") from None
-    _refuse_another_network(path, theirs, net_kwargs)
     inits = {i.name: torch.from_numpy(numpy_helper.to_array(i).copy()) for i in onnx.load(str(pol.onnx_path)).graph.initializer}
-    net = QNetwork(**net_kwargs)
     want = net.state_dict()
     try:
         net.load_state_dict({k: inits[k] for k in want}, strict=True)
@@ -186,7 +220,7 @@ def card_weights(path: str | Path, net_kwargs: dict[str, Any]) -> dict[str, Any]
     if not err <= 1e-4:
         raise ValueError(f"config key 'init_from' = {str(path)!r}: the weights read back give Q-values "
                          f"{err:.2g} from the ONNX file's own (expected < 1e-4)")
-    return net.state_dict()
+    return net_kwargs, net.state_dict()
 
 
 def _plain(v: Any) -> Any:
