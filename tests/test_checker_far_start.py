@@ -3,6 +3,7 @@ beside checker ground: the same start (the marker at the same pixels), different
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -18,14 +19,16 @@ from mavland.task import OUTCOMES  # noqa: E402
 
 def test_the_figure_shows_one_start_on_two_grounds(tmp_path, capsys):
     png = tmp_path / "f.png"
-    assert main(["--card", str(ROOT / "policies" / "ddqn_robust.json"), "--seed", "19320", "--png", str(png)]) == 0
+    card = ROOT / "policies" / "ddqn_robust.json"
+    assert main(["--card", str(card), "--seed", "19320", "--png", str(png)]) == 0
     img = cv2.imread(str(png), cv2.IMREAD_GRAYSCALE)
-    assert img.shape == (288, 2 * 288 + 12)  # two 48 px frames at 6x and the separator
-    noise, checker = img[:, :288].astype(float), img[:, 300:].astype(float)
+    w = 6 * json.loads(card.read_text())["observation"]["width_px"]
+    assert img.shape == (w, 2 * w + 12)  # the card's two frames at 6x and the separator
+    noise, checker = img[:, :w].astype(float), img[:, w + 12:].astype(float)
     assert checker.std() > 1.5 * noise.std()  # the 0.5 m squares, not the noise ground
     assert "m from the marker" in capsys.readouterr().out
-    assert main(["--card", str(ROOT / "policies" / "ddqn_robust.json"), "--distance-min", "9", "--png", str(png)]) == 2
-    assert np.all(img[:, 288:300] == 255)
+    assert main(["--card", str(card), "--distance-min", "9", "--png", str(png)]) == 2
+    assert np.all(img[:, w:w + 12] == 255)
 
 
 def test_fly_flies_the_same_start_on_both_grounds(tmp_path):

@@ -181,7 +181,9 @@ def test_every_shipped_card_loads_and_each_robust_card_takes_its_clean_cards_inp
     """policies/*.json: each card's ONNX matches its sha256 and its name is its file's; each robust card
     (ddqn_robust beside ddqn_landing, dqn_robust beside the dqn_baseline it was trained from; docs/TRAINING.md)
     is flown by the same companion with the same observation (frames and telemetry), action table and
-    algorithm as its clean card, and reports only report-seed episodes."""
+    algorithm as its clean card, and reports only report-seed episodes. The one difference allowed is the
+    image size: the DDQN robust card takes 96 px frames (net_size small_x2, upsampled from its 48 px stages);
+    the camera is the same (FOV, mount, orientation), its intrinsics scaled with the pixels."""
     from pathlib import Path
 
     from mavland.policy_runtime import load_policy
@@ -197,7 +199,18 @@ def test_every_shipped_card_loads_and_each_robust_card_takes_its_clean_cards_inp
                                         for n in ("ddqn_landing", "ddqn_robust", "dqn_baseline", "dqn_robust"))
     # each robust card is its clean card's network on the robust distribution: same inputs, actions, algorithm
     for clean, rob in ((landing, robust), (dqn, dqn_robust)):
-        assert rob["observation"] == clean["observation"] and rob["actions"] == clean["actions"]
+        size = ("width_px", "height_px", "shape")
+        ro, co = rob["observation"], clean["observation"]
+        assert {k: v for k, v in ro.items() if k not in size + ("camera",)} == \
+            {k: v for k, v in co.items() if k not in size + ("camera",)} and rob["actions"] == clean["actions"]
+        k = ro["width_px"] / co["width_px"]
+        assert k in (1, 2) and ro["height_px"] == k * co["height_px"] and ro["shape"][0] == co["shape"][0]
+        assert rob["network"]["size"] == ("small_x2" if k == 2 else clean["network"]["size"])
+        cam_r, cam_c = ro["camera"], co["camera"]
+        assert {c: v for c, v in cam_r.items() if c not in ("width_px", "height_px", "intrinsics_fx_fy_cx_cy")} == \
+            {c: v for c, v in cam_c.items() if c not in ("width_px", "height_px", "intrinsics_fx_fy_cx_cy")}
+        fx_r, fx_c = cam_r["intrinsics_fx_fy_cx_cy"][0], cam_c["intrinsics_fx_fy_cx_cy"][0]
+        assert abs(fx_r - k * fx_c) < 1e-9  # the same field of view at k x the pixels
         # the card's lineage (newest stage first) shows a robust stage, and every stage is the same algorithm
         stages = rob["training"]["stages"]
         assert stages and stages[0]["train_distribution"] == rob["training"]["config"]["train_distribution"]

@@ -14,7 +14,7 @@ from mavland.agent import NET_SIZES, QNetwork, upsample_first_conv
 from mavland.policy_runtime import OnnxPolicy
 from mavland.train import card_net_kwargs, load_init_weights
 
-ROBUST = "policies/ddqn_robust.json"  # the shipped robust card: "small", 48 px, three telemetry inputs
+ROBUST = "policies/ddqn_landing.json"  # a shipped "small" card at 48 px with three telemetry inputs (the landing card)
 
 
 def _x2(kw: dict) -> dict:
