@@ -59,6 +59,27 @@ def test_marker_not_reacquired_aborts_with_configured_action():
     assert mon.state is State.ABORT
 
 
+def test_a_lose_reacquire_cycle_ends_after_cmp_mkr_max_srch_searches():
+    """PX4's PLD_MAX_SRCH: three searches by default; the marker lost a fourth time -> CMP_MKR_ACT at once, so a
+    policy that keeps losing the marker it keeps re-acquiring (the robust card's SITL episode 12 in steady
+    1.5 m/s wind, tenth session) is landed by the autopilot instead of circling until the battery ends it."""
+    cycle = [False] * 10 + [True] * 10  # 1 s out of view (0.3 s -> search), 1 s in view (0.3 s -> re-acquired)
+    vis = [True] * 5 + cycle * 6
+    mon = FailsafeMonitor()
+    out = run_fs(mon, [(0.1 * k, {"marker_visible": v, "altitude_m": 2.0}) for k, v in enumerate(vis)])
+    names = [n for _, ns in out for n in ns]
+    assert names == ["marker_lost", "marker_reacquired"] * 3 + ["marker_search_limit"], names
+    assert mon.searches == 3 and mon.state is State.ABORT
+    assert out[-1][0].kind == "abort" and out[-1][0].abort.name == "LAND"
+    assert "after 3 searches (CMP_MKR_MAX_SRCH 3): LAND" in mon.events[-1].detail
+    none = FailsafeMonitor(FailsafeParams.parse_overrides(["CMP_MKR_MAX_SRCH=0", "CMP_MKR_ACT=hold"]))
+    out = run_fs(none, [(0.1 * k, {"marker_visible": k < 5}) for k in range(12)])  # no search at all: abort at once
+    assert [n for _, ns in out for n in ns] == ["marker_search_limit"] and out[-1][0].abort.name == "HOLD"
+    for bad in (["CMP_MKR_MAX_SRCH=2.5"], ["CMP_MKR_MAX_SRCH=-1"], ["CMP_MKR_MAX_SRCH=x"]):
+        with pytest.raises(ValueError, match="CMP_MKR_MAX_SRCH"):
+            FailsafeParams.parse_overrides(bad)
+
+
 def test_stale_camera_holds_then_aborts_and_link_and_takeover_stop():
     mon = FailsafeMonitor(FailsafeParams(CMP_CAM_LOSS_T=0.5, CMP_CAM_ABRT_T=2.0))
     out = run_fs(mon, [(0.1 * k, {"frame_age_s": 0.1 * k}) for k in range(40)])

@@ -13,6 +13,9 @@ Parameters (names in the PX4 style, companion prefix ``CMP_``; defaults in brack
                              ``CMP_MKR_SEEN_T`` -> back to the policy (frame stack reset).
 ``CMP_MKR_ACQ_T``  [6.0 s]   re-acquisition timeout -> ``CMP_MKR_ACT``: 0 hold, 1 land [default],
                              2 RTL (like PX4's NAV_DLL_ACT / COM_OBL_RC_ACT enumerations).
+``CMP_MKR_MAX_SRCH`` [3]     searches (REACQUIRE entries) per flight, like PX4's PLD_MAX_SRCH: the marker
+                             lost once more after that many -> ``CMP_MKR_ACT`` at once, so a lose /
+                             re-acquire cycle cannot go on until the battery ends it.
 ``CMP_CAM_LOSS_T`` [0.5 s]   newest camera frame older than this -> HOLD (zero velocity, no descent).
 ``CMP_CAM_ABRT_T`` [5.0 s]   camera stale this long -> ``CMP_MKR_ACT`` abort.
 ``CMP_INF_ERR_N``  [5]       consecutive inference errors -> abort (each single error -> HOLD).
@@ -58,6 +61,7 @@ class FailsafeParams:
     CMP_MKR_MAX_ALT: float = 4.0
     CMP_MKR_ACQ_T: float = 6.0
     CMP_MKR_ACT: int = int(AbortAction.LAND)
+    CMP_MKR_MAX_SRCH: int = 3
     CMP_CAM_LOSS_T: float = 0.5
     CMP_CAM_ABRT_T: float = 5.0
     CMP_INF_ERR_N: int = 5
@@ -67,6 +71,10 @@ class FailsafeParams:
         for k, v in asdict(self).items():
             if not (isinstance(v, (int, float)) and v >= 0):
                 raise ValueError(f"failsafe parameter {k} = {v!r}: must be a number >= 0")
+        for k in ("CMP_MKR_ACT", "CMP_MKR_MAX_SRCH", "CMP_INF_ERR_N"):
+            v = getattr(self, k)
+            if isinstance(v, bool) or v != int(v):
+                raise ValueError(f"failsafe parameter {k} = {v!r}: must be a whole number")
         if self.CMP_MKR_ACT not in (0, 1, 2):
             raise ValueError(f"CMP_MKR_ACT = {self.CMP_MKR_ACT}: 0 hold, 1 land, 2 rtl")
 
@@ -84,8 +92,11 @@ class FailsafeParams:
                 raise ValueError(f"unknown failsafe parameter {k!r}; known: {', '.join(sorted(names))}")
             if k == "CMP_MKR_ACT" and v.lower() in ("hold", "land", "rtl"):
                 kw[k] = int(AbortAction[v.upper()])
-            elif k in ("CMP_MKR_ACT", "CMP_INF_ERR_N"):
-                kw[k] = int(v)
+            elif k in ("CMP_MKR_ACT", "CMP_INF_ERR_N", "CMP_MKR_MAX_SRCH"):
+                try:
+                    kw[k] = int(v)
+                except ValueError:
+                    raise ValueError(f"failsafe parameter {k} = {v!r}: must be a whole number") from None
             else:
                 kw[k] = float(v)
         return cls(**kw)
@@ -139,6 +150,7 @@ class FailsafeMonitor:
     _state_since: float = 0.0
     _inf_errors: int = 0
     _was_marker_lost: bool = False
+    searches: int = 0  # REACQUIRE entries this flight (CMP_MKR_MAX_SRCH)
 
     def _enter(self, t: float, state: State, name: str, detail: str = "") -> Event:
         self.state = state
@@ -197,7 +209,14 @@ class FailsafeMonitor:
                 self._lost_since = t
         if self.state is State.NOMINAL:
             if self._lost_since is not None and t - self._lost_since >= p.CMP_MKR_LOST_T:
-                self._enter(t, State.REACQUIRE, "marker_lost", f"marker out of view {t - self._lost_since:.2f} s: stop lateral, hold/climb to re-acquire")
+                if self.searches >= p.CMP_MKR_MAX_SRCH:
+                    self._enter(t, State.ABORT, "marker_search_limit",
+                                f"marker lost again after {self.searches} searches (CMP_MKR_MAX_SRCH {p.CMP_MKR_MAX_SRCH}): "
+                                f"{AbortAction(p.CMP_MKR_ACT).name}")
+                    return Command(CommandKind.ABORT, abort=AbortAction(p.CMP_MKR_ACT)), self.events[n0:]
+                self.searches += 1
+                self._enter(t, State.REACQUIRE, "marker_lost", f"marker out of view {t - self._lost_since:.2f} s: stop lateral, "
+                            f"hold/climb to re-acquire (search {self.searches} of {p.CMP_MKR_MAX_SRCH})")
                 return self._reacquire_cmd(t, o), self.events[n0:]
             return Command(CommandKind.POLICY), self.events[n0:]
         if self.state is State.REACQUIRE:
