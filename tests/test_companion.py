@@ -78,6 +78,8 @@ def test_a_lose_reacquire_cycle_ends_after_cmp_mkr_max_srch_searches():
     for bad in (["CMP_MKR_MAX_SRCH=2.5"], ["CMP_MKR_MAX_SRCH=-1"], ["CMP_MKR_MAX_SRCH=x"]):
         with pytest.raises(ValueError, match="CMP_MKR_MAX_SRCH"):
             FailsafeParams.parse_overrides(bad)
+    with pytest.raises(ValueError, match="CMP_MKR_MAX_SRCH.*whole number"):
+        FailsafeParams(CMP_MKR_MAX_SRCH=float("inf"))  # one ValueError, not an OverflowError
 
 
 def test_stale_camera_holds_then_aborts_and_link_and_takeover_stop():

@@ -73,7 +73,7 @@ class FailsafeParams:
                 raise ValueError(f"failsafe parameter {k} = {v!r}: must be a number >= 0")
         for k in ("CMP_MKR_ACT", "CMP_MKR_MAX_SRCH", "CMP_INF_ERR_N"):
             v = getattr(self, k)
-            if isinstance(v, bool) or v != int(v):
+            if isinstance(v, bool) or v in (float("inf"), float("-inf")) or v != int(v):
                 raise ValueError(f"failsafe parameter {k} = {v!r}: must be a whole number")
         if self.CMP_MKR_ACT not in (0, 1, 2):
             raise ValueError(f"CMP_MKR_ACT = {self.CMP_MKR_ACT}: 0 hold, 1 land, 2 rtl")
