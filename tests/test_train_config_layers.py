@@ -92,6 +92,12 @@ def test_the_robust_rounds_stages_change_only_what_their_comments_say():
         cfg = load_config(ROOT / "configs" / f"{far}.toml")
         changed = {k for k in vars(round2) if getattr(round2, k) != getattr(cfg, k)}
         assert changed == {"train_distribution"} and cfg.train_distribution == far, (far, changed)
+    wind = load_config(ROOT / "configs" / "robust_wind.toml")  # the eleventh session's: round two's hard stage on robust_wind
+    changed = {k for k in vars(round2) if getattr(round2, k) != getattr(wind, k)}
+    assert changed == {"train_distribution"} and wind.train_distribution == "robust_wind", changed
+    wind_settle = load_config(ROOT / "configs" / "robust_wind_settle.toml")  # and the settle stage on it
+    changed = {k for k in vars(settle) if getattr(settle, k) != getattr(wind_settle, k)}
+    assert changed == {"train_distribution"} and wind_settle.train_distribution == "robust_wind", changed
 
 
 def test_robust_hard3_differs_from_robust_hard_only_where_its_comments_say():
@@ -123,3 +129,18 @@ def test_the_far_start_distributions_differ_from_robust_hard3_only_where_their_c
         assert d.offset_min_m == 0.8 and d.altitude_m == (2.5, 3.5) and d.offset_ne_m is None
     fc = load_distribution("robust_far_checker").ground_texture
     assert fc.count("checker") == 10 and len(fc) == 15 and set(fc) == set(h3.ground_texture)
+
+
+def test_robust_wind_differs_from_robust_hard3_only_in_its_wind():
+    """configs/distributions/robust_wind.toml: robust_hard3 with 0.8-2.0 m/s wind in every episode and gusts from
+    none (steady wind, the condition the 96 px card lost) to 0.6 m/s; both strong-wind report conditions
+    (1.5 m/s steady, 1.5 m/s with 0.4 gusts) lie inside its ranges."""
+    import dataclasses
+
+    from mavland.train_distribution import load_distribution
+
+    h3, w = load_distribution("robust_hard3"), load_distribution("robust_wind")
+    diff = {f.name for f in dataclasses.fields(h3) if f.compare and getattr(h3, f.name) != getattr(w, f.name)}
+    assert diff == {"name", "description", "wind_speed_mps", "gust_std_mps"}, diff
+    assert w.wind_speed_mps == (0.8, 2.0) and w.gust_std_mps == (0.0, 0.6)
+    assert w.wind_speed_mps[0] < 1.5 < w.wind_speed_mps[1] and w.gust_std_mps[0] == 0.0 < 0.4 < w.gust_std_mps[1]
