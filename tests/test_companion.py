@@ -80,6 +80,12 @@ def test_a_lose_reacquire_cycle_ends_after_cmp_mkr_max_srch_searches():
             FailsafeParams.parse_overrides(bad)
     with pytest.raises(ValueError, match="CMP_MKR_MAX_SRCH.*whole number"):
         FailsafeParams(CMP_MKR_MAX_SRCH=float("inf"))  # one ValueError, not an OverflowError
+    for whole in ("CMP_MKR_ACT", "CMP_INF_ERR_N", "CMP_MKR_MAX_SRCH"):  # every count / enumeration, parser and check alike
+        with pytest.raises(ValueError, match=f"{whole} = .*whole number"):
+            FailsafeParams.parse_overrides([f"{whole}=1.5"])
+        with pytest.raises(ValueError, match=f"{whole} = .*whole number"):
+            FailsafeParams(**{whole: 1.5})
+    assert FailsafeParams.parse_overrides(["CMP_MKR_CLIMB=0.5"]).CMP_MKR_CLIMB == 0.5  # a float parameter stays one
 
 
 def test_stale_camera_holds_then_aborts_and_link_and_takeover_stop():

@@ -31,7 +31,7 @@ feeding PX4's offboard watchdog; LAND / RTL / HOLD aborts hand the vehicle to th
 from __future__ import annotations
 
 import enum
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 
 __all__ = ["FailsafeParams", "State", "Command", "CommandKind", "Observation", "FailsafeMonitor", "AbortAction"]
 
@@ -71,7 +71,7 @@ class FailsafeParams:
         for k, v in asdict(self).items():
             if not (isinstance(v, (int, float)) and v >= 0):
                 raise ValueError(f"failsafe parameter {k} = {v!r}: must be a number >= 0")
-        for k in ("CMP_MKR_ACT", "CMP_MKR_MAX_SRCH", "CMP_INF_ERR_N"):
+        for k in _WHOLE_NUMBER_PARAMS:
             v = getattr(self, k)
             if isinstance(v, bool) or v in (float("inf"), float("-inf")) or v != int(v):
                 raise ValueError(f"failsafe parameter {k} = {v!r}: must be a whole number")
@@ -92,7 +92,7 @@ class FailsafeParams:
                 raise ValueError(f"unknown failsafe parameter {k!r}; known: {', '.join(sorted(names))}")
             if k == "CMP_MKR_ACT" and v.lower() in ("hold", "land", "rtl"):
                 kw[k] = int(AbortAction[v.upper()])
-            elif k in ("CMP_MKR_ACT", "CMP_INF_ERR_N", "CMP_MKR_MAX_SRCH"):
+            elif k in _WHOLE_NUMBER_PARAMS:
                 try:
                     kw[k] = int(v)
                 except ValueError:
@@ -100,6 +100,10 @@ class FailsafeParams:
             else:
                 kw[k] = float(v)
         return cls(**kw)
+
+
+# the parameters declared `int` (counts and enumerations): one list for the parser and the check
+_WHOLE_NUMBER_PARAMS = tuple(f.name for f in fields(FailsafeParams) if f.type in ("int", int))
 
 
 @dataclass
