@@ -23,6 +23,7 @@ __all__ = [
     "describe",
     "is_success",
     "summarize_episodes",
+    "distance_when_passing",
 ]
 
 Z95 = 1.959963984540054  # two-sided 95% normal quantile
@@ -65,6 +66,20 @@ def describe(values: Iterable[float]) -> dict[str, Any]:
         "max": float(v.max()),
         "std": float(v.std()),
     }
+
+
+def distance_when_passing(altitude_m: Sequence[float], distance_m: Sequence[float],
+                          heights_m: Iterable[float]) -> dict[float, float | None]:
+    """Horizontal distance to the marker when the descent first passes below each height (None: never did).
+
+    `altitude_m[k]` and `distance_m[k]` are one episode's k-th state. The one definition behind
+    tools/q_diagnostics.py's `distance_m_when_passing` and tools/paper_neighbourhood.py's `--altitudes-m`."""
+    alt = np.asarray(altitude_m, dtype=float)
+    out: dict[float, float | None] = {}
+    for h in heights_m:
+        below = np.flatnonzero(alt < h)
+        out[h] = float(distance_m[int(below[0])]) if below.size else None
+    return out
 
 
 def is_success(record: Mapping[str, Any], radius_m: float = SUCCESS_RADIUS_M) -> bool:

@@ -138,3 +138,14 @@ def test_cli_eval_errors(capsys):
     assert "unknown controller" in capsys.readouterr().err
     assert cli.main(["eval", "--policy", "/nonexistent/card.json", "--episodes", "1", "--no-progress"]) == 2  # USAGE
     assert "no such file" in capsys.readouterr().err
+
+
+def test_distance_when_passing_reads_the_first_state_below_each_height():
+    """The one definition of "distance when the descent passes h": the first state strictly below h; a height
+    never passed is None, and a climb back above h does not move the reading."""
+    from mavland.metrics import distance_when_passing
+
+    alt = [2.8, 2.1, 1.99, 2.05, 1.2, 0.9, 0.53, 0.52, 0.2]
+    dist = [0.5, 0.4, 0.3, 0.35, 0.2, 0.1, 0.05, 0.04, 0.02]
+    got = distance_when_passing(alt, dist, (2.0, 1.0, 0.53, 0.1))
+    assert got == {2.0: 0.3, 1.0: 0.1, 0.53: 0.04, 0.1: None}

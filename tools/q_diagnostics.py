@@ -49,6 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     from mavland.agent import load_checkpoint_policy
     from mavland.evaluate import PolicySource, _policy_obs_spec, config_for_policy, episode_seed
     from mavland.landing_env import LandingEnv, LandingEnvConfig
+    from mavland.metrics import distance_when_passing
 
     pol = load_checkpoint_policy(args.checkpoint)
     cfg_train = pol.meta.get("config") or {}
@@ -70,6 +71,8 @@ def main(argv: list[str] | None = None) -> int:
         obs, info = env.reset(seed=episode_seed(args.seed, i))
         q = pol.q_values(obs)
         passed: set[float] = set()
+        alts: list[float] = []  # each state after a step: the descent's heights and distances to the marker
+        dists: list[float] = []
         while True:
             a = int(np.argmax(q))
             hist[a] += 1
@@ -87,14 +90,16 @@ def main(argv: list[str] | None = None) -> int:
                     band = by_band[f"{lo:g}-{hi:g} m"]
                     band["gap"].append(gaps[-1])
                     band["td"].append(td)
-            for h in CROSSINGS_M:
-                if h not in passed and float(info["altitude_m"]) < h:
-                    passed.add(h)
-                    at_height[f"{h:g} m"].append(float(info["distance_m"]))
-                    if h == 0.53:
-                        speed_at_053.append(float(np.hypot(*info["vel_ned_mps"][:2])))
+            alts.append(float(info["altitude_m"]))
+            dists.append(float(info["distance_m"]))
+            if 0.53 not in passed and alts[-1] < 0.53:
+                passed.add(0.53)
+                speed_at_053.append(float(np.hypot(*info["vel_ned_mps"][:2])))
             q, obs = q_next, nxt
             if term or trunc:
+                for h, d in distance_when_passing(alts, dists, CROSSINGS_M).items():
+                    if d is not None:
+                        at_height[f"{h:g} m"].append(d)
                 if info.get("touchdown_error_m") is not None:
                     touchdowns.append(float(info["touchdown_error_m"]))
                 out = str(info["outcome"])
