@@ -109,6 +109,33 @@ def test_paper_neighbourhood_flies_starts_inside_the_disc_and_the_fixed_start_as
                         "--seed", "7", "--no-progress"], capture_output=True, text=True, timeout=300, cwd=TOOLS.parent)
     assert e.returncode == 0, e.stderr
     assert c["fixed_start"]["touchdown_error_m"] == json.loads(e.stdout)["touchdown_error_m"]["median"]
+    # choosing among candidates: the same starts, and the fixed start (a report figure) is not flown at all
+    sel = tmp_path / "pn_sel.json"
+    r = subprocess.run([*tool, "--episodes", "3", "--no-fixed-start", "--out", str(sel), "oracle"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    doc_sel = json.loads(sel.read_text())
+    (cs,) = doc_sel["controllers"]
+    assert cs["fixed_start"] is None and doc_sel["fixed_start_flown"] is False and doc["fixed_start_flown"] is True
+    assert json.loads(r.stdout)["fixed_start_touchdown_m"] is None
+    assert [e["start_offset_ne_m"] for e in cs["episodes"]] == offs
+    assert cs["neighbourhood"]["touchdown_error_m"] == c["neighbourhood"]["touchdown_error_m"]
+    # where the error arises: distances when first below each altitude, and the final offset N / E
+    alt = tmp_path / "pn_alt.json"
+    r = subprocess.run([*tool, "--episodes", "3", "--no-fixed-start", "--altitudes-m", "2", "0.53", "--out", str(alt), "oracle"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    (ca,) = json.loads(alt.read_text())["controllers"]
+    ba = ca["by_altitude"]
+    assert ba["episodes_reaching_altitude"] == {"2": 3, "0.53": 3}
+    far = ((0.5 ** 2 + 0.3 ** 2) ** 0.5) + 0.05  # no start is farther than this from the marker
+    assert all(0.0 <= ba["median_distance_m_at_altitude_m"][h] < far for h in ("2", "0.53"))
+    fn, fe = ba["final_offset_ne_mean_m"]
+    assert (fn ** 2 + fe ** 2) ** 0.5 <= max(e["touchdown_error_m"] for e in ca["episodes"]) + 1e-9
+    assert all("trajectory_ned_m" not in e for e in ca["episodes"])  # the trajectories are summarised, not stored
+    bad = subprocess.run([*tool, "--episodes", "1", "--altitudes-m", "0", "--out", str(alt), "oracle"],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and bad.stderr.startswith("paper_neighbourhood: error:") and bad.stderr.count("\n") == 1
     bad = subprocess.run([*tool, "--episodes", "0", "--out", str(out), "oracle"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and bad.stderr.startswith("paper_neighbourhood: error:") and bad.stderr.count("\n") == 1
     bad = subprocess.run([*tool, "--out", str(out), "no-such-controller"], capture_output=True, text=True, timeout=60)
