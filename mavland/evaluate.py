@@ -172,7 +172,8 @@ def _policy_obs_spec(policy: Any, source: PolicySource) -> dict[str, Any] | None
         res = int(env.get("resolution_px", base.resolution_px))
         return {"width_px": res, "height_px": res, "grayscale": bool(env.get("grayscale", base.grayscale)),
                 "frame_stack": int(env.get("frame_stack", base.frame_stack)),
-                "telemetry": list(env.get("telemetry", base.telemetry))}
+                "telemetry": list(env.get("telemetry", base.telemetry)),
+                "hold_below_m": float(env.get("hold_below_m", base.hold_below_m))}
     return None
 
 
@@ -185,7 +186,7 @@ def config_for_policy(config: LandingEnvConfig, spec: dict[str, Any] | None) -> 
     if w != h:
         raise ValueError(f"policy expects a {w}x{h} image; LandingEnv renders square images")
     cfg = config.replace(resolution_px=w, grayscale=bool(spec["grayscale"]), frame_stack=int(spec["frame_stack"]),
-                         telemetry=tuple(spec.get("telemetry", ())))
+                         telemetry=tuple(spec.get("telemetry", ())), hold_below_m=float(spec.get("hold_below_m", 0.0)))
     ours = cfg.observation
     if abs(float(spec.get("hfov_deg", ours.hfov_deg)) - ours.hfov_deg) > 1e-6:
         raise ValueError(f"policy was trained with hfov {spec['hfov_deg']} deg, the env camera has {ours.hfov_deg}")

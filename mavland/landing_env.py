@@ -67,7 +67,6 @@ from mavland.observation import (
     FrameStacker,
     ObservationSpec,
     telemetry_fields,
-    telemetry_vector,
 )
 from mavland.task import OUTCOMES, Outcome, in_cube, landing_bonus, landing_reward  # re-exported: the env's outcomes and reward
 from mavsim.camera import MAX_IMAGE_PX, CameraConfig
@@ -138,6 +137,8 @@ class LandingEnvConfig:
     frame_stack: int = 4
     # autopilot telemetry fed beside the frames (mavland.observation.TELEMETRY_FIELDS); () = camera only
     telemetry: tuple[str, ...] = ()
+    # > 0: the oldest stacked frame holds the newest taken at or above this height (ObservationSpec.hold_below_m)
+    hold_below_m: float = 0.0
     # start
     start_altitude_m: float = T.START_ALTITUDE_M
     start_offset_ne_m: tuple[float, float] | None = (0.5, 0.3)  # from the marker centre; None = random
@@ -195,6 +196,10 @@ class LandingEnvConfig:
             object.__setattr__(self, "telemetry", telemetry_fields(self.telemetry, "landing_env.telemetry"))
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
+        _num("hold_below_m", self.hold_below_m, lo=0.0, hi=10.0)
+        if self.hold_below_m > 0 and "height_m" not in self.telemetry:
+            raise ConfigError(f"landing_env.hold_below_m = {self.hold_below_m}: needs height_m in landing_env.telemetry "
+                              "(the held frame is picked by the autopilot's height, as in flight)")
         _num("start_altitude_m", self.start_altitude_m, lo=0.0, lo_open=True, hi=50.0)
         if self.start_offset_ne_m is not None:
             object.__setattr__(self, "start_offset_ne_m", _pair("start_offset_ne_m", self.start_offset_ne_m))
@@ -304,7 +309,7 @@ class LandingEnvConfig:
         return ObservationSpec(
             width_px=self.resolution_px, height_px=self.resolution_px, grayscale=bool(self.grayscale),
             frame_stack=self.frame_stack, hfov_deg=cam.effective_hfov_deg, decision_rate_hz=float(self.world.control_rate_hz),
-            telemetry=self.telemetry,
+            telemetry=self.telemetry, hold_below_m=float(self.hold_below_m),
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -535,10 +540,9 @@ class LandingEnv(gym.Env):
         if self._effects is not None:
             frame = self._effects.apply(frame)
         self._frame = frame
-        tel = None
         if self.config.telemetry:  # what the autopilot reports, here from the true state (a perfect EKF)
-            tel = telemetry_vector(self.config.telemetry, s.vel_ned_mps, quat_yaw(s.quat_wxyz), float(s.pos_ned_m[2]))  # type: ignore[union-attr]
-        return self._stacker.push(frame, tel)
+            return self._stacker.push_state(frame, s.vel_ned_mps, quat_yaw(s.quat_wxyz), s.pos_ned_m)  # type: ignore[union-attr]
+        return self._stacker.push(frame)
 
     def _info(self, s: VehicleState, outcome: str | None, touchdown: float | None,
               z: float | None = None, d: float | None = None) -> dict[str, Any]:

@@ -25,6 +25,14 @@ velocity, attitude, local position) and what the training env reads from the tru
 telemetry the observation is a dict `{"frames": <the stack above>, "telemetry": (n,) float32}`
 (`FRAMES_KEY`, `TELEMETRY_KEY`); without it, the plain stack array as before. The fields, their
 order and their scales (the network divides by them) are `TELEMETRY_FIELDS`.
+
+Memory below the marker's last full view (optional, `ObservationSpec.hold_below_m` > 0, a further
+deviation, docs/TRAINING.md): once the descent passes below that height the oldest stack slot stops
+moving and holds the newest frame taken at or above it, so the stack keeps the last view that showed
+the whole marker while the newest three frames go on. `moved_fwd_m` / `moved_right_m` (history fields,
+`HISTORY_FIELDS`) are the horizontal displacement from where the oldest slot's frame was taken to now,
+from local position; the classical controller's "remember the target and integrate" as inputs. Both need
+the vehicle's state at every push: `FrameStacker.push_state`.
 """
 
 from __future__ import annotations
@@ -38,7 +46,7 @@ import numpy as np
 
 __all__ = [
     "ObservationSpec", "preprocess", "FrameStacker", "LAYOUT", "SPEC_VERSION", "TELEMETRY_FIELDS",
-    "FRAMES_KEY", "TELEMETRY_KEY", "telemetry_fields", "telemetry_vector", "split_observation", "stack_observations",
+    "FRAMES_KEY", "TELEMETRY_KEY", "HISTORY_FIELDS", "telemetry_fields", "telemetry_vector", "split_observation", "stack_observations",
 ]
 
 LAYOUT = "stack_chw"  # (frame_stack*C, H, W), oldest frame first, RGB or luma channels
@@ -52,7 +60,11 @@ TELEMETRY_FIELDS: dict[str, tuple[float, str]] = {
     "vel_right_mps": (0.3, "horizontal velocity to the right (heading frame), m/s"),
     "vel_down_mps": (0.3, "vertical velocity, down positive, m/s"),
     "height_m": (3.0, "height above the take-off point (local NED -down), m"),
+    "moved_fwd_m": (0.1, "displacement along the nose since the oldest stacked frame was taken (local position, "
+                         "heading frame), m"),
+    "moved_right_m": (0.1, "displacement to the right since the oldest stacked frame was taken, m"),
 }
+HISTORY_FIELDS = frozenset({"moved_fwd_m", "moved_right_m"})  # need the stack's positions: FrameStacker.push_state
 
 
 def telemetry_fields(value: Any, what: str = "observation.telemetry") -> tuple[str, ...]:
@@ -63,16 +75,27 @@ def telemetry_fields(value: Any, what: str = "observation.telemetry") -> tuple[s
     return tuple(value)
 
 
-def telemetry_vector(fields_: tuple[str, ...], vel_ned_mps, yaw_rad: float, pos_down_m: float) -> np.ndarray:
+def telemetry_vector(fields_: tuple[str, ...], vel_ned_mps, yaw_rad: float, pos_down_m: float,
+                     moved_ne_m: tuple[float, float] | None = None) -> np.ndarray:
     """The telemetry inputs `fields_` (names of TELEMETRY_FIELDS, in that order) as float32, from local
-    NED velocity (m/s), yaw (rad) and local NED down position (m). The one conversion training and flight
-    share; a non-finite input raises ValueError (a policy is never fed NaN)."""
+    NED velocity (m/s), yaw (rad) and local NED down position (m), and for HISTORY_FIELDS the north / east
+    displacement since the oldest stacked frame (`FrameStacker.push_state` passes it). The one conversion
+    training and flight share; a non-finite input, or a history field without `moved_ne_m`, raises
+    ValueError (a policy is never fed NaN or a made-up zero)."""
     vn, ve, vd = (float(v) for v in vel_ned_mps)
     vals = (vn, ve, vd, float(yaw_rad), float(pos_down_m))
     if not all(math.isfinite(v) for v in vals):
         raise ValueError(f"telemetry not finite: vel_ned_mps={tuple(vel_ned_mps)}, yaw_rad={yaw_rad}, pos_down_m={pos_down_m}")
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)
     have = {"vel_fwd_mps": c * vn + s * ve, "vel_right_mps": -s * vn + c * ve, "vel_down_mps": vd, "height_m": -pos_down_m}
+    if HISTORY_FIELDS.intersection(fields_):
+        if moved_ne_m is None:
+            raise ValueError(f"telemetry {sorted(HISTORY_FIELDS.intersection(fields_))} need the stack's positions "
+                             "(FrameStacker.push_state)")
+        mn, me = (float(v) for v in moved_ne_m)
+        if not (math.isfinite(mn) and math.isfinite(me)):
+            raise ValueError(f"telemetry not finite: moved_ne_m={tuple(moved_ne_m)}")
+        have.update(moved_fwd_m=c * mn + s * me, moved_right_m=-s * mn + c * me)
     return np.array([have[f] for f in fields_], dtype=np.float32)
 
 
@@ -102,9 +125,17 @@ class ObservationSpec:
     hfov_deg: float = 60.0  # horizontal FOV of the policy image (after any crop)
     decision_rate_hz: float = 10.0  # one frame is pushed per decision
     telemetry: tuple[str, ...] = ()  # TELEMETRY_FIELDS names fed beside the frames; () = camera only (the paper)
+    hold_below_m: float = 0.0  # > 0: the oldest slot holds the newest frame taken at or above this height; 0 = off
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "telemetry", telemetry_fields(self.telemetry))
+        h = self.hold_below_m
+        if isinstance(h, bool) or not isinstance(h, (int, float, np.floating)) or not (math.isfinite(h) and 0.0 <= h <= 10.0):
+            raise ValueError(f"observation.hold_below_m: got {h!r}; a height in [0, 10] m (0 = off)")
+        object.__setattr__(self, "hold_below_m", float(h))
+        if self.hold_below_m > 0 and "height_m" not in self.telemetry:
+            raise ValueError("observation.hold_below_m needs the telemetry input height_m (the height that picks the "
+                             "held frame is the autopilot's, in training and in flight)")
         for name in ("width_px", "height_px", "frame_stack"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0:
@@ -115,6 +146,11 @@ class ObservationSpec:
             raise ValueError(f"observation.hfov_deg: got {self.hfov_deg!r}; must be in (0, 180)")
         if not (isinstance(self.decision_rate_hz, (int, float)) and float(self.decision_rate_hz) > 0):
             raise ValueError(f"observation.decision_rate_hz: got {self.decision_rate_hz!r}; must be > 0")
+
+    @property
+    def needs_state(self) -> bool:
+        """True when every push needs the vehicle's state (`FrameStacker.push_state`): a held frame or history fields."""
+        return self.hold_below_m > 0 or bool(HISTORY_FIELDS.intersection(self.telemetry))
 
     @property
     def channels(self) -> int:
@@ -154,7 +190,7 @@ class ObservationSpec:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ObservationSpec:
         names = {f.name for f in fields(cls)}
-        d = {"telemetry": [], **d}  # a card from before telemetry inputs: camera only
+        d = {"telemetry": [], "hold_below_m": 0.0, **d}  # a card from before telemetry inputs / held frames
         missing = names - set(d)
         if missing:
             raise ValueError(f"observation spec lacks {sorted(missing)}")
@@ -238,6 +274,10 @@ class FrameStacker:
     >>> st = FrameStacker(spec); st.reset()
     >>> obs = st.push(rgb)          # first push after reset fills every slot with this frame
     >>> obs = st.push(next_rgb)     # (frame_stack*C, H, W), oldest first, a fresh array each call
+
+    A spec that `needs_state` (a held frame, history fields) is pushed with `push_state(frame, vel_ned_mps,
+    yaw_rad, pos_ned_m)`, which also builds the telemetry vector; `oldest_push` is then the push index
+    (0 = the first after reset) of the frame in the oldest slot.
     """
 
     def __init__(self, spec: ObservationSpec, src_hfov_deg: float | None = None, bgr: bool = False) -> None:
@@ -246,11 +286,14 @@ class FrameStacker:
         self.bgr = bgr
         self._c = spec.channels
         self._ring = np.zeros((spec.frame_stack,) + spec.frame_shape, np.uint8)
+        self._pos = np.zeros((spec.frame_stack, 3))  # the vehicle's local NED position at each ring frame
+        self._held: tuple[np.ndarray, np.ndarray, int] | None = None  # newest frame at or above hold_below_m
         self._head = -1  # slot of the newest frame; -1 = empty
         self.frames_pushed = 0
 
     def reset(self) -> None:
         self._head = -1
+        self._held = None
         self.frames_pushed = 0
 
     def push(self, frame: np.ndarray, telemetry: np.ndarray | None = None) -> Any:
@@ -258,8 +301,25 @@ class FrameStacker:
         telemetry spec `{"frames": stack, "telemetry": telemetry}` (`telemetry` from `telemetry_vector`)."""
         return self.push_preprocessed(preprocess(frame, self.spec, self.src_hfov_deg, self.bgr), telemetry)
 
+    def push_state(self, frame: np.ndarray, vel_ned_mps: Any, yaw_rad: float, pos_ned_m: Any) -> Any:
+        """`push` for any spec with telemetry: the telemetry vector from the vehicle's state at this frame
+        (`telemetry_vector`), the held frame and the history fields from the positions of earlier pushes."""
+        pos = np.asarray(pos_ned_m, dtype=float).reshape(3)
+        if not np.all(np.isfinite(pos)):
+            raise ValueError(f"telemetry not finite: pos_ned_m={tuple(pos)}")
+        self._append(preprocess(frame, self.spec, self.src_hfov_deg, self.bgr), pos)
+        moved = None
+        if HISTORY_FIELDS.intersection(self.spec.telemetry):
+            d = pos - self._oldest()[1]
+            moved = (float(d[0]), float(d[1]))
+        tel = telemetry_vector(self.spec.telemetry, vel_ned_mps, yaw_rad, float(pos[2]), moved)
+        return {FRAMES_KEY: self.observation(), TELEMETRY_KEY: tel} if self.spec.telemetry else self.observation()
+
     def push_preprocessed(self, pf: np.ndarray, telemetry: np.ndarray | None = None) -> Any:
         """Append a frame already in policy format (C, H, W) uint8 (telemetry as in `push`)."""
+        if self.spec.needs_state:
+            raise ValueError("this observation spec holds a frame or takes history fields: push with push_state "
+                             "(the vehicle's state at each frame)")
         n = len(self.spec.telemetry)
         if n:
             tel = np.asarray(telemetry if telemetry is not None else (), dtype=np.float32)
@@ -267,19 +327,43 @@ class FrameStacker:
                 raise ValueError(f"this observation needs {n} finite telemetry values {self.spec.telemetry}, got {telemetry!r}")
         elif telemetry is not None:
             raise ValueError("telemetry given, but this observation spec takes none")
+        self._append(pf, None)
+        if n:
+            return {FRAMES_KEY: self.observation(), TELEMETRY_KEY: tel.copy()}
+        return self.observation()
+
+    def _append(self, pf: np.ndarray, pos: np.ndarray | None) -> None:
         if pf.shape != self.spec.frame_shape:
             raise ValueError(f"frame shape {pf.shape} != {self.spec.frame_shape}")
         k = self.spec.frame_stack
         if self._head < 0:
             self._ring[:] = pf
+            self._pos[:] = 0.0 if pos is None else pos
             self._head = 0
         else:
             self._head = (self._head + 1) % k
             self._ring[self._head] = pf
+            if pos is not None:
+                self._pos[self._head] = pos
+        if self.spec.hold_below_m > 0 and pos is not None and -pos[2] >= self.spec.hold_below_m:
+            self._held = (self._ring[self._head].copy(), pos.copy(), self.frames_pushed)
         self.frames_pushed += 1
-        if n:
-            return {FRAMES_KEY: self.observation(), TELEMETRY_KEY: tel.copy()}
-        return self.observation()
+
+    def _oldest(self) -> tuple[np.ndarray, np.ndarray, int]:
+        """(frame, position, push index) of the oldest slot: the ring's oldest, or the held frame once the ring
+        has moved past it."""
+        k = self.spec.frame_stack
+        ring_idx = max(0, self.frames_pushed - k)
+        if self._held is not None and self._held[2] < ring_idx:
+            return self._held
+        j = (self._head + 1) % k
+        return self._ring[j], self._pos[j], ring_idx
+
+    @property
+    def oldest_push(self) -> int:
+        if self._head < 0:
+            raise RuntimeError("FrameStacker is empty; push a frame first")
+        return self._oldest()[2]
 
     def observation(self) -> np.ndarray:
         if self._head < 0:
@@ -288,4 +372,6 @@ class FrameStacker:
         out = np.empty(self.spec.shape, np.uint8)
         for j in range(k):  # j = 0 oldest
             out[j * c : (j + 1) * c] = self._ring[(self._head + 1 + j) % k]
+        if self.spec.hold_below_m > 0:
+            out[:c] = self._oldest()[0]
         return out

@@ -27,6 +27,12 @@ Telemetry (`telemetry_dim` > 0, for `mavland.observation` dict observations): on
 per slot, the telemetry of the observation whose newest frame is that slot; `add` then takes the
 dict observations and samples carry `telemetry` / `next_telemetry` (None without).
 
+Held frames (`hold_frame=True`, for `mavland.observation.ObservationSpec.hold_below_m`): the oldest
+stack position may hold an earlier frame of the episode than `j-K+1`. One int64 per slot records the
+absolute slot of the frame in that position (found by content when `add` is called: the next stack's
+oldest is either the normal shift or the current stack's oldest), and a draw whose held frame the ring
+has overwritten is skipped.
+
 Samples are `ReplaySamples` NamedTuples of numpy arrays; n-step returns are folded in at
 sample time (`n_step`, `gamma`), truncated early at episode ends and at the newest stored
 frame, and `discounts` carries the matching `gamma ** k` per sample (0 where terminated).
@@ -86,6 +92,7 @@ class ReplayBuffer:
         check_stack: bool = True,
         seed: int | None = None,
         telemetry_dim: int = 0,
+        hold_frame: bool = False,
     ) -> None:
         obs_shape = tuple(int(s) for s in obs_shape)
         k = obs_shape[0] if frame_stack is None else frame_stack
@@ -104,7 +111,10 @@ class ReplayBuffer:
         if isinstance(telemetry_dim, bool) or not isinstance(telemetry_dim, (int, np.integer)) or not 0 <= telemetry_dim <= 64:
             raise ValueError(f"telemetry_dim={telemetry_dim!r}: must be an integer in 0..64")
         self.telemetry_dim = int(telemetry_dim)
-        self._arrays = self._ARRAYS + (("telemetry",) if self.telemetry_dim else ())
+        self.hold_frame = bool(hold_frame)
+        if self.hold_frame and k < 2:
+            raise ValueError("hold_frame needs frame_stack >= 2 (the oldest position holds, the newest moves on)")
+        self._arrays = self._ARRAYS + (("telemetry",) if self.telemetry_dim else ()) + (("oldest",) if self.hold_frame else ())
         self.capacity = int(capacity)
         self.obs_shape = obs_shape
         self.frame_stack = k
@@ -128,6 +138,8 @@ class ReplayBuffer:
         self.is_step = np.zeros(self.capacity, dtype=bool)
         if self.telemetry_dim:
             self.telemetry = np.zeros((self.capacity, self.telemetry_dim), dtype=np.float32)
+        if self.hold_frame:  # absolute slot of the frame in the oldest stack position of the obs newest here
+            self.oldest = np.zeros(self.capacity, dtype=np.int64)
         self.t = 0  # absolute number of slots written; the next write goes to t % capacity
         self.num_transitions = 0  # total steps ever added
         self._episode_open = False  # True while slot t-1 is the pending newest frame of an episode
@@ -135,7 +147,7 @@ class ReplayBuffer:
     # ------------------------------------------------------------------ sizes
     @property
     def bytes_per_slot(self) -> int:
-        return int(np.prod(self.frame_shape)) + 8 + 4 + 3 + 4 * self.telemetry_dim
+        return int(np.prod(self.frame_shape)) + 8 + 4 + 3 + 4 * self.telemetry_dim + 8 * self.hold_frame
 
     @property
     def nbytes(self) -> int:
@@ -158,6 +170,8 @@ class ReplayBuffer:
         self.is_step[i] = False
         self.terminated[i] = False
         self.truncated[i] = False
+        if self.hold_frame:
+            self.oldest[i] = self.t - self.frame_stack + 1  # the normal shift; add() overrides a held one
         self.t += 1
 
     def add(
@@ -190,7 +204,9 @@ class ReplayBuffer:
         k = self.frame_stack
         obs = obs.reshape(self._stacked_shape)
         next_obs = next_obs.reshape(self._stacked_shape)
-        if self.check_stack and k > 1 and not np.array_equal(next_obs[:-1], obs[1:]):
+        if self.hold_frame:
+            held = self._check_held_shift(obs, next_obs)
+        elif self.check_stack and k > 1 and not np.array_equal(next_obs[:-1], obs[1:]):
             raise ValueError(
                 "next_obs[:-1] != obs[1:]: the env does not shift its frame stack by one frame per step, "
                 "so frames cannot be stored once; use frame_stack=1 observations or a shifting stack"
@@ -211,9 +227,22 @@ class ReplayBuffer:
         self.truncated[i] = bool(truncated)
         self.is_step[i] = True
         self._write_frame(next_obs[-1], next_tel)
+        if self.hold_frame and held:
+            self.oldest[(self.t - 1) % self.capacity] = self.oldest[i]
         self.num_transitions += 1
         if terminated or truncated:
             self._episode_open = False
+
+    def _check_held_shift(self, obs: np.ndarray, next_obs: np.ndarray) -> bool:
+        """True when next_obs's oldest position holds obs's oldest frame, False when it is the normal shift
+        (obs[1]); ValueError when the stacks do not continue each other either way."""
+        if not np.array_equal(next_obs[1:-1], obs[2:]):
+            raise ValueError("next_obs[1:-1] != obs[2:]: the env does not shift its frame stack by one frame per step")
+        if np.array_equal(next_obs[0], obs[1]):
+            return False
+        if np.array_equal(next_obs[0], obs[0]):
+            return True
+        raise ValueError("next_obs's oldest frame is neither obs's oldest (held) nor its second (shifted)")
 
     def end_episode(self) -> None:
         """Cut the open episode (e.g. after --resume): its stored steps stay valid, since each one's
@@ -224,8 +253,10 @@ class ReplayBuffer:
     def _stack(self, newest: np.ndarray) -> np.ndarray:
         """(B,) absolute newest-frame indices -> (B, *obs_shape) uint8."""
         offs = np.arange(-self.frame_stack + 1, 1)
-        idx = (newest[:, None] + offs[None, :]) % self.capacity
-        return self.frames[idx].reshape(newest.shape[0], *self.obs_shape)
+        idx = newest[:, None] + offs[None, :]
+        if self.hold_frame:
+            idx[:, 0] = self.oldest[newest % self.capacity]
+        return self.frames[idx % self.capacity].reshape(newest.shape[0], *self.obs_shape)
 
     def _draw(self, batch_size: int) -> np.ndarray:
         lo = max(0, self.t - self.capacity) + self.frame_stack - 1
@@ -237,6 +268,8 @@ class ReplayBuffer:
         while n < batch_size:
             cand = self.rng.integers(lo, hi, size=2 * (batch_size - n) + 8)
             cand = cand[self.is_step[cand % self.capacity]]
+            if self.hold_frame:  # a held frame the ring has since overwritten
+                cand = cand[self.oldest[cand % self.capacity] >= self.t - self.capacity]
             take = min(batch_size - n, cand.size)
             out[n : n + take] = cand[:take]
             n += take
@@ -281,6 +314,7 @@ class ReplayBuffer:
             "n_step": self.n_step,
             "gamma": self.gamma,
             "telemetry_dim": self.telemetry_dim,
+            "hold_frame": self.hold_frame,
             "t": self.t,
             "num_transitions": self.num_transitions,
             "episode_open": self._episode_open,
@@ -340,7 +374,8 @@ class ReplayBuffer:
         that end after state["t"] (written by a save whose checkpoint never landed) are ignored;
         a missing slot range raises ValueError."""
         buf = cls(state["capacity"], tuple(state["obs_shape"]), frame_stack=state["frame_stack"], n_step=state["n_step"],
-                  gamma=state["gamma"], check_stack=check_stack, telemetry_dim=int(state.get("telemetry_dim", 0)))
+                  gamma=state["gamma"], check_stack=check_stack, telemetry_dim=int(state.get("telemetry_dim", 0)),
+                  hold_frame=bool(state.get("hold_frame", False)))
         t = int(state["t"])
         chunks = []
         for p in Path(directory).glob("chunk_*.npz"):
@@ -371,7 +406,8 @@ class ReplayBuffer:
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
             buf = cls(meta["capacity"], tuple(meta["obs_shape"]), frame_stack=meta["frame_stack"], n_step=meta["n_step"],
-                      gamma=meta["gamma"], check_stack=check_stack, telemetry_dim=int(meta.get("telemetry_dim", 0)))
+                      gamma=meta["gamma"], check_stack=check_stack, telemetry_dim=int(meta.get("telemetry_dim", 0)),
+                      hold_frame=bool(meta.get("hold_frame", False)))
             for name in buf._arrays:
                 arr = z[name]
                 getattr(buf, name)[: arr.shape[0]] = arr

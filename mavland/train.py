@@ -127,9 +127,10 @@ def make_env(cfg: TrainConfig, preset: str, distribution: str = "", key: str = "
 def load_init_weights(path: str | Path, net_kwargs: dict[str, Any]) -> dict[str, Any]:
     """The online weights of checkpoint `path` (a run's best.pt / cand_*.pt / final.pt / checkpoint.pt, or a
     policy card's .json, see `card_weights`) for a network built with `net_kwargs`; ValueError naming the key
-    and the difference when it was built otherwise. The one other network it accepts is the upsampling one
+    and the difference when it was built otherwise. Two other networks it accepts: the upsampling one
     (`mavland.agent.UPSAMPLED_SIZES`: "small_x2" at twice the pixels of a "small" one, all else equal), whose
-    first layer is then `upsample_first_conv` of the old one's."""
+    first layer is then `upsample_first_conv` of the old one's; and one with telemetry inputs appended after
+    the old ones (all else equal), whose new inputs start with zero weights (`extend_telemetry_inputs`)."""
     p = Path(path)
     if p.suffix == ".json":
         theirs, weights = card_weights(p)
@@ -148,8 +149,32 @@ def load_init_weights(path: str | Path, net_kwargs: dict[str, Any]) -> dict[str,
                  "over %dx%d pixels)", path, theirs["size"], theirs["obs_shape"][-1], factor, net_kwargs["size"],
                  net_kwargs["obs_shape"][-1], factor, factor)
         return upsample_first_conv(weights, factor)
+    added = _added_telemetry(theirs, net_kwargs)
+    if added:
+        log.info("init_from %s: its %d telemetry inputs, and %d more appended here with zero weights (the network "
+                 "starts as it was)", path, len(theirs["telemetry_scale"]), added)
+        return extend_telemetry_inputs(weights, tuple(net_kwargs["telemetry_scale"]))
     _refuse_another_network(path, theirs, net_kwargs)
     return weights
+
+
+def _added_telemetry(theirs: dict[str, Any], ours: dict[str, Any]) -> int:
+    """How many telemetry inputs `ours` appends to `theirs` (all else equal, theirs' scales a proper prefix), else 0."""
+    a, b = tuple(theirs.get("telemetry_scale", ())), tuple(ours.get("telemetry_scale", ()))
+    if not a or len(b) <= len(a) or tuple(float(v) for v in b[:len(a)]) != tuple(float(v) for v in a):
+        return 0
+    rest = {k: v for k, v in ours.items() if k != "telemetry_scale"}
+    return len(b) - len(a) if all(_plain(theirs.get(k)) == _plain(v) for k, v in rest.items()) else 0
+
+
+def extend_telemetry_inputs(weights: dict[str, Any], scales: tuple[float, ...]) -> dict[str, Any]:
+    """`weights` with telemetry inputs appended: zero columns in the telemetry layer for the new fields (so the
+    Q-values do not change until training moves them), and the inverse scales of all of `scales`."""
+    w = weights["telemetry_embed.0.weight"]
+    out = dict(weights)
+    out["telemetry_embed.0.weight"] = torch.cat([w, torch.zeros(w.shape[0], len(scales) - w.shape[1], dtype=w.dtype)], dim=1)
+    out["telemetry_inv_scale"] = torch.tensor([1.0 / v for v in scales], dtype=weights["telemetry_inv_scale"].dtype)
+    return out
 
 
 def _upsampling_factor(theirs: dict[str, Any], ours: dict[str, Any]) -> int | None:
@@ -388,7 +413,8 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
     optimizer = make_optimizer(online, cfg.lr, cfg.adam_eps)
     try:
         buffer = ReplayBuffer(cfg.buffer_size, obs_shape, frame_stack=frame_stack, n_step=cfg.n_step, gamma=cfg.gamma,
-                              seed=cfg.seed, telemetry_dim=len(telemetry_fields))
+                              seed=cfg.seed, telemetry_dim=len(telemetry_fields),
+                              hold_frame=float(getattr(env.unwrapped.config, "hold_below_m", 0.0)) > 0)
     except ValueError as exc:  # too small for the frame stack, or larger than this machine's memory
         raise ValueError(f"config key 'buffer_size' = {cfg.buffer_size}: {exc}") from None
     epsilon = LinearSchedule(cfg.eps_start, cfg.eps_end, cfg.eps_decay_steps)

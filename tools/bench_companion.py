@@ -59,11 +59,10 @@ def bench_inference(card: Path, n: int) -> dict:
     st = FrameStacker(pol.obs_spec)
     st.reset()
     pre, inf = [], []
-    # a card with telemetry inputs: a hovering vehicle's (the values do not change the cost)
-    tel = np.array([0.0] * (len(pol.telemetry_fields) - 1) + [2.5], np.float32) if pol.telemetry_fields else None
     for k in range(n):
         t0 = time.perf_counter()
-        obs = st.push(frames[k % 64], tel)
+        # a card with telemetry inputs: a hovering vehicle's state (the values do not change the cost)
+        obs = st.push_state(frames[k % 64], (0.0, 0.0, 0.0), 0.0, (0.3, 0.2, -2.5)) if pol.telemetry_fields else st.push(frames[k % 64])
         t1 = time.perf_counter()
         pol.q_values(obs)
         t2 = time.perf_counter()

@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from mavland import actions as A
-from mavland.observation import telemetry_vector
+from mavland.observation import TELEMETRY_KEY
 from mavsim.geometry import quat_yaw
 
 __all__ = ["Decision", "Decider", "PolicyDecider", "ControllerDecider", "TELEMETRY_SOURCES"]
@@ -97,19 +97,21 @@ class PolicyDecider(Decider):
     def reset(self) -> None:
         self.stacker.reset()
 
-    def telemetry_now(self, frame: Any | None = None) -> np.ndarray | None:
-        """The card's telemetry inputs for a decision on `frame` (None for a camera-only card)."""
-        if not self.telemetry_fields:
-            return None
+    def _state_now(self, frame: Any | None = None) -> Any:
+        """The vehicle state a decision on `frame` reads its telemetry inputs from (see the class doc)."""
         truth = getattr(frame, "truth", None) if self.telemetry_source == "auto" else None
         src, t = ("truth", truth) if truth is not None else ("mavsdk", self.tel)
-        vec = telemetry_vector(self.telemetry_fields, t.vel_ned_mps, quat_yaw(t.quat_wxyz), t.pos_ned_m[2])
         self.telemetry_from[src] = self.telemetry_from.get(src, 0) + 1
-        return vec
+        return t
 
     def _act(self, image: np.ndarray, visible: bool, frame: Any | None = None) -> Decision:
-        tel = self.telemetry_now(frame)
-        q = self.policy.q_values(self.stacker.push(image, tel))
+        if self.telemetry_fields:  # the one push for any card with telemetry (held frame, history fields too)
+            t = self._state_now(frame)
+            obs = self.stacker.push_state(image, t.vel_ned_mps, quat_yaw(t.quat_wxyz), t.pos_ned_m)
+            tel = obs[TELEMETRY_KEY]
+        else:
+            obs, tel = self.stacker.push(image), None
+        q = self.policy.q_values(obs)
         if not np.all(np.isfinite(q)):
             raise ValueError("non-finite Q-values")
         act = int(np.argmax(q))
