@@ -264,16 +264,29 @@ class ReplayBuffer:
         if hi <= lo or len(self) == 0:
             raise ValueError("replay buffer holds no complete transition yet")
         out = np.empty(batch_size, dtype=np.int64)
-        n = 0
+        n, idle = 0, 0
         while n < batch_size:
             cand = self.rng.integers(lo, hi, size=2 * (batch_size - n) + 8)
-            cand = cand[self.is_step[cand % self.capacity]]
-            if self.hold_frame:  # a held frame the ring has since overwritten
-                cand = cand[self.oldest[cand % self.capacity] >= self.t - self.capacity]
+            cand = cand[self._usable(cand)]
             take = min(batch_size - n, cand.size)
             out[n : n + take] = cand[:take]
             n += take
+            idle = 0 if take else idle + 1
+            if idle == 32:  # rejection finds (almost) nothing: draw from the usable slots themselves, if any
+                pool = np.arange(lo, hi)
+                pool = pool[self._usable(pool)]
+                if pool.size == 0:
+                    raise ValueError("replay buffer holds no transition whose held frame is still stored")
+                out[n:] = self.rng.choice(pool, size=batch_size - n)
+                break
         return out
+
+    def _usable(self, cand: np.ndarray) -> np.ndarray:
+        """Mask of the absolute slots that start a stored step (and whose held frame the ring still has)."""
+        ok = self.is_step[cand % self.capacity]
+        if self.hold_frame:
+            ok &= self.oldest[cand % self.capacity] >= self.t - self.capacity
+        return ok
 
     def sample(self, batch_size: int) -> ReplaySamples:
         a = self._draw(int(batch_size))
