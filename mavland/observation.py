@@ -305,14 +305,16 @@ class FrameStacker:
         """`push` for any spec with telemetry: the telemetry vector from the vehicle's state at this frame
         (`telemetry_vector`), the held frame and the history fields from the positions of earlier pushes."""
         pos = np.asarray(pos_ned_m, dtype=float).reshape(3)
-        if not np.all(np.isfinite(pos)):
-            raise ValueError(f"telemetry not finite: pos_ned_m={tuple(pos)}")
+        vel = np.asarray(vel_ned_mps, dtype=float).reshape(3)
+        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)) and math.isfinite(float(yaw_rad))):
+            # refused before the frame is stacked: a decision that is not made leaves the stack as it was
+            raise ValueError(f"telemetry not finite: pos_ned_m={tuple(pos)}, vel_ned_mps={tuple(vel)}, yaw_rad={yaw_rad}")
         self._append(preprocess(frame, self.spec, self.src_hfov_deg, self.bgr), pos)
         moved = None
         if HISTORY_FIELDS.intersection(self.spec.telemetry):
             d = pos - self._oldest()[1]
             moved = (float(d[0]), float(d[1]))
-        tel = telemetry_vector(self.spec.telemetry, vel_ned_mps, yaw_rad, float(pos[2]), moved)
+        tel = telemetry_vector(self.spec.telemetry, vel, yaw_rad, float(pos[2]), moved)
         return {FRAMES_KEY: self.observation(), TELEMETRY_KEY: tel} if self.spec.telemetry else self.observation()
 
     def push_preprocessed(self, pf: np.ndarray, telemetry: np.ndarray | None = None) -> Any:

@@ -81,8 +81,12 @@ def test_history_inputs_are_refused_where_no_state_is_given():
         st.push(_frame(1), np.zeros(5, np.float32))
     with pytest.raises(ValueError, match="push_state"):
         telemetry_vector(TEL, (0.0, 0.0, 0.0), 0.0, -1.0)
-    with pytest.raises(ValueError, match="not finite"):
-        st.push_state(_frame(1), (0.0, 0.0, 0.0), 0.0, (float("nan"), 0.0, -1.0))
+    st.push_state(_frame(5), (0.0, 0.0, 0.0), 0.0, (0.0, 0.0, -1.0))
+    for vel, yaw, pos in (((0.0, 0.0, 0.0), 0.0, (float("nan"), 0.0, -1.0)), ((0.0, float("inf"), 0.0), 0.0, (0.0, 0.0, -1.0)),
+                          ((0.0, 0.0, 0.0), float("nan"), (0.0, 0.0, -1.0))):
+        with pytest.raises(ValueError, match="not finite"):
+            st.push_state(_frame(1), vel, yaw, pos)
+    assert st.frames_pushed == 1 and np.all(st.observation() == 5)  # a refused push stacks nothing
     with pytest.raises(ValueError, match="height_m"):
         _spec(telemetry=("vel_fwd_mps",))
     for bad in (-0.1, float("nan"), True, "0.5", 11.0):
