@@ -414,7 +414,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
     try:
         buffer = ReplayBuffer(cfg.buffer_size, obs_shape, frame_stack=frame_stack, n_step=cfg.n_step, gamma=cfg.gamma,
                               seed=cfg.seed, telemetry_dim=len(telemetry_fields),
-                              hold_frame=float(getattr(env.unwrapped.config, "hold_below_m", 0.0)) > 0)
+                              hold_frame=float(getattr(getattr(env.unwrapped, "config", None), "hold_below_m", 0.0)) > 0)
     except ValueError as exc:  # too small for the frame stack, or larger than this machine's memory
         raise ValueError(f"config key 'buffer_size' = {cfg.buffer_size}: {exc}") from None
     epsilon = LinearSchedule(cfg.eps_start, cfg.eps_end, cfg.eps_decay_steps)
