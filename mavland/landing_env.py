@@ -66,6 +66,7 @@ from mavland.observation import (
     TELEMETRY_KEY,
     FrameStacker,
     ObservationSpec,
+    hold_below,
     telemetry_fields,
 )
 from mavland.task import OUTCOMES, Outcome, in_cube, landing_bonus, landing_reward  # re-exported: the env's outcomes and reward
@@ -196,10 +197,10 @@ class LandingEnvConfig:
             object.__setattr__(self, "telemetry", telemetry_fields(self.telemetry, "landing_env.telemetry"))
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
-        _num("hold_below_m", self.hold_below_m, lo=0.0, hi=10.0)
-        if self.hold_below_m > 0 and "height_m" not in self.telemetry:
-            raise ConfigError(f"landing_env.hold_below_m = {self.hold_below_m}: needs height_m in landing_env.telemetry "
-                              "(the held frame is picked by the autopilot's height, as in flight)")
+        try:
+            object.__setattr__(self, "hold_below_m", hold_below(self.hold_below_m, self.telemetry, "landing_env.hold_below_m"))
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
         _num("start_altitude_m", self.start_altitude_m, lo=0.0, lo_open=True, hi=50.0)
         if self.start_offset_ne_m is not None:
             object.__setattr__(self, "start_offset_ne_m", _pair("start_offset_ne_m", self.start_offset_ne_m))

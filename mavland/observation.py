@@ -46,7 +46,7 @@ import numpy as np
 
 __all__ = [
     "ObservationSpec", "preprocess", "FrameStacker", "LAYOUT", "SPEC_VERSION", "TELEMETRY_FIELDS",
-    "FRAMES_KEY", "TELEMETRY_KEY", "HISTORY_FIELDS", "telemetry_fields", "telemetry_vector", "split_observation", "stack_observations",
+    "FRAMES_KEY", "TELEMETRY_KEY", "HISTORY_FIELDS", "hold_below", "telemetry_fields", "telemetry_vector", "split_observation", "stack_observations",
 ]
 
 LAYOUT = "stack_chw"  # (frame_stack*C, H, W), oldest frame first, RGB or luma channels
@@ -73,6 +73,18 @@ def telemetry_fields(value: Any, what: str = "observation.telemetry") -> tuple[s
             or len(set(value)) != len(value):
         raise ValueError(f"{what}: got {value!r}; a list of distinct names from {', '.join(TELEMETRY_FIELDS)}")
     return tuple(value)
+
+
+def hold_below(value: Any, telemetry: tuple[str, ...], what: str = "observation.hold_below_m") -> float:
+    """`value` as a held-frame height in [0, 10] m (0 = off), or ValueError naming `what`; a height > 0 needs
+    the telemetry input height_m (the height that picks the held frame is the autopilot's). The one check."""
+    h = value
+    if isinstance(h, bool) or not isinstance(h, (int, float, np.integer, np.floating)) or not (math.isfinite(h) and 0.0 <= h <= 10.0):
+        raise ValueError(f"{what}: got {h!r}; a height in [0, 10] m (0 = off)")
+    if h > 0 and "height_m" not in telemetry:
+        raise ValueError(f"{what} = {h}: needs the telemetry input height_m (the height that picks the held frame is "
+                         "the autopilot's, in training and in flight)")
+    return float(h)
 
 
 def telemetry_vector(fields_: tuple[str, ...], vel_ned_mps, yaw_rad: float, pos_down_m: float,
@@ -129,13 +141,7 @@ class ObservationSpec:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "telemetry", telemetry_fields(self.telemetry))
-        h = self.hold_below_m
-        if isinstance(h, bool) or not isinstance(h, (int, float, np.floating)) or not (math.isfinite(h) and 0.0 <= h <= 10.0):
-            raise ValueError(f"observation.hold_below_m: got {h!r}; a height in [0, 10] m (0 = off)")
-        object.__setattr__(self, "hold_below_m", float(h))
-        if self.hold_below_m > 0 and "height_m" not in self.telemetry:
-            raise ValueError("observation.hold_below_m needs the telemetry input height_m (the height that picks the "
-                             "held frame is the autopilot's, in training and in flight)")
+        object.__setattr__(self, "hold_below_m", hold_below(self.hold_below_m, self.telemetry))
         for name in ("width_px", "height_px", "frame_stack"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0:
