@@ -50,6 +50,7 @@ __all__ = [
     "double_dqn_target",
     "td_loss",
     "advantage_learning_target",
+    "large_margin_loss",
     "UpdateStats",
     "make_optimizer",
     "gradient_step",
@@ -262,10 +263,20 @@ def td_loss(
     return loss, td.detach(), q_sa.detach()
 
 
+def large_margin_loss(q: torch.Tensor, expert_actions: torch.Tensor, margin: float) -> torch.Tensor:
+    """DQfD's supervised loss (Hester et al. 2018, eq. 2), mean over the batch:
+    max_a [Q(s, a) + margin * (a != a_E)] - Q(s, a_E). Zero exactly when the expert's action leads every
+    other by at least `margin`; its gradient pushes Q(s, a_E) up and the best rival down."""
+    a_e = expert_actions.long().unsqueeze(1)
+    bump = torch.full_like(q, float(margin)).scatter(1, a_e, 0.0)
+    return ((q + bump).max(dim=1).values - q.gather(1, a_e).squeeze(1)).mean()
+
+
 class UpdateStats(NamedTuple):
     loss: float
     td_abs_mean: float
     q_mean: float
+    margin_loss: float = 0.0  # the large-margin loss on the demonstration rows (0 without demonstrations)
 
 
 def make_optimizer(online: QNetwork, lr: float, adam_eps: float) -> torch.optim.Adam:
@@ -276,8 +287,15 @@ def make_optimizer(online: QNetwork, lr: float, adam_eps: float) -> torch.optim.
 
 def gradient_step(online: QNetwork, target: QNetwork, optimizer: torch.optim.Optimizer, b: ReplaySamples, *,
                   double: bool, huber_delta: float, max_grad_norm: float,
-                  advantage_learning: float = 0.0) -> UpdateStats:
-    """One update on one minibatch: (double) DQN target [advantage learning], Huber loss, gradient-norm clip, Adam step."""
+                  advantage_learning: float = 0.0, demo: ReplaySamples | None = None, demo_margin: float = 0.0,
+                  demo_weight: float = 0.0) -> UpdateStats:
+    """One update on one minibatch: (double) DQN target [advantage learning], Huber loss, gradient-norm clip, Adam step.
+    With `demo` (a demonstration minibatch, DQfD): its rows join the TD minibatch, and `demo_weight` x
+    `large_margin_loss` on them is added."""
+    n_demo = 0
+    if demo is not None:
+        n_demo = len(demo.actions)
+        b = ReplaySamples(*(None if x is None else np.concatenate([x, y]) for x, y in zip(b, demo)))
     loss, td, q_sa = td_loss(
         online, target,
         torch.from_numpy(b.observations), torch.from_numpy(b.actions), torch.from_numpy(b.rewards),
@@ -286,11 +304,18 @@ def gradient_step(online: QNetwork, target: QNetwork, optimizer: torch.optim.Opt
         telemetry=None if b.telemetry is None else torch.from_numpy(b.telemetry),
         next_telemetry=None if b.next_telemetry is None else torch.from_numpy(b.next_telemetry),
     )
+    margin = torch.zeros(())
+    if n_demo:
+        rows = slice(len(b.actions) - n_demo, None)
+        q_demo = online(torch.from_numpy(b.observations[rows]),
+                        None if b.telemetry is None else torch.from_numpy(b.telemetry[rows]))
+        margin = large_margin_loss(q_demo, torch.from_numpy(b.actions[rows]), demo_margin)
+        loss = loss + demo_weight * margin
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     torch.nn.utils.clip_grad_norm_(online.parameters(), max_grad_norm)
     optimizer.step()
-    return UpdateStats(float(loss.detach()), float(td.abs().mean()), float(q_sa.mean()))
+    return UpdateStats(float(loss.detach()), float(td.abs().mean()), float(q_sa.mean()), float(margin.detach()))
 
 
 # ---------------------------------------------------------------------------------- 4. schedule

@@ -14,6 +14,8 @@ disjoint by construction, for every run seed, not merely unlikely to collide:
     periodic evaluation episode j   2 * 2**64 + S * 2**32 + j                   picks candidates
     early-stop confirmation j       3 * 2**64 + S * 2**32 + j                   decides an early stop
     checkpoint selection i          4 * 2**64 + S * 2**32 + i                   the final judge -> best.pt
+    demonstration episode i         5 * 2**64 + S * 2**32 + i                   `demo_controller`'s episodes
+                                                                                (mavland.demonstrations)
 
 (S = the run seed, 0 <= S < 2**32; e, i, j < 2**32.) Every purpose of a training run lies at or above
 2**64, every report seed below 2**32: no `mavland eval` episode, for any --seed, is ever an episode a
@@ -72,6 +74,7 @@ class Purpose(IntEnum):
     PERIODIC_EVAL = 2
     CONFIRM = 3
     SELECT = 4
+    DEMO = 5  # the demonstrator's episodes of a run that learns from demonstrations (mavland.demonstrations)
 
 
 def _check(name: str, v: int) -> int:
@@ -109,11 +112,13 @@ def describe(run_seed: int) -> dict[str, str]:
 
 
 def training_run_seeds(run_seed: int, *, episodes: int, periodic_evals: int, eval_episodes: int, confirms: int,
-                       final_eval_episodes: int) -> set[int]:
+                       final_eval_episodes: int, demo_episodes: int = 0) -> set[int]:
     """Every reset seed a `mavland train --seed run_seed` run used: its training episodes, its periodic
-    evaluations and early-stop confirmations, and the checkpoint-selection set (eval.json has the counts)."""
+    evaluations and early-stop confirmations, the checkpoint-selection set (eval.json has the counts) and
+    its demonstrator's episodes (`demo_episodes`)."""
     seeds = set(run_seeds(Purpose.TRAIN, run_seed, 0, episodes + 1))  # + the episode open at the end
     seeds |= set(run_seeds(Purpose.PERIODIC_EVAL, run_seed, 0, periodic_evals * eval_episodes))
     seeds |= set(run_seeds(Purpose.CONFIRM, run_seed, 0, confirms * final_eval_episodes))
     seeds |= set(run_seeds(Purpose.SELECT, run_seed, 0, final_eval_episodes))
+    seeds |= set(run_seeds(Purpose.DEMO, run_seed, 0, demo_episodes))
     return seeds

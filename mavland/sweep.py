@@ -179,7 +179,8 @@ def training_seeds(cfg: Any, result: dict[str, Any]) -> set[int]:
 
     return training_run_seeds(cfg.seed, episodes=int(result["episodes"]), periodic_evals=int(result.get("periodic_evals", 0)),
                               eval_episodes=cfg.eval_episodes, confirms=int(result.get("confirms", 0)),
-                              final_eval_episodes=cfg.final_eval_episodes)
+                              final_eval_episodes=cfg.final_eval_episodes,
+                              demo_episodes=int(getattr(cfg, "demo_episodes", 0)))
 
 
 def heldout_seeds(seed: int, episodes: int) -> list[int]:

@@ -3,9 +3,11 @@
 The algorithm reads top to bottom in `train()`:
 
     env, seeds -> online/target Q-nets, Adam, replay buffer  (or restore them all from checkpoint.pt)
+    [demo_controller: its demonstration episodes -> a buffer of their own (mavland.demonstrations)]
     loop over env steps:
         epsilon-greedy action -> env.step -> replay_buffer.add
-        every train_freq steps: sample, (double) DQN n-step target [advantage learning], Huber loss, clip, Adam step
+        every train_freq steps: sample, (double) DQN n-step target [advantage learning], Huber loss
+            [+ demonstration rows and their large-margin loss], clip, Adam step
         target sync (hard copy every target_update_interval steps, or Polyak)
         TensorBoard scalars; periodic greedy eval on seeded episodes; atomic checkpoints
     final pick: the best periodic candidates and the final weights re-judged on
@@ -456,6 +458,21 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
         log.info("%s: %s, %d parameters, obs %s (%s), buffer %.0f MB (%d B/transition)", run_dir, cfg.algorithm,
                  online.num_parameters(), obs_shape, layout, buffer.nbytes / 1e6, buffer.bytes_per_slot)
 
+    # --- demonstrations (DQfD; off unless demo_controller): a buffer of the demonstrator's own episodes,
+    # flown again identically on --resume (their seeds are mavland.seeds.Purpose.DEMO's)
+    demos: ReplayBuffer | None = None
+    if cfg.demo_controller:
+        from mavland.demonstrations import demo_capacity, fly_demonstrations
+
+        t_demo = time.perf_counter()
+        demos = ReplayBuffer(demo_capacity(cfg.demo_episodes, env.unwrapped.config.max_steps, frame_stack), obs_shape,
+                             frame_stack=frame_stack, n_step=cfg.n_step, gamma=cfg.gamma,
+                             seed=reset_seed(Purpose.DEMO, cfg.seed, 0), telemetry_dim=len(telemetry_fields),
+                             hold_frame=buffer.hold_frame)
+        state["demonstrations"] = fly_demonstrations(env, cfg.demo_controller, cfg.demo_episodes, run_seed=cfg.seed,
+                                                     buffer=demos, reward_scale=cfg.reward_scale)
+        log.info("demonstrations: %s (%.0f s)", json.dumps(state["demonstrations"]), time.perf_counter() - t_demo)
+
     def save_checkpoint() -> None:
         nonlocal saved_t
         if cfg.save_replay:  # only the slots written since the last checkpoint (ReplayBuffer.save_chunks)
@@ -514,6 +531,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
     losses: list[float] = []
     tds: list[float] = []
     qs: list[float] = []
+    margins: list[float] = []  # the large-margin loss on demonstration rows (demo_controller)
     ep_seed = lambda e: reset_seed(Purpose.TRAIN, cfg.seed, e)  # noqa: E731 - one seed per training episode (mavland.seeds)
     state.setdefault("periodic_evals", 0)  # a checkpoint written before these counters existed
     state.setdefault("confirms", 0)
@@ -554,11 +572,14 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
             for _ in range(cfg.gradient_steps):
                 st = gradient_step(online, target, optimizer, buffer.sample(cfg.batch_size), double=cfg.double,
                                    huber_delta=cfg.huber_delta, max_grad_norm=cfg.max_grad_norm,
-                                   advantage_learning=cfg.advantage_learning)
+                                   advantage_learning=cfg.advantage_learning,
+                                   demo=None if demos is None else demos.sample(cfg.demo_batch_size),
+                                   demo_margin=cfg.demo_margin, demo_weight=cfg.demo_weight)
                 state["updates"] += 1
                 losses.append(st.loss)
                 tds.append(st.td_abs_mean)
                 qs.append(st.q_mean)
+                margins.append(st.margin_loss)
                 if cfg.target_update == "soft":
                     with torch.no_grad():
                         for pt, po in zip(target.parameters(), online.parameters()):
@@ -577,6 +598,8 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
                 writer.add_scalar("losses/loss", float(np.mean(losses)), step)
                 writer.add_scalar("losses/td_error", float(np.mean(tds)), step)
                 writer.add_scalar("losses/q_values", float(np.mean(qs)), step)
+                if demos is not None:
+                    writer.add_scalar("losses/margin_loss", float(np.mean(margins)), step)
             sr = float(np.mean(state["recent_success"])) if state["recent_success"] else float("nan")
             bar.set_postfix(eps=f"{eps:.2f}", ret=f"{np.mean(state['recent_return'] or [0]):.1f}", succ=f"{sr:.2f}",
                             loss=f"{np.mean(losses) if losses else 0:.4f}", sps=f"{sps:.0f}")
@@ -585,7 +608,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
                                     "success_rate_train100": sr, "td_error": float(np.mean(tds)) if tds else float("nan"),
                                     "episode_return_mean100": float(np.mean(state["recent_return"] or [float("nan")])),
                                     "train_wall_s": time.perf_counter() - t_wall0})
-            losses, tds, qs = [], [], []
+            losses, tds, qs, margins = [], [], [], []
 
         # ---- periodic greedy eval and best-candidate rule
         if step % cfg.eval_interval == 0 and step >= max(cfg.learning_starts, cfg.eval_start):
@@ -688,6 +711,7 @@ def final_pick(cfg: TrainConfig, run_dir: Path, eval_envs: list[gym.Env], state:
         "command_wall_s": round(wall, 1), "stopped_early": state["stopped_early"], "periodic_evals": state["periodic_evals"],
         "confirms": state["confirms"], "best_checkpoint": best["checkpoint"],
         "eval": best, "candidates": judged, "not_judged": skipped, "seed_ranges": describe_seeds(cfg.seed),
+        "demonstrations": state.get("demonstrations"),
         "git_sha": git_sha(),
     }
     atomic_write_text(run_dir / "eval.json", json.dumps(result, indent=2) + "\n")

@@ -23,6 +23,7 @@ __all__ = ["TrainConfig", "load_config", "parse_overrides"]
 # No machine gives one process more cores than this; more threads only oversubscribe (and 100000
 # hung torch.set_num_threads). A fixed bound, so a config valid on a big machine stays valid here.
 MAX_TORCH_THREADS = 256
+MAX_DEMO_EPISODES = 1000  # x up to 650 steps each in memory (a 48 px transition is ~2.3 kB)
 # Keys earlier versions accepted, and what replaced them (a stale config fails with this, not silently).
 RETIRED_KEYS = {
     "eval_seed": "periodic-eval, confirm and selection episodes come from mavland.seeds (disjoint per purpose); "
@@ -71,6 +72,15 @@ class TrainConfig:
     # advantage learning's alpha (Bellemare et al. 2016; agent.advantage_learning_target): lowers each
     # non-greedy action's target by alpha x its gap to the greedy one; 0 = the plain (double) DQN target
     advantage_learning: float = 0.0
+    # learning from demonstrations (DQfD, Hester et al. 2018; mavland.demonstrations): a registered quantised
+    # controller flies `demo_episodes` episodes of the training distribution before the first update; every
+    # update adds `demo_batch_size` of its transitions to the TD minibatch and `demo_weight` x the large-margin
+    # loss max_a [Q(s, a) + demo_margin * (a != a_E)] - Q(s, a_E) on them. "" = off
+    demo_controller: str = ""
+    demo_episodes: int = 0
+    demo_batch_size: int = 8
+    demo_margin: float = 0.05  # scaled reward units (after reward_scale), like the Q-values
+    demo_weight: float = 1.0
     max_grad_norm: float = 10.0
     eps_start: float = 1.0
     eps_end: float = 0.02
@@ -142,6 +152,22 @@ class TrainConfig:
                 raise bad(k, "must be in [0, 1]")
         if not 0.0 <= self.advantage_learning < 1.0:  # at 1 the gaps grow without bound
             raise bad("advantage_learning", "must be in [0, 1) (0 = off)")
+        if self.demo_controller:
+            from mavland.controller_registry import CONTROLLERS, is_quantised, is_sitl_only
+
+            if self.demo_controller not in CONTROLLERS:
+                raise bad("demo_controller", f"not a registered controller ({', '.join(CONTROLLERS)})")
+            if is_sitl_only(self.demo_controller) or not is_quantised(self.demo_controller):
+                raise bad("demo_controller", "needs an in-process controller that answers with the 9 action indices")
+            if not 1 <= self.demo_episodes <= MAX_DEMO_EPISODES:
+                raise bad("demo_episodes", f"must be in 1..{MAX_DEMO_EPISODES} with a demo_controller")
+            if not 1 <= self.demo_batch_size <= self.batch_size:
+                raise bad("demo_batch_size", f"must be in 1..batch_size ({self.batch_size})")
+            if self.demo_margin <= 0 or self.demo_weight < 0:
+                raise bad("demo_margin" if self.demo_margin <= 0 else "demo_weight",
+                          "demo_margin must be > 0 and demo_weight >= 0")
+        elif self.demo_episodes:
+            raise bad("demo_episodes", "needs a demo_controller (the controller that flies them)")
         if not 0.0 < self.tau <= 1.0:
             raise bad("tau", "must be in (0, 1]")
         for k in ("lr", "adam_eps", "huber_delta", "max_grad_norm", "reward_scale"):

@@ -379,6 +379,11 @@ class DistributionEnv(gym.Env):
     def config(self):
         return self._env.config
 
+    @property
+    def landing_env(self):
+        """The LandingEnv flying the current episode (a demonstrator reads its state: mavland.demonstrations)."""
+        return self._env
+
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         d = self.distribution
         rng = self._fallback_rng if seed is None else np.random.default_rng(np.random.SeedSequence([int(seed), DRAW_TAG]))

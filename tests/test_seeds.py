@@ -15,6 +15,7 @@ def _run(seed: int, episodes: int = 2_000) -> dict[Purpose, set[int]]:
         Purpose.PERIODIC_EVAL: set(run_seeds(Purpose.PERIODIC_EVAL, seed, 0, 30 * 20)),
         Purpose.CONFIRM: set(run_seeds(Purpose.CONFIRM, seed, 0, 5 * 100)),
         Purpose.SELECT: set(run_seeds(Purpose.SELECT, seed, 0, 100)),
+        Purpose.DEMO: set(run_seeds(Purpose.DEMO, seed, 0, 200)),
     }
 
 

@@ -1,0 +1,74 @@
+"""Demonstrations for learning from a controller (DQfD: Hester et al. 2018, "Deep Q-learning from Demonstrations").
+
+A registered quantised controller (`mavland.controller_registry`, e.g. `aruco-pbvs-quantised`: the
+classical detector + filter + velocity law, quantised to the policy's 9 actions) flies episodes of the
+training distribution in the training env itself, so its transitions carry the run's observation and
+reward exactly; they go into a replay buffer of their own that is never overwritten:
+
+    demos = ReplayBuffer(demo_capacity(cfg, env), ...)          # one per run, beside the agent's
+    stats = fly_demonstrations(env, "aruco-pbvs-quantised", 50, run_seed=cfg.seed, buffer=demos,
+                               reward_scale=cfg.reward_scale)
+
+Episode i resets with `mavland.seeds.reset_seed(Purpose.DEMO, run_seed, i)`: a range of its own, disjoint
+from every training, selection and report episode, and the same on `--resume` (the demonstrations are
+flown again, identically, instead of being saved). The demonstrator sees what it would see flying alone
+(its own renderer and detector through `env.state`); the buffer stores the policy's observation of the
+same steps. How the trainer uses them: `mavland.agent.large_margin_loss` and docs/TRAINING.md.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from mavland.controller_registry import controller_factory
+from mavland.metrics import is_success
+from mavland.replay_buffer import ReplayBuffer
+from mavland.seeds import Purpose, reset_seed
+
+__all__ = ["fly_demonstrations", "landing_env_of", "demo_capacity"]
+
+
+def landing_env_of(env: gym.Env) -> Any:
+    """The `LandingEnv` flying the current episode: the unwrapped env, or a `DistributionEnv`'s current one."""
+    inner = env.unwrapped
+    return getattr(inner, "landing_env", inner)
+
+
+def demo_capacity(episodes: int, max_steps: int, frame_stack: int) -> int:
+    """Replay slots that hold `episodes` whole episodes of at most `max_steps` steps (none is overwritten)."""
+    return int(episodes) * (int(max_steps) + int(frame_stack))
+
+
+def fly_demonstrations(env: gym.Env, controller: str, episodes: int, *, run_seed: int, buffer: ReplayBuffer,
+                       reward_scale: float) -> dict[str, Any]:
+    """Fly `episodes` demonstration episodes into `buffer`; returns their count, steps, success rate and
+    median touchdown error (the demonstrator's own figures on the training distribution)."""
+    factory = controller_factory(controller)
+    steps, successes, errors = 0, 0, []
+    outcomes: dict[str, int] = {}
+    for i in range(int(episodes)):
+        seed = reset_seed(Purpose.DEMO, run_seed, i)
+        obs, _ = env.reset(seed=seed)
+        demo = factory(landing_env_of(env))  # per episode: a DistributionEnv may have switched worlds
+        if hasattr(demo, "reset"):
+            demo.reset(seed)
+        while True:
+            a = demo.act(obs)
+            if not isinstance(a, (int, np.integer)):
+                raise TypeError(f"demo_controller {controller!r} answered {a!r}, not an action index")
+            next_obs, r, terminated, truncated, info = env.step(int(a))
+            buffer.add(obs, next_obs, int(a), float(r) * reward_scale, terminated, truncated)
+            obs = next_obs
+            steps += 1
+            if terminated or truncated:
+                break
+        outcomes[info["outcome"]] = outcomes.get(info["outcome"], 0) + 1
+        successes += bool(is_success(info))
+        if info.get("touchdown_error_m") is not None:
+            errors.append(float(info["touchdown_error_m"]))
+    return {"controller": controller, "episodes": int(episodes), "transitions": steps,
+            "success_rate": successes / max(1, int(episodes)), "outcomes": outcomes,
+            "touchdown_median_m": float(np.median(errors)) if errors else None}
