@@ -1,0 +1,143 @@
+"""Learning from demonstrations (DQfD): the large-margin loss, the config's refusals, the demonstrator's
+episodes in the real env (its own steps, its own seed range, the same again on a rerun), and a run that
+learns from them."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from mavland.agent import QNetwork, gradient_step, large_margin_loss, make_optimizer
+from mavland.demonstrations import demo_capacity, fly_demonstrations, landing_env_of
+from mavland.replay_buffer import ReplayBuffer, ReplaySamples
+from mavland.seeds import Purpose, reset_seed
+from mavland.train import make_env, train
+from mavland.train_config import TrainConfig, load_config
+
+ROOT = Path(__file__).resolve().parent.parent
+CARD = ROOT / "policies" / "ddqn_landing.json"
+
+
+def test_large_margin_loss_is_zero_only_when_the_expert_leads_by_the_margin():
+    q = torch.tensor([[1.0, 2.0, 3.0], [1.0, 2.0, 3.0], [0.0, 0.0, 0.4]], requires_grad=True)
+    a_e = torch.tensor([2, 0, 2])
+    loss = large_margin_loss(q, a_e, 0.5)
+    # row 0: max(1.5, 2.5, 3.0) - 3 = 0; row 1: max(1, 2.5, 3.5) - 1 = 2.5; row 2: max(0.5, 0.5, 0.4) - 0.4 = 0.1
+    assert loss.item() == pytest.approx((0.0 + 2.5 + 0.1) / 3)
+    loss.backward()
+    # the expert's own value is pushed up, the leading rival down; row 0 (margin met) gets no gradient
+    assert q.grad[0].tolist() == [0.0, 0.0, 0.0]
+    assert q.grad[1, 0] < 0 < q.grad[1, 2] and q.grad[1, 1] == 0
+    assert q.grad[2, 2] < 0 and (q.grad[2, 0] > 0 or q.grad[2, 1] > 0)
+
+
+def _batch(rng: np.random.Generator, n: int, actions: np.ndarray) -> ReplaySamples:
+    obs = rng.integers(0, 256, (n, 4, 48, 48), dtype=np.uint8)
+    return ReplaySamples(obs, actions.astype(np.int64), np.zeros(n, np.float32), obs.copy(),
+                         np.zeros(n, np.float32), np.ones(n, np.int64), np.arange(n))
+
+
+def test_demonstration_rows_teach_the_expert_action_and_join_the_td_batch():
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    online = QNetwork((4, 48, 48), 9, obs_layout="CHW", dueling=True, size="small")
+    target = QNetwork((4, 48, 48), 9, obs_layout="CHW", dueling=True, size="small")
+    target.load_state_dict(online.state_dict())
+    opt = make_optimizer(online, 1e-3, 1.5e-4)
+    expert = rng.integers(0, 9, 8)
+    demo, agent = _batch(rng, 8, expert), _batch(rng, 32, rng.integers(0, 9, 32))
+    first = None
+    for _ in range(150):
+        st = gradient_step(online, target, opt, agent, double=True, huber_delta=1.0, max_grad_norm=10.0,
+                           demo=demo, demo_margin=0.05, demo_weight=1.0)
+        first = st.margin_loss if first is None else first
+    assert first > 0.01 and st.margin_loss < 0.1 * first
+    with torch.no_grad():
+        q = online(torch.from_numpy(demo.observations)).numpy()
+    assert (q.argmax(1) == expert).all()  # the demonstrator's action is greedy on its states
+    plain = gradient_step(online, target, opt, agent, double=True, huber_delta=1.0, max_grad_norm=10.0)
+    assert plain.margin_loss == 0.0
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(demo_episodes=10), "'demo_episodes'.*needs a demo_controller"),
+    (dict(demo_controller="no-such", demo_episodes=10), "'demo_controller'.*not a registered controller"),
+    (dict(demo_controller="precland", demo_episodes=10), "'demo_controller'.*in-process controller"),
+    (dict(demo_controller="aruco-pbvs", demo_episodes=10), "'demo_controller'.*9 action indices"),
+    (dict(demo_controller="aruco-pbvs-quantised"), "'demo_episodes'.*must be in 1..1000"),
+    (dict(demo_controller="aruco-pbvs-quantised", demo_episodes=5, demo_batch_size=64), "'demo_batch_size'.*1..batch_size"),
+    (dict(demo_controller="aruco-pbvs-quantised", demo_episodes=5, demo_margin=0.0), "'demo_margin'"),
+    (dict(demo_controller="aruco-pbvs-quantised", demo_episodes=5, demo_weight=-1.0), "'demo_weight'"),
+])
+def test_bad_demonstration_settings_are_refused_naming_the_key(kw, match):
+    with pytest.raises(ValueError, match=match):
+        TrainConfig(**kw)
+
+
+def _fly(cfg: TrainConfig, episodes: int) -> tuple[ReplayBuffer, dict]:
+    env = make_env(cfg, cfg.env_preset, cfg.train_distribution)
+    frames = env.observation_space["frames"].shape
+    buf = ReplayBuffer(demo_capacity(episodes, env.unwrapped.config.max_steps, 4), frames, frame_stack=4,
+                       n_step=cfg.n_step, gamma=cfg.gamma, seed=0, telemetry_dim=len(cfg.env["telemetry"]))
+    stats = fly_demonstrations(env, "aruco-pbvs-quantised", episodes, run_seed=cfg.seed, buffer=buf,
+                               reward_scale=cfg.reward_scale)
+    env.close()
+    return buf, stats
+
+
+def test_the_demonstrators_episodes_are_its_own_steps_from_its_own_seeds_and_fly_again_identically():
+    cfg = load_config(str(ROOT / "configs" / "ddqn_stage5.toml"), {"seed": 3})
+    buf, stats = _fly(cfg, 2)
+    assert stats["episodes"] == 2 and stats["success_rate"] == 1.0 and stats["outcomes"] == {"landed": 2}
+    assert stats["touchdown_median_m"] < 0.03  # the classical controller lands within centimetres
+    assert buf.num_transitions == stats["transitions"]
+    assert buf.t == stats["transitions"] + 2 * 4  # each episode: 3 prefix frames + its steps + the final frame
+
+    # the same episodes flown by hand: the env reset from Purpose.DEMO's seeds, the controller acting
+    from mavland.controller_registry import controller_factory
+
+    env = make_env(cfg, cfg.env_preset, cfg.train_distribution)
+    acts, rews = [], []
+    for i in range(2):
+        seed = reset_seed(Purpose.DEMO, 3, i)
+        obs, _ = env.reset(seed=seed)
+        demo = controller_factory("aruco-pbvs-quantised")(landing_env_of(env))
+        demo.reset(seed)
+        done = False
+        while not done:
+            a = demo.act(obs)
+            obs, r, te, tr, _ = env.step(a)
+            acts.append(a)
+            rews.append(r * cfg.reward_scale)
+            done = te or tr
+    env.close()
+    steps = buf.is_step[: buf.t]
+    np.testing.assert_array_equal(buf.actions[: buf.t][steps], acts)
+    np.testing.assert_allclose(buf.rewards[: buf.t][steps], rews, rtol=1e-6)
+
+    again, stats2 = _fly(cfg, 2)  # what --resume does: fly them again
+    assert stats2 == stats
+    for name in ("frames", "actions", "rewards", "terminated", "truncated", "telemetry"):
+        np.testing.assert_array_equal(getattr(again, name)[: again.t], getattr(buf, name)[: buf.t])
+
+
+def test_a_run_learns_from_demonstrations_and_reports_them(tmp_path):
+    over = {"seed": 3, "init_from": str(CARD), "demo_controller": "aruco-pbvs-quantised", "demo_episodes": 2,
+            "total_steps": 400, "learning_starts": 100, "eval_start": 200, "eval_interval": 200, "eval_episodes": 2,
+            "final_eval_episodes": 2, "checkpoint_interval": 200, "buffer_size": 2_000}
+    cfg = load_config(str(ROOT / "configs" / "ddqn_stage5.toml"), over)
+    res = train(cfg, tmp_path / "r", progress=False)
+    demos = json.loads((tmp_path / "r" / "eval.json").read_text())["demonstrations"]
+    assert demos == res["demonstrations"]
+    assert demos["controller"] == "aruco-pbvs-quantised" and demos["episodes"] == 2 and demos["transitions"] > 400
+    ck = torch.load(tmp_path / "r" / "checkpoint.pt", map_location="cpu", weights_only=False)
+    assert ck["state"]["demonstrations"] == demos
+    from mavland.seeds import training_run_seeds
+
+    used = training_run_seeds(3, episodes=res["episodes"], periodic_evals=res["periodic_evals"], eval_episodes=2,
+                              confirms=res["confirms"], final_eval_episodes=2, demo_episodes=2)
+    assert reset_seed(Purpose.DEMO, 3, 1) in used and reset_seed(Purpose.DEMO, 3, 2) not in used
