@@ -3,6 +3,9 @@
     .venv/bin/python tools/action_agreement.py --policy policies/ddqn_landing.json \\
         --controller aruco-pbvs-quantised --seed 19201 --episodes 6 --out runs/agreement.json
 
+`--policy` takes a card or a training checkpoint (`runs/D1/best.pt`), so a candidate is measured without
+exporting it (an export flies the report seeds).
+
 The policy flies `--episodes` `randomized` episodes (episode i resets with `episode_seed(--seed, i)`); at
 every decision the controller (a registered quantised one, fed the same flight: it renders and filters
 its own camera frames from the vehicle's state) is asked what it would do, and the two indices are
@@ -26,7 +29,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from mavland.controller_registry import controller_factory, is_quantised
 from mavland.evaluate import PolicySource, _policy_obs_spec, config_for_policy, episode_seed
 from mavland.landing_env import LandingEnv, LandingEnvConfig
-from mavland.policy_runtime import load_policy
 
 BANDS_M = ((2.0, "above 2 m"), (1.0, "1-2 m"), (0.53, "0.53-1 m"), (0.0, "below 0.53 m"))
 
@@ -37,7 +39,8 @@ def band(height_m: float) -> str:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--policy", required=True, type=Path, help="policy card JSON")
+    ap.add_argument("--policy", required=True, type=Path,
+                    help="policy card JSON, or a training checkpoint (.pt: needs torch)")
     ap.add_argument("--controller", default="aruco-pbvs-quantised")
     ap.add_argument("--seed", type=int, required=True)
     ap.add_argument("--episodes", type=int, default=6)
@@ -46,15 +49,21 @@ def main() -> int:
     if not is_quantised(args.controller):
         print(f"action_agreement: error: {args.controller!r} does not answer with the 9 action indices", file=sys.stderr)
         return 2
-    pol = load_policy(args.policy)
-    cfg = config_for_policy(LandingEnvConfig.randomized(), _policy_obs_spec(pol, PolicySource("policy", str(args.policy))))
+    source = PolicySource("checkpoint" if args.policy.suffix == ".pt" else "policy", str(args.policy))
+    if source.kind == "checkpoint":
+        import torch
+
+        torch.set_num_threads(1)
+    pol = source.load_static()
+    cfg = config_for_policy(LandingEnvConfig.randomized(), _policy_obs_spec(pol, source))
     env = LandingEnv(cfg)
     ctl = controller_factory(args.controller)(env)
     rows = {name: {"decisions": 0, "agree": 0, "policy": Counter(), "controller": Counter()} for _, name in BANDS_M}
     for i in range(args.episodes):
         seed = episode_seed(args.seed, i)
         obs, _ = env.reset(seed=seed)
-        ctl.reset(seed)
+        if hasattr(ctl, "reset"):  # the camera-fed controllers keep a filter; the oracle keeps nothing
+            ctl.reset(seed)
         done = False
         while not done:
             a_c, a_p = int(ctl.act(obs)), int(pol.act(obs))
