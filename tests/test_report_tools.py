@@ -140,3 +140,27 @@ def test_paper_neighbourhood_flies_starts_inside_the_disc_and_the_fixed_start_as
     assert bad.returncode == 2 and bad.stderr.startswith("paper_neighbourhood: error:") and bad.stderr.count("\n") == 1
     bad = subprocess.run([*tool, "--out", str(out), "no-such-controller"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "unknown controller" in bad.stderr
+
+
+def test_action_agreement_flies_the_policys_own_episodes_and_refuses_a_continuous_controller(tmp_path):
+    """tools/action_agreement.py: a checkpoint flies the very episodes `mavland eval` flies (every decision
+    counted once, in one altitude band), the filterless oracle can be the controller, and a controller that
+    does not answer with the 9 action indices is one error line with exit 2."""
+    a = _random_checkpoint(tmp_path / "a.pt", 48, 0)
+    tool = [sys.executable, str(TOOLS / "action_agreement.py"), "--policy", str(a), "--seed", "7", "--episodes", "2"]
+    out = tmp_path / "agree.json"
+    r = subprocess.run([*tool, "--controller", "oracle", "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(out.read_text())
+    bands = doc["bands"]
+    assert list(bands) == ["above 2 m", "1-2 m", "0.53-1 m", "below 0.53 m"]
+    assert all(0 <= b["agree"] <= b["decisions"] for b in bands.values())
+    e = subprocess.run([sys.executable, "-m", "mavland", "eval", "--checkpoint", str(a), "--preset", "randomized",
+                        "--episodes", "2", "--seed", "7", "--no-progress"], capture_output=True, text=True, timeout=300,
+                       cwd=TOOLS.parent)
+    assert e.returncode == 0, e.stderr
+    steps = json.loads(e.stdout)["episode_steps"]
+    assert sum(b["decisions"] for b in bands.values()) == round(steps["mean"] * steps["n"])
+    bad = subprocess.run([*tool, "--controller", "aruco-pbvs", "--out", str(tmp_path / "x.json")], capture_output=True,
+                         text=True, timeout=300)
+    assert bad.returncode == 2 and bad.stderr.startswith("action_agreement: error:") and bad.stderr.count("\n") == 1
