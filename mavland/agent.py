@@ -288,10 +288,14 @@ def make_optimizer(online: QNetwork, lr: float, adam_eps: float) -> torch.optim.
 def gradient_step(online: QNetwork, target: QNetwork, optimizer: torch.optim.Optimizer, b: ReplaySamples, *,
                   double: bool, huber_delta: float, max_grad_norm: float,
                   advantage_learning: float = 0.0, demo: ReplaySamples | None = None, demo_margin: float = 0.0,
-                  demo_weight: float = 0.0) -> UpdateStats:
+                  demo_weight: float = 0.0, label_weight: float = 0.0) -> UpdateStats:
     """One update on one minibatch: (double) DQN target [advantage learning], Huber loss, gradient-norm clip, Adam step.
     With `demo` (a demonstration minibatch, DQfD): its rows join the TD minibatch, and `demo_weight` x
-    `large_margin_loss` on them is added."""
+    `large_margin_loss` on them is added. With `label_weight` > 0 and a labelled minibatch (`b.labels`, a
+    labelling controller's action at each of the agent's own states): `label_weight` x `large_margin_loss`
+    (margin `demo_margin`) on its labelled rows is added instead."""
+    if demo is not None and b.labels is not None:
+        raise ValueError("gradient_step: demonstration rows and labelled rows in one update are not supported")
     n_demo = 0
     if demo is not None:
         n_demo = len(demo.actions)
@@ -311,6 +315,11 @@ def gradient_step(online: QNetwork, target: QNetwork, optimizer: torch.optim.Opt
                         None if b.telemetry is None else torch.from_numpy(b.telemetry[rows]))
         margin = large_margin_loss(q_demo, torch.from_numpy(b.actions[rows]), demo_margin)
         loss = loss + demo_weight * margin
+    elif label_weight > 0 and b.labels is not None and (rows := b.labels >= 0).any():
+        q_lab = online(torch.from_numpy(b.observations[rows]),
+                       None if b.telemetry is None else torch.from_numpy(b.telemetry[rows]))
+        margin = large_margin_loss(q_lab, torch.from_numpy(b.labels[rows]), demo_margin)
+        loss = loss + label_weight * margin
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     torch.nn.utils.clip_grad_norm_(online.parameters(), max_grad_norm)

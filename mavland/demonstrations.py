@@ -28,13 +28,23 @@ from mavland.metrics import is_success
 from mavland.replay_buffer import ReplayBuffer
 from mavland.seeds import Purpose, reset_seed
 
-__all__ = ["fly_demonstrations", "landing_env_of", "demo_capacity"]
+__all__ = ["fly_demonstrations", "landing_env_of", "demo_capacity", "labeller_for"]
 
 
 def landing_env_of(env: gym.Env) -> Any:
     """The `LandingEnv` flying the current episode: the unwrapped env, or a `DistributionEnv`'s current one."""
     inner = env.unwrapped
     return getattr(inner, "landing_env", inner)
+
+
+def labeller_for(env: gym.Env, controller: str, seed: int) -> Any:
+    """A registered quantised controller built on the episode `env` has just been reset to with `seed`
+    (per episode: a DistributionEnv may have switched worlds); the trainer's `label_controller` asks its
+    `act(obs)` at every step of the agent's own flight and stores the answer beside the step."""
+    ctl = controller_factory(controller)(landing_env_of(env))
+    if hasattr(ctl, "reset"):  # the camera-fed controllers keep a filter; the oracle keeps nothing
+        ctl.reset(seed)
+    return ctl
 
 
 def demo_capacity(episodes: int, max_steps: int, frame_stack: int) -> int:
@@ -46,15 +56,12 @@ def fly_demonstrations(env: gym.Env, controller: str, episodes: int, *, run_seed
                        reward_scale: float) -> dict[str, Any]:
     """Fly `episodes` demonstration episodes into `buffer`; returns their count, steps, success rate and
     median touchdown error (the demonstrator's own figures on the training distribution)."""
-    factory = controller_factory(controller)
     steps, successes, errors = 0, 0, []
     outcomes: dict[str, int] = {}
     for i in range(int(episodes)):
         seed = reset_seed(Purpose.DEMO, run_seed, i)
         obs, _ = env.reset(seed=seed)
-        demo = factory(landing_env_of(env))  # per episode: a DistributionEnv may have switched worlds
-        if hasattr(demo, "reset"):
-            demo.reset(seed)
+        demo = labeller_for(env, controller, seed)
         while True:
             a = demo.act(obs)
             if not isinstance(a, (int, np.integer)):

@@ -33,6 +33,10 @@ absolute slot of the frame in that position (found by content when `add` is call
 oldest is either the normal shift or the current stack's oldest), and a draw whose held frame the ring
 has overwritten is skipped.
 
+Labels (`labelled=True`, for the trainer's `label_controller`): one int8 per slot, a labelling
+controller's action at the observation whose newest frame is that slot (-1 = none), given to `add(...,
+label=)`; samples carry `labels` (None without). The action taken stays the one `add` records.
+
 Samples are `ReplaySamples` NamedTuples of numpy arrays; n-step returns are folded in at
 sample time (`n_step`, `gamma`), truncated early at episode ends and at the newest stored
 frame, and `discounts` carries the matching `gamma ** k` per sample (0 where terminated).
@@ -60,6 +64,7 @@ class ReplaySamples(NamedTuple):
     indices: np.ndarray  # (B,) int64, absolute slot indices (for debugging)
     telemetry: np.ndarray | None = None  # (B, telemetry_dim) float32, or None (camera-only observations)
     next_telemetry: np.ndarray | None = None
+    labels: np.ndarray | None = None  # (B,) int64: a labelling controller's action at the state, -1 = none (labelled buffers)
 
 
 def physical_memory_bytes() -> int | None:
@@ -93,6 +98,7 @@ class ReplayBuffer:
         seed: int | None = None,
         telemetry_dim: int = 0,
         hold_frame: bool = False,
+        labelled: bool = False,
     ) -> None:
         obs_shape = tuple(int(s) for s in obs_shape)
         k = obs_shape[0] if frame_stack is None else frame_stack
@@ -114,7 +120,9 @@ class ReplayBuffer:
         self.hold_frame = bool(hold_frame)
         if self.hold_frame and k < 2:
             raise ValueError("hold_frame needs frame_stack >= 2 (the oldest position holds, the newest moves on)")
-        self._arrays = self._ARRAYS + (("telemetry",) if self.telemetry_dim else ()) + (("oldest",) if self.hold_frame else ())
+        self.labelled = bool(labelled)  # one int8 per step: a labelling controller's action there (-1 = none)
+        self._arrays = (self._ARRAYS + (("telemetry",) if self.telemetry_dim else ()) + (("oldest",) if self.hold_frame else ())
+                        + (("labels",) if self.labelled else ()))
         self.capacity = int(capacity)
         self.obs_shape = obs_shape
         self.frame_stack = k
@@ -140,6 +148,8 @@ class ReplayBuffer:
             self.telemetry = np.zeros((self.capacity, self.telemetry_dim), dtype=np.float32)
         if self.hold_frame:  # absolute slot of the frame in the oldest stack position of the obs newest here
             self.oldest = np.zeros(self.capacity, dtype=np.int64)
+        if self.labelled:
+            self.labels = np.full(self.capacity, -1, dtype=np.int8)
         self.t = 0  # absolute number of slots written; the next write goes to t % capacity
         self.num_transitions = 0  # total steps ever added
         self._episode_open = False  # True while slot t-1 is the pending newest frame of an episode
@@ -147,7 +157,7 @@ class ReplayBuffer:
     # ------------------------------------------------------------------ sizes
     @property
     def bytes_per_slot(self) -> int:
-        return int(np.prod(self.frame_shape)) + 8 + 4 + 3 + 4 * self.telemetry_dim + 8 * self.hold_frame
+        return int(np.prod(self.frame_shape)) + 8 + 4 + 3 + 4 * self.telemetry_dim + 8 * self.hold_frame + self.labelled
 
     @property
     def nbytes(self) -> int:
@@ -172,6 +182,8 @@ class ReplayBuffer:
         self.truncated[i] = False
         if self.hold_frame:
             self.oldest[i] = self.t - self.frame_stack + 1  # the normal shift; add() overrides a held one
+        if self.labelled:
+            self.labels[i] = -1
         self.t += 1
 
     def add(
@@ -182,7 +194,10 @@ class ReplayBuffer:
         reward: float,
         terminated: bool,
         truncated: bool,
+        label: int = -1,
     ) -> None:
+        if label != -1 and not (self.labelled and 0 <= label < 128):
+            raise ValueError(f"label={label!r}: only a labelled buffer stores labels, each an action index 0..127 or -1")
         tel = next_tel = None
         if self.telemetry_dim:
             if not (isinstance(obs, dict) and isinstance(next_obs, dict)):
@@ -226,6 +241,8 @@ class ReplayBuffer:
         self.terminated[i] = bool(terminated)
         self.truncated[i] = bool(truncated)
         self.is_step[i] = True
+        if self.labelled:
+            self.labels[i] = int(label)
         self._write_frame(next_obs[-1], next_tel)
         if self.hold_frame and held:
             self.oldest[(self.t - 1) % self.capacity] = self.oldest[i]
@@ -316,6 +333,7 @@ class ReplayBuffer:
             indices=a,
             telemetry=self.telemetry[a % cap] if self.telemetry_dim else None,
             next_telemetry=self.telemetry[cur % cap] if self.telemetry_dim else None,
+            labels=self.labels[a % cap].astype(np.int64) if self.labelled else None,
         )
 
     # ------------------------------------------------------------ persistence
@@ -328,6 +346,7 @@ class ReplayBuffer:
             "gamma": self.gamma,
             "telemetry_dim": self.telemetry_dim,
             "hold_frame": self.hold_frame,
+            "labelled": self.labelled,
             "t": self.t,
             "num_transitions": self.num_transitions,
             "episode_open": self._episode_open,
@@ -388,7 +407,7 @@ class ReplayBuffer:
         a missing slot range raises ValueError."""
         buf = cls(state["capacity"], tuple(state["obs_shape"]), frame_stack=state["frame_stack"], n_step=state["n_step"],
                   gamma=state["gamma"], check_stack=check_stack, telemetry_dim=int(state.get("telemetry_dim", 0)),
-                  hold_frame=bool(state.get("hold_frame", False)))
+                  hold_frame=bool(state.get("hold_frame", False)), labelled=bool(state.get("labelled", False)))
         t = int(state["t"])
         chunks = []
         for p in Path(directory).glob("chunk_*.npz"):
@@ -420,7 +439,7 @@ class ReplayBuffer:
             meta = json.loads(str(z["meta"]))
             buf = cls(meta["capacity"], tuple(meta["obs_shape"]), frame_stack=meta["frame_stack"], n_step=meta["n_step"],
                       gamma=meta["gamma"], check_stack=check_stack, telemetry_dim=int(meta.get("telemetry_dim", 0)),
-                      hold_frame=bool(meta.get("hold_frame", False)))
+                      hold_frame=bool(meta.get("hold_frame", False)), labelled=bool(meta.get("labelled", False)))
             for name in buf._arrays:
                 arr = z[name]
                 getattr(buf, name)[: arr.shape[0]] = arr

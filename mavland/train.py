@@ -5,9 +5,10 @@ The algorithm reads top to bottom in `train()`:
     env, seeds -> online/target Q-nets, Adam, replay buffer  (or restore them all from checkpoint.pt)
     [demo_controller: its demonstration episodes -> a buffer of their own (mavland.demonstrations)]
     loop over env steps:
-        epsilon-greedy action -> env.step -> replay_buffer.add
+        epsilon-greedy action [+ label_controller's action at the state] -> env.step -> replay_buffer.add
         every train_freq steps: sample, (double) DQN n-step target [advantage learning], Huber loss
-            [+ demonstration rows and their large-margin loss], clip, Adam step
+            [+ demonstration rows and their large-margin loss | + the large-margin loss on labelled rows],
+            clip, Adam step
         target sync (hard copy every target_update_interval steps, or Polyak)
         TensorBoard scalars; periodic greedy eval on seeded episodes; atomic checkpoints
     final pick: the best periodic candidates and the final weights re-judged on
@@ -416,7 +417,8 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
     try:
         buffer = ReplayBuffer(cfg.buffer_size, obs_shape, frame_stack=frame_stack, n_step=cfg.n_step, gamma=cfg.gamma,
                               seed=cfg.seed, telemetry_dim=len(telemetry_fields),
-                              hold_frame=float(getattr(getattr(env.unwrapped, "config", None), "hold_below_m", 0.0)) > 0)
+                              hold_frame=float(getattr(getattr(env.unwrapped, "config", None), "hold_below_m", 0.0)) > 0,
+                              labelled=bool(cfg.label_controller))
     except ValueError as exc:  # too small for the frame stack, or larger than this machine's memory
         raise ValueError(f"config key 'buffer_size' = {cfg.buffer_size}: {exc}") from None
     epsilon = LinearSchedule(cfg.eps_start, cfg.eps_end, cfg.eps_decay_steps)
@@ -536,7 +538,12 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
     state.setdefault("periodic_evals", 0)  # a checkpoint written before these counters existed
     state.setdefault("confirms", 0)
     state.setdefault("eval_s_per_episode", None)
+    # --- labels (off unless label_controller): the controller flies along the agent's episode and names
+    # its action at every step (mavland.demonstrations.labeller_for: rebuilt at each reset)
+    if cfg.label_controller:
+        from mavland.demonstrations import labeller_for
     obs, _ = env.reset(seed=ep_seed(state["episodes"]))
+    labeller = labeller_for(env, cfg.label_controller, ep_seed(state["episodes"])) if cfg.label_controller else None
     ep_ret, ep_len = 0.0, 0
 
     while state["global_step"] < cfg.total_steps and not state["stopped_early"]:
@@ -547,8 +554,9 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
             action = int(rng.integers(n_actions))
         else:
             action = int(np.argmax(greedy_q(obs)))
+        label = -1 if labeller is None else int(labeller.act(obs))
         next_obs, reward, terminated, truncated, info = env.step(action)
-        buffer.add(obs, next_obs, action, float(reward) * cfg.reward_scale, terminated, truncated)
+        buffer.add(obs, next_obs, action, float(reward) * cfg.reward_scale, terminated, truncated, label=label)
         ep_ret += float(reward)
         ep_len += 1
         obs = next_obs
@@ -565,6 +573,8 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
             writer.add_scalar("charts/success_rate_train100", float(np.mean(state["recent_success"])), step)
             writer.add_scalar("charts/episodes", state["episodes"], step)
             obs, _ = env.reset(seed=ep_seed(state["episodes"]))
+            if labeller is not None:
+                labeller = labeller_for(env, cfg.label_controller, ep_seed(state["episodes"]))
             ep_ret, ep_len = 0.0, 0
 
         # ---- learn
@@ -574,7 +584,8 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
                                    huber_delta=cfg.huber_delta, max_grad_norm=cfg.max_grad_norm,
                                    advantage_learning=cfg.advantage_learning,
                                    demo=None if demos is None else demos.sample(cfg.demo_batch_size),
-                                   demo_margin=cfg.demo_margin, demo_weight=cfg.demo_weight)
+                                   demo_margin=cfg.demo_margin, demo_weight=cfg.demo_weight,
+                                   label_weight=cfg.label_weight if cfg.label_controller else 0.0)
                 state["updates"] += 1
                 losses.append(st.loss)
                 tds.append(st.td_abs_mean)
@@ -598,7 +609,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
                 writer.add_scalar("losses/loss", float(np.mean(losses)), step)
                 writer.add_scalar("losses/td_error", float(np.mean(tds)), step)
                 writer.add_scalar("losses/q_values", float(np.mean(qs)), step)
-                if demos is not None:
+                if demos is not None or labeller is not None:
                     writer.add_scalar("losses/margin_loss", float(np.mean(margins)), step)
             sr = float(np.mean(state["recent_success"])) if state["recent_success"] else float("nan")
             bar.set_postfix(eps=f"{eps:.2f}", ret=f"{np.mean(state['recent_return'] or [0]):.1f}", succ=f"{sr:.2f}",

@@ -81,6 +81,12 @@ class TrainConfig:
     demo_batch_size: int = 8
     demo_margin: float = 0.05  # scaled reward units (after reward_scale), like the Q-values
     demo_weight: float = 1.0
+    # labels on the agent's own states (DAgger's relabelling, as a margin): a registered quantised controller,
+    # fed the training episode the agent flies, names its action at every step; every update adds
+    # `label_weight` x the same large-margin loss (margin `demo_margin`) on the minibatch's rows, so the
+    # states the policy itself reaches carry the controller's answer. "" = off; not with demo_controller
+    label_controller: str = ""
+    label_weight: float = 1.0
     max_grad_norm: float = 10.0
     eps_start: float = 1.0
     eps_end: float = 0.02
@@ -152,13 +158,22 @@ class TrainConfig:
                 raise bad(k, "must be in [0, 1]")
         if not 0.0 <= self.advantage_learning < 1.0:  # at 1 the gaps grow without bound
             raise bad("advantage_learning", "must be in [0, 1) (0 = off)")
-        if self.demo_controller:
-            from mavland.controller_registry import CONTROLLERS, is_quantised, is_sitl_only
+        for key in ("demo_controller", "label_controller"):
+            name = getattr(self, key)
+            if name:
+                from mavland.controller_registry import CONTROLLERS, is_quantised, is_sitl_only
 
-            if self.demo_controller not in CONTROLLERS:
-                raise bad("demo_controller", f"not a registered controller ({', '.join(CONTROLLERS)})")
-            if is_sitl_only(self.demo_controller) or not is_quantised(self.demo_controller):
-                raise bad("demo_controller", "needs an in-process controller that answers with the 9 action indices")
+                if name not in CONTROLLERS:
+                    raise bad(key, f"not a registered controller ({', '.join(CONTROLLERS)})")
+                if is_sitl_only(name) or not is_quantised(name):
+                    raise bad(key, "needs an in-process controller that answers with the 9 action indices")
+        if self.label_controller:
+            if self.demo_controller:
+                raise bad("label_controller", "cannot be combined with demo_controller (one margin loss per run)")
+            if self.label_weight <= 0 or self.demo_margin <= 0:
+                raise bad("label_weight" if self.label_weight <= 0 else "demo_margin",
+                          "label_weight and demo_margin must be > 0 with a label_controller")
+        if self.demo_controller:
             if not 1 <= self.demo_episodes <= MAX_DEMO_EPISODES:
                 raise bad("demo_episodes", f"must be in 1..{MAX_DEMO_EPISODES} with a demo_controller")
             if not 1 <= self.demo_batch_size <= self.batch_size:

@@ -141,3 +141,107 @@ def test_a_run_learns_from_demonstrations_and_reports_them(tmp_path):
     used = training_run_seeds(3, episodes=res["episodes"], periodic_evals=res["periodic_evals"], eval_episodes=2,
                               confirms=res["confirms"], final_eval_episodes=2, demo_episodes=2)
     assert reset_seed(Purpose.DEMO, 3, 1) in used and reset_seed(Purpose.DEMO, 3, 2) not in used
+
+
+# ------------------------------------------------------------------ labels on the agent's own states
+@pytest.mark.parametrize("kw, match", [
+    (dict(label_controller="no-such"), "'label_controller'.*not a registered controller"),
+    (dict(label_controller="aruco-pbvs"), "'label_controller'.*9 action indices"),
+    (dict(label_controller="oracle", demo_controller="aruco-pbvs-quantised", demo_episodes=5),
+     "'label_controller'.*cannot be combined with demo_controller"),
+    (dict(label_controller="oracle", label_weight=0.0), "'label_weight'.*must be > 0"),
+    (dict(label_controller="oracle", demo_margin=0.0), "'demo_margin'.*must be > 0"),
+])
+def test_bad_label_settings_are_refused_naming_the_key(kw, match):
+    with pytest.raises(ValueError, match=match):
+        TrainConfig(**kw)
+
+
+def _steps(n: int, seed: int = 0):
+    """n consecutive (obs, next_obs) of one episode with a shifting 4-frame stack of 8 x 8 frames."""
+    rng = np.random.default_rng(seed)
+    frames = rng.integers(0, 256, (n + 4, 8, 8), dtype=np.uint8)
+    return [(frames[i:i + 4], frames[i + 1:i + 5]) for i in range(n)]
+
+
+def test_a_labelled_buffer_keeps_each_steps_label_beside_its_action_and_through_chunks(tmp_path):
+    buf = ReplayBuffer(64, (4, 8, 8), frame_stack=4, seed=0, labelled=True)
+    steps = _steps(10)
+    for i, (o, o2) in enumerate(steps):
+        buf.add(o, o2, action=i % 9, reward=0.0, terminated=False, truncated=i == 9, label=(i + 3) % 9)
+    b = buf.sample(256)
+    np.testing.assert_array_equal(b.labels, (b.actions + 3) % 9)  # each draw's label is its own step's
+    assert buf.bytes_per_slot == ReplayBuffer(64, (4, 8, 8), frame_stack=4).bytes_per_slot + 1
+    buf.save_chunks(tmp_path / "replay", 0)
+    back = ReplayBuffer.load_chunks(tmp_path / "replay", buf.state_dict())
+    np.testing.assert_array_equal(back.labels, buf.labels)
+    assert back.labelled and back.sample(4).labels is not None
+    plain = ReplayBuffer(64, (4, 8, 8), frame_stack=4, seed=0)
+    with pytest.raises(ValueError, match="only a labelled buffer stores labels"):
+        plain.add(*steps[0], action=0, reward=0.0, terminated=False, truncated=False, label=2)
+    plain.add(*steps[0], action=0, reward=0.0, terminated=False, truncated=True)
+    assert plain.sample(2).labels is None
+
+
+def test_labelled_rows_teach_their_label_and_unlabelled_rows_are_left_to_the_td_loss():
+    torch.manual_seed(0)
+    rng = np.random.default_rng(1)
+    online = QNetwork((4, 48, 48), 9, obs_layout="CHW", dueling=True, size="small")
+    target = QNetwork((4, 48, 48), 9, obs_layout="CHW", dueling=True, size="small")
+    target.load_state_dict(online.state_dict())
+    opt = make_optimizer(online, 1e-3, 1.5e-4)
+    labels = rng.integers(0, 9, 32)
+    labels[::2] = -1  # half the rows carry no label
+    b = _batch(rng, 32, rng.integers(0, 9, 32))._replace(labels=labels.astype(np.int64))
+    first = None
+    for _ in range(150):
+        st = gradient_step(online, target, opt, b, double=True, huber_delta=1.0, max_grad_norm=10.0,
+                           demo_margin=0.05, label_weight=1.0)
+        first = st.margin_loss if first is None else first
+    assert first > 0.01 and st.margin_loss < 0.1 * first
+    with torch.no_grad():
+        q = online(torch.from_numpy(b.observations)).numpy()
+    lab = labels >= 0
+    assert (q.argmax(1)[lab] == labels[lab]).all()
+    off = gradient_step(online, target, opt, b, double=True, huber_delta=1.0, max_grad_norm=10.0, demo_margin=0.05)
+    assert off.margin_loss == 0.0  # label_weight 0: the labels are not used
+    with pytest.raises(ValueError, match="demonstration rows and labelled rows"):
+        gradient_step(online, target, opt, b, double=True, huber_delta=1.0, max_grad_norm=10.0, demo=b,
+                      demo_margin=0.05, demo_weight=1.0, label_weight=1.0)
+
+
+def test_a_run_with_a_label_controller_stores_the_oracles_action_at_every_step_it_flew(tmp_path):
+    """The labels in the run's replay are what the oracle answers on the run's own training episodes
+    (flown again by hand from the stored actions), and the margin loss is logged."""
+    over = {"seed": 4, "init_from": str(CARD), "label_controller": "oracle", "total_steps": 400, "learning_starts": 100,
+            "eval_start": 400, "eval_interval": 400, "eval_episodes": 1, "final_eval_episodes": 1,
+            "checkpoint_interval": 400, "buffer_size": 2_000, "log_interval": 100}
+    cfg = load_config(str(ROOT / "configs" / "ddqn_stage5.toml"), over)
+    train(cfg, tmp_path / "r", progress=False)
+    ck = torch.load(tmp_path / "r" / "checkpoint.pt", map_location="cpu", weights_only=False)
+    buf = ReplayBuffer.load_chunks(tmp_path / "r" / "replay", ck["replay_state"])
+    steps = buf.is_step[: buf.t]
+    actions, labels = buf.actions[: buf.t][steps], buf.labels[: buf.t][steps]
+    assert len(actions) == 400 and (labels >= 0).all()
+
+    from mavland.evaluate import OracleController
+
+    env = make_env(cfg, cfg.env_preset, cfg.train_distribution)
+    expect, k, episode = [], 0, 0
+    while k < len(actions):
+        obs, _ = env.reset(seed=reset_seed(Purpose.TRAIN, 4, episode))
+        oracle, done = OracleController(landing_env_of(env)), False
+        while not done and k < len(actions):
+            expect.append(oracle.act(obs))
+            obs, _, te, tr, _ = env.step(int(actions[k]))
+            k, done = k + 1, te or tr
+        episode += 1
+    env.close()
+    np.testing.assert_array_equal(labels, expect)
+    assert len(set(expect)) > 1  # the answers vary along the flight: not one constant label
+
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    ea = EventAccumulator(str(tmp_path / "r" / "tb"))
+    ea.Reload()
+    assert any(e.value > 0 for e in ea.Scalars("losses/margin_loss"))

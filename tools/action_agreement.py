@@ -10,7 +10,7 @@ The policy flies `--episodes` `randomized` episodes (episode i resets with `epis
 every decision the controller (a registered quantised one, fed the same flight: it renders and filters
 its own camera frames from the vehicle's state) is asked what it would do, and the two indices are
 compared. Reported per altitude band (above 2 m, 1-2 m, 0.53-1 m, below 0.53 m): decisions, agreements
-and their share, and the share of each side's most frequent action. JSON out; one summary line on stdout.
+and their share, the share of each side's most frequent action, and each side's count of every action index. JSON out; one summary line on stdout.
 Where the learning-from-demonstrations stage starts from (docs/TRAINING.md, "An eighth stage").
 """
 
@@ -26,6 +26,7 @@ from pathlib import Path
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from mavland import actions as A
 from mavland.controller_registry import controller_factory, is_quantised
 from mavland.evaluate import PolicySource, _policy_obs_spec, config_for_policy, episode_seed
 from mavland.landing_env import LandingEnv, LandingEnvConfig
@@ -82,6 +83,8 @@ def main() -> int:
             "decisions": n, "agree": r["agree"], "agree_share": r["agree"] / n if n else None,
             "policy_top_action_share": max(r["policy"].values()) / n if n else None,
             "controller_top_action_share": max(r["controller"].values()) / n if n else None,
+            "policy_actions": [r["policy"][a] for a in range(A.N_ACTIONS)],
+            "controller_actions": [r["controller"][a] for a in range(A.N_ACTIONS)],
         }
     args.out.write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
     print(json.dumps({k: round(v["agree_share"], 3) if v["agree_share"] is not None else None
