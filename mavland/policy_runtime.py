@@ -52,13 +52,16 @@ def sha256_file(path: str | Path) -> str:
 
 def card_lineage(card_path: str | Path) -> list[dict[str, Any]]:
     """A policy card's stage (its ONNX file's sha256) then the stages its `training.stages` lists; one entry with
-    `"missing": true` or the error when the card is not here or not readable. The trainer records it when a
+    `"missing": true` or the error when the card is not here or not readable (a card with no `training.stages`, exported
+    before cards kept their lineage, gives its own stage and then a `"missing"` one). The trainer records it when a
     run starts from a card (`init_card` in its checkpoints), since a card's path is rewritten by the next export."""
     try:
         with open(card_path, encoding="utf-8") as fh:
             card = json.load(fh)
         first = {"checkpoint": str(card_path), "card": card["name"], "onnx_sha256": card["onnx"]["sha256"]}
-        rest = list(card["training"]["stages"])
+        stages = card["training"].get("stages")
+        # a card exported before cards kept their lineage: its own stage is known, the ones before it are not
+        rest = list(stages) if stages is not None else [{"checkpoint": f"{card_path}: training.stages", "missing": True}]
     except FileNotFoundError:
         return [{"checkpoint": str(card_path), "missing": True}]
     except (OSError, ValueError, KeyError, TypeError) as exc:

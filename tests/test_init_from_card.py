@@ -74,6 +74,13 @@ def test_a_card_of_another_network_or_with_a_swapped_onnx_file_is_refused(card, 
         load_init_weights(bad / "pol.json", kw)
     assert training_stages(bad / "x.pt", {"config": {"init_from": str(bad / "pol.json")}})[1]["error"].startswith(
         "not a readable policy card")
+    # a card exported before cards kept their lineage (no training.stages): its own stage, then the rest missing
+    old = json.loads((card / "pol.json").read_text())
+    del old["training"]["stages"]
+    (bad / "pol.json").write_text(json.dumps(old))
+    stages = training_stages(bad / "x.pt", {"config": {"init_from": str(bad / "pol.json")}})
+    assert stages[1] == {"checkpoint": str(bad / "pol.json"), "card": "pol", "onnx_sha256": old["onnx"]["sha256"]}
+    assert stages[2] == {"checkpoint": f"{bad / 'pol.json'}: training.stages", "missing": True} and len(stages) == 3
 
 
 def test_a_curve_starts_at_the_card_and_refuses_a_card_rewritten_since(card, tmp_path):
