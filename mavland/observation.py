@@ -45,7 +45,7 @@ import cv2
 import numpy as np
 
 __all__ = [
-    "ObservationSpec", "preprocess", "FrameStacker", "LAYOUT", "SPEC_VERSION", "TELEMETRY_FIELDS",
+    "ObservationSpec", "CARD_OBSERVATION_DEFAULTS", "preprocess", "FrameStacker", "LAYOUT", "SPEC_VERSION", "TELEMETRY_FIELDS",
     "FRAMES_KEY", "TELEMETRY_KEY", "HISTORY_FIELDS", "hold_below", "telemetry_fields", "telemetry_vector", "split_observation", "stack_observations",
 ]
 
@@ -73,6 +73,10 @@ def telemetry_fields(value: Any, what: str = "observation.telemetry") -> tuple[s
             or len(set(value)) != len(value):
         raise ValueError(f"{what}: got {value!r}; a list of distinct names from {', '.join(TELEMETRY_FIELDS)}")
     return tuple(value)
+
+
+# what a card written before telemetry inputs / held frames existed means by leaving these keys out
+CARD_OBSERVATION_DEFAULTS: dict[str, Any] = {"telemetry": [], "hold_below_m": 0.0}
 
 
 def hold_below(value: Any, telemetry: tuple[str, ...], what: str = "observation.hold_below_m") -> float:
@@ -196,7 +200,7 @@ class ObservationSpec:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ObservationSpec:
         names = {f.name for f in fields(cls)}
-        d = {"telemetry": [], "hold_below_m": 0.0, **d}  # a card from before telemetry inputs / held frames
+        d = {**CARD_OBSERVATION_DEFAULTS, **d}
         missing = names - set(d)
         if missing:
             raise ValueError(f"observation spec lacks {sorted(missing)}")

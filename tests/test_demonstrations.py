@@ -41,13 +41,18 @@ def _batch(rng: np.random.Generator, n: int, actions: np.ndarray) -> ReplaySampl
                          np.zeros(n, np.float32), np.ones(n, np.int64), np.arange(n))
 
 
-def test_demonstration_rows_teach_the_expert_action_and_join_the_td_batch():
+def _nets():
+    """A seeded online / target pair of the card's network at 48 px and its optimiser."""
     torch.manual_seed(0)
-    rng = np.random.default_rng(0)
     online = QNetwork((4, 48, 48), 9, obs_layout="CHW", dueling=True, size="small")
     target = QNetwork((4, 48, 48), 9, obs_layout="CHW", dueling=True, size="small")
     target.load_state_dict(online.state_dict())
-    opt = make_optimizer(online, 1e-3, 1.5e-4)
+    return online, target, make_optimizer(online, 1e-3, 1.5e-4)
+
+
+def test_demonstration_rows_teach_the_expert_action_and_join_the_td_batch():
+    online, target, opt = _nets()
+    rng = np.random.default_rng(0)
     expert = rng.integers(0, 9, 8)
     demo, agent = _batch(rng, 8, expert), _batch(rng, 32, rng.integers(0, 9, 32))
     first = None
@@ -184,12 +189,8 @@ def test_a_labelled_buffer_keeps_each_steps_label_beside_its_action_and_through_
 
 
 def test_labelled_rows_teach_their_label_and_unlabelled_rows_are_left_to_the_td_loss():
-    torch.manual_seed(0)
+    online, target, opt = _nets()
     rng = np.random.default_rng(1)
-    online = QNetwork((4, 48, 48), 9, obs_layout="CHW", dueling=True, size="small")
-    target = QNetwork((4, 48, 48), 9, obs_layout="CHW", dueling=True, size="small")
-    target.load_state_dict(online.state_dict())
-    opt = make_optimizer(online, 1e-3, 1.5e-4)
     labels = rng.integers(0, 9, 32)
     labels[::2] = -1  # half the rows carry no label
     b = _batch(rng, 32, rng.integers(0, 9, 32))._replace(labels=labels.astype(np.int64))

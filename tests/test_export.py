@@ -186,6 +186,7 @@ def test_every_shipped_card_loads_and_each_robust_card_takes_its_clean_cards_inp
     the camera is the same (FOV, mount, orientation), its intrinsics scaled with the pixels."""
     from pathlib import Path
 
+    from mavland.observation import CARD_OBSERVATION_DEFAULTS
     from mavland.policy_runtime import load_policy
     from mavland.seeds import CARD_REPORT_SEED, DEVELOPMENT_SEEDS
 
@@ -200,7 +201,8 @@ def test_every_shipped_card_loads_and_each_robust_card_takes_its_clean_cards_inp
     # each robust card is its clean card's network on the robust distribution: same inputs, actions, algorithm
     for clean, rob in ((landing, robust), (dqn, dqn_robust)):
         size = ("width_px", "height_px", "shape")
-        ro, co = rob["observation"], clean["observation"]
+        # a key an older card leaves out means its default (ObservationSpec.from_dict reads it so)
+        ro, co = ({**CARD_OBSERVATION_DEFAULTS, **c["observation"]} for c in (rob, clean))
         assert {k: v for k, v in ro.items() if k not in size + ("camera",)} == \
             {k: v for k, v in co.items() if k not in size + ("camera",)} and rob["actions"] == clean["actions"]
         k = ro["width_px"] / co["width_px"]

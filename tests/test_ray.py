@@ -85,9 +85,10 @@ def _cmdline(pid: int) -> str:
 
 
 def test_eval_via_ray_survives_a_killed_actor():
-    """One of the 2 actors is SIGKILLed mid-run: Ray restarts it, its episode is retried, and the 24 records are
-    the local run's; stdout stays one JSON document."""
-    args = ["eval", "--controller", "oracle", "--preset", "randomized", "--episodes", "24", "--seed", "3", "--no-progress",
+    """One of the 2 actors is SIGKILLed mid-run: Ray restarts it, its episode is retried, and the 96 records are
+    the local run's; stdout stays one JSON document. (96 episodes, not 24: on a fast machine 24 oracle episodes
+    ended before the kill, and the actor was gone.)"""
+    args = ["eval", "--controller", "oracle", "--preset", "randomized", "--episodes", "96", "--seed", "3", "--no-progress",
             "--episodes-detail"]
     proc = subprocess.Popen([sys.executable, "-m", "mavland", *args, "--ray", "--workers", "2"], cwd=ROOT, env=ENV,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -96,7 +97,7 @@ def test_eval_via_ray_survives_a_killed_actor():
         while victim is None and time.monotonic() - t0 < 60 and proc.poll() is None:
             actors = [p for p in _descendants(proc.pid) if "ray::_Actor" in _cmdline(p)]
             if len(actors) == 2:
-                time.sleep(2.0)  # both are flying episodes by now
+                time.sleep(0.5)  # both are flying episodes by now (a fast machine flies ~10 oracle episodes a second each)
                 victim = actors[0]
                 os.kill(victim, signal.SIGKILL)
             time.sleep(0.1)
@@ -111,7 +112,7 @@ def test_eval_via_ray_survives_a_killed_actor():
     local = _mavland(*args, "--workers", "1")
     assert local.returncode == 0, local.stderr[-2000:]
     assert viaray["episodes_detail"] == json.loads(local.stdout)["episodes_detail"]
-    assert viaray["run"]["ray"] == "local" and viaray["episodes"] == 24
+    assert viaray["run"]["ray"] == "local" and viaray["episodes"] == 96
 
 
 def test_ray_flag_refusals(tmp_path):
