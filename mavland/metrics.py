@@ -17,6 +17,7 @@ MAX_EPISODES = 100_000
 
 __all__ = [
     "Z95",
+    "touchdown_text",
     "SUCCESS_RADIUS_M",
     "TIGHT_SUCCESS_RADIUS_M",
     "wilson_interval",
@@ -80,6 +81,11 @@ def distance_when_passing(altitude_m: Sequence[float], distance_m: Sequence[floa
         below = np.flatnonzero(alt < h)
         out[h] = float(distance_m[int(below[0])]) if below.size else None
     return out
+
+
+def touchdown_text(error_m: float) -> str:
+    """A touchdown error as the CLI prints it: metres to the millimetre (a centimetre landing must not read 0.00 m)."""
+    return f"{error_m:.3f} m"
 
 
 def is_success(record: Mapping[str, Any], radius_m: float = SUCCESS_RADIUS_M) -> bool:

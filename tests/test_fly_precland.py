@@ -19,6 +19,7 @@ import pytest
 from sitl_harness import SitlProcess
 from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
+from mavland.metrics import touchdown_text
 from sitl.ports import companion_url
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -67,7 +68,7 @@ def test_fly_precland_lands_within_10_cm_and_replays(tmp_path):
     rep = subprocess.run([PY, "-m", "mavland", "replay", "--summary", str(rrd)], cwd=ROOT, capture_output=True, text=True,
                          timeout=60)
     assert rep.returncode == 0, rep.stdout + rep.stderr
-    assert "outcome: landed" in rep.stdout and f"touchdown error: {res['touchdown_error_m']:.2f} m" in rep.stdout, rep.stdout
+    assert "outcome: landed" in rep.stdout and f"touchdown error: {touchdown_text(res['touchdown_error_m'])}" in rep.stdout, rep.stdout
     # the recording shows the companion's target and the autopilot's own estimate (its LANDING_TARGET), both on the marker
     from mavland.companion.recording import read_recording
 

@@ -111,7 +111,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"mavland demo: the companion left no flight result ({result_path}); exit {rc}", file=sys.stderr)
         return rc or ExitCode.ERROR
     td = result.get("touchdown_error_m")
-    print(f"demo: {result['outcome']}" + (f", touchdown error {td:.2f} m" if td is not None and result["outcome"] == "landed" else "")
+    from mavland.metrics import touchdown_text
+
+    print(f"demo: {result['outcome']}" + (f", touchdown error {touchdown_text(td)}" if td is not None and result["outcome"] == "landed" else "")
           + f" (flight result: {result_path})")
     if rc == 0:
         print(f"open the replay: .venv/bin/mavland replay {out}   (text summary: .venv/bin/mavland replay --summary {out})")

@@ -74,7 +74,9 @@ def _print_summary(s: dict) -> None:
     print(f"duration: {s['duration_s']} s (sim time {s['sim_time_s']})")
     td = s["touchdown_error_m"]
     if td is not None:
-        print(f"touchdown error: {td:.2f} m")
+        from mavland.metrics import touchdown_text
+
+        print(f"touchdown error: {touchdown_text(td)}")
     else:  # touched down without ground truth (a real vehicle): no error to give either
         print("touchdown error: n/a (touched down, no ground truth)" if s["touched_down"] else "touchdown error: n/a (no touchdown seen)")
     print(f"decisions: {s['decisions']} ({s['policy_actions']} policy actions), camera frames: {s['camera_frames']}")

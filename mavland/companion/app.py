@@ -29,6 +29,7 @@ from mavland.companion.flight import Flight
 from mavland.companion.options import FlyOptions
 from mavland.companion.result import RESULT_SCHEMA, write_result_json
 from mavland.companion.states import SIGNAL_CODES, FlightState, S
+from mavland.metrics import touchdown_text
 from mavland.policy_runtime import PolicyCardError
 from mavsim.errors import ConfigError, ExitCode
 
@@ -71,7 +72,7 @@ async def fly(opts: FlyOptions, stop_after_s: float | None = None) -> int:
         except Exception as exc:  # noqa: BLE001 - one failed shutdown step must not skip the others
             log.error("closing the recording failed: %s", exc)
         if summary["touchdown_error_m"] is not None:
-            print(f"touchdown error: {summary['touchdown_error_m']:.2f} m", flush=True)
+            print(f"touchdown error: {touchdown_text(summary['touchdown_error_m'])}", flush=True)
         print(f"flight outcome: {f.outcome} (exit {int(f.code)}); decisions {summary.get('decisions', 0)}; "
               f"latency p50 {summary.get('latency_ms_p50', math.nan):.2f} ms p99 {summary.get('latency_ms_p99', math.nan):.2f} ms",
               flush=True)
