@@ -55,6 +55,7 @@ __all__ = [
     "make_optimizer",
     "gradient_step",
     "LinearSchedule",
+    "PiecewiseSchedule",
     "TorchPolicy",
     "as_network_input",
     "load_checkpoint_policy",
@@ -246,9 +247,12 @@ def td_loss(
     telemetry: torch.Tensor | None = None,
     next_telemetry: torch.Tensor | None = None,
     advantage_learning: float = 0.0,
+    q: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Huber TD loss for one minibatch. Returns (loss, td_error per sample, Q(s, a) per sample).
-    `advantage_learning` > 0 applies `advantage_learning_target` (one more target-net pass, at s)."""
+    `advantage_learning` > 0 applies `advantage_learning_target` (one more target-net pass, at s).
+    `q`: the online net's Q-values at `obs` (with their graph) when the caller has them already (a margin
+    loss on the same rows), so the batch is not passed through the network twice."""
     with torch.no_grad():
         next_q_target = target(next_obs, next_telemetry)
         if double:
@@ -257,7 +261,7 @@ def td_loss(
             y = dqn_target(rewards, discounts, next_q_target)
         if advantage_learning > 0.0:
             y = advantage_learning_target(y, target(obs, telemetry), actions, advantage_learning)
-    q_sa = online(obs, telemetry).gather(1, actions.long().unsqueeze(1)).squeeze(1)
+    q_sa = (online(obs, telemetry) if q is None else q).gather(1, actions.long().unsqueeze(1)).squeeze(1)
     td = y - q_sa
     loss = F.huber_loss(q_sa, y, delta=huber_delta)
     return loss, td.detach(), q_sa.detach()
@@ -300,25 +304,22 @@ def gradient_step(online: QNetwork, target: QNetwork, optimizer: torch.optim.Opt
     if demo is not None:
         n_demo = len(demo.actions)
         b = ReplaySamples(*(None if x is None else np.concatenate([x, y]) for x, y in zip(b, demo)))
+    obs = torch.from_numpy(b.observations)
+    telemetry = None if b.telemetry is None else torch.from_numpy(b.telemetry)
+    q = online(obs, telemetry)  # one pass with its graph: the TD loss and the margin loss share it
     loss, td, q_sa = td_loss(
-        online, target,
-        torch.from_numpy(b.observations), torch.from_numpy(b.actions), torch.from_numpy(b.rewards),
+        online, target, obs, torch.from_numpy(b.actions), torch.from_numpy(b.rewards),
         torch.from_numpy(b.next_observations), torch.from_numpy(b.discounts),
-        double=double, huber_delta=huber_delta, advantage_learning=advantage_learning,
-        telemetry=None if b.telemetry is None else torch.from_numpy(b.telemetry),
-        next_telemetry=None if b.next_telemetry is None else torch.from_numpy(b.next_telemetry),
+        double=double, huber_delta=huber_delta, advantage_learning=advantage_learning, telemetry=telemetry,
+        next_telemetry=None if b.next_telemetry is None else torch.from_numpy(b.next_telemetry), q=q,
     )
     margin = torch.zeros(())
     if n_demo:
         rows = slice(len(b.actions) - n_demo, None)
-        q_demo = online(torch.from_numpy(b.observations[rows]),
-                        None if b.telemetry is None else torch.from_numpy(b.telemetry[rows]))
-        margin = large_margin_loss(q_demo, torch.from_numpy(b.actions[rows]), demo_margin)
+        margin = large_margin_loss(q[rows], torch.from_numpy(b.actions[rows]), demo_margin)
         loss = loss + demo_weight * margin
     elif label_weight > 0 and b.labels is not None and (rows := b.labels >= 0).any():
-        q_lab = online(torch.from_numpy(b.observations[rows]),
-                       None if b.telemetry is None else torch.from_numpy(b.telemetry[rows]))
-        margin = large_margin_loss(q_lab, torch.from_numpy(b.labels[rows]), demo_margin)
+        margin = large_margin_loss(q[torch.from_numpy(rows)], torch.from_numpy(b.labels[rows]), demo_margin)
         loss = loss + label_weight * margin
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
@@ -339,6 +340,23 @@ class LinearSchedule:
             return self.end
         frac = min(max(step / self.duration, 0.0), 1.0)
         return self.start + frac * (self.end - self.start)
+
+
+@dataclass(frozen=True)
+class PiecewiseSchedule:
+    """A value that moves linearly between (step, value) points: the first value before the first point,
+    the last after the last (a learning-rate decay or an exploration schedule inside one run, where the
+    precision recipe once spent four runs; docs/TRAINING.md "Recipes")."""
+    points: tuple[tuple[int, float], ...]
+
+    def __call__(self, step: int) -> float:
+        pts = self.points
+        if step <= pts[0][0]:
+            return pts[0][1]
+        for (s0, v0), (s1, v1) in zip(pts, pts[1:]):
+            if step <= s1:
+                return v0 + (step - s0) / (s1 - s0) * (v1 - v0)
+        return pts[-1][1]
 
 
 # ------------------------------------------------------------------------------------ 5. policy

@@ -96,9 +96,8 @@ def training_stages(checkpoint: str | Path, ckpt: dict[str, Any]) -> list[dict[s
             except ValueError as exc:
                 stages.append({"checkpoint": str(path), "error": str(exc)})
                 break
+        stages.append(_stage_entry(path, cur))
         cfg = cur.get("config") or {}
-        stages.append({"checkpoint": str(path), **{k: cfg.get(k) for k in STAGE_KEYS},
-                       "global_step": cur.get("global_step"), "train_wall_s": cur.get("train_wall_s")})
         seen.add(str(Path(path).resolve()))
         nxt = cfg.get("init_from")
         if nxt and str(nxt).endswith(".json"):  # fine-tuned from a shipped card: its lineage as the trainer read it
@@ -111,8 +110,22 @@ def training_stages(checkpoint: str | Path, ckpt: dict[str, Any]) -> list[dict[s
     return stages
 
 
+def _stage_entry(path: str | Path, ck: dict[str, Any]) -> dict[str, Any]:
+    """One stage of a card's lineage, from the checkpoint that ended it: its recipe stage, seed, env steps,
+    updates, wall time, code commit, what it started from (path and sha256) and its whole resolved config
+    (as TOML; checkpoints from before these were kept give what they hold, the rest None)."""
+    from mavland.train import config_to_toml
+
+    cfg = ck.get("config") or {}
+    lineage = ck.get("lineage") or {}
+    return {"checkpoint": str(path), "stage": lineage.get("stage"), "recipe": lineage.get("recipe"),
+            **{k: cfg.get(k) for k in STAGE_KEYS}, "global_step": ck.get("global_step"), "updates": ck.get("updates"),
+            "train_wall_s": ck.get("train_wall_s"), "run_totals": ck.get("run_totals"), "git_sha": ck.get("git_sha"), "init_from": cfg.get("init_from") or "",
+            "init_sha256": ck.get("init_sha256"), "config_toml": config_to_toml(cfg) if cfg else None}
+
+
 def build_card(ckpt: dict[str, Any], onnx_path: Path, evals: dict[str, Any] | None, name: str,
-               checkpoint: str | Path | None = None) -> dict[str, Any]:
+               checkpoint: str | Path | None = None, recipe: dict[str, Any] | None = None) -> dict[str, Any]:
     from mavland import actions as A
     from mavland.landing_env import observation_spec
     from mavland.train import git_sha
@@ -164,6 +177,7 @@ def build_card(ckpt: dict[str, Any], onnx_path: Path, evals: dict[str, Any] | No
             "global_step": ckpt.get("global_step"),
             "train_wall_s": ckpt.get("train_wall_s"),
             "checkpoint_eval": ckpt.get("final_eval"),
+            **({"recipe": recipe} if recipe is not None else {}),
             "stages": training_stages(checkpoint, ckpt) if checkpoint is not None else [],
             "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
                         "cpu_count": os.cpu_count(), "torch_threads": cfg.get("torch_threads", 1)},
@@ -185,8 +199,10 @@ def export_policy(
     eval_presets: tuple[str, ...] = ("randomized", "paper"),
     workers: int = 1,
     progress: bool = True,
+    recipe: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """checkpoint -> `<out>.onnx` + `<out>.json`; evaluates the exported ONNX policy (eval_episodes=0: skip)."""
+    """checkpoint -> `<out>.onnx` + `<out>.json`; evaluates the exported ONNX policy (eval_episodes=0: skip).
+    `recipe`: the recipe that made it (`mavland.recipe.recipe_summary`), kept as `training.recipe`."""
     out = Path(out)
     if out.suffix in (".json", ".onnx"):
         out = out.with_suffix("")
@@ -195,7 +211,7 @@ def export_policy(
     onnx_path = out.with_suffix(".onnx")
     card_path = out.with_suffix(".json")
     export_onnx(net, onnx_path)
-    card = build_card(ckpt, onnx_path, None, out.name, checkpoint)
+    card = build_card(ckpt, onnx_path, None, out.name, checkpoint, recipe)
     _write_json(card_path, card)
     pol = OnnxPolicy(card_path)  # the card and model agree
     rng = np.random.default_rng(0)
@@ -218,14 +234,21 @@ def export_policy(
         for preset in eval_presets:
             evals[preset] = evaluate(PolicySource("policy", str(card_path)), LandingEnvConfig.from_preset(preset),
                                      episodes=eval_episodes, seed=eval_seed, workers=workers, progress=progress)
-        card["eval"] = evals
-        card["seed_ranges"]["report"] = (
-            f"mavland eval --seed {eval_seed}: episodes mavland.evaluate.episode_seed({eval_seed}, i), i < {eval_episodes}, "
-            "per preset; below 2**32, never a training, periodic-eval, confirm or selection episode of any mavland "
-            "train run (mavland.seeds)")
-        if eval_seed in DEVELOPMENT_SEEDS:
-            card["seed_ranges"]["report"] += f"; NOTE: seed {eval_seed} is a development seed (read while tuning)"
-        _write_json(card_path, card)
+        card = write_card_eval(card_path, evals, eval_seed, eval_episodes)
+    return card
+
+
+def write_card_eval(card_path: Path, evals: dict[str, Any], seed: int, episodes: int) -> dict[str, Any]:
+    """The card at `card_path` with its report (`eval`: preset -> mavland.evaluate result) and the seeds it used."""
+    card = json.loads(Path(card_path).read_text(encoding="utf-8"))
+    card["eval"] = evals
+    card["seed_ranges"]["report"] = (
+        f"mavland eval --seed {seed}: episodes mavland.evaluate.episode_seed({seed}, i), i < {episodes}, "
+        "per preset; below 2**32, never a training, periodic-eval, confirm or selection episode of any mavland "
+        "train run (mavland.seeds)")
+    if seed in DEVELOPMENT_SEEDS:
+        card["seed_ranges"]["report"] += f"; NOTE: seed {seed} is a development seed (read while tuning)"
+    _write_json(Path(card_path), card)
     return card
 
 

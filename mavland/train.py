@@ -48,7 +48,6 @@ import torch
 
 from mavland.agent import (
     UPSAMPLED_SIZES,
-    LinearSchedule,
     QNetwork,
     ReplayBuffer,
     as_network_input,
@@ -58,6 +57,7 @@ from mavland.agent import (
 )
 from mavland.metrics import is_success
 from mavland.observation import FRAMES_KEY, TELEMETRY_FIELDS, TELEMETRY_KEY, stack_observations
+from mavland.policy_runtime import sha256_file
 from mavland.seeds import Purpose, reset_seed, run_seeds
 from mavland.seeds import describe as describe_seeds
 from mavland.train_config import TrainConfig, load_config
@@ -90,7 +90,7 @@ def atomic_torch_save(obj: Any, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def config_to_toml(cfg: TrainConfig) -> str:
+def config_to_toml(cfg: TrainConfig | dict[str, Any]) -> str:
     def lit(v: Any) -> str:
         if isinstance(v, bool):
             return "true" if v else "false"
@@ -102,8 +102,8 @@ def config_to_toml(cfg: TrainConfig) -> str:
             return "[" + ", ".join(lit(x) for x in v) + "]"
         raise TypeError(f"cannot write {v!r} to TOML")
 
-    d = cfg.to_dict()
-    env = d.pop("env")
+    d = dict(cfg.to_dict() if isinstance(cfg, TrainConfig) else cfg)
+    env = d.pop("env", {})
     lines = ["# resolved mavland train config", *(f"{k} = {lit(v)}" for k, v in d.items()), "", "[env]"]
     lines += [f"{k} = {lit(v)}" for k, v in env.items()]
     return "\n".join(lines) + "\n"
@@ -359,10 +359,15 @@ def _set_rng_state(s: dict[str, Any]) -> None:
 # -------------------------------------------------------------------------------------- train
 def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progress: bool = True,
           on_progress: Callable[[str, dict[str, Any]], None] | None = None,
-          started_s: float | None = None) -> dict[str, Any]:
+          started_s: float | None = None, max_wall_s: float | None = None, reserve_episodes: int = 0,
+          lineage: dict[str, Any] | None = None) -> dict[str, Any]:
     """Train into `run_dir` (or continue it: `resume`). `started_s` (a `time.perf_counter()` value,
     e.g. `mavland.STARTED_PERF_S`): the instant this command started, from which `train_wall_s` and
-    max_train_minutes count (default: now, so imports and set-up before the call are not counted). `on_progress(event, metrics)`, if given, is
+    max_train_minutes count (default: now, so imports and set-up before the call are not counted).
+    `max_wall_s`: a second cap beside max_train_minutes, counted the same way (a recipe's remaining
+    budget, `mavland.recipe`), and `reserve_episodes` eval episodes more kept free for what follows the
+    run (the recipe's export report), at the measured cost of an eval episode. `lineage`: extra facts
+    every saved policy carries (the recipe and stage it belongs to). `on_progress(event, metrics)`, if given, is
     called with "log" every log_interval steps (the TensorBoard scalars of that moment), "eval" after
     each periodic eval and "checkpoint" right after checkpoint.pt is written (`mavland.sweep` reports
     them to Ray Tune); it only observes and must not change anything."""
@@ -421,9 +426,11 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
                               labelled=bool(cfg.label_controller))
     except ValueError as exc:  # too small for the frame stack, or larger than this machine's memory
         raise ValueError(f"config key 'buffer_size' = {cfg.buffer_size}: {exc}") from None
-    epsilon = LinearSchedule(cfg.eps_start, cfg.eps_end, cfg.eps_decay_steps)
+    epsilon, lr_at = cfg.epsilon_at(), cfg.lr_at()
 
     state: dict[str, Any] = {
+        # what this run started from, as it was then (a resumed run keeps the value its checkpoint saved)
+        "init_sha256": sha256_file(cfg.init_from) if cfg.init_from and not resume else None,
         "global_step": 0, "episodes": 0, "updates": 0, "train_wall_s": 0.0,
         "best_score": None, "candidates": [], "recent_success": [], "recent_return": [], "stopped_early": False,
         "periodic_evals": 0, "confirms": 0, "eval_s_per_episode": None, "init_card": init_card,
@@ -435,7 +442,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
         target.load_state_dict(ck["target"])
         optimizer.load_state_dict(ck["optimizer"])
         for group in optimizer.param_groups:  # the (possibly overridden) config's lr wins over the saved one
-            group["lr"] = cfg.lr
+            group["lr"] = lr_at(state["global_step"])
         state.update(ck["state"])
         _set_rng_state(ck["rng"])
         rng.bit_generator.state = ck["eps_rng"]
@@ -496,7 +503,8 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
         atomic_torch_save(
             {"online": online.state_dict(), "net_kwargs": net_kwargs, "config": cfg.to_dict(), "seed": cfg.seed,
              "global_step": state["global_step"], "git_sha": git_sha(), "train_wall_s": state["train_wall_s"],
-             "init_card": state.get("init_card"), **(extra or {})},
+             "init_card": state.get("init_card"), "init_sha256": state.get("init_sha256"), "updates": state["updates"],
+             "episodes": state["episodes"], "lineage": lineage or {}, **(extra or {})},
             path,
         )
 
@@ -525,8 +533,10 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
         per = state["eval_s_per_episode"]
         if per is None:
             return 0.0
-        return 1.1 * per * cfg.final_eval_episodes * (len(state["candidates"]) + 1) + 5.0  # + saving the files
+        return 1.1 * per * (cfg.final_eval_episodes * (len(state["candidates"]) + 1) + reserve_episodes) + 5.0
 
+    caps = [60 * cfg.max_train_minutes] if cfg.max_train_minutes > 0 else []
+    wall_cap_s = min(caps + ([float(max_wall_s)] if max_wall_s is not None else []), default=None)
     bar = tqdm(total=cfg.total_steps, initial=state["global_step"], disable=not progress, unit="step", dynamic_ncols=True)
     t_wall0 = (time.perf_counter() if started_s is None else started_s) - state["train_wall_s"]
     t_log, step_log = time.perf_counter(), state["global_step"]
@@ -579,6 +589,9 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
 
         # ---- learn
         if step >= cfg.learning_starts and step % cfg.train_freq == 0:
+            lr = lr_at(step)
+            for group in optimizer.param_groups:
+                group["lr"] = lr
             for _ in range(cfg.gradient_steps):
                 st = gradient_step(online, target, optimizer, buffer.sample(cfg.batch_size), double=cfg.double,
                                    huber_delta=cfg.huber_delta, max_grad_norm=cfg.max_grad_norm,
@@ -604,6 +617,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
             sps = (step - step_log) / max(now - t_log, 1e-9)
             t_log, step_log = now, step
             writer.add_scalar("charts/epsilon", eps, step)
+            writer.add_scalar("charts/learning_rate", lr_at(step), step)
             writer.add_scalar("charts/steps_per_s", sps, step)
             if losses:
                 writer.add_scalar("losses/loss", float(np.mean(losses)), step)
@@ -667,15 +681,16 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
             if on_progress is not None:
                 on_progress("checkpoint", {"global_step": step, "episodes": state["episodes"],
                                            "train_wall_s": state["train_wall_s"]})
-        if cfg.max_train_minutes > 0 and time.perf_counter() - t_wall0 + judge_reserve_s() >= 60 * cfg.max_train_minutes:
-            log.info("max_train_minutes: stopping at step %d to leave %.0f s for the final judge", step, judge_reserve_s())
+        if wall_cap_s is not None and time.perf_counter() - t_wall0 + judge_reserve_s() >= wall_cap_s:
+            log.info("wall-time cap: stopping at step %d to leave %.0f s for the final judge%s", step, judge_reserve_s(),
+                     " and the export" if reserve_episodes else "")
             break
 
     bar.close()
     state["train_wall_s"] = time.perf_counter() - t_wall0
     save_checkpoint()
     save_policy(run_dir / "final.pt")
-    result = final_pick(cfg, run_dir, eval_envs, state, t_wall0)
+    result = final_pick(cfg, run_dir, eval_envs, state, t_wall0, wall_cap_s)
     writer.add_scalar("eval/final_success_rate", result["eval"]["success_rate"], state["global_step"])
     writer.close()
     env.close()
@@ -685,7 +700,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
 
 
 def final_pick(cfg: TrainConfig, run_dir: Path, eval_envs: list[gym.Env], state: dict[str, Any],
-               t_wall0: float | None = None) -> dict[str, Any]:
+               t_wall0: float | None = None, wall_cap_s: float | None = None) -> dict[str, Any]:
     """Re-judge the periodic candidates and the final weights on the same final_eval_episodes
     checkpoint-selection episodes (mavland.seeds Purpose.SELECT, disjoint from every other range) and
     keep the best as best.pt. The winner's score is a maximum over candidates, not an estimate: report
@@ -699,8 +714,7 @@ def final_pick(cfg: TrainConfig, run_dir: Path, eval_envs: list[gym.Env], state:
     for name in names:
         if not (run_dir / name).exists():
             continue
-        if (judged and t_wall0 is not None and cfg.max_train_minutes > 0
-                and time.perf_counter() - t_wall0 >= 60 * cfg.max_train_minutes):
+        if judged and t_wall0 is not None and wall_cap_s is not None and time.perf_counter() - t_wall0 >= wall_cap_s:
             skipped.append(name)
             continue
         pol = load_checkpoint_policy(run_dir / name)
@@ -714,6 +728,9 @@ def final_pick(cfg: TrainConfig, run_dir: Path, eval_envs: list[gym.Env], state:
     best = max(judged, key=lambda e: (e["success_rate"], e["mean_return"]))
     ck = torch.load(run_dir / best["checkpoint"], map_location="cpu", weights_only=False)
     ck["final_eval"] = best
+    # the whole run behind the pick (the picked weights may be an earlier step's): the card's lineage
+    ck["run_totals"] = {"env_steps": state["global_step"], "updates": state["updates"], "episodes": state["episodes"],
+                        "train_wall_s": round(state["train_wall_s"], 1)}
     atomic_torch_save(ck, run_dir / "best.pt")
     wall = state["train_wall_s"] if t_wall0 is None else time.perf_counter() - t_wall0
     result = {
@@ -723,6 +740,7 @@ def final_pick(cfg: TrainConfig, run_dir: Path, eval_envs: list[gym.Env], state:
         "confirms": state["confirms"], "best_checkpoint": best["checkpoint"],
         "eval": best, "candidates": judged, "not_judged": skipped, "seed_ranges": describe_seeds(cfg.seed),
         "demonstrations": state.get("demonstrations"),
+        "eval_s_per_episode": state.get("eval_s_per_episode"),
         "git_sha": git_sha(),
     }
     atomic_write_text(run_dir / "eval.json", json.dumps(result, indent=2) + "\n")

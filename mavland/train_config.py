@@ -91,6 +91,10 @@ class TrainConfig:
     eps_start: float = 1.0
     eps_end: float = 0.02
     eps_decay_steps: int = 40_000
+    # piecewise-linear schedules inside one run, [[env step, value], ...] with rising steps (agent.PiecewiseSchedule):
+    # lr_schedule replaces lr, eps_schedule replaces eps_start / eps_end / eps_decay_steps; [] = those keys
+    lr_schedule: list = field(default_factory=list)
+    eps_schedule: list = field(default_factory=list)
     # --- run length
     total_steps: int = 200_000
     max_train_minutes: float = 0.0  # 0 = no wall-clock limit
@@ -217,8 +221,39 @@ class TrainConfig:
             except ValueError as exc:  # DistributionError: names the file and the key inside it
                 raise bad(key, str(exc)) from None
             # (its base preset must equal env_preset: checked where the env is built, train.make_env)
+        for key, low, high in (("lr_schedule", 0.0, 1.0), ("eps_schedule", 0.0, 1.0)):
+            self._check_schedule(key, low, high, positive=key == "lr_schedule")
         if self.buffer_size < 4 * (self.batch_size + 8):
             raise bad("buffer_size", f"must be >= {4 * (self.batch_size + 8)} for batch_size={self.batch_size}")
+
+    def _check_schedule(self, key: str, low: float, high: float, positive: bool) -> None:
+        pts = getattr(self, key)
+        why = f"must be [[env step, value], ...] with rising steps >= 0 and values in {'(' if positive else '['}{low:g}, {high:g}]"
+        if not isinstance(pts, list):
+            raise ValueError(f"config key {key!r} = {pts!r}: {why}")
+        steps: list[int] = []
+        for p in pts:
+            ok = (isinstance(p, list) and len(p) == 2 and isinstance(p[0], int) and not isinstance(p[0], bool)
+                  and isinstance(p[1], (int, float)) and not isinstance(p[1], bool) and math.isfinite(p[1])
+                  and p[0] >= 0 and (p[1] > low if positive else p[1] >= low) and p[1] <= high)
+            if not ok or (steps and p[0] <= steps[-1]):
+                raise ValueError(f"config key {key!r} = {pts!r}: {why}")
+            steps.append(p[0])
+        setattr(self, key, [[int(s), float(v)] for s, v in pts])
+
+    def lr_at(self) -> Any:
+        """The learning rate by env step: `lr_schedule`, else the constant `lr`."""
+        from mavland.agent import PiecewiseSchedule
+
+        return PiecewiseSchedule(tuple((s, v) for s, v in self.lr_schedule) or ((0, self.lr),))
+
+    def epsilon_at(self) -> Any:
+        """Epsilon by env step: `eps_schedule`, else eps_start -> eps_end linearly over eps_decay_steps."""
+        from mavland.agent import LinearSchedule, PiecewiseSchedule
+
+        if self.eps_schedule:
+            return PiecewiseSchedule(tuple((s, v) for s, v in self.eps_schedule))
+        return LinearSchedule(self.eps_start, self.eps_end, self.eps_decay_steps)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
