@@ -19,6 +19,7 @@ COMMANDS: dict[str, str] = {
     "train": "mavland.commands.train",
     "eval": "mavland.commands.eval",
     "export": "mavland.commands.export",
+    "card": "mavland.commands.card",
     "sitl": "mavland.commands.sitl",
     "fly": "mavland.commands.fly",
     "replay": "mavland.commands.replay",

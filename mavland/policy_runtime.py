@@ -50,6 +50,30 @@ def sha256_file(path: str | Path) -> str:
     return h.hexdigest()
 
 
+def read_card(card_path: str | Path) -> dict[str, Any]:
+    """A policy card's JSON, checked for its format and version; one PolicyCardError naming the file otherwise."""
+    card_path = Path(card_path)
+    try:
+        with open(card_path, encoding="utf-8") as fh:
+            card = json.load(fh)
+    except FileNotFoundError:
+        raise PolicyCardError(f"{card_path}: policy card not found") from None
+    except IsADirectoryError:
+        raise PolicyCardError(f"{card_path}: a directory, not a policy card (.json)") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise PolicyCardError(f"{card_path}: not a valid JSON policy card ({exc})") from None
+    if not isinstance(card, dict) or card.get("format") != CARD_FORMAT:
+        raise PolicyCardError(f"{card_path}: not a {CARD_FORMAT} (format = {card.get('format') if isinstance(card, dict) else None!r})")
+    if card.get("version") != CARD_VERSION:
+        raise PolicyCardError(f"{card_path}: card version {card.get('version')!r}, this runtime reads {CARD_VERSION}")
+    return card
+
+
+def card_stages(card: dict[str, Any]) -> list[dict[str, Any]]:
+    """A card's training stages in the order they ran (the card stores them newest first)."""
+    return list(reversed((card.get("training") or {}).get("stages") or []))
+
+
 def card_lineage(card_path: str | Path) -> list[dict[str, Any]]:
     """A policy card's stage (its ONNX file's sha256) then the stages its `training.stages` lists; one entry with
     `"missing": true` or the error when the card is not here or not readable (a card with no `training.stages`, exported
@@ -74,17 +98,7 @@ class OnnxPolicy:
 
     def __init__(self, card_path: str | Path, threads: int = 1) -> None:
         self.card_path = Path(card_path)
-        try:
-            with open(self.card_path, encoding="utf-8") as fh:
-                card = json.load(fh)
-        except FileNotFoundError:
-            raise PolicyCardError(f"{self.card_path}: policy card not found") from None
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise PolicyCardError(f"{self.card_path}: not a valid JSON policy card ({exc})") from None
-        if not isinstance(card, dict) or card.get("format") != CARD_FORMAT:
-            raise PolicyCardError(f"{self.card_path}: not a {CARD_FORMAT} (format = {card.get('format') if isinstance(card, dict) else None!r})")
-        if card.get("version") != CARD_VERSION:
-            raise PolicyCardError(f"{self.card_path}: card version {card.get('version')!r}, this runtime reads {CARD_VERSION}")
+        card = read_card(self.card_path)
         self.card: dict[str, Any] = card
         try:
             o = card["onnx"]

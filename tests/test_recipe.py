@@ -1,0 +1,141 @@
+"""Recipes (`mavland train --recipe`): bad recipes get one error naming the key; a recipe killed with SIGKILL in
+the middle of a stage continues with --resume and ends in a card whose lineage lists every stage, each one's
+start by sha256, and which the recorded recipe reproduces."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from mavland.policy_runtime import card_stages, read_card, sha256_file
+from mavland.recipe import RecipeError, load_recipe, run_recipe, stage_configs
+from mavland.train import config_to_toml
+
+ROOT = Path(__file__).resolve().parent.parent
+CONFIG = ROOT / "configs" / "ddqn.toml"
+
+# a CI-sized stage of the real landing env (48 px): a few hundred steps, evals of two episodes
+SHORT = """
+learning_starts = 200
+eval_start = 0
+eval_interval = 300
+eval_episodes = 2
+final_eval_episodes = 2
+final_candidates = 1
+checkpoint_interval = 300
+log_interval = 100
+buffer_size = 5000
+max_train_minutes = 0.0
+"""
+
+
+def _recipe(tmp_path: Path, body: str, name: str = "r.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(body)
+    return p
+
+
+def _stage(name: str, extra: str = "", config: str | None = None) -> str:
+    return f'[[stage]]\nname = "{name}"\nconfig = "{config or CONFIG}"\n{extra}'
+
+
+@pytest.mark.parametrize("body, key", [
+    ('name = "r"\nstages = 1\n' + _stage("a"), "'stages'"),
+    ('name = "r"\n' + _stage("a", "colour = 1\n"), "'stage[0].colour'"),
+    ('name = "r"\n' + _stage("a", config="/no/such/config.toml"), "'stage[0].config'"),
+    ('name = "r"\n' + _stage("a") + _stage("b", 'from = "c"\n') + _stage("c"), "'stage[1].from'"),
+    ('name = "r"\n' + _stage("a", 'from = "a"\n'), "'stage[0].from'"),
+    ('name = "r"\n' + _stage("a") + _stage("a"), "'stage[1].name'"),
+    ('name = "r"\n' + _stage("a", '[stage.set]\ninit_from = "x.pt"\n'), "'stage[0].set.init_from'"),
+    ('name = "r"\n', "'stage'"),
+    ('name = "r"\nmax_minutes = -1\n' + _stage("a"), "'max_minutes'"),
+    ('name = "r"\n' + _stage("a") + '[export]\npresets = { nowhere = 5 }\n', "'export.presets.nowhere'"),
+])
+def test_a_bad_recipe_is_one_error_naming_the_key(tmp_path, body, key):
+    with pytest.raises(RecipeError, match=re.escape(key)):
+        load_recipe(_recipe(tmp_path, body))
+
+
+def test_extends_cycle_and_bad_stage_values_are_refused(tmp_path):
+    _recipe(tmp_path, 'name = "a"\nextends = "b.toml"\n' + _stage("x"), "a.toml")
+    _recipe(tmp_path, 'name = "b"\nextends = "a.toml"\n' + _stage("y"), "b.toml")
+    with pytest.raises(RecipeError, match="'extends'.*cycle"):
+        load_recipe(tmp_path / "a.toml")
+    bad = load_recipe(_recipe(tmp_path, 'name = "r"\n' + _stage("a", "[stage.set]\nlr_schedule = [[0, 2.0]]\n")))
+    with pytest.raises(RecipeError, match="stage 'a'.*'lr_schedule'"):
+        stage_configs(bad, 0)
+    # a stage extends another recipe's: its stages come first, and the sha256 covers both files
+    _recipe(tmp_path, 'name = "base"\n' + _stage("one"), "base.toml")
+    top = load_recipe(_recipe(tmp_path, 'name = "top"\nextends = "base.toml"\n' + _stage("two"), "top.toml"))
+    assert [s.name for s in top.stages] == ["one", "two"] and top.stages[1].start_from == "one"
+    assert top.stages[0].seed_offset == 0 and top.stages[1].seed_offset == 1
+
+
+def test_shipped_recipes_resolve():
+    for path in sorted((ROOT / "recipes").glob("*.toml")):
+        recipe = load_recipe(path)
+        cfgs = stage_configs(recipe, 1, "runs/x")
+        assert cfgs and cfgs[0].init_from == "" and all(c.init_from for c in cfgs[1:]), path
+
+
+def test_recipe_killed_mid_stage_resumes_to_a_card_with_its_whole_lineage(tmp_path):
+    torch.set_num_threads(1)
+    recipe_path = _recipe(tmp_path, f'name = "kill_test"\nmax_minutes = 10.0\n'
+                          + _stage("first", "[stage.set]" + SHORT + "total_steps = 600\nlabel_controller = \"oracle\"\n"
+                                   "lr_schedule = [[0, 5e-4], [600, 1e-4]]\n")
+                          + _stage("second", "seed_offset = 7\n[stage.set]" + SHORT + "total_steps = 1500\n"
+                                   "eps_schedule = [[0, 0.1], [1500, 0.01]]\n")
+                          + "[export]\nseed = 4242\npresets = { randomized = 3 }\n")
+    run = tmp_path / "run"
+    env = dict(os.environ, OMP_WAIT_POLICY="PASSIVE")
+    cmd = [sys.executable, "-m", "mavland", "train", "--recipe", str(recipe_path), "--seed", "5", "--run-dir", str(run),
+           "--no-progress"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    ck_path = run / "1-second" / "checkpoint.pt"
+    try:
+        deadline, step = time.time() + 180, 0
+        while time.time() < deadline and proc.poll() is None:
+            if ck_path.exists():
+                step = torch.load(ck_path, weights_only=False)["global_step"]
+                if step >= 600:
+                    break
+            time.sleep(0.3)
+        assert step >= 600, proc.stderr.read().decode() if proc.poll() is not None else "no checkpoint in time"
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    killed = json.loads((run / "recipe.json").read_text())
+    assert [s["status"] for s in killed["stages"]] == ["done", "running"] and killed["card"] is None
+    with pytest.raises(FileExistsError, match="--resume"):  # the same command again refuses to overwrite it
+        run_recipe(recipe_path, run, seed=5)
+    state = run_recipe(None, run, resume=True, progress=False)
+    assert state["status"] == "done" and [s["status"] for s in state["stages"]] == ["done", "done"]
+    assert [s["global_step"] for s in state["stages"]] == [600, 1500]
+    assert state["stages"][1]["seed"] == 5 + 7
+    card = read_card(state["card"])
+    stages = card_stages(card)
+    assert [s["stage"] for s in stages] == ["first", "second"]
+    assert not any(s.get("missing") or s.get("error") for s in stages)
+    assert stages[0]["init_from"] == "" and stages[0]["init_sha256"] is None
+    assert stages[1]["init_sha256"] == sha256_file(run / "0-first" / "best.pt")
+    assert stages[1]["run_totals"]["env_steps"] == 1500 and stages[1]["run_totals"]["updates"] > 0
+    assert all(s["git_sha"] and s["config_toml"] for s in stages)
+    rec = card["training"]["recipe"]
+    assert rec["name"] == "kill_test" and rec["sha256"] == load_recipe(recipe_path).sha256 and rec["seed"] == 5
+    # the recorded recipe remakes the stages: the same resolved configs, seed for seed
+    again = stage_configs(load_recipe(recipe_path), rec["seed"], run, rec["overrides"])
+    assert [config_to_toml(c) for c in again] == [s["config_toml"] for s in stages]
+    assert card["eval"]["randomized"]["episodes"] == 3 and card["eval"]["randomized"]["seed"] == 4242
+    out = subprocess.run([sys.executable, "-m", "mavland", "card", state["card"]], cwd=ROOT, env=env,
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and "recipe kill_test" in out.stdout and " second " in out.stdout, out.stderr
