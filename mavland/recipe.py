@@ -59,7 +59,7 @@ STAGE_KEYS = {"name", "config", "set", "seed_offset", "from", "description"}
 EXPORT_KEYS = {"seed", "presets"}
 # The ONNX runtime's report (mavland.evaluate, one episode after another) costs about this many times an
 # episode of the trainer's batched judge (measured: docs/TRAINING.md "Recipes"); the last stage keeps that free.
-REPORT_COST_FACTOR = 2.0
+REPORT_COST_FACTOR = 1.0
 
 
 class RecipeError(ValueError):

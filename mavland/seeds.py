@@ -63,7 +63,7 @@ CARD_REPORT_EPISODES = 500
 # diagnosis (the suites' own seeds 20100-20600 stay report seeds); 19320: suites/dev/devhard.toml; 19330:
 # tools/far_starts_by_ground.py (far starts, checker and noise grounds); 19340: suites/dev/devwind.toml;
 # 19350: tools/paper_neighbourhood.py --no-fixed-start (choosing a precision stage around the paper start); docs/TRAINING.md
-DEVELOPMENT_SEEDS = (0, 1, 7, 18101, 19101, 19201, 19301, 19303, 19305, 19308, 19309, 19310, 19320, 19330, 19340, 19350, 19360, 19370, 19380, 19390)
+DEVELOPMENT_SEEDS = (0, 1, 7, 18101, 19101, 19201, 19301, 19303, 19305, 19308, 19309, 19310, 19320, 19330, 19340, 19350, 19360, 19370, 19380, 19390, 19400)
 
 
 class Purpose(IntEnum):

@@ -139,3 +139,39 @@ def test_recipe_killed_mid_stage_resumes_to_a_card_with_its_whole_lineage(tmp_pa
     out = subprocess.run([sys.executable, "-m", "mavland", "card", state["card"]], cwd=ROOT, env=env,
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0 and "recipe kill_test" in out.stdout and " second " in out.stdout, out.stderr
+
+
+# Cards exported before recipes existed (hand-run chains of stages; docs/TRAINING.md "Recipes" says which): each
+# must still say it has no recipe. Remaking one with its recipe takes it out of this set, and then the test below
+# holds it to its recipe.
+MADE_BEFORE_RECIPES = {"ddqn_robust", "dqn_robust", "ddqn_camera_only"}
+
+
+def test_every_shipped_card_has_a_recipe_that_remakes_its_stages():
+    import tomllib
+
+    names = set()
+    for card_path in sorted((ROOT / "policies").glob("*.json")):
+        card = read_card(card_path)
+        name = card["name"]
+        names.add(name)
+        assert (ROOT / "recipes" / f"{name}.toml").is_file(), f"{name}: no recipes/{name}.toml"
+        rec = card["training"].get("recipe")
+        if name in MADE_BEFORE_RECIPES:
+            assert rec is None, f"{name} was remade by its recipe: take it out of MADE_BEFORE_RECIPES"
+            continue
+        assert rec is not None, f"{name}: the card records no recipe"
+        recipe = load_recipe(ROOT / rec["file"])
+        assert recipe.sha256 == rec["sha256"], f"{name}: {rec['file']} changed since it made the card; remake it"
+        stages = card_stages(card)
+        assert not any(s.get("missing") or s.get("error") for s in stages), f"{name}: a stage is missing"
+        assert [s["stage"] for s in stages] == [s.name for s in recipe.stages]
+        again = stage_configs(recipe, rec["seed"], rec["run_dir"], rec["overrides"])
+        for st, cfg in zip(stages, again):
+            recorded = tomllib.loads(st["config_toml"])
+            now = cfg.to_dict()
+            # every value the stage trained with is the recipe's today (keys added since take their defaults)
+            assert {k: now[k] for k in recorded} == recorded, f"{name}: stage {st['stage']} differs from its recipe"
+            assert st["git_sha"] and st["run_totals"]["env_steps"] > 0 and st["run_totals"]["updates"] > 0
+        assert all(bool(s["init_sha256"]) == bool(s["init_from"]) for s in stages)
+    assert MADE_BEFORE_RECIPES <= names
