@@ -106,19 +106,31 @@ def load_sweep(path: str | Path, override: list[str] | None = None, seeds: list[
     if unknown:
         raise ValueError(f"{path}: unknown table(s) {sorted(unknown)}; known: sweep, variant, grid, heldout, run")
     sw = doc.get("sweep") or {}
-    for key in ("name", "base_config", "seeds"):
+    if ("base_config" in sw) == ("recipe" in sw):
+        raise ValueError(f"{path}: [sweep] needs one of 'base_config' (a train config) or 'recipe' (a one-stage recipe)")
+    for key in ("name", "seeds"):
         if key not in sw:
             raise ValueError(f"{path}: [sweep] needs {key!r}")
     name = str(sw["name"])
     if not name or not all(c.isalnum() or c in "._-" for c in name):
         raise ValueError(f"{path}: [sweep] name {name!r}: letters, digits, . _ - only")
-    base = (path.parent / sw["base_config"]).resolve()
-    if not base.is_file():
-        raise ValueError(f"{path}: base_config {sw['base_config']!r}: no such file ({base})")
+    common: dict[str, Any] = {}
+    if "recipe" in sw:  # a one-stage recipe: its stage's config and overrides are every trial's base
+        from mavland.recipe import load_recipe
+
+        recipe = load_recipe(path.parent / str(sw["recipe"]))
+        if len(recipe.stages) != 1:
+            raise ValueError(f"{path}: [sweep] recipe {sw['recipe']!r} has {len(recipe.stages)} stages; a sweep trial "
+                             "is one training run (run a multi-stage recipe with mavland train --recipe)")
+        base, common = recipe.stages[0].config.resolve(), dict(recipe.stages[0].overrides)
+    else:
+        base = (path.parent / sw["base_config"]).resolve()
+        if not base.is_file():
+            raise ValueError(f"{path}: base_config {sw['base_config']!r}: no such file ({base})")
     seed_list = [int(s) for s in (seeds if seeds is not None else sw["seeds"])]
     if not seed_list or len(set(seed_list)) != len(seed_list) or min(seed_list) < 0:
         raise ValueError(f"{path}: seeds {seed_list}: a non-empty list of distinct integers >= 0")
-    common = dict(sw.get("set") or {})
+    common.update(sw.get("set") or {})
     common.update(parse_overrides(override))
     variants = doc.get("variant") or [{"name": "base", "set": {}}]
     vnames = [str(v.get("name", "")) for v in variants]

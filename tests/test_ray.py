@@ -281,3 +281,25 @@ def test_heldout_eval_refuses_a_missing_run_with_exit_2(tmp_path):
                         str(tmp_path / "x.json")], cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "config.toml" in r.stderr
     assert not (tmp_path / "x.json").exists()
+
+
+def test_a_sweep_runs_a_one_stage_recipe_and_refuses_a_longer_one(tmp_path):
+    """[sweep] recipe: every trial is that recipe's one stage (its config and overrides) with the variant's values;
+    a multi-stage recipe, or a recipe beside a base_config, is refused where the sweep is read."""
+    sw = load_sweep(ROOT / "configs" / "sweeps" / "pure_rl.toml")
+    assert sw.base_config == (ROOT / "configs" / "pure_rl.toml").resolve() and sw.heldout_seed == 31000
+    dqn = next(t for t in sw.trials if t.name == "dqn_s2")
+    assert dqn.seed == 2 and dqn.overrides == {"double": False, "dueling": False}
+    from mavland.train_config import load_config
+
+    cfg = load_config(sw.base_config, dqn.overrides)
+    assert cfg.label_controller == "" and cfg.demo_controller == "" and cfg.double is False
+    multi = tmp_path / "m.toml"
+    multi.write_text(f'[sweep]\nname = "m"\nrecipe = "{ROOT / "recipes" / "ddqn_robust.toml"}"\nseeds = [0]\n')
+    with pytest.raises(ValueError, match="has 2 stages"):
+        load_sweep(multi)
+    both = tmp_path / "b.toml"
+    both.write_text(f'[sweep]\nname = "b"\nrecipe = "{ROOT / "recipes" / "pure_rl_ddqn.toml"}"\n'
+                    f'base_config = "{ROOT / "configs" / "ddqn.toml"}"\nseeds = [0]\n')
+    with pytest.raises(ValueError, match="one of 'base_config'"):
+        load_sweep(both)
