@@ -4,12 +4,13 @@
   - gradient updates/s at the config's batch size (sample from the frame-once replay buffer + the
     trainer's own `mavland.agent.gradient_step`: DDQN loss, clip, Adam step),
   - end-to-end training env steps/s, updates/s and wall minutes per 10k env steps (the real
-    `mavland train` loop of configs/ddqn.toml: epsilon-greedy inference, env step, buffer add, an
-    update every train_freq steps) on the real LandingEnv,
+    `mavland train` loop of --config, by default configs/ddqn_landing.toml, the landing recipe's stage:
+    epsilon-greedy inference, env step, the labeller, buffer add, an update every train_freq steps)
+    on the real LandingEnv,
   - greedy inference latency, onnxruntime vs torch eager (1 thread, batch 1) and a batch of 32,
   - machine info and the 1-minute load average at start and end.
 
-    python tools/bench_learning.py [--net small|nature] [--res 64] [--rgb] [--seconds 20]
+    python tools/bench_learning.py [--net small|nature] [--res 48] [--rgb] [--seconds 20] [--config C]
     python tools/bench_learning.py --baseline-rev a4f4a31 --rounds 2   # before / after, in one run
 
 `--baseline-rev REV` checks REV out into a temporary git worktree and runs that tree's own
@@ -58,10 +59,16 @@ def machine() -> dict:
     return info
 
 
+ROOT = Path(__file__).resolve().parent.parent
+# the landing recipe's stage (recipes/ddqn_landing.toml): what `mavland train --recipe` trains
+DEFAULT_CONFIG = ROOT / "configs" / "ddqn_landing.toml"
+CONFIG = DEFAULT_CONFIG
+
+
 def _config():
     from mavland.train_config import load_config
 
-    return load_config(Path(__file__).resolve().parent.parent / "configs" / "ddqn.toml")
+    return load_config(CONFIG)
 
 
 def bench_updates(obs_shape, net_size, seconds):
@@ -140,22 +147,23 @@ def bench_train_loop(res, rgb, net_size, seconds):
     from mavland.train import train
     from mavland.train_config import load_config
 
-    root = Path(__file__).resolve().parent.parent
     with tempfile.TemporaryDirectory() as d:
-        # learning_starts=0 and a long epsilon: every step pays inference (when greedy) and, every
-        # train_freq steps, an update, as in the steady state of a real run
-        cfg = load_config(root / "configs" / "ddqn.toml", [
-            f"env.resolution_px={res}", f"env.grayscale={'false' if rgb else 'true'}", f'net_size="{net_size}"',
-            "learning_starts=1000", "eps_decay_steps=2000", "total_steps=100000000", f"max_train_minutes={seconds / 60}",
-            "eval_interval=100000000", "checkpoint_interval=100000000", "final_eval_episodes=1", "early_stop_success=0",
-            "save_replay=false",
-        ])
+        # learning_starts=1000 and a short epsilon: every step pays inference (when greedy) and, every
+        # train_freq steps, an update (and the labeller, if the config has one), as in the steady state of a run
+        sets = [f"env.resolution_px={res}", f"env.grayscale={'false' if rgb else 'true'}", f'net_size="{net_size}"',
+                "learning_starts=1000", "eps_decay_steps=2000", "total_steps=100000000", f"max_train_minutes={seconds / 60}",
+                "eval_interval=100000000", "checkpoint_interval=100000000", "final_eval_episodes=1", "early_stop_success=0",
+                "save_replay=false"]
+        if load_config(CONFIG).eps_schedule:
+            sets.append("eps_schedule=[[0, 1.0], [2000, 0.02]]")
+        cfg = load_config(CONFIG, sets)
         t0 = time.perf_counter()
         r = train(cfg, Path(d) / "run", progress=False)
         wall = time.perf_counter() - t0
     sps = r["global_step"] / r["train_wall_s"]
     return {"env_steps": r["global_step"], "train_wall_s": r["train_wall_s"], "train_steps_per_s": sps,
-            "updates": r["updates"], "updates_per_s": r["updates"] / r["train_wall_s"],
+            "updates": r["updates"], "updates_per_s": r["updates"] / r["train_wall_s"], "config": str(CONFIG),
+            "label_controller": cfg.label_controller,
             "wall_min_per_10k_steps": 1e4 / sps / 60, "train_freq": cfg.train_freq, "batch_size": cfg.batch_size,
             "note": "1000 random warm-up steps included; final 1-episode judge excluded", "wall_s_incl_setup": wall}
 
@@ -195,6 +203,8 @@ def _run_tree(tree: Path, args) -> dict:
 
     cmd = [sys.executable, str(tree / "tools" / "bench_learning.py"), "--net", args.net, "--res", str(args.res),
            "--seconds", str(args.seconds)] + (["--rgb"] if args.rgb else []) + (["--skip-train-loop"] if args.skip_train_loop else [])
+    if tree == ROOT:  # a baseline revision's bench measures its own configs/ddqn.toml (it has no --config)
+        cmd += ["--config", str(args.config)]
     env = dict(os.environ, PYTHONPATH=str(tree), OMP_WAIT_POLICY="PASSIVE")
     out = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True, check=True)
     return json.loads(out.stdout[out.stdout.index("{"):])
@@ -241,13 +251,17 @@ def compare(args) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--net", default="small", choices=("small", "nature"))
-    ap.add_argument("--res", type=int, default=64)
+    ap.add_argument("--res", type=int, default=48)
+    ap.add_argument("--config", type=Path, default=DEFAULT_CONFIG,
+                    help="the training config of the train-loop figure (default: the landing recipe's stage)")
     ap.add_argument("--rgb", action="store_true")
     ap.add_argument("--seconds", type=float, default=20.0, help="per measurement")
     ap.add_argument("--skip-train-loop", action="store_true")
     ap.add_argument("--baseline-rev", default=None, help="git revision to compare against (before / after)")
     ap.add_argument("--rounds", type=int, default=2, help="with --baseline-rev: runs of each side, alternated")
     args = ap.parse_args()
+    global CONFIG
+    CONFIG = args.config.resolve()
     out = compare(args) if args.baseline_rev else measure(args)
     print(json.dumps(out, indent=2))
 
