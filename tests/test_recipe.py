@@ -89,7 +89,7 @@ def test_shipped_recipes_resolve():
 
 def test_recipe_killed_mid_stage_resumes_to_a_card_with_its_whole_lineage(tmp_path):
     torch.set_num_threads(1)
-    recipe_path = _recipe(tmp_path, f'name = "kill_test"\nmax_minutes = 10.0\n'
+    recipe_path = _recipe(tmp_path, 'name = "kill_test"\nmax_minutes = 10.0\n'
                           + _stage("first", "[stage.set]" + SHORT + "total_steps = 600\nlabel_controller = \"oracle\"\n"
                                    "lr_schedule = [[0, 5e-4], [600, 1e-4]]\n")
                           + _stage("second", "seed_offset = 7\n[stage.set]" + SHORT + "total_steps = 1500\n"
