@@ -8,6 +8,7 @@
     epsilon-greedy inference, env step, the labeller, buffer add, an update every train_freq steps)
     on the real LandingEnv,
   - greedy inference latency, onnxruntime vs torch eager (1 thread, batch 1) and a batch of 32,
+  - milliseconds per label of each teacher a `label_controller` can name (oracle, aruco-pbvs-quantised),
   - machine info and the 1-minute load average at start and end.
 
     python tools/bench_learning.py [--net small|nature] [--res 48] [--rgb] [--seconds 20] [--config C]
@@ -183,6 +184,33 @@ def bench_env(res, rgb, seconds):
     return {"env_steps_per_s_random_actions": n / (time.perf_counter() - t0)}
 
 
+def bench_labellers(res, steps=300):
+    """Milliseconds per label of each teacher a `label_controller` can name, along the teacher's own flights
+    (the labeller is asked at every env step of training): the privileged oracle against the camera-fed
+    aruco-pbvs-quantised (which renders and searches its own 640 x 640 frame every step)."""
+    from mavland.demonstrations import labeller_for
+    from mavland.landing_env import LandingEnv, LandingEnvConfig
+
+    out = {}
+    for name in ("oracle", "aruco-pbvs-quantised"):
+        env = LandingEnv(LandingEnvConfig.randomized(resolution_px=res))
+        n, spent, ep = 0, 0.0, 0
+        obs, _ = env.reset(seed=ep)
+        lab = labeller_for(env, name, ep)
+        while n < steps:
+            t0 = time.perf_counter()
+            a = int(lab.act(obs))
+            spent += time.perf_counter() - t0
+            n += 1
+            obs, _, te, tr, _ = env.step(a)
+            if te or tr:
+                ep += 1
+                obs, _ = env.reset(seed=ep)
+                lab = labeller_for(env, name, ep)
+        out[name] = {"ms_per_label": 1e3 * spent / n, "labels": n}
+    return out
+
+
 def measure(args) -> dict:
     torch.set_num_threads(1)
     obs_shape = ((12 if args.rgb else 4), args.res, args.res)
@@ -190,6 +218,8 @@ def measure(args) -> dict:
     out["updates"], net = bench_updates(obs_shape, args.net, args.seconds)
     out["inference"] = bench_inference(net, obs_shape)
     out["env"] = bench_env(args.res, args.rgb, min(args.seconds, 10.0))
+    if not args.rgb:
+        out["labellers"] = bench_labellers(args.res)
     if not args.skip_train_loop:
         out["train_loop"] = bench_train_loop(args.res, args.rgb, args.net, args.seconds * 2)
     out["machine"]["loadavg_1m_at_end"] = os.getloadavg()[0]
