@@ -354,8 +354,10 @@ class PiecewiseSchedule:
         if step <= pts[0][0]:
             return pts[0][1]
         for (s0, v0), (s1, v1) in zip(pts, pts[1:]):
-            if step <= s1:
+            if step < s1:
                 return v0 + (step - s0) / (s1 - s0) * (v1 - v0)
+            if step == s1:
+                return v1
         return pts[-1][1]
 
 

@@ -95,7 +95,7 @@ def _fly(cfg: TrainConfig, episodes: int) -> tuple[ReplayBuffer, dict]:
 
 
 def test_the_demonstrators_episodes_are_its_own_steps_from_its_own_seeds_and_fly_again_identically():
-    cfg = load_config(str(ROOT / "configs" / "ddqn_stage5.toml"), {"seed": 3})
+    cfg = load_config(str(ROOT / "configs" / "ddqn_landing.toml"), {"seed": 3, "label_controller": ""})
     buf, stats = _fly(cfg, 2)
     assert stats["episodes"] == 2 and stats["success_rate"] == 1.0 and stats["outcomes"] == {"landed": 2}
     assert stats["touchdown_median_m"] < 0.03  # the classical controller lands within centimetres
@@ -131,10 +131,10 @@ def test_the_demonstrators_episodes_are_its_own_steps_from_its_own_seeds_and_fly
 
 
 def test_a_run_learns_from_demonstrations_and_reports_them(tmp_path):
-    over = {"seed": 3, "init_from": str(CARD), "demo_controller": "aruco-pbvs-quantised", "demo_episodes": 2,
+    over = {"seed": 3, "init_from": str(CARD), "demo_controller": "aruco-pbvs-quantised", "demo_episodes": 2, "label_controller": "",
             "total_steps": 400, "learning_starts": 100, "eval_start": 200, "eval_interval": 200, "eval_episodes": 2,
             "final_eval_episodes": 2, "checkpoint_interval": 200, "buffer_size": 2_000}
-    cfg = load_config(str(ROOT / "configs" / "ddqn_stage5.toml"), over)
+    cfg = load_config(str(ROOT / "configs" / "ddqn_landing.toml"), over)
     res = train(cfg, tmp_path / "r", progress=False)
     demos = json.loads((tmp_path / "r" / "eval.json").read_text())["demonstrations"]
     assert demos == res["demonstrations"]
@@ -217,7 +217,7 @@ def test_a_run_with_a_label_controller_stores_the_oracles_action_at_every_step_i
     over = {"seed": 4, "init_from": str(CARD), "label_controller": "oracle", "total_steps": 400, "learning_starts": 100,
             "eval_start": 400, "eval_interval": 400, "eval_episodes": 1, "final_eval_episodes": 1,
             "checkpoint_interval": 400, "buffer_size": 2_000, "log_interval": 100}
-    cfg = load_config(str(ROOT / "configs" / "ddqn_stage5.toml"), over)
+    cfg = load_config(str(ROOT / "configs" / "ddqn_landing.toml"), over)
     train(cfg, tmp_path / "r", progress=False)
     ck = torch.load(tmp_path / "r" / "checkpoint.pt", map_location="cpu", weights_only=False)
     buf = ReplayBuffer.load_chunks(tmp_path / "r" / "replay", ck["replay_state"])

@@ -1,4 +1,4 @@
-"""A config builds on another (`base = "other.toml"`): the fine-tune stage of the precision recipe."""
+"""A config builds on another (`base = "other.toml"`): the recipes' stage configs, and the rules of the chain."""
 
 from __future__ import annotations
 
@@ -11,32 +11,38 @@ from mavland.train_config import load_config
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_the_finetune_stage_is_the_recipe_with_three_values_changed():
-    stage1 = load_config(ROOT / "configs" / "ddqn.toml")
-    stage2 = load_config(ROOT / "configs" / "ddqn_finetune.toml")
-    assert (stage2.lr, stage2.eps_start, stage2.eps_end) == (2.5e-5, 0.02, 0.02)
-    assert stage1.lr == 5e-4 and stage1.eps_start == 1.0
-    changed = {k for k in vars(stage1) if getattr(stage1, k) != getattr(stage2, k)}
-    assert changed == {"lr", "eps_start"}, changed  # eps_end is stage 1's 0.02 already; everything else (env too) inherited
-    assert stage2.env == stage1.env and stage2.env["telemetry"] == ["vel_fwd_mps", "vel_right_mps", "height_m"]
+def _changed(a, b) -> set[str]:
+    return {k for k in vars(a) if getattr(a, k) != getattr(b, k)}
 
 
-def test_the_settle_stage_is_the_finetune_stage_at_a_lower_learning_rate():
-    stage2 = load_config(ROOT / "configs" / "ddqn_finetune.toml")
-    stage3 = load_config(ROOT / "configs" / "ddqn_stage3.toml")
-    changed = {k for k in vars(stage2) if getattr(stage2, k) != getattr(stage3, k)}
-    assert changed == {"lr"} and stage3.lr == 1e-5 < stage2.lr, changed
-    stage4 = load_config(ROOT / "configs" / "ddqn_stage4.toml")
-    changed = {k for k in vars(stage3) if getattr(stage3, k) != getattr(stage4, k)}
-    assert changed == {"lr"} and stage4.lr == 5e-6 < stage3.lr, changed
+def test_the_landing_stage_is_the_base_config_with_only_its_documented_changes():
+    """configs/ddqn_landing.toml (every recipe's first stage): labels from the first step, the lr and eps schedules,
+    64 rows every 8 steps, a 100k-step budget capped by the recipe; everything else (env too) is ddqn.toml's."""
+    base = load_config(ROOT / "configs" / "ddqn.toml")
+    land = load_config(ROOT / "configs" / "ddqn_landing.toml")
+    assert _changed(base, land) == {"label_controller", "train_freq", "batch_size", "lr_schedule", "eps_schedule",
+                                    "total_steps", "max_train_minutes", "save_eval_snapshots"}
+    assert land.label_controller == "oracle" and (land.train_freq, land.batch_size) == (8, 64)
+    assert land.train_freq / land.batch_size == base.train_freq / base.batch_size  # the same replay ratio
+    lr, eps = land.lr_at(), land.epsilon_at()
+    assert lr(0) == lr(30_000) == 5e-4 and lr(90_000) == lr(10**6) == 2.5e-5 and 2.5e-5 < lr(60_000) < 5e-4
+    assert eps(0) == 1.0 and eps(20_000) == 0.02 and eps(60_000) == eps(10**6) == 0.005
+    assert land.env == base.env and land.env["telemetry"] == ["vel_fwd_mps", "vel_right_mps", "height_m"]
 
 
-def test_stage_five_is_stage_four_exploring_four_times_less():
-    stage4 = load_config(ROOT / "configs" / "ddqn_stage4.toml")
-    stage5 = load_config(ROOT / "configs" / "ddqn_stage5.toml")
-    changed = {k for k in vars(stage4) if getattr(stage4, k) != getattr(stage5, k)}
-    assert changed == {"eps_start", "eps_end"}, changed
-    assert stage5.eps_start == stage5.eps_end == 0.005 < stage4.eps_end and stage5.lr == stage4.lr == 5e-6
+def test_pure_rl_is_the_landing_stage_without_its_labels():
+    land = load_config(ROOT / "configs" / "ddqn_landing.toml")
+    rl = load_config(ROOT / "configs" / "pure_rl.toml")
+    assert _changed(land, rl) == {"label_controller"} and rl.label_controller == "" and rl.demo_controller == ""
+
+
+def test_the_robust_stage_changes_only_what_its_comments_say():
+    land = load_config(ROOT / "configs" / "ddqn_landing.toml")
+    rob = load_config(ROOT / "configs" / "ddqn_robust.toml")
+    assert _changed(land, rob) == {"train_distribution", "eval_distribution", "net_size", "lr_schedule", "eps_schedule",
+                                   "total_steps", "env"}
+    assert (rob.train_distribution, rob.eval_distribution, rob.net_size) == ("robust_hard", "robust", "small_x2")
+    assert rob.env == {**land.env, "resolution_px": 96} and rob.label_controller == "oracle"
 
 
 def test_a_layer_overrides_its_base_and_the_command_line_overrides_both(tmp_path):
@@ -68,36 +74,6 @@ def test_a_chain_deeper_than_the_limit_is_refused(tmp_path):
     assert load_config(tmp_path / f"c{MAX_BASE_DEPTH - 1}.toml").lr == 1e-3  # MAX_BASE_DEPTH files: fine
     with pytest.raises(ValueError, match="deeper than"):
         load_config(tmp_path / f"c{MAX_BASE_DEPTH}.toml")
-
-
-def test_the_robust_rounds_stages_change_only_what_their_comments_say():
-    """configs/robust_hard*.toml: the hard stage is the fine-tune stage on robust_hard (eval on robust) at lr 5e-5
-    for 20 min; its settle stage lowers the rate and exploration; round two's hard stage is round one's, 15 min."""
-    ft = load_config(ROOT / "configs" / "ddqn_finetune.toml")
-    hard = load_config(ROOT / "configs" / "robust_hard.toml")
-    changed = {k for k in vars(ft) if getattr(ft, k) != getattr(hard, k)}
-    assert changed == {"train_distribution", "eval_distribution", "lr", "max_train_minutes"}, changed
-    assert (hard.train_distribution, hard.eval_distribution, hard.lr, hard.max_train_minutes) == ("robust_hard", "robust", 5e-5, 20.0)
-    settle = load_config(ROOT / "configs" / "robust_hard_settle.toml")
-    changed = {k for k in vars(hard) if getattr(hard, k) != getattr(settle, k)}
-    assert changed == {"lr", "eps_start", "eps_end", "max_train_minutes"}, changed
-    assert settle.lr == 1e-5 < hard.lr and settle.eps_start == settle.eps_end == 0.005 and settle.max_train_minutes == 15.0
-    round2 = load_config(ROOT / "configs" / "robust_hard_round2.toml")
-    changed = {k for k in vars(hard) if getattr(hard, k) != getattr(round2, k)}
-    assert changed == {"max_train_minutes"} and round2.max_train_minutes == 15.0, changed
-    hard3 = load_config(ROOT / "configs" / "robust_hard3.toml")
-    changed = {k for k in vars(round2) if getattr(round2, k) != getattr(hard3, k)}
-    assert changed == {"train_distribution"} and hard3.train_distribution == "robust_hard3", changed
-    for far in ("robust_far", "robust_far_checker"):  # the tenth session's hard stages: round two's on another file
-        cfg = load_config(ROOT / "configs" / f"{far}.toml")
-        changed = {k for k in vars(round2) if getattr(round2, k) != getattr(cfg, k)}
-        assert changed == {"train_distribution"} and cfg.train_distribution == far, (far, changed)
-    wind = load_config(ROOT / "configs" / "robust_wind.toml")  # the eleventh session's: round two's hard stage on robust_wind
-    changed = {k for k in vars(round2) if getattr(round2, k) != getattr(wind, k)}
-    assert changed == {"train_distribution"} and wind.train_distribution == "robust_wind", changed
-    wind_settle = load_config(ROOT / "configs" / "robust_wind_settle.toml")  # and the settle stage on it
-    changed = {k for k in vars(settle) if getattr(settle, k) != getattr(wind_settle, k)}
-    assert changed == {"train_distribution"} and wind_settle.train_distribution == "robust_wind", changed
 
 
 def test_robust_hard3_differs_from_robust_hard_only_where_its_comments_say():
