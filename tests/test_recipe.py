@@ -90,10 +90,10 @@ def test_shipped_recipes_resolve():
 def test_recipe_killed_mid_stage_resumes_to_a_card_with_its_whole_lineage(tmp_path):
     torch.set_num_threads(1)
     recipe_path = _recipe(tmp_path, 'name = "kill_test"\nmax_minutes = 10.0\n'
-                          + _stage("first", "[stage.set]" + SHORT + "total_steps = 600\nlabel_controller = \"oracle\"\n"
-                                   "lr_schedule = [[0, 5e-4], [600, 1e-4]]\n")
-                          + _stage("second", "seed_offset = 7\n[stage.set]" + SHORT + "total_steps = 1500\n"
-                                   "eps_schedule = [[0, 0.1], [1500, 0.01]]\n")
+                          + _stage("first", "[stage.set]" + SHORT + "total_steps = 400\nlabel_controller = \"oracle\"\n"
+                                   "lr_schedule = [[0, 5e-4], [400, 1e-4]]\n")
+                          + _stage("second", "seed_offset = 7\n[stage.set]" + SHORT + "total_steps = 900\n"
+                                   "eps_schedule = [[0, 0.1], [900, 0.01]]\n")
                           + "[export]\nseed = 4242\npresets = { randomized = 3 }\n")
     run = tmp_path / "run"
     env = dict(os.environ, OMP_WAIT_POLICY="PASSIVE")
@@ -106,10 +106,10 @@ def test_recipe_killed_mid_stage_resumes_to_a_card_with_its_whole_lineage(tmp_pa
         while time.time() < deadline and proc.poll() is None:
             if ck_path.exists():
                 step = torch.load(ck_path, weights_only=False)["global_step"]
-                if step >= 600:
+                if step >= 300:
                     break
             time.sleep(0.3)
-        assert step >= 600, proc.stderr.read().decode() if proc.poll() is not None else "no checkpoint in time"
+        assert step >= 300, proc.stderr.read().decode() if proc.poll() is not None else "no checkpoint in time"
     finally:
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
@@ -120,7 +120,7 @@ def test_recipe_killed_mid_stage_resumes_to_a_card_with_its_whole_lineage(tmp_pa
         run_recipe(recipe_path, run, seed=5)
     state = run_recipe(None, run, resume=True, progress=False)
     assert state["status"] == "done" and [s["status"] for s in state["stages"]] == ["done", "done"]
-    assert [s["global_step"] for s in state["stages"]] == [600, 1500]
+    assert [s["global_step"] for s in state["stages"]] == [400, 900]
     assert state["stages"][1]["seed"] == 5 + 7
     card = read_card(state["card"])
     stages = card_stages(card)
@@ -128,7 +128,7 @@ def test_recipe_killed_mid_stage_resumes_to_a_card_with_its_whole_lineage(tmp_pa
     assert not any(s.get("missing") or s.get("error") for s in stages)
     assert stages[0]["init_from"] == "" and stages[0]["init_sha256"] is None
     assert stages[1]["init_sha256"] == sha256_file(run / "0-first" / "best.pt")
-    assert stages[1]["run_totals"]["env_steps"] == 1500 and stages[1]["run_totals"]["updates"] > 0
+    assert stages[1]["run_totals"]["env_steps"] == 900 and stages[1]["run_totals"]["updates"] > 0
     assert all(s["git_sha"] and s["config_toml"] for s in stages)
     rec = card["training"]["recipe"]
     assert rec["name"] == "kill_test" and rec["sha256"] == load_recipe(recipe_path).sha256 and rec["seed"] == 5

@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Held-out success against training wall minutes, for one or more `mavland train` run directories.
+"""Held-out success and median touchdown error against training wall minutes, for `mavland train` run directories.
 
 Each run must have been trained with `save_eval_snapshots = true` (snap_<step>.pt: the weights of
 every periodic eval, with the train wall time at that moment). Every snapshot flies the same
@@ -188,16 +188,23 @@ def plot(points: list[dict], png: Path, seed: int | None, episodes: int) -> None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.2))
+    fig, (ax, ax_err) = plt.subplots(1, 2, figsize=(11, 4.2))
     for run in dict.fromkeys(p["run"] for p in points):
         ps = [p for p in points if p["run"] == run]
         x = [p["train_wall_min"] for p in ps]
         ax.plot(x, [100 * p["success_rate"] for p in ps], marker="o", ms=3, label=Path(run).name)
         ax.fill_between(x, [100 * p["wilson95"][0] for p in ps], [100 * p["wilson95"][1] for p in ps], alpha=0.12)
+        med = [(m, 100 * p["touchdown_error_median_m"]) for m, p in zip(x, ps) if p.get("touchdown_error_median_m") is not None]
+        if med:
+            ax_err.plot(*zip(*med), marker="o", ms=3, label=Path(run).name)
     ax.axhline(95, color="grey", lw=0.8, ls="--")
     ax.set_xlabel("training wall time (min)")
     ax.set_ylabel("success (%)")
     ax.set_ylim(0, 100)
+    ax_err.set_xlabel("training wall time (min)")
+    ax_err.set_ylabel("median touchdown error of the landings (cm)")
+    ax_err.set_ylim(bottom=0)
+    ax_err.grid(alpha=0.3)
     if seed is None:
         ax.set_title(f"greedy success, each run's periodic evals ({episodes} fresh periodic-eval episodes per point)",
                      fontsize=9)
