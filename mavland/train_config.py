@@ -299,7 +299,7 @@ def _apply(base: dict[str, Any], updates: dict[str, Any], known: set[str]) -> No
         base[key] = value
 
 
-MAX_BASE_DEPTH = 8  # the precision recipe's stage 5 is five files deep (ddqn_stage5 -> ... -> ddqn.toml); deeper is a mistake
+MAX_BASE_DEPTH = 8  # the recipes' stage configs are at most three files deep (pure_rl -> ddqn_landing -> ddqn); deeper is a mistake
 
 
 def _config_layers(path: Path) -> list[dict[str, Any]]:
