@@ -139,6 +139,11 @@ def test_recipe_killed_mid_stage_resumes_to_a_card_with_its_whole_lineage(tmp_pa
     out = subprocess.run([sys.executable, "-m", "mavland", "card", state["card"]], cwd=ROOT, env=env,
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0 and "recipe kill_test" in out.stdout and " second " in out.stdout, out.stderr
+    rep = subprocess.run([sys.executable, "tools/recipe_report.py", str(run), "--json", str(tmp_path / "r.json")],
+                         cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+    row = json.loads((tmp_path / "r.json").read_text())["runs"][0]
+    assert rep.returncode == 0 and row["env_steps"] == 1300 and row["seed"] == 5, rep.stderr
+    assert row["report"]["randomized"]["episodes"] == 3 and row["wall_min"] == round(state["wall_s"] / 60, 2)
 
 
 # Cards exported before recipes existed (hand-run chains of stages; docs/TRAINING.md "Recipes" says which): each
