@@ -164,6 +164,9 @@ def main() -> None:
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     report: dict = {}
+    previous = args.out / "reproduction.json"
+    if previous.exists():  # what this run does not redo (the curves with --policy alone, or the flights without it)
+        report = json.loads(previous.read_text())
     groups = {f"DDQN + dueling, {_n_step(args.ddqn)}": args.ddqn, f"DQN, {_n_step(args.dqn)}": args.dqn}
     for g in args.group:
         label, _, dirs = g.partition("=")
@@ -171,8 +174,8 @@ def main() -> None:
             raise SystemExit(f"--group {g!r}: expected LABEL=DIR[,DIR...]")
         groups[label] = [Path(d) for d in dirs.split(",")]
     groups = {k: v for k, v in groups.items() if v}
-    report["groups"] = {k: [str(p) for p in v] for k, v in groups.items()}
     if groups:
+        report["groups"] = {k: [str(p) for p in v] for k, v in groups.items()}
         report["curves"] = plot_curves(groups, args.out)
     if args.policy:
         import dataclasses
