@@ -310,7 +310,8 @@ def run_recipe(recipe_path: str | Path | None, run_dir: str | Path, *, seed: int
         rec.update(status="running", seed=cfg.seed, config_toml=config_to_toml(cfg))
         save()
         log.info("recipe %s: stage %d/%d %s (seed %d)%s%s", recipe.name, i + 1, n, st.name, cfg.seed,
-                 ", resumed" if resume_stage else "", "" if stage_cap is None else f", {stage_cap / 60:.1f} min left")
+                 ", resumed" if resume_stage else "",
+                 "" if stage_cap is None else f", {stage_cap / 60:.1f} min of the cap left for it (its earlier time included)")
         t = time.perf_counter()
         result = train(cfg, sdir, resume=resume_stage, progress=progress, started_s=t, max_wall_s=stage_cap,
                        reserve_episodes=int(REPORT_COST_FACTOR * report_eps),

@@ -87,7 +87,7 @@ def test_shipped_recipes_resolve():
         assert cfgs and cfgs[0].init_from == "" and all(c.init_from for c in cfgs[1:]), path
 
 
-def test_recipe_killed_mid_stage_resumes_to_a_card_with_its_whole_lineage(tmp_path):
+def test_recipe_killed_mid_stage_resumes_to_a_card_with_its_whole_lineage(tmp_path, capsys):
     torch.set_num_threads(1)
     recipe_path = _recipe(tmp_path, 'name = "kill_test"\nmax_minutes = 10.0\n'
                           + _stage("first", "[stage.set]" + SHORT + "total_steps = 400\nlabel_controller = \"oracle\"\n"
@@ -136,9 +136,11 @@ def test_recipe_killed_mid_stage_resumes_to_a_card_with_its_whole_lineage(tmp_pa
     again = stage_configs(load_recipe(recipe_path), rec["seed"], run, rec["overrides"])
     assert [config_to_toml(c) for c in again] == [s["config_toml"] for s in stages]
     assert card["eval"]["randomized"]["episodes"] == 3 and card["eval"]["randomized"]["seed"] == 4242
-    out = subprocess.run([sys.executable, "-m", "mavland", "card", state["card"]], cwd=ROOT, env=env,
-                         capture_output=True, text=True, timeout=60)
-    assert out.returncode == 0 and "recipe kill_test" in out.stdout and " second " in out.stdout, out.stderr
+    from mavland.cli import main as cli
+
+    assert cli(["card", state["card"]]) == 0
+    out = capsys.readouterr().out
+    assert "recipe kill_test" in out and " second " in out and "report randomized: " in out
     rep = subprocess.run([sys.executable, "tools/recipe_report.py", str(run), "--json", str(tmp_path / "r.json")],
                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
     row = json.loads((tmp_path / "r.json").read_text())["runs"][0]
