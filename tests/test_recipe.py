@@ -182,3 +182,37 @@ def test_every_shipped_card_has_a_recipe_that_remakes_its_stages():
             assert st["git_sha"] and st["run_totals"]["env_steps"] > 0 and st["run_totals"]["updates"] > 0
         assert all(bool(s["init_sha256"]) == bool(s["init_from"]) for s in stages)
     assert MADE_BEFORE_RECIPES <= names
+
+
+def test_ctrl_c_keeps_the_checkpoint_and_says_how_to_resume(tmp_path):
+    """SIGINT (Ctrl-C) in the middle of a run: exit 130 and one line naming the --resume command; the checkpoint
+    it had written is intact, and --resume continues from it."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_agent_synthetic_env import ENV_ID
+
+    run = tmp_path / "run"
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).parent), OMP_WAIT_POLICY="PASSIVE")
+    sets = [f'env_id="{ENV_ID}"', "buffer_size=5000", "learning_starts=200", "checkpoint_interval=500",
+            "eval_interval=100000", "total_steps=1000000", "final_eval_episodes=2", "env={}"]
+    cmd = [sys.executable, "-m", "mavland", "train", "--run-dir", str(run), "--seed", "2", "--no-progress"]
+    for s in sets:
+        cmd += ["--set", s]
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and proc.poll() is None and not (run / "checkpoint.pt").exists():
+            time.sleep(0.2)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGINT)
+        err = proc.communicate(timeout=60)[1]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    last = [line for line in err.splitlines() if line.startswith("mavland train:")]
+    assert last == [f"mavland train: interrupted; the last checkpoint is kept: mavland train --run-dir {run} --resume"]
+    step = torch.load(run / "checkpoint.pt", weights_only=False)["global_step"]
+    out = subprocess.run([sys.executable, "-m", "mavland", "train", "--run-dir", str(run), "--resume", "--no-progress",
+                          "--set", f"total_steps={step + 300}"], cwd=ROOT, env=env, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0 and f"at step {step}" in out.stderr, out.stderr[-2000:]

@@ -54,6 +54,8 @@ def run(args: argparse.Namespace) -> int:
     except (ValueError, FileNotFoundError, FileExistsError) as exc:
         print(f"mavland train: error: {exc}", file=sys.stderr)
         return ExitCode.USAGE
+    except KeyboardInterrupt:
+        return _interrupted(args.run_dir)
     print(json.dumps({k: result[k] for k in ("run_dir", "algorithm", "seed", "global_step", "train_wall_s",
                                               "best_checkpoint", "stopped_early")} | {"eval": result["eval"]}, indent=2))
     return ExitCode.OK
@@ -80,7 +82,16 @@ def _run_recipe(args: argparse.Namespace, overrides: list[str]) -> int:
     except (ValueError, FileNotFoundError, FileExistsError) as exc:
         print(f"mavland train: error: {exc}", file=sys.stderr)
         return ExitCode.USAGE
+    except KeyboardInterrupt:
+        return _interrupted(args.run_dir)
     print(json.dumps({k: state[k] for k in ("recipe", "seed", "wall_s", "card")}
                      | {"stages": [{k: s.get(k) for k in ("name", "global_step", "train_wall_s", "steps_per_s", "selection")}
                                    for s in state["stages"]]}, indent=2))
     return ExitCode.OK
+
+
+def _interrupted(run_dir: str) -> int:
+    """Ctrl-C: the last checkpoint (and a recipe's finished stages) stay; one line says how to continue."""
+    print(f"mavland train: interrupted; the last checkpoint is kept: mavland train --run-dir {run_dir} --resume",
+          file=sys.stderr)
+    return ExitCode.INTERRUPTED
