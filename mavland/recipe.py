@@ -222,6 +222,12 @@ def _load_unchecked_init(path: Path, overrides: dict[str, Any], init_from: str) 
 
 
 # ------------------------------------------------------------------------------------------ run
+def _check_cap(minutes: float) -> float:
+    if not 0 <= float(minutes) <= 7 * 24 * 60:  # NaN fails too
+        raise RecipeError(f"--max-minutes {minutes}: must be minutes in [0, 10080] (0 = no cap)")
+    return float(minutes)
+
+
 def _read_state(run_dir: Path) -> dict[str, Any]:
     p = run_dir / RECIPE_STATE
     try:
@@ -259,7 +265,7 @@ def run_recipe(recipe_path: str | Path | None, run_dir: str | Path, *, seed: int
                               f"then, {recipe.sha256[:12]} now); start it again in a new --run-dir")
         overrides = list(state.get("overrides", []))
         if max_minutes is not None:
-            state["max_minutes"] = float(max_minutes)
+            state["max_minutes"] = _check_cap(max_minutes)
     else:
         if recipe_path is None:
             raise RecipeError("--recipe: give the recipe TOML to run (or --resume an existing run directory)")
@@ -269,12 +275,10 @@ def run_recipe(recipe_path: str | Path | None, run_dir: str | Path, *, seed: int
         if run_dir.exists() and any(run_dir.iterdir()):
             raise FileExistsError(f"{run_dir} is not empty; give a new --run-dir")
         seed = 0 if seed is None else int(seed)
-        cap = recipe.max_minutes if max_minutes is None else float(max_minutes)
-        if not 0 <= cap <= 7 * 24 * 60:
-            raise RecipeError(f"--max-minutes {cap}: must be minutes in [0, 10080] (0 = no cap)")
+        cap = recipe.max_minutes if max_minutes is None else _check_cap(max_minutes)
         stage_configs(recipe, seed, run_dir, overrides)  # every stage resolves before anything runs
         run_dir.mkdir(parents=True, exist_ok=True)
-        state = {"recipe": {"name": recipe.name, "file": str(recipe.path), "sha256": recipe.sha256, "card": recipe.card},
+        state = {"recipe": {"name": recipe.name, "file": str(recipe.path.resolve()), "sha256": recipe.sha256, "card": recipe.card},
                  "seed": seed, "max_minutes": cap, "overrides": list(overrides or []), "wall_s": 0.0,
                  "stages": [{"name": s.name, "dir": recipe.stage_dir(run_dir, i).name, "status": "pending"}
                             for i, s in enumerate(recipe.stages)],
