@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
         steps = tot.get("env_steps", s.get("global_step"))
         upd = tot.get("updates", s.get("updates"))
         wall = tot.get("train_wall_s", s.get("train_wall_s"))
-        start = s.get("init_from") or "scratch"
+        start = (s.get("init_from") or "scratch") if "init_from" in s else "? (not recorded)"
         if s.get("init_sha256"):
             start += f" (sha256 {s['init_sha256'][:12]})"
         print(f"{i:>2} {str(s.get('stage') or '-'):<14} {s.get('seed')!s:>6} {steps!s:>10} {upd!s:>8} "
