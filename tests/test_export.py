@@ -221,8 +221,9 @@ def test_every_shipped_card_loads_and_each_robust_card_takes_its_clean_cards_inp
                                                      rob["training"]["config"]["dueling"]) for st in stages if "lr" in st)
         assert (rob["training"]["config"]["double"], rob["training"]["config"]["dueling"]) == \
             (clean["training"]["config"]["double"], clean["training"]["config"]["dueling"])
+        assert rob["eval"]["randomized"]["episodes"] == 500  # the card report; a recipe adds 100 `paper` episodes
         for r in rob["eval"].values():
-            assert r["seed"] == CARD_REPORT_SEED not in DEVELOPMENT_SEEDS and r["episodes"] == 500
+            assert r["seed"] == CARD_REPORT_SEED not in DEVELOPMENT_SEEDS and r["episodes"] >= 100
     assert dqn_robust["training"]["config"]["double"] is False and dqn_robust["training"]["config"]["dueling"] is False
 
 
