@@ -143,8 +143,9 @@ def test_recipe_killed_mid_stage_resumes_to_a_card_with_its_whole_lineage(tmp_pa
     assert "recipe kill_test" in out and " second " in out and "report randomized: " in out
     rep = subprocess.run([sys.executable, "tools/recipe_report.py", str(run), "--json", str(tmp_path / "r.json")],
                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+    assert rep.returncode == 0, rep.stderr
     row = json.loads((tmp_path / "r.json").read_text())["runs"][0]
-    assert rep.returncode == 0 and row["env_steps"] == 1300 and row["seed"] == 5, rep.stderr
+    assert row["env_steps"] == 1300 and row["seed"] == 5
     assert row["report"]["randomized"]["episodes"] == 3 and row["wall_min"] == round(state["wall_s"] / 60, 2)
 
 

@@ -30,10 +30,19 @@ def run_row(run_dir: Path) -> dict:
            "steps_per_s": [s["steps_per_s"] for s in stages], "wall_min": round(state["wall_s"] / 60, 2),
            "export_min": round(state.get("export_wall_s", 0.0) / 60, 2), "report": {}}
     for preset, ev in (card.get("eval") or {}).items():
-        err = ev["touchdown_error_m"]
-        row["report"][preset] = {"episodes": ev["episodes"], "seed": ev["seed"], "success_rate": ev["success_rate"],
-                                 "median_cm": round(100 * err["median"], 2), "p95_cm": round(100 * err["p95"], 2)}
+        err = ev.get("touchdown_error_m") or {}  # no landing: no touchdown figures
+        cm = {k: None if err.get(q) is None else round(100 * err[q], 2) for k, q in (("median_cm", "median"), ("p95_cm", "p95"))}
+        row["report"][preset] = {"episodes": ev["episodes"], "seed": ev["seed"], "success_rate": ev["success_rate"], **cm}
     return row
+
+
+def _median(xs: list) -> float | None:
+    xs = [x for x in xs if x is not None]
+    return statistics.median(xs) if xs else None
+
+
+def _cm(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f}"
 
 
 def main() -> int:
@@ -51,18 +60,18 @@ def main() -> int:
            "env_steps": statistics.median(r["env_steps"] for r in rows)}
     for p in presets:
         have = [r["report"][p] for r in rows if p in r["report"]]
-        med[p] = {k: statistics.median(h[k] for h in have) for k in ("success_rate", "median_cm", "p95_cm")}
+        med[p] = {k: _median([h[k] for h in have]) for k in ("success_rate", "median_cm", "p95_cm")}
     head = "| seed | env steps | updates | steps/s | recipe min | " + " | ".join(f"{p}: success, median / p95 cm" for p in presets) + " |"
     print(head)
     print("|" + "---|" * (5 + len(presets)))
     for r in rows:
         cells = [f"{100 * r['report'][p]['success_rate']:.1f} % of {r['report'][p]['episodes']}, "
-                 f"{r['report'][p]['median_cm']:.2f} / {r['report'][p]['p95_cm']:.2f}" if p in r["report"] else "-"
+                 f"{_cm(r['report'][p]['median_cm'])} / {_cm(r['report'][p]['p95_cm'])}" if p in r["report"] else "-"
                  for p in presets]
         print(f"| {r['seed']} | {r['env_steps']:,} | {r['updates']:,} | {', '.join(f'{s:.0f}' for s in r['steps_per_s'])} | "
               f"{r['wall_min']:.1f} | " + " | ".join(cells) + " |")
     print(f"| median | {med['env_steps']:,.0f} | | | {med['wall_min']:.1f} | " + " | ".join(
-        f"{100 * med[p]['success_rate']:.1f} %, {med[p]['median_cm']:.2f} / {med[p]['p95_cm']:.2f}" for p in presets) + " |")
+        f"{100 * med[p]['success_rate']:.1f} %, {_cm(med[p]['median_cm'])} / {_cm(med[p]['p95_cm'])}" for p in presets) + " |")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"command": "python tools/recipe_report.py " + " ".join(str(r) for r in args.runs),
