@@ -214,7 +214,8 @@ def bench_labellers(res, steps=300):
 def measure(args) -> dict:
     torch.set_num_threads(1)
     obs_shape = ((12 if args.rgb else 4), args.res, args.res)
-    out = {"machine": machine(), "config": vars(args), "obs_shape": list(obs_shape)}
+    out = {"machine": machine(), "config": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
+           "obs_shape": list(obs_shape)}
     out["updates"], net = bench_updates(obs_shape, args.net, args.seconds)
     out["inference"] = bench_inference(net, obs_shape)
     out["env"] = bench_env(args.res, args.rgb, min(args.seconds, 10.0))
