@@ -93,6 +93,10 @@ def parse_controller(text: str) -> ControllerSpec:
     m = re.match(r"^(policy|checkpoint):(.+)$", body)
     if m:
         kind, ref = SourceKind(m.group(1)), m.group(2)
+        if kind is SourceKind.POLICY:
+            from mavland.resources import find
+
+            ref = str(find("policies", ref))  # a path, or a shipped card's name (`policy:ddqn_landing`)
         if not os.path.isfile(ref):
             raise ValueError(f"controller {text!r}: no such file {ref}")
     elif ref not in CONTROLLERS:

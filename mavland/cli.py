@@ -11,6 +11,7 @@ import importlib
 import logging
 import sys
 
+from mavland import __version__
 from mavsim.errors import ExitCode
 
 COMMANDS: dict[str, str] = {
@@ -34,6 +35,7 @@ def _load(name: str):
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mavland", description="Monocular ArUco landing with a DDQN policy over MAVLink.")
+    parser.add_argument("--version", action="version", version=f"mavland {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from mavland.observation import FRAMES_KEY, TELEMETRY_KEY, ObservationSpec, split_observation
+from mavland.resources import find
 
 __all__ = ["OnnxPolicy", "PolicyCardError", "CARD_FORMAT", "CARD_VERSION", "TASK_ALTITUDE_KEYS", "card_lineage", "load_policy",
            "sha256_file"]
@@ -52,7 +53,7 @@ def sha256_file(path: str | Path) -> str:
 
 def read_card(card_path: str | Path) -> dict[str, Any]:
     """A policy card's JSON, checked for its format and version; one PolicyCardError naming the file otherwise."""
-    card_path = Path(card_path)
+    card_path = find("policies", card_path)
     try:
         with open(card_path, encoding="utf-8") as fh:
             card = json.load(fh)
@@ -97,7 +98,7 @@ class OnnxPolicy:
     """Greedy Q-policy from a policy card. `obs` has no batch axis (one env observation)."""
 
     def __init__(self, card_path: str | Path, threads: int = 1) -> None:
-        self.card_path = Path(card_path)
+        self.card_path = find("policies", card_path)  # a path, or a shipped card's name (`ddqn_landing`)
         card = read_card(self.card_path)
         self.card: dict[str, Any] = card
         try:
@@ -266,7 +267,7 @@ class OnnxPolicy:
 def load_policy(card_path: str | Path, threads: int = 1) -> OnnxPolicy:
     """`OnnxPolicy` from a card (an `.onnx` path means the card beside it) after a dry run: the graph
     must take the card's observation and give one finite Q-value per action. `PolicyCardError` otherwise."""
-    p = Path(card_path)
+    p = find("policies", card_path)
     if p.suffix == ".onnx":
         p = p.with_suffix(".json")
     pol = OnnxPolicy(p, threads=threads)

@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mavland.resources import find
 from mavland.seeds import CARD_REPORT_EPISODES, CARD_REPORT_SEED
 from mavland.train_config import TrainConfig, load_config, parse_overrides
 from mavsim.atomic import atomic_write_text
@@ -97,7 +98,7 @@ def _bad(path: Path, key: str, why: str) -> RecipeError:
 
 def load_recipe(path: str | Path, _chain: tuple[Path, ...] = ()) -> Recipe:
     """The recipe at `path`, every key checked (one RecipeError naming the file and the key)."""
-    path = Path(path)
+    path = Path(path) if _chain else find("recipes", path)  # a path, or a shipped recipe's name (`ddqn_landing`)
     if path.resolve() in _chain:
         raise _bad(path, "extends", "cycle: " + " -> ".join(str(p) for p in (*_chain, path.resolve())))
     if len(_chain) >= MAX_EXTENDS:

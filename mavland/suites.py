@@ -34,6 +34,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from mavland.resources import data_dir
+
 __all__ = [
     "SuiteError",
     "Condition",
@@ -46,7 +48,7 @@ __all__ = [
     "list_suites",
 ]
 
-SUITES_DIR = Path(__file__).resolve().parent.parent / "suites"
+SUITES_DIR = data_dir("suites")  # the shipped suites (mavland.resources: the checkout or the wheel)
 BASES = ("paper", "randomized")
 # LandingEnvConfig fields a suite may set (the task definition itself -- reward, termination -- is
 # deliberately not among them: every suite scores the same task).

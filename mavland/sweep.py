@@ -55,9 +55,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mavland.resources import find
+
 __all__ = ["Sweep", "SweepTrial", "load_sweep", "run_sweep", "render_table", "heldout_seeds", "training_seeds"]
 
-ROOT = Path(__file__).resolve().parent.parent
 ATTEMPTS = "sweep_attempts.jsonl"  # one line per start of a trial in its run directory
 PROGRESS = "sweep_progress.json"  # the trainer's last checkpoint step (written by the hook)
 HELDOUT = "heldout.json"
@@ -100,7 +101,7 @@ def load_sweep(path: str | Path, override: list[str] | None = None, seeds: list[
     from mavland.train_config import load_config, parse_overrides
     from mavsim.config import read_toml
 
-    path = Path(path)
+    path = find("configs", path)  # a path, or a shipped sweep's name (`sweeps/pure_rl`)
     doc = read_toml(path)
     unknown = set(doc) - {"sweep", "variant", "grid", "heldout", "run"}
     if unknown:
@@ -445,25 +446,22 @@ def _dist_band(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def _curves(rows: list[dict[str, Any]], out: Path, log: Any) -> dict[str, Any] | None:
-    """Return and TD-error curves with seed bands: tools/reproduction_report.plot_curves, reused."""
-    import importlib.util
+    """Return and TD-error curves with seed bands (mavland.curves, as tools/reproduction_report.py draws them)."""
     import logging
 
-    logging.getLogger("tensorboard").setLevel(logging.ERROR)  # as reproduction_report's main: resumed runs' purge notes
-    path = ROOT / "tools" / "reproduction_report.py"
-    if not rows or not path.exists():
+    from mavland.curves import plot_curves
+
+    logging.getLogger("tensorboard").setLevel(logging.ERROR)  # resumed runs' purge notes are expected
+    if not rows:
         return None
-    spec = importlib.util.spec_from_file_location("_mavland_reproduction_report", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
     groups: dict[str, list[Path]] = {}
     for r in rows:
         groups.setdefault(r["group"], []).append(Path(r["run_dir"]))
     out.mkdir(parents=True, exist_ok=True)
     try:
         with contextlib.redirect_stdout(sys.stderr):
-            return mod.plot_curves(groups, out)
-    except (SystemExit, ValueError) as exc:  # a run too short to have logged both scalars
+            return plot_curves(groups, out)
+    except ValueError as exc:  # a run too short to have logged both scalars
         log(f"sweep: no curves ({exc})")
         return None
 

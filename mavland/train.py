@@ -69,8 +69,15 @@ log = logging.getLogger(__name__)
 
 # ------------------------------------------------------------------------------------ helpers
 def git_sha(short: bool = False) -> str:
+    """The checkout's commit (`-dirty` with uncommitted changes); an installed wheel has none: `mavland <version>`
+    (its site-packages may sit inside somebody else's repository, whose commit would be a lie)."""
+    from mavland import __version__
+    from mavland.resources import CHECKOUT
+
+    if not (CHECKOUT / ".git").exists() or not (CHECKOUT / "pyproject.toml").is_file():
+        return f"mavland {__version__}"
     try:
-        root = Path(__file__).resolve().parent.parent
+        root = CHECKOUT
         out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5)
         sha = out.stdout.strip() or "unknown"
         dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True, timeout=5)

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mavland.resources import find
 from mavsim.config import read_toml
 
 __all__ = ["TrainConfig", "load_config", "parse_overrides"]
@@ -329,7 +330,7 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | list
     for f in dataclasses.fields(TrainConfig):
         values[f.name] = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
     if path is not None:
-        for layer in _config_layers(Path(path)):
+        for layer in _config_layers(find("configs", path)):  # a path, or a shipped config's name
             _apply(values, layer, known)  # base first, then each file that names it
     if isinstance(overrides, list):
         overrides = parse_overrides(overrides)

@@ -59,6 +59,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from mavland.resources import data_dir
 from mavland.task import START_ALTITUDE_M
 
 __all__ = [
@@ -71,7 +72,7 @@ __all__ = [
     "find_distribution",
 ]
 
-DISTRIBUTIONS_DIR = Path(__file__).resolve().parent.parent / "configs" / "distributions"
+DISTRIBUTIONS_DIR = data_dir("configs") / "distributions"  # mavland.resources: the checkout or the wheel
 DRAW_TAG = 0x7D157  # second word of the draw generator's seed (any constant other than the env's)
 PAD_PER_MARKER = 1.4  # pad side / marker side (MarkerConfig's 0.7 / 0.5)
 VIEW_CONE = "view-cone"

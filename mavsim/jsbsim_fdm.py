@@ -76,7 +76,7 @@ def _aircraft_dir() -> str:
     One shared folder per (wheel, wrapper) in the user's cache (`$XDG_CACHE_HOME/mavland`, else
     ~/.cache/mavland), created atomically (a rename), so no process leaves a folder behind, even
     when it is killed. Where the cache is not writable: a temp folder removed at exit (not after SIGKILL)."""
-    src = Path(jsbsim.get_default_root_dir()) / "aircraft" / "F450"
+    src = Path(_jsbsim_root()) / "aircraft" / "F450"
     if not src.is_dir():
         raise RuntimeError(f"the jsbsim wheel has no F450 model at {src}; reinstall jsbsim (pip install 'jsbsim>=1.2,<1.4')")
     key = hashlib.sha256(f"{src.resolve()}|{_WRAPPER_XML.resolve()}|{jsbsim.__version__}".encode()).hexdigest()[:16]
@@ -99,6 +99,13 @@ def _aircraft_dir() -> str:
         return str(root)
 
 
+def _jsbsim_root() -> str:
+    """JSBSim's data folder, beside the imported module: `jsbsim.get_default_root_dir()` searches only
+    `site.getsitepackages()` and fails for a jsbsim found through PYTHONPATH, a .pth file or `pip --target`."""
+    root = Path(jsbsim.__file__).resolve().parent
+    return str(root) if (root / "aircraft").is_dir() else jsbsim.get_default_root_dir()
+
+
 def _quiet_create(model: str) -> tuple[jsbsim.FGFDMExec, bool]:
     """Create the executive and load the model with C++ stdout/stderr captured (see module docstring)."""
     py_sink = io.StringIO()
@@ -111,7 +118,7 @@ def _quiet_create(model: str) -> tuple[jsbsim.FGFDMExec, bool]:
             os.dup2(sink.fileno(), 2)
             # Some builds route C++ output through Python's sys.stdout: capture that level too.
             with contextlib.redirect_stdout(py_sink), contextlib.redirect_stderr(py_sink):
-                fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
+                fdm = jsbsim.FGFDMExec(_jsbsim_root())
                 fdm.set_debug_level(0)
                 fdm.set_aircraft_path(_aircraft_dir())
                 ok = fdm.load_model(model)
@@ -144,7 +151,7 @@ class JSBSimQuad:
         self.origin = origin = origin if origin is not None else GeodeticOrigin()
         self._fdm, ok = _quiet_create(MODEL)
         if not ok:
-            raise RuntimeError(f"JSBSim could not load the {MODEL} model from {jsbsim.get_default_root_dir()}")
+            raise RuntimeError(f"JSBSim could not load the {MODEL} model from {_jsbsim_root()}")
         self._fdm.set_dt(self.dt_s)
         lat0 = math.radians(origin.lat_deg)
         self._m_radius, self._n_radius = radii_m(lat0)

@@ -23,7 +23,9 @@ from mavsim.atomic import atomic_write_text
 __all__ = ["READY_SCHEMA", "SitlStartError", "start_sitl", "stop_process", "write_ready_file", "die_with_parent"]
 
 READY_SCHEMA = "mavland.sitl-ready/1"
-REPO = Path(__file__).resolve().parent.parent
+# the folder that holds the `sitl` package (a checkout or site-packages): the child imports it from there, in the
+# caller's working directory, so relative paths in `args` (a world file) mean what they mean to the caller
+IMPORT_ROOT = Path(__file__).resolve().parent.parent
 
 
 def die_with_parent() -> None:
@@ -53,9 +55,11 @@ def start_sitl(args: list[str], log: IO[str] | None = None, ready_timeout_s: flo
     fd, ready = tempfile.mkstemp(prefix="mavland-sitl-ready-", suffix=".json")
     os.close(fd)
     os.unlink(ready)  # the SITL creates it when ready
-    proc = subprocess.Popen([sys.executable, "-m", "sitl", *args, "--ready-file", ready], cwd=REPO,
+    child_env = dict(os.environ if env is None else env)
+    child_env["PYTHONPATH"] = os.pathsep.join(p for p in (str(IMPORT_ROOT), child_env.get("PYTHONPATH", "")) if p)
+    proc = subprocess.Popen([sys.executable, "-m", "sitl", *args, "--ready-file", ready],
                             stdout=log if log is not None else subprocess.DEVNULL, stderr=subprocess.STDOUT,
-                            env=env, start_new_session=new_session, preexec_fn=die_with_parent if new_session else None)
+                            env=child_env, start_new_session=new_session, preexec_fn=die_with_parent if new_session else None)
     try:
         deadline = time.monotonic() + ready_timeout_s
         while time.monotonic() < deadline:

@@ -63,9 +63,11 @@ def _forward_signals(got: list[int]):
 
 
 def _policy(arg: str | None) -> Path:
+    from mavland.resources import find
+
     if arg:
-        return Path(arg)
-    card = Path(__file__).resolve().parents[2] / "policies" / "ddqn_landing.json"
+        return find("policies", arg)
+    card = find("policies", "ddqn_landing")
     if not card.exists():
         raise SystemExit(f"mavland demo: the shipped policy {card} is missing; pass --policy CARD.json")
     return card
@@ -116,5 +118,5 @@ def run(args: argparse.Namespace) -> int:
     print(f"demo: {result['outcome']}" + (f", touchdown error {touchdown_text(td)}" if td is not None and result["outcome"] == "landed" else "")
           + f" (flight result: {result_path})")
     if rc == 0:
-        print(f"open the replay: .venv/bin/mavland replay {out}   (text summary: .venv/bin/mavland replay --summary {out})")
+        print(f"open the replay: mavland replay {out}   (text summary: mavland replay --summary {out})")
     return rc

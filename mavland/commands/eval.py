@@ -54,6 +54,10 @@ def run(args: argparse.Namespace) -> int:
         return ExitCode.USAGE
     import os
 
+    from mavland.resources import find
+
+    if args.policy:
+        args.policy = str(find("policies", args.policy))  # a path, or a shipped card's name (`ddqn_landing`)
     path = args.policy or args.checkpoint
     if path and not os.path.exists(path):
         _error(f"no such file: {path}")

@@ -44,8 +44,10 @@ def _error(message: str) -> None:
 def run(args: argparse.Namespace) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from mavland.cluster import RayMissing, require_ray
+    from mavland.resources import find
     from mavland.sweep import load_sweep, render_table, run_sweep
 
+    args.sweep = str(find("configs", args.sweep))  # a path, or a shipped sweep's name (`sweeps/pure_rl`)
     if not os.path.isfile(args.sweep):
         _error(f"no such file: {args.sweep}")
         return ExitCode.USAGE
