@@ -9,7 +9,8 @@
   ground-truth stream at the frame's sim timestamp, with the world's camera and scene (the same
   `WorldConfig` the SITL was started with, so both see one world). It also answers the policy's
   own view test (`marker_visible`: the training env's marker-lost rule on the true pose).
-  The camera is the world's (the policy's 84 px RGB view) unless the flight asks for another one:
+  The camera is the world's (84x84 RGB by default; the frame stacker resizes it to the card's input, 48 px
+  grey for the shipped ddqn_landing) unless the flight asks for another one:
   a classical controller declares its `required_camera` (aruco-pbvs: the same FOV and mount at
   640x640) and gets grey frames (`gray=True`), from the same true pose at the same sim time.
   Faults for tests: `occlude` windows (a grey patch over the marker pad) and `stall` windows (no
