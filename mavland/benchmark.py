@@ -425,8 +425,8 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
             tried.append(inst)
             world.write_text(episode_world_toml(spec, env, seed, inst, lockstep), encoding="utf-8")
             try:
-                sitl, _ = start_sitl(["--config", str(world), "--speed", repr(float(speed)), "--gcs-port", "0",
-                                      "--summary-json", str(sitl_summary)], fh)
+                sitl, _ = start_sitl(["--world", str(world), "--speed", repr(float(speed)), "--gcs-port", "0",
+                                      "--result-json", str(sitl_summary)], fh)
                 break
             except SitlStartError:
                 if instance is not None or attempt == _START_TRIES - 1 or not busy_ports(inst):

@@ -12,6 +12,7 @@ import logging
 import sys
 
 from mavland import __version__
+from mavsim.cli_args import add_verbosity, epilog
 from mavsim.errors import ExitCode
 
 COMMANDS: dict[str, str] = {
@@ -34,9 +35,10 @@ def _load(name: str):
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mavland", description="Monocular ArUco landing with a DDQN policy over MAVLink.")
+    parser = argparse.ArgumentParser(prog="mavland", description="Monocular ArUco landing with a DDQN policy over MAVLink.",
+                                     epilog=epilog(), formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"mavland {__version__}")
-    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    add_verbosity(parser, top=True)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
         if only is not None and name != only:
@@ -48,7 +50,9 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
             if exc.name and exc.name.startswith("mavland.commands"):
                 continue  # command not built in this version
             raise
-        p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)
+        p = sub.add_parser(name, help=mod.HELP, description=mod.HELP, epilog=epilog(),
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        add_verbosity(p)  # -v / -q after the command's name too
         mod.add_arguments(p)
     return parser
 
@@ -59,7 +63,8 @@ def main(argv: list[str] | None = None) -> int:
     only = first if first in COMMANDS else None
     parser = build_parser(only)
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    level = logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO
+    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     if not args.command:
         parser.print_help()
         return ExitCode.USAGE

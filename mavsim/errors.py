@@ -14,21 +14,39 @@ class ConfigError(ValueError):
 
 
 class ExitCode(IntEnum):
-    """The process exit codes of `python -m sitl` and every `mavland` command (docs/COMPANION.md, "Exit codes").
+    """The process exit codes of `python -m sitl` and every `mavland` command (docs/CLI.md, "Exit codes").
 
-    One table for both packages: a command returns the member that says what happened, never a bare number.
+    One table for both packages: a command returns the member that says what happened, never a bare number,
+    and the same failure gives the same code in every command (`EXIT_CODE_MEANING` says which).
     """
 
     OK = 0
-    ERROR = 1  # runtime failure (I/O, a failed run, a missing runtime dependency)
-    USAGE = 2  # bad argument, config value or input file (argparse's own code for a bad command line)
-    REFUSED = 3  # the companion refused before arming (card, config, autopilot health)
-    ABORTED = 4  # failsafe abort to LAND / RTL / HOLD: safe, but not a policy landing
-    LINK_LOST = 5  # no autopilot heartbeat, or the MAVLink link was lost in flight
-    TAKEOVER = 6  # the flight mode was taken over (pilot / GCS / autopilot failsafe)
-    HANGUP = 129  # SIGHUP (128 + 1): the terminal or supervisor went away; handled like Ctrl-C
-    INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
-    TERMINATED = 143  # SIGTERM (128 + 15): systemd / docker / a supervisor asked us to stop; handled like Ctrl-C
+    ERROR = 1
+    USAGE = 2
+    REFUSED = 3
+    ABORTED = 4
+    LINK_LOST = 5
+    TAKEOVER = 6
+    HANGUP = 129
+    INTERRUPTED = 130
+    TERMINATED = 143
+
+
+# What each code means, for every command: the `--help` epilog and docs/CLI.md print this table.
+EXIT_CODE_MEANING: dict[ExitCode, str] = {
+    ExitCode.OK: "done: landed, trained, evaluated, written",
+    ExitCode.ERROR: "failed while working (I/O during a run, a failed run, a missing optional dependency)",
+    ExitCode.USAGE: ("bad input, found before any work: an argument, a config value, or an input or output path "
+                     "(missing, unreadable, malformed, a folder that does not exist)"),
+    ExitCode.REFUSED: ("refused before arming: valid inputs that cannot fly together or with this vehicle "
+                       "(card vs camera, autopilot health, a port held by another companion)"),
+    ExitCode.ABORTED: "a failsafe took the vehicle down (LAND / RTL / HOLD): safe, but not a policy landing",
+    ExitCode.LINK_LOST: "no autopilot heartbeat, or the MAVLink link was lost in flight",
+    ExitCode.TAKEOVER: "the flight mode was taken over (pilot, ground station, an autopilot failsafe)",
+    ExitCode.HANGUP: "SIGHUP (the terminal or supervisor went away): handled like Ctrl-C",
+    ExitCode.INTERRUPTED: "Ctrl-C (SIGINT): the safe state first, then stop; a run keeps its checkpoint",
+    ExitCode.TERMINATED: "SIGTERM (systemd, docker, a supervisor): handled like Ctrl-C",
+}
 
 
 class WorldDivergedError(RuntimeError):

@@ -37,10 +37,12 @@ def run(args: argparse.Namespace, prog: str = PROG) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog=PROG, description=HELP)
-    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    from mavsim.cli_args import add_verbosity, epilog
+
+    parser = argparse.ArgumentParser(prog=PROG, description=HELP, epilog=epilog(), formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_verbosity(parser, top=True)
     add_arguments(parser)
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stdout)
     return run(args)

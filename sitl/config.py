@@ -173,20 +173,23 @@ def load_sitl_config(path: str | Path | None) -> SitlConfig:
 # ------------------------------------------------------------ command line
 def add_sitl_arguments(p) -> None:
     """The `mavland sitl` / `python -m sitl` options; each overrides the config file."""
+    from mavsim.cli_args import add_lockstep, add_speed, add_world, deprecated
+
     g = p.add_argument_group("simulation")
-    g.add_argument("--config", metavar="TOML", help="world + sitl config file (see docs/SITL.md)")
-    g.add_argument("--speed", type=float, help="sim seconds per wall second (default 1; 0 = as fast as possible)")
+    add_world(g, None, "world + sitl config file (see docs/SITL.md)", old=("--config",))
+    add_speed(g, None, "sim seconds per wall second (default 1; 0 = as fast as possible)")
     g.add_argument("--seed", type=int, help="world seed (wind gusts)")
     g.add_argument("--duration", type=float, metavar="S", help="run this many sim seconds, then exit")
     g.add_argument("--status-interval", type=float, metavar="S", help="wall seconds between real-time-factor log lines (default 10)")
     g.add_argument("--ready-file", metavar="PATH", help="when every link is bound, write a JSON readiness record here "
                    "(pid, system id, the links' ports, the world fingerprint); what a supervisor waits for")
-    g.add_argument("--summary-json", metavar="PATH", help="on exit, write the run's summary (sim time, message and "
+    g.add_argument("--result-json", metavar="FILE", help="on exit, write the run's summary (sim time, message and "
                    "lockstep counters; the SITL_SUMMARY line) here as JSON, atomically")
+    deprecated(g, "--summary-json", "--result-json", "result_json", metavar="FILE")
     g.add_argument("--start-ned", type=float, nargs=3, metavar=("N", "E", "D"), help="start position, m (default: on the ground at home)")
     g.add_argument("--start-yaw-deg", type=float, help="start heading, deg")
-    g.add_argument("--lockstep", action="store_true", default=None,
-                   help="lockstep: sim time advances only when the ground-truth client (mavland fly) has answered the "
+    add_lockstep(g, None,
+                 help="on: sim time advances only when the ground-truth client (mavland fly) has answered the "
                         "current frame (docs/SITL.md, 'Lockstep'); --speed then caps the pace. Without a client: real "
                         "time after --lockstep-timeout")
     g.add_argument("--lockstep-timeout", type=float, metavar="S",
@@ -215,7 +218,7 @@ def add_sitl_arguments(p) -> None:
     n.add_argument("--gt-local-port", type=int, help="ground-truth link local port (default 19450 + instance)")
     n.add_argument("--gt-rate", type=float, metavar="HZ", help="HIL_STATE_QUATERNION rate, Hz of sim time (default 25)")
 def config_from_args(args) -> SitlConfig:
-    cfg = load_sitl_config(getattr(args, "config", None))
+    cfg = load_sitl_config(getattr(args, "world", None))
     w = cfg.world
     g = lambda name: getattr(args, name, None)  # noqa: E731 - a one-letter accessor keeps the override table readable
     if g("marker_ne") is not None or g("marker_size") is not None or g("marker_yaw_deg") is not None:
@@ -242,10 +245,12 @@ def config_from_args(args) -> SitlConfig:
                       ("start_yaw_deg", "start_yaw_deg"), ("instance", "instance"), ("sysid", "sysid"), ("bind_host", "bind_host"),
                       ("remote_host", "remote_host"), ("api_port", "api_port"), ("api_local_port", "api_local_port"),
                       ("gcs_port", "gcs_port"), ("gcs_local_port", "gcs_local_port"), ("gt_port", "gt_port"),
-                      ("gt_local_port", "gt_local_port"), ("gt_rate_hz", "gt_rate"), ("ready_file", "ready_file"), ("summary_file", "summary_json"),
+                      ("gt_local_port", "gt_local_port"), ("gt_rate_hz", "gt_rate"), ("ready_file", "ready_file"), ("summary_file", "result_json"),
                       ("lockstep", "lockstep"), ("lockstep_timeout_s", "lockstep_timeout")):
         if g(attr) is not None:
             kw[key] = g(attr)
+    if isinstance(kw.get("lockstep"), str):  # the command line's on / off
+        kw["lockstep"] = kw["lockstep"] == "on"
     if g("start_ned") is not None:
         kw["start_ned_m"] = tuple(g("start_ned"))
     return dataclasses.replace(cfg, world=w, battery=battery, **kw)

@@ -38,7 +38,12 @@ def die_with_parent() -> None:
 
 
 class SitlStartError(RuntimeError):
-    """The SITL exited or did not become ready in time (the message carries the end of its log)."""
+    """The SITL exited or did not become ready in time (the message carries the end of its log; `reason` the
+    SITL's own one-line error from it, or its last line)."""
+
+    def __init__(self, message: str, reason: str = "") -> None:
+        super().__init__(message)
+        self.reason = reason
 
 
 def write_ready_file(path: str | Path, record: dict[str, Any]) -> None:
@@ -69,9 +74,11 @@ def start_sitl(args: list[str], log: IO[str] | None = None, ready_timeout_s: flo
                     raise SitlStartError(f"readiness record {record!r} is not from the SITL started here (pid {proc.pid})")
                 return proc, record
             if proc.poll() is not None:
-                raise SitlStartError(f"the SITL exited before it was ready (exit {proc.returncode}){_tail(log)}")
+                raise SitlStartError(f"the SITL exited before it was ready (exit {proc.returncode}){_tail(log)}",
+                                     _reason(log) or f"it exited with code {proc.returncode}")
             time.sleep(0.02)
-        raise SitlStartError(f"the SITL was not ready within {ready_timeout_s:g} s{_tail(log)}")
+        raise SitlStartError(f"the SITL was not ready within {ready_timeout_s:g} s{_tail(log)}",
+                             _reason(log) or f"not ready within {ready_timeout_s:g} s")
     except BaseException:
         stop_process(proc)
         raise
@@ -79,6 +86,20 @@ def start_sitl(args: list[str], log: IO[str] | None = None, ready_timeout_s: flo
         for f in (ready, ready + ".tmp"):
             if os.path.exists(f):
                 os.unlink(f)
+
+
+def _reason(log: IO[str] | None) -> str:
+    """The SITL's own error line (`<prog>: error: ...`, without the prefix) from its log, else its last line."""
+    name = getattr(log, "name", None)
+    if not isinstance(name, str) or not os.path.exists(name):
+        return ""
+    if hasattr(log, "flush"):
+        log.flush()
+    lines = [ln.strip() for ln in Path(name).read_text(encoding="utf-8", errors="replace").splitlines() if ln.strip()]
+    for ln in reversed(lines):
+        if ": error: " in ln:
+            return ln.split(": error: ", 1)[1]
+    return lines[-1] if lines else ""
 
 
 def _tail(log: IO[str] | None, n: int = 2000) -> str:

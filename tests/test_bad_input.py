@@ -134,7 +134,7 @@ def test_read_checkpoint_refuses_weights_that_do_not_fit(tmp_path):
 ])
 def test_sitl_config_file_errors(bad_files, name, needle):
     path = str(bad_files / name)
-    r = _run("sitl", "--config", path, "--duration", "1", *SITL_QUIET, "--instance", str(next_instance()))
+    r = _run("sitl", "--world", path, "--duration", "1", *SITL_QUIET, "--instance", str(next_instance()))
     _one_error_line(r, "python -m sitl", ExitCode.USAGE, path, needle)
 
 
@@ -157,7 +157,7 @@ def test_sitl_table_that_is_not_a_table():
 
 
 def test_sitl_refuses_absurd_wind(bad_files):
-    r = _run("sitl", "--config", str(bad_files / "wind_1e6.toml"), "--duration", "1", *SITL_QUIET, "--instance", str(next_instance()))
+    r = _run("sitl", "--world", str(bad_files / "wind_1e6.toml"), "--duration", "1", *SITL_QUIET, "--instance", str(next_instance()))
     _one_error_line(r, "python -m sitl", ExitCode.USAGE, "wind.speed_mps", "1000000.0", "[0, 15]")
     assert "SITL ready" not in r.stdout
 
@@ -384,7 +384,7 @@ def test_sitl_process_blown_away_exits_error(tmp_path):
     cfg = tmp_path / "blown.toml"
     cfg.write_text("[wind]\nspeed_mps = 15\n[controller]\nmax_accel_xy_mps2 = 0.01\n"
                    "[sitl]\nstart_ned_m = [0.0, 0.0, -3.0]\n", encoding="utf-8")
-    r = _run("sitl", "--config", str(cfg), *SITL_QUIET, "--instance", str(next_instance()), "--status-interval", "60", timeout=240)
+    r = _run("sitl", "--world", str(cfg), *SITL_QUIET, "--instance", str(next_instance()), "--status-interval", "60", timeout=240)
     line = _one_error_line(r, "python -m sitl", ExitCode.ERROR, "world diverged", "10000 m from home")
     assert "position NED" in line
     summary = json.loads(next(ln for ln in r.stdout.splitlines() if ln.startswith("SITL_SUMMARY "))[len("SITL_SUMMARY "):])

@@ -40,7 +40,7 @@ def test_python_m_sitl_help_imports_no_mavland():
 
 
 def test_python_m_sitl_bad_config_is_one_stderr_line_without_mavland(tmp_path):
-    r = _run_sitl("--config", str(tmp_path / "missing.toml"))
+    r = _run_sitl("--world", str(tmp_path / "missing.toml"))
     assert r.returncode == ExitCode.USAGE
     assert r.stderr.startswith("python -m sitl: error: bad configuration: ")
     assert "missing.toml" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
@@ -96,7 +96,7 @@ def _one_stderr_line(capsys, prefix: str) -> str:
 
 
 def test_mavland_sitl_bad_config(capsys, tmp_path):
-    assert cli.main(["sitl", "--config", str(tmp_path / "missing.toml")]) == ExitCode.USAGE
+    assert cli.main(["sitl", "--world", str(tmp_path / "missing.toml")]) == ExitCode.USAGE
     assert "missing.toml" in _one_stderr_line(capsys, "mavland sitl: error: bad configuration: ")
 
 

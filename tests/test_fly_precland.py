@@ -48,7 +48,7 @@ def test_precland_is_mavlink_only(tmp_path):
 def test_fly_precland_lands_within_10_cm_and_replays(tmp_path):
     rrd, result = tmp_path / "precland.rrd", tmp_path / "result.json"
     inst = next_instance()
-    with SitlProcess("--config", str(WORLD), instance=inst, speed=3.0) as sitl:
+    with SitlProcess("--world", str(WORLD), instance=inst, speed=3.0) as sitl:
         r = subprocess.run([PY, "-m", "mavland", "fly", "--connect", companion_url(inst), "--controller", "precland",
                             "--world", str(WORLD), "--save", str(rrd), "--result-json", str(result)],
                            cwd=ROOT, capture_output=True, text=True, timeout=120)
@@ -83,7 +83,7 @@ def test_ctrl_c_in_precland_lands_normally(tmp_path):
     (SAFE_LAND) instead of leaving AUTO.PRECLAND to search for a target that no longer comes."""
     result = tmp_path / "result.json"
     inst = next_instance()
-    with SitlProcess("--config", str(WORLD), instance=inst, speed=3.0) as sitl:
+    with SitlProcess("--world", str(WORLD), instance=inst, speed=3.0) as sitl:
         p = subprocess.Popen([PY, "-m", "mavland", "fly", "--connect", companion_url(inst), "--controller",
                               "precland", "--world", str(WORLD), "--no-images", "--result-json", str(result)],
                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
@@ -117,7 +117,7 @@ def test_precland_without_a_marker_aborts_to_land(tmp_path):
     timeout: outcome `aborted_land`, exit 4, the vehicle on the ground, never a NAV_LAND for precision landing."""
     result = tmp_path / "result.json"
     inst = next_instance()
-    with SitlProcess("--config", str(WORLD), instance=inst, speed=3.0) as sitl:
+    with SitlProcess("--world", str(WORLD), instance=inst, speed=3.0) as sitl:
         r = subprocess.run([PY, "-m", "mavland", "fly", "--connect", companion_url(inst), "--controller", "precland",
                             "--world", str(WORLD), "--no-images", "--fault", "occlude@0:120",
                             "--result-json", str(result)],

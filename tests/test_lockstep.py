@@ -147,7 +147,7 @@ def test_fly_joins_a_lockstep_sitl_lands_and_mavproxy_sees_the_vehicle(tmp_path)
     assert _mavproxy() is not None, "mavproxy.py not found: install the dev extra (pip install -e '.[dev]')"
     inst, gcs = next_instance(), 15087
     # a long hold at t = 0: MAVProxy and the companion start while sim time stands still
-    with SitlProcess("--config", str(DEMO_WORLD), "--lockstep", "--lockstep-timeout", "60", instance=inst, speed=0.0,
+    with SitlProcess("--world", str(DEMO_WORLD), "--lockstep", "--lockstep-timeout", "60", instance=inst, speed=0.0,
                      gcs_port=gcs) as sitl:
         mlog = open(tmp_path / "mavproxy.out", "w+")
         mp = subprocess.Popen([sys.executable, _mavproxy(), f"--master=udpin:127.0.0.1:{gcs}", "--daemon",
@@ -224,7 +224,7 @@ def test_same_episodes_same_touchdowns_quiet_or_loaded(tmp_path):
 
 def _fly_stall(tmp_path: Path, name: str, inst: int, speed: float, lockstep: bool) -> dict:
     # lockstep: a long hold at t = 0, so a companion that starts slowly on a loaded machine still flies from t = 0
-    args = ["--config", str(DEMO_WORLD), "--gt-rate", "50"] + (["--lockstep", "--lockstep-timeout", "60"] if lockstep else [])
+    args = ["--world", str(DEMO_WORLD), "--gt-rate", "50"] + (["--lockstep", "--lockstep-timeout", "60"] if lockstep else [])
     res = tmp_path / f"{name}.json"
     with SitlProcess(*args, instance=inst, speed=speed):
         r = subprocess.run([sys.executable, "-m", "mavland", "fly", "--connect", companion_url(inst), "--policy",
@@ -256,7 +256,7 @@ def test_failsafes_run_in_sim_time_in_lockstep(tmp_path):
 
 def test_lockstep_on_against_a_real_time_sitl_is_refused(tmp_path):
     inst = next_instance()
-    with SitlProcess("--config", str(DEMO_WORLD), instance=inst, speed=2.0) as sitl:
+    with SitlProcess("--world", str(DEMO_WORLD), instance=inst, speed=2.0) as sitl:
         r = subprocess.run([sys.executable, "-m", "mavland", "fly", "--connect", companion_url(inst), "--policy",
                             str(CARD), "--world", str(DEMO_WORLD), "--no-images", "--lockstep", "on",
                             "--result-json", str(tmp_path / "r.json")], cwd=ROOT, capture_output=True, text=True, timeout=90)
@@ -273,7 +273,7 @@ def test_sitl_killed_mid_flight_in_lockstep_is_a_link_loss(tmp_path):
     import threading
 
     inst = next_instance()
-    with SitlProcess("--config", str(DEMO_WORLD), "--lockstep", instance=inst, speed=10.0) as sitl:
+    with SitlProcess("--world", str(DEMO_WORLD), "--lockstep", instance=inst, speed=10.0) as sitl:
         p = subprocess.Popen([sys.executable, "-m", "mavland", "fly", "--connect", companion_url(inst), "--policy",
                               str(CARD), "--world", str(DEMO_WORLD), "--no-images",
                               "--result-json", str(tmp_path / "r.json")],

@@ -78,7 +78,7 @@ def test_errors_name_the_field(tmp_path, text, field):
 def test_cli_overrides_file(tmp_path):
     p = argparse.ArgumentParser()
     add_sitl_arguments(p)
-    args = p.parse_args(["--config", str(_write(tmp_path, TOML)), "--speed", "3", "--instance", "2",
+    args = p.parse_args(["--world", str(_write(tmp_path, TOML)), "--speed", "3", "--instance", "2",
                          "--marker-ne", "0.5", "0.5", "--marker-size", "0.6", "--wind-speed", "1",
                          "--home", "1", "2", "3", "--ground-texture", "checker", "--battery-capacity-mah", "1000",
                          "--start-ned", "0", "0", "-3"])

@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from mavsim.errors import ExitCode
-from sitl.ports import companion_url
+from sitl.ports import companion_url, px4_ports
 from sitl.process import SitlStartError, die_with_parent, start_sitl, stop_process
 
 HELP = "start the SITL, fly the shipped landing policy through MAVLink, write a rerun recording"
@@ -24,17 +24,23 @@ HELP = "start the SITL, fly the shipped landing policy through MAVLink, write a 
 DEMO_WORLD = Path(__file__).resolve().parents[1] / "companion" / "demo_world.toml"
 
 
+DEFAULT_OUT_DIR = "out/demo"
+RECORDING = "run.rrd"  # in --out-dir, beside run.result.json and run.sitl.log
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--policy", help="policy card (default: the shipped policies/ddqn_landing.json)")
-    p.add_argument("--world", default=str(DEMO_WORLD), help="world + SITL TOML shared by the SITL and the sim camera")
-    p.add_argument("--speed", type=float, default=3.0,
-                   help="SITL speed cap in lockstep, or its pace with --no-lockstep (sim seconds per wall second, default 3)")
+    from mavsim.cli_args import add_lockstep, add_out_dir, add_speed, add_world, deprecated
+
+    p.add_argument("--policy", help="policy card: a shipped card's name or a .json path (default: ddqn_landing)")
+    add_world(p, str(DEMO_WORLD), "world + SITL TOML shared by the SITL and the sim camera")
+    add_speed(p, 3.0, "SITL speed cap in lockstep, or its pace with --lockstep off (sim seconds per wall second, default 3)")
     p.add_argument("--instance", type=int, default=0, help="SITL instance (ports +N)")
-    p.add_argument("--out", default="out/demo/run.rrd", help="recording to write")
-    p.add_argument("--lockstep", action=argparse.BooleanOptionalAction, default=True,
-                   help="run the SITL in lockstep with the companion (default; --speed is a cap, 0 = none): the same "
-                        "flight and touchdown on every run and any machine load (docs/SITL.md, 'Lockstep'); "
-                        "--no-lockstep paces it in real time at --speed, as a real vehicle flies")
+    add_out_dir(p, DEFAULT_OUT_DIR, f"folder for the recording ({RECORDING}), the flight result and the SITL's log "
+                f"(default {DEFAULT_OUT_DIR})", old=())
+    deprecated(p, "--out", "--out-dir", "out_file", metavar="FILE.rrd")
+    add_lockstep(p, "on", help="on (default): the SITL in lockstep with the companion (--speed is a cap, 0 = none): the "
+                 "same flight and touchdown on every run and any machine load (docs/SITL.md, 'Lockstep'); off: the SITL "
+                 "paced in real time at --speed, as a real vehicle flies", old_off=("--no-lockstep",))
 
 
 _SIGNAL_EXIT = {signal.SIGINT: ExitCode.INTERRUPTED, signal.SIGTERM: ExitCode.TERMINATED, signal.SIGHUP: ExitCode.HANGUP}
@@ -73,11 +79,41 @@ def _policy(arg: str | None) -> Path:
     return card
 
 
+def _input_problem(args: argparse.Namespace, policy: Path, out: Path) -> str | None:
+    """What is wrong with the inputs or the output folder, or None; nothing started yet."""
+    from mavland.policy_runtime import PolicyCardError, load_policy
+    from mavsim.cli_args import output_dir_problem
+    from mavsim.config import load_world_config
+    from mavsim.errors import ConfigError
+
+    try:
+        load_policy(policy)
+    except PolicyCardError as exc:
+        return str(exc)
+    try:
+        load_world_config(args.world)
+    except ConfigError as exc:
+        return f"--world: {exc}"
+    flag = "--out" if args.out_file else "--out-dir"
+    return output_dir_problem(out.parent, flag, may_create_parents=str(out.parent) == DEFAULT_OUT_DIR)
+
+
 def run(args: argparse.Namespace) -> int:
+    from sitl.ports import busy_ports
+
     policy = _policy(args.policy)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    out = Path(args.out_file) if args.out_file else Path(args.out_dir) / RECORDING
+    problem = _input_problem(args, policy, out)
+    if problem is not None:
+        print(f"mavland demo: error: {problem}", file=sys.stderr)
+        return ExitCode.USAGE
     n = args.instance
+    if busy := busy_ports(n):
+        print(f"mavland demo: error: SITL instance {n}: UDP ports {busy} are in use (a `mavland sitl` or another demo "
+              f"running? stop it, or choose another --instance)", file=sys.stderr)
+        return ExitCode.REFUSED
+    out.parent.mkdir(parents=True, exist_ok=True)
+    lockstep = args.lockstep == "on"
     sitl_log = out.with_suffix(".sitl.log")
     result_path = out.with_suffix(".result.json")
     result_path.unlink(missing_ok=True)
@@ -85,17 +121,19 @@ def run(args: argparse.Namespace) -> int:
     with open(sitl_log, "w") as fh, _forward_signals(got) as forward:
         try:  # both children in sessions of their own: the terminal's Ctrl-C reaches only this process,
             # which forwards it once to the companion and stops the SITL only after the companion is done
-            sitl, _ = start_sitl(["--config", args.world, "--speed", str(args.speed), "--instance", str(n), "--gcs-port", "0",
-                                  *(["--lockstep", "--lockstep-timeout", "30"] if args.lockstep else [])],
+            sitl, _ = start_sitl(["--world", args.world, "--speed", str(args.speed), "--instance", str(n),
+                                  *(["--lockstep", "on", "--lockstep-timeout", "30"] if lockstep else [])],
                                  fh, new_session=True)
         except SitlStartError as exc:
-            print(f"mavland demo: error: {exc.args[0].splitlines()[0]} (see {sitl_log})", file=sys.stderr)
+            print(f"mavland demo: error: the SITL did not start: {exc.reason} (its log: {sitl_log})", file=sys.stderr)
             return ExitCode.ERROR
         try:
             if got:  # a signal while the SITL was starting: nothing flew
                 return _SIGNAL_EXIT.get(got[0], ExitCode.INTERRUPTED)
-            pace = f"lockstep, at most x{args.speed:g}" if args.lockstep else f"speed x{args.speed:g}"
+            pace = f"lockstep, at most x{args.speed:g}" if lockstep else f"speed x{args.speed:g}"
             print(f"SITL running (instance {n}, {pace}, world {args.world}); flying {policy}", flush=True)
+            print(f"ground station: connect QGroundControl or MAVProxy to udp port {px4_ports(n).gcs_remote} "
+                  f"(mavproxy.py --master=udpin:127.0.0.1:{px4_ports(n).gcs_remote})", flush=True)
             fly = subprocess.Popen([sys.executable, "-m", "mavland", "fly", "--connect", companion_url(n), "--policy", str(policy),
                                     "--world", args.world, "--save", str(out), "--result-json", str(result_path)],
                                    start_new_session=True, preexec_fn=die_with_parent)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import re
 import sys
 
@@ -13,6 +14,7 @@ HELP = ("fly a landing policy (or the classical aruco-pbvs controller) on a PX4-
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from mavland.controller_registry import companion_controllers  # light: names only, no baseline import
+    from mavsim.cli_args import add_lockstep
     from sitl.ports import companion_url
 
     p.add_argument("--connect", default=companion_url(0),
@@ -48,8 +50,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--on-interrupt", choices=("land", "hold", "rtl"), default="land",
                    help="in the air on Ctrl-C / SIGTERM / SIGHUP / an error: LAND (default), HOLD or RTL, and wait "
                         "(bounded) until landed and disarmed; a second signal stops waiting")
-    p.add_argument("--lockstep", choices=("auto", "on", "off"), default="auto",
-                   help="lockstep with a SITL started with --lockstep (sim camera only): auto (default) joins when the "
+    add_lockstep(p, "auto", auto=True,
+                 help="lockstep with a SITL started with --lockstep (sim camera only): auto (default) joins when the "
                         "SITL announces it, on requires it, off never grants (the SITL then runs in real time after its "
                         "timeout). In lockstep sim time advances only when this companion has answered the current "
                         "frame: flights repeat exactly on any machine load (docs/SITL.md, 'Lockstep')")
@@ -62,6 +64,49 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "statistics) here as JSON when the flight ends; what `mavland benchmark --via sitl` and `mavland demo` read")
 
 
+def _input_problem(args: argparse.Namespace) -> str | None:
+    """What is wrong with the command line, its input files or its output paths, or None (nothing flown yet)."""
+    from mavland.companion.failsafes import FailsafeParams
+    from mavland.companion.frame_sources import parse_faults
+    from mavland.policy_runtime import PolicyCardError, load_policy
+    from mavsim.cli_args import output_file_problem
+    from mavsim.config import load_world_config
+    from mavsim.errors import ConfigError
+
+    try:
+        FailsafeParams.parse_overrides(args.param)
+        parse_faults(args.fault)
+    except ValueError as exc:
+        return str(exc)
+    if not _URL.match(args.connect):
+        return (f"--connect {args.connect!r}: expected a MAVSDK URL such as udpin://0.0.0.0:14540, "
+                "udpout://HOST:PORT, tcpout://HOST:PORT or serial:///dev/ttyACM0:921600")
+    if args.connect.startswith("serial://"):
+        device = args.connect[len("serial://"):].rsplit(":", 1)[0] if args.connect.count(":") > 1 else args.connect[len("serial://"):]
+        if not os.path.exists(device):
+            return f"--connect {args.connect}: serial device {device} does not exist (plugged in? ls /dev/serial/by-id)"
+    if args.takeoff_alt_m is not None and args.controller is None:
+        return "--takeoff-alt is for --controller; a policy takes off to its card's start altitude"
+    if args.offline and args.controller is not None:
+        return "--offline replays a video through a policy; a controller needs the vehicle's pose"
+    if args.offline and args.camera == "sim":
+        return "--offline needs a recorded video as --camera"
+    if args.policy is not None:
+        try:
+            load_policy(args.policy)
+        except PolicyCardError as exc:
+            return str(exc)
+    try:
+        load_world_config(args.world)
+    except ConfigError as exc:
+        return f"--world: {exc}"
+    for flag, path in (("--save", args.save), ("--result-json", args.result_json)):
+        problem = output_file_problem(path, flag)
+        if problem:
+            return problem
+    return None
+
+
 _URL = re.compile(r"^(udpin|udpout|tcpin|tcpout)://[^:/\s]*:\d{1,5}$|^serial://[^:\s]+(:\d+)?$")
 
 
@@ -71,27 +116,12 @@ def run(args: argparse.Namespace) -> int:
     from mavland.companion.frame_sources import parse_faults
     from mavsim.errors import ExitCode
 
-    try:
-        params = FailsafeParams.parse_overrides(args.param)
-        faults = parse_faults(args.fault)
-    except ValueError as exc:
-        print(f"mavland fly: error: {exc}", file=sys.stderr)
-        return ExitCode.REFUSED
-    if not _URL.match(args.connect):
-        print(f"mavland fly: error: --connect {args.connect!r}: expected a MAVSDK URL such as udpin://0.0.0.0:14540, "
-              "udpout://HOST:PORT, tcpout://HOST:PORT or serial:///dev/ttyACM0:921600", file=sys.stderr)
+    problem = _input_problem(args)  # every input checked before any work: one line, exit 2
+    if problem is not None:
+        print(f"mavland fly: error: {problem}", file=sys.stderr)
         return ExitCode.USAGE
-    if args.takeoff_alt_m is not None and args.controller is None:
-        print("mavland fly: --takeoff-alt is for --controller; a policy takes off to its card's start altitude",
-              file=sys.stderr)
-        return ExitCode.USAGE
-    if args.offline and args.controller is not None:
-        print("mavland fly: --offline replays a video through a policy; a controller needs the vehicle's pose",
-              file=sys.stderr)
-        return ExitCode.USAGE
-    if args.offline and args.camera == "sim":
-        print("mavland fly: --offline needs a recorded video as --camera", file=sys.stderr)
-        return ExitCode.USAGE
+    params = FailsafeParams.parse_overrides(args.param)
+    faults = parse_faults(args.fault)
     try:
         opts = FlyOptions(policy=args.policy, controller=args.controller, takeoff_alt_m=args.takeoff_alt_m,
                           connect=args.connect, camera=args.camera, calibration=args.calibration,

@@ -20,8 +20,10 @@ ground. `--offline` replays a video through the policy with no vehicle.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
+import os
 import signal
 import time
 
@@ -71,12 +73,19 @@ async def fly(opts: FlyOptions, stop_after_s: float | None = None) -> int:
             f.flog.close()
         except Exception as exc:  # noqa: BLE001 - one failed shutdown step must not skip the others
             log.error("closing the recording failed: %s", exc)
+        # a flight that never reached an autopilot recorded nothing worth a file (its refusal or lost link is in
+        # the flight result and on stderr): no recording is left or advertised
+        flew = opts.offline or (f.vehicle is not None and getattr(f.vehicle, "connected", True))
+        if opts.save and not flew:
+            with contextlib.suppress(OSError):
+                os.unlink(opts.save)
         if summary["touchdown_error_m"] is not None:
             print(f"touchdown error: {touchdown_text(summary['touchdown_error_m'])}", flush=True)
-        print(f"flight outcome: {f.outcome} (exit {int(f.code)}); decisions {summary.get('decisions', 0)}; "
-              f"latency p50 {summary.get('latency_ms_p50', math.nan):.2f} ms p99 {summary.get('latency_ms_p99', math.nan):.2f} ms",
-              flush=True)
-        if opts.save:
+        decisions = summary.get("decisions", 0)
+        print(f"flight outcome: {f.outcome} (exit {int(f.code)}); decisions {decisions}"
+              + (f"; latency p50 {summary.get('latency_ms_p50', math.nan):.2f} ms p99 "
+                 f"{summary.get('latency_ms_p99', math.nan):.2f} ms" if decisions else ""), flush=True)
+        if opts.save and flew:
             print(f"recording: {opts.save}  (open it: mavland replay {opts.save}; summary: mavland replay --summary {opts.save})",
                   flush=True)
         if deadline is not None:

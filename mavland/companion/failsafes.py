@@ -98,7 +98,10 @@ class FailsafeParams:
                 except ValueError:
                     raise ValueError(f"failsafe parameter {k} = {v!r}: must be a whole number") from None
             else:
-                kw[k] = float(v)
+                try:
+                    kw[k] = float(v)
+                except ValueError:
+                    raise ValueError(f"failsafe parameter {k} = {v!r}: must be a number") from None
         return cls(**kw)
 
 

@@ -53,6 +53,7 @@ log = logging.getLogger(__name__)
 __all__ = ["Flight"]
 
 WALL_POLL_S = 0.02  # wall: the pause of a tick that waits for the vehicle without letting sim time run
+CONNECT_NOTE_EVERY_S = 5.0  # wall: how often CONNECT says what it waits for
 TAKEOFF_TICK_S = 0.05  # sim
 TAKEOFF_SETTLE_LIMIT_S = 60.0  # wall
 OFFBOARD_MODE_TICKS = 100  # ticks of WALL_POLL_S waiting for the OFFBOARD mode to show
@@ -255,10 +256,16 @@ class Flight(FlightMachine):
             if self.lockstep:
                 self.tel.clock = self.sim_now
             self.decider.tel = self.tel  # the vehicle's telemetry from here on (a controller's pose, a card's inputs)
-            log.info("waiting for an autopilot on %s", self.o.connect)
             want_att = isinstance(self.decider, ControllerDecider) or bool(getattr(self.decider, "telemetry_fields", ()))
             self.command(self.vehicle.connect(self.o.connect_timeout_s, want_attitude=want_att), "connect")
+            self._connect_t0, self._connect_note_s = time.monotonic(), -1.0
         if not self.command_done():
+            waited = time.monotonic() - self._connect_t0
+            if waited >= self._connect_note_s + CONNECT_NOTE_EVERY_S or self._connect_note_s < 0:  # a countdown, not silence
+                self._connect_note_s = waited
+                left = max(0.0, self.o.connect_timeout_s - waited)
+                log.info("waiting for an autopilot's heartbeat on %s: %.0f s left (a SITL: `mavland sitl` in another "
+                         "terminal; a vehicle: check --connect and the link)", self.o.connect, left)
             await asyncio.sleep(WALL_POLL_S)
             return None
         return S.HEALTH, f"heartbeat on {self.o.connect}"

@@ -305,8 +305,7 @@ class FlightMachine:
         self.error = exc
         code = getattr(exc, "code", None)
         if isinstance(exc, (PolicyCardError, ConfigError)) or (code == ExitCode.REFUSED and not self.armed_or_commanded()):
-            log.error("REFUSED before arming: %s", exc)
-            self.event(f"refused before arming: {exc}", "ERROR", name="refused")
+            self.event(f"REFUSED before arming: {exc}", "ERROR", name="refused")  # logged once, by the event
             return S.REFUSED, str(exc)
         if isinstance(exc, (FlightError, VehicleError)):
             log.error("%s", exc)

@@ -129,6 +129,11 @@ class Vehicle:
         self._tasks: list[asyncio.Task] = []
         self._velocity_body = None
 
+    @property
+    def connected(self) -> bool:
+        """An autopilot answered (its heartbeat arrived) on this link."""
+        return self._system is not None
+
     # ------------------------------------------------------------------ link
     async def connect(self, timeout_s: float, want_attitude: bool = False) -> None:
         from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
@@ -143,7 +148,8 @@ class Vehicle:
         try:
             await self._mavsdk.add_any_connection(self.url)
         except Exception as exc:  # noqa: BLE001 - MAVSDK reports a bad URL / busy port with its own types
-            raise VehicleError(f"cannot open {self.url}: {exc} (is the port in use by another companion?)",
+            hint = " (is the port in use by another companion?)" if self.url.startswith("udp") else ""
+            raise VehicleError(f"cannot open {self.url}: {exc}{hint}",
                                ExitCode.USAGE) from None
         system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
         if system is None:
