@@ -12,7 +12,7 @@ import logging
 import sys
 
 from mavland import __version__
-from mavsim.cli_args import add_verbosity, epilog
+from mavsim.cli_args import OneLineParser, add_verbosity, epilog
 from mavsim.errors import ExitCode
 
 COMMANDS: dict[str, str] = {
@@ -35,7 +35,7 @@ def _load(name: str):
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mavland", description="Monocular ArUco landing with a DDQN policy over MAVLink.",
+    parser = OneLineParser(prog="mavland", description="Monocular ArUco landing with a DDQN policy over MAVLink.",
                                      epilog=epilog(), formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"mavland {__version__}")
     add_verbosity(parser, top=True)

@@ -124,7 +124,7 @@ def find_suite(name_or_path: str, directory: Path | str = SUITES_DIR) -> Path:
     cand = Path(directory) / f"{name_or_path}.toml"
     if not cand.is_file():
         known = ", ".join(list_suites(directory)) or "none"
-        raise SuiteError(f"unknown suite {name_or_path!r}: no {cand}; known suites: {known}")
+        raise SuiteError(f"unknown suite {name_or_path!r} (not a .toml file, not a shipped suite); known suites: {known}")
     return cand
 
 

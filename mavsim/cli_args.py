@@ -26,15 +26,22 @@ import argparse
 import os
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from mavsim.errors import EXIT_CODE_MEANING
 
-__all__ = ["REMOVED_IN", "Deprecated", "deprecated", "add_verbosity", "add_world", "add_lockstep", "add_speed",
+__all__ = ["REMOVED_IN", "OneLineParser", "Deprecated", "deprecated", "add_verbosity", "add_world", "add_lockstep", "add_speed",
            "add_workers", "add_out_dir", "output_file_problem", "output_dir_problem", "epilog", "LOCKSTEP_ON_OFF"]
 
 REMOVED_IN = "0.3"  # the version that drops the old spellings
 LOCKSTEP_ON_OFF = ("on", "off")
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse with one-line errors: `<prog>: error: <message> (see <prog> --help)`, exit 2, no usage block."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 class Deprecated(argparse.Action):
@@ -115,9 +122,10 @@ def output_file_problem(path: str | os.PathLike[str] | None, flag: str) -> str |
     return None
 
 
-def output_dir_problem(path: str | os.PathLike[str] | None, flag: str, may_create_parents: bool = False) -> str | None:
-    """Why `path` cannot be used as an output folder, or None. A missing folder is created by the command, but
-    only the one asked for: its parent must exist (`may_create_parents` for a command's own default)."""
+def output_dir_problem(path: str | os.PathLike[str] | None, flag: str) -> str | None:
+    """Why `path` cannot be used as an output folder, or None. A missing folder is created by the command:
+    under the working directory (a relative path without `..`) with any missing parents, elsewhere only when
+    its parent exists, so a mistyped absolute path creates nothing."""
     if path is None:
         return None
     p = Path(path)
@@ -125,12 +133,12 @@ def output_dir_problem(path: str | os.PathLike[str] | None, flag: str, may_creat
         if not p.is_dir():
             return f"{flag} {path}: a file, not a folder"
         return None if os.access(p, os.W_OK) else f"{flag} {path}: folder not writable"
-    if may_create_parents:
+    if not p.is_absolute() and ".." not in p.parts:
         for up in p.parents:
             if up.exists():
                 return None if up.is_dir() else f"{flag} {path}: {up} is a file, not a folder"
         return None
-    parent = p.parent if str(p.parent) else Path(".")
+    parent = p.parent
     if not parent.exists():
         return f"{flag} {path}: folder {parent} does not exist (create it, or choose another)"
     if not parent.is_dir():

@@ -37,9 +37,9 @@ def run(args: argparse.Namespace, prog: str = PROG) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from mavsim.cli_args import add_verbosity, epilog
+    from mavsim.cli_args import OneLineParser, add_verbosity, epilog
 
-    parser = argparse.ArgumentParser(prog=PROG, description=HELP, epilog=epilog(), formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = OneLineParser(prog=PROG, description=HELP, epilog=epilog(), formatter_class=argparse.RawDescriptionHelpFormatter)
     add_verbosity(parser, top=True)
     add_arguments(parser)
     args = parser.parse_args(argv)

@@ -73,7 +73,7 @@ def bad_files(tmp_path_factory):
     (["--seed", "-1"], "--seed"),
 ])
 def test_world_demo_bad_arguments(tmp_path, args, needle):
-    r = _run("mavland", "world-demo", "--out", str(tmp_path / "wd"), *args)
+    r = _run("mavland", "world-demo", "--out-dir", str(tmp_path / "wd"), *args)
     _one_error_line(r, "mavland world-demo", ExitCode.USAGE, needle)
     assert not (tmp_path / "wd").exists()
 
@@ -100,13 +100,13 @@ def truncated_checkpoint(tmp_path_factory):
 def test_export_random_bytes_checkpoint(tmp_path, bad_files):
     import torch  # noqa: F401 - the train extra is part of the test install: no torch is a broken install
     ck = bad_files / "random.pt"
-    r = _run("mavland", "export", "--checkpoint", str(ck), "--out", str(tmp_path / "p"), "--eval-episodes", "0")
+    r = _run("mavland", "export", "--checkpoint", str(ck), "--output", str(tmp_path / "p.json"), "--eval-episodes", "0")
     _one_error_line(r, "mavland export", ExitCode.USAGE, str(ck), "not a readable mavland checkpoint")
     assert not (tmp_path / "p.onnx").exists()
 
 
 def test_export_truncated_checkpoint(tmp_path, truncated_checkpoint):
-    r = _run("mavland", "export", "--checkpoint", str(truncated_checkpoint), "--out", str(tmp_path / "p"),
+    r = _run("mavland", "export", "--checkpoint", str(truncated_checkpoint), "--output", str(tmp_path / "p.json"),
              "--eval-episodes", "0")
     _one_error_line(r, "mavland export", ExitCode.USAGE, str(truncated_checkpoint), "corrupt or truncated")
 
@@ -174,8 +174,8 @@ def test_train_config_file_errors(tmp_path, bad_files):
 @pytest.mark.parametrize("args, prog, needle", [
     (["eval", "--controller", "oracle", "--episodes", "1000000000000", "--no-progress"], "mavland eval", "--episodes"),
     (["eval", "--controller", "oracle", "--episodes", "1", "--workers", "100000", "--no-progress"], "mavland eval", "--workers"),
-    (["benchmark", "--via", "sitl", "--sitl-speed", "-1", "--suites", "paper", "--episodes", "1", "--no-progress"],
-     "mavland benchmark", "--sitl-speed"),
+    (["benchmark", "--via", "sitl", "--speed", "-1", "--suites", "paper", "--episodes", "1", "--no-progress"],
+     "mavland benchmark", "--speed"),
     (["benchmark", "--suites", "paper", "--episodes", "100000000", "--no-progress"], "mavland benchmark", "--episodes"),
     (["train", "--set", "lr=-1", "--no-progress"], "mavland train", "'lr'"),
     (["train", "--set", "buffer_size=0", "--no-progress"], "mavland train", "'buffer_size'"),
@@ -187,7 +187,7 @@ def test_command_counts_and_values(tmp_path, args, prog, needle):
         import torch  # noqa: F401 - the train extra is part of the test install: no torch is a broken install
         args = [*args, "--run-dir", str(tmp_path / "run")]
     if args[0] == "benchmark":
-        args = [*args, "--out", str(tmp_path / "bench")]
+        args = [*args, "--out-dir", str(tmp_path / "bench")]
     r = _run("mavland", *args)
     _one_error_line(r, prog, ExitCode.USAGE, needle)
 

@@ -157,7 +157,7 @@ def test_in_process_benchmark_refuses_a_mavlink_only_controller(tmp_path):
     import sys
 
     r = subprocess.run([sys.executable, "-m", "mavland", "benchmark", "--controllers", "precland", "--suites", "paper",
-                        "--episodes", "1", "--no-progress", "--out", str(tmp_path)],
+                        "--episodes", "1", "--no-progress", "--out-dir", str(tmp_path)],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "exists only through MAVLink" in r.stderr, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "cells").exists()

@@ -103,10 +103,10 @@ def test_mavland_sitl_bad_config(capsys, tmp_path):
 def test_export_errors_go_to_stderr(capsys, tmp_path):
     import torch  # noqa: F401 - the train extra is part of the test install: no torch is a broken install
     missing = tmp_path / "none.pt"
-    assert cli.main(["export", "--checkpoint", str(missing), "--out", str(tmp_path / "p")]) == ExitCode.USAGE
+    assert cli.main(["export", "--checkpoint", str(missing), "--output", str(tmp_path / "p.json")]) == ExitCode.USAGE
     assert str(missing) in _one_stderr_line(capsys, "mavland export: error: ")
     missing.write_bytes(b"")
-    assert cli.main(["export", "--checkpoint", str(missing), "--out", str(tmp_path / "p"),
+    assert cli.main(["export", "--checkpoint", str(missing), "--output", str(tmp_path / "p.json"),
                      "--eval-episodes", "-1"]) == ExitCode.USAGE
     assert "--eval-episodes" in _one_stderr_line(capsys, "mavland export: error: ")
 
@@ -120,7 +120,7 @@ def test_train_errors_go_to_stderr(capsys, tmp_path):
 
 
 def test_benchmark_report_only_without_cells_is_usage(capsys, tmp_path):
-    assert cli.main(["benchmark", "--report-only", "--out", str(tmp_path)]) == ExitCode.USAGE
+    assert cli.main(["benchmark", "--report-only", "--out-dir", str(tmp_path)]) == ExitCode.USAGE
     _one_stderr_line(capsys, "mavland benchmark: ")
 
 
@@ -135,6 +135,6 @@ def test_benchmark_report_only_names_a_truncated_cell_in_one_line(capsys, tmp_pa
     plain = tmp_path / "plain.json"
     plain.write_text("{}")  # an atomic write gets the mode a plain write gets (not the temporary file's 0600)
     assert (tmp_path / "cells" / "ddqn__paper.json").stat().st_mode == plain.stat().st_mode
-    assert cli.main(["benchmark", "--report-only", "--out", str(tmp_path)]) == ExitCode.USAGE
+    assert cli.main(["benchmark", "--report-only", "--out-dir", str(tmp_path)]) == ExitCode.USAGE
     line = _one_stderr_line(capsys, "mavland benchmark: ")
     assert "ddqn__paper.json" in line and "not a benchmark cell" in line

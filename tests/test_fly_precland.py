@@ -40,7 +40,7 @@ def test_precland_is_mavlink_only(tmp_path):
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "exists only through MAVLink" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     r = subprocess.run([PY, "-m", "mavland", "benchmark", "--controllers", "precland", "--suites", "paper", "--episodes", "1",
-                        "--out", str(tmp_path / "bench"), "--no-progress"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+                        "--out-dir", str(tmp_path / "bench"), "--no-progress"], cwd=ROOT, capture_output=True, text=True, timeout=60)
     # in-process: refused with the usage exit code and one line
     assert r.returncode == 2 and "exists only through MAVLink" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
 

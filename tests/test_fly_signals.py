@@ -315,9 +315,9 @@ def _processes_with(needle: str) -> list[int]:
 
 def test_demo_forwards_ctrl_c_and_leaves_nothing_running(tmp_path):
     inst = next_instance()
-    out = tmp_path / "demo.rrd"
+    out = tmp_path / "demo" / "run.rrd"
     demo = Fly(inst, tmp_path, result_path=out.with_suffix(".result.json"),
-               cmd=[PY, "-m", "mavland", "demo", "--speed", str(SPEED), "--instance", str(inst), "--out", str(out)])
+               cmd=[PY, "-m", "mavland", "demo", "--speed", str(SPEED), "--instance", str(inst), "--out-dir", str(out.parent)])
     demo.wait_for("policy in command", timeout_s=90)
     sitl_pids = [q for q in _processes_with(f"--instance\0{inst}\0") if q != demo.p.pid]
     assert len(sitl_pids) == 1, sitl_pids  # the demo's SITL: so the check below can fail

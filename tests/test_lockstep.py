@@ -315,13 +315,13 @@ def test_benchmark_realtime_pacing_stays_available(tmp_path):
 
 
 @pytest.mark.parametrize("args, text", [
-    (["--sitl-realtime", "--sitl-speed", "30"], "--sitl-speed = 30 with --sitl-realtime"),
-    (["--sitl-speed", "-1"], "--sitl-speed = -1 in lockstep"),
-    (["--sitl-speed", "nan"], "--sitl-speed = nan in lockstep"),
+    (["--lockstep", "off", "--speed", "30"], "--speed = 30 with --lockstep off"),
+    (["--speed", "-1"], "--speed = -1 in lockstep"),
+    (["--speed", "nan"], "--speed = nan in lockstep"),
 ])
 def test_benchmark_rejects_absurd_sitl_speeds(args, text, tmp_path):
     r = subprocess.run([sys.executable, "-m", "mavland", "benchmark", "--via", "sitl", "--controllers", f"policy:{CARD}",
-                        "--suites", "paper", "--episodes", "1", "--out", str(tmp_path), *args],
+                        "--suites", "paper", "--episodes", "1", "--out-dir", str(tmp_path), *args],
                        cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and text in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
 
@@ -355,7 +355,7 @@ def test_demo_is_the_same_flight_every_run(tmp_path):
     for k in range(2):
         out = tmp_path / f"d{k}" / "run.rrd"
         r = subprocess.run([sys.executable, "-m", "mavland", "demo", "--instance", str(next_instance()), "--speed", "0",
-                            "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=240)
+                            "--out-dir", str(out.parent)], cwd=ROOT, capture_output=True, text=True, timeout=240)
         assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
         assert "lockstep" in r.stdout, r.stdout
         res = json.loads(out.with_suffix(".result.json").read_text())

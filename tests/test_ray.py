@@ -47,9 +47,9 @@ def test_benchmark_via_ray_equals_local_pool(tmp_path, raylets_before):
     process; tests/test_eval.py shows the pool gives the same for 1 and 2)."""
     common = ["benchmark", "--controllers", "oracle", "ddqn=policy:policies/ddqn_landing.json", "--suites", "randomized",
               "--episodes", "3", "--no-progress"]
-    local = _mavland(*common, "--workers", "1", "--out", str(tmp_path / "local"))
+    local = _mavland(*common, "--workers", "1", "--out-dir", str(tmp_path / "local"))
     assert local.returncode == 0, local.stderr[-2000:]
-    viaray = _mavland(*common, "--ray", "--workers", "2", "--out", str(tmp_path / "ray"))
+    viaray = _mavland(*common, "--ray", "--workers", "2", "--out-dir", str(tmp_path / "ray"))
     assert viaray.returncode == 0, viaray.stderr[-2000:]
     for label in ("oracle", "ddqn"):
         a = json.loads((tmp_path / "local" / "cells" / f"{label}__randomized.json").read_text())["episodes_detail"]
@@ -124,7 +124,7 @@ def test_ray_flag_refusals(tmp_path):
     assert r.returncode == 2, r.stderr
     assert r.stderr.strip().count("\n") == 0 and "--ray needs Ray" in r.stderr and "[cluster]" in r.stderr
     r = _mavland("benchmark", "--via", "sitl", "--ray", "--controllers", "aruco-pbvs", "--suites", "paper",
-                 "--out", str(tmp_path / "b"), timeout=60)
+                 "--out-dir", str(tmp_path / "b"), timeout=60)
     assert r.returncode == 2 and "--ray runs in-process episodes only" in r.stderr
     bad = tmp_path / "bad.toml"
     bad.write_text('[sweep]\nname = "x"\nbase_config = "../nope.toml"\nseeds = [0]\n')
@@ -176,7 +176,7 @@ def test_sweep_two_trials_one_worker_killed_resumes(tmp_path, raylets_before):
                      '[heldout]\nepisodes = 2\nseed = 7\ndistribution = "robust"\n\n[run]\nmax_failures = 2\n')
     out = tmp_path / "out"
     t0 = time.monotonic()
-    proc = subprocess.Popen([sys.executable, "-m", "mavland", "sweep", str(sweep), "--out", str(out), "--num-cpus", "2"],
+    proc = subprocess.Popen([sys.executable, "-m", "mavland", "sweep", str(sweep), "--out-dir", str(out), "--workers", "2"],
                             cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         progress = out / "runs" / "ddqn_s0" / "sweep_progress.json"

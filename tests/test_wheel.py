@@ -100,7 +100,7 @@ def test_installed_mavland_runs_from_another_folder_with_its_own_data(installed)
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["recipe"]["name"] == "ddqn_landing"
 
-    r = _run(installed, "demo", "--instance", str(next_instance()), "--out", "demo/run.rrd", timeout=180)
+    r = _run(installed, "demo", "--instance", str(next_instance()), "--out-dir", "demo", timeout=180)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     result = json.loads((elsewhere / "demo" / "run.result.json").read_text())
     assert result["outcome"] == "landed" and result["touchdown_error_m"] < 0.2, result
@@ -112,7 +112,7 @@ def test_installed_mavland_runs_from_another_folder_with_its_own_data(installed)
     assert ev["episodes"] == 5 and ev["success_rate"] >= 0.8, ev
 
     r = _run(installed, "benchmark", "--suites", "paper", "--episodes", "2", "--controllers", "aruco-pbvs",
-             "ddqn=policy:ddqn_landing", "--out", "bench")
+             "ddqn=policy:ddqn_landing", "--out-dir", "bench")
     assert r.returncode == 0, r.stderr[-2000:]
     cells = sorted(p.name for p in (elsewhere / "bench" / "cells").glob("*.json"))
     assert len(cells) == 2, cells

@@ -1,7 +1,7 @@
 """`mavland benchmark`: controllers x suites x seeded episodes -> per-cell JSON, summary, table, PNGs.
 
     mavland benchmark --controllers aruco-pbvs aruco-pbvs-quantised ddqn=policy:policies/ddqn_landing.json \\
-        --suites paper randomized wind image latency marker --episodes 40 --workers 2 --out out/benchmark
+        --suites paper randomized wind image latency marker --episodes 40 --workers 2 --out-dir out/benchmark
     mavland benchmark --via sitl --controllers ddqn=policy:policies/ddqn_landing.json aruco-pbvs \\
         --suites paper wind --episodes 4
 
@@ -9,7 +9,7 @@
 companion's controllers `aruco-pbvs` / `aruco-pbvs-quantised`; other registered controllers, e.g.
 `oracle`, are in-process only), the same episodes as in-process, cells `<label>@sitl__<suite>`. By
 default in lockstep (the result does not depend on the machine's load), `--workers` SITL +
-companion pairs at once; `--sitl-realtime` paces the SITL at `--sitl-speed` (default 3) instead.
+companion pairs at once; `--lockstep off` paces the SITL at `--speed` (default 3) instead.
 
 Cells accumulate in OUT/cells, so a late policy can be added with a second run on the same OUT;
 `--report-only` re-renders summary.json, results.md and the PNGs from the cells already there.
@@ -28,28 +28,30 @@ HELP = "benchmark controllers/policies over condition suites; writes per-cell JS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from mavsim.cli_args import add_lockstep, add_out_dir, add_speed, add_workers
+
     parser.add_argument("--controllers", nargs="+", default=["aruco-pbvs", "aruco-pbvs-quantised"], metavar="SPEC",
-                        help="registered controller names, policy:CARD.json or checkpoint:CKPT.pt, optionally LABEL=SPEC "
+                        help="registered controller names, policy:CARD (a shipped card's name or a .json path) or "
+                             "checkpoint:CKPT.pt, optionally LABEL=SPEC "
                              "(default: both baselines)")
     parser.add_argument("--suites", nargs="+", default=None, metavar="SUITE",
                         help="suite names (suites/NAME.toml) or .toml paths (default: every suite in suites/)")
     parser.add_argument("--episodes", type=int, default=None,
                         help="episodes per cell (default: each suite's own count); episode i is the same for every controller")
-    parser.add_argument("--workers", type=int, default=None,
+    add_workers(parser, None,
                         help="parallel worker processes, default 1 (with --ray: Ray actors, default one per cluster CPU); "
                              "results do not depend on it")
     parser.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
                         help="run the episodes as Ray tasks (`pip install -e \".[cluster]\"`): no value starts a local Ray, "
                              "ADDRESS (auto, HOST:6379, ray://HOST:10001) joins a cluster; same results (docs/CLUSTER.md)")
-    parser.add_argument("--out", type=Path, default=Path("out/benchmark"), help="output folder (cells accumulate)")
+    add_out_dir(parser, "out/benchmark", "output folder (cells accumulate; default out/benchmark)")
     parser.add_argument("--via", choices=("inprocess", "sitl"), default="inprocess",
                         help="inprocess: LandingEnv in this process; sitl: through the MAVLink SITL + companion")
-    parser.add_argument("--sitl-speed", type=float, default=None,
-                        help="--via sitl: SITL --speed (sim s per wall s); lockstep: a cap, default 0 = none; "
-                             "--sitl-realtime: the pace, default 3")
-    parser.add_argument("--sitl-realtime", action="store_true",
-                        help="--via sitl: no lockstep; the SITL runs at --sitl-speed in wall time and the result depends "
-                             "on how fast the machine keeps up (what a real vehicle's timing looks like)")
+    add_speed(parser, None, "--via sitl: the SITL's speed (sim s per wall s); in lockstep a cap, default 0 = none; "
+              "with --lockstep off the pace, default 3", old=("--sitl-speed",))
+    add_lockstep(parser, "on", help="--via sitl: on (default): the SITL in lockstep with the companion, the result does not "
+                 "depend on the machine's load; off: the SITL runs at --speed in wall time and the result depends on how "
+                 "fast the machine keeps up (what a real vehicle's timing looks like)", old_off=("--sitl-realtime",))
     parser.add_argument("--report-only", action="store_true", help="only re-render the summary/table/PNGs from OUT/cells")
     parser.add_argument("--no-progress", action="store_true")
 
@@ -73,19 +75,26 @@ def run(args: argparse.Namespace) -> int:
     from mavland.benchmark import parse_controller, run_benchmark, write_reports
     from mavland.metrics import MAX_EPISODES
     from mavland.suites import SuiteError, list_suites, load_suite
+    from mavsim.cli_args import output_dir_problem
     from sitl.process import SitlStartError
 
+    out = Path(args.out_dir)
+    realtime = args.lockstep == "off"
     if args.report_only:
-        if not (args.out / "cells").is_dir():
-            _error(f"no cells in {args.out}/cells")
+        if not (out / "cells").is_dir():
+            _error(f"no cells in {out}/cells")
             return ExitCode.USAGE
         try:
-            summary = write_reports(args.out)
+            summary = write_reports(out)
         except (OSError, ValueError) as exc:  # a truncated or foreign cell file: named, one line
             _error(one_line(exc))
             return ExitCode.USAGE
-        print(json.dumps({"out": str(args.out), "cells": len(summary["cells"])}))
+        print(json.dumps({"out": str(out), "cells": len(summary["cells"])}))
         return ExitCode.OK
+    problem = output_dir_problem(out, "--out-dir")
+    if problem:
+        _error(problem)
+        return ExitCode.USAGE
     if args.episodes is not None and not 1 <= args.episodes <= MAX_EPISODES:
         _error(f"--episodes = {args.episodes}: must be in 1..{MAX_EPISODES}")
         return ExitCode.USAGE
@@ -99,15 +108,20 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         _error(str(exc))
         return ExitCode.USAGE
-    if args.sitl_speed is not None and args.sitl_realtime and not (math.isfinite(args.sitl_speed) and 0 < args.sitl_speed <= MAX_SITL_SPEED):
-        _error(f"--sitl-speed = {args.sitl_speed:g} with --sitl-realtime: must be in (0, {MAX_SITL_SPEED:g}] (sim seconds per wall second)")
+    if args.speed is not None and realtime and not (math.isfinite(args.speed) and 0 < args.speed <= MAX_SITL_SPEED):
+        _error(f"--speed = {args.speed:g} with --lockstep off: must be in (0, {MAX_SITL_SPEED:g}] (sim seconds per wall second)")
         return ExitCode.USAGE
-    if args.sitl_speed is not None and not args.sitl_realtime and not (math.isfinite(args.sitl_speed) and 0 <= args.sitl_speed <= MAX_LOCKSTEP_SPEED):
-        _error(f"--sitl-speed = {args.sitl_speed:g} in lockstep: must be in [0, {MAX_LOCKSTEP_SPEED:g}] (a cap; 0 = none)")
+    if args.speed is not None and not realtime and not (math.isfinite(args.speed) and 0 <= args.speed <= MAX_LOCKSTEP_SPEED):
+        _error(f"--speed = {args.speed:g} in lockstep: must be in [0, {MAX_LOCKSTEP_SPEED:g}] (a cap; 0 = none)")
         return ExitCode.USAGE
     try:
         specs = [parse_controller(c) for c in args.controllers]
         suites = [load_suite(s) for s in (args.suites or list_suites())]
+        from mavland.policy_runtime import load_policy
+
+        for s in specs:
+            if s.kind == "policy":
+                load_policy(s.ref)  # a corrupt card is bad input, found before any episode (PolicyCardError)
     except (SuiteError, ValueError) as exc:
         _error(one_line(exc))
         return ExitCode.USAGE
@@ -129,15 +143,15 @@ def run(args: argparse.Namespace) -> int:
             bar.update(1)
 
     try:
-        summary = run_benchmark(specs, suites, args.out, episodes=args.episodes, workers=args.workers,
-                                via=args.via, progress=progress, sitl_speed=args.sitl_speed,
-                                sitl_lockstep=not args.sitl_realtime, ray=args.ray)
+        summary = run_benchmark(specs, suites, out, episodes=args.episodes, workers=args.workers,
+                                via=args.via, progress=progress, sitl_speed=args.speed,
+                                sitl_lockstep=not realtime, ray=args.ray)
     except (OSError, ValueError, KeyError, ImportError, SitlStartError) as exc:
         _error(one_line(exc))
         return ExitCode.ERROR
     finally:
         if bar is not None:
             bar.close()
-    print((args.out / "results.md").read_text(encoding="utf-8"))
-    print(json.dumps({"out": str(args.out), "cells": len(summary["cells"]), "last_run": summary["last_run"]}))
+    print((out / "results.md").read_text(encoding="utf-8"))
+    print(json.dumps({"out": str(out), "cells": len(summary["cells"]), "last_run": summary["last_run"]}))
     return ExitCode.OK

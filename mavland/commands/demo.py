@@ -95,7 +95,7 @@ def _input_problem(args: argparse.Namespace, policy: Path, out: Path) -> str | N
     except ConfigError as exc:
         return f"--world: {exc}"
     flag = "--out" if args.out_file else "--out-dir"
-    return output_dir_problem(out.parent, flag, may_create_parents=str(out.parent) == DEFAULT_OUT_DIR)
+    return output_dir_problem(out.parent, flag)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -12,6 +12,8 @@ HELP = "evaluate a policy (card, checkpoint or named controller) over seeded epi
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from mavsim.cli_args import add_workers
+
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("--policy", metavar="CARD.json", help="policy card (ONNX, run with onnxruntime; no torch)")
     src.add_argument("--checkpoint", metavar="CKPT.pt", help="training checkpoint or run directory (needs torch)")
@@ -19,7 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preset", choices=("randomized", "paper"), default="randomized", help="start distribution")
     parser.add_argument("--episodes", type=int, default=200, help="number of episodes (default 200)")
     parser.add_argument("--seed", type=int, default=0, help="run seed; episode i resets with a seed derived from (seed, i)")
-    parser.add_argument("--workers", type=int, default=None,
+    add_workers(parser, None,
                         help="parallel worker processes, default 1 (with --ray: Ray actors, default one per cluster CPU); "
                              "results do not depend on it")
     parser.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
@@ -41,6 +43,7 @@ def run(args: argparse.Namespace) -> int:
     from mavland.evaluate import PolicySource, evaluate
     from mavland.landing_env import LandingEnvConfig
     from mavland.metrics import MAX_EPISODES
+    from mavsim.cli_args import output_file_problem
 
     if not 1 <= args.episodes <= MAX_EPISODES:
         _error(f"--episodes = {args.episodes}: must be in 1..{MAX_EPISODES}")
@@ -58,14 +61,21 @@ def run(args: argparse.Namespace) -> int:
 
     if args.policy:
         args.policy = str(find("policies", args.policy))  # a path, or a shipped card's name (`ddqn_landing`)
-    path = args.policy or args.checkpoint
-    if path and not os.path.exists(path):
-        _error(f"no such file: {path}")
+    if args.checkpoint and not os.path.exists(args.checkpoint):  # a card is checked by its loader below
+        _error(f"no such file: {args.checkpoint}")
         return ExitCode.USAGE
-    if args.output and (os.path.isdir(args.output) or not os.path.isdir(os.path.dirname(args.output) or ".")):
-        _error(f"--output {args.output}: not a file in an existing directory")  # found now, not after the run
+    problem = output_file_problem(args.output, "--output")  # found now, not after the run
+    if problem:
+        _error(problem)
         return ExitCode.USAGE
     if args.policy:
+        from mavland.policy_runtime import PolicyCardError, load_policy
+
+        try:
+            load_policy(args.policy)  # a corrupt or inconsistent card is bad input, found before any episode
+        except PolicyCardError as exc:
+            _error(one_line(exc))
+            return ExitCode.USAGE
         source = PolicySource("policy", args.policy)
     elif args.checkpoint:
         source = PolicySource("checkpoint", args.checkpoint)

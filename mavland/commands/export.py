@@ -14,13 +14,17 @@ HELP = "export a checkpoint to ONNX + a policy card (evaluates the exported poli
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", required=True, help="checkpoint (.pt) or run directory (uses best.pt)")
-    parser.add_argument("--out", required=True, help="output stem, e.g. policies/ddqn_landing (-> .onnx + .json)")
+    from mavsim.cli_args import add_workers, deprecated
+
+    parser.add_argument("--output", metavar="CARD.json", help="the card to write, e.g. policies/my_card.json (its .onnx "
+                        "beside it); required")
+    deprecated(parser, "--out", "--output", "output", metavar="STEM")
     parser.add_argument("--eval-episodes", type=int, default=CARD_REPORT_EPISODES,
                         help=f"report-range episodes per preset for the card (default {CARD_REPORT_EPISODES}; 0: skip)")
     parser.add_argument("--eval-seed", type=int, default=CARD_REPORT_SEED,
                         help=f"report seed T (episodes mavland.evaluate.episode_seed(T, i); default {CARD_REPORT_SEED}, mavland.seeds)")
     parser.add_argument("--presets", default="randomized,paper", help="comma-separated presets to evaluate")
-    parser.add_argument("--workers", type=int, default=1, help="eval worker processes")
+    add_workers(parser, 1, "eval worker processes")
     parser.add_argument("--no-progress", action="store_true")
 
 
@@ -28,7 +32,16 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from mavland.export import export_policy
+    from mavsim.cli_args import output_file_problem
 
+    if not args.output:
+        print("mavland export: error: --output CARD.json is required", file=sys.stderr)
+        return ExitCode.USAGE
+    stem = str(Path(args.output).with_suffix("")) if args.output.endswith(".json") else args.output
+    problem = output_file_problem(stem + ".json", "--output")
+    if problem:
+        print(f"mavland export: error: {problem}", file=sys.stderr)
+        return ExitCode.USAGE
     ck = Path(args.checkpoint)
     if ck.is_dir():
         ck = ck / "best.pt"
@@ -49,16 +62,16 @@ def run(args: argparse.Namespace) -> int:
         print(f"mavland export: error: {ck} is a directory, not a checkpoint file", file=sys.stderr)
         return ExitCode.USAGE
     try:
-        card = export_policy(ck, args.out, eval_episodes=args.eval_episodes, eval_seed=args.eval_seed,
+        card = export_policy(ck, stem, eval_episodes=args.eval_episodes, eval_seed=args.eval_seed,
                              eval_presets=tuple(p for p in args.presets.split(",") if p), workers=args.workers,
                              progress=not args.no_progress)
     except ValueError as exc:
         print(f"mavland export: error: {one_line(exc)}", file=sys.stderr)
         return ExitCode.USAGE
     except OSError as exc:  # the output cannot be written (a read error of the checkpoint is a ValueError above)
-        print(f"mavland export: error: {exc.filename or args.out}: {exc.strerror or exc}", file=sys.stderr)
+        print(f"mavland export: error: {exc.filename or args.output}: {exc.strerror or exc}", file=sys.stderr)
         return ExitCode.ERROR
     summary = {p: {k: e.get(k) for k in ("success_rate", "episodes", "seed") if k in e} for p, e in card["eval"].items()}
-    print(json.dumps({"card": str(Path(args.out).with_suffix(".json")), "onnx": card["onnx"]["file"],
+    print(json.dumps({"card": stem + ".json", "onnx": card["onnx"]["file"],
                       "sha256": card["onnx"]["sha256"], "bytes": card["onnx"]["bytes"], "eval": summary}, indent=2))
     return ExitCode.OK

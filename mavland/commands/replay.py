@@ -91,6 +91,8 @@ def run(args: argparse.Namespace) -> int:
     from mavland.companion.recording import NotARecordingError, check_recording_file, read_recording, summarize
 
     path = Path(args.recording)
+    if path.is_dir():
+        return _error(f"{path} is a folder, not a recording (.rrd)", ExitCode.USAGE)
     if not path.is_file():
         return _error(f"{path} does not exist", ExitCode.USAGE)
     try:

@@ -1,6 +1,6 @@
 """`mavland sweep`: a training sweep (variants x grid x seeds) as Ray Tune trials; a table and seed-band curves.
 
-    mavland sweep configs/sweeps/reproduction.toml --out out/sweeps/reproduction
+    mavland sweep configs/sweeps/reproduction.toml --out-dir out/sweeps/reproduction
     mavland sweep configs/sweeps/reproduction.toml --ray auto          # on the cluster this node belongs to
     mavland sweep configs/sweeps/reproduction.toml --seeds 0 1 --set total_steps=3000 --heldout-episodes 20 --dry-run
 
@@ -24,12 +24,14 @@ HELP = "train a sweep (variants x grid x seeds, from a TOML) as Ray Tune trials;
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("sweep", metavar="SWEEP.toml", help="sweep file, e.g. configs/sweeps/reproduction.toml")
-    parser.add_argument("--out", type=Path, default=None, help="output folder (default out/sweeps/<name>)")
+    from mavsim.cli_args import add_out_dir, add_workers
+
+    parser.add_argument("sweep", metavar="SWEEP.toml", help="sweep file: a path, or a shipped sweep's name (sweeps/pure_rl)")
+    add_out_dir(parser, None, "output folder (default out/sweeps/<name>)")
     parser.add_argument("--ray", nargs="?", const="local", default="local", metavar="ADDRESS",
                         help="Ray to run on: local (default: a private local Ray), auto, HOST:6379 or ray://HOST:10001")
-    parser.add_argument("--num-cpus", type=int, default=None,
-                        help="CPUs of the local Ray (default: this machine's); one trial per cpus_per_trial")
+    add_workers(parser, None, "CPUs of the local Ray (default: this machine's); one trial per cpus_per_trial",
+                old=("--num-cpus",))
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a train config key in every trial (after the sweep file's); repeatable")
     parser.add_argument("--seeds", type=int, nargs="+", default=None, help="replace the sweep file's seeds")
@@ -51,15 +53,21 @@ def run(args: argparse.Namespace) -> int:
     if not os.path.isfile(args.sweep):
         _error(f"no such file: {args.sweep}")
         return ExitCode.USAGE
-    if args.num_cpus is not None and not 1 <= args.num_cpus <= 4096:
-        _error(f"--num-cpus = {args.num_cpus}: must be in 1..4096")
+    if args.workers is not None and not 1 <= args.workers <= 4096:
+        _error(f"--workers = {args.workers}: must be in 1..4096")
         return ExitCode.USAGE
     try:
         sweep = load_sweep(args.sweep, args.overrides, args.seeds, args.heldout_episodes)
     except (ValueError, OSError) as exc:
         _error(one_line(exc))
         return ExitCode.USAGE
-    out = args.out or Path("out/sweeps") / sweep.name
+    out = Path(args.out_dir) if args.out_dir else Path("out/sweeps") / sweep.name
+    from mavsim.cli_args import output_dir_problem
+
+    problem = output_dir_problem(out, "--out-dir")
+    if problem:
+        _error(problem)
+        return ExitCode.USAGE
     if args.dry_run:
         print(json.dumps({"sweep": sweep.name, "out": str(out), "trials": [
             {"name": t.name, "seed": t.seed, "overrides": t.overrides} for t in sweep.trials]}, indent=1))
@@ -70,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
         _error(str(exc))
         return ExitCode.USAGE
     try:
-        doc = run_sweep(sweep, out, address=args.ray, num_cpus=args.num_cpus)
+        doc = run_sweep(sweep, out, address=args.ray, num_cpus=args.workers)
     except (OSError, ValueError, ImportError) as exc:
         _error(one_line(exc))
         return ExitCode.ERROR

@@ -40,6 +40,13 @@ def run(args: argparse.Namespace) -> int:
         v = getattr(args, flag)
         if v is not None:
             overrides.append(f"{flag}={'true' if v else 'false'}")
+    from mavsim.cli_args import output_dir_problem
+
+    problem = (f"--run-dir {args.run_dir}: no such run to resume" if args.resume and not os.path.isdir(args.run_dir)
+               else output_dir_problem(args.run_dir, "--run-dir"))
+    if problem:
+        print(f"mavland train: error: {problem}", file=sys.stderr)
+        return ExitCode.USAGE
     if args.recipe is not None or (args.resume and _is_recipe_run(args.run_dir)):
         return _run_recipe(args, overrides)
     if args.max_minutes is not None:

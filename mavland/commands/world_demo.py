@@ -27,7 +27,9 @@ MAX_FRAMES = 64  # the strip is 480 px wide per frame: 64 frames are a 30720 px 
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", type=Path, default=Path("out/world-demo"), help="output folder")
+    from mavsim.cli_args import add_out_dir
+
+    add_out_dir(p, "out/world-demo", "output folder (default out/world-demo)")
     p.add_argument("--start", type=float, nargs=3, default=(0.6, -0.4, START_ALTITUDE_M), metavar=("N", "E", "ALT"),
                    help="start north/east offset from the marker and altitude, metres")
     p.add_argument("--seed", type=int, default=0)
@@ -49,9 +51,10 @@ def _check_args(args: argparse.Namespace, ground_half_m: float) -> str | None:
         return f"--frames = {args.frames}: must be in 1..{MAX_FRAMES}"
     if args.seed < 0:
         return f"--seed = {args.seed}: must be >= 0"
-    if args.out.exists() and not args.out.is_dir():
-        return f"--out {args.out}: exists and is not a directory"
-    return None
+    from mavsim.cli_args import output_dir_problem
+
+    args.out = Path(args.out_dir)
+    return output_dir_problem(args.out, "--out-dir")
 
 
 def run(args: argparse.Namespace) -> int:

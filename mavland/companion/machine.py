@@ -307,9 +307,7 @@ class FlightMachine:
         if isinstance(exc, (PolicyCardError, ConfigError)) or (code == ExitCode.REFUSED and not self.armed_or_commanded()):
             self.event(f"REFUSED before arming: {exc}", "ERROR", name="refused")  # logged once, by the event
             return S.REFUSED, str(exc)
-        if isinstance(exc, (FlightError, VehicleError)):
-            log.error("%s", exc)
-        else:
+        if not isinstance(exc, (FlightError, VehicleError)):  # expected ones are logged once, by the event below
             log.exception("flight failed in %s: %s", st.name, exc)
         self.event(f"error in {st.name}: {type(exc).__name__}: {exc}", "ERROR", name="error")
         if code == ExitCode.LINK_LOST and (self.link_is_lost() or not self.armed_or_commanded()):

@@ -137,7 +137,7 @@ def read_recording(path: str | Path) -> Recording:
     """
     p = Path(path)
     if not p.is_file():
-        raise FileNotFoundError(f"recording {p} does not exist")
+        raise FileNotFoundError(f"recording {p} is a folder, not a recording" if p.is_dir() else f"recording {p} does not exist")
     check_recording_file(p)
     rec = Recording(p)
     footer = _has_footer(p)
