@@ -71,10 +71,13 @@ def test_exit_code_table():
     assert {c.name: int(c) for c in ExitCode} == {"OK": 0, "ERROR": 1, "USAGE": 2, "REFUSED": 3, "ABORTED": 4,
                                                    "LINK_LOST": 5, "TAKEOVER": 6, "HANGUP": 129, "INTERRUPTED": 130,
                                                    "TERMINATED": 143}
-    doc = (ROOT / "docs" / "COMPANION.md").read_text(encoding="utf-8")
+    from mavsim.errors import EXIT_CODE_MEANING
+
+    doc = (ROOT / "docs" / "CLI.md").read_text(encoding="utf-8")
     table = doc[doc.index("## Exit codes"):]
-    for c in ExitCode:
-        assert re.search(rf"^\| {int(c)} \| `{c.name}` \|", table, re.M), f"{c.name} missing from the Exit codes table"
+    assert set(EXIT_CODE_MEANING) == set(ExitCode)
+    for c in ExitCode:  # the doc's table says what the code's one home says
+        assert f"| {int(c)} | `{c.name}` | {EXIT_CODE_MEANING[c]} |" in table, f"{c.name}: docs/CLI.md differs from EXIT_CODE_MEANING"
 
 
 # `fly` returns the companion's codes (mavland.companion.app); converted there
