@@ -8,6 +8,8 @@ busy right now (a SITL of someone else's). A test that needs several SITLs calls
 
 from __future__ import annotations
 
+import os
+
 from sitl.ports import busy_ports
 
 __all__ = ["POOL", "BENCHMARK_RANGE", "next_instance"]
@@ -17,8 +19,18 @@ POOL = (*range(80, 120), *range(160, 200))  # 80 instances; N +- 40 of any of th
 _handed: list[int] = []
 
 
+def _share() -> tuple[int, ...]:
+    """This process's part of POOL: all of it, or under pytest-xdist (`-n K`) the worker's own K-th, so two
+    workers never hand out the same instance."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")  # "gw0", "gw1", ...
+    count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or 1)
+    if not worker.startswith("gw") or count <= 1:
+        return POOL
+    return POOL[int(worker[2:]) % count::count]
+
+
 def next_instance() -> int:
-    for inst in POOL:
+    for inst in _share():
         if inst in _handed:
             continue
         _handed.append(inst)

@@ -25,13 +25,13 @@ def _fly(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.parametrize("args, code, needle", [
-    (["--world", "/nonexistent/world.toml"], 3, "does not exist"),
+    (["--world", "/nonexistent/world.toml"], 2, "does not exist"),
     (["--camera", "99"], 3, "could not open"),
     (["--connect", "garbage"], 2, "--connect 'garbage'"),
     (["--connect-timeout", "-1"], 2, "connect_timeout_s"),
     (["--connect-timeout", "nan"], 2, "connect_timeout_s"),
-    (["--param", "CMP_NOPE=1"], 3, "unknown failsafe parameter"),
-    (["--fault", "lava@1:2"], 3, "KIND@START:DURATION"),
+    (["--param", "CMP_NOPE=1"], 2, "unknown failsafe parameter"),
+    (["--fault", "lava@1:2"], 2, "KIND@START:DURATION"),
 ])
 def test_bad_input_is_one_line_and_a_documented_code(tmp_path, args, code, needle):
     r = _fly("--connect", "udpin://0.0.0.0:14999", *args) if "--connect" not in args else _fly(*args)
@@ -43,7 +43,7 @@ def test_non_utf8_world_file_is_refused(tmp_path):
     bad = tmp_path / "world.toml"
     bad.write_bytes(b"\xff\xfe[marker]\nsize_m = 0.5\n")
     r = _fly("--connect", "udpin://0.0.0.0:14999", "--world", str(bad))
-    assert r.returncode == 3 and "Traceback" not in r.stderr and str(bad) in r.stderr, r.stderr[-3000:]
+    assert r.returncode == 2 and "Traceback" not in r.stderr and str(bad) in r.stderr, r.stderr[-3000:]
 
 
 def test_second_companion_on_the_same_sitl_is_refused_with_the_port_named(tmp_path):

@@ -239,16 +239,15 @@ def test_card_mismatching_camera_refused_before_arming(sitl, policy, tmp_path):
     assert "Armed" not in sitl.text()
 
 
-def test_corrupt_onnx_refused_before_arming(sitl, policy, tmp_path):
+def test_corrupt_onnx_is_bad_input_before_anything_starts(sitl, policy, tmp_path):
     card = json.loads(Path(policy).read_text())
     data = bytearray((Path(policy).parent / card["onnx"]["file"]).read_bytes())
     data[len(data) // 2: len(data) // 2 + 64] = b"\x00" * 64
     (tmp_path / card["onnx"]["file"]).write_bytes(bytes(data))
     bad = tmp_path / Path(policy).name
     bad.write_text(json.dumps(card))
-    r = fly(sitl, bad, timeout=60)
-    assert r.returncode == 3, r.stdout + r.stderr
-    assert "REFUSED before arming" in r.stderr
+    r = fly(sitl, bad, timeout=60)  # a corrupt file is bad input: found before anything starts (docs/CLI.md)
+    assert r.returncode == 2 and r.stderr.count("mavland fly: error: ") == 1, r.stdout + r.stderr
     # even with a matching checksum, a file onnxruntime cannot load is refused
     from mavland.policy_runtime import sha256_file
 
@@ -256,7 +255,7 @@ def test_corrupt_onnx_refused_before_arming(sitl, policy, tmp_path):
     card["onnx"]["sha256"] = sha256_file(tmp_path / card["onnx"]["file"])
     bad.write_text(json.dumps(card))
     r = fly(sitl, bad, timeout=60)
-    assert r.returncode == 3 and "REFUSED before arming" in r.stderr, r.stderr
+    assert r.returncode == 2 and "onnxruntime cannot load the model" in r.stderr and "mavland fly: error: " in r.stderr, r.stderr
     assert "Armed" not in sitl.text()
 
 
