@@ -207,7 +207,8 @@ class FlightMachine:
             if to not in TRANSITIONS.get(frm, frozenset()) or (to not in TERMINAL and self.entry_missing(to) is not None):
                 to = S.FAILED
         self.history.append((frm.name, to.name, why))
-        log.info("state %s -> %s: %s", frm.name, to.name, why)
+        shown = "(the reason is the ERROR line above)" if why == getattr(self, "_logged_why", None) else why
+        log.info("state %s -> %s: %s", frm.name, to.name, shown)
         self.on_state_exit(frm)
         if self.ctx.command is not None:
             self.ctx.command.cancel()
@@ -306,10 +307,12 @@ class FlightMachine:
         code = getattr(exc, "code", None)
         if isinstance(exc, (PolicyCardError, ConfigError)) or (code == ExitCode.REFUSED and not self.armed_or_commanded()):
             self.event(f"REFUSED before arming: {exc}", "ERROR", name="refused")  # logged once, by the event
+            self._logged_why = str(exc)  # the transition's log line points at it instead of repeating it
             return S.REFUSED, str(exc)
         if not isinstance(exc, (FlightError, VehicleError)):  # expected ones are logged once, by the event below
             log.exception("flight failed in %s: %s", st.name, exc)
         self.event(f"error in {st.name}: {type(exc).__name__}: {exc}", "ERROR", name="error")
+        self._logged_why = str(exc)
         if code == ExitCode.LINK_LOST and (self.link_is_lost() or not self.armed_or_commanded()):
             self.way_out.commanding = False
             return S.LINK_LOST, str(exc)
