@@ -90,11 +90,17 @@ def _touchdown(out: str) -> float:
     return float(m.group(1))
 
 
+# the flights here are about the controller, not about pacing: the SITL in lockstep with the companion, no speed
+# cap (the flight is the same at any machine load, and as fast as the companion answers)
+LOCKSTEP = ("--lockstep", "on", "--lockstep-timeout", "30")
+
+
 def test_fly_controller_lands_on_marker_via_mavlink(tmp_path):
     from sitl_harness import SitlProcess
 
     rrd = tmp_path / "pbvs.rrd"
-    with SitlProcess("--gt-rate", "50", "--start-ned", "0.5", "0.3", "0", instance=(inst := next_instance()), speed=3.0) as sitl:
+    with SitlProcess("--gt-rate", "50", "--start-ned", "0.5", "0.3", "0", *LOCKSTEP, instance=(inst := next_instance()),
+                     speed=0.0) as sitl:
         r = _fly_cli("--connect", companion_url(inst), "--controller", "aruco-pbvs",
                      "--save", str(rrd), "--result-json", str(tmp_path / "result.json"), timeout=80.0)
         sitl.stop()
@@ -143,7 +149,7 @@ def test_benchmark_via_sitl_runs_a_quantised_controller_cell(tmp_path):
     suite = load_suite("paper")
     assert sitl_unsupported(spec, suite) is None
     (i, k, seed), = suite.episode_plan(1)
-    rec = run_sitl_episode(spec, suite, i, k, seed, tmp_path, speed=3.0, instance=next_instance(), timeout_s=80.0)
+    rec = run_sitl_episode(spec, suite, i, k, seed, tmp_path, speed=0.0, instance=next_instance(), timeout_s=80.0)  # lockstep, no cap
     log = (tmp_path / f"{suite.name}_{i}.fly.log").read_text()
     assert "--controller" not in log  # the companion's output, not a usage error
     assert rec["outcome"] == "landed", log[-3000:]
@@ -155,7 +161,7 @@ def test_benchmark_via_sitl_runs_a_quantised_controller_cell(tmp_path):
 def _fly_with_sitl(instance: int, *args: str) -> tuple[subprocess.CompletedProcess, str]:
     from sitl_harness import SitlProcess
 
-    with SitlProcess("--gt-rate", "50", "--start-ned", "0.5", "0.3", "0", instance=instance, speed=3.0) as sitl:
+    with SitlProcess("--gt-rate", "50", "--start-ned", "0.5", "0.3", "0", *LOCKSTEP, instance=instance, speed=0.0) as sitl:
         r = _fly_cli("--connect", companion_url(instance), *args, timeout=80.0)
         sitl.stop()
         return r, sitl.output

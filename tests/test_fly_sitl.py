@@ -38,11 +38,15 @@ def policy(tmp_path_factory) -> Path:
 
 
 class Sitl:
-    def __init__(self, tmp: Path, extra: list[str] | None = None) -> None:
+    """A SITL at SPEED in real time, or (`lockstep`) in lockstep with the companion at no speed cap: sim time
+    advances as fast as the companion answers, for the tests whose subject is the flight, not its pacing."""
+
+    def __init__(self, tmp: Path, extra: list[str] | None = None, lockstep: bool = False) -> None:
         self.instance = next_instance()
         self.log = tmp / f"sitl{self.instance}.log"
         self.fh = open(self.log, "w")
-        cmd = [PY, "-m", "sitl", "--speed", SPEED, "--gt-rate", "50", "--instance", str(self.instance), "--gcs-port", "0",
+        pace = ["--speed", "0", "--lockstep", "on", "--lockstep-timeout", "30"] if lockstep else ["--speed", SPEED]
+        cmd = [PY, "-m", "sitl", *pace, "--gt-rate", "50", "--instance", str(self.instance), "--gcs-port", "0",
                "--start-ned", "0.5", "0.3", "0", *(extra or [])]
         self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=self.fh, stderr=subprocess.STDOUT)
         time.sleep(1.0)
@@ -74,6 +78,13 @@ def sitl(tmp_path):
     s.stop()
 
 
+@pytest.fixture
+def sitl_lockstep(tmp_path):
+    s = Sitl(tmp_path, lockstep=True)
+    yield s
+    s.stop()
+
+
 def fly(sitl: Sitl, policy: Path, *args: str, timeout: float = 90.0) -> subprocess.CompletedProcess:
     cmd = [PY, "-m", "mavland", "fly", "--connect", sitl.connect, "--policy", str(policy), *args]
     return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
@@ -85,13 +96,13 @@ def touchdown(out: str) -> float:
     return float(m.group(1))
 
 
-def test_lands_on_marker_records_and_replays(sitl, policy, tmp_path):
+def test_lands_on_marker_records_and_replays(sitl_lockstep, policy, tmp_path):
     rrd = tmp_path / "run.rrd"
-    r = fly(sitl, policy, "--save", str(rrd))
+    r = fly(sitl_lockstep, policy, "--save", str(rrd))
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     err = touchdown(r.stdout)
     assert err < 0.2
-    assert "Disarmed" in sitl.text() or "disarmed" in sitl.text().lower()
+    assert "Disarmed" in sitl_lockstep.text() or "disarmed" in sitl_lockstep.text().lower()
     # the recording verifies and holds the expected entities
     v = subprocess.run([str(Path(PY).with_name("rerun")), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=60)
     assert v.returncode == 0, v.stdout + v.stderr
@@ -134,13 +145,13 @@ def test_lands_on_marker_records_and_replays(sitl, policy, tmp_path):
     assert same >= n - 2, (acts[:n], env_acts[:n])
 
 
-def test_telemetry_inputs_from_mavsdk_land(sitl, policy, tmp_path):
+def test_telemetry_inputs_from_mavsdk_land(sitl_lockstep, policy, tmp_path):
     """`--policy-telemetry mavsdk`: the card's telemetry inputs from MAVSDK telemetry (LOCAL_POSITION_NED,
     ATTITUDE_QUATERNION), as on a real vehicle, for every decision; the flight lands on the marker."""
     from mavland.companion.recording import read_recording
 
     rrd = tmp_path / "mav.rrd"
-    r = fly(sitl, policy, "--save", str(rrd), "--result-json", str(tmp_path / "r.json"), "--policy-telemetry", "mavsdk",
+    r = fly(sitl_lockstep, policy, "--save", str(rrd), "--result-json", str(tmp_path / "r.json"), "--policy-telemetry", "mavsdk",
             "--no-images")
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert touchdown(r.stdout) < 0.2
@@ -158,9 +169,9 @@ def test_telemetry_inputs_from_mavsdk_land(sitl, policy, tmp_path):
     assert max(speeds) < 0.3 and max(speeds) > 0.0, max(speeds)
 
 
-def test_marker_occluded_reacquires_and_lands(sitl, policy, tmp_path):
+def test_marker_occluded_reacquires_and_lands(sitl_lockstep, policy, tmp_path):
     rrd = tmp_path / "occ.rrd"
-    r = fly(sitl, policy, "--save", str(rrd), "--fault", "occlude@3:1.5", "--no-images")
+    r = fly(sitl_lockstep, policy, "--save", str(rrd), "--fault", "occlude@3:1.5", "--no-images")
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert "failsafe marker_lost" in r.stderr and "failsafe marker_reacquired" in r.stderr, r.stderr[-3000:]
     assert touchdown(r.stdout) < 0.2
@@ -170,16 +181,16 @@ def test_marker_occluded_reacquires_and_lands(sitl, policy, tmp_path):
     assert any("marker_lost" in f["text"] for f in s["failsafes"])
 
 
-def test_marker_occluded_too_long_aborts_to_land(sitl, policy):
-    r = fly(sitl, policy, "--fault", "occlude@2:60", "--param", "CMP_MKR_ACQ_T=2", "--param", "CMP_MKR_ACT=land")
+def test_marker_occluded_too_long_aborts_to_land(sitl_lockstep, policy):
+    r = fly(sitl_lockstep, policy, "--fault", "occlude@2:60", "--param", "CMP_MKR_ACQ_T=2", "--param", "CMP_MKR_ACT=land")
     assert r.returncode == 4, r.stdout[-2000:] + r.stderr[-3000:]
     assert "failsafe marker_abort" in r.stderr
-    assert "AUTO.LAND" in sitl.text()
+    assert "AUTO.LAND" in sitl_lockstep.text()
     assert "aborted_land" in r.stdout
 
 
-def test_camera_stall_holds_then_recovers(sitl, policy):
-    r = fly(sitl, policy, "--fault", "stall@3:1.5", "--no-images")
+def test_camera_stall_holds_then_recovers(sitl_lockstep, policy):
+    r = fly(sitl_lockstep, policy, "--fault", "stall@3:1.5", "--no-images")
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
     assert "failsafe camera_stale" in r.stderr and "failsafe camera_recovered" in r.stderr
 
