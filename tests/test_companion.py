@@ -62,7 +62,7 @@ def test_marker_not_reacquired_aborts_with_configured_action():
 def test_a_lose_reacquire_cycle_ends_after_cmp_mkr_max_srch_searches():
     """PX4's PLD_MAX_SRCH: three searches by default; the marker lost a fourth time -> CMP_MKR_ACT at once, so a
     policy that keeps losing the marker it keeps re-acquiring (the robust card's SITL episode 12 in steady
-    1.5 m/s wind, tenth session) is landed by the autopilot instead of circling until the battery ends it."""
+    1.5 m/s wind, a case found in the hand-run chains) is landed by the autopilot instead of circling until the battery ends it."""
     cycle = [False] * 10 + [True] * 10  # 1 s out of view (0.3 s -> search), 1 s in view (0.3 s -> re-acquired)
     vis = [True] * 5 + cycle * 6
     mon = FailsafeMonitor()
