@@ -152,7 +152,7 @@ def test_recipe_killed_mid_stage_resumes_to_a_card_with_its_whole_lineage(tmp_pa
 # Cards exported before recipes existed (hand-run chains of stages; docs/TRAINING.md "Recipes" says which): each
 # must still say it has no recipe. Remaking one with its recipe takes it out of this set, and then the test below
 # holds it to its recipe.
-MADE_BEFORE_RECIPES = {"dqn_robust"}
+MADE_BEFORE_RECIPES: set[str] = set()  # every shipped card is made by its recipe now
 
 
 def test_every_shipped_card_has_a_recipe_that_remakes_its_stages():
