@@ -137,7 +137,7 @@ def test_cli_eval_errors(capsys):
     assert cli.main(["eval", "--controller", "no-such", "--no-progress"]) == 2
     assert "unknown controller" in capsys.readouterr().err
     assert cli.main(["eval", "--policy", "/nonexistent/card.json", "--episodes", "1", "--no-progress"]) == 2  # USAGE
-    assert "no such file" in capsys.readouterr().err
+    assert "card.json: policy card not found" in capsys.readouterr().err  # the same line as fly, demo and card
 
 
 def test_distance_when_passing_reads_the_first_state_below_each_height():

@@ -198,7 +198,10 @@ def test_ctrl_c_keeps_the_checkpoint_and_says_how_to_resume(tmp_path):
     cmd = [sys.executable, "-m", "mavland", "train", "--run-dir", str(run), "--seed", "2", "--no-progress"]
     for s in sets:
         cmd += ["--set", s]
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    # a terminal's foreground process: SIGINT at its default (a test run started in the background, `cmd &`,
+    # passes SIG_IGN down to its children, and Python then never raises KeyboardInterrupt)
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.time() + 120
         while time.time() < deadline and proc.poll() is None and not (run / "checkpoint.pt").exists():

@@ -69,6 +69,8 @@ class Flight(FlightMachine):
         self.decider: Decider | None = None
         self.src: FrameSource | None = None
         self.vehicle: Vehicle | None = None
+        self._connect_t0 = 0.0  # CONNECT: when the wait for a heartbeat began (wall), and its last countdown line
+        self._connect_note_s = -1.0
         self.clock = SimClock()  # sim time, lockstep grants; holds the ground truth and the telemetry
         self.schedule = FrameSchedule(self.clock, opts.frame_wait_s)  # DESCEND's and PRECLAND's decision periods
         self.flog = FlightLog(opts.save, opts.spawn_viewer, controller=opts.controller is not None)

@@ -99,6 +99,7 @@ class FlightMachine:
         self.outcome = "error"
         self.code: int = ExitCode.ERROR
         self.history: list[tuple[str, str, str]] = []  # (from, to, why)
+        self._logged_why: str | None = None  # an error's text already logged once (its transition points at it)
 
     # the flight provides these (app.Flight)
     def sim_now(self) -> float:  # pragma: no cover - overridden
@@ -207,7 +208,7 @@ class FlightMachine:
             if to not in TRANSITIONS.get(frm, frozenset()) or (to not in TERMINAL and self.entry_missing(to) is not None):
                 to = S.FAILED
         self.history.append((frm.name, to.name, why))
-        shown = "(the reason is the ERROR line above)" if why == getattr(self, "_logged_why", None) else why
+        shown = "(the reason is the ERROR line above)" if why == self._logged_why else why
         log.info("state %s -> %s: %s", frm.name, to.name, shown)
         self.on_state_exit(frm)
         if self.ctx.command is not None:
