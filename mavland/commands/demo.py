@@ -81,21 +81,11 @@ def _policy(arg: str | None) -> Path:
 
 def _input_problem(args: argparse.Namespace, policy: Path, out: Path) -> str | None:
     """What is wrong with the inputs or the output folder, or None; nothing started yet."""
-    from mavland.policy_runtime import PolicyCardError, load_policy
+    from mavland.companion.options import input_files_problem
     from mavsim.cli_args import output_dir_problem
-    from mavsim.config import load_world_config
-    from mavsim.errors import ConfigError
 
-    try:
-        load_policy(policy)
-    except PolicyCardError as exc:
-        return str(exc)
-    try:
-        load_world_config(args.world)
-    except ConfigError as exc:
-        return f"--world: {exc}"
-    flag = "--out" if args.out_file else "--out-dir"
-    return output_dir_problem(out.parent, flag)
+    problem = input_files_problem(str(policy), args.world)
+    return problem or output_dir_problem(out.parent, "--out" if args.out_file else "--out-dir")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -68,10 +68,8 @@ def _input_problem(args: argparse.Namespace) -> str | None:
     """What is wrong with the command line, its input files or its output paths, or None (nothing flown yet)."""
     from mavland.companion.failsafes import FailsafeParams
     from mavland.companion.frame_sources import parse_faults
-    from mavland.policy_runtime import PolicyCardError, load_policy
+    from mavland.companion.options import input_files_problem
     from mavsim.cli_args import output_file_problem
-    from mavsim.config import load_world_config
-    from mavsim.errors import ConfigError
 
     try:
         FailsafeParams.parse_overrides(args.param)
@@ -91,15 +89,9 @@ def _input_problem(args: argparse.Namespace) -> str | None:
         return "--offline replays a video through a policy; a controller needs the vehicle's pose"
     if args.offline and args.camera == "sim":
         return "--offline needs a recorded video as --camera"
-    if args.policy is not None:
-        try:
-            load_policy(args.policy)
-        except PolicyCardError as exc:
-            return str(exc)
-    try:
-        load_world_config(args.world)
-    except ConfigError as exc:
-        return f"--world: {exc}"
+    problem = input_files_problem(args.policy, args.world)
+    if problem:
+        return problem
     for flag, path in (("--save", args.save), ("--result-json", args.result_json)):
         problem = output_file_problem(path, flag)
         if problem:

@@ -69,3 +69,22 @@ class FlyOptions:
             raise ValueError(f"stabilise_s = {self.stabilise_s!r}: must be >= 0")
         if isinstance(self.threads, bool) or not isinstance(self.threads, int) or not 1 <= self.threads <= 64:
             raise ValueError(f"threads = {self.threads!r}: must be an integer in 1..64")
+
+
+def input_files_problem(policy: str | None, world: str | None) -> str | None:
+    """What is wrong with a flight's input files, or None: the card (loaded, and its network run once) and the
+    world file (`fly` and `demo` check both before anything starts: a bad file is bad input, exit 2)."""
+    from mavland.policy_runtime import PolicyCardError, load_policy
+    from mavsim.config import load_world_config
+    from mavsim.errors import ConfigError
+
+    if policy is not None:
+        try:
+            load_policy(policy)
+        except PolicyCardError as exc:
+            return str(exc)
+    try:
+        load_world_config(world)
+    except ConfigError as exc:
+        return f"--world: {exc}"
+    return None
