@@ -59,6 +59,7 @@ CASES: list[tuple[str, ExitCode, str]] = [
     ("replay missing.rrd", U, "missing.rrd does not exist"),
     ("replay a_folder", U, "a_folder is a folder, not a recording"),
     ("replay empty.rrd", U, "empty.rrd is empty, not a rerun recording"),
+    (f"replay --plot {NOWHERE}/flight.png empty.rrd", U, f"folder {NOWHERE} does not exist"),
     ("export --checkpoint missing.pt --output card.json", U, "missing.pt not found"),
     (f"fly --policy ddqn_landing --save {NOWHERE}/run.rrd", U, f"--save {NOWHERE}/run.rrd: folder {NOWHERE} does not exist"),
     (f"fly --policy ddqn_landing --result-json {NOWHERE}/r.json", U, f"folder {NOWHERE} does not exist"),

@@ -121,6 +121,14 @@ def test_lands_on_marker_records_and_replays(sitl_lockstep, policy, tmp_path):
     rs = subprocess.run([PY, "-m", "mavland", "replay", "--summary", str(rrd)], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert rs.returncode == 0, rs.stderr
     assert touchdown(rs.stdout) == err
+    # the touchdown's north / east offset from the marker is the touchdown error's, and `replay --plot` draws the flight
+    off = rec.summary["touchdown_offset_ne_m"]
+    assert rec.summary["marker_ne_m"] == [0.0, 0.0] and abs(float(np.hypot(*off)) - err) < 0.001, (off, err)
+    png = tmp_path / "flight.png"
+    rp = subprocess.run([PY, "-m", "mavland", "replay", "--plot", str(png), str(rrd)], cwd=ROOT, capture_output=True,
+                        text=True, timeout=60)
+    assert rp.returncode == 0 and png.stat().st_size > 20_000 and "positions" in rp.stdout, rp.stderr
+    assert len(rec.scalars["/vehicle/north_m"]) == len(rec.scalars["/vehicle/east_m"]) > 100
     s = summarize(rec)
     assert abs(s["touchdown_error_from_trajectory_m"] - err) < 0.006
     assert sum(s["action_histogram"]) > 100

@@ -29,6 +29,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("recording", help="the .rrd written by `mavland fly --save`")
     p.add_argument("--summary", action="store_true", help="print duration, touchdown error, failsafes, action histogram (no viewer)")
     p.add_argument("--json", action="store_true", help="with --summary: print JSON")
+    p.add_argument("--plot", metavar="FILE.png", help="draw the flight to a PNG (top view over the marker with the "
+                   "touchdown, altitude, setpoints, distance to the marker) instead of opening the viewer")
 
 
 def rerun_binary() -> str | None:
@@ -95,8 +97,24 @@ def run(args: argparse.Namespace) -> int:
         return _error(f"{path} is a folder, not a recording (.rrd)", ExitCode.USAGE)
     if not path.is_file():
         return _error(f"{path} does not exist", ExitCode.USAGE)
+    if args.plot:
+        from mavsim.cli_args import output_file_problem
+
+        problem = output_file_problem(args.plot, "--plot")
+        if problem:
+            return _error(problem, ExitCode.USAGE)
     try:
         check_recording_file(path)
+        if args.plot:
+            from mavland.companion.flight_plot import plot_flight
+
+            try:
+                drawn = plot_flight(read_recording(path), args.plot)
+            except ValueError as exc:
+                return _error(str(exc), ExitCode.USAGE)
+            print(f"plot: {drawn['png']} ({drawn['points']} positions)")
+            if not args.summary:
+                return ExitCode.OK
         if not args.summary:
             return _view(path)
         s = summarize(read_recording(path))

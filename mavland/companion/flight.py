@@ -78,6 +78,7 @@ class Flight(FlightMachine):
         self.marker_ne = (0.0, 0.0)
         self.touched_down = False  # seen landed and disarmed on the ground
         self.touchdown_error_m: float | None = None
+        self.touchdown_offset_ne_m: tuple[float, float] | None = None  # north, east of the marker at touchdown
         self.handover_error_m: float | None = None  # horizontal distance to the marker at the landing hand-over
         self.handover_t_s: float | None = None
         # where the training env's cube rule (mavland.task.left_cube) would have ended this flight as an
@@ -148,11 +149,16 @@ class Flight(FlightMachine):
         heard = self.gt.heard_wall_s if self.lockstep else None
         return heard is not None and asyncio.get_running_loop().time() - heard > SITL_SILENT_S
 
-    def horizontal_error_m(self) -> float | None:
+    def horizontal_offset_ne_m(self) -> tuple[float, float] | None:
+        """Where the vehicle is, north and east of the marker's centre (the ground truth), or None without it."""
         if self.gt is None or self.gt.latest is None:
             return None
         p = self.gt.latest.pos_ned_m
-        return float(math.hypot(p[0] - self.marker_ne[0], p[1] - self.marker_ne[1]))
+        return float(p[0] - self.marker_ne[0]), float(p[1] - self.marker_ne[1])
+
+    def horizontal_error_m(self) -> float | None:
+        off = self.horizontal_offset_ne_m()
+        return None if off is None else float(math.hypot(*off))
 
     def safe_why(self) -> str:
         if self.stops:

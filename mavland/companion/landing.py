@@ -72,6 +72,7 @@ async def watch_landing(f: FlightView, what: str) -> bool:
     f.log_status()
     if f.tel.landed == "ON_GROUND" or f.altitude_now_m() < GROUND_ALTITUDE_M:
         f.touched_down = True
+        f.touchdown_offset_ne_m = f.horizontal_offset_ne_m()
         f.touchdown_error_m = f.horizontal_error_m()
     f.event("disarmed", name="disarmed")
     return True

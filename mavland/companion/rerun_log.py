@@ -143,6 +143,8 @@ class FlightLog:
             pts = self.traj[::stride] + ([self.traj[-1]] if (len(self.traj) - 1) % stride else [])
             self.rec.log("world/trajectory", rr.LineStrips3D([pts], colors=[[255, 120, 0]], radii=[0.01]))
         self.rec.log("vehicle/altitude_m", rr.Scalars(-p[2]))
+        self.rec.log("vehicle/north_m", rr.Scalars(p[0]))  # the top view of `mavland replay --plot`
+        self.rec.log("vehicle/east_m", rr.Scalars(p[1]))
         if marker_ne is not None:
             self.rec.log("vehicle/horizontal_error_m", rr.Scalars(float(np.hypot(p[0] - marker_ne[0], p[1] - marker_ne[1]))))
         self._maybe_flush()  # poses also arrive during take-off and the landing hand-over, without decisions

@@ -36,6 +36,10 @@ def flight_summary(f: FlightView) -> dict:
         "state": f.state.name,
         "touched_down": f.touched_down,
         "touchdown_error_m": None if td is None else round(td, 4),
+        # north, east of the marker's centre at touchdown (m; the landing plots' scatter), and the marker itself
+        "touchdown_offset_ne_m": (None if td is None or f.touchdown_offset_ne_m is None
+                                  else [round(v, 4) for v in f.touchdown_offset_ne_m]),
+        "marker_ne_m": [float(v) for v in f.marker_ne],
         "handover_error_m": None if f.handover_error_m is None else round(f.handover_error_m, 6),
         "handover_t_s": f.handover_t_s,
         "env_cube_exit": f.env_cube_exit,
