@@ -128,6 +128,8 @@ class Vehicle:
         self.action = self.offboard = self.telemetry = self.param = None
         self._tasks: list[asyncio.Task] = []
         self._velocity_body = None
+        self._connect_task: asyncio.Task | None = None  # connect(), while it runs
+        self._opening: asyncio.Future | None = None  # MAVSDK's add_any_connection, while it runs
 
     @property
     def connected(self) -> bool:
@@ -144,9 +146,13 @@ class Vehicle:
         from mavsdk.plugins.offboard import VelocityBodyYawspeed
 
         _route_mavsdk_log()
+        self._connect_task = asyncio.current_task()  # close() lets it unwind before MAVSDK is destroyed
         self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
         try:
-            await self._mavsdk.add_any_connection(self.url)
+            # shielded: a cancel (Ctrl-C while connecting) must not leave MAVSDK's own call running while close()
+            # destroys MAVSDK under it (a use after free: the process died with SIGSEGV)
+            self._opening = asyncio.ensure_future(self._mavsdk.add_any_connection(self.url))
+            await asyncio.shield(self._opening)
         except Exception as exc:  # noqa: BLE001 - MAVSDK reports a bad URL / busy port with its own types
             hint = " (is the port in use by another companion?)" if self.url.startswith("udp") else ""
             raise VehicleError(f"cannot open {self.url}: {exc}{hint}",
@@ -277,6 +283,11 @@ class Vehicle:
             except Exception as exc:  # noqa: BLE001 - a subscription that died with the link must not stop the shutdown
                 log.debug("telemetry task: %s", exc)
         self._tasks = []
+        # a connect cancelled by a stop must finish unwinding (MAVSDK's own calls included) before MAVSDK goes
+        me = asyncio.current_task()
+        pending = [t for t in (self._opening, self._connect_task) if t is not None and t is not me and not t.done()]
+        if pending:
+            await asyncio.wait(pending, timeout=5.0)
         if self._mavsdk is not None:
             m, self._mavsdk = self._mavsdk, None
             try:
