@@ -87,6 +87,9 @@ class LandStage(enum.IntEnum):
     LANDED = 3
 
 
+_NO_SETPOINT = (math.nan,) * 8  # FlightController.last_setpoint_ned while disarmed or idle
+
+
 class FlightController:
     """Owns the cascade and flies one primitive at a time; call `update` at the controller rate."""
 
@@ -113,6 +116,9 @@ class FlightController:
         self._landed_for_s = 0.0
         self._flew = airborne
         self.last_command = RateCommand(0.0, 0.0, 0.0, 0.0)
+        # what the cascade was asked for at the last update, NED (PX4's trajectory_setpoint): position n, e, d,
+        # velocity n, e, d, yaw (rad), yaw rate (rad/s); NaN where that part is not controlled (a flight log's record)
+        self.last_setpoint_ned = _NO_SETPOINT
         self.events: list[str] = []
 
     # ------------------------------------------------------------- primitives
@@ -195,11 +201,14 @@ class FlightController:
         att = (roll, pitch, yaw)
         cas = self.cascade
         p = self.primitive
+        nan = math.nan
         if not self.armed:
             cmd = RateCommand(0.0, 0.0, 0.0, 0.0)
+            self.last_setpoint_ned = _NO_SETPOINT
         elif p is Primitive.IDLE:
             cmd = RateCommand(0.05, 0.0, 0.0, 0.0)  # motors spin at idle, like PX4 armed on the ground
             cas.reset(yaw)
+            self.last_setpoint_ned = _NO_SETPOINT
         elif p is Primitive.VELOCITY:
             sp = self.setpoint
             if sp.frame is Frame.BODY:
@@ -207,14 +216,16 @@ class FlightController:
                 vsn, vse = c * sp.vx_mps - s * sp.vy_mps, s * sp.vx_mps + c * sp.vy_mps
             else:
                 vsn, vse = sp.vx_mps, sp.vy_mps
-            cmd = cas.update(vel, att, (vsn, vse, sp.vz_mps), sp.yaw_rate_radps,
-                             sp.yaw_rad if sp.frame is Frame.NED else None)
+            yaw_sp = sp.yaw_rad if sp.frame is Frame.NED else None
+            cmd = cas.update(vel, att, (vsn, vse, sp.vz_mps), sp.yaw_rate_radps, yaw_sp)
+            self.last_setpoint_ned = (nan, nan, nan, vsn, vse, sp.vz_mps, nan if yaw_sp is None else yaw_sp, sp.yaw_rate_radps)
         elif p is Primitive.TAKEOFF:
             target = self.takeoff_target_down_m
             vz_ff = -self.land_cfg.takeoff_speed_mps if d > target + 0.1 else 0.0
             vsp = cas.position_to_velocity((n, e, d), (self.hold_ned[0], self.hold_ned[1], target))
             vsp = (vsp[0], vsp[1], max(vsp[2], -self.land_cfg.takeoff_speed_mps) if vz_ff else vsp[2])
             cmd = cas.update(vel, att, vsp, yaw_sp_rad=self.hold_yaw)
+            self.last_setpoint_ned = (self.hold_ned[0], self.hold_ned[1], target, *vsp, self.hold_yaw, nan)
             if abs(d - target) < 0.1 and abs(vd) < 0.3:
                 self.hold_ned = (self.hold_ned[0], self.hold_ned[1], target)
                 self.primitive = Primitive.HOLD
@@ -222,9 +233,12 @@ class FlightController:
         elif p is Primitive.HOLD:
             vsp = cas.position_to_velocity((n, e, d), self.hold_ned)
             cmd = cas.update(vel, att, vsp, yaw_sp_rad=self.hold_yaw)
+            self.last_setpoint_ned = (*self.hold_ned, *vsp, self.hold_yaw, nan)
         else:  # LAND: hold x-y, descend at the land speed
             vsp = cas.position_to_velocity((n, e, d), (self.hold_ned[0], self.hold_ned[1], d))
             cmd = cas.update(vel, att, (vsp[0], vsp[1], self.land_cfg.land_speed_mps), yaw_sp_rad=self.hold_yaw)
+            self.last_setpoint_ned = (self.hold_ned[0], self.hold_ned[1], nan, vsp[0], vsp[1], self.land_cfg.land_speed_mps,
+                                      self.hold_yaw, nan)
             if self.land_stage >= LandStage.GROUND_CONTACT:
                 # PX4 lowers thrust once ground contact is detected so the vehicle settles.
                 cmd = RateCommand(min(cmd.throttle_norm, 0.3 * self.cfg.hover_throttle), 0.0, 0.0, 0.0)

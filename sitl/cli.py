@@ -24,6 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace, prog: str = PROG) -> int:
     """Build the config from `args` and run the emulator; errors are one `<prog>: error: ...` line on stderr."""
+    from mavsim.cli_args import output_file_problem
     from mavsim.errors import ConfigError
     from sitl.config import config_from_args
     from sitl.mavlink_server import run_sitl
@@ -33,6 +34,11 @@ def run(args: argparse.Namespace, prog: str = PROG) -> int:
     except ConfigError as exc:
         print(f"{prog}: error: bad configuration: {exc}", file=sys.stderr, flush=True)
         return ExitCode.USAGE
+    for flag, path in (("--ulog", cfg.ulog_file), ("--result-json", cfg.summary_file)):
+        problem = output_file_problem(path, flag)
+        if problem:
+            print(f"{prog}: error: {problem}", file=sys.stderr, flush=True)
+            return ExitCode.USAGE
     return run_sitl(cfg, prog=prog)
 
 

@@ -97,6 +97,7 @@ class SitlConfig:
     status_interval_s: float = 10.0  # wall seconds between real-time-factor log lines
     ready_file: str | None = None  # once every link is bound, write the readiness JSON (sitl.process.READY_SCHEMA) here
     summary_file: str | None = None  # on exit, write the run's summary JSON (the SITL_SUMMARY line's record) here
+    ulog_file: str | None = None  # on exit, write the flight log as a ULog (sitl.ulog) here
 
     def __post_init__(self) -> None:
         if not isinstance(self.speed, (int, float)) or not math.isfinite(self.speed) or self.speed < 0:
@@ -186,6 +187,8 @@ def add_sitl_arguments(p) -> None:
     g.add_argument("--result-json", metavar="FILE", help="on exit, write the run's summary (sim time, message and "
                    "lockstep counters; the SITL_SUMMARY line) here as JSON, atomically")
     deprecated(g, "--summary-json", "--result-json", "result_json", metavar="FILE")
+    g.add_argument("--ulog", metavar="FILE", help="on exit, write the flight log here as a ULog (PX4's format: Flight "
+                   "Review, PlotJuggler; the topics are in docs/LOGS.md), atomically")
     g.add_argument("--start-ned", type=float, nargs=3, metavar=("N", "E", "D"), help="start position, m (default: on the ground at home)")
     g.add_argument("--start-yaw-deg", type=float, help="start heading, deg")
     add_lockstep(g, None,
@@ -246,6 +249,7 @@ def config_from_args(args) -> SitlConfig:
                       ("remote_host", "remote_host"), ("api_port", "api_port"), ("api_local_port", "api_local_port"),
                       ("gcs_port", "gcs_port"), ("gcs_local_port", "gcs_local_port"), ("gt_port", "gt_port"),
                       ("gt_local_port", "gt_local_port"), ("gt_rate_hz", "gt_rate"), ("ready_file", "ready_file"), ("summary_file", "result_json"),
+                      ("ulog_file", "ulog"),
                       ("lockstep", "lockstep"), ("lockstep_timeout_s", "lockstep_timeout")):
         if g(attr) is not None:
             kw[key] = g(attr)

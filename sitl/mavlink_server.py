@@ -31,7 +31,7 @@ from sitl import px4_modes
 from sitl.config import SitlConfig
 from sitl.fingerprint import FINGERPRINT_PARAM
 from sitl.mavlink_link import LinkAddress, PortInUseError, UdpLink
-from sitl.mavlink_params import ParamStore, decode_value, default_params
+from sitl.mavlink_params import MAV_PARAM_TYPE_INT32, ParamStore, decode_value, default_params
 from sitl.mavlink_wire import IDS
 from sitl.process import READY_SCHEMA, write_ready_file
 
@@ -82,7 +82,14 @@ class SitlServer:
         self.t_s = 0.0  # boot clock, sim seconds (monotonic, independent of world resets)
         self.params = ParamStore(default_params(wc, cfg.speed, cfg.battery.cells, self.sysid))
         self.ap = apm.Autopilot(self.world, self.params, self._statustext, self._state_changed, wc.home.alt_m)
-        self.params.on_change = self.ap.apply_param
+        self.params.on_change = self._param_changed
+        self.ulog = None  # sitl.ulog.SitlUlog when the config asks for a ULog
+        if cfg.ulog_file:
+            from sitl.ulog import SitlUlog
+
+            ulog_params = {d.name: (int(self.params[d.name]) if d.ptype == MAV_PARAM_TYPE_INT32 else float(self.params[d.name]))
+                           for d in self.params.defs}
+            self.ulog = SitlUlog(cfg.ulog_file, self.sysid, ulog_params)
         self.battery = tm.Battery(cfg.battery, wc.controller.hover_throttle)
         self.tel = tm.Telemetry(self.world, self.ap, self.battery, wc.home, uid=0x4D41564C0000 + self.sysid)
         self.stats = ServerStats()
@@ -104,9 +111,19 @@ class SitlServer:
         self.gate = ls.LockstepGate(cfg.lockstep_timeout_s) if cfg.lockstep else None
         self._socks = [link.sock for link in self.links.values()]
         self.tel.update(0.0, px4_modes.custom_mode(self.ap.mode))
+        if self.ulog is not None:
+            self.ulog.sample(self)  # the state at boot (t = 0), before a client's first command
 
     # ------------------------------------------------------------ callbacks
+    def _param_changed(self, name: str, value: float) -> None:
+        self.ap.apply_param(name, value)
+        if self.ulog is not None:
+            d = self.params.defs[self.params.index[name]]
+            self.ulog.param_changed(self.t_s, name, int(value) if d.ptype == MAV_PARAM_TYPE_INT32 else float(value))
+
     def _statustext(self, severity: int, text: str) -> None:
+        if self.ulog is not None:
+            self.ulog.statustext(self.t_s, severity, text)
         data = text.encode("ascii", "replace")[:50]
         for link in self.links.values():
             link.send(tm.STATUSTEXT, severity, data, 0, 0)
@@ -274,6 +291,8 @@ class SitlServer:
                         self.stats.handler_errors += 1
                         log.exception("error building message %d", mid)
                 self.stats.telemetry_sent += len(due)
+        if self.ulog is not None:
+            self.ulog.sample(self)
 
     def stop(self) -> None:
         self._stop = True
@@ -464,6 +483,7 @@ def run_sitl(cfg: SitlConfig, prog: str = "python -m sitl") -> int:
         summary = server.run()
     finally:
         server.close()
+        ulog_problem = _write_ulog(server, prog)
         for sig, h in prev.items():
             signal.signal(sig, h)
     if server.diverged:
@@ -477,4 +497,18 @@ def run_sitl(cfg: SitlConfig, prog: str = "python -m sitl") -> int:
     if server.diverged:
         print(f"{prog}: error: {server.diverged}", file=sys.stderr, flush=True)
         return ExitCode.ERROR
-    return ExitCode.OK
+    return ExitCode.ERROR if ulog_problem else ExitCode.OK
+
+
+def _write_ulog(server: SitlServer, prog: str) -> str | None:
+    """Write the ULog the config asked for; the one-line reason it could not be written, or None."""
+    if server.ulog is None:
+        return None
+    try:
+        server.ulog.write()
+    except Exception as exc:  # noqa: BLE001 - a full disk / removed folder: the summary still goes out, exit 1
+        problem = f"cannot write the ULog to {server.ulog.path}: {exc}"
+        print(f"{prog}: error: {problem}", file=sys.stderr, flush=True)
+        return problem
+    log.info("ULog written: %s (%s)", server.ulog.path, ", ".join(f"{k} {v}" for k, v in server.ulog.buf.counts.items() if v))
+    return None

@@ -34,3 +34,12 @@ def custom_mode(mode: tuple[int, int]) -> int:
 def mode_from_custom(value: int) -> tuple[int, int]:
     main, sub = (value >> 16) & 0xFF, (value >> 24) & 0xFF
     return (main, sub if main == AUTO else 0)
+
+# --- PX4's uORB vehicle_status (what a ULog carries; Flight Review colours the flight modes by nav_state)
+NAV_STATE = {
+    (MANUAL, 0): 0, (ALTCTL, 0): 1, (POSCTL, 0): 2, (AUTO, SUB_MISSION): 3, (AUTO, SUB_LOITER): 4, (AUTO, SUB_RTL): 5,
+    (ACRO, 0): 10, (OFFBOARD, 0): 14, (STABILIZED, 0): 15, (AUTO, SUB_TAKEOFF): 17, (AUTO, SUB_LAND): 18,
+    (AUTO, SUB_PRECLAND): 20,
+}
+ARMING_STATE_DISARMED, ARMING_STATE_ARMED = 1, 2
+VEHICLE_TYPE_ROTARY_WING = 1

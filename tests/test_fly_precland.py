@@ -8,6 +8,7 @@ the registry's refusal of the in-process form.
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -46,11 +47,14 @@ def test_precland_is_mavlink_only(tmp_path):
 
 
 def test_fly_precland_lands_within_10_cm_and_replays(tmp_path):
+    """... and both flight logs show it: the companion's LANDING_TARGETs in its .tlog, the autopilot's
+    target estimate (PX4's landing_target_pose) on the marker in the SITL's ULog."""
     rrd, result = tmp_path / "precland.rrd", tmp_path / "result.json"
+    tlog, ulg = tmp_path / "precland.tlog", tmp_path / "precland.ulg"
     inst = next_instance()
-    with SitlProcess("--world", str(WORLD), instance=inst, speed=3.0) as sitl:
+    with SitlProcess("--world", str(WORLD), "--ulog", str(ulg), instance=inst, speed=3.0) as sitl:
         r = subprocess.run([PY, "-m", "mavland", "fly", "--connect", companion_url(inst), "--controller", "precland",
-                            "--world", str(WORLD), "--save", str(rrd), "--result-json", str(result)],
+                            "--world", str(WORLD), "--save", str(rrd), "--result-json", str(result), "--tlog", str(tlog)],
                            cwd=ROOT, capture_output=True, text=True, timeout=120)
         log = sitl.read_output()
     out = r.stdout + r.stderr
@@ -76,6 +80,18 @@ def test_fly_precland_lands_within_10_cm_and_replays(tmp_path):
     assert rec.complete and "/world/autopilot_target" in rec.entities and "/world/target_estimate" in rec.entities
     ap_err = rec.scalars["/autopilot/target_error_m"]
     assert len(ap_err) > 20 and ap_err[-1][1] < 0.05, ap_err[-5:]
+    from flight_log_checks import tlog_counts, tlog_messages, ulog
+
+    from sitl.ports import sysid_for_instance
+
+    sent = tlog_counts(tlog_messages(tlog))
+    ap = tlog_counts(tlog_messages(tlog), sysid_for_instance(inst))
+    assert sent["LANDING_TARGET"] - ap["LANDING_TARGET"] == st["landing_targets_sent"], (sent, st)
+    target = ulog(ulg).get_dataset("landing_target_pose").data
+    marker = res["marker_ne_m"]
+    assert len(target["timestamp"]) > 20 and target["abs_pos_valid"].all()
+    assert math.hypot(target["x_abs"][-1] - marker[0], target["y_abs"][-1] - marker[1]) < 0.05
+    assert abs(target["x_rel"][-1]) < 0.2 and abs(target["y_rel"][-1]) < 0.2  # the vehicle came down over it
 
 
 def test_ctrl_c_in_precland_lands_normally(tmp_path):

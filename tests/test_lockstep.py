@@ -32,7 +32,7 @@ from sitl_instances import next_instance  # tests/sitl_instances.py: no two test
 
 from mavsim.flight_controller import VelocitySetpoint
 from sitl import lockstep as ls
-from sitl.ports import companion_url, px4_ports
+from sitl.ports import companion_url, px4_ports, sysid_for_instance
 
 ROOT = Path(__file__).resolve().parents[1]
 CARD = ROOT / "policies" / "ddqn_landing.json"
@@ -348,17 +348,48 @@ def test_benchmark_deadline_lands_the_vehicle_and_writes_the_result(tmp_path):
     assert took < 4.0 + 40.0, took
 
 
-def test_demo_is_the_same_flight_every_run(tmp_path):
+def test_demo_is_the_same_flight_every_run_and_writes_the_flight_logs(tmp_path):
     """`mavland demo` runs in lockstep by default: two runs land with the same touchdown error (in real
-    time it varied by centimetres from run to run)."""
-    tds = []
-    for k in range(2):
+    time it varied by centimetres from run to run), the second through the tlog relay (its default), so the
+    relay changes nothing of the flight. Its .tlog (pymavlink) and .ulg (pyulog, as Flight Review reads it)
+    hold what their users plot."""
+    from flight_log_checks import tlog_counts, tlog_messages, ulog, ulog_topics
+
+    from sitl.ulog import TOPICS
+
+    tds, results = [], []
+    for k, logs in enumerate(("off", "on")):
         out = tmp_path / f"d{k}" / "run.rrd"
-        r = subprocess.run([sys.executable, "-m", "mavland", "demo", "--instance", str(next_instance()), "--speed", "0",
-                            "--out-dir", str(out.parent)], cwd=ROOT, capture_output=True, text=True, timeout=240)
+        inst = next_instance()
+        r = subprocess.run([sys.executable, "-m", "mavland", "demo", "--instance", str(inst), "--speed", "0",
+                            "--out-dir", str(out.parent), "--flight-logs", logs], cwd=ROOT, capture_output=True, text=True,
+                           timeout=240)
         assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
         assert "lockstep" in r.stdout, r.stdout
         res = json.loads(out.with_suffix(".result.json").read_text())
         assert res["outcome"] == "landed" and res["lockstep"] is not None, res
         tds.append(res["touchdown_error_m"])
+        results.append((out, inst, res))
+        assert out.with_suffix(".tlog").exists() == out.with_suffix(".ulg").exists() == (logs == "on")
     assert tds[0] == tds[1] and tds[0] < 0.2, tds
+    out, inst, res = results[1]
+    msgs = tlog_messages(out.with_suffix(".tlog"))
+    autopilot = sysid_for_instance(inst)
+    from_ap = tlog_counts(msgs, autopilot)
+    assert from_ap["HEARTBEAT"] > 5 and from_ap["LOCAL_POSITION_NED"] > 100 and from_ap["COMMAND_ACK"] >= 3, from_ap
+    setpoints = [m for m in msgs if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and m.get_srcSystem() != autopilot]
+    assert len(setpoints) >= res["decisions"] > 100, (len(setpoints), res["decisions"])  # one (or a resend) per decision
+    assert all(abs(m.vz - 0.1) < 1e-6 for m in setpoints[2:20])  # the paper's fixed descent, body frame
+    log = ulog(out.with_suffix(".ulg"))
+    topics = ulog_topics(log)
+    assert set(topics) == set(TOPICS) - {"landing_target_pose"}, topics  # the demo does not fly precision landing
+    nav = list(log.get_dataset("vehicle_status").data["nav_state"])
+    assert 14 in nav and 18 in nav and nav.index(14) < nav.index(18), nav  # OFFBOARD, then AUTO.LAND
+    landed = log.get_dataset("vehicle_land_detected").data["landed"]
+    assert landed[0] and landed[-1] and not all(landed)  # on the ground at boot, flew, on the ground
+    arming = list(log.get_dataset("vehicle_status").data["arming_state"])
+    assert arming[0] == 1 and 2 in arming and arming[-1] == 1, arming  # disarmed, armed, disarmed
+    pos = log.get_dataset("vehicle_local_position").data
+    marker = res["marker_ne_m"]
+    assert math.hypot(pos["x"][-1] - marker[0], pos["y"][-1] - marker[1]) == pytest.approx(res["touchdown_error_m"], abs=0.02)
+    assert any("land" in m.message.lower() for m in log.logged_messages), [m.message for m in log.logged_messages]

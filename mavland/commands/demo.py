@@ -25,7 +25,7 @@ DEMO_WORLD = Path(__file__).resolve().parents[1] / "companion" / "demo_world.tom
 
 
 DEFAULT_OUT_DIR = "out/demo"
-RECORDING = "run.rrd"  # in --out-dir, beside run.result.json and run.sitl.log
+RECORDING = "run.rrd"  # in --out-dir, beside run.result.json, run.sitl.log, run.tlog and run.ulg
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -35,8 +35,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_world(p, str(DEMO_WORLD), "world + SITL TOML shared by the SITL and the sim camera")
     add_speed(p, 3.0, "SITL speed cap in lockstep, or its pace with --lockstep off (sim seconds per wall second, default 3)")
     p.add_argument("--instance", type=int, default=0, help="SITL instance (ports +N)")
-    add_out_dir(p, DEFAULT_OUT_DIR, f"folder for the recording ({RECORDING}), the flight result and the SITL's log "
-                f"(default {DEFAULT_OUT_DIR})", old=())
+    add_out_dir(p, DEFAULT_OUT_DIR, f"folder for the recording ({RECORDING}), the flight result, the SITL's log and "
+                f"the flight logs (default {DEFAULT_OUT_DIR})", old=())
+    p.add_argument("--flight-logs", choices=("on", "off"), default="on",
+                   help="on (default): also write run.tlog (the companion's MAVLink traffic, `mavland fly --tlog`) and "
+                        "run.ulg (the SITL's ULog, `mavland sitl --ulog`) for QGroundControl, Flight Review, PlotJuggler")
     deprecated(p, "--out", "--out-dir", "out_file", metavar="FILE.rrd")
     add_lockstep(p, "on", help="on (default): the SITL in lockstep with the companion (--speed is a cap, 0 = none): the "
                  "same flight and touchdown on every run and any machine load (docs/SITL.md, 'Lockstep'); off: the SITL "
@@ -107,12 +110,15 @@ def run(args: argparse.Namespace) -> int:
     sitl_log = out.with_suffix(".sitl.log")
     result_path = out.with_suffix(".result.json")
     result_path.unlink(missing_ok=True)
+    logs = args.flight_logs == "on"
+    tlog, ulog = out.with_suffix(".tlog"), out.with_suffix(".ulg")
     got: list[int] = []
     with open(sitl_log, "w") as fh, _forward_signals(got) as forward:
         try:  # both children in sessions of their own: the terminal's Ctrl-C reaches only this process,
             # which forwards it once to the companion and stops the SITL only after the companion is done
             sitl, _ = start_sitl(["--world", args.world, "--speed", str(args.speed), "--instance", str(n),
-                                  *(["--lockstep", "on", "--lockstep-timeout", "30"] if lockstep else [])],
+                                  *(["--lockstep", "on", "--lockstep-timeout", "30"] if lockstep else []),
+                                  *(["--ulog", str(ulog)] if logs else [])],
                                  fh, new_session=True)
         except SitlStartError as exc:
             print(f"mavland demo: error: the SITL did not start: {exc.reason} (its log: {sitl_log})", file=sys.stderr)
@@ -125,7 +131,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"ground station: connect QGroundControl or MAVProxy to udp port {px4_ports(n).gcs_remote} "
                   f"(mavproxy.py --master=udpin:127.0.0.1:{px4_ports(n).gcs_remote})", flush=True)
             fly = subprocess.Popen([sys.executable, "-m", "mavland", "fly", "--connect", companion_url(n), "--policy", str(policy),
-                                    "--world", args.world, "--save", str(out), "--result-json", str(result_path)],
+                                    "--world", args.world, "--save", str(out), "--result-json", str(result_path),
+                                    *(["--tlog", str(tlog)] if logs else [])],
                                    start_new_session=True, preexec_fn=die_with_parent)
             forward.append(fly)
             for sig in got:  # arrived between the SITL and the companion starting
@@ -147,4 +154,9 @@ def run(args: argparse.Namespace) -> int:
           + f" (flight result: {result_path})")
     if rc == 0:
         print(f"open the replay: mavland replay {out}   (text summary: mavland replay --summary {out})")
+    if logs:
+        kept = [str(p) for p in (tlog, ulog) if p.exists()]
+        if kept:
+            print(f"flight logs: {', '.join(kept)} (QGroundControl / MAVExplorer open the .tlog; Flight Review / "
+                  "PlotJuggler the .ulg)")
     return rc

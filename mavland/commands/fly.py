@@ -35,6 +35,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--save", metavar="RUN.rrd", help="write the rerun recording here")
     g.add_argument("--spawn-viewer", action="store_true", help="stream to a freshly spawned rerun viewer")
+    p.add_argument("--tlog", metavar="FILE.tlog",
+                   help="write the MAVLink traffic with the autopilot (both ways) here as a telemetry log "
+                        "(QGroundControl, MAVExplorer, mavlogdump.py); udpin://, udpout:// and serial:// links")
     p.add_argument("--gt-port", type=int, help="ground-truth UDP port (default 19410 + instance from --connect)")
     p.add_argument("--final", choices=("land", "descend"), default="land",
                    help="below the policy's terminal altitude: hand over to AUTO.LAND (default) or keep descending in offboard")
@@ -89,10 +92,18 @@ def _input_problem(args: argparse.Namespace) -> str | None:
         return "--offline replays a video through a policy; a controller needs the vehicle's pose"
     if args.offline and args.camera == "sim":
         return "--offline needs a recorded video as --camera"
+    if args.tlog is not None:
+        from mavland.companion.tlog import tlog_url_problem
+
+        if args.offline:
+            return "--tlog records the link to a vehicle; --offline has none"
+        problem = tlog_url_problem(args.connect)
+        if problem:
+            return problem
     problem = input_files_problem(args.policy, args.world)
     if problem:
         return problem
-    for flag, path in (("--save", args.save), ("--result-json", args.result_json)):
+    for flag, path in (("--save", args.save), ("--result-json", args.result_json), ("--tlog", args.tlog)):
         problem = output_file_problem(path, flag)
         if problem:
             return problem
@@ -121,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
                           gt_port=args.gt_port, failsafe=params, faults=faults, final=args.final,
                           on_interrupt=args.on_interrupt, max_flight_s=args.max_flight, offline=args.offline,
                           log_images=not args.no_images, connect_timeout_s=args.connect_timeout,
-                          result_json=args.result_json, lockstep=args.lockstep, policy_telemetry=args.policy_telemetry)
+                          result_json=args.result_json, tlog=args.tlog, lockstep=args.lockstep, policy_telemetry=args.policy_telemetry)
     except ValueError as exc:
         print(f"mavland fly: error: {exc}", file=sys.stderr)
         return ExitCode.USAGE

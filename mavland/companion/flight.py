@@ -259,7 +259,7 @@ class Flight(FlightMachine):
 
     async def run_state_connect(self) -> tuple[FlightState, str] | None:
         if self.ctx.first:
-            self.vehicle = Vehicle(self.o.connect)
+            self.vehicle = Vehicle(self.o.connect, tlog=self.o.tlog)
             self.clock.tel = self.vehicle.tel
             if self.lockstep:
                 self.tel.clock = self.sim_now

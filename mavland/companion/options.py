@@ -41,6 +41,7 @@ class FlyOptions:
     frame_wait_s: float = 0.3  # wall seconds to wait for a frame / ground-truth sample
     threads: int = 1
     result_json: str | None = None  # write the flight result (`Flight.summary`) here as JSON
+    tlog: str | None = None  # write the link's MAVLink traffic here (mavland.companion.tlog)
     log_images: bool = True
     offline: bool = False  # no vehicle: a recorded video drives the pipeline
     # lockstep with the SITL (sitl.lockstep; sim camera only): "auto" joins when the SITL announces

@@ -119,8 +119,10 @@ def _route_mavsdk_log() -> None:
 class Vehicle:
     """One autopilot over MAVSDK. Every call is bounded by a timeout (wall seconds)."""
 
-    def __init__(self, url: str, command_timeout_s: float = 5.0) -> None:
+    def __init__(self, url: str, command_timeout_s: float = 5.0, tlog: str | None = None) -> None:
         self.url = url
+        self.tlog = tlog  # write the link's MAVLink traffic here (mavland.companion.tlog)
+        self._relay = None
         self.command_timeout_s = float(command_timeout_s)
         self.tel = Telemetry()
         self._mavsdk = None
@@ -148,10 +150,20 @@ class Vehicle:
         _route_mavsdk_log()
         self._connect_task = asyncio.current_task()  # close() lets it unwind before MAVSDK is destroyed
         self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
+        mavsdk_url = self.url
+        if self.tlog is not None:
+            from mavland.companion.tlog import TlogRelay
+
+            relay = TlogRelay(self.url, self.tlog)
+            try:
+                mavsdk_url = relay.open()
+            except (OSError, ValueError) as exc:
+                raise VehicleError(f"--tlog: cannot relay {self.url} to {self.tlog}: {exc}", ExitCode.USAGE) from None
+            self._relay = relay
         try:
             # shielded: a cancel (Ctrl-C while connecting) must not leave MAVSDK's own call running while close()
             # destroys MAVSDK under it (a use after free: the process died with SIGSEGV)
-            self._opening = asyncio.ensure_future(self._mavsdk.add_any_connection(self.url))
+            self._opening = asyncio.ensure_future(self._mavsdk.add_any_connection(mavsdk_url))
             await asyncio.shield(self._opening)
         except Exception as exc:  # noqa: BLE001 - MAVSDK reports a bad URL / busy port with its own types
             hint = " (is the port in use by another companion?)" if self.url.startswith("udp") else ""
@@ -294,3 +306,6 @@ class Vehicle:
                 await asyncio.wait_for(asyncio.get_running_loop().run_in_executor(None, m.destroy), 5.0)
             except Exception as exc:  # noqa: BLE001 - destroying MAVSDK on a dead link must not stop the shutdown
                 log.debug("mavsdk destroy: %s", exc)
+        if self._relay is not None:  # after MAVSDK: its last messages (a disarm, a mode change) are logged too
+            relay, self._relay = self._relay, None
+            await asyncio.get_running_loop().run_in_executor(None, relay.close)
