@@ -378,7 +378,7 @@ def _fly_here(opts: Any, log_path: Path, timeout_s: float) -> str | None:
 
 def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index: int, seed: int, work_dir: Path,
                      speed: float | None = None, instance: int | None = None, timeout_s: float = 240.0,
-                     lockstep: bool = True) -> dict[str, Any]:
+                     lockstep: bool = True, flight_logs: bool = False) -> dict[str, Any]:
     """One suite episode through the MAVLink SITL (`python -m sitl`, its own process) and the companion
     (`mavland.companion.app.fly`, run in this process so a worker imports it once for all its episodes),
     over MAVLink on UDP like any `mavland fly`.
@@ -426,7 +426,8 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
             world.write_text(episode_world_toml(spec, env, seed, inst, lockstep), encoding="utf-8")
             try:
                 sitl, _ = start_sitl(["--world", str(world), "--speed", repr(float(speed)), "--gcs-port", "0",
-                                      "--result-json", str(sitl_summary)], fh)
+                                      "--result-json", str(sitl_summary),
+                                      *(["--ulog", str(stem.with_suffix(".ulg"))] if flight_logs else [])], fh)
                 break
             except SitlStartError:
                 if instance is not None or attempt == _START_TRIES - 1 or not busy_ports(inst):
@@ -437,7 +438,8 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
                               controller=spec.ref if spec.kind is SourceKind.CONTROLLER else None,
                               takeoff_alt_m=float(env.config.start_altitude_m) if spec.kind is SourceKind.CONTROLLER else None,
                               connect=companion_url(inst), world=str(world), log_images=False,
-                              result_json=str(result_path), lockstep="on" if lockstep else "off")
+                              result_json=str(result_path), lockstep="on" if lockstep else "off",
+                              tlog=str(stem.with_suffix(".tlog")) if flight_logs else None)
             harness_note = _fly_here(opts, stem.with_suffix(".fly.log"), timeout_s)
         finally:
             stop_process(sitl)
@@ -483,22 +485,23 @@ class _SitlWorker:
     fresh SITL process on free ports."""
 
     def __init__(self, specs: Sequence[ControllerSpec], suites: Sequence[Suite], work_dir: Path, speed: float | None,
-                 lockstep: bool, timeout_s: float) -> None:
+                 lockstep: bool, timeout_s: float, flight_logs: bool = False) -> None:
         import mavland.companion.app  # noqa: F401 - the companion's imports once per worker, not once per episode
 
         self.specs, self.suites = list(specs), list(suites)
         self.work_dir, self.speed, self.lockstep, self.timeout_s = Path(work_dir), speed, lockstep, timeout_s
+        self.flight_logs = flight_logs
 
     def __call__(self, job: tuple[int, int, int, int, int]) -> dict[str, Any]:
         ci, si, ki, index, seed = job
         spec = self.specs[ci]
         return run_sitl_episode(spec, self.suites[si], index, ki, seed, self.work_dir / spec.label, speed=self.speed,
-                                lockstep=self.lockstep, timeout_s=self.timeout_s)
+                                lockstep=self.lockstep, timeout_s=self.timeout_s, flight_logs=self.flight_logs)
 
 
 def run_cells_sitl(specs: Sequence[ControllerSpec], suites: Sequence[Suite], episodes: int | None, work_dir: Path,
                    progress: Callable[[int, int], None] | None = None, speed: float | None = None,
-                   lockstep: bool = True, workers: int = 1, timeout_s: float = 240.0
+                   lockstep: bool = True, workers: int = 1, timeout_s: float = 240.0, flight_logs: bool = False
                    ) -> dict[tuple[int, int], list[dict[str, Any]]]:
     """Every episode of every cell through SITL + companion, `workers` SITL + companion pairs at once;
     records keyed and ordered as `run_cells` (episode i is the same episode for every worker count)."""
@@ -507,24 +510,28 @@ def run_cells_sitl(specs: Sequence[ControllerSpec], suites: Sequence[Suite], epi
             why = sitl_unsupported(spec, s)
             if why:
                 raise ValueError(f"--via sitl: {why}")
-    make_worker = functools.partial(_SitlWorker, list(specs), list(suites), Path(work_dir), speed, lockstep, timeout_s)
+    make_worker = functools.partial(_SitlWorker, list(specs), list(suites), Path(work_dir), speed, lockstep, timeout_s,
+                                    flight_logs)
     return _run_cell_jobs(make_worker, specs, suites, episodes, workers, progress)
 
 
 def run_benchmark(specs: Sequence[ControllerSpec], suites: Sequence[str | Suite], out_dir: str | Path,
                   episodes: int | None = None, workers: int = 1, via: str = "inprocess",
                   progress: Callable[[int, int], None] | None = None, sitl_speed: float | None = None,
-                  sitl_lockstep: bool = True, ray: str | None = None) -> dict[str, Any]:
+                  sitl_lockstep: bool = True, ray: str | None = None, flight_logs: bool = False) -> dict[str, Any]:
     """Run the cells, write one JSON per cell, then the summary, table and charts of out_dir.
 
     `via="sitl"`: every episode through the MAVLink SITL and the companion (`run_sitl_episode`),
     `workers` pairs at once, in lockstep unless `sitl_lockstep=False` (then paced at `sitl_speed`,
     default 3x real time); cells are written as `<label>@sitl__<suite>.json` so they sit beside the
-    in-process cells of the same controller."""
+    in-process cells of the same controller. `flight_logs`: each SITL episode also leaves its .tlog and .ulg
+    beside its other files under `out_dir/sitl/<label>/`."""
     if via not in ("inprocess", "sitl"):
         raise ValueError(f"via={via!r}: use 'inprocess' or 'sitl'")
     if ray is not None and via != "inprocess":
         raise ValueError("ray: only in-process episodes run on Ray (not --via sitl)")
+    if flight_logs and via != "sitl":
+        raise ValueError("flight logs (.tlog, .ulg) come from SITL flights: add --via sitl")
     if episodes is not None and episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     labels = [s.label for s in specs]
@@ -535,7 +542,8 @@ def run_benchmark(specs: Sequence[ControllerSpec], suites: Sequence[str | Suite]
     (out / "cells").mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     if via == "sitl":
-        res = run_cells_sitl(specs, suite_objs, episodes, out / "sitl", progress, sitl_speed, sitl_lockstep, workers)
+        res = run_cells_sitl(specs, suite_objs, episodes, out / "sitl", progress, sitl_speed, sitl_lockstep, workers,
+                             flight_logs=flight_logs)
         specs = [ControllerSpec(f"{s.label}@sitl", s.kind, s.ref) for s in specs]
     else:
         res = run_cells(specs, suite_objs, episodes, workers, progress, ray=ray)

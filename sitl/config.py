@@ -188,7 +188,7 @@ def add_sitl_arguments(p) -> None:
                    "lockstep counters; the SITL_SUMMARY line) here as JSON, atomically")
     deprecated(g, "--summary-json", "--result-json", "result_json", metavar="FILE")
     g.add_argument("--ulog", metavar="FILE", help="on exit, write the flight log here as a ULog (PX4's format: Flight "
-                   "Review, PlotJuggler; the topics are in docs/LOGS.md), atomically")
+                   "Review, PlotJuggler; the topics are in docs/FLIGHT_LOGS.md), atomically")
     g.add_argument("--start-ned", type=float, nargs=3, metavar=("N", "E", "D"), help="start position, m (default: on the ground at home)")
     g.add_argument("--start-yaw-deg", type=float, help="start heading, deg")
     add_lockstep(g, None,

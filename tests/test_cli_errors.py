@@ -54,6 +54,7 @@ CASES: list[tuple[str, ExitCode, str]] = [
     ("eval --policy ddqn_landing --preset nope", U, "invalid choice: 'nope'"),
     ("eval --policy ddqn_landing --episodes 0", U, "--episodes = 0"),
     ("benchmark --suites nope", U, "unknown suite 'nope'"),
+    ("benchmark --suites paper --flight-logs on", U, "--flight-logs on: the .tlog and .ulg come from SITL flights"),
     ("sweep missing.toml", U, "no such file: missing.toml"),
     ("sweep sweeps/pure_rl --workers 0", U, "--workers = 0"),
     ("replay missing.rrd", U, "missing.rrd does not exist"),

@@ -141,7 +141,8 @@ def test_fly_controller_lands_on_marker_via_mavlink(tmp_path):
 
 
 def test_benchmark_via_sitl_runs_a_quantised_controller_cell(tmp_path):
-    """`mavland benchmark --via sitl` builds `mavland fly --controller ...` for controller specs."""
+    """`mavland benchmark --via sitl` builds `mavland fly --controller ...` for controller specs; with flight logs
+    asked for, the episode leaves its .tlog and .ulg beside its other files."""
     from mavland.benchmark import parse_controller, run_sitl_episode, sitl_unsupported
     from mavland.suites import load_suite
 
@@ -149,8 +150,13 @@ def test_benchmark_via_sitl_runs_a_quantised_controller_cell(tmp_path):
     suite = load_suite("paper")
     assert sitl_unsupported(spec, suite) is None
     (i, k, seed), = suite.episode_plan(1)
-    rec = run_sitl_episode(spec, suite, i, k, seed, tmp_path, speed=0.0, instance=next_instance(), timeout_s=80.0)  # lockstep, no cap
+    rec = run_sitl_episode(spec, suite, i, k, seed, tmp_path, speed=0.0, instance=next_instance(), timeout_s=80.0,
+                           flight_logs=True)  # lockstep, no cap
     log = (tmp_path / f"{suite.name}_{i}.fly.log").read_text()
+    from flight_log_checks import tlog_counts, tlog_messages, ulog, ulog_topics
+
+    assert tlog_counts(tlog_messages(tmp_path / f"{suite.name}_{i}.tlog"))["SET_POSITION_TARGET_LOCAL_NED"] >= rec["steps"]
+    assert ulog_topics(ulog(tmp_path / f"{suite.name}_{i}.ulg"))["vehicle_local_position"] > 100
     assert "--controller" not in log  # the companion's output, not a usage error
     assert rec["outcome"] == "landed", log[-3000:]
     print(f"aruco-pbvs-quantised via benchmark --via sitl: touchdown error {rec['touchdown_error_m']:.3f} m")

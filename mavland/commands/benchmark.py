@@ -52,6 +52,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_lockstep(parser, "on", help="--via sitl: on (default): the SITL in lockstep with the companion, the result does not "
                  "depend on the machine's load; off: the SITL runs at --speed in wall time and the result depends on how "
                  "fast the machine keeps up (what a real vehicle's timing looks like)", old_off=("--sitl-realtime",))
+    parser.add_argument("--flight-logs", choices=("on", "off"), default="off",
+                        help="--via sitl: on = keep each episode's .tlog (the companion's MAVLink) and .ulg (the SITL's "
+                             "ULog) under OUT/sitl/<controller>/ (about 0.7 MB per episode); default off")
     parser.add_argument("--report-only", action="store_true", help="only re-render the summary/table/PNGs from OUT/cells")
     parser.add_argument("--no-progress", action="store_true")
 
@@ -103,6 +106,9 @@ def run(args: argparse.Namespace) -> int:
     if args.ray is not None and args.via != "inprocess":
         _error("--ray runs in-process episodes only; --via sitl runs on this machine (--workers SITL + companion pairs)")
         return ExitCode.USAGE
+    if args.flight_logs == "on" and args.via != "sitl":
+        _error("--flight-logs on: the .tlog and .ulg come from SITL flights; add --via sitl")
+        return ExitCode.USAGE
     try:
         args.workers = resolve_workers(args.workers, args.ray)
     except ValueError as exc:
@@ -145,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         summary = run_benchmark(specs, suites, out, episodes=args.episodes, workers=args.workers,
                                 via=args.via, progress=progress, sitl_speed=args.speed,
-                                sitl_lockstep=not realtime, ray=args.ray)
+                                sitl_lockstep=not realtime, ray=args.ray, flight_logs=args.flight_logs == "on")
     except (OSError, ValueError, KeyError, ImportError, SitlStartError) as exc:
         _error(one_line(exc))
         return ExitCode.ERROR
