@@ -466,6 +466,7 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
         "outcome": Outcome.LANDED if landed else f"sitl_{outcome_raw}",
         "steps": steps, "time_s": steps / float(env.config.world.control_rate_hz), "return": None,
         "touchdown_error_m": err, "final_distance_m": err, "final_altitude_m": None,
+        "touchdown_offset_ne_m": result.get("touchdown_offset_ne_m") if landed else None,
         "start": {"offset_ne_m": [float(v) for v in info["start_offset_ne_m"]], "yaw_rad": float(info["start_yaw_rad"])},
         "wall_s": time.perf_counter() - t0,
         "controller_stats": stats,
@@ -685,7 +686,25 @@ def plot_charts(summary: dict[str, Any], out_dir: str | Path) -> list[Path]:
     ax.axhline(100 * SUCCESS_RADIUS_M, color="k", ls="--", lw=0.8, label="success radius")
     p2 = _finish_chart(plt, fig, ax, suites, "touchdown error, cm (landed episodes)", "Touchdown error by suite",
                        "upper left", out / "touchdown_error.png")
-    return [p1, p2]
+    p3 = _scatter_chart(out, ctrls, suites, by)
+    return [p1, p2] + ([p3] if p3 else [])
+
+
+def _scatter_chart(out: Path, ctrls: list[str], suites: list[str], by: dict) -> Path | None:
+    """touchdown_scatter.png: one panel per controller x suite whose episodes carry touchdown offsets (cells from
+    before they were recorded are left out); None when no cell has any."""
+    from mavland.landing_plots import panel_for, plot_touchdown_scatter
+
+    panels = []
+    for ctl in ctrls:
+        for s in suites:
+            c = by.get((ctl, s))
+            recs = _episodes(out / c["file"]) if c else []
+            if any("touchdown_offset_ne_m" in r for r in recs):
+                panels.append(panel_for(f"{ctl} · {s}", recs))
+    if not panels:
+        return None
+    return plot_touchdown_scatter(panels, out / "touchdown_scatter.png", columns=min(len(suites), 4) if len(suites) > 1 else 3)
 
 
 def _finish_chart(plt, fig, ax, suites: list[str], ylabel: str, title: str, legend_loc: str, path: Path) -> Path:
@@ -708,11 +727,16 @@ def _suite_order(name: str) -> tuple[int, str]:
     return (_ORDER.index(name) if name in _ORDER else len(_ORDER), name)
 
 
-def _touchdown_errors(path: Path) -> list[float]:
+def _episodes(path: Path) -> list[dict[str, Any]]:
+    """A cell's episode records ([] when the cell cannot be read)."""
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return []
-    return [r["touchdown_error_m"] for r in doc.get("episodes_detail", [])
+    return list(doc.get("episodes_detail", []))
+
+
+def _touchdown_errors(path: Path) -> list[float]:
+    return [r["touchdown_error_m"] for r in _episodes(path)
             if r.get("outcome") == "landed" and r.get("touchdown_error_m") is not None
             and math.isfinite(r["touchdown_error_m"])]

@@ -232,6 +232,8 @@ def run_episode(env: LandingEnv, policy: Any, seed: int, index: int = 0,
         "time_s": steps / float(env.config.world.control_rate_hz),
         "return": float(total),
         "touchdown_error_m": None if err is None else float(err),
+        # north, east of the CG from the marker centre at touchdown (mavland.landing_plots); None: no touchdown
+        "touchdown_offset_ne_m": None if err is None else [float(v) for v in info["offset_ne_m"]],
         "final_distance_m": float(info["distance_m"]),
         "final_altitude_m": float(info["altitude_m"]),
         "start": start,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 
@@ -24,10 +25,10 @@ def tiny_run(tmp_path_factory):
 
 def test_outputs_exist(tiny_run):
     out, summary = tiny_run
-    for name in ("summary.json", "results.md", "success_by_suite.png", "touchdown_error.png"):
+    for name in ("summary.json", "results.md", "success_by_suite.png", "touchdown_error.png", "touchdown_scatter.png"):
         p = out / name
         assert p.is_file() and p.stat().st_size > 0, name
-    for name in ("success_by_suite.png", "touchdown_error.png"):
+    for name in ("success_by_suite.png", "touchdown_error.png", "touchdown_scatter.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     cells = sorted(p.name for p in (out / "cells").glob("*.json"))
     assert cells == sorted(cell_filename("aruco-pbvs-quantised", s) for s in ("paper", "latency"))
@@ -40,6 +41,8 @@ def test_cell_json_is_the_metrics_of_its_episodes(tiny_run):
     eps = doc["episodes_detail"]
     assert [e["index"] for e in eps] == [0, 1]
     assert [e["condition"] for e in eps] == ["delay-1", "delay-2"]  # round-robin over the conditions
+    for e in eps:  # where it touched down: the offset whose length is the touchdown error
+        assert e["outcome"] == "landed" and math.hypot(*e["touchdown_offset_ne_m"]) == pytest.approx(e["touchdown_error_m"])
     ref = summarize_episodes(eps)
     for k, v in ref.items():
         assert doc["summary"][k] == v, k

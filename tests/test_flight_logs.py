@@ -9,14 +9,13 @@ from __future__ import annotations
 
 import math
 import socket
-import struct
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
-from flight_log_checks import tlog_counts, tlog_messages, ulog, ulog_topics
+from flight_log_checks import tlog_messages, ulog, ulog_topics
 from sitl_instances import next_instance
 
 from mavland.companion.tlog import TlogRelay, tlog_url_problem

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from mavsim.errors import ExitCode, one_line
 
@@ -31,6 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--image-effects", action="store_true", help="randomized preset with sensor noise/exposure/blur")
     parser.add_argument("--episodes-detail", action="store_true", help="include per-episode records in the JSON")
     parser.add_argument("--output", metavar="FILE", help="also write the JSON here")
+    parser.add_argument("--plot", metavar="FILE.png", help="draw the touchdowns over the marker here, with the CEP50 and "
+                        "CEP95 circles (mavland.landing_plots)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
 
 
@@ -64,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     if args.checkpoint and not os.path.exists(args.checkpoint):  # a card is checked by its loader below
         _error(f"no such file: {args.checkpoint}")
         return ExitCode.USAGE
-    problem = output_file_problem(args.output, "--output")  # found now, not after the run
+    problem = output_file_problem(args.output, "--output") or output_file_problem(args.plot, "--plot")  # now, not after
     if problem:
         _error(problem)
         return ExitCode.USAGE
@@ -97,7 +100,8 @@ def run(args: argparse.Namespace) -> int:
         cfg = LandingEnvConfig.paper()
     try:
         result = evaluate(source, cfg, episodes=args.episodes, seed=args.seed, workers=args.workers,
-                          progress=not args.no_progress, keep_episodes=args.episodes_detail, ray=args.ray)
+                          progress=not args.no_progress, keep_episodes=args.episodes_detail or bool(args.plot),
+                          ray=args.ray)
     except ImportError as exc:
         _error(f"cannot load the policy runtime ({exc}); "
                "policy cards need mavland.policy_runtime, checkpoints need torch + mavland.agent")
@@ -106,6 +110,15 @@ def run(args: argparse.Namespace) -> int:
         _error(one_line(exc))
         return ExitCode.ERROR
     result["preset_options"] = {"wind": bool(args.wind), "image_effects": bool(args.image_effects)}
+    if args.plot:
+        from mavland.landing_plots import panel_for, plot_touchdown_scatter
+
+        who = Path(args.policy or args.checkpoint or "").stem or args.controller
+        plot_touchdown_scatter([panel_for(f"{who} · {args.preset}, seed {args.seed}", result["episodes_detail"])],
+                               args.plot, columns=1)
+        print(f"mavland eval: touchdowns drawn: {args.plot}", file=sys.stderr)
+        if not args.episodes_detail:
+            del result["episodes_detail"]
     text = json.dumps(result, indent=2)
     print(text)
     if args.output:
