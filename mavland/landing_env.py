@@ -183,6 +183,10 @@ class LandingEnvConfig:
     wind_speed_range_mps: tuple[float, float] = (0.0, 0.0)  # steady wind, uniform; direction uniform
     wind_gust_std_mps: float = 0.0
     image_effects: ImageEffectsConfig | None = None
+    # the camera the frames come from when it is not the policy's own (None): any size, FOV and OpenCV distortion
+    # (mavsim.lens); each frame is undistorted, cropped to the policy's FOV and resized, as the companion does
+    # with a calibrated camera. The episode's rules (marker in view) stay the policy camera's.
+    sensor_camera: CameraConfig | None = None
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
@@ -243,6 +247,15 @@ class LandingEnvConfig:
         _num("wind_gust_std_mps", self.wind_gust_std_mps, lo=0.0, hi=MAX_GUST_STD_MPS)
         if self.image_effects is not None and not isinstance(self.image_effects, ImageEffectsConfig):
             raise ConfigError("landing_env.image_effects: must be a mavsim.image_effects.ImageEffectsConfig or None")
+        if self.sensor_camera is not None:
+            if not isinstance(self.sensor_camera, CameraConfig):
+                raise ConfigError("landing_env.sensor_camera: must be a mavsim.camera.CameraConfig or None")
+            from mavsim.lens import Undistorter
+
+            fov = Undistorter.for_camera(self.sensor_camera).hfov_deg
+            if fov + 1e-6 < self.camera.effective_hfov_deg:
+                raise ConfigError(f"landing_env.sensor_camera: undistorted it spans {fov:.1f} deg, narrower than the "
+                                  f"policy camera's {self.camera.effective_hfov_deg:.1f} deg")
 
     # ---------------------------------------------------------------- presets
     @classmethod
@@ -383,7 +396,15 @@ class LandingEnv(gym.Env):
         self._setpoints = tuple(VelocitySetpoint(vx, vy, cfg.descent_mps, Frame.BODY) for vx, vy in self._table)
         self._camera = cfg.camera
         self._renderer = CameraRenderer(self._camera, Scene.cached(cfg.world.marker, cfg.world.ground), channels=3)
-        self._stacker = FrameStacker(self.spec_obs)
+        self._sensor = self._undistort = None
+        if cfg.sensor_camera is not None:  # another camera than the policy's: rendered, then the companion's frame path
+            from mavsim.lens import Undistorter, make_renderer
+
+            sensor = dataclasses.replace(cfg.sensor_camera, mount_offset_body_m=self._camera.mount_offset_body_m,
+                                         mount_rpy_deg=self._camera.mount_rpy_deg)
+            self._sensor = make_renderer(sensor, self._renderer.scene, channels=3)
+            self._undistort = Undistorter.for_camera(sensor)
+        self._stacker = FrameStacker(self.spec_obs, src_hfov_deg=None if self._undistort is None else self._undistort.hfov_deg)
         m = cfg.world.marker
         self._marker_ne = (float(m.centre_ne_m[0]), float(m.centre_ne_m[1]))
         psi = math.radians(m.yaw_deg)
@@ -537,9 +558,11 @@ class LandingEnv(gym.Env):
 
     def _observe(self) -> Any:
         s = self._state
-        frame = self._renderer.render_rgb(s.pos_ned_m, s.quat_wxyz)  # type: ignore[union-attr]
+        frame = (self._sensor or self._renderer).render_rgb(s.pos_ned_m, s.quat_wxyz)  # type: ignore[union-attr]
         if self._effects is not None:
             frame = self._effects.apply(frame)
+        if self._undistort is not None:
+            frame = self._undistort(frame)
         self._frame = frame
         if self.config.telemetry:  # what the autopilot reports, here from the true state (a perfect EKF)
             return self._stacker.push_state(frame, s.vel_ned_mps, quat_yaw(s.quat_wxyz), s.pos_ned_m)  # type: ignore[union-attr]

@@ -120,6 +120,9 @@ class CameraConfig:
     cy: float | None = None
     mount_offset_body_m: tuple[float, float, float] = (0.0, 0.0, 0.05)
     mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # OpenCV's lens distortion, its order: (k1, k2, p1, p2[, k3[, k4, k5, k6]]); () = an ideal pinhole.
+    # A camera with distortion is rendered by mavsim.lens.LensRenderer (mavsim.lens.make_renderer picks it).
+    distortion: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         _pos_int("camera.width_px", self.width_px)
@@ -158,6 +161,12 @@ class CameraConfig:
                 f"{MAX_MOUNT_TILT_DEG:g}] deg (the camera looks down), yaw in [-180, 180] deg"
             )
         object.__setattr__(self, "mount_rpy_deg", rpy)
+        dist = tuple(self.distortion) if isinstance(self.distortion, (list, tuple)) else self.distortion
+        if not isinstance(dist, tuple) or len(dist) not in (0, 4, 5, 8):
+            raise ConfigError(f"camera.distortion: got {self.distortion!r}; give OpenCV's 4, 5 or 8 coefficients "
+                              "(k1, k2, p1, p2[, k3[, k4, k5, k6]]) or none")
+        dist = tuple(_finite(f"camera.distortion[{i}]", v) for i, v in enumerate(dist))
+        object.__setattr__(self, "distortion", dist if any(dist) else ())
 
     @property
     def intrinsics(self) -> tuple[float, float, float, float]:
@@ -174,9 +183,15 @@ class CameraConfig:
         return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
     @property
+    def has_distortion(self) -> bool:
+        return bool(self.distortion)
+
+    @property
     def dist_coeffs(self) -> np.ndarray:
-        """The simulated lens is distortion-free (5 zeros, OpenCV layout)."""
-        return np.zeros(5)
+        """OpenCV's distortion vector (at least 5 entries; zeros for an ideal pinhole)."""
+        d = np.zeros(max(5, len(self.distortion)))
+        d[: len(self.distortion)] = self.distortion
+        return d
 
     @property
     def effective_hfov_deg(self) -> float:

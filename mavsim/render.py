@@ -196,6 +196,9 @@ class CameraRenderer:
                  mipmaps: bool = True, use_baked: bool = True) -> None:
         if channels not in (1, 3):
             raise ValueError(f"channels must be 1 or 3, got {channels!r}")
+        if camera.has_distortion:
+            raise ValueError("CameraRenderer renders an ideal pinhole camera; one with distortion needs "
+                             "mavsim.lens.LensRenderer (mavsim.lens.make_renderer picks the right one)")
         self.camera = camera
         self.scene = scene
         self.channels = channels

@@ -53,6 +53,7 @@ CASES: list[tuple[str, ExitCode, str]] = [
     ("train --resume --run-dir no_such_run", U, "no such run to resume"),
     ("eval --policy ddqn_landing --preset nope", U, "invalid choice: 'nope'"),
     ("eval --policy ddqn_landing --episodes 0", U, "--episodes = 0"),
+    ("eval --policy ddqn_landing --calibration missing.yaml", U, "calibration file missing.yaml does not exist"),
     ("benchmark --suites nope", U, "unknown suite 'nope'"),
     ("benchmark --suites paper --flight-logs on", U, "--flight-logs on: the .tlog and .ulg come from SITL flights"),
     ("sweep missing.toml", U, "no such file: missing.toml"),

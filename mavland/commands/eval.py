@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -32,6 +33,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--image-effects", action="store_true", help="randomized preset with sensor noise/exposure/blur")
     parser.add_argument("--episodes-detail", action="store_true", help="include per-episode records in the JSON")
     parser.add_argument("--output", metavar="FILE", help="also write the JSON here")
+    parser.add_argument("--calibration", metavar="FILE.yaml",
+                        help="fly through this camera instead of the policy's own: an OpenCV calibration (camera_matrix, "
+                             "distortion_coefficients, image_width, image_height); each frame is rendered through it, "
+                             "undistorted, cropped to the policy's FOV and resized, as `mavland fly --calibration` does "
+                             "(docs/CAMERAS.md)")
     parser.add_argument("--plot", metavar="FILE.png", help="draw the touchdowns over the marker here, with the CEP50 and "
                         "CEP95 circles (mavland.landing_plots)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
@@ -98,6 +104,15 @@ def run(args: argparse.Namespace) -> int:
             _error("--wind/--image-effects apply to the randomized preset only")
             return ExitCode.USAGE
         cfg = LandingEnvConfig.paper()
+    if args.calibration:
+        from mavsim.errors import ConfigError
+        from mavsim.lens import camera_from_calibration
+
+        try:
+            cfg = cfg.replace(sensor_camera=camera_from_calibration(args.calibration, like=cfg.world.camera))
+        except (ValueError, ConfigError) as exc:
+            _error(f"--calibration: {one_line(exc)}")
+            return ExitCode.USAGE
     try:
         result = evaluate(source, cfg, episodes=args.episodes, seed=args.seed, workers=args.workers,
                           progress=not args.no_progress, keep_episodes=args.episodes_detail or bool(args.plot),
@@ -110,6 +125,8 @@ def run(args: argparse.Namespace) -> int:
         _error(one_line(exc))
         return ExitCode.ERROR
     result["preset_options"] = {"wind": bool(args.wind), "image_effects": bool(args.image_effects)}
+    if args.calibration:
+        result["sensor_camera"] = {"calibration": args.calibration, **dataclasses.asdict(cfg.sensor_camera)}
     if args.plot:
         from mavland.landing_plots import panel_for, plot_touchdown_scatter
 

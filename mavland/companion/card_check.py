@@ -64,6 +64,9 @@ def validate_card(pol: OnnxPolicy, *, source_hfov_deg: float | None, sim_camera=
     elif source_hfov_deg + 0.05 < spec.hfov_deg:
         problems.append(f"camera FOV: source {source_hfov_deg:.2f} deg is narrower than the policy's {spec.hfov_deg:.2f} deg")
     if sim_camera is not None:
+        if getattr(sim_camera, "has_distortion", False):
+            problems.append("camera: the world's [camera] has distortion; `--camera sim` renders the policy's own "
+                            "pinhole camera (a calibrated camera is flown in-process: `mavland eval --calibration`)")
         if source_hfov_deg is not None and abs(source_hfov_deg - spec.hfov_deg) > 0.05:
             problems.append(f"camera FOV: sim camera {source_hfov_deg:.2f} deg != policy's {spec.hfov_deg:.2f} deg")
         mount = pol.camera.get("mount_rpy_deg")

@@ -35,7 +35,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from mavsim.geometry import pinhole_fov_deg
+from mavsim.lens import Undistorter, load_calibration
 
 __all__ = ["Frame", "FrameSource", "SimCamera", "OpenCVSource", "Fault", "parse_faults", "load_calibration", "open_frame_source"]
 
@@ -107,14 +107,15 @@ class SimCamera(FrameSource):
 
     def __init__(self, world, ground_truth, faults: list[Fault] | None = None, marker_lost_rule: str = "center",
                  camera=None, gray: bool = False, effects=None) -> None:
-        from mavsim.render import CameraRenderer, Scene
+        from mavsim.lens import make_renderer
+        from mavsim.render import Scene
 
         self.world = world
         self.gt = ground_truth
         cam = world.camera if camera is None else camera
         self.camera = cam
         self.gray = bool(gray)
-        self.renderer = CameraRenderer(cam, Scene.cached(world.marker, world.ground), channels=1 if self.gray else 3)
+        self.renderer = make_renderer(cam, Scene.cached(world.marker, world.ground), channels=1 if self.gray else 3)
         self.hfov_deg = cam.effective_hfov_deg
         self.faults = list(faults or [])
         self.rule = marker_lost_rule
@@ -155,25 +156,6 @@ class SimCamera(FrameSource):
         cv2.fillConvexPoly(img, poly, 92 if img.ndim == 2 else (96, 92, 84))
 
 
-def load_calibration(path: str | Path) -> tuple[np.ndarray, np.ndarray, tuple[int, int] | None]:
-    """OpenCV calibration YAML/XML/JSON (cv2.FileStorage): camera_matrix, distortion_coefficients,
-    optional image_width / image_height. Returns (K, dist, (w, h) or None)."""
-    p = Path(path)
-    if not p.is_file():
-        raise ValueError(f"calibration file {p} does not exist")
-    fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
-    try:
-        k = fs.getNode("camera_matrix").mat()
-        d = fs.getNode("distortion_coefficients").mat()
-        w, h = fs.getNode("image_width").real(), fs.getNode("image_height").real()
-    finally:
-        fs.release()
-    if k is None or k.shape != (3, 3):
-        raise ValueError(f"calibration {p}: needs a 3x3 camera_matrix")
-    d = np.zeros(5) if d is None else d.reshape(-1)
-    return k.astype(float), d.astype(float), ((int(w), int(h)) if w > 0 and h > 0 else None)
-
-
 class OpenCVSource(FrameSource):
     """cv2.VideoCapture (device index, file, URL); BGR frames, undistorted with a calibration."""
 
@@ -190,13 +172,18 @@ class OpenCVSource(FrameSource):
         self.source = source
         self.faults = list(faults or [])
         self.K = self.dist = None
-        self._maps = None
         self.hfov_deg = hfov_deg
-        if calibration:
-            self.K, self.dist, _ = load_calibration(calibration)
-            w = int(self.cap.get(cv2.CAP_PROP_FRAME_WIDTH)) or int(2 * self.K[0, 2])
-            self.hfov_deg = pinhole_fov_deg(w, float(self.K[0, 0]))
         w, h = int(self.cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(self.cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+        self._undistort = None
+        if calibration:  # undistorted to a centred pinhole camera (mavsim.lens), which `preprocess` crops to the policy's FOV
+            self.K, self.dist, size = load_calibration(calibration)
+            if w <= 0 or h <= 0:
+                w, h = size or (int(round(2 * self.K[0, 2] + 1)), int(round(2 * self.K[1, 2] + 1)))
+            if size is not None and size != (w, h):
+                raise ValueError(f"calibration {calibration} is for {size[0]}x{size[1]} frames; {source!r} gives {w}x{h}")
+            self._undistort = Undistorter(self.K, self.dist, (w, h))
+            self.K, self.dist = self._undistort.K, np.zeros(5)  # what the frames it delivers have
+            self.hfov_deg = self._undistort.hfov_deg
         self.frame_size = (w, h) if w > 0 and h > 0 else None
         self._t0 = time.perf_counter()
         self._eof = False
@@ -217,11 +204,8 @@ class OpenCVSource(FrameSource):
             t = self.cap.get(cv2.CAP_PROP_POS_MSEC) * 1e-3
         else:
             t = time.perf_counter() - self._t0
-        if self.K is not None:
-            if self._maps is None:
-                h, w = img.shape[:2]
-                self._maps = cv2.initUndistortRectifyMap(self.K, self.dist, None, self.K, (w, h), cv2.CV_16SC2)
-            img = cv2.remap(img, self._maps[0], self._maps[1], cv2.INTER_LINEAR)
+        if self._undistort is not None:
+            img = self._undistort(img)
         return t, img
 
     @property
