@@ -78,6 +78,8 @@ CASES: list[tuple[str, ExitCode, str]] = [
     (f"sitl --ulog {NOWHERE}/flight.ulg", U, f"--ulog {NOWHERE}/flight.ulg: folder {NOWHERE} does not exist"),
     (f"fly --policy ddqn_landing --tlog {NOWHERE}/f.tlog", U, f"--tlog {NOWHERE}/f.tlog: folder {NOWHERE} does not exist"),
     ("fly --policy ddqn_landing --connect tcpout://127.0.0.1:5760 --tlog f.tlog", U, "--tlog needs a udpin://"),
+    ("fly --policy ddqn_landing --telemetry f.tlog", U, "--telemetry replays a flight's .tlog with --offline"),
+    ("fly --policy ddqn_landing --save-video f.mp4", U, "--save-video f.mp4: use a .mkv or .avi file"),
     ("demo --instance {busy}", R, "are in use"),
     ("fly --policy ddqn_landing --connect udpin://127.0.0.1:{free} --connect-timeout 2 --save never.rrd", L,
      "no autopilot heartbeat"),

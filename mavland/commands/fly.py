@@ -38,6 +38,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tlog", metavar="FILE.tlog",
                    help="write the MAVLink traffic with the autopilot (both ways) here as a telemetry log "
                         "(QGroundControl, MAVExplorer, mavlogdump.py); udpin://, udpout:// and serial:// links")
+    p.add_argument("--save-video", metavar="FILE.mkv",
+                   help="write the camera frames this flight decides on here (lossless FFV1, .mkv or .avi, at the "
+                        "decision rate) and their sim times beside it (FILE.frames.json): a video --offline replays")
+    p.add_argument("--telemetry", metavar="FLIGHT.tlog",
+                   help="--offline: feed a card's telemetry inputs (velocity, height) from the autopilot's messages in "
+                        "this .tlog of the same flight, at each frame's time (docs/FLIGHT_LOGS.md)")
+    p.add_argument("--telemetry-offset", type=float, metavar="S", dest="telemetry_offset_s",
+                   help="--offline --telemetry with a video that has no frames record: the autopilot's boot time (s) "
+                        "of the video's first frame")
     p.add_argument("--gt-port", type=int, help="ground-truth UDP port (default 19410 + instance from --connect)")
     p.add_argument("--final", choices=("land", "descend"), default="land",
                    help="below the policy's terminal altitude: hand over to AUTO.LAND (default) or keep descending in offboard")
@@ -92,6 +101,21 @@ def _input_problem(args: argparse.Namespace) -> str | None:
         return "--offline replays a video through a policy; a controller needs the vehicle's pose"
     if args.offline and args.camera == "sim":
         return "--offline needs a recorded video as --camera"
+    if args.telemetry is not None:
+        if not args.offline:
+            return "--telemetry replays a flight's .tlog with --offline; a live flight reads the vehicle's own"
+        if not os.path.isfile(args.telemetry):
+            return f"--telemetry {args.telemetry}: no such file"
+    elif args.telemetry_offset_s is not None:
+        return "--telemetry-offset goes with --offline --telemetry FLIGHT.tlog"
+    if args.save_video is not None:
+        from mavland.companion.video import video_path_problem
+
+        if args.offline:
+            return "--save-video records a flight's camera; --offline replays a video already"
+        problem = video_path_problem(args.save_video)
+        if problem:
+            return problem
     if args.tlog is not None:
         from mavland.companion.tlog import tlog_url_problem
 
@@ -132,7 +156,8 @@ def run(args: argparse.Namespace) -> int:
                           gt_port=args.gt_port, failsafe=params, faults=faults, final=args.final,
                           on_interrupt=args.on_interrupt, max_flight_s=args.max_flight, offline=args.offline,
                           log_images=not args.no_images, connect_timeout_s=args.connect_timeout,
-                          result_json=args.result_json, tlog=args.tlog, lockstep=args.lockstep, policy_telemetry=args.policy_telemetry)
+                          result_json=args.result_json, tlog=args.tlog, save_video=args.save_video,
+                          telemetry=args.telemetry, telemetry_offset_s=args.telemetry_offset_s, lockstep=args.lockstep, policy_telemetry=args.policy_telemetry)
     except ValueError as exc:
         print(f"mavland fly: error: {exc}", file=sys.stderr)
         return ExitCode.USAGE

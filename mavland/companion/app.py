@@ -73,6 +73,13 @@ async def fly(opts: FlyOptions, stop_after_s: float | None = None) -> int:
             f.flog.close()
         except Exception as exc:  # noqa: BLE001 - one failed shutdown step must not skip the others
             log.error("closing the recording failed: %s", exc)
+        if f.video is not None:
+            try:
+                f.video.close()
+                log.info("video: %s (%d frames; their sim times in %s.frames.json)", f.video.path,
+                         len(f.video.frames_t_s), f.video.path)
+            except Exception as exc:  # noqa: BLE001 - one failed shutdown step must not skip the others
+                log.error("closing the video failed: %s", exc)
         # a flight that never reached an autopilot recorded nothing worth a file (its refusal or lost link is in
         # the flight result and on stderr): no recording is left or advertised
         flew = opts.offline or (f.vehicle is not None and getattr(f.vehicle, "connected", True))
@@ -96,6 +103,22 @@ async def fly(opts: FlyOptions, stop_after_s: float | None = None) -> int:
     return int(f.code)
 
 
+def _feed_replay_telemetry(f: Flight, frame) -> None:
+    """Set the decider's telemetry to the autopilot's at the frame's time: the frames record's sim time of that
+    frame when the video has one (`--save-video`), else the video time plus `--telemetry-offset`."""
+    times = f.replay_frames_t_s
+    if times is not None:
+        i = int(round(frame.t_s * f.replay_fps))
+        if not 0 <= i < len(times):
+            raise ValueError(f"video frame {i} has no entry in the frames record ({len(times)} frames)")
+        t_ap = times[i]
+    else:
+        t_ap = frame.t_s + float(f.o.telemetry_offset_s or 0.0)
+    pos, vel, quat = f.replay_tel.state_at(t_ap)
+    t = f.decider.tel
+    t.pos_ned_m, t.vel_ned_mps, t.quat_wxyz = pos, vel, quat
+
+
 async def _offline(f: Flight) -> None:
     """A recorded video drives frame source -> observation -> policy -> (logged) setpoints; no vehicle."""
     try:
@@ -109,16 +132,20 @@ async def _offline(f: Flight) -> None:
     dt = 1.0 / d.decision_rate_hz
     src.fault_t0 = 0.0
     k = 0
+    last_t_s = None
     while not f.stops:  # a signal (or a stop request) ends the replay (there is no vehicle to make safe)
         t_k = k * dt
         try:
             frame = await src.frame_at(t_k, 1.0)
         except TimeoutError:
             frame = None
-        if frame is None or (getattr(src, "eof", False) and frame.t_s < t_k - dt):
-            break
+        if frame is None or (getattr(src, "eof", False) and (frame.t_s < t_k - dt or frame.t_s == last_t_s)):
+            break  # the video ended: its last frame is not decided on twice
+        last_t_s = frame.t_s
         t_in = time.perf_counter()
         try:
+            if f.replay_tel is not None:  # the autopilot's telemetry when this frame was taken (mavland.companion.tlog)
+                _feed_replay_telemetry(f, frame)
             dec = d.decide(frame, t_k)
         except Exception as exc:  # noqa: BLE001 - an offline replay reports any failure as one error line
             log.error("offline replay failed at t=%.2f s: %s: %s", t_k, type(exc).__name__, exc)
@@ -128,6 +155,7 @@ async def _offline(f: Flight) -> None:
         lat = (time.perf_counter() - t_in) * 1e3
         f.latencies_ms.append(lat)
         f.actions_hist[dec.action] += 1
+        f.action_log.append(str(dec.action))
         f.steps += 1
         f.flog.decision(t_k, dec.q_values, dec.action, dec.setpoint, lat)
         f.flog.frame(frame.t_s, frame.image, bgr=src.bgr)

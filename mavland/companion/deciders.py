@@ -85,8 +85,8 @@ class PolicyDecider(Decider):
         self.telemetry_fields: tuple[str, ...] = tuple(getattr(policy, "telemetry_fields", ()) or ())
         if self.telemetry_fields and telemetry is None:
             raise ValueError(f"the policy takes autopilot telemetry {list(self.telemetry_fields)}; none is available "
-                             "(an offline replay has no vehicle): replay with a camera-only card such as "
-                             "policies/ddqn_camera_only.json")
+                             "(an offline replay has no vehicle): give the flight's own .tlog with --telemetry "
+                             "FLIGHT.tlog, or replay with a camera-only card such as policies/ddqn_camera_only.json")
         self.name = "policy"
         self.start_altitude_m = policy.start_altitude_m
         self.land_altitude_m = policy.land_altitude_m

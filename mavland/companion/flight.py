@@ -74,6 +74,10 @@ class Flight(FlightMachine):
         self.clock = SimClock()  # sim time, lockstep grants; holds the ground truth and the telemetry
         self.schedule = FrameSchedule(self.clock, opts.frame_wait_s)  # DESCEND's and PRECLAND's decision periods
         self.flog = FlightLog(opts.save, opts.spawn_viewer, controller=opts.controller is not None)
+        self.video = None  # mavland.companion.video.VideoRecorder (--save-video), made with the decider
+        self.replay_tel = None  # mavland.companion.tlog.TlogTelemetry (--offline --telemetry)
+        self.replay_frames_t_s: list[float] | None = None  # the video's frames record (mavland.companion.video)
+        self.replay_fps = 0.0
         self.fs = FailsafeMonitor(opts.failsafe)
         self.marker_ne = (0.0, 0.0)
         self.touched_down = False  # seen landed and disarmed on the ground

@@ -42,6 +42,9 @@ class FlyOptions:
     threads: int = 1
     result_json: str | None = None  # write the flight result (`Flight.summary`) here as JSON
     tlog: str | None = None  # write the link's MAVLink traffic here (mavland.companion.tlog)
+    save_video: str | None = None  # write the frames decided on here (mavland.companion.video)
+    telemetry: str | None = None  # offline: the flight's .tlog feeds a card's telemetry inputs
+    telemetry_offset_s: float | None = None  # offline, no frames record: autopilot time of the video's t = 0
     log_images: bool = True
     offline: bool = False  # no vehicle: a recorded video drives the pipeline
     # lockstep with the SITL (sitl.lockstep; sim camera only): "auto" joins when the SITL announces

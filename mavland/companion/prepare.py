@@ -73,6 +73,15 @@ def _ground_truth(f: FlightView):
     return f.clock.gt
 
 
+def _open_video(f: FlightView, rate_hz: float) -> None:
+    """The --save-video recorder: the frames this flight decides on, at the decision rate."""
+    if f.o.save_video:
+        from mavland.companion.video import VideoRecorder
+
+        hfov = getattr(f.src, "hfov_deg", None) or (f.world.camera.effective_hfov_deg if f.o.camera == "sim" else None)
+        f.video = VideoRecorder(f.o.save_video, rate_hz, hfov, f.o.camera)
+
+
 def _prepare_policy(f: FlightView) -> None:
     o = f.o
     pol = load_policy(o.policy, o.threads)
@@ -80,8 +89,20 @@ def _prepare_policy(f: FlightView) -> None:
     if o.camera == "sim":
         gt = _ground_truth(f)
         cam = f.world.camera
+    hfov = o.hfov_deg
+    if o.offline:  # a video saved by --save-video says its frames' FOV and times (mavland.companion.video)
+        from mavland.companion.video import read_sidecar
+
+        try:
+            frames = read_sidecar(o.camera)
+        except ValueError as exc:
+            raise PolicyCardError(str(exc)) from None
+        if frames is not None:
+            f.replay_frames_t_s, f.replay_fps = frames["frames_t_s"], float(frames["fps"])
+            if hfov is None and o.calibration is None:
+                hfov = frames.get("hfov_deg")
     f.src = _open_source(o.camera, world=f.world, ground_truth=gt, calibration=o.calibration,
-                         faults=o.faults, hfov_deg=o.hfov_deg, effects=_camera_effects(f))
+                         faults=o.faults, hfov_deg=hfov, effects=_camera_effects(f))
     validate_card(pol, source_hfov_deg=f.src.hfov_deg, sim_camera=cam,
                   world_control_rate_hz=f.world.control_rate_hz if o.camera == "sim" else None,
                   app_rate_hz=pol.decision_rate_hz)
@@ -94,10 +115,23 @@ def _prepare_policy(f: FlightView) -> None:
         except ValueError as exc:
             raise PolicyCardError(f"camera {o.camera} ({size[0]}x{size[1]}) cannot feed the policy: {exc}") from None
     stacker = FrameStacker(pol.obs_spec, src_hfov_deg=None if o.camera == "sim" else f.src.hfov_deg, bgr=f.src.bgr)
+    tel = f.tel
+    if o.offline:
+        tel = None
+        if o.telemetry:  # the flight's own .tlog feeds the card's telemetry inputs, frame by frame
+            from mavland.companion.tlog import TlogTelemetry
+            from mavland.companion.vehicle import Telemetry
+
+            try:
+                f.replay_tel = TlogTelemetry(o.telemetry)
+            except (OSError, ValueError) as exc:
+                raise PolicyCardError(str(exc)) from None
+            tel = Telemetry()
     try:
-        f.decider = PolicyDecider(pol, stacker, None if o.offline else f.tel, o.policy_telemetry)
+        f.decider = PolicyDecider(pol, stacker, tel, o.policy_telemetry)
     except ValueError as exc:
         raise PolicyCardError(f"{pol.card_path}: {exc}") from None
+    _open_video(f, pol.decision_rate_hz)
     log.info("policy %s: obs %s at %.0f Hz, start %.2f m, hand-over below %.2f m; camera %s (hfov %.1f deg)",
              pol.card_path.name, pol.obs_spec.shape, pol.decision_rate_hz, pol.start_altitude_m,
              pol.land_altitude_m, o.camera, f.src.hfov_deg or float("nan"))
@@ -126,6 +160,7 @@ def _prepare_controller(f: FlightView) -> None:
         ctrl = load_controller(o.controller, f.world, takeoff_alt_m=o.takeoff_alt_m,
                                camera=camera_for_source(f.world, size, f.src.K, f.src.hfov_deg))
     f.decider = ControllerDecider(ctrl, gt, f.tel, f.src.bgr)
+    _open_video(f, ctrl.decision_rate_hz)
     log.info("controller %s: %dx%d detector camera (hfov %.1f deg) at %.0f Hz, take-off %.2f m, hand-over below "
              "%.2f m; camera %s", ctrl.name, ctrl.camera.width_px, ctrl.camera.height_px, ctrl.camera.hfov_deg,
              ctrl.decision_rate_hz, ctrl.start_altitude_m, ctrl.land_altitude_m, o.camera)

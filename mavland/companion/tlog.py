@@ -207,3 +207,66 @@ class TlogRelay:
         self._close_handles()
         log.info("tlog: %s: %d messages from the autopilot, %d to it", self.path, self.stats["from_autopilot"],
                  self.stats["to_autopilot"])
+
+
+class TlogTelemetry:
+    """The autopilot's telemetry in a .tlog, as the companion's `Telemetry` at any autopilot time: what an offline
+    replay (`mavland fly --offline --telemetry FLIGHT.tlog`) feeds a card that takes telemetry.
+
+    The autopilot is the system whose HEARTBEAT says it is one (autopilot field not MAV_AUTOPILOT_INVALID).
+    Position and velocity come from its LOCAL_POSITION_NED, linearly interpolated between the two samples
+    around the time asked for (the one stamped then, when there is one); the attitude from its ATTITUDE, the
+    newest at or before that time. Times are the autopilot's boot clock (`time_boot_ms`), which a SITL flight's
+    video frames carry (mavland.companion.video)."""
+
+    def __init__(self, path: str) -> None:
+        import numpy as np
+        from pymavlink import mavutil
+
+        from mavsim.geometry import euler_to_quat
+
+        conn = mavutil.mavlink_connection(str(path), robust_parsing=True)
+        autopilot: int | None = None
+        lpn, att = [], []
+        try:
+            while (m := conn.recv_match()) is not None:
+                kind = m.get_type()
+                if kind == "HEARTBEAT" and autopilot is None and m.autopilot != mavutil.mavlink.MAV_AUTOPILOT_INVALID:
+                    autopilot = m.get_srcSystem()
+                elif autopilot is not None and m.get_srcSystem() == autopilot:
+                    if kind == "LOCAL_POSITION_NED":
+                        lpn.append((m.time_boot_ms / 1e3, m.x, m.y, m.z, m.vx, m.vy, m.vz))
+                    elif kind == "ATTITUDE":
+                        att.append((m.time_boot_ms / 1e3, m.roll, m.pitch, m.yaw))
+        finally:
+            conn.close()
+        if autopilot is None or not lpn or not att:
+            raise ValueError(f"--telemetry {path}: no autopilot LOCAL_POSITION_NED and ATTITUDE in it (a .tlog of the "
+                             "flight, from `mavland fly --tlog` or a ground station?)")
+        self.path, self.autopilot_sysid = path, autopilot
+        lpn.sort(key=lambda r: r[0])
+        att.sort(key=lambda r: r[0])
+        self._lpn = np.asarray(lpn, dtype=np.float64)
+        self._att = np.asarray(att, dtype=np.float64)
+        self._euler_to_quat = euler_to_quat
+        self.span_s = (max(self._lpn[0, 0], self._att[0, 0]), min(self._lpn[-1, 0], self._att[-1, 0]))
+
+    def state_at(self, t_s: float):
+        """(pos_ned_m, vel_ned_mps, quat_wxyz) at autopilot time `t_s`; ValueError outside the log."""
+        import numpy as np
+
+        lo, hi = self.span_s
+        if not lo - 1e-6 <= t_s <= hi + 1e-6:
+            raise ValueError(f"telemetry at t = {t_s:.3f} s: the log spans {lo:.3f}..{hi:.3f} s (wrong --telemetry-offset?)")
+        t = self._lpn[:, 0]
+        j = int(np.searchsorted(t, t_s, side="right"))  # t[j - 1] <= t_s < t[j]
+        a = self._lpn[max(0, j - 1)]
+        if abs(a[0] - t_s) < 5e-4 or j >= len(t):
+            row = a[1:]
+        else:
+            b = self._lpn[j]
+            w = (t_s - a[0]) / (b[0] - a[0])
+            row = a[1:] + w * (b[1:] - a[1:])
+        k = max(0, int(np.searchsorted(self._att[:, 0], t_s + 5e-4, side="right")) - 1)
+        _, roll, pitch, yaw = self._att[k]
+        return tuple(row[:3]), tuple(row[3:]), tuple(self._euler_to_quat(roll, pitch, yaw))
