@@ -35,6 +35,8 @@ training config)::
 
     [ground]
     texture = ["noise"]                 # mavsim.camera.GROUND_TEXTURES
+    images = []                         # ground images: files, shipped names (mavsim/grounds) or folders of .png/.jpg;
+    image_span_m = 4.0                  #   metres one image side spans; textures and images are one list of choices
 
 Every key is optional (the defaults above are the `randomized` preset: no disturbance). A range is
 ``[low, high]`` with low <= high (equal ends: a fixed value). Marker and ground are lists of choices
@@ -61,6 +63,7 @@ import numpy as np
 
 from mavland.resources import data_dir
 from mavland.task import START_ALTITUDE_M
+from mavsim.errors import ConfigError
 
 __all__ = [
     "DISTRIBUTIONS_DIR",
@@ -84,7 +87,7 @@ _TABLES: dict[str, set[str]] = {
     "image": {"probability", "noise_sigma", "motion_blur_px", "defocus_radius_px", "brightness_offset",
               "brightness_jitter", "contrast_gain", "contrast_jitter", "latency_frames"},
     "marker": {"size_m", "yaw_deg"},
-    "ground": {"texture"},
+    "ground": {"texture", "images", "image_span_m"},
 }
 
 
@@ -117,7 +120,8 @@ class TrainDistribution:
     latency_frames: tuple[int, int] = (0, 0)
     marker_size_m: tuple[float, ...] = (0.5,)
     marker_yaw_deg: tuple[float, ...] = (0.0,)
-    ground_texture: tuple[str, ...] = ("noise",)
+    ground_texture: tuple[str, ...] = ("noise",)  # procedural textures and IMAGE_CHOICE + image path: one list of choices
+    image_span_m: float = 4.0
     path: str = field(default="", compare=False)
 
     @property
@@ -283,6 +287,20 @@ def parse_distribution(data: dict[str, Any], src: str = "<distribution>", expect
             raise err(full, f"got {x!r}; use one of {', '.join(GROUND_TEXTURES)}")
         return str(x)
 
+    ground = data.get("ground", {})
+    images: list[str] = []
+    raw_images = ground.get("images", [])
+    if not isinstance(raw_images, list):
+        raise err("ground.images", f"got {raw_images!r}; must be a list of image files, shipped names or folders")
+    for x in raw_images:
+        try:
+            images += [IMAGE_CHOICE + str(p) for p in ground_image_choices(x, Path(src).parent if src else None)]
+        except ConfigError as exc:
+            raise err("ground.images", str(exc).removeprefix("ground.image: ")) from None
+    textures = choices("ground", "texture", ("noise",), texture)
+    if images and "texture" not in ground:
+        textures = ()  # images only
+
     dist = TrainDistribution(
         name=name, description=desc, base=base,
         altitude_m=rng_("start", "altitude_m", (START_ALTITUDE_M, START_ALTITUDE_M), LAND_ALTITUDE_M, 50.0, lo_open=True),
@@ -300,7 +318,8 @@ def parse_distribution(data: dict[str, Any], src: str = "<distribution>", expect
         latency_frames=(int(lat[0]), int(lat[1])),
         marker_size_m=choices("marker", "size_m", (0.5,), size),
         marker_yaw_deg=choices("marker", "yaw_deg", (0.0,), yaw_choice),
-        ground_texture=choices("ground", "texture", ("noise",), texture),
+        ground_texture=tuple(textures) + tuple(images),
+        image_span_m=num("ground.image_span_m", ground.get("image_span_m", 4.0), 0.01, 1000.0),
         path=src,
     )
     b = dist.brightness_offset
@@ -329,6 +348,27 @@ def parse_distribution(data: dict[str, Any], src: str = "<distribution>", expect
     return dist
 
 
+IMAGE_CHOICE = "image:"  # a ground choice that is an image file (TrainDistribution.ground_texture)
+
+
+def ground_image_choices(ref: Any, base_dir: Path | None = None) -> list[Path]:
+    """The image files one `[ground] images` entry names: a file, a shipped ground's name, or a folder (its .png /
+    .jpg / .jpeg, sorted); a relative path is looked up beside the distribution file first."""
+    from mavsim.camera import GROUND_IMAGE_SUFFIXES, ground_image_path
+
+    if not isinstance(ref, str) or not ref:
+        raise ConfigError(f"ground.image: got {ref!r}; give a file, a shipped ground's name or a folder")
+    p = Path(ref)
+    if base_dir is not None and not p.is_absolute() and (base_dir / p).exists():
+        p = base_dir / p
+    if p.is_dir():
+        found = sorted(q for q in p.iterdir() if q.suffix.lower() in GROUND_IMAGE_SUFFIXES)
+        if not found:
+            raise ConfigError(f"ground.image: folder {p} has no {', '.join(GROUND_IMAGE_SUFFIXES)} image")
+        return [ground_image_path(q) for q in found]
+    return [ground_image_path(p if p.exists() else ref)]
+
+
 def _base_config(dist: TrainDistribution, size_m: float, yaw_deg: float, texture: str, env_overrides: dict[str, Any]):
     import dataclasses
 
@@ -337,7 +377,11 @@ def _base_config(dist: TrainDistribution, size_m: float, yaw_deg: float, texture
     cfg = LandingEnvConfig.from_preset(dist.base, **env_overrides)
     world = cfg.world
     marker = dataclasses.replace(world.marker, size_m=size_m, pad_size_m=PAD_PER_MARKER * size_m, yaw_deg=yaw_deg)
-    world = world.replace(marker=marker, ground=dataclasses.replace(world.ground, texture=texture))
+    if texture.startswith(IMAGE_CHOICE):
+        ground = dataclasses.replace(world.ground, image=texture[len(IMAGE_CHOICE):], image_span_m=dist.image_span_m)
+    else:
+        ground = dataclasses.replace(world.ground, texture=texture)
+    world = world.replace(marker=marker, ground=ground)
     kw: dict[str, Any] = {"world": world}
     if dist.offset_ne_m is not None:
         kw["start_offset_ne_m"] = dist.offset_ne_m

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -25,6 +26,30 @@ __all__ = [
 ]
 
 GROUND_TEXTURES = ("noise", "grass", "asphalt", "checker", "tiles", "plain")
+GROUNDS_DIR = Path(__file__).resolve().parent / "grounds"  # the ground images that ship (tools/make_grounds.py)
+GROUND_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+
+
+def ground_images() -> tuple[str, ...]:
+    """The names of the ground images that ship (`[ground] image = "NAME"`)."""
+    return tuple(sorted(p.stem for p in GROUNDS_DIR.glob("*.png")))
+
+
+def ground_image_path(ref: str | Path) -> Path:
+    """An existing image file, or a shipped ground's name; ConfigError naming both when it is neither, or when
+    OpenCV cannot read it."""
+    p = Path(ref)
+    if not p.is_file():
+        shipped = GROUNDS_DIR / f"{ref}.png"
+        if not shipped.is_file():
+            raise ConfigError(f"ground.image: {ref!r} is neither an image file nor a shipped ground "
+                              f"({', '.join(ground_images()) or 'none'})")
+        p = shipped
+    if p.suffix.lower() not in GROUND_IMAGE_SUFFIXES:
+        raise ConfigError(f"ground.image: {p}: use a {', '.join(GROUND_IMAGE_SUFFIXES)} image")
+    if not cv2.haveImageReader(str(p)):
+        raise ConfigError(f"ground.image: {p}: OpenCV cannot read it as an image")
+    return p.resolve()
 
 # Limits (docs/WORLD.md, "Limits").
 # 8192 px a side: beyond 8K sensors; one 8192^2 RGB frame is already 200 MB, and the ground
@@ -294,8 +319,17 @@ class GroundConfig:
     seed: int = 0
     outside_rgb: tuple[int, int, int] = (112, 110, 102)
     sky_rgb: tuple[int, int, int] = (170, 196, 226)
+    # a photograph instead of the procedural `texture`: a shipped ground's name (mavsim/grounds/NAME.png, see
+    # GROUND_IMAGES) or an image file; tiled, `image_span_m` metres to one image side, north up
+    image: str | None = None
+    image_span_m: float = 4.0
 
     def __post_init__(self) -> None:
+        if self.image is not None:
+            object.__setattr__(self, "image", str(ground_image_path(self.image)))
+            span = _positive("ground.image_span_m", self.image_span_m, " m (e.g. 4: one image side on the ground)")
+            if span > MAX_GROUND_SIZE_M:
+                raise ConfigError(f"ground.image_span_m: got {self.image_span_m!r}; must be in (0, {MAX_GROUND_SIZE_M:g}] m")
         if self.texture not in GROUND_TEXTURES:
             raise ConfigError(
                 f"ground.texture: unknown texture {self.texture!r}; use one of {', '.join(GROUND_TEXTURES)}"

@@ -14,7 +14,7 @@ File layout (every key optional; names are the dataclass field names)::
     [wind]                       # WindConfig: speed_mps, from_deg, gust_std_mps, ...
     [camera]                     # CameraConfig
     [marker]                     # MarkerConfig: size_m, centre_ne_m = [n, e], yaw_deg, ...
-    [ground]                     # GroundConfig: texture = "grass", ...
+    [ground]                     # GroundConfig: texture = "grass", ... or image = "gravel" / "site.jpg" (beside this file)
     [home]                       # GeodeticOrigin: lat_deg, lon_deg, alt_m
     [sitl]                       # SitlConfig (emulator only): seed, speed, instance, start_ned_m, ...
     [sitl.battery]               # BatteryConfig
@@ -173,6 +173,18 @@ def load_world_config(path: str | Path | None) -> WorldConfig:
     """The shared world description from a TOML file (`None`: the defaults)."""
     if path is None:
         return WorldConfig()
-    return world_config_from_dict(read_toml(path))
+    return world_config_from_dict(read_world_toml(path))
+
+
+def read_world_toml(path: str | Path) -> dict:
+    """A world file's parsed document, its relative paths (`[ground] image`) made relative to the file's folder
+    when the file is there: what `load_world_config` and the SITL's config loader both read."""
+    data = read_toml(path)
+    ground = data.get("ground")
+    if isinstance(ground, dict) and isinstance(ground.get("image"), str):
+        beside = Path(path).parent / ground["image"]
+        if not Path(ground["image"]).is_absolute() and beside.is_file():
+            data = {**data, "ground": {**ground, "image": str(beside)}}
+    return data
 
 

@@ -29,7 +29,7 @@ import numpy as np
 
 from mavsim.camera import CameraConfig, GroundConfig, MarkerConfig, aruco_dictionary
 from mavsim.geometry import quat_to_rotmat, quat_to_rotmat_rows
-from mavsim.textures import make_ground_texture
+from mavsim.textures import make_ground_texture, photo_ground_texture
 
 __all__ = ["Scene", "CameraRenderer", "MARKER_TEXTURE_PX"]
 
@@ -104,7 +104,10 @@ class Scene:
         self.marker_centre_ned = np.array([marker.centre_ne_m[0], marker.centre_ne_m[1], 0.0])
 
         marker_gray = marker_texture(marker, n_m)
-        ground_rgb = make_ground_texture(ground.texture, n_g, (n_g - 1) / ground.size_m, ground.seed)
+        if ground.image is not None:
+            ground_rgb = photo_ground_texture(ground.image, n_g, (n_g - 1) / ground.size_m, ground.image_span_m)
+        else:
+            ground_rgb = make_ground_texture(ground.texture, n_g, (n_g - 1) / ground.size_m, ground.seed)
         self._bake(ground_rgb, marker_gray)
         self.ground_rgb = _pyramid(ground_rgb, _MIN_LEVEL_PX, _GROUND_MAX_LEVELS)
         self.ground_gray = [_gray(lv) for lv in self.ground_rgb]

@@ -10,7 +10,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-__all__ = ["make_ground_texture", "value_noise"]
+__all__ = ["make_ground_texture", "photo_ground_texture", "value_noise"]
 
 
 def value_noise(rng: np.random.Generator, n_px: int, px_per_m: float, feature_m: float) -> np.ndarray:
@@ -102,3 +102,21 @@ def make_ground_texture(name: str, n_px: int, px_per_m: float, seed: int) -> np.
     else:
         raise ValueError(f"unknown ground texture {name!r}")
     return np.clip(img + 0.5, 0, 255).astype(np.uint8)
+
+
+def photo_ground_texture(path: str, n_px: int, px_per_m: float, span_m: float) -> np.ndarray:
+    """Square RGB uint8 texture ``n_px`` wide tiled with an image (row 0 north, column 0 west): the image
+    resized (INTER_AREA down, INTER_CUBIC up) so one side spans ``span_m`` metres, then repeated. A non-square
+    image keeps its aspect: its width spans ``span_m``."""
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise ValueError(f"ground image {path}: OpenCV cannot read it")
+    h, w = img.shape[:2]
+    tw = max(2, int(round(span_m * px_per_m)))
+    th = max(2, int(round(tw * h / w)))
+    interp = cv2.INTER_AREA if tw < w else cv2.INTER_CUBIC
+    tile = cv2.cvtColor(cv2.resize(img, (tw, th), interpolation=interp), cv2.COLOR_BGR2RGB)
+    reps = (n_px // th + 1, n_px // tw + 1, 1)
+    return np.ascontiguousarray(np.tile(tile, reps)[:n_px, :n_px])

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mavsim.config import SITL_TABLE, build_table, is_finite_number, read_toml, world_config_from_dict
+from mavsim.config import SITL_TABLE, build_table, is_finite_number, read_world_toml, world_config_from_dict
 from mavsim.errors import ConfigError
 from mavsim.world import WorldConfig
 from sitl.lockstep import DEFAULT_TIMEOUT_S as DEFAULT_LOCKSTEP_TIMEOUT_S
@@ -170,7 +170,7 @@ def sitl_config_from_dict(data: dict) -> SitlConfig:
 def load_sitl_config(path: str | Path | None) -> SitlConfig:
     if path is None:
         return SitlConfig()
-    return sitl_config_from_dict(read_toml(path))
+    return sitl_config_from_dict(read_world_toml(path))
 # ------------------------------------------------------------ command line
 def add_sitl_arguments(p) -> None:
     """The `mavland sitl` / `python -m sitl` options; each overrides the config file."""
