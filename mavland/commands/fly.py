@@ -108,20 +108,16 @@ def _input_problem(args: argparse.Namespace) -> str | None:
             return f"--telemetry {args.telemetry}: no such file"
     elif args.telemetry_offset_s is not None:
         return "--telemetry-offset goes with --offline --telemetry FLIGHT.tlog"
-    if args.save_video is not None:
-        from mavland.companion.video import video_path_problem
+    from mavland.companion.tlog import tlog_url_problem
+    from mavland.companion.video import video_path_problem
 
+    for flag, given, problem_of in (("--save-video", args.save_video, lambda: video_path_problem(args.save_video)),
+                                    ("--tlog", args.tlog, lambda: tlog_url_problem(args.connect))):
+        if given is None:
+            continue
         if args.offline:
-            return "--save-video records a flight's camera; --offline replays a video already"
-        problem = video_path_problem(args.save_video)
-        if problem:
-            return problem
-    if args.tlog is not None:
-        from mavland.companion.tlog import tlog_url_problem
-
-        if args.offline:
-            return "--tlog records the link to a vehicle; --offline has none"
-        problem = tlog_url_problem(args.connect)
+            return f"{flag} records a flight; --offline replays one (no vehicle, no camera of its own)"
+        problem = problem_of()
         if problem:
             return problem
     problem = input_files_problem(args.policy, args.world)
