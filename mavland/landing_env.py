@@ -247,6 +247,9 @@ class LandingEnvConfig:
         _num("wind_gust_std_mps", self.wind_gust_std_mps, lo=0.0, hi=MAX_GUST_STD_MPS)
         if self.image_effects is not None and not isinstance(self.image_effects, ImageEffectsConfig):
             raise ConfigError("landing_env.image_effects: must be a mavsim.image_effects.ImageEffectsConfig or None")
+        if self.world.camera.has_distortion:
+            raise ConfigError("landing_env.world.camera: has distortion, but the world camera is the policy's ideal "
+                              "pinhole camera; give the distorted camera as sensor_camera (mavland eval --calibration)")
         if self.sensor_camera is not None:
             if not isinstance(self.sensor_camera, CameraConfig):
                 raise ConfigError("landing_env.sensor_camera: must be a mavsim.camera.CameraConfig or None")

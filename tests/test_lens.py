@@ -91,6 +91,9 @@ def test_bad_lens_models_are_refused_where_they_are_built():
     with pytest.raises(ConfigError, match="narrower than the policy camera"):
         LandingEnvConfig.randomized().replace(sensor_camera=narrow)
     assert CameraConfig(distortion=(0.0, 0.0, 0.0, 0.0)).distortion == ()  # zeros are a pinhole
+    base = LandingEnvConfig.randomized()
+    with pytest.raises(ConfigError, match="give the distorted camera as sensor_camera"):
+        base.replace(world=base.world.replace(camera=camera_from_calibration(WIDE)))
 
 
 def test_a_card_flies_the_same_episodes_through_a_wide_distorted_camera():
