@@ -45,8 +45,8 @@ from mavland.pool import run_jobs
 from mavland.suites import Suite, load_suite
 from mavland.task import LAND_ALTITUDE_M, Outcome
 from mavland.workers import single_thread_libraries
+from mavproto.ports import busy_ports
 from mavsim.atomic import atomic_write_text
-from sitl.ports import busy_ports
 
 __all__ = [
     "ControllerSpec",
@@ -395,7 +395,7 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
     fingerprint, so a SITL flying another world is refused, never flown."""
     from mavland.companion.app import FlyOptions
     from mavland.landing_env import LandingEnv
-    from sitl.ports import companion_url
+    from mavproto.ports import companion_url
     from sitl.process import SitlStartError, start_sitl, stop_process
 
     if speed is None:

@@ -13,12 +13,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mavproto.ports import GCS_REMOTE, MAX_INSTANCE, px4_ports, sysid_for_instance
 from mavsim.config import SITL_TABLE, build_table, is_finite_number, read_world_toml, world_config_from_dict
 from mavsim.errors import ConfigError
 from mavsim.world import WorldConfig
 from sitl.lockstep import DEFAULT_TIMEOUT_S as DEFAULT_LOCKSTEP_TIMEOUT_S
 from sitl.lockstep import MAX_TIMEOUT_S as MAX_LOCKSTEP_TIMEOUT_S
-from sitl.ports import GCS_REMOTE, MAX_INSTANCE, px4_ports, sysid_for_instance
 
 # Limits (docs/WORLD.md, "Limits").
 # Battery: 100 mAh .. 30 Ah (an F450 flies 2.2..5 Ah packs; 30 Ah of LiPo weighs ~3 kg more than

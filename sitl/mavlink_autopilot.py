@@ -21,12 +21,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as _m
 
-from mavsim.flight_controller import Frame, LandStage, Primitive, VelocitySetpoint
-from mavsim.geometry import euler_to_quat, quat_to_rotmat_rows
-from mavsim.world import World
-from sitl.mavlink_params import ParamStore
-from sitl.precland import LandingTargetEstimator, PrecLand, PrecLandMode, PrecLandState
-from sitl.px4_modes import (
+from mavproto.px4_modes import (
     AUTO,
     MODE_HOLD,
     MODE_LAND,
@@ -38,6 +33,11 @@ from sitl.px4_modes import (
     SUB_LOITER,
     SUPPORTED_MODES,
 )
+from mavsim.flight_controller import Frame, LandStage, Primitive, VelocitySetpoint
+from mavsim.geometry import euler_to_quat, quat_to_rotmat_rows
+from mavsim.world import World
+from sitl.mavlink_params import ParamStore
+from sitl.precland import LandingTargetEstimator, PrecLand, PrecLandMode, PrecLandState
 
 log = logging.getLogger(__name__)
 

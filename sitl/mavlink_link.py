@@ -18,7 +18,7 @@ import socket
 import time
 from dataclasses import dataclass
 
-from sitl.mavlink_wire import Encoder, Message, ParseStats, parse_datagram
+from mavproto.wire import Encoder, Message, ParseStats, parse_datagram
 
 log = logging.getLogger(__name__)
 

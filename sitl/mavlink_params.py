@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as _m
 
+from mavproto.fingerprint import FINGERPRINT_PARAM, world_fingerprint
 from mavsim.world import WorldConfig
-from sitl.fingerprint import FINGERPRINT_PARAM, world_fingerprint
 
 MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32 = _m.MAV_PARAM_TYPE_INT32, _m.MAV_PARAM_TYPE_REAL32
 # UINT8 .. INT32: all arrive byte-wise from PX4-aware clients
@@ -94,7 +94,7 @@ def default_params(world: WorldConfig, speed: float, battery_cells: int, sysid: 
         ParamDef("SITL_OBL_LAND_T", F, 5.0, 0.0, 600.0, doc="emulator: Hold this long after offboard loss, then Land (s, sim time); 0 lands at once"),
         ParamDef("SITL_SPEED", F, speed, 0.0, 1e6, read_only=True, doc="emulator: sim-time speed-up (0 = as fast as possible)"),
         ParamDef(FINGERPRINT_PARAM, INT, world_fingerprint(world), 0, 2**31 - 1, read_only=True,
-                 doc="emulator: fingerprint of the world a sim camera must render (sitl.fingerprint); mavland fly checks it"),
+                 doc="emulator: fingerprint of the world a sim camera must render (mavproto.fingerprint); mavland fly checks it"),
     ]
 
 

@@ -22,17 +22,17 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as _m
 
+from mavproto import px4_modes
+from mavproto.fingerprint import FINGERPRINT_PARAM
+from mavproto.wire import IDS
 from mavsim.errors import ExitCode, WorldDivergedError
 from mavsim.world import World
 from sitl import lockstep as ls
 from sitl import mavlink_autopilot as apm
 from sitl import mavlink_telemetry as tm
-from sitl import px4_modes
 from sitl.config import SitlConfig
-from sitl.fingerprint import FINGERPRINT_PARAM
 from sitl.mavlink_link import LinkAddress, PortInUseError, UdpLink
 from sitl.mavlink_params import MAV_PARAM_TYPE_INT32, ParamStore, decode_value, default_params
-from sitl.mavlink_wire import IDS
 from sitl.process import READY_SCHEMA, write_ready_file
 
 log = logging.getLogger(__name__)

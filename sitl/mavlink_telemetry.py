@@ -5,7 +5,7 @@ on the GCS link, in *sim* time. The vehicle state changes once per controller pe
 (`controller.rate_hz`, 50 Hz), so faster streams (PX4's 100 Hz ATTITUDE) are capped at that
 rate: sending the same state twice would only cost bandwidth.
 
-Frames are packed with `sitl.mavlink_wire.Encoder` (struct + C CRC), positional fields in
+Frames are packed with `mavproto.wire.Encoder` (struct + C CRC), positional fields in
 MAVLink wire order.
 """
 
@@ -16,10 +16,10 @@ import time
 
 from pymavlink.dialects.v20 import common as _m
 
+from mavproto.lockstep import usec
+from mavproto.wire import Encoder
 from mavsim.geodesy import ned_to_geodetic
 from sitl.config import BatteryConfig
-from sitl.lockstep import usec
-from sitl.mavlink_wire import Encoder
 from sitl.precland import LANDING_TARGET_TYPE_VISION_FIDUCIAL
 
 # message ids and enums: pymavlink's common dialect (common.xml)
@@ -154,7 +154,7 @@ class Telemetry:
                       1 | (128 if armed else 0), MAV_STATE_ACTIVE if armed else MAV_STATE_STANDBY, 3)
 
     def ap_custom_mode(self) -> int:
-        from sitl.px4_modes import custom_mode
+        from mavproto.px4_modes import custom_mode
 
         return custom_mode(self.ap.mode)
 

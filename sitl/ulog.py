@@ -34,7 +34,7 @@ from __future__ import annotations
 import os
 import struct
 
-from sitl.px4_modes import ARMING_STATE_ARMED, ARMING_STATE_DISARMED, NAV_STATE, VEHICLE_TYPE_ROTARY_WING
+from mavproto.px4_modes import ARMING_STATE_ARMED, ARMING_STATE_DISARMED, NAV_STATE, VEHICLE_TYPE_ROTARY_WING
 
 __all__ = ["TOPICS", "UlogBuffer", "SitlUlog"]
 

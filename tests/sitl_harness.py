@@ -17,7 +17,7 @@ import threading
 import time
 from pathlib import Path
 
-from sitl.mavlink_wire import ParseStats, parse_datagram
+from mavproto.wire import ParseStats, parse_datagram
 from sitl.process import SitlStartError, start_sitl, stop_process
 
 

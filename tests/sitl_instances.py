@@ -1,7 +1,7 @@
 """SITL instances for the tests: every call hands out a fresh one, so no two tests share a port.
 
 `next_instance()` walks `POOL` round and round: instances that never bind a common port with
-each other (`sitl.ports.instances_clash`: N and N + 40 share one) nor with the range the benchmark
+each other (`mavproto.ports.instances_clash`: N and N + 40 share one) nor with the range the benchmark
 picks its own from (`mavland.benchmark.free_sitl_instance`, 7..39), skipping any whose ports are
 busy right now (a SITL of someone else's, or one a test has not let go of yet). Under pytest-xdist each
 worker walks its own share. A test that needs several SITLs calls it once for each.
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import os
 
-from sitl.ports import busy_ports
+from mavproto.ports import busy_ports
 
 __all__ = ["POOL", "BENCHMARK_RANGE", "next_instance"]
 

@@ -356,9 +356,9 @@ def test_server_run_stops_on_divergence():
 
 
 def test_run_sitl_exits_error_closes_links_and_prints_summary(monkeypatch, capsys):
+    from mavproto.ports import px4_ports
     from mavsim.jsbsim_fdm import JSBSimQuad
     from sitl.mavlink_server import run_sitl
-    from sitl.ports import px4_ports
 
     real = JSBSimQuad.kinematics
 

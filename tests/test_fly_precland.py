@@ -21,7 +21,7 @@ from sitl_harness import SitlProcess
 from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
 from mavland.metrics import touchdown_text
-from sitl.ports import companion_url
+from mavproto.ports import companion_url
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -82,7 +82,7 @@ def test_fly_precland_lands_within_10_cm_and_replays(tmp_path):
     assert len(ap_err) > 20 and ap_err[-1][1] < 0.05, ap_err[-5:]
     from flight_log_checks import tlog_counts, tlog_messages, ulog
 
-    from sitl.ports import sysid_for_instance
+    from mavproto.ports import sysid_for_instance
 
     sent = tlog_counts(tlog_messages(tlog))
     ap = tlog_counts(tlog_messages(tlog), sysid_for_instance(inst))

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
-from sitl.ports import companion_url
+from mavproto.ports import companion_url
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable

@@ -30,9 +30,9 @@ import pytest
 from sitl_harness import LinkListener, SitlProcess
 from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
+from mavproto.ports import companion_url, px4_ports, sysid_for_instance
 from mavsim.flight_controller import VelocitySetpoint
 from sitl import lockstep as ls
-from sitl.ports import companion_url, px4_ports, sysid_for_instance
 
 ROOT = Path(__file__).resolve().parents[1]
 CARD = ROOT / "policies" / "ddqn_landing.json"

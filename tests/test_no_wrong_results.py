@@ -11,7 +11,7 @@ import pytest
 from sitl_harness import SitlProcess
 from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
-from sitl.ports import companion_url
+from mavproto.ports import companion_url
 
 ROOT = Path(__file__).resolve().parents[1]
 POLICY = ROOT / "policies" / "ddqn_landing.json"
@@ -20,9 +20,9 @@ POLICY = ROOT / "policies" / "ddqn_landing.json"
 def test_world_fingerprint_covers_the_camera_facts_only():
     import dataclasses
 
+    from mavproto.fingerprint import world_fingerprint
     from mavsim.wind import WindConfig
     from mavsim.world import WorldConfig
-    from sitl.fingerprint import world_fingerprint
 
     w = WorldConfig()
     fp = world_fingerprint(w)

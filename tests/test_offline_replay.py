@@ -13,7 +13,7 @@ import pytest
 from sitl_harness import SitlProcess
 from sitl_instances import next_instance
 
-from sitl.ports import companion_url
+from mavproto.ports import companion_url
 
 ROOT = Path(__file__).resolve().parents[1]
 WORLD = ROOT / "mavland" / "companion" / "demo_world.toml"

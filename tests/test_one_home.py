@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-CODE = sorted(p for d in ("mavland", "sitl", "tools") for p in (ROOT / d).rglob("*.py"))
+CODE = sorted(p for d in ("mavland", "sitl", "mavproto", "tools") for p in (ROOT / d).rglob("*.py"))
 
 
 def _code_literals(path: Path) -> list[tuple[int, object]]:
@@ -35,17 +35,28 @@ def _rel(p: Path) -> str:
     return p.relative_to(ROOT).as_posix()
 
 
+def test_the_companion_imports_no_sitl_module():
+    """The protocol (ports, PX4 modes, the MAVLink encoder, lockstep, the world fingerprint) is `mavproto`'s, owned
+    by neither end: importing every companion module loads no module of the emulator's package."""
+    mods = sorted(f"mavland.companion.{p.stem}" for p in (ROOT / "mavland" / "companion").glob("*.py") if p.stem != "__init__")
+    code = ("import sys\n" + "".join(f"import {m}\n" for m in mods)
+            + "print(sorted(m for m in sys.modules if m == 'sitl' or m.startswith('sitl.')))")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip() == "[]", f"the companion loads {r.stdout.strip()}: take the fact from mavproto"
+
+
 @pytest.mark.parametrize("port", [14540, 14580, 18570, 19410, 19450])
-def test_px4_port_numbers_live_in_sitl_ports(port):
-    """The PX4 port layout: `sitl.ports` (help texts may quote it; code may not compute it)."""
+def test_px4_port_numbers_live_in_mavproto_ports(port):
+    """The PX4 port layout: `mavproto.ports` (help texts may quote it; code may not compute it)."""
     offenders = []
     for p in CODE:
-        if _rel(p) == "sitl/ports.py":
+        if _rel(p) == "mavproto/ports.py":
             continue
         for line, v in _code_literals(p):
             if type(v) is int and v == port:
                 offenders.append(f"{_rel(p)}:{line}")
-    assert not offenders, f"port {port} outside sitl/ports.py (use sitl.ports.px4_ports): {offenders}"
+    assert not offenders, f"port {port} outside mavproto/ports.py (use mavproto.ports.px4_ports): {offenders}"
 
 
 def test_task_constants_live_in_mavland_task():
@@ -165,7 +176,7 @@ def test_test_sitl_instances_never_share_a_port():
     from sitl_instances import BENCHMARK_RANGE, POOL
 
     from mavland.benchmark import free_sitl_instance
-    from sitl.ports import instances_clash
+    from mavproto.ports import instances_clash
 
     assert len(set(POOL)) == len(POOL) >= 60
     assert not any(instances_clash(a, b) for i, a in enumerate(POOL) for b in POOL[i + 1:])

@@ -29,8 +29,8 @@ from sitl_instances import next_instance  # tests/sitl_instances.py: no two test
 
 from mavland.companion.recording import NotARecordingError, Recording, read_recording, summarize
 from mavland.companion.rerun_log import FLUSH_INTERVAL_S, FlightLog
+from mavproto.ports import companion_url
 from mavsim.errors import ExitCode
-from sitl.ports import companion_url
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable

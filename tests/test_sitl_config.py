@@ -97,7 +97,7 @@ def test_px4_port_layout():
 
 
 def test_url_to_instance_and_sysid_have_one_home():
-    from sitl.ports import companion_url, instance_for_url, sysid_for_instance
+    from mavproto.ports import companion_url, instance_for_url, sysid_for_instance
 
     for n in (0, 3, 39):
         assert instance_for_url(companion_url(n)) == n

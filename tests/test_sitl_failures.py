@@ -15,12 +15,12 @@ import pytest
 from sitl_harness import SitlProcess
 from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
+from mavproto import px4_modes
+from mavproto.ports import px4_ports
+from mavproto.wire import Encoder, ParseStats, parse_datagram
 from sitl import mavlink_autopilot as apm
-from sitl import px4_modes
 from sitl.config import SitlConfig
 from sitl.mavlink_server import SitlServer
-from sitl.mavlink_wire import Encoder, ParseStats, parse_datagram
-from sitl.ports import px4_ports
 
 pytestmark = pytest.mark.timeout(120)
 NAN = float("nan")
@@ -42,7 +42,7 @@ def srv():
 
 def cmd(s, command, *p, target_system=None, target_component=1):
     p = list(p) + [0.0] * (7 - len(p))
-    target_system = s.sysid if target_system is None else target_system  # instance + 1 (sitl.ports)
+    target_system = s.sysid if target_system is None else target_system  # instance + 1 (mavproto.ports)
     s.handle(s.links["api"], msg("COMMAND_LONG", target_system=target_system, target_component=target_component,
                                  command=command, **{f"param{i + 1}": v for i, v in enumerate(p)}))
 

@@ -15,11 +15,11 @@ from pymavlink import mavutil
 from sitl_harness import SitlProcess
 from sitl_instances import next_instance
 
-from sitl.mavlink_wire import SPECS, Encoder
-from sitl.ports import px4_ports, sysid_for_instance
+from mavproto.ports import px4_ports, sysid_for_instance
+from mavproto.wire import SPECS, Encoder
 
 INSTANCE = next_instance()  # tests/sitl_instances.py: no two tests share a port
-SYSID = sysid_for_instance(INSTANCE)  # sitl.ports: the one system-id rule
+SYSID = sysid_for_instance(INSTANCE)  # mavproto.ports: the one system-id rule
 N_FRAMES = 12000
 pytestmark = pytest.mark.timeout(150)
 

@@ -15,10 +15,10 @@ from pymavlink import mavutil
 from sitl_harness import SitlProcess
 from sitl_instances import next_instance
 
-from sitl.ports import px4_ports, sysid_for_instance
+from mavproto.ports import px4_ports, sysid_for_instance
 
 INSTANCE = next_instance()  # tests/sitl_instances.py: no two tests share a port
-SYSID = sysid_for_instance(INSTANCE)  # sitl.ports: the one system-id rule
+SYSID = sysid_for_instance(INSTANCE)  # mavproto.ports: the one system-id rule
 GCS_PORT = 15042
 pytestmark = pytest.mark.timeout(120)
 

@@ -14,7 +14,7 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryA
 from sitl_harness import LinkListener, SitlProcess
 from sitl_instances import next_instance
 
-from sitl.ports import px4_ports
+from mavproto.ports import px4_ports
 
 INSTANCE = next_instance()  # tests/sitl_instances.py: no two tests share a port
 HOME = (47.1, 8.2, 420.0)

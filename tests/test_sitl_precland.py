@@ -21,7 +21,7 @@ from pymavlink import mavutil
 from sitl_harness import LinkListener, SitlProcess
 from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
-from sitl.ports import px4_ports
+from mavproto.ports import px4_ports
 
 SPEED = 5.0
 MARKER_NE = (1.2, 0.9)  # the vehicle starts at the origin

@@ -14,10 +14,10 @@ from pymavlink import mavutil
 from sitl_harness import LinkListener, SitlProcess
 from sitl_instances import next_instance
 
-from sitl.ports import px4_ports, sysid_for_instance
+from mavproto.ports import px4_ports, sysid_for_instance
 
 INSTANCE = next_instance()  # tests/sitl_instances.py: no two tests share a port
-SYSID = sysid_for_instance(INSTANCE)  # sitl.ports: the one system-id rule
+SYSID = sysid_for_instance(INSTANCE)  # mavproto.ports: the one system-id rule
 SPEED = 2.0
 pytestmark = pytest.mark.timeout(120)
 
@@ -189,7 +189,7 @@ def test_set_message_interval_and_ping(mav):
 def test_ground_truth_link(sitl):
     with LinkListener(px4_ports(INSTANCE).gt_remote + 100, keep=("HIL_STATE_QUATERNION",)) as lis:
         # the GT link answers any peer that talks to it; ask from the listener's socket
-        from sitl.mavlink_wire import Encoder
+        from mavproto.wire import Encoder
         lis.sock.sendto(Encoder(255, 190).pack_fields("HEARTBEAT", type=6, autopilot=8, mavlink_version=3),
                         ("127.0.0.1", px4_ports(INSTANCE).gt_local))
         deadline = time.monotonic() + 5

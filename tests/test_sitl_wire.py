@@ -10,8 +10,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 from pymavlink.generator.mavcrc import x25crc
 
+from mavproto.wire import Encoder, ParseStats, parse_datagram, x25_crc
 from sitl.mavlink_params import MAV_PARAM_TYPE_INT32, decode_value, encode_value
-from sitl.mavlink_wire import Encoder, ParseStats, parse_datagram, x25_crc
 
 
 def test_crc_matches_pymavlink():
@@ -74,7 +74,7 @@ def test_signed_frames_accepted():
     f = bytearray(Encoder(255, 190).pack_fields("PING", time_usec=9, seq=1))
     f[2] = 0x01  # incompat flag: signed; CRC does not cover the signature and flags are in the CRC
     body = bytes(f[1:-2])
-    from sitl.mavlink_wire import SPECS
+    from mavproto.wire import SPECS
     crc = x25_crc(body + bytes((SPECS[4].crc_extra,)))
     signed = b"\xfd" + body + struct.pack("<H", crc) + bytes(13)
     msgs = parse_datagram(signed, ParseStats())

@@ -29,7 +29,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sitl.ports import companion_url  # noqa: E402 - after the sys.path line: the tool runs from a checkout
+from mavproto.ports import companion_url  # noqa: E402 - after the sys.path line: the tool runs from a checkout
 from sitl.process import start_sitl, stop_process  # noqa: E402 - after the sys.path line: the tool runs from a checkout
 
 

@@ -27,10 +27,10 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from sitl_harness import SitlProcess
 
+from mavproto.ports import px4_ports
+from mavproto.wire import Encoder, ParseStats, parse_datagram
 from sitl.config import SitlConfig
 from sitl.mavlink_server import SitlServer
-from sitl.mavlink_wire import Encoder, ParseStats, parse_datagram
-from sitl.ports import px4_ports
 
 
 def _airborne(srv: SitlServer) -> None:

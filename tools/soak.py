@@ -38,7 +38,7 @@ sys.path.insert(0, str(ROOT / "tests"))  # the SITL test harness (tests/sitl_har
 from sitl_harness import LinkListener  # noqa: E402 - after the sys.path line
 
 from mavland.benchmark import free_sitl_instance, machine_info  # noqa: E402 - after the sys.path line: runs from a checkout
-from sitl.ports import companion_url, px4_ports  # noqa: E402 - after the sys.path line
+from mavproto.ports import companion_url, px4_ports  # noqa: E402 - after the sys.path line
 from sitl.process import start_sitl, stop_process  # noqa: E402 - after the sys.path line
 
 POLICY = ROOT / "policies" / "ddqn_landing.json"

@@ -15,8 +15,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from mavproto.ports import companion_url, px4_ports
 from mavsim.errors import ExitCode
-from sitl.ports import companion_url, px4_ports
 from sitl.process import SitlStartError, die_with_parent, start_sitl, stop_process
 
 HELP = "start the SITL, fly the shipped landing policy through MAVLink, write a rerun recording"
@@ -92,7 +92,7 @@ def _input_problem(args: argparse.Namespace, policy: Path, out: Path) -> str | N
 
 
 def run(args: argparse.Namespace) -> int:
-    from sitl.ports import busy_ports
+    from mavproto.ports import busy_ports
 
     policy = _policy(args.policy)
     out = Path(args.out_file) if args.out_file else Path(args.out_dir) / RECORDING

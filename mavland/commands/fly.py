@@ -14,8 +14,8 @@ HELP = ("fly a landing policy (or the classical aruco-pbvs controller) on a PX4-
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from mavland.controller_registry import companion_controllers  # light: names only, no baseline import
+    from mavproto.ports import companion_url
     from mavsim.cli_args import add_lockstep
-    from sitl.ports import companion_url
 
     p.add_argument("--connect", default=companion_url(0),
                    help=f"MAVSDK connection URL (default: the PX4 SITL offboard link {companion_url(0)})")

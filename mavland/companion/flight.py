@@ -15,7 +15,7 @@ tick reaches the flight only through the public methods and attributes below.
  PREPARE   the world (the TOML the SITL got), the policy card or the controller, the frame source.
  CONNECT   MAVSDK as a companion computer; wait (bounded) for the autopilot's heartbeat.
  HEALTH    `health_all_ok` and complete telemetry; with `--camera sim` also the ground-truth stream,
-           the SITL's world fingerprint (`sitl.fingerprint`) and, if required, its lockstep.
+           the SITL's world fingerprint (`mavproto.fingerprint`) and, if required, its lockstep.
  ARM       MIS_TAKEOFF_ALT := the card's start altitude, arm (an airborne vehicle skips to OFFBOARD).
  TAKEOFF   take off, stabilise (within 0.15 m and < 0.15 m/s for `stabilise_s` sim seconds, Hold).
  OFFBOARD  `offboard.start()` (MAVSDK sends the zero setpoint first), wait for the mode.

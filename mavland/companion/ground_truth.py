@@ -6,7 +6,7 @@ the true pose at its `time_usec` (sim time). The companion uses it for three thi
   * pacing: with the SITL accelerated, the control loop steps on these sim timestamps;
   * measuring the touchdown error against the marker centre (what a motion-capture system
     would give on a real test stand). The policy itself never sees it.
-It also carries the lockstep protocol (`sitl.lockstep`): the SITL's hold notices arrive here
+It also carries the lockstep protocol (`mavproto.lockstep`): the SITL's hold notices arrive here
 (`lockstep_hold_s`, `on_lockstep`), and `send` answers on the same socket to the address the
 SITL streams from.
 """
@@ -20,9 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from mavproto.lockstep import is_lockstep
+from mavproto.ports import px4_ports
 from mavsim.geodesy import GeodeticOrigin, geodetic_to_ned
-from sitl.lockstep import is_lockstep
-from sitl.ports import px4_ports
 
 __all__ = ["TruePose", "GroundTruthFeed", "geodetic_to_ned", "TIME_TOL_S"]
 

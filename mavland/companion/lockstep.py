@@ -1,4 +1,4 @@
-"""The companion's side of lockstep (`sitl.lockstep`): it grants the SITL sim time, period by period.
+"""The companion's side of lockstep (`mavproto.lockstep`): it grants the SITL sim time, period by period.
 
     ls = LockstepClient(feed)         # feed: the GroundTruthFeed (its socket carries the protocol)
     ls.start()                        # join: keep-alives every KEEPALIVE_S wall s from now on
@@ -17,8 +17,8 @@ from __future__ import annotations
 import asyncio
 import logging
 
-from sitl import lockstep as proto
-from sitl.mavlink_wire import Encoder
+from mavproto import lockstep as proto
+from mavproto.wire import Encoder
 
 log = logging.getLogger(__name__)
 
@@ -34,7 +34,7 @@ SITL_SILENT_S = 2.0
 TELEMETRY_CATCHUP_S = 0.2  # lockstep: wall seconds a grant waits for MAVSDK's telemetry to catch up
 
 # The ground-truth link is private to the SITL and its client, so the ids only label the frames:
-# system 245 (outside PX4's vehicle ids 1..200 of sitl.ports), MAV_COMP_ID_ONBOARD_COMPUTER (191).
+# system 245 (outside PX4's vehicle ids 1..200 of mavproto.ports), MAV_COMP_ID_ONBOARD_COMPUTER (191).
 COMPANION_SYSID, COMPANION_COMPID = 245, 191
 
 

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from mavland.companion.deciders import TELEMETRY_SOURCES
 from mavland.companion.failsafes import FailsafeParams
 from mavland.companion.frame_sources import Fault
-from sitl.ports import companion_url
+from mavproto.ports import companion_url
 
 __all__ = ["FlyOptions", "ON_INTERRUPT", "LOCKSTEP_MODES"]
 
@@ -28,7 +28,7 @@ class FlyOptions:
     world: str | None = None
     save: str | None = None
     spawn_viewer: bool = False
-    gt_port: int | None = None  # default: the ground-truth port of the SITL instance of `connect` (sitl.ports)
+    gt_port: int | None = None  # default: the ground-truth port of the SITL instance of `connect` (mavproto.ports)
     failsafe: FailsafeParams = field(default_factory=FailsafeParams)
     faults: list[Fault] = field(default_factory=list)
     final: str = "land"  # "land" (hand over to AUTO.LAND) | "descend" (keep descending in offboard)
@@ -47,7 +47,7 @@ class FlyOptions:
     telemetry_offset_s: float | None = None  # offline, no frames record: autopilot time of the video's t = 0
     log_images: bool = True
     offline: bool = False  # no vehicle: a recorded video drives the pipeline
-    # lockstep with the SITL (sitl.lockstep; sim camera only): "auto" joins when the SITL announces
+    # lockstep with the SITL (mavproto.lockstep; sim camera only): "auto" joins when the SITL announces
     # it on the ground-truth link, "on" requires it (refused otherwise), "off" never grants
     lockstep: str = "auto"
     # where a card's telemetry inputs come from (mavland.companion.deciders.PolicyDecider): "auto" = the sim

@@ -41,8 +41,8 @@ from pymavlink.dialects.v20.common import MAVLINK_MSG_ID_LANDING_TARGET as LANDI
 from mavland.companion.interface import FlightView
 from mavland.companion.landing import COMMAND_POLL_S, begin_abort, watch_landing
 from mavland.companion.states import FlightError, FlightState
+from mavproto.px4_modes import MODE_PRECLAND, custom_mode
 from mavsim.errors import ExitCode
-from sitl.px4_modes import MODE_PRECLAND, custom_mode
 
 log = logging.getLogger(__name__)
 
@@ -263,11 +263,11 @@ def precland_exit(f: FlightView) -> None:
 
 
 async def _autopilot_sysid(vehicle, connect: str) -> int:
-    """The autopilot's system id: MAVSDK's, else the SITL's instance + 1 (sitl.ports) from the URL's port."""
+    """The autopilot's system id: MAVSDK's, else the SITL's instance + 1 (mavproto.ports) from the URL's port."""
     try:
         return await vehicle.autopilot_sysid()
     except Exception as exc:  # noqa: BLE001 - MAVSDK could not say: derive it as the SITL numbers its instances
-        from sitl.ports import instance_for_url, sysid_for_instance
+        from mavproto.ports import instance_for_url, sysid_for_instance
 
         log.info("precland: MAVSDK gave no system id (%s); using the SITL's numbering", exc)
         return sysid_for_instance(instance_for_url(connect) or 0)

@@ -22,8 +22,8 @@ from mavland.companion.lockstep import LockstepClient
 from mavland.companion.states import FlightError, FlightState, S
 from mavland.observation import FrameStacker
 from mavland.policy_runtime import PolicyCardError, load_policy
+from mavproto.ports import instance_for_url, px4_ports
 from mavsim.errors import ExitCode
-from sitl.ports import instance_for_url, px4_ports
 
 log = logging.getLogger(__name__)
 
@@ -188,7 +188,7 @@ def _open_source(spec: str, **kw) -> FrameSource:
 
 async def sim_checks(f: FlightView) -> None:
     """HEALTH's command with --camera sim: the ground-truth link is there, the SITL flies our world, lockstep if required."""
-    from sitl.fingerprint import FINGERPRINT_PARAM, world_fingerprint
+    from mavproto.fingerprint import FINGERPRINT_PARAM, world_fingerprint
 
     if await f.gt.wait_until(-1e9, 5.0) is None:
         raise FlightError(f"no ground truth (HIL_STATE_QUATERNION) on udp port {f.gt.port}: the sim camera "
