@@ -46,6 +46,25 @@ def test_the_companion_imports_no_sitl_module():
     assert r.stdout.strip() == "[]", f"the companion loads {r.stdout.strip()}: take the fact from mavproto"
 
 
+LAYERS = {"mavsim": set(), "mavproto": {"mavsim"}, "sitl": {"mavsim", "mavproto"}}  # docs/ARCHITECTURE.md
+
+
+@pytest.mark.parametrize("package", sorted(LAYERS))
+def test_the_lower_packages_import_only_what_lies_below_them(package):
+    """mavsim imports none of ours, mavproto only mavsim, sitl only those two (no circle can form)."""
+    ours = {"mavland", "mavsim", "mavproto", "sitl"}
+    bad = []
+    for path in (ROOT / package).rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module] if isinstance(node, ast.ImportFrom) and node.module and not node.level else []
+            for name in names:
+                top = name.split(".")[0]
+                if top in ours and top != package and top not in LAYERS[package]:
+                    bad.append(f"{_rel(path)}:{node.lineno} imports {name}")
+    assert not bad, bad
+
+
 @pytest.mark.parametrize("port", [14540, 14580, 18570, 19410, 19450])
 def test_px4_port_numbers_live_in_mavproto_ports(port):
     """The PX4 port layout: `mavproto.ports` (help texts may quote it; code may not compute it)."""
