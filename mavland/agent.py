@@ -37,9 +37,9 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from mavkit.errors import one_line
 from mavland.observation import split_observation
 from mavland.replay_buffer import ReplayBuffer, ReplaySamples  # re-exported: the agent's memory
-from mavsim.errors import one_line
 
 __all__ = [
     "NET_SIZES",

@@ -11,9 +11,9 @@ import importlib
 import logging
 import sys
 
+from mavkit.cli_args import OneLineParser, add_verbosity, epilog
+from mavkit.errors import ExitCode
 from mavland import __version__
-from mavsim.cli_args import OneLineParser, add_verbosity, epilog
-from mavsim.errors import ExitCode
 
 COMMANDS: dict[str, str] = {
     "demo": "mavland.commands.demo",

@@ -25,12 +25,12 @@ from typing import Any
 import numpy as np
 import torch
 
+from mavkit.atomic import atomic_write_text
 from mavland.agent import QNetwork, read_checkpoint
 from mavland.observation import FRAMES_KEY, TELEMETRY_KEY
 from mavland.policy_runtime import CARD_FORMAT, CARD_VERSION, OnnxPolicy, card_lineage, sha256_file
 from mavland.seeds import CARD_REPORT_EPISODES, CARD_REPORT_SEED, DEVELOPMENT_SEEDS
 from mavland.seeds import describe as describe_seeds
-from mavsim.atomic import atomic_write_text
 
 __all__ = ["OPSET", "export_onnx", "build_card", "export_policy", "env_config_from_train_config"]
 

@@ -59,6 +59,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from mavkit.errors import ConfigError
 from mavland import actions as A
 from mavland import task as T
 from mavland.observation import (
@@ -71,7 +72,6 @@ from mavland.observation import (
 )
 from mavland.task import OUTCOMES, Outcome, in_cube, landing_bonus, landing_reward  # re-exported: the env's outcomes and reward
 from mavsim.camera import MAX_IMAGE_PX, CameraConfig
-from mavsim.errors import ConfigError
 from mavsim.flight_controller import Frame, VelocitySetpoint
 from mavsim.geometry import pinhole_half_fov_rad, quat_yaw, yaw_quat
 from mavsim.image_effects import ImageEffects, ImageEffectsConfig

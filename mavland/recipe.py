@@ -42,11 +42,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mavkit.atomic import atomic_write_text
+from mavkit.toml_io import read_toml
 from mavland.resources import find
 from mavland.seeds import CARD_REPORT_EPISODES, CARD_REPORT_SEED
 from mavland.train_config import TrainConfig, load_config, parse_overrides
-from mavsim.atomic import atomic_write_text
-from mavsim.config import read_toml
 
 log = logging.getLogger(__name__)
 

@@ -163,9 +163,9 @@ def _dataclass_fields(cls: type) -> tuple[str, ...]:
 
 def parse_suite(data: dict[str, Any], src: str = "<suite>", expected_name: str | None = None) -> Suite:
     """Validate a parsed suite document and build its conditions' env configs."""
+    from mavkit.errors import ConfigError
     from mavland.landing_env import LandingEnvConfig
     from mavsim.camera import GroundConfig, MarkerConfig
-    from mavsim.errors import ConfigError
     from mavsim.image_effects import ImageEffectsConfig
 
     _check_keys(src, "", data, {"suite", "condition"})

@@ -98,8 +98,8 @@ def load_sweep(path: str | Path, override: list[str] | None = None, seeds: list[
     """Read and check a sweep TOML (and every trial's train config: a bad key fails here, not on a worker).
     `override`: extra `key=value` overrides for every trial (after the file's); `seeds`, `heldout_episodes`
     replace the file's."""
+    from mavkit.toml_io import read_toml
     from mavland.train_config import load_config, parse_overrides
-    from mavsim.config import read_toml
 
     path = find("configs", path)  # a path, or a shipped sweep's name (`sweeps/pure_rl`)
     doc = read_toml(path)
@@ -219,9 +219,9 @@ def run_trial(spec: dict[str, Any], report: Any = None, make_checkpoint: Any = N
     evaluation of best.pt. `report(metrics, checkpoint_step=None)` receives the trainer's progress."""
     import torch
 
+    from mavkit.atomic import atomic_write_text
     from mavland.train import main_train
     from mavland.train_config import load_config
-    from mavsim.atomic import atomic_write_text
 
     torch.set_num_threads(1)
     run_dir = Path(spec["run_dir"])

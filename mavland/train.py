@@ -46,6 +46,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from mavkit.atomic import atomic_write_text
 from mavland.agent import (
     UPSAMPLED_SIZES,
     QNetwork,
@@ -61,7 +62,6 @@ from mavland.policy_runtime import sha256_file
 from mavland.seeds import Purpose, reset_seed, run_seeds
 from mavland.seeds import describe as describe_seeds
 from mavland.train_config import TrainConfig, load_config
-from mavsim.atomic import atomic_write_text
 
 log = logging.getLogger(__name__)
 

@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mavkit.toml_io import read_toml
 from mavland.resources import find
-from mavsim.config import read_toml
 
 __all__ = ["TrainConfig", "load_config", "parse_overrides"]
 

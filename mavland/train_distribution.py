@@ -61,9 +61,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from mavkit.errors import ConfigError
 from mavland.resources import data_dir
 from mavland.task import START_ALTITUDE_M
-from mavsim.errors import ConfigError
 
 __all__ = [
     "DISTRIBUTIONS_DIR",
@@ -177,8 +177,8 @@ def find_distribution(name_or_path: str, directory: Path | str = DISTRIBUTIONS_D
 
 
 def load_distribution(name_or_path: str | Path, directory: Path | str = DISTRIBUTIONS_DIR) -> TrainDistribution:
-    from mavsim.config import read_toml  # one TOML reader, one error per way a file fails
-    from mavsim.errors import ConfigError
+    from mavkit.errors import ConfigError
+    from mavkit.toml_io import read_toml  # one TOML reader, one error per way a file fails
 
     path = find_distribution(str(name_or_path), directory)
     if not path.exists():

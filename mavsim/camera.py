@@ -13,7 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from mavsim.errors import ConfigError
+from mavkit.errors import ConfigError
 from mavsim.geometry import pinhole_fov_deg
 
 __all__ = [

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-from mavsim.errors import ConfigError
+from mavkit.errors import ConfigError
 from mavsim.jsbsim_fdm import MAX_BODY_RATE_RADPS
 
 GRAVITY_MPS2 = 9.80665

@@ -12,8 +12,8 @@ import enum
 import math
 from dataclasses import dataclass
 
+from mavkit.errors import ConfigError
 from mavsim.controller import CascadeController, ControllerConfig, RateCommand
-from mavsim.errors import ConfigError
 from mavsim.jsbsim_fdm import JSBSimQuad
 
 

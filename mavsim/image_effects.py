@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from mavsim.errors import ConfigError
+from mavkit.errors import ConfigError
 
 __all__ = ["ImageEffectsConfig", "ImageEffects", "FrameDelay"]
 

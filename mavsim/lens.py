@@ -29,8 +29,8 @@ from typing import Literal
 import cv2
 import numpy as np
 
+from mavkit.errors import ConfigError
 from mavsim.camera import CameraConfig
-from mavsim.errors import ConfigError
 from mavsim.geometry import pinhole_fov_deg
 
 __all__ = ["LensRenderer", "Undistorter", "make_renderer", "load_calibration", "camera_from_calibration",

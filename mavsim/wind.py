@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mavsim.errors import ConfigError
+from mavkit.errors import ConfigError
 
 # Limits (docs/WORLD.md, "Limits").
 # Steady wind: 15 m/s (Beaufort 7, "near gale"). The default F450 cascade holds position up to

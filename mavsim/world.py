@@ -19,9 +19,10 @@ from typing import Any
 
 import numpy as np
 
+from mavkit.errors import ConfigError
 from mavsim.camera import CameraConfig, GroundConfig, MarkerConfig
 from mavsim.controller import ControllerConfig
-from mavsim.errors import ConfigError, WorldDivergedError
+from mavsim.errors import WorldDivergedError
 from mavsim.flight_controller import FlightController, LandConfig, Primitive, VelocitySetpoint
 from mavsim.geodesy import GeodeticOrigin
 from mavsim.jsbsim_fdm import JSBSimQuad

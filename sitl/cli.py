@@ -1,7 +1,7 @@
 """`python -m sitl` (and `mavland sitl`): the shared world behind a PX4-compatible MAVLink SITL autopilot emulator.
 
 The command lives here, in the `sitl` package, so the emulator runs without importing `mavland`;
-`mavland.commands.sitl` only re-exports it. Exit codes: `mavsim.errors.ExitCode`.
+`mavland.commands.sitl` only re-exports it. Exit codes: `mavkit.errors.ExitCode`.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import argparse
 import logging
 import sys
 
-from mavsim.errors import ExitCode
+from mavkit.errors import ExitCode
 
 HELP = "run the MAVLink SITL autopilot emulator (PX4 SITL ports, offboard velocity control)"
 PROG = "python -m sitl"
@@ -24,8 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace, prog: str = PROG) -> int:
     """Build the config from `args` and run the emulator; errors are one `<prog>: error: ...` line on stderr."""
-    from mavsim.cli_args import output_file_problem
-    from mavsim.errors import ConfigError
+    from mavkit.cli_args import output_file_problem
+    from mavkit.errors import ConfigError
     from sitl.config import config_from_args
     from sitl.mavlink_server import run_sitl
 
@@ -43,7 +43,7 @@ def run(args: argparse.Namespace, prog: str = PROG) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from mavsim.cli_args import OneLineParser, add_verbosity, epilog
+    from mavkit.cli_args import OneLineParser, add_verbosity, epilog
 
     parser = OneLineParser(prog=PROG, description=HELP, epilog=epilog(), formatter_class=argparse.RawDescriptionHelpFormatter)
     add_verbosity(parser, top=True)

@@ -2,7 +2,7 @@
 
 The world itself (physics, wind, camera, marker, ground) is `mavsim.config.load_world_config`'s;
 this module adds what only the emulator has: ports and instance, speed and lockstep, the start
-pose, the battery. Unknown keys and bad values raise `mavsim.errors.ConfigError` naming the key.
+pose, the battery. Unknown keys and bad values raise `mavkit.errors.ConfigError` naming the key.
 """
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mavkit.errors import ConfigError
 from mavproto.ports import GCS_REMOTE, MAX_INSTANCE, px4_ports, sysid_for_instance
 from mavsim.config import SITL_TABLE, build_table, is_finite_number, read_world_toml, world_config_from_dict
-from mavsim.errors import ConfigError
 from mavsim.world import WorldConfig
 from sitl.lockstep import DEFAULT_TIMEOUT_S as DEFAULT_LOCKSTEP_TIMEOUT_S
 from sitl.lockstep import MAX_TIMEOUT_S as MAX_LOCKSTEP_TIMEOUT_S
@@ -174,7 +174,7 @@ def load_sitl_config(path: str | Path | None) -> SitlConfig:
 # ------------------------------------------------------------ command line
 def add_sitl_arguments(p) -> None:
     """The `mavland sitl` / `python -m sitl` options; each overrides the config file."""
-    from mavsim.cli_args import add_lockstep, add_speed, add_world, deprecated
+    from mavkit.cli_args import add_lockstep, add_speed, add_world, deprecated
 
     g = p.add_argument_group("simulation")
     add_world(g, None, "world + sitl config file (see docs/SITL.md)", old=("--config",))

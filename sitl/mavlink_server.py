@@ -22,10 +22,11 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as _m
 
+from mavkit.errors import ExitCode
 from mavproto import px4_modes
 from mavproto.fingerprint import FINGERPRINT_PARAM
 from mavproto.wire import IDS
-from mavsim.errors import ExitCode, WorldDivergedError
+from mavsim.errors import WorldDivergedError
 from mavsim.world import World
 from sitl import lockstep as ls
 from sitl import mavlink_autopilot as apm

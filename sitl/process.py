@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from typing import IO, Any
 
-from mavsim.atomic import atomic_write_text
+from mavkit.atomic import atomic_write_text
 
 __all__ = ["READY_SCHEMA", "SitlStartError", "start_sitl", "stop_process", "write_ready_file", "die_with_parent"]
 

@@ -19,9 +19,10 @@ import numpy as np
 import pytest
 from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
+from mavkit.errors import ConfigError, ExitCode
 from mavsim.camera import CameraConfig, GroundConfig, MarkerConfig
 from mavsim.controller import ControllerConfig
-from mavsim.errors import ConfigError, ExitCode, WorldDivergedError
+from mavsim.errors import WorldDivergedError
 from mavsim.flight_controller import LandConfig
 from mavsim.geodesy import GeodeticOrigin
 from mavsim.image_effects import ImageEffectsConfig

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from mavkit.errors import ConfigError
 from mavsim.camera import CameraConfig, GroundConfig, MarkerConfig
-from mavsim.errors import ConfigError
 from mavsim.image_effects import FrameDelay, ImageEffects, ImageEffectsConfig
 from mavsim.render import CameraRenderer, Scene
 

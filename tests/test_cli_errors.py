@@ -19,8 +19,8 @@ from pathlib import Path
 import pytest
 from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
+from mavkit.errors import ExitCode
 from mavproto.ports import bound_ports
-from mavsim.errors import ExitCode
 
 pytestmark = pytest.mark.timeout(300)
 ROOT = Path(__file__).resolve().parents[1]

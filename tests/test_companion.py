@@ -170,7 +170,7 @@ def test_recorded_video_drives_the_pipeline_offline(tmp_path):
     assert json.loads(shipped.read_text())["observation"]["telemetry"], "the shipped card takes telemetry inputs"
     ref = subprocess.run([sys.executable, "-m", "mavland", "fly", "--offline", "--camera", str(vid), "--hfov", str(hfov),
                           "--policy", str(shipped)], cwd=ROOT, capture_output=True, text=True, timeout=120)
-    from mavsim.errors import ExitCode
+    from mavkit.errors import ExitCode
 
     # a card problem before arming: REFUSED (docs/COMPANION.md, exit codes), naming the camera-only card
     assert ref.returncode == ExitCode.REFUSED and "ddqn_camera_only.json" in ref.stderr, (ref.returncode, ref.stderr[-2000:])
@@ -239,7 +239,7 @@ def test_an_illegal_transition_fails_safe(card):
     g = app.Flight(app.FlyOptions(policy=str(card)))
     g.state = app.FlightState.HEALTH  # nothing armed, no vehicle: there is nothing to make safe
     g._transition(app.FlightState.HANDOVER, "a bug")
-    from mavsim.errors import ExitCode
+    from mavkit.errors import ExitCode
 
     assert g.state is app.FlightState.FAILED and g.outcome == "error" and g.code == ExitCode.ERROR
 

@@ -8,8 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from mavkit.errors import ExitCode
 from mavland import cli
-from mavsim.errors import ExitCode
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -71,7 +71,7 @@ def test_exit_code_table():
     assert {c.name: int(c) for c in ExitCode} == {"OK": 0, "ERROR": 1, "USAGE": 2, "REFUSED": 3, "ABORTED": 4,
                                                    "LINK_LOST": 5, "TAKEOVER": 6, "HANGUP": 129, "INTERRUPTED": 130,
                                                    "TERMINATED": 143}
-    from mavsim.errors import EXIT_CODE_MEANING
+    from mavkit.errors import EXIT_CODE_MEANING
 
     doc = (ROOT / "docs" / "CLI.md").read_text(encoding="utf-8")
     table = doc[doc.index("## Exit codes"):]
@@ -87,7 +87,7 @@ def test_commands_return_exit_codes_not_numbers():
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
             if isinstance(node, ast.Return) and isinstance(node.value, ast.Constant) and type(node.value.value) is int:
                 bare.append(f"{path.name}:{node.lineno}: return {node.value.value}")
-    assert bare == [], "use mavsim.errors.ExitCode"
+    assert bare == [], "use mavkit.errors.ExitCode"
 
 
 def _one_stderr_line(capsys, prefix: str) -> str:
@@ -130,7 +130,7 @@ def test_benchmark_report_only_without_cells_is_usage(capsys, tmp_path):
 def test_benchmark_report_only_names_a_truncated_cell_in_one_line(capsys, tmp_path):
     """A cell cut short (a benchmark killed while an older version wrote it) is refused by name, not a traceback;
     cells are now written whole or not at all (mavland.atomic), and no temporary file is left beside them."""
-    from mavsim.atomic import atomic_write_text
+    from mavkit.atomic import atomic_write_text
 
     (tmp_path / "cells").mkdir()
     atomic_write_text(tmp_path / "cells" / "ddqn__paper.json", '{"schema": 1, "controller": {"lab')

@@ -8,11 +8,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from mavkit.errors import ConfigError
 from mavland import actions as A
 from mavland.evaluate import OracleController
 from mavland.landing_env import ENV_ID, LandingEnv, LandingEnvConfig, landing_reward, make_vector_env, observation_spec
 from mavland.observation import FrameStacker, ObservationSpec, preprocess
-from mavsim.errors import ConfigError
 
 
 def _run(env: LandingEnv, action_fn, seed=0, options=None, max_steps=2000):
@@ -258,7 +258,7 @@ def test_config_validation_names_field():
 
 
 def test_randomized_preset_takes_an_image_effects_config_as_given() -> None:
-    from mavsim.errors import ConfigError
+    from mavkit.errors import ConfigError
     from mavsim.image_effects import ImageEffectsConfig
 
     fx = ImageEffectsConfig(noise_sigma=7.0)

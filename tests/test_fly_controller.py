@@ -38,8 +38,8 @@ def test_policy_and_controller_together_is_a_clear_error(tmp_path):
     r = _fly_cli("--policy", str(tmp_path / "card.json"), "--takeoff-alt", "2.0")
     assert r.returncode == 2 and "--takeoff-alt is for --controller" in r.stderr, r.stderr
     # the app itself refuses both (or neither) before connecting: exit 3, never armed
+    from mavkit.errors import ExitCode
     from mavland.companion.app import FlyOptions, fly
-    from mavsim.errors import ExitCode
 
     for kw in ({"policy": "x.json", "controller": "aruco-pbvs"}, {}):
         assert asyncio.run(fly(FlyOptions(connect="udpin://0.0.0.0:1", **kw))) == ExitCode.REFUSED

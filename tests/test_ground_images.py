@@ -11,9 +11,9 @@ import cv2
 import numpy as np
 import pytest
 
+from mavkit.errors import ConfigError
 from mavsim.camera import GROUNDS_DIR, CameraConfig, GroundConfig, ground_images
 from mavsim.config import load_world_config
-from mavsim.errors import ConfigError
 from mavsim.render import CameraRenderer, Scene
 from mavsim.textures import photo_ground_texture
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+from mavkit.errors import ConfigError
 from mavland.agent import QNetwork
 from mavland.landing_env import LandingEnv, LandingEnvConfig
 from mavland.observation import (
@@ -22,7 +23,6 @@ from mavland.observation import (
     telemetry_vector,
 )
 from mavland.replay_buffer import ReplayBuffer
-from mavsim.errors import ConfigError
 from mavsim.geometry import quat_yaw, yaw_quat
 
 TEL = ("vel_fwd_mps", "vel_right_mps", "height_m", "moved_fwd_m", "moved_right_m")

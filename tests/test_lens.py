@@ -12,9 +12,9 @@ import cv2
 import numpy as np
 import pytest
 
+from mavkit.errors import ConfigError
 from mavland.landing_env import LandingEnvConfig
 from mavsim.camera import CameraConfig
-from mavsim.errors import ConfigError
 from mavsim.lens import LensRenderer, Undistorter, camera_from_calibration, lens_fov_deg, make_renderer
 from mavsim.render import CameraRenderer, Scene
 

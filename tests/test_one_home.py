@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-CODE = sorted(p for d in ("mavland", "sitl", "mavproto", "tools") for p in (ROOT / d).rglob("*.py"))
+CODE = sorted(p for d in ("mavland", "mavkit", "sitl", "mavproto", "tools") for p in (ROOT / d).rglob("*.py"))
 
 
 def _code_literals(path: Path) -> list[tuple[int, object]]:
@@ -46,13 +46,14 @@ def test_the_companion_imports_no_sitl_module():
     assert r.stdout.strip() == "[]", f"the companion loads {r.stdout.strip()}: take the fact from mavproto"
 
 
-LAYERS = {"mavsim": set(), "mavproto": {"mavsim"}, "sitl": {"mavsim", "mavproto"}}  # docs/ARCHITECTURE.md
+LAYERS = {"mavkit": set(), "mavsim": {"mavkit"}, "mavproto": {"mavkit", "mavsim"},
+          "sitl": {"mavkit", "mavsim", "mavproto"}}  # docs/ARCHITECTURE.md
 
 
 @pytest.mark.parametrize("package", sorted(LAYERS))
 def test_the_lower_packages_import_only_what_lies_below_them(package):
-    """mavsim imports none of ours, mavproto only mavsim, sitl only those two (no circle can form)."""
-    ours = {"mavland", "mavsim", "mavproto", "sitl"}
+    """mavkit imports none of ours, mavsim only mavkit, mavproto those two, sitl those three (no circle can form)."""
+    ours = {"mavland", "mavkit", "mavsim", "mavproto", "sitl"}
     bad = []
     for path in (ROOT / package).rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):

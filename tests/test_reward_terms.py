@@ -7,10 +7,10 @@ import math
 
 import pytest
 
+from mavkit.errors import ConfigError
 from mavland.actions import HOVER_ACTION
 from mavland.landing_env import LandingEnv, LandingEnvConfig
 from mavland.task import landing_bonus
-from mavsim.errors import ConfigError
 
 # a short episode: 1.0 m start, 4 cm from the marker centre, hover -> lands inside the cube
 START = dict(start_altitude_m=1.0, start_offset_ne_m=(0.04, 0.0), resolution_px=32, grayscale=True)

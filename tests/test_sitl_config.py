@@ -6,8 +6,8 @@ import argparse
 
 import pytest
 
+from mavkit.errors import ConfigError
 from mavsim.config import load_world_config
-from mavsim.errors import ConfigError
 from mavsim.world import WorldConfig
 from sitl.config import SitlConfig, add_sitl_arguments, config_from_args, load_sitl_config
 

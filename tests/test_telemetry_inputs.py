@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+from mavkit.errors import ConfigError
 from mavland.agent import QNetwork, TorchPolicy
 from mavland.export import export_policy
 from mavland.landing_env import LandingEnv, LandingEnvConfig
@@ -26,7 +27,6 @@ from mavland.observation import (
 from mavland.policy_runtime import OnnxPolicy, PolicyCardError, load_policy
 from mavland.replay_buffer import ReplayBuffer
 from mavland.train_config import TrainConfig
-from mavsim.errors import ConfigError
 from mavsim.geometry import yaw_quat
 
 TEL = ("vel_fwd_mps", "vel_right_mps", "height_m")

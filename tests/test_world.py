@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
+from mavkit.errors import ConfigError
 from mavsim.controller import ControllerConfig
-from mavsim.errors import ConfigError
 from mavsim.flight_controller import Frame, LandStage, Primitive, VelocitySetpoint
 from mavsim.wind import WindConfig
 from mavsim.world import World, WorldConfig

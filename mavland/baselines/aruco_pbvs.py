@@ -46,9 +46,9 @@ from typing import Any
 import cv2
 import numpy as np
 
+from mavkit.errors import ConfigError
 from mavland import actions as A
 from mavsim.camera import CameraConfig, MarkerConfig, aruco_dictionary
-from mavsim.errors import ConfigError
 from mavsim.flight_controller import Frame, VelocitySetpoint
 from mavsim.geometry import quat_to_rotmat, quat_yaw
 

@@ -38,6 +38,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from mavkit.atomic import atomic_write_text
 from mavland.benchmark.cells import (
     SCHEMA,
     ControllerSpec,
@@ -58,7 +59,6 @@ from mavland.benchmark.via_sitl import (
     sitl_unsupported,
 )
 from mavland.suites import Suite, load_suite
-from mavsim.atomic import atomic_write_text
 
 __all__ = [
     "SCHEMA",

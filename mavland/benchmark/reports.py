@@ -7,10 +7,10 @@ import math
 from pathlib import Path
 from typing import Any
 
+from mavkit.atomic import atomic_write_text
 from mavland.benchmark.cells import SCHEMA, machine_info
 from mavland.metrics import SUCCESS_RADIUS_M
 from mavland.task import LAND_ALTITUDE_M
-from mavsim.atomic import atomic_write_text
 
 # --------------------------------------------------------------------------- reports
 _TABLE_KEYS = ("episodes", "successes", "success_rate", "success_ci95", "touchdown_error_m", "time_to_land_s",

@@ -22,13 +22,13 @@ import json
 import sys
 from pathlib import Path
 
-from mavsim.errors import ExitCode, one_line
+from mavkit.errors import ExitCode, one_line
 
 HELP = "benchmark controllers/policies over condition suites; writes per-cell JSON, a summary, a Markdown table and PNGs"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from mavsim.cli_args import add_lockstep, add_out_dir, add_speed, add_workers
+    from mavkit.cli_args import add_lockstep, add_out_dir, add_speed, add_workers
 
     parser.add_argument("--controllers", nargs="+", default=["aruco-pbvs", "aruco-pbvs-quantised"], metavar="SPEC",
                         help="registered controller names, policy:CARD (a shipped card's name or a .json path) or "
@@ -75,10 +75,10 @@ def _error(message: str) -> None:
 def run(args: argparse.Namespace) -> int:
     import math
 
+    from mavkit.cli_args import output_dir_problem
     from mavland.benchmark import parse_controller, run_benchmark, write_reports
     from mavland.metrics import MAX_EPISODES
     from mavland.suites import SuiteError, list_suites, load_suite
-    from mavsim.cli_args import output_dir_problem
     from sitl.process import SitlStartError
 
     out = Path(args.out_dir)

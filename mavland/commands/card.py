@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from mavsim.errors import ExitCode
+from mavkit.errors import ExitCode
 
 HELP = "print a policy card's lineage (recipe, each stage's seed, steps, updates, wall time, commit, start) and report"
 

@@ -15,8 +15,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from mavkit.errors import ExitCode
 from mavproto.ports import companion_url, px4_ports
-from mavsim.errors import ExitCode
 from sitl.process import SitlStartError, die_with_parent, start_sitl, stop_process
 
 HELP = "start the SITL, fly the shipped landing policy through MAVLink, write a rerun recording"
@@ -29,7 +29,7 @@ RECORDING = "run.rrd"  # in --out-dir, beside run.result.json, run.sitl.log, run
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from mavsim.cli_args import add_lockstep, add_out_dir, add_speed, add_world, deprecated
+    from mavkit.cli_args import add_lockstep, add_out_dir, add_speed, add_world, deprecated
 
     p.add_argument("--policy", help="policy card: a shipped card's name or a .json path (default: ddqn_landing)")
     add_world(p, str(DEMO_WORLD), "world + SITL TOML shared by the SITL and the sim camera")
@@ -84,8 +84,8 @@ def _policy(arg: str | None) -> Path:
 
 def _input_problem(args: argparse.Namespace, policy: Path, out: Path) -> str | None:
     """What is wrong with the inputs or the output folder, or None; nothing started yet."""
+    from mavkit.cli_args import output_dir_problem
     from mavland.companion.options import input_files_problem
-    from mavsim.cli_args import output_dir_problem
 
     problem = input_files_problem(str(policy), args.world)
     return problem or output_dir_problem(out.parent, "--out" if args.out_file else "--out-dir")

@@ -8,13 +8,13 @@ import json
 import sys
 from pathlib import Path
 
-from mavsim.errors import ExitCode, one_line
+from mavkit.errors import ExitCode, one_line
 
 HELP = "evaluate a policy (card, checkpoint or named controller) over seeded episodes; prints JSON"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from mavsim.cli_args import add_workers
+    from mavkit.cli_args import add_workers
 
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("--policy", metavar="CARD.json", help="policy card (ONNX, run with onnxruntime; no torch)")
@@ -48,11 +48,11 @@ def _error(message: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from mavkit.cli_args import output_file_problem
     from mavland.controller_registry import CONTROLLERS
     from mavland.evaluate import PolicySource, evaluate
     from mavland.landing_env import LandingEnvConfig
     from mavland.metrics import MAX_EPISODES
-    from mavsim.cli_args import output_file_problem
 
     if not 1 <= args.episodes <= MAX_EPISODES:
         _error(f"--episodes = {args.episodes}: must be in 1..{MAX_EPISODES}")
@@ -105,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
             return ExitCode.USAGE
         cfg = LandingEnvConfig.paper()
     if args.calibration:
-        from mavsim.errors import ConfigError
+        from mavkit.errors import ConfigError
         from mavsim.lens import camera_from_calibration
 
         try:

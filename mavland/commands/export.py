@@ -6,15 +6,15 @@ import argparse
 import json
 import sys
 
+from mavkit.errors import ExitCode, one_line
 from mavland.seeds import CARD_REPORT_EPISODES, CARD_REPORT_SEED
-from mavsim.errors import ExitCode, one_line
 
 HELP = "export a checkpoint to ONNX + a policy card (evaluates the exported policy and records it in the card)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", required=True, help="checkpoint (.pt) or run directory (uses best.pt)")
-    from mavsim.cli_args import add_workers, deprecated
+    from mavkit.cli_args import add_workers, deprecated
 
     parser.add_argument("--output", metavar="CARD.json", help="the card to write, e.g. policies/my_card.json (its .onnx "
                         "beside it); required")
@@ -31,8 +31,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from mavkit.cli_args import output_file_problem
     from mavland.export import export_policy
-    from mavsim.cli_args import output_file_problem
 
     if not args.output:
         print("mavland export: error: --output CARD.json is required", file=sys.stderr)

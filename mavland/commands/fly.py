@@ -13,9 +13,9 @@ HELP = ("fly a landing policy (or the classical aruco-pbvs controller) on a PX4-
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from mavkit.cli_args import add_lockstep
     from mavland.controller_registry import companion_controllers  # light: names only, no baseline import
     from mavproto.ports import companion_url
-    from mavsim.cli_args import add_lockstep
 
     p.add_argument("--connect", default=companion_url(0),
                    help=f"MAVSDK connection URL (default: the PX4 SITL offboard link {companion_url(0)})")
@@ -78,10 +78,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _input_problem(args: argparse.Namespace) -> str | None:
     """What is wrong with the command line, its input files or its output paths, or None (nothing flown yet)."""
+    from mavkit.cli_args import output_file_problem
     from mavland.companion.failsafes import FailsafeParams
     from mavland.companion.frame_sources import parse_faults
     from mavland.companion.options import input_files_problem
-    from mavsim.cli_args import output_file_problem
 
     try:
         FailsafeParams.parse_overrides(args.param)
@@ -134,10 +134,10 @@ _URL = re.compile(r"^(udpin|udpout|tcpin|tcpout)://[^:/\s]*:\d{1,5}$|^serial://[
 
 
 def run(args: argparse.Namespace) -> int:
+    from mavkit.errors import ExitCode
     from mavland.companion.app import FlyOptions, fly
     from mavland.companion.failsafes import FailsafeParams
     from mavland.companion.frame_sources import parse_faults
-    from mavsim.errors import ExitCode
 
     problem = _input_problem(args)  # every input checked before any work: one line, exit 2
     if problem is not None:

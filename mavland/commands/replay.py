@@ -1,6 +1,6 @@
 """`mavland replay run.rrd`: open a flight recording in the rerun viewer, or `--summary` it as text/JSON.
 
-Exit codes (`mavsim.errors.ExitCode`):
+Exit codes (`mavkit.errors.ExitCode`):
   OK     `--summary` of a readable recording, complete or not: a flight the companion never finished
          (killed, power cut, a file cut short) prints "flight incomplete" and still exits 0, since the
          summary is what was asked for; `complete` / `outcome` say the rest (`--json`).
@@ -19,7 +19,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from mavsim.errors import ExitCode
+from mavkit.errors import ExitCode
 
 HELP = "open a flight recording (.rrd) in the rerun viewer, or print what the flight did (--summary)"
 PROG = "mavland replay"
@@ -98,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
     if not path.is_file():
         return _error(f"{path} does not exist", ExitCode.USAGE)
     if args.plot:
-        from mavsim.cli_args import output_file_problem
+        from mavkit.cli_args import output_file_problem
 
         problem = output_file_problem(args.plot, "--plot")
         if problem:

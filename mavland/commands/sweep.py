@@ -18,13 +18,13 @@ import os
 import sys
 from pathlib import Path
 
-from mavsim.errors import ExitCode, one_line
+from mavkit.errors import ExitCode, one_line
 
 HELP = "train a sweep (variants x grid x seeds, from a TOML) as Ray Tune trials; writes a table and seed-band curves"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from mavsim.cli_args import add_out_dir, add_workers
+    from mavkit.cli_args import add_out_dir, add_workers
 
     parser.add_argument("sweep", metavar="SWEEP.toml", help="sweep file: a path, or a shipped sweep's name (sweeps/pure_rl)")
     add_out_dir(parser, None, "output folder (default out/sweeps/<name>)")
@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
         _error(one_line(exc))
         return ExitCode.USAGE
     out = Path(args.out_dir) if args.out_dir else Path("out/sweeps") / sweep.name
-    from mavsim.cli_args import output_dir_problem
+    from mavkit.cli_args import output_dir_problem
 
     problem = output_dir_problem(out, "--out-dir")
     if problem:

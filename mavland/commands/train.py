@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from mavsim.errors import ExitCode
+from mavkit.errors import ExitCode
 
 HELP = "train a DDQN / DQN landing policy (config TOML + --set overrides, TensorBoard, checkpoints, --resume)"
 
@@ -40,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
         v = getattr(args, flag)
         if v is not None:
             overrides.append(f"{flag}={'true' if v else 'false'}")
-    from mavsim.cli_args import output_dir_problem
+    from mavkit.cli_args import output_dir_problem
 
     problem = (f"--run-dir {args.run_dir}: no such run to resume" if args.resume and not os.path.isdir(args.run_dir)
                else output_dir_problem(args.run_dir, "--run-dir"))

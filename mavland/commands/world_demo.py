@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mavkit.errors import ConfigError, ExitCode
 from mavland.task import START_ALTITUDE_M
-from mavsim.errors import ConfigError, ExitCode
 
 HELP = "fly a scripted descent over the marker; write a PNG strip of camera frames and a top-view plot"
 PROG = "mavland world-demo"
@@ -27,7 +27,7 @@ MAX_FRAMES = 64  # the strip is 480 px wide per frame: 64 frames are a 30720 px 
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from mavsim.cli_args import add_out_dir
+    from mavkit.cli_args import add_out_dir
 
     add_out_dir(p, "out/world-demo", "output folder (default out/world-demo)")
     p.add_argument("--start", type=float, nargs=3, default=(0.6, -0.4, START_ALTITUDE_M), metavar=("N", "E", "ALT"),
@@ -51,7 +51,7 @@ def _check_args(args: argparse.Namespace, ground_half_m: float) -> str | None:
         return f"--frames = {args.frames}: must be in 1..{MAX_FRAMES}"
     if args.seed < 0:
         return f"--seed = {args.seed}: must be >= 0"
-    from mavsim.cli_args import output_dir_problem
+    from mavkit.cli_args import output_dir_problem
 
     args.out = Path(args.out_dir)
     return output_dir_problem(args.out, "--out-dir")

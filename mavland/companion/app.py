@@ -27,13 +27,13 @@ import os
 import signal
 import time
 
+from mavkit.errors import ConfigError, ExitCode
 from mavland.companion.flight import Flight
 from mavland.companion.options import FlyOptions
 from mavland.companion.result import RESULT_SCHEMA, write_result_json
 from mavland.companion.states import SIGNAL_CODES, FlightState, S
 from mavland.metrics import touchdown_text
 from mavland.policy_runtime import PolicyCardError
-from mavsim.errors import ConfigError, ExitCode
 
 log = logging.getLogger(__name__)
 

@@ -12,10 +12,10 @@ from __future__ import annotations
 import asyncio
 import time
 
+from mavkit.errors import ExitCode
 from mavland.companion.lockstep import LOCKSTEP_FRAME_WAIT_S, TELEMETRY_CATCHUP_S, LockstepClient
 from mavland.companion.states import FlightError
 from mavland.companion.vehicle import Telemetry
-from mavsim.errors import ExitCode
 
 __all__ = ["SimClock"]
 

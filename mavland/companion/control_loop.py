@@ -15,6 +15,7 @@ import math
 import time
 from typing import NamedTuple
 
+from mavkit.errors import ExitCode
 from mavland.companion.deciders import Decision
 from mavland.companion.failsafes import AbortAction, CommandKind, Observation, State
 from mavland.companion.frame_sources import Frame
@@ -22,7 +23,6 @@ from mavland.companion.interface import FlightView
 from mavland.companion.landing import begin_abort
 from mavland.companion.lockstep import LOCKSTEP_FRAME_WAIT_S, SITL_SILENT_S
 from mavland.companion.states import FlightError, FlightState, S
-from mavsim.errors import ExitCode
 
 log = logging.getLogger(__name__)
 

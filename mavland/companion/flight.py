@@ -30,6 +30,7 @@ import time
 
 import numpy as np
 
+from mavkit.errors import ExitCode
 from mavland import actions as A
 from mavland.companion.clock import SimClock
 from mavland.companion.control_loop import FrameSchedule, descend_tick
@@ -46,7 +47,6 @@ from mavland.companion.rerun_log import FlightLog
 from mavland.companion.states import FlightError, FlightState, S
 from mavland.companion.vehicle import GROUND_ALTITUDE_M, Telemetry, Vehicle
 from mavland.task import LOW_ALTITUDE_M, left_cube
-from mavsim.errors import ExitCode
 
 log = logging.getLogger(__name__)
 

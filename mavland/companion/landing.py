@@ -12,12 +12,12 @@ import asyncio
 import logging
 import time
 
+from mavkit.errors import ExitCode
 from mavland import actions as A
 from mavland.companion.failsafes import AbortAction
 from mavland.companion.interface import FlightView
 from mavland.companion.states import FlightError, FlightState, S
 from mavland.companion.vehicle import GROUND_ALTITUDE_M
-from mavsim.errors import ExitCode
 
 log = logging.getLogger(__name__)
 

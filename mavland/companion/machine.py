@@ -29,11 +29,11 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from mavkit.errors import ConfigError, ExitCode
 from mavland.companion.failsafes import AbortAction
 from mavland.companion.states import LET_FINISH, SIGNAL_CODES, TERMINAL, TRANSITIONS, FlightError, FlightState, S, WayOut
 from mavland.companion.vehicle import VehicleError
 from mavland.policy_runtime import PolicyCardError
-from mavsim.errors import ConfigError, ExitCode
 
 log = logging.getLogger(__name__)
 

@@ -78,9 +78,9 @@ class FlyOptions:
 def input_files_problem(policy: str | None, world: str | None) -> str | None:
     """What is wrong with a flight's input files, or None: the card (loaded, and its network run once) and the
     world file (`fly` and `demo` check both before anything starts: a bad file is bad input, exit 2)."""
+    from mavkit.errors import ConfigError
     from mavland.policy_runtime import PolicyCardError, load_policy
     from mavsim.config import load_world_config
-    from mavsim.errors import ConfigError
 
     if policy is not None:
         try:

@@ -38,11 +38,11 @@ from pymavlink.dialects.v20.common import (
 )
 from pymavlink.dialects.v20.common import MAVLINK_MSG_ID_LANDING_TARGET as LANDING_TARGET_ID
 
+from mavkit.errors import ExitCode
 from mavland.companion.interface import FlightView
 from mavland.companion.landing import COMMAND_POLL_S, begin_abort, watch_landing
 from mavland.companion.states import FlightError, FlightState
 from mavproto.px4_modes import MODE_PRECLAND, custom_mode
-from mavsim.errors import ExitCode
 
 log = logging.getLogger(__name__)
 

@@ -14,6 +14,7 @@ import logging
 
 import numpy as np
 
+from mavkit.errors import ExitCode
 from mavland.companion.card_check import validate_card
 from mavland.companion.deciders import ControllerDecider, PolicyDecider
 from mavland.companion.frame_sources import FrameSource, open_frame_source
@@ -23,7 +24,6 @@ from mavland.companion.states import FlightError, FlightState, S
 from mavland.observation import FrameStacker
 from mavland.policy_runtime import PolicyCardError, load_policy
 from mavproto.ports import instance_for_url, px4_ports
-from mavsim.errors import ExitCode
 
 log = logging.getLogger(__name__)
 

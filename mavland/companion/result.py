@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from mavkit.atomic import atomic_write_text
 from mavland.companion.deciders import ControllerDecider, PolicyDecider
 from mavland.companion.interface import FlightView
-from mavsim.atomic import atomic_write_text
 
 __all__ = ["RESULT_SCHEMA", "flight_summary", "write_result_json"]
 

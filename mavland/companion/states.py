@@ -12,7 +12,7 @@ import enum
 import signal
 from dataclasses import dataclass
 
-from mavsim.errors import ExitCode
+from mavkit.errors import ExitCode
 
 __all__ = ["FlightError", "FlightState", "S", "TERMINAL", "OUT", "TRANSITIONS", "LET_FINISH", "SIGNAL_CODES", "WayOut"]
 

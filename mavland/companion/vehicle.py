@@ -28,7 +28,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from mavsim.errors import ExitCode
+from mavkit.errors import ExitCode
 
 log = logging.getLogger(__name__)
 

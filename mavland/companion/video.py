@@ -29,7 +29,7 @@ def sidecar_path(video: str | Path) -> Path:
 
 def video_path_problem(path: str | None) -> str | None:
     """Why `--save-video PATH` cannot be written, or None."""
-    from mavsim.cli_args import output_file_problem
+    from mavkit.cli_args import output_file_problem
 
     if path is None:
         return None

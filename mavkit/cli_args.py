@@ -17,7 +17,7 @@ One flag per meaning:
 An old spelling keeps working for one version and prints one `<prog>: warning: ...` line (`deprecated`).
 Output paths are checked when the command starts (`output_file_problem`, `output_dir_problem`), so a bad one
 costs no work and creates no folder. `epilog()` is the exit-code table every `--help` ends with; the codes
-themselves live in `mavsim.errors`.
+themselves live in `mavkit.errors`.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ import sys
 from pathlib import Path
 from typing import Any, NoReturn
 
-from mavsim.errors import EXIT_CODE_MEANING
+from mavkit.errors import EXIT_CODE_MEANING
 
 __all__ = ["REMOVED_IN", "OneLineParser", "Deprecated", "deprecated", "add_verbosity", "add_world", "add_lockstep", "add_speed",
            "add_workers", "add_out_dir", "output_file_problem", "output_dir_problem", "epilog", "LOCKSTEP_ON_OFF"]
