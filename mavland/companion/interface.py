@@ -34,6 +34,11 @@ class FlightView(Protocol):
     abort_action: AbortAction
     stops: list[str]
     error: BaseException | None
+    video: Any  # mavland.companion.video.VideoRecorder (--save-video), or None
+    # an offline replay's telemetry: mavland.companion.tlog.TlogTelemetry, the video's frames record and rate
+    replay_tel: Any
+    replay_frames_t_s: list[float] | None
+    replay_fps: float
     # what the flight records
     touched_down: bool
     touchdown_error_m: float | None
