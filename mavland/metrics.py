@@ -74,7 +74,7 @@ def distance_when_passing(altitude_m: Sequence[float], distance_m: Sequence[floa
     """Horizontal distance to the marker when the descent first passes below each height (None: never did).
 
     `altitude_m[k]` and `distance_m[k]` are one episode's k-th state. The one definition behind
-    tools/q_diagnostics.py's `distance_m_when_passing` and tools/paper_neighbourhood.py's `--altitudes-m`."""
+    studies/q_diagnostics.py's `distance_m_when_passing` and studies/paper_neighbourhood.py's `--altitudes-m`."""
     alt = np.asarray(altitude_m, dtype=float)
     out: dict[float, float | None] = {}
     for h in heights_m:

@@ -59,10 +59,10 @@ CARD_REPORT_SEED = 2027
 CARD_REPORT_EPISODES = 500
 # `mavland eval --seed T` values read while tuning recipes (docs, sweeps, suites): not report seeds.
 # 18101: read while choosing the 12-minute recipe; 19101: the precision ablations; 19201: their diagnostics
-# (tools/q_diagnostics.py); 19301-19310: the randomized-start suites re-seeded for the robust recipe's
+# (studies/q_diagnostics.py); 19301-19310: the randomized-start suites re-seeded for the robust recipe's
 # diagnosis (the suites' own seeds 20100-20600 stay report seeds); 19320: suites/dev/devhard.toml; 19330:
-# tools/far_starts_by_ground.py (far starts, checker and noise grounds); 19340: suites/dev/devwind.toml;
-# 19350: tools/paper_neighbourhood.py --no-fixed-start (choosing a precision stage around the paper start); docs/TRAINING.md
+# studies/far_starts_by_ground.py (far starts, checker and noise grounds); 19340: suites/dev/devwind.toml;
+# 19350: studies/paper_neighbourhood.py --no-fixed-start (choosing a precision stage around the paper start); docs/TRAINING.md
 DEVELOPMENT_SEEDS = (0, 1, 7, 18101, 19101, 19201, 19301, 19303, 19305, 19308, 19309, 19310, 19320, 19330, 19340, 19350, 19360, 19370, 19380, 19390, 19400)
 
 

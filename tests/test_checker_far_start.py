@@ -1,20 +1,21 @@
-"""tools/checker_far_start.py draws the shipped robust card's own first frame of one far start, noise ground
+"""studies/checker_far_start.py draws the shipped robust card's own first frame of one far start, noise ground
 beside checker ground: the same start (the marker at the same pixels), different grounds."""
 
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
+from study_modules import load_study
+
+from mavland.task import OUTCOMES
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tools"))
-from checker_far_start import main  # noqa: E402
 
-from mavland.task import OUTCOMES  # noqa: E402
+_study = load_study("checker_far_start")
+main = _study.main
 
 
 def test_the_figure_shows_one_start_on_two_grounds(tmp_path, capsys):

@@ -1,4 +1,4 @@
-"""tools/far_starts_by_ground.py flies the same far starts on two grounds: only starts at least --distance-min off
+"""studies/far_starts_by_ground.py flies the same far starts on two grounds: only starts at least --distance-min off
 the marker, one record per ground per start, counts that add up, and a one-line refusal (exit 2) of a report
 seed or a bad argument."""
 
@@ -6,12 +6,15 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from pathlib import Path
 
+from study_modules import load_study
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tools"))
-from far_starts_by_ground import main  # noqa: E402
+
+
+_study = load_study("far_starts_by_ground")
+main = _study.main
 
 
 def test_the_same_far_starts_are_flown_on_both_grounds(tmp_path, capsys):

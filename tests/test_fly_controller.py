@@ -96,7 +96,7 @@ LOCKSTEP = ("--lockstep", "on", "--lockstep-timeout", "30")
 
 
 def test_fly_controller_lands_on_marker_via_mavlink(tmp_path):
-    from sitl_harness import SitlProcess
+    from sitl.harness import SitlProcess
 
     rrd = tmp_path / "pbvs.rrd"
     with SitlProcess("--gt-rate", "50", "--start-ned", "0.5", "0.3", "0", *LOCKSTEP, instance=(inst := next_instance()),
@@ -165,7 +165,7 @@ def test_benchmark_via_sitl_runs_a_quantised_controller_cell(tmp_path):
 
 
 def _fly_with_sitl(instance: int, *args: str) -> tuple[subprocess.CompletedProcess, str]:
-    from sitl_harness import SitlProcess
+    from sitl.harness import SitlProcess
 
     with SitlProcess("--gt-rate", "50", "--start-ned", "0.5", "0.3", "0", *LOCKSTEP, instance=instance, speed=0.0) as sitl:
         r = _fly_cli("--connect", companion_url(instance), *args, timeout=80.0)

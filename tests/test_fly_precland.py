@@ -17,11 +17,11 @@ import time
 from pathlib import Path
 
 import pytest
-from sitl_harness import SitlProcess
 from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
 from mavland.metrics import touchdown_text
 from mavproto.ports import companion_url
+from sitl.harness import SitlProcess
 
 ROOT = Path(__file__).resolve().parents[1]
 

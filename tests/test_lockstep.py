@@ -27,12 +27,12 @@ from types import SimpleNamespace
 
 os.environ.setdefault("MAVLINK20", "1")
 import pytest
-from sitl_harness import LinkListener, SitlProcess
 from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
 from mavproto.ports import companion_url, px4_ports, sysid_for_instance
 from mavsim.flight_controller import VelocitySetpoint
 from sitl import lockstep as ls
+from sitl.harness import LinkListener, SitlProcess
 
 ROOT = Path(__file__).resolve().parents[1]
 CARD = ROOT / "policies" / "ddqn_landing.json"

@@ -8,10 +8,10 @@ import sys
 from pathlib import Path
 
 import pytest
-from sitl_harness import SitlProcess
 from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
 from mavproto.ports import companion_url
+from sitl.harness import SitlProcess
 
 ROOT = Path(__file__).resolve().parents[1]
 POLICY = ROOT / "policies" / "ddqn_landing.json"

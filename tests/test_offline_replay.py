@@ -10,10 +10,10 @@ import sys
 from pathlib import Path
 
 import pytest
-from sitl_harness import SitlProcess
 from sitl_instances import next_instance
 
 from mavproto.ports import companion_url
+from sitl.harness import SitlProcess
 
 ROOT = Path(__file__).resolve().parents[1]
 WORLD = ROOT / "mavland" / "companion" / "demo_world.toml"

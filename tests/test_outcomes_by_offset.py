@@ -1,16 +1,16 @@
-"""tools/outcomes_by_offset.py: the bands count every episode once, by its start distance, with the failures'
+"""studies/outcomes_by_offset.py: the bands count every episode once, by its start distance, with the failures'
 median step and altitude; a cell without episodes, an unknown condition and bad edges fail with one line."""
 
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
 import pytest
+from study_modules import load_study
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
-from outcomes_by_offset import main, outcomes_by_offset
+_study = load_study("outcomes_by_offset")
+main = _study.main
+outcomes_by_offset = _study.outcomes_by_offset
 
 
 def _ep(r, outcome, steps, alt, cond="checker"):

@@ -225,9 +225,9 @@ def test_sweep_two_trials_one_worker_killed_resumes(tmp_path, raylets_before):
     assert rows["dqn_s0"]["attempts"] == 1 and rows["dqn_s0"]["algorithm"] == "dqn" and ddqn["algorithm"] == "ddqn_dueling"
     md = (out / "sweep.md").read_text()
     assert "on `robust` (Wilson 95 %)" in md and doc["heldout"]["distribution"] == "robust"
-    # tools/heldout_eval.py is the same judgement for any checkpoint: on a trial's best.pt it gives its heldout.json
+    # studies/heldout_eval.py is the same judgement for any checkpoint: on a trial's best.pt it gives its heldout.json
     held = json.loads((out / "runs" / "dqn_s0" / "heldout.json").read_text())
-    r = subprocess.run([sys.executable, "tools/heldout_eval.py", str(out / "runs" / "dqn_s0"), "--seed", "7", "--episodes", "2",
+    r = subprocess.run([sys.executable, "studies/heldout_eval.py", str(out / "runs" / "dqn_s0"), "--seed", "7", "--episodes", "2",
                         "--distribution", "robust", "--json", str(tmp_path / "again.json")], cwd=ROOT, env=ENV,
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
@@ -277,7 +277,7 @@ def test_sweep_file_paths_and_heldout_distribution_are_checked_where_the_sweep_i
 
 
 def test_heldout_eval_refuses_a_missing_run_with_exit_2(tmp_path):
-    r = subprocess.run([sys.executable, "tools/heldout_eval.py", str(tmp_path / "nope"), "--seed", "7", "--json",
+    r = subprocess.run([sys.executable, "studies/heldout_eval.py", str(tmp_path / "nope"), "--seed", "7", "--json",
                         str(tmp_path / "x.json")], cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "config.toml" in r.stderr
     assert not (tmp_path / "x.json").exists()

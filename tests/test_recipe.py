@@ -188,7 +188,6 @@ def test_every_shipped_card_has_a_recipe_that_remakes_its_stages():
 def test_ctrl_c_keeps_the_checkpoint_and_says_how_to_resume(tmp_path):
     """SIGINT (Ctrl-C) in the middle of a run: exit 130 and one line naming the --resume command; the checkpoint
     it had written is intact, and --resume continues from it."""
-    sys.path.insert(0, str(Path(__file__).parent))
     from test_agent_synthetic_env import ENV_ID
 
     run = tmp_path / "run"

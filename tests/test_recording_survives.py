@@ -24,13 +24,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from sitl_harness import SitlProcess
 from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
 from mavkit.errors import ExitCode
 from mavland.companion.recording import NotARecordingError, Recording, read_recording, summarize
 from mavland.companion.rerun_log import FLUSH_INTERVAL_S, FlightLog
 from mavproto.ports import companion_url
+from sitl.harness import SitlProcess
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 TOOLS = Path(__file__).resolve().parents[1] / "tools"
+STUDIES = TOOLS.parent / "studies"
 
 
 def test_sitl_parity_compares_the_same_episodes_under_one_rule(tmp_path):
@@ -74,10 +75,10 @@ def _random_checkpoint(path, res: int, seed: int):
 
 
 def test_averaged_q_of_one_member_twice_flies_that_member_and_mixed_inputs_are_refused(tmp_path):
-    """tools/averaged_q_eval.py: the mean of a network with itself is that network (the same episodes,
+    """studies/averaged_q_eval.py: the mean of a network with itself is that network (the same episodes,
     the same touchdowns as `mavland eval`), and members that take different images are refused."""
     a = _random_checkpoint(tmp_path / "a.pt", 48, 0)
-    tool = [sys.executable, str(TOOLS / "averaged_q_eval.py"), "--seed", "7", "--episodes", "2"]
+    tool = [sys.executable, str(STUDIES / "averaged_q_eval.py"), "--seed", "7", "--episodes", "2"]
     r = subprocess.run([*tool, "--out", str(tmp_path / "avg.json"), str(a), str(a)], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     e = subprocess.run([sys.executable, "-m", "mavland", "eval", "--checkpoint", str(a), "--episodes", "2", "--seed", "7",
@@ -93,9 +94,9 @@ def test_averaged_q_of_one_member_twice_flies_that_member_and_mixed_inputs_are_r
 
 
 def test_paper_neighbourhood_flies_starts_inside_the_disc_and_the_fixed_start_as_eval_does(tmp_path):
-    """tools/paper_neighbourhood.py: every start lies within the radius of the preset's start and they
+    """studies/paper_neighbourhood.py: every start lies within the radius of the preset's start and they
     differ; the fixed-start figure is `mavland eval --preset paper`'s; bad arguments exit 2 in one line."""
-    tool = [sys.executable, str(TOOLS / "paper_neighbourhood.py"), "--seed", "7", "--radius-m", "0.05"]
+    tool = [sys.executable, str(STUDIES / "paper_neighbourhood.py"), "--seed", "7", "--radius-m", "0.05"]
     out = tmp_path / "pn.json"
     r = subprocess.run([*tool, "--episodes", "3", "--out", str(out), "oracle"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
@@ -143,11 +144,11 @@ def test_paper_neighbourhood_flies_starts_inside_the_disc_and_the_fixed_start_as
 
 
 def test_action_agreement_flies_the_policys_own_episodes_and_refuses_a_continuous_controller(tmp_path):
-    """tools/action_agreement.py: a checkpoint flies the very episodes `mavland eval` flies (every decision
+    """studies/action_agreement.py: a checkpoint flies the very episodes `mavland eval` flies (every decision
     counted once, in one altitude band), the filterless oracle can be the controller, and a controller that
     does not answer with the 9 action indices is one error line with exit 2."""
     a = _random_checkpoint(tmp_path / "a.pt", 48, 0)
-    tool = [sys.executable, str(TOOLS / "action_agreement.py"), "--policy", str(a), "--seed", "7", "--episodes", "2"]
+    tool = [sys.executable, str(STUDIES / "action_agreement.py"), "--policy", str(a), "--seed", "7", "--episodes", "2"]
     out = tmp_path / "agree.json"
     r = subprocess.run([*tool, "--controller", "oracle", "--out", str(out)], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr

@@ -12,7 +12,6 @@ import time
 
 os.environ.setdefault("MAVLINK20", "1")
 import pytest
-from sitl_harness import SitlProcess
 from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
 from mavproto import px4_modes
@@ -20,6 +19,7 @@ from mavproto.ports import px4_ports
 from mavproto.wire import Encoder, ParseStats, parse_datagram
 from sitl import mavlink_autopilot as apm
 from sitl.config import SitlConfig
+from sitl.harness import SitlProcess
 from sitl.mavlink_server import SitlServer
 
 pytestmark = pytest.mark.timeout(120)

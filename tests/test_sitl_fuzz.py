@@ -12,11 +12,11 @@ import time
 os.environ.setdefault("MAVLINK20", "1")
 import pytest
 from pymavlink import mavutil
-from sitl_harness import SitlProcess
 from sitl_instances import next_instance
 
 from mavproto.ports import px4_ports, sysid_for_instance
 from mavproto.wire import SPECS, Encoder
+from sitl.harness import SitlProcess
 
 INSTANCE = next_instance()  # tests/sitl_instances.py: no two tests share a port
 SYSID = sysid_for_instance(INSTANCE)  # mavproto.ports: the one system-id rule

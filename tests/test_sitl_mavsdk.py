@@ -11,10 +11,10 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, VelocityBodyYawspeed, VelocityNedYaw
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
-from sitl_harness import LinkListener, SitlProcess
 from sitl_instances import next_instance
 
 from mavproto.ports import px4_ports
+from sitl.harness import LinkListener, SitlProcess
 
 INSTANCE = next_instance()  # tests/sitl_instances.py: no two tests share a port
 HOME = (47.1, 8.2, 420.0)

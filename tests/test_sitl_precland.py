@@ -18,10 +18,10 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np
 import pytest
 from pymavlink import mavutil
-from sitl_harness import LinkListener, SitlProcess
 from sitl_instances import next_instance  # tests/sitl_instances.py: no two tests share a port
 
 from mavproto.ports import px4_ports
+from sitl.harness import LinkListener, SitlProcess
 
 SPEED = 5.0
 MARKER_NE = (1.2, 0.9)  # the vehicle starts at the origin

@@ -14,13 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from test_agent_synthetic_env import ENV_ID
 
 from mavland.seeds import Purpose, run_seeds
 from mavland.train import evaluate_greedy, make_env, train
 from mavland.train_config import TrainConfig, load_config, parse_overrides
-
-sys.path.insert(0, str(Path(__file__).parent))
-from test_agent_synthetic_env import ENV_ID
 
 ROOT = Path(__file__).resolve().parent.parent
 

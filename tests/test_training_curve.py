@@ -10,14 +10,12 @@ from pathlib import Path
 
 import pytest
 import torch
+from test_agent_synthetic_env import ENV_ID
 
 from mavland.agent import load_checkpoint_policy
 from mavland.seeds import report_seed
 from mavland.train import evaluate_greedy, make_env, train
 from mavland.train_config import TrainConfig
-
-sys.path.insert(0, str(Path(__file__).parent))
-from test_agent_synthetic_env import ENV_ID
 
 ROOT = Path(__file__).resolve().parent.parent
 _spec = importlib.util.spec_from_file_location("training_curve", ROOT / "tools" / "training_curve.py")

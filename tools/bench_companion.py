@@ -19,19 +19,16 @@ import argparse
 import asyncio
 import json
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from mavproto.ports import companion_url
+from sitl.process import start_sitl, stop_process
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from mavproto.ports import companion_url  # noqa: E402 - after the sys.path line: the tool runs from a checkout
-from sitl.process import start_sitl, stop_process  # noqa: E402 - after the sys.path line: the tool runs from a checkout
-
 
 def _policy(arg: str | None) -> Path:
     if arg:

@@ -19,17 +19,13 @@ import platform
 import statistics
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))  # the SITL test harness (tests/sitl_harness.py)
 os.environ.setdefault("MAVLINK20", "1")
-
-from sitl_harness import SitlProcess
 
 from mavproto.ports import px4_ports
 from mavproto.wire import Encoder, ParseStats, parse_datagram
 from sitl.config import SitlConfig
+from sitl.harness import SitlProcess
 from sitl.mavlink_server import SitlServer
 
 

@@ -19,7 +19,6 @@ from pathlib import Path
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 KEYS = ("outcome", "steps", "return", "touchdown_error_m", "final_distance_m", "final_altitude_m", "start")
 

@@ -25,11 +25,9 @@ import json
 import sys
 from pathlib import Path
 
+from mavland.metrics import is_success, wilson_interval
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from mavland.metrics import is_success, wilson_interval  # noqa: E402 - after the sys.path line: the tool runs from a checkout
-
 
 def _rate(k: int, n: int) -> dict:
     lo, hi = wilson_interval(k, n)

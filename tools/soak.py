@@ -31,15 +31,12 @@ import tempfile
 import time
 from pathlib import Path
 
+from mavland.benchmark import free_sitl_instance, machine_info
+from mavproto.ports import companion_url, px4_ports
+from sitl.harness import LinkListener
+from sitl.process import start_sitl, stop_process
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))  # the SITL test harness (tests/sitl_harness.py)
-
-from sitl_harness import LinkListener  # noqa: E402 - after the sys.path line
-
-from mavland.benchmark import free_sitl_instance, machine_info  # noqa: E402 - after the sys.path line: runs from a checkout
-from mavproto.ports import companion_url, px4_ports  # noqa: E402 - after the sys.path line
-from sitl.process import start_sitl, stop_process  # noqa: E402 - after the sys.path line
 
 POLICY = ROOT / "policies" / "ddqn_landing.json"
 PLAN = [

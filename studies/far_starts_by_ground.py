@@ -1,7 +1,7 @@
 """The same far starts on two grounds (JSON out): does a controller fail a far start for its geometry (on both
 grounds) or for what the ground shows (on one only)?
 
-    python tools/far_starts_by_ground.py --controller SF=policy:policies/ddqn_robust.json --seed 19330 \\
+    python studies/far_starts_by_ground.py --controller SF=policy:policies/ddqn_robust.json --seed 19330 \\
         --episodes 60 [--distance-min 1.0] [--grounds noise checker] [--json OUT]
 
 The starts are the `randomized` preset's (view cone, 2.8 m, random yaw) of episode seeds

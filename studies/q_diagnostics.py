@@ -1,7 +1,7 @@
 """What a trained Q-network can tell apart: greedy rollouts of a checkpoint with per-step Q-gap, TD error,
 actions and, for the episodes that lose the marker, where they lose it. JSON on stdout.
 
-    python tools/q_diagnostics.py --checkpoint runs/R --episodes 60 --seed 19301 [--preset randomized]
+    python studies/q_diagnostics.py --checkpoint runs/R --episodes 60 --seed 19301 [--preset randomized]
 
 Per step of the greedy episodes (reset seeds `mavland.evaluate.episode_seed(seed, i)`):
   gap       Q(s, best) - Q(s, second best): how much the network prefers its action
@@ -125,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
         "marker_lost": {"episodes": len(lost), "step": _pct([x["step"] for x in lost]),
                         "altitude_m": _pct([x["altitude_m"] for x in lost]),
                         "distance_m": _pct([x["distance_m"] for x in lost])},
-        "command": "python tools/q_diagnostics.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "command": "python studies/q_diagnostics.py " + " ".join(argv if argv is not None else sys.argv[1:]),
     }
     print(json.dumps(report, indent=2))
     return 0

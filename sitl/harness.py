@@ -1,4 +1,4 @@
-"""Helpers for tests and benchmarks: run the emulator as a subprocess, listen to a link.
+"""A supervisor's helpers (the tests', the benchmarks' and the soak's): run the emulator as a subprocess, listen to a link.
 
 `SitlProcess` starts `python -m sitl` with the given options, waits (bounded) for its
 readiness record (`sitl.process.start_sitl`), and on exit interrupts it and collects its output and the JSON

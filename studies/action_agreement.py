@@ -1,6 +1,6 @@
 """How often a policy's greedy action equals a classical controller's, along the policy's own flights.
 
-    .venv/bin/python tools/action_agreement.py --policy policies/ddqn_landing.json \\
+    .venv/bin/python studies/action_agreement.py --policy policies/ddqn_landing.json \\
         --controller aruco-pbvs-quantised --seed 19201 --episodes 6 --out runs/agreement.json
 
 `--policy` takes a card or a training checkpoint (`runs/D1/best.pt`), so a candidate is measured without
@@ -24,7 +24,6 @@ from collections import Counter
 from pathlib import Path
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from mavland import actions as A
 from mavland.controller_registry import controller_factory, is_quantised

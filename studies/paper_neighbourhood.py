@@ -1,6 +1,6 @@
 """The touchdown error around the `paper` preset's fixed start: one deterministic trajectory, or a distribution?
 
-    .venv/bin/python tools/paper_neighbourhood.py --seed 2027 --episodes 100 --radius-m 0.05 \\
+    .venv/bin/python studies/paper_neighbourhood.py --seed 2027 --episodes 100 --radius-m 0.05 \\
         ddqn=policy:policies/ddqn_landing.json aruco-pbvs-quantised --out docs/results/paper_neighbourhood.json
 
 The `paper` preset starts every episode at the same point (2.8 m, 0.5 m N / 0.3 m E of the marker, yaw 0,
@@ -26,7 +26,6 @@ import sys
 from pathlib import Path
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np
 

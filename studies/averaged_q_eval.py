@@ -1,6 +1,6 @@
 """Fly the greedy action of the mean Q-values of several checkpoints (Averaged-DQN style) on seeded episodes.
 
-    .venv/bin/python tools/averaged_q_eval.py --out runs/ens3.json --seed 19101 --episodes 300 \\
+    .venv/bin/python studies/averaged_q_eval.py --out runs/ens3.json --seed 19101 --episodes 300 \\
         runs/vB/best.pt runs/vC/best.pt runs/vD/best.pt
 
 Every member must take the same observation (checked); the env's observation format is the first
@@ -16,7 +16,6 @@ import sys
 from pathlib import Path
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np
 import torch

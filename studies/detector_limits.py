@@ -7,7 +7,7 @@ Each frame is rendered at the detector's 640 px with the effect applied exactly 
 `aruco-pbvs` applies it in an episode (strengths in the suites' 84 px units, blurs scaled to
 640 px), then detected with `MarkerDetector`. The same poses serve every strength.
 
-    python tools/detector_limits.py --out docs/results/detector_limits.json
+    python studies/detector_limits.py --out docs/results/detector_limits.json
 
 JSON out: {"effects": {name: [{"strength": s, "config": {...}, "detected": k, "poses": n, "rate": k/n}, ...]}}.
 The robust training distribution (configs/distributions/robust.toml) and the randomized-start
@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
                          "rate": hits / len(frames)})
             print(f"{name:18s} {s:7.2f}  {hits:3d}/{len(frames)}", file=sys.stderr)
         result[name] = rows
-    doc = {"tool": "tools/detector_limits.py", "poses": a.poses, "seed": a.seed, "detector_px": cam.width_px,
+    doc = {"tool": "studies/detector_limits.py", "poses": a.poses, "seed": a.seed, "detector_px": cam.width_px,
            "units": f"strengths in {POLICY_PX} px units (suites/), blurs x{k:.2f} at the detector", "effects": result}
     text = json.dumps(doc, indent=1)
     if a.out == "-":
