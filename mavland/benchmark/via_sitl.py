@@ -204,6 +204,19 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
         sitl_doc = json.loads(sitl_summary.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         sitl_doc = {}
+    rec = _episode_record(result, sitl_doc, harness_note, float(env.config.world.control_rate_hz))
+    sitl_rec = rec.pop("sitl")
+    return {
+        "index": int(index), "seed": int(seed), "condition": cond.name, **rec,
+        "start": {"offset_ne_m": [float(v) for v in info["start_offset_ne_m"]], "yaw_rad": float(info["start_yaw_rad"])},
+        "wall_s": time.perf_counter() - t0, "sitl_instance": int(inst),
+        "sitl": {"lockstep": bool(lockstep), "speed": float(speed), **sitl_rec},
+    }
+
+
+def _episode_record(result: dict[str, Any], sitl_doc: dict[str, Any], harness_note: str | None,
+                    rate_hz: float) -> dict[str, Any]:
+    """The episode record's fields that come from the companion's flight result and the SITL's summary."""
     outcome_raw = str(result["outcome"])
     if harness_note == "timeout" and outcome_raw != Outcome.LANDED:
         outcome_raw = "timeout"  # stopped by the wall-clock deadline (it was made safe: LAND, result written)
@@ -213,21 +226,17 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
     stats = result.get("controller_stats") or {"failsafes": len(result.get("failsafes") or []), "losses": 0,
                                                 "reacquisitions": 0}
     return {
-        "index": int(index), "seed": int(seed), "condition": cond.name,
         "outcome": Outcome.LANDED if landed else f"sitl_{outcome_raw}",
-        "steps": steps, "time_s": steps / float(env.config.world.control_rate_hz), "return": None,
+        "steps": steps, "time_s": steps / rate_hz, "return": None,
         "touchdown_error_m": err, "final_distance_m": err, "final_altitude_m": None,
         "touchdown_offset_ne_m": result.get("touchdown_offset_ne_m") if landed else None,
-        "start": {"offset_ne_m": [float(v) for v in info["start_offset_ne_m"]], "yaw_rad": float(info["start_yaw_rad"])},
-        "wall_s": time.perf_counter() - t0,
         "controller_stats": stats,
-        "sitl_instance": int(inst),
         "handover_error_m": result.get("handover_error_m"), "handover_t_s": result.get("handover_t_s"),
         "env_cube_exit": result.get("env_cube_exit"),  # where the env's cube rule would have ended it (None: never)
         "actions": result.get("actions"),
-        "sitl": {"lockstep": bool(lockstep), "speed": float(speed), "sim_time_s": sitl_doc.get("sim_time_s"),
-                 "lockstep_stats": sitl_doc.get("lockstep"), "companion_lockstep": result.get("lockstep"),
-                 "sim_lag_ms_max": result.get("sim_lag_ms_max"), "failsafes": [f.get("name") for f in result.get("failsafes") or []]},
+        "sitl": {"sim_time_s": sitl_doc.get("sim_time_s"), "lockstep_stats": sitl_doc.get("lockstep"),
+                 "companion_lockstep": result.get("lockstep"), "sim_lag_ms_max": result.get("sim_lag_ms_max"),
+                 "failsafes": [f.get("name") for f in result.get("failsafes") or []]},
     }
 
 
