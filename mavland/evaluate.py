@@ -74,8 +74,9 @@ class OracleController:
         mn, me = self.env.marker_centre_ne_m
         yaw = float(s.euler_rpy_rad[2])
         c, sn = math.cos(yaw), math.sin(yaw)
-        en = mn - float(s.pos_ned_m[0]) - self.lead_s * float(s.vel_ned_mps[0])
-        ee = me - float(s.pos_ned_m[1]) - self.lead_s * float(s.vel_ned_mps[1])
+        pvn, pve = self.env.pad_velocity_ne_mps  # a moving pad: lead the relative velocity
+        en = mn - float(s.pos_ned_m[0]) - self.lead_s * (float(s.vel_ned_mps[0]) - pvn)
+        ee = me - float(s.pos_ned_m[1]) - self.lead_s * (float(s.vel_ned_mps[1]) - pve)
         fwd, right = c * en + sn * ee, -sn * en + c * ee
         db = self.deadband_m
         vx = 0.0 if abs(fwd) <= db else math.copysign(1.0, fwd)
@@ -234,6 +235,8 @@ def run_episode(env: LandingEnv, policy: Any, seed: int, index: int = 0,
         "touchdown_error_m": None if err is None else float(err),
         # north, east of the CG from the marker centre at touchdown (mavland.landing_plots); None: no touchdown
         "touchdown_offset_ne_m": None if err is None else [float(v) for v in info["offset_ne_m"]],
+        # the vehicle's heading against the pad's at touchdown (deg, [-180, 180)); None: no touchdown
+        "heading_error_deg": None if err is None else float(info["heading_error_deg"]),
         "final_distance_m": float(info["distance_m"]),
         "final_altitude_m": float(info["altitude_m"]),
         "start": start,

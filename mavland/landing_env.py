@@ -75,6 +75,7 @@ from mavsim.camera import MAX_IMAGE_PX, CameraConfig
 from mavsim.flight_controller import Frame, VelocitySetpoint
 from mavsim.geometry import pinhole_half_fov_rad, quat_yaw, yaw_quat
 from mavsim.image_effects import ImageEffects, ImageEffectsConfig
+from mavsim.pad_motion import to_pad_frame
 from mavsim.render import CameraRenderer, Scene
 from mavsim.state import VehicleState
 from mavsim.wind import MAX_GUST_STD_MPS, MAX_WIND_SPEED_MPS, WindConfig
@@ -412,6 +413,8 @@ class LandingEnv(gym.Env):
         self._marker_ne = (float(m.centre_ne_m[0]), float(m.centre_ne_m[1]))
         psi = math.radians(m.yaw_deg)
         self._marker_yaw_rad = psi  # the cube zone is in the marker's axes (mavland.task.in_cube)
+        self._motion = cfg.world.pad_motion  # a moving pad (mavsim.pad_motion): cameras and rules see it from its frame
+        self._t0 = 0.0  # sim time of the episode's start (the pad's motion counts from it)
         self.world: World | None = None
         self._effects: ImageEffects | None = None
         self._state: VehicleState | None = None
@@ -436,7 +439,11 @@ class LandingEnv(gym.Env):
 
     @property
     def marker_centre_ne_m(self) -> tuple[float, float]:
-        return self._marker_ne
+        """The marker's centre now (north, east, m): where it is configured, moved by the pad's motion."""
+        if not self._motion.moves or self._state is None:
+            return self._marker_ne
+        dn, de, _ = self._motion.displacement(float(self._state.time_s) - self._t0)
+        return (self._marker_ne[0] + dn, self._marker_ne[1] + de)
 
     @property
     def renderer(self) -> CameraRenderer:
@@ -464,6 +471,8 @@ class LandingEnv(gym.Env):
             ))
         world_seed = int(rng.integers(0, 2**31 - 1))
         fx_seed = int(rng.integers(0, 2**31 - 1))
+        # a pad with drawn heading / yaw: drawn after the seeds, and only then (a still pad's episodes stay as they were)
+        self._motion = wcfg.pad_motion.drawn_for_episode(rng)
         # what rebuilds this episode elsewhere (`mavland benchmark --via sitl`: the SITL's world seed,
         # the companion camera's image-effects seed)
         self.world_seed, self.image_effects_seed = world_seed, fx_seed
@@ -471,6 +480,7 @@ class LandingEnv(gym.Env):
         self.world = World(wcfg, seed=world_seed)
         pos = np.array([self._marker_ne[0] + offset[0], self._marker_ne[1] + offset[1], -alt])
         self._state = self.world.reset(seed=world_seed, pos_ned_m=pos, yaw_rad=yaw, airborne=True, settle_s=cfg.settle_s)
+        self._t0 = float(self._state.time_s)
         self._effects = ImageEffects(cfg.image_effects, np.random.default_rng(fx_seed)) if cfg.image_effects else None
         self._steps = 0
         self._done = False
@@ -506,7 +516,7 @@ class LandingEnv(gym.Env):
         self._state = s
         self._steps += 1
         obs = self._observe()
-        p = s.pos_ned_m
+        p, q = self.view_pose()  # the pad's frame: the still scene's marker is where the pad is now
         z = -float(p[2])
         dn, de = float(p[0]) - self._marker_ne[0], float(p[1]) - self._marker_ne[1]
         d = math.hypot(dn, de)
@@ -519,7 +529,7 @@ class LandingEnv(gym.Env):
             reward, terminated, outcome = self._eq8(z, d), True, Outcome.LANDED
             reward += landing_bonus(d, cfg.landing_bonus, cfg.landing_bonus_radius_m)
             touchdown = d
-        elif z >= cfg.low_altitude_m and not self._renderer.marker_in_view(p, s.quat_wxyz, cfg.marker_lost_rule):
+        elif z >= cfg.low_altitude_m and not self._renderer.marker_in_view(p, q, cfg.marker_lost_rule):
             reward, terminated, outcome = cfg.marker_lost_penalty, True, Outcome.MARKER_LOST
         else:
             reward = self._eq8(z, d)
@@ -546,7 +556,20 @@ class LandingEnv(gym.Env):
         """The true view from the current pose with another camera (e.g. a 640x480 detector camera)."""
         cam = camera or self._camera
         r = self._renderer if cam == self._camera else CameraRenderer(cam, self._renderer.scene)
-        return r.render_rgb(self.state.pos_ned_m, self.state.quat_wxyz)
+        return r.render_rgb(*self.view_pose())
+
+    def view_pose(self) -> tuple[Any, Any]:
+        """(position NED, quaternion) the cameras render from: the vehicle's pose, in the frame of the pad's
+        configured pose when the pad moves (`mavsim.pad_motion.to_pad_frame`; the vehicle's own pose when still)."""
+        s = self._state
+        return to_pad_frame(s.pos_ned_m, s.quat_wxyz, float(s.time_s) - self._t0, self._marker_ne, self._motion)
+
+    @property
+    def pad_velocity_ne_mps(self) -> tuple[float, float]:
+        """The pad's north / east velocity now ((0, 0) for a still pad)."""
+        if not self._motion.moves or self._state is None:
+            return (0.0, 0.0)
+        return self._motion.velocity(float(self._state.time_s) - self._t0)
 
     def close(self) -> None:
         self.world = None
@@ -561,7 +584,7 @@ class LandingEnv(gym.Env):
 
     def _observe(self) -> Any:
         s = self._state
-        frame = (self._sensor or self._renderer).render_rgb(s.pos_ned_m, s.quat_wxyz)  # type: ignore[union-attr]
+        frame = (self._sensor or self._renderer).render_rgb(*self.view_pose())  # type: ignore[union-attr]
         if self._effects is not None:
             frame = self._effects.apply(frame)
         if self._undistort is not None:
@@ -576,10 +599,14 @@ class LandingEnv(gym.Env):
         p = s.pos_ned_m
         if z is None:
             z = -float(p[2])
-        dn, de = float(p[0]) - self._marker_ne[0], float(p[1]) - self._marker_ne[1]
+        pv, qv = to_pad_frame(p, s.quat_wxyz, float(s.time_s) - self._t0, self._marker_ne, self._motion)
+        dn, de = float(pv[0]) - self._marker_ne[0], float(pv[1]) - self._marker_ne[1]  # in the pad's configured axes
         if d is None:
             d = math.hypot(dn, de)
+        # the vehicle's heading against the pad's, wrapped to [-180, 180): what an aligned landing makes 0
+        heading_err = (math.degrees(quat_yaw(qv) - self._marker_yaw_rad) + 180.0) % 360.0 - 180.0
         return {
+            "heading_error_deg": heading_err,
             "pos_ned_m": p.copy(),
             "vel_ned_mps": s.vel_ned_mps.copy(),
             "euler_rpy_rad": s.euler_rpy_rad.copy(),

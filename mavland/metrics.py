@@ -117,6 +117,8 @@ def summarize_episodes(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "outcomes": outcomes,
         "marker_loss_count": outcomes.get(Outcome.MARKER_LOST, 0),
         "touchdown_error_m": describe(r["touchdown_error_m"] for r in landed),
+        # |heading against the pad's| at touchdown, deg (records that carry it: in-process episodes)
+        "heading_error_deg": describe(abs(r["heading_error_deg"]) for r in landed if r.get("heading_error_deg") is not None),
         "time_to_land_s": describe(r["time_s"] for r in landed),
         "episode_return": describe(r["return"] for r in records),
         "episode_steps": describe(r["steps"] for r in records),

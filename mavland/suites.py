@@ -17,6 +17,7 @@ A suite file (``suites/<name>.toml``)::
     [condition.image_effects]         # mavsim.image_effects.ImageEffectsConfig fields
     [condition.marker]                # mavsim.camera.MarkerConfig fields (yaw_deg, size_m, pad_size_m, ...)
     [condition.ground]                # mavsim.camera.GroundConfig fields (texture, seed, ...)
+    [condition.pad_motion]            # mavsim.pad_motion.PadMotion fields (kind, speed_mps, heading_deg = "random", ...)
 
 Round-robin assignment keeps every prefix of a suite balanced over its conditions, and the
 per-index seeds make episode i the same episode for every controller (paired comparisons).
@@ -63,7 +64,7 @@ ENV_FIELDS = (
     "max_steps",
 )
 _SUITE_KEYS = {"name", "description", "seed", "episodes", "base"}
-_COND_KEYS = {"name", "description", "base", "env", "image_effects", "marker", "ground"}
+_COND_KEYS = {"name", "description", "base", "env", "image_effects", "marker", "ground", "pad_motion"}
 RANDOM = "random"  # start_offset_ne_m / start_yaw_deg = "random": drawn per episode
 
 
@@ -167,6 +168,7 @@ def parse_suite(data: dict[str, Any], src: str = "<suite>", expected_name: str |
     from mavland.landing_env import LandingEnvConfig
     from mavsim.camera import GroundConfig, MarkerConfig
     from mavsim.image_effects import ImageEffectsConfig
+    from mavsim.pad_motion import PadMotion
 
     _check_keys(src, "", data, {"suite", "condition"})
     if "suite" not in data:
@@ -202,6 +204,7 @@ def parse_suite(data: dict[str, Any], src: str = "<suite>", expected_name: str |
     fx_allowed = set(_dataclass_fields(ImageEffectsConfig))
     marker_allowed = set(_dataclass_fields(MarkerConfig))
     ground_allowed = set(_dataclass_fields(GroundConfig))
+    motion_allowed = set(_dataclass_fields(PadMotion))
     conditions: list[Condition] = []
     names: set[str] = set()
     for i, raw in enumerate(conds_raw):
@@ -231,6 +234,7 @@ def parse_suite(data: dict[str, Any], src: str = "<suite>", expected_name: str |
         fx = _check_keys(src, f"{where}.image_effects", c.get("image_effects", {}), fx_allowed)
         mk = _check_keys(src, f"{where}.marker", c.get("marker", {}), marker_allowed)
         gr = _check_keys(src, f"{where}.ground", c.get("ground", {}), ground_allowed)
+        pm = _check_keys(src, f"{where}.pad_motion", c.get("pad_motion", {}), motion_allowed)
         cfg_field = f"{where}"
         try:
             cfg_field = f"{where}.marker"
@@ -243,6 +247,9 @@ def parse_suite(data: dict[str, Any], src: str = "<suite>", expected_name: str |
             if gr:
                 g = {k: tuple(v) if isinstance(v, list) else v for k, v in gr.items()}
                 world = world.replace(ground=dataclasses.replace(world.ground, **g))
+            cfg_field = f"{where}.pad_motion"
+            if pm:
+                world = world.replace(pad_motion=PadMotion(**{k: (None if v == RANDOM else v) for k, v in pm.items()}))
             cfg_field = f"{where}.image_effects"
             fxc = None
             if fx:
@@ -252,7 +259,7 @@ def parse_suite(data: dict[str, Any], src: str = "<suite>", expected_name: str |
             env_cfg = LandingEnvConfig.from_preset(cbase, world=world, **env).replace(image_effects=fxc)
         except (ConfigError, TypeError, ValueError) as exc:
             raise _err(src, _field_of(cfg_field, str(exc)), str(exc)) from None
-        spec = {"base": cbase, "env": c.get("env", {}), "image_effects": fx, "marker": mk, "ground": gr}
+        spec = {"base": cbase, "env": c.get("env", {}), "image_effects": fx, "marker": mk, "ground": gr, "pad_motion": pm}
         conditions.append(Condition(cname, cdesc, env_cfg, {k: v for k, v in spec.items() if v or k == "base"}))
     return Suite(name, desc, int(seed), int(episodes), tuple(conditions), src)
 

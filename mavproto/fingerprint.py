@@ -5,7 +5,7 @@ sim` computes the same number from its own world file and refuses to take off wh
 a companion never renders a marker where the SITL has none (a silent wrong result otherwise).
 
 Covered: the marker (dictionary, id, size, pad, centre, yaw), the camera (resolution, FOV or
-intrinsics, mount), the ground (texture, size, resolution, seed, colours), the home position
+intrinsics, mount), the ground (texture, size, resolution, seed, colours), the pad's motion, the home position
 (the geodetic origin of the ground-truth stream) and the control rate. Not covered: the start
 position, wind, battery and gains: the companion's camera does not depend on them (the
 companion flies from wherever the vehicle is).
@@ -30,6 +30,7 @@ def _facts(world: WorldConfig) -> dict:
         "camera": dataclasses.asdict(world.camera),
         "ground": dataclasses.asdict(world.ground),
         "home": dataclasses.asdict(world.home),
+        "pad_motion": dataclasses.asdict(world.pad_motion),
         "control_rate_hz": float(world.control_rate_hz),
     }
 

@@ -26,6 +26,7 @@ from mavsim.errors import WorldDivergedError
 from mavsim.flight_controller import FlightController, LandConfig, Primitive, VelocitySetpoint
 from mavsim.geodesy import GeodeticOrigin
 from mavsim.jsbsim_fdm import JSBSimQuad
+from mavsim.pad_motion import PadMotion
 from mavsim.state import TouchdownEvent, VehicleState
 from mavsim.wind import WindConfig, WindModel
 
@@ -87,6 +88,7 @@ class WorldConfig:
     marker: MarkerConfig = field(default_factory=MarkerConfig)
     ground: GroundConfig = field(default_factory=GroundConfig)
     home: GeodeticOrigin = field(default_factory=GeodeticOrigin)
+    pad_motion: PadMotion = field(default_factory=PadMotion)  # the marker pad's motion (mavsim.pad_motion)
     # Linear rotor (induced) drag, N per m/s of body-horizontal airspeed. 0.3 gives a 1.4 kg quad
     # a drag time constant of ~5 s, within the range reported for small multicopters.
     rotor_drag_n_per_mps: float = 0.3

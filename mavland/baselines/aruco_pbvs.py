@@ -452,7 +452,7 @@ class _EnvAdapter:
         """An action index (quantised) or a body-frame VelocitySetpoint (continuous, for
         `LandingEnv.step_setpoint`, which `mavland.evaluate.run_episode` calls)."""
         s = self.env.state
-        frame = self.renderer.render_gray(s.pos_ned_m, s.quat_wxyz)
+        frame = self.renderer.render_gray(*self.env.view_pose())  # the pad's frame when it moves
         if self._effects is not None:
             frame = self._effects.apply(frame)
         cmd, e_pred = self.core.update(frame, s.time_s, s.pos_ned_m, s.quat_wxyz, s.vel_ned_mps)

@@ -1,0 +1,110 @@
+"""A moving, turning pad (`mavsim.pad_motion`): its kinematics, the pad-frame transform every camera and rule uses,
+the env's rules and touchdown against the pad where it is, the suites, and the companion's refusal (its sim camera
+renders a still pad for now)."""
+
+from __future__ import annotations
+
+import math
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mavkit.errors import ConfigError
+from mavland.evaluate import PolicySource, evaluate
+from mavland.landing_env import LandingEnv, LandingEnvConfig
+from mavland.suites import load_suite
+from mavsim.pad_motion import PadMotion, to_pad_frame
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_each_kind_moves_as_its_parameters_say():
+    line = PadMotion("line", 0.3, 90.0)
+    assert line.displacement(10.0) == pytest.approx((0.0, 3.0, 0.0), abs=1e-9)  # east at 0.3 m/s
+    circle = PadMotion("circle", 0.3, 0.0, radius_m=2.0)
+    quarter = (math.pi / 2) * 2.0 / 0.3  # a quarter of the circle: angle = speed * t / radius
+    n, e, _ = circle.displacement(quarter)
+    assert (n, e) == pytest.approx((2.0, 2.0), abs=1e-9)  # north first, turning right (east)
+    assert circle.velocity(0.0) == pytest.approx((0.3, 0.0), abs=1e-6)
+    walk = PadMotion("walk", 0.3, seed=4)
+    v = np.array([walk.velocity(t) for t in np.arange(0.0, 600.0, 0.5)])
+    assert math.sqrt((v**2).sum(axis=1).mean()) == pytest.approx(0.3, rel=0.35)  # rms speed
+    assert walk.displacement(12.3) == PadMotion("walk", 0.3, seed=4).displacement(12.3)  # deterministic
+    turn = PadMotion(yaw_rate_dps=10.0, yaw_deg=30.0)
+    assert turn.displacement(3.0) == pytest.approx((0.0, 0.0, math.radians(60.0)))
+    assert not PadMotion().moves and PadMotion(yaw_deg=5.0).moves
+    with pytest.raises(ConfigError, match="pad_motion.kind"):
+        PadMotion("zigzag")
+    with pytest.raises(ConfigError, match="pad_motion.speed_mps"):
+        PadMotion("line", 9.0)
+    with pytest.raises(ValueError, match="drawn per episode"):
+        PadMotion("line", 0.1, None).displacement(1.0)
+
+
+def test_a_vehicle_carried_with_the_pad_sees_it_still():
+    m = PadMotion("line", 0.3, 45.0, yaw_rate_dps=10.0)
+    p, c = np.array([0.2, 0.1, -2.0]), (1.0, -0.5)
+    for t in (0.0, 4.0, 9.5):
+        dn, de, dy = m.displacement(t)
+        cs, sn = math.cos(dy), math.sin(dy)
+        pw = np.array([c[0] + dn + cs * (p[0] - c[0]) - sn * (p[1] - c[1]),
+                       c[1] + de + sn * (p[0] - c[0]) + cs * (p[1] - c[1]), p[2]])
+        qw = np.array([math.cos(dy / 2), 0.0, 0.0, math.sin(dy / 2)])
+        pr, qr = to_pad_frame(pw, qw, t, c, m)
+        assert np.allclose(pr, p) and np.allclose(qr, [1.0, 0.0, 0.0, 0.0])
+    still = PadMotion()
+    pos, quat = np.array([1.0, 2.0, -3.0]), np.array([1.0, 0.0, 0.0, 0.0])
+    got = to_pad_frame(pos, quat, 5.0, c, still)
+    assert got[0] is pos and got[1] is quat  # a still pad changes nothing: every still episode stays as it was
+
+
+def test_the_env_follows_the_pad_and_measures_touchdown_against_it():
+    base = LandingEnvConfig.randomized()
+    cfg = base.replace(world=base.world.replace(pad_motion=PadMotion("line", 0.1, 0.0)))
+    r = evaluate(PolicySource("controller", "oracle"), cfg, episodes=3, seed=5, progress=False, keep_episodes=True)
+    assert r["success_rate"] == 1.0  # the oracle, told the pad's velocity, follows it (0.1 m/s < the 0.15 m/s steps)
+    for e in r["episodes_detail"]:
+        assert math.hypot(*e["touchdown_offset_ne_m"]) == pytest.approx(e["touchdown_error_m"])
+        assert e["touchdown_error_m"] < 0.05 and e["heading_error_deg"] is not None
+    env = LandingEnv(cfg)
+    env.reset(seed=1)
+    for _ in range(50):
+        env.step(4)
+    t = float(env.state.time_s) - env._t0
+    assert env.marker_centre_ne_m[0] == pytest.approx(cfg.world.marker.centre_ne_m[0] + 0.1 * t, abs=1e-9)
+    assert env.pad_velocity_ne_mps == pytest.approx((0.1, 0.0), abs=1e-6)
+    fast = base.replace(world=base.world.replace(pad_motion=PadMotion("line", 0.3, 0.0)))
+    r = evaluate(PolicySource("controller", "oracle"), fast, episodes=3, seed=5, progress=False)
+    assert r["success_rate"] == 0.0  # the paper's +-0.15 m/s cannot outrun a 0.3 m/s pad, not even knowing it
+
+
+def test_the_suites_draw_headings_per_episode_and_record_heading_errors():
+    moving, yaw = load_suite("moving"), load_suite("yaw")
+    assert [c.name for c in moving.conditions] == ["line-0.1", "line-0.3", "line-0.5", "circle-0.3", "walk-0.3"]
+    assert moving.conditions[0].env_config.world.pad_motion.heading_deg is None  # "random": drawn per episode
+    env = LandingEnv(yaw.conditions[0].env_config)  # the pad still, turned uniformly
+    yaws = set()
+    for seed in (1, 2, 1):
+        env.reset(seed=seed)
+        yaws.add(round(env._motion.yaw_deg, 6))
+    assert len(yaws) == 2  # the same seed draws the same yaw, another seed another one
+    r = evaluate(PolicySource("controller", "oracle"), yaw.conditions[0].env_config, episodes=2, seed=3,
+                 progress=False, keep_episodes=True)
+    assert r["success_rate"] == 1.0 and r["heading_error_deg"]["n"] == 2  # the paper's actions never turn
+
+
+def test_the_companion_refuses_a_moving_pad_for_its_sim_camera(tmp_path):
+    world = tmp_path / "moving.toml"
+    world.write_text('[pad_motion]\nkind = "line"\nspeed_mps = 0.3\n')
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    r = subprocess.run([sys.executable, "-m", "mavland", "fly", "--policy", "ddqn_landing", "--world", str(world),
+                        "--connect", f"udpin://127.0.0.1:{port}", "--connect-timeout", "2"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 3 and "[pad_motion] moves the pad" in r.stderr, r.stderr[-1500:]
