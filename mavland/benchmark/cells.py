@@ -186,7 +186,7 @@ def _cell_doc(spec: ControllerSpec, suite: Suite, records: list[dict[str, Any]],
         if sub:
             s = summarize_cell(sub)
             per_cond[c.name] = {k: s[k] for k in ("episodes", "successes", "success_rate", "success_ci95", "outcomes",
-                                                  "touchdown_error_m", "failsafe_count")}
+                                                  "touchdown_error_m", "heading_error_deg", "failsafe_count")}
     ep_wall = sum(r.get("wall_s", 0.0) for r in records)
     return {
         "schema": SCHEMA,
