@@ -565,6 +565,11 @@ class LandingEnv(gym.Env):
         return to_pad_frame(s.pos_ned_m, s.quat_wxyz, float(s.time_s) - self._t0, self._marker_ne, self._motion)
 
     @property
+    def pad_motion(self):
+        """This episode's pad motion (`mavsim.pad_motion.PadMotion`), its per-episode draws made."""
+        return self._motion
+
+    @property
     def pad_velocity_ne_mps(self) -> tuple[float, float]:
         """The pad's north / east velocity now ((0, 0) for a still pad)."""
         if not self._motion.moves or self._state is None:

@@ -1,6 +1,6 @@
 """A moving, turning pad (`mavsim.pad_motion`): its kinematics, the pad-frame transform every camera and rule uses,
-the env's rules and touchdown against the pad where it is, the suites, and the companion's refusal (its sim camera
-renders a still pad for now)."""
+the env's rules and touchdown against the pad where it is, the suites, and the companion's sim camera through the
+SITL."""
 
 from __future__ import annotations
 
@@ -97,9 +97,11 @@ def test_the_suites_draw_headings_per_episode_and_record_heading_errors():
     assert r["success_rate"] == 1.0 and r["heading_error_deg"]["n"] == 2  # the paper's actions never turn
 
 
-def test_the_companion_refuses_a_moving_pad_for_its_sim_camera(tmp_path):
+def test_a_flight_world_file_gives_the_pad_motion_values(tmp_path):
+    """"random" is a suite's per-episode draw; a world file that a SITL and a companion share must say the values
+    (one line, exit 2, before anything starts)."""
     world = tmp_path / "moving.toml"
-    world.write_text('[pad_motion]\nkind = "line"\nspeed_mps = 0.3\n')
+    world.write_text('[pad_motion]\nkind = "line"\nspeed_mps = 0.3\nheading_deg = "random"\n')
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
@@ -107,4 +109,25 @@ def test_the_companion_refuses_a_moving_pad_for_its_sim_camera(tmp_path):
     r = subprocess.run([sys.executable, "-m", "mavland", "fly", "--policy", "ddqn_landing", "--world", str(world),
                         "--connect", f"udpin://127.0.0.1:{port}", "--connect-timeout", "2"], cwd=ROOT,
                        capture_output=True, text=True, timeout=120)
-    assert r.returncode == 3 and "[pad_motion] moves the pad" in r.stderr, r.stderr[-1500:]
+    assert r.returncode == 2 and "pad_motion.heading_deg" in r.stderr, r.stderr[-1500:]
+
+
+def test_a_turned_pad_flies_through_the_sitl_as_in_process(tmp_path):
+    """The yaw suite's first still episode (the pad turned by a drawn angle) via SITL: the episode's world file
+    carries the drawn yaw, the companion's sim camera renders the turned pad, and the card lands on it as it does
+    in-process."""
+    from sitl_instances import next_instance
+
+    from mavland.benchmark import parse_controller, run_cells, run_sitl_episode
+
+    suite = load_suite("yaw")
+    spec = parse_controller("ddqn=policy:ddqn_landing")
+    (i, k, seed), = suite.episode_plan(1)
+    rec = run_sitl_episode(spec, suite, i, k, seed, tmp_path, speed=0.0, instance=next_instance(), timeout_s=120.0)
+    import tomllib
+
+    drawn = tomllib.loads((tmp_path / f"{suite.name}_{i}.toml").read_text())["pad_motion"]["yaw_deg"]
+    assert drawn != 0.0 and -180.0 <= drawn < 180.0  # the episode's draw, written for both processes
+    inproc = run_cells([spec], [suite], 1)[(0, 0)][0]
+    assert inproc["outcome"] == "landed" and inproc["touchdown_error_m"] < 0.05
+    assert rec["outcome"] == "landed" and rec["touchdown_error_m"] < 0.05, rec

@@ -47,7 +47,8 @@ def episode_world_toml(spec: ControllerSpec, env: Any, seed: int, instance: int,
     from mavsim.config import config_to_dict, world_config_to_toml
 
     cfg = env.config
-    world = env.world.config  # the episode's world: the condition's, with the wind drawn for this episode
+    # the episode's world: the condition's, with the wind and the pad's heading / yaw drawn for this episode
+    world = env.world.config.replace(pad_motion=env.pad_motion)
     if spec.kind is not SourceKind.CONTROLLER:
         world = world.replace(camera=cfg.camera)
     mn, me = env.marker_centre_ne_m

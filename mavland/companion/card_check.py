@@ -27,7 +27,7 @@ from mavland.policy_runtime import OnnxPolicy, PolicyCardError
 __all__ = ["validate_card"]
 
 
-def validate_card(pol: OnnxPolicy, *, source_hfov_deg: float | None, sim_camera=None, world_moves_pad: bool = False,
+def validate_card(pol: OnnxPolicy, *, source_hfov_deg: float | None, sim_camera=None,
                   world_control_rate_hz: float | None = None, app_rate_hz: float | None = None,
                   speed_mps: float = A.SPEED_MPS, descent_mps: float = A.DESCENT_MPS) -> list[str]:
     """Every way the card disagrees with this flight's camera and actions; raises if any."""
@@ -64,9 +64,6 @@ def validate_card(pol: OnnxPolicy, *, source_hfov_deg: float | None, sim_camera=
     elif source_hfov_deg + 0.05 < spec.hfov_deg:
         problems.append(f"camera FOV: source {source_hfov_deg:.2f} deg is narrower than the policy's {spec.hfov_deg:.2f} deg")
     if sim_camera is not None:
-        if world_moves_pad:
-            problems.append("world: [pad_motion] moves the pad; the companion's sim camera renders a still pad for now "
-                            "(a moving pad is flown in-process: `mavland eval`, `mavland benchmark`)")
         if getattr(sim_camera, "has_distortion", False):
             problems.append("camera: the world's [camera] has distortion; `--camera sim` renders the policy's own "
                             "pinhole camera (a calibrated camera is flown in-process: `mavland eval --calibration`)")

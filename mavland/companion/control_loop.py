@@ -141,7 +141,7 @@ async def descend_tick(f: FlightView) -> tuple[FlightState, str] | None:
     if d.owns_marker_loss:  # no Q-values; an action index only for the quantised variant
         f.flog.decision(t_dec, None, act if d.quantised else None, sp, lat_ms)
         if dec.mode is not None:
-            f.flog.controller(t_dec, dec.mode, dec.target_ned, f.marker_ne if f.gt is not None else None)
+            f.flog.controller(t_dec, dec.mode, dec.target_ned, f.pad_ne(t_dec) if f.gt is not None else None)
     else:
         f.flog.decision(t_dec, dec.q_values if dec.setpoint is not None else None, act, sp, lat_ms,
                         dec.telemetry if dec.setpoint is not None else None)

@@ -47,6 +47,7 @@ from mavland.companion.rerun_log import FlightLog
 from mavland.companion.states import FlightError, FlightState, S
 from mavland.companion.vehicle import GROUND_ALTITUDE_M, Telemetry, Vehicle
 from mavland.task import LOW_ALTITUDE_M, left_cube
+from mavsim.pad_motion import to_pad_frame
 
 log = logging.getLogger(__name__)
 
@@ -153,12 +154,25 @@ class Flight(FlightMachine):
         heard = self.gt.heard_wall_s if self.lockstep else None
         return heard is not None and asyncio.get_running_loop().time() - heard > SITL_SILENT_S
 
+    def pad_ne(self, t_s: float | None = None) -> tuple[float, float]:
+        """The marker's centre at sim time `t_s` (default: the latest ground truth's): where the world file puts
+        it, moved by its `[pad_motion]` (mavsim.pad_motion; the SITL's boot clock is the motion's)."""
+        motion = self.world.pad_motion if self.world is not None else None
+        if motion is None or not motion.moves:
+            return self.marker_ne
+        if t_s is None:
+            t_s = self.gt.latest.t_s if self.gt is not None and self.gt.latest is not None else 0.0
+        dn, de, _ = motion.displacement(t_s)
+        return self.marker_ne[0] + dn, self.marker_ne[1] + de
+
     def horizontal_offset_ne_m(self) -> tuple[float, float] | None:
-        """Where the vehicle is, north and east of the marker's centre (the ground truth), or None without it."""
+        """Where the vehicle is, north and east of the marker's centre (the ground truth; the pad where it is now),
+        or None without it."""
         if self.gt is None or self.gt.latest is None:
             return None
-        p = self.gt.latest.pos_ned_m
-        return float(p[0] - self.marker_ne[0]), float(p[1] - self.marker_ne[1])
+        g = self.gt.latest
+        mn, me = self.pad_ne(g.t_s)
+        return float(g.pos_ned_m[0] - mn), float(g.pos_ned_m[1] - me)
 
     def horizontal_error_m(self) -> float | None:
         off = self.horizontal_offset_ne_m()
@@ -208,7 +222,7 @@ class Flight(FlightMachine):
         g = self.gt.latest if self.gt is not None else None
         if g is not None and g is not self._logged_pose:
             self._logged_pose = g
-            self.flog.pose(g.t_s, g.pos_ned_m, g.quat_wxyz, self.marker_ne)
+            self.flog.pose(g.t_s, g.pos_ned_m, g.quat_wxyz, self.pad_ne(g.t_s))
 
     def log_mode_change(self, prev: str, mode: str, t: float) -> None:
         lvl = "WARN" if mode in ("hold", "climb") else ("ERROR" if mode == "abort" else "INFO")
@@ -239,8 +253,9 @@ class Flight(FlightMachine):
         """Ground truth only: the first instant the env's cube rule would have ended this flight (logged once)."""
         if self.env_cube_exit is not None or self.gt is None or self.gt.latest is None:
             return
-        p = self.gt.latest.pos_ned_m
-        dn, de, h = float(p[0]) - self.marker_ne[0], float(p[1]) - self.marker_ne[1], -float(p[2])
+        g = self.gt.latest
+        pv, _ = to_pad_frame(g.pos_ned_m, g.quat_wxyz, g.t_s, self.marker_ne, self.world.pad_motion)  # the pad's axes
+        dn, de, h = float(pv[0]) - self.marker_ne[0], float(pv[1]) - self.marker_ne[1], -float(pv[2])
         if left_cube(h, dn, de, math.radians(self.world.marker.yaw_deg)):  # checked as the env does, every decision
             self.env_cube_exit = {"t_s": round(t_s, 3), "height_m": round(h, 4), "offset_ne_m": [round(dn, 4), round(de, 4)]}
             self.event(f"below {LOW_ALTITUDE_M} m at {math.hypot(dn, de):.3f} m from the marker, outside the cube zone: "

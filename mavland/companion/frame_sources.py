@@ -36,6 +36,7 @@ import cv2
 import numpy as np
 
 from mavsim.lens import Undistorter, load_calibration
+from mavsim.pad_motion import to_pad_frame
 
 __all__ = ["Frame", "FrameSource", "SimCamera", "OpenCVSource", "Fault", "parse_faults", "load_calibration", "open_frame_source"]
 
@@ -112,6 +113,11 @@ class SimCamera(FrameSource):
 
         self.world = world
         self.gt = ground_truth
+        self.motion = world.pad_motion  # a moving pad: rendered from its frame (mavsim.pad_motion.to_pad_frame)
+        if self.motion.drawn:
+            raise ValueError(f"world: [pad_motion] {', '.join(self.motion.drawn)} = \"random\" is drawn per episode "
+                             "in-process; a flight's world file needs values")
+        self._centre = (float(world.marker.centre_ne_m[0]), float(world.marker.centre_ne_m[1]))
         cam = world.camera if camera is None else camera
         self.camera = cam
         self.gray = bool(gray)
@@ -133,11 +139,12 @@ class SimCamera(FrameSource):
             return None
         if self.fault_active(FaultKind.STALL, pose.t_s):
             return self._last  # the camera stalls: the newest frame stays the old one
+        p, q = to_pad_frame(pose.pos_ned_m, pose.quat_wxyz, pose.t_s, self._centre, self.motion)
         if self.gray:
-            img = self.renderer.render_gray(pose.pos_ned_m, pose.quat_wxyz)
+            img = self.renderer.render_gray(p, q)
         else:
-            img = self.renderer.render_rgb(pose.pos_ned_m, pose.quat_wxyz)
-        visible = self.renderer.marker_in_view(pose.pos_ned_m, pose.quat_wxyz, self.rule)
+            img = self.renderer.render_rgb(p, q)
+        visible = self.renderer.marker_in_view(p, q, self.rule)
         if self.effects is not None:  # as LandingEnv: on the rendered frame, before anything else sees it
             img = self.effects.apply(img)
         if self.fault_active(FaultKind.OCCLUDE, pose.t_s):
@@ -148,7 +155,8 @@ class SimCamera(FrameSource):
 
     def _occlude(self, img: np.ndarray, pose) -> None:
         pad = self.renderer.scene.pad_corners_ned
-        uv, front = self.renderer.project_points_ned(pad, pose.pos_ned_m, pose.quat_wxyz)
+        p, q = to_pad_frame(pose.pos_ned_m, pose.quat_wxyz, pose.t_s, self._centre, self.motion)
+        uv, front = self.renderer.project_points_ned(pad, p, q)
         if not np.all(front):
             return
         c = uv.mean(axis=0)

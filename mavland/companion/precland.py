@@ -200,14 +200,14 @@ async def precland_tick(f: FlightView) -> tuple[FlightState, str] | None:
         f.latencies_ms.append((time.perf_counter() - t_in) * 1e3)
         if f.handover_t_s is None:  # decisions = frames until the offboard hand-over altitude: comparable
             f.steps += 1
-        f.flog.controller(t_dec, dec.mode or "precland", dec.target_ned, f.marker_ne if f.gt is not None else None)
+        f.flog.controller(t_dec, dec.mode or "precland", dec.target_ned, f.pad_ne(t_dec) if f.gt is not None else None)
         if o.log_images:
             f.flog.frame(frame.t_s, frame.image, bgr=src.bgr)
     f.log_status()
     f.note_cube_rule(t_dec)
     if streamer.autopilot_target is not None and streamer.autopilot_target is not p["logged_target"]:
         p["logged_target"] = streamer.autopilot_target
-        f.flog.autopilot_target(t_dec, p["logged_target"][1:], f.marker_ne if f.gt is not None else None)
+        f.flog.autopilot_target(t_dec, p["logged_target"][1:], f.pad_ne(t_dec) if f.gt is not None else None)
     if f.handover_t_s is None and p["commanded_wall"] is not None and f.altitude_now_m() <= d.land_altitude_m:
         # where an offboard flight hands over to AUTO.LAND: the same figures (time, distance) for comparison
         f.handover_error_m, f.handover_t_s = f.horizontal_error_m(), t_dec

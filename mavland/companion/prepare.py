@@ -104,7 +104,6 @@ def _prepare_policy(f: FlightView) -> None:
     f.src = _open_source(o.camera, world=f.world, ground_truth=gt, calibration=o.calibration,
                          faults=o.faults, hfov_deg=hfov, effects=_camera_effects(f))
     validate_card(pol, source_hfov_deg=f.src.hfov_deg, sim_camera=cam,
-                  world_moves_pad=o.camera == "sim" and f.world.pad_motion.moves,
                   world_control_rate_hz=f.world.control_rate_hz if o.camera == "sim" else None,
                   app_rate_hz=pol.decision_rate_hz)
     size = getattr(f.src, "frame_size", None)
@@ -149,9 +148,6 @@ def _prepare_controller(f: FlightView) -> None:
     ctrl = load_controller(o.controller, f.world, takeoff_alt_m=o.takeoff_alt_m)
     gt = None
     if o.camera == "sim":
-        if f.world.pad_motion.moves:
-            raise PolicyCardError("world: [pad_motion] moves the pad; the companion's sim camera renders a still pad "
-                                  "for now (a moving pad is flown in-process: `mavland eval`, `mavland benchmark`)")
         gt = _ground_truth(f)
         f.src = _open_source("sim", world=f.world, ground_truth=gt, faults=o.faults,
                              camera=ctrl.camera, gray=True, effects=_camera_effects(f))

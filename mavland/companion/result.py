@@ -40,6 +40,7 @@ def flight_summary(f: FlightView) -> dict:
         "touchdown_offset_ne_m": (None if td is None or f.touchdown_offset_ne_m is None
                                   else [round(v, 4) for v in f.touchdown_offset_ne_m]),
         "marker_ne_m": [float(v) for v in f.marker_ne],
+        "pad_ne_m": [round(float(v), 4) for v in f.pad_ne()],  # where the pad was at the end (a moving pad)
         "handover_error_m": None if f.handover_error_m is None else round(f.handover_error_m, 6),
         "handover_t_s": f.handover_t_s,
         "env_cube_exit": f.env_cube_exit,
