@@ -45,3 +45,19 @@ def test_a_saved_flight_replays_offline_to_the_same_decisions(tmp_path):
     # without the telemetry the card is refused, and the refusal says what to give
     r = _fly("--offline", "--camera", str(video))
     assert r.returncode == 3 and "--telemetry FLIGHT.tlog" in r.stderr, r.stderr[-1000:]
+
+
+def test_a_failed_video_write_stops_the_video_not_the_flight(tmp_path, caplog):
+    """A frame the writer cannot take (here one of another size; a full disk alike) ends the video with one error
+    line; the call returns, and the frames so far and their record stay."""
+    import numpy as np
+
+    from mavland.companion.video import VideoRecorder, read_sidecar
+
+    v = VideoRecorder(tmp_path / "v.mkv", 10.0, 60.0, "sim")
+    v.write(np.zeros((32, 32, 3), np.uint8), 0.1, bgr=False)
+    v.write(np.zeros((16, 16, 3), np.uint8), 0.2, bgr=False)  # must not raise
+    v.write(np.zeros((32, 32, 3), np.uint8), 0.3, bgr=False)  # ignored: the video has stopped
+    v.close()
+    assert v.failed and "the flight goes on" in caplog.text
+    assert read_sidecar(tmp_path / "v.mkv")["frames_t_s"] == [0.1]

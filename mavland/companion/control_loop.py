@@ -148,7 +148,7 @@ async def descend_tick(f: FlightView) -> tuple[FlightState, str] | None:
     if frame is not None and fresh and o.log_images:
         f.flog.frame(frame.t_s, frame.image, bgr=f.src.bgr)
     if frame is not None and fresh and f.video is not None:
-        f.video.write(frame.image, frame.t_s, bgr=f.src.bgr)
+        f.video.write(frame.image, frame.t_s, bgr=f.src.bgr)  # never raises: a failed write stops the video, not the flight
     f.log_status()
     f.note_cube_rule(t_dec)
     if fs.state is State.NOMINAL and alt <= d.land_altitude_m:

@@ -11,11 +11,14 @@ flight's .tlog.
 from __future__ import annotations
 
 import json
+import logging
 import os
 from pathlib import Path
 
 import cv2
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 __all__ = ["VideoRecorder", "SIDECAR_SCHEMA", "sidecar_path", "read_sidecar", "video_path_problem", "VIDEO_SUFFIXES"]
 
@@ -62,8 +65,21 @@ class VideoRecorder:
         self._size: tuple[int, int] | None = None
         self._color = True
         self.frames_t_s: list[float] = []
+        self.failed: str | None = None  # why the video stopped early
 
     def write(self, image: np.ndarray, t_s: float, bgr: bool) -> None:
+        """Add a frame. A failure (a full disk, a frame of another size) is logged once and ends the video; the
+        flight it records goes on (the frames so far and their record stay)."""
+        if self.failed:
+            return
+        try:
+            self._write(image, t_s, bgr)
+        except (OSError, ValueError, cv2.error) as exc:
+            self.failed = str(exc)
+            log.error("--save-video %s: %s; the video stops here (%d frames), the flight goes on", self.path, exc,
+                      len(self.frames_t_s))
+
+    def _write(self, image: np.ndarray, t_s: float, bgr: bool) -> None:
         h, w = image.shape[:2]
         if self._writer is None:
             self._color = image.ndim == 3
