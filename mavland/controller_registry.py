@@ -54,6 +54,9 @@ class ControllerInfo:
 CONTROLLERS: dict[str, ControllerInfo] = {c.name: c for c in (
     ControllerInfo("aruco-pbvs", "mavland.baselines.aruco_pbvs:ArucoPBVSController", companion=True, quantised=False,
                    doc="ArUco detection + solvePnP + filter + PI velocity law (continuous velocity)"),
+    ControllerInfo("aruco-pbvs-tracking", "mavland.baselines.aruco_pbvs:ArucoPBVSTrackingController", companion=False,
+                   quantised=False, doc="aruco-pbvs for a moving pad: the target's velocity estimated and fed forward "
+                                        "(in-process; docs/MOVING_PAD.md)"),
     ControllerInfo("aruco-pbvs-quantised", "mavland.baselines.aruco_pbvs:ArucoPBVSQuantisedController", companion=True,
                    quantised=True, doc="aruco-pbvs quantised to the policy's 9 actions"),
     ControllerInfo("precland", None, companion=True, quantised=False,

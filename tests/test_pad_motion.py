@@ -131,3 +131,14 @@ def test_a_turned_pad_flies_through_the_sitl_as_in_process(tmp_path):
     inproc = run_cells([spec], [suite], 1)[(0, 0)][0]
     assert inproc["outcome"] == "landed" and inproc["touchdown_error_m"] < 0.05
     assert rec["outcome"] == "landed" and rec["touchdown_error_m"] < 0.05, rec
+
+
+def test_the_tracking_pbvs_follows_a_pad_the_still_one_loses():
+    """aruco-pbvs-tracking (the target's velocity estimated and fed forward) lands on a pad driving straight at
+    0.3 m/s, where aruco-pbvs loses it; aruco-pbvs itself is unchanged (its stored cells reproduce: test_one_home)."""
+    base = LandingEnvConfig.randomized()
+    cfg = base.replace(world=base.world.replace(pad_motion=PadMotion("line", 0.3, 60.0)))
+    track = evaluate(PolicySource("controller", "aruco-pbvs-tracking"), cfg, episodes=2, seed=11, progress=False)
+    still = evaluate(PolicySource("controller", "aruco-pbvs"), cfg, episodes=2, seed=11, progress=False)
+    assert track["success_rate"] == 1.0 and track["touchdown_error_m"]["max"] < 0.1, track["outcomes"]
+    assert still["success_rate"] == 0.0

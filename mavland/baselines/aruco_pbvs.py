@@ -107,6 +107,11 @@ class PBVSConfig:
     reacquire_frames: int = 2
     final_approach_alt_m: float = 0.8  # below this height a loss means FINAL, not HOLD
     acquire_timeout_s: float = 10.0  # never seen the marker this long -> ABORT
+    # a moving target (aruco-pbvs-tracking): the filter also estimates the target's velocity (an alpha-beta step
+    # with this beta on each fused innovation), predicts the target to the decision's time, and the velocity law
+    # feeds that velocity forward
+    track_velocity: bool = False
+    velocity_beta: float = 0.1
 
     def __post_init__(self) -> None:
         w, h = self.resolution
@@ -213,10 +218,15 @@ class TargetFilter:
 
     def reset(self) -> None:
         self.x: np.ndarray | None = None
+        self.v = np.zeros(3)  # the target's velocity (track_velocity), m/s NED
         self.var = 0.0
         self.t_s = 0.0
         self._outliers = 0
         self.rejected = 0
+
+    def predicted(self, t_s: float) -> np.ndarray:
+        """The target position at `t_s`: the estimate, moved on with the estimated velocity (a still target: as is)."""
+        return self.x + self.v * max(0.0, t_s - self.t_s)  # type: ignore[operator]
 
     @property
     def valid(self) -> bool:
@@ -228,8 +238,11 @@ class TargetFilter:
         r = max(c.meas_sigma_min_m, c.meas_sigma_per_m * range_m) ** 2
         if self.x is None:
             self.x, self.var, self.t_s, self._outliers = np.array(z_ned, float), r, t_s, 0
+            self.v = np.zeros(3)
             return True
-        self.var += (c.process_sigma_mps ** 2) * max(0.0, t_s - self.t_s)
+        dt = max(0.0, t_s - self.t_s)
+        self.var += (c.process_sigma_mps ** 2) * dt
+        self.x = self.predicted(t_s)
         self.t_s = t_s
         innov = np.asarray(z_ned, float) - self.x
         gate = max(c.gate_min_m, c.gate_sigma * math.sqrt(self.var + r))
@@ -238,11 +251,14 @@ class TargetFilter:
             self.rejected += 1
             if self._outliers >= c.gate_reset_n:
                 self.x, self.var, self._outliers = np.array(z_ned, float), r, 0
+                self.v = np.zeros(3)
                 return True
             return False
         self._outliers = 0
         k = self.var / (self.var + r)
         self.x = self.x + k * innov
+        if c.track_velocity and dt > 0:
+            self.v = self.v + (c.velocity_beta / dt) * innov
         self.var = (1.0 - k) * self.var
         return True
 
@@ -381,9 +397,9 @@ class ArucoPBVS:
         e_pred_body = np.zeros(2)
         vz = 0.0
         if self.filter.valid and mode in (Mode.TRACK, Mode.FINAL, Mode.CLIMB):
-            tgt = self.filter.x
-            self.last_target_ned = tgt.copy()  # type: ignore[union-attr]
-            e = tgt[:2] - pos[:2]  # type: ignore[index]
+            tgt = self.filter.predicted(t_s)
+            self.last_target_ned = tgt.copy()
+            e = tgt[:2] - pos[:2]
             if mode in (Mode.TRACK, Mode.FINAL) and c.ki > 0:
                 self._integral += e * dt
                 lim = c.i_limit_mps / c.ki
@@ -391,6 +407,8 @@ class ArucoPBVS:
                 if n > lim:
                     self._integral *= lim / n
             v_ne = c.kp * e + c.ki * self._integral
+            if c.track_velocity:
+                v_ne = v_ne + self.filter.v[:2]  # follow the target, correct the error on top
             n = float(np.linalg.norm(v_ne))
             if n > c.v_max_mps:
                 v_ne *= c.v_max_mps / n
@@ -474,6 +492,17 @@ class ArucoPBVSController(_EnvAdapter):
 
     quantised = False
     name = "aruco-pbvs"
+
+
+class ArucoPBVSTrackingController(_EnvAdapter):
+    """Continuous variant for a moving pad (registered as `aruco-pbvs-tracking`): the filter estimates the target's
+    velocity and the law feeds it forward, up to 1 m/s (docs/MOVING_PAD.md)."""
+
+    quantised = False
+    name = "aruco-pbvs-tracking"
+
+    def __init__(self, env: Any, config: PBVSConfig | None = None) -> None:
+        super().__init__(env, config or PBVSConfig(track_velocity=True, v_max_mps=1.0))
 
 
 class ArucoPBVSQuantisedController(_EnvAdapter):
