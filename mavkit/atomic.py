@@ -6,7 +6,9 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import BinaryIO
 
 
 def _umask() -> int:
@@ -18,15 +20,16 @@ def _umask() -> int:
 _FILE_MODE = 0o666 & ~_umask()  # what open() would give a new file (mkstemp's own is 0600), read once at import
 
 
-def atomic_write_text(path: str | Path, text: str, encoding: str = "utf-8") -> None:
-    """Write `text` to `path` through a uniquely named temporary file in the same folder, fsync it and
-    rename it over `path` (two writers of one path each rename a whole file; the last one wins)."""
+def atomic_write(path: str | Path, write: Callable[[BinaryIO], None]) -> None:
+    """Call `write(fh)` on a uniquely named temporary file in `path`'s folder, fsync it and rename it over `path`
+    (two writers of one path each rename a whole file; the last one wins). On any exception, or a signal's
+    exception, the temporary file is removed and `path` keeps what it held."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        with os.fdopen(fd, "w", encoding=encoding) as fh:
+        with os.fdopen(fd, "wb") as fh:
             os.fchmod(fh.fileno(), _FILE_MODE)
-            fh.write(text)
+            write(fh)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
@@ -34,3 +37,14 @@ def atomic_write_text(path: str | Path, text: str, encoding: str = "utf-8") -> N
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
+
+
+def atomic_write_text(path: str | Path, text: str, encoding: str = "utf-8") -> None:
+    """`atomic_write` of `text`."""
+    data = text.encode(encoding)
+    atomic_write(path, lambda fh: fh.write(data))
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+    """`atomic_write` of `data`."""
+    atomic_write(path, lambda fh: fh.write(data))

@@ -47,6 +47,7 @@ __all__ = [
     "Preprocess",
     "QNetwork",
     "dqn_target",
+    "paired_q_values",
     "double_dqn_target",
     "td_loss",
     "advantage_learning_target",
@@ -73,6 +74,9 @@ NET_SIZES: dict[str, tuple[tuple[int, int, int], tuple[int, int, int], tuple[int
     # "small" for twice its input resolution: the first layer's kernel and stride doubled, so every feature map
     # after it has "small"'s size at twice the pixels, and a "small" network carries over (`upsample_first_conv`)
     "small_x2": ((16, 32, 32), (16, 4, 3), (8, 2, 1), 256),
+    # "small" with 8 first-layer kernels: that layer is most of an update's and an action's time, and on this core
+    # (oneDNN, AVX2) 16 kernels of 8x8/4 cost 1.8x what 8 do (docs/TRAINING.md "A faster learner")
+    "lean": ((8, 32, 32), (8, 4, 3), (4, 2, 1), 256),
 }
 # size -> (the size it upsamples, the factor): `upsample_first_conv` turns the second's weights into the first's
 UPSAMPLED_SIZES: dict[str, tuple[str, int]] = {"small_x2": ("small", 2)}
@@ -175,7 +179,10 @@ class QNetwork(nn.Module):
 
     def forward(self, obs: torch.Tensor, telemetry: torch.Tensor | None = None) -> torch.Tensor:
         """uint8 observations (B, *obs_shape) [+ float32 telemetry (B, telemetry_dim)] -> Q-values (B, n_actions)."""
-        h = self.trunk(self.preprocess(obs))
+        return self.head(self.trunk(self.preprocess(obs)), telemetry)
+
+    def head(self, h: torch.Tensor, telemetry: torch.Tensor | None = None) -> torch.Tensor:
+        """Flattened conv features (B, n_flat) [+ telemetry] -> Q-values (B, n_actions)."""
         if self.telemetry_dim:
             if telemetry is None:
                 raise ValueError(f"this network takes {self.telemetry_dim} telemetry inputs beside the frames")
@@ -188,6 +195,25 @@ class QNetwork(nn.Module):
 
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
+
+
+@torch.no_grad()
+def paired_q_values(a: QNetwork, b: QNetwork, obs: torch.Tensor,
+                    telemetry: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """`(a(obs, telemetry), b(obs, telemetry))` for two networks of one architecture (Double DQN's online and target
+    nets at s'), with both conv trunks run as one: the first layer's kernels of both side by side on the one
+    input, each later layer as a two-group conv, then each network's own head. The same values as two calls, to
+    float rounding (a test); on this core in about half the time of the two trunks, since oneDNN runs 32 first-layer
+    kernels in little more than the time of 16."""
+    if a.kwargs != b.kwargs:
+        raise ValueError(f"paired_q_values: two different networks ({a.kwargs} and {b.kwargs})")
+    x = a.preprocess(obs)
+    convs = [(ma, mb) for ma, mb in zip(a.trunk, b.trunk) if isinstance(ma, nn.Conv2d)]
+    for i, (ca, cb) in enumerate(convs):
+        x = F.conv2d(x, torch.cat([ca.weight, cb.weight]), torch.cat([ca.bias, cb.bias]), stride=ca.stride,
+                     padding=ca.padding, groups=1 if i == 0 else 2).relu_()
+    ha, hb = x.chunk(2, dim=1)
+    return a.head(ha.flatten(1), telemetry), b.head(hb.flatten(1), telemetry)
 
 
 def upsample_first_conv(state: dict[str, torch.Tensor], factor: int) -> dict[str, torch.Tensor]:
@@ -254,11 +280,11 @@ def td_loss(
     `q`: the online net's Q-values at `obs` (with their graph) when the caller has them already (a margin
     loss on the same rows), so the batch is not passed through the network twice."""
     with torch.no_grad():
-        next_q_target = target(next_obs, next_telemetry)
-        if double:
-            y = double_dqn_target(rewards, discounts, online(next_obs, next_telemetry), next_q_target)
+        if double:  # both nets at s': one paired pass
+            next_q_online, next_q_target = paired_q_values(online, target, next_obs, next_telemetry)
+            y = double_dqn_target(rewards, discounts, next_q_online, next_q_target)
         else:
-            y = dqn_target(rewards, discounts, next_q_target)
+            y = dqn_target(rewards, discounts, target(next_obs, next_telemetry))
         if advantage_learning > 0.0:
             y = advantage_learning_target(y, target(obs, telemetry), actions, advantage_learning)
     q_sa = (online(obs, telemetry) if q is None else q).gather(1, actions.long().unsqueeze(1)).squeeze(1)

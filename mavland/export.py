@@ -15,6 +15,7 @@ and the eval JSON (`mavland.evaluate.evaluate` over seeded episodes of the ONNX 
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import platform
@@ -25,14 +26,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from mavkit.atomic import atomic_write_text
+from mavkit.atomic import atomic_write_bytes, atomic_write_text
 from mavland.agent import QNetwork, read_checkpoint
 from mavland.observation import FRAMES_KEY, TELEMETRY_KEY
 from mavland.policy_runtime import CARD_FORMAT, CARD_VERSION, OnnxPolicy, card_lineage, sha256_file
 from mavland.seeds import CARD_REPORT_EPISODES, CARD_REPORT_SEED, DEVELOPMENT_SEEDS
 from mavland.seeds import describe as describe_seeds
 
-__all__ = ["OPSET", "export_onnx", "build_card", "export_policy", "env_config_from_train_config"]
+__all__ = ["OPSET", "onnx_graph", "export_onnx", "build_card", "export_policy", "env_config_from_train_config"]
 
 OPSET = 17
 INPUT_NAME = "obs"
@@ -40,29 +41,38 @@ TELEMETRY_INPUT_NAME = "telemetry"  # the second input of a network with telemet
 OUTPUT_NAME = "q_values"
 
 
-def export_onnx(net: QNetwork, path: str | Path, opset: int = OPSET) -> None:
-    """Write `net` (uint8 obs in, Q-values out) to `path` and check it with onnx.checker."""
-    import onnx
-
+def onnx_graph(net: QNetwork, opset: int = OPSET, *, weights_as_inputs: bool = False) -> bytes:
+    """`net` (uint8 obs [+ telemetry] in, Q-values out) as a serialized ONNX model: the one exporter behind the
+    card's file and the trainer's action selection (`mavland.actor`). `weights_as_inputs`: every parameter stays an
+    initializer that a caller may override at run time (keep_initializers_as_inputs, no constant folding), so one
+    session can run weights that keep changing."""
     if opset < 17:
         raise ValueError(f"opset={opset}: mavland exports opset >= 17")
-    net = net.eval()
+    was_training = net.training
+    net.eval()
     dummy: tuple[torch.Tensor, ...] = (torch.zeros((1, *net.kwargs["obs_shape"]), dtype=torch.uint8),)
     names = [INPUT_NAME]
     if net.telemetry_dim:
         dummy += (torch.zeros((1, net.telemetry_dim), dtype=torch.float32),)
         names.append(TELEMETRY_INPUT_NAME)
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
+    buf = io.BytesIO()
     torch.onnx.export(
-        net, dummy, str(tmp), input_names=names, output_names=[OUTPUT_NAME],
+        net, dummy, buf, input_names=names, output_names=[OUTPUT_NAME],
         dynamic_axes={**{n: {0: "batch"} for n in names}, OUTPUT_NAME: {0: "batch"}}, opset_version=opset, dynamo=False,
+        keep_initializers_as_inputs=weights_as_inputs, do_constant_folding=not weights_as_inputs,
     )
-    model = onnx.load(str(tmp))
+    net.train(was_training)
+    return buf.getvalue()
+
+
+def export_onnx(net: QNetwork, path: str | Path, opset: int = OPSET) -> None:
+    """Write `net` (uint8 obs in, Q-values out) to `path` and check it with onnx.checker."""
+    import onnx
+
+    model = onnx.load_from_string(onnx_graph(net, opset))
     onnx.checker.check_model(model, full_check=True)
     model.doc_string = "mavland landing Q-network: uint8 observation (N, K*C, H, W) -> Q-values (N, 9)"
-    onnx.save(model, str(tmp))
-    os.replace(tmp, path)
+    atomic_write_bytes(path, model.SerializeToString())
 
 
 def env_config_from_train_config(train_cfg: dict[str, Any], preset: str | None = None):
@@ -128,7 +138,7 @@ def build_card(ckpt: dict[str, Any], onnx_path: Path, evals: dict[str, Any] | No
                checkpoint: str | Path | None = None, recipe: dict[str, Any] | None = None) -> dict[str, Any]:
     from mavland import actions as A
     from mavland.landing_env import observation_spec
-    from mavland.train import git_sha
+    from mavland.checkpoint import git_sha
 
     cfg = ckpt.get("config") or {}
     env_cfg = env_config_from_train_config(cfg)

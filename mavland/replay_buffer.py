@@ -51,6 +51,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from mavkit.atomic import atomic_write
+
 __all__ = ["ReplayBuffer", "ReplaySamples"]
 
 
@@ -354,19 +356,11 @@ class ReplayBuffer:
         }
 
     def save(self, path: str | os.PathLike) -> None:
-        """Write the used part of the buffer to `path` (.npz) atomically (tmp file + os.replace)."""
+        """Write the used part of the buffer to `path` (.npz) atomically (`mavkit.atomic`)."""
         path = Path(path)
         used = min(self.t, self.capacity)
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "wb") as fh:
-            np.savez(
-                fh,
-                meta=np.array(json.dumps(self.state_dict())),
-                **{name: getattr(self, name)[:used] for name in self._arrays},
-            )
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        atomic_write(path, lambda fh: np.savez(fh, meta=np.array(json.dumps(self.state_dict())),
+                                               **{name: getattr(self, name)[:used] for name in self._arrays}))
 
     # Incremental persistence: a directory of chunk files, each holding the slots written since the
     # previous save, so a checkpoint writes ~interval slots instead of the whole buffer (a full
@@ -384,12 +378,7 @@ class ReplayBuffer:
         if hi > lo:
             idx = np.arange(lo, hi) % self.capacity
             path = directory / self._CHUNK.format(lo, hi)
-            tmp = path.with_name(path.name + ".tmp")
-            with open(tmp, "wb") as fh:
-                np.savez(fh, **{name: getattr(self, name)[idx] for name in self._arrays})
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
+            atomic_write(path, lambda fh: np.savez(fh, **{name: getattr(self, name)[idx] for name in self._arrays}))
         return self.t
 
     def prune_chunks(self, directory: str | os.PathLike) -> None:

@@ -28,7 +28,7 @@ A sweep TOML (e.g. configs/sweeps/reproduction.toml; paths relative to the file)
 `init_from` in any `set` is a path relative to the sweep file, like `base_config`.
 
 Each trial is `mavland.train.main_train` (the trainer itself, not a copy) in OUT/runs/<trial>, a normal
-run directory (config.toml, checkpoint.pt, replay.npz, best.pt, eval.json, tb/). The trainer's
+run directory (config.toml, checkpoint.pt, replay/, best.pt, eval.json, tb/). The trainer's
 `on_progress` hook reports its log / eval scalars to Tune and, after each checkpoint.pt, a Tune
 checkpoint that names the step. A trial that starts again (Tune's retry after a lost worker, or a
 second `mavland sweep` on the same OUT) resumes from its run directory's checkpoint.pt with the
@@ -248,17 +248,8 @@ def run_trial(spec: dict[str, Any], report: Any = None, make_checkpoint: Any = N
         result = json.loads((run_dir / "eval.json").read_text())  # trained already (a rerun of the sweep)
     else:
         overrides = copy.deepcopy(spec["overrides"])
-        try:
-            result = main_train(spec["base_config"], overrides, str(run_dir), spec["seed"], resumed_from is not None,
-                                progress=False, on_progress=on_progress)
-        except ValueError as exc:
-            if resumed_from is None or "does not match" not in str(exc):
-                raise
-            # killed between writing replay.npz and checkpoint.pt: resume with an empty buffer (train.py's
-            # documented fallback) rather than fail every retry
-            os.replace(run_dir / "replay.npz", run_dir / "replay.npz.stale")
-            result = main_train(spec["base_config"], overrides, str(run_dir), spec["seed"], True,
-                                progress=False, on_progress=on_progress)
+        result = main_train(spec["base_config"], overrides, str(run_dir), spec["seed"], resumed_from is not None,
+                            progress=False, on_progress=on_progress)
     cfg = load_config(run_dir / "config.toml")
     if (run_dir / HELDOUT).exists():
         held = json.loads((run_dir / HELDOUT).read_text())

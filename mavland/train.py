@@ -33,10 +33,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
-import pickle
-import random
-import subprocess
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -47,73 +43,35 @@ import numpy as np
 import torch
 
 from mavkit.atomic import atomic_write_text
-from mavland.agent import (
-    UPSAMPLED_SIZES,
-    QNetwork,
-    ReplayBuffer,
-    as_network_input,
-    gradient_step,
-    make_optimizer,
-    upsample_first_conv,
+from mavkit.toml_io import to_toml
+from mavland.actor import OnnxActor
+from mavland.agent import QNetwork, ReplayBuffer, as_network_input, gradient_step, make_optimizer
+from mavland.checkpoint import (
+    Learner,
+    RunFiles,
+    TrainState,
+    atomic_torch_save,
+    git_sha,
+    restore_checkpoint,
+    save_checkpoint,
+    save_policy,
+    seed_everything,
 )
 from mavland.metrics import is_success
-from mavland.observation import FRAMES_KEY, TELEMETRY_FIELDS, TELEMETRY_KEY, stack_observations
+from mavland.observation import FRAMES_KEY, TELEMETRY_FIELDS, stack_observations
 from mavland.policy_runtime import sha256_file
 from mavland.seeds import Purpose, reset_seed, run_seeds
 from mavland.seeds import describe as describe_seeds
 from mavland.train_config import TrainConfig, load_config
+from mavland.weights import load_init_weights
 
 log = logging.getLogger(__name__)
 
 
-
 # ------------------------------------------------------------------------------------ helpers
-def git_sha(short: bool = False) -> str:
-    """The checkout's commit (`-dirty` with uncommitted changes); an installed wheel has none: `mavland <version>`
-    (its site-packages may sit inside somebody else's repository, whose commit would be a lie)."""
-    from mavland import __version__
-    from mavland.resources import CHECKOUT
-
-    if not (CHECKOUT / ".git").exists() or not (CHECKOUT / "pyproject.toml").is_file():
-        return f"mavland {__version__}"
-    try:
-        root = CHECKOUT
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5)
-        sha = out.stdout.strip() or "unknown"
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True, timeout=5)
-        if dirty.stdout.strip():
-            sha += "-dirty"
-        return sha[:12] if short else sha
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-
-
-def atomic_torch_save(obj: Any, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        torch.save(obj, fh)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
 def config_to_toml(cfg: TrainConfig | dict[str, Any]) -> str:
-    def lit(v: Any) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, (int, float)):
-            return repr(v)
-        if isinstance(v, str):
-            return json.dumps(v)
-        if isinstance(v, (list, tuple)):
-            return "[" + ", ".join(lit(x) for x in v) + "]"
-        raise TypeError(f"cannot write {v!r} to TOML")
-
-    d = dict(cfg.to_dict() if isinstance(cfg, TrainConfig) else cfg)
-    env = d.pop("env", {})
-    lines = ["# resolved mavland train config", *(f"{k} = {lit(v)}" for k, v in d.items()), "", "[env]"]
-    lines += [f"{k} = {lit(v)}" for k, v in env.items()]
-    return "\n".join(lines) + "\n"
+    """The resolved config as TOML (config.toml, the card's stages): what `--resume` and `mavland card` read back."""
+    return "# resolved mavland train config\n" + to_toml(cfg.to_dict() if isinstance(cfg, TrainConfig) else dict(cfg)) + "\n"
 
 
 def make_env(cfg: TrainConfig, preset: str, distribution: str = "", key: str = "train_distribution") -> gym.Env:
@@ -132,134 +90,6 @@ def make_env(cfg: TrainConfig, preset: str, distribution: str = "", key: str = "
     if cfg.env_id.startswith("mavland/"):
         import mavland.landing_env  # noqa: F401 - registers mavland/Landing-v0
     return gym.make(cfg.env_id, preset=preset, **cfg.env, disable_env_checker=True)
-
-
-def load_init_weights(path: str | Path, net_kwargs: dict[str, Any]) -> dict[str, Any]:
-    """The online weights of checkpoint `path` (a run's best.pt / cand_*.pt / final.pt / checkpoint.pt, or a
-    policy card's .json, see `card_weights`) for a network built with `net_kwargs`; ValueError naming the key
-    and the difference when it was built otherwise. Two other networks it accepts: the upsampling one
-    (`mavland.agent.UPSAMPLED_SIZES`: "small_x2" at twice the pixels of a "small" one, all else equal), whose
-    first layer is then `upsample_first_conv` of the old one's; and one with telemetry inputs appended after
-    the old ones (all else equal), whose new inputs start with zero weights (`extend_telemetry_inputs`)."""
-    p = Path(path)
-    if p.suffix == ".json":
-        theirs, weights = card_weights(p)
-    else:
-        try:
-            ck = torch.load(p, map_location="cpu", weights_only=False)
-            weights = ck["online"]
-        except (OSError, KeyError, TypeError, RuntimeError, EOFError, pickle.UnpicklingError) as exc:
-            raise ValueError(f"config key 'init_from' = {str(path)!r}: not a readable mavland checkpoint ({exc})") from None
-        theirs = ck.get("net_kwargs")
-    if theirs is None:  # a checkpoint from before net_kwargs were recorded: load_state_dict judges it
-        return weights
-    factor = _upsampling_factor(theirs, net_kwargs)
-    if factor is not None:
-        log.info("init_from %s: its %s network at %s px, upsampled x%d to this run's %s at %s px (first layer spread "
-                 "over %dx%d pixels)", path, theirs["size"], theirs["obs_shape"][-1], factor, net_kwargs["size"],
-                 net_kwargs["obs_shape"][-1], factor, factor)
-        return upsample_first_conv(weights, factor)
-    added = _added_telemetry(theirs, net_kwargs)
-    if added:
-        log.info("init_from %s: its %d telemetry inputs, and %d more appended here with zero weights (the network "
-                 "starts as it was)", path, len(theirs["telemetry_scale"]), added)
-        return extend_telemetry_inputs(weights, tuple(net_kwargs["telemetry_scale"]))
-    _refuse_another_network(path, theirs, net_kwargs)
-    return weights
-
-
-def _added_telemetry(theirs: dict[str, Any], ours: dict[str, Any]) -> int:
-    """How many telemetry inputs `ours` appends to `theirs` (all else equal, theirs' scales a proper prefix), else 0."""
-    a, b = tuple(theirs.get("telemetry_scale", ())), tuple(ours.get("telemetry_scale", ()))
-    if not a or len(b) <= len(a) or tuple(float(v) for v in b[:len(a)]) != tuple(float(v) for v in a):
-        return 0
-    rest = {k: v for k, v in ours.items() if k != "telemetry_scale"}
-    return len(b) - len(a) if all(_plain(theirs.get(k)) == _plain(v) for k, v in rest.items()) else 0
-
-
-def extend_telemetry_inputs(weights: dict[str, Any], scales: tuple[float, ...]) -> dict[str, Any]:
-    """`weights` with telemetry inputs appended: zero columns in the telemetry layer for the new fields (so the
-    Q-values do not change until training moves them), and the inverse scales of all of `scales`."""
-    w = weights["telemetry_embed.0.weight"]
-    out = dict(weights)
-    out["telemetry_embed.0.weight"] = torch.cat([w, torch.zeros(w.shape[0], len(scales) - w.shape[1], dtype=w.dtype)], dim=1)
-    out["telemetry_inv_scale"] = torch.tensor([1.0 / v for v in scales], dtype=weights["telemetry_inv_scale"].dtype)
-    return out
-
-
-def _upsampling_factor(theirs: dict[str, Any], ours: dict[str, Any]) -> int | None:
-    """k when `ours` is UPSAMPLED_SIZES' upsampling of `theirs` by k at k x its pixels (all else equal), else None."""
-    small, k = UPSAMPLED_SIZES.get(str(ours.get("size")), (None, 0))
-    if small is None or theirs.get("size") != small:
-        return None
-    shape_t, shape_o = tuple(theirs["obs_shape"]), tuple(ours["obs_shape"])
-    layout = str(ours.get("obs_layout", "KHW"))
-    if len(shape_t) != len(layout) or len(shape_o) != len(layout):
-        return None
-    want = tuple(n * k if axis in "HW" else n for axis, n in zip(layout, shape_t))
-    rest = {key: v for key, v in ours.items() if key not in ("size", "obs_shape")}
-    same = all(_plain(theirs.get(key)) == _plain(v) for key, v in rest.items())
-    return k if shape_o == want and same else None
-
-
-def _refuse_another_network(path: str | Path, theirs: dict[str, Any], net_kwargs: dict[str, Any]) -> None:
-    diff = {k: (theirs.get(k), v) for k, v in net_kwargs.items() if _plain(theirs.get(k)) != _plain(v)}
-    if diff:
-        raise ValueError(f"config key 'init_from' = {str(path)!r}: its network differs from this run's "
-                         + ", ".join(f"{k}: {a!r} there, {b!r} here" for k, (a, b) in diff.items()))
-
-
-def card_net_kwargs(card: dict[str, Any]) -> dict[str, Any]:
-    """The `QNetwork` keyword arguments a policy card's network was built with (its observation, actions and
-    network sections; telemetry scales from `observation.telemetry_inputs`)."""
-    obs, net = card["observation"], card["network"]
-    kw: dict[str, Any] = dict(obs_shape=tuple(int(s) for s in obs["shape"]), n_actions=int(card["actions"]["n"]),
-                              obs_layout=str(net["obs_layout"]), dueling=bool(net["dueling"]), size=str(net["size"]))
-    if obs.get("telemetry_inputs"):
-        kw["telemetry_scale"] = tuple(float(t["scale"]) for t in obs["telemetry_inputs"])
-    return kw
-
-
-def card_weights(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
-    """A shipped policy card's network (`card_net_kwargs`) and its weights as that network's state dict
-    (`policies/<name>.json` + its ONNX file), so a card can be fine-tuned without the run directory that trained
-    it (run directories are not kept; cards are). The ONNX initializers carry the state dict's names
-    (`mavland.export.export_onnx`); every tensor must load (strict), and the rebuilt network must give the ONNX
-    file's own Q-values (onnxruntime) on a fixed random batch to 1e-4, else ValueError."""
-    import onnx
-    from onnx import numpy_helper
-
-    from mavland.policy_runtime import OnnxPolicy, PolicyCardError
-
-    try:
-        pol = OnnxPolicy(path)
-        net_kwargs = card_net_kwargs(pol.card)
-        net = QNetwork(**net_kwargs)
-    except (PolicyCardError, KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"config key 'init_from' = {str(path)!r}: not a usable policy card ({exc})") from None
-    inits = {i.name: torch.from_numpy(numpy_helper.to_array(i).copy()) for i in onnx.load(str(pol.onnx_path)).graph.initializer}
-    want = net.state_dict()
-    try:
-        net.load_state_dict({k: inits[k] for k in want}, strict=True)
-    except (KeyError, RuntimeError) as exc:
-        raise ValueError(f"config key 'init_from' = {str(path)!r}: its ONNX file lacks or reshapes a weight ({exc})") from None
-    rng = np.random.default_rng(0)
-    frames = rng.integers(0, 256, size=(8, *net_kwargs["obs_shape"]), dtype=np.uint8)
-    n_tel = len(net_kwargs.get("telemetry_scale", ()))
-    tel = rng.uniform(-0.3, 3.0, size=(8, n_tel)).astype(np.float32)
-    obs = {FRAMES_KEY: frames, TELEMETRY_KEY: tel} if n_tel else frames
-    with torch.no_grad():
-        ours = net(*(torch.from_numpy(frames),) + ((torch.from_numpy(tel),) if n_tel else ())).numpy()
-    ref = pol.q_values_batch(obs)
-    err = float(np.max(np.abs(ours - ref)))
-    if not err <= 1e-4:
-        raise ValueError(f"config key 'init_from' = {str(path)!r}: the weights read back give Q-values "
-                         f"{err:.2g} from the ONNX file's own (expected < 1e-4)")
-    return net_kwargs, net.state_dict()
-
-
-def _plain(v: Any) -> Any:
-    return list(v) if isinstance(v, (tuple, list)) else v
 
 
 def infer_obs_layout(env: gym.Env, obs_shape: tuple[int, ...]) -> str:
@@ -353,16 +183,6 @@ def evaluate_greedy(
     }
 
 
-def _rng_state() -> dict[str, Any]:
-    return {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
-
-
-def _set_rng_state(s: dict[str, Any]) -> None:
-    random.setstate(s["python"])
-    np.random.set_state(s["numpy"])
-    torch.set_rng_state(s["torch"])
-
-
 # -------------------------------------------------------------------------------------- train
 def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progress: bool = True,
           on_progress: Callable[[str, dict[str, Any]], None] | None = None,
@@ -378,335 +198,308 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
     called with "log" every log_interval steps (the TensorBoard scalars of that moment), "eval" after
     each periodic eval and "checkpoint" right after checkpoint.pt is written (`mavland.sweep` reports
     them to Ray Tune); it only observes and must not change anything."""
-    run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(cfg.torch_threads)
-    ckpt_path, replay_dir = run_dir / "checkpoint.pt", run_dir / "replay"
-    replay_npz = run_dir / "replay.npz"  # a whole-buffer snapshot, as runs before chunked saves wrote it
-    if resume and not ckpt_path.exists():
-        raise FileNotFoundError(f"--resume: {ckpt_path} does not exist")
-    if not resume and ckpt_path.exists():
-        raise FileExistsError(f"{run_dir} already holds a run (checkpoint.pt); use --resume or another --run-dir")
-    atomic_write_text(run_dir / "config.toml", config_to_toml(cfg))
+    run = TrainingRun(cfg, run_dir, resume=resume, progress=progress, on_progress=on_progress, started_s=started_s,
+                      max_wall_s=max_wall_s, reserve_episodes=reserve_episodes, lineage=lineage)
+    state, env, buffer = run.state, run.env, run.learner.buffer
+    obs, labeller = run.start_episode()
+    ep_ret, ep_len = 0.0, 0
 
-    # --- seeding
-    random.seed(cfg.seed)
-    np.random.seed(cfg.seed)
-    torch.manual_seed(cfg.seed)
-    rng = np.random.default_rng(cfg.seed)  # epsilon-greedy draws
+    while state.global_step < cfg.total_steps and not state.stopped_early:
+        step = state.global_step
+        # ---- act: epsilon-greedy [and the labelling controller's action at the same state]
+        eps = run.epsilon(step)
+        action = run.act(obs, step, eps)
+        label = -1 if labeller is None else int(labeller.act(obs))
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        buffer.add(obs, next_obs, action, float(reward) * cfg.reward_scale, terminated, truncated, label=label)
+        ep_ret, ep_len = ep_ret + float(reward), ep_len + 1
+        obs = next_obs
+        state.global_step = step = step + 1
+        run.bar.update(1)
+        if terminated or truncated:
+            run.end_episode(step, info, ep_ret, ep_len)
+            obs, labeller = run.start_episode()
+            ep_ret, ep_len = 0.0, 0
 
-    # --- env
-    env = make_env(cfg, cfg.env_preset, cfg.train_distribution)
-    # greedy evaluations run up to EVAL_BATCH episodes side by side (see evaluate_greedy)
-    eval_envs = [make_env(cfg, cfg.eval_preset, cfg.eval_distribution, "eval_distribution") for _ in range(min(EVAL_BATCH, max(cfg.eval_episodes, cfg.final_eval_episodes)))]
+        # ---- learn: every train_freq steps, gradient_steps updates; the target net follows
+        if step >= cfg.learning_starts and step % cfg.train_freq == 0:
+            run.learn(step)
+        if cfg.target_update == "hard" and step % cfg.target_update_interval == 0:
+            run.learner.sync_target()
+
+        # ---- watch: scalars, periodic greedy eval (best candidates, early stop), checkpoint, wall-time cap
+        if step % cfg.log_interval == 0:
+            run.log(step, eps)
+        if step % cfg.eval_interval == 0 and step >= max(cfg.learning_starts, cfg.eval_start):
+            run.periodic_eval(step)
+        if step % cfg.checkpoint_interval == 0:
+            run.checkpoint(step)
+        if run.out_of_time(step):
+            break
+    return run.finish()
+
+
+class TrainingRun:
+    """The parts of one `train()` call and a typed method for each thing its loop does (Stable-Baselines3's
+    shape): set-up or restore, act, learn, log, evaluate, checkpoint, and the final pick."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: str | Path, *, resume: bool, progress: bool,
+                 on_progress: Callable[[str, dict[str, Any]], None] | None, started_s: float | None,
+                 max_wall_s: float | None, reserve_episodes: int, lineage: dict[str, Any] | None) -> None:
+        self.cfg, self.files, self.lineage, self.on_progress = cfg, RunFiles(run_dir), lineage, on_progress
+        self.files.prepare(resume)
+        torch.set_num_threads(cfg.torch_threads)
+        atomic_write_text(self.files.config, config_to_toml(cfg))
+        seed_everything(cfg.seed)
+        self.eps_rng = np.random.default_rng(cfg.seed)  # epsilon-greedy draws
+        self.env = make_env(cfg, cfg.env_preset, cfg.train_distribution)
+        # greedy evaluations run up to EVAL_BATCH episodes side by side (see evaluate_greedy)
+        n_eval = min(EVAL_BATCH, max(cfg.eval_episodes, cfg.final_eval_episodes))
+        self.eval_envs = [make_env(cfg, cfg.eval_preset, cfg.eval_distribution, "eval_distribution") for _ in range(n_eval)]
+        self.learner, self.state = build_learner(cfg, self.env, resume)
+        self.saved_t = 0  # replay slots below this are on disk as chunks
+        self.epsilon, self.lr_at = cfg.epsilon_at(), cfg.lr_at()
+        if resume:
+            self.state, self.saved_t = restore_checkpoint(self.files, self.learner, self.eps_rng, self.lr_at,
+                                                          cfg.learning_starts)
+        self.actor = OnnxActor(self.learner.online)  # the greedy action: onnxruntime on the online net's live weights
+        from torch.utils.tensorboard import SummaryWriter  # heavy import
+
+        self.writer = SummaryWriter(str(self.files.dir / "tb"), purge_step=self.state.global_step if resume else None)
+        if not resume:
+            self.writer.add_text("config", "```\n" + config_to_toml(cfg) + "\n```")
+            log.info("%s: %s, %d parameters, obs %s (%s), buffer %.0f MB (%d B/transition)", self.files.dir,
+                     cfg.algorithm, self.learner.online.num_parameters(), self.learner.net_kwargs["obs_shape"],
+                     self.learner.net_kwargs["obs_layout"], self.learner.buffer.nbytes / 1e6,
+                     self.learner.buffer.bytes_per_slot)
+        if cfg.demo_controller:
+            self._fly_demonstrations()
+        from tqdm import tqdm
+
+        caps = [60 * cfg.max_train_minutes] if cfg.max_train_minutes > 0 else []
+        self.wall_cap_s = min(caps + ([float(max_wall_s)] if max_wall_s is not None else []), default=None)
+        self.reserve_episodes = reserve_episodes
+        self.bar = tqdm(total=cfg.total_steps, initial=self.state.global_step, disable=not progress, unit="step",
+                        dynamic_ncols=True)
+        self.t_wall0 = (time.perf_counter() if started_s is None else started_s) - self.state.train_wall_s
+        self.t_log, self.step_log = time.perf_counter(), self.state.global_step
+        self.stats: dict[str, list[float]] = {"loss": [], "td": [], "q": [], "margin": []}
+
+    # ---- the episode
+    def start_episode(self) -> tuple[Any, Any]:
+        """Reset the env with this episode's seed (mavland.seeds); the labeller flies along it
+        (mavland.demonstrations.labeller_for, rebuilt at each reset), or None without label_controller."""
+        seed = reset_seed(Purpose.TRAIN, self.cfg.seed, self.state.episodes)
+        obs, _ = self.env.reset(seed=seed)
+        if not self.cfg.label_controller:
+            return obs, None
+        from mavland.demonstrations import labeller_for
+
+        return obs, labeller_for(self.env, self.cfg.label_controller, seed)
+
+    def end_episode(self, step: int, info: dict[str, Any], ep_ret: float, ep_len: int) -> None:
+        s = self.state
+        s.episodes += 1
+        s.recent_success = (s.recent_success + [episode_success(info)])[-100:]
+        s.recent_return = (s.recent_return + [ep_ret])[-100:]
+        self.writer.add_scalar("charts/episode_return", ep_ret, step)
+        self.writer.add_scalar("charts/episode_length", ep_len, step)
+        self.writer.add_scalar("charts/success_rate_train100", float(np.mean(s.recent_success)), step)
+        self.writer.add_scalar("charts/episodes", s.episodes, step)
+
+    def act(self, obs: Any, step: int, eps: float) -> int:
+        if step < self.cfg.learning_starts or self.eps_rng.random() < eps:
+            return int(self.eps_rng.integers(int(self.env.action_space.n)))
+        return int(np.argmax(self.actor.q_values(obs)))
+
+    # ---- learning
+    def learn(self, step: int) -> None:
+        cfg, ln = self.cfg, self.learner
+        ln.set_lr(self.lr_at(step))
+        for _ in range(cfg.gradient_steps):
+            st = gradient_step(ln.online, ln.target, ln.optimizer, ln.buffer.sample(cfg.batch_size), double=cfg.double,
+                               huber_delta=cfg.huber_delta, max_grad_norm=cfg.max_grad_norm,
+                               advantage_learning=cfg.advantage_learning,
+                               demo=None if ln.demos is None else ln.demos.sample(cfg.demo_batch_size),
+                               demo_margin=cfg.demo_margin, demo_weight=cfg.demo_weight,
+                               label_weight=cfg.label_weight if cfg.label_controller else 0.0)
+            self.state.updates += 1
+            for key, v in zip(("loss", "td", "q", "margin"), (st.loss, st.td_abs_mean, st.q_mean, st.margin_loss)):
+                self.stats[key].append(v)
+            if cfg.target_update == "soft":
+                ln.soft_update(cfg.tau)
+
+    # ---- watching
+    def log(self, step: int, eps: float) -> None:
+        now = time.perf_counter()
+        sps = (step - self.step_log) / max(now - self.t_log, 1e-9)
+        self.t_log, self.step_log = now, step
+        w, s, mean = self.writer, self.state, {k: float(np.mean(v)) if v else float("nan") for k, v in self.stats.items()}
+        w.add_scalar("charts/epsilon", eps, step)
+        w.add_scalar("charts/learning_rate", self.lr_at(step), step)
+        w.add_scalar("charts/steps_per_s", sps, step)
+        if self.stats["loss"]:
+            w.add_scalar("losses/loss", mean["loss"], step)
+            w.add_scalar("losses/td_error", mean["td"], step)
+            w.add_scalar("losses/q_values", mean["q"], step)
+            if self.cfg.demo_controller or self.cfg.label_controller:
+                w.add_scalar("losses/margin_loss", mean["margin"], step)
+        sr = float(np.mean(s.recent_success)) if s.recent_success else float("nan")
+        self.bar.set_postfix(eps=f"{eps:.2f}", ret=f"{np.mean(s.recent_return or [0]):.1f}", succ=f"{sr:.2f}",
+                             loss=f"{mean['loss'] if self.stats['loss'] else 0:.4f}", sps=f"{sps:.0f}")
+        if self.on_progress is not None:
+            self.on_progress("log", {"global_step": step, "episodes": s.episodes, "epsilon": eps, "steps_per_s": sps,
+                                     "success_rate_train100": sr, "td_error": mean["td"],
+                                     "episode_return_mean100": float(np.mean(s.recent_return or [float("nan")])),
+                                     "train_wall_s": time.perf_counter() - self.t_wall0})
+        self.stats = {k: [] for k in self.stats}
+
+    def timed_eval(self, purpose: Purpose, index: int, episodes: int) -> dict[str, Any]:
+        """evaluate_greedy on `episodes` fresh seeds of `purpose` from `index` on, and the measured seconds per
+        episode (what the final judge will cost)."""
+        t = time.perf_counter()
+        ev = evaluate_greedy(self.q_batch, self.eval_envs, run_seeds(purpose, self.cfg.seed, index, episodes))
+        self.state.eval_s_per_episode = (time.perf_counter() - t) / max(1, episodes)
+        return ev
+
+    def q_batch(self, obs: Any) -> np.ndarray:
+        """Q-values (B, n_actions) of a batch of observations."""
+        online = self.learner.online
+        with torch.inference_mode():
+            return online(*as_network_input(obs, online, batched=True)).numpy()
+
+    def periodic_eval(self, step: int) -> None:
+        """Greedy eval on fresh episodes; the best final_candidates weights kept as cand_<step>.pt; with
+        early_stop_success, a confirmation on more fresh episodes before the run stops."""
+        cfg, s, w = self.cfg, self.state, self.writer
+        s.train_wall_s = time.perf_counter() - self.t_wall0
+        t_ev = time.perf_counter()
+        ev = self.timed_eval(Purpose.PERIODIC_EVAL, s.periodic_evals * cfg.eval_episodes, cfg.eval_episodes)
+        s.periodic_evals += 1
+        ev.update(step=step, train_wall_s=s.train_wall_s)
+        w.add_scalar("eval/success_rate", ev["success_rate"], step)
+        w.add_scalar("eval/mean_return", ev["mean_return"], step)
+        score = [ev["success_rate"], ev["mean_return"]]
+        cands = s.candidates
+        if len(cands) < cfg.final_candidates or score > min(c["score"] for c in cands):
+            path = self.files.dir / f"cand_{step}.pt"
+            save_policy(path, self.learner, s, cfg, self.lineage, {"periodic_eval": ev})
+            cands.append({"step": step, "score": score, "path": path.name})
+            cands.sort(key=lambda c: c["score"], reverse=True)
+            for c in cands[cfg.final_candidates:]:
+                (self.files.dir / c["path"]).unlink(missing_ok=True)
+            del cands[cfg.final_candidates:]
+        if cfg.save_eval_snapshots:  # the weights behind this eval (tools/training_curve.py)
+            save_policy(self.files.dir / f"snap_{step}.pt", self.learner, s, cfg, self.lineage, {"periodic_eval": ev})
+        if cfg.early_stop_success > 0 and ev["success_rate"] >= cfg.early_stop_success:
+            conf = self.timed_eval(Purpose.CONFIRM, s.confirms * cfg.final_eval_episodes, cfg.final_eval_episodes)
+            s.confirms += 1
+            ev["confirm"] = conf
+            w.add_scalar("eval/confirm_success_rate", conf["success_rate"], step)
+            s.stopped_early = conf["success_rate"] >= cfg.early_stop_success
+        with open(self.files.evals, "a") as fh:
+            fh.write(json.dumps(ev) + "\n")
+        log.info("eval @ %d: success %.2f return %.1f%s (%.1f s)", step, ev["success_rate"], ev["mean_return"],
+                 f" confirm {ev['confirm']['success_rate']:.2f}" if "confirm" in ev else "", time.perf_counter() - t_ev)
+        self.t_log = time.perf_counter()  # keep eval time out of steps/s
+        if self.on_progress is not None:
+            self.on_progress("eval", {"global_step": step, "eval_success_rate": ev["success_rate"],
+                                      "eval_mean_return": ev["mean_return"], "train_wall_s": s.train_wall_s})
+
+    def checkpoint(self, step: int) -> None:
+        if not self.actor.still_shares_weights():  # something replaced a parameter tensor: the actor would act stale
+            raise RuntimeError("the online network's parameters were replaced; OnnxActor needs in-place updates")
+        self.state.train_wall_s = time.perf_counter() - self.t_wall0
+        self.saved_t = save_checkpoint(self.files, self.learner, self.state, self.cfg, self.eps_rng, self.saved_t)
+        if self.on_progress is not None:
+            self.on_progress("checkpoint", {"global_step": step, "episodes": self.state.episodes,
+                                            "train_wall_s": self.state.train_wall_s})
+
+    def judge_reserve_s(self) -> float:
+        """Wall seconds the final judge will take: the measured cost of an eval episode times the
+        episodes it runs (candidates + final weights), plus a 10 % margin."""
+        per = self.state.eval_s_per_episode
+        if per is None:
+            return 0.0
+        n = self.cfg.final_eval_episodes * (len(self.state.candidates) + 1) + self.reserve_episodes
+        return 1.1 * per * n + 5.0
+
+    def out_of_time(self, step: int) -> bool:
+        if self.wall_cap_s is None or time.perf_counter() - self.t_wall0 + self.judge_reserve_s() < self.wall_cap_s:
+            return False
+        log.info("wall-time cap: stopping at step %d to leave %.0f s for the final judge%s", step, self.judge_reserve_s(),
+                 " and the export" if self.reserve_episodes else "")
+        return True
+
+    def finish(self) -> dict[str, Any]:
+        """The last checkpoint and final.pt, the final pick (best.pt, eval.json), everything closed."""
+        self.bar.close()
+        self.state.train_wall_s = time.perf_counter() - self.t_wall0
+        self.saved_t = save_checkpoint(self.files, self.learner, self.state, self.cfg, self.eps_rng, self.saved_t)
+        save_policy(self.files.dir / "final.pt", self.learner, self.state, self.cfg, self.lineage)
+        result = final_pick(self.cfg, self.files.dir, self.eval_envs, self.state, self.t_wall0, self.wall_cap_s)
+        self.writer.add_scalar("eval/final_success_rate", result["eval"]["success_rate"], self.state.global_step)
+        self.writer.close()
+        self.env.close()
+        for e in self.eval_envs:
+            e.close()
+        return result
+
+    def _fly_demonstrations(self) -> None:
+        """DQfD (off unless demo_controller): a buffer of the demonstrator's own episodes, flown again
+        identically on --resume (their seeds are mavland.seeds.Purpose.DEMO's)."""
+        from mavland.demonstrations import demo_capacity, fly_demonstrations
+
+        cfg, ln = self.cfg, self.learner
+        t_demo = time.perf_counter()
+        frame_stack = env_frame_stack(self.env, tuple(ln.net_kwargs["obs_shape"]))
+        ln.demos = ReplayBuffer(demo_capacity(cfg.demo_episodes, self.env.unwrapped.config.max_steps, frame_stack),
+                                tuple(ln.net_kwargs["obs_shape"]), frame_stack=frame_stack, n_step=cfg.n_step,
+                                gamma=cfg.gamma, seed=reset_seed(Purpose.DEMO, cfg.seed, 0),
+                                telemetry_dim=ln.buffer.telemetry_dim, hold_frame=ln.buffer.hold_frame)
+        self.state.demonstrations = fly_demonstrations(self.env, cfg.demo_controller, cfg.demo_episodes,
+                                                       run_seed=cfg.seed, buffer=ln.demos, reward_scale=cfg.reward_scale)
+        log.info("demonstrations: %s (%.0f s)", json.dumps(self.state.demonstrations), time.perf_counter() - t_demo)
+
+
+def build_learner(cfg: TrainConfig, env: gym.Env, resume: bool) -> tuple[Learner, TrainState]:
+    """The networks (from init_from's weights on a fresh fine-tuning run), Adam and the replay buffer for `env`'s
+    observations, and the state of a fresh run (what it started from)."""
     obs_space = env.observation_space
     telemetry_fields: tuple[str, ...] = ()
     if isinstance(obs_space, gym.spaces.Dict):  # frames + telemetry (mavland.observation)
         telemetry_fields = tuple(env.unwrapped.config.telemetry)
         obs_space = obs_space[FRAMES_KEY]
     obs_shape = tuple(obs_space.shape)
-    n_actions = int(env.action_space.n)
     layout = infer_obs_layout(env, obs_shape) if cfg.obs_layout == "auto" else cfg.obs_layout
-    frame_stack = env_frame_stack(env, obs_shape)
-
-    # --- networks, optimiser, memory
-    net_kwargs = dict(obs_shape=obs_shape, n_actions=n_actions, obs_layout=layout, dueling=cfg.dueling, size=cfg.net_size)
+    net_kwargs = dict(obs_shape=obs_shape, n_actions=int(env.action_space.n), obs_layout=layout, dueling=cfg.dueling,
+                      size=cfg.net_size)
     if telemetry_fields:
         net_kwargs["telemetry_scale"] = tuple(TELEMETRY_FIELDS[f][0] for f in telemetry_fields)
     online = QNetwork(**net_kwargs)
-    init_card = None  # a card's identity and lineage as read now: its path is rewritten by the next export
+    state = TrainState()
     if cfg.init_from and not resume:  # fine-tuning: start from another run's weights (docs/TRAINING.md)
         online.load_state_dict(load_init_weights(cfg.init_from, net_kwargs))
-        if cfg.init_from.endswith(".json"):
+        state.init_sha256 = sha256_file(cfg.init_from)
+        if cfg.init_from.endswith(".json"):  # the card's identity and lineage as read now: the next export rewrites it
             from mavland.policy_runtime import card_lineage
 
-            init_card = card_lineage(cfg.init_from)
+            state.init_card = card_lineage(cfg.init_from)
     target = QNetwork(**net_kwargs)
     target.load_state_dict(online.state_dict())
     for p in target.parameters():
         p.requires_grad_(False)
-    optimizer = make_optimizer(online, cfg.lr, cfg.adam_eps)
     try:
-        buffer = ReplayBuffer(cfg.buffer_size, obs_shape, frame_stack=frame_stack, n_step=cfg.n_step, gamma=cfg.gamma,
-                              seed=cfg.seed, telemetry_dim=len(telemetry_fields),
+        buffer = ReplayBuffer(cfg.buffer_size, obs_shape, frame_stack=env_frame_stack(env, obs_shape), n_step=cfg.n_step,
+                              gamma=cfg.gamma, seed=cfg.seed, telemetry_dim=len(telemetry_fields),
                               hold_frame=float(getattr(getattr(env.unwrapped, "config", None), "hold_below_m", 0.0)) > 0,
                               labelled=bool(cfg.label_controller))
     except ValueError as exc:  # too small for the frame stack, or larger than this machine's memory
         raise ValueError(f"config key 'buffer_size' = {cfg.buffer_size}: {exc}") from None
-    epsilon, lr_at = cfg.epsilon_at(), cfg.lr_at()
-
-    state: dict[str, Any] = {
-        # what this run started from, as it was then (a resumed run keeps the value its checkpoint saved)
-        "init_sha256": sha256_file(cfg.init_from) if cfg.init_from and not resume else None,
-        "global_step": 0, "episodes": 0, "updates": 0, "train_wall_s": 0.0,
-        "best_score": None, "candidates": [], "recent_success": [], "recent_return": [], "stopped_early": False,
-        "periodic_evals": 0, "confirms": 0, "eval_s_per_episode": None, "init_card": init_card,
-    }
-    saved_t = 0  # replay slots below this are on disk as chunks
-    if resume:
-        ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
-        online.load_state_dict(ck["online"])
-        target.load_state_dict(ck["target"])
-        optimizer.load_state_dict(ck["optimizer"])
-        for group in optimizer.param_groups:  # the (possibly overridden) config's lr wins over the saved one
-            group["lr"] = lr_at(state["global_step"])
-        state.update(ck["state"])
-        _set_rng_state(ck["rng"])
-        rng.bit_generator.state = ck["eps_rng"]
-        if ck.get("replay_state") is not None:
-            buffer = ReplayBuffer.load_chunks(replay_dir, ck["replay_state"])
-            buffer.end_episode()
-            saved_t = buffer.t
-        elif replay_npz.exists() and ck.get("replay_t") is not None:
-            buffer = ReplayBuffer.load(replay_npz)
-            if buffer.t != ck["replay_t"]:
-                raise ValueError(f"{replay_npz} (t={buffer.t}) does not match {ckpt_path} (t={ck['replay_t']})")
-            buffer.end_episode()
-        else:
-            log.warning("resume without a saved replay buffer: refilling %d random-free steps", cfg.learning_starts)
-        log.info("resumed %s at step %d (%d episodes)", run_dir, state["global_step"], state["episodes"])
-
-    from torch.utils.tensorboard import SummaryWriter  # heavy import
-
-    writer = SummaryWriter(str(run_dir / "tb"), purge_step=state["global_step"] if resume else None)
-    if not resume:
-        writer.add_text("config", "```\n" + config_to_toml(cfg) + "\n```")
-        log.info("%s: %s, %d parameters, obs %s (%s), buffer %.0f MB (%d B/transition)", run_dir, cfg.algorithm,
-                 online.num_parameters(), obs_shape, layout, buffer.nbytes / 1e6, buffer.bytes_per_slot)
-
-    # --- demonstrations (DQfD; off unless demo_controller): a buffer of the demonstrator's own episodes,
-    # flown again identically on --resume (their seeds are mavland.seeds.Purpose.DEMO's)
-    demos: ReplayBuffer | None = None
-    if cfg.demo_controller:
-        from mavland.demonstrations import demo_capacity, fly_demonstrations
-
-        t_demo = time.perf_counter()
-        demos = ReplayBuffer(demo_capacity(cfg.demo_episodes, env.unwrapped.config.max_steps, frame_stack), obs_shape,
-                             frame_stack=frame_stack, n_step=cfg.n_step, gamma=cfg.gamma,
-                             seed=reset_seed(Purpose.DEMO, cfg.seed, 0), telemetry_dim=len(telemetry_fields),
-                             hold_frame=buffer.hold_frame)
-        state["demonstrations"] = fly_demonstrations(env, cfg.demo_controller, cfg.demo_episodes, run_seed=cfg.seed,
-                                                     buffer=demos, reward_scale=cfg.reward_scale)
-        log.info("demonstrations: %s (%.0f s)", json.dumps(state["demonstrations"]), time.perf_counter() - t_demo)
-
-    def save_checkpoint() -> None:
-        nonlocal saved_t
-        if cfg.save_replay:  # only the slots written since the last checkpoint (ReplayBuffer.save_chunks)
-            saved_t = buffer.save_chunks(replay_dir, saved_t)
-        atomic_torch_save(
-            {
-                "online": online.state_dict(), "target": target.state_dict(), "optimizer": optimizer.state_dict(),
-                "net_kwargs": net_kwargs, "config": cfg.to_dict(), "state": state, "rng": _rng_state(),
-                "eps_rng": rng.bit_generator.state, "replay_state": buffer.state_dict() if cfg.save_replay else None,
-                "global_step": state["global_step"], "seed": cfg.seed, "git_sha": git_sha(),
-                "train_wall_s": state["train_wall_s"],
-            },
-            ckpt_path,
-        )
-        if cfg.save_replay:
-            buffer.prune_chunks(replay_dir)
-
-    def save_policy(path: Path, extra: dict[str, Any] | None = None) -> None:
-        atomic_torch_save(
-            {"online": online.state_dict(), "net_kwargs": net_kwargs, "config": cfg.to_dict(), "seed": cfg.seed,
-             "global_step": state["global_step"], "git_sha": git_sha(), "train_wall_s": state["train_wall_s"],
-             "init_card": state.get("init_card"), "init_sha256": state.get("init_sha256"), "updates": state["updates"],
-             "episodes": state["episodes"], "lineage": lineage or {}, **(extra or {})},
-            path,
-        )
-
-    def greedy_q_batch(obs: Any) -> np.ndarray:
-        """Q-values (B, n_actions) of a batch of observations."""
-        with torch.inference_mode():
-            return online(*as_network_input(obs, online, batched=True)).numpy()
-
-    def greedy_q(obs: Any) -> np.ndarray:
-        """Q-values of one observation (action selection)."""
-        with torch.inference_mode():
-            return online(*as_network_input(obs, online, batched=False)).numpy()[0]
-
-    def timed_eval(q_fn: Callable[[np.ndarray], np.ndarray], seeds: list[int]) -> dict[str, Any]:
-        """evaluate_greedy, and the measured seconds per episode (what the final judge will cost)."""
-        t = time.perf_counter()
-        ev = evaluate_greedy(q_fn, eval_envs, seeds)
-        state["eval_s_per_episode"] = (time.perf_counter() - t) / max(1, len(seeds))
-        return ev
-
-    from tqdm import tqdm
-
-    def judge_reserve_s() -> float:
-        """Wall seconds the final judge will take: the measured cost of an eval episode times the
-        episodes it runs (candidates + final weights), plus a 10 % margin."""
-        per = state["eval_s_per_episode"]
-        if per is None:
-            return 0.0
-        return 1.1 * per * (cfg.final_eval_episodes * (len(state["candidates"]) + 1) + reserve_episodes) + 5.0
-
-    caps = [60 * cfg.max_train_minutes] if cfg.max_train_minutes > 0 else []
-    wall_cap_s = min(caps + ([float(max_wall_s)] if max_wall_s is not None else []), default=None)
-    bar = tqdm(total=cfg.total_steps, initial=state["global_step"], disable=not progress, unit="step", dynamic_ncols=True)
-    t_wall0 = (time.perf_counter() if started_s is None else started_s) - state["train_wall_s"]
-    t_log, step_log = time.perf_counter(), state["global_step"]
-    losses: list[float] = []
-    tds: list[float] = []
-    qs: list[float] = []
-    margins: list[float] = []  # the large-margin loss on demonstration rows (demo_controller)
-    ep_seed = lambda e: reset_seed(Purpose.TRAIN, cfg.seed, e)  # noqa: E731 - one seed per training episode (mavland.seeds)
-    state.setdefault("periodic_evals", 0)  # a checkpoint written before these counters existed
-    state.setdefault("confirms", 0)
-    state.setdefault("eval_s_per_episode", None)
-    # --- labels (off unless label_controller): the controller flies along the agent's episode and names
-    # its action at every step (mavland.demonstrations.labeller_for: rebuilt at each reset)
-    if cfg.label_controller:
-        from mavland.demonstrations import labeller_for
-    obs, _ = env.reset(seed=ep_seed(state["episodes"]))
-    labeller = labeller_for(env, cfg.label_controller, ep_seed(state["episodes"])) if cfg.label_controller else None
-    ep_ret, ep_len = 0.0, 0
-
-    while state["global_step"] < cfg.total_steps and not state["stopped_early"]:
-        step = state["global_step"]
-        # ---- act: epsilon-greedy
-        eps = epsilon(step)
-        if step < cfg.learning_starts or rng.random() < eps:
-            action = int(rng.integers(n_actions))
-        else:
-            action = int(np.argmax(greedy_q(obs)))
-        label = -1 if labeller is None else int(labeller.act(obs))
-        next_obs, reward, terminated, truncated, info = env.step(action)
-        buffer.add(obs, next_obs, action, float(reward) * cfg.reward_scale, terminated, truncated, label=label)
-        ep_ret += float(reward)
-        ep_len += 1
-        obs = next_obs
-        state["global_step"] = step = step + 1
-        bar.update(1)
-
-        if terminated or truncated:
-            state["episodes"] += 1
-            succ = episode_success(info)
-            state["recent_success"] = (state["recent_success"] + [succ])[-100:]
-            state["recent_return"] = (state["recent_return"] + [ep_ret])[-100:]
-            writer.add_scalar("charts/episode_return", ep_ret, step)
-            writer.add_scalar("charts/episode_length", ep_len, step)
-            writer.add_scalar("charts/success_rate_train100", float(np.mean(state["recent_success"])), step)
-            writer.add_scalar("charts/episodes", state["episodes"], step)
-            obs, _ = env.reset(seed=ep_seed(state["episodes"]))
-            if labeller is not None:
-                labeller = labeller_for(env, cfg.label_controller, ep_seed(state["episodes"]))
-            ep_ret, ep_len = 0.0, 0
-
-        # ---- learn
-        if step >= cfg.learning_starts and step % cfg.train_freq == 0:
-            lr = lr_at(step)
-            for group in optimizer.param_groups:
-                group["lr"] = lr
-            for _ in range(cfg.gradient_steps):
-                st = gradient_step(online, target, optimizer, buffer.sample(cfg.batch_size), double=cfg.double,
-                                   huber_delta=cfg.huber_delta, max_grad_norm=cfg.max_grad_norm,
-                                   advantage_learning=cfg.advantage_learning,
-                                   demo=None if demos is None else demos.sample(cfg.demo_batch_size),
-                                   demo_margin=cfg.demo_margin, demo_weight=cfg.demo_weight,
-                                   label_weight=cfg.label_weight if cfg.label_controller else 0.0)
-                state["updates"] += 1
-                losses.append(st.loss)
-                tds.append(st.td_abs_mean)
-                qs.append(st.q_mean)
-                margins.append(st.margin_loss)
-                if cfg.target_update == "soft":
-                    with torch.no_grad():
-                        for pt, po in zip(target.parameters(), online.parameters()):
-                            pt.lerp_(po, cfg.tau)
-        if cfg.target_update == "hard" and step % cfg.target_update_interval == 0:
-            target.load_state_dict(online.state_dict())
-
-        # ---- log
-        if step % cfg.log_interval == 0:
-            now = time.perf_counter()
-            sps = (step - step_log) / max(now - t_log, 1e-9)
-            t_log, step_log = now, step
-            writer.add_scalar("charts/epsilon", eps, step)
-            writer.add_scalar("charts/learning_rate", lr_at(step), step)
-            writer.add_scalar("charts/steps_per_s", sps, step)
-            if losses:
-                writer.add_scalar("losses/loss", float(np.mean(losses)), step)
-                writer.add_scalar("losses/td_error", float(np.mean(tds)), step)
-                writer.add_scalar("losses/q_values", float(np.mean(qs)), step)
-                if demos is not None or labeller is not None:
-                    writer.add_scalar("losses/margin_loss", float(np.mean(margins)), step)
-            sr = float(np.mean(state["recent_success"])) if state["recent_success"] else float("nan")
-            bar.set_postfix(eps=f"{eps:.2f}", ret=f"{np.mean(state['recent_return'] or [0]):.1f}", succ=f"{sr:.2f}",
-                            loss=f"{np.mean(losses) if losses else 0:.4f}", sps=f"{sps:.0f}")
-            if on_progress is not None:
-                on_progress("log", {"global_step": step, "episodes": state["episodes"], "epsilon": eps, "steps_per_s": sps,
-                                    "success_rate_train100": sr, "td_error": float(np.mean(tds)) if tds else float("nan"),
-                                    "episode_return_mean100": float(np.mean(state["recent_return"] or [float("nan")])),
-                                    "train_wall_s": time.perf_counter() - t_wall0})
-            losses, tds, qs, margins = [], [], [], []
-
-        # ---- periodic greedy eval and best-candidate rule
-        if step % cfg.eval_interval == 0 and step >= max(cfg.learning_starts, cfg.eval_start):
-            state["train_wall_s"] = time.perf_counter() - t_wall0
-            t_ev = time.perf_counter()
-            k = state["periodic_evals"]  # fresh episodes every time (mavland.seeds)
-            ev = timed_eval(greedy_q_batch, run_seeds(Purpose.PERIODIC_EVAL, cfg.seed, k * cfg.eval_episodes, cfg.eval_episodes))
-            state["periodic_evals"] = k + 1
-            ev.update(step=step, train_wall_s=state["train_wall_s"])
-            writer.add_scalar("eval/success_rate", ev["success_rate"], step)
-            writer.add_scalar("eval/mean_return", ev["mean_return"], step)
-            score = [ev["success_rate"], ev["mean_return"]]
-            cands = state["candidates"]
-            if len(cands) < cfg.final_candidates or score > min(c["score"] for c in cands):
-                path = run_dir / f"cand_{step}.pt"
-                save_policy(path, {"periodic_eval": ev})
-                cands.append({"step": step, "score": score, "path": path.name})
-                cands.sort(key=lambda c: c["score"], reverse=True)
-                for c in cands[cfg.final_candidates:]:
-                    (run_dir / c["path"]).unlink(missing_ok=True)
-                del cands[cfg.final_candidates:]
-            if cfg.save_eval_snapshots:  # the weights behind this eval (tools/training_curve.py)
-                save_policy(run_dir / f"snap_{step}.pt", {"periodic_eval": ev})
-            if cfg.early_stop_success > 0 and ev["success_rate"] >= cfg.early_stop_success:
-                c = state["confirms"]
-                conf = timed_eval(greedy_q_batch, run_seeds(Purpose.CONFIRM, cfg.seed, c * cfg.final_eval_episodes,
-                                                            cfg.final_eval_episodes))
-                state["confirms"] = c + 1
-                ev["confirm"] = conf
-                writer.add_scalar("eval/confirm_success_rate", conf["success_rate"], step)
-                if conf["success_rate"] >= cfg.early_stop_success:
-                    state["stopped_early"] = True
-            with open(run_dir / "evals.jsonl", "a") as fh:
-                fh.write(json.dumps(ev) + "\n")
-            log.info("eval @ %d: success %.2f return %.1f%s (%.1f s)", step, ev["success_rate"], ev["mean_return"],
-                     f" confirm {ev['confirm']['success_rate']:.2f}" if "confirm" in ev else "", time.perf_counter() - t_ev)
-            t_log = time.perf_counter()  # keep eval time out of steps/s
-            if on_progress is not None:
-                on_progress("eval", {"global_step": step, "eval_success_rate": ev["success_rate"],
-                                     "eval_mean_return": ev["mean_return"], "train_wall_s": state["train_wall_s"]})
-
-        if step % cfg.checkpoint_interval == 0:
-            state["train_wall_s"] = time.perf_counter() - t_wall0
-            save_checkpoint()
-            if on_progress is not None:
-                on_progress("checkpoint", {"global_step": step, "episodes": state["episodes"],
-                                           "train_wall_s": state["train_wall_s"]})
-        if wall_cap_s is not None and time.perf_counter() - t_wall0 + judge_reserve_s() >= wall_cap_s:
-            log.info("wall-time cap: stopping at step %d to leave %.0f s for the final judge%s", step, judge_reserve_s(),
-                     " and the export" if reserve_episodes else "")
-            break
-
-    bar.close()
-    state["train_wall_s"] = time.perf_counter() - t_wall0
-    save_checkpoint()
-    save_policy(run_dir / "final.pt")
-    result = final_pick(cfg, run_dir, eval_envs, state, t_wall0, wall_cap_s)
-    writer.add_scalar("eval/final_success_rate", result["eval"]["success_rate"], state["global_step"])
-    writer.close()
-    env.close()
-    for e in eval_envs:
-        e.close()
-    return result
+    return Learner(net_kwargs, online, target, make_optimizer(online, cfg.lr, cfg.adam_eps), buffer), state
 
 
-def final_pick(cfg: TrainConfig, run_dir: Path, eval_envs: list[gym.Env], state: dict[str, Any],
+def final_pick(cfg: TrainConfig, run_dir: Path, eval_envs: list[gym.Env], state: TrainState,
                t_wall0: float | None = None, wall_cap_s: float | None = None) -> dict[str, Any]:
     """Re-judge the periodic candidates and the final weights on the same final_eval_episodes
     checkpoint-selection episodes (mavland.seeds Purpose.SELECT, disjoint from every other range) and
@@ -715,7 +508,7 @@ def final_pick(cfg: TrainConfig, run_dir: Path, eval_envs: list[gym.Env], state:
     periodic score first and the judge stops once the cap is reached (at least one is always judged)."""
     from mavland.agent import load_checkpoint_policy
 
-    names = [c["path"] for c in state["candidates"]] + ["final.pt"]
+    names = [c["path"] for c in state.candidates] + ["final.pt"]
     seeds = run_seeds(Purpose.SELECT, cfg.seed, 0, cfg.final_eval_episodes)
     judged, skipped = [], []
     for name in names:
@@ -736,18 +529,18 @@ def final_pick(cfg: TrainConfig, run_dir: Path, eval_envs: list[gym.Env], state:
     ck = torch.load(run_dir / best["checkpoint"], map_location="cpu", weights_only=False)
     ck["final_eval"] = best
     # the whole run behind the pick (the picked weights may be an earlier step's): the card's lineage
-    ck["run_totals"] = {"env_steps": state["global_step"], "updates": state["updates"], "episodes": state["episodes"],
-                        "train_wall_s": round(state["train_wall_s"], 1)}
+    ck["run_totals"] = {"env_steps": state.global_step, "updates": state.updates, "episodes": state.episodes,
+                        "train_wall_s": round(state.train_wall_s, 1)}
     atomic_torch_save(ck, run_dir / "best.pt")
-    wall = state["train_wall_s"] if t_wall0 is None else time.perf_counter() - t_wall0
+    wall = state.train_wall_s if t_wall0 is None else time.perf_counter() - t_wall0
     result = {
-        "run_dir": str(run_dir), "algorithm": cfg.algorithm, "seed": cfg.seed, "global_step": state["global_step"],
-        "episodes": state["episodes"], "updates": state["updates"], "train_wall_s": round(state["train_wall_s"], 1),
-        "command_wall_s": round(wall, 1), "stopped_early": state["stopped_early"], "periodic_evals": state["periodic_evals"],
-        "confirms": state["confirms"], "best_checkpoint": best["checkpoint"],
+        "run_dir": str(run_dir), "algorithm": cfg.algorithm, "seed": cfg.seed, "global_step": state.global_step,
+        "episodes": state.episodes, "updates": state.updates, "train_wall_s": round(state.train_wall_s, 1),
+        "command_wall_s": round(wall, 1), "stopped_early": state.stopped_early, "periodic_evals": state.periodic_evals,
+        "confirms": state.confirms, "best_checkpoint": best["checkpoint"],
         "eval": best, "candidates": judged, "not_judged": skipped, "seed_ranges": describe_seeds(cfg.seed),
-        "demonstrations": state.get("demonstrations"),
-        "eval_s_per_episode": state.get("eval_s_per_episode"),
+        "demonstrations": state.demonstrations,
+        "eval_s_per_episode": state.eval_s_per_episode,
         "git_sha": git_sha(),
     }
     atomic_write_text(run_dir / "eval.json", json.dumps(result, indent=2) + "\n")
@@ -770,4 +563,4 @@ def main_train(config_path: str | None, overrides: list[str], run_dir: str, seed
     return train(cfg, run_dir, resume=resume, progress=progress, on_progress=on_progress, started_s=started_s)
 
 
-__all__ = ["train", "final_pick", "evaluate_greedy", "make_env", "main_train", "git_sha", "episode_success"]
+__all__ = ["train", "TrainingRun", "build_learner", "config_to_toml", "final_pick", "evaluate_greedy", "make_env", "main_train", "git_sha", "episode_success"]

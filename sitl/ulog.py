@@ -31,9 +31,9 @@ atomic (a temporary file, then a rename).
 
 from __future__ import annotations
 
-import os
 import struct
 
+from mavkit.atomic import atomic_write
 from mavproto.px4_modes import ARMING_STATE_ARMED, ARMING_STATE_DISARMED, NAV_STATE, VEHICLE_TYPE_ROTARY_WING
 
 __all__ = ["TOPICS", "UlogBuffer", "SitlUlog"]
@@ -123,17 +123,7 @@ class UlogBuffer:
             msg_id += 1
         ulog._logged_messages = [ULog.MessageLogging(struct.pack("<BQ", ord("0") + sev, usec) + text.encode(), None)
                                  for usec, sev, text in self.messages]
-        tmp = f"{path}.{os.getpid()}.tmp"  # beside it (one file system: the rename is atomic), the umask's mode
-        try:
-            with open(tmp, "wb") as f:
-                ulog.write_ulog(f)
-            os.replace(tmp, path)
-        except BaseException:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
-            raise
+        atomic_write(path, ulog.write_ulog)
 
 
 def _software() -> str:

@@ -162,3 +162,25 @@ def test_load_checkpoint_policy(tmp_path):
     with pytest.raises(ValueError, match="bad.pt"):
         load_checkpoint_policy(tmp_path / "bad.pt")
     assert isinstance(pol, TorchPolicy)
+
+
+@pytest.mark.parametrize("dueling,telemetry_scale,size", [(True, (), "small"), (False, (1.0, 2.0), "small"),
+                                                           (True, (1.0,), "nature")])
+def test_paired_q_values_are_the_two_networks_own(dueling, telemetry_scale, size):
+    """Double DQN's one pass over the online and target nets at s' gives each network's own Q-values."""
+    from mavland.agent import paired_q_values
+
+    torch.manual_seed(3)
+    shape = (4, 84, 84) if size == "nature" else (4, 48, 48)
+    a = QNetwork(shape, 9, dueling=dueling, size=size, telemetry_scale=telemetry_scale)
+    b = QNetwork(shape, 9, dueling=dueling, size=size, telemetry_scale=telemetry_scale)
+    obs = torch.randint(0, 256, (5, *shape), dtype=torch.uint8)
+    tel = torch.randn(5, len(telemetry_scale)) if telemetry_scale else None
+    qa, qb = paired_q_values(a, b, obs, tel)
+    with torch.no_grad():
+        ra, rb = a(obs, tel), b(obs, tel)
+    assert not torch.allclose(ra, rb)  # two different networks, told apart
+    torch.testing.assert_close(qa, ra, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(qb, rb, rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="two different networks"):
+        paired_q_values(a, QNetwork(shape, 9, dueling=not dueling, size=size, telemetry_scale=telemetry_scale), obs, tel)

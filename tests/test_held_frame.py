@@ -176,7 +176,7 @@ def test_a_ring_that_overwrote_a_held_frame_never_serves_it():
 
 
 def test_init_from_appends_the_new_inputs_with_zero_weights(tmp_path):
-    from mavland.train import load_init_weights
+    from mavland.weights import load_init_weights
 
     torch.manual_seed(3)
     base = tuple(TELEMETRY_FIELDS[t][0] for t in TEL[:3])

@@ -12,7 +12,8 @@ import torch
 
 from mavland.agent import QNetwork
 from mavland.export import export_policy, training_stages
-from mavland.train import card_net_kwargs, load_init_weights, train
+from mavland.train import train
+from mavland.weights import card_net_kwargs, load_init_weights
 from mavland.train_config import TrainConfig
 
 TEL = ("vel_fwd_mps", "vel_right_mps", "height_m")

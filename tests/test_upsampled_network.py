@@ -12,7 +12,7 @@ import torch
 
 from mavland.agent import NET_SIZES, QNetwork, upsample_first_conv
 from mavland.policy_runtime import OnnxPolicy
-from mavland.train import card_net_kwargs, load_init_weights
+from mavland.weights import card_net_kwargs, load_init_weights
 
 ROBUST = "policies/ddqn_landing.json"  # a shipped "small" card at 48 px with three telemetry inputs (the landing card)
 

@@ -4,7 +4,7 @@
   - gradient updates/s at the config's batch size (sample from the frame-once replay buffer + the
     trainer's own `mavland.agent.gradient_step`: DDQN loss, clip, Adam step),
   - end-to-end training env steps/s, updates/s and wall minutes per 10k env steps (the real
-    `mavland train` loop of --config, by default configs/ddqn_landing.toml, the landing recipe's stage:
+    `mavland train` loop of --config, by default the landing recipe's stage as the recipe names it:
     epsilon-greedy inference, env step, the labeller, buffer add, an update every train_freq steps)
     on the real LandingEnv,
   - greedy inference latency, onnxruntime vs torch eager (1 thread, batch 1) and a batch of 32,
@@ -15,7 +15,7 @@
     python tools/bench_learning.py --baseline-rev a4f4a31 --rounds 2   # before / after, in one run
 
 `--baseline-rev REV` checks REV out into a temporary git worktree and runs that tree's own
-tools/bench_learning.py (its code and its configs/ddqn.toml) alternately with this tree's, `--rounds`
+tools/bench_learning.py (its code and its own default config) alternately with this tree's, `--rounds`
 times each, and reports both and their ratios: load that changes during the run hits both sides.
 Run it on an otherwise idle machine: it measures wall-clock rates.
 """
@@ -61,8 +61,16 @@ def machine() -> dict:
 
 
 ROOT = Path(__file__).resolve().parent.parent
-# the landing recipe's stage (recipes/ddqn_landing.toml): what `mavland train --recipe` trains
-DEFAULT_CONFIG = ROOT / "configs" / "ddqn_landing.toml"
+
+
+def _landing_stage() -> Path:
+    """The landing recipe's (first) stage config: what `mavland train --recipe recipes/ddqn_landing.toml` trains."""
+    from mavland.recipe import load_recipe
+
+    return load_recipe(ROOT / "recipes" / "ddqn_landing.toml").stages[0].config
+
+
+DEFAULT_CONFIG = _landing_stage()
 CONFIG = DEFAULT_CONFIG
 
 

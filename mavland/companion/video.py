@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 from pathlib import Path
 
 import cv2
 import numpy as np
+
+from mavkit.atomic import atomic_write_text
 
 log = logging.getLogger(__name__)
 
@@ -100,6 +101,4 @@ class VideoRecorder:
         self._writer = None
         doc = {"schema": SIDECAR_SCHEMA, "video": self.path.name, "fps": self.fps, "size": list(self._size or ()),
                "hfov_deg": self.hfov_deg, "source": self.source, "frames_t_s": self.frames_t_s}
-        tmp = sidecar_path(self.path).with_suffix(".tmp")
-        tmp.write_text(json.dumps(doc) + "\n", encoding="utf-8")
-        os.replace(tmp, sidecar_path(self.path))
+        atomic_write_text(sidecar_path(self.path), json.dumps(doc) + "\n")
