@@ -17,6 +17,7 @@ import numpy as np
 
 from mavland.agent import QNetwork, as_network_input
 from mavland.export import INPUT_NAME, OUTPUT_NAME, TELEMETRY_INPUT_NAME, onnx_graph
+from mavland.policy_runtime import ort_session
 
 __all__ = ["OnnxActor"]
 
@@ -25,14 +26,9 @@ class OnnxActor:
     """Q-values of one observation (no batch axis) of a live `QNetwork`, by onnxruntime (1 thread)."""
 
     def __init__(self, net: QNetwork) -> None:
-        import onnxruntime as ort
-
         self.net = net
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = opts.inter_op_num_threads = 1
-        opts.log_severity_level = 3  # the weights are meant to be inputs: no warning for each
-        self.session = ort.InferenceSession(onnx_graph(net, weights_as_inputs=True), opts,
-                                            providers=["CPUExecutionProvider"])
+        # quiet: the weights are meant to be inputs, no warning for each
+        self.session = ort_session(onnx_graph(net, weights_as_inputs=True), threads=1, quiet=True)
         tensors = dict(net.named_parameters()) | dict(net.named_buffers())
         overridable = {i.name for i in self.session.get_overridable_initializers()}
         missing = sorted(set(tensors) - overridable)

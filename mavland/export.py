@@ -137,8 +137,8 @@ def _stage_entry(path: str | Path, ck: dict[str, Any]) -> dict[str, Any]:
 def build_card(ckpt: dict[str, Any], onnx_path: Path, evals: dict[str, Any] | None, name: str,
                checkpoint: str | Path | None = None, recipe: dict[str, Any] | None = None) -> dict[str, Any]:
     from mavland import actions as A
-    from mavland.landing_env import observation_spec
     from mavland.checkpoint import git_sha
+    from mavland.landing_env import observation_spec
 
     cfg = ckpt.get("config") or {}
     env_cfg = env_config_from_train_config(cfg)

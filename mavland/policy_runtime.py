@@ -94,6 +94,20 @@ def card_lineage(card_path: str | Path) -> list[dict[str, Any]]:
     return [first, *rest]
 
 
+def ort_session(model: str | bytes, threads: int = 1, quiet: bool = False) -> Any:
+    """The one way mavland opens an onnxruntime session (a card's file, or the trainer's live graph,
+    `mavland.actor`): CPU, `threads` intra-op threads, sequential. `quiet`: warnings off."""
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = int(threads)
+    so.inter_op_num_threads = 1
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    if quiet:
+        so.log_severity_level = 3
+    return ort.InferenceSession(model, so, providers=["CPUExecutionProvider"])
+
+
 class OnnxPolicy:
     """Greedy Q-policy from a policy card. `obs` has no batch axis (one env observation)."""
 
@@ -138,14 +152,8 @@ class OnnxPolicy:
                 f"{self.onnx_path}: sha256 {got_sha[:16]}... does not match the card's {want_sha[:16]}... "
                 "(corrupt, truncated or a different model than the card describes)"
             )
-        import onnxruntime as ort
-
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = int(threads)
-        so.inter_op_num_threads = 1
-        so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         try:
-            self.session = ort.InferenceSession(str(self.onnx_path), so, providers=["CPUExecutionProvider"])
+            self.session = ort_session(str(self.onnx_path), threads)
         except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own exception types
             raise PolicyCardError(f"{self.onnx_path}: onnxruntime cannot load the model ({exc})") from None
         self.threads = int(threads)
