@@ -161,6 +161,10 @@ class JSBSimQuad:
         self._motors_on = False
         self._get = self._fdm.get_property_value
         self._set = self._fdm.set_property_value
+        # kinematics() and on_ground() of the current physics state, read once: the cascade and the world both ask
+        # between two steps (cleared by step() and reset(), the only calls that move the state)
+        self._kin: tuple[float, ...] | None = None
+        self._wow: bool | None = None
         self.reset(np.array([0.0, 0.0, -0.2]), 0.0)
 
     # ------------------------------------------------------------------ set-up
@@ -194,6 +198,7 @@ class JSBSimQuad:
         f("ic/q-rad_sec", 0.0)
         f("ic/r-rad_sec", 0.0)
         self._fdm.reset_to_initial_conditions(0)
+        self._kin = self._wow = None
         for i in range(_N_MOTORS):
             f(f"propulsion/engine[{i}]/set-running", 1)
         self.set_wind_ned_mps(np.zeros(3))
@@ -205,6 +210,7 @@ class JSBSimQuad:
             self.command(spin_up_throttle, 0.0, 0.0, 0.0)
             self.step(int(0.6 * self.physics_rate_hz))
             self._fdm.run_ic()
+            self._kin = self._wow = None
 
     @property
     def rest_height_m(self) -> float:
@@ -250,6 +256,7 @@ class JSBSimQuad:
 
     # -------------------------------------------------------------------- step
     def step(self, n: int = 1) -> None:
+        self._kin = self._wow = None
         run = self._fdm.run
         for _ in range(n):
             run()
@@ -264,12 +271,14 @@ class JSBSimQuad:
 
         Yaw is wrapped to [-pi, pi) (JSBSim reports psi in [0, 2 pi)).
         """
+        if self._kin is not None:
+            return self._kin
         g = self._get
         psi = g("attitude/psi-rad")
         dlon = g("position/long-gc-rad") - self._lon0_rad
         if dlon >= math.pi or dlon < -math.pi:  # crossed the antimeridian: JSBSim wraps the longitude
             dlon = (dlon + math.pi) % (2.0 * math.pi) - math.pi
-        return (
+        self._kin = (
             (g("position/lat-geod-rad") - self._lat0_rad) * self._m_radius,
             dlon * self._n_radius * self._cos_lat0,
             -g("position/h-agl-ft") * FT,
@@ -280,11 +289,14 @@ class JSBSimQuad:
             g("attitude/theta-rad"),
             psi - 2.0 * math.pi if psi >= math.pi else psi,
         )
+        return self._kin
 
     def on_ground(self) -> bool:
-        g = self._get
-        # the skids are STRUCTURE contacts (mavsim/aircraft/mavland_f450.xml): JSBSim lists them under contact/
-        return g("contact/unit[0]/WOW") > 0.5 or g("contact/unit[1]/WOW") > 0.5 or g("contact/unit[2]/WOW") > 0.5
+        if self._wow is None:
+            g = self._get
+            # the skids are STRUCTURE contacts (mavsim/aircraft/mavland_f450.xml): JSBSim lists them under contact/
+            self._wow = g("contact/unit[0]/WOW") > 0.5 or g("contact/unit[1]/WOW") > 0.5 or g("contact/unit[2]/WOW") > 0.5
+        return self._wow
 
     def state(self) -> VehicleState:
         g = self._get

@@ -208,3 +208,22 @@ def test_geodetic_round_trip_is_exact_to_micrometres() -> None:
     lat, _, alt = ned_to_geodetic(np.array([111.0, 0.0, -5.0]), home.lat_deg, home.lon_deg, home.alt_m)
     assert abs((lat - home.lat_deg) * 111_200 - 111.0) < 0.5  # ~111.2 km per degree of latitude here
     assert alt == pytest.approx(493.0)
+
+
+def test_fdm_reads_once_per_physics_state_and_never_stale(world: World) -> None:
+    """kinematics() / on_ground() are read once between two steps; a step or a reset always reads anew."""
+    fdm = world.fdm
+
+    def fresh() -> tuple:
+        fdm._kin = fdm._wow = None  # the cache emptied by hand: what a read of JSBSim's properties gives now
+        return fdm.kinematics(), fdm.on_ground()
+
+    world.fc.set_velocity(VelocitySetpoint(0.5, 0.0, 0.3, frame=Frame.BODY))
+    for _ in range(3):
+        before = (fdm.kinematics(), fdm.on_ground())
+        assert fdm.kinematics() is before[0]  # the second read is the first's
+        world.step_control()
+        after = (fdm.kinematics(), fdm.on_ground())
+        assert after[0] != before[0] and after == fresh()
+    fdm.reset(np.array([1.0, 2.0, -0.2]), 0.5)
+    assert (fdm.kinematics(), fdm.on_ground()) == fresh() and abs(fdm.kinematics()[0] - 1.0) < 0.01
