@@ -11,7 +11,7 @@
   - milliseconds per label of each teacher a `label_controller` can name (oracle, aruco-pbvs-quantised),
   - machine info and the 1-minute load average at start and end.
 
-    python tools/bench_learning.py [--net small|nature] [--res 48] [--rgb] [--seconds 20] [--config C]
+    python tools/bench_learning.py [--net small|lean|nature] [--res 48] [--rgb] [--seconds 20] [--config C]
     python tools/bench_learning.py --baseline-rev a4f4a31 --rounds 2   # before / after, in one run
 
 `--baseline-rev REV` checks REV out into a temporary git worktree and runs that tree's own
@@ -172,7 +172,7 @@ def bench_train_loop(res, rgb, net_size, seconds):
     sps = r["global_step"] / r["train_wall_s"]
     return {"env_steps": r["global_step"], "train_wall_s": r["train_wall_s"], "train_steps_per_s": sps,
             "updates": r["updates"], "updates_per_s": r["updates"] / r["train_wall_s"], "config": str(CONFIG),
-            "label_controller": cfg.label_controller,
+            "label_controller": cfg.label_controller, "net_size": cfg.net_size,
             "wall_min_per_10k_steps": 1e4 / sps / 60, "train_freq": cfg.train_freq, "batch_size": cfg.batch_size,
             "note": "1000 random warm-up steps included; final 1-episode judge excluded", "wall_s_incl_setup": wall}
 
@@ -224,13 +224,15 @@ def measure(args) -> dict:
     obs_shape = ((12 if args.rgb else 4), args.res, args.res)
     out = {"machine": machine(), "config": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
            "obs_shape": list(obs_shape)}
-    out["updates"], net = bench_updates(obs_shape, args.net, args.seconds)
+    net_size = args.net or _config().net_size  # default: the config's own network
+    out["config"]["net"] = net_size
+    out["updates"], net = bench_updates(obs_shape, net_size, args.seconds)
     out["inference"] = bench_inference(net, obs_shape)
     out["env"] = bench_env(args.res, args.rgb, min(args.seconds, 10.0))
     if not args.rgb:
         out["labellers"] = bench_labellers(args.res)
     if not args.skip_train_loop:
-        out["train_loop"] = bench_train_loop(args.res, args.rgb, args.net, args.seconds * 2)
+        out["train_loop"] = bench_train_loop(args.res, args.rgb, net_size, args.seconds * 2)
     out["machine"]["loadavg_1m_at_end"] = os.getloadavg()[0]
     return out
 
@@ -240,8 +242,8 @@ def _run_tree(tree: Path, args) -> dict:
     import subprocess
     import sys
 
-    cmd = [sys.executable, str(tree / "tools" / "bench_learning.py"), "--net", args.net, "--res", str(args.res),
-           "--seconds", str(args.seconds)] + (["--rgb"] if args.rgb else []) + (["--skip-train-loop"] if args.skip_train_loop else [])
+    cmd = [sys.executable, str(tree / "tools" / "bench_learning.py"), "--res", str(args.res),
+           "--seconds", str(args.seconds)] + (["--net", args.net] if args.net else []) + (["--rgb"] if args.rgb else []) + (["--skip-train-loop"] if args.skip_train_loop else [])
     if tree == ROOT:  # a baseline revision's bench measures its own configs/ddqn.toml (it has no --config)
         cmd += ["--config", str(args.config)]
     env = dict(os.environ, PYTHONPATH=str(tree), OMP_WAIT_POLICY="PASSIVE")
@@ -289,7 +291,8 @@ def compare(args) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--net", default="small", choices=("small", "nature"))
+    ap.add_argument("--net", default=None, choices=("small", "lean", "nature"),
+                    help="the network (default: the config's net_size)")
     ap.add_argument("--res", type=int, default=48)
     ap.add_argument("--config", type=Path, default=DEFAULT_CONFIG,
                     help="the training config of the train-loop figure (default: the landing recipe's stage)")
