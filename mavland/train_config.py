@@ -118,9 +118,21 @@ class TrainConfig:
 
     # ------------------------------------------------------------------ checks
     def validate(self) -> None:
-        def bad(key: str, why: str) -> ValueError:
-            return ValueError(f"config key {key!r} = {getattr(self, key)!r}: {why}")
+        """Every key's type, then its range, then the rules between keys; ValueError naming the first bad key."""
+        self._check_types()
+        self._check_ranges()
+        self._check_teachers()
+        self._check_names_and_files()
+        for key, low, high in (("lr_schedule", 0.0, 1.0), ("eps_schedule", 0.0, 1.0)):
+            self._check_schedule(key, low, high, positive=key == "lr_schedule")
+        if self.buffer_size < 4 * (self.batch_size + 8):
+            raise self._bad("buffer_size", f"must be >= {4 * (self.batch_size + 8)} for batch_size={self.batch_size}")
 
+    def _bad(self, key: str, why: str) -> ValueError:
+        return ValueError(f"config key {key!r} = {getattr(self, key)!r}: {why}")
+
+    def _check_types(self) -> None:
+        bad = self._bad
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             t = f.type
@@ -136,6 +148,9 @@ class TrainConfig:
                 raise bad(f.name, "must be a string")
         if not isinstance(self.env, dict):
             raise bad("env", "must be a table of LandingEnvConfig fields")
+
+    def _check_ranges(self) -> None:
+        bad = self._bad
         positive = (
             "n_step", "batch_size", "buffer_size", "train_freq", "gradient_steps", "target_update_interval",
             "total_steps", "eval_interval", "eval_episodes", "final_eval_episodes", "checkpoint_interval",
@@ -163,6 +178,22 @@ class TrainConfig:
                 raise bad(k, "must be in [0, 1]")
         if not 0.0 <= self.advantage_learning < 1.0:  # at 1 the gaps grow without bound
             raise bad("advantage_learning", "must be in [0, 1) (0 = off)")
+        if not 0.0 < self.tau <= 1.0:
+            raise bad("tau", "must be in (0, 1]")
+        for k in ("lr", "adam_eps", "huber_delta", "max_grad_norm", "reward_scale"):
+            if getattr(self, k) <= 0:
+                raise bad(k, "must be > 0")
+        from mavland.seeds import SEED_BITS
+
+        if not 0 <= self.seed < 2**SEED_BITS:
+            raise bad("seed", f"must be in 0..{2**SEED_BITS - 1} (mavland.seeds)")
+        if self.max_train_minutes < 0:
+            raise bad("max_train_minutes", "must be >= 0 (0 = no limit)")
+        if self.target_update not in ("hard", "soft"):
+            raise bad("target_update", "must be 'hard' or 'soft'")
+
+    def _check_teachers(self) -> None:
+        bad = self._bad
         for key in ("demo_controller", "label_controller"):
             name = getattr(self, key)
             if name:
@@ -188,19 +219,9 @@ class TrainConfig:
                           "demo_margin must be > 0 and demo_weight >= 0")
         elif self.demo_episodes:
             raise bad("demo_episodes", "needs a demo_controller (the controller that flies them)")
-        if not 0.0 < self.tau <= 1.0:
-            raise bad("tau", "must be in (0, 1]")
-        for k in ("lr", "adam_eps", "huber_delta", "max_grad_norm", "reward_scale"):
-            if getattr(self, k) <= 0:
-                raise bad(k, "must be > 0")
-        from mavland.seeds import SEED_BITS
 
-        if not 0 <= self.seed < 2**SEED_BITS:
-            raise bad("seed", f"must be in 0..{2**SEED_BITS - 1} (mavland.seeds)")
-        if self.max_train_minutes < 0:
-            raise bad("max_train_minutes", "must be >= 0 (0 = no limit)")
-        if self.target_update not in ("hard", "soft"):
-            raise bad("target_update", "must be 'hard' or 'soft'")
+    def _check_names_and_files(self) -> None:
+        bad = self._bad
         from mavland.agent import NET_SIZES, OBS_LAYOUTS  # torch only when validating a train config
 
         if self.net_size not in NET_SIZES:
@@ -222,10 +243,6 @@ class TrainConfig:
             except ValueError as exc:  # DistributionError: names the file and the key inside it
                 raise bad(key, str(exc)) from None
             # (its base preset must equal env_preset: checked where the env is built, train.make_env)
-        for key, low, high in (("lr_schedule", 0.0, 1.0), ("eps_schedule", 0.0, 1.0)):
-            self._check_schedule(key, low, high, positive=key == "lr_schedule")
-        if self.buffer_size < 4 * (self.batch_size + 8):
-            raise bad("buffer_size", f"must be >= {4 * (self.batch_size + 8)} for batch_size={self.batch_size}")
 
     def _check_schedule(self, key: str, low: float, high: float, positive: bool) -> None:
         pts = getattr(self, key)

@@ -54,6 +54,7 @@ without any variation replays `LandingEnv(base)` episode for episode (tested).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -191,150 +192,183 @@ def load_distribution(name_or_path: str | Path, directory: Path | str = DISTRIBU
     return parse_distribution(data, str(path), expected_name=path.stem)
 
 
-def parse_distribution(data: dict[str, Any], src: str = "<distribution>", expected_name: str | None = None) -> TrainDistribution:
-    """Validate a parsed distribution document."""
-    from mavland.landing_env import PRESETS
-    from mavland.task import LAND_ALTITUDE_M
-    from mavsim.camera import GROUND_TEXTURES
-    from mavsim.image_effects import MAX_BLUR_PX, MAX_BRIGHTNESS_OFFSET, MAX_CONTRAST_GAIN, MAX_LATENCY_FRAMES, MAX_NOISE_SIGMA
-    from mavsim.wind import MAX_GUST_STD_MPS, MAX_WIND_SPEED_MPS
+class _Reader:
+    """One distribution document's values, each checked as it is read; every error is one DistributionError
+    naming the file and the key."""
 
-    def err(key: str, msg: str) -> DistributionError:
-        return DistributionError(f"{src}: {key}: {msg}")
+    def __init__(self, data: dict[str, Any], src: str) -> None:
+        self.data, self.src = data, src
 
-    for k, v in data.items():
-        if k not in _TABLES:
-            raise err(k, f"unknown table; allowed: {', '.join(_TABLES)}")
-        if not isinstance(v, dict):
-            raise err(k, f"must be a table, got {v!r}")
-        for kk in v:
-            if kk not in _TABLES[k]:
-                raise err(f"{k}.{kk}", f"unknown key; allowed: {', '.join(sorted(_TABLES[k]))}")
-    head = data.get("distribution")
-    if head is None:
-        raise err("distribution", "missing [distribution] table (name, description)")
-    name = head.get("name")
-    if not isinstance(name, str) or not name or not all(ch.isalnum() or ch in "-_" for ch in name):
-        raise err("distribution.name", f"got {name!r}; must be a non-empty word (letters, digits, - or _)")
-    if expected_name is not None and name != expected_name:
-        raise err("distribution.name", f"got {name!r}; must equal the file name {expected_name!r}")
-    desc = head.get("description")
-    if not isinstance(desc, str) or not desc.strip():
-        raise err("distribution.description", "must be a non-empty string saying what it trains on")
-    base = head.get("base", "randomized")
-    if base not in PRESETS or base == "custom":
-        raise err("distribution.base", f"got {base!r}; use paper or randomized")
+    def err(self, key: str, msg: str) -> DistributionError:
+        return DistributionError(f"{self.src}: {key}: {msg}")
 
-    def num(key: str, v: Any, lo: float, hi: float, lo_open: bool = False) -> float:
+    def num(self, key: str, v: Any, lo: float, hi: float, lo_open: bool = False) -> float:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise err(key, f"got {v!r}; must be a finite number")
+            raise self.err(key, f"got {v!r}; must be a finite number")
         if (v <= lo if lo_open else v < lo) or v > hi:
-            raise err(key, f"got {v!r}; must be in {'(' if lo_open else '['}{lo:g}, {hi:g}]")
+            raise self.err(key, f"got {v!r}; must be in {'(' if lo_open else '['}{lo:g}, {hi:g}]")
         return float(v)
 
-    def rng_(table: str, key: str, default: Range, lo: float, hi: float, lo_open: bool = False) -> Range:
-        v = data.get(table, {}).get(key)
+    def value(self, table: str, key: str, default: float, lo: float, hi: float, lo_open: bool = False) -> float:
+        return self.num(f"{table}.{key}", self.data.get(table, {}).get(key, default), lo, hi, lo_open)
+
+    def range(self, table: str, key: str, default: Range, lo: float, hi: float, lo_open: bool = False) -> Range:
+        v = self.data.get(table, {}).get(key)
         if v is None:
             return default
         full = f"{table}.{key}"
         if not isinstance(v, list) or len(v) != 2:
-            raise err(full, f"got {v!r}; must be [low, high]")
-        a, b = (num(full, x, lo, hi, lo_open) for x in v)
+            raise self.err(full, f"got {v!r}; must be [low, high]")
+        a, b = (self.num(full, x, lo, hi, lo_open) for x in v)
         if a > b:
-            raise err(full, f"got {v!r}; need low <= high")
+            raise self.err(full, f"got {v!r}; need low <= high")
         return (a, b)
 
-    def choices(table: str, key: str, default: tuple, check) -> tuple:
-        v = data.get(table, {}).get(key)
+    def choices(self, table: str, key: str, default: tuple, check: Callable[[str, Any], Any]) -> tuple:
+        v = self.data.get(table, {}).get(key)
         if v is None:
             return default
         full = f"{table}.{key}"
         if not isinstance(v, list) or not v:
-            raise err(full, f"got {v!r}; must be a non-empty list of choices")
+            raise self.err(full, f"got {v!r}; must be a non-empty list of choices")
         return tuple(check(full, x) for x in v)
 
-    start = data.get("start", {})
-    off = start.get("offset_ne_m", VIEW_CONE)
-    if off == VIEW_CONE:
-        offset = None
-    elif isinstance(off, list) and len(off) == 2:
-        offset = tuple(num("start.offset_ne_m", x, -50.0, 50.0) for x in off)
-    else:
-        raise err("start.offset_ne_m", f"got {off!r}; \"{VIEW_CONE}\" or [north, east] in m")
-    offset_min = num("start.offset_min_m", start.get("offset_min_m", 0.0), 0.0, 50.0)
-    if offset_min > 0 and offset is not None:
-        raise err("start.offset_min_m", f"got {offset_min:g}; applies to view-cone starts only, but offset_ne_m is {off!r}")
-    if offset_min > 0 and base == "paper":
-        raise err("start.offset_min_m", f"got {offset_min:g}; the paper base starts at its fixed offset: use base = \"randomized\"")
-    yaw = start.get("yaw_deg", RANDOM)
-    yaw_r = None if yaw == RANDOM else rng_("start", "yaw_deg", (0.0, 0.0), -360.0, 360.0)
-    if isinstance(yaw, str) and yaw != RANDOM:
-        raise err("start.yaw_deg", f"got {yaw!r}; \"{RANDOM}\" or [low, high] in degrees")
-    image = data.get("image", {})
-    lat = image.get("latency_frames", [0, 0])
-    if (not isinstance(lat, list) or len(lat) != 2 or any(isinstance(x, bool) or not isinstance(x, int) for x in lat)
-            or not 0 <= lat[0] <= lat[1] <= MAX_LATENCY_FRAMES):
-        raise err("image.latency_frames", f"got {lat!r}; must be [low, high] integers, 0 <= low <= high <= {MAX_LATENCY_FRAMES}")
+    def tables(self) -> None:
+        for k, v in self.data.items():
+            if k not in _TABLES:
+                raise self.err(k, f"unknown table; allowed: {', '.join(_TABLES)}")
+            if not isinstance(v, dict):
+                raise self.err(k, f"must be a table, got {v!r}")
+            for kk in v:
+                if kk not in _TABLES[k]:
+                    raise self.err(f"{k}.{kk}", f"unknown key; allowed: {', '.join(sorted(_TABLES[k]))}")
 
-    def size(full: str, x: Any) -> float:
-        return num(full, x, 0.0, 10.0, lo_open=True)
+    def head(self, expected_name: str | None) -> tuple[str, str, str]:
+        """[distribution] name, description, base."""
+        from mavland.landing_env import PRESETS
 
-    def yaw_choice(full: str, x: Any) -> float:
-        return num(full, x, -360.0, 360.0)
+        head = self.data.get("distribution")
+        if head is None:
+            raise self.err("distribution", "missing [distribution] table (name, description)")
+        name = head.get("name")
+        if not isinstance(name, str) or not name or not all(ch.isalnum() or ch in "-_" for ch in name):
+            raise self.err("distribution.name", f"got {name!r}; must be a non-empty word (letters, digits, - or _)")
+        if expected_name is not None and name != expected_name:
+            raise self.err("distribution.name", f"got {name!r}; must equal the file name {expected_name!r}")
+        desc = head.get("description")
+        if not isinstance(desc, str) or not desc.strip():
+            raise self.err("distribution.description", "must be a non-empty string saying what it trains on")
+        base = head.get("base", "randomized")
+        if base not in PRESETS or base == "custom":
+            raise self.err("distribution.base", f"got {base!r}; use paper or randomized")
+        return name, desc, base
 
-    def texture(full: str, x: Any) -> str:
-        if x not in GROUND_TEXTURES:
-            raise err(full, f"got {x!r}; use one of {', '.join(GROUND_TEXTURES)}")
-        return str(x)
+    def start(self, base: str) -> tuple[tuple[float, float] | None, float, Range | None]:
+        """[start] offset_ne_m (None: the view cone), offset_min_m, yaw_deg (None: random)."""
+        start = self.data.get("start", {})
+        off = start.get("offset_ne_m", VIEW_CONE)
+        if off == VIEW_CONE:
+            offset = None
+        elif isinstance(off, list) and len(off) == 2:
+            offset = tuple(self.num("start.offset_ne_m", x, -50.0, 50.0) for x in off)
+        else:
+            raise self.err("start.offset_ne_m", f"got {off!r}; \"{VIEW_CONE}\" or [north, east] in m")
+        offset_min = self.value("start", "offset_min_m", 0.0, 0.0, 50.0)
+        if offset_min > 0 and offset is not None:
+            raise self.err("start.offset_min_m", f"got {offset_min:g}; applies to view-cone starts only, but offset_ne_m is {off!r}")
+        if offset_min > 0 and base == "paper":
+            raise self.err("start.offset_min_m",
+                           f"got {offset_min:g}; the paper base starts at its fixed offset: use base = \"randomized\"")
+        yaw = start.get("yaw_deg", RANDOM)
+        yaw_r = None if yaw == RANDOM else self.range("start", "yaw_deg", (0.0, 0.0), -360.0, 360.0)
+        if isinstance(yaw, str) and yaw != RANDOM:
+            raise self.err("start.yaw_deg", f"got {yaw!r}; \"{RANDOM}\" or [low, high] in degrees")
+        return offset, offset_min, yaw_r
 
-    ground = data.get("ground", {})
-    images: list[str] = []
-    raw_images = ground.get("images", [])
-    if not isinstance(raw_images, list):
-        raise err("ground.images", f"got {raw_images!r}; must be a list of image files, shipped names or folders")
-    for x in raw_images:
-        try:
-            images += [IMAGE_CHOICE + str(p) for p in ground_image_choices(x, Path(src).parent if src else None)]
-        except ConfigError as exc:
-            raise err("ground.images", str(exc).removeprefix("ground.image: ")) from None
-    textures = choices("ground", "texture", ("noise",), texture)
-    if images and "texture" not in ground:
-        textures = ()  # images only
+    def latency(self) -> tuple[int, int]:
+        from mavsim.image_effects import MAX_LATENCY_FRAMES
 
+        lat = self.data.get("image", {}).get("latency_frames", [0, 0])
+        if (not isinstance(lat, list) or len(lat) != 2 or any(isinstance(x, bool) or not isinstance(x, int) for x in lat)
+                or not 0 <= lat[0] <= lat[1] <= MAX_LATENCY_FRAMES):
+            raise self.err("image.latency_frames",
+                           f"got {lat!r}; must be [low, high] integers, 0 <= low <= high <= {MAX_LATENCY_FRAMES}")
+        return int(lat[0]), int(lat[1])
+
+    def grounds(self) -> tuple[str, ...]:
+        """[ground] texture choices, then image choices (IMAGE_CHOICE + path); images alone when no texture is named."""
+        from mavsim.camera import GROUND_TEXTURES
+
+        def texture(full: str, x: Any) -> str:
+            if x not in GROUND_TEXTURES:
+                raise self.err(full, f"got {x!r}; use one of {', '.join(GROUND_TEXTURES)}")
+            return str(x)
+
+        ground = self.data.get("ground", {})
+        images: list[str] = []
+        raw_images = ground.get("images", [])
+        if not isinstance(raw_images, list):
+            raise self.err("ground.images", f"got {raw_images!r}; must be a list of image files, shipped names or folders")
+        for x in raw_images:
+            try:
+                images += [IMAGE_CHOICE + str(p) for p in ground_image_choices(x, Path(self.src).parent if self.src else None)]
+            except ConfigError as exc:
+                raise self.err("ground.images", str(exc).removeprefix("ground.image: ")) from None
+        textures = self.choices("ground", "texture", ("noise",), texture)
+        if images and "texture" not in ground:
+            textures = ()  # images only
+        return tuple(textures) + tuple(images)
+
+
+def parse_distribution(data: dict[str, Any], src: str = "<distribution>", expected_name: str | None = None) -> TrainDistribution:
+    """Validate a parsed distribution document."""
+    from mavland.task import LAND_ALTITUDE_M
+    from mavsim.image_effects import MAX_BLUR_PX, MAX_BRIGHTNESS_OFFSET, MAX_CONTRAST_GAIN, MAX_NOISE_SIGMA
+    from mavsim.wind import MAX_GUST_STD_MPS, MAX_WIND_SPEED_MPS
+
+    r = _Reader(data, src)
+    r.tables()
+    name, desc, base = r.head(expected_name)
+    offset, offset_min, yaw_r = r.start(base)
     dist = TrainDistribution(
         name=name, description=desc, base=base,
-        altitude_m=rng_("start", "altitude_m", (START_ALTITUDE_M, START_ALTITUDE_M), LAND_ALTITUDE_M, 50.0, lo_open=True),
+        altitude_m=r.range("start", "altitude_m", (START_ALTITUDE_M, START_ALTITUDE_M), LAND_ALTITUDE_M, 50.0, lo_open=True),
         offset_ne_m=offset, offset_min_m=offset_min, yaw_deg=yaw_r,
-        wind_speed_mps=rng_("wind", "speed_mps", (0.0, 0.0), 0.0, MAX_WIND_SPEED_MPS),
-        gust_std_mps=rng_("wind", "gust_std_mps", (0.0, 0.0), 0.0, MAX_GUST_STD_MPS),
-        image_probability=num("image.probability", image.get("probability", 1.0), 0.0, 1.0),
-        noise_sigma=rng_("image", "noise_sigma", (0.0, 0.0), 0.0, MAX_NOISE_SIGMA),
-        motion_blur_px=rng_("image", "motion_blur_px", (0.0, 0.0), 0.0, MAX_BLUR_PX),
-        defocus_radius_px=rng_("image", "defocus_radius_px", (0.0, 0.0), 0.0, MAX_BLUR_PX),
-        brightness_offset=rng_("image", "brightness_offset", (0.0, 0.0), -MAX_BRIGHTNESS_OFFSET, MAX_BRIGHTNESS_OFFSET),
-        brightness_jitter=num("image.brightness_jitter", image.get("brightness_jitter", 0.0), 0.0, MAX_BRIGHTNESS_OFFSET),
-        contrast_gain=rng_("image", "contrast_gain", (1.0, 1.0), 0.0, MAX_CONTRAST_GAIN),
-        contrast_jitter=num("image.contrast_jitter", image.get("contrast_jitter", 0.0), 0.0, MAX_CONTRAST_GAIN),
-        latency_frames=(int(lat[0]), int(lat[1])),
-        marker_size_m=choices("marker", "size_m", (0.5,), size),
-        marker_yaw_deg=choices("marker", "yaw_deg", (0.0,), yaw_choice),
-        ground_texture=tuple(textures) + tuple(images),
-        image_span_m=num("ground.image_span_m", ground.get("image_span_m", 4.0), 0.01, 1000.0),
+        wind_speed_mps=r.range("wind", "speed_mps", (0.0, 0.0), 0.0, MAX_WIND_SPEED_MPS),
+        gust_std_mps=r.range("wind", "gust_std_mps", (0.0, 0.0), 0.0, MAX_GUST_STD_MPS),
+        image_probability=r.value("image", "probability", 1.0, 0.0, 1.0),
+        noise_sigma=r.range("image", "noise_sigma", (0.0, 0.0), 0.0, MAX_NOISE_SIGMA),
+        motion_blur_px=r.range("image", "motion_blur_px", (0.0, 0.0), 0.0, MAX_BLUR_PX),
+        defocus_radius_px=r.range("image", "defocus_radius_px", (0.0, 0.0), 0.0, MAX_BLUR_PX),
+        brightness_offset=r.range("image", "brightness_offset", (0.0, 0.0), -MAX_BRIGHTNESS_OFFSET, MAX_BRIGHTNESS_OFFSET),
+        brightness_jitter=r.value("image", "brightness_jitter", 0.0, 0.0, MAX_BRIGHTNESS_OFFSET),
+        contrast_gain=r.range("image", "contrast_gain", (1.0, 1.0), 0.0, MAX_CONTRAST_GAIN),
+        contrast_jitter=r.value("image", "contrast_jitter", 0.0, 0.0, MAX_CONTRAST_GAIN),
+        latency_frames=r.latency(),
+        marker_size_m=r.choices("marker", "size_m", (0.5,), lambda full, x: r.num(full, x, 0.0, 10.0, lo_open=True)),
+        marker_yaw_deg=r.choices("marker", "yaw_deg", (0.0,), lambda full, x: r.num(full, x, -360.0, 360.0)),
+        ground_texture=r.grounds(),
+        image_span_m=r.value("ground", "image_span_m", 4.0, 0.01, 1000.0),
         path=src,
     )
     b = dist.brightness_offset
     if b[0] - dist.brightness_jitter < -MAX_BRIGHTNESS_OFFSET or b[1] + dist.brightness_jitter > MAX_BRIGHTNESS_OFFSET:
-        raise err("image.brightness_jitter", f"offset +- jitter must stay within +-{MAX_BRIGHTNESS_OFFSET:g} grey levels")
+        raise r.err("image.brightness_jitter", f"offset +- jitter must stay within +-{MAX_BRIGHTNESS_OFFSET:g} grey levels")
     if dist.contrast_gain[1] + dist.contrast_jitter > MAX_CONTRAST_GAIN:
-        raise err("image.contrast_jitter", f"gain + jitter must stay <= {MAX_CONTRAST_GAIN:g}")
-    # every choice must build (and fit the view at every start altitude): fail now, not mid-training
+        raise r.err("image.contrast_jitter", f"gain + jitter must stay <= {MAX_CONTRAST_GAIN:g}")
+    _check_builds(dist, r)
+    return dist
+
+
+def _check_builds(dist: TrainDistribution, r: _Reader) -> None:
+    """Every choice must build (and fit the view at every start altitude): fail now, not mid-training."""
     try:
         for m in dist.marker_size_m:
             for y in dist.marker_yaw_deg:
                 for g in dist.ground_texture:
                     _base_config(dist, m, y, g, {})
     except (ValueError, TypeError) as exc:
-        raise err("marker", str(exc)) from None
+        raise r.err("marker", str(exc)) from None
     if dist.offset_min_m > 0:  # far starts must exist at the lowest altitude with the largest marker
         from mavland.landing_env import LandingEnv
 
@@ -342,10 +376,9 @@ def parse_distribution(data: dict[str, Any], src: str = "<distribution>", expect
         try:
             env.reset(seed=0, options={"start_altitude_m": dist.altitude_m[0]})
         except ValueError as exc:
-            raise err("start.offset_min_m", str(exc)) from None
+            raise r.err("start.offset_min_m", str(exc)) from None
         finally:
             env.close()
-    return dist
 
 
 IMAGE_CHOICE = "image:"  # a ground choice that is an image file (TrainDistribution.ground_texture)
