@@ -7,7 +7,8 @@
     `mavland train` loop of --config, by default the landing recipe's stage as the recipe names it:
     epsilon-greedy inference, env step, the labeller, buffer add, an update every train_freq steps)
     on the real LandingEnv,
-  - greedy inference latency, onnxruntime vs torch eager (1 thread, batch 1) and a batch of 32,
+  - greedy inference latency, onnxruntime vs torch eager (1 thread, batch 1) and a batch of 32, and the trainer's
+    own action selection (`mavland.actor.OnnxActor`: onnxruntime fed the live weights),
   - milliseconds per label of each teacher a `label_controller` can name (oracle, aruco-pbvs-quantised),
   - machine info and the 1-minute load average at start and end.
 
@@ -148,8 +149,18 @@ def bench_inference(net, obs_shape, n=500):
         for _ in range(n // 10):
             net(xb)
         batch32_ms = 1e3 * (time.perf_counter() - t0) / (n // 10)
-    return {"onnxruntime_ms": ort_ms, "torch_eager_ms": torch_ms, "speedup": torch_ms / ort_ms, "batch": 1,
-            "torch_eager_batch32_ms": batch32_ms}
+    out = {"onnxruntime_ms": ort_ms, "torch_eager_ms": torch_ms, "speedup": torch_ms / ort_ms, "batch": 1,
+           "torch_eager_batch32_ms": batch32_ms}
+    from mavland.actor import OnnxActor  # the trainer's action selection: onnxruntime on the live weights
+
+    actor = OnnxActor(net)
+    for _ in range(20):
+        actor.q_values(x)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        actor.q_values(x)
+    out["trainer_actor_ms"] = 1e3 * (time.perf_counter() - t0) / n
+    return out
 
 
 def bench_train_loop(res, rgb, net_size, seconds):
@@ -259,6 +270,7 @@ def compare(args) -> dict:
     root = Path(__file__).resolve().parent.parent
     keys = {"updates_per_s": ("updates", "updates_per_s"), "ms_per_update": ("updates", "ms_per_update"),
             "train_steps_per_s": ("train_loop", "train_steps_per_s"), "torch_eager_ms": ("inference", "torch_eager_ms"),
+            "trainer_actor_ms": ("inference", "trainer_actor_ms"),
             "env_steps_per_s": ("env", "env_steps_per_s_random_actions")}
     runs: dict[str, list[dict]] = {"before": [], "after": []}
     with tempfile.TemporaryDirectory() as d:
