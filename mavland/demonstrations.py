@@ -26,6 +26,7 @@ import numpy as np
 from mavland.controller_registry import controller_factory
 from mavland.metrics import is_success
 from mavland.replay_buffer import ReplayBuffer
+from mavland.rollout import Step, drive, episode
 from mavland.seeds import Purpose, reset_seed
 
 __all__ = ["fly_demonstrations", "landing_env_of", "demo_capacity", "labeller_for"]
@@ -52,26 +53,30 @@ def demo_capacity(episodes: int, max_steps: int, frame_stack: int) -> int:
     return int(episodes) * (int(max_steps) + int(frame_stack))
 
 
+def _action_index(a: Any, controller: str) -> int:
+    if not isinstance(a, (int, np.integer)):
+        raise TypeError(f"demo_controller {controller!r} answered {a!r}, not an action index")
+    return int(a)
+
+
 def fly_demonstrations(env: gym.Env, controller: str, episodes: int, *, run_seed: int, buffer: ReplayBuffer,
                        reward_scale: float) -> dict[str, Any]:
     """Fly `episodes` demonstration episodes into `buffer`; returns their count, steps, success rate and
     median touchdown error (the demonstrator's own figures on the training distribution)."""
     steps, successes, errors = 0, 0, []
     outcomes: dict[str, int] = {}
+
+    def store(st: Step) -> None:
+        buffer.add(st.obs, st.next_obs, int(st.action), st.reward * reward_scale, st.terminated, st.truncated)
+
     for i in range(int(episodes)):
         seed = reset_seed(Purpose.DEMO, run_seed, i)
-        obs, _ = env.reset(seed=seed)
+        gen = episode(env, seed, on_step=store)
+        obs = next(gen)  # the reset: the demonstrator is built on the episode's own env state
         demo = labeller_for(env, controller, seed)
-        while True:
-            a = demo.act(obs)
-            if not isinstance(a, (int, np.integer)):
-                raise TypeError(f"demo_controller {controller!r} answered {a!r}, not an action index")
-            next_obs, r, terminated, truncated, info = env.step(int(a))
-            buffer.add(obs, next_obs, int(a), float(r) * reward_scale, terminated, truncated)
-            obs = next_obs
-            steps += 1
-            if terminated or truncated:
-                break
+        end = drive(gen, obs, lambda o, demo=demo: _action_index(demo.act(o), controller))
+        steps += end.steps
+        info = end.info
         outcomes[info["outcome"]] = outcomes.get(info["outcome"], 0) + 1
         successes += bool(is_success(info))
         if info.get("touchdown_error_m") is not None:

@@ -35,7 +35,7 @@ from mavland.controller_registry import controller_factory
 from mavland.landing_env import LandingEnv, LandingEnvConfig, observation_spec
 from mavland.metrics import MAX_EPISODES, is_success, summarize_episodes  # MAX_EPISODES re-exported
 from mavland.pool import run_jobs
-from mavsim.flight_controller import VelocitySetpoint
+from mavland.rollout import fly
 
 __all__ = [
     "Policy",
@@ -209,21 +209,14 @@ def run_episode(env: LandingEnv, policy: Any, seed: int, index: int = 0,
     """One seeded episode; returns a JSON-able record. `options` go to `env.reset` (e.g. a start)."""
     if hasattr(policy, "reset"):
         policy.reset(seed)
-    obs, info = env.reset(seed=seed, options=options)
-    start = {"offset_ne_m": [float(v) for v in info["start_offset_ne_m"]], "yaw_rad": float(info["start_yaw_rad"])}
-    traj = [info["pos_ned_m"].tolist()] if record_trajectory else None
-    total = 0.0
-    steps = 0
-    while True:
-        a = policy.act(obs)
-        # A classical controller may answer with a continuous VelocitySetpoint instead of an index.
-        obs, r, terminated, truncated, info = env.step_setpoint(a) if isinstance(a, VelocitySetpoint) else env.step(int(a))
-        total += r
-        steps += 1
-        if traj is not None:
-            traj.append(info["pos_ned_m"].tolist())
-        if terminated or truncated:
-            break
+    traj: list[list[float]] | None = [] if record_trajectory else None
+    end = fly(env, policy.act, seed, options,
+              on_step=None if traj is None else (lambda st: traj.append(st.info["pos_ned_m"].tolist())))
+    info, total, steps = end.info, end.total_return, end.steps
+    start = {"offset_ne_m": [float(v) for v in end.reset_info["start_offset_ne_m"]],
+             "yaw_rad": float(end.reset_info["start_yaw_rad"])}
+    if traj is not None:
+        traj.insert(0, end.reset_info["pos_ned_m"].tolist())
     err = info["touchdown_error_m"]
     rec = {
         "index": int(index),

@@ -60,6 +60,7 @@ from mavland.checkpoint import (
 from mavland.metrics import is_success
 from mavland.observation import FRAMES_KEY, TELEMETRY_FIELDS, stack_observations
 from mavland.policy_runtime import sha256_file
+from mavland.rollout import episode
 from mavland.seeds import Purpose, reset_seed, run_seeds
 from mavland.seeds import describe as describe_seeds
 from mavland.train_config import TrainConfig, load_config
@@ -143,33 +144,32 @@ def evaluate_greedy(
     successes = np.zeros(n, dtype=bool)
     outcomes: dict[str, int] = {}
     errors: list[float] = []
-    slots: list[tuple[int, gym.Env]] = []  # (episode index, its env) for the running episodes
-    obs_of: dict[int, np.ndarray] = {}
+    running: list[tuple[int, gym.Env, Any, Any]] = []  # (episode index, its env, its rollout, its observation)
     free, nxt = list(envs), 0
-    while nxt < n or slots:
+    while nxt < n or running:
         while free and nxt < n:  # start the next episodes on the free envs
             env = free.pop()
-            obs_of[nxt], _ = env.reset(seed=seeds[nxt])
-            slots.append((nxt, env))
+            gen = episode(env, seeds[nxt])
+            running.append((nxt, env, gen, next(gen)))
             nxt += 1
-        acts = np.argmax(q_fn(stack_observations([obs_of[i] for i, _ in slots])), axis=1)
-        running = []
-        for (i, env), a in zip(slots, acts):
-            obs_of[i], r, term, trunc, info = env.step(int(a))
-            returns[i] += float(r)
-            lengths[i] += 1
-            if not (term or trunc):
-                running.append((i, env))
+        acts = np.argmax(q_fn(stack_observations([o for *_, o in running])), axis=1)
+        still = []
+        for (i, env, gen, _), a in zip(running, acts):
+            try:
+                still.append((i, env, gen, gen.send(int(a))))
                 continue
-            del obs_of[i]
+            except StopIteration as stop:
+                end = stop.value
             free.append(env)
+            info = end.info
+            returns[i], lengths[i] = end.total_return, end.steps
             successes[i] = episode_success(info)
-            out = str(info.get("outcome", "terminated" if term else "truncated"))
+            out = str(info.get("outcome", "terminated" if end.terminated else "truncated"))
             outcomes[out] = outcomes.get(out, 0) + 1
             err = info.get("touchdown_error_m", info.get("touchdown_error"))
             if err is not None and info.get("outcome") == "landed":
                 errors.append(float(err))
-        slots = running
+        running = still
     return {
         "episodes": n,
         "seeds": [seeds[0], seeds[-1]] if seeds else [],
