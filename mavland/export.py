@@ -124,7 +124,7 @@ def _stage_entry(path: str | Path, ck: dict[str, Any]) -> dict[str, Any]:
     """One stage of a card's lineage, from the checkpoint that ended it: its recipe stage, seed, env steps,
     updates, wall time, code commit, what it started from (path and sha256) and its whole resolved config
     (as TOML; checkpoints from before these were kept give what they hold, the rest None)."""
-    from mavland.train import config_to_toml
+    from mavland.train_config import config_to_toml
 
     cfg = ck.get("config") or {}
     lineage = ck.get("lineage") or {}

@@ -43,7 +43,6 @@ import numpy as np
 import torch
 
 from mavkit.atomic import atomic_write_text
-from mavkit.toml_io import to_toml
 from mavland.actor import OnnxActor
 from mavland.agent import QNetwork, ReplayBuffer, as_network_input, gradient_step, make_optimizer
 from mavland.checkpoint import (
@@ -63,18 +62,13 @@ from mavland.policy_runtime import sha256_file
 from mavland.rollout import episode
 from mavland.seeds import Purpose, reset_seed, run_seeds
 from mavland.seeds import describe as describe_seeds
-from mavland.train_config import TrainConfig, load_config
+from mavland.train_config import TrainConfig, config_to_toml, load_config
 from mavland.weights import load_init_weights
 
 log = logging.getLogger(__name__)
 
 
 # ------------------------------------------------------------------------------------ helpers
-def config_to_toml(cfg: TrainConfig | dict[str, Any]) -> str:
-    """The resolved config as TOML (config.toml, the card's stages): what `--resume` and `mavland card` read back."""
-    return "# resolved mavland train config\n" + to_toml(cfg.to_dict() if isinstance(cfg, TrainConfig) else dict(cfg)) + "\n"
-
-
 def make_env(cfg: TrainConfig, preset: str, distribution: str = "", key: str = "train_distribution") -> gym.Env:
     """The training / eval env: `gymnasium.make(env_id, preset=..., **cfg.env)`, or with `distribution`
     (a training distribution's name or path) a `mavland.train_distribution.DistributionEnv`."""

@@ -16,10 +16,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mavkit.toml_io import read_toml
+from mavkit.toml_io import read_toml, to_toml
 from mavland.resources import find
 
-__all__ = ["TrainConfig", "load_config", "parse_overrides"]
+__all__ = ["TrainConfig", "load_config", "parse_overrides", "config_to_toml"]
 
 # No machine gives one process more cores than this; more threads only oversubscribe (and 100000
 # hung torch.set_num_threads). A fixed bound, so a config valid on a big machine stays valid here.
@@ -353,3 +353,8 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | list
         overrides = parse_overrides(overrides)
     _apply(values, overrides or {}, known)
     return TrainConfig(**values)
+
+
+def config_to_toml(cfg: TrainConfig | dict[str, Any]) -> str:
+    """The resolved config as TOML (config.toml, the card's stages): what `--resume` and `mavland card` read back."""
+    return "# resolved mavland train config\n" + to_toml(cfg.to_dict() if isinstance(cfg, TrainConfig) else dict(cfg)) + "\n"

@@ -13,8 +13,8 @@ import torch
 from mavland.agent import QNetwork
 from mavland.export import export_policy, training_stages
 from mavland.train import train
-from mavland.weights import card_net_kwargs, load_init_weights
 from mavland.train_config import TrainConfig
+from mavland.weights import card_net_kwargs, load_init_weights
 
 TEL = ("vel_fwd_mps", "vel_right_mps", "height_m")
 ENV = {"grayscale": True, "resolution_px": 48, "telemetry": list(TEL)}  # the shipped robust card's input

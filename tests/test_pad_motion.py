@@ -4,6 +4,7 @@ SITL."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import socket
 import subprocess
@@ -142,3 +143,35 @@ def test_the_tracking_pbvs_follows_a_pad_the_still_one_loses():
     still = evaluate(PolicySource("controller", "aruco-pbvs"), cfg, episodes=2, seed=11, progress=False)
     assert track["success_rate"] == 1.0 and track["touchdown_error_m"]["max"] < 0.1, track["outcomes"]
     assert still["success_rate"] == 0.0
+
+
+def test_the_tracking_pbvs_turns_to_the_pads_heading():
+    """aruco-pbvs-tracking reads the pad's heading from each detection's pose (within a degree of the world's) and
+    turns to it: it lands aligned on a turned still pad, and close on a turning one, where aruco-pbvs keeps its start
+    yaw."""
+    from mavland.baselines.aruco_pbvs import ArucoPBVSTrackingController
+
+    base = LandingEnvConfig.randomized()
+    for yaw_deg in (37.0, -120.0):
+        cfg = base.replace(world=base.world.replace(marker=dataclasses.replace(base.world.marker, yaw_deg=yaw_deg)))
+        env = LandingEnv(cfg)
+        ctl = ArucoPBVSTrackingController(env)
+        obs, _ = env.reset(seed=5)
+        ctl.reset(5)
+        while ctl.core.marker_yaw_rad is None:
+            obs, *_ = env.step_setpoint(ctl.act(obs))
+        assert abs(math.degrees(ctl.core.marker_yaw_rad) - yaw_deg) < 1.0
+        env.close()
+    turning = base.replace(world=base.world.replace(pad_motion=PadMotion("still", 0.0, 0.0, yaw_rate_dps=5.0, yaw_deg=None)))
+    turned = base.replace(world=base.world.replace(marker=dataclasses.replace(base.world.marker, yaw_deg=37.0)))
+    # on the turning pad (5 deg/s) the landing below 0.2 m holds its yaw, as AUTO.LAND does, while the pad turns on
+    # for its last ~2 s: about 10 deg more, plus the loop's lag
+    for cfg, bound in ((turned, 2.0), (turning, 25.0)):
+        track = evaluate(PolicySource("controller", "aruco-pbvs-tracking"), cfg, episodes=2, seed=13, progress=False,
+                         keep_episodes=True)
+        still = evaluate(PolicySource("controller", "aruco-pbvs"), cfg, episodes=2, seed=13, progress=False,
+                         keep_episodes=True)
+        assert track["success_rate"] == 1.0, track["outcomes"]
+        errors = [e["heading_error_deg"] for e in track["episodes_detail"]]
+        assert all(abs(e) < bound for e in errors), errors
+        assert max(abs(e["heading_error_deg"]) for e in still["episodes_detail"]) > 30.0

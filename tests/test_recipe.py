@@ -18,7 +18,7 @@ import torch
 
 from mavland.policy_runtime import card_stages, read_card, sha256_file
 from mavland.recipe import RecipeError, load_recipe, run_recipe, stage_configs
-from mavland.train import config_to_toml
+from mavland.train_config import config_to_toml
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "ddqn.toml"

@@ -4,7 +4,7 @@
   - gradient updates/s at the config's batch size (sample from the frame-once replay buffer + the
     trainer's own `mavland.agent.gradient_step`: DDQN loss, clip, Adam step),
   - end-to-end training env steps/s, updates/s and wall minutes per 10k env steps (the real
-    `mavland train` loop of --config, by default the landing recipe's stage as the recipe names it:
+    `mavland train` loop of --config, by default the fast landing recipe's stage as the recipe names it:
     epsilon-greedy inference, env step, the labeller, buffer add, an update every train_freq steps)
     on the real LandingEnv,
   - greedy inference latency, onnxruntime vs torch eager (1 thread, batch 1) and a batch of 32, and the trainer's
@@ -65,10 +65,11 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def _landing_stage() -> Path:
-    """The landing recipe's (first) stage config: what `mavland train --recipe recipes/ddqn_landing.toml` trains."""
+    """The fast landing recipe's stage config: what `mavland train --recipe recipes/ddqn_landing_fast.toml` trains
+    (the learner docs/TRAINING.md "A faster learner" measures against the landing recipe's ratio-8 stage)."""
     from mavland.recipe import load_recipe
 
-    return load_recipe(ROOT / "recipes" / "ddqn_landing.toml").stages[0].config
+    return load_recipe(ROOT / "recipes" / "ddqn_landing_fast.toml").stages[0].config
 
 
 DEFAULT_CONFIG = _landing_stage()
@@ -307,7 +308,7 @@ def main() -> None:
                     help="the network (default: the config's net_size)")
     ap.add_argument("--res", type=int, default=48)
     ap.add_argument("--config", type=Path, default=DEFAULT_CONFIG,
-                    help="the training config of the train-loop figure (default: the landing recipe's stage)")
+                    help="the training config of the train-loop figure (default: the fast landing recipe's stage)")
     ap.add_argument("--rgb", action="store_true")
     ap.add_argument("--seconds", type=float, default=20.0, help="per measurement")
     ap.add_argument("--skip-train-loop", action="store_true")

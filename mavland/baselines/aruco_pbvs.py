@@ -112,6 +112,12 @@ class PBVSConfig:
     # feeds that velocity forward
     track_velocity: bool = False
     velocity_beta: float = 0.1
+    # turn to the pad's heading (aruco-pbvs-tracking): the marker's yaw from each detection's pose, low-passed on the
+    # circle with this gain per detection, and a yaw rate of yaw_kp x the heading error, at most yaw_rate_max_dps
+    align_yaw: bool = False
+    yaw_alpha: float = 0.3
+    yaw_kp: float = 2.0
+    yaw_rate_max_dps: float = 45.0
 
     def __post_init__(self) -> None:
         w, h = self.resolution
@@ -124,7 +130,7 @@ class PBVSConfig:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"pbvs.{name}: got {v!r}; must be a finite number > 0")
         for name in ("ki", "i_limit_mps", "descent_mps", "lead_s", "deadband_m", "process_sigma_mps", "gate_min_m",
-                     "hold_s", "final_approach_alt_m", "acquire_timeout_s"):
+                     "hold_s", "final_approach_alt_m", "acquire_timeout_s", "yaw_kp", "yaw_rate_max_dps"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"pbvs.{name}: got {v!r}; must be a finite number >= 0")
@@ -133,18 +139,23 @@ class PBVSConfig:
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ConfigError(f"pbvs.{name}: got {v!r}; must be an integer >= 1")
 
+        if not (isinstance(self.yaw_alpha, (int, float)) and 0 < self.yaw_alpha <= 1):
+            raise ConfigError(f"pbvs.yaw_alpha: got {self.yaw_alpha!r}; must be in (0, 1]")
+
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
 
 @dataclass(frozen=True)
 class Command:
-    """Body-frame velocity (forward, right, down; m/s) and the mode that produced it."""
+    """Body-frame velocity (forward, right, down; m/s), a yaw rate (rad/s, positive clockwise from above) and the
+    mode that produced it."""
 
     vx_mps: float
     vy_mps: float
     vz_mps: float
     mode: Mode
+    yaw_rate_radps: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -263,6 +274,10 @@ class TargetFilter:
         return True
 
 
+def _wrap_pi(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
 def quantise_command(cmd_body_e: tuple[float, float], deadband_m: float) -> int:
     """The action whose per-axis level is the sign of the (predicted) body-frame error, 0 inside
     the dead band: one of the 9 `mavland.actions` indices."""
@@ -311,6 +326,7 @@ class ArucoPBVS:
         self._t_prev: float | None = None
         self.last_measurement: MarkerMeasurement | None = None
         self.last_target_ned: np.ndarray | None = None
+        self.marker_yaw_rad: float | None = None  # the pad's heading in NED, low-passed (align_yaw)
 
     # ------------------------------------------------------------------ geometry
     def measure(self, frame: np.ndarray, pos_ned: np.ndarray,
@@ -323,6 +339,12 @@ class ArucoPBVS:
         cam_ned = np.asarray(pos_ned, float) + r_b2n @ self._offset
         target = cam_ned + r_b2n @ (self._R_c2b @ m.t_cam_m)
         return m, target
+
+    def marker_yaw_ned(self, m: MarkerMeasurement, quat_wxyz: np.ndarray) -> float:
+        """The pad's heading in NED from one detection: the direction of the marker's image "up" (its object +y,
+        from the bottom edge to the top), which the world draws pointing along the pad's yaw."""
+        up_ned = quat_to_rotmat(quat_wxyz) @ (self._R_c2b @ (m.rotation @ np.array([0.0, 1.0, 0.0])))
+        return math.atan2(float(up_ned[1]), float(up_ned[0]))
 
     # ------------------------------------------------------------------ control
     def update(self, frame: np.ndarray | None, t_s: float, pos_ned: np.ndarray, quat_wxyz: np.ndarray,
@@ -348,6 +370,10 @@ class ArucoPBVS:
                 self.last_measurement = m
                 if self.filter.update(target, float(np.linalg.norm(m.t_cam_m)), t_s):
                     seen = True
+                    if c.align_yaw:
+                        z = self.marker_yaw_ned(m, quat_wxyz)
+                        y0 = self.marker_yaw_rad
+                        self.marker_yaw_rad = z if y0 is None else _wrap_pi(y0 + c.yaw_alpha * _wrap_pi(z - y0))
                 else:
                     st.gated += 1
         if seen:
@@ -422,7 +448,11 @@ class ArucoPBVS:
             vz = -c.climb_mps if (height is None or height < c.search_alt_m) else 0.0
         vx = cy * v_ne[0] + sy * v_ne[1]
         vy = -sy * v_ne[0] + cy * v_ne[1]
-        return Command(float(vx), float(vy), float(vz), mode), e_pred_body
+        yaw_rate = 0.0
+        if c.align_yaw and self.marker_yaw_rad is not None and mode in (Mode.TRACK, Mode.FINAL):
+            lim = math.radians(c.yaw_rate_max_dps)
+            yaw_rate = max(-lim, min(lim, c.yaw_kp * _wrap_pi(self.marker_yaw_rad - yaw)))
+        return Command(float(vx), float(vy), float(vz), mode, float(yaw_rate)), e_pred_body
 
     def quantised_action(self, e_pred_body: np.ndarray, mode: Mode) -> int:
         if mode in (Mode.TRACK, Mode.FINAL, Mode.CLIMB):
@@ -476,7 +506,7 @@ class _EnvAdapter:
         cmd, e_pred = self.core.update(frame, s.time_s, s.pos_ned_m, s.quat_wxyz, s.vel_ned_mps)
         self.commands.append(cmd)
         if not self.quantised:
-            return VelocitySetpoint(cmd.vx_mps, cmd.vy_mps, cmd.vz_mps, Frame.BODY)
+            return VelocitySetpoint(cmd.vx_mps, cmd.vy_mps, cmd.vz_mps, Frame.BODY, yaw_rate_radps=cmd.yaw_rate_radps)
         a = self.core.quantised_action(e_pred, cmd.mode)
         self.actions.append(a)
         return a
@@ -502,7 +532,7 @@ class ArucoPBVSTrackingController(_EnvAdapter):
     name = "aruco-pbvs-tracking"
 
     def __init__(self, env: Any, config: PBVSConfig | None = None) -> None:
-        super().__init__(env, config or PBVSConfig(track_velocity=True, v_max_mps=1.0))
+        super().__init__(env, config or PBVSConfig(track_velocity=True, v_max_mps=1.0, align_yaw=True))
 
 
 class ArucoPBVSQuantisedController(_EnvAdapter):
