@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 
 from mavkit.cli_args import OneLineParser, add_verbosity, epilog
@@ -68,7 +69,12 @@ def main(argv: list[str] | None = None) -> int:
     if not args.command:
         parser.print_help()
         return ExitCode.USAGE
-    return int(_load(args.command).run(args) or 0)
+    try:
+        return int(_load(args.command).run(args) or 0)
+    except BrokenPipeError:  # the reader went away (`mavland card X | head`): nothing more to say, as `cat` does
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # no second error when Python flushes stdout at exit
+        return ExitCode.OK
 
 
 if __name__ == "__main__":

@@ -201,3 +201,12 @@ def test_old_spellings_work_for_one_version_with_one_warning(tmp_path):
     assert args.lockstep == "on"
     args = build_parser("eval").parse_args(["eval", "--controller", "oracle", "-q"])  # -q after the command
     assert args.quiet is True
+
+
+def test_a_reader_that_goes_away_is_not_an_error():
+    """`mavland card X | head -1`: the pipe closes before the command is done writing; exit 0, no traceback."""
+    p = subprocess.Popen([sys.executable, "-m", "mavland", "card", "ddqn_landing", "--json"], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, env=dict(os.environ, OMP_WAIT_POLICY="PASSIVE"))
+    p.stdout.close()  # the reader is gone before the first line
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == ExitCode.OK and b"Traceback" not in err and b"BrokenPipe" not in err, err.decode()[-2000:]

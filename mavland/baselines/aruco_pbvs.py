@@ -118,6 +118,7 @@ class PBVSConfig:
     yaw_alpha: float = 0.3
     yaw_kp: float = 2.0
     yaw_rate_max_dps: float = 45.0
+    yaw_near_frac: float = 0.3  # turn only while the target is within this x the height of the nadir (in view)
 
     def __post_init__(self) -> None:
         w, h = self.resolution
@@ -130,7 +131,7 @@ class PBVSConfig:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"pbvs.{name}: got {v!r}; must be a finite number > 0")
         for name in ("ki", "i_limit_mps", "descent_mps", "lead_s", "deadband_m", "process_sigma_mps", "gate_min_m",
-                     "hold_s", "final_approach_alt_m", "acquire_timeout_s", "yaw_kp", "yaw_rate_max_dps"):
+                     "hold_s", "final_approach_alt_m", "acquire_timeout_s", "yaw_kp", "yaw_rate_max_dps", "yaw_near_frac"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"pbvs.{name}: got {v!r}; must be a finite number >= 0")
@@ -449,7 +450,8 @@ class ArucoPBVS:
         vx = cy * v_ne[0] + sy * v_ne[1]
         vy = -sy * v_ne[0] + cy * v_ne[1]
         yaw_rate = 0.0
-        if c.align_yaw and self.marker_yaw_rad is not None and mode in (Mode.TRACK, Mode.FINAL):
+        near = height is not None and float(np.linalg.norm(e_pred_body)) < c.yaw_near_frac * max(height, 0.1)
+        if c.align_yaw and self.marker_yaw_rad is not None and mode in (Mode.TRACK, Mode.FINAL) and near:
             lim = math.radians(c.yaw_rate_max_dps)
             yaw_rate = max(-lim, min(lim, c.yaw_kp * _wrap_pi(self.marker_yaw_rad - yaw)))
         return Command(float(vx), float(vy), float(vz), mode, float(yaw_rate)), e_pred_body
