@@ -17,6 +17,7 @@ import math
 from dataclasses import dataclass, fields
 
 from mavkit.errors import ConfigError
+from mavsim.geometry import wrap_pi
 from mavsim.jsbsim_fdm import MAX_BODY_RATE_RADPS
 
 GRAVITY_MPS2 = 9.80665
@@ -185,11 +186,11 @@ class CascadeController:
             self.yaw_sp_rad = yaw_sp_rad
         else:
             yr = _clamp(yaw_rate_sp_radps, -math.radians(c.max_yaw_rate_deg_s), math.radians(c.max_yaw_rate_deg_s))
-            self.yaw_sp_rad = _wrap(self.yaw_sp_rad + yr * dt)
+            self.yaw_sp_rad = wrap_pi(self.yaw_sp_rad + yr * dt)
             # keep the setpoint from running away from a vehicle that cannot follow
-            err = _wrap(self.yaw_sp_rad - yaw)
+            err = wrap_pi(self.yaw_sp_rad - yaw)
             if abs(err) > 0.5:
-                self.yaw_sp_rad = _wrap(yaw + math.copysign(0.5, err))
+                self.yaw_sp_rad = wrap_pi(yaw + math.copysign(0.5, err))
         # --- desired body z axis (points down, opposite the thrust) and attitude setpoint
         zx, zy, zz = -fn / f_mag, -fe / f_mag, -fd / f_mag
         self.last_tilt_rad = math.acos(_clamp(zz, -1.0, 1.0))
@@ -197,7 +198,7 @@ class CascadeController:
         # --- attitude P loop on small-angle errors, body rates via the Euler-rate relation
         e_roll = roll_sp - roll
         e_pitch = pitch_sp - pitch
-        e_yaw = _wrap(self.yaw_sp_rad - yaw)
+        e_yaw = wrap_pi(self.yaw_sp_rad - yaw)
         roll_dot = c.att_p_rp * e_roll
         pitch_dot = c.att_p_rp * e_pitch
         yaw_dot = c.att_p_yaw * e_yaw + (0.0 if yaw_sp_rad is not None else yaw_rate_sp_radps)
@@ -208,10 +209,6 @@ class CascadeController:
         r = -sr * pitch_dot + cr * cp * yaw_dot
         lim_r = MAX_BODY_RATE_RADPS
         return RateCommand(_clamp(throttle, 0.0, 1.0), _clamp(p, -lim_r, lim_r), _clamp(q, -lim_r, lim_r), _clamp(r, -lim_r, lim_r))
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def _tilt_to_roll_pitch(zx: float, zy: float, zz: float, yaw: float) -> tuple[float, float]:

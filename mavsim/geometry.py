@@ -55,6 +55,11 @@ def yaw_quat(yaw_rad: float) -> np.ndarray:
     return np.array([math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2)])
 
 
+def wrap_pi(a: float) -> float:
+    """An angle in [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
 def quat_yaw(q_wxyz) -> float:
     """ZYX yaw (heading, rad, in (-pi, pi]) of a unit (w, x, y, z) quaternion."""
     w, x, y, z = (float(v) for v in q_wxyz)

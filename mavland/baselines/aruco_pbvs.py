@@ -50,7 +50,7 @@ from mavkit.errors import ConfigError
 from mavland import actions as A
 from mavsim.camera import CameraConfig, MarkerConfig, aruco_dictionary
 from mavsim.flight_controller import Frame, VelocitySetpoint
-from mavsim.geometry import quat_to_rotmat, quat_yaw
+from mavsim.geometry import quat_to_rotmat, quat_yaw, wrap_pi
 
 __all__ = [
     "PBVSConfig",
@@ -275,10 +275,6 @@ class TargetFilter:
         return True
 
 
-def _wrap_pi(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def quantise_command(cmd_body_e: tuple[float, float], deadband_m: float) -> int:
     """The action whose per-axis level is the sign of the (predicted) body-frame error, 0 inside
     the dead band: one of the 9 `mavland.actions` indices."""
@@ -374,7 +370,7 @@ class ArucoPBVS:
                     if c.align_yaw:
                         z = self.marker_yaw_ned(m, quat_wxyz)
                         y0 = self.marker_yaw_rad
-                        self.marker_yaw_rad = z if y0 is None else _wrap_pi(y0 + c.yaw_alpha * _wrap_pi(z - y0))
+                        self.marker_yaw_rad = z if y0 is None else wrap_pi(y0 + c.yaw_alpha * wrap_pi(z - y0))
                 else:
                     st.gated += 1
         if seen:
@@ -450,10 +446,10 @@ class ArucoPBVS:
         vx = cy * v_ne[0] + sy * v_ne[1]
         vy = -sy * v_ne[0] + cy * v_ne[1]
         yaw_rate = 0.0
-        near = height is not None and float(np.linalg.norm(e_pred_body)) < c.yaw_near_frac * max(height, 0.1)
-        if c.align_yaw and self.marker_yaw_rad is not None and mode in (Mode.TRACK, Mode.FINAL) and near:
+        if (c.align_yaw and self.marker_yaw_rad is not None and mode in (Mode.TRACK, Mode.FINAL) and height is not None
+                and float(np.linalg.norm(e_pred_body)) < c.yaw_near_frac * max(height, 0.1)):  # near the nadir: in view
             lim = math.radians(c.yaw_rate_max_dps)
-            yaw_rate = max(-lim, min(lim, c.yaw_kp * _wrap_pi(self.marker_yaw_rad - yaw)))
+            yaw_rate = max(-lim, min(lim, c.yaw_kp * wrap_pi(self.marker_yaw_rad - yaw)))
         return Command(float(vx), float(vy), float(vz), mode, float(yaw_rate)), e_pred_body
 
     def quantised_action(self, e_pred_body: np.ndarray, mode: Mode) -> int:
