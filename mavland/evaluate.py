@@ -36,6 +36,7 @@ from mavland.landing_env import LandingEnv, LandingEnvConfig, observation_spec
 from mavland.metrics import MAX_EPISODES, is_success, summarize_episodes  # MAX_EPISODES re-exported
 from mavland.pool import run_jobs
 from mavland.rollout import fly
+from mavsim.geometry import wrap_pi
 
 __all__ = [
     "Policy",
@@ -59,15 +60,25 @@ class Policy(Protocol):
 class OracleController:
     """Privileged: flies towards the marker from the TRUE state (not the image).
 
-    Per body axis: the error to the marker centre, predicted `lead_s` ahead with the current
-    velocity, selects -0.15 / 0 / +0.15 m/s with a `deadband_m` dead band. It proves the task is
-    feasible with this env's dynamics, action set and termination rules.
+    The paper's table: per body axis, the error to the marker centre, predicted `lead_s` ahead with the current
+    velocity (relative to the pad's), selects -0.15 / 0 / +0.15 m/s with a `deadband_m` dead band. It proves the
+    task is feasible with this env's dynamics, action set and termination rules.
+
+    Any other table (`mavland.actions.ActionTable`, e.g. `moving`): per body axis the pad's velocity plus
+    `gain_per_s` x that predicted error, rounded to the nearest level (the nearest-level dead band is then
+    level / 2 / gain: 2 cm for the moving table's 0.2 m/s, as the paper table's); and once the vehicle is within
+    `yaw_near_frac` x its height of the pad (turning far off the nadir swings the marker out of view), the pad's
+    yaw rate plus `yaw_gain_per_s` x the heading error, rounded to the nearest yaw rate.
     """
 
-    def __init__(self, env: LandingEnv, lead_s: float = 0.6, deadband_m: float = 0.02) -> None:
+    def __init__(self, env: LandingEnv, lead_s: float = 0.6, deadband_m: float = 0.02, gain_per_s: float = 5.0,
+                 yaw_gain_per_s: float = 5.0, yaw_near_frac: float = 0.3) -> None:
         self.env = env
         self.lead_s = lead_s
         self.deadband_m = deadband_m
+        self.gain_per_s, self.yaw_gain_per_s, self.yaw_near_frac = gain_per_s, yaw_gain_per_s, yaw_near_frac
+        self.table = getattr(env, "actions", A.PAPER_TABLE)
+        self._paper = len(self.table.levels_mps) == 3 and not self.table.turns
 
     def act(self, obs: np.ndarray) -> int:
         s = self.env.state
@@ -77,11 +88,23 @@ class OracleController:
         pvn, pve = self.env.pad_velocity_ne_mps  # a moving pad: lead the relative velocity
         en = mn - float(s.pos_ned_m[0]) - self.lead_s * (float(s.vel_ned_mps[0]) - pvn)
         ee = me - float(s.pos_ned_m[1]) - self.lead_s * (float(s.vel_ned_mps[1]) - pve)
-        fwd, right = c * en + sn * ee, -sn * en + c * ee
-        db = self.deadband_m
-        vx = 0.0 if abs(fwd) <= db else math.copysign(1.0, fwd)
-        vy = 0.0 if abs(right) <= db else math.copysign(1.0, right)
-        return A.velocity_to_action(vx, vy)
+        if self._paper:
+            fwd, right = c * en + sn * ee, -sn * en + c * ee
+            db = self.deadband_m
+            vx = 0.0 if abs(fwd) <= db else math.copysign(1.0, fwd)
+            vy = 0.0 if abs(right) <= db else math.copysign(1.0, right)
+            return A.velocity_to_action(vx, vy)
+        t = self.table
+        vn, ve = pvn + self.gain_per_s * en, pve + self.gain_per_s * ee
+        fwd, right = c * vn + sn * ve, -sn * vn + c * ve
+        nearest = lambda levels, v: min(range(len(levels)), key=lambda i: abs(levels[i] - v))  # noqa: E731
+        iw = t.yaw_rates_dps.index(0.0)
+        height = -float(s.pos_ned_m[2])
+        if t.turns and math.hypot(mn - float(s.pos_ned_m[0]), me - float(s.pos_ned_m[1])) <= self.yaw_near_frac * height:
+            err = math.degrees(wrap_pi(self.env.pad_yaw_rad - yaw))
+            rate = self.env.pad_motion.yaw_rate_dps + self.yaw_gain_per_s * err
+            iw = nearest(t.yaw_rates_dps, rate)
+        return t.index(nearest(t.levels_mps, fwd), nearest(t.levels_mps, right), iw)
 
 
 class RandomPolicy:
@@ -174,7 +197,8 @@ def _policy_obs_spec(policy: Any, source: PolicySource) -> dict[str, Any] | None
         return {"width_px": res, "height_px": res, "grayscale": bool(env.get("grayscale", base.grayscale)),
                 "frame_stack": int(env.get("frame_stack", base.frame_stack)),
                 "telemetry": list(env.get("telemetry", base.telemetry)),
-                "hold_below_m": float(env.get("hold_below_m", base.hold_below_m))}
+                "hold_below_m": float(env.get("hold_below_m", base.hold_below_m)),
+                "actions": {"name": str(env.get("action_table", base.action_table))}}
     return None
 
 
@@ -188,6 +212,12 @@ def config_for_policy(config: LandingEnvConfig, spec: dict[str, Any] | None) -> 
         raise ValueError(f"policy expects a {w}x{h} image; LandingEnv renders square images")
     cfg = config.replace(resolution_px=w, grayscale=bool(spec["grayscale"]), frame_stack=int(spec["frame_stack"]),
                          telemetry=tuple(spec.get("telemetry", ())), hold_below_m=float(spec.get("hold_below_m", 0.0)))
+    acts = spec.get("actions")
+    if isinstance(acts, dict) and acts.get("name", "paper") != "paper":  # a card of another table flies with it
+        name = acts["name"]
+        if name not in A.ACTION_TABLES or ("levels_mps" in acts and A.table_from_spec(acts) != A.table_named(name)):
+            raise ValueError(f"policy's action table {name!r} is not a shipped table ({', '.join(A.ACTION_TABLES)})")
+        cfg = cfg.replace(action_table=name)
     ours = cfg.observation
     if abs(float(spec.get("hfov_deg", ours.hfov_deg)) - ours.hfov_deg) > 1e-6:
         raise ValueError(f"policy was trained with hfov {spec['hfov_deg']} deg, the env camera has {ours.hfov_deg}")

@@ -154,8 +154,9 @@ class LandingEnvConfig:
     start_offset_min_m: float = 0.0
     settle_s: float = 0.5  # hover this long at the start before the first observation
     # actions
-    speed_mps: float = A.SPEED_MPS
+    speed_mps: float = A.SPEED_MPS  # the paper table's one level (its only scale)
     descent_mps: float = A.DESCENT_MPS
+    action_table: str = "paper"  # mavland.actions.ACTION_TABLES: "paper" (9 actions) or "moving" (75, with yaw rates)
     # reward and episode ends
     max_r: float = 1.0
     alpha: float = 1.0
@@ -220,6 +221,11 @@ class LandingEnvConfig:
         _num("settle_s", self.settle_s, lo=0.0)
         _num("speed_mps", self.speed_mps, lo=0.0, lo_open=True, hi=3.0)
         _num("descent_mps", self.descent_mps, lo=0.0, hi=1.0)
+        if self.action_table not in A.ACTION_TABLES:
+            raise ConfigError(f"landing_env.action_table: got {self.action_table!r}; use one of {', '.join(A.ACTION_TABLES)}")
+        if self.action_table != "paper" and self.speed_mps != A.SPEED_MPS:
+            raise ConfigError(f"landing_env.speed_mps = {self.speed_mps}: scales the paper table only, "
+                              f"but action_table is {self.action_table!r} (its levels are its own)")
         for name in ("max_r", "alpha", "beta", "marker_lost_penalty", "left_cube_penalty"):
             _num(name, getattr(self, name))
         _num("landing_bonus", self.landing_bonus, lo=0.0, hi=1000.0)
@@ -322,6 +328,11 @@ class LandingEnvConfig:
         return cam.with_resolution(self.resolution_px, self.resolution_px)
 
     @property
+    def actions(self) -> A.ActionTable:
+        """The action table (mavland.actions): index -> body velocity and yaw rate."""
+        return A.table_named(self.action_table, self.speed_mps, self.descent_mps)
+
+    @property
     def observation(self) -> ObservationSpec:
         cam = self.camera
         return ObservationSpec(
@@ -350,7 +361,7 @@ def observation_spec(config: LandingEnvConfig | None = None) -> dict[str, Any]:
         "mount_rpy_deg": list(cam.mount_rpy_deg),
         "orientation": "down-looking; image x = body right, image y = body backward (image up = nose)",
     }
-    d["actions"] = A.action_table_spec(cfg.speed_mps, cfg.descent_mps, cfg.world.control_rate_hz)
+    d["actions"] = cfg.actions.spec(cfg.world.control_rate_hz)
     d["task"] = {
         "preset": cfg.preset,
         "start_altitude_m": cfg.start_altitude_m,
@@ -395,9 +406,11 @@ class LandingEnv(gym.Env):
             })
         else:
             self.observation_space = frames_space
-        self.action_space = spaces.Discrete(A.N_ACTIONS)
-        self._table = A.action_table(cfg.speed_mps)
-        self._setpoints = tuple(VelocitySetpoint(vx, vy, cfg.descent_mps, Frame.BODY) for vx, vy in self._table)
+        self.actions = table = cfg.actions
+        self.action_space = spaces.Discrete(table.n)
+        self._setpoints = tuple(
+            VelocitySetpoint(vx, vy, vz, Frame.BODY, yaw_rate_radps=math.radians(w))
+            for vx, vy, vz, w in (table.command(a) for a in range(table.n)))
         self._camera = cfg.camera
         self._renderer = CameraRenderer(self._camera, Scene.cached(cfg.world.marker, cfg.world.ground), channels=3)
         self._sensor = self._undistort = None
@@ -497,8 +510,8 @@ class LandingEnv(gym.Env):
 
     def step(self, action):
         a = int(action)
-        if not 0 <= a < A.N_ACTIONS or a != action:
-            raise ValueError(f"action must be an integer in 0..{A.N_ACTIONS - 1}, got {action!r}")
+        if not 0 <= a < len(self._setpoints) or a != action:
+            raise ValueError(f"action must be an integer in 0..{len(self._setpoints) - 1}, got {action!r}")
         return self._advance(self._setpoints[a])
 
     def step_setpoint(self, setpoint: VelocitySetpoint):
@@ -568,6 +581,13 @@ class LandingEnv(gym.Env):
     def pad_motion(self):
         """This episode's pad motion (`mavsim.pad_motion.PadMotion`), its per-episode draws made."""
         return self._motion
+
+    @property
+    def pad_yaw_rad(self) -> float:
+        """The pad's heading now (rad, NED): the marker's configured yaw, turned by the pad's motion."""
+        if not self._motion.moves or self._state is None:
+            return self._marker_yaw_rad
+        return self._marker_yaw_rad + self._motion.displacement(float(self._state.time_s) - self._t0)[2]
 
     @property
     def pad_velocity_ne_mps(self) -> tuple[float, float]:

@@ -195,6 +195,12 @@ class OnnxPolicy:
         acts = card.get("actions")
         if not isinstance(acts, dict):
             raise PolicyCardError(f"{self.card_path}: no action table ('actions')")
+        from mavland.actions import table_from_spec
+
+        try:
+            self.action_table = table_from_spec(acts)  # index -> (vx, vy, vz) m/s and yaw rate deg/s
+        except ValueError as exc:
+            raise PolicyCardError(f"{self.card_path}: {exc}") from None
         return acts
 
     def _parse_task(self, card: dict[str, Any]) -> dict[str, Any]:

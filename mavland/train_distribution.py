@@ -38,6 +38,14 @@ training config)::
     images = []                         # ground images: files, shipped names (mavsim/grounds) or folders of .png/.jpg;
     image_span_m = 4.0                  #   metres one image side spans; textures and images are one list of choices
 
+    [pad]                               # a moving, turning pad (mavsim.pad_motion); no table: the pad stays still
+    kind = ["still", "line", "circle", "walk"]  # one choice per episode, uniform over the list
+    speed_mps = [0.0, 0.6]              # line / circle: speed; walk: rms speed; uniform per episode
+    radius_m = [1.5, 3.0]               # circle
+    yaw_deg = "random"                  # the pad turned from the marker's yaw at the start: "random" or [low, high]
+    yaw_rate_dps = [-6.0, 6.0]          # the pad turns at this rate
+    (the direction of travel is uniform per episode, a walk's seed drawn per episode)
+
 Every key is optional (the defaults above are the `randomized` preset: no disturbance). A range is
 ``[low, high]`` with low <= high (equal ends: a fixed value). Marker and ground are lists of choices
 rather than ranges because each distinct (marker, ground) builds its own scene once (~20 MB).
@@ -89,6 +97,7 @@ _TABLES: dict[str, set[str]] = {
               "brightness_jitter", "contrast_gain", "contrast_jitter", "latency_frames"},
     "marker": {"size_m", "yaw_deg"},
     "ground": {"texture", "images", "image_span_m"},
+    "pad": {"kind", "speed_mps", "radius_m", "yaw_deg", "yaw_rate_dps"},
 }
 
 
@@ -123,6 +132,11 @@ class TrainDistribution:
     marker_yaw_deg: tuple[float, ...] = (0.0,)
     ground_texture: tuple[str, ...] = ("noise",)  # procedural textures and IMAGE_CHOICE + image path: one list of choices
     image_span_m: float = 4.0
+    pad_kind: tuple[str, ...] = ()  # () = a still pad, as the base preset has it
+    pad_speed_mps: Range = (0.0, 0.0)
+    pad_radius_m: Range = (2.0, 2.0)
+    pad_yaw_deg: Range | None = (0.0, 0.0)  # None = uniform over the circle
+    pad_yaw_rate_dps: Range = (0.0, 0.0)
     path: str = field(default="", compare=False)
 
     @property
@@ -153,6 +167,14 @@ class TrainDistribution:
         ep["marker_size_m"] = float(self.marker_size_m[int(rng.integers(len(self.marker_size_m)))])
         ep["marker_yaw_deg"] = float(self.marker_yaw_deg[int(rng.integers(len(self.marker_yaw_deg)))])
         ep["ground_texture"] = str(self.ground_texture[int(rng.integers(len(self.ground_texture)))])
+        ep["pad"] = None  # drawn last, and only with a [pad] table: the other keys' draws stay as they were
+        if self.pad_kind:
+            ep["pad"] = {
+                "kind": str(self.pad_kind[int(rng.integers(len(self.pad_kind)))]), "speed_mps": u(self.pad_speed_mps),
+                "heading_deg": float(rng.uniform(-180.0, 180.0)), "radius_m": u(self.pad_radius_m),
+                "yaw_deg": float(rng.uniform(-180.0, 180.0)) if self.pad_yaw_deg is None else u(self.pad_yaw_deg),
+                "yaw_rate_dps": u(self.pad_yaw_rate_dps), "seed": int(rng.integers(0, 2**31 - 1)),
+            }
         return ep
 
     def image_effects(self, fx: dict[str, Any] | None):
@@ -320,6 +342,30 @@ class _Reader:
         return tuple(textures) + tuple(images)
 
 
+    def pad(self) -> dict[str, Any]:
+        """[pad] kind choices, speed / radius / yaw-rate ranges, yaw ("random" or a range)."""
+        from mavsim.pad_motion import MAX_PAD_SPEED_MPS, MAX_PAD_YAW_RATE_DPS, PAD_MOTIONS
+
+        if "pad" not in self.data:
+            return {}
+
+        def kind(full: str, x: Any) -> str:
+            if x not in PAD_MOTIONS:
+                raise self.err(full, f"got {x!r}; use one of {', '.join(PAD_MOTIONS)}")
+            return str(x)
+
+        yaw = self.data["pad"].get("yaw_deg", RANDOM)
+        if isinstance(yaw, str) and yaw != RANDOM:
+            raise self.err("pad.yaw_deg", f"got {yaw!r}; \"{RANDOM}\" or [low, high] in degrees")
+        return {
+            "pad_kind": self.choices("pad", "kind", ("still",), kind),
+            "pad_speed_mps": self.range("pad", "speed_mps", (0.0, 0.0), 0.0, MAX_PAD_SPEED_MPS),
+            "pad_radius_m": self.range("pad", "radius_m", (2.0, 2.0), 0.1, 100.0),
+            "pad_yaw_deg": None if yaw == RANDOM else self.range("pad", "yaw_deg", (0.0, 0.0), -360.0, 360.0),
+            "pad_yaw_rate_dps": self.range("pad", "yaw_rate_dps", (0.0, 0.0), -MAX_PAD_YAW_RATE_DPS, MAX_PAD_YAW_RATE_DPS),
+        }
+
+
 def parse_distribution(data: dict[str, Any], src: str = "<distribution>", expected_name: str | None = None) -> TrainDistribution:
     """Validate a parsed distribution document."""
     from mavland.task import LAND_ALTITUDE_M
@@ -349,6 +395,7 @@ def parse_distribution(data: dict[str, Any], src: str = "<distribution>", expect
         marker_yaw_deg=r.choices("marker", "yaw_deg", (0.0,), lambda full, x: r.num(full, x, -360.0, 360.0)),
         ground_texture=r.grounds(),
         image_span_m=r.value("ground", "image_span_m", 4.0, 0.01, 1000.0),
+        **r.pad(),
         path=src,
     )
     b = dist.brightness_offset
@@ -472,6 +519,10 @@ class DistributionEnv(gym.Env):
             wind_speed_range_mps=(ep["wind_speed_mps"], ep["wind_speed_mps"]), wind_gust_std_mps=g,
             image_effects=d.image_effects(ep["image"]),
         )
+        if ep["pad"] is not None:
+            from mavsim.pad_motion import PadMotion
+
+            env.config = env.config.replace(world=env.config.world.replace(pad_motion=PadMotion(**ep["pad"])))
         opts = {"start_altitude_m": ep["altitude_m"]}
         if ep["yaw_deg"] is not None:
             opts["start_yaw_deg"] = ep["yaw_deg"]

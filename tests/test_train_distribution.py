@@ -78,7 +78,7 @@ def test_bad_values_get_one_error_naming_the_key(doc, key):
 
 
 def test_missing_unreadable_and_misnamed_files(tmp_path):
-    with pytest.raises(DistributionError, match="no such distribution file .*known: randomized"):
+    with pytest.raises(DistributionError, match="no such distribution file .*known: .*randomized"):
         load_distribution("nope")
     bad = tmp_path / "b.toml"
     bad.write_text("[distribution\n")

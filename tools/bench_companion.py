@@ -153,21 +153,20 @@ def bench_flight(card: Path, soak_s: float, speed: float, instance: int) -> dict
         async def go() -> dict:
             # soak: keep the policy in the loop at hover (the descent is replaced by 0 so the flight lasts
             # soak_s); the state machine ends it with its max-flight LAND
-            import mavland.actions as acts
+            import dataclasses
 
-            orig = acts.action_to_velocity
-            acts.action_to_velocity = lambda a, *x, **k: (*orig(a)[:2], 0.0)
             orig_run = c.run_state_descend
             sends: list = []
 
             async def descend():  # time-stamp every setpoint the loop sends (wrapped on DESCEND's entry tick)
                 if c.ctx.first:
+                    c.decider.actions = dataclasses.replace(c.decider.actions, descent_mps=0.0)
                     orig_send = c.vehicle.send_velocity_body
                     sends.append(orig_send)
 
-                    async def send(vx, vy, vz):
+                    async def send(*sp):
                         ticks.append(time.perf_counter())
-                        await orig_send(vx, vy, vz)
+                        await orig_send(*sp)
 
                     c.vehicle.send_velocity_body = send
                 return await orig_run()
@@ -178,7 +177,6 @@ def bench_flight(card: Path, soak_s: float, speed: float, instance: int) -> dict
             finally:
                 if sends:
                     c.vehicle.send_velocity_body = sends[0]
-                acts.action_to_velocity = orig
             await c.close()
             return {"ended": c.outcome, "states": [f"{a}->{b}" for a, b, _ in c.history]}
 

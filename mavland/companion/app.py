@@ -154,7 +154,7 @@ async def _offline(f: Flight) -> None:
             return
         lat = (time.perf_counter() - t_in) * 1e3
         f.latencies_ms.append(lat)
-        f.actions_hist[dec.action] += 1
+        f.count_action(dec.action)
         f.action_log.append(str(dec.action))
         f.steps += 1
         f.flog.decision(t_k, dec.q_values, dec.action, dec.setpoint, lat)

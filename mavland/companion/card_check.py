@@ -35,17 +35,28 @@ def validate_card(pol: OnnxPolicy, *, source_hfov_deg: float | None, sim_camera=
     spec, acts = pol.obs_spec, pol.actions
     # (the ONNX input shape vs the card's observation is checked by the loader, `OnnxPolicy`)
     # action table
-    want = A.action_table_spec(speed_mps, descent_mps, spec.decision_rate_hz)
-    if int(acts.get("n", -1)) != want["n"]:
-        problems.append(f"action table: card has {acts.get('n')} actions, the companion sends {want['n']}")
-    table = acts.get("vx_vy_mps")
-    if table is None or np.shape(table) != (want["n"], 2) or not np.allclose(table, want["vx_vy_mps"], atol=1e-6):
-        problems.append(f"action table: card (vx, vy) {table} != companion's {want['vx_vy_mps']}")
-    vz = acts.get("vz_down_mps")
-    if vz is None or not math.isclose(float(vz), descent_mps, abs_tol=1e-6):
-        problems.append(f"descent rate: card {vz} m/s != companion's {descent_mps} m/s")
-    if int(acts.get("hover_action", A.HOVER_ACTION)) != A.HOVER_ACTION:
-        problems.append(f"hover action: card {acts.get('hover_action')} != {A.HOVER_ACTION}")
+    name = acts.get("name", "paper")
+    if name != "paper":  # another shipped table (the moving card's): the companion sends what the card's table says
+        try:
+            got = A.table_from_spec(acts)
+        except ValueError as exc:
+            problems.append(f"action table: {exc}")
+        else:
+            want_t = A.table_named(name, descent_mps=descent_mps) if name in A.ACTION_TABLES else None
+            if want_t is None or got != want_t:
+                problems.append(f"action table {name!r}: card {got} is not the shipped table {want_t}")
+    else:
+        want = A.action_table_spec(speed_mps, descent_mps, spec.decision_rate_hz)
+        if int(acts.get("n", -1)) != want["n"]:
+            problems.append(f"action table: card has {acts.get('n')} actions, the companion sends {want['n']}")
+        table = acts.get("vx_vy_mps")
+        if table is None or np.shape(table) != (want["n"], 2) or not np.allclose(table, want["vx_vy_mps"], atol=1e-6):
+            problems.append(f"action table: card (vx, vy) {table} != companion's {want['vx_vy_mps']}")
+        vz = acts.get("vz_down_mps")
+        if vz is None or not math.isclose(float(vz), descent_mps, abs_tol=1e-6):
+            problems.append(f"descent rate: card {vz} m/s != companion's {descent_mps} m/s")
+        if int(acts.get("hover_action", A.HOVER_ACTION)) != A.HOVER_ACTION:
+            problems.append(f"hover action: card {acts.get('hover_action')} != {A.HOVER_ACTION}")
     for key, want_v in (("descent_mps", descent_mps), ("control_rate_hz", spec.decision_rate_hz), ("frame_stack", spec.frame_stack)):
         v = pol.card.get(key)
         if v is not None and not math.isclose(float(v), float(want_v), abs_tol=1e-6):

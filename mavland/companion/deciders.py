@@ -27,8 +27,8 @@ __all__ = ["Decision", "Decider", "PolicyDecider", "ControllerDecider", "TELEMET
 
 @dataclass
 class Decision:
-    setpoint: tuple[float, float, float] | None  # body frame (forward, right, down) m/s; None: keep the last
-    action: int = -1  # the 9-action index (-1: none)
+    setpoint: tuple[float, ...] | None  # body frame (forward, right, down) m/s [, yaw rate deg/s]; None: keep the last
+    action: int = -1  # the card's action index (-1: none)
     q_values: np.ndarray | None = None
     mode: str | None = None  # a controller's mode (acquire | track | final | hold | climb | abort)
     mode_changed_from: str | None = None
@@ -92,6 +92,7 @@ class PolicyDecider(Decider):
         self.land_altitude_m = policy.land_altitude_m
         self.low_altitude_m = policy.low_altitude_m
         self.decision_rate_hz = policy.decision_rate_hz
+        self.actions = getattr(policy, "action_table", A.PAPER_TABLE)  # the card's table (mavland.actions)
         self.telemetry_from: dict[str, int] = {}  # decisions fed from each source ("truth", "mavsdk")
 
     def reset(self) -> None:
@@ -116,7 +117,9 @@ class PolicyDecider(Decider):
             raise ValueError("non-finite Q-values")
         act = int(np.argmax(q))
         fed = None if tel is None else {k: float(v) for k, v in zip(self.telemetry_fields, tel)}
-        return Decision(A.action_to_velocity(act), act, q, marker_visible=visible, telemetry=fed)
+        vx, vy, vz, yaw_rate_dps = self.actions.command(act)
+        sp = (vx, vy, vz) if yaw_rate_dps == 0.0 else (vx, vy, vz, yaw_rate_dps)
+        return Decision(sp, act, q, marker_visible=visible, telemetry=fed)
 
     def decide(self, frame: Any | None, t_s: float) -> Decision:
         if frame is None:

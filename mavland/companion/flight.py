@@ -237,12 +237,18 @@ class Flight(FlightMachine):
             self.event(f"lockstep: the SITL holds sim time at {at:.2f} s for this companion; time advances on its grants "
                        "(timers, failsafes and latencies in sim time)", name="lockstep")
 
+    def count_action(self, act: int) -> None:
+        """One more decision of action `act` in the histogram (-1: none); the histogram grows to a card's table."""
+        if act >= 0:
+            if act >= len(self.actions_hist):
+                self.actions_hist += [0] * (act + 1 - len(self.actions_hist))
+            self.actions_hist[act] += 1
+
     def record_decision(self, act: int, lat_ms: float | None, frame_t_s: float | None) -> None:
         """One setpoint of the control loop: `act` the policy's action (-1: none), `lat_ms` frame-to-setpoint
         for a fresh frame taken at sim time `frame_t_s` (None: no fresh frame this period)."""
         self.steps += 1
-        if act >= 0:
-            self.actions_hist[act] += 1
+        self.count_action(act)
         self.action_log.append(str(act) if act >= 0 else "-")
         if lat_ms is not None:
             self.latencies_ms.append(lat_ms)

@@ -46,7 +46,7 @@ class FlightView(Protocol):
     handover_error_m: float | None
     handover_t_s: float | None
     offboard_t_s: float | None
-    last_setpoint: tuple[float, float, float]
+    last_setpoint: tuple[float, ...]  # (forward, right, down) m/s [, yaw rate deg/s]
     steps: int
     latencies_ms: list[float]
 

@@ -52,7 +52,9 @@ def flight_summary(f: FlightView) -> dict:
         "camera": f.o.camera,
         "decisions": f.steps,
         "action_histogram": f.actions_hist if (d is None or d.quantised) else None,
-        "actions": "".join(f.action_log) if (d is None or d.quantised) else None,
+        # one character an action for the paper's 9; a table of more, comma-separated
+        "actions": ("".join(f.action_log) if len(f.actions_hist) <= 10 else ",".join(f.action_log))
+        if (d is None or d.quantised) else None,
         "failsafes": [e for e in f.events if e["name"] not in MILESTONES],
         "latency_ms_p50": float(np.percentile(lat, 50)) if f.latencies_ms else math.nan,
         "latency_ms_p99": float(np.percentile(lat, 99)) if f.latencies_ms else math.nan,

@@ -264,10 +264,11 @@ class Vehicle:
     async def stop_offboard(self) -> None:
         await self._bounded(self.offboard.stop(), "offboard stop")
 
-    async def send_velocity_body(self, vx_mps: float, vy_mps: float, vz_down_mps: float) -> None:
-        """One BODY velocity setpoint, sent when this returns (public API: see the module docstring);
-        MAVSDK repeats the latest at 20 Hz, which feeds PX4's offboard watchdog."""
-        await self.offboard.set_velocity_body(self._velocity_body(float(vx_mps), float(vy_mps), float(vz_down_mps), 0.0))
+    async def send_velocity_body(self, vx_mps: float, vy_mps: float, vz_down_mps: float, yaw_rate_dps: float = 0.0) -> None:
+        """One BODY velocity setpoint (and yaw rate, deg/s, + clockwise), sent when this returns (public API: see
+        the module docstring); MAVSDK repeats the latest at 20 Hz, which feeds PX4's offboard watchdog."""
+        await self.offboard.set_velocity_body(
+            self._velocity_body(float(vx_mps), float(vy_mps), float(vz_down_mps), float(yaw_rate_dps)))
 
     def mavlink_direct(self):
         """MAVSDK's MavlinkDirect plugin on this vehicle's system (raw MAVLink on the same link)."""
