@@ -54,15 +54,18 @@ class ControllerInfo:
 CONTROLLERS: dict[str, ControllerInfo] = {c.name: c for c in (
     ControllerInfo("aruco-pbvs", "mavland.baselines.aruco_pbvs:ArucoPBVSController", companion=True, quantised=False,
                    doc="ArUco detection + solvePnP + filter + PI velocity law (continuous velocity)"),
-    ControllerInfo("aruco-pbvs-tracking", "mavland.baselines.aruco_pbvs:ArucoPBVSTrackingController", companion=False,
-                   quantised=False, doc="aruco-pbvs for a moving pad: the target's velocity estimated and fed forward "
-                                        "(in-process; docs/MOVING_PAD.md)"),
+    ControllerInfo("aruco-pbvs-tracking", "mavland.baselines.aruco_pbvs:ArucoPBVSTrackingController", companion=True,
+                   quantised=False, doc="aruco-pbvs for a moving pad: the target's velocity estimated and fed forward, "
+                                        "a yaw rate to the pad's heading (docs/MOVING_PAD.md)"),
     ControllerInfo("aruco-pbvs-quantised", "mavland.baselines.aruco_pbvs:ArucoPBVSQuantisedController", companion=True,
                    quantised=True, doc="aruco-pbvs quantised to the policy's 9 actions"),
     ControllerInfo("precland", None, companion=True, quantised=False,
                    sitl_only=True,
                    doc="target-only companion: aruco-pbvs's detector + filter streamed as LANDING_TARGET, the autopilot's "
                        "precision landing (AUTO.PRECLAND) flies (docs/PRECLAND.md)"),
+    ControllerInfo("precland-follow", None, companion=True, quantised=False, sitl_only=True,
+                   doc="precland on a moving pad: the companion also streams the pad's heading and sets the SITL's "
+                       "PLD_FOLLOW = 1 and PLD_YAW_ALIGN = 1 (follow the target's velocity, turn to its heading)"),
     ControllerInfo("oracle", "mavland.evaluate:OracleController", companion=False, quantised=True,
                    doc="privileged: flies from the TRUE state (proves the task is feasible)"),
     ControllerInfo("random", "mavland.evaluate:RandomPolicy", companion=False, quantised=True,

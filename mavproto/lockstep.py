@@ -79,10 +79,11 @@ def _pack(encoder, t_s: float, x: float, y: float, z: float) -> bytes:
     return encoder.pack(_ID, *(vals[f] for f in spec.fields))
 
 
-def pack_grant(encoder, until_s: float, setpoint: tuple[float, float, float] | None = None) -> bytes:
-    """Client -> SITL: run up to `until_s` (sim); `setpoint` = the body velocity just sent (or None).
+def pack_grant(encoder, until_s: float, setpoint: tuple[float, ...] | None = None) -> bytes:
+    """Client -> SITL: run up to `until_s` (sim); `setpoint` = the body velocity just sent (or None; a yaw rate
+    after the three velocities rides in the same SET_POSITION_TARGET and is not repeated in the grant).
     `encoder`: a `mavproto.wire.Encoder` with the client's system / component id."""
-    x, y, z = setpoint if setpoint is not None else (math.nan, math.nan, math.nan)
+    x, y, z = setpoint[:3] if setpoint is not None else (math.nan, math.nan, math.nan)
     return _pack(encoder, until_s, x, y, z)
 
 

@@ -109,6 +109,7 @@ class FlightController:
         self.primitive = Primitive.HOLD if airborne else Primitive.IDLE
         self.hold_ned = (k[0], k[1], k[2])
         self.hold_yaw = k[8]
+        self.hold_vel_ff_ne = (0.0, 0.0)  # HOLD / LAND: a moving point's velocity, fed forward (hold_at, land_at)
         self.setpoint = VelocitySetpoint(0.0, 0.0, 0.0)
         self.takeoff_target_down_m = k[2]
         self._land_timer_s = 0.0
@@ -152,6 +153,7 @@ class FlightController:
         k = self.fdm.kinematics()
         self.hold_ned = (k[0], k[1], k[2])
         self.hold_yaw = k[8]
+        self.hold_vel_ff_ne = (0.0, 0.0)
         self.takeoff_target_down_m = -float(altitude_m)
         self.primitive = Primitive.TAKEOFF
         self.events.append("takeoff")
@@ -161,6 +163,7 @@ class FlightController:
         k = self.fdm.kinematics()
         self.hold_ned = (k[0], k[1], k[2])
         self.hold_yaw = k[8]
+        self.hold_vel_ff_ne = (0.0, 0.0)
         self.primitive = Primitive.HOLD if not self.landed else Primitive.IDLE
 
     def set_velocity(self, setpoint: VelocitySetpoint) -> None:
@@ -174,23 +177,34 @@ class FlightController:
         k = self.fdm.kinematics()
         self.hold_ned = (k[0], k[1], k[2])
         self.hold_yaw = k[8]
+        self.hold_vel_ff_ne = (0.0, 0.0)
         self.primitive = Primitive.LAND
         self.events.append("land")
 
-    def hold_at(self, n_m: float, e_m: float, d_m: float) -> None:
-        """Position hold at a given NED point, heading kept (PX4 position setpoint; precision landing)."""
+    def hold_at(self, n_m: float, e_m: float, d_m: float, vel_ff_ne: tuple[float, float] = (0.0, 0.0),
+                yaw_rad: float | None = None) -> None:
+        """Position hold at a given NED point (PX4 position setpoint; precision landing): the heading kept, or
+        `yaw_rad`; `vel_ff_ne` (m/s) is the point's own velocity, fed forward (a moving target)."""
         if self.primitive is not Primitive.HOLD:
             self.hold_yaw = self.fdm.kinematics()[8]
+        if yaw_rad is not None:
+            self.hold_yaw = float(yaw_rad)
         self.hold_ned = (float(n_m), float(e_m), float(d_m))
+        self.hold_vel_ff_ne = (float(vel_ff_ne[0]), float(vel_ff_ne[1]))
         self.primitive = Primitive.HOLD if not self.landed else Primitive.IDLE
 
-    def land_at(self, n_m: float, e_m: float) -> None:
-        """Land (descend at the land speed, land detector) holding x-y on a moving point (PX4 precision descent)."""
+    def land_at(self, n_m: float, e_m: float, vel_ff_ne: tuple[float, float] = (0.0, 0.0),
+                yaw_rad: float | None = None) -> None:
+        """Land (descend at the land speed, land detector) holding x-y on a moving point (PX4 precision descent),
+        its velocity `vel_ff_ne` fed forward, at the heading kept or `yaw_rad`."""
         if self.landed:
             return
         if self.primitive is not Primitive.LAND:
             self.land()
         self.hold_ned = (float(n_m), float(e_m), self.hold_ned[2])
+        self.hold_vel_ff_ne = (float(vel_ff_ne[0]), float(vel_ff_ne[1]))
+        if yaw_rad is not None:
+            self.hold_yaw = float(yaw_rad)
 
     # ----------------------------------------------------------------- update
     def update(self) -> RateCommand:
@@ -231,11 +245,11 @@ class FlightController:
                 self.primitive = Primitive.HOLD
                 self.events.append("takeoff_complete")
         elif p is Primitive.HOLD:
-            vsp = cas.position_to_velocity((n, e, d), self.hold_ned)
+            vsp = self._fed_forward(cas.position_to_velocity((n, e, d), self.hold_ned))
             cmd = cas.update(vel, att, vsp, yaw_sp_rad=self.hold_yaw)
             self.last_setpoint_ned = (*self.hold_ned, *vsp, self.hold_yaw, nan)
         else:  # LAND: hold x-y, descend at the land speed
-            vsp = cas.position_to_velocity((n, e, d), (self.hold_ned[0], self.hold_ned[1], d))
+            vsp = self._fed_forward(cas.position_to_velocity((n, e, d), (self.hold_ned[0], self.hold_ned[1], d)))
             cmd = cas.update(vel, att, (vsp[0], vsp[1], self.land_cfg.land_speed_mps), yaw_sp_rad=self.hold_yaw)
             self.last_setpoint_ned = (self.hold_ned[0], self.hold_ned[1], nan, vsp[0], vsp[1], self.land_cfg.land_speed_mps,
                                       self.hold_yaw, nan)
@@ -246,6 +260,13 @@ class FlightController:
         self.fdm.command(cmd.throttle_norm, cmd.roll_rate_radps, cmd.pitch_rate_radps, cmd.yaw_rate_radps)
         self.last_command = cmd
         return cmd
+
+    def _fed_forward(self, vsp):
+        """The position loop's velocity plus the held point's own (only when it moves: a still hold is as it was)."""
+        fn, fe = self.hold_vel_ff_ne
+        if fn == 0.0 and fe == 0.0:
+            return vsp
+        return (vsp[0] + fn, vsp[1] + fe, vsp[2])
 
     def _update_land_detector(self, vd: float, vh: float, cmd: RateCommand) -> None:
         lc = self.land_cfg

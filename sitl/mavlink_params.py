@@ -77,9 +77,11 @@ def default_params(world: WorldConfig, speed: float, battery_cells: int, sysid: 
         # precision landing (PX4 navigator/precland_params.c; defaults PX4's, ranges PX4's @min/@max)
         ParamDef("PLD_BTOUT", F, 5.0, 0.0, 50.0, doc="landing target timeout: lost when no estimate this long, s (sim time)"),
         ParamDef("PLD_FAPPR_ALT", F, 0.1, 0.0, 10.0, doc="final approach: below this height above the target a lost target does not stop the landing, m"),
+        ParamDef("PLD_FOLLOW", INT, 0, 0, 1, doc="emulator, not PX4: 1 follows a moving target (the estimator's velocity fed forward, its position predicted to now; needs LTEST_MODE 0)"),
         ParamDef("PLD_HACC_RAD", F, 0.2, 0.0, 10.0, doc="horizontal acceptance radius: descend when closer than this above the target, m (per axis)"),
         ParamDef("PLD_MAX_SRCH", INT, 3, 0, 100, doc="maximum number of searches for a lost target before the normal landing"),
         ParamDef("PLD_SRCH_ALT", F, 10.0, 0.0, 100.0, doc="search altitude above home, m"),
+        ParamDef("PLD_YAW_ALIGN", INT, 0, 0, 1, doc="emulator, not PX4: 1 turns to the target's heading (LANDING_TARGET.q) once within PLD_HACC_RAD of it"),
         ParamDef("PLD_SRCH_TOUT", F, 10.0, 0.0, 100.0, doc="search timeout, s (sim time); 0: no search, land normally"),
         # landing target estimator (PX4 landing_target_estimator_params.c)
         ParamDef("LTEST_ACC_UNC", F, 10.0, 0.01, 1000.0, doc="prediction noise: target acceleration variance, (m/s^2)^2"),

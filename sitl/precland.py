@@ -41,6 +41,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as mavlink  # the MAVLink XML: one home for its numbers
 
 from mavsim.flight_controller import FlightController
+from mavsim.geometry import quat_yaw, wrap_pi
 from sitl.mavlink_params import ParamStore
 
 log = logging.getLogger(__name__)
@@ -95,6 +96,7 @@ class TargetPose:
     ve_mps: float
     cov_n_m2: float
     cov_e_m2: float
+    yaw_rad: float | None = None  # the target's heading (NED) from LANDING_TARGET.q, the latest given; None: never
 
 
 class _AxisKF:
@@ -152,11 +154,31 @@ class LandingTargetEstimator:
         self.rejected = 0  # by the innovation gate
         self.refused = 0  # unusable messages (frame, non-finite, flat ray)
         self.resets = 0
+        self.target_yaw_rad: float | None = None  # from the last usable LANDING_TARGET.q (target_yaw)
 
     def reset(self) -> None:
         self.initialized = False
         self.pose = None
         self.updated = False
+        self.target_yaw_rad = None
+
+    @staticmethod
+    def target_yaw(m, vehicle_yaw_rad: float) -> float | None:
+        """The target's heading in NED from LANDING_TARGET.q (w, x, y, z), or None: only a position-form message with a
+        unit quaternion says one (a sender that knows no orientation sends zeros, which is not a rotation). The
+        quaternion is in the message's frame: NED-aligned for LOCAL_NED / LOCAL_OFFSET_NED, the body's for BODY_FRD."""
+        if not m.position_valid:
+            return None
+        try:
+            w, x, y, z = (float(v) for v in getattr(m, "q", ()))
+        except (TypeError, ValueError):  # absent or not four numbers: no orientation
+            return None
+        if not all(math.isfinite(v) for v in (w, x, y, z)) or abs(w * w + x * x + y * y + z * z - 1.0) > 1e-3:
+            return None
+        yaw = quat_yaw((w, x, y, z))
+        if m.frame == MAV_FRAME_BODY_FRD:
+            yaw += vehicle_yaw_rad
+        return wrap_pi(yaw)
 
     # ------------------------------------------------------------ measurement
     def measurement_ned(self, m, kin: tuple[float, ...], rot_body_to_ned) -> tuple[tuple[float, float, float], float] | str:
@@ -207,6 +229,9 @@ class LandingTargetEstimator:
             self.refused += 1
             return got
         (tn, te, td), height_m = got
+        yaw = self.target_yaw(m, kin[8])
+        if yaw is not None:
+            self.target_yaw_rad = yaw
         p = self.params
         kx, ky = self._kf
         if not self.initialized:
@@ -232,7 +257,7 @@ class LandingTargetEstimator:
             ky.hold_velocity_zero()
         self.fused += 1
         self._last_fused_s = now_s
-        self.pose = TargetPose(now_s, kx.x, ky.x, td, kx.v, ky.v, kx.p[0][0], ky.p[0][0])
+        self.pose = TargetPose(now_s, kx.x, ky.x, td, kx.v, ky.v, kx.p[0][0], ky.p[0][0], self.target_yaw_rad)
         self.updated = True
 
     # ------------------------------------------------------------- prediction
@@ -287,13 +312,29 @@ class PrecLand:
         n, e, d = self._kin()[:3]
         self.fc.hold_at(n, e, d)
 
-    def _near_target(self) -> bool:
+    def _target_ne(self) -> tuple[float, float, tuple[float, float]]:
+        """Where to fly: the estimate, and (PLD_FOLLOW = 1) predicted to now by its velocity, which is fed forward."""
         t = self.est.pose
-        if t is None:
+        if not int(self.params["PLD_FOLLOW"]):
+            return t.n_m, t.e_m, (0.0, 0.0)
+        age = max(0.0, self.now_s - t.t_s)
+        return t.n_m + t.vn_mps * age, t.e_m + t.ve_mps * age, (t.vn_mps, t.ve_mps)
+
+    def _target_yaw(self) -> float | None:
+        """PLD_YAW_ALIGN = 1: the target's heading once above it (within PLD_HACC_RAD: turning off the nadir would
+        swing the target out of a down-looking camera's view); else None (the heading is kept, as PX4 does)."""
+        t = self.est.pose
+        if not int(self.params["PLD_YAW_ALIGN"]) or t is None or t.yaw_rad is None or not self._near_target():
+            return None
+        return t.yaw_rad
+
+    def _near_target(self) -> bool:
+        if self.est.pose is None:
             return False
+        tn, te, _ = self._target_ne()
         n, e = self._kin()[:2]
         r = self.params["PLD_HACC_RAD"]
-        return abs(t.n_m - n) < r and abs(t.e_m - e) < r
+        return abs(tn - n) < r and abs(te - e) < r
 
     # ------------------------------------------------------------ activation
     def activate(self, mode: PrecLandMode, now_s: float) -> None:
@@ -430,16 +471,16 @@ class PrecLand:
         if self.now_s - self._state_since_s > STATE_TIMEOUT_S:
             self._switch(PrecLandState.FALLBACK, f"horizontal approach took longer than {STATE_TIMEOUT_S:g} s")
             return
-        t = self.est.pose
-        self.fc.hold_at(t.n_m, t.e_m, self._approach_d_m)
+        n, e, ff = self._target_ne()
+        self.fc.hold_at(n, e, self._approach_d_m, ff, self._target_yaw())
 
     def _run_descend_above_target(self) -> None:
         if not self._state_ok(PrecLandState.DESCEND_ABOVE_TARGET):
             if not self._switch(PrecLandState.FINAL_APPROACH, "target lost close to the ground"):
                 self._lost("descent")
             return
-        t = self.est.pose
-        self.fc.land_at(t.n_m, t.e_m)
+        n, e, ff = self._target_ne()
+        self.fc.land_at(n, e, ff, self._target_yaw())
 
     def _run_final_approach(self) -> None:
         pass  # keep landing on the last setpoint

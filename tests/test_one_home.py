@@ -111,7 +111,8 @@ def test_outcomes_and_reward_have_one_definition():
 def test_controller_names_come_from_the_registry():
     from mavland.controller_registry import CONTROLLERS, companion_controllers
 
-    assert set(companion_controllers()) == {"aruco-pbvs", "aruco-pbvs-quantised", "precland"}
+    assert set(companion_controllers()) == {"aruco-pbvs", "aruco-pbvs-quantised", "aruco-pbvs-tracking", "precland",
+                                            "precland-follow"}
     from mavland.controller_registry import MavlinkOnlyControllerError
 
     for name, info in CONTROLLERS.items():
@@ -129,7 +130,7 @@ def test_controller_names_come_from_the_registry():
     assert not offenders, f"controller lists outside mavland/controller_registry.py: {offenders}"
     # `mavland fly --help` lists exactly the registry's companion controllers
     r = subprocess.run([sys.executable, "-m", "mavland", "fly", "--help"], cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert r.returncode == 0 and "{aruco-pbvs,aruco-pbvs-quantised,precland}" in r.stdout.replace("\n", "").replace(" ", ""), r.stdout
+    assert r.returncode == 0 and "{aruco-pbvs,aruco-pbvs-tracking,aruco-pbvs-quantised,precland,precland-follow}" in r.stdout.replace("\n", "").replace(" ", ""), r.stdout
 
 
 def test_rotation_and_fov_math_live_in_sitl_geometry():

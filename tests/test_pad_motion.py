@@ -175,3 +175,22 @@ def test_the_tracking_pbvs_turns_to_the_pads_heading():
         errors = [e["heading_error_deg"] for e in track["episodes_detail"]]
         assert all(abs(e) < bound for e in errors), errors
         assert max(abs(e["heading_error_deg"]) for e in still["episodes_detail"]) > 30.0
+
+
+@pytest.mark.parametrize("controller", ["aruco-pbvs-tracking", "precland-follow"])
+def test_moving_turned_pad_followed_and_aligned_through_the_sitl(tmp_path, controller):
+    """The yaw suite's first moving episode (the pad turned by a drawn angle, driving straight at 0.3 m/s) via SITL:
+    the companion's tracking controller (its yaw rate through MAVSDK's VelocityBodyYawspeed), and the SITL's
+    precision landing with PLD_FOLLOW / PLD_YAW_ALIGN set by the companion and the pad's heading streamed in
+    LANDING_TARGET.q, each land on the pad where it is at touchdown, turned to its heading."""
+    from sitl_instances import next_instance
+
+    from mavland.benchmark import parse_controller, run_sitl_episode
+
+    suite = load_suite("yaw")
+    k = [c.name for c in suite.conditions].index("moving-0.3")
+    (i, _, seed), = [p for p in suite.episode_plan(suite.episodes) if p[1] == k][:1]
+    rec = run_sitl_episode(parse_controller(controller), suite, i, k, seed, tmp_path, speed=0.0,
+                           instance=next_instance(), timeout_s=180.0)
+    assert rec["outcome"] == "landed" and rec["touchdown_error_m"] < 0.10, rec
+    assert abs(rec["heading_error_deg"]) < 3.0, rec

@@ -292,3 +292,53 @@ def test_estimator_gate_timeout_and_stationary_mode():
         est.predict(t + 2.4 + 0.1 * i)
         est.handle(_lt(position_valid=1, frame=1, x=4.0 + 0.05 * i, y=1.0), t + 2.4 + 0.1 * i, kin, rot)
     assert est.pose.vn_mps == 0.0  # stationary: no velocity state
+
+
+def test_estimator_target_yaw_from_q():
+    from sitl.precland import LandingTargetEstimator
+
+    yaw = math.radians(60)
+    q = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+    got = LandingTargetEstimator.target_yaw(_lt(position_valid=1, frame=1, q=q), math.radians(30))
+    assert got == pytest.approx(yaw)  # LOCAL_NED: the quaternion is NED-aligned
+    got = LandingTargetEstimator.target_yaw(_lt(position_valid=1, frame=12, q=q), math.radians(150))
+    assert got == pytest.approx(math.radians(-150))  # BODY_FRD: relative to the nose (60 + 150 = 210 = -150)
+    for bad in ([0.0, 0.0, 0.0, 0.0], [1.0, 0.0, 0.0, float("nan")], [2.0, 0.0, 0.0, 0.0]):
+        assert LandingTargetEstimator.target_yaw(_lt(position_valid=1, frame=1, q=bad), 0.0) is None, bad
+    assert LandingTargetEstimator.target_yaw(_lt(position_valid=0, q=q), 0.0) is None  # angle form: no orientation
+    assert LandingTargetEstimator.target_yaw(_lt(position_valid=1, frame=1), 0.0) is None  # no q at all
+
+
+@pytest.mark.parametrize("sitl", [4], indirect=True)
+def test_moving_target_followed_and_yaw_aligned(sitl):
+    """PLD_FOLLOW and PLD_YAW_ALIGN (the emulator's, off by default): a target driving north at 0.3 m/s (sim time)
+    with a heading of 60 deg in LANDING_TARGET.q is landed on where it is at touchdown, at its heading."""
+    _, c = sitl
+    assert c.param("PLD_FOLLOW") == 0 and c.param("PLD_YAW_ALIGN") == 0  # off by default, as a stock autopilot
+    assert c.param("PLD_FOLLOW", 1, int32=True) == 1
+    assert c.param("PLD_YAW_ALIGN", 1, int32=True) == 1
+    v, yaw = 0.3, math.radians(60)
+    q = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+
+    def target_ne() -> tuple[float, float]:
+        t = c.pos.time_boot_ms / 1e3  # the SITL's sim clock
+        return MARKER_NE[0] + v * (t - t0[0]), MARKER_NE[1]
+
+    at_touchdown: list[tuple[float, float]] = []  # (error m, heading error deg) when the CG first comes down to 0.2 m
+
+    def send() -> None:
+        n, e = target_ne()
+        c.mav.mav.landing_target_send(int(time.monotonic() * 1e6), 0, mavutil.mavlink.MAV_FRAME_LOCAL_NED,
+                                      0.0, 0.0, 0.0, 0.0, 0.0, n, e, 0.0, q, 2, 1)
+        if not at_touchdown and -c.pos.z < 0.2:  # the target drives on after touchdown: measure it there
+            at_touchdown.append((math.hypot(c.pos.x - n, c.pos.y - e),
+                                 math.degrees((c.att.yaw - yaw + math.pi) % (2 * math.pi) - math.pi)))
+
+    c.take_off()
+    t0 = [c.pos.time_boot_ms / 1e3]
+    assert c.command(MAV_CMD_NAV_LAND, 0, 2) == 0
+    c.fly(send)
+    assert at_touchdown, c.texts[-10:]
+    (err, heading_err), = at_touchdown
+    assert err < 0.10 and abs(heading_err) < 3.0, (err, heading_err, c.texts[-10:])
+    assert states(c)[-2:] == ["descend above target", "done"], c.texts

@@ -49,6 +49,7 @@ import numpy as np
 from mavkit.errors import ConfigError
 from mavland import actions as A
 from mavsim.camera import CameraConfig, MarkerConfig, aruco_dictionary
+from mavsim.controller import ControllerConfig
 from mavsim.flight_controller import Frame, VelocitySetpoint
 from mavsim.geometry import quat_to_rotmat, quat_yaw, wrap_pi
 
@@ -117,8 +118,9 @@ class PBVSConfig:
     align_yaw: bool = False
     yaw_alpha: float = 0.3
     yaw_kp: float = 2.0
-    yaw_rate_max_dps: float = 45.0
+    yaw_rate_max_dps: float = ControllerConfig.max_yaw_rate_deg_s  # the vehicle's MPC_MAN_Y_MAX: a SITL refuses more
     yaw_near_frac: float = 0.3  # turn only while the target is within this x the height of the nadir (in view)
+    estimate_yaw: bool = False  # estimate the pad's heading without turning (the precland companion streams it)
 
     def __post_init__(self) -> None:
         w, h = self.resolution
@@ -367,7 +369,7 @@ class ArucoPBVS:
                 self.last_measurement = m
                 if self.filter.update(target, float(np.linalg.norm(m.t_cam_m)), t_s):
                     seen = True
-                    if c.align_yaw:
+                    if c.align_yaw or c.estimate_yaw:
                         z = self.marker_yaw_ned(m, quat_wxyz)
                         y0 = self.marker_yaw_rad
                         self.marker_yaw_rad = z if y0 is None else wrap_pi(y0 + c.yaw_alpha * wrap_pi(z - y0))
@@ -522,6 +524,9 @@ class ArucoPBVSController(_EnvAdapter):
     name = "aruco-pbvs"
 
 
+TRACKING_CONFIG = PBVSConfig(track_velocity=True, v_max_mps=1.0, align_yaw=True)  # aruco-pbvs-tracking, everywhere
+
+
 class ArucoPBVSTrackingController(_EnvAdapter):
     """Continuous variant for a moving pad (registered as `aruco-pbvs-tracking`): the filter estimates the target's
     velocity and the law feeds it forward, up to 1 m/s (docs/MOVING_PAD.md)."""
@@ -530,7 +535,7 @@ class ArucoPBVSTrackingController(_EnvAdapter):
     name = "aruco-pbvs-tracking"
 
     def __init__(self, env: Any, config: PBVSConfig | None = None) -> None:
-        super().__init__(env, config or PBVSConfig(track_velocity=True, v_max_mps=1.0, align_yaw=True))
+        super().__init__(env, config or TRACKING_CONFIG)
 
 
 class ArucoPBVSQuantisedController(_EnvAdapter):

@@ -231,6 +231,7 @@ def _episode_record(result: dict[str, Any], sitl_doc: dict[str, Any], harness_no
         "steps": steps, "time_s": steps / rate_hz, "return": None,
         "touchdown_error_m": err, "final_distance_m": err, "final_altitude_m": None,
         "touchdown_offset_ne_m": result.get("touchdown_offset_ne_m") if landed else None,
+        "heading_error_deg": result.get("heading_error_deg") if landed else None,
         "controller_stats": stats,
         "handover_error_m": result.get("handover_error_m"), "handover_t_s": result.get("handover_t_s"),
         "env_cube_exit": result.get("env_cube_exit"),  # where the env's cube rule would have ended it (None: never)

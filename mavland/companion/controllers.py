@@ -38,11 +38,12 @@ class ControllerError(PolicyCardError):
 
 @dataclass(frozen=True)
 class Decision:
-    setpoint: tuple[float, float, float]  # body frame: forward, right, down (m/s)
+    setpoint: tuple[float, ...]  # body frame: forward, right, down (m/s) [, yaw rate deg/s when it turns]
     action: int  # the 9-action index (quantised variant), -1 for the continuous variant
     mode: str  # the core's Mode value: acquire | track | final | hold | climb | abort
     target_ned: np.ndarray | None  # filtered marker centre in the local frame (None before the first fix)
     detected: bool  # the marker was detected in this frame
+    target_yaw_rad: float | None = None  # the pad's heading (NED), low-passed, when the core estimates it
 
     @property
     def abort(self) -> bool:
@@ -60,7 +61,12 @@ class CompanionController:
             raise ControllerError(f"unknown controller {name!r}; mavland fly can fly: {', '.join(companion_controllers())}")
         self.name = name
         self.quantised = CONTROLLERS[name].quantised
-        self.cfg = config or PBVSConfig()
+        if config is None:
+            from mavland.baselines.aruco_pbvs import TRACKING_CONFIG
+
+            config = TRACKING_CONFIG if name == "aruco-pbvs-tracking" else (
+                PBVSConfig(estimate_yaw=True) if name in ("precland", "precland-follow") else PBVSConfig())  # precland streams the heading
+        self.cfg = config
         # the frame the controller needs: for the sim camera the world camera's FOV and mount at the
         # detector resolution (640x640 grey); a real camera passes its own calibrated CameraConfig
         self.camera = camera if camera is not None else ArucoPBVSController.required_camera(world.camera, self.cfg)
@@ -95,8 +101,10 @@ class CompanionController:
         else:
             act = -1
             sp = (float(cmd.vx_mps), float(cmd.vy_mps), float(cmd.vz_mps))
+            if cmd.yaw_rate_radps != 0.0:  # aruco-pbvs-tracking turning to the pad
+                sp = (*sp, math.degrees(cmd.yaw_rate_radps))
         tgt = None if not self.core.filter.valid else np.array(self.core.filter.x, float)
-        return Decision(sp, act, cmd.mode.value, tgt, self.core.stats.detections > n_det)
+        return Decision(sp, act, cmd.mode.value, tgt, self.core.stats.detections > n_det, self.core.marker_yaw_rad)
 
     def stats(self) -> dict:
         """The core's episode statistics (the benchmark's `controller_stats`), failsafes = aborts."""

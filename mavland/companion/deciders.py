@@ -33,6 +33,7 @@ class Decision:
     mode: str | None = None  # a controller's mode (acquire | track | final | hold | climb | abort)
     mode_changed_from: str | None = None
     target_ned: np.ndarray | None = None
+    target_yaw_rad: float | None = None  # a controller's estimate of the pad's heading (NED)
     marker_visible: bool = True  # as far as this decider can tell (feeds the marker-lost failsafe)
     abort: bool = False  # the decider itself gave up (a controller's ABORT mode)
     telemetry: dict[str, float] | None = None  # the telemetry inputs the policy was fed (cards with telemetry)
@@ -180,7 +181,7 @@ class ControllerDecider(Decider):
         # marker_visible: detected in this frame (the app's marker-lost rule stays off for a controller;
         # the precland streamer sends a LANDING_TARGET only for a detection)
         return Decision(d.setpoint, d.action, None, d.mode, prev if d.mode != prev else None, d.target_ned,
-                        marker_visible=d.detected, abort=d.abort)
+                        d.target_yaw_rad, marker_visible=d.detected, abort=d.abort)
 
     def stats(self) -> dict:
         return self.ctrl.stats()

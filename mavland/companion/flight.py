@@ -46,7 +46,8 @@ from mavland.companion.prepare import prepare_tick, sim_checks
 from mavland.companion.rerun_log import FlightLog
 from mavland.companion.states import FlightError, FlightState, S
 from mavland.companion.vehicle import GROUND_ALTITUDE_M, Telemetry, Vehicle
-from mavland.task import LOW_ALTITUDE_M, left_cube
+from mavland.task import LAND_ALTITUDE_M, LOW_ALTITUDE_M, left_cube
+from mavsim.geometry import quat_yaw
 from mavsim.pad_motion import to_pad_frame
 
 log = logging.getLogger(__name__)
@@ -84,6 +85,8 @@ class Flight(FlightMachine):
         self.touched_down = False  # seen landed and disarmed on the ground
         self.touchdown_error_m: float | None = None
         self.touchdown_offset_ne_m: tuple[float, float] | None = None  # north, east of the marker at touchdown
+        self.touchdown_heading_error_deg: float | None = None  # the heading against the pad's at touchdown
+        self.pad_touchdown: tuple | None = None  # a moving pad: (offset, error, heading error) at the land altitude
         self.handover_error_m: float | None = None  # horizontal distance to the marker at the landing hand-over
         self.handover_t_s: float | None = None
         # where the training env's cube rule (mavland.task.left_cube) would have ended this flight as an
@@ -178,6 +181,17 @@ class Flight(FlightMachine):
         off = self.horizontal_offset_ne_m()
         return None if off is None else float(math.hypot(*off))
 
+    def heading_error_deg(self) -> float | None:
+        """The vehicle's heading against the pad's now (the ground truth; deg in [-180, 180)), as the env's
+        `heading_error_deg`: 0 for a landing aligned with the pad; None without ground truth."""
+        if self.gt is None or self.gt.latest is None or self.world is None:
+            return None
+        g = self.gt.latest
+        motion = self.world.pad_motion
+        turned = motion.displacement(g.t_s)[2] if motion.moves else 0.0
+        pad_yaw = math.radians(self.world.marker.yaw_deg) + turned
+        return (math.degrees(quat_yaw(g.quat_wxyz) - pad_yaw) + 180.0) % 360.0 - 180.0
+
     def safe_why(self) -> str:
         if self.stops:
             return "interrupt" if self.stops[0] == "SIGINT" else self.stops[0]
@@ -223,6 +237,11 @@ class Flight(FlightMachine):
         if g is not None and g is not self._logged_pose:
             self._logged_pose = g
             self.flog.pose(g.t_s, g.pos_ned_m, g.quat_wxyz, self.pad_ne(g.t_s))
+            if (self.pad_touchdown is None and self.world is not None and self.world.pad_motion.moves
+                    and -float(g.pos_ned_m[2]) <= LAND_ALTITUDE_M):
+                # a moving pad drives on under a vehicle sitting on the ground: its touchdown is measured where the
+                # env measures it, the CG down to the land altitude (a still pad: at rest on the ground, as always)
+                self.pad_touchdown = (self.horizontal_offset_ne_m(), self.horizontal_error_m(), self.heading_error_deg())
 
     def log_mode_change(self, prev: str, mode: str, t: float) -> None:
         lvl = "WARN" if mode in ("hold", "climb") else ("ERROR" if mode == "abort" else "INFO")

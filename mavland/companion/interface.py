@@ -43,6 +43,8 @@ class FlightView(Protocol):
     touched_down: bool
     touchdown_error_m: float | None
     touchdown_offset_ne_m: tuple[float, float] | None
+    touchdown_heading_error_deg: float | None
+    pad_touchdown: tuple | None
     handover_error_m: float | None
     handover_t_s: float | None
     offboard_t_s: float | None
@@ -67,6 +69,7 @@ class FlightView(Protocol):
     def pad_ne(self, t_s: float | None = None) -> tuple[float, float]: ...
     def horizontal_offset_ne_m(self) -> tuple[float, float] | None: ...
     def horizontal_error_m(self) -> float | None: ...
+    def heading_error_deg(self) -> float | None: ...
     def safe_why(self) -> str: ...
 
     # actions

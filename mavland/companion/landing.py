@@ -72,8 +72,8 @@ async def watch_landing(f: FlightView, what: str) -> bool:
     f.log_status()
     if f.tel.landed == "ON_GROUND" or f.altitude_now_m() < GROUND_ALTITUDE_M:
         f.touched_down = True
-        f.touchdown_offset_ne_m = f.horizontal_offset_ne_m()
-        f.touchdown_error_m = f.horizontal_error_m()
+        f.touchdown_offset_ne_m, f.touchdown_error_m, f.touchdown_heading_error_deg = f.pad_touchdown or (
+            f.horizontal_offset_ne_m(), f.horizontal_error_m(), f.heading_error_deg())
     f.event("disarmed", name="disarmed")
     return True
 

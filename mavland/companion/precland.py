@@ -27,6 +27,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import math
 import time
 
 from pymavlink.dialects.v20.common import (
@@ -51,6 +52,8 @@ __all__ = ["TargetStreamer", "precland_tick", "precland_exit", "PRECLAND_CUSTOM_
 PRECLAND_CUSTOM_MODE = custom_mode(MODE_PRECLAND)  # PX4 AUTO.PRECLAND: main 4, sub 9
 ACK_TRIES, ACK_WAIT_S = 3, 0.5  # as MAVSDK's own command retries (wall)
 AUTOPILOT_TARGET_HZ = 10.0  # the autopilot's estimate, for the recording (sim Hz)
+# --controller precland-follow: the emulator's moving-target parameters (docs/PRECLAND.md; a stock PX4 has neither)
+FOLLOW_PARAMS = {"PLD_FOLLOW": 1, "PLD_YAW_ALIGN": 1}
 MODE_CONFIRM_S = 3.0  # wall: AUTO.PRECLAND must show in a HEARTBEAT this soon after the ACK (MAVSDK's rule for modes)
 
 
@@ -112,12 +115,15 @@ class TargetStreamer:
         self._texts_read = len(self.texts)
         return new
 
-    async def send_target(self, t_s: float, target_ned) -> None:
-        """One LANDING_TARGET: the target in MAV_FRAME_LOCAL_NED, position_valid 1, stamped `t_s` (sim)."""
+    async def send_target(self, t_s: float, target_ned, yaw_rad: float | None = None) -> None:
+        """One LANDING_TARGET: the target in MAV_FRAME_LOCAL_NED, position_valid 1, stamped `t_s` (sim); `q` its
+        heading (a rotation about NED down by `yaw_rad`), or all zeros when the heading is unknown (not a rotation:
+        the autopilot reads no orientation from it)."""
         n, e, d = (float(v) for v in target_ned)
+        q = [0.0, 0.0, 0.0, 0.0] if yaw_rad is None else [math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2)]
         fields = {"time_usec": int(round(t_s * 1e6)), "target_num": 0, "frame": MAV_FRAME_LOCAL_NED,
                   "angle_x": 0.0, "angle_y": 0.0, "distance": 0.0, "size_x": 0.0, "size_y": 0.0,
-                  "x": n, "y": e, "z": d, "q": [1.0, 0.0, 0.0, 0.0], "type": LANDING_TARGET_TYPE_VISION_FIDUCIAL,
+                  "x": n, "y": e, "z": d, "q": q, "type": LANDING_TARGET_TYPE_VISION_FIDUCIAL,
                   "position_valid": 1}
         try:
             await self._md.send_message(self._msg("LANDING_TARGET", 0, 0, 0, 0, json.dumps(fields)))
@@ -160,6 +166,16 @@ async def _setup(f: FlightView) -> None:
     await streamer.start()
     if await streamer.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, LANDING_TARGET_ID, 1e6 / AUTOPILOT_TARGET_HZ) != 0:
         log.info("precland: the autopilot does not stream its landing-target estimate (SET_MESSAGE_INTERVAL refused)")
+    if f.o.controller == "precland-follow":
+        for name, value in FOLLOW_PARAMS.items():
+            try:
+                await f.vehicle.param.set_param_int(name, value)
+            except Exception as exc:  # noqa: BLE001 - MAVSDK's ParamError: the autopilot has no such parameter
+                raise FlightError(f"--controller precland-follow: the autopilot refused {name} = {value} ({exc}); "
+                                  "it follows moving targets only in the mavland SITL: use --controller precland",
+                                  ExitCode.REFUSED) from None
+        f.event(f"precland-follow: {', '.join(f'{k} = {v}' for k, v in FOLLOW_PARAMS.items())} set on the autopilot",
+                name="precland_follow")
 
 
 async def precland_tick(f: FlightView) -> tuple[FlightState, str] | None:
@@ -196,7 +212,7 @@ async def precland_tick(f: FlightView) -> tuple[FlightState, str] | None:
         if dec.mode_changed_from is not None:
             f.log_mode_change(dec.mode_changed_from, dec.mode, t_dec)
         if dec.marker_visible and dec.target_ned is not None:
-            await streamer.send_target(frame.t_s, dec.target_ned)
+            await streamer.send_target(frame.t_s, dec.target_ned, dec.target_yaw_rad)
         f.latencies_ms.append((time.perf_counter() - t_in) * 1e3)
         if f.handover_t_s is None:  # decisions = frames until the offboard hand-over altitude: comparable
             f.steps += 1

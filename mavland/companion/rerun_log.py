@@ -158,7 +158,7 @@ class FlightLog:
         if ok:
             self.rec.log("world/vehicle/camera/image", rr.EncodedImage(contents=buf.tobytes(), media_type="image/jpeg"))
 
-    def decision(self, t_s: float, q: np.ndarray | None, action: int | None, setpoint: tuple[float, float, float],
+    def decision(self, t_s: float, q: np.ndarray | None, action: int | None, setpoint: tuple[float, ...],
                  latency_ms: float, telemetry: dict[str, float] | None = None) -> None:
         """`action` None: not logged (a continuous controller has no action index); `telemetry`: the
         policy's telemetry inputs at this decision, logged as policy/telemetry/<name>."""
@@ -176,10 +176,12 @@ class FlightLog:
             self.rec.log("policy/action", rr.Scalars(float(action)))
         for name, v in (telemetry or {}).items():
             self.rec.log(f"policy/telemetry/{name}", rr.Scalars(float(v)))
-        vx, vy, vz = setpoint
+        vx, vy, vz = setpoint[:3]
         self.rec.log("setpoint/vx", rr.Scalars(float(vx)))
         self.rec.log("setpoint/vy", rr.Scalars(float(vy)))
         self.rec.log("setpoint/vz", rr.Scalars(float(vz)))
+        if len(setpoint) > 3:  # a yaw rate (deg/s): a card of the moving table, aruco-pbvs-tracking
+            self.rec.log("setpoint/yaw_rate_dps", rr.Scalars(float(setpoint[3])))
         self.rec.log("timing/latency_ms", rr.Scalars(float(latency_ms)))
         self.rec.log("timing/log_ms", rr.Scalars(self.last_log_ms))
         self._maybe_flush()

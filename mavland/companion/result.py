@@ -39,6 +39,8 @@ def flight_summary(f: FlightView) -> dict:
         # north, east of the marker's centre at touchdown (m; the landing plots' scatter), and the marker itself
         "touchdown_offset_ne_m": (None if td is None or f.touchdown_offset_ne_m is None
                                   else [round(v, 4) for v in f.touchdown_offset_ne_m]),
+        "heading_error_deg": (None if td is None or f.touchdown_heading_error_deg is None
+                              else round(f.touchdown_heading_error_deg, 3)),  # against the pad's heading
         "marker_ne_m": [float(v) for v in f.marker_ne],
         "pad_ne_m": [round(float(v), 4) for v in f.pad_ne()],  # where the pad was at the end (a moving pad)
         "handover_error_m": None if f.handover_error_m is None else round(f.handover_error_m, 6),

@@ -1,0 +1,81 @@
+"""Action tables as data (mavland.actions): the paper's 9 unchanged, the moving table's 75, and what flies them."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mavkit.errors import ConfigError
+from mavland import actions as A
+from mavland.landing_env import LandingEnv, LandingEnvConfig, observation_spec
+
+
+def test_paper_table_is_the_papers_nine():
+    t = A.PAPER_TABLE
+    assert t.n == A.N_ACTIONS == 9 and t.hover_action == A.HOVER_ACTION == 4 and not t.turns
+    for a in range(9):
+        assert t.command(a) == (*A.action_to_velocity(a), 0.0)
+    assert t.spec() == A.action_table_spec()  # the cards' "actions" stay byte for byte what they were
+    assert A.table_from_spec(A.action_table_spec()) == t
+
+
+def test_moving_table_index_rule_and_spec_round_trip():
+    t = A.ACTION_TABLES["moving"]
+    assert t.n == 75 and t.turns
+    assert t.command(t.hover_action) == (0.0, 0.0, A.DESCENT_MPS, 0.0)
+    seen = {t.command(a) for a in range(t.n)}
+    assert len(seen) == 75  # every index a different command
+    assert t.command(t.index(4, 0, 2)) == (0.6, -0.6, A.DESCENT_MPS, 20.0)  # (L*ix + iy)*Y + iw
+    spec = t.spec()
+    assert spec["name"] == "moving" and spec["yaw_rates_dps"] == [-20.0, 0.0, 20.0]
+    assert A.table_from_spec(spec) == t
+    with pytest.raises(ValueError, match="actions.n"):
+        A.table_from_spec({**spec, "n": 74})
+    with pytest.raises(ValueError, match="hover_action"):
+        A.table_from_spec({**spec, "hover_action": 0})
+    with pytest.raises(ValueError, match="must hold 0"):
+        A.ActionTable("x", (-0.5, 0.5))
+    with pytest.raises(ValueError, match="integer in 0..74"):
+        t.command(75)
+
+
+def test_env_flies_the_moving_table_and_refuses_conflicts():
+    cfg = LandingEnvConfig.randomized(grayscale=True, resolution_px=48, action_table="moving")
+    env = LandingEnv(cfg)
+    assert env.action_space.n == 75 and observation_spec(cfg)["actions"]["name"] == "moving"
+    env.reset(seed=3, options={"start_offset_ne_m": (0.0, 0.0), "start_yaw_deg": 0.0})
+    turn = env.actions.index(2, 2, 2)  # hover, turn right at 20 deg/s
+    for _ in range(20):
+        env.step(turn)
+    yaw = math.degrees(float(env.state.euler_rpy_rad[2]))
+    assert 25.0 < yaw < 45.0, yaw  # 2 s at 20 deg/s, less the response
+    with pytest.raises(ValueError, match="integer in 0..74"):
+        env.step(75)
+    with pytest.raises(ConfigError, match="action_table"):
+        LandingEnvConfig(action_table="bogus")
+    with pytest.raises(ConfigError, match="speed_mps"):
+        LandingEnvConfig(action_table="moving", speed_mps=0.3)
+
+
+def test_oracle_on_the_moving_table_follows_a_moving_turned_pad():
+    from mavland.evaluate import OracleController
+    from mavsim.pad_motion import PadMotion
+
+    base = LandingEnvConfig.randomized(grayscale=True, resolution_px=48, action_table="moving")
+    cfg = base.replace(world=base.world.replace(pad_motion=PadMotion(kind="line", speed_mps=0.5, heading_deg=30.0,
+                                                                     yaw_deg=70.0)))
+    env = LandingEnv(cfg)
+    orc = OracleController(env)
+    landed = []
+    for seed in range(4):
+        obs, _ = env.reset(seed=seed)
+        while True:
+            obs, _, te, tr, info = env.step(orc.act(obs))
+            if te or tr:
+                break
+        landed.append((info["outcome"], info["touchdown_error_m"], info["heading_error_deg"]))
+    ok = [r for r in landed if r[0] == "landed" and r[1] <= 0.2]
+    assert len(ok) >= 3, landed
+    assert np.median([r[1] for r in ok]) < 0.05 and max(abs(r[2]) for r in ok) < 5.0, landed
