@@ -204,6 +204,8 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
         eps = run.epsilon(step)
         action = run.act(obs, step, eps)
         label = -1 if labeller is None else int(labeller.act(obs))
+        if label >= 0 and run.teacher_flies(step):  # DAgger's mixing (label_act_schedule): the teacher's action
+            action = label
         next_obs, reward, terminated, truncated, info = env.step(action)
         buffer.add(obs, next_obs, action, float(reward) * cfg.reward_scale, terminated, truncated, label=label)
         ep_ret, ep_len = ep_ret + float(reward), ep_len + 1
@@ -252,7 +254,7 @@ class TrainingRun:
         self.eval_envs = [make_env(cfg, cfg.eval_preset, cfg.eval_distribution, "eval_distribution") for _ in range(n_eval)]
         self.learner, self.state = build_learner(cfg, self.env, resume)
         self.saved_t = 0  # replay slots below this are on disk as chunks
-        self.epsilon, self.lr_at = cfg.epsilon_at(), cfg.lr_at()
+        self.epsilon, self.lr_at, self.label_act = cfg.epsilon_at(), cfg.lr_at(), cfg.label_act_at()
         if resume:
             self.state, self.saved_t = restore_checkpoint(self.files, self.learner, self.eps_rng, self.lr_at,
                                                           cfg.learning_starts)
@@ -300,6 +302,11 @@ class TrainingRun:
         self.writer.add_scalar("charts/episode_length", ep_len, step)
         self.writer.add_scalar("charts/success_rate_train100", float(np.mean(s.recent_success)), step)
         self.writer.add_scalar("charts/episodes", s.episodes, step)
+
+    def teacher_flies(self, step: int) -> bool:
+        """With label_act_schedule: whether the labelling controller's action is flown at `step` (a draw of the
+        exploration generator, so a resumed run draws on as it would have; no schedule: no draw, never)."""
+        return self.label_act is not None and bool(self.eps_rng.random() < self.label_act(step))
 
     def act(self, obs: Any, step: int, eps: float) -> int:
         if step < self.cfg.learning_starts or self.eps_rng.random() < eps:

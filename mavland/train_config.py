@@ -88,6 +88,9 @@ class TrainConfig:
     # states the policy itself reaches carry the controller's answer. "" = off; not with demo_controller
     label_controller: str = ""
     label_weight: float = 1.0
+    # DAgger's mixing: [[env step, probability], ...] that the label_controller's own action is flown at a step
+    # instead of the agent's (the agent's states early on end too soon to show the later ones); [] = never
+    label_act_schedule: list = field(default_factory=list)
     max_grad_norm: float = 10.0
     eps_start: float = 1.0
     eps_end: float = 0.02
@@ -123,8 +126,10 @@ class TrainConfig:
         self._check_ranges()
         self._check_teachers()
         self._check_names_and_files()
-        for key, low, high in (("lr_schedule", 0.0, 1.0), ("eps_schedule", 0.0, 1.0)):
+        for key, low, high in (("lr_schedule", 0.0, 1.0), ("eps_schedule", 0.0, 1.0), ("label_act_schedule", 0.0, 1.0)):
             self._check_schedule(key, low, high, positive=key == "lr_schedule")
+        if self.label_act_schedule and not self.label_controller:
+            raise self._bad("label_act_schedule", "needs a label_controller (the controller whose action is flown)")
         if self.buffer_size < 4 * (self.batch_size + 8):
             raise self._bad("buffer_size", f"must be >= {4 * (self.batch_size + 8)} for batch_size={self.batch_size}")
 
@@ -272,6 +277,12 @@ class TrainConfig:
         if self.eps_schedule:
             return PiecewiseSchedule(tuple((s, v) for s, v in self.eps_schedule))
         return LinearSchedule(self.eps_start, self.eps_end, self.eps_decay_steps)
+
+    def label_act_at(self) -> Any:
+        """The probability the labelling controller flies a step, by env step (None: never)."""
+        from mavland.agent import PiecewiseSchedule
+
+        return PiecewiseSchedule(tuple((s, v) for s, v in self.label_act_schedule)) if self.label_act_schedule else None
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

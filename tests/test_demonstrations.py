@@ -156,6 +156,8 @@ def test_a_run_learns_from_demonstrations_and_reports_them(tmp_path):
      "'label_controller'.*cannot be combined with demo_controller"),
     (dict(label_controller="oracle", label_weight=0.0), "'label_weight'.*must be > 0"),
     (dict(label_controller="oracle", demo_margin=0.0), "'demo_margin'.*must be > 0"),
+    (dict(label_act_schedule=[[0, 0.5]]), "'label_act_schedule'.*needs a label_controller"),
+    (dict(label_controller="oracle", label_act_schedule=[[0, 1.5]]), "'label_act_schedule'.*values in"),
 ])
 def test_bad_label_settings_are_refused_naming_the_key(kw, match):
     with pytest.raises(ValueError, match=match):
@@ -246,3 +248,21 @@ def test_a_run_with_a_label_controller_stores_the_oracles_action_at_every_step_i
     ea = EventAccumulator(str(tmp_path / "r" / "tb"))
     ea.Reload()
     assert any(e.value > 0 for e in ea.Scalars("losses/margin_loss"))
+
+
+def test_dagger_mixing_flies_the_teachers_action_with_the_scheduled_probability(tmp_path):
+    """label_act_schedule at 1: every step flown is the oracle's own answer (stored as the action and the label);
+    without it the agent flies (its actions differ from the labels somewhere)."""
+    over = {"seed": 6, "init_from": str(CARD), "label_controller": "oracle", "total_steps": 300, "learning_starts": 100,
+            "eval_start": 300, "eval_interval": 300, "eval_episodes": 1, "final_eval_episodes": 1,
+            "checkpoint_interval": 300, "buffer_size": 2_000, "eps_schedule": [[0, 0.5]]}
+    for sched, always in (([[0, 1.0]], True), ([], False)):
+        cfg = load_config(str(ROOT / "configs" / "ddqn_landing.toml"), {**over, "label_act_schedule": sched})
+        run = tmp_path / f"r{int(always)}"
+        train(cfg, run, progress=False)
+        ck = torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=False)
+        buf = ReplayBuffer.load_chunks(run / "replay", ck["replay_state"])
+        steps = buf.is_step[: buf.t]
+        actions, labels = buf.actions[: buf.t][steps], buf.labels[: buf.t][steps]
+        assert len(actions) == 300 and (labels >= 0).all()
+        assert bool((actions == labels).all()) is always
