@@ -66,17 +66,19 @@ class OracleController:
 
     Any other table (`mavland.actions.ActionTable`, e.g. `moving`): per body axis the pad's velocity plus
     `gain_per_s` x that predicted error, rounded to the nearest level (the nearest-level dead band is then
-    level / 2 / gain: 2 cm for the moving table's 0.2 m/s, as the paper table's); and once the vehicle is within
-    `yaw_near_frac` x its height of the pad (turning far off the nadir swings the marker out of view), the pad's
-    yaw rate plus `yaw_gain_per_s` x the heading error, rounded to the nearest yaw rate.
+    level / 2 / gain: 2 cm for the moving table's 0.2 m/s, as the paper table's); and once the vehicle is below
+    `yaw_below_m` (where the 48 px camera resolves the marker's orientation: a student must be able to see why it
+    turns) and within `yaw_near_frac` x its height of the pad (turning far off the nadir swings the marker out of
+    view), the pad's yaw rate plus `yaw_gain_per_s` x the heading error, rounded to the nearest yaw rate.
     """
 
     def __init__(self, env: LandingEnv, lead_s: float = 0.6, deadband_m: float = 0.02, gain_per_s: float = 5.0,
-                 yaw_gain_per_s: float = 5.0, yaw_near_frac: float = 0.3) -> None:
+                 yaw_gain_per_s: float = 5.0, yaw_near_frac: float = 0.3, yaw_below_m: float = 1.5) -> None:
         self.env = env
         self.lead_s = lead_s
         self.deadband_m = deadband_m
         self.gain_per_s, self.yaw_gain_per_s, self.yaw_near_frac = gain_per_s, yaw_gain_per_s, yaw_near_frac
+        self.yaw_below_m = yaw_below_m
         self.table = getattr(env, "actions", A.PAPER_TABLE)
         self._paper = len(self.table.levels_mps) == 3 and not self.table.turns
 
@@ -100,7 +102,8 @@ class OracleController:
         nearest = lambda levels, v: min(range(len(levels)), key=lambda i: abs(levels[i] - v))  # noqa: E731
         iw = t.yaw_rates_dps.index(0.0)
         height = -float(s.pos_ned_m[2])
-        if t.turns and math.hypot(mn - float(s.pos_ned_m[0]), me - float(s.pos_ned_m[1])) <= self.yaw_near_frac * height:
+        if t.turns and height <= self.yaw_below_m and (
+                math.hypot(mn - float(s.pos_ned_m[0]), me - float(s.pos_ned_m[1])) <= self.yaw_near_frac * height):
             err = math.degrees(wrap_pi(self.env.pad_yaw_rad - yaw))
             rate = self.env.pad_motion.yaw_rate_dps + self.yaw_gain_per_s * err
             iw = nearest(t.yaw_rates_dps, rate)

@@ -166,16 +166,23 @@ def summarize_cell(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
 
 def env_rule_success(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """Success of MAVLink flights under the in-process env's rule: landed within the radius AND never below
-    0.53 m outside the cube zone (`mavland.task.left_cube`, noted by the companion: `env_cube_exit`)."""
+    """Success of MAVLink flights under the in-process env's rules: landed within the radius AND never below
+    0.53 m outside the cube zone (`mavland.task.left_cube`, noted by the companion: `env_cube_exit`) AND, where the
+    records note it (`env_marker_lost`), never the marker's centre out of the camera's view above 0.53 m."""
     from mavland.metrics import is_success, wilson_interval
 
     n = len(records)
-    k = sum(1 for r in records if is_success(r) and r.get("env_cube_exit") is None)
+    marker = bool(records) and all("env_marker_lost" in r for r in records)
+    k = sum(1 for r in records if is_success(r) and r.get("env_cube_exit") is None
+            and not (marker and r.get("env_marker_lost") is not None))
     lo, hi = wilson_interval(k, n)
-    return {"rule": "landed within the success radius and never left the cube zone below 0.53 m (the env's rule)",
-            "episodes": n, "successes": k, "success_rate": (k / n) if n else None, "success_ci95": [lo, hi],
-            "cube_exits": sum(1 for r in records if r.get("env_cube_exit") is not None)}
+    rule = "landed within the success radius and never left the cube zone below 0.53 m"
+    doc = {"rule": rule + (", nor lost the marker from view above it (the env's rules)" if marker else " (the env's rule)"),
+           "episodes": n, "successes": k, "success_rate": (k / n) if n else None, "success_ci95": [lo, hi],
+           "cube_exits": sum(1 for r in records if r.get("env_cube_exit") is not None)}
+    if marker:
+        doc["marker_losses"] = sum(1 for r in records if r.get("env_marker_lost") is not None)
+    return doc
 
 
 def _cell_doc(spec: ControllerSpec, suite: Suite, records: list[dict[str, Any]], wall_s: float, workers: int,

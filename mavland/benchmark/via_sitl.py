@@ -235,6 +235,7 @@ def _episode_record(result: dict[str, Any], sitl_doc: dict[str, Any], harness_no
         "controller_stats": stats,
         "handover_error_m": result.get("handover_error_m"), "handover_t_s": result.get("handover_t_s"),
         "env_cube_exit": result.get("env_cube_exit"),  # where the env's cube rule would have ended it (None: never)
+        "env_marker_lost": result.get("env_marker_lost"),  # and its marker-lost rule
         "actions": result.get("actions"),
         "sitl": {"sim_time_s": sitl_doc.get("sim_time_s"), "lockstep_stats": sitl_doc.get("lockstep"),
                  "companion_lockstep": result.get("lockstep"), "sim_lag_ms_max": result.get("sim_lag_ms_max"),

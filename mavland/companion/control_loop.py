@@ -150,7 +150,7 @@ async def descend_tick(f: FlightView) -> tuple[FlightState, str] | None:
     if frame is not None and fresh and f.video is not None:
         f.video.write(frame.image, frame.t_s, bgr=f.src.bgr)  # never raises: a failed write stops the video, not the flight
     f.log_status()
-    f.note_cube_rule(t_dec)
+    f.note_env_rules(t_dec)
     if fs.state is State.NOMINAL and alt <= d.land_altitude_m:
         # where the companion's part ends: the in-process env's touchdown error is this distance
         f.handover_error_m, f.handover_t_s = f.horizontal_error_m(), t_dec

@@ -92,6 +92,8 @@ class Flight(FlightMachine):
         # where the training env's cube rule (mavland.task.left_cube) would have ended this flight as an
         # episode: below 0.53 m outside the cube zone; the flight itself goes on (None: never)
         self.env_cube_exit: dict | None = None
+        self.env_marker_lost: dict | None = None  # where the env's marker-lost rule would have ended it (None: never)
+        self._view = None  # the world camera's geometry for that rule (built on first use)
         self.offboard_t_s: float | None = None  # sim time the control loop started (fault windows count from it)
         self.steps = 0
         self.latencies_ms: list[float] = []
@@ -274,17 +276,31 @@ class Flight(FlightMachine):
             if self.gt is not None and self.gt.latest is not None:  # how far sim time ran on meanwhile
                 self.sim_lags_ms.append(max(0.0, self.gt.latest.t_s - frame_t_s) * 1e3)
 
-    def note_cube_rule(self, t_s: float) -> None:
-        """Ground truth only: the first instant the env's cube rule would have ended this flight (logged once)."""
-        if self.env_cube_exit is not None or self.gt is None or self.gt.latest is None:
+    def note_env_rules(self, t_s: float) -> None:
+        """Ground truth only: the first instant the env's cube rule, and its marker-lost rule, would have ended this
+        flight as an episode (each logged once; the flight goes on: a MAVLink flight has neither ending)."""
+        if self.gt is None or self.gt.latest is None:
             return
         g = self.gt.latest
-        pv, _ = to_pad_frame(g.pos_ned_m, g.quat_wxyz, g.t_s, self.marker_ne, self.world.pad_motion)  # the pad's axes
+        pv, qv = to_pad_frame(g.pos_ned_m, g.quat_wxyz, g.t_s, self.marker_ne, self.world.pad_motion)  # the pad's axes
         dn, de, h = float(pv[0]) - self.marker_ne[0], float(pv[1]) - self.marker_ne[1], -float(pv[2])
-        if left_cube(h, dn, de, math.radians(self.world.marker.yaw_deg)):  # checked as the env does, every decision
+        if self.env_cube_exit is None and left_cube(h, dn, de, math.radians(self.world.marker.yaw_deg)):
             self.env_cube_exit = {"t_s": round(t_s, 3), "height_m": round(h, 4), "offset_ne_m": [round(dn, 4), round(de, 4)]}
             self.event(f"below {LOW_ALTITUDE_M} m at {math.hypot(dn, de):.3f} m from the marker, outside the cube zone: "
                        "the training env would end this episode (left_cube); the flight goes on", name="env_cube_rule")
+        if self.env_marker_lost is None and h >= LOW_ALTITUDE_M and not self._env_view().marker_in_view(pv, qv, "center"):
+            self.env_marker_lost = {"t_s": round(t_s, 3), "height_m": round(h, 4), "offset_ne_m": [round(dn, 4), round(de, 4)]}
+            self.event(f"the marker's centre left the world camera's view at {h:.2f} m: the training env would end this "
+                       "episode (marker_lost); the flight goes on", name="env_marker_rule")
+
+    def _env_view(self):
+        """The world camera's geometry, for the env's marker-in-view rule (the projected centre inside the image:
+        the same test at any resolution of the same camera)."""
+        if self._view is None:
+            from mavsim.render import CameraRenderer, Scene
+
+            self._view = CameraRenderer(self.world.camera, Scene.cached(self.world.marker, self.world.ground))
+        return self._view
 
     async def land_like(self, how: str) -> None:
         """Hand the vehicle to the autopilot: LAND / RTL / HOLD (offboard stops with it)."""

@@ -220,7 +220,7 @@ async def precland_tick(f: FlightView) -> tuple[FlightState, str] | None:
         if o.log_images:
             f.flog.frame(frame.t_s, frame.image, bgr=src.bgr)
     f.log_status()
-    f.note_cube_rule(t_dec)
+    f.note_env_rules(t_dec)
     if streamer.autopilot_target is not None and streamer.autopilot_target is not p["logged_target"]:
         p["logged_target"] = streamer.autopilot_target
         f.flog.autopilot_target(t_dec, p["logged_target"][1:], f.pad_ne(t_dec) if f.gt is not None else None)

@@ -22,7 +22,7 @@ __all__ = ["RESULT_SCHEMA", "flight_summary", "write_result_json"]
 RESULT_SCHEMA = "mavland.flight-result/1"  # `mavland fly --result-json`: `flight_summary` + this tag
 # event names that are milestones of a normal flight, not failsafes (the summary's `failsafes` leaves them out)
 MILESTONES = frozenset({"info", "connected", "armed", "airborne", "lockstep", "offboard", "handover", "land_commanded",
-                        "disarmed", "env_cube_rule", "controller_acquire", "controller_track", "controller_final"})
+                        "disarmed", "env_cube_rule", "env_marker_rule", "controller_acquire", "controller_track", "controller_final"})
 
 
 def flight_summary(f: FlightView) -> dict:
@@ -46,6 +46,7 @@ def flight_summary(f: FlightView) -> dict:
         "handover_error_m": None if f.handover_error_m is None else round(f.handover_error_m, 6),
         "handover_t_s": f.handover_t_s,
         "env_cube_exit": f.env_cube_exit,
+        "env_marker_lost": f.env_marker_lost,
         "offboard_t_s": f.offboard_t_s,
         "signal": f.signals[0] if f.signals else None,
         "error": None if f.error is None else f"{type(f.error).__name__}: {f.error}",
