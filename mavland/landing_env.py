@@ -60,6 +60,7 @@ import numpy as np
 from gymnasium import spaces
 
 from mavkit.errors import ConfigError
+from mavkit.schema import check_fields, choice, integer, number
 from mavland import actions as A
 from mavland import task as T
 from mavland.observation import (
@@ -100,23 +101,10 @@ PRESETS = ("paper", "randomized", "custom")
 _MAX_SPAWN_TRIES = 10_000
 
 
-def _num(name: str, v: Any, *, lo: float | None = None, lo_open: bool = False, hi: float | None = None) -> float:
+def _num(name: str, v: Any) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
         raise ConfigError(f"landing_env.{name}: got {v!r}; must be a finite number")
-    v = float(v)
-    if lo is not None and (v <= lo if lo_open else v < lo):
-        raise ConfigError(f"landing_env.{name}: got {v!r}; must be {'>' if lo_open else '>='} {lo}")
-    if hi is not None and v > hi:
-        raise ConfigError(f"landing_env.{name}: got {v!r}; must be <= {hi}")
-    return v
-
-
-def _int(name: str, v: Any, lo: int = 1, hi: int | None = None) -> int:
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or int(v) < lo:
-        raise ConfigError(f"landing_env.{name}: got {v!r}; must be an integer >= {lo}")
-    if hi is not None and int(v) > hi:
-        raise ConfigError(f"landing_env.{name}: got {v!r}; must be an integer in {lo}..{hi}")
-    return int(v)
+    return float(v)
 
 
 def _pair(name: str, v: Any) -> tuple[float, float]:
@@ -131,59 +119,59 @@ def _pair(name: str, v: Any) -> tuple[float, float]:
 class LandingEnvConfig:
     """Everything that defines the task; frozen, hashable, picklable (for worker processes)."""
 
-    preset: str = "paper"
+    preset: str = choice("paper", PRESETS)
     world: WorldConfig = field(default_factory=WorldConfig)
     # observation
-    resolution_px: int = 84
+    resolution_px: int = integer(84, 8, MAX_IMAGE_PX)  # the camera's own limit
     grayscale: bool = False
-    frame_stack: int = 4
+    frame_stack: int = integer(4, 1)
     # autopilot telemetry fed beside the frames (mavland.observation.TELEMETRY_FIELDS); () = camera only
     telemetry: tuple[str, ...] = ()
     # > 0: the oldest stacked frame holds the newest taken at or above this height (ObservationSpec.hold_below_m)
     hold_below_m: float = 0.0
     # start
-    start_altitude_m: float = T.START_ALTITUDE_M
+    start_altitude_m: float = number(T.START_ALTITUDE_M, 0.0, 50.0, lo_open=True)
     start_offset_ne_m: tuple[float, float] | None = (0.5, 0.3)  # from the marker centre; None = random
-    start_yaw_deg: float | None = 0.0  # None = uniform in [-180, 180)
+    start_yaw_deg: float | None = number(0.0, optional=True)  # None = uniform in [-180, 180)
     # random starts: marker corners at least this far inside the image, in pixels of a
     # START_MARGIN_REFERENCE_PX-wide image (scaled with the resolution: the same starts at every resolution)
-    start_margin_px: float = 4.0
+    start_margin_px: float = number(4.0, 0.0)
     # random starts only: at least this far (horizontally, m) from the marker centre; 0 = the whole view cone.
     # Rejection inside the view cone, so the far starts keep the cone's shape (issue 20: the far starts a
     # uniform cone draws rarely are where the checker ground's failures are)
-    start_offset_min_m: float = 0.0
-    settle_s: float = 0.5  # hover this long at the start before the first observation
+    start_offset_min_m: float = number(0.0, 0.0, 50.0)
+    settle_s: float = number(0.5, 0.0)  # hover this long at the start before the first observation
     # actions
-    speed_mps: float = A.SPEED_MPS  # the paper table's one level (its only scale)
-    descent_mps: float = A.DESCENT_MPS
-    action_table: str = "paper"  # mavland.actions.ACTION_TABLES: "paper" (9 actions) or "moving" (75, with yaw rates)
+    speed_mps: float = number(A.SPEED_MPS, 0.0, 3.0, lo_open=True)  # the paper table's one level (its only scale)
+    descent_mps: float = number(A.DESCENT_MPS, 0.0, 1.0)
+    action_table: str = choice("paper", tuple(A.ACTION_TABLES))  # mavland.actions.ACTION_TABLES: "paper" (9 actions) or "moving" (75, with yaw rates)
     # reward and episode ends
     max_r: float = 1.0
     alpha: float = 1.0
     beta: float = 1.0
     marker_lost_penalty: float = T.MARKER_LOST_PENALTY
     left_cube_penalty: float = T.LEFT_CUBE_PENALTY
-    low_altitude_m: float = T.LOW_ALTITUDE_M
-    cube_half_width_m: float = T.CUBE_HALF_WIDTH_M
-    land_altitude_m: float = T.LAND_ALTITUDE_M
+    low_altitude_m: float = number(T.LOW_ALTITUDE_M, 0.0)
+    cube_half_width_m: float = number(T.CUBE_HALF_WIDTH_M, 0.0, lo_open=True)
+    land_altitude_m: float = number(T.LAND_ALTITUDE_M, 0.0)
     # precision incentives on top of eq. (8) (0 = off, the paper's reward; docs/TRAINING.md):
     # landed: + landing_bonus * max(0, 1 - d / landing_bonus_radius_m)
-    landing_bonus: float = 0.0
-    landing_bonus_radius_m: float = T.CUBE_HALF_WIDTH_M
+    landing_bonus: float = number(0.0, 0.0, 1000.0)
+    landing_bonus_radius_m: float = number(T.CUBE_HALF_WIDTH_M, 0.0, 10.0, lo_open=True)
     # each step: + shaping_gamma * Phi(s') - Phi(s), Phi = -shaping_weight * d (Ng et al. 1999; Phi = 0 at
     # the terminal state, so it changes no optimal policy when shaping_gamma is the learner's gamma)
-    shaping_weight: float = 0.0
-    shaping_gamma: float = 1.0
+    shaping_weight: float = number(0.0, 0.0, 1000.0)
+    shaping_gamma: float = number(1.0, 0.0, 1.0)
     # each step that does not end the episode badly (flying or landed): + centring_reward *
     # max(0, 1 - d / centring_radius_m): pays for being over the marker all the way down. Positive, so
     # unlike a larger beta it never makes ending the episode early (-10 / -5) worth more than flying on.
-    centring_reward: float = 0.0
-    centring_radius_m: float = 0.05
-    marker_lost_rule: str = "center"  # "center" or "all_corners" (mavsim.render.CameraRenderer)
-    max_steps: int = T.MAX_STEPS
+    centring_reward: float = number(0.0, 0.0, 100.0)
+    centring_radius_m: float = number(0.05, 0.0, 10.0, lo_open=True)
+    marker_lost_rule: str = choice("center", ("center", "all_corners"))  # "center" or "all_corners" (mavsim.render.CameraRenderer)
+    max_steps: int = integer(T.MAX_STEPS, 1)
     # disturbances (per episode, drawn from the env's np_random)
     wind_speed_range_mps: tuple[float, float] = (0.0, 0.0)  # steady wind, uniform; direction uniform
-    wind_gust_std_mps: float = 0.0
+    wind_gust_std_mps: float = number(0.0, 0.0, MAX_GUST_STD_MPS)
     image_effects: ImageEffectsConfig | None = None
     # the camera the frames come from when it is not the policy's own (None): any size, FOV and OpenCV distortion
     # (mavsim.lens); each frame is undistorted, cropped to the policy's FOV and resized, as the companion does
@@ -191,67 +179,37 @@ class LandingEnvConfig:
     sensor_camera: CameraConfig | None = None
 
     def __post_init__(self) -> None:
-        if self.preset not in PRESETS:
-            raise ConfigError(f"landing_env.preset: got {self.preset!r}; use one of {', '.join(PRESETS)}")
+        check_fields(self, lambda key, value, why: ConfigError(f"landing_env.{key}: got {value!r}; {why}"))  # types, ranges
         if not isinstance(self.world, WorldConfig):
             raise ConfigError(f"landing_env.world: got {type(self.world).__name__}; must be a mavsim.world.WorldConfig")
-        _int("resolution_px", self.resolution_px, 8, MAX_IMAGE_PX)  # the camera's own limit
-        if not isinstance(self.grayscale, (bool, np.bool_)):
-            raise ConfigError(f"landing_env.grayscale: got {self.grayscale!r}; must be true or false")
-        _int("frame_stack", self.frame_stack, 1)
         try:
             object.__setattr__(self, "telemetry", telemetry_fields(self.telemetry, "landing_env.telemetry"))
-        except ValueError as exc:
-            raise ConfigError(str(exc)) from None
-        try:
             object.__setattr__(self, "hold_below_m", hold_below(self.hold_below_m, self.telemetry, "landing_env.hold_below_m"))
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
-        _num("start_altitude_m", self.start_altitude_m, lo=0.0, lo_open=True, hi=50.0)
         if self.start_offset_ne_m is not None:
             object.__setattr__(self, "start_offset_ne_m", _pair("start_offset_ne_m", self.start_offset_ne_m))
-        if self.start_yaw_deg is not None:
-            _num("start_yaw_deg", self.start_yaw_deg)
-        _num("start_margin_px", self.start_margin_px, lo=0.0)
-        _num("start_offset_min_m", self.start_offset_min_m, lo=0.0, hi=50.0)
         if self.start_offset_min_m > 0 and self.start_offset_ne_m is not None:
             raise ConfigError(
                 f"landing_env.start_offset_min_m = {self.start_offset_min_m}: applies to random starts only, "
                 f"but start_offset_ne_m is fixed at {self.start_offset_ne_m}; set one of the two")
-        _num("settle_s", self.settle_s, lo=0.0)
-        _num("speed_mps", self.speed_mps, lo=0.0, lo_open=True, hi=3.0)
-        _num("descent_mps", self.descent_mps, lo=0.0, hi=1.0)
-        if self.action_table not in A.ACTION_TABLES:
-            raise ConfigError(f"landing_env.action_table: got {self.action_table!r}; use one of {', '.join(A.ACTION_TABLES)}")
         if self.action_table != "paper" and self.speed_mps != A.SPEED_MPS:
             raise ConfigError(f"landing_env.speed_mps = {self.speed_mps}: scales the paper table only, "
                               f"but action_table is {self.action_table!r} (its levels are its own)")
-        for name in ("max_r", "alpha", "beta", "marker_lost_penalty", "left_cube_penalty"):
-            _num(name, getattr(self, name))
-        _num("landing_bonus", self.landing_bonus, lo=0.0, hi=1000.0)
-        _num("landing_bonus_radius_m", self.landing_bonus_radius_m, lo=0.0, lo_open=True, hi=10.0)
-        _num("shaping_weight", self.shaping_weight, lo=0.0, hi=1000.0)
-        _num("shaping_gamma", self.shaping_gamma, lo=0.0, hi=1.0)
-        _num("centring_reward", self.centring_reward, lo=0.0, hi=100.0)
-        _num("centring_radius_m", self.centring_radius_m, lo=0.0, lo_open=True, hi=10.0)
-        _num("low_altitude_m", self.low_altitude_m, lo=0.0)
-        _num("cube_half_width_m", self.cube_half_width_m, lo=0.0, lo_open=True)
-        _num("land_altitude_m", self.land_altitude_m, lo=0.0)
         if self.land_altitude_m >= self.start_altitude_m:
             raise ConfigError(
                 f"landing_env.land_altitude_m: got {self.land_altitude_m}; must be below start_altitude_m "
                 f"({self.start_altitude_m})"
             )
-        if self.marker_lost_rule not in ("center", "all_corners"):
-            raise ConfigError(f"landing_env.marker_lost_rule: got {self.marker_lost_rule!r}; use 'center' or 'all_corners'")
-        _int("max_steps", self.max_steps, 1)
         # the same limits as mavsim.wind.WindConfig, checked here so a bad range fails now, not at reset()
         lo, hi = _pair("wind_speed_range_mps", self.wind_speed_range_mps)
         if lo < 0 or hi < lo or hi > MAX_WIND_SPEED_MPS:
             raise ConfigError(f"landing_env.wind_speed_range_mps: got {self.wind_speed_range_mps!r}; "
                               f"need 0 <= low <= high <= {MAX_WIND_SPEED_MPS:g} m/s")
         object.__setattr__(self, "wind_speed_range_mps", (lo, hi))
-        _num("wind_gust_std_mps", self.wind_gust_std_mps, lo=0.0, hi=MAX_GUST_STD_MPS)
+        self._check_cameras()
+
+    def _check_cameras(self) -> None:
         if self.image_effects is not None and not isinstance(self.image_effects, ImageEffectsConfig):
             raise ConfigError("landing_env.image_effects: must be a mavsim.image_effects.ImageEffectsConfig or None")
         if self.world.camera.has_distortion:

@@ -16,8 +16,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mavkit.schema import check_fields, choice, integer, number
 from mavkit.toml_io import read_toml, to_toml
+from mavland.metrics import MAX_EPISODES
 from mavland.resources import find
+from mavland.seeds import SEED_BITS
 
 __all__ = ["TrainConfig", "load_config", "parse_overrides", "config_to_toml"]
 
@@ -56,23 +59,23 @@ class TrainConfig:
     double: bool = True
     dueling: bool = True
     net_size: str = "small"
-    n_step: int = 3  # the paper used 1-step returns
-    gamma: float = 0.99
-    reward_scale: float = 0.1  # rewards are multiplied by this before learning (not in logged returns)
-    lr: float = 2.5e-4
-    adam_eps: float = 1.5e-4
-    batch_size: int = 32
-    buffer_size: int = 100_000
-    learning_starts: int = 5_000
-    train_freq: int = 4  # env steps per gradient update
-    gradient_steps: int = 1
-    target_update: str = "hard"  # "hard": copy every target_update_interval env steps; "soft": Polyak tau
-    target_update_interval: int = 2_000
-    tau: float = 0.005
-    huber_delta: float = 1.0
+    n_step: int = integer(3, 1)  # the paper used 1-step returns
+    gamma: float = number(0.99, 0.0, 1.0)
+    reward_scale: float = number(0.1, 0.0, lo_open=True)  # rewards are multiplied by this before learning (not in logged returns)
+    lr: float = number(2.5e-4, 0.0, 1.0, lo_open=True)  # Adam steps ~lr per update in every weight: above 1 it is no longer learning
+    adam_eps: float = number(1.5e-4, 0.0, lo_open=True)
+    batch_size: int = integer(32, 1)
+    buffer_size: int = integer(100_000, 1)
+    learning_starts: int = integer(5_000, 0)
+    train_freq: int = integer(4, 1)  # env steps per gradient update
+    gradient_steps: int = integer(1, 1)
+    target_update: str = choice("hard", ("hard", "soft"))  # "hard": copy every target_update_interval env steps; "soft": Polyak tau
+    target_update_interval: int = integer(2_000, 1)
+    tau: float = number(0.005, 0.0, 1.0, lo_open=True)
+    huber_delta: float = number(1.0, 0.0, lo_open=True)
     # advantage learning's alpha (Bellemare et al. 2016; agent.advantage_learning_target): lowers each
     # non-greedy action's target by alpha x its gap to the greedy one; 0 = the plain (double) DQN target
-    advantage_learning: float = 0.0
+    advantage_learning: float = number(0.0, 0.0, 1.0, hi_open=True, note="(0 = off)")  # at 1 the gaps grow without bound
     # learning from demonstrations (DQfD, Hester et al. 2018; mavland.demonstrations): a registered quantised
     # controller flies `demo_episodes` episodes of the training distribution before the first update; every
     # update adds `demo_batch_size` of its transitions to the TD minibatch and `demo_weight` x the large-margin
@@ -91,30 +94,30 @@ class TrainConfig:
     # DAgger's mixing: [[env step, probability], ...] that the label_controller's own action is flown at a step
     # instead of the agent's (the agent's states early on end too soon to show the later ones); [] = never
     label_act_schedule: list = field(default_factory=list)
-    max_grad_norm: float = 10.0
-    eps_start: float = 1.0
-    eps_end: float = 0.02
-    eps_decay_steps: int = 40_000
+    max_grad_norm: float = number(10.0, 0.0, lo_open=True)
+    eps_start: float = number(1.0, 0.0, 1.0)
+    eps_end: float = number(0.02, 0.0, 1.0)
+    eps_decay_steps: int = integer(40_000, 0)
     # piecewise-linear schedules inside one run, [[env step, value], ...] with rising steps (agent.PiecewiseSchedule):
     # lr_schedule replaces lr, eps_schedule replaces eps_start / eps_end / eps_decay_steps; [] = those keys
     lr_schedule: list = field(default_factory=list)
     eps_schedule: list = field(default_factory=list)
     # --- run length
-    total_steps: int = 200_000
-    max_train_minutes: float = 0.0  # 0 = no wall-clock limit
+    total_steps: int = integer(200_000, 1)
+    max_train_minutes: float = number(0.0, 0.0, note="(0 = no limit)")  # 0 = no wall-clock limit
     # --- evaluation and checkpoints
-    eval_interval: int = 10_000  # env steps between greedy evaluations
-    eval_start: int = 0  # no periodic evaluation before this env step (nor before learning_starts)
-    eval_episodes: int = 20
-    final_eval_episodes: int = 100  # the best-checkpoint pick is judged on this many episodes
-    final_candidates: int = 3  # best periodic checkpoints re-judged at the end
-    early_stop_success: float = 0.0  # > 0: stop once a confirm eval (final_eval_episodes) reaches it
-    checkpoint_interval: int = 10_000
+    eval_interval: int = integer(10_000, 1)  # env steps between greedy evaluations
+    eval_start: int = integer(0, 0)  # no periodic evaluation before this env step (nor before learning_starts)
+    eval_episodes: int = integer(20, 1, MAX_EPISODES, note="(mavland.metrics.MAX_EPISODES)")
+    final_eval_episodes: int = integer(100, 1, MAX_EPISODES, note="(mavland.metrics.MAX_EPISODES)")  # the best-checkpoint pick is judged on this many episodes
+    final_candidates: int = integer(3, 1)  # best periodic checkpoints re-judged at the end
+    early_stop_success: float = number(0.0, 0.0, 1.0)  # > 0: stop once a confirm eval (final_eval_episodes) reaches it
+    checkpoint_interval: int = integer(10_000, 1)
     save_replay: bool = True  # persist the replay buffer with each checkpoint (for --resume)
     save_eval_snapshots: bool = False  # keep the weights of every periodic eval (snap_<step>.pt, ~1 MB) for curves
-    log_interval: int = 1_000
-    seed: int = 0
-    torch_threads: int = 1
+    log_interval: int = integer(1_000, 1)
+    seed: int = integer(0, 0, 2**SEED_BITS - 1, note="(mavland.seeds)")
+    torch_threads: int = integer(1, 1, MAX_TORCH_THREADS)  # 100000 threads hung torch.set_num_threads
 
     def __post_init__(self) -> None:
         self.validate()
@@ -123,7 +126,6 @@ class TrainConfig:
     def validate(self) -> None:
         """Every key's type, then its range, then the rules between keys; ValueError naming the first bad key."""
         self._check_types()
-        self._check_ranges()
         self._check_teachers()
         self._check_names_and_files()
         for key, low, high in (("lr_schedule", 0.0, 1.0), ("eps_schedule", 0.0, 1.0), ("label_act_schedule", 0.0, 1.0)):
@@ -137,65 +139,10 @@ class TrainConfig:
         return ValueError(f"config key {key!r} = {getattr(self, key)!r}: {why}")
 
     def _check_types(self) -> None:
-        bad = self._bad
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            t = f.type
-            if t in ("bool",) and not isinstance(v, bool):
-                raise bad(f.name, "must be true or false")
-            if t in ("int",) and (isinstance(v, bool) or not isinstance(v, int)):
-                raise bad(f.name, "must be an integer")
-            if t in ("float",):
-                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                    raise bad(f.name, "must be a finite number")
-                setattr(self, f.name, float(v))
-            if t in ("str",) and not isinstance(v, str):
-                raise bad(f.name, "must be a string")
+        """Each key's type and range, as its field declares them (mavkit.schema)."""
+        check_fields(self, lambda key, value, why: ValueError(f"config key {key!r} = {value!r}: {why}"))
         if not isinstance(self.env, dict):
-            raise bad("env", "must be a table of LandingEnvConfig fields")
-
-    def _check_ranges(self) -> None:
-        bad = self._bad
-        positive = (
-            "n_step", "batch_size", "buffer_size", "train_freq", "gradient_steps", "target_update_interval",
-            "total_steps", "eval_interval", "eval_episodes", "final_eval_episodes", "checkpoint_interval",
-            "log_interval", "torch_threads", "final_candidates",
-        )
-        for k in positive:
-            if getattr(self, k) < 1:
-                raise bad(k, "must be >= 1")
-        from mavland.metrics import MAX_EPISODES
-
-        for k in ("eval_episodes", "final_eval_episodes"):
-            if getattr(self, k) > MAX_EPISODES:
-                raise bad(k, f"must be in 1..{MAX_EPISODES} (mavland.metrics.MAX_EPISODES)")
-        if self.torch_threads > MAX_TORCH_THREADS:  # 100000 threads hung torch.set_num_threads
-            raise bad("torch_threads", f"must be in 1..{MAX_TORCH_THREADS}")
-        if self.lr > 1.0:  # Adam steps ~lr per update in every weight: above 1 it is no longer learning
-            raise bad("lr", "must be in (0, 1]")
-        for k in ("learning_starts", "eps_decay_steps", "eval_start"):
-            if getattr(self, k) < 0:
-                raise bad(k, "must be >= 0")
-        if not 0.0 <= self.gamma <= 1.0:
-            raise bad("gamma", "must be in [0, 1]")
-        for k in ("eps_start", "eps_end", "early_stop_success"):
-            if not 0.0 <= getattr(self, k) <= 1.0:
-                raise bad(k, "must be in [0, 1]")
-        if not 0.0 <= self.advantage_learning < 1.0:  # at 1 the gaps grow without bound
-            raise bad("advantage_learning", "must be in [0, 1) (0 = off)")
-        if not 0.0 < self.tau <= 1.0:
-            raise bad("tau", "must be in (0, 1]")
-        for k in ("lr", "adam_eps", "huber_delta", "max_grad_norm", "reward_scale"):
-            if getattr(self, k) <= 0:
-                raise bad(k, "must be > 0")
-        from mavland.seeds import SEED_BITS
-
-        if not 0 <= self.seed < 2**SEED_BITS:
-            raise bad("seed", f"must be in 0..{2**SEED_BITS - 1} (mavland.seeds)")
-        if self.max_train_minutes < 0:
-            raise bad("max_train_minutes", "must be >= 0 (0 = no limit)")
-        if self.target_update not in ("hard", "soft"):
-            raise bad("target_update", "must be 'hard' or 'soft'")
+            raise self._bad("env", "must be a table of LandingEnvConfig fields")
 
     def _check_teachers(self) -> None:
         bad = self._bad

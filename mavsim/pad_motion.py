@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mavkit.errors import ConfigError
+from mavkit.schema import check_fields, choice, integer, number
 
 __all__ = ["PadMotion", "PAD_MOTIONS", "MAX_PAD_SPEED_MPS", "MAX_PAD_YAW_RATE_DPS", "to_pad_frame"]
 
@@ -36,33 +37,19 @@ _WALK_TERMS = 4
 _WALK_FREQ_HZ = (0.02, 0.12)
 
 
-def _finite(name: str, v: object, lo: float, hi: float) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
-        raise ConfigError(f"pad_motion.{name} = {v!r}: must be a number in [{lo:g}, {hi:g}]")
-    return float(v)
-
-
 @dataclass(frozen=True)
 class PadMotion:
-    kind: str = "still"
-    speed_mps: float = 0.0
-    heading_deg: float | None = 0.0  # None: drawn per episode, uniform in [-180, 180) (the env's rng)
-    radius_m: float = 2.0
-    yaw_rate_dps: float = 0.0
-    yaw_deg: float | None = 0.0  # the pad turned this much from its configured yaw at t = 0; None: drawn per episode
-    seed: int = 0
+    kind: str = choice("still", PAD_MOTIONS)
+    speed_mps: float = number(0.0, 0.0, MAX_PAD_SPEED_MPS)
+    heading_deg: float | None = number(0.0, -360.0, 360.0, optional=True)  # None: drawn per episode, uniform in [-180, 180)
+    radius_m: float = number(2.0, 0.1, 100.0)
+    yaw_rate_dps: float = number(0.0, -MAX_PAD_YAW_RATE_DPS, MAX_PAD_YAW_RATE_DPS)
+    # the pad turned this much from its configured yaw at t = 0; None: drawn per episode
+    yaw_deg: float | None = number(0.0, -360.0, 360.0, optional=True)
+    seed: int = integer(0, 0)
 
     def __post_init__(self) -> None:
-        if self.kind not in PAD_MOTIONS:
-            raise ConfigError(f"pad_motion.kind = {self.kind!r}: use one of {', '.join(PAD_MOTIONS)}")
-        _finite("speed_mps", self.speed_mps, 0.0, MAX_PAD_SPEED_MPS)
-        for name in ("heading_deg", "yaw_deg"):
-            if getattr(self, name) is not None:
-                _finite(name, getattr(self, name), -360.0, 360.0)
-        _finite("radius_m", self.radius_m, 0.1, 100.0)
-        _finite("yaw_rate_dps", self.yaw_rate_dps, -MAX_PAD_YAW_RATE_DPS, MAX_PAD_YAW_RATE_DPS)
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ConfigError(f"pad_motion.seed = {self.seed!r}: must be an integer >= 0")
+        check_fields(self, lambda key, value, why: ConfigError(f"pad_motion.{key} = {value!r}: {why}"))
         walk = None
         if self.kind == "walk":
             rng = np.random.default_rng([int(self.seed), 0x9AD])

@@ -1,0 +1,136 @@
+"""Declarative checks for config dataclasses: a field's kind, range and choices in its metadata, one checker.
+
+    from mavkit.schema import check_fields, choice, integer, number
+
+    @dataclass
+    class Cfg:
+        lr: float = number(2.5e-4, 0.0, 1.0, lo_open=True)   # must be > 0 (in (0, 1]), must be <= 1 (...)
+        n_step: int = integer(3, 1)                          # must be >= 1
+        target_update: str = choice("hard", ("hard", "soft"))
+        double: bool = True                                  # by its annotation: must be true or false
+
+        def __post_init__(self):
+            check_fields(self, lambda key, value, why: ValueError(f"{key} = {value!r}: {why}"))
+
+`check_fields` walks the fields in order: a field with a rule is checked (and a number coerced to float, an
+integer to int); a field without one is checked by its annotation (`bool`, `int`, `float`, `str`); anything else
+is the class's own business (its cross-field rules, after the call). The first bad field raises the error the
+class builds from (key, value, why), so each file keeps its own error type and message form, and every message
+names the key and its allowed range: the bound it broke, then the range ("<= 1 (in (0, 1])", ">= 0").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import numbers
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+__all__ = ["Rule", "number", "integer", "choice", "rule_of", "check_fields"]
+
+SCHEMA_KEY = "mavkit.schema"
+
+
+@dataclass(frozen=True)
+class Rule:
+    kind: str  # "number" | "integer" | "choice"
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    choices: tuple = ()
+    note: str = ""  # said after the range, e.g. "(0 = off)"
+    optional: bool = False  # None is allowed too
+
+    def phrase(self) -> str:
+        """The allowed values, as the messages say them."""
+        if self.kind == "choice":
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        fmt = (lambda x: str(int(x))) if self.kind == "integer" else (lambda x: f"{x:g}")
+        lo, hi = self.lo, self.hi
+        if lo is not None and hi is not None:
+            if self.kind == "integer":
+                return f"in {fmt(lo)}..{fmt(hi)}"
+            return f"in {'(' if self.lo_open else '['}{fmt(lo)}, {fmt(hi)}{')' if self.hi_open else ']'}"
+        if lo is not None:
+            return f"{'>' if self.lo_open else '>='} {fmt(lo)}"
+        return "" if hi is None else f"{'<' if self.hi_open else '<='} {fmt(hi)}"
+
+    def check(self, v: Any) -> tuple[Any, str | None]:
+        """(the value coerced, None) or (the value, why it is refused)."""
+        if v is None and self.optional:
+            return v, None
+        if self.kind == "choice":
+            return (v, None) if v in self.choices else (v, f"must be {self.phrase()}")
+        if self.kind == "integer":
+            if isinstance(v, bool) or not isinstance(v, numbers.Integral):
+                return v, "must be an integer"
+            v = int(v)
+        else:
+            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
+                return v, "must be a finite number"
+            v = float(v)
+        lo, hi = self.lo, self.hi
+        low_bad = lo is not None and (v <= lo if self.lo_open else v < lo)
+        high_bad = hi is not None and (v >= hi if self.hi_open else v > hi)
+        if low_bad or high_bad:
+            full = self.phrase()
+            if lo is not None and hi is not None:  # the bound it broke, then the whole range: "<= 5 (in [0, 5])"
+                side = Rule(self.kind, lo, None, self.lo_open) if low_bad else Rule(self.kind, None, hi, hi_open=self.hi_open)
+                full = f"{side.phrase()} ({full})"
+            return v, f"must be {full}" + (f" {self.note}" if self.note else "")
+        return v, None
+
+
+def _field(default: Any, rule: Rule, **field_kw: Any) -> Any:
+    return dataclasses.field(default=default, metadata={SCHEMA_KEY: rule}, **field_kw)
+
+
+def number(default: float | None, lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
+           hi_open: bool = False, note: str = "", optional: bool = False, **field_kw: Any) -> Any:
+    """A finite number field (coerced to float) in the range [lo, hi] (each end open or closed, or absent);
+    `optional`: None is allowed too."""
+    return _field(default, Rule("number", lo, hi, lo_open, hi_open, note=note, optional=optional), **field_kw)
+
+
+def integer(default: int, lo: int | None = None, hi: int | None = None, *, note: str = "", **field_kw: Any) -> Any:
+    """An integer field (not a bool) in lo..hi."""
+    return _field(default, Rule("integer", lo, hi, note=note), **field_kw)
+
+
+def choice(default: Any, choices: tuple, **field_kw: Any) -> Any:
+    """A field that must be one of `choices`."""
+    return _field(default, Rule("choice", choices=tuple(choices)), **field_kw)
+
+
+def rule_of(f: dataclasses.Field) -> Rule | None:
+    return f.metadata.get(SCHEMA_KEY)
+
+
+def _is_bool(v: Any) -> bool:
+    return isinstance(v, bool) or (type(v).__module__ == "numpy" and type(v).__name__ in ("bool", "bool_"))
+
+
+_BY_ANNOTATION = {"bool": (_is_bool, "must be true or false"),
+                  "str": (lambda v: isinstance(v, str), "must be a string")}
+_PLAIN = {"int": Rule("integer"), "float": Rule("number")}
+
+
+def check_fields(obj: Any, error: Callable[[str, Any, str], Exception]) -> None:
+    """Check every field of the dataclass instance `obj` in order (module doc); raise `error(key, value, why)`
+    for the first bad one; coerced values are written back (frozen classes too)."""
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        rule = rule_of(f) or _PLAIN.get(str(f.type))
+        if rule is None:
+            ok_why = _BY_ANNOTATION.get(str(f.type))
+            if ok_why is not None and not ok_why[0](v):
+                raise error(f.name, v, ok_why[1])
+            continue
+        val, why = rule.check(v)
+        if why is not None:
+            raise error(f.name, v, why)
+        if val is not v:
+            object.__setattr__(obj, f.name, val)
