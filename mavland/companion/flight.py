@@ -94,6 +94,7 @@ class Flight(FlightMachine):
         self.env_cube_exit: dict | None = None
         self.env_marker_lost: dict | None = None  # where the env's marker-lost rule would have ended it (None: never)
         self._view = None  # the world camera's geometry for that rule (built on first use)
+        self._env_landed = False  # the CG came down to the env's land altitude: the env's rules no longer apply
         self.offboard_t_s: float | None = None  # sim time the control loop started (fault windows count from it)
         self.steps = 0
         self.latencies_ms: list[float] = []
@@ -279,11 +280,12 @@ class Flight(FlightMachine):
     def note_env_rules(self, t_s: float) -> None:
         """Ground truth only: the first instant the env's cube rule, and its marker-lost rule, would have ended this
         flight as an episode (each logged once; the flight goes on: a MAVLink flight has neither ending)."""
-        if self.gt is None or self.gt.latest is None:
+        if self.gt is None or self.gt.latest is None or self._env_landed:
             return
         g = self.gt.latest
         pv, qv = to_pad_frame(g.pos_ned_m, g.quat_wxyz, g.t_s, self.marker_ne, self.world.pad_motion)  # the pad's axes
         dn, de, h = float(pv[0]) - self.marker_ne[0], float(pv[1]) - self.marker_ne[1], -float(pv[2])
+        self._env_landed = h <= LAND_ALTITUDE_M  # the env's episode ends here (after this check): no rule after it
         if self.env_cube_exit is None and left_cube(h, dn, de, math.radians(self.world.marker.yaw_deg)):
             self.env_cube_exit = {"t_s": round(t_s, 3), "height_m": round(h, 4), "offset_ne_m": [round(dn, 4), round(de, 4)]}
             self.event(f"below {LOW_ALTITUDE_M} m at {math.hypot(dn, de):.3f} m from the marker, outside the cube zone: "
