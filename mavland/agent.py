@@ -302,6 +302,13 @@ def large_margin_loss(q: torch.Tensor, expert_actions: torch.Tensor, margin: flo
     return ((q + bump).max(dim=1).values - q.gather(1, a_e).squeeze(1)).mean()
 
 
+def softmax_label_loss(q: torch.Tensor, expert_actions: torch.Tensor, temperature: float) -> torch.Tensor:
+    """Cross-entropy of softmax(Q / temperature) against the expert's action, mean over the batch: unlike the
+    large margin, which pushes down one rival per row, it pushes down every rival in proportion to its share (a
+    table of 75 actions has 74 rivals)."""
+    return F.cross_entropy(q / float(temperature), expert_actions.long())
+
+
 class UpdateStats(NamedTuple):
     loss: float
     td_abs_mean: float
@@ -318,12 +325,13 @@ def make_optimizer(online: QNetwork, lr: float, adam_eps: float) -> torch.optim.
 def gradient_step(online: QNetwork, target: QNetwork, optimizer: torch.optim.Optimizer, b: ReplaySamples, *,
                   double: bool, huber_delta: float, max_grad_norm: float,
                   advantage_learning: float = 0.0, demo: ReplaySamples | None = None, demo_margin: float = 0.0,
-                  demo_weight: float = 0.0, label_weight: float = 0.0) -> UpdateStats:
+                  demo_weight: float = 0.0, label_weight: float = 0.0, label_temperature: float = 0.0) -> UpdateStats:
     """One update on one minibatch: (double) DQN target [advantage learning], Huber loss, gradient-norm clip, Adam step.
     With `demo` (a demonstration minibatch, DQfD): its rows join the TD minibatch, and `demo_weight` x
     `large_margin_loss` on them is added. With `label_weight` > 0 and a labelled minibatch (`b.labels`, a
     labelling controller's action at each of the agent's own states): `label_weight` x `large_margin_loss`
-    (margin `demo_margin`) on its labelled rows is added instead."""
+    (margin `demo_margin`) on its labelled rows is added instead, or with `label_temperature` > 0
+    `softmax_label_loss` at that temperature."""
     if demo is not None and b.labels is not None:
         raise ValueError("gradient_step: demonstration rows and labelled rows in one update are not supported")
     n_demo = 0
@@ -345,7 +353,9 @@ def gradient_step(online: QNetwork, target: QNetwork, optimizer: torch.optim.Opt
         margin = large_margin_loss(q[rows], torch.from_numpy(b.actions[rows]), demo_margin)
         loss = loss + demo_weight * margin
     elif label_weight > 0 and b.labels is not None and (rows := b.labels >= 0).any():
-        margin = large_margin_loss(q[torch.from_numpy(rows)], torch.from_numpy(b.labels[rows]), demo_margin)
+        q_l, a_l = q[torch.from_numpy(rows)], torch.from_numpy(b.labels[rows])
+        margin = (softmax_label_loss(q_l, a_l, label_temperature) if label_temperature > 0
+                  else large_margin_loss(q_l, a_l, demo_margin))
         loss = loss + label_weight * margin
     optimizer.zero_grad(set_to_none=True)
     loss.backward()

@@ -323,7 +323,8 @@ class TrainingRun:
                                advantage_learning=cfg.advantage_learning,
                                demo=None if ln.demos is None else ln.demos.sample(cfg.demo_batch_size),
                                demo_margin=cfg.demo_margin, demo_weight=cfg.demo_weight,
-                               label_weight=cfg.label_weight if cfg.label_controller else 0.0)
+                               label_weight=cfg.label_weight if cfg.label_controller else 0.0,
+                               label_temperature=cfg.label_temperature)
             self.state.updates += 1
             for key, v in zip(("loss", "td", "q", "margin"), (st.loss, st.td_abs_mean, st.q_mean, st.margin_loss)):
                 self.stats[key].append(v)

@@ -91,6 +91,9 @@ class TrainConfig:
     # states the policy itself reaches carry the controller's answer. "" = off; not with demo_controller
     label_controller: str = ""
     label_weight: float = 1.0
+    # > 0: the labels' loss is the cross-entropy of softmax(Q / label_temperature) (scaled reward units) instead of
+    # the large margin (every rival pushed down at once: many actions); 0 = the large-margin loss
+    label_temperature: float = number(0.0, 0.0, note="(0 = the large-margin loss)")
     # DAgger's mixing: [[env step, probability], ...] that the label_controller's own action is flown at a step
     # instead of the agent's (the agent's states early on end too soon to show the later ones); [] = never
     label_act_schedule: list = field(default_factory=list)

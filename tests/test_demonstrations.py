@@ -266,3 +266,22 @@ def test_dagger_mixing_flies_the_teachers_action_with_the_scheduled_probability(
         actions, labels = buf.actions[: buf.t][steps], buf.labels[: buf.t][steps]
         assert len(actions) == 300 and (labels >= 0).all()
         assert bool((actions == labels).all()) is always
+
+
+def test_softmax_label_loss_pushes_every_rival_down():
+    """label_temperature > 0: cross-entropy of softmax(Q / T) on the labels: near 0 when the label leads every
+    rival by many T; its gradient lowers every rival (the large margin lowers only the best one)."""
+    from mavland.agent import large_margin_loss, softmax_label_loss
+
+    q = torch.tensor([[0.0, 0.3, 0.2, 0.1]], requires_grad=True)
+    a = torch.tensor([0])
+    loss = softmax_label_loss(q, a, 0.05)
+    loss.backward()
+    assert loss.item() > 1.0 and (q.grad[0, 1:] > 0).all() and q.grad[0, 0] < 0  # all three rivals pushed down
+    q2 = q.detach().clone().requires_grad_(True)
+    large_margin_loss(q2, a, 0.05).backward()
+    assert (q2.grad[0, 1:] != 0).sum() == 1  # the margin: only the best rival
+    lead = torch.tensor([[1.0, 0.0, 0.0, 0.0]])
+    assert softmax_label_loss(lead, a, 0.05).item() < 1e-6
+    with pytest.raises(ValueError, match="label_temperature"):
+        TrainConfig(label_temperature=-1.0)
