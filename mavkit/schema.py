@@ -28,7 +28,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["Rule", "number", "integer", "choice", "rule_of", "check_fields"]
+__all__ = ["Rule", "number", "integer", "choice", "rule_of", "check_fields", "from_table"]
 
 SCHEMA_KEY = "mavkit.schema"
 
@@ -134,3 +134,23 @@ def check_fields(obj: Any, error: Callable[[str, Any, str], Exception]) -> None:
             raise error(f.name, v, why)
         if val is not v:
             object.__setattr__(obj, f.name, val)
+
+
+def from_table(cls: type, table: Any, error: Callable[[str, Any, str], Exception], **overrides: Any) -> Any:
+    """A dataclass `cls` from a parsed TOML table: unknown keys refused (naming the known ones), a list given for a
+    tuple default made a tuple, then every field checked (`check_fields`); `overrides` (None ones ignored) replace
+    the table's values, e.g. a command-line option."""
+    if table is None:
+        table = {}
+    if not isinstance(table, dict):
+        raise error("", table, "must be a table")
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(k for k in table if k not in names)
+    if unknown:
+        raise error(unknown[0], table[unknown[0]], f"unknown key(s) {unknown}; known: {', '.join(names)}")
+    defaults = cls()
+    kw = {k: (tuple(v) if isinstance(v, list) and isinstance(getattr(defaults, k), tuple) else v) for k, v in table.items()}
+    kw.update({k: v for k, v in overrides.items() if v is not None})
+    obj = dataclasses.replace(defaults, **kw)
+    check_fields(obj, error)
+    return obj

@@ -55,6 +55,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mavkit.schema import choice, from_table, integer, number
+from mavland.metrics import MAX_EPISODES
 from mavland.resources import find
 
 __all__ = ["Sweep", "SweepTrial", "load_sweep", "run_sweep", "render_table", "heldout_seeds", "training_seeds"]
@@ -91,6 +93,24 @@ class Sweep:
 
 def _label(v: Any) -> str:
     return ("true" if v else "false") if isinstance(v, bool) else str(v)
+
+
+@dataclass
+class HeldOut:
+    """[heldout]: the episodes every trial's best checkpoint is judged on."""
+
+    preset: str = choice("randomized", ("randomized", "paper"))
+    episodes: int = integer(100, 1, MAX_EPISODES)
+    seed: int = integer(7, 0)
+    distribution: str = ""
+
+
+@dataclass
+class RunOptions:
+    """[run]: how the trials run."""
+
+    cpus_per_trial: float = number(1.0, 0.0, 256.0, lo_open=True)
+    max_failures: int = integer(3, 0, 100)  # a trial whose worker dies is retried this often
 
 
 def load_sweep(path: str | Path, override: list[str] | None = None, seeds: list[int] | None = None,
@@ -153,22 +173,13 @@ def load_sweep(path: str | Path, override: list[str] | None = None, seeds: list[
             for s in seed_list:
                 load_config(base, copy.deepcopy(ov))  # validates every key and value now
                 trials.append(SweepTrial(f"{group}_s{s}", group, s, ov, values))
-    held = doc.get("heldout") or {}
-    run = doc.get("run") or {}
+    err = lambda table: lambda key, value, why: ValueError(f"{path}: [{table}] {key} {value!r}: {why}")  # noqa: E731
+    held = from_table(HeldOut, doc.get("heldout"), err("heldout"), episodes=heldout_episodes)
+    run = from_table(RunOptions, doc.get("run"), err("run"))
     sweep = Sweep(name=name, path=path, base_config=base, seeds=seed_list, trials=trials, common=common,
-                  heldout_preset=str(held.get("preset", "randomized")), heldout_episodes=int(held.get("episodes", 100) if heldout_episodes is None else heldout_episodes),
-                  heldout_seed=int(held.get("seed", 7)), heldout_distribution=str(held.get("distribution", "")),
-                  cpus_per_trial=float(run.get("cpus_per_trial", 1)),
-                  max_failures=int(run.get("max_failures", 3)))
-    from mavland.metrics import MAX_EPISODES
-
-    if not 1 <= sweep.heldout_episodes <= MAX_EPISODES:
-        raise ValueError(f"{path}: [heldout] episodes {sweep.heldout_episodes}: must be in 1..{MAX_EPISODES}")
-    if sweep.heldout_preset not in ("randomized", "paper"):
-        raise ValueError(f"{path}: [heldout] preset {sweep.heldout_preset!r}: randomized or paper")
-    unknown_held = set(held) - {"preset", "episodes", "seed", "distribution"}
-    if unknown_held:
-        raise ValueError(f"{path}: [heldout] unknown key(s) {sorted(unknown_held)}; known: preset, episodes, seed, distribution")
+                  heldout_preset=held.preset, heldout_episodes=held.episodes, heldout_seed=held.seed,
+                  heldout_distribution=held.distribution, cpus_per_trial=run.cpus_per_trial,
+                  max_failures=run.max_failures)
     if sweep.heldout_distribution:
         from mavland.train_distribution import load_distribution
 
@@ -179,8 +190,6 @@ def load_sweep(path: str | Path, override: list[str] | None = None, seeds: list[
         if dist.base != sweep.heldout_preset:
             raise ValueError(f"{path}: [heldout] distribution {sweep.heldout_distribution!r} is based on preset "
                              f"{dist.base!r}, not the held-out preset {sweep.heldout_preset!r}")
-    if not 0 < sweep.cpus_per_trial <= 256 or not 0 <= sweep.max_failures <= 100:
-        raise ValueError(f"{path}: [run] cpus_per_trial in (0, 256], max_failures in 0..100")
     return sweep
 
 
