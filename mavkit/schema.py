@@ -28,14 +28,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["Rule", "number", "integer", "choice", "rule_of", "check_fields", "from_table"]
+__all__ = ["Rule", "number", "integer", "choice", "word", "text", "rule_of", "check_fields", "from_table"]
 
 SCHEMA_KEY = "mavkit.schema"
 
 
 @dataclass(frozen=True)
 class Rule:
-    kind: str  # "number" | "integer" | "choice"
+    kind: str  # "number" | "integer" | "choice" | "word" | "text"
     lo: float | None = None
     hi: float | None = None
     lo_open: bool = False
@@ -64,6 +64,12 @@ class Rule:
             return v, None
         if self.kind == "choice":
             return (v, None) if v in self.choices else (v, f"must be {self.phrase()}")
+        if self.kind == "word":  # a name: letters, digits and the characters in `choices`
+            ok = isinstance(v, str) and v and all(ch.isalnum() or ch in self.choices for ch in v)
+            return (v, None) if ok else (v, f"must be a non-empty word (letters, digits, {' '.join(self.choices)})")
+        if self.kind == "text":
+            ok = isinstance(v, str) and bool(v.strip())
+            return (v, None) if ok else (v, "must be a non-empty string" + (f" {self.note}" if self.note else ""))
         if self.kind == "integer":
             if isinstance(v, bool) or not isinstance(v, numbers.Integral):
                 return v, "must be an integer"
@@ -103,6 +109,16 @@ def integer(default: int, lo: int | None = None, hi: int | None = None, *, note:
 def choice(default: Any, choices: tuple, **field_kw: Any) -> Any:
     """A field that must be one of `choices`."""
     return _field(default, Rule("choice", choices=tuple(choices)), **field_kw)
+
+
+def word(default: str, chars: str = "-_", **field_kw: Any) -> Any:
+    """A name: a non-empty string of letters, digits and `chars`."""
+    return _field(default, Rule("word", choices=tuple(chars)), **field_kw)
+
+
+def text(default: str, note: str = "", **field_kw: Any) -> Any:
+    """A non-empty string (`note` says what it is for)."""
+    return _field(default, Rule("text", note=note), **field_kw)
 
 
 def rule_of(f: dataclasses.Field) -> Rule | None:

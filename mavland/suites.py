@@ -35,6 +35,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from mavkit.schema import choice, from_table, integer, text, word
+from mavland.metrics import MAX_EPISODES
 from mavland.resources import data_dir
 
 __all__ = [
@@ -63,7 +65,6 @@ ENV_FIELDS = (
     "wind_gust_std_mps",
     "max_steps",
 )
-_SUITE_KEYS = {"name", "description", "seed", "episodes", "base"}
 _COND_KEYS = {"name", "description", "base", "env", "image_effects", "marker", "ground", "pad_motion"}
 RANDOM = "random"  # start_offset_ne_m / start_yaw_deg = "random": drawn per episode
 
@@ -162,6 +163,17 @@ def _dataclass_fields(cls: type) -> tuple[str, ...]:
     return tuple(f.name for f in dataclasses.fields(cls))
 
 
+@dataclass(frozen=True)
+class SuiteHead:
+    """[suite]: what the suite is, its seed, its episodes and the preset its conditions build on."""
+
+    name: str = word("x")
+    description: str = text("x", note="saying what the suite tests")
+    seed: int = integer(0, 0)
+    episodes: int = integer(1, 1, MAX_EPISODES)
+    base: str = choice("paper", BASES)
+
+
 def parse_suite(data: dict[str, Any], src: str = "<suite>", expected_name: str | None = None) -> Suite:
     """Validate a parsed suite document and build its conditions' env configs."""
     from mavkit.errors import ConfigError
@@ -173,29 +185,13 @@ def parse_suite(data: dict[str, Any], src: str = "<suite>", expected_name: str |
     _check_keys(src, "", data, {"suite", "condition"})
     if "suite" not in data:
         raise _err(src, "suite", "missing [suite] table (name, description, seed, episodes, base)")
-    head = _check_keys(src, "suite", data["suite"], _SUITE_KEYS)
+    head = from_table(SuiteHead, data["suite"], lambda k, v, why: _err(src, f"suite.{k}" if k else "suite", f"got {v!r}; {why}"))
     for k in ("name", "description", "seed", "episodes"):
-        if k not in head:
+        if k not in data["suite"]:
             raise _err(src, f"suite.{k}", "missing")
-    name = head["name"]
-    if not isinstance(name, str) or not name or not all(ch.isalnum() or ch in "-_" for ch in name):
-        raise _err(src, "suite.name", f"got {name!r}; must be a non-empty word (letters, digits, - or _)")
+    name, desc, seed, episodes, base = head.name, head.description, head.seed, head.episodes, head.base
     if expected_name is not None and name != expected_name:
         raise _err(src, "suite.name", f"got {name!r}; must equal the file name {expected_name!r}")
-    desc = head["description"]
-    if not isinstance(desc, str) or not desc.strip():
-        raise _err(src, "suite.description", "must be a non-empty string saying what the suite tests")
-    seed = head["seed"]
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise _err(src, "suite.seed", f"got {seed!r}; must be an integer >= 0")
-    episodes = head["episodes"]
-    from mavland.metrics import MAX_EPISODES
-
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or not 1 <= episodes <= MAX_EPISODES:
-        raise _err(src, "suite.episodes", f"got {episodes!r}; must be an integer in 1..{MAX_EPISODES}")
-    base = head.get("base", "paper")
-    if base not in BASES:
-        raise _err(src, "suite.base", f"got {base!r}; use one of {', '.join(BASES)}")
     conds_raw = data.get("condition")
     if not isinstance(conds_raw, list) or not conds_raw:
         raise _err(src, "condition", "need at least one [[condition]] table")

@@ -71,6 +71,7 @@ import gymnasium as gym
 import numpy as np
 
 from mavkit.errors import ConfigError
+from mavkit.schema import choice, from_table, text, word
 from mavland.resources import data_dir
 from mavland.task import START_ALTITUDE_M
 
@@ -214,6 +215,15 @@ def load_distribution(name_or_path: str | Path, directory: Path | str = DISTRIBU
     return parse_distribution(data, str(path), expected_name=path.stem)
 
 
+@dataclass(frozen=True)
+class DistributionHead:
+    """[distribution]: its name (the file's), what it trains on, the preset every episode builds on."""
+
+    name: str = word("x")
+    description: str = text("x", note="saying what it trains on")
+    base: str = choice("randomized", ("paper", "randomized"))
+
+
 class _Reader:
     """One distribution document's values, each checked as it is read; every error is one DistributionError
     naming the file and the key."""
@@ -267,23 +277,16 @@ class _Reader:
 
     def head(self, expected_name: str | None) -> tuple[str, str, str]:
         """[distribution] name, description, base."""
-        from mavland.landing_env import PRESETS
-
         head = self.data.get("distribution")
         if head is None:
             raise self.err("distribution", "missing [distribution] table (name, description)")
-        name = head.get("name")
-        if not isinstance(name, str) or not name or not all(ch.isalnum() or ch in "-_" for ch in name):
-            raise self.err("distribution.name", f"got {name!r}; must be a non-empty word (letters, digits, - or _)")
-        if expected_name is not None and name != expected_name:
-            raise self.err("distribution.name", f"got {name!r}; must equal the file name {expected_name!r}")
-        desc = head.get("description")
-        if not isinstance(desc, str) or not desc.strip():
-            raise self.err("distribution.description", "must be a non-empty string saying what it trains on")
-        base = head.get("base", "randomized")
-        if base not in PRESETS or base == "custom":
-            raise self.err("distribution.base", f"got {base!r}; use paper or randomized")
-        return name, desc, base
+        h = from_table(DistributionHead, head, lambda k, v, why: self.err(f"distribution.{k}", f"got {v!r}; {why}"))
+        for k in ("name", "description"):
+            if k not in head:
+                raise self.err(f"distribution.{k}", "missing")
+        if expected_name is not None and h.name != expected_name:
+            raise self.err("distribution.name", f"got {h.name!r}; must equal the file name {expected_name!r}")
+        return h.name, h.description, h.base
 
     def start(self, base: str) -> tuple[tuple[float, float] | None, float, Range | None]:
         """[start] offset_ne_m (None: the view cone), offset_min_m, yaw_deg (None: random)."""
