@@ -79,3 +79,41 @@ def test_oracle_on_the_moving_table_follows_a_moving_turned_pad():
     ok = [r for r in landed if r[0] == "landed" and r[1] <= 0.2]
     assert len(ok) >= 3, landed
     assert np.median([r[1] for r in ok]) < 0.05 and max(abs(r[2]) for r in ok) < 5.0, landed
+
+
+def test_a_card_of_the_moving_table_carries_it_and_the_companion_sends_its_yaw_rates(tmp_path):
+    """A card exported from a 75-action network records the moving table; the runtime reads it back, evaluation
+    builds the env with it, and the companion's policy decider sends each action's own velocity and yaw rate
+    (four numbers when it turns, the paper's three when not)."""
+    import torch
+
+    from mavland.agent import QNetwork
+    from mavland.companion.deciders import PolicyDecider
+    from mavland.evaluate import config_for_policy
+    from mavland.export import export_policy
+    from mavland.observation import FrameStacker
+    from mavland.policy_runtime import OnnxPolicy
+    from mavland.train_config import TrainConfig
+
+    env_kw = {"grayscale": True, "resolution_px": 48, "action_table": "moving"}
+    torch.manual_seed(2)
+    net = QNetwork((4, 48, 48), 75, obs_layout="CHW", dueling=True)
+    ck = tmp_path / "ck.pt"
+    torch.save({"online": net.state_dict(), "net_kwargs": net.kwargs, "config": TrainConfig(env=env_kw).to_dict(),
+                "seed": 3, "global_step": 1, "git_sha": "abc", "train_wall_s": 1.0}, ck)
+    card = export_policy(ck, tmp_path / "pol", eval_episodes=0)
+    assert card["actions"]["name"] == "moving" and card["actions"]["n"] == 75
+    pol = OnnxPolicy(tmp_path / "pol.json")
+    assert pol.n_actions == 75 and pol.action_table == A.ACTION_TABLES["moving"]
+    cfg = config_for_policy(LandingEnvConfig.randomized(), pol.observation_spec)
+    assert cfg.action_table == "moving" and LandingEnv(cfg).action_space.n == 75
+    from mavland.companion.card_check import validate_card
+
+    assert validate_card(pol, source_hfov_deg=pol.obs_spec.hfov_deg) == []  # the companion flies a shipped table's card
+    dec = PolicyDecider(pol, FrameStacker(pol.obs_spec))
+    frame = np.zeros((48, 48, 3), np.uint8)
+    d = dec._act(frame, True)
+    vx, vy, vz, w = pol.action_table.command(d.action)
+    assert d.setpoint == ((vx, vy, vz) if w == 0.0 else (vx, vy, vz, w))
+    with pytest.raises(ValueError, match="action table 'bogus'"):
+        config_for_policy(LandingEnvConfig.randomized(), {**pol.observation_spec, "actions": {"name": "bogus"}})
