@@ -113,6 +113,9 @@ class PBVSConfig:
     # feeds that velocity forward
     track_velocity: bool = False
     velocity_beta: float = 0.1
+    # and its acceleration (the velocity's change, low-passed with this time constant): a target that curves (a circle,
+    # a walk) is predicted along its curve while no detection comes (the final approach), not along a tangent; 0 = off
+    accel_tau_s: float = 0.0
     # turn to the pad's heading (aruco-pbvs-tracking): the marker's yaw from each detection's pose, low-passed on the
     # circle with this gain per detection, and a yaw rate of yaw_kp x the heading error, at most yaw_rate_max_dps
     align_yaw: bool = False
@@ -233,14 +236,21 @@ class TargetFilter:
     def reset(self) -> None:
         self.x: np.ndarray | None = None
         self.v = np.zeros(3)  # the target's velocity (track_velocity), m/s NED
+        self.a = np.zeros(3)  # and its acceleration (accel_tau_s > 0), m/s^2 NED
         self.var = 0.0
         self.t_s = 0.0
         self._outliers = 0
         self.rejected = 0
 
     def predicted(self, t_s: float) -> np.ndarray:
-        """The target position at `t_s`: the estimate, moved on with the estimated velocity (a still target: as is)."""
-        return self.x + self.v * max(0.0, t_s - self.t_s)  # type: ignore[operator]
+        """The target position at `t_s`: the estimate, moved on with the estimated velocity [and acceleration] (a still
+        target: as is)."""
+        dt = max(0.0, t_s - self.t_s)
+        return self.x + self.v * dt + 0.5 * self.a * dt * dt  # type: ignore[operator]
+
+    def velocity(self, t_s: float) -> np.ndarray:
+        """The target velocity at `t_s` (the estimate, moved on with the estimated acceleration)."""
+        return self.v + self.a * max(0.0, t_s - self.t_s)
 
     @property
     def valid(self) -> bool:
@@ -252,11 +262,12 @@ class TargetFilter:
         r = max(c.meas_sigma_min_m, c.meas_sigma_per_m * range_m) ** 2
         if self.x is None:
             self.x, self.var, self.t_s, self._outliers = np.array(z_ned, float), r, t_s, 0
-            self.v = np.zeros(3)
+            self.v, self.a = np.zeros(3), np.zeros(3)
             return True
         dt = max(0.0, t_s - self.t_s)
         self.var += (c.process_sigma_mps ** 2) * dt
-        self.x = self.predicted(t_s)
+        self.x, v_before = self.predicted(t_s), self.velocity(t_s)
+        self.v = v_before
         self.t_s = t_s
         innov = np.asarray(z_ned, float) - self.x
         gate = max(c.gate_min_m, c.gate_sigma * math.sqrt(self.var + r))
@@ -265,7 +276,7 @@ class TargetFilter:
             self.rejected += 1
             if self._outliers >= c.gate_reset_n:
                 self.x, self.var, self._outliers = np.array(z_ned, float), r, 0
-                self.v = np.zeros(3)
+                self.v, self.a = np.zeros(3), np.zeros(3)
                 return True
             return False
         self._outliers = 0
@@ -273,6 +284,9 @@ class TargetFilter:
         self.x = self.x + k * innov
         if c.track_velocity and dt > 0:
             self.v = self.v + (c.velocity_beta / dt) * innov
+            if c.accel_tau_s > 0:  # the velocity's change per second, low-passed
+                w = dt / (c.accel_tau_s + dt)
+                self.a = (1.0 - w) * self.a + w * (self.v - v_before + self.a * dt) / dt
         self.var = (1.0 - k) * self.var
         return True
 
@@ -433,7 +447,7 @@ class ArucoPBVS:
                     self._integral *= lim / n
             v_ne = c.kp * e + c.ki * self._integral
             if c.track_velocity:
-                v_ne = v_ne + self.filter.v[:2]  # follow the target, correct the error on top
+                v_ne = v_ne + self.filter.velocity(t_s)[:2]  # follow the target, correct the error on top
             n = float(np.linalg.norm(v_ne))
             if n > c.v_max_mps:
                 v_ne *= c.v_max_mps / n
@@ -524,7 +538,10 @@ class ArucoPBVSController(_EnvAdapter):
     name = "aruco-pbvs"
 
 
-TRACKING_CONFIG = PBVSConfig(track_velocity=True, v_max_mps=1.0, align_yaw=True)  # aruco-pbvs-tracking, everywhere
+# aruco-pbvs-tracking, everywhere: the target's velocity and acceleration (tau 1 s: on development episodes, seed 19390,
+# 20 a condition, the 2 m circle at 0.3 m/s went from 0/20 to 20/20, tau 0.5 s 20/20, 2 s 6/20; straight 0.5 m/s 19/20
+# with or without), fed forward up to 1 m/s; a yaw rate to the pad's heading
+TRACKING_CONFIG = PBVSConfig(track_velocity=True, v_max_mps=1.0, align_yaw=True, accel_tau_s=1.0)
 
 
 class ArucoPBVSTrackingController(_EnvAdapter):
