@@ -145,6 +145,34 @@ def test_the_tracking_pbvs_follows_a_pad_the_still_one_loses():
     assert still["success_rate"] == 0.0
 
 
+def test_the_tracking_pbvs_follows_a_circling_pad_through_its_blind_last_metre():
+    """Below ~0.6 m the detector loses the marker and the final approach flies on the filter's prediction: with the
+    target's acceleration estimated (accel_tau_s) the prediction follows the circle; without it (a tangent) the
+    vehicle leaves the cube zone."""
+    import dataclasses as dc
+
+    from mavland.baselines.aruco_pbvs import TRACKING_CONFIG, ArucoPBVSTrackingController
+
+    base = LandingEnvConfig.randomized()
+    env = LandingEnv(base.replace(world=base.world.replace(pad_motion=PadMotion("circle", 0.3, 40.0, radius_m=2.0))))
+    outcomes = {}
+    for tau in (TRACKING_CONFIG.accel_tau_s, 0.0):
+        ctl = ArucoPBVSTrackingController(env, config=dc.replace(TRACKING_CONFIG, accel_tau_s=tau))
+        got = []
+        for seed in (3, 4):
+            obs, _ = env.reset(seed=seed)
+            ctl.reset(seed)
+            while True:
+                obs, _, te, tr, info = env.step_setpoint(ctl.act(obs))
+                if te or tr:
+                    break
+            got.append((info["outcome"], info["touchdown_error_m"]))
+        outcomes[tau] = got
+    assert TRACKING_CONFIG.accel_tau_s > 0
+    assert all(o == "landed" and e <= 0.2 for o, e in outcomes[TRACKING_CONFIG.accel_tau_s]), outcomes  # the success radius
+    assert all(o == "left_cube" for o, _ in outcomes[0.0]), outcomes
+
+
 def test_the_tracking_pbvs_turns_to_the_pads_heading():
     """aruco-pbvs-tracking reads the pad's heading from each detection's pose (within a degree of the world's) and
     turns to it: it lands aligned on a turned still pad, and close on a turning one, where aruco-pbvs keeps its start
