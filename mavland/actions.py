@@ -67,21 +67,12 @@ def action_table(speed_mps: float = SPEED_MPS) -> tuple[tuple[float, float], ...
     return tuple((lv[i // 3], lv[i % 3]) for i in range(N_ACTIONS))
 
 
-_TABLE = action_table()
-
-
 def action_to_velocity(
     action: int, speed_mps: float = SPEED_MPS, descent_mps: float = DESCENT_MPS
 ) -> tuple[float, float, float]:
-    """(vx forward, vy right, vz down) in m/s, body frame, for an action index 0..8."""
-    a = int(action)
-    if a != action or not 0 <= a < N_ACTIONS:
-        raise ValueError(f"action must be an integer in 0..{N_ACTIONS - 1}, got {action!r}")
-    if speed_mps == SPEED_MPS:
-        vx, vy = _TABLE[a]
-    else:
-        vx, vy = action_table(speed_mps)[a]
-    return (vx, vy, float(descent_mps))
+    """(vx forward, vy right, vz down) in m/s, body frame, for an action index 0..8 of the paper's table."""
+    table = PAPER_TABLE if (speed_mps, descent_mps) == (SPEED_MPS, DESCENT_MPS) else table_named("paper", speed_mps, descent_mps)
+    return table.command(action)[:3]
 
 
 def velocity_to_action(vx_mps: float, vy_mps: float) -> int:

@@ -15,8 +15,9 @@ from mavland.landing_env import LandingEnv, LandingEnvConfig, observation_spec
 def test_paper_table_is_the_papers_nine():
     t = A.PAPER_TABLE
     assert t.n == A.N_ACTIONS == 9 and t.hover_action == A.HOVER_ACTION == 4 and not t.turns
+    lv = (-0.15, 0.0, 0.15)  # the paper's levels, index = 3 ix + iy
     for a in range(9):
-        assert t.command(a) == (*A.action_to_velocity(a), 0.0)
+        assert t.command(a) == (lv[a // 3], lv[a % 3], 0.1, 0.0) and A.action_to_velocity(a) == t.command(a)[:3]
     assert t.spec() == A.action_table_spec()  # the cards' "actions" stay byte for byte what they were
     assert A.table_from_spec(A.action_table_spec()) == t
 
