@@ -171,9 +171,10 @@ async def _setup(f: FlightView) -> None:
             try:
                 await f.vehicle.param.set_param_int(name, value)
             except Exception as exc:  # noqa: BLE001 - MAVSDK's ParamError: the autopilot has no such parameter
+                # in the air already (PRECLAND follows the take-off): the machine's way out lands normally
                 raise FlightError(f"--controller precland-follow: the autopilot refused {name} = {value} ({exc}); "
                                   "it follows moving targets only in the mavland SITL: use --controller precland",
-                                  ExitCode.REFUSED) from None
+                                  ExitCode.ERROR) from None
         f.event(f"precland-follow: {', '.join(f'{k} = {v}' for k, v in FOLLOW_PARAMS.items())} set on the autopilot",
                 name="precland_follow")
 
