@@ -222,3 +222,25 @@ def test_moving_turned_pad_followed_and_aligned_through_the_sitl(tmp_path, contr
                            instance=next_instance(), timeout_s=180.0)
     assert rec["outcome"] == "landed" and rec["touchdown_error_m"] < 0.10, rec
     assert abs(rec["heading_error_deg"]) < 3.0, rec
+
+
+def test_precland_follow_is_refused_before_arming_by_an_autopilot_without_its_parameters():
+    """HEALTH sets PLD_FOLLOW / PLD_YAW_ALIGN before arming (the SITL has them: the flight above); an autopilot that
+    refuses a PARAM_SET of them (a stock PX4 has neither) ends the flight before arming with REFUSED (exit 3)."""
+    import asyncio
+    import types
+
+    from mavkit.errors import ExitCode
+    from mavland.companion.precland import set_follow_params
+    from mavland.companion.states import FlightError
+
+    class NoSuchParam:  # MAVSDK's ParamAsync answering as for a parameter the autopilot does not have
+        async def set_param_int(self, name, value):
+            raise RuntimeError(f"set_param_int {name}: WRONG_TYPE_OR_NAME")
+
+    events = []
+    f = types.SimpleNamespace(vehicle=types.SimpleNamespace(param=NoSuchParam()), event=lambda *a, **k: events.append(a))
+    with pytest.raises(FlightError) as ei:
+        asyncio.run(set_follow_params(f))
+    assert ei.value.code == ExitCode.REFUSED and "PLD_FOLLOW" in str(ei.value) and "\n" not in str(ei.value)
+    assert events == []

@@ -41,7 +41,7 @@ from mavland.companion.landing import abort_tick, handover_tick, safe_disarm_tic
 from mavland.companion.lockstep import SITL_SILENT_S
 from mavland.companion.machine import FlightMachine
 from mavland.companion.options import FlyOptions
-from mavland.companion.precland import precland_exit, precland_tick
+from mavland.companion.precland import FOLLOW_CONTROLLER, precland_exit, precland_tick, set_follow_params
 from mavland.companion.prepare import prepare_tick, sim_checks
 from mavland.companion.rerun_log import FlightLog
 from mavland.companion.states import FlightError, FlightState, S
@@ -353,13 +353,21 @@ class Flight(FlightMachine):
                 await asyncio.sleep(0.05)
                 return None
             c.phase = "sim checks"
-            if self.gt is not None:
-                self.command(sim_checks(self), "sim checks")
+            if self.gt is not None or self.o.controller == FOLLOW_CONTROLLER:
+                self.command(self._health_checks(), "health checks")
         if not self.command_done():
             await asyncio.sleep(WALL_POLL_S)
             return None
         self.event(f"connected: autopilot healthy, mode {self.tel.mode}{', lockstep' if self.lockstep else ''}", name="connected")
         return S.ARM, "autopilot healthy"
+
+    async def _health_checks(self) -> None:
+        """HEALTH's command, before arming: the sim's checks (--camera sim), the moving-target parameters
+        (--controller precland-follow)."""
+        if self.gt is not None:
+            await sim_checks(self)
+        if self.o.controller == FOLLOW_CONTROLLER:
+            await set_follow_params(self)
 
     def _after_takeoff(self) -> FlightState:
         """OFFBOARD (the companion flies), or PRECLAND for a controller the autopilot flies (`sitl_only`)."""

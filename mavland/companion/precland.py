@@ -47,12 +47,14 @@ from mavproto.px4_modes import MODE_PRECLAND, custom_mode
 
 log = logging.getLogger(__name__)
 
-__all__ = ["TargetStreamer", "precland_tick", "precland_exit", "PRECLAND_CUSTOM_MODE"]
+__all__ = ["TargetStreamer", "precland_tick", "precland_exit", "set_follow_params", "PRECLAND_CUSTOM_MODE",
+           "FOLLOW_CONTROLLER"]
 
 PRECLAND_CUSTOM_MODE = custom_mode(MODE_PRECLAND)  # PX4 AUTO.PRECLAND: main 4, sub 9
 ACK_TRIES, ACK_WAIT_S = 3, 0.5  # as MAVSDK's own command retries (wall)
 AUTOPILOT_TARGET_HZ = 10.0  # the autopilot's estimate, for the recording (sim Hz)
 # --controller precland-follow: the emulator's moving-target parameters (docs/PRECLAND.md; a stock PX4 has neither)
+FOLLOW_CONTROLLER = "precland-follow"
 FOLLOW_PARAMS = {"PLD_FOLLOW": 1, "PLD_YAW_ALIGN": 1}
 MODE_CONFIRM_S = 3.0  # wall: AUTO.PRECLAND must show in a HEARTBEAT this soon after the ACK (MAVSDK's rule for modes)
 
@@ -158,6 +160,20 @@ class TargetStreamer:
                 "autopilot_precland": [t.removeprefix("Precland: ") for t in self.texts]}
 
 
+async def set_follow_params(f: FlightView) -> None:
+    """HEALTH's command for --controller precland-follow, before arming: the emulator's moving-target parameters
+    set on the autopilot; an autopilot without them (a stock PX4) refuses the flight (exit 3)."""
+    for name, value in FOLLOW_PARAMS.items():
+        try:
+            await f.vehicle.param.set_param_int(name, value)
+        except Exception as exc:  # noqa: BLE001 - MAVSDK's ParamError: the autopilot has no such parameter
+            raise FlightError(f"--controller {FOLLOW_CONTROLLER}: the autopilot refused {name} = {value} ({exc}); it "
+                              "follows moving targets only in the mavland SITL: use --controller precland",
+                              ExitCode.REFUSED) from None
+    f.event(f"{FOLLOW_CONTROLLER}: {', '.join(f'{k} = {v}' for k, v in FOLLOW_PARAMS.items())} set on the autopilot",
+            name="precland_follow")
+
+
 async def _setup(f: FlightView) -> None:
     """The PRECLAND entry's command: the target streamer on the companion's link, and the autopilot's
     estimate requested on it too (for the recording; the SITL streams it on its ground-truth link)."""
@@ -166,17 +182,6 @@ async def _setup(f: FlightView) -> None:
     await streamer.start()
     if await streamer.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, LANDING_TARGET_ID, 1e6 / AUTOPILOT_TARGET_HZ) != 0:
         log.info("precland: the autopilot does not stream its landing-target estimate (SET_MESSAGE_INTERVAL refused)")
-    if f.o.controller == "precland-follow":
-        for name, value in FOLLOW_PARAMS.items():
-            try:
-                await f.vehicle.param.set_param_int(name, value)
-            except Exception as exc:  # noqa: BLE001 - MAVSDK's ParamError: the autopilot has no such parameter
-                # in the air already (PRECLAND follows the take-off): the machine's way out lands normally
-                raise FlightError(f"--controller precland-follow: the autopilot refused {name} = {value} ({exc}); "
-                                  "it follows moving targets only in the mavland SITL: use --controller precland",
-                                  ExitCode.ERROR) from None
-        f.event(f"precland-follow: {', '.join(f'{k} = {v}' for k, v in FOLLOW_PARAMS.items())} set on the autopilot",
-                name="precland_follow")
 
 
 async def precland_tick(f: FlightView) -> tuple[FlightState, str] | None:

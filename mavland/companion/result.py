@@ -22,7 +22,8 @@ __all__ = ["RESULT_SCHEMA", "flight_summary", "write_result_json"]
 RESULT_SCHEMA = "mavland.flight-result/1"  # `mavland fly --result-json`: `flight_summary` + this tag
 # event names that are milestones of a normal flight, not failsafes (the summary's `failsafes` leaves them out)
 MILESTONES = frozenset({"info", "connected", "armed", "airborne", "lockstep", "offboard", "handover", "land_commanded",
-                        "disarmed", "env_cube_rule", "env_marker_rule", "controller_acquire", "controller_track", "controller_final"})
+                        "disarmed", "env_cube_rule", "env_marker_rule", "controller_acquire", "controller_track", "controller_final",
+                        "precland_follow"})
 
 
 def flight_summary(f: FlightView) -> dict:
