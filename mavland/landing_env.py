@@ -587,7 +587,7 @@ class LandingEnv(gym.Env):
         if d is None:
             d = math.hypot(dn, de)
         # the vehicle's heading against the pad's, wrapped to [-180, 180): what an aligned landing makes 0
-        heading_err = (math.degrees(quat_yaw(qv) - self._marker_yaw_rad) + 180.0) % 360.0 - 180.0
+        heading_err = T.heading_error_deg(quat_yaw(qv), self._marker_yaw_rad)
         return {
             "heading_error_deg": heading_err,
             "pos_ned_m": p.copy(),

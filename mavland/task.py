@@ -35,6 +35,7 @@ __all__ = [
     "landing_bonus",
     "in_cube",
     "left_cube",
+    "heading_error_deg",
 ]
 
 START_ALTITUDE_M = 2.8
@@ -82,3 +83,9 @@ def left_cube(height_m: float, dn_m: float, de_m: float, marker_yaw_rad: float,
               low_altitude_m: float = LOW_ALTITUDE_M, half_width_m: float = CUBE_HALF_WIDTH_M) -> bool:
     """The paper's cube rule: below `low_altitude_m` (CG height) and outside the cube zone."""
     return height_m < low_altitude_m and not in_cube(dn_m, de_m, marker_yaw_rad, half_width_m)
+
+
+def heading_error_deg(vehicle_yaw_rad: float, pad_yaw_rad: float) -> float:
+    """The vehicle's heading against the pad's, in [-180, 180) deg: 0 for a landing aligned with the pad (every
+    episode record's `heading_error_deg`, in-process and through MAVLink)."""
+    return (math.degrees(vehicle_yaw_rad - pad_yaw_rad) + 180.0) % 360.0 - 180.0

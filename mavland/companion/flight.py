@@ -46,7 +46,7 @@ from mavland.companion.prepare import prepare_tick, sim_checks
 from mavland.companion.rerun_log import FlightLog
 from mavland.companion.states import FlightError, FlightState, S
 from mavland.companion.vehicle import GROUND_ALTITUDE_M, Telemetry, Vehicle
-from mavland.task import LAND_ALTITUDE_M, LOW_ALTITUDE_M, left_cube
+from mavland.task import LAND_ALTITUDE_M, LOW_ALTITUDE_M, heading_error_deg, left_cube
 from mavsim.geometry import quat_yaw
 from mavsim.pad_motion import to_pad_frame
 
@@ -193,7 +193,7 @@ class Flight(FlightMachine):
         motion = self.world.pad_motion
         turned = motion.displacement(g.t_s)[2] if motion.moves else 0.0
         pad_yaw = math.radians(self.world.marker.yaw_deg) + turned
-        return (math.degrees(quat_yaw(g.quat_wxyz) - pad_yaw) + 180.0) % 360.0 - 180.0
+        return heading_error_deg(quat_yaw(g.quat_wxyz), pad_yaw)
 
     def safe_why(self) -> str:
         if self.stops:
