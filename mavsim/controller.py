@@ -113,6 +113,19 @@ class CascadeController:
         self.dt_s = 1.0 / config.rate_hz
         self.reset(0.0)
 
+    @property
+    def cfg(self) -> ControllerConfig:
+        return self._cfg
+
+    @cfg.setter
+    def cfg(self, config: ControllerConfig) -> None:
+        """The gains (the SITL replaces them when a parameter changes) and what `update` derives from them, once."""
+        self._cfg = c = config
+        self._tan_max_tilt = math.tan(math.radians(c.max_tilt_deg))
+        self._int_lim_xy = c.max_accel_xy_mps2 / max(c.vel_i_xy, 1e-6)
+        self._int_lim_z = 0.5 * GRAVITY_MPS2 / c.vel_i_z
+        self._max_yaw_rate_radps = math.radians(c.max_yaw_rate_deg_s)
+
     def reset(self, yaw_rad: float) -> None:
         self._int_n = self._int_e = self._int_d = 0.0
         self._prev_vn = self._prev_ve = None
@@ -164,17 +177,17 @@ class CascadeController:
         # --- specific force the rotors must produce (NED), tilt-limited with vertical priority
         fn, fe, fd = an, ae, ad - GRAVITY_MPS2
         fd = min(fd, -0.2 * GRAVITY_MPS2)  # never ask for less than 20 % of hover thrust upward
-        max_h = -fd * math.tan(math.radians(c.max_tilt_deg))
+        max_h = -fd * self._tan_max_tilt
         fh = math.hypot(fn, fe)
         saturated_xy = fh > max_h
         if saturated_xy:
             fn, fe = fn * max_h / fh, fe * max_h / fh
         # --- integrators with anti-windup (freeze the horizontal one while tilt-saturated)
         if not saturated_xy:
-            lim = c.max_accel_xy_mps2 / max(c.vel_i_xy, 1e-6)
+            lim = self._int_lim_xy
             self._int_n = _clamp(self._int_n + en * dt, -lim, lim)
             self._int_e = _clamp(self._int_e + ee * dt, -lim, lim)
-        lim_z = 0.5 * GRAVITY_MPS2 / c.vel_i_z
+        lim_z = self._int_lim_z
         self._int_d = _clamp(self._int_d + ed * dt, -lim_z, lim_z)
         self.last_accel_sp_ned = (an, ae, ad)
         # --- collective: thrust ~ throttle^2 for a fixed-pitch prop on a BLDC motor
@@ -185,7 +198,7 @@ class CascadeController:
         if yaw_sp_rad is not None:
             self.yaw_sp_rad = yaw_sp_rad
         else:
-            yr = _clamp(yaw_rate_sp_radps, -math.radians(c.max_yaw_rate_deg_s), math.radians(c.max_yaw_rate_deg_s))
+            yr = _clamp(yaw_rate_sp_radps, -self._max_yaw_rate_radps, self._max_yaw_rate_radps)
             self.yaw_sp_rad = wrap_pi(self.yaw_sp_rad + yr * dt)
             # keep the setpoint from running away from a vehicle that cannot follow
             err = wrap_pi(self.yaw_sp_rad - yaw)

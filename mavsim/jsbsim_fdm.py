@@ -161,11 +161,41 @@ class JSBSimQuad:
         self._motors_on = False
         self._get = self._fdm.get_property_value
         self._set = self._fdm.set_property_value
+        # the per-period properties as property nodes: a lookup by name costs ~0.7-1 us, a node's own get/set ~0.1 us
+        # (the same double either way); ~100 of them a decision step. Nodes live as long as the executive.
+        self._node = self._fdm.get_property_manager().get_node
+        g = self._getter
+        self._get_psi, self._get_lon, self._get_lat, self._get_agl = (
+            g("attitude/psi-rad"), g("position/long-gc-rad"), g("position/lat-geod-rad"), g("position/h-agl-ft"))
+        self._get_vn, self._get_ve, self._get_vd = g("velocities/v-north-fps"), g("velocities/v-east-fps"), g("velocities/v-down-fps")
+        self._get_phi, self._get_theta = g("attitude/phi-rad"), g("attitude/theta-rad")
+        self._get_wow = tuple(g(f"contact/unit[{i}]/WOW") for i in range(3))
+        self._get_u_aero, self._get_v_aero = g("velocities/u-aero-fps"), g("velocities/v-aero-fps")
+        self._get_rates = tuple(g(f"velocities/{a}-rad_sec") for a in "pqr")
+        self._get_fpilot = tuple(g(f"accelerations/a-pilot-{a}-ft_sec2") for a in "xyz")
+        s = self._setter
+        self._set_throttle, self._set_aileron, self._set_elevator, self._set_rudder = (
+            s("fcs/throttle-cmd-norm"), s("fcs/aileron-cmd-norm"), s("fcs/elevator-cmd-norm"), s("fcs/rudder-cmd-norm"))
+        self._set_drag_x = s("external_reactions/rotor_drag_x/magnitude")
+        self._set_drag_y = s("external_reactions/rotor_drag_y/magnitude")
+        self._set_wind = tuple(s(f"atmosphere/wind-{a}-fps") for a in ("north", "east", "down"))
         # kinematics() and on_ground() of the current physics state, read once: the cascade and the world both ask
         # between two steps (cleared by step() and reset(), the only calls that move the state)
         self._kin: tuple[float, ...] | None = None
         self._wow: bool | None = None
         self.reset(np.array([0.0, 0.0, -0.2]), 0.0)
+
+    def _getter(self, name: str):
+        node = self._node(name, False)
+        if node is None:
+            raise RuntimeError(f"the {MODEL} model has no property {name}")
+        return node.get_double_value
+
+    def _setter(self, name: str):
+        node = self._node(name, False)
+        if node is None:
+            raise RuntimeError(f"the {MODEL} model has no property {name}")
+        return node.set_double_value
 
     # ------------------------------------------------------------------ set-up
     def reset(
@@ -229,18 +259,15 @@ class JSBSimQuad:
         """Collective throttle [0, 1] and body-rate setpoints for JSBSim's rate loops and mixer."""
         if not self._motors_on:
             throttle_norm = roll_rate_radps = pitch_rate_radps = yaw_rate_radps = 0.0
-        f = self._set
         k = 1.0 / _RATE_PER_STICK_RADPS
-        f("fcs/throttle-cmd-norm", min(1.0, max(0.0, throttle_norm)))
-        f("fcs/aileron-cmd-norm", min(1.0, max(-1.0, roll_rate_radps * k)))
-        f("fcs/elevator-cmd-norm", min(1.0, max(-1.0, pitch_rate_radps * k)))
-        f("fcs/rudder-cmd-norm", min(1.0, max(-1.0, yaw_rate_radps * k)))
+        self._set_throttle(min(1.0, max(0.0, throttle_norm)))
+        self._set_aileron(min(1.0, max(-1.0, roll_rate_radps * k)))
+        self._set_elevator(min(1.0, max(-1.0, pitch_rate_radps * k)))
+        self._set_rudder(min(1.0, max(-1.0, yaw_rate_radps * k)))
 
     def set_wind_ned_mps(self, wind_ned_mps: np.ndarray) -> None:
-        f = self._set
-        f("atmosphere/wind-north-fps", float(wind_ned_mps[0]) / FT)
-        f("atmosphere/wind-east-fps", float(wind_ned_mps[1]) / FT)
-        f("atmosphere/wind-down-fps", float(wind_ned_mps[2]) / FT)
+        for set_fps, v in zip(self._set_wind, wind_ned_mps):
+            set_fps(float(v) / FT)
 
     def update_rotor_drag(self) -> None:
         """Set the rotor-drag forces from the body-frame airspeed (wind included): F = -k v_air.
@@ -249,10 +276,9 @@ class JSBSimQuad:
         low speed. Called once per controller period; the force time constant (m / k ~ 5 s) is
         far slower than that period.
         """
-        g, f = self._get, self._set
         k = self.rotor_drag_n_per_mps / LBF * FT  # lbf per ft/s
-        f("external_reactions/rotor_drag_x/magnitude", -k * g("velocities/u-aero-fps"))
-        f("external_reactions/rotor_drag_y/magnitude", -k * g("velocities/v-aero-fps"))
+        self._set_drag_x(-k * self._get_u_aero())
+        self._set_drag_y(-k * self._get_v_aero())
 
     # -------------------------------------------------------------------- step
     def step(self, n: int = 1) -> None:
@@ -273,44 +299,39 @@ class JSBSimQuad:
         """
         if self._kin is not None:
             return self._kin
-        g = self._get
-        psi = g("attitude/psi-rad")
-        dlon = g("position/long-gc-rad") - self._lon0_rad
+        psi = self._get_psi()
+        dlon = self._get_lon() - self._lon0_rad
         if dlon >= math.pi or dlon < -math.pi:  # crossed the antimeridian: JSBSim wraps the longitude
             dlon = (dlon + math.pi) % (2.0 * math.pi) - math.pi
         self._kin = (
-            (g("position/lat-geod-rad") - self._lat0_rad) * self._m_radius,
+            (self._get_lat() - self._lat0_rad) * self._m_radius,
             dlon * self._n_radius * self._cos_lat0,
-            -g("position/h-agl-ft") * FT,
-            g("velocities/v-north-fps") * FT,
-            g("velocities/v-east-fps") * FT,
-            g("velocities/v-down-fps") * FT,
-            g("attitude/phi-rad"),
-            g("attitude/theta-rad"),
+            -self._get_agl() * FT,
+            self._get_vn() * FT,
+            self._get_ve() * FT,
+            self._get_vd() * FT,
+            self._get_phi(),
+            self._get_theta(),
             psi - 2.0 * math.pi if psi >= math.pi else psi,
         )
         return self._kin
 
     def on_ground(self) -> bool:
         if self._wow is None:
-            g = self._get
             # the skids are STRUCTURE contacts (mavsim/aircraft/mavland_f450.xml): JSBSim lists them under contact/
-            self._wow = g("contact/unit[0]/WOW") > 0.5 or g("contact/unit[1]/WOW") > 0.5 or g("contact/unit[2]/WOW") > 0.5
+            w0, w1, w2 = self._get_wow
+            self._wow = w0() > 0.5 or w1() > 0.5 or w2() > 0.5
         return self._wow
 
     def state(self) -> VehicleState:
-        g = self._get
         n, e, d, vn, ve, vd, roll, pitch, yaw = self.kinematics()
         return VehicleState(
             time_s=float(self._fdm.get_sim_time()),
             pos_ned_m=np.array([n, e, d]),
             vel_ned_mps=np.array([vn, ve, vd]),
             quat_wxyz=euler_to_quat(roll, pitch, yaw),
-            rates_body_radps=np.array([g("velocities/p-rad_sec"), g("velocities/q-rad_sec"), g("velocities/r-rad_sec")]),
+            rates_body_radps=np.array([get() for get in self._get_rates]),
             euler_rpy_rad=np.array([roll, pitch, yaw]),
             on_ground=self.on_ground(),
-            specific_force_body_mps2=np.array(
-                [g("accelerations/a-pilot-x-ft_sec2"), g("accelerations/a-pilot-y-ft_sec2"), g("accelerations/a-pilot-z-ft_sec2")]
-            )
-            * FT,
+            specific_force_body_mps2=np.array([get() for get in self._get_fpilot]) * FT,
         )
