@@ -28,14 +28,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["Rule", "number", "integer", "choice", "word", "text", "rule_of", "check_fields", "from_table"]
+__all__ = ["Rule", "number", "integer", "choice", "word", "text", "span", "options", "rule_of", "check_fields", "from_table"]
 
 SCHEMA_KEY = "mavkit.schema"
 
 
 @dataclass(frozen=True)
 class Rule:
-    kind: str  # "number" | "integer" | "choice" | "word" | "text"
+    kind: str  # "number" | "integer" | "choice" | "word" | "text" | "span" | "options"
     lo: float | None = None
     hi: float | None = None
     lo_open: bool = False
@@ -43,6 +43,9 @@ class Rule:
     choices: tuple = ()
     note: str = ""  # said after the range, e.g. "(0 = off)"
     optional: bool = False  # None is allowed too
+    item: Rule | None = None  # "span" / "options": the rule of each element
+    ordered: bool = True  # "span": low <= high
+    none_as: str | None = None  # a string that stands for None ("random", "view-cone")
 
     def phrase(self) -> str:
         """The allowed values, as the messages say them."""
@@ -60,8 +63,10 @@ class Rule:
 
     def check(self, v: Any) -> tuple[Any, str | None]:
         """(the value coerced, None) or (the value, why it is refused)."""
-        if v is None and self.optional:
-            return v, None
+        if v is None and self.optional or self.none_as is not None and v == self.none_as:
+            return None, None
+        if self.kind in ("span", "options"):
+            return self._check_list(v)
         if self.kind == "choice":
             return (v, None) if v in self.choices else (v, f"must be {self.phrase()}")
         if self.kind == "word":  # a name: letters, digits and the characters in `choices`
@@ -88,6 +93,25 @@ class Rule:
                 full = f"{side.phrase()} ({full})"
             return v, f"must be {full}" + (f" {self.note}" if self.note else "")
         return v, None
+
+
+    def _check_list(self, v: Any) -> tuple[Any, str | None]:
+        """A span ([low, high], each end by `item`) or a non-empty list of options (each by `item`), as a tuple."""
+        shape = self.note or ("[low, high]" if self.ordered else "a pair [a, b]")
+        want = shape if self.kind == "span" else "a non-empty list of choices"
+        if self.none_as is not None:
+            want = f'"{self.none_as}" or {want}'
+        if not isinstance(v, (list, tuple)) or (len(v) != 2 if self.kind == "span" else not v):
+            return v, f"must be {want}"
+        out = []
+        for x in v:
+            x, why = self.item.check(x)  # type: ignore[union-attr]
+            if why is not None:
+                return v, f"{x!r} {why}"
+            out.append(x)
+        if self.kind == "span" and self.ordered and out[0] > out[1]:
+            return v, "need low <= high"
+        return tuple(out), None
 
 
 def _field(default: Any, rule: Rule, **field_kw: Any) -> Any:
@@ -119,6 +143,19 @@ def word(default: str, chars: str = "-_", **field_kw: Any) -> Any:
 def text(default: str, note: str = "", **field_kw: Any) -> Any:
     """A non-empty string (`note` says what it is for)."""
     return _field(default, Rule("text", note=note), **field_kw)
+
+
+def span(default: Any, lo: float | None = None, hi: float | None = None, *, lo_open: bool = False, integral: bool = False,
+         ordered: bool = True, none_as: str | None = None, shape: str = "", **field_kw: Any) -> Any:
+    """A pair of numbers (a tuple), each in [lo, hi] (integers with `integral`), low <= high unless not `ordered`;
+    `none_as`: a string that stands for None (e.g. "random"); `shape`: how the messages name the pair."""
+    item = Rule("integer" if integral else "number", lo, hi, lo_open)
+    return _field(default, Rule("span", item=item, ordered=ordered, none_as=none_as, note=shape), **field_kw)
+
+
+def options(default: tuple, item: Rule, **field_kw: Any) -> Any:
+    """A non-empty list of choices (a tuple), each checked by `item` (e.g. `Rule("choice", choices=...)`)."""
+    return _field(default, Rule("options", item=item), **field_kw)
 
 
 def rule_of(f: dataclasses.Field) -> Rule | None:
@@ -165,7 +202,9 @@ def from_table(cls: type, table: Any, error: Callable[[str, Any, str], Exception
     if unknown:
         raise error(unknown[0], table[unknown[0]], f"unknown key(s) {unknown}; known: {', '.join(names)}")
     defaults = cls()
-    kw = {k: (tuple(v) if isinstance(v, list) and isinstance(getattr(defaults, k), tuple) else v) for k, v in table.items()}
+    ruled = {f.name for f in dataclasses.fields(cls) if rule_of(f)}  # a rule coerces its own value (a message shows the user's)
+    kw = {k: (tuple(v) if isinstance(v, list) and k not in ruled and isinstance(getattr(defaults, k), tuple) else v)
+          for k, v in table.items()}
     kw.update({k: v for k, v in overrides.items() if v is not None})
     obj = dataclasses.replace(defaults, **kw)
     check_fields(obj, error)

@@ -61,9 +61,8 @@ without any variation replays `LandingEnv(base)` episode for episode (tested).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -71,9 +70,13 @@ import gymnasium as gym
 import numpy as np
 
 from mavkit.errors import ConfigError
-from mavkit.schema import choice, from_table, text, word
+from mavkit.schema import Rule, choice, from_table, number, options, span, text, word
 from mavland.resources import data_dir
-from mavland.task import START_ALTITUDE_M
+from mavland.task import LAND_ALTITUDE_M, START_ALTITUDE_M
+from mavsim.camera import GROUND_TEXTURES
+from mavsim.image_effects import MAX_BLUR_PX, MAX_BRIGHTNESS_OFFSET, MAX_CONTRAST_GAIN, MAX_LATENCY_FRAMES, MAX_NOISE_SIGMA
+from mavsim.pad_motion import MAX_PAD_SPEED_MPS, MAX_PAD_YAW_RATE_DPS, PAD_MOTIONS
+from mavsim.wind import MAX_GUST_STD_MPS, MAX_WIND_SPEED_MPS
 
 __all__ = [
     "DISTRIBUTIONS_DIR",
@@ -90,16 +93,6 @@ DRAW_TAG = 0x7D157  # second word of the draw generator's seed (any constant oth
 PAD_PER_MARKER = 1.4  # pad side / marker side (MarkerConfig's 0.7 / 0.5)
 VIEW_CONE = "view-cone"
 RANDOM = "random"
-_TABLES: dict[str, set[str]] = {
-    "distribution": {"name", "description", "base"},
-    "start": {"altitude_m", "offset_ne_m", "offset_min_m", "yaw_deg"},
-    "wind": {"speed_mps", "gust_std_mps"},
-    "image": {"probability", "noise_sigma", "motion_blur_px", "defocus_radius_px", "brightness_offset",
-              "brightness_jitter", "contrast_gain", "contrast_jitter", "latency_frames"},
-    "marker": {"size_m", "yaw_deg"},
-    "ground": {"texture", "images", "image_span_m"},
-    "pad": {"kind", "speed_mps", "radius_m", "yaw_deg", "yaw_rate_dps"},
-}
 
 
 class DistributionError(ValueError):
@@ -224,193 +217,125 @@ class DistributionHead:
     base: str = choice("randomized", ("paper", "randomized"))
 
 
-class _Reader:
-    """One distribution document's values, each checked as it is read; every error is one DistributionError
-    naming the file and the key."""
-
-    def __init__(self, data: dict[str, Any], src: str) -> None:
-        self.data, self.src = data, src
-
-    def err(self, key: str, msg: str) -> DistributionError:
-        return DistributionError(f"{self.src}: {key}: {msg}")
-
-    def num(self, key: str, v: Any, lo: float, hi: float, lo_open: bool = False) -> float:
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise self.err(key, f"got {v!r}; must be a finite number")
-        if (v <= lo if lo_open else v < lo) or v > hi:
-            raise self.err(key, f"got {v!r}; must be in {'(' if lo_open else '['}{lo:g}, {hi:g}]")
-        return float(v)
-
-    def value(self, table: str, key: str, default: float, lo: float, hi: float, lo_open: bool = False) -> float:
-        return self.num(f"{table}.{key}", self.data.get(table, {}).get(key, default), lo, hi, lo_open)
-
-    def range(self, table: str, key: str, default: Range, lo: float, hi: float, lo_open: bool = False) -> Range:
-        v = self.data.get(table, {}).get(key)
-        if v is None:
-            return default
-        full = f"{table}.{key}"
-        if not isinstance(v, list) or len(v) != 2:
-            raise self.err(full, f"got {v!r}; must be [low, high]")
-        a, b = (self.num(full, x, lo, hi, lo_open) for x in v)
-        if a > b:
-            raise self.err(full, f"got {v!r}; need low <= high")
-        return (a, b)
-
-    def choices(self, table: str, key: str, default: tuple, check: Callable[[str, Any], Any]) -> tuple:
-        v = self.data.get(table, {}).get(key)
-        if v is None:
-            return default
-        full = f"{table}.{key}"
-        if not isinstance(v, list) or not v:
-            raise self.err(full, f"got {v!r}; must be a non-empty list of choices")
-        return tuple(check(full, x) for x in v)
-
-    def tables(self) -> None:
-        for k, v in self.data.items():
-            if k not in _TABLES:
-                raise self.err(k, f"unknown table; allowed: {', '.join(_TABLES)}")
-            if not isinstance(v, dict):
-                raise self.err(k, f"must be a table, got {v!r}")
-            for kk in v:
-                if kk not in _TABLES[k]:
-                    raise self.err(f"{k}.{kk}", f"unknown key; allowed: {', '.join(sorted(_TABLES[k]))}")
-
-    def head(self, expected_name: str | None) -> tuple[str, str, str]:
-        """[distribution] name, description, base."""
-        head = self.data.get("distribution")
-        if head is None:
-            raise self.err("distribution", "missing [distribution] table (name, description)")
-        h = from_table(DistributionHead, head, lambda k, v, why: self.err(f"distribution.{k}", f"got {v!r}; {why}"))
-        for k in ("name", "description"):
-            if k not in head:
-                raise self.err(f"distribution.{k}", "missing")
-        if expected_name is not None and h.name != expected_name:
-            raise self.err("distribution.name", f"got {h.name!r}; must equal the file name {expected_name!r}")
-        return h.name, h.description, h.base
-
-    def start(self, base: str) -> tuple[tuple[float, float] | None, float, Range | None]:
-        """[start] offset_ne_m (None: the view cone), offset_min_m, yaw_deg (None: random)."""
-        start = self.data.get("start", {})
-        off = start.get("offset_ne_m", VIEW_CONE)
-        if off == VIEW_CONE:
-            offset = None
-        elif isinstance(off, list) and len(off) == 2:
-            offset = tuple(self.num("start.offset_ne_m", x, -50.0, 50.0) for x in off)
-        else:
-            raise self.err("start.offset_ne_m", f"got {off!r}; \"{VIEW_CONE}\" or [north, east] in m")
-        offset_min = self.value("start", "offset_min_m", 0.0, 0.0, 50.0)
-        if offset_min > 0 and offset is not None:
-            raise self.err("start.offset_min_m", f"got {offset_min:g}; applies to view-cone starts only, but offset_ne_m is {off!r}")
-        if offset_min > 0 and base == "paper":
-            raise self.err("start.offset_min_m",
-                           f"got {offset_min:g}; the paper base starts at its fixed offset: use base = \"randomized\"")
-        yaw = start.get("yaw_deg", RANDOM)
-        yaw_r = None if yaw == RANDOM else self.range("start", "yaw_deg", (0.0, 0.0), -360.0, 360.0)
-        if isinstance(yaw, str) and yaw != RANDOM:
-            raise self.err("start.yaw_deg", f"got {yaw!r}; \"{RANDOM}\" or [low, high] in degrees")
-        return offset, offset_min, yaw_r
-
-    def latency(self) -> tuple[int, int]:
-        from mavsim.image_effects import MAX_LATENCY_FRAMES
-
-        lat = self.data.get("image", {}).get("latency_frames", [0, 0])
-        if (not isinstance(lat, list) or len(lat) != 2 or any(isinstance(x, bool) or not isinstance(x, int) for x in lat)
-                or not 0 <= lat[0] <= lat[1] <= MAX_LATENCY_FRAMES):
-            raise self.err("image.latency_frames",
-                           f"got {lat!r}; must be [low, high] integers, 0 <= low <= high <= {MAX_LATENCY_FRAMES}")
-        return int(lat[0]), int(lat[1])
-
-    def grounds(self) -> tuple[str, ...]:
-        """[ground] texture choices, then image choices (IMAGE_CHOICE + path); images alone when no texture is named."""
-        from mavsim.camera import GROUND_TEXTURES
-
-        def texture(full: str, x: Any) -> str:
-            if x not in GROUND_TEXTURES:
-                raise self.err(full, f"got {x!r}; use one of {', '.join(GROUND_TEXTURES)}")
-            return str(x)
-
-        ground = self.data.get("ground", {})
-        images: list[str] = []
-        raw_images = ground.get("images", [])
-        if not isinstance(raw_images, list):
-            raise self.err("ground.images", f"got {raw_images!r}; must be a list of image files, shipped names or folders")
-        for x in raw_images:
-            try:
-                images += [IMAGE_CHOICE + str(p) for p in ground_image_choices(x, Path(self.src).parent if self.src else None)]
-            except ConfigError as exc:
-                raise self.err("ground.images", str(exc).removeprefix("ground.image: ")) from None
-        textures = self.choices("ground", "texture", ("noise",), texture)
-        if images and "texture" not in ground:
-            textures = ()  # images only
-        return tuple(textures) + tuple(images)
+_N = "number"
+_finite = Rule(_N)
 
 
-    def pad(self) -> dict[str, Any]:
-        """[pad] kind choices, speed / radius / yaw-rate ranges, yaw ("random" or a range)."""
-        from mavsim.pad_motion import MAX_PAD_SPEED_MPS, MAX_PAD_YAW_RATE_DPS, PAD_MOTIONS
+@dataclass(frozen=True)
+class _Start:
+    altitude_m: Range = span((START_ALTITUDE_M, START_ALTITUDE_M), LAND_ALTITUDE_M, 50.0, lo_open=True)
+    offset_ne_m: tuple[float, float] | None = span(VIEW_CONE, -50.0, 50.0, ordered=False, none_as=VIEW_CONE,
+                                                  shape="[north, east] in m")
+    offset_min_m: float = number(0.0, 0.0, 50.0)
+    yaw_deg: Range | None = span(RANDOM, -360.0, 360.0, none_as=RANDOM)
 
-        if "pad" not in self.data:
-            return {}
 
-        def kind(full: str, x: Any) -> str:
-            if x not in PAD_MOTIONS:
-                raise self.err(full, f"got {x!r}; use one of {', '.join(PAD_MOTIONS)}")
-            return str(x)
+@dataclass(frozen=True)
+class _Wind:
+    speed_mps: Range = span((0.0, 0.0), 0.0, MAX_WIND_SPEED_MPS)
+    gust_std_mps: Range = span((0.0, 0.0), 0.0, MAX_GUST_STD_MPS)
 
-        yaw = self.data["pad"].get("yaw_deg", RANDOM)
-        if isinstance(yaw, str) and yaw != RANDOM:
-            raise self.err("pad.yaw_deg", f"got {yaw!r}; \"{RANDOM}\" or [low, high] in degrees")
-        return {
-            "pad_kind": self.choices("pad", "kind", ("still",), kind),
-            "pad_speed_mps": self.range("pad", "speed_mps", (0.0, 0.0), 0.0, MAX_PAD_SPEED_MPS),
-            "pad_radius_m": self.range("pad", "radius_m", (2.0, 2.0), 0.1, 100.0),
-            "pad_yaw_deg": None if yaw == RANDOM else self.range("pad", "yaw_deg", (0.0, 0.0), -360.0, 360.0),
-            "pad_yaw_rate_dps": self.range("pad", "yaw_rate_dps", (0.0, 0.0), -MAX_PAD_YAW_RATE_DPS, MAX_PAD_YAW_RATE_DPS),
-        }
+
+@dataclass(frozen=True)
+class _Image:
+    probability: float = number(1.0, 0.0, 1.0)
+    noise_sigma: Range = span((0.0, 0.0), 0.0, MAX_NOISE_SIGMA)
+    motion_blur_px: Range = span((0.0, 0.0), 0.0, MAX_BLUR_PX)
+    defocus_radius_px: Range = span((0.0, 0.0), 0.0, MAX_BLUR_PX)
+    brightness_offset: Range = span((0.0, 0.0), -MAX_BRIGHTNESS_OFFSET, MAX_BRIGHTNESS_OFFSET)
+    brightness_jitter: float = number(0.0, 0.0, MAX_BRIGHTNESS_OFFSET)
+    contrast_gain: Range = span((1.0, 1.0), 0.0, MAX_CONTRAST_GAIN)
+    contrast_jitter: float = number(0.0, 0.0, MAX_CONTRAST_GAIN)
+    latency_frames: tuple[int, int] = span((0, 0), 0, MAX_LATENCY_FRAMES, integral=True)
+
+
+@dataclass(frozen=True)
+class _Marker:
+    size_m: tuple[float, ...] = options((0.5,), Rule(_N, 0.0, 10.0, lo_open=True))
+    yaw_deg: tuple[float, ...] = options((0.0,), Rule(_N, -360.0, 360.0))
+
+
+@dataclass(frozen=True)
+class _Ground:
+    texture: tuple[str, ...] = options(("noise",), Rule("choice", choices=GROUND_TEXTURES))
+    images: tuple = ()  # files, shipped names or folders: resolved by `_ground_choices`
+    image_span_m: float = number(4.0, 0.01, 1000.0)
+
+
+@dataclass(frozen=True)
+class _Pad:
+    kind: tuple[str, ...] = options(("still",), Rule("choice", choices=PAD_MOTIONS))
+    speed_mps: Range = span((0.0, 0.0), 0.0, MAX_PAD_SPEED_MPS)
+    radius_m: Range = span((2.0, 2.0), 0.1, 100.0)
+    yaw_deg: Range | None = span(RANDOM, -360.0, 360.0, none_as=RANDOM)
+    yaw_rate_dps: Range = span((0.0, 0.0), -MAX_PAD_YAW_RATE_DPS, MAX_PAD_YAW_RATE_DPS)
+
+
+# each table, and the TrainDistribution field each of its keys fills (a key not named: the same name)
+_TABLES: dict[str, tuple[type, dict[str, str]]] = {
+    "start": (_Start, {}),
+    "wind": (_Wind, {"speed_mps": "wind_speed_mps"}),
+    "image": (_Image, {"probability": "image_probability"}),
+    "marker": (_Marker, {"size_m": "marker_size_m", "yaw_deg": "marker_yaw_deg"}),
+    "ground": (_Ground, {"texture": "ground_texture", "images": ""}),
+    "pad": (_Pad, {k: f"pad_{k}" for k in ("kind", "speed_mps", "radius_m", "yaw_deg", "yaw_rate_dps")}),
+}
 
 
 def parse_distribution(data: dict[str, Any], src: str = "<distribution>", expected_name: str | None = None) -> TrainDistribution:
-    """Validate a parsed distribution document."""
-    from mavland.task import LAND_ALTITUDE_M
-    from mavsim.image_effects import MAX_BLUR_PX, MAX_BRIGHTNESS_OFFSET, MAX_CONTRAST_GAIN, MAX_NOISE_SIGMA
-    from mavsim.wind import MAX_GUST_STD_MPS, MAX_WIND_SPEED_MPS
+    """Validate a parsed distribution document: each table by its schema, then the rules across keys."""
+    def err(key: str, msg: str) -> DistributionError:
+        return DistributionError(f"{src}: {key}: {msg}")
 
-    r = _Reader(data, src)
-    r.tables()
-    name, desc, base = r.head(expected_name)
-    offset, offset_min, yaw_r = r.start(base)
-    dist = TrainDistribution(
-        name=name, description=desc, base=base,
-        altitude_m=r.range("start", "altitude_m", (START_ALTITUDE_M, START_ALTITUDE_M), LAND_ALTITUDE_M, 50.0, lo_open=True),
-        offset_ne_m=offset, offset_min_m=offset_min, yaw_deg=yaw_r,
-        wind_speed_mps=r.range("wind", "speed_mps", (0.0, 0.0), 0.0, MAX_WIND_SPEED_MPS),
-        gust_std_mps=r.range("wind", "gust_std_mps", (0.0, 0.0), 0.0, MAX_GUST_STD_MPS),
-        image_probability=r.value("image", "probability", 1.0, 0.0, 1.0),
-        noise_sigma=r.range("image", "noise_sigma", (0.0, 0.0), 0.0, MAX_NOISE_SIGMA),
-        motion_blur_px=r.range("image", "motion_blur_px", (0.0, 0.0), 0.0, MAX_BLUR_PX),
-        defocus_radius_px=r.range("image", "defocus_radius_px", (0.0, 0.0), 0.0, MAX_BLUR_PX),
-        brightness_offset=r.range("image", "brightness_offset", (0.0, 0.0), -MAX_BRIGHTNESS_OFFSET, MAX_BRIGHTNESS_OFFSET),
-        brightness_jitter=r.value("image", "brightness_jitter", 0.0, 0.0, MAX_BRIGHTNESS_OFFSET),
-        contrast_gain=r.range("image", "contrast_gain", (1.0, 1.0), 0.0, MAX_CONTRAST_GAIN),
-        contrast_jitter=r.value("image", "contrast_jitter", 0.0, 0.0, MAX_CONTRAST_GAIN),
-        latency_frames=r.latency(),
-        marker_size_m=r.choices("marker", "size_m", (0.5,), lambda full, x: r.num(full, x, 0.0, 10.0, lo_open=True)),
-        marker_yaw_deg=r.choices("marker", "yaw_deg", (0.0,), lambda full, x: r.num(full, x, -360.0, 360.0)),
-        ground_texture=r.grounds(),
-        image_span_m=r.value("ground", "image_span_m", 4.0, 0.01, 1000.0),
-        **r.pad(),
-        path=src,
-    )
-    b = dist.brightness_offset
-    if b[0] - dist.brightness_jitter < -MAX_BRIGHTNESS_OFFSET or b[1] + dist.brightness_jitter > MAX_BRIGHTNESS_OFFSET:
-        raise r.err("image.brightness_jitter", f"offset +- jitter must stay within +-{MAX_BRIGHTNESS_OFFSET:g} grey levels")
-    if dist.contrast_gain[1] + dist.contrast_jitter > MAX_CONTRAST_GAIN:
-        raise r.err("image.contrast_jitter", f"gain + jitter must stay <= {MAX_CONTRAST_GAIN:g}")
-    _check_builds(dist, r)
+    for k in data:
+        if k != "distribution" and k not in _TABLES:
+            raise err(k, f"unknown table; allowed: distribution, {', '.join(_TABLES)}")
+    head = data.get("distribution")
+    if head is None:
+        raise err("distribution", "missing [distribution] table (name, description)")
+    h = from_table(DistributionHead, head, lambda k, v, why: err(f"distribution.{k}" if k else "distribution", f"got {v!r}; {why}"))
+    missing = [k for k in ("name", "description") if k not in head]
+    if missing:
+        raise err(f"distribution.{missing[0]}", "missing")
+    if expected_name is not None and h.name != expected_name:
+        raise err("distribution.name", f"got {h.name!r}; must equal the file name {expected_name!r}")
+    flat: dict[str, Any] = {}
+    tables = {}
+    for name, (cls, dest) in _TABLES.items():
+        t = tables[name] = from_table(cls, data.get(name), lambda k, v, why, n=name: err(f"{n}.{k}" if k else n, f"got {v!r}; {why}"))
+        flat.update({dest.get(k, k): getattr(t, k) for k in (f.name for f in fields(cls)) if dest.get(k, k)})
+    st, im = tables["start"], tables["image"]
+    if st.offset_min_m > 0 and st.offset_ne_m is not None:
+        raise err("start.offset_min_m", f"got {st.offset_min_m:g}; applies to view-cone starts only, but offset_ne_m is {list(st.offset_ne_m)!r}")
+    if st.offset_min_m > 0 and h.base == "paper":
+        raise err("start.offset_min_m", f"got {st.offset_min_m:g}; the paper base starts at its fixed offset: use base = \"randomized\"")
+    b = im.brightness_offset
+    if b[0] - im.brightness_jitter < -MAX_BRIGHTNESS_OFFSET or b[1] + im.brightness_jitter > MAX_BRIGHTNESS_OFFSET:
+        raise err("image.brightness_jitter", f"offset +- jitter must stay within +-{MAX_BRIGHTNESS_OFFSET:g} grey levels")
+    if im.contrast_gain[1] + im.contrast_jitter > MAX_CONTRAST_GAIN:
+        raise err("image.contrast_jitter", f"gain + jitter must stay <= {MAX_CONTRAST_GAIN:g}")
+    flat["ground_texture"] = _ground_choices(data.get("ground") or {}, tables["ground"], src, err)
+    if "pad" not in data:
+        flat["pad_kind"] = ()  # no [pad] table: a still pad, as the base preset has it
+    dist = TrainDistribution(name=h.name, description=h.description, base=h.base, path=src, **flat)
+    _check_builds(dist, err)
     return dist
 
 
-def _check_builds(dist: TrainDistribution, r: _Reader) -> None:
+def _ground_choices(raw: dict[str, Any], g: _Ground, src: str, err: Callable[[str, str], DistributionError]) -> tuple[str, ...]:
+    """[ground] texture choices, then image choices (IMAGE_CHOICE + path); images alone when no texture is named."""
+    if not isinstance(raw.get("images", []), list):
+        raise err("ground.images", f"got {raw['images']!r}; must be a list of image files, shipped names or folders")
+    images: list[str] = []
+    for x in g.images:
+        try:
+            images += [IMAGE_CHOICE + str(p) for p in ground_image_choices(x, Path(src).parent if src else None)]
+        except ConfigError as exc:
+            raise err("ground.images", str(exc).removeprefix("ground.image: ")) from None
+    return (() if images and "texture" not in raw else g.texture) + tuple(images)
+
+
+def _check_builds(dist: TrainDistribution, err: Callable[[str, str], DistributionError]) -> None:
     """Every choice must build (and fit the view at every start altitude): fail now, not mid-training."""
     try:
         for m in dist.marker_size_m:
@@ -418,7 +343,7 @@ def _check_builds(dist: TrainDistribution, r: _Reader) -> None:
                 for g in dist.ground_texture:
                     _base_config(dist, m, y, g, {})
     except (ValueError, TypeError) as exc:
-        raise r.err("marker", str(exc)) from None
+        raise err("marker", str(exc)) from None
     if dist.offset_min_m > 0:  # far starts must exist at the lowest altitude with the largest marker
         from mavland.landing_env import LandingEnv
 
@@ -426,7 +351,7 @@ def _check_builds(dist: TrainDistribution, r: _Reader) -> None:
         try:
             env.reset(seed=0, options={"start_altitude_m": dist.altitude_m[0]})
         except ValueError as exc:
-            raise r.err("start.offset_min_m", str(exc)) from None
+            raise err("start.offset_min_m", str(exc)) from None
         finally:
             env.close()
 
