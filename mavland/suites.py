@@ -174,90 +174,88 @@ class SuiteHead:
     base: str = choice("paper", BASES)
 
 
+@dataclass(frozen=True)
+class ConditionHead:
+    """A [[condition]]'s own keys (its sub-tables are the env's, the world's and the camera's own configs)."""
+
+    name: str = word("", chars="-_.")
+    description: str = ""
+    base: str = choice("paper", BASES)  # default: the suite's
+
+
 def parse_suite(data: dict[str, Any], src: str = "<suite>", expected_name: str | None = None) -> Suite:
     """Validate a parsed suite document and build its conditions' env configs."""
-    from mavkit.errors import ConfigError
-    from mavland.landing_env import LandingEnvConfig
-    from mavsim.camera import GroundConfig, MarkerConfig
-    from mavsim.image_effects import ImageEffectsConfig
-    from mavsim.pad_motion import PadMotion
-
     _check_keys(src, "", data, {"suite", "condition"})
     if "suite" not in data:
         raise _err(src, "suite", "missing [suite] table (name, description, seed, episodes, base)")
     head = from_table(SuiteHead, data["suite"], lambda k, v, why: _err(src, f"suite.{k}" if k else "suite", f"got {v!r}; {why}"))
-    for k in ("name", "description", "seed", "episodes"):
-        if k not in data["suite"]:
-            raise _err(src, f"suite.{k}", "missing")
-    name, desc, seed, episodes, base = head.name, head.description, head.seed, head.episodes, head.base
-    if expected_name is not None and name != expected_name:
-        raise _err(src, "suite.name", f"got {name!r}; must equal the file name {expected_name!r}")
+    missing = [k for k in ("name", "description", "seed", "episodes") if k not in data["suite"]]
+    if missing:
+        raise _err(src, f"suite.{missing[0]}", "missing")
+    if expected_name is not None and head.name != expected_name:
+        raise _err(src, "suite.name", f"got {head.name!r}; must equal the file name {expected_name!r}")
     conds_raw = data.get("condition")
     if not isinstance(conds_raw, list) or not conds_raw:
         raise _err(src, "condition", "need at least one [[condition]] table")
-
-    env_allowed = set(ENV_FIELDS)
-    fx_allowed = set(_dataclass_fields(ImageEffectsConfig))
-    marker_allowed = set(_dataclass_fields(MarkerConfig))
-    ground_allowed = set(_dataclass_fields(GroundConfig))
-    motion_allowed = set(_dataclass_fields(PadMotion))
     conditions: list[Condition] = []
-    names: set[str] = set()
     for i, raw in enumerate(conds_raw):
         where = f"condition[{i}]"
         c = _check_keys(src, where, raw, _COND_KEYS)
-        cname = c.get("name")
-        if not isinstance(cname, str) or not cname or not all(ch.isalnum() or ch in "-_." for ch in cname):
-            raise _err(src, f"{where}.name", f"got {cname!r}; must be a non-empty word (letters, digits, - _ .)")
-        if cname in names:
-            raise _err(src, f"{where}.name", f"duplicate condition name {cname!r}")
-        names.add(cname)
-        cdesc = c.get("description", "")
-        if not isinstance(cdesc, str):
-            raise _err(src, f"{where}.description", "must be a string")
-        cbase = c.get("base", base)
-        if cbase not in BASES:
-            raise _err(src, f"{where}.base", f"got {cbase!r}; use one of {', '.join(BASES)}")
-        env = dict(_check_keys(src, f"{where}.env", c.get("env", {}), env_allowed))
-        for key in ("start_offset_ne_m", "start_yaw_deg"):
-            if env.get(key) == RANDOM:
-                env[key] = None
-            elif isinstance(env.get(key), str):
-                raise _err(src, f"{where}.env.{key}", f"got {env[key]!r}; give a value or \"random\"")
-        for key in ("start_offset_ne_m", "wind_speed_range_mps"):
-            if isinstance(env.get(key), list):
-                env[key] = tuple(env[key])
-        fx = _check_keys(src, f"{where}.image_effects", c.get("image_effects", {}), fx_allowed)
-        mk = _check_keys(src, f"{where}.marker", c.get("marker", {}), marker_allowed)
-        gr = _check_keys(src, f"{where}.ground", c.get("ground", {}), ground_allowed)
-        pm = _check_keys(src, f"{where}.pad_motion", c.get("pad_motion", {}), motion_allowed)
-        cfg_field = f"{where}"
-        try:
-            cfg_field = f"{where}.marker"
-            base_cfg = LandingEnvConfig.from_preset(cbase)
-            world = base_cfg.world
-            if mk:
-                m = {k: tuple(v) if isinstance(v, list) else v for k, v in mk.items()}
-                world = world.replace(marker=dataclasses.replace(world.marker, **m))
-            cfg_field = f"{where}.ground"
-            if gr:
-                g = {k: tuple(v) if isinstance(v, list) else v for k, v in gr.items()}
-                world = world.replace(ground=dataclasses.replace(world.ground, **g))
-            cfg_field = f"{where}.pad_motion"
-            if pm:
-                world = world.replace(pad_motion=PadMotion(**{k: (None if v == RANDOM else v) for k, v in pm.items()}))
-            cfg_field = f"{where}.image_effects"
-            fxc = None
-            if fx:
-                f = {k: tuple(v) if isinstance(v, list) else v for k, v in fx.items()}
-                fxc = ImageEffectsConfig(**f)
-            cfg_field = f"{where}.env"
-            env_cfg = LandingEnvConfig.from_preset(cbase, world=world, **env).replace(image_effects=fxc)
-        except (ConfigError, TypeError, ValueError) as exc:
-            raise _err(src, _field_of(cfg_field, str(exc)), str(exc)) from None
-        spec = {"base": cbase, "env": c.get("env", {}), "image_effects": fx, "marker": mk, "ground": gr, "pad_motion": pm}
-        conditions.append(Condition(cname, cdesc, env_cfg, {k: v for k, v in spec.items() if v or k == "base"}))
-    return Suite(name, desc, int(seed), int(episodes), tuple(conditions), src)
+        h = from_table(ConditionHead, {k: c[k] for k in ("name", "description") if k in c},
+                       lambda k, v, why: _err(src, f"{where}.{k}", f"got {v!r}; {why}"), base=c.get("base", head.base))
+        if any(h.name == done.name for done in conditions):
+            raise _err(src, f"{where}.name", f"duplicate condition name {h.name!r}")
+        parts = {k: _check_keys(src, f"{where}.{k}", c.get(k, {}), allowed) for k, allowed in _parts().items()}
+        env_cfg = _condition_config(src, where, h.base, parts)
+        spec = {"base": h.base, **{k: (c.get("env", {}) if k == "env" else v) for k, v in parts.items()}}
+        conditions.append(Condition(h.name, h.description, env_cfg, {k: v for k, v in spec.items() if v or k == "base"}))
+    return Suite(head.name, head.description, head.seed, head.episodes, tuple(conditions), src)
+
+
+def _parts() -> dict[str, set[str]]:
+    """A condition's sub-tables and the keys each allows (its config's fields)."""
+    from mavsim.camera import GroundConfig, MarkerConfig
+    from mavsim.image_effects import ImageEffectsConfig
+    from mavsim.pad_motion import PadMotion
+
+    return {"env": set(ENV_FIELDS), "image_effects": set(_dataclass_fields(ImageEffectsConfig)),
+            "marker": set(_dataclass_fields(MarkerConfig)), "ground": set(_dataclass_fields(GroundConfig)),
+            "pad_motion": set(_dataclass_fields(PadMotion))}
+
+
+def _condition_config(src: str, where: str, base: str, parts: dict[str, dict[str, Any]]):
+    """One condition's LandingEnvConfig: the base preset, its world's marker / ground / pad motion replaced, image
+    effects and env keys set ("random" = drawn per episode); an error names the sub-table and key."""
+    from mavkit.errors import ConfigError
+    from mavland.landing_env import LandingEnvConfig
+    from mavsim.image_effects import ImageEffectsConfig
+    from mavsim.pad_motion import PadMotion
+
+    def tup(t: dict[str, Any], random: tuple[str, ...] | None = ()) -> dict[str, Any]:  # lists as tuples, "random" as None
+        return {k: (tuple(v) if isinstance(v, list) else None if v == RANDOM and (random is None or k in random) else v)
+                for k, v in t.items()}
+
+    for key in ("start_offset_ne_m", "start_yaw_deg"):
+        v = parts["env"].get(key)
+        if isinstance(v, str) and v != RANDOM:
+            raise _err(src, f"{where}.env.{key}", f"got {v!r}; give a value or \"random\"")
+    part = "marker"
+    try:
+        world = LandingEnvConfig.from_preset(base).world
+        if parts["marker"]:
+            world = world.replace(marker=dataclasses.replace(world.marker, **tup(parts["marker"])))
+        part = "ground"
+        if parts["ground"]:
+            world = world.replace(ground=dataclasses.replace(world.ground, **tup(parts["ground"])))
+        part = "pad_motion"
+        if parts["pad_motion"]:
+            world = world.replace(pad_motion=PadMotion(**tup(parts["pad_motion"], random=None)))
+        part = "image_effects"
+        fx = ImageEffectsConfig(**tup(parts["image_effects"])) if parts["image_effects"] else None
+        part = "env"
+        return LandingEnvConfig.from_preset(base, world=world, **tup(parts["env"], ("start_offset_ne_m", "start_yaw_deg"))).replace(image_effects=fx)
+    except (ConfigError, TypeError, ValueError) as exc:
+        raise _err(src, _field_of(f"{where}.{part}", str(exc)), str(exc)) from None
 
 
 def _field_of(where: str, message: str) -> str:
