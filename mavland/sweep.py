@@ -55,7 +55,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mavkit.schema import choice, from_table, integer, number
+from mavkit.schema import Rule, choice, from_table, integer, number, options, word
 from mavland.metrics import MAX_EPISODES
 from mavland.resources import find
 
@@ -96,6 +96,17 @@ def _label(v: Any) -> str:
 
 
 @dataclass
+class SweepHead:
+    """[sweep]: its name, the seeds of every trial, what each trial trains (one of the two) and its overrides."""
+
+    name: str = word("x", chars="._-")
+    seeds: tuple[int, ...] = options((0,), Rule("integer", 0))
+    base_config: str = ""  # a train config, relative to the sweep file
+    recipe: str = ""  # or a one-stage recipe
+    set: dict[str, Any] = field(default_factory=dict)  # noqa: A003 - the file's key
+
+
+@dataclass
 class HeldOut:
     """[heldout]: the episodes every trial's best checkpoint is judged on."""
 
@@ -126,32 +137,30 @@ def load_sweep(path: str | Path, override: list[str] | None = None, seeds: list[
     unknown = set(doc) - {"sweep", "variant", "grid", "heldout", "run"}
     if unknown:
         raise ValueError(f"{path}: unknown table(s) {sorted(unknown)}; known: sweep, variant, grid, heldout, run")
+    err = lambda table: lambda key, value, why: ValueError(f"{path}: [{table}] {key} {value!r}: {why}")  # noqa: E731
     sw = doc.get("sweep") or {}
     if ("base_config" in sw) == ("recipe" in sw):
         raise ValueError(f"{path}: [sweep] needs one of 'base_config' (a train config) or 'recipe' (a one-stage recipe)")
     for key in ("name", "seeds"):
         if key not in sw:
             raise ValueError(f"{path}: [sweep] needs {key!r}")
-    name = str(sw["name"])
-    if not name or not all(c.isalnum() or c in "._-" for c in name):
-        raise ValueError(f"{path}: [sweep] name {name!r}: letters, digits, . _ - only")
-    common: dict[str, Any] = {}
-    if "recipe" in sw:  # a one-stage recipe: its stage's config and overrides are every trial's base
+    head = from_table(SweepHead, sw, err("sweep"), seeds=seeds)
+    if len(set(head.seeds)) != len(head.seeds):
+        raise ValueError(f"{path}: [sweep] seeds {list(head.seeds)}: must be distinct")
+    name, seed_list, common = head.name, list(head.seeds), {}
+    if head.recipe:  # a one-stage recipe: its stage's config and overrides are every trial's base
         from mavland.recipe import load_recipe
 
-        recipe = load_recipe(path.parent / str(sw["recipe"]))
+        recipe = load_recipe(path.parent / head.recipe)
         if len(recipe.stages) != 1:
-            raise ValueError(f"{path}: [sweep] recipe {sw['recipe']!r} has {len(recipe.stages)} stages; a sweep trial "
+            raise ValueError(f"{path}: [sweep] recipe {head.recipe!r} has {len(recipe.stages)} stages; a sweep trial "
                              "is one training run (run a multi-stage recipe with mavland train --recipe)")
         base, common = recipe.stages[0].config.resolve(), dict(recipe.stages[0].overrides)
     else:
-        base = (path.parent / sw["base_config"]).resolve()
+        base = (path.parent / head.base_config).resolve()
         if not base.is_file():
-            raise ValueError(f"{path}: base_config {sw['base_config']!r}: no such file ({base})")
-    seed_list = [int(s) for s in (seeds if seeds is not None else sw["seeds"])]
-    if not seed_list or len(set(seed_list)) != len(seed_list) or min(seed_list) < 0:
-        raise ValueError(f"{path}: seeds {seed_list}: a non-empty list of distinct integers >= 0")
-    common.update(sw.get("set") or {})
+            raise ValueError(f"{path}: base_config {head.base_config!r}: no such file ({base})")
+    common.update(head.set)
     common.update(parse_overrides(override))
     variants = doc.get("variant") or [{"name": "base", "set": {}}]
     vnames = [str(v.get("name", "")) for v in variants]
@@ -173,7 +182,6 @@ def load_sweep(path: str | Path, override: list[str] | None = None, seeds: list[
             for s in seed_list:
                 load_config(base, copy.deepcopy(ov))  # validates every key and value now
                 trials.append(SweepTrial(f"{group}_s{s}", group, s, ov, values))
-    err = lambda table: lambda key, value, why: ValueError(f"{path}: [{table}] {key} {value!r}: {why}")  # noqa: E731
     held = from_table(HeldOut, doc.get("heldout"), err("heldout"), episodes=heldout_episodes)
     run = from_table(RunOptions, doc.get("run"), err("run"))
     sweep = Sweep(name=name, path=path, base_config=base, seeds=seed_list, trials=trials, common=common,
