@@ -14,6 +14,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import torch
 
 from mavland.agent import QNetwork, as_network_input
 from mavland.export import INPUT_NAME, OUTPUT_NAME, TELEMETRY_INPUT_NAME, onnx_graph
@@ -23,10 +24,14 @@ __all__ = ["OnnxActor"]
 
 
 class OnnxActor:
-    """Q-values of one observation (no batch axis) of a live `QNetwork`, by onnxruntime (1 thread)."""
+    """Q-values of one observation (no batch axis) of a live `QNetwork`, by onnxruntime (1 thread).
 
-    def __init__(self, net: QNetwork) -> None:
+    `snapshot=True` (the trainer's overlap_updates): the actor reads its own copy of the weights, refreshed by
+    `publish()`, so an update running on another thread never changes them mid-step."""
+
+    def __init__(self, net: QNetwork, snapshot: bool = False) -> None:
         self.net = net
+        self.snapshot = bool(snapshot)
         # quiet: the weights are meant to be inputs, no warning for each
         self.session = ort_session(onnx_graph(net, weights_as_inputs=True), threads=1, quiet=True)
         tensors = dict(net.named_parameters()) | dict(net.named_buffers())
@@ -37,9 +42,18 @@ class OnnxActor:
         for name, t in tensors.items():
             if not (t.dtype.is_floating_point and t.is_contiguous() and t.device.type == "cpu"):
                 raise RuntimeError(f"OnnxActor: {name} is not a contiguous CPU float tensor")
-        # numpy views sharing each tensor's memory (no copy, now or later)
-        self._weights = {name: t.detach().numpy() for name, t in tensors.items()}
+        # numpy views sharing each tensor's memory (no copy, now or later), or the snapshot's
+        self._copies = {name: t.detach().clone() for name, t in tensors.items()} if self.snapshot else {}
+        self._weights = {name: (self._copies.get(name, t)).detach().numpy() for name, t in tensors.items()}
         self._pointers = {name: t.data_ptr() for name, t in tensors.items()}
+
+    def publish(self) -> None:
+        """Snapshot mode: copy the network's weights of now into what the actor reads (else nothing to do)."""
+        if self.snapshot:
+            with torch.no_grad():
+                tensors = dict(self.net.named_parameters()) | dict(self.net.named_buffers())
+                for name, copy in self._copies.items():
+                    copy.copy_(tensors[name])
 
     def q_values(self, obs: Any) -> np.ndarray:
         """(n_actions,) float32 Q-values of one env observation (frames, or frames + telemetry)."""

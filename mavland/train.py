@@ -44,7 +44,15 @@ import torch
 
 from mavkit.atomic import atomic_write_text
 from mavland.actor import OnnxActor
-from mavland.agent import QNetwork, ReplayBuffer, as_network_input, gradient_step, make_optimizer
+from mavland.agent import (
+    QNetwork,
+    ReplayBuffer,
+    ReplaySamples,
+    UpdateStats,
+    as_network_input,
+    gradient_step,
+    make_optimizer,
+)
 from mavland.checkpoint import (
     Learner,
     RunFiles,
@@ -63,6 +71,7 @@ from mavland.rollout import episode
 from mavland.seeds import Purpose, reset_seed, run_seeds
 from mavland.seeds import describe as describe_seeds
 from mavland.train_config import TrainConfig, config_to_toml, load_config
+from mavland.updates import Updates
 from mavland.weights import load_init_weights
 
 log = logging.getLogger(__name__)
@@ -221,7 +230,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False, progre
         if step >= cfg.learning_starts and step % cfg.train_freq == 0:
             run.learn(step)
         if cfg.target_update == "hard" and step % cfg.target_update_interval == 0:
-            run.learner.sync_target()
+            run.updates.after(run.learner.sync_target)  # after the updates queued so far
 
         # ---- watch: scalars, periodic greedy eval (best candidates, early stop), checkpoint, wall-time cap
         if step % cfg.log_interval == 0:
@@ -258,7 +267,9 @@ class TrainingRun:
         if resume:
             self.state, self.saved_t = restore_checkpoint(self.files, self.learner, self.eps_rng, self.lr_at,
                                                           cfg.learning_starts)
-        self.actor = OnnxActor(self.learner.online)  # the greedy action: onnxruntime on the online net's live weights
+        # the greedy action: onnxruntime on the online net's live weights, or (overlap_updates) on their snapshot
+        self.actor = OnnxActor(self.learner.online, snapshot=cfg.overlap_updates)
+        self.updates = Updates(cfg.overlap_updates, self._record, self.actor.publish)
         from torch.utils.tensorboard import SummaryWriter  # heavy import
 
         self.writer = SummaryWriter(str(self.files.dir / "tb"), purge_step=self.state.global_step if resume else None)
@@ -315,21 +326,33 @@ class TrainingRun:
 
     # ---- learning
     def learn(self, step: int) -> None:
+        """`gradient_steps` updates on minibatches drawn now, run at once or overlapped (mavland.updates)."""
         cfg, ln = self.cfg, self.learner
-        ln.set_lr(self.lr_at(step))
-        for _ in range(cfg.gradient_steps):
-            st = gradient_step(ln.online, ln.target, ln.optimizer, ln.buffer.sample(cfg.batch_size), double=cfg.double,
-                               huber_delta=cfg.huber_delta, max_grad_norm=cfg.max_grad_norm,
-                               advantage_learning=cfg.advantage_learning,
-                               demo=None if ln.demos is None else ln.demos.sample(cfg.demo_batch_size),
-                               demo_margin=cfg.demo_margin, demo_weight=cfg.demo_weight,
-                               label_weight=cfg.label_weight if cfg.label_controller else 0.0,
-                               label_temperature=cfg.label_temperature)
-            self.state.updates += 1
-            for key, v in zip(("loss", "td", "q", "margin"), (st.loss, st.td_abs_mean, st.q_mean, st.margin_loss)):
-                self.stats[key].append(v)
+        lr = self.lr_at(step)
+        batches = [(ln.buffer.sample(cfg.batch_size), None if ln.demos is None else ln.demos.sample(cfg.demo_batch_size))
+                   for _ in range(cfg.gradient_steps)]
+        self.state.updates += len(batches)
+        self.updates.submit_update(lambda: self._update(lr, batches))
+
+    def _update(self, lr: float, batches: list[tuple[ReplaySamples, ReplaySamples | None]]) -> list[UpdateStats]:
+        cfg, ln = self.cfg, self.learner
+        ln.set_lr(lr)
+        stats = []
+        for b, demo in batches:
+            stats.append(gradient_step(ln.online, ln.target, ln.optimizer, b, double=cfg.double, huber_delta=cfg.huber_delta,
+                                       max_grad_norm=cfg.max_grad_norm, advantage_learning=cfg.advantage_learning,
+                                       demo=demo, demo_margin=cfg.demo_margin, demo_weight=cfg.demo_weight,
+                                       label_weight=cfg.label_weight if cfg.label_controller else 0.0,
+                                       label_temperature=cfg.label_temperature))
             if cfg.target_update == "soft":
                 ln.soft_update(cfg.tau)
+        return stats
+
+    def _record(self, stats: list[UpdateStats] | None) -> None:
+        """A finished job's statistics into the next log line (a target sync has none)."""
+        for st in stats or ():
+            for key, v in zip(("loss", "td", "q", "margin"), (st.loss, st.td_abs_mean, st.q_mean, st.margin_loss)):
+                self.stats[key].append(v)
 
     # ---- watching
     def log(self, step: int, eps: float) -> None:
@@ -374,6 +397,7 @@ class TrainingRun:
         """Greedy eval on fresh episodes; the best final_candidates weights kept as cand_<step>.pt; with
         early_stop_success, a confirmation on more fresh episodes before the run stops."""
         cfg, s, w = self.cfg, self.state, self.writer
+        self.updates.join()  # the eval flies the learner's own weights
         s.train_wall_s = time.perf_counter() - self.t_wall0
         t_ev = time.perf_counter()
         ev = self.timed_eval(Purpose.PERIODIC_EVAL, s.periodic_evals * cfg.eval_episodes, cfg.eval_episodes)
@@ -409,6 +433,7 @@ class TrainingRun:
                                       "eval_mean_return": ev["mean_return"], "train_wall_s": s.train_wall_s})
 
     def checkpoint(self, step: int) -> None:
+        self.updates.join()  # a checkpoint holds no update in flight: a resume continues as the unbroken run does
         if not self.actor.still_shares_weights():  # something replaced a parameter tensor: the actor would act stale
             raise RuntimeError("the online network's parameters were replaced; OnnxActor needs in-place updates")
         self.state.train_wall_s = time.perf_counter() - self.t_wall0
@@ -436,6 +461,7 @@ class TrainingRun:
     def finish(self) -> dict[str, Any]:
         """The last checkpoint and final.pt, the final pick (best.pt, eval.json), everything closed."""
         self.bar.close()
+        self.updates.close()
         self.state.train_wall_s = time.perf_counter() - self.t_wall0
         self.saved_t = save_checkpoint(self.files, self.learner, self.state, self.cfg, self.eps_rng, self.saved_t)
         save_policy(self.files.dir / "final.pt", self.learner, self.state, self.cfg, self.lineage)

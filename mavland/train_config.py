@@ -69,6 +69,9 @@ class TrainConfig:
     learning_starts: int = integer(5_000, 0)
     train_freq: int = integer(4, 1)  # env steps per gradient update
     gradient_steps: int = integer(1, 1)
+    # run each update on a second thread while the env flies the next train_freq steps; the actor then acts one
+    # update behind (mavland.updates; docs/TRAINING.md "A faster learner"); false: each update at its step
+    overlap_updates: bool = False
     target_update: str = choice("hard", ("hard", "soft"))  # "hard": copy every target_update_interval env steps; "soft": Polyak tau
     target_update_interval: int = integer(2_000, 1)
     tau: float = number(0.005, 0.0, 1.0, lo_open=True)

@@ -55,3 +55,22 @@ def test_actor_notices_a_replaced_parameter():
     actor = OnnxActor(net)
     net.trunk[0].weight = torch.nn.Parameter(net.trunk[0].weight.detach().clone())
     assert not actor.still_shares_weights()
+
+
+def test_snapshot_actor_keeps_its_weights_until_published():
+    """overlap_updates: an update running on another thread must not change what the actor reads mid-step."""
+    torch.manual_seed(1)
+    rng = np.random.default_rng(1)
+    online, target = QNetwork(SHAPE, 9), QNetwork(SHAPE, 9)
+    opt = make_optimizer(online, 1e-3, 1e-4)
+    actor = OnnxActor(online, snapshot=True)
+    frames = rng.integers(0, 256, SHAPE, dtype=np.uint8)
+    before = actor.q_values(frames)
+    np.testing.assert_allclose(before, _torch_q(online, frames, None), rtol=1e-5, atol=1e-6)
+    for _ in range(3):
+        gradient_step(online, target, opt, _batch(rng, 16, 0), double=True, huber_delta=1.0, max_grad_norm=10.0)
+    moved = _torch_q(online, frames, None)
+    assert np.abs(moved - before).max() > 1e-4
+    np.testing.assert_array_equal(actor.q_values(frames), before)  # still the snapshot
+    actor.publish()
+    np.testing.assert_allclose(actor.q_values(frames), moved, rtol=1e-5, atol=1e-6)
