@@ -146,11 +146,13 @@ def text(default: str, note: str = "", **field_kw: Any) -> Any:
 
 
 def span(default: Any, lo: float | None = None, hi: float | None = None, *, lo_open: bool = False, integral: bool = False,
-         ordered: bool = True, none_as: str | None = None, shape: str = "", **field_kw: Any) -> Any:
+         ordered: bool = True, none_as: str | None = None, optional: bool = False, shape: str = "", **field_kw: Any) -> Any:
     """A pair of numbers (a tuple), each in [lo, hi] (integers with `integral`), low <= high unless not `ordered`;
-    `none_as`: a string that stands for None (e.g. "random"); `shape`: how the messages name the pair."""
+    `none_as`: a string that stands for None (e.g. "random"), `optional`: None allowed; `shape`: how the messages
+    name the pair."""
     item = Rule("integer" if integral else "number", lo, hi, lo_open)
-    return _field(default, Rule("span", item=item, ordered=ordered, none_as=none_as, note=shape), **field_kw)
+    return _field(default, Rule("span", item=item, ordered=ordered, none_as=none_as, optional=optional, note=shape),
+                  **field_kw)
 
 
 def options(default: tuple, item: Rule, **field_kw: Any) -> Any:

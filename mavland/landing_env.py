@@ -60,7 +60,7 @@ import numpy as np
 from gymnasium import spaces
 
 from mavkit.errors import ConfigError
-from mavkit.schema import check_fields, choice, integer, number
+from mavkit.schema import check_fields, choice, integer, number, span
 from mavland import actions as A
 from mavland import task as T
 from mavland.observation import (
@@ -101,20 +101,6 @@ PRESETS = ("paper", "randomized", "custom")
 _MAX_SPAWN_TRIES = 10_000
 
 
-def _num(name: str, v: Any) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
-        raise ConfigError(f"landing_env.{name}: got {v!r}; must be a finite number")
-    return float(v)
-
-
-def _pair(name: str, v: Any) -> tuple[float, float]:
-    try:
-        a, b = v
-    except (TypeError, ValueError):
-        raise ConfigError(f"landing_env.{name}: got {v!r}; expected two numbers") from None
-    return (_num(f"{name}[0]", a), _num(f"{name}[1]", b))
-
-
 @dataclass(frozen=True)
 class LandingEnvConfig:
     """Everything that defines the task; frozen, hashable, picklable (for worker processes)."""
@@ -131,7 +117,8 @@ class LandingEnvConfig:
     hold_below_m: float = 0.0
     # start
     start_altitude_m: float = number(T.START_ALTITUDE_M, 0.0, 50.0, lo_open=True)
-    start_offset_ne_m: tuple[float, float] | None = (0.5, 0.3)  # from the marker centre; None = random
+    start_offset_ne_m: tuple[float, float] | None = span((0.5, 0.3), ordered=False, optional=True,
+                                                         shape="[north, east] in m")  # from the marker centre; None = random
     start_yaw_deg: float | None = number(0.0, optional=True)  # None = uniform in [-180, 180)
     # random starts: marker corners at least this far inside the image, in pixels of a
     # START_MARGIN_REFERENCE_PX-wide image (scaled with the resolution: the same starts at every resolution)
@@ -170,7 +157,8 @@ class LandingEnvConfig:
     marker_lost_rule: str = choice("center", ("center", "all_corners"))  # "center" or "all_corners" (mavsim.render.CameraRenderer)
     max_steps: int = integer(T.MAX_STEPS, 1)
     # disturbances (per episode, drawn from the env's np_random)
-    wind_speed_range_mps: tuple[float, float] = (0.0, 0.0)  # steady wind, uniform; direction uniform
+    # steady wind, uniform; direction uniform (mavsim.wind.WindConfig's limits, checked here: a bad range fails now)
+    wind_speed_range_mps: tuple[float, float] = span((0.0, 0.0), 0.0, MAX_WIND_SPEED_MPS)
     wind_gust_std_mps: float = number(0.0, 0.0, MAX_GUST_STD_MPS)
     image_effects: ImageEffectsConfig | None = None
     # the camera the frames come from when it is not the policy's own (None): any size, FOV and OpenCV distortion
@@ -187,8 +175,6 @@ class LandingEnvConfig:
             object.__setattr__(self, "hold_below_m", hold_below(self.hold_below_m, self.telemetry, "landing_env.hold_below_m"))
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
-        if self.start_offset_ne_m is not None:
-            object.__setattr__(self, "start_offset_ne_m", _pair("start_offset_ne_m", self.start_offset_ne_m))
         if self.start_offset_min_m > 0 and self.start_offset_ne_m is not None:
             raise ConfigError(
                 f"landing_env.start_offset_min_m = {self.start_offset_min_m}: applies to random starts only, "
@@ -201,12 +187,6 @@ class LandingEnvConfig:
                 f"landing_env.land_altitude_m: got {self.land_altitude_m}; must be below start_altitude_m "
                 f"({self.start_altitude_m})"
             )
-        # the same limits as mavsim.wind.WindConfig, checked here so a bad range fails now, not at reset()
-        lo, hi = _pair("wind_speed_range_mps", self.wind_speed_range_mps)
-        if lo < 0 or hi < lo or hi > MAX_WIND_SPEED_MPS:
-            raise ConfigError(f"landing_env.wind_speed_range_mps: got {self.wind_speed_range_mps!r}; "
-                              f"need 0 <= low <= high <= {MAX_WIND_SPEED_MPS:g} m/s")
-        object.__setattr__(self, "wind_speed_range_mps", (lo, hi))
         self._check_cameras()
 
     def _check_cameras(self) -> None:

@@ -202,7 +202,7 @@ def parse_suite(data: dict[str, Any], src: str = "<suite>", expected_name: str |
         where = f"condition[{i}]"
         c = _check_keys(src, where, raw, _COND_KEYS)
         h = from_table(ConditionHead, {k: c[k] for k in ("name", "description") if k in c},
-                       lambda k, v, why: _err(src, f"{where}.{k}", f"got {v!r}; {why}"), base=c.get("base", head.base))
+                       lambda k, v, why, w=where: _err(src, f"{w}.{k}", f"got {v!r}; {why}"), base=c.get("base", head.base))
         if any(h.name == done.name for done in conditions):
             raise _err(src, f"{where}.name", f"duplicate condition name {h.name!r}")
         parts = {k: _check_keys(src, f"{where}.{k}", c.get(k, {}), allowed) for k, allowed in _parts().items()}

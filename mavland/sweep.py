@@ -103,7 +103,7 @@ class SweepHead:
     seeds: tuple[int, ...] = options((0,), Rule("integer", 0))
     base_config: str = ""  # a train config, relative to the sweep file
     recipe: str = ""  # or a one-stage recipe
-    set: dict[str, Any] = field(default_factory=dict)  # noqa: A003 - the file's key
+    set: dict[str, Any] = field(default_factory=dict)  # the file's key: overrides for every trial
 
 
 @dataclass
