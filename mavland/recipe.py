@@ -43,7 +43,9 @@ from pathlib import Path
 from typing import Any
 
 from mavkit.atomic import atomic_write_text
+from mavkit.schema import from_table, integer, number, text, word
 from mavkit.toml_io import read_toml
+from mavland.metrics import MAX_EPISODES
 from mavland.resources import find
 from mavland.seeds import CARD_REPORT_EPISODES, CARD_REPORT_SEED
 from mavland.train_config import TrainConfig, load_config, parse_overrides
@@ -55,9 +57,6 @@ __all__ = ["RecipeError", "Recipe", "Stage", "load_recipe", "run_recipe", "stage
 RECIPE_STATE = "recipe.json"
 CARD_DIR = "card"
 MAX_EXTENDS = 8  # a deeper `extends` chain is a mistake
-TOP_KEYS = {"name", "card", "description", "max_minutes", "extends", "stage", "export"}
-STAGE_KEYS = {"name", "config", "set", "seed_offset", "from", "description"}
-EXPORT_KEYS = {"seed", "presets"}
 # The ONNX runtime's report (mavland.evaluate, one episode after another) costs about this many times an
 # episode of the trainer's batched judge (measured: docs/TRAINING.md "Recipes"); the last stage keeps that free.
 REPORT_COST_FACTOR = 1.0
@@ -96,6 +95,32 @@ def _bad(path: Path, key: str, why: str) -> RecipeError:
     return RecipeError(f"recipe {path}: key {key!r}: {why}")
 
 
+@dataclass(frozen=True)
+class _Head:
+    name: str = word("", chars="_-")
+    card: str = word("x", chars="_-")  # default: the recipe's name
+    description: str = ""
+    max_minutes: float = number(0.0, 0.0, 7 * 24 * 60, note="minutes (0 = no cap)")
+    extends: str = ""  # another recipe TOML, whose stages come first
+    stage: list = field(default_factory=list)
+    export: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class _StageTable:  # `from` (a Python keyword) is read beside it
+    name: str = word("", chars="_-")
+    config: str = text("", note="(the path of a `mavland train` config TOML)")
+    set: dict = field(default_factory=dict)
+    seed_offset: int = integer(0, 0, (1 << 20) - 1)
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class _Export:
+    seed: int = integer(CARD_REPORT_SEED, 0, 2**32 - 1)
+    presets: dict = field(default_factory=lambda: {"randomized": CARD_REPORT_EPISODES})
+
+
 def load_recipe(path: str | Path, _chain: tuple[Path, ...] = ()) -> Recipe:
     """The recipe at `path`, every key checked (one RecipeError naming the file and the key)."""
     path = Path(path) if _chain else find("recipes", path)  # a path, or a shipped recipe's name (`ddqn_landing`)
@@ -108,88 +133,48 @@ def load_recipe(path: str | Path, _chain: tuple[Path, ...] = ()) -> Recipe:
         raw = path.read_bytes()
     except (ValueError, OSError) as exc:
         raise RecipeError(f"recipe {path}: {exc}") from None
-    for key in data:
-        if key not in TOP_KEYS:
-            raise _bad(path, key, f"unknown; known keys: {', '.join(sorted(TOP_KEYS))}")
-    name = data.get("name")
-    if not isinstance(name, str) or not name.replace("_", "").replace("-", "").isalnum():
-        raise _bad(path, "name", "must be the recipe's name (letters, digits, '_' or '-')")
-    card = data.get("card", name)
-    if not isinstance(card, str) or not card.replace("_", "").replace("-", "").isalnum():
-        raise _bad(path, "card", "must be the card's name (letters, digits, '_' or '-')")
-    max_minutes = data.get("max_minutes", 0.0)
-    if isinstance(max_minutes, bool) or not isinstance(max_minutes, (int, float)) or not 0 <= max_minutes <= 7 * 24 * 60:
-        raise _bad(path, "max_minutes", "must be minutes in [0, 10080] (0 = no cap)")
+    err = lambda where: lambda k, v, why: _bad(path, f"{where}{k}" if k else where.rstrip("."), why)  # noqa: E731
+    head = from_table(_Head, data, err(""), card=data.get("card", data.get("name")))
     stages: list[Stage] = []
     sha = hashlib.sha256(raw)
-    if "extends" in data:
-        ext = data["extends"]
-        if not isinstance(ext, str) or not ext:
-            raise _bad(path, "extends", "must be the path of another recipe TOML")
-        base = load_recipe(path.parent / ext, (*_chain, path.resolve()))
+    if head.extends:
+        base = load_recipe(path.parent / head.extends, (*_chain, path.resolve()))
         stages.extend(base.stages)
         sha.update(bytes.fromhex(base.sha256))
-    own = data.get("stage", [])
-    if not isinstance(own, list) or not all(isinstance(s, dict) for s in own):
+    if not isinstance(head.stage, list) or not all(isinstance(s, dict) for s in head.stage):
         raise _bad(path, "stage", "must be an array of tables ([[stage]])")
-    for j, st in enumerate(own):
-        i = len(stages)
-        where = f"stage[{j}]"
-        for key in st:
-            if key not in STAGE_KEYS:
-                raise _bad(path, f"{where}.{key}", f"unknown; known keys: {', '.join(sorted(STAGE_KEYS))}")
-        sname = st.get("name")
-        if not isinstance(sname, str) or not sname.replace("_", "").replace("-", "").isalnum():
-            raise _bad(path, f"{where}.name", "must be the stage's name (letters, digits, '_' or '-')")
-        if any(s.name == sname for s in stages):
-            raise _bad(path, f"{where}.name", f"{sname!r} names two stages")
-        cfg = st.get("config")
-        if not isinstance(cfg, str) or not cfg:
-            raise _bad(path, f"{where}.config", "must be the path of a `mavland train` config TOML")
-        cfg_path = (path.parent / cfg)
+    for j, raw_st in enumerate(head.stage):
+        where, st = f"stage[{j}]", dict(raw_st)
+        start = st.pop("from", stages[-1].name if stages else "")
+        t = from_table(_StageTable, st, err(f"{where}."), seed_offset=st.get("seed_offset", len(stages)))
+        if any(s.name == t.name for s in stages):
+            raise _bad(path, f"{where}.name", f"{t.name!r} names two stages")
+        cfg_path = path.parent / t.config
         if not cfg_path.is_file():
             raise _bad(path, f"{where}.config", f"{cfg_path} does not exist")
-        overrides = st.get("set", {})
-        if not isinstance(overrides, dict):
-            raise _bad(path, f"{where}.set", "must be a table of config keys")
-        if "init_from" in overrides:
-            raise _bad(path, f"{where}.set.init_from", "a recipe's stages start from each other: use `from`")
-        offset = st.get("seed_offset", i)
-        if isinstance(offset, bool) or not isinstance(offset, int) or not 0 <= offset < 1 << 20:
-            raise _bad(path, f"{where}.seed_offset", "must be an integer in [0, 2**20)")
-        start = st.get("from", stages[-1].name if stages else "")
-        if not isinstance(start, str):
-            raise _bad(path, f"{where}.from", "must be the name of an earlier stage, or \"\" (from scratch)")
-        if start and not any(s.name == start for s in stages):
-            later = start == sname or any(isinstance(o, dict) and o.get("name") == start for o in own[j:])
+        if not isinstance(t.set, dict) or "init_from" in t.set:
+            raise _bad(path, f"{where}.set" + ("" if not isinstance(t.set, dict) else ".init_from"),
+                       "a recipe's stages start from each other: use `from`" if isinstance(t.set, dict)
+                       else "must be a table of config keys")
+        if not isinstance(start, str) or start and not any(s.name == start for s in stages):
+            later = start == t.name or any(isinstance(o, dict) and o.get("name") == start for o in head.stage[j:])
             raise _bad(path, f"{where}.from", f"{start!r} is {'this or a later stage (a cycle)' if later else 'no stage'}"
-                       "; a stage starts from an earlier one")
-        stages.append(Stage(sname, cfg_path, dict(overrides), offset, start))
+                       "; a stage starts from an earlier one, or \"\" from scratch")
+        stages.append(Stage(t.name, cfg_path, dict(t.set), t.seed_offset, start))
     if not stages:
         raise _bad(path, "stage", "a recipe needs at least one [[stage]]")
-    exp = data.get("export", {})
-    if not isinstance(exp, dict):
-        raise _bad(path, "export", "must be a table")
-    for key in exp:
-        if key not in EXPORT_KEYS:
-            raise _bad(path, f"export.{key}", f"unknown; known keys: {', '.join(sorted(EXPORT_KEYS))}")
-    rseed = exp.get("seed", CARD_REPORT_SEED)
-    if isinstance(rseed, bool) or not isinstance(rseed, int) or not 0 <= rseed < 2**32:
-        raise _bad(path, "export.seed", "must be a report seed in [0, 2**32)")
-    presets = exp.get("presets", {"randomized": CARD_REPORT_EPISODES})
-    from mavland.landing_env import PRESETS
-    from mavland.metrics import MAX_EPISODES
-
-    if not isinstance(presets, dict):
+    exp = from_table(_Export, head.export, err("export."))
+    if not isinstance(exp.presets, dict):
         raise _bad(path, "export.presets", "must be a table of preset = episodes")
-    for pname, n in presets.items():
+    for pname, n in exp.presets.items():
+        from mavland.landing_env import PRESETS
+
         if pname not in PRESETS:
             raise _bad(path, f"export.presets.{pname}", f"not a preset ({', '.join(PRESETS)})")
         if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n <= MAX_EPISODES:
             raise _bad(path, f"export.presets.{pname}", f"must be episodes in 0..{MAX_EPISODES}")
-    desc = data.get("description", "")
-    return Recipe(name, card, path, sha.hexdigest(), float(max_minutes), tuple(stages), rseed,
-                  {k: int(v) for k, v in presets.items() if v}, str(desc))
+    return Recipe(head.name, head.card, path, sha.hexdigest(), head.max_minutes, tuple(stages), exp.seed,
+                  {k: int(v) for k, v in exp.presets.items() if v}, head.description)
 
 
 def stage_configs(recipe: Recipe, seed: int, run_dir: str | Path | None = None,
