@@ -82,16 +82,27 @@ def test_smoke_training_beats_random_policy(tmp_path):
 
 
 def test_seeded_runs_are_reproducible(tmp_path):
-    """Also with overlap_updates (updates on a second thread, the actor one update behind): nothing depends on
-    timing, so two runs are the same bit for bit, and the lag is real (not the unoverlapped run's weights)."""
-    cfg = dict(SMALL, total_steps=1_600, learning_starts=800, eval_interval=1_200, eval_episodes=3, final_eval_episodes=3,
-               checkpoint_interval=1_000)
+    cfg = dict(SMALL, total_steps=1_600, learning_starts=800, eval_interval=10_000, final_eval_episodes=3,
+               checkpoint_interval=10_000)
+    w = []
+    for name in ("a", "b"):
+        train(TrainConfig(**cfg, seed=7), tmp_path / name, progress=False)
+        w.append(torch.load(tmp_path / name / "final.pt", weights_only=False)["online"])
+    assert all(torch.equal(w[0][k], w[1][k]) for k in w[0])
+
+
+def test_overlapped_updates_repeat_bit_for_bit(tmp_path):
+    """overlap_updates (updates on a second thread, the actor one update behind): nothing depends on timing, so two
+    runs are the same bit for bit through a periodic eval and a checkpoint (both join the update in flight), and
+    the lag is real (not the unoverlapped run's weights)."""
+    cfg = dict(SMALL, total_steps=1_000, learning_starts=800, eval_interval=900, eval_episodes=2, final_eval_episodes=1,
+               final_candidates=1, checkpoint_interval=950)
     w = {}
-    for name, overlap in (("a", False), ("b", False), ("c", True), ("d", True)):
+    for name, overlap in (("a", True), ("b", True), ("c", False)):
         train(TrainConfig(**cfg, seed=7, overlap_updates=overlap), tmp_path / name, progress=False)
         w[name] = torch.load(tmp_path / name / "final.pt", weights_only=False)["online"]
     same = lambda x, y: all(torch.equal(w[x][k], w[y][k]) for k in w[x])  # noqa: E731
-    assert same("a", "b") and same("c", "d") and not same("a", "c")
+    assert same("a", "b") and not same("a", "c")
 
 
 def test_init_from_starts_from_another_runs_weights(tmp_path):
