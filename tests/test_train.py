@@ -103,6 +103,11 @@ def test_overlapped_updates_repeat_bit_for_bit(tmp_path):
         w[name] = torch.load(tmp_path / name / "final.pt", weights_only=False)["online"]
     same = lambda x, y: all(torch.equal(w[x][k], w[y][k]) for k in w[x])  # noqa: E731
     assert same("a", "b") and not same("a", "c")
+    # a resumed overlapped run starts its actor from the restored weights and goes on updating
+    out = train(TrainConfig(**dict(cfg, total_steps=1_300), seed=7, overlap_updates=True), tmp_path / "a", resume=True,
+                progress=False)
+    ck = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=False)
+    assert out["global_step"] == 1_300 and ck["state"]["updates"] == (1_300 - 800) // cfg["train_freq"] + 1  # 800, 802, ..
 
 
 def test_init_from_starts_from_another_runs_weights(tmp_path):
