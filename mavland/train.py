@@ -433,7 +433,7 @@ class TrainingRun:
                                       "eval_mean_return": ev["mean_return"], "train_wall_s": s.train_wall_s})
 
     def checkpoint(self, step: int) -> None:
-        self.updates.join()  # a checkpoint holds no update in flight: a resume continues as the unbroken run does
+        self.updates.join()  # a checkpoint holds no update in flight: a resume starts from weights and state that agree
         if not self.actor.still_shares_weights():  # something replaced a parameter tensor: the actor would act stale
             raise RuntimeError("the online network's parameters were replaced; OnnxActor needs in-place updates")
         self.state.train_wall_s = time.perf_counter() - self.t_wall0

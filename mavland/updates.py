@@ -8,7 +8,7 @@ the weights of the update before the one in flight, one update period (`train_fr
 an actor-learner split lags its learner; it reads its own snapshot of them (`OnnxActor(snapshot=True)`), refreshed
 when an update is joined. Nothing depends on timing: each update's inputs are fixed when it is queued, the worker
 runs the queue in order, and every reader of the learner's own weights (a periodic eval, a checkpoint, the final
-pick) joins first, so a seeded run repeats bit for bit and a resumed run continues as the unbroken one would.
+pick) joins first, so a seeded run repeats bit for bit and a checkpoint never holds an update half done.
 
 Without it (the default, and every recipe that made a shipped card before it): each update runs when it is queued.
 """
