@@ -218,7 +218,6 @@ class DistributionHead:
 
 
 _N = "number"
-_finite = Rule(_N)
 
 
 @dataclass(frozen=True)

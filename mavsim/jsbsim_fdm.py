@@ -185,17 +185,17 @@ class JSBSimQuad:
         self._wow: bool | None = None
         self.reset(np.array([0.0, 0.0, -0.2]), 0.0)
 
-    def _getter(self, name: str):
+    def _property(self, name: str):
         node = self._node(name, False)
         if node is None:
             raise RuntimeError(f"the {MODEL} model has no property {name}")
-        return node.get_double_value
+        return node
+
+    def _getter(self, name: str):
+        return self._property(name).get_double_value
 
     def _setter(self, name: str):
-        node = self._node(name, False)
-        if node is None:
-            raise RuntimeError(f"the {MODEL} model has no property {name}")
-        return node.set_double_value
+        return self._property(name).set_double_value
 
     # ------------------------------------------------------------------ set-up
     def reset(
