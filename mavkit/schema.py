@@ -28,14 +28,15 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["Rule", "number", "integer", "choice", "word", "text", "span", "options", "rule_of", "check_fields", "from_table"]
+__all__ = ["Rule", "number", "integer", "choice", "word", "text", "span", "options", "table", "rule_of", "check_fields",
+           "from_table"]
 
 SCHEMA_KEY = "mavkit.schema"
 
 
 @dataclass(frozen=True)
 class Rule:
-    kind: str  # "number" | "integer" | "choice" | "word" | "text" | "span" | "options"
+    kind: str  # "number" | "integer" | "choice" | "word" | "text" | "span" | "options" | "table"
     lo: float | None = None
     hi: float | None = None
     lo_open: bool = False
@@ -46,6 +47,8 @@ class Rule:
     item: Rule | None = None  # "span" / "options": the rule of each element
     ordered: bool = True  # "span": low <= high
     none_as: str | None = None  # a string that stands for None ("random", "view-cone")
+    cls: type | None = None  # "table": the dataclass a sub-table is read into (by `from_table`)
+    extra: bool = False  # "table": keys the dataclass does not name are let be (a document's descriptive keys)
 
     def phrase(self) -> str:
         """The allowed values, as the messages say them."""
@@ -160,6 +163,12 @@ def options(default: tuple, item: Rule, **field_kw: Any) -> Any:
     return _field(default, Rule("options", item=item), **field_kw)
 
 
+def table(cls: type, *, optional: bool = False, extra: bool = False, **field_kw: Any) -> Any:
+    """A sub-table read into the dataclass `cls` (its keys checked as `from_table` checks them, errors naming the
+    dotted key); `optional`: it may be absent (None); `extra`: keys `cls` does not name are let be."""
+    return _field(None, Rule("table", optional=optional, cls=cls, extra=extra), **field_kw)
+
+
 def rule_of(f: dataclasses.Field) -> Rule | None:
     return f.metadata.get(SCHEMA_KEY)
 
@@ -184,6 +193,15 @@ def check_fields(obj: Any, error: Callable[[str, Any, str], Exception]) -> None:
             if ok_why is not None and not ok_why[0](v):
                 raise error(f.name, v, ok_why[1])
             continue
+        if rule.kind == "table":
+            if v is None and not rule.optional:
+                raise error(f.name, v, "must be a table")
+            if isinstance(v, dict):
+                sub = lambda k, val, why, name=f.name: error(f"{name}.{k}" if k else name, val, why)  # noqa: E731
+                object.__setattr__(obj, f.name, from_table(rule.cls, v, sub, extra=rule.extra))
+            elif v is not None and not isinstance(v, rule.cls):  # type: ignore[arg-type]
+                raise error(f.name, v, "must be a table")
+            continue
         val, why = rule.check(v)
         if why is not None:
             raise error(f.name, v, why)
@@ -191,15 +209,18 @@ def check_fields(obj: Any, error: Callable[[str, Any, str], Exception]) -> None:
             object.__setattr__(obj, f.name, val)
 
 
-def from_table(cls: type, table: Any, error: Callable[[str, Any, str], Exception], **overrides: Any) -> Any:
-    """A dataclass `cls` from a parsed TOML table: unknown keys refused (naming the known ones), a list given for a
-    tuple default made a tuple, then every field checked (`check_fields`); `overrides` (None ones ignored) replace
-    the table's values, e.g. a command-line option."""
+def from_table(cls: type, table: Any, error: Callable[[str, Any, str], Exception], *, extra: bool = False,
+               **overrides: Any) -> Any:
+    """A dataclass `cls` from a parsed TOML or JSON table: unknown keys refused (naming the known ones; with `extra`
+    let be), a list given for a tuple default made a tuple, then every field checked (`check_fields`); `overrides`
+    (None ones ignored) replace the table's values, e.g. a command-line option."""
     if table is None:
         table = {}
     if not isinstance(table, dict):
         raise error("", table, "must be a table")
     names = [f.name for f in dataclasses.fields(cls)]
+    if extra:
+        table = {k: v for k, v in table.items() if k in names}
     unknown = sorted(k for k in table if k not in names)
     if unknown:
         raise error(unknown[0], table[unknown[0]], f"unknown key(s) {unknown}; known: {', '.join(names)}")

@@ -182,6 +182,8 @@ def table_named(name: str, speed_mps: float = SPEED_MPS, descent_mps: float = DE
 
 def table_from_spec(spec: dict[str, Any]) -> ActionTable:
     """The table a card's `actions` records (ValueError when it does not add up)."""
+    if not isinstance(spec, dict):
+        raise ValueError(f"actions = {spec!r}: must be a table (the card's action table)")
     try:
         levels = tuple(spec["levels_mps"])
         yaw = tuple(spec.get("yaw_rates_dps", (0.0,)))

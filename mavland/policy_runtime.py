@@ -22,12 +22,14 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from mavkit.schema import Rule, from_table, number, options, table, text
+from mavland.actions import table_from_spec
 from mavland.observation import FRAMES_KEY, TELEMETRY_KEY, ObservationSpec, split_observation
 from mavland.resources import find
 
@@ -36,7 +38,6 @@ __all__ = ["OnnxPolicy", "PolicyCardError", "CARD_FORMAT", "CARD_VERSION", "TASK
 
 CARD_FORMAT = "mavland-policy-card"
 CARD_VERSION = 1
-TASK_ALTITUDE_KEYS = ("start_altitude_m", "low_altitude_m", "land_altitude_m")  # required in observation.task
 
 
 class PolicyCardError(ValueError):
@@ -108,48 +109,52 @@ def ort_session(model: str | bytes, threads: int = 1, quiet: bool = False) -> An
     return ort.InferenceSession(model, so, providers=["CPUExecutionProvider"])
 
 
+@dataclass(frozen=True)
+class CardTensor:
+    """`onnx.input` / `output` / `telemetry_input`: a tensor of the graph (the card's other keys describe it)."""
+
+    name: str = text(None, note="(the graph's tensor name)")
+    shape: tuple = options((), Rule("integer", 1, optional=True))  # null: the batch axis
+    fields: tuple = ()  # telemetry_input: observation.telemetry's names, in order
+
+
+@dataclass(frozen=True)
+class CardOnnx:
+    """A card's `onnx` section: the model file, its sha256 and its tensors."""
+
+    file: str = text(None, note="(the model file beside the card)")
+    sha256: str = text(None, note="(the model file's sha256)")
+    input: CardTensor = table(CardTensor, extra=True)
+    output: CardTensor = table(CardTensor, extra=True)
+    telemetry_input: CardTensor | None = table(CardTensor, optional=True, extra=True)
+
+
+@dataclass(frozen=True)
+class CardTask:
+    """`observation.task`: the altitudes the card was trained for, which the companion flies by and never guesses
+    (the section's other keys describe the task)."""
+
+    start_altitude_m: float = number(None, 0.0)
+    low_altitude_m: float = number(None, 0.0)
+    land_altitude_m: float = number(None, 0.0)
+
+
+TASK_ALTITUDE_KEYS = tuple(f.name for f in fields(CardTask))  # required in observation.task
+
+
 class OnnxPolicy:
     """Greedy Q-policy from a policy card. `obs` has no batch axis (one env observation)."""
 
     def __init__(self, card_path: str | Path, threads: int = 1) -> None:
         self.card_path = find("policies", card_path)  # a path, or a shipped card's name (`ddqn_landing`)
-        card = read_card(self.card_path)
-        self.card: dict[str, Any] = card
-        try:
-            o = card["onnx"]
-            self.onnx_path = (self.card_path.parent / o["file"]).resolve()
-            want_sha = str(o["sha256"])
-            self.input_name = str(o["input"]["name"])
-            in_shape = list(o["input"]["shape"])
-            self.output_name = str(o["output"]["name"])
-            self.n_actions = int(o["output"]["shape"][-1])
-            obs_shape = [int(s) for s in card["observation"]["shape"]]
-        except (KeyError, TypeError, ValueError, IndexError) as exc:
-            raise PolicyCardError(f"{self.card_path}: policy card lacks or mangles a required field ({exc!r})") from None
-        tel = card["onnx"].get("telemetry_input")
-        self.telemetry_fields: tuple[str, ...] = tuple(card.get("observation", {}).get("telemetry", []) or ())
-        try:
-            self.telemetry_input_name = None if tel is None else str(tel["name"])
-            tel_fields = () if tel is None else tuple(tel["fields"])
-        except (KeyError, TypeError) as exc:
-            raise PolicyCardError(f"{self.card_path}: onnx.telemetry_input mangled ({exc!r})") from None
-        if tel_fields != self.telemetry_fields:
-            raise PolicyCardError(f"{self.card_path}: onnx.telemetry_input fields {list(tel_fields)} disagree with "
-                                  f"observation.telemetry {list(self.telemetry_fields)}")
-        if in_shape[1:] != obs_shape:
-            raise PolicyCardError(f"{self.card_path}: onnx.input.shape {in_shape} disagrees with observation.shape {obs_shape}")
-        self.obs_shape = tuple(obs_shape)
-        self.obs_spec = self._parse_observation(card, obs_shape)
-        self.actions: dict[str, Any] = self._parse_actions(card)
-        self.task: dict[str, Any] = self._parse_task(card)
-        cam = card["observation"].get("camera", card.get("camera"))
-        self.camera: dict[str, Any] = cam if isinstance(cam, dict) else {}
+        self.card: dict[str, Any] = read_card(self.card_path)
+        self._read_card(self.card)
         if not self.onnx_path.exists():
             raise PolicyCardError(f"{self.card_path}: model file {self.onnx_path} not found")
         got_sha = sha256_file(self.onnx_path)
-        if got_sha != want_sha:
+        if got_sha != self.onnx.sha256:
             raise PolicyCardError(
-                f"{self.onnx_path}: sha256 {got_sha[:16]}... does not match the card's {want_sha[:16]}... "
+                f"{self.onnx_path}: sha256 {got_sha[:16]}... does not match the card's {self.onnx.sha256[:16]}... "
                 "(corrupt, truncated or a different model than the card describes)"
             )
         try:
@@ -157,6 +162,47 @@ class OnnxPolicy:
         except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own exception types
             raise PolicyCardError(f"{self.onnx_path}: onnxruntime cannot load the model ({exc})") from None
         self.threads = int(threads)
+        self._check_model()
+
+    def _read_card(self, card: dict[str, Any]) -> None:
+        """The card's sections through their schemas (mavkit.schema), then the rules between them."""
+        def error(where: str) -> Any:
+            return lambda key, value, why: PolicyCardError(f"{self.card_path}: {where}{key} = {value!r}: {why}")
+
+        self.onnx: CardOnnx = from_table(CardOnnx, card.get("onnx"), error("onnx."), extra=True)
+        obs = card.get("observation")
+        self.task: CardTask = from_table(CardTask, obs.get("task") if isinstance(obs, dict) else None,
+                                         error("observation.task."), extra=True)
+        if not self.task.land_altitude_m < self.task.start_altitude_m:
+            raise error("observation.task.")("land_altitude_m", self.task.land_altitude_m,
+                                             f"must be below start_altitude_m {self.task.start_altitude_m}")
+        try:
+            self.obs_spec = ObservationSpec.from_dict(obs if isinstance(obs, dict) else {})
+            self.action_table = table_from_spec(card.get("actions"))  # index -> (vx, vy, vz) m/s and yaw rate deg/s
+        except (ValueError, TypeError) as exc:
+            raise PolicyCardError(f"{self.card_path}: {exc}") from None
+        self.obs_shape = tuple(self.obs_spec.shape)
+        self.actions: dict[str, Any] = card["actions"]
+        cam = card["observation"].get("camera", card.get("camera"))
+        self.camera: dict[str, Any] = cam if isinstance(cam, dict) else {}
+        self.onnx_path = (self.card_path.parent / self.onnx.file).resolve()
+        self.input_name, self.output_name = self.onnx.input.name, self.onnx.output.name
+        self.n_actions = int(self.onnx.output.shape[-1] or 0)
+        tel = self.onnx.telemetry_input
+        self.telemetry_input_name = None if tel is None else tel.name
+        self.telemetry_fields: tuple[str, ...] = self.obs_spec.telemetry
+        if (() if tel is None else tel.fields) != self.telemetry_fields:
+            raise PolicyCardError(f"{self.card_path}: onnx.telemetry_input fields {list(tel.fields) if tel else []} disagree "
+                                  f"with observation.telemetry {list(self.telemetry_fields)}")
+        if list(self.onnx.input.shape[1:]) != list(self.obs_shape):
+            raise PolicyCardError(f"{self.card_path}: onnx.input.shape {list(self.onnx.input.shape)} disagrees with "
+                                  f"observation.shape {list(self.obs_shape)}")
+        if self.action_table.n != self.n_actions:
+            raise PolicyCardError(f"{self.card_path}: action table has {self.action_table.n} actions, the model outputs "
+                                  f"{self.n_actions}")
+
+    def _check_model(self) -> None:
+        """The loaded graph against the card: input names, types and shapes, the output's width."""
         inputs, outputs = self.session.get_inputs(), self.session.get_outputs()
         want_names = [self.input_name] + ([self.telemetry_input_name] if self.telemetry_input_name else [])
         if [i.name for i in inputs] != want_names:
@@ -169,52 +215,15 @@ class OnnxPolicy:
         if inputs[0].type != "tensor(uint8)":
             raise PolicyCardError(f"{self.onnx_path}: model input type {inputs[0].type}, the card says uint8")
         self.input_shape = list(inputs[0].shape)
-        model_shape = [d if isinstance(d, int) else None for d in inputs[0].shape]
-        if model_shape[1:] != obs_shape:
-            raise PolicyCardError(f"{self.onnx_path}: model input shape {inputs[0].shape} != card observation.shape {obs_shape}")
-        names = [x.name for x in outputs]
-        if self.output_name not in names:
-            raise PolicyCardError(f"{self.onnx_path}: model outputs {names} lack the card's {self.output_name!r}")
-        out_shape = next(x.shape for x in outputs if x.name == self.output_name)
+        if [d if isinstance(d, int) else None for d in inputs[0].shape][1:] != list(self.obs_shape):
+            raise PolicyCardError(f"{self.onnx_path}: model input shape {inputs[0].shape} != card observation.shape "
+                                  f"{list(self.obs_shape)}")
+        out_shape = next((x.shape for x in outputs if x.name == self.output_name), None)
+        if out_shape is None:
+            raise PolicyCardError(f"{self.onnx_path}: model outputs {[x.name for x in outputs]} lack the card's "
+                                  f"{self.output_name!r}")
         if not isinstance(out_shape[-1], int) or out_shape[-1] != self.n_actions:
             raise PolicyCardError(f"{self.onnx_path}: model output shape {out_shape} != card's {self.n_actions} actions")
-        n_card_actions = card.get("actions", {}).get("n", self.n_actions)
-        if int(n_card_actions) != self.n_actions:
-            raise PolicyCardError(f"{self.card_path}: action table has {n_card_actions} actions, the model outputs {self.n_actions}")
-
-    def _parse_observation(self, card: dict[str, Any], obs_shape: list[int]) -> ObservationSpec:
-        try:
-            spec = ObservationSpec.from_dict(card["observation"])
-        except (ValueError, TypeError) as exc:
-            raise PolicyCardError(f"{self.card_path}: bad observation spec: {exc}") from None
-        if list(spec.shape) != obs_shape:
-            raise PolicyCardError(f"{self.card_path}: observation.shape {obs_shape} disagrees with its spec {spec.shape}")
-        return spec
-
-    def _parse_actions(self, card: dict[str, Any]) -> dict[str, Any]:
-        acts = card.get("actions")
-        if not isinstance(acts, dict):
-            raise PolicyCardError(f"{self.card_path}: no action table ('actions')")
-        from mavland.actions import table_from_spec
-
-        try:
-            self.action_table = table_from_spec(acts)  # index -> (vx, vy, vz) m/s and yaw rate deg/s
-        except ValueError as exc:
-            raise PolicyCardError(f"{self.card_path}: {exc}") from None
-        return acts
-
-    def _parse_task(self, card: dict[str, Any]) -> dict[str, Any]:
-        task = card["observation"].get("task")
-        if not isinstance(task, dict):
-            raise PolicyCardError(f"{self.card_path}: no task section (observation.task): the altitudes to fly by are unknown")
-        for key in TASK_ALTITUDE_KEYS:
-            v = task.get(key)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise PolicyCardError(f"{self.card_path}: observation.task.{key} = {v!r}; must be a finite altitude >= 0 m")
-        if not task["land_altitude_m"] < task["start_altitude_m"]:
-            raise PolicyCardError(f"{self.card_path}: observation.task.land_altitude_m {task['land_altitude_m']} is not below "
-                                  f"start_altitude_m {task['start_altitude_m']}")
-        return task
 
     # ------------------------------------------------------------------ API
     @property
@@ -223,15 +232,15 @@ class OnnxPolicy:
 
     @property
     def start_altitude_m(self) -> float:
-        return float(self.task["start_altitude_m"])
+        return self.task.start_altitude_m
 
     @property
     def low_altitude_m(self) -> float:
-        return float(self.task["low_altitude_m"])
+        return self.task.low_altitude_m
 
     @property
     def land_altitude_m(self) -> float:
-        return float(self.task["land_altitude_m"])
+        return self.task.land_altitude_m
 
     @property
     def decision_rate_hz(self) -> float:

@@ -7,6 +7,7 @@ import json
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,6 +17,8 @@ from mavland.agent import QNetwork
 from mavland.export import export_policy
 from mavland.policy_runtime import OnnxPolicy, PolicyCardError, sha256_file
 from mavland.train_config import TrainConfig
+
+ROOT = Path(__file__).resolve().parents[1]
 
 ENV = {"grayscale": True, "resolution_px": 64}
 
@@ -256,3 +259,26 @@ def test_the_card_lists_every_training_stage_it_was_fine_tuned_from(tmp_path):
     torn = stage("g.pt", str(tmp_path / "f.pt"), "robust", 1e-5)
     out = training_stages(torn, torch.load(torn, map_location="cpu", weights_only=False))
     assert len(out) == 2 and "not a readable mavland checkpoint" in out[1]["error"]
+
+
+@pytest.mark.parametrize("mangle, message", [
+    (lambda c: c["onnx"].pop("sha256"), "onnx.sha256 = None: must be a non-empty string"),
+    (lambda c: c["onnx"]["input"].update(name=5), "onnx.input.name = 5: must be a non-empty string"),
+    (lambda c: c["onnx"].pop("output"), "onnx.output = None: must be a table"),
+    (lambda c: c["onnx"]["output"].update(shape=[None, "x"]), "onnx.output.shape = .*'x' must be an integer"),
+    (lambda c: c["observation"]["task"].pop("land_altitude_m"), "observation.task.land_altitude_m = None: must be a finite"),
+    (lambda c: c["observation"]["task"].update(land_altitude_m=3.0), "land_altitude_m = 3.0: must be below start_altitude_m 2.8"),
+    (lambda c: c["observation"]["task"].update(low_altitude_m=-1.0), "observation.task.low_altitude_m = -1.0: must be >= 0"),
+    (lambda c: c.pop("actions"), "actions = None: must be a table"),
+])
+def test_a_mangled_card_section_is_refused_naming_its_dotted_key(tmp_path, mangle, message):
+    """The card's sections read through mavkit.schema (nested tables, their descriptive keys let be): one
+    PolicyCardError naming the file, the dotted key, the value and the rule, before the model is opened."""
+    src = ROOT / "policies" / "ddqn_landing.json"
+    c = json.loads(src.read_text())
+    shutil.copy(src.with_suffix(".onnx"), tmp_path / c["onnx"]["file"])
+    mangle(c)
+    (tmp_path / "card.json").write_text(json.dumps(c))
+    with pytest.raises(PolicyCardError, match=message) as exc:
+        OnnxPolicy(tmp_path / "card.json")
+    assert str(exc.value).startswith(str(tmp_path / "card.json")) and "\n" not in str(exc.value)
