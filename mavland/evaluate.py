@@ -177,7 +177,7 @@ class PolicySource:
 def _policy_obs_spec(policy: Any, source: PolicySource) -> dict[str, Any] | None:
     """The observation spec a loaded policy was trained with, if it says: an `observation_spec`
     attribute, the card's "observation" entry, or a checkpoint's `meta["config"]["env"]`
-    overrides (resolution_px / grayscale / frame_stack)."""
+    overrides (resolution_px / grayscale / frame_stack / frame_interval)."""
     for attr in ("observation_spec", "obs_spec"):
         spec = getattr(policy, attr, None)
         if callable(spec):
@@ -201,6 +201,7 @@ def _policy_obs_spec(policy: Any, source: PolicySource) -> dict[str, Any] | None
                 "frame_stack": int(env.get("frame_stack", base.frame_stack)),
                 "telemetry": list(env.get("telemetry", base.telemetry)),
                 "hold_below_m": float(env.get("hold_below_m", base.hold_below_m)),
+                "frame_interval": int(env.get("frame_interval", base.frame_interval)),
                 "actions": {"name": str(env.get("action_table", base.action_table))}}
     return None
 
@@ -214,7 +215,8 @@ def config_for_policy(config: LandingEnvConfig, spec: dict[str, Any] | None) -> 
     if w != h:
         raise ValueError(f"policy expects a {w}x{h} image; LandingEnv renders square images")
     cfg = config.replace(resolution_px=w, grayscale=bool(spec["grayscale"]), frame_stack=int(spec["frame_stack"]),
-                         telemetry=tuple(spec.get("telemetry", ())), hold_below_m=float(spec.get("hold_below_m", 0.0)))
+                         telemetry=tuple(spec.get("telemetry", ())), hold_below_m=float(spec.get("hold_below_m", 0.0)),
+                         frame_interval=int(spec.get("frame_interval", 1)))
     acts = spec.get("actions")
     if isinstance(acts, dict) and acts.get("name", "paper") != "paper":  # a card of another table flies with it
         name = acts["name"]

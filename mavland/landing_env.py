@@ -111,6 +111,8 @@ class LandingEnvConfig:
     resolution_px: int = integer(84, 8, MAX_IMAGE_PX)  # the camera's own limit
     grayscale: bool = False
     frame_stack: int = integer(4, 1)
+    # decisions between stacked frames (1: consecutive, the paper's): a stack of K spans (K - 1) x this many
+    frame_interval: int = integer(1, 1, 16)
     # autopilot telemetry fed beside the frames (mavland.observation.TELEMETRY_FIELDS); () = camera only
     telemetry: tuple[str, ...] = ()
     # > 0: the oldest stacked frame holds the newest taken at or above this height (ObservationSpec.hold_below_m)
@@ -175,6 +177,9 @@ class LandingEnvConfig:
             object.__setattr__(self, "hold_below_m", hold_below(self.hold_below_m, self.telemetry, "landing_env.hold_below_m"))
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
+        if self.frame_interval > 1 and self.hold_below_m > 0:
+            raise ConfigError(f"landing_env.frame_interval = {self.frame_interval}: and hold_below_m = {self.hold_below_m}: "
+                              "choose one (a held frame stands in the plain stack's oldest)")
         if self.start_offset_min_m > 0 and self.start_offset_ne_m is not None:
             raise ConfigError(
                 f"landing_env.start_offset_min_m = {self.start_offset_min_m}: applies to random starts only, "
@@ -276,7 +281,7 @@ class LandingEnvConfig:
         return ObservationSpec(
             width_px=self.resolution_px, height_px=self.resolution_px, grayscale=bool(self.grayscale),
             frame_stack=self.frame_stack, hfov_deg=cam.effective_hfov_deg, decision_rate_hz=float(self.world.control_rate_hz),
-            telemetry=self.telemetry, hold_below_m=float(self.hold_below_m),
+            telemetry=self.telemetry, hold_below_m=float(self.hold_below_m), frame_interval=self.frame_interval,
         )
 
     def to_dict(self) -> dict[str, Any]:

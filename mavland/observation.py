@@ -76,7 +76,7 @@ def telemetry_fields(value: Any, what: str = "observation.telemetry") -> tuple[s
 
 
 # what a card written before telemetry inputs / held frames existed means by leaving these keys out
-CARD_OBSERVATION_DEFAULTS: dict[str, Any] = {"telemetry": [], "hold_below_m": 0.0}
+CARD_OBSERVATION_DEFAULTS: dict[str, Any] = {"telemetry": [], "hold_below_m": 0.0, "frame_interval": 1}
 
 
 def hold_below(value: Any, telemetry: tuple[str, ...], what: str = "observation.hold_below_m") -> float:
@@ -142,14 +142,18 @@ class ObservationSpec:
     decision_rate_hz: float = 10.0  # one frame is pushed per decision
     telemetry: tuple[str, ...] = ()  # TELEMETRY_FIELDS names fed beside the frames; () = camera only (the paper)
     hold_below_m: float = 0.0  # > 0: the oldest slot holds the newest frame taken at or above this height; 0 = off
+    frame_interval: int = 1  # decisions between stacked frames: the stack spans (frame_stack - 1) x this many decisions
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "telemetry", telemetry_fields(self.telemetry))
         object.__setattr__(self, "hold_below_m", hold_below(self.hold_below_m, self.telemetry))
-        for name in ("width_px", "height_px", "frame_stack"):
+        for name in ("width_px", "height_px", "frame_stack", "frame_interval"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0:
                 raise ValueError(f"observation.{name}: got {v!r}; must be a positive integer")
+        if self.frame_interval > 1 and self.hold_below_m > 0:
+            raise ValueError(f"observation.frame_interval = {self.frame_interval} and hold_below_m = {self.hold_below_m}: "
+                             "choose one (a held frame stands in the plain stack's oldest)")
         if not isinstance(self.grayscale, (bool, np.bool_)):
             raise ValueError(f"observation.grayscale: got {self.grayscale!r}; must be true/false")
         if not (isinstance(self.hfov_deg, (int, float)) and 0 < float(self.hfov_deg) < 180):
@@ -181,7 +185,8 @@ class ObservationSpec:
             shape=list(self.shape),
             dtype="uint8",
             layout=LAYOUT,
-            layout_doc="(frame_stack*C, H, W): frames oldest->newest along axis 0; per frame C=3 RGB or C=1 "
+            layout_doc="(frame_stack*C, H, W): frames oldest->newest along axis 0, frame_interval decisions apart; per "
+            "frame C=3 RGB or C=1 "
             "luma (BT.601, cv2 RGB2GRAY); values 0..255; policy scales by 1/255",
             channels=self.channels,
             channel_order="L" if self.grayscale else "RGB",
@@ -287,7 +292,8 @@ class FrameStacker:
 
     A spec that `needs_state` (a held frame, history fields) is pushed with `push_state(frame, vel_ned_mps,
     yaw_rad, pos_ned_m)`, which also builds the telemetry vector; `oldest_push` is then the push index
-    (0 = the first after reset) of the frame in the oldest slot.
+    (0 = the first after reset) of the frame in the oldest slot. With `spec.frame_interval` = m the ring keeps
+    the last (frame_stack - 1) m + 1 pushes and the stack takes every m-th, newest included.
     """
 
     def __init__(self, spec: ObservationSpec, src_hfov_deg: float | None = None, bgr: bool = False) -> None:
@@ -295,8 +301,9 @@ class FrameStacker:
         self.src_hfov_deg = src_hfov_deg
         self.bgr = bgr
         self._c = spec.channels
-        self._ring = np.zeros((spec.frame_stack,) + spec.frame_shape, np.uint8)
-        self._pos = np.zeros((spec.frame_stack, 3))  # the vehicle's local NED position at each ring frame
+        self._size = (spec.frame_stack - 1) * spec.frame_interval + 1  # pushes the ring keeps
+        self._ring = np.zeros((self._size,) + spec.frame_shape, np.uint8)
+        self._pos = np.zeros((self._size, 3))  # the vehicle's local NED position at each ring frame
         self._held: tuple[np.ndarray, np.ndarray, int] | None = None  # newest frame at or above hold_below_m
         self._head = -1  # slot of the newest frame; -1 = empty
         self.frames_pushed = 0
@@ -347,7 +354,7 @@ class FrameStacker:
     def _append(self, pf: np.ndarray, pos: np.ndarray | None) -> None:
         if pf.shape != self.spec.frame_shape:
             raise ValueError(f"frame shape {pf.shape} != {self.spec.frame_shape}")
-        k = self.spec.frame_stack
+        k = self._size
         if self._head < 0:
             self._ring[:] = pf
             self._pos[:] = 0.0 if pos is None else pos
@@ -364,7 +371,7 @@ class FrameStacker:
     def _oldest(self) -> tuple[np.ndarray, np.ndarray, int]:
         """(frame, position, push index) of the oldest slot: the ring's oldest, or the held frame once the ring
         has moved past it."""
-        k = self.spec.frame_stack
+        k = self._size
         ring_idx = max(0, self.frames_pushed - k)
         if self._held is not None and self._held[2] < ring_idx:
             return self._held
@@ -380,10 +387,10 @@ class FrameStacker:
     def observation(self) -> np.ndarray:
         if self._head < 0:
             raise RuntimeError("FrameStacker is empty; push a frame first")
-        k, c = self.spec.frame_stack, self._c
+        k, c, m = self.spec.frame_stack, self._c, self.spec.frame_interval
         out = np.empty(self.spec.shape, np.uint8)
         for j in range(k):  # j = 0 oldest
-            out[j * c : (j + 1) * c] = self._ring[(self._head + 1 + j) % k]
+            out[j * c : (j + 1) * c] = self._ring[(self._head + 1 + j * m) % self._size]
         if self.spec.hold_below_m > 0:
             out[:c] = self._oldest()[0]
         return out

@@ -27,6 +27,11 @@ Telemetry (`telemetry_dim` > 0, for `mavland.observation` dict observations): on
 per slot, the telemetry of the observation whose newest frame is that slot; `add` then takes the
 dict observations and samples carry `telemetry` / `next_telemetry` (None without).
 
+Spaced frames (`frame_interval` = m > 1, for `mavland.observation.ObservationSpec.frame_interval`): the stack's
+frames are m decisions apart, so the observation whose newest frame is slot `j` is `frames[j-(K-1)m, ..., j-m, j]`
+and an episode starts with (K-1)m prefix frames; every frame is still stored once. `add` checks each new stack
+against the one the slots give back.
+
 Held frames (`hold_frame=True`, for `mavland.observation.ObservationSpec.hold_below_m`): the oldest
 stack position may hold an earlier frame of the episode than `j-K+1`. One int64 per slot records the
 absolute slot of the frame in that position (found by content when `add` is called: the next stack's
@@ -101,6 +106,7 @@ class ReplayBuffer:
         telemetry_dim: int = 0,
         hold_frame: bool = False,
         labelled: bool = False,
+        frame_interval: int = 1,
     ) -> None:
         obs_shape = tuple(int(s) for s in obs_shape)
         k = obs_shape[0] if frame_stack is None else frame_stack
@@ -110,8 +116,6 @@ class ReplayBuffer:
                 "frame_stack >= 1 frames of equal size"
             )
         k = int(k)
-        if not isinstance(capacity, (int, np.integer)) or capacity < 4 * (k + 1):
-            raise ValueError(f"capacity={capacity!r}: must be an integer >= {4 * (k + 1)} slots")
         if not isinstance(n_step, (int, np.integer)) or n_step < 1:
             raise ValueError(f"n_step={n_step!r}: must be an integer >= 1")
         if not 0.0 <= float(gamma) <= 1.0:
@@ -122,6 +126,14 @@ class ReplayBuffer:
         self.hold_frame = bool(hold_frame)
         if self.hold_frame and k < 2:
             raise ValueError("hold_frame needs frame_stack >= 2 (the oldest position holds, the newest moves on)")
+        if isinstance(frame_interval, bool) or not isinstance(frame_interval, (int, np.integer)) or not 1 <= frame_interval <= 16:
+            raise ValueError(f"frame_interval={frame_interval!r}: must be an integer in 1..16")
+        if frame_interval > 1 and self.hold_frame:
+            raise ValueError("frame_interval > 1 and hold_frame: choose one (a held frame stands in the plain stack's oldest)")
+        self.frame_interval = int(frame_interval)
+        self.span = (k - 1) * self.frame_interval  # slots from the oldest stacked frame to the newest
+        if not isinstance(capacity, (int, np.integer)) or capacity < 4 * (k * self.frame_interval + 1):
+            raise ValueError(f"capacity={capacity!r}: must be an integer >= {4 * (k * self.frame_interval + 1)} slots")
         self.labelled = bool(labelled)  # one int8 per step: a labelling controller's action there (-1 = none)
         self._arrays = (self._ARRAYS + (("telemetry",) if self.telemetry_dim else ()) + (("oldest",) if self.hold_frame else ())
                         + (("labels",) if self.labelled else ()))
@@ -167,7 +179,7 @@ class ReplayBuffer:
 
     def __len__(self) -> int:
         """Number of transitions that can currently be sampled."""
-        lo = max(0, self.t - self.capacity) + self.frame_stack - 1
+        lo = max(0, self.t - self.capacity) + self.span
         if self.t - lo <= 0:
             return 0
         idx = np.arange(lo, self.t) % self.capacity
@@ -183,7 +195,7 @@ class ReplayBuffer:
         self.terminated[i] = False
         self.truncated[i] = False
         if self.hold_frame:
-            self.oldest[i] = self.t - self.frame_stack + 1  # the normal shift; add() overrides a held one
+            self.oldest[i] = self.t - self.span  # the normal shift; add() overrides a held one
         if self.labelled:
             self.labels[i] = -1
         self.t += 1
@@ -223,14 +235,14 @@ class ReplayBuffer:
         next_obs = next_obs.reshape(self._stacked_shape)
         if self.hold_frame:
             held = self._check_held_shift(obs, next_obs)
-        elif self.check_stack and k > 1 and not np.array_equal(next_obs[:-1], obs[1:]):
+        elif self.check_stack and k > 1 and self.frame_interval == 1 and not np.array_equal(next_obs[:-1], obs[1:]):
             raise ValueError(
                 "next_obs[:-1] != obs[1:]: the env does not shift its frame stack by one frame per step, "
                 "so frames cannot be stored once; use frame_stack=1 observations or a shifting stack"
             )
         if not self._episode_open:
-            for f in range(k):
-                self._write_frame(obs[f], tel)
+            for o in range(self.span + 1):  # frame o // m at every slot of its interval (a reset stack is one frame)
+                self._write_frame(obs[o // self.frame_interval], tel)
             self._episode_open = True
         elif self.check_stack and not np.array_equal(obs[-1], self.frames[(self.t - 1) % self.capacity]):
             raise ValueError(
@@ -248,6 +260,10 @@ class ReplayBuffer:
         self._write_frame(next_obs[-1], next_tel)
         if self.hold_frame and held:
             self.oldest[(self.t - 1) % self.capacity] = self.oldest[i]
+        if self.check_stack and self.frame_interval > 1 and not np.array_equal(
+                self._stack(np.array([self.t - 1]))[0].reshape(self._stacked_shape), next_obs):
+            raise ValueError(f"next_obs is not the stack of frames {self.frame_interval} steps apart that the stored "
+                             "frames give: the env's frame_interval differs from this buffer's, or a step was skipped")
         self.num_transitions += 1
         if terminated or truncated:
             self._episode_open = False
@@ -271,14 +287,14 @@ class ReplayBuffer:
     # ----------------------------------------------------------------- sample
     def _stack(self, newest: np.ndarray) -> np.ndarray:
         """(B,) absolute newest-frame indices -> (B, *obs_shape) uint8."""
-        offs = np.arange(-self.frame_stack + 1, 1)
+        offs = np.arange(-self.frame_stack + 1, 1) * self.frame_interval
         idx = newest[:, None] + offs[None, :]
         if self.hold_frame:
             idx[:, 0] = self.oldest[newest % self.capacity]
         return self.frames[idx % self.capacity].reshape(newest.shape[0], *self.obs_shape)
 
     def _draw(self, batch_size: int) -> np.ndarray:
-        lo = max(0, self.t - self.capacity) + self.frame_stack - 1
+        lo = max(0, self.t - self.capacity) + self.span
         hi = self.t - 1  # exclusive: slot t-1 is never a complete step
         if hi <= lo or len(self) == 0:
             raise ValueError("replay buffer holds no complete transition yet")
@@ -349,6 +365,7 @@ class ReplayBuffer:
             "telemetry_dim": self.telemetry_dim,
             "hold_frame": self.hold_frame,
             "labelled": self.labelled,
+            "frame_interval": self.frame_interval,
             "t": self.t,
             "num_transitions": self.num_transitions,
             "episode_open": self._episode_open,
@@ -396,7 +413,8 @@ class ReplayBuffer:
         a missing slot range raises ValueError."""
         buf = cls(state["capacity"], tuple(state["obs_shape"]), frame_stack=state["frame_stack"], n_step=state["n_step"],
                   gamma=state["gamma"], check_stack=check_stack, telemetry_dim=int(state.get("telemetry_dim", 0)),
-                  hold_frame=bool(state.get("hold_frame", False)), labelled=bool(state.get("labelled", False)))
+                  hold_frame=bool(state.get("hold_frame", False)), labelled=bool(state.get("labelled", False)),
+                  frame_interval=int(state.get("frame_interval", 1)))
         t = int(state["t"])
         chunks = []
         for p in Path(directory).glob("chunk_*.npz"):
@@ -428,7 +446,8 @@ class ReplayBuffer:
             meta = json.loads(str(z["meta"]))
             buf = cls(meta["capacity"], tuple(meta["obs_shape"]), frame_stack=meta["frame_stack"], n_step=meta["n_step"],
                       gamma=meta["gamma"], check_stack=check_stack, telemetry_dim=int(meta.get("telemetry_dim", 0)),
-                      hold_frame=bool(meta.get("hold_frame", False)), labelled=bool(meta.get("labelled", False)))
+                      hold_frame=bool(meta.get("hold_frame", False)), labelled=bool(meta.get("labelled", False)),
+                      frame_interval=int(meta.get("frame_interval", 1)))
             for name in buf._arrays:
                 arr = z[name]
                 getattr(buf, name)[: arr.shape[0]] = arr

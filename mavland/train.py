@@ -484,7 +484,8 @@ class TrainingRun:
         ln.demos = ReplayBuffer(demo_capacity(cfg.demo_episodes, self.env.unwrapped.config.max_steps, frame_stack),
                                 tuple(ln.net_kwargs["obs_shape"]), frame_stack=frame_stack, n_step=cfg.n_step,
                                 gamma=cfg.gamma, seed=reset_seed(Purpose.DEMO, cfg.seed, 0),
-                                telemetry_dim=ln.buffer.telemetry_dim, hold_frame=ln.buffer.hold_frame)
+                                telemetry_dim=ln.buffer.telemetry_dim, hold_frame=ln.buffer.hold_frame,
+                                frame_interval=ln.buffer.frame_interval)
         self.state.demonstrations = fly_demonstrations(self.env, cfg.demo_controller, cfg.demo_episodes,
                                                        run_seed=cfg.seed, buffer=ln.demos, reward_scale=cfg.reward_scale)
         log.info("demonstrations: %s (%.0f s)", json.dumps(self.state.demonstrations), time.perf_counter() - t_demo)
@@ -521,7 +522,8 @@ def build_learner(cfg: TrainConfig, env: gym.Env, resume: bool) -> tuple[Learner
         buffer = ReplayBuffer(cfg.buffer_size, obs_shape, frame_stack=env_frame_stack(env, obs_shape), n_step=cfg.n_step,
                               gamma=cfg.gamma, seed=cfg.seed, telemetry_dim=len(telemetry_fields),
                               hold_frame=float(getattr(getattr(env.unwrapped, "config", None), "hold_below_m", 0.0)) > 0,
-                              labelled=bool(cfg.label_controller))
+                              labelled=bool(cfg.label_controller),
+                              frame_interval=int(getattr(getattr(env.unwrapped, "config", None), "frame_interval", 1)))
     except ValueError as exc:  # too small for the frame stack, or larger than this machine's memory
         raise ValueError(f"config key 'buffer_size' = {cfg.buffer_size}: {exc}") from None
     return Learner(net_kwargs, online, target, make_optimizer(online, cfg.lr, cfg.adam_eps), buffer), state
