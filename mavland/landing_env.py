@@ -365,6 +365,12 @@ class LandingEnv(gym.Env):
             self._sensor = make_renderer(sensor, self._renderer.scene, channels=3)
             self._undistort = Undistorter.for_camera(sensor)
         self._stacker = FrameStacker(self.spec_obs, src_hfov_deg=None if self._undistort is None else self._undistort.hfov_deg)
+        self._pad_estimator = self._pad_renderer = None
+        if self.spec_obs.needs_pad_estimate:  # the pad_vel_* inputs: the camera's estimate, as the companion makes it
+            from mavland.pad_estimate import PadEstimator
+
+            self._pad_estimator = PadEstimator(cfg.world.marker, cfg.world.camera)
+            self._pad_renderer = CameraRenderer(self._pad_estimator.camera, self._renderer.scene, channels=1)
         m = cfg.world.marker
         self._marker_ne = (float(m.centre_ne_m[0]), float(m.centre_ne_m[1]))
         psi = math.radians(m.yaw_deg)
@@ -445,6 +451,8 @@ class LandingEnv(gym.Env):
         p0 = self._state.pos_ned_m
         self._d = math.hypot(float(p0[0]) - self._marker_ne[0], float(p0[1]) - self._marker_ne[1])  # shaping's Phi(s_0)
         self._stacker.reset()
+        if self._pad_estimator is not None:
+            self._pad_estimator.reset()
         obs = self._observe()
         info = self._info(self._state, None, None)
         info["start_offset_ne_m"] = np.array(offset)
@@ -559,7 +567,12 @@ class LandingEnv(gym.Env):
             frame = self._undistort(frame)
         self._frame = frame
         if self.config.telemetry:  # what the autopilot reports, here from the true state (a perfect EKF)
-            return self._stacker.push_state(frame, s.vel_ned_mps, quat_yaw(s.quat_wxyz), s.pos_ned_m)  # type: ignore[union-attr]
+            pad_vel = None
+            if self._pad_estimator is not None:  # the pad's velocity from the camera (mavland.pad_estimate), never the truth
+                gray = self._pad_renderer.render_gray(*self.view_pose())  # type: ignore[union-attr]
+                pad_vel = self._pad_estimator.update(gray, s.time_s, s.pos_ned_m, s.quat_wxyz)
+            return self._stacker.push_state(frame, s.vel_ned_mps, quat_yaw(s.quat_wxyz), s.pos_ned_m,  # type: ignore[union-attr]
+                                            pad_vel)
         return self._stacker.push(frame)
 
     def _info(self, s: VehicleState, outcome: str | None, touchdown: float | None,

@@ -46,7 +46,7 @@ import numpy as np
 
 __all__ = [
     "ObservationSpec", "CARD_OBSERVATION_DEFAULTS", "preprocess", "FrameStacker", "LAYOUT", "SPEC_VERSION", "TELEMETRY_FIELDS",
-    "FRAMES_KEY", "TELEMETRY_KEY", "HISTORY_FIELDS", "hold_below", "telemetry_fields", "telemetry_vector", "split_observation", "stack_observations",
+    "FRAMES_KEY", "TELEMETRY_KEY", "HISTORY_FIELDS", "PAD_FIELDS", "hold_below", "telemetry_fields", "telemetry_vector", "split_observation", "stack_observations",
 ]
 
 LAYOUT = "stack_chw"  # (frame_stack*C, H, W), oldest frame first, RGB or luma channels
@@ -63,8 +63,12 @@ TELEMETRY_FIELDS: dict[str, tuple[float, str]] = {
     "moved_fwd_m": (0.1, "displacement along the nose since the oldest stacked frame was taken (local position, "
                          "heading frame), m"),
     "moved_right_m": (0.1, "displacement to the right since the oldest stacked frame was taken, m"),
+    "pad_vel_fwd_mps": (0.3, "the pad's velocity over ground along the nose (heading frame), as the camera's marker "
+                             "track estimates it (mavland.pad_estimate; 0 before the first detection), m/s"),
+    "pad_vel_right_mps": (0.3, "the pad's velocity over ground to the right (heading frame), the same estimate, m/s"),
 }
 HISTORY_FIELDS = frozenset({"moved_fwd_m", "moved_right_m"})  # need the stack's positions: FrameStacker.push_state
+PAD_FIELDS = frozenset({"pad_vel_fwd_mps", "pad_vel_right_mps"})  # need the pad estimate (mavland.pad_estimate)
 
 
 def telemetry_fields(value: Any, what: str = "observation.telemetry") -> tuple[str, ...]:
@@ -92,12 +96,14 @@ def hold_below(value: Any, telemetry: tuple[str, ...], what: str = "observation.
 
 
 def telemetry_vector(fields_: tuple[str, ...], vel_ned_mps, yaw_rad: float, pos_down_m: float,
-                     moved_ne_m: tuple[float, float] | None = None) -> np.ndarray:
+                     moved_ne_m: tuple[float, float] | None = None,
+                     pad_vel_ne_mps: tuple[float, float] | None = None) -> np.ndarray:
     """The telemetry inputs `fields_` (names of TELEMETRY_FIELDS, in that order) as float32, from local
-    NED velocity (m/s), yaw (rad) and local NED down position (m), and for HISTORY_FIELDS the north / east
-    displacement since the oldest stacked frame (`FrameStacker.push_state` passes it). The one conversion
-    training and flight share; a non-finite input, or a history field without `moved_ne_m`, raises
-    ValueError (a policy is never fed NaN or a made-up zero)."""
+    NED velocity (m/s), yaw (rad) and local NED down position (m), for HISTORY_FIELDS the north / east
+    displacement since the oldest stacked frame (`FrameStacker.push_state` passes it) and for PAD_FIELDS the pad
+    estimate's velocity (north, east; `mavland.pad_estimate`). The one conversion training and flight share; a
+    non-finite input, or a history or pad field without its input, raises ValueError (a policy is never fed NaN or
+    a made-up zero)."""
     vn, ve, vd = (float(v) for v in vel_ned_mps)
     vals = (vn, ve, vd, float(yaw_rad), float(pos_down_m))
     if not all(math.isfinite(v) for v in vals):
@@ -112,6 +118,13 @@ def telemetry_vector(fields_: tuple[str, ...], vel_ned_mps, yaw_rad: float, pos_
         if not (math.isfinite(mn) and math.isfinite(me)):
             raise ValueError(f"telemetry not finite: moved_ne_m={tuple(moved_ne_m)}")
         have.update(moved_fwd_m=c * mn + s * me, moved_right_m=-s * mn + c * me)
+    if PAD_FIELDS.intersection(fields_):
+        if pad_vel_ne_mps is None:
+            raise ValueError(f"telemetry {sorted(PAD_FIELDS.intersection(fields_))} need the pad estimate (mavland.pad_estimate)")
+        pn, pe = (float(v) for v in pad_vel_ne_mps)
+        if not (math.isfinite(pn) and math.isfinite(pe)):
+            raise ValueError(f"telemetry not finite: pad_vel_ne_mps={tuple(pad_vel_ne_mps)}")
+        have.update(pad_vel_fwd_mps=c * pn + s * pe, pad_vel_right_mps=-s * pn + c * pe)
     return np.array([have[f] for f in fields_], dtype=np.float32)
 
 
@@ -163,8 +176,13 @@ class ObservationSpec:
 
     @property
     def needs_state(self) -> bool:
-        """True when every push needs the vehicle's state (`FrameStacker.push_state`): a held frame or history fields."""
-        return self.hold_below_m > 0 or bool(HISTORY_FIELDS.intersection(self.telemetry))
+        """True when every push needs the vehicle's state (`FrameStacker.push_state`): a held frame, history or pad fields."""
+        return self.hold_below_m > 0 or bool((HISTORY_FIELDS | PAD_FIELDS).intersection(self.telemetry))
+
+    @property
+    def needs_pad_estimate(self) -> bool:
+        """True when the telemetry inputs hold the pad estimate's velocity (PAD_FIELDS, `mavland.pad_estimate`)."""
+        return bool(PAD_FIELDS.intersection(self.telemetry))
 
     @property
     def channels(self) -> int:
@@ -318,9 +336,11 @@ class FrameStacker:
         telemetry spec `{"frames": stack, "telemetry": telemetry}` (`telemetry` from `telemetry_vector`)."""
         return self.push_preprocessed(preprocess(frame, self.spec, self.src_hfov_deg, self.bgr), telemetry)
 
-    def push_state(self, frame: np.ndarray, vel_ned_mps: Any, yaw_rad: float, pos_ned_m: Any) -> Any:
+    def push_state(self, frame: np.ndarray, vel_ned_mps: Any, yaw_rad: float, pos_ned_m: Any,
+                   pad_vel_ne_mps: tuple[float, float] | None = None) -> Any:
         """`push` for any spec with telemetry: the telemetry vector from the vehicle's state at this frame
-        (`telemetry_vector`), the held frame and the history fields from the positions of earlier pushes."""
+        (`telemetry_vector`; `pad_vel_ne_mps`: the pad estimate, for PAD_FIELDS), the held frame and the history
+        fields from the positions of earlier pushes."""
         pos = np.asarray(pos_ned_m, dtype=float).reshape(3)
         vel = np.asarray(vel_ned_mps, dtype=float).reshape(3)
         if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)) and math.isfinite(float(yaw_rad))):
@@ -331,7 +351,7 @@ class FrameStacker:
         if HISTORY_FIELDS.intersection(self.spec.telemetry):
             d = pos - self._oldest()[1]
             moved = (float(d[0]), float(d[1]))
-        tel = telemetry_vector(self.spec.telemetry, vel, yaw_rad, float(pos[2]), moved)
+        tel = telemetry_vector(self.spec.telemetry, vel, yaw_rad, float(pos[2]), moved, pad_vel_ne_mps)
         return {FRAMES_KEY: self.observation(), TELEMETRY_KEY: tel} if self.spec.telemetry else self.observation()
 
     def push_preprocessed(self, pf: np.ndarray, telemetry: np.ndarray | None = None) -> Any:
