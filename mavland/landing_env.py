@@ -65,6 +65,7 @@ from mavland import actions as A
 from mavland import task as T
 from mavland.observation import (
     FRAMES_KEY,
+    PAD_FIELDS,
     TELEMETRY_KEY,
     FrameStacker,
     ObservationSpec,
@@ -209,6 +210,10 @@ class LandingEnvConfig:
             if fov + 1e-6 < self.camera.effective_hfov_deg:
                 raise ConfigError(f"landing_env.sensor_camera: undistorted it spans {fov:.1f} deg, narrower than the "
                                   f"policy camera's {self.camera.effective_hfov_deg:.1f} deg")
+        pad = sorted(PAD_FIELDS.intersection(self.telemetry))
+        if pad and (self.image_effects is not None or self.sensor_camera is not None):
+            raise ConfigError(f"landing_env.telemetry: {pad} (the camera's pad estimate) fly on the pinhole world camera "
+                              "without image effects; leave image_effects and sensor_camera unset")
 
     # ---------------------------------------------------------------- presets
     @classmethod
@@ -365,12 +370,12 @@ class LandingEnv(gym.Env):
             self._sensor = make_renderer(sensor, self._renderer.scene, channels=3)
             self._undistort = Undistorter.for_camera(sensor)
         self._stacker = FrameStacker(self.spec_obs, src_hfov_deg=None if self._undistort is None else self._undistort.hfov_deg)
-        self._pad_estimator = self._pad_renderer = None
-        if self.spec_obs.needs_pad_estimate:  # the pad_vel_* inputs: the camera's estimate, as the companion makes it
-            from mavland.pad_estimate import PadEstimator
+        self._pad_estimator = None
+        if self.spec_obs.needs_pad_estimate:  # the pad_vel_* inputs: the camera's estimate, made as the companion makes
+            from mavland.pad_estimate import PadEstimator  # it: on one frame at the estimator's resolution, from which
 
-            self._pad_estimator = PadEstimator(cfg.world.marker, cfg.world.camera)
-            self._pad_renderer = CameraRenderer(self._pad_estimator.camera, self._renderer.scene, channels=1)
+            self._pad_estimator = PadEstimator(cfg.world.marker, cfg.world.camera)  # the policy image is cut too
+            self._sensor = CameraRenderer(self._pad_estimator.camera, self._renderer.scene, channels=3)
         m = cfg.world.marker
         self._marker_ne = (float(m.centre_ne_m[0]), float(m.centre_ne_m[1]))
         psi = math.radians(m.yaw_deg)
@@ -569,8 +574,7 @@ class LandingEnv(gym.Env):
         if self.config.telemetry:  # what the autopilot reports, here from the true state (a perfect EKF)
             pad_vel = None
             if self._pad_estimator is not None:  # the pad's velocity from the camera (mavland.pad_estimate), never the truth
-                gray = self._pad_renderer.render_gray(*self.view_pose())  # type: ignore[union-attr]
-                pad_vel = self._pad_estimator.update(gray, s.time_s, s.pos_ned_m, s.quat_wxyz)
+                pad_vel = self._pad_estimator.update(frame, s.time_s, s.pos_ned_m, s.quat_wxyz)
             return self._stacker.push_state(frame, s.vel_ned_mps, quat_yaw(s.quat_wxyz), s.pos_ned_m,  # type: ignore[union-attr]
                                             pad_vel)
         return self._stacker.push(frame)

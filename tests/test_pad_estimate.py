@@ -1,0 +1,81 @@
+"""The camera's estimate of the pad's velocity (`mavland.pad_estimate`) and the telemetry inputs that carry it
+(`pad_vel_fwd_mps`, `pad_vel_right_mps`): made from the camera's own frames, in the env as in the companion."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mavkit.errors import ConfigError
+from mavland.landing_env import LandingEnv, LandingEnvConfig
+from mavland.observation import telemetry_vector
+from mavland.pad_estimate import DETECTOR_PX, PadEstimator
+from mavsim.image_effects import ImageEffectsConfig
+from mavsim.pad_motion import PadMotion
+from mavsim.render import CameraRenderer
+
+TEL = ("vel_fwd_mps", "vel_right_mps", "height_m", "pad_vel_fwd_mps", "pad_vel_right_mps")
+
+
+def _env(speed_mps: float = 0.3, heading_deg: float = 60.0) -> LandingEnv:
+    cfg = LandingEnvConfig.randomized(resolution_px=48, grayscale=True, action_table="moving", telemetry=TEL,
+                                      start_offset_ne_m=(0.0, 0.0), start_yaw_deg=30.0)
+    world = cfg.world.replace(pad_motion=PadMotion(kind="line", speed_mps=speed_mps, heading_deg=heading_deg))
+    return LandingEnv(cfg.replace(world=world))
+
+
+def _heading_frame(env: LandingEnv) -> np.ndarray:
+    yaw = float(env.state.euler_rpy_rad[2])
+    pn, pe = env.pad_velocity_ne_mps
+    return np.array([math.cos(yaw) * pn + math.sin(yaw) * pe, -math.sin(yaw) * pn + math.cos(yaw) * pe])
+
+
+def test_the_envs_pad_inputs_are_the_cameras_estimate_and_follow_the_pad():
+    env = _env()
+    obs, _ = env.reset(seed=0)
+    assert np.allclose(obs["telemetry"][3:], 0.0)  # one detection: a position, no velocity yet
+    # the same estimate made beside the env from its own render of the pad's view: the env feeds that, not the truth
+    twin = PadEstimator(env.config.world.marker, env.config.world.camera)
+    r = CameraRenderer(twin.camera, env.renderer.scene, channels=3)
+    assert twin.camera.width_px == DETECTOR_PX
+    twin.reset()
+    twin.update(r.render_rgb(*env.view_pose()), env.state.time_s, env.state.pos_ned_m, env.state.quat_wxyz)
+    follow = env.actions.index(3, 3, 1)  # +0.2, +0.2 m/s, no turn: the pad drives away at 0.3 m/s, 60 deg from north
+    errs = []
+    for k in range(40):
+        obs, _, term, trunc, _ = env.step(follow)
+        s = env.state
+        want = twin.update(r.render_rgb(*env.view_pose()), s.time_s, s.pos_ned_m, s.quat_wxyz)
+        yaw = float(s.euler_rpy_rad[2])
+        c, sn = math.cos(yaw), math.sin(yaw)
+        np.testing.assert_allclose(obs["telemetry"][3:], [c * want[0] + sn * want[1], -sn * want[0] + c * want[1]],
+                                   atol=1e-6)
+        if k >= 20:  # after 2 s the track has the pad's velocity
+            errs.append(obs["telemetry"][3:] - _heading_frame(env))
+        assert not (term or trunc)
+    rms = float(np.sqrt(np.mean(np.square(errs))))
+    assert rms < 0.06, rms
+    assert twin.detections == 41
+
+
+def test_a_still_pad_reads_still():
+    env = _env(speed_mps=0.0)
+    obs, _ = env.reset(seed=1)
+    for _ in range(30):
+        obs, *_ = env.step(env.actions.hover_action)
+    assert np.all(np.abs(obs["telemetry"][3:]) < 0.03), obs["telemetry"]
+
+
+def test_bad_pad_inputs_are_refused():
+    with pytest.raises(ValueError, match="pad estimate"):
+        telemetry_vector(TEL, (0, 0, 0), 0.0, -2.0)
+    with pytest.raises(ValueError, match="not finite"):
+        telemetry_vector(TEL, (0, 0, 0), 0.0, -2.0, pad_vel_ne_mps=(float("nan"), 0.0))
+    est = PadEstimator(LandingEnvConfig().world.marker, LandingEnvConfig().world.camera)
+    with pytest.raises(ValueError, match="not finite"):
+        est.update(np.zeros((DETECTOR_PX, DETECTOR_PX), np.uint8), 0.0, (0.0, float("nan"), -2.0), (1.0, 0, 0, 0))
+    assert est.update(np.zeros((DETECTOR_PX, DETECTOR_PX), np.uint8), 0.0, (0, 0, -2.0), (1.0, 0, 0, 0)) == (0.0, 0.0)
+    with pytest.raises(ConfigError, match="pad estimate"):
+        LandingEnvConfig.randomized(telemetry=("pad_vel_fwd_mps",), image_effects=ImageEffectsConfig())
