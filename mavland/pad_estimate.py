@@ -4,6 +4,7 @@ moving pad (docs/MOVING_PAD.md "The moving-pad card").
     est = PadEstimator(world.marker, world.camera)    # its own detector camera: the world camera at 160 px
     est.reset()
     vel_ne = est.update(gray, t_s, pos_ned_m, quat_wxyz)  # (north, east) m/s; (0, 0) until the first detection
+    vel_ne = est.update_from_camera(frame, src_hfov_deg, bgr, t_s, pos_ned_m, quat_wxyz)  # any camera's frame
 
 Each decision the marker is detected (`mavland.baselines.aruco_pbvs.MarkerDetector`, ArUco + IPPE PnP) in a grey
 frame of `DETECTOR_PX` px, placed in local NED with the vehicle's pose, and fused by the tracking controller's
@@ -26,6 +27,7 @@ import math
 import numpy as np
 
 from mavland.baselines.aruco_pbvs import TRACKING_CONFIG, ArucoPBVS, PBVSConfig, detector_camera
+from mavland.observation import ObservationSpec, preprocess
 from mavsim.camera import CameraConfig, MarkerConfig
 
 __all__ = ["PadEstimator", "DETECTOR_PX"]
@@ -40,11 +42,20 @@ class PadEstimator:
                  config: PBVSConfig = TRACKING_CONFIG) -> None:
         self.camera = detector_camera(world_camera, (int(resolution_px), int(resolution_px)))
         self._core = ArucoPBVS(marker, self.camera, config)  # its measurement geometry and filter, not its control
+        # a camera's frame cut to the detector camera's FOV and pixels, in grey: the policy image's own preprocess
+        self.image_spec = ObservationSpec(width_px=self.camera.width_px, height_px=self.camera.height_px, grayscale=True,
+                                          frame_stack=1, hfov_deg=self.camera.effective_hfov_deg)
         self.detections = 0
 
     def reset(self) -> None:
         self._core.filter.reset()
         self.detections = 0
+
+    def update_from_camera(self, frame: np.ndarray, src_hfov_deg: float | None, bgr: bool, t_s: float,
+                           pos_ned_m: np.ndarray, quat_wxyz: np.ndarray) -> tuple[float, float]:
+        """`update` from a camera frame of any size (`src_hfov_deg`: its FOV, None = the detector camera's; `bgr`:
+        OpenCV's channel order), cut and resized as the policy image is (`mavland.observation.preprocess`)."""
+        return self.update(preprocess(frame, self.image_spec, src_hfov_deg, bgr)[0], t_s, pos_ned_m, quat_wxyz)
 
     def update(self, gray: np.ndarray, t_s: float, pos_ned_m: np.ndarray, quat_wxyz: np.ndarray) -> tuple[float, float]:
         """Fuse this decision's frame (grey or RGB at `self.camera`'s resolution); the pad's velocity (north, east)

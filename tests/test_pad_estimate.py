@@ -79,3 +79,44 @@ def test_bad_pad_inputs_are_refused():
     assert est.update(np.zeros((DETECTOR_PX, DETECTOR_PX), np.uint8), 0.0, (0, 0, -2.0), (1.0, 0, 0, 0)) == (0.0, 0.0)
     with pytest.raises(ConfigError, match="pad estimate"):
         LandingEnvConfig.randomized(telemetry=("pad_vel_fwd_mps",), image_effects=ImageEffectsConfig())
+
+
+def test_the_companions_decider_feeds_a_card_the_estimate_the_env_makes(tmp_path):
+    """A card with pad inputs through the companion's decider (frames at the estimator's pixels, the true pose as
+    in sim): at every decision its inputs equal the env's own for the same frames and poses."""
+    from types import SimpleNamespace
+
+    import torch
+
+    from mavland.agent import QNetwork
+    from mavland.companion.deciders import PolicyDecider
+    from mavland.export import export_policy
+    from mavland.observation import TELEMETRY_FIELDS, FrameStacker
+    from mavland.policy_runtime import load_policy
+    from mavland.train_config import TrainConfig
+
+    torch.manual_seed(3)
+    env_kw = {"grayscale": True, "resolution_px": 48, "telemetry": list(TEL), "action_table": "moving"}
+    net = QNetwork((4, 48, 48), 75, obs_layout="CHW", telemetry_scale=tuple(TELEMETRY_FIELDS[t][0] for t in TEL))
+    torch.save({"online": net.state_dict(), "net_kwargs": net.kwargs, "config": TrainConfig(env=env_kw).to_dict(),
+                "seed": 3, "global_step": 1, "git_sha": "abc", "train_wall_s": 1.0}, tmp_path / "pad.pt")
+    export_policy(tmp_path / "pad.pt", tmp_path / "pad", eval_episodes=0)
+    pol = load_policy(tmp_path / "pad.json")
+    assert pol.obs_spec.needs_pad_estimate and pol.n_actions == 75
+    with pytest.raises(ValueError, match="pad estimate"):
+        PolicyDecider(pol, FrameStacker(pol.obs_spec), SimpleNamespace(), "auto")
+    env = _env()
+    est = PadEstimator(env.config.world.marker, env.config.world.camera)
+    dec = PolicyDecider(pol, FrameStacker(pol.obs_spec), SimpleNamespace(), "auto", pad=est)
+    r = CameraRenderer(est.camera, env.renderer.scene, channels=3)
+    obs, _ = env.reset(seed=4)
+    dec.reset()
+    for _ in range(25):
+        s = env.state
+        truth = SimpleNamespace(pos_ned_m=s.pos_ned_m, vel_ned_mps=s.vel_ned_mps, quat_wxyz=s.quat_wxyz)
+        frame = SimpleNamespace(image=r.render_rgb(*env.view_pose()), t_s=s.time_s, marker_visible=True, truth=truth)
+        d = dec.decide(frame, s.time_s)
+        np.testing.assert_allclose([d.telemetry[k] for k in TEL], obs["telemetry"], atol=1e-6)
+        np.testing.assert_array_equal(dec.stacker.observation(), obs["frames"])
+        obs, *_ = env.step(d.action)
+    assert est.detections == 25

@@ -77,9 +77,12 @@ class PolicyDecider(Decider):
       "auto"    the true state the sim camera rendered the frame from (a perfect EKF, as in-process and
                 as the classical controllers' pose in sim: lockstep flights then repeat exactly, since
                 MAVSDK's messages carry no sim time to pair with a frame), and MAVSDK for any other camera.
-    Telemetry not yet received (NaN) raises ValueError, like a non-finite Q-value."""
+    A card with the pad estimate's inputs (`pad_vel_*`) also gets `pad`, a `mavland.pad_estimate.PadEstimator`
+    (with `pad_src`: the frames' FOV, None = its own camera's, and whether they are BGR), fed every decision's frame
+    and the same pose. Telemetry not yet received (NaN) raises ValueError, like a non-finite Q-value."""
 
-    def __init__(self, policy: Any, stacker: Any, telemetry: Any | None = None, telemetry_source: str = "auto") -> None:
+    def __init__(self, policy: Any, stacker: Any, telemetry: Any | None = None, telemetry_source: str = "auto",
+                 pad: Any | None = None, pad_src: tuple[float | None, bool] = (None, False)) -> None:
         if telemetry_source not in TELEMETRY_SOURCES:
             raise ValueError(f"telemetry source {telemetry_source!r}: use {' or '.join(TELEMETRY_SOURCES)}")
         self.policy, self.stacker, self.tel, self.telemetry_source = policy, stacker, telemetry, telemetry_source
@@ -95,9 +98,14 @@ class PolicyDecider(Decider):
         self.decision_rate_hz = policy.decision_rate_hz
         self.actions = getattr(policy, "action_table", A.PAPER_TABLE)  # the card's table (mavland.actions)
         self.telemetry_from: dict[str, int] = {}  # decisions fed from each source ("truth", "mavsdk")
+        self.pad, self.pad_src = pad, pad_src
+        if stacker.spec.needs_pad_estimate and pad is None:
+            raise ValueError("the policy takes the camera's pad estimate (pad_vel_* inputs); no estimator was given")
 
     def reset(self) -> None:
         self.stacker.reset()
+        if self.pad is not None:
+            self.pad.reset()
 
     def _state_now(self, frame: Any | None = None) -> Any:
         """The vehicle state a decision on `frame` reads its telemetry inputs from (see the class doc)."""
@@ -109,7 +117,9 @@ class PolicyDecider(Decider):
     def _act(self, image: np.ndarray, visible: bool, frame: Any | None = None) -> Decision:
         if self.telemetry_fields:  # the one push for any card with telemetry (held frame, history fields too)
             t = self._state_now(frame)
-            obs = self.stacker.push_state(image, t.vel_ned_mps, quat_yaw(t.quat_wxyz), t.pos_ned_m)
+            pad_vel = None if self.pad is None else self.pad.update_from_camera(
+                image, self.pad_src[0], self.pad_src[1], float(frame.t_s), t.pos_ned_m, t.quat_wxyz)  # type: ignore[union-attr]
+            obs = self.stacker.push_state(image, t.vel_ned_mps, quat_yaw(t.quat_wxyz), t.pos_ned_m, pad_vel)
             tel = obs[TELEMETRY_KEY]
         else:
             obs, tel = self.stacker.push(image), None

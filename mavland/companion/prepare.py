@@ -85,10 +85,14 @@ def _open_video(f: FlightView, rate_hz: float) -> None:
 def _prepare_policy(f: FlightView) -> None:
     o = f.o
     pol = load_policy(o.policy, o.threads)
-    cam, gt = None, None
+    cam, gt, pad = None, None, None
+    if pol.obs_spec.needs_pad_estimate:  # the card's pad_vel_* inputs: the camera's estimate, as in training
+        from mavland.pad_estimate import PadEstimator
+
+        pad = PadEstimator(f.world.marker, f.world.camera)
     if o.camera == "sim":
         gt = _ground_truth(f)
-        cam = f.world.camera
+        cam = f.world.camera if pad is None else pad.camera  # one render at the estimator's pixels, as in training
     hfov = o.hfov_deg
     if o.offline:  # a video saved by --save-video says its frames' FOV and times (mavland.companion.video)
         from mavland.companion.video import read_sidecar
@@ -102,7 +106,7 @@ def _prepare_policy(f: FlightView) -> None:
             if hfov is None and o.calibration is None:
                 hfov = frames.get("hfov_deg")
     f.src = _open_source(o.camera, world=f.world, ground_truth=gt, calibration=o.calibration,
-                         faults=o.faults, hfov_deg=hfov, effects=_camera_effects(f))
+                         faults=o.faults, hfov_deg=hfov, effects=_camera_effects(f), camera=cam if pad else None)
     validate_card(pol, source_hfov_deg=f.src.hfov_deg, sim_camera=cam,
                   world_control_rate_hz=f.world.control_rate_hz if o.camera == "sim" else None,
                   app_rate_hz=pol.decision_rate_hz)
@@ -128,7 +132,8 @@ def _prepare_policy(f: FlightView) -> None:
                 raise PolicyCardError(str(exc)) from None
             tel = Telemetry()
     try:
-        f.decider = PolicyDecider(pol, stacker, tel, o.policy_telemetry)
+        f.decider = PolicyDecider(pol, stacker, tel, o.policy_telemetry, pad=pad,
+                                  pad_src=(None if o.camera == "sim" else f.src.hfov_deg, bool(f.src.bgr)))
     except ValueError as exc:
         raise PolicyCardError(f"{pol.card_path}: {exc}") from None
     _open_video(f, pol.decision_rate_hz)
