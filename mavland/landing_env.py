@@ -572,11 +572,11 @@ class LandingEnv(gym.Env):
             frame = self._undistort(frame)
         self._frame = frame
         if self.config.telemetry:  # what the autopilot reports, here from the true state (a perfect EKF)
-            pad_vel = None
+            pad = None
             if self._pad_estimator is not None:  # the pad's velocity from the camera (mavland.pad_estimate), never the truth
-                pad_vel = self._pad_estimator.update(frame, s.time_s, s.pos_ned_m, s.quat_wxyz)
+                pad = self._pad_estimator.update(frame, s.time_s, s.pos_ned_m, s.quat_wxyz)
             return self._stacker.push_state(frame, s.vel_ned_mps, quat_yaw(s.quat_wxyz), s.pos_ned_m,  # type: ignore[union-attr]
-                                            pad_vel)
+                                            pad)
         return self._stacker.push(frame)
 
     def _info(self, s: VehicleState, outcome: str | None, touchdown: float | None,

@@ -66,9 +66,11 @@ TELEMETRY_FIELDS: dict[str, tuple[float, str]] = {
     "pad_vel_fwd_mps": (0.3, "the pad's velocity over ground along the nose (heading frame), as the camera's marker "
                              "track estimates it (mavland.pad_estimate; 0 before the first detection), m/s"),
     "pad_vel_right_mps": (0.3, "the pad's velocity over ground to the right (heading frame), the same estimate, m/s"),
+    "pad_seen_s": (1.0, "seconds since the camera last detected the marker: the estimate's age (0 while seen; "
+                        "mavland.pad_estimate.MAX_AGE_S before the first detection and at most that)"),
 }
 HISTORY_FIELDS = frozenset({"moved_fwd_m", "moved_right_m"})  # need the stack's positions: FrameStacker.push_state
-PAD_FIELDS = frozenset({"pad_vel_fwd_mps", "pad_vel_right_mps"})  # need the pad estimate (mavland.pad_estimate)
+PAD_FIELDS = frozenset({"pad_vel_fwd_mps", "pad_vel_right_mps", "pad_seen_s"})  # need the pad estimate (mavland.pad_estimate)
 
 
 def telemetry_fields(value: Any, what: str = "observation.telemetry") -> tuple[str, ...]:
@@ -97,11 +99,11 @@ def hold_below(value: Any, telemetry: tuple[str, ...], what: str = "observation.
 
 def telemetry_vector(fields_: tuple[str, ...], vel_ned_mps, yaw_rad: float, pos_down_m: float,
                      moved_ne_m: tuple[float, float] | None = None,
-                     pad_vel_ne_mps: tuple[float, float] | None = None) -> np.ndarray:
+                     pad_estimate: tuple[float, float, float] | None = None) -> np.ndarray:
     """The telemetry inputs `fields_` (names of TELEMETRY_FIELDS, in that order) as float32, from local
     NED velocity (m/s), yaw (rad) and local NED down position (m), for HISTORY_FIELDS the north / east
     displacement since the oldest stacked frame (`FrameStacker.push_state` passes it) and for PAD_FIELDS the pad
-    estimate's velocity (north, east; `mavland.pad_estimate`). The one conversion training and flight share; a
+    estimate (its velocity north, east in m/s and its age in s; `mavland.pad_estimate`). The one conversion training and flight share; a
     non-finite input, or a history or pad field without its input, raises ValueError (a policy is never fed NaN or
     a made-up zero)."""
     vn, ve, vd = (float(v) for v in vel_ned_mps)
@@ -119,12 +121,12 @@ def telemetry_vector(fields_: tuple[str, ...], vel_ned_mps, yaw_rad: float, pos_
             raise ValueError(f"telemetry not finite: moved_ne_m={tuple(moved_ne_m)}")
         have.update(moved_fwd_m=c * mn + s * me, moved_right_m=-s * mn + c * me)
     if PAD_FIELDS.intersection(fields_):
-        if pad_vel_ne_mps is None:
+        if pad_estimate is None:
             raise ValueError(f"telemetry {sorted(PAD_FIELDS.intersection(fields_))} need the pad estimate (mavland.pad_estimate)")
-        pn, pe = (float(v) for v in pad_vel_ne_mps)
-        if not (math.isfinite(pn) and math.isfinite(pe)):
-            raise ValueError(f"telemetry not finite: pad_vel_ne_mps={tuple(pad_vel_ne_mps)}")
-        have.update(pad_vel_fwd_mps=c * pn + s * pe, pad_vel_right_mps=-s * pn + c * pe)
+        pn, pe, age = (float(v) for v in pad_estimate)
+        if not (math.isfinite(pn) and math.isfinite(pe) and math.isfinite(age) and age >= 0):
+            raise ValueError(f"telemetry not finite: pad_estimate={tuple(pad_estimate)}")
+        have.update(pad_vel_fwd_mps=c * pn + s * pe, pad_vel_right_mps=-s * pn + c * pe, pad_seen_s=age)
     return np.array([have[f] for f in fields_], dtype=np.float32)
 
 
@@ -337,9 +339,9 @@ class FrameStacker:
         return self.push_preprocessed(preprocess(frame, self.spec, self.src_hfov_deg, self.bgr), telemetry)
 
     def push_state(self, frame: np.ndarray, vel_ned_mps: Any, yaw_rad: float, pos_ned_m: Any,
-                   pad_vel_ne_mps: tuple[float, float] | None = None) -> Any:
+                   pad_estimate: tuple[float, float, float] | None = None) -> Any:
         """`push` for any spec with telemetry: the telemetry vector from the vehicle's state at this frame
-        (`telemetry_vector`; `pad_vel_ne_mps`: the pad estimate, for PAD_FIELDS), the held frame and the history
+        (`telemetry_vector`; `pad_estimate`: for PAD_FIELDS), the held frame and the history
         fields from the positions of earlier pushes."""
         pos = np.asarray(pos_ned_m, dtype=float).reshape(3)
         vel = np.asarray(vel_ned_mps, dtype=float).reshape(3)
@@ -351,7 +353,7 @@ class FrameStacker:
         if HISTORY_FIELDS.intersection(self.spec.telemetry):
             d = pos - self._oldest()[1]
             moved = (float(d[0]), float(d[1]))
-        tel = telemetry_vector(self.spec.telemetry, vel, yaw_rad, float(pos[2]), moved, pad_vel_ne_mps)
+        tel = telemetry_vector(self.spec.telemetry, vel, yaw_rad, float(pos[2]), moved, pad_estimate)
         return {FRAMES_KEY: self.observation(), TELEMETRY_KEY: tel} if self.spec.telemetry else self.observation()
 
     def push_preprocessed(self, pf: np.ndarray, telemetry: np.ndarray | None = None) -> Any:

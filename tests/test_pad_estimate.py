@@ -11,12 +11,12 @@ import pytest
 from mavkit.errors import ConfigError
 from mavland.landing_env import LandingEnv, LandingEnvConfig
 from mavland.observation import telemetry_vector
-from mavland.pad_estimate import DETECTOR_PX, PadEstimator
+from mavland.pad_estimate import DETECTOR_PX, MAX_AGE_S, PadEstimator
 from mavsim.image_effects import ImageEffectsConfig
 from mavsim.pad_motion import PadMotion
 from mavsim.render import CameraRenderer
 
-TEL = ("vel_fwd_mps", "vel_right_mps", "height_m", "pad_vel_fwd_mps", "pad_vel_right_mps")
+TEL = ("vel_fwd_mps", "vel_right_mps", "height_m", "pad_vel_fwd_mps", "pad_vel_right_mps", "pad_seen_s")
 
 
 def _env(speed_mps: float = 0.3, heading_deg: float = 60.0) -> LandingEnv:
@@ -35,7 +35,7 @@ def _heading_frame(env: LandingEnv) -> np.ndarray:
 def test_the_envs_pad_inputs_are_the_cameras_estimate_and_follow_the_pad():
     env = _env()
     obs, _ = env.reset(seed=0)
-    assert np.allclose(obs["telemetry"][3:], 0.0)  # one detection: a position, no velocity yet
+    assert np.allclose(obs["telemetry"][3:], 0.0)  # one detection: a position, no velocity yet, seen now
     # the same estimate made beside the env from its own render of the pad's view: the env feeds that, not the truth
     twin = PadEstimator(env.config.world.marker, env.config.world.camera)
     r = CameraRenderer(twin.camera, env.renderer.scene, channels=3)
@@ -50,10 +50,10 @@ def test_the_envs_pad_inputs_are_the_cameras_estimate_and_follow_the_pad():
         want = twin.update(r.render_rgb(*env.view_pose()), s.time_s, s.pos_ned_m, s.quat_wxyz)
         yaw = float(s.euler_rpy_rad[2])
         c, sn = math.cos(yaw), math.sin(yaw)
-        np.testing.assert_allclose(obs["telemetry"][3:], [c * want[0] + sn * want[1], -sn * want[0] + c * want[1]],
+        np.testing.assert_allclose(obs["telemetry"][3:], [c * want[0] + sn * want[1], -sn * want[0] + c * want[1], 0.0],
                                    atol=1e-6)
         if k >= 20:  # after 2 s the track has the pad's velocity
-            errs.append(obs["telemetry"][3:] - _heading_frame(env))
+            errs.append(obs["telemetry"][3:5] - _heading_frame(env))
         assert not (term or trunc)
     rms = float(np.sqrt(np.mean(np.square(errs))))
     assert rms < 0.06, rms
@@ -65,18 +65,18 @@ def test_a_still_pad_reads_still():
     obs, _ = env.reset(seed=1)
     for _ in range(30):
         obs, *_ = env.step(env.actions.hover_action)
-    assert np.all(np.abs(obs["telemetry"][3:]) < 0.03), obs["telemetry"]
+    assert np.all(np.abs(obs["telemetry"][3:5]) < 0.03) and obs["telemetry"][5] == 0.0, obs["telemetry"]
 
 
 def test_bad_pad_inputs_are_refused():
     with pytest.raises(ValueError, match="pad estimate"):
         telemetry_vector(TEL, (0, 0, 0), 0.0, -2.0)
     with pytest.raises(ValueError, match="not finite"):
-        telemetry_vector(TEL, (0, 0, 0), 0.0, -2.0, pad_vel_ne_mps=(float("nan"), 0.0))
+        telemetry_vector(TEL, (0, 0, 0), 0.0, -2.0, pad_estimate=(float("nan"), 0.0, 0.0))
     est = PadEstimator(LandingEnvConfig().world.marker, LandingEnvConfig().world.camera)
     with pytest.raises(ValueError, match="not finite"):
         est.update(np.zeros((DETECTOR_PX, DETECTOR_PX), np.uint8), 0.0, (0.0, float("nan"), -2.0), (1.0, 0, 0, 0))
-    assert est.update(np.zeros((DETECTOR_PX, DETECTOR_PX), np.uint8), 0.0, (0, 0, -2.0), (1.0, 0, 0, 0)) == (0.0, 0.0)
+    assert est.update(np.zeros((DETECTOR_PX, DETECTOR_PX), np.uint8), 0.0, (0, 0, -2.0), (1.0, 0, 0, 0)) == (0.0, 0.0, MAX_AGE_S)
     with pytest.raises(ConfigError, match="pad estimate"):
         LandingEnvConfig.randomized(telemetry=("pad_vel_fwd_mps",), image_effects=ImageEffectsConfig())
 
@@ -120,3 +120,18 @@ def test_the_companions_decider_feeds_a_card_the_estimate_the_env_makes(tmp_path
         np.testing.assert_array_equal(dec.stacker.observation(), obs["frames"])
         obs, *_ = env.step(d.action)
     assert est.detections == 25
+
+
+def test_the_estimates_age_counts_from_the_last_detection():
+    env = _env(speed_mps=0.0)
+    est = PadEstimator(env.config.world.marker, env.config.world.camera)
+    r = CameraRenderer(est.camera, env.renderer.scene, channels=3)
+    env.reset(seed=2)
+    s = env.state
+    seen = est.update(r.render_rgb(*env.view_pose()), 1.0, s.pos_ned_m, s.quat_wxyz)
+    assert seen.age_s == 0.0 and est.detections == 1
+    blank = np.zeros((DETECTOR_PX, DETECTOR_PX), np.uint8)  # nothing detected: the track ages
+    assert est.update(blank, 1.5, s.pos_ned_m, s.quat_wxyz).age_s == pytest.approx(0.5)
+    assert est.update(blank, 30.0, s.pos_ned_m, s.quat_wxyz).age_s == MAX_AGE_S
+    est.reset()
+    assert est.update(blank, 31.0, s.pos_ned_m, s.quat_wxyz) == (0.0, 0.0, MAX_AGE_S)

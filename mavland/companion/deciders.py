@@ -117,9 +117,9 @@ class PolicyDecider(Decider):
     def _act(self, image: np.ndarray, visible: bool, frame: Any | None = None) -> Decision:
         if self.telemetry_fields:  # the one push for any card with telemetry (held frame, history fields too)
             t = self._state_now(frame)
-            pad_vel = None if self.pad is None else self.pad.update_from_camera(
+            pad = None if self.pad is None else self.pad.update_from_camera(
                 image, self.pad_src[0], self.pad_src[1], float(frame.t_s), t.pos_ned_m, t.quat_wxyz)  # type: ignore[union-attr]
-            obs = self.stacker.push_state(image, t.vel_ned_mps, quat_yaw(t.quat_wxyz), t.pos_ned_m, pad_vel)
+            obs = self.stacker.push_state(image, t.vel_ned_mps, quat_yaw(t.quat_wxyz), t.pos_ned_m, pad)
             tel = obs[TELEMETRY_KEY]
         else:
             obs, tel = self.stacker.push(image), None
