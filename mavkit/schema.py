@@ -28,15 +28,15 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["Rule", "number", "integer", "choice", "word", "text", "span", "options", "table", "rule_of", "check_fields",
-           "from_table"]
+__all__ = ["Rule", "number", "integer", "choice", "word", "text", "span", "options", "schedule", "table", "rule_of",
+           "check_fields", "from_table"]
 
 SCHEMA_KEY = "mavkit.schema"
 
 
 @dataclass(frozen=True)
 class Rule:
-    kind: str  # "number" | "integer" | "choice" | "word" | "text" | "span" | "options" | "table"
+    kind: str  # "number" | "integer" | "choice" | "word" | "text" | "span" | "options" | "schedule" | "table"
     lo: float | None = None
     hi: float | None = None
     lo_open: bool = False
@@ -70,6 +70,8 @@ class Rule:
             return None, None
         if self.kind in ("span", "options"):
             return self._check_list(v)
+        if self.kind == "schedule":
+            return self._check_schedule(v)
         if self.kind == "choice":
             return (v, None) if v in self.choices else (v, f"must be {self.phrase()}")
         if self.kind == "word":  # a name: letters, digits and the characters in `choices`
@@ -97,6 +99,19 @@ class Rule:
             return v, f"must be {full}" + (f" {self.note}" if self.note else "")
         return v, None
 
+
+    def _check_schedule(self, v: Any) -> tuple[Any, str | None]:
+        """[[step, value], ...]: integer steps >= 0, rising; each value by `item`; as a list of [int, float]."""
+        why = f"must be [[env step, value], ...] with rising steps >= 0 and values {self.item.phrase()}"  # type: ignore[union-attr]
+        if not isinstance(v, (list, tuple)):
+            return v, why
+        out: list[list] = []
+        for p in v:
+            ok = isinstance(p, (list, tuple)) and len(p) == 2 and Rule("integer", 0).check(p[0])[1] is None
+            if not ok or self.item.check(p[1])[1] is not None or (out and p[0] <= out[-1][0]):  # type: ignore[union-attr]
+                return v, why
+            out.append([int(p[0]), float(p[1])])
+        return out, None
 
     def _check_list(self, v: Any) -> tuple[Any, str | None]:
         """A span ([low, high], each end by `item`) or a non-empty list of options (each by `item`), as a tuple."""
@@ -161,6 +176,13 @@ def span(default: Any, lo: float | None = None, hi: float | None = None, *, lo_o
 def options(default: tuple, item: Rule, **field_kw: Any) -> Any:
     """A non-empty list of choices (a tuple), each checked by `item` (e.g. `Rule("choice", choices=...)`)."""
     return _field(default, Rule("options", item=item), **field_kw)
+
+
+def schedule(lo: float, hi: float, *, lo_open: bool = False, **field_kw: Any) -> Any:
+    """A piecewise schedule [[step, value], ...] (rising integer steps >= 0, each value in [lo, hi], `lo_open`: > lo);
+    default empty (the key off)."""
+    return dataclasses.field(default_factory=list, metadata={SCHEMA_KEY: Rule("schedule", item=Rule("number", lo, hi, lo_open))},
+                             **field_kw)
 
 
 def table(cls: type, *, optional: bool = False, extra: bool = False, **field_kw: Any) -> Any:

@@ -10,13 +10,12 @@ is taken as a string. Unknown keys and bad values raise ValueError naming the ke
 from __future__ import annotations
 
 import dataclasses
-import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mavkit.schema import check_fields, choice, integer, number
+from mavkit.schema import check_fields, choice, integer, number, schedule
 from mavkit.toml_io import read_toml, to_toml
 from mavland.metrics import MAX_EPISODES
 from mavland.resources import find
@@ -99,15 +98,15 @@ class TrainConfig:
     label_temperature: float = number(0.0, 0.0, note="(0 = the large-margin loss)")
     # DAgger's mixing: [[env step, probability], ...] that the label_controller's own action is flown at a step
     # instead of the agent's (the agent's states early on end too soon to show the later ones); [] = never
-    label_act_schedule: list = field(default_factory=list)
+    label_act_schedule: list = schedule(0.0, 1.0)
     max_grad_norm: float = number(10.0, 0.0, lo_open=True)
     eps_start: float = number(1.0, 0.0, 1.0)
     eps_end: float = number(0.02, 0.0, 1.0)
     eps_decay_steps: int = integer(40_000, 0)
     # piecewise-linear schedules inside one run, [[env step, value], ...] with rising steps (agent.PiecewiseSchedule):
     # lr_schedule replaces lr, eps_schedule replaces eps_start / eps_end / eps_decay_steps; [] = those keys
-    lr_schedule: list = field(default_factory=list)
-    eps_schedule: list = field(default_factory=list)
+    lr_schedule: list = schedule(0.0, 1.0, lo_open=True)
+    eps_schedule: list = schedule(0.0, 1.0)
     # --- run length
     total_steps: int = integer(200_000, 1)
     max_train_minutes: float = number(0.0, 0.0, note="(0 = no limit)")  # 0 = no wall-clock limit
@@ -134,8 +133,6 @@ class TrainConfig:
         self._check_types()
         self._check_teachers()
         self._check_names_and_files()
-        for key, low, high in (("lr_schedule", 0.0, 1.0), ("eps_schedule", 0.0, 1.0), ("label_act_schedule", 0.0, 1.0)):
-            self._check_schedule(key, low, high, positive=key == "lr_schedule")
         if self.label_act_schedule and not self.label_controller:
             raise self._bad("label_act_schedule", "needs a label_controller (the controller whose action is flown)")
         if self.buffer_size < 4 * (self.batch_size + 8):
@@ -201,21 +198,6 @@ class TrainConfig:
             except ValueError as exc:  # DistributionError: names the file and the key inside it
                 raise bad(key, str(exc)) from None
             # (its base preset must equal env_preset: checked where the env is built, train.make_env)
-
-    def _check_schedule(self, key: str, low: float, high: float, positive: bool) -> None:
-        pts = getattr(self, key)
-        why = f"must be [[env step, value], ...] with rising steps >= 0 and values in {'(' if positive else '['}{low:g}, {high:g}]"
-        if not isinstance(pts, list):
-            raise ValueError(f"config key {key!r} = {pts!r}: {why}")
-        steps: list[int] = []
-        for p in pts:
-            ok = (isinstance(p, list) and len(p) == 2 and isinstance(p[0], int) and not isinstance(p[0], bool)
-                  and isinstance(p[1], (int, float)) and not isinstance(p[1], bool) and math.isfinite(p[1])
-                  and p[0] >= 0 and (p[1] > low if positive else p[1] >= low) and p[1] <= high)
-            if not ok or (steps and p[0] <= steps[-1]):
-                raise ValueError(f"config key {key!r} = {pts!r}: {why}")
-            steps.append(p[0])
-        setattr(self, key, [[int(s), float(v)] for s, v in pts])
 
     def lr_at(self) -> Any:
         """The learning rate by env step: `lr_schedule`, else the constant `lr`."""
