@@ -50,6 +50,27 @@ def test_sitl_with_another_world_is_refused_before_arming(tmp_path):
     assert "armed" not in text.lower().replace("disarmed", ""), text[-2000:]
 
 
+def test_two_benchmark_workers_never_claim_one_sitl_instance(tmp_path):
+    """Free ports are not enough between parallel workers (one's SITL stops, another sees the instance free while the
+    first starts its next): each worker holds a claim on its instance for the whole episode, and a held claim keeps
+    another worker, and an explicit instance, off it."""
+    from mavland.benchmark import SitlPortsBusy, parse_controller, run_sitl_episode
+    from mavland.benchmark.via_sitl import claim_sitl_instance
+    from mavland.suites import load_suite
+
+    held = claim_sitl_instance(38)
+    assert held is not None and claim_sitl_instance(38) is None  # another open file: refused, even in this process
+    spec = parse_controller("aruco-pbvs-quantised")
+    suite = load_suite("paper")
+    (i, k, seed), *_ = suite.episode_plan(1)
+    with pytest.raises(SitlPortsBusy, match="another benchmark worker holds it"):
+        run_sitl_episode(spec, suite, i, k, seed, tmp_path, instance=38)
+    held.close()
+    again = claim_sitl_instance(38)
+    assert again is not None
+    again.close()
+
+
 def test_benchmark_never_flies_a_foreign_sitl(tmp_path):
     from mavland.benchmark import SitlPortsBusy, free_sitl_instance, parse_controller, run_sitl_episode
     from mavland.suites import load_suite

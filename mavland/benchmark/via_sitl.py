@@ -3,13 +3,16 @@ companion flying it in this process (`mavland fly`'s code), in lockstep by defau
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import functools
 import json
 import math
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from mavland.benchmark.cells import ControllerSpec, _run_cell_jobs
 from mavland.controller_registry import companion_controllers
@@ -84,6 +87,20 @@ def free_sitl_instance(first: int = 7, last: int = 39, skip: Sequence[int] = ())
         if i != 10 and i not in skip and not busy_ports(i):  # instance 10 sends its API link to the GCS port 14550
             return i
     raise SitlPortsBusy(f"no SITL instance in {first}..{last} has free UDP ports")
+
+
+def claim_sitl_instance(instance: int) -> IO[bytes] | None:
+    """An exclusive claim on a SITL instance for this process (a lock file beside the system's temporary files,
+    held until the returned file is closed; None: another benchmark worker holds it). Free ports alone do not
+    keep two workers apart: between one episode's SITL stopping and the next one's binding, another worker saw the
+    same instance free, and its companion met the other's SITL (refused by the world fingerprint, an episode lost)."""
+    fh = open(Path(tempfile.gettempdir()) / f"mavland-sitl-instance-{int(instance)}.lock", "ab")
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        fh.close()
+        return None
+    return fh
 
 
 # The SITL's pace in `--via sitl`: lockstep runs as fast as both processes go (0 = no cap); real time
@@ -171,10 +188,17 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
     sitl_summary = stem.with_suffix(".sitl.json")
     t0 = time.perf_counter()
     tried: list[int] = []
-    with open(stem.with_suffix(".sitl.log"), "w") as fh:
+    claim: IO[bytes] | None = None
+    with open(stem.with_suffix(".sitl.log"), "w") as fh, contextlib.ExitStack() as held:
         for attempt in range(_START_TRIES):
             inst = instance if instance is not None else free_sitl_instance(skip=tried)
             tried.append(inst)
+            while instance is None and (claim := claim_sitl_instance(inst)) is None:  # another worker's: the next
+                inst = free_sitl_instance(skip=tried)
+                tried.append(inst)
+            if instance is not None and (claim := claim_sitl_instance(inst)) is None:
+                raise SitlPortsBusy(f"SITL instance {inst}: another benchmark worker holds it")
+            held.callback(claim.close)
             world.write_text(episode_world_toml(spec, env, seed, inst, lockstep), encoding="utf-8")
             try:
                 sitl, _ = start_sitl(["--world", str(world), "--speed", repr(float(speed)), "--gcs-port", "0",
