@@ -19,9 +19,14 @@ import zlib
 
 from mavsim.world import WorldConfig
 
-__all__ = ["world_fingerprint", "FINGERPRINT_PARAM"]
+__all__ = ["world_fingerprint", "FINGERPRINT_PARAM", "FINGERPRINT_MAX"]
 
 FINGERPRINT_PARAM = "SITL_WORLD_FP"
+# 30 bits: an INT32 parameter travels bytewise in PARAM_VALUE's float32 field, and a bit pattern that reads as a
+# signalling NaN (exponent bits 23-30 all set) comes out of a float round trip quieted (bit 22 set), so a fingerprint
+# with bit 30 set could arrive changed (a world whose fingerprint was 0x7fb95fd4 read 0x7ff95fd4 at the companion,
+# which refused the flight as a world mismatch). With bit 30 clear the pattern is never a NaN or an infinity.
+FINGERPRINT_MAX = 2**30 - 1
 
 
 def _facts(world: WorldConfig) -> dict:
@@ -36,6 +41,7 @@ def _facts(world: WorldConfig) -> dict:
 
 
 def world_fingerprint(world: WorldConfig) -> int:
-    """CRC-32 of the canonical JSON of the covered facts, as a non-negative int32 (a MAVLink INT32 parameter)."""
+    """CRC-32 of the canonical JSON of the covered facts, its low 30 bits (a MAVLink INT32 parameter that no float
+    round trip changes: FINGERPRINT_MAX)."""
     text = json.dumps(_facts(world), sort_keys=True, default=repr, separators=(",", ":"))
-    return zlib.crc32(text.encode("utf-8")) & 0x7FFFFFFF
+    return zlib.crc32(text.encode("utf-8")) & FINGERPRINT_MAX

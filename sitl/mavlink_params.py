@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as _m
 
-from mavproto.fingerprint import FINGERPRINT_PARAM, world_fingerprint
+from mavproto.fingerprint import FINGERPRINT_MAX, FINGERPRINT_PARAM, world_fingerprint
 from mavsim.world import WorldConfig
 
 MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32 = _m.MAV_PARAM_TYPE_INT32, _m.MAV_PARAM_TYPE_REAL32
@@ -95,7 +95,7 @@ def default_params(world: WorldConfig, speed: float, battery_cells: int, sysid: 
         ParamDef("SYS_AUTOSTART", INT, 4001, 4001, 4001, read_only=True, doc="PX4 generic quadrotor airframe"),
         ParamDef("SITL_OBL_LAND_T", F, 5.0, 0.0, 600.0, doc="emulator: Hold this long after offboard loss, then Land (s, sim time); 0 lands at once"),
         ParamDef("SITL_SPEED", F, speed, 0.0, 1e6, read_only=True, doc="emulator: sim-time speed-up (0 = as fast as possible)"),
-        ParamDef(FINGERPRINT_PARAM, INT, world_fingerprint(world), 0, 2**31 - 1, read_only=True,
+        ParamDef(FINGERPRINT_PARAM, INT, world_fingerprint(world), 0, FINGERPRINT_MAX, read_only=True,
                  doc="emulator: fingerprint of the world a sim camera must render (mavproto.fingerprint); mavland fly checks it"),
     ]
 

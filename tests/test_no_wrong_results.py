@@ -26,13 +26,31 @@ def test_world_fingerprint_covers_the_camera_facts_only():
 
     w = WorldConfig()
     fp = world_fingerprint(w)
-    assert 0 <= fp < 2**31 and fp == world_fingerprint(WorldConfig())
+    assert 0 <= fp < 2**30 and fp == world_fingerprint(WorldConfig())
     moved = dataclasses.replace(w, marker=dataclasses.replace(w.marker, centre_ne_m=(2.0, 0.0)))
     assert world_fingerprint(moved) != fp
     wider = dataclasses.replace(w, camera=dataclasses.replace(w.camera, hfov_deg=70.0))
     assert world_fingerprint(wider) != fp
     windy = dataclasses.replace(w, wind=WindConfig(speed_mps=3.0))  # the camera does not depend on the wind
     assert world_fingerprint(windy) == fp
+
+
+def test_every_int_parameter_survives_the_float_transport():
+    """An INT32 parameter travels bytewise in PARAM_VALUE's float: every value an int parameter may take must come
+    back unchanged from the SITL's encoding (a pattern reading as a signalling NaN comes back quieted: the world
+    fingerprint 0x7fb95fd4 once arrived as 0x7ff95fd4, and the companion refused a good flight as a world mismatch)."""
+    from mavproto.fingerprint import FINGERPRINT_MAX, FINGERPRINT_PARAM, world_fingerprint
+    from mavsim.world import WorldConfig
+    from sitl.mavlink_params import MAV_PARAM_TYPE_INT32, decode_value, default_params, encode_value
+
+    assert decode_value(encode_value(0x7FB95FD4, MAV_PARAM_TYPE_INT32), MAV_PARAM_TYPE_INT32) != 0x7FB95FD4  # the hazard
+    defs = default_params(WorldConfig(), 0.0, 4, 1)
+    ints = [d for d in defs if d.ptype == MAV_PARAM_TYPE_INT32]
+    assert any(d.name == FINGERPRINT_PARAM and d.hi == FINGERPRINT_MAX for d in ints)
+    for d in ints:
+        for v in (d.lo, d.hi, d.default):
+            assert decode_value(encode_value(v, d.ptype), d.ptype) == int(v), (d.name, v)
+    assert 0 <= world_fingerprint(WorldConfig()) <= FINGERPRINT_MAX
 
 
 def test_sitl_with_another_world_is_refused_before_arming(tmp_path):
