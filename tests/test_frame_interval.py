@@ -59,20 +59,14 @@ def test_the_buffer_gives_back_the_envs_spaced_stacks_and_refuses_another_spacin
     s = buf.sample(256)
     for i, o, n, k in zip(s.indices, s.observations, s.next_observations, s.n_steps):
         assert np.array_equal(o, seen[int(i)][0]) and (k == 0 or np.array_equal(n, seen[int(i)][1]))
-    plain = ReplayBuffer(4000, cfg.observation.shape, frame_stack=4, n_step=1)
-    obs, _ = env.reset(seed=9)
-    with pytest.raises(ValueError, match="shift its frame stack by one"):
-        for _ in range(5):
-            nobs, r, term, trunc, _ = env.step(4)
-            plain.add(obs, nobs, 4, r, term, trunc)
-            obs = nobs
-    spaced = ReplayBuffer(4000, cfg.observation.shape, frame_stack=4, frame_interval=2, n_step=1)
-    obs, _ = env.reset(seed=9)
-    with pytest.raises(ValueError, match="frame_interval differs"):
-        for _ in range(5):
-            nobs, r, term, trunc, _ = env.step(4)
-            spaced.add(obs, nobs, 4, r, term, trunc)
-            obs = nobs
+    for interval, message in ((1, "shift its frame stack by one"), (2, "frame_interval differs")):  # another spacing
+        other = ReplayBuffer(4000, cfg.observation.shape, frame_stack=4, frame_interval=interval, n_step=1)
+        obs, _ = env.reset(seed=9)
+        with pytest.raises(ValueError, match=message):
+            for _ in range(5):
+                nobs, r, term, trunc, _ = env.step(4)
+                other.add(obs, nobs, 4, r, term, trunc)
+                obs = nobs
 
 
 def test_a_saved_buffer_keeps_its_spacing(tmp_path):
