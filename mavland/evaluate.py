@@ -202,6 +202,7 @@ def _policy_obs_spec(policy: Any, source: PolicySource) -> dict[str, Any] | None
                 "telemetry": list(env.get("telemetry", base.telemetry)),
                 "hold_below_m": float(env.get("hold_below_m", base.hold_below_m)),
                 "frame_interval": int(env.get("frame_interval", base.frame_interval)),
+                "pad_flow": bool(env.get("pad_flow", base.pad_flow)),
                 "actions": {"name": str(env.get("action_table", base.action_table))}}
     return None
 
@@ -216,7 +217,7 @@ def config_for_policy(config: LandingEnvConfig, spec: dict[str, Any] | None) -> 
         raise ValueError(f"policy expects a {w}x{h} image; LandingEnv renders square images")
     cfg = config.replace(resolution_px=w, grayscale=bool(spec["grayscale"]), frame_stack=int(spec["frame_stack"]),
                          telemetry=tuple(spec.get("telemetry", ())), hold_below_m=float(spec.get("hold_below_m", 0.0)),
-                         frame_interval=int(spec.get("frame_interval", 1)))
+                         frame_interval=int(spec.get("frame_interval", 1)), pad_flow=bool(spec.get("pad_flow", False)))
     acts = spec.get("actions")
     if isinstance(acts, dict) and acts.get("name", "paper") != "paper":  # a card of another table flies with it
         name = acts["name"]

@@ -118,6 +118,8 @@ class LandingEnvConfig:
     telemetry: tuple[str, ...] = ()
     # > 0: the oldest stacked frame holds the newest taken at or above this height (ObservationSpec.hold_below_m)
     hold_below_m: float = 0.0
+    # the pad estimate (pad_vel_* inputs) carries on from the pad's image motion below the marker's last detection
+    pad_flow: bool = False
     # start
     start_altitude_m: float = number(T.START_ALTITUDE_M, 0.0, 50.0, lo_open=True)
     start_offset_ne_m: tuple[float, float] | None = span((0.5, 0.3), ordered=False, optional=True,
@@ -214,6 +216,9 @@ class LandingEnvConfig:
         if pad and (self.image_effects is not None or self.sensor_camera is not None):
             raise ConfigError(f"landing_env.telemetry: {pad} (the camera's pad estimate) fly on the pinhole world camera "
                               "without image effects; leave image_effects and sensor_camera unset")
+        if self.pad_flow and not pad:
+            raise ConfigError(f"landing_env.pad_flow = true: the pad estimate's image motion needs its inputs in "
+                              f"telemetry ({', '.join(sorted(PAD_FIELDS))})")
 
     # ---------------------------------------------------------------- presets
     @classmethod
@@ -287,6 +292,7 @@ class LandingEnvConfig:
             width_px=self.resolution_px, height_px=self.resolution_px, grayscale=bool(self.grayscale),
             frame_stack=self.frame_stack, hfov_deg=cam.effective_hfov_deg, decision_rate_hz=float(self.world.control_rate_hz),
             telemetry=self.telemetry, hold_below_m=float(self.hold_below_m), frame_interval=self.frame_interval,
+            pad_flow=bool(self.pad_flow),
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -374,7 +380,7 @@ class LandingEnv(gym.Env):
         if self.spec_obs.needs_pad_estimate:  # the pad_vel_* inputs: the camera's estimate, made as the companion makes
             from mavland.pad_estimate import PadEstimator  # it: on one frame at the estimator's resolution, from which
 
-            self._pad_estimator = PadEstimator(cfg.world.marker, cfg.world.camera)  # the policy image is cut too
+            self._pad_estimator = PadEstimator(cfg.world.marker, cfg.world.camera, flow=cfg.pad_flow)  # the policy image is cut too
             self._sensor = CameraRenderer(self._pad_estimator.camera, self._renderer.scene, channels=3)
         m = cfg.world.marker
         self._marker_ne = (float(m.centre_ne_m[0]), float(m.centre_ne_m[1]))

@@ -82,7 +82,7 @@ def telemetry_fields(value: Any, what: str = "observation.telemetry") -> tuple[s
 
 
 # what a card written before telemetry inputs / held frames existed means by leaving these keys out
-CARD_OBSERVATION_DEFAULTS: dict[str, Any] = {"telemetry": [], "hold_below_m": 0.0, "frame_interval": 1}
+CARD_OBSERVATION_DEFAULTS: dict[str, Any] = {"telemetry": [], "hold_below_m": 0.0, "frame_interval": 1, "pad_flow": False}
 
 
 def hold_below(value: Any, telemetry: tuple[str, ...], what: str = "observation.hold_below_m") -> float:
@@ -158,6 +158,7 @@ class ObservationSpec:
     telemetry: tuple[str, ...] = ()  # TELEMETRY_FIELDS names fed beside the frames; () = camera only (the paper)
     hold_below_m: float = 0.0  # > 0: the oldest slot holds the newest frame taken at or above this height; 0 = off
     frame_interval: int = 1  # decisions between stacked frames: the stack spans (frame_stack - 1) x this many decisions
+    pad_flow: bool = False  # the pad estimate carries on from the pad's image motion below its last detection
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "telemetry", telemetry_fields(self.telemetry))
@@ -169,8 +170,12 @@ class ObservationSpec:
         if self.frame_interval > 1 and self.hold_below_m > 0:
             raise ValueError(f"observation.frame_interval = {self.frame_interval} and hold_below_m = {self.hold_below_m}: "
                              "choose one (a held frame stands in the plain stack's oldest)")
-        if not isinstance(self.grayscale, (bool, np.bool_)):
-            raise ValueError(f"observation.grayscale: got {self.grayscale!r}; must be true/false")
+        for name in ("grayscale", "pad_flow"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"observation.{name}: got {getattr(self, name)!r}; must be true/false")
+        if self.pad_flow and not self.needs_pad_estimate:
+            raise ValueError(f"observation.pad_flow: the pad estimate's image motion needs its inputs in telemetry "
+                             f"({', '.join(sorted(PAD_FIELDS))})")
         if not (isinstance(self.hfov_deg, (int, float)) and 0 < float(self.hfov_deg) < 180):
             raise ValueError(f"observation.hfov_deg: got {self.hfov_deg!r}; must be in (0, 180)")
         if not (isinstance(self.decision_rate_hz, (int, float)) and float(self.decision_rate_hz) > 0):

@@ -89,7 +89,7 @@ def _prepare_policy(f: FlightView) -> None:
     if pol.obs_spec.needs_pad_estimate:  # the card's pad_vel_* inputs: the camera's estimate, as in training
         from mavland.pad_estimate import PadEstimator
 
-        pad = PadEstimator(f.world.marker, f.world.camera)
+        pad = PadEstimator(f.world.marker, f.world.camera, flow=pol.obs_spec.pad_flow)
     if o.camera == "sim":
         gt = _ground_truth(f)
         cam = f.world.camera if pad is None else pad.camera  # one render at the estimator's pixels, as in training
