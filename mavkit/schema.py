@@ -28,15 +28,23 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["Rule", "number", "integer", "choice", "word", "text", "span", "options", "schedule", "table", "rule_of",
+__all__ = ["Rule", "number", "integer", "choice", "word", "text", "span", "options", "schedule", "table", "mapping", "rule_of",
            "check_fields", "from_table"]
 
 SCHEMA_KEY = "mavkit.schema"
 
 
+class _Missing:
+    def __repr__(self) -> str:
+        return "nothing"
+
+
+MISSING = _Missing()  # the value an error is given for a required key a table lacks (its repr: "nothing")
+
+
 @dataclass(frozen=True)
 class Rule:
-    kind: str  # "number" | "integer" | "choice" | "word" | "text" | "span" | "options" | "schedule" | "table"
+    kind: str  # "number" | "integer" | "choice" | "word" | "text" | "span" | "options" | "schedule" | "table" | "mapping" | "any"
     lo: float | None = None
     hi: float | None = None
     lo_open: bool = False
@@ -49,6 +57,7 @@ class Rule:
     none_as: str | None = None  # a string that stands for None ("random", "view-cone")
     cls: type | None = None  # "table": the dataclass a sub-table is read into (by `from_table`)
     extra: bool = False  # "table": keys the dataclass does not name are let be (a document's descriptive keys)
+    distinct: bool = False  # "options": no value twice
 
     def phrase(self) -> str:
         """The allowed values, as the messages say them."""
@@ -68,6 +77,8 @@ class Rule:
         """(the value coerced, None) or (the value, why it is refused)."""
         if v is None and self.optional or self.none_as is not None and v == self.none_as:
             return None, None
+        if self.kind == "any":  # a list's items of any kind (a sweep's grid values)
+            return v, None
         if self.kind in ("span", "options"):
             return self._check_list(v)
         if self.kind == "schedule":
@@ -129,6 +140,8 @@ class Rule:
             out.append(x)
         if self.kind == "span" and self.ordered and out[0] > out[1]:
             return v, "need low <= high"
+        if self.distinct and len(set(out)) != len(out):
+            return v, "must be distinct"
         return tuple(out), None
 
 
@@ -173,9 +186,17 @@ def span(default: Any, lo: float | None = None, hi: float | None = None, *, lo_o
                   **field_kw)
 
 
-def options(default: tuple, item: Rule, **field_kw: Any) -> Any:
-    """A non-empty list of choices (a tuple), each checked by `item` (e.g. `Rule("choice", choices=...)`)."""
-    return _field(default, Rule("options", item=item), **field_kw)
+def options(default: tuple, item: Rule, *, distinct: bool = False, **field_kw: Any) -> Any:
+    """A non-empty list of choices (a tuple), each checked by `item` (e.g. `Rule("choice", choices=...)`);
+    `distinct`: none twice."""
+    return _field(default, Rule("options", item=item, distinct=distinct), **field_kw)
+
+
+def mapping(item: Rule, keys: tuple = (), default: dict | None = None, **field_kw: Any) -> Any:
+    """A table of name = value (a dict, default `default` or empty), each value checked by `item`, each name one of
+    `keys` (any name when empty); errors name the dotted key."""
+    return dataclasses.field(default_factory=lambda: dict(default or {}),
+                             metadata={SCHEMA_KEY: Rule("mapping", item=item, choices=tuple(keys))}, **field_kw)
 
 
 def schedule(lo: float, hi: float, *, lo_open: bool = False, **field_kw: Any) -> Any:
@@ -224,6 +245,16 @@ def check_fields(obj: Any, error: Callable[[str, Any, str], Exception]) -> None:
             elif v is not None and not isinstance(v, rule.cls):  # type: ignore[arg-type]
                 raise error(f.name, v, "must be a table")
             continue
+        if rule.kind == "mapping":
+            if not isinstance(v, dict):
+                raise error(f.name, v, "must be a table of name = value")
+            for k, x in v.items():
+                why = None if not rule.choices or k in rule.choices else f"not one of {', '.join(rule.choices)}"
+                x, why = (x, why) if why else rule.item.check(x)  # type: ignore[union-attr]
+                if why is not None:
+                    raise error(f"{f.name}.{k}", x, why)
+                v[k] = x
+            continue
         val, why = rule.check(v)
         if why is not None:
             raise error(f.name, v, why)
@@ -246,6 +277,9 @@ def from_table(cls: type, table: Any, error: Callable[[str, Any, str], Exception
     unknown = sorted(k for k in table if k not in names)
     if unknown:
         raise error(unknown[0], table[unknown[0]], f"unknown key(s) {unknown}; known: {', '.join(names)}")
+    for k in getattr(cls, "REQUIRED", ()):  # a class's ClassVar REQUIRED: keys a file must give
+        if k not in table and overrides.get(k) is None:
+            raise error(k, MISSING, "a required key")
     defaults = cls()
     ruled = {f.name for f in dataclasses.fields(cls) if rule_of(f)}  # a rule coerces its own value (a message shows the user's)
     kw = {k: (tuple(v) if isinstance(v, list) and k not in ruled and isinstance(getattr(defaults, k), tuple) else v)

@@ -43,8 +43,9 @@ from pathlib import Path
 from typing import Any
 
 from mavkit.atomic import atomic_write_text
-from mavkit.schema import from_table, integer, number, text, word
+from mavkit.schema import Rule, from_table, integer, mapping, number, table, text, word
 from mavkit.toml_io import read_toml
+from mavland.landing_env import PRESETS
 from mavland.metrics import MAX_EPISODES
 from mavland.resources import find
 from mavland.seeds import CARD_REPORT_EPISODES, CARD_REPORT_SEED
@@ -96,6 +97,12 @@ def _bad(path: Path, key: str, why: str) -> RecipeError:
 
 
 @dataclass(frozen=True)
+class _Export:
+    seed: int = integer(CARD_REPORT_SEED, 0, 2**32 - 1)
+    presets: dict = mapping(Rule("integer", 0, MAX_EPISODES), PRESETS, {"randomized": CARD_REPORT_EPISODES})
+
+
+@dataclass(frozen=True)
 class _Head:
     name: str = word("", chars="_-")
     card: str = word("x", chars="_-")  # default: the recipe's name
@@ -103,22 +110,16 @@ class _Head:
     max_minutes: float = number(0.0, 0.0, 7 * 24 * 60, note="minutes (0 = no cap)")
     extends: str = ""  # another recipe TOML, whose stages come first
     stage: list = field(default_factory=list)
-    export: dict = field(default_factory=dict)
+    export: _Export = table(_Export, optional=True)
 
 
 @dataclass(frozen=True)
 class _StageTable:  # `from` (a Python keyword) is read beside it
     name: str = word("", chars="_-")
     config: str = text("", note="(the path of a `mavland train` config TOML)")
-    set: dict = field(default_factory=dict)
+    set: dict = mapping(Rule("any"))
     seed_offset: int = integer(0, 0, (1 << 20) - 1)
     description: str = ""
-
-
-@dataclass(frozen=True)
-class _Export:
-    seed: int = integer(CARD_REPORT_SEED, 0, 2**32 - 1)
-    presets: dict = field(default_factory=lambda: {"randomized": CARD_REPORT_EPISODES})
 
 
 def load_recipe(path: str | Path, _chain: tuple[Path, ...] = ()) -> Recipe:
@@ -152,10 +153,8 @@ def load_recipe(path: str | Path, _chain: tuple[Path, ...] = ()) -> Recipe:
         cfg_path = path.parent / t.config
         if not cfg_path.is_file():
             raise _bad(path, f"{where}.config", f"{cfg_path} does not exist")
-        if not isinstance(t.set, dict) or "init_from" in t.set:
-            raise _bad(path, f"{where}.set" + ("" if not isinstance(t.set, dict) else ".init_from"),
-                       "a recipe's stages start from each other: use `from`" if isinstance(t.set, dict)
-                       else "must be a table of config keys")
+        if "init_from" in t.set:
+            raise _bad(path, f"{where}.set.init_from", "a recipe's stages start from each other: use `from`")
         if not isinstance(start, str) or start and not any(s.name == start for s in stages):
             later = start == t.name or any(isinstance(o, dict) and o.get("name") == start for o in head.stage[j:])
             raise _bad(path, f"{where}.from", f"{start!r} is {'this or a later stage (a cycle)' if later else 'no stage'}"
@@ -163,16 +162,7 @@ def load_recipe(path: str | Path, _chain: tuple[Path, ...] = ()) -> Recipe:
         stages.append(Stage(t.name, cfg_path, dict(t.set), t.seed_offset, start))
     if not stages:
         raise _bad(path, "stage", "a recipe needs at least one [[stage]]")
-    exp = from_table(_Export, head.export, err("export."))
-    if not isinstance(exp.presets, dict):
-        raise _bad(path, "export.presets", "must be a table of preset = episodes")
-    for pname, n in exp.presets.items():
-        from mavland.landing_env import PRESETS
-
-        if pname not in PRESETS:
-            raise _bad(path, f"export.presets.{pname}", f"not a preset ({', '.join(PRESETS)})")
-        if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n <= MAX_EPISODES:
-            raise _bad(path, f"export.presets.{pname}", f"must be episodes in 0..{MAX_EPISODES}")
+    exp = head.export or _Export()
     return Recipe(head.name, head.card, path, sha.hexdigest(), head.max_minutes, tuple(stages), exp.seed,
                   {k: int(v) for k, v in exp.presets.items() if v}, head.description)
 

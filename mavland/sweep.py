@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import dataclasses
 import itertools
 import json
 import math
@@ -53,9 +54,9 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
-from mavkit.schema import Rule, choice, from_table, integer, number, options, word
+from mavkit.schema import Rule, check_fields, choice, from_table, integer, mapping, number, options, table, word
 from mavland.metrics import MAX_EPISODES
 from mavland.resources import find
 
@@ -99,11 +100,12 @@ def _label(v: Any) -> str:
 class SweepHead:
     """[sweep]: its name, the seeds of every trial, what each trial trains (one of the two) and its overrides."""
 
+    REQUIRED: ClassVar[tuple[str, ...]] = ("name", "seeds")
     name: str = word("x", chars="._-")
-    seeds: tuple[int, ...] = options((0,), Rule("integer", 0))
+    seeds: tuple[int, ...] = options((0,), Rule("integer", 0), distinct=True)
     base_config: str = ""  # a train config, relative to the sweep file
     recipe: str = ""  # or a one-stage recipe
-    set: dict[str, Any] = field(default_factory=dict)  # the file's key: overrides for every trial
+    set: dict[str, Any] = mapping(Rule("any"))  # the file's key: overrides for every trial
 
 
 @dataclass
@@ -124,6 +126,27 @@ class RunOptions:
     max_failures: int = integer(3, 0, 100)  # a trial whose worker dies is retried this often
 
 
+@dataclass
+class Variant:
+    """[[variant]]: a named set of overrides."""
+
+    REQUIRED: ClassVar[tuple[str, ...]] = ("name",)
+    name: str = word("x", chars="._-")
+    set: dict[str, Any] = mapping(Rule("any"))
+
+
+@dataclass
+class SweepFile:
+    """A sweep file's tables."""
+
+    REQUIRED: ClassVar[tuple[str, ...]] = ("sweep",)
+    sweep: SweepHead = table(SweepHead)
+    variant: list[dict[str, Any]] = field(default_factory=lambda: [{"name": "base"}])
+    grid: dict[str, Any] = mapping(Rule("options", item=Rule("any")))  # key = [values]: every combination
+    heldout: HeldOut = table(HeldOut, optional=True)
+    run: RunOptions = table(RunOptions, optional=True)
+
+
 def load_sweep(path: str | Path, override: list[str] | None = None, seeds: list[int] | None = None,
                heldout_episodes: int | None = None) -> Sweep:
     """Read and check a sweep TOML (and every trial's train config: a bad key fails here, not on a worker).
@@ -133,20 +156,14 @@ def load_sweep(path: str | Path, override: list[str] | None = None, seeds: list[
     from mavland.train_config import load_config, parse_overrides
 
     path = find("configs", path)  # a path, or a shipped sweep's name (`sweeps/pure_rl`)
-    doc = read_toml(path)
-    unknown = set(doc) - {"sweep", "variant", "grid", "heldout", "run"}
-    if unknown:
-        raise ValueError(f"{path}: unknown table(s) {sorted(unknown)}; known: sweep, variant, grid, heldout, run")
-    err = lambda table: lambda key, value, why: ValueError(f"{path}: [{table}] {key} {value!r}: {why}")  # noqa: E731
-    sw = doc.get("sweep") or {}
-    if ("base_config" in sw) == ("recipe" in sw):
+    err = lambda key, value, why: ValueError(f"{path}: {key} {value!r}: {why}")  # noqa: E731
+    doc = from_table(SweepFile, read_toml(path), err)
+    head = doc.sweep
+    if seeds is not None:  # the command line's seeds for the file's
+        head = dataclasses.replace(head, seeds=seeds)
+        check_fields(head, lambda k, v, why: err(f"sweep.{k}", v, why))
+    if bool(head.base_config) == bool(head.recipe):
         raise ValueError(f"{path}: [sweep] needs one of 'base_config' (a train config) or 'recipe' (a one-stage recipe)")
-    for key in ("name", "seeds"):
-        if key not in sw:
-            raise ValueError(f"{path}: [sweep] needs {key!r}")
-    head = from_table(SweepHead, sw, err("sweep"), seeds=seeds)
-    if len(set(head.seeds)) != len(head.seeds):
-        raise ValueError(f"{path}: [sweep] seeds {list(head.seeds)}: must be distinct")
     name, seed_list, common = head.name, list(head.seeds), {}
     if head.recipe:  # a one-stage recipe: its stage's config and overrides are every trial's base
         from mavland.recipe import load_recipe
@@ -162,28 +179,26 @@ def load_sweep(path: str | Path, override: list[str] | None = None, seeds: list[
             raise ValueError(f"{path}: base_config {head.base_config!r}: no such file ({base})")
     common.update(head.set)
     common.update(parse_overrides(override))
-    variants = doc.get("variant") or [{"name": "base", "set": {}}]
-    vnames = [str(v.get("name", "")) for v in variants]
-    if any(not n for n in vnames) or len(set(vnames)) != len(vnames):
-        raise ValueError(f"{path}: every [[variant]] needs a distinct name, got {vnames}")
-    grid = doc.get("grid") or {}
-    for k, vals in grid.items():
-        if not isinstance(vals, list) or not vals:
-            raise ValueError(f"{path}: [grid] {k} must be a non-empty list of values")
+    variants = [from_table(Variant, v, lambda k, x, why, j=j: err(f"variant[{j}].{k}", x, why))
+                for j, v in enumerate(doc.variant)]
+    if len({v.name for v in variants}) != len(variants):
+        raise ValueError(f"{path}: every [[variant]] needs a distinct name, got {[v.name for v in variants]}")
+    grid = doc.grid
     trials: list[SweepTrial] = []
     for v in variants:
         for combo in itertools.product(*grid.values()) if grid else [()]:
             gvals = dict(zip(grid.keys(), combo))
-            group = "_".join([str(v["name"])] + [f"{k.replace('env.', '')}{_label(x)}" for k, x in gvals.items()])
-            values = {"variant": str(v["name"]), **gvals}
-            ov = {**common, **dict(v.get("set") or {}), **gvals}
+            group = "_".join([v.name] + [f"{k.replace('env.', '')}{_label(x)}" for k, x in gvals.items()])
+            values = {"variant": v.name, **gvals}
+            ov = {**common, **v.set, **gvals}
             if ov.get("init_from"):  # relative to the sweep file, as base_config is
                 ov["init_from"] = str((path.parent / str(ov["init_from"])).resolve())
             for s in seed_list:
                 load_config(base, copy.deepcopy(ov))  # validates every key and value now
                 trials.append(SweepTrial(f"{group}_s{s}", group, s, ov, values))
-    held = from_table(HeldOut, doc.get("heldout"), err("heldout"), episodes=heldout_episodes)
-    run = from_table(RunOptions, doc.get("run"), err("run"))
+    held = from_table(HeldOut, dataclasses.asdict(doc.heldout or HeldOut()), lambda k, v, why: err(f"heldout.{k}", v, why),
+                      episodes=heldout_episodes)
+    run = doc.run or RunOptions()
     sweep = Sweep(name=name, path=path, base_config=base, seeds=seed_list, trials=trials, common=common,
                   heldout_preset=held.preset, heldout_episodes=held.episodes, heldout_seed=held.seed,
                   heldout_distribution=held.distribution, cpus_per_trial=run.cpus_per_trial,

@@ -62,15 +62,15 @@ without any variation replays `LandingEnv(base)` episode for episode (tested).
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, make_dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
 
 from mavkit.errors import ConfigError
-from mavkit.schema import Rule, choice, from_table, number, options, span, text, word
+from mavkit.schema import Rule, choice, from_table, number, options, span, table, text, word
 from mavland.resources import data_dir
 from mavland.task import LAND_ALTITUDE_M, START_ALTITUDE_M
 from mavsim.camera import GROUND_TEXTURES
@@ -212,6 +212,7 @@ def load_distribution(name_or_path: str | Path, directory: Path | str = DISTRIBU
 class DistributionHead:
     """[distribution]: its name (the file's), what it trains on, the preset every episode builds on."""
 
+    REQUIRED: ClassVar[tuple[str, ...]] = ("name", "description")
     name: str = word("x")
     description: str = text("x", note="saying what it trains on")
     base: str = choice("randomized", ("paper", "randomized"))
@@ -279,6 +280,10 @@ _TABLES: dict[str, tuple[type, dict[str, str]]] = {
     "ground": (_Ground, {"texture": "ground_texture", "images": ""}),
     "pad": (_Pad, {k: f"pad_{k}" for k in ("kind", "speed_mps", "radius_m", "yaw_deg", "yaw_rate_dps")}),
 }
+# a distribution file: [distribution] and the tables above (each optional)
+_File = make_dataclass("_File", [("REQUIRED", ClassVar[tuple[str, ...]], ("distribution",)),
+                                 ("distribution", DistributionHead, table(DistributionHead))]
+                       + [(n, c, table(c, optional=True)) for n, (c, _) in _TABLES.items()])
 
 
 def parse_distribution(data: dict[str, Any], src: str = "<distribution>", expected_name: str | None = None) -> TrainDistribution:
@@ -286,22 +291,14 @@ def parse_distribution(data: dict[str, Any], src: str = "<distribution>", expect
     def err(key: str, msg: str) -> DistributionError:
         return DistributionError(f"{src}: {key}: {msg}")
 
-    for k in data:
-        if k != "distribution" and k not in _TABLES:
-            raise err(k, f"unknown table; allowed: distribution, {', '.join(_TABLES)}")
-    head = data.get("distribution")
-    if head is None:
-        raise err("distribution", "missing [distribution] table (name, description)")
-    h = from_table(DistributionHead, head, lambda k, v, why: err(f"distribution.{k}" if k else "distribution", f"got {v!r}; {why}"))
-    missing = [k for k in ("name", "description") if k not in head]
-    if missing:
-        raise err(f"distribution.{missing[0]}", "missing")
+    doc = from_table(_File, data, lambda k, v, why: err(k, f"got {v!r}; {why}"))
+    h = doc.distribution
     if expected_name is not None and h.name != expected_name:
         raise err("distribution.name", f"got {h.name!r}; must equal the file name {expected_name!r}")
     flat: dict[str, Any] = {}
     tables = {}
     for name, (cls, dest) in _TABLES.items():
-        t = tables[name] = from_table(cls, data.get(name), lambda k, v, why, n=name: err(f"{n}.{k}" if k else n, f"got {v!r}; {why}"))
+        t = tables[name] = getattr(doc, name) or cls()
         flat.update({dest.get(k, k): getattr(t, k) for k in (f.name for f in fields(cls)) if dest.get(k, k)})
     st, im = tables["start"], tables["image"]
     if st.offset_min_m > 0 and st.offset_ne_m is not None:
@@ -314,7 +311,7 @@ def parse_distribution(data: dict[str, Any], src: str = "<distribution>", expect
     if im.contrast_gain[1] + im.contrast_jitter > MAX_CONTRAST_GAIN:
         raise err("image.contrast_jitter", f"gain + jitter must stay <= {MAX_CONTRAST_GAIN:g}")
     flat["ground_texture"] = _ground_choices(data.get("ground") or {}, tables["ground"], src, err)
-    if "pad" not in data:
+    if doc.pad is None:
         flat["pad_kind"] = ()  # no [pad] table: a still pad, as the base preset has it
     dist = TrainDistribution(name=h.name, description=h.description, base=h.base, path=src, **flat)
     _check_builds(dist, err)
