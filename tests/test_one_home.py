@@ -35,6 +35,18 @@ def _rel(p: Path) -> str:
     return p.relative_to(ROOT).as_posix()
 
 
+def test_no_function_runs_over_100_lines():
+    """The house rule (docs/ARCHITECTURE.md): a function a reader takes in at once; train() within 90."""
+    long = []
+    for path in sorted(p for d in ("mavland", "mavsim", "sitl", "mavkit", "mavproto") for p in (ROOT / d).rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                n = node.end_lineno - node.lineno + 1
+                if n > 100 or (node.name == "train" and _rel(path) == "mavland/train.py" and n > 90):
+                    long.append(f"{_rel(path)}:{node.lineno} {node.name} ({n} lines)")
+    assert not long, long
+
+
 def test_the_companion_imports_no_sitl_module():
     """The protocol (ports, PX4 modes, the MAVLink encoder, lockstep, the world fingerprint) is `mavproto`'s, owned
     by neither end: importing every companion module loads no module of the emulator's package."""

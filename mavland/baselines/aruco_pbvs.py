@@ -360,6 +360,39 @@ class ArucoPBVS:
         return math.atan2(float(up_ned[1]), float(up_ned[0]))
 
     # ------------------------------------------------------------------ control
+    def _next_mode(self, seen: bool, height: float | None, t_s: float) -> Mode:
+        """The one guarded switch: this decision's mode from the last one, the detection and the height."""
+        c, st, mode = self.cfg, self.stats, self.mode
+        if mode is Mode.ABORT:
+            pass
+        elif mode is Mode.ACQUIRE:
+            if seen:
+                mode = Mode.FINAL if (height is not None and height < c.final_approach_alt_m) else Mode.TRACK
+            elif t_s - self._t0 >= c.acquire_timeout_s:
+                mode = Mode.ABORT
+                st.aborts += 1
+        elif mode in (Mode.TRACK, Mode.FINAL):
+            if height is not None and height < c.final_approach_alt_m:
+                mode = Mode.FINAL
+            elif seen:
+                mode = Mode.TRACK
+            elif self._last_seen_s is not None and t_s - self._last_seen_s > c.lost_timeout_s:
+                mode = Mode.HOLD
+                self._lost_since_s = self._last_seen_s
+                st.losses += 1
+        elif mode in (Mode.HOLD, Mode.CLIMB):
+            if self._seen_run >= c.reacquire_frames:
+                mode = Mode.TRACK
+                st.reacquisitions += 1
+                self._lost_since_s = None
+            elif self._lost_since_s is not None and t_s - self._lost_since_s > c.search_timeout_s:
+                mode = Mode.ABORT
+                st.aborts += 1
+            elif mode is Mode.HOLD and self._lost_since_s is not None and \
+                    t_s - self._lost_since_s > c.lost_timeout_s + c.hold_s:
+                mode = Mode.CLIMB
+        return mode
+
     def update(self, frame: np.ndarray | None, t_s: float, pos_ned: np.ndarray, quat_wxyz: np.ndarray,
                vel_ned: np.ndarray | None = None) -> tuple[Command, np.ndarray]:
         """One decision. `frame` is grey or RGB at `self.camera`'s resolution (None = no frame).
@@ -396,36 +429,7 @@ class ArucoPBVS:
             self._seen_run = 0
         height = None if not self.filter.valid else float(self.filter.x[2] - pos[2])  # type: ignore[index]
 
-        # ---- mode transitions
-        mode = self.mode
-        if mode is Mode.ABORT:
-            pass
-        elif mode is Mode.ACQUIRE:
-            if seen:
-                mode = Mode.FINAL if (height is not None and height < c.final_approach_alt_m) else Mode.TRACK
-            elif t_s - self._t0 >= c.acquire_timeout_s:
-                mode = Mode.ABORT
-                st.aborts += 1
-        elif mode in (Mode.TRACK, Mode.FINAL):
-            if height is not None and height < c.final_approach_alt_m:
-                mode = Mode.FINAL
-            elif seen:
-                mode = Mode.TRACK
-            elif self._last_seen_s is not None and t_s - self._last_seen_s > c.lost_timeout_s:
-                mode = Mode.HOLD
-                self._lost_since_s = self._last_seen_s
-                st.losses += 1
-        elif mode in (Mode.HOLD, Mode.CLIMB):
-            if self._seen_run >= c.reacquire_frames:
-                mode = Mode.TRACK
-                st.reacquisitions += 1
-                self._lost_since_s = None
-            elif self._lost_since_s is not None and t_s - self._lost_since_s > c.search_timeout_s:
-                mode = Mode.ABORT
-                st.aborts += 1
-            elif mode is Mode.HOLD and self._lost_since_s is not None and \
-                    t_s - self._lost_since_s > c.lost_timeout_s + c.hold_s:
-                mode = Mode.CLIMB
+        mode = self._next_mode(seen, height, t_s)
         self.mode = mode
         st.mode_steps[mode.value] = st.mode_steps.get(mode.value, 0) + 1
 
