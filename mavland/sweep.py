@@ -180,7 +180,7 @@ def load_sweep(path: str | Path, override: list[str] | None = None, seeds: list[
     common.update(head.set)
     common.update(parse_overrides(override))
     variants = [from_table(Variant, v, lambda k, x, why, j=j: err(f"variant[{j}].{k}", x, why))
-                for j, v in enumerate(doc.variant)]
+                for j, v in enumerate(doc.variant or [{"name": "base"}])]  # none given: the base config as it is
     if len({v.name for v in variants}) != len(variants):
         raise ValueError(f"{path}: every [[variant]] needs a distinct name, got {[v.name for v in variants]}")
     grid = doc.grid
