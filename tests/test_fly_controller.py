@@ -162,6 +162,20 @@ def test_benchmark_via_sitl_runs_a_quantised_controller_cell(tmp_path):
     print(f"aruco-pbvs-quantised via benchmark --via sitl: touchdown error {rec['touchdown_error_m']:.3f} m")
     assert rec["touchdown_error_m"] < 0.2
     assert rec["controller_stats"]["aborts"] == 0 and rec["controller_stats"]["detections"] > 100, rec["controller_stats"]
+    # the finished episode is kept: the same episode again (a stopped run's command rerun) is not flown again
+    import json
+
+    from mavland.benchmark.via_sitl import _kept_episode
+
+    fly_log = tmp_path / f"{suite.name}_{i}.fly.log"
+    before = fly_log.stat().st_mtime_ns
+    again = run_sitl_episode(spec, suite, i, k, seed, tmp_path, speed=0.0, instance=next_instance(), timeout_s=80.0,
+                             flight_logs=True)
+    assert again == {**json.loads(json.dumps(rec)), "kept": True} and fly_log.stat().st_mtime_ns == before
+    kept = json.loads((tmp_path / f"{suite.name}_{i}.episode.json").read_text())
+    assert {**_kept_episode(tmp_path / f"{suite.name}_{i}.episode.json", kept["key"]), "kept": True} == again
+    for field, other in (("timeout_s", 81.0), ("card_sha256", "x"), ("code", "another commit"), ("world_sha256", "y")):
+        assert _kept_episode(tmp_path / f"{suite.name}_{i}.episode.json", {**kept["key"], field: other}) is None
 
 
 def _fly_with_sitl(instance: int, *args: str) -> tuple[subprocess.CompletedProcess, str]:

@@ -393,3 +393,31 @@ def test_demo_is_the_same_flight_every_run_and_writes_the_flight_logs(tmp_path):
     marker = res["marker_ne_m"]
     assert math.hypot(pos["x"][-1] - marker[0], pos["y"][-1] - marker[1]) == pytest.approx(res["touchdown_error_m"], abs=0.02)
     assert any("land" in m.message.lower() for m in log.logged_messages), [m.message for m in log.logged_messages]
+
+
+def test_a_stopped_benchmark_keeps_its_finished_episodes_and_the_same_command_continues(tmp_path):
+    """SIGTERM to `mavland benchmark --via sitl` mid-run: the flight in the air lands (the companion's way out), the
+    command ends with one line and exit 143; the episodes finished are kept, and the same command flies only the
+    rest (its cell counts the kept ones)."""
+    import signal
+
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "mavland", "benchmark", "--via", "sitl", "--controllers", "aruco-pbvs-quantised",
+           "--suites", "paper", "--episodes", "2", "--workers", "1", "--out-dir", str(out), "--no-progress", "-q"]
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    first = out / "sitl" / "aruco-pbvs-quantised" / "paper_0.episode.json"
+    deadline = time.monotonic() + 120.0
+    while not first.exists() and p.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert first.exists() and p.poll() is None, p.communicate(timeout=60)
+    time.sleep(2.0)  # into the second episode
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=120)
+    last = err.strip().splitlines()[-1]
+    assert p.returncode == 143 and "Traceback" not in err, err[-3000:]
+    assert "stopped by SIGTERM" in last and "the same command continues" in last, last
+    assert not list((out / "cells").glob("*.json"))  # no cell from a stopped run
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stderr[-3000:]
+    cell = json.loads(next((out / "cells").glob("*.json")).read_text())
+    assert cell["summary"]["episodes"] == 2 and cell["run"]["kept_episodes"] == 1, cell["run"]

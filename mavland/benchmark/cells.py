@@ -203,6 +203,7 @@ def _cell_doc(spec: ControllerSpec, suite: Suite, records: list[dict[str, Any]],
         "summary": summarize_cell(records),
         "per_condition": per_cond,
         "run": {"wall_s": wall_s, "workers": workers, "episode_wall_s_total": ep_wall,
+                "kept_episodes": sum(1 for r in records if r.get("kept")),  # via SITL: flown by a stopped run
                 "episodes_per_min_per_worker": (60.0 * len(records) / ep_wall) if ep_wall > 0 else None},
         "machine": machine_info(),
         "episodes_detail": records,

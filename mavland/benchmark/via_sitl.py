@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import functools
+import hashlib
 import json
 import math
 import tempfile
@@ -14,6 +15,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import IO, Any
 
+from mavkit.atomic import atomic_write_text
 from mavland.benchmark.cells import ControllerSpec, _run_cell_jobs
 from mavland.controller_registry import companion_controllers
 from mavland.evaluate import SourceKind
@@ -124,11 +126,15 @@ def _fly_here(opts: Any, log_path: Path, timeout_s: float) -> str | None:
     import asyncio
     import contextlib
     import logging
+    import signal
+    import threading
 
     from mavland.companion.app import fly
 
     root = logging.getLogger()
     t0 = time.perf_counter()
+    main = threading.current_thread() is threading.main_thread()
+    found = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGHUP)} if main else {}
     with open(log_path, "w", encoding="utf-8") as fh, contextlib.redirect_stdout(fh):
         handler = logging.StreamHandler(fh)
         handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
@@ -142,6 +148,8 @@ def _fly_here(opts: Any, log_path: Path, timeout_s: float) -> str | None:
         finally:
             root.removeHandler(handler)
             root.setLevel(old_level)
+            for s, h in found.items():  # the flight's loop put SIG_DFL back on closing: the benchmark's own again
+                signal.signal(s, h)
     return "timeout" if time.perf_counter() - t0 >= timeout_s else None
 
 
@@ -183,6 +191,10 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
     _, info = env.reset(seed=seed)
     work_dir.mkdir(parents=True, exist_ok=True)
     stem = work_dir / f"{suite.name}_{index}"
+    key = episode_key(spec, episode_world_toml(spec, env, seed, 0, lockstep), lockstep, speed, timeout_s, flight_logs)
+    kept = _kept_episode(stem.with_suffix(".episode.json"), key)
+    if kept is not None:  # a stopped run of the same command flew it already
+        return {**kept, "kept": True}
     world = stem.with_suffix(".toml")
     result_path = stem.with_suffix(".result.json")
     sitl_summary = stem.with_suffix(".sitl.json")
@@ -224,19 +236,21 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
     except (OSError, ValueError):  # the companion died (or was stopped) before writing its result
         result = {"outcome": harness_note or "error", "decisions": 0, "failsafes": [], "touchdown_error_m": None}
     if result.get("signal"):  # Ctrl-C / SIGTERM reached the flight: it made the vehicle safe; stop the benchmark
-        raise KeyboardInterrupt(f"{result['signal']} during episode {index} of {suite.name}")
+        raise BenchmarkStopped(str(result["signal"]), f"during episode {index} of {suite.name}")
     try:
         sitl_doc = json.loads(sitl_summary.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         sitl_doc = {}
     rec = _episode_record(result, sitl_doc, harness_note, float(env.config.world.control_rate_hz))
     sitl_rec = rec.pop("sitl")
-    return {
+    record = {
         "index": int(index), "seed": int(seed), "condition": cond.name, **rec,
         "start": {"offset_ne_m": [float(v) for v in info["start_offset_ne_m"]], "yaw_rad": float(info["start_yaw_rad"])},
         "wall_s": time.perf_counter() - t0, "sitl_instance": int(inst),
         "sitl": {"lockstep": bool(lockstep), "speed": float(speed), **sitl_rec},
     }
+    atomic_write_text(stem.with_suffix(".episode.json"), json.dumps({"key": key, "record": record}) + "\n")
+    return record
 
 
 def _episode_record(result: dict[str, Any], sitl_doc: dict[str, Any], harness_note: str | None,
@@ -265,6 +279,41 @@ def _episode_record(result: dict[str, Any], sitl_doc: dict[str, Any], harness_no
                  "companion_lockstep": result.get("lockstep"), "sim_lag_ms_max": result.get("sim_lag_ms_max"),
                  "failsafes": [f.get("name") for f in result.get("failsafes") or []]},
     }
+
+
+class BenchmarkStopped(KeyboardInterrupt):
+    """A signal reached a via-SITL flight (the flight made the vehicle safe and wrote its result): the benchmark
+    stops; every episode finished before it is kept (`episode_key`) and the same command continues from them."""
+
+    def __init__(self, signal_name: str, where: str) -> None:
+        super().__init__(f"{signal_name} {where}")
+        self.signal_name = signal_name
+
+
+def episode_key(spec: ControllerSpec, world_toml: str, lockstep: bool, speed: float, timeout_s: float,
+                flight_logs: bool) -> dict[str, Any]:
+    """What a finished via-SITL episode's record depends on: the code's commit, the controller (a card: its file's
+    sha256), the episode's world file (with instance 0's ports) and how it was flown. An episode file whose key
+    differs is flown again."""
+    from mavland.checkpoint import git_sha
+    from mavland.resources import find
+
+    card = ""
+    if spec.kind is not SourceKind.CONTROLLER:  # a card (a shipped name or a path) or a checkpoint: its bytes
+        path = find("policies", spec.ref) if spec.kind is SourceKind.POLICY else Path(spec.ref)
+        card = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    return {"code": git_sha(), "controller": spec.describe(), "card_sha256": card,
+            "world_sha256": hashlib.sha256(world_toml.encode("utf-8")).hexdigest(), "lockstep": bool(lockstep),
+            "speed": float(speed), "timeout_s": float(timeout_s), "flight_logs": bool(flight_logs)}
+
+
+def _kept_episode(path: Path, key: dict[str, Any]) -> dict[str, Any] | None:
+    """The record a stopped run kept for this episode, if its key is this episode's (else None: fly it)."""
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return doc.get("record") if isinstance(doc, dict) and doc.get("key") == key else None
 
 
 class _SitlWorker:

@@ -148,6 +148,15 @@ def run(args: argparse.Namespace) -> int:
             bar.total = total
             bar.update(1)
 
+    import signal
+
+    from mavland.benchmark.via_sitl import BenchmarkStopped
+
+    def stop(signum: int, _frame: object) -> None:  # between flights (a flight handles signals itself, safely)
+        raise BenchmarkStopped(signal.Signals(signum).name, "between episodes")
+
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, stop)
     try:
         summary = run_benchmark(specs, suites, out, episodes=args.episodes, workers=args.workers,
                                 via=args.via, progress=progress, sitl_speed=args.speed,
@@ -155,6 +164,12 @@ def run(args: argparse.Namespace) -> int:
     except (OSError, ValueError, KeyError, ImportError, SitlStartError) as exc:
         _error(one_line(exc))
         return ExitCode.ERROR
+    except KeyboardInterrupt as exc:  # Ctrl-C, or a signal a via-SITL flight caught (it made its vehicle safe first)
+        sig = getattr(exc, "signal_name", "SIGINT")
+        kept = (f"; the episodes finished are kept under {out / 'sitl'}: the same command continues from them"
+                if args.via == "sitl" else "; in-process cells are written at the end: nothing was written")
+        _error(f"stopped by {sig}{f' ({exc})' if str(exc) else ''}{kept}")
+        return {"SIGTERM": ExitCode.TERMINATED, "SIGHUP": ExitCode.HANGUP}.get(sig, ExitCode.INTERRUPTED)
     finally:
         if bar is not None:
             bar.close()
