@@ -19,8 +19,9 @@ frame since the last one (phase correlation, `cv2.phaseCorrelate`; the pad fills
 on the pad's plane with each frame's pose, so the vehicle's own motion and tilt drop out; low-passed over
 `FLOW_TAU_S`, starting from the track's velocity at the last detection; a weak peak or a jump past `FLOW_GATE_MPS`
 is not fused. Measured with the teacher flying (development seed 19500, 6 walks): 0.044 m/s rms off between 0.7
-and 0.25 m, 0.022 below (the carried-on track: 0.21, 0.40); the line, circle and still pad no worse. The same code runs in training (`LandingEnv`, from its own render of the pad's view) and in
-flight (the companion's decider, from the camera frame): a card's `pad_vel_*` telemetry inputs mean this estimate,
+and 0.25 m, 0.022 below (the carried-on track: 0.21, 0.40); the line, circle and still pad no worse.
+
+The same code runs in training (`LandingEnv`, from its own render of the pad's view) and in flight (the companion's decider, from the camera frame): a card's `pad_vel_*` telemetry inputs mean this estimate,
 never the world's truth. Why a camera estimate beside the frames: at 2.8 m a 0.3 m/s pad moves under half a pixel
 a decision in the 48 px policy image, and no student learned to follow it from the frames alone; fed this
 estimate, one did (docs/studies/2026-12-25-moving-card-pilots.md). Why 160 px: the marker spans ~25 px at 2.8 m
