@@ -291,14 +291,15 @@ def parse_distribution(data: dict[str, Any], src: str = "<distribution>", expect
     def err(key: str, msg: str) -> DistributionError:
         return DistributionError(f"{src}: {key}: {msg}")
 
-    doc = from_table(_File, data, lambda k, v, why: err(k, f"got {v!r}; {why}"))
+    error = lambda k, v, why: err(k, f"got {v!r}; {why}")  # noqa: E731
+    doc = from_table(_File, data, error)
     h = doc.distribution
     if expected_name is not None and h.name != expected_name:
         raise err("distribution.name", f"got {h.name!r}; must equal the file name {expected_name!r}")
     flat: dict[str, Any] = {}
     tables = {}
     for name, (cls, dest) in _TABLES.items():
-        t = tables[name] = getattr(doc, name) or cls()
+        t = tables[name] = getattr(doc, name) or from_table(cls, None, error)  # absent: its defaults, checked (coerced)
         flat.update({dest.get(k, k): getattr(t, k) for k in (f.name for f in fields(cls)) if dest.get(k, k)})
     st, im = tables["start"], tables["image"]
     if st.offset_min_m > 0 and st.offset_ne_m is not None:

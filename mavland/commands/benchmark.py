@@ -76,10 +76,9 @@ def run(args: argparse.Namespace) -> int:
     import math
 
     from mavkit.cli_args import output_dir_problem
-    from mavland.benchmark import parse_controller, run_benchmark, write_reports
+    from mavland.benchmark import parse_controller, write_reports
     from mavland.metrics import MAX_EPISODES
     from mavland.suites import SuiteError, list_suites, load_suite
-    from sitl.process import SitlStartError
 
     out = Path(args.out_dir)
     realtime = args.lockstep == "off"
@@ -137,6 +136,14 @@ def run(args: argparse.Namespace) -> int:
     if only and args.via != "sitl":  # the same refusal (and exit code) as `mavland eval`
         _error(f"controller {only[0]!r} exists only through MAVLink (the autopilot flies it): use --via sitl")
         return ExitCode.USAGE
+    return _run(args, specs, suites, out, realtime)
+
+
+def _run(args: argparse.Namespace, specs: list, suites: list, out: Path, realtime: bool) -> int:
+    """The checked run: the episodes, the reports, and one line for a stop (a signal) or a failure."""
+    from mavland.benchmark import run_benchmark
+    from sitl.process import SitlStartError
+
     bar = None
     progress = None
     if not args.no_progress:
