@@ -66,9 +66,8 @@ class PadEstimator:
         self.camera = detector_camera(world_camera, (int(resolution_px), int(resolution_px)))
         self._core = ArucoPBVS(marker, self.camera, config)  # its measurement geometry and filter, not its control
         self.flow = bool(flow)  # below the marker's last detection, the pad's velocity from its image motion
-        self._window = cv2.createHanningWindow((self.camera.width_px, self.camera.height_px), cv2.CV_32F)
-        self._R_c2b = self.camera.rotation_cam_to_body()
-        self._offset = np.asarray(self.camera.mount_offset_body_m, float)
+        self._window = (cv2.createHanningWindow((self.camera.width_px, self.camera.height_px), cv2.CV_32F)
+                        if self.flow else None)
         # a camera's frame cut to the detector camera's FOV and pixels, in grey: the policy image's own preprocess
         self.image_spec = ObservationSpec(width_px=self.camera.width_px, height_px=self.camera.height_px, grayscale=True,
                                           frame_stack=1, hfov_deg=self.camera.effective_hfov_deg)
@@ -147,8 +146,9 @@ class PadEstimator:
         ray does not reach it."""
         fx, fy, cx, cy = self.camera.intrinsics
         r = quat_to_rotmat(q)
-        cam = pos + r @ self._offset
-        ray = r @ (self._R_c2b @ np.array([(u - cx) / fx, (v - cy) / fy, 1.0]))
+        core = self._core  # the detector's own mount geometry (ArucoPBVS.measure places the marker with it)
+        cam = pos + r @ core._offset
+        ray = r @ (core._R_c2b @ np.array([(u - cx) / fx, (v - cy) / fy, 1.0]))
         if ray[2] <= 1e-6 or pad_down_m <= cam[2]:
             return None
         return cam + ((pad_down_m - cam[2]) / ray[2]) * ray
