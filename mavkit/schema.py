@@ -13,8 +13,11 @@
             check_fields(self, lambda key, value, why: ValueError(f"{key} = {value!r}: {why}"))
 
 `check_fields` walks the fields in order: a field with a rule is checked (and a number coerced to float, an
-integer to int); a field without one is checked by its annotation (`bool`, `int`, `float`, `str`); anything else
-is the class's own business (its cross-field rules, after the call). The first bad field raises the error the
+integer to int); a field without one is checked by its annotation (`bool`, `int`, `float`, `str`). Then the
+class's rules between keys, declared as data: `CONFLICTS` ((key, other, why), ...: both set is refused) and
+`NEEDS` ((key, other, why), ...: key set needs other set), where "set" means "not its default", and `BELOW`
+((key, other), ...: key's value below other's). Anything else is
+the class's own business (after the call). The first bad field raises the error the
 class builds from (key, value, why), so each file keeps its own error type and message form, and every message
 names the key and its allowed range: the bound it broke, then the range ("<= 1 (in (0, 1])", ">= 0").
 """
@@ -28,8 +31,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["Rule", "number", "integer", "choice", "word", "text", "span", "options", "schedule", "table", "mapping", "rule_of",
-           "check_fields", "from_table"]
+__all__ = ["Rule", "number", "integer", "choice", "word", "text", "span", "options", "schedule", "table", "tables", "mapping",
+           "rule_of", "check_fields", "from_table", "MISSING"]
 
 SCHEMA_KEY = "mavkit.schema"
 
@@ -39,12 +42,12 @@ class _Missing:
         return "nothing"
 
 
-MISSING = _Missing()  # the value an error is given for a required key a table lacks (its repr: "nothing")
+MISSING = _Missing()  # the value an error is given for a required key or table a file lacks (its repr: "nothing")
 
 
 @dataclass(frozen=True)
 class Rule:
-    kind: str  # "number" | "integer" | "choice" | "word" | "text" | "span" | "options" | "schedule" | "table" | "mapping" | "any"
+    kind: str  # "number" | "integer" | "choice" | "word" | "text" | "span" | "options" | "schedule" | "table" | "tables" | "mapping" | "any"
     lo: float | None = None
     hi: float | None = None
     lo_open: bool = False
@@ -55,9 +58,10 @@ class Rule:
     item: Rule | None = None  # "span" / "options": the rule of each element
     ordered: bool = True  # "span": low <= high
     none_as: str | None = None  # a string that stands for None ("random", "view-cone")
-    cls: type | None = None  # "table": the dataclass a sub-table is read into (by `from_table`)
+    cls: type | None = None  # "table" / "tables": the dataclass a sub-table is read into (by `from_table`)
     extra: bool = False  # "table": keys the dataclass does not name are let be (a document's descriptive keys)
     distinct: bool = False  # "options": no value twice
+    key: str = ""  # "tables": a key no two tables share (their name)
 
     def phrase(self) -> str:
         """The allowed values, as the messages say them."""
@@ -161,9 +165,9 @@ def integer(default: int, lo: int | None = None, hi: int | None = None, *, note:
     return _field(default, Rule("integer", lo, hi, note=note), **field_kw)
 
 
-def choice(default: Any, choices: tuple, **field_kw: Any) -> Any:
-    """A field that must be one of `choices`."""
-    return _field(default, Rule("choice", choices=tuple(choices)), **field_kw)
+def choice(default: Any, choices: tuple, *, optional: bool = False, **field_kw: Any) -> Any:
+    """A field that must be one of `choices` (`optional`: or None)."""
+    return _field(default, Rule("choice", choices=tuple(choices), optional=optional), **field_kw)
 
 
 def word(default: str, chars: str = "-_", **field_kw: Any) -> Any:
@@ -197,6 +201,13 @@ def mapping(item: Rule, keys: tuple = (), default: dict | None = None, **field_k
     `keys` (any name when empty); errors name the dotted key."""
     return dataclasses.field(default_factory=lambda: dict(default or {}),
                              metadata={SCHEMA_KEY: Rule("mapping", item=item, choices=tuple(keys))}, **field_kw)
+
+
+def tables(cls: type, *, key: str = "", at_least: int = 0, **field_kw: Any) -> Any:
+    """An array of tables (`[[name]]`, default none), each read into the dataclass `cls` (a tuple; errors naming
+    `name[i].key`); `key`: a key no two tables share; `at_least`: how many tables it needs."""
+    return dataclasses.field(default_factory=tuple, metadata={SCHEMA_KEY: Rule("tables", at_least, cls=cls, key=key)},
+                             **field_kw)
 
 
 def schedule(lo: float, hi: float, *, lo_open: bool = False, **field_kw: Any) -> Any:
@@ -245,6 +256,9 @@ def check_fields(obj: Any, error: Callable[[str, Any, str], Exception]) -> None:
             elif v is not None and not isinstance(v, rule.cls):  # type: ignore[arg-type]
                 raise error(f.name, v, "must be a table")
             continue
+        if rule.kind == "tables":
+            object.__setattr__(obj, f.name, _read_tables(f.name, v, rule, error))
+            continue
         if rule.kind == "mapping":
             if not isinstance(v, dict):
                 raise error(f.name, v, "must be a table of name = value")
@@ -260,6 +274,41 @@ def check_fields(obj: Any, error: Callable[[str, Any, str], Exception]) -> None:
             raise error(f.name, v, why)
         if val is not v:
             object.__setattr__(obj, f.name, val)
+    _check_between(obj, error)
+
+
+def _read_tables(name: str, v: Any, rule: Rule, error: Callable[[str, Any, str], Exception]) -> tuple:
+    if not isinstance(v, (list, tuple)) or not all(isinstance(t, (dict, rule.cls)) for t in v):  # type: ignore[arg-type]
+        raise error(name, v, f"must be an array of tables ([[{name}]])")
+    if len(v) < (rule.lo or 0):
+        raise error(name, MISSING, f"need at least {'one' if rule.lo == 1 else int(rule.lo or 0)} [[{name}]] table")
+    out: list = []
+    for j, t in enumerate(v):
+        sub = lambda k, val, why, w=f"{name}[{j}]": error(f"{w}.{k}" if k else w, val, why)  # noqa: E731
+        t = from_table(rule.cls, t, sub) if isinstance(t, dict) else t  # type: ignore[arg-type]
+        if rule.key and any(getattr(o, rule.key) == getattr(t, rule.key) for o in out):
+            raise sub(rule.key, getattr(t, rule.key), f"names two [[{name}]] tables (each needs its own)")
+        out.append(t)
+    return tuple(out)
+
+
+def _check_between(obj: Any, error: Callable[[str, Any, str], Exception]) -> None:
+    """The class's CONFLICTS, NEEDS and BELOW (module doc): a key is set when it is not its field's default."""
+    fields = {f.name: f for f in dataclasses.fields(obj)}
+
+    def is_set(k: str) -> bool:
+        f = fields[k]
+        return getattr(obj, k) != (f.default if f.default_factory is dataclasses.MISSING else f.default_factory())
+
+    for key, other, why in getattr(obj, "CONFLICTS", ()):
+        if is_set(key) and is_set(other):
+            raise error(key, getattr(obj, key), f"cannot be combined with {other} = {getattr(obj, other)!r} ({why})")
+    for key, other, why in getattr(obj, "NEEDS", ()):
+        if is_set(key) and not is_set(other):
+            raise error(key, getattr(obj, key), f"needs a {other} ({why})")
+    for key, other in getattr(obj, "BELOW", ()):
+        if not getattr(obj, key) < getattr(obj, other):
+            raise error(key, getattr(obj, key), f"must be below {other} {getattr(obj, other)}")
 
 
 def from_table(cls: type, table: Any, error: Callable[[str, Any, str], Exception], *, extra: bool = False,

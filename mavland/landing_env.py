@@ -53,7 +53,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -171,6 +171,11 @@ class LandingEnvConfig:
     # with a calibrated camera. The episode's rules (marker in view) stay the policy camera's.
     sensor_camera: CameraConfig | None = None
 
+    # the rules between keys (mavkit.schema): (key, other, why)
+    CONFLICTS: ClassVar = (("frame_interval", "hold_below_m", "choose one: a held frame stands in the plain stack's oldest"),
+                           ("speed_mps", "action_table", "it scales the paper table only; another table's levels are its own"))
+    BELOW: ClassVar = (("land_altitude_m", "start_altitude_m"),)
+
     def __post_init__(self) -> None:
         check_fields(self, lambda key, value, why: ConfigError(f"landing_env.{key}: got {value!r}; {why}"))  # types, ranges
         if not isinstance(self.world, WorldConfig):
@@ -180,21 +185,10 @@ class LandingEnvConfig:
             object.__setattr__(self, "hold_below_m", hold_below(self.hold_below_m, self.telemetry, "landing_env.hold_below_m"))
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
-        if self.frame_interval > 1 and self.hold_below_m > 0:
-            raise ConfigError(f"landing_env.frame_interval = {self.frame_interval}: and hold_below_m = {self.hold_below_m}: "
-                              "choose one (a held frame stands in the plain stack's oldest)")
         if self.start_offset_min_m > 0 and self.start_offset_ne_m is not None:
             raise ConfigError(
                 f"landing_env.start_offset_min_m = {self.start_offset_min_m}: applies to random starts only, "
                 f"but start_offset_ne_m is fixed at {self.start_offset_ne_m}; set one of the two")
-        if self.action_table != "paper" and self.speed_mps != A.SPEED_MPS:
-            raise ConfigError(f"landing_env.speed_mps = {self.speed_mps}: scales the paper table only, "
-                              f"but action_table is {self.action_table!r} (its levels are its own)")
-        if self.land_altitude_m >= self.start_altitude_m:
-            raise ConfigError(
-                f"landing_env.land_altitude_m: got {self.land_altitude_m}; must be below start_altitude_m "
-                f"({self.start_altitude_m})"
-            )
         self._check_cameras()
 
     def _check_cameras(self) -> None:

@@ -24,7 +24,7 @@ import hashlib
 import json
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -137,6 +137,7 @@ class CardTask:
     start_altitude_m: float = number(None, 0.0)
     low_altitude_m: float = number(None, 0.0)
     land_altitude_m: float = number(None, 0.0)
+    BELOW: ClassVar = (("land_altitude_m", "start_altitude_m"),)
 
 
 TASK_ALTITUDE_KEYS = tuple(f.name for f in fields(CardTask))  # required in observation.task
@@ -173,9 +174,6 @@ class OnnxPolicy:
         obs = card.get("observation")
         self.task: CardTask = from_table(CardTask, obs.get("task") if isinstance(obs, dict) else None,
                                          error("observation.task."), extra=True)
-        if not self.task.land_altitude_m < self.task.start_altitude_m:
-            raise error("observation.task.")("land_altitude_m", self.task.land_altitude_m,
-                                             f"must be below start_altitude_m {self.task.start_altitude_m}")
         try:
             self.obs_spec = ObservationSpec.from_dict(obs if isinstance(obs, dict) else {})
             self.action_table = table_from_spec(card.get("actions"))  # index -> (vx, vy, vz) m/s and yaw rate deg/s

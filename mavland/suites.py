@@ -33,11 +33,14 @@ import dataclasses
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
-from mavkit.schema import choice, from_table, integer, text, word
+from mavkit.schema import MISSING, Rule, choice, from_table, integer, mapping, table, tables, text, word
 from mavland.metrics import MAX_EPISODES
 from mavland.resources import data_dir
+from mavsim.camera import GroundConfig, MarkerConfig
+from mavsim.image_effects import ImageEffectsConfig
+from mavsim.pad_motion import PadMotion
 
 __all__ = [
     "SuiteError",
@@ -65,7 +68,6 @@ ENV_FIELDS = (
     "wind_gust_std_mps",
     "max_steps",
 )
-_COND_KEYS = {"name", "description", "base", "env", "image_effects", "marker", "ground", "pad_motion"}
 RANDOM = "random"  # start_offset_ne_m / start_yaw_deg = "random": drawn per episode
 
 
@@ -149,17 +151,7 @@ def _err(src: str, field: str, msg: str) -> SuiteError:
     return SuiteError(f"{src}: {field}: {msg}")
 
 
-def _check_keys(src: str, where: str, table: Any, allowed: set[str] | tuple[str, ...]) -> dict[str, Any]:
-    if not isinstance(table, dict):
-        raise _err(src, where, f"must be a table, got {type(table).__name__} {table!r}")
-    for k in table:
-        if k not in allowed:
-            raise _err(src, f"{where}.{k}" if where else k,
-                       f"unknown field; allowed: {', '.join(sorted(allowed))}")
-    return table
-
-
-def _dataclass_fields(cls: type) -> tuple[str, ...]:
+def _names(cls: type) -> tuple[str, ...]:
     return tuple(f.name for f in dataclasses.fields(cls))
 
 
@@ -167,6 +159,7 @@ def _dataclass_fields(cls: type) -> tuple[str, ...]:
 class SuiteHead:
     """[suite]: what the suite is, its seed, its episodes and the preset its conditions build on."""
 
+    REQUIRED: ClassVar = ("name", "description", "seed", "episodes")
     name: str = word("x")
     description: str = text("x", note="saying what the suite tests")
     seed: int = integer(0, 0)
@@ -174,53 +167,49 @@ class SuiteHead:
     base: str = choice("paper", BASES)
 
 
+_ANY = Rule("any")  # a sub-table's values are its config's to check (`_condition_config`)
+
+
 @dataclass(frozen=True)
-class ConditionHead:
-    """A [[condition]]'s own keys (its sub-tables are the env's, the world's and the camera's own configs)."""
+class ConditionTable:
+    """A [[condition]]: its own keys, then the env's, the world's and the camera's keys it sets."""
 
     name: str = word("", chars="-_.")
     description: str = ""
-    base: str = choice("paper", BASES)  # default: the suite's
+    base: str | None = choice(None, BASES, optional=True)  # None: the suite's
+    env: dict = mapping(_ANY, ENV_FIELDS)
+    image_effects: dict = mapping(_ANY, _names(ImageEffectsConfig))
+    marker: dict = mapping(_ANY, _names(MarkerConfig))
+    ground: dict = mapping(_ANY, _names(GroundConfig))
+    pad_motion: dict = mapping(_ANY, _names(PadMotion))
+
+
+@dataclass(frozen=True)
+class SuiteFile:
+    REQUIRED: ClassVar = ("suite",)
+    suite: SuiteHead = table(SuiteHead)
+    condition: tuple = tables(ConditionTable, key="name", at_least=1)
 
 
 def parse_suite(data: dict[str, Any], src: str = "<suite>", expected_name: str | None = None) -> Suite:
     """Validate a parsed suite document and build its conditions' env configs."""
-    _check_keys(src, "", data, {"suite", "condition"})
-    if "suite" not in data:
-        raise _err(src, "suite", "missing [suite] table (name, description, seed, episodes, base)")
-    head = from_table(SuiteHead, data["suite"], lambda k, v, why: _err(src, f"suite.{k}" if k else "suite", f"got {v!r}; {why}"))
-    missing = [k for k in ("name", "description", "seed", "episodes") if k not in data["suite"]]
-    if missing:
-        raise _err(src, f"suite.{missing[0]}", "missing")
+    def err(k: str, v: Any, why: str) -> SuiteError:
+        if v is MISSING:  # a required key ("missing") or too few tables (the rule says what it needs)
+            return _err(src, k, "missing" if why == "a required key" else why)
+        return _err(src, k, f"got {v!r}; {why}")
+
+    doc = from_table(SuiteFile, data, err)
+    head = doc.suite
     if expected_name is not None and head.name != expected_name:
         raise _err(src, "suite.name", f"got {head.name!r}; must equal the file name {expected_name!r}")
-    conds_raw = data.get("condition")
-    if not isinstance(conds_raw, list) or not conds_raw:
-        raise _err(src, "condition", "need at least one [[condition]] table")
     conditions: list[Condition] = []
-    for i, raw in enumerate(conds_raw):
-        where = f"condition[{i}]"
-        c = _check_keys(src, where, raw, _COND_KEYS)
-        h = from_table(ConditionHead, {k: c[k] for k in ("name", "description") if k in c},
-                       lambda k, v, why, w=where: _err(src, f"{w}.{k}", f"got {v!r}; {why}"), base=c.get("base", head.base))
-        if any(h.name == done.name for done in conditions):
-            raise _err(src, f"{where}.name", f"duplicate condition name {h.name!r}")
-        parts = {k: _check_keys(src, f"{where}.{k}", c.get(k, {}), allowed) for k, allowed in _parts().items()}
-        env_cfg = _condition_config(src, where, h.base, parts)
-        spec = {"base": h.base, **{k: (c.get("env", {}) if k == "env" else v) for k, v in parts.items()}}
-        conditions.append(Condition(h.name, h.description, env_cfg, {k: v for k, v in spec.items() if v or k == "base"}))
+    for i, c in enumerate(doc.condition):
+        base = c.base or head.base
+        parts = {k: getattr(c, k) for k in ("env", "image_effects", "marker", "ground", "pad_motion")}
+        env_cfg = _condition_config(src, f"condition[{i}]", base, parts)
+        spec = {"base": base, **{k: v for k, v in parts.items() if v}}
+        conditions.append(Condition(c.name, c.description, env_cfg, spec))
     return Suite(head.name, head.description, head.seed, head.episodes, tuple(conditions), src)
-
-
-def _parts() -> dict[str, set[str]]:
-    """A condition's sub-tables and the keys each allows (its config's fields)."""
-    from mavsim.camera import GroundConfig, MarkerConfig
-    from mavsim.image_effects import ImageEffectsConfig
-    from mavsim.pad_motion import PadMotion
-
-    return {"env": set(ENV_FIELDS), "image_effects": set(_dataclass_fields(ImageEffectsConfig)),
-            "marker": set(_dataclass_fields(MarkerConfig)), "ground": set(_dataclass_fields(GroundConfig)),
-            "pad_motion": set(_dataclass_fields(PadMotion))}
 
 
 def _condition_config(src: str, where: str, base: str, parts: dict[str, dict[str, Any]]):

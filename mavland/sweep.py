@@ -56,7 +56,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
-from mavkit.schema import Rule, check_fields, choice, from_table, integer, mapping, number, options, table, word
+from mavkit.schema import Rule, check_fields, choice, from_table, integer, mapping, number, options, table, tables, word
 from mavland.metrics import MAX_EPISODES
 from mavland.resources import find
 
@@ -141,7 +141,7 @@ class SweepFile:
 
     REQUIRED: ClassVar[tuple[str, ...]] = ("sweep",)
     sweep: SweepHead = table(SweepHead)
-    variant: list[dict[str, Any]] = field(default_factory=lambda: [{"name": "base"}])
+    variant: tuple[Variant, ...] = tables(Variant, key="name")  # none: the base config as it is
     grid: dict[str, Any] = mapping(Rule("options", item=Rule("any")))  # key = [values]: every combination
     heldout: HeldOut = table(HeldOut, optional=True)
     run: RunOptions = table(RunOptions, optional=True)
@@ -179,10 +179,7 @@ def load_sweep(path: str | Path, override: list[str] | None = None, seeds: list[
             raise ValueError(f"{path}: base_config {head.base_config!r}: no such file ({base})")
     common.update(head.set)
     common.update(parse_overrides(override))
-    variants = [from_table(Variant, v, lambda k, x, why, j=j: err(f"variant[{j}].{k}", x, why))
-                for j, v in enumerate(doc.variant or [{"name": "base"}])]  # none given: the base config as it is
-    if len({v.name for v in variants}) != len(variants):
-        raise ValueError(f"{path}: every [[variant]] needs a distinct name, got {[v.name for v in variants]}")
+    variants = doc.variant or (Variant("base"),)
     grid = doc.grid
     trials: list[SweepTrial] = []
     for v in variants:

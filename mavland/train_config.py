@@ -13,7 +13,7 @@ import dataclasses
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from mavkit.schema import check_fields, choice, integer, number, schedule
 from mavkit.toml_io import read_toml, to_toml
@@ -85,14 +85,14 @@ class TrainConfig:
     demo_controller: str = ""
     demo_episodes: int = 0
     demo_batch_size: int = 8
-    demo_margin: float = 0.05  # scaled reward units (after reward_scale), like the Q-values
-    demo_weight: float = 1.0
+    demo_margin: float = number(0.05, 0.0, lo_open=True)  # scaled reward units (after reward_scale), like the Q-values
+    demo_weight: float = number(1.0, 0.0)
     # labels on the agent's own states (DAgger's relabelling, as a margin): a registered quantised controller,
     # fed the training episode the agent flies, names its action at every step; every update adds
     # `label_weight` x the same large-margin loss (margin `demo_margin`) on the minibatch's rows, so the
     # states the policy itself reaches carry the controller's answer. "" = off; not with demo_controller
     label_controller: str = ""
-    label_weight: float = 1.0
+    label_weight: float = number(1.0, 0.0, lo_open=True)
     # > 0: the labels' loss is the cross-entropy of softmax(Q / label_temperature) (scaled reward units) instead of
     # the large margin (every rival pushed down at once: many actions); 0 = the large-margin loss
     label_temperature: float = number(0.0, 0.0, note="(0 = the large-margin loss)")
@@ -124,6 +124,11 @@ class TrainConfig:
     seed: int = integer(0, 0, 2**SEED_BITS - 1, note="(mavland.seeds)")
     torch_threads: int = integer(1, 1, MAX_TORCH_THREADS)  # 100000 threads hung torch.set_num_threads
 
+    # the rules between keys (mavkit.schema): (key, other, why)
+    CONFLICTS: ClassVar = (("label_controller", "demo_controller", "one margin loss per run"),)
+    NEEDS: ClassVar = (("label_act_schedule", "label_controller", "the controller whose action is flown"),
+                       ("demo_episodes", "demo_controller", "the controller that flies them"))
+
     def __post_init__(self) -> None:
         self.validate()
 
@@ -133,8 +138,6 @@ class TrainConfig:
         self._check_types()
         self._check_teachers()
         self._check_names_and_files()
-        if self.label_act_schedule and not self.label_controller:
-            raise self._bad("label_act_schedule", "needs a label_controller (the controller whose action is flown)")
         if self.buffer_size < 4 * (self.batch_size + 8):
             raise self._bad("buffer_size", f"must be >= {4 * (self.batch_size + 8)} for batch_size={self.batch_size}")
 
@@ -158,22 +161,11 @@ class TrainConfig:
                     raise bad(key, f"not a registered controller ({', '.join(CONTROLLERS)})")
                 if is_sitl_only(name) or not is_quantised(name):
                     raise bad(key, "needs an in-process controller that answers with the 9 action indices")
-        if self.label_controller:
-            if self.demo_controller:
-                raise bad("label_controller", "cannot be combined with demo_controller (one margin loss per run)")
-            if self.label_weight <= 0 or self.demo_margin <= 0:
-                raise bad("label_weight" if self.label_weight <= 0 else "demo_margin",
-                          "label_weight and demo_margin must be > 0 with a label_controller")
         if self.demo_controller:
             if not 1 <= self.demo_episodes <= MAX_DEMO_EPISODES:
                 raise bad("demo_episodes", f"must be in 1..{MAX_DEMO_EPISODES} with a demo_controller")
             if not 1 <= self.demo_batch_size <= self.batch_size:
                 raise bad("demo_batch_size", f"must be in 1..batch_size ({self.batch_size})")
-            if self.demo_margin <= 0 or self.demo_weight < 0:
-                raise bad("demo_margin" if self.demo_margin <= 0 else "demo_weight",
-                          "demo_margin must be > 0 and demo_weight >= 0")
-        elif self.demo_episodes:
-            raise bad("demo_episodes", "needs a demo_controller (the controller that flies them)")
 
     def _check_names_and_files(self) -> None:
         bad = self._bad

@@ -8,7 +8,7 @@ from typing import Any, ClassVar
 
 import pytest
 
-from mavkit.schema import Rule, from_table, integer, mapping, number, options, schedule, span, table, word
+from mavkit.schema import Rule, from_table, integer, mapping, number, options, schedule, span, table, tables, word
 
 
 class Bad(ValueError):
@@ -72,3 +72,47 @@ def test_each_rule_refuses_with_the_key_and_its_range(table_, message):
 
 def test_an_override_stands_in_for_a_required_key():
     assert from_table(Doc, {}, _err, name="cli").name == "cli"
+
+
+@dataclass
+class Step:
+    REQUIRED: ClassVar[tuple[str, ...]] = ("name",)
+    name: str = word("x")
+    gain: float = number(1.0, 0.0, 10.0)
+
+
+@dataclass
+class Plan:
+    """An array of tables and the rules between keys, declared as data."""
+
+    CONFLICTS: ClassVar = (("fast", "careful", "one pace"),)
+    NEEDS: ClassVar = (("retries", "fallback", "what a retry falls back to"),)
+    BELOW: ClassVar = (("low_m", "high_m"),)
+    step: tuple = tables(Step, key="name", at_least=1)
+    fast: bool = False
+    careful: bool = False
+    retries: int = integer(0, 0, 5)
+    fallback: str = ""
+    low_m: float = number(0.5, 0.0)
+    high_m: float = number(2.0, 0.0)
+
+
+def test_an_array_of_tables_reads_each_into_its_class():
+    p = from_table(Plan, {"step": [{"name": "a"}, {"name": "b", "gain": 2}], "retries": 1, "fallback": "land"}, _err)
+    assert [(s.name, s.gain) for s in p.step] == [("a", 1.0), ("b", 2.0)] and isinstance(p.step, tuple)
+
+
+@pytest.mark.parametrize("table_, message", [
+    ({}, "step = nothing: need at least one [[step]] table"),
+    ({"step": {"name": "a"}}, "step = {'name': 'a'}: must be an array of tables ([[step]])"),
+    ({"step": [{"name": "a"}, {"name": "a"}]}, "step[1].name = 'a': names two [[step]] tables"),
+    ({"step": [{"name": "a"}, {"gain": 1}]}, "step[1].name = nothing: a required key"),
+    ({"step": [{"name": "a", "gain": 11}]}, "step[0].gain = 11: must be <= 10 (in [0, 10])"),
+    ({"step": [{"name": "a"}], "fast": True, "careful": True}, "fast = True: cannot be combined with careful = True (one pace)"),
+    ({"step": [{"name": "a"}], "retries": 2}, "retries = 2: needs a fallback (what a retry falls back to)"),
+    ({"step": [{"name": "a"}], "low_m": 3.0}, "low_m = 3.0: must be below high_m 2.0"),
+])
+def test_tables_and_the_rules_between_keys_refuse_naming_the_key(table_, message):
+    with pytest.raises(Bad) as exc:
+        from_table(Plan, table_, _err)
+    assert str(exc.value).startswith(message), str(exc.value)
