@@ -48,6 +48,7 @@ __all__ = [
     "OracleController",
     "RandomPolicy",
     "config_for_policy",
+    "policy_observation_spec",
     "MAX_EPISODES",
 ]
 
@@ -174,7 +175,7 @@ class PolicySource:
         return {"kind": self.kind, "ref": self.ref}
 
 
-def _policy_obs_spec(policy: Any, source: PolicySource) -> dict[str, Any] | None:
+def policy_observation_spec(policy: Any, source: PolicySource) -> dict[str, Any] | None:
     """The observation spec a loaded policy was trained with, if it says: an `observation_spec`
     attribute, the card's "observation" entry, or a checkpoint's `meta["config"]["env"]`
     overrides (resolution_px / grayscale / frame_stack / frame_interval)."""
@@ -313,7 +314,7 @@ def evaluate(
     if isinstance(source, PolicySource):
         static = source.load_static()
         if static is not None:
-            cfg = config_for_policy(cfg, _policy_obs_spec(static, source))
+            cfg = config_for_policy(cfg, policy_observation_spec(static, source))
             want = getattr(static, "obs_shape", None)
             if want is not None and tuple(want) != cfg.observation.shape:
                 raise ValueError(f"policy input shape {tuple(want)} != env observation shape {cfg.observation.shape}")

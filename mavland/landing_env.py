@@ -470,6 +470,10 @@ class LandingEnv(gym.Env):
             raise ValueError(f"action must be an integer in 0..{len(self._setpoints) - 1}, got {action!r}")
         return self._advance(self._setpoints[a])
 
+    def setpoint(self, action: int) -> VelocitySetpoint:
+        """The velocity setpoint an action index flies (body frame, the table's yaw rate)."""
+        return self._setpoints[action]
+
     def step_setpoint(self, setpoint: VelocitySetpoint):
         """Step with a continuous velocity setpoint instead of an action index (for classical
         controllers such as aruco-pbvs); reward and termination are exactly those of `step`."""

@@ -1,6 +1,6 @@
 """How often a policy's greedy action equals a classical controller's, along the policy's own flights.
 
-    .venv/bin/python studies/action_agreement.py --policy policies/ddqn_landing.json \\
+    .venv/bin/python -m studies.action_agreement --policy policies/ddqn_landing.json \\
         --controller aruco-pbvs-quantised --seed 19201 --episodes 6 --out runs/agreement.json
 
 `--policy` takes a card or a training checkpoint (`runs/D1/best.pt`), so a candidate is measured without
@@ -27,7 +27,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from mavland import actions as A
 from mavland.controller_registry import controller_factory, is_quantised
-from mavland.evaluate import PolicySource, _policy_obs_spec, config_for_policy, episode_seed
+from mavland.evaluate import PolicySource, config_for_policy, episode_seed, policy_observation_spec
 from mavland.landing_env import LandingEnv, LandingEnvConfig
 
 BANDS_M = ((2.0, "above 2 m"), (1.0, "1-2 m"), (0.53, "0.53-1 m"), (0.0, "below 0.53 m"))
@@ -55,7 +55,7 @@ def main() -> int:
 
         torch.set_num_threads(1)
     pol = source.load_static()
-    cfg = config_for_policy(LandingEnvConfig.randomized(), _policy_obs_spec(pol, source))
+    cfg = config_for_policy(LandingEnvConfig.randomized(), policy_observation_spec(pol, source))
     env = LandingEnv(cfg)
     ctl = controller_factory(args.controller)(env)
     rows = {name: {"decisions": 0, "agree": 0, "policy": Counter(), "controller": Counter()} for _, name in BANDS_M}

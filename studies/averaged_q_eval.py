@@ -1,6 +1,6 @@
 """Fly the greedy action of the mean Q-values of several checkpoints (Averaged-DQN style) on seeded episodes.
 
-    .venv/bin/python studies/averaged_q_eval.py --out runs/ens3.json --seed 19101 --episodes 300 \\
+    .venv/bin/python -m studies.averaged_q_eval --out runs/ens3.json --seed 19101 --episodes 300 \\
         runs/vB/best.pt runs/vC/best.pt runs/vD/best.pt
 
 Every member must take the same observation (checked); the env's observation format is the first
@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from mavland.agent import load_checkpoint_policy
-from mavland.evaluate import PolicySource, _policy_obs_spec, config_for_policy, evaluate
+from mavland.evaluate import PolicySource, config_for_policy, evaluate, policy_observation_spec
 from mavland.landing_env import LandingEnvConfig
 
 
@@ -46,7 +46,7 @@ def main() -> int:
     args = ap.parse_args()
     torch.set_num_threads(1)
     members = [load_checkpoint_policy(p) for p in args.checkpoints]
-    specs = [_policy_obs_spec(m, PolicySource("checkpoint", str(p))) for m, p in zip(members, args.checkpoints)]
+    specs = [policy_observation_spec(m, PolicySource("checkpoint", str(p))) for m, p in zip(members, args.checkpoints)]
     if any(s != specs[0] for s in specs):
         print(f"averaged_q_eval: error: the members take different observations: {specs}", file=sys.stderr)
         return 2

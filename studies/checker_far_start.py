@@ -1,7 +1,7 @@
 """What the robust card sees at a far start on the checker ground (PNG out): the policy's own 48 px grey frame
 at the start of one episode on the noise ground and on the checker ground, same start, upscaled 6x.
 
-    python studies/checker_far_start.py --seed 19320 --distance-min 1.1 --png docs/figures/checker_far_start.png \
+    python -m studies.checker_far_start --seed 19320 --distance-min 1.1 --png docs/figures/checker_far_start.png \
         [--fly docs/results/robust/checker_far_start.json]
 
 With --fly the card also flies that start on both grounds (JSON out: outcome, decisions, the horizontal distance

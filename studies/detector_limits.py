@@ -7,7 +7,7 @@ Each frame is rendered at the detector's 640 px with the effect applied exactly 
 `aruco-pbvs` applies it in an episode (strengths in the suites' 84 px units, blurs scaled to
 640 px), then detected with `MarkerDetector`. The same poses serve every strength.
 
-    python studies/detector_limits.py --out docs/results/detector_limits.json
+    python -m studies.detector_limits --out docs/results/detector_limits.json
 
 JSON out: {"effects": {name: [{"strength": s, "config": {...}, "detected": k, "poses": n, "rate": k/n}, ...]}}.
 The robust training distribution (configs/distributions/robust.toml) and the randomized-start
@@ -24,7 +24,7 @@ from dataclasses import asdict
 
 import numpy as np
 
-from mavland.baselines.aruco_pbvs import MarkerDetector, PBVSConfig, _scale_effects, detector_camera
+from mavland.baselines.aruco_pbvs import MarkerDetector, PBVSConfig, scale_effects, detector_camera
 from mavsim.camera import CameraConfig, MarkerConfig
 from mavsim.geometry import yaw_quat
 from mavsim.image_effects import ImageEffects, ImageEffectsConfig
@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
         rows = []
         for s in strengths:
             cfg = effect_config(kind, s)
-            fx = ImageEffects(_scale_effects(cfg, k), np.random.default_rng([a.seed, 0xD7]))
+            fx = ImageEffects(scale_effects(cfg, k), np.random.default_rng([a.seed, 0xD7]))
             hits = sum(detector.detect(fx.apply(f)) is not None for f in frames)
             rows.append({"strength": s, "config": asdict(cfg), "detected": hits, "poses": len(frames),
                          "rate": hits / len(frames)})

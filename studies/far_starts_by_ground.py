@@ -1,7 +1,7 @@
 """The same far starts on two grounds (JSON out): does a controller fail a far start for its geometry (on both
 grounds) or for what the ground shows (on one only)?
 
-    python studies/far_starts_by_ground.py --controller SF=policy:policies/ddqn_robust.json --seed 19330 \\
+    python -m studies.far_starts_by_ground --controller SF=policy:policies/ddqn_robust.json --seed 19330 \\
         --episodes 60 [--distance-min 1.0] [--grounds noise checker] [--json OUT]
 
 The starts are the `randomized` preset's (view cone, 2.8 m, random yaw) of episode seeds
@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from mavland.benchmark import parse_controller
-from mavland.evaluate import _policy_obs_spec, config_for_policy, episode_seed, run_episode
+from mavland.evaluate import config_for_policy, episode_seed, policy_observation_spec, run_episode
 from mavland.landing_env import LandingEnv, LandingEnvConfig
 from mavland.seeds import DEVELOPMENT_SEEDS
 from mavsim.camera import GROUND_TEXTURES
@@ -42,7 +42,7 @@ def far_starts_by_ground(spec_text: str, seed: int, episodes: int, distance_min_
     spec = parse_controller(spec_text)
     source = spec.source()
     static = source.load_static()
-    base = config_for_policy(LandingEnvConfig.randomized(), _policy_obs_spec(static, source) if static else None)
+    base = config_for_policy(LandingEnvConfig.randomized(), policy_observation_spec(static, source) if static else None)
     probe = LandingEnv(base)
     envs = {g: _env(base, g) for g in grounds}
     policies = {g: source.build(envs[g], static) for g in grounds}

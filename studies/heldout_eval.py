@@ -2,7 +2,7 @@
 """The sweep table's held-out judgement (`mavland.sweep.heldout_evaluation`) of any checkpoint, e.g. a sweep's
 starting weights on the very episodes its trials were judged on (JSON out).
 
-    python studies/heldout_eval.py runs/vI --seed 20700 --episodes 300 --distribution robust \\
+    python -m studies.heldout_eval runs/vI --seed 20700 --episodes 300 --distribution robust \\
         --json docs/figures/sweep_robust/start_vI.json
 
 RUN is a `mavland train` run directory (its config.toml gives the observation settings; its best.pt is
@@ -53,7 +53,7 @@ def main() -> int:
     except ValueError as exc:  # a bad distribution name, a config the checkpoint does not match
         print(f"heldout_eval: {exc}", file=sys.stderr)
         return 2
-    out = {"command": "python studies/heldout_eval.py " + " ".join(sys.argv[1:]), "checkpoint": str(ckpt),
+    out = {"command": "python -m studies.heldout_eval " + " ".join(sys.argv[1:]), "checkpoint": str(ckpt),
            "wall_s": round(time.perf_counter() - t0, 1), **held}
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")

@@ -1,6 +1,6 @@
 """Outcomes of a benchmark cell's episodes by how far off the marker each started (JSON out).
 
-    python studies/outcomes_by_offset.py CELL.json [--condition NAME] [--edges 0 0.4 0.6 0.8 1.0 2.0] [--json OUT]
+    python -m studies.outcomes_by_offset CELL.json [--condition NAME] [--edges 0 0.4 0.6 0.8 1.0 2.0] [--json OUT]
 
 CELL is a `mavland benchmark` per-cell JSON (`<out>/cells/<controller>__<suite>.json`, which keeps every
 episode's start offset, outcome, steps and final altitude). For each band of horizontal start distance

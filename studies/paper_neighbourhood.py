@@ -1,6 +1,6 @@
 """The touchdown error around the `paper` preset's fixed start: one deterministic trajectory, or a distribution?
 
-    .venv/bin/python studies/paper_neighbourhood.py --seed 2027 --episodes 100 --radius-m 0.05 \\
+    .venv/bin/python -m studies.paper_neighbourhood --seed 2027 --episodes 100 --radius-m 0.05 \\
         ddqn=policy:policies/ddqn_landing.json aruco-pbvs-quantised --out docs/results/paper_neighbourhood.json
 
 The `paper` preset starts every episode at the same point (2.8 m, 0.5 m N / 0.3 m E of the marker, yaw 0,
@@ -30,7 +30,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 import numpy as np
 
 from mavland.benchmark import parse_controller
-from mavland.evaluate import _policy_obs_spec, config_for_policy, episode_seed, run_episode
+from mavland.evaluate import config_for_policy, episode_seed, policy_observation_spec, run_episode
 from mavland.landing_env import LandingEnv, LandingEnvConfig
 from mavland.metrics import distance_when_passing, summarize_episodes
 
@@ -70,7 +70,7 @@ def fly(spec_text: str, cfg: LandingEnvConfig, plan: list[tuple[int, tuple[float
     src = spec.source()
     static = src.load_static()
     if static is not None:
-        cfg = config_for_policy(cfg, _policy_obs_spec(static, src))
+        cfg = config_for_policy(cfg, policy_observation_spec(static, src))
     env = LandingEnv(cfg)
     try:
         policy = src.build(env, static)

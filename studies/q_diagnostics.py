@@ -1,7 +1,7 @@
 """What a trained Q-network can tell apart: greedy rollouts of a checkpoint with per-step Q-gap, TD error,
 actions and, for the episodes that lose the marker, where they lose it. JSON on stdout.
 
-    python studies/q_diagnostics.py --checkpoint runs/R --episodes 60 --seed 19301 [--preset randomized]
+    python -m studies.q_diagnostics --checkpoint runs/R --episodes 60 --seed 19301 [--preset randomized]
 
 Per step of the greedy episodes (reset seeds `mavland.evaluate.episode_seed(seed, i)`):
   gap       Q(s, best) - Q(s, second best): how much the network prefers its action
@@ -47,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     from mavland.agent import load_checkpoint_policy
-    from mavland.evaluate import PolicySource, _policy_obs_spec, config_for_policy, episode_seed
+    from mavland.evaluate import PolicySource, config_for_policy, episode_seed, policy_observation_spec
     from mavland.landing_env import LandingEnv, LandingEnvConfig
     from mavland.metrics import distance_when_passing
 
@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     env_overrides = {k: v for k, v in (cfg_train.get("env") or {}).items()
                      if k in ("landing_bonus", "landing_bonus_radius_m", "shaping_weight", "shaping_gamma")}
     env = LandingEnv(config_for_policy(LandingEnvConfig.from_preset(args.preset, **env_overrides),
-                                       _policy_obs_spec(pol, src)))
+                                       policy_observation_spec(pol, src)))
     gaps, spreads, tds = [], [], []
     by_band: dict[str, dict[str, list[float]]] = {f"{lo:g}-{hi:g} m": {"gap": [], "td": []} for lo, hi in BANDS_M}
     hist = np.zeros(pol.n_actions, dtype=np.int64)
@@ -125,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
         "marker_lost": {"episodes": len(lost), "step": _pct([x["step"] for x in lost]),
                         "altitude_m": _pct([x["altitude_m"] for x in lost]),
                         "distance_m": _pct([x["distance_m"] for x in lost])},
-        "command": "python studies/q_diagnostics.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "command": "python -m studies.q_diagnostics " + " ".join(argv if argv is not None else sys.argv[1:]),
     }
     print(json.dumps(report, indent=2))
     return 0

@@ -58,6 +58,22 @@ def test_the_companion_imports_no_sitl_module():
     assert r.stdout.strip() == "[]", f"the companion loads {r.stdout.strip()}: take the fact from mavproto"
 
 
+def test_tools_and_studies_use_the_public_api_only():
+    """A tool or a study imports only public names of our packages (no `_private` one), and no script edits
+    sys.path (they run from a set-up checkout: `python -m tools.NAME`)."""
+    ours = ("mavland", "mavkit", "mavsim", "mavproto", "sitl")
+    bad = []
+    for path in sorted((ROOT / "tools").glob("*.py")) + sorted((ROOT / "studies").glob("*.py")):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] in ours:
+                bad += [f"{_rel(path)}:{node.lineno} {node.module}.{a.name}" for a in node.names if a.name.startswith("_")]
+            if isinstance(node, ast.Attribute) and node.attr == "path" and isinstance(node.value, ast.Name) \
+                    and node.value.id == "sys":
+                bad.append(f"{_rel(path)}:{node.lineno} sys.path")
+    assert not bad, bad
+
+
 LAYERS = {"mavkit": set(), "mavsim": {"mavkit"}, "mavproto": {"mavkit", "mavsim"},
           "sitl": {"mavkit", "mavsim", "mavproto"}}  # docs/ARCHITECTURE.md
 
@@ -197,7 +213,7 @@ def test_companion_threads_option_reaches_the_runtime():
 def test_stored_benchmark_cells_reproduce_in_process():
     """docs/results was made before the one-home refactoring: the first episodes of a policy cell and a
     classical-controller cell must come out bit for bit the same (the full check: tools/check_results_reproduce.py)."""
-    r = subprocess.run([sys.executable, "tools/check_results_reproduce.py", "--cells", "ddqn__wind", "aruco-pbvs-quantised__image",
+    r = subprocess.run([sys.executable, "-m", "tools.check_results_reproduce", "--cells", "ddqn__wind", "aruco-pbvs-quantised__image",
                         "--episodes", "3"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     out = json.loads(r.stdout)
     assert r.returncode == 0 and out["episodes"] == 6 and out["differ"] == 0, r.stdout[-3000:] + r.stderr[-2000:]

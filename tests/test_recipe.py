@@ -141,7 +141,7 @@ def test_recipe_killed_mid_stage_resumes_to_a_card_with_its_whole_lineage(tmp_pa
     assert cli(["card", state["card"]]) == 0
     out = capsys.readouterr().out
     assert "recipe kill_test" in out and " second " in out and "report randomized: " in out
-    rep = subprocess.run([sys.executable, "tools/recipe_report.py", str(run), "--json", str(tmp_path / "r.json")],
+    rep = subprocess.run([sys.executable, "-m", "tools.recipe_report", str(run), "--json", str(tmp_path / "r.json")],
                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
     assert rep.returncode == 0, rep.stderr
     row = json.loads((tmp_path / "r.json").read_text())["runs"][0]

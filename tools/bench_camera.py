@@ -1,6 +1,6 @@
 """Benchmark the camera renderer on one core; prints JSON.
 
-Usage: python tools/bench_camera.py [--frames N] [--repeats R]
+Usage: python -m tools.bench_camera [--frames N] [--repeats R]
 Poses follow a landing descent (5 m -> 0.55 m, small tilts and lateral offsets) so the rate
 mixes the one-warp (baked) and two-warp (marker layer) paths as training does.
 """

@@ -10,7 +10,7 @@
      deadlines (a decision whose frame-in -> setpoint-out exceeded its budget, or a decision
      period where the loop fell behind sim time by more than one period) over --soak-s sim seconds.
 
-    .venv/bin/python tools/bench_companion.py [--policy CARD] [--soak-s 600] [--speed 8]
+    .venv/bin/python -m tools.bench_companion [--policy CARD] [--soak-s 600] [--speed 8]
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Benchmark LandingEnv throughput (1 thread); prints JSON with machine info.
 
-    python tools/bench_env.py [--steps 4000] [--out bench_env.json]
+    python -m tools.bench_env [--steps 4000] [--out bench_env.json]
 
 Measures, per observation variant (84 px RGB, 84 px grey, 64 px grey) on the `randomized` preset
 with uniform random actions: env steps/s including resets (random actions end episodes early, so
@@ -57,7 +57,7 @@ def bench_variant(name: str, cfg, steps: int, seed: int = 0) -> dict:
     # split: physics, render, reset
     env.reset(seed=seed + 1)
     w, r = env.world, env.renderer
-    sp = env._setpoints[4]
+    sp = env.setpoint(4)
     n = min(steps, 1000)
     t = time.perf_counter()
     for _ in range(n):

@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """Throughput of the landing benchmark harness (episodes per minute), in-process or via SITL; JSON on stdout.
 
-    python tools/bench_harness.py --controllers aruco-pbvs aruco-pbvs-quantised oracle --suite paper --episodes 6
-    python tools/bench_harness.py --via sitl --controllers policy:policies/ddqn_landing.json --suite randomized \
+    python -m tools.bench_harness --controllers aruco-pbvs aruco-pbvs-quantised oracle --suite paper --episodes 6
+    python -m tools.bench_harness --via sitl --controllers policy:policies/ddqn_landing.json --suite randomized \
         --episodes 100 --workers 1 2 --compare
 
 `--via sitl` runs the suite's first N episodes through `mavland.benchmark.run_cells_sitl` (lockstep
@@ -50,32 +50,24 @@ def main() -> int:
     out = {"suite": a.suite, "episodes": a.episodes, "workers": a.workers, "machine": B.machine_info(), "controllers": {}}
     for name in a.controllers:
         spec = B.parse_controller(name)
-        # time the controller's act() inside the worker (workers=1 runs in this process)
         act_s = [0.0]
-        orig = B._CellWorker.env_and_policy
 
-        def timed(self, ci, si, ki, _orig=orig, _acc=act_s):
-            env, pol = _orig(self, ci, si, ki)
-            if not getattr(pol, "_timed", False):
-                f = pol.act
+        def timed(act, _acc=act_s):  # the time in the controller's own act()
+            def act_timed(obs):
+                t = time.perf_counter()
+                try:
+                    return act(obs)
+                finally:
+                    _acc[0] += time.perf_counter() - t
+            return act_timed
 
-                def act(obs, _f=f, _acc=_acc):
-                    t = time.perf_counter()
-                    try:
-                        return _f(obs)
-                    finally:
-                        _acc[0] += time.perf_counter() - t
-
-                pol.act = act
-                pol._timed = True
-            return env, pol
-
-        B.run_cells([spec], [suite], 1, 1)  # warm-up: imports, scene textures, detector (not timed)
-        B._CellWorker.env_and_policy = timed if a.workers == 1 else orig
+        list(_suite_episodes(spec, suite, 1))  # warm-up: imports, scene textures, detector (not timed)
         t0 = time.perf_counter()
-        res = B.run_cells([spec], [suite], a.episodes, a.workers)
+        if a.workers == 1:  # in this process, as run_cells runs a worker, the act timed
+            res = {(0, 0): list(_suite_episodes(spec, suite, a.episodes, timed))}
+        else:
+            res = B.run_cells([spec], [suite], a.episodes, a.workers)
         wall = time.perf_counter() - t0
-        B._CellWorker.env_and_policy = orig
         recs = res[(0, 0)]
         steps = sum(r["steps"] for r in recs)
         out["controllers"][spec.label] = {
@@ -171,36 +163,49 @@ def via_sitl(a) -> int:
     return 0
 
 
-def _inprocess_with_actions(spec, suite, episodes: int) -> list[dict]:
-    """The suite's first episodes in-process (`mavland.evaluate.run_episode`, as `run_cells` runs them),
-    with the policy's action indices recorded per decision."""
-    from mavland.evaluate import _policy_obs_spec, config_for_policy, run_episode
+def _suite_episodes(spec, suite, episodes: int, wrap_act=None):
+    """The suite's first episodes in-process, each record yielded as it ends (`mavland.evaluate.run_episode` on each
+    condition's env, the policy's observation format applied, as `run_cells` runs them); `wrap_act(act)`: what flies
+    instead of the policy's act in each episode."""
+    from mavland.evaluate import config_for_policy, policy_observation_spec, run_episode
     from mavland.landing_env import LandingEnv
 
     src = spec.source()
     static = src.load_static()
-    out, envs = [], {}
+    envs: dict = {}
     for i, k, seed in suite.episode_plan(episodes):
         if k not in envs:
             cfg = suite.conditions[k].env_config
             if static is not None:
-                cfg = config_for_policy(cfg, _policy_obs_spec(static, src))
+                cfg = config_for_policy(cfg, policy_observation_spec(static, src))
             env = LandingEnv(cfg)
             envs[k] = (env, src.build(env, static))
         env, pol = envs[k]
-        acts: list[str] = []
         act = pol.act
-
-        def recording(obs, _act=act, _acts=acts):
-            a_ = _act(obs)
-            _acts.append(str(int(a_)))
-            return a_
-
-        pol.act = recording
+        if wrap_act is not None:
+            pol.act = wrap_act(act)
         try:
             rec = run_episode(env, pol, seed, i)
         finally:
             pol.act = act
+        yield rec
+
+
+def _inprocess_with_actions(spec, suite, episodes: int) -> list[dict]:
+    """The suite's first episodes in-process, with the policy's action indices recorded per decision."""
+    acts: list[str] = []
+
+    def recording(act):
+        acts.clear()
+
+        def act_recorded(obs):
+            a_ = act(obs)
+            acts.append(str(int(a_)))
+            return a_
+        return act_recorded
+
+    out = []
+    for rec in _suite_episodes(spec, suite, episodes, recording):
         rec["actions"] = "".join(acts)
         out.append(rec)
     return out

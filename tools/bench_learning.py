@@ -12,8 +12,8 @@
   - milliseconds per label of each teacher a `label_controller` can name (oracle, aruco-pbvs-quantised),
   - machine info and the 1-minute load average at start and end.
 
-    python tools/bench_learning.py [--net small|lean|nature] [--res 48] [--rgb] [--seconds 20] [--config C]
-    python tools/bench_learning.py --baseline-rev a4f4a31 --rounds 2   # before / after, in one run
+    python -m tools.bench_learning [--net small|lean|nature] [--res 48] [--rgb] [--seconds 20] [--config C]
+    python -m tools.bench_learning --baseline-rev a4f4a31 --rounds 2   # before / after, in one run
 
 `--baseline-rev REV` checks REV out into a temporary git worktree and runs that tree's own
 tools/bench_learning.py (its code and its own default config) alternately with this tree's, `--rounds`

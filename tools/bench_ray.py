@@ -1,6 +1,6 @@
 """Episodes per minute: the local process pool vs Ray (a local Ray) for the same benchmark episodes; JSON on stdout.
 
-Usage: python tools/bench_ray.py [--controller SPEC] [--suite NAME] [--episodes N] [--workers W] [--rounds R]
+Usage: python -m tools.bench_ray [--controller SPEC] [--suite NAME] [--episodes N] [--workers W] [--rounds R]
 
 Each round runs the same `mavland.benchmark.run_cells` episodes twice, `workers` pool processes and then
 `workers` Ray actors on a local Ray with `workers` CPUs, and checks that every per-episode record

@@ -5,7 +5,7 @@
    --speed 0; COM_OF_LOSS_T raised to 60 s because MAVSDK's stream is wall-clock);
 3. MAVLink messages handled per second (parse + handle SET_POSITION_TARGET_LOCAL_NED, in-process).
 
-Usage: python tools/bench_sitl.py [--repeats 3] [--sim-seconds 60] [--no-mavsdk]
+Usage: python -m tools.bench_sitl [--repeats 3] [--sim-seconds 60] [--no-mavsdk]
 """
 
 from __future__ import annotations

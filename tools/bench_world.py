@@ -1,6 +1,6 @@
 """Benchmark the shared world: physics steps/s, renders/s, control steps/s. Prints JSON.
 
-    .venv/bin/python tools/bench_world.py [--repeats 7]
+    .venv/bin/python -m tools.bench_world [--repeats 7]
 
 A control step is one 10 Hz decision period: 5 controller updates (50 Hz cascade), 20 JSBSim
 physics steps (200 Hz) and one 84x84 RGB render, i.e. what the training env pays per step.

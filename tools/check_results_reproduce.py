@@ -1,7 +1,7 @@
 """Re-run the in-process benchmark cells of docs/results and compare every episode with the stored one.
 
-    .venv/bin/python tools/check_results_reproduce.py                       # every cell in docs/results/cells
-    .venv/bin/python tools/check_results_reproduce.py --cells ddqn__paper --episodes 5
+    .venv/bin/python -m tools.check_results_reproduce                       # every cell in docs/results/cells
+    .venv/bin/python -m tools.check_results_reproduce --cells ddqn__paper --episodes 5
 
 Prints one JSON object: per cell the number of episodes compared and those whose outcome, steps,
 return or touchdown error differ (exact comparison: the in-process path is deterministic, so a

@@ -1,7 +1,7 @@
 """Per-condition table (markdown) of a `mavland benchmark` output folder: one row per suite condition,
 one column group per controller (success / Wilson 95 % / touchdown median), plus the JSON behind it.
 
-    python tools/condition_table.py docs/results/robust [--json docs/results/robust/conditions.json]
+    python -m tools.condition_table docs/results/robust [--json docs/results/robust/conditions.json]
 
 Reads `<out>/cells/*.json` (in-process and via-SITL cells alike); prints the markdown on stdout.
 """

@@ -3,7 +3,7 @@
 (`[ground] image = "NAME"`, `image_span_m = 4`): 128 px/m, the world's ground resolution. They differ on
 purpose from the procedural training textures (`mavsim.textures`): other structures, colours and scales.
 
-    .venv/bin/python tools/make_grounds.py     # rewrites mavsim/grounds/*.png (deterministic: fixed seeds)
+    .venv/bin/python -m tools.make_grounds     # rewrites mavsim/grounds/*.png (deterministic: fixed seeds)
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Per-cell breakdown of a `mavland benchmark --via sitl` folder for docs/PRECLAND.md (Markdown on stdout).
 
-    python tools/precland_report.py OUT            # OUT = the benchmark's --out folder (OUT/cells/*.json)
+    python -m tools.precland_report OUT            # OUT = the benchmark's --out folder (OUT/cells/*.json)
 
 Besides the benchmark's own table it separates the episodes the harness lost (outcome
 `sitl_link_lost`: the companion's link-loss rule fired, the vehicle was not judged) from the flown

@@ -3,7 +3,7 @@
 wall minutes (every invocation, export and report included), and its card's report (success, median, p95 per
 preset), then the median over the runs; JSON beside it.
 
-    python tools/recipe_report.py runs/ddqn_landing_s11 runs/ddqn_landing_s12 runs/ddqn_landing_s13 \
+    python -m tools.recipe_report runs/ddqn_landing_s11 runs/ddqn_landing_s12 runs/ddqn_landing_s13 \
         --json docs/figures/landing_recipe_seeds.json
 
 Reads each run's recipe.json and its card (card/<name>.json): nothing is flown again.
@@ -74,7 +74,7 @@ def main() -> int:
         f"{100 * med[p]['success_rate']:.1f} %, {_cm(med[p]['median_cm'])} / {_cm(med[p]['p95_cm'])}" for p in presets) + " |")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"command": "python tools/recipe_report.py " + " ".join(str(r) for r in args.runs),
+        args.json.write_text(json.dumps({"command": "python -m tools.recipe_report " + " ".join(str(r) for r in args.runs),
                                          "runs": rows, "median": med}, indent=2) + "\n", encoding="utf-8")
     return 0
 

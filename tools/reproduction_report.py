@@ -1,6 +1,6 @@
 """Regenerate the paper-reproduction figures (Fig. 7-10, 12, 13) as PNG, plus a JSON summary.
 
-    .venv/bin/python tools/reproduction_report.py \
+    .venv/bin/python -m tools.reproduction_report \
         --ddqn runs/ddqn_s0 runs/ddqn_s1 runs/ddqn_s2 \
         --dqn runs/dqn_s0 runs/dqn_s1 runs/dqn_s2 \
         --policy policies/ddqn_landing.json --out docs/figures

@@ -1,6 +1,6 @@
 """In-process against through-MAVLink on the same episodes, under each success rule (JSON out).
 
-    python tools/sitl_parity.py docs/results/robust/cells/ddqn__randomized_wind.json \
+    python -m tools.sitl_parity docs/results/robust/cells/ddqn__randomized_wind.json \
         docs/results/robust_sitl/cells/ddqn__randomized_wind.json --out docs/results/robust_sitl/parity.json
 
 Both files are `mavland benchmark` cells of one controller on one suite (the first `--via inprocess`,

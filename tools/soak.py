@@ -1,6 +1,6 @@
 """Soak: N consecutive landings through one SITL, a fresh `mavland fly` each, faults in some of them.
 
-    .venv/bin/python tools/soak.py --flights 30            # prints one JSON object (and --out FILE)
+    .venv/bin/python -m tools.soak --flights 30            # prints one JSON object (and --out FILE)
 
 Flight k runs plan[k % 5]: nominal; a 1 s occlusion (recovers); a 1 s camera stall (recovers);
 SIGINT / SIGTERM (alternating) 1 s after the policy takes command (safe LAND); a 60 s occlusion

@@ -7,14 +7,14 @@ every periodic eval, with the train wall time at that moment). Every snapshot fl
 training, periodic-eval, confirm or selection episode of any run, `mavland.seeds`) of the run's eval
 preset (or its `eval_distribution`, as the trainer's own evals do), greedily, and the curve is success (with a Wilson 95 % interval) against train wall minutes.
 
-    python tools/training_curve.py runs/s1 runs/s2 runs/s3 --seed 18200 --episodes 100 \
+    python -m tools.training_curve runs/s1 runs/s2 runs/s3 --seed 18200 --episodes 100 \
         --json docs/figures/training_curve.json --png docs/figures/training_curve.png
 
 `--chain` reads the runs as consecutive stages of one recipe (each started from the previous one's best.pt):
 one curve, on the first stage's eval target, its minutes summed over the stages (each stage's whole command,
 final judge included), with each stage's best.pt at its end.
 
-    python tools/training_curve.py runs/QA runs/QC runs/QF --chain --seed 20900 --episodes 60 --json out.json
+    python -m tools.training_curve runs/QA runs/QC runs/QF --chain --seed 20900 --episodes 60 --json out.json
 
 `--init-point` adds the run's `init_from` weights (a fine-tune stage's starting policy) as the point at 0
 minutes, flown on the same episodes.
@@ -26,7 +26,7 @@ run's periodic-eval range each time, disjoint from its training episodes, 20 per
 for runs trained without snapshots. Those episodes are held out from training but the trainer read
 them to pick its checkpoint candidates, so the curve is labelled as such; it needs no torch run.
 
-    python tools/training_curve.py runs/a runs/b runs/c --periodic --json out.json --png out.png
+    python -m tools.training_curve runs/a runs/b runs/c --periodic --json out.json --png out.png
 """
 
 from __future__ import annotations
@@ -251,7 +251,7 @@ def main() -> None:
     else:
         points = [p for r in args.runs for p in curve(r, args.seed, args.episodes, args.init_point)]
         per = args.episodes
-    out = {"command": "python tools/training_curve.py " + " ".join(sys.argv[1:]), "seed": args.seed,
+    out = {"command": "python -m tools.training_curve " + " ".join(sys.argv[1:]), "seed": args.seed,
            "source": "periodic evals (evals.jsonl)" if args.periodic else "snapshots on report episodes",
            "episodes_per_point": per, "points": points, "wall_s": time.perf_counter() - t0}
     args.json.parent.mkdir(parents=True, exist_ok=True)

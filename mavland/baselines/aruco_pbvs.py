@@ -63,6 +63,7 @@ __all__ = [
     "ArucoPBVS",
     "quantise_command",
     "detector_camera",
+    "scale_effects",
     "ArucoPBVSController",
     "ArucoPBVSQuantisedController",
 ]
@@ -496,7 +497,7 @@ class _EnvAdapter:
         self.core = ArucoPBVS(wcfg.marker, self.camera, self.cfg)
         self.renderer = CameraRenderer(self.camera, env.renderer.scene, channels=1)
         fx_cfg = env.config.image_effects
-        self._fx_cfg = _scale_effects(fx_cfg, self.camera.width_px / env.config.camera.width_px) if fx_cfg else None
+        self._fx_cfg = scale_effects(fx_cfg, self.camera.width_px / env.config.camera.width_px) if fx_cfg else None
         self._effects = None
         self.actions: list[int] = []
         self.commands: list[Command] = []
@@ -576,9 +577,9 @@ def camera_effects(fx: Any, env_config: Any, seed: int, config: PBVSConfig | Non
     """(effects, seed) the in-process adapter applies to its detector frames in episode `seed`:
     what the companion's sim camera applies to the same frames (`mavland benchmark --via sitl`)."""
     cam = detector_camera(env_config.world.camera, (config or PBVSConfig()).resolution)
-    return _scale_effects(fx, cam.width_px / env_config.camera.width_px), effects_seed(seed)
+    return scale_effects(fx, cam.width_px / env_config.camera.width_px), effects_seed(seed)
 
 
-def _scale_effects(fx: Any, k: float) -> Any:
+def scale_effects(fx: Any, k: float) -> Any:
     """The env's image effects at the detector resolution: blur lengths scale with the pixel count."""
     return replace(fx, motion_blur_px=fx.motion_blur_px * k, defocus_radius_px=fx.defocus_radius_px * k)

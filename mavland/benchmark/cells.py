@@ -81,7 +81,7 @@ class _CellWorker:
         self.static: dict[int, Any] = {}
 
     def env_and_policy(self, ci: int, si: int, ki: int) -> tuple[Any, Any]:
-        from mavland.evaluate import _policy_obs_spec, config_for_policy
+        from mavland.evaluate import config_for_policy, policy_observation_spec
         from mavland.landing_env import LandingEnv
 
         key = (ci, si, ki)
@@ -94,7 +94,7 @@ class _CellWorker:
         static = self.static[ci]
         cfg = self.suites[si].conditions[ki].env_config
         if static is not None:
-            cfg = config_for_policy(cfg, _policy_obs_spec(static, src))
+            cfg = config_for_policy(cfg, policy_observation_spec(static, src))
         env = LandingEnv(cfg)
         self.envs[key] = (env, src.build(env, static))
         return self.envs[key]

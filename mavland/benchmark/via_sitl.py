@@ -183,10 +183,10 @@ def run_sitl_episode(spec: ControllerSpec, suite: Suite, index: int, cond_index:
     cond = suite.conditions[cond_index]
     cfg = cond.env_config
     if spec.kind is SourceKind.POLICY:  # the env the in-process cell flies: the card's observation
-        from mavland.evaluate import _policy_obs_spec, config_for_policy
+        from mavland.evaluate import config_for_policy, policy_observation_spec
 
         src = spec.source()
-        cfg = config_for_policy(cfg, _policy_obs_spec(src.load_static(), src))
+        cfg = config_for_policy(cfg, policy_observation_spec(src.load_static(), src))
     env = LandingEnv(cfg)
     _, info = env.reset(seed=seed)
     work_dir.mkdir(parents=True, exist_ok=True)
