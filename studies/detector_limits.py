@@ -24,7 +24,7 @@ from dataclasses import asdict
 
 import numpy as np
 
-from mavland.baselines.aruco_pbvs import MarkerDetector, PBVSConfig, scale_effects, detector_camera
+from mavland.baselines.aruco_pbvs import MarkerDetector, PBVSConfig, detector_camera, scale_effects
 from mavsim.camera import CameraConfig, MarkerConfig
 from mavsim.geometry import yaw_quat
 from mavsim.image_effects import ImageEffects, ImageEffectsConfig
