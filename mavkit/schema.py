@@ -31,8 +31,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["Rule", "number", "integer", "choice", "word", "text", "span", "options", "schedule", "table", "tables", "mapping",
-           "rule_of", "check_fields", "from_table", "MISSING"]
+__all__ = ["Rule", "number", "integer", "choice", "word", "text", "span", "vector", "options", "schedule", "table", "tables",
+           "mapping", "rule_of", "check_fields", "from_table", "dotted_error", "MISSING"]
 
 SCHEMA_KEY = "mavkit.schema"
 
@@ -47,7 +47,7 @@ MISSING = _Missing()  # the value an error is given for a required key or table 
 
 @dataclass(frozen=True)
 class Rule:
-    kind: str  # "number" | "integer" | "choice" | "word" | "text" | "span" | "options" | "schedule" | "table" | "tables" | "mapping" | "any"
+    kind: str  # "number" | "integer" | "choice" | "word" | "text" | "span" | "vector" | "options" | "schedule" | "table" | "tables" | "mapping" | "any"
     lo: float | None = None
     hi: float | None = None
     lo_open: bool = False
@@ -57,6 +57,7 @@ class Rule:
     optional: bool = False  # None is allowed too
     item: Rule | None = None  # "span" / "options": the rule of each element
     ordered: bool = True  # "span": low <= high
+    lengths: tuple = ()  # "vector": the numbers of elements allowed
     none_as: str | None = None  # a string that stands for None ("random", "view-cone")
     cls: type | None = None  # "table" / "tables": the dataclass a sub-table is read into (by `from_table`)
     extra: bool = False  # "table": keys the dataclass does not name are let be (a document's descriptive keys)
@@ -83,7 +84,7 @@ class Rule:
             return None, None
         if self.kind == "any":  # a list's items of any kind (a sweep's grid values)
             return v, None
-        if self.kind in ("span", "options"):
+        if self.kind in ("span", "options", "vector"):
             return self._check_list(v)
         if self.kind == "schedule":
             return self._check_schedule(v)
@@ -128,13 +129,21 @@ class Rule:
             out.append([int(p[0]), float(p[1])])
         return out, None
 
+    def _vector_phrase(self) -> str:
+        """"3 numbers (x, y, z) m", "4, 5 or 8 coefficients (...) or none"."""
+        counts = [str(n) for n in self.lengths if n]
+        said = counts[0] if len(counts) == 1 else ", ".join(counts[:-1]) + " or " + counts[-1]
+        return f"{said} {self.choices[0] if self.choices else 'numbers'}" + (f" {self.note}" if self.note else "") \
+            + (" or none" if 0 in self.lengths else "")
+
     def _check_list(self, v: Any) -> tuple[Any, str | None]:
         """A span ([low, high], each end by `item`) or a non-empty list of options (each by `item`), as a tuple."""
         shape = self.note or ("[low, high]" if self.ordered else "a pair [a, b]")
-        want = shape if self.kind == "span" else "a non-empty list of choices"
+        n_ok = {"span": lambda n: n == 2, "options": lambda n: n > 0, "vector": lambda n: n in self.lengths}[self.kind]
+        want = self._vector_phrase() if self.kind == "vector" else shape if self.kind == "span" else "a non-empty list of choices"
         if self.none_as is not None:
             want = f'"{self.none_as}" or {want}'
-        if not isinstance(v, (list, tuple)) or (len(v) != 2 if self.kind == "span" else not v):
+        if not isinstance(v, (list, tuple)) or not n_ok(len(v)):
             return v, f"must be {want}"
         out = []
         for x in v:
@@ -160,9 +169,10 @@ def number(default: float | None, lo: float | None = None, hi: float | None = No
     return _field(default, Rule("number", lo, hi, lo_open, hi_open, note=note, optional=optional), **field_kw)
 
 
-def integer(default: int, lo: int | None = None, hi: int | None = None, *, note: str = "", **field_kw: Any) -> Any:
-    """An integer field (not a bool) in lo..hi."""
-    return _field(default, Rule("integer", lo, hi, note=note), **field_kw)
+def integer(default: int | None, lo: int | None = None, hi: int | None = None, *, note: str = "", optional: bool = False,
+            **field_kw: Any) -> Any:
+    """An integer field (not a bool) in lo..hi; `optional`: None is allowed too."""
+    return _field(default, Rule("integer", lo, hi, note=note, optional=optional), **field_kw)
 
 
 def choice(default: Any, choices: tuple, *, optional: bool = False, **field_kw: Any) -> Any:
@@ -188,6 +198,16 @@ def span(default: Any, lo: float | None = None, hi: float | None = None, *, lo_o
     item = Rule("integer" if integral else "number", lo, hi, lo_open)
     return _field(default, Rule("span", item=item, ordered=ordered, none_as=none_as, optional=optional, note=shape),
                   **field_kw)
+
+
+def vector(default: tuple | None, n: int | tuple[int, ...], lo: float | None = None, hi: float | None = None, *,
+           note: str = "", of: str = "numbers", optional: bool = False, **field_kw: Any) -> Any:
+    """A fixed-length list of finite numbers (a tuple of floats), each in [lo, hi] (a bad one named `key[i]`); `n`: its
+    length, or the lengths allowed (0: none); `note` says what they are ("(x, y, z) m"), `of` what to call them;
+    `optional`: None is allowed too."""
+    lengths = (n,) if isinstance(n, int) else tuple(n)
+    return _field(default, Rule("vector", item=Rule("number", lo, hi), lengths=lengths, note=note, choices=(of,),
+                                optional=optional), **field_kw)
 
 
 def options(default: tuple, item: Rule, *, distinct: bool = False, **field_kw: Any) -> Any:
@@ -221,6 +241,11 @@ def table(cls: type, *, optional: bool = False, extra: bool = False, **field_kw:
     """A sub-table read into the dataclass `cls` (its keys checked as `from_table` checks them, errors naming the
     dotted key); `optional`: it may be absent (None); `extra`: keys `cls` does not name are let be."""
     return _field(None, Rule("table", optional=optional, cls=cls, extra=extra), **field_kw)
+
+
+def dotted_error(prefix: str, error: type = ValueError) -> Callable[[str, Any, str], Exception]:
+    """The world's and the SITL's message form: `prefix.key = value: why` (`error`, e.g. mavkit.errors.ConfigError)."""
+    return lambda key, value, why: error(f"{prefix}.{key} = {value!r}: {why}")
 
 
 def rule_of(f: dataclasses.Field) -> Rule | None:
@@ -269,6 +294,11 @@ def check_fields(obj: Any, error: Callable[[str, Any, str], Exception]) -> None:
                     raise error(f"{f.name}.{k}", x, why)
                 v[k] = x
             continue
+        if rule.kind == "vector" and isinstance(v, (list, tuple)):  # a bad element by its index
+            for i, x in enumerate(v):
+                why = rule.item.check(x)[1]  # type: ignore[union-attr]
+                if why is not None:
+                    raise error(f"{f.name}[{i}]", x, why)
         val, why = rule.check(v)
         if why is not None:
             raise error(f.name, v, why)
@@ -312,10 +342,11 @@ def _check_between(obj: Any, error: Callable[[str, Any, str], Exception]) -> Non
 
 
 def from_table(cls: type, table: Any, error: Callable[[str, Any, str], Exception], *, extra: bool = False,
-               **overrides: Any) -> Any:
+               base: Any = None, **overrides: Any) -> Any:
     """A dataclass `cls` from a parsed TOML or JSON table: unknown keys refused (naming the known ones; with `extra`
     let be), a list given for a tuple default made a tuple, then every field checked (`check_fields`); `overrides`
-    (None ones ignored) replace the table's values, e.g. a command-line option."""
+    (None ones ignored) replace the table's values, e.g. a command-line option. `base`: the instance the table's
+    keys replace (default `cls()`); a sub-table given for a field that holds a dataclass is read onto that one."""
     if table is None:
         table = {}
     if not isinstance(table, dict):
@@ -329,10 +360,14 @@ def from_table(cls: type, table: Any, error: Callable[[str, Any, str], Exception
     for k in getattr(cls, "REQUIRED", ()):  # a class's ClassVar REQUIRED: keys a file must give
         if k not in table and overrides.get(k) is None:
             raise error(k, MISSING, "a required key")
-    defaults = cls()
+    defaults = cls() if base is None else base
     ruled = {f.name for f in dataclasses.fields(cls) if rule_of(f)}  # a rule coerces its own value (a message shows the user's)
-    kw = {k: (tuple(v) if isinstance(v, list) and k not in ruled and isinstance(getattr(defaults, k), tuple) else v)
-          for k, v in table.items()}
+    kw = {}
+    for k, v in table.items():
+        cur = getattr(defaults, k)
+        if dataclasses.is_dataclass(cur) and k not in ruled and isinstance(v, dict):  # a nested table, onto the current
+            v = from_table(type(cur), v, lambda kk, vv, why, k=k: error(f"{k}.{kk}" if kk else k, vv, why), base=cur)
+        kw[k] = tuple(v) if isinstance(v, list) and k not in ruled and isinstance(cur, tuple) else v
     kw.update({k: v for k, v in overrides.items() if v is not None})
     obj = dataclasses.replace(defaults, **kw)
     check_fields(obj, error)

@@ -30,6 +30,7 @@ the offending field, e.g. ``suites/wind.toml: condition[1].env.wind_speed_range_
 from __future__ import annotations
 
 import dataclasses
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -249,7 +250,7 @@ def _condition_config(src: str, where: str, base: str, parts: dict[str, dict[str
 
 def _field_of(where: str, message: str) -> str:
     """`condition[1].env` + "landing_env.wind_speed_range_mps: ..." -> `condition[1].env.wind_speed_range_mps`."""
-    head = message.split(":", 1)[0].strip()
+    head = re.split(r" = |:", message, maxsplit=1)[0].strip()
     if "." in head and " " not in head:
         leaf = head.split(".", 1)[1]
         leaf = leaf.split("[", 1)[0]

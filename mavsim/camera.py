@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from mavkit.errors import ConfigError
+from mavkit.schema import check_fields, choice, dotted_error, integer, number, span, vector
 from mavsim.geometry import pinhole_fov_deg
 
 __all__ = [
@@ -64,46 +65,6 @@ MAX_MOUNT_TILT_DEG = 90.0
 MAX_GROUND_SIZE_M = 1000.0
 
 
-def _finite(name: str, value: object) -> float:
-    try:
-        v = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise ConfigError(f"{name}: expected a number, got {value!r}; give a finite float") from None
-    if not math.isfinite(v):
-        raise ConfigError(f"{name}: got {value!r}, which is not finite; give a finite float")
-    return v
-
-
-def _vec(name: str, value: object, n: int) -> tuple[float, ...]:
-    try:
-        items = tuple(value)  # type: ignore[arg-type]
-    except TypeError:
-        raise ConfigError(f"{name}: expected {n} numbers, got {value!r}") from None
-    if len(items) != n:
-        raise ConfigError(f"{name}: expected {n} numbers, got {len(items)} ({value!r})")
-    return tuple(_finite(f"{name}[{i}]", v) for i, v in enumerate(items))
-
-
-def _positive(name: str, value: object, unit_and_example: str) -> float:
-    v = _finite(name, value)
-    if v <= 0:
-        raise ConfigError(f"{name}: got {value!r}; must be > 0{unit_and_example}")
-    return v
-
-
-def _pos_int(name: str, value: object) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 0 < int(value) <= MAX_IMAGE_PX:
-        raise ConfigError(f"{name}: got {value!r}; must be an integer number of pixels in 1..{MAX_IMAGE_PX}")
-    return int(value)
-
-
-def _rgb(name: str, value: object) -> tuple[int, int, int]:
-    v = _vec(name, value, 3)
-    if any(c < 0 or c > 255 for c in v):
-        raise ConfigError(f"{name}: got {value!r}; each channel must be within 0..255")
-    return (int(round(v[0])), int(round(v[1])), int(round(v[2])))
-
-
 def rpy_to_rotmat(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """ZYX (yaw, then pitch, then roll) rotation matrix, radians: R = Rz(yaw) Ry(pitch) Rx(roll)."""
     cr, sr = math.cos(roll), math.sin(roll)
@@ -136,62 +97,34 @@ class CameraConfig:
     and the optical centre sits at ``mount_offset_body_m`` (body FRD) from the vehicle origin.
     """
 
-    width_px: int = 84
-    height_px: int = 84
-    hfov_deg: float = 60.0
-    fx: float | None = None
-    fy: float | None = None
-    cx: float | None = None
-    cy: float | None = None
-    mount_offset_body_m: tuple[float, float, float] = (0.0, 0.0, 0.05)
-    mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    width_px: int = integer(84, 1, MAX_IMAGE_PX, note="px")
+    height_px: int = integer(84, 1, MAX_IMAGE_PX, note="px")
+    hfov_deg: float = number(60.0, 0.0, 180.0, lo_open=True, hi_open=True, note="deg (a pinhole camera; e.g. 60)")
+    # explicit intrinsics (px): all four or none (none derives them from hfov_deg)
+    fx: float | None = number(None, 0.0, lo_open=True, optional=True)
+    fy: float | None = number(None, 0.0, lo_open=True, optional=True)
+    cx: float | None = number(None, optional=True)
+    cy: float | None = number(None, optional=True)
+    mount_offset_body_m: tuple[float, float, float] = vector((0.0, 0.0, 0.05), 3, -MAX_MOUNT_OFFSET_M, MAX_MOUNT_OFFSET_M,
+                                                             note="(x, y, z) m, body FRD (the F450 is 0.45 m across)")
+    mount_rpy_deg: tuple[float, float, float] = vector((0.0, 0.0, 0.0), 3, -180.0, 180.0, note="(roll, pitch, yaw) deg")
     # OpenCV's lens distortion, its order: (k1, k2, p1, p2[, k3[, k4, k5, k6]]); () = an ideal pinhole.
     # A camera with distortion is rendered by mavsim.lens.LensRenderer (mavsim.lens.make_renderer picks it).
-    distortion: tuple[float, ...] = ()
+    distortion: tuple[float, ...] = vector((), (0, 4, 5, 8), of="coefficients", note="(OpenCV's k1, k2, p1, p2[, k3[, k4, k5, k6]])")
 
     def __post_init__(self) -> None:
-        _pos_int("camera.width_px", self.width_px)
-        _pos_int("camera.height_px", self.height_px)
-        fov = _finite("camera.hfov_deg", self.hfov_deg)
-        if not 0.0 < fov < 180.0:
-            raise ConfigError(
-                f"camera.hfov_deg: got {self.hfov_deg!r}; a pinhole camera needs 0 < hfov_deg < 180 "
-                "(use e.g. 60)"
-            )
+        check_fields(self, dotted_error("camera", ConfigError))
         given = [v is not None for v in (self.fx, self.fy, self.cx, self.cy)]
         if any(given) and not all(given):
-            raise ConfigError(
-                "camera.fx/fy/cx/cy: give all four intrinsics or none (none derives them from hfov_deg)"
-            )
-        if all(given):
-            for name in ("fx", "fy"):
-                if _finite(f"camera.{name}", getattr(self, name)) <= 0:
-                    raise ConfigError(f"camera.{name}: got {getattr(self, name)!r}; must be > 0 px")
-            # The principal point lies on the sensor (pixel centres 0..w-1, edges -0.5..w-0.5).
-            for name, n_px in (("cx", self.width_px), ("cy", self.height_px)):
-                v = _finite(f"camera.{name}", getattr(self, name))
-                if not -0.5 <= v <= n_px - 0.5:
-                    raise ConfigError(f"camera.{name}: got {v!r}; the principal point must lie in [-0.5, {n_px - 0.5:g}] px")
-        off = _vec("camera.mount_offset_body_m", self.mount_offset_body_m, 3)
-        if any(abs(v) > MAX_MOUNT_OFFSET_M for v in off):
-            raise ConfigError(
-                f"camera.mount_offset_body_m: got {list(off)}; each component must be in "
-                f"[-{MAX_MOUNT_OFFSET_M:g}, {MAX_MOUNT_OFFSET_M:g}] m (the F450 is 0.45 m across)"
-            )
-        object.__setattr__(self, "mount_offset_body_m", off)
-        rpy = _vec("camera.mount_rpy_deg", self.mount_rpy_deg, 3)
-        if abs(rpy[0]) > MAX_MOUNT_TILT_DEG or abs(rpy[1]) > MAX_MOUNT_TILT_DEG or abs(rpy[2]) > 180.0:
-            raise ConfigError(
-                f"camera.mount_rpy_deg: got {list(rpy)}; roll and pitch must be in [-{MAX_MOUNT_TILT_DEG:g}, "
-                f"{MAX_MOUNT_TILT_DEG:g}] deg (the camera looks down), yaw in [-180, 180] deg"
-            )
-        object.__setattr__(self, "mount_rpy_deg", rpy)
-        dist = tuple(self.distortion) if isinstance(self.distortion, (list, tuple)) else self.distortion
-        if not isinstance(dist, tuple) or len(dist) not in (0, 4, 5, 8):
-            raise ConfigError(f"camera.distortion: got {self.distortion!r}; give OpenCV's 4, 5 or 8 coefficients "
-                              "(k1, k2, p1, p2[, k3[, k4, k5, k6]]) or none")
-        dist = tuple(_finite(f"camera.distortion[{i}]", v) for i, v in enumerate(dist))
-        object.__setattr__(self, "distortion", dist if any(dist) else ())
+            raise ConfigError("camera.fx/fy/cx/cy: give all four intrinsics or none (none derives them from hfov_deg)")
+        for name, n_px in (("cx", self.width_px), ("cy", self.height_px)) if all(given) else ():
+            if not -0.5 <= getattr(self, name) <= n_px - 0.5:  # on the sensor (pixel centres 0..w-1, edges -0.5..w-0.5)
+                raise ConfigError(f"camera.{name} = {getattr(self, name)!r}: the principal point must lie in "
+                                  f"[-0.5, {n_px - 0.5:g}] px")
+        if max(abs(self.mount_rpy_deg[0]), abs(self.mount_rpy_deg[1])) > MAX_MOUNT_TILT_DEG:
+            raise ConfigError(f"camera.mount_rpy_deg = {list(self.mount_rpy_deg)}: roll and pitch must be in "
+                              f"[-{MAX_MOUNT_TILT_DEG:g}, {MAX_MOUNT_TILT_DEG:g}] deg (the camera looks down)")
+        object.__setattr__(self, "distortion", self.distortion if any(self.distortion) else ())
 
     @property
     def intrinsics(self) -> tuple[float, float, float, float]:
@@ -274,29 +207,19 @@ class MarkerConfig:
     """
 
     dictionary: str = "DICT_4X4_50"
-    marker_id: int = 26
-    size_m: float = 0.5
-    pad_size_m: float = 0.7
-    centre_ne_m: tuple[float, float] = (0.0, 0.0)
+    marker_id: int = integer(26, 0)
+    size_m: float = number(0.5, 0.0, lo_open=True, note="m (e.g. 0.5)")
+    pad_size_m: float = number(0.7, 0.0, lo_open=True, note="m (>= size_m)")
+    centre_ne_m: tuple[float, float] = span((0.0, 0.0), ordered=False, shape="[north, east] m")
     yaw_deg: float = 0.0
 
     def __post_init__(self) -> None:
-        d = aruco_dictionary(self.dictionary)
-        n = int(d.bytesList.shape[0])
-        if isinstance(self.marker_id, bool) or not isinstance(self.marker_id, (int, np.integer)) or not (
-            0 <= int(self.marker_id) < n
-        ):
-            raise ConfigError(
-                f"marker.marker_id: got {self.marker_id!r}; {self.dictionary} holds ids 0..{n - 1}"
-            )
-        size = _positive("marker.size_m", self.size_m, " m (e.g. 0.5)")
-        pad = _finite("marker.pad_size_m", self.pad_size_m)
-        if pad < size:
-            raise ConfigError(
-                f"marker.pad_size_m: got {self.pad_size_m!r}; must be >= marker.size_m ({self.size_m})"
-            )
-        object.__setattr__(self, "centre_ne_m", _vec("marker.centre_ne_m", self.centre_ne_m, 2))
-        _finite("marker.yaw_deg", self.yaw_deg)
+        check_fields(self, dotted_error("marker", ConfigError))
+        n = int(aruco_dictionary(self.dictionary).bytesList.shape[0])
+        if self.marker_id >= n:
+            raise ConfigError(f"marker.marker_id = {self.marker_id!r}: {self.dictionary} holds ids 0..{n - 1}")
+        if self.pad_size_m < self.size_m:
+            raise ConfigError(f"marker.pad_size_m = {self.pad_size_m!r}: must be >= marker.size_m ({self.size_m})")
 
     @property
     def bits(self) -> int:
@@ -313,36 +236,23 @@ class GroundConfig:
     the training env flies; close-up marker detail comes from the separate high-res marker layer.
     """
 
-    texture: str = "noise"
-    size_m: float = 16.0
-    px_per_m: float = 128.0
-    seed: int = 0
-    outside_rgb: tuple[int, int, int] = (112, 110, 102)
-    sky_rgb: tuple[int, int, int] = (170, 196, 226)
+    texture: str = choice("noise", GROUND_TEXTURES)
+    size_m: float = number(16.0, 0.0, MAX_GROUND_SIZE_M, lo_open=True, note="m (e.g. 16)")
+    px_per_m: float = number(128.0, 0.0, lo_open=True, note="(e.g. 128; size_m * px_per_m <= MAX_IMAGE_PX)")
+    seed: int = integer(0, 0)
+    outside_rgb: tuple[int, int, int] = vector((112, 110, 102), 3, 0, 255, note="(r, g, b)")
+    sky_rgb: tuple[int, int, int] = vector((170, 196, 226), 3, 0, 255, note="(r, g, b)")
     # a photograph instead of the procedural `texture`: a shipped ground's name (mavsim/grounds/NAME.png, see
     # GROUND_IMAGES) or an image file; tiled, `image_span_m` metres to one image side, north up
     image: str | None = None
-    image_span_m: float = 4.0
+    image_span_m: float = number(4.0, 0.0, MAX_GROUND_SIZE_M, lo_open=True, note="m (e.g. 4: one image side on the ground)")
 
     def __post_init__(self) -> None:
+        check_fields(self, dotted_error("ground", ConfigError))
         if self.image is not None:
             object.__setattr__(self, "image", str(ground_image_path(self.image)))
-            span = _positive("ground.image_span_m", self.image_span_m, " m (e.g. 4: one image side on the ground)")
-            if span > MAX_GROUND_SIZE_M:
-                raise ConfigError(f"ground.image_span_m: got {self.image_span_m!r}; must be in (0, {MAX_GROUND_SIZE_M:g}] m")
-        if self.texture not in GROUND_TEXTURES:
-            raise ConfigError(
-                f"ground.texture: unknown texture {self.texture!r}; use one of {', '.join(GROUND_TEXTURES)}"
-            )
-        size = _positive("ground.size_m", self.size_m, " m (e.g. 16)")
-        if size > MAX_GROUND_SIZE_M:
-            raise ConfigError(f"ground.size_m: got {self.size_m!r}; must be in (0, {MAX_GROUND_SIZE_M:g}] m")
-        ppm = _positive("ground.px_per_m", self.px_per_m, " (e.g. 128)")
-        if size * ppm > MAX_IMAGE_PX:
-            raise ConfigError(
-                f"ground.px_per_m: size_m*px_per_m = {size * ppm:.0f} px exceeds {MAX_IMAGE_PX}; lower one of them"
-            )
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise ConfigError(f"ground.seed: got {self.seed!r}; must be a non-negative integer")
-        object.__setattr__(self, "outside_rgb", _rgb("ground.outside_rgb", self.outside_rgb))
-        object.__setattr__(self, "sky_rgb", _rgb("ground.sky_rgb", self.sky_rgb))
+        if self.size_m * self.px_per_m > MAX_IMAGE_PX:
+            raise ConfigError(f"ground.px_per_m = {self.px_per_m!r}: size_m * px_per_m = {self.size_m * self.px_per_m:.0f} px "
+                              f"exceeds {MAX_IMAGE_PX}; lower one of them")
+        for name in ("outside_rgb", "sky_rgb"):
+            object.__setattr__(self, name, tuple(int(round(c)) for c in getattr(self, name)))

@@ -25,11 +25,11 @@ Unknown keys and bad values raise `mavkit.errors.ConfigError` naming the key.
 from __future__ import annotations
 
 import dataclasses
-import math
 from pathlib import Path
 from typing import Any
 
 from mavkit.errors import ConfigError
+from mavkit.schema import dotted_error, from_table
 from mavkit.toml_io import read_toml, to_toml
 from mavsim.world import WorldConfig
 
@@ -39,38 +39,15 @@ SITL_TABLE = "sitl"
 CAMERA_EFFECTS_TABLE = "camera_effects"
 
 
-def is_finite_number(v: object) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
 # ------------------------------------------------------------------ loading
-def _coerce(prefix: str, default: Any, value: Any) -> Any:
-    if isinstance(default, tuple) and isinstance(value, list):
-        return tuple(value)
-    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
-    return value
-
-
 def build_table(cls: type, prefix: str, table: dict, defaults: Any | None = None) -> Any:
+    """`cls` from a file's table through the schema (mavkit.schema.from_table): its keys onto `defaults` (default
+    `cls()`), nested tables onto the nested configs; an error names the dotted key (`marker.size_m = -1: ...`)."""
     if not isinstance(table, dict):
         raise ConfigError(f"{prefix}: expected a table, got {type(table).__name__}")
-    base = defaults if defaults is not None else cls()
-    names = {f.name for f in dataclasses.fields(cls)}
-    kw: dict[str, Any] = {}
-    for key, value in table.items():
-        if key not in names:
-            raise ConfigError(f"{prefix}.{key}: unknown key; known keys: {', '.join(sorted(names))}")
-        cur = getattr(base, key)
-        if dataclasses.is_dataclass(cur):
-            kw[key] = build_table(type(cur), f"{prefix}.{key}", value, cur)
-        else:
-            kw[key] = _coerce(f"{prefix}.{key}", cur, value)
     try:
-        return dataclasses.replace(base, **kw)
-    except ConfigError:
-        raise
-    except (TypeError, ValueError) as exc:
+        return from_table(cls, table, dotted_error(prefix, ConfigError), base=defaults)
+    except TypeError as exc:  # a value of a kind a config's own checks cannot take
         raise ConfigError(f"{prefix}: {exc}") from None
 
 

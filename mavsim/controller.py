@@ -14,9 +14,10 @@ than the arithmetic and this loop runs five times per 10 Hz control step during 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 from mavkit.errors import ConfigError
+from mavkit.schema import check_fields, dotted_error, integer, number
 from mavsim.geometry import wrap_pi
 from mavsim.jsbsim_fdm import MAX_BODY_RATE_RADPS
 
@@ -46,49 +47,38 @@ CONTROLLER_MAXIMA = {
 HOVER_THROTTLE_RANGE = (0.1, 0.8)  # MPC_THR_HOVER
 
 
+def _px4(default: float, name: str) -> float:
+    return number(default, 0.0, CONTROLLER_MAXIMA[name], lo_open=True, note="(PX4's own range)")
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     """Gains and limits. Names follow PX4 parameters where one exists (in brackets)."""
 
-    rate_hz: int = 50
-    max_tilt_deg: float = 25.0  # [MPC_TILTMAX_AIR] PX4 default 45; a landing vehicle needs less
-    max_speed_xy_mps: float = 3.0  # [MPC_XY_VEL_MAX] PX4 default 12; our envelope is small
-    max_speed_up_mps: float = 1.5  # [MPC_Z_VEL_MAX_UP] PX4 default 3
-    max_speed_down_mps: float = 1.0  # [MPC_Z_VEL_MAX_DN] PX4 default 1.5
-    max_yaw_rate_deg_s: float = 40.0  # [MPC_MAN_Y_MAX] bounded by the F450 rate loop's 43 deg/s
-    pos_p_xy: float = 0.95  # [MPC_XY_P]
-    pos_p_z: float = 1.0  # [MPC_Z_P]
-    vel_p_xy: float = 2.5  # [MPC_XY_VEL_P_ACC] PX4 1.8; 2.5 tracks a 0.15 m/s step within 3 % at 1 s
-    vel_i_xy: float = 0.4  # [MPC_XY_VEL_I_ACC] PX4 default; cancels rotor drag and wind
-    vel_d_xy: float = 0.05  # [MPC_XY_VEL_D_ACC] PX4 0.2; less lag on 0.15 m/s steps at 50 Hz
-    vel_p_z: float = 4.0  # [MPC_Z_VEL_P_ACC]
-    vel_i_z: float = 2.0  # [MPC_Z_VEL_I_ACC]
-    att_p_rp: float = 6.0  # [MC_ROLL_P / MC_PITCH_P] PX4 6.5 at 250 Hz; 6 is well damped at 50 Hz
-    att_p_yaw: float = 2.8  # [MC_YAW_P]
-    hover_throttle: float = 0.416  # [MPC_THR_HOVER] measured: F450 steady hover throttle (bisection, 6 s runs)
-    max_accel_xy_mps2: float = 3.0  # [MPC_ACC_HOR_MAX]
+    rate_hz: int = integer(50, *CONTROLLER_RATE_RANGE_HZ, note="Hz")
+    # [MPC_TILTMAX_AIR] PX4 default 45; a landing vehicle needs less
+    max_tilt_deg: float = number(25.0, 0.0, 60.0, lo_open=True, hi_open=True, note="deg")
+    max_speed_xy_mps: float = _px4(3.0, "max_speed_xy_mps")  # [MPC_XY_VEL_MAX] PX4 default 12; our envelope is small
+    max_speed_up_mps: float = _px4(1.5, "max_speed_up_mps")  # [MPC_Z_VEL_MAX_UP] PX4 default 3
+    max_speed_down_mps: float = _px4(1.0, "max_speed_down_mps")  # [MPC_Z_VEL_MAX_DN] PX4 default 1.5
+    # [MPC_MAN_Y_MAX] bounded by the F450 rate loop's 43 deg/s
+    max_yaw_rate_deg_s: float = number(40.0, 0.0, math.degrees(MAX_BODY_RATE_RADPS), lo_open=True,
+                                       note="deg/s (the F450 rate loop caps body rates there)")
+    pos_p_xy: float = _px4(0.95, "pos_p_xy")  # [MPC_XY_P]
+    pos_p_z: float = _px4(1.0, "pos_p_z")  # [MPC_Z_P]
+    vel_p_xy: float = _px4(2.5, "vel_p_xy")  # [MPC_XY_VEL_P_ACC] PX4 1.8; 2.5 tracks a 0.15 m/s step within 3 % at 1 s
+    vel_i_xy: float = _px4(0.4, "vel_i_xy")  # [MPC_XY_VEL_I_ACC] PX4 default; cancels rotor drag and wind
+    vel_d_xy: float = _px4(0.05, "vel_d_xy")  # [MPC_XY_VEL_D_ACC] PX4 0.2; less lag on 0.15 m/s steps at 50 Hz
+    vel_p_z: float = _px4(4.0, "vel_p_z")  # [MPC_Z_VEL_P_ACC]
+    vel_i_z: float = _px4(2.0, "vel_i_z")  # [MPC_Z_VEL_I_ACC]
+    att_p_rp: float = _px4(6.0, "att_p_rp")  # [MC_ROLL_P / MC_PITCH_P] PX4 6.5 at 250 Hz; 6 is well damped at 50 Hz
+    att_p_yaw: float = _px4(2.8, "att_p_yaw")  # [MC_YAW_P]
+    # [MPC_THR_HOVER] measured: F450 steady hover throttle (bisection, 6 s runs)
+    hover_throttle: float = number(0.416, *HOVER_THROTTLE_RANGE, note="(PX4 MPC_THR_HOVER)")
+    max_accel_xy_mps2: float = _px4(3.0, "max_accel_xy_mps2")  # [MPC_ACC_HOR_MAX]
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise ConfigError(f"controller.{f.name} = {v!r}: must be a finite number > 0")
-        if not isinstance(self.rate_hz, int) or not CONTROLLER_RATE_RANGE_HZ[0] <= self.rate_hz <= CONTROLLER_RATE_RANGE_HZ[1]:
-            lo, hi = CONTROLLER_RATE_RANGE_HZ
-            raise ConfigError(f"controller.rate_hz = {self.rate_hz!r}: must be an integer in {lo}..{hi} Hz")
-        for name, hi in CONTROLLER_MAXIMA.items():
-            if getattr(self, name) > hi:
-                raise ConfigError(f"controller.{name} = {getattr(self, name)!r}: must be in (0, {hi:g}] (PX4's own range)")
-        if self.max_tilt_deg >= 60:
-            raise ConfigError(f"controller.max_tilt_deg = {self.max_tilt_deg}: must be in (0, 60) degrees")
-        lo, hi = HOVER_THROTTLE_RANGE
-        if not lo <= self.hover_throttle <= hi:
-            raise ConfigError(f"controller.hover_throttle = {self.hover_throttle}: must be in [{lo:g}, {hi:g}] (PX4 MPC_THR_HOVER)")
-        if math.radians(self.max_yaw_rate_deg_s) > MAX_BODY_RATE_RADPS:
-            raise ConfigError(
-                f"controller.max_yaw_rate_deg_s = {self.max_yaw_rate_deg_s}: must be in (0, "
-                f"{math.degrees(MAX_BODY_RATE_RADPS):.1f}] deg/s (the F450 rate loop caps body rates there)"
-            )
+        check_fields(self, dotted_error("controller", ConfigError))
 
 
 @dataclass

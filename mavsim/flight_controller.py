@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass
 
 from mavkit.errors import ConfigError
+from mavkit.schema import check_fields, dotted_error, number
 from mavsim.controller import CascadeController, ControllerConfig, RateCommand
 from mavsim.jsbsim_fdm import JSBSimQuad
 
@@ -57,27 +58,24 @@ LAND_MAXIMA = {
 }
 
 
+def _up_to(default: float, name: str) -> float:
+    return number(default, 0.0, LAND_MAXIMA[name], lo_open=True)
+
+
 @dataclass(frozen=True)
 class LandConfig:
-    land_speed_mps: float = 0.7  # [MPC_LAND_SPEED]
-    takeoff_speed_mps: float = 1.5  # [MPC_TKO_SPEED]
-    land_vz_max_mps: float = 0.25  # [LNDMC_Z_VEL_MAX]
-    land_xy_max_mps: float = 1.5  # [LNDMC_XY_VEL_MAX]
-    ground_contact_s: float = 0.35  # PX4 land-detector stage times
-    maybe_landed_s: float = 0.25
-    landed_s: float = 0.30
-    disarm_after_land_s: float = 2.0  # [COM_DISARM_LAND]; <= 0 disables auto-disarm
-    disarm_preflight_s: float = 10.0  # [COM_DISARM_PRFLT]: armed on the ground but never took off
+    land_speed_mps: float = _up_to(0.7, "land_speed_mps")  # [MPC_LAND_SPEED]
+    takeoff_speed_mps: float = _up_to(1.5, "takeoff_speed_mps")  # [MPC_TKO_SPEED]
+    land_vz_max_mps: float = _up_to(0.25, "land_vz_max_mps")  # [LNDMC_Z_VEL_MAX]
+    land_xy_max_mps: float = _up_to(1.5, "land_xy_max_mps")  # [LNDMC_XY_VEL_MAX]
+    ground_contact_s: float = _up_to(0.35, "ground_contact_s")  # PX4 land-detector stage times
+    maybe_landed_s: float = _up_to(0.25, "maybe_landed_s")
+    landed_s: float = _up_to(0.30, "landed_s")
+    disarm_after_land_s: float = number(2.0, note="s (<= 0 disables)")  # [COM_DISARM_LAND]; <= 0 disables auto-disarm
+    disarm_preflight_s: float = number(10.0, note="s (<= 0 disables)")  # [COM_DISARM_PRFLT]: armed on the ground but never took off
 
     def __post_init__(self) -> None:
-        for name, hi in LAND_MAXIMA.items():
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 0 < v <= hi:
-                raise ConfigError(f"land.{name} = {v!r}: must be in (0, {hi:g}]")
-        for name in ("disarm_after_land_s", "disarm_preflight_s"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ConfigError(f"land.{name} = {v!r}: must be finite (<= 0 disables)")
+        check_fields(self, dotted_error("land", ConfigError))
 
 
 class LandStage(enum.IntEnum):

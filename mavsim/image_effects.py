@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from mavkit.errors import ConfigError
+from mavkit.schema import check_fields, dotted_error, integer, number, span
 
 __all__ = ["ImageEffectsConfig", "ImageEffects", "FrameDelay"]
 
@@ -30,16 +31,6 @@ MAX_CONTRAST_GAIN = 10.0
 MAX_LATENCY_FRAMES = 100
 
 
-def _range(name: str, value: object, neutral: float) -> tuple[float, float]:
-    try:
-        lo, hi = (float(v) for v in value)  # type: ignore[union-attr]
-    except (TypeError, ValueError):
-        raise ConfigError(f"{name}: expected (low, high), got {value!r}") from None
-    if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
-        raise ConfigError(f"{name}: got {value!r}; need finite low <= high (use ({neutral}, {neutral}) for off)")
-    return (lo, hi)
-
-
 @dataclass(frozen=True)
 class ImageEffectsConfig:
     """Sensor noise sigma and brightness offsets are in 8-bit grey levels; blurs in pixels.
@@ -47,31 +38,17 @@ class ImageEffectsConfig:
     ``motion_blur_angle_deg`` None draws a fresh blur direction per frame.
     """
 
-    noise_sigma: float = 0.0
-    motion_blur_px: float = 0.0
-    motion_blur_angle_deg: float | None = None
-    defocus_radius_px: float = 0.0
-    brightness_offset_range: tuple[float, float] = (0.0, 0.0)
-    contrast_gain_range: tuple[float, float] = (1.0, 1.0)
-    latency_frames: int = 0
+    noise_sigma: float = number(0.0, 0.0, MAX_NOISE_SIGMA, note="(0 = off)")
+    motion_blur_px: float = number(0.0, 0.0, MAX_BLUR_PX, note="(0 = off)")
+    motion_blur_angle_deg: float | None = number(None, optional=True)
+    defocus_radius_px: float = number(0.0, 0.0, MAX_BLUR_PX, note="(0 = off)")
+    brightness_offset_range: tuple[float, float] = span((0.0, 0.0), -MAX_BRIGHTNESS_OFFSET, MAX_BRIGHTNESS_OFFSET,
+                                                        shape="[low, high] grey levels ([0, 0] = off)")
+    contrast_gain_range: tuple[float, float] = span((1.0, 1.0), 0.0, MAX_CONTRAST_GAIN, shape="[low, high] ([1, 1] = off)")
+    latency_frames: int = integer(0, 0, MAX_LATENCY_FRAMES)
 
     def __post_init__(self) -> None:
-        for name, hi in (("noise_sigma", MAX_NOISE_SIGMA), ("motion_blur_px", MAX_BLUR_PX), ("defocus_radius_px", MAX_BLUR_PX)):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or not 0 <= v <= hi:
-                raise ConfigError(f"image_effects.{name}: got {v!r}; must be a finite number in [0, {hi:g}] (0 = off)")
-        b = _range("image_effects.brightness_offset_range", self.brightness_offset_range, 0.0)
-        if b[0] < -MAX_BRIGHTNESS_OFFSET or b[1] > MAX_BRIGHTNESS_OFFSET:
-            raise ConfigError(f"image_effects.brightness_offset_range: got {b!r}; offsets must be in "
-                              f"[-{MAX_BRIGHTNESS_OFFSET:g}, {MAX_BRIGHTNESS_OFFSET:g}] grey levels")
-        object.__setattr__(self, "brightness_offset_range", b)
-        g = _range("image_effects.contrast_gain_range", self.contrast_gain_range, 1.0)
-        if g[0] < 0 or g[1] > MAX_CONTRAST_GAIN:
-            raise ConfigError(f"image_effects.contrast_gain_range: got {g!r}; gains must be in [0, {MAX_CONTRAST_GAIN:g}]")
-        object.__setattr__(self, "contrast_gain_range", g)
-        lat = self.latency_frames
-        if isinstance(lat, bool) or not isinstance(lat, (int, np.integer)) or not 0 <= lat <= MAX_LATENCY_FRAMES:
-            raise ConfigError(f"image_effects.latency_frames: got {lat!r}; must be an integer in 0..{MAX_LATENCY_FRAMES}")
+        check_fields(self, dotted_error("image_effects", ConfigError))
 
 
 class FrameDelay:

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mavkit.errors import ConfigError
+from mavkit.schema import check_fields, dotted_error, number
 
 # Limits (docs/WORLD.md, "Limits").
 # Steady wind: 15 m/s (Beaufort 7, "near gale"). The default F450 cascade holds position up to
@@ -34,33 +35,20 @@ GUST_TAU_RANGE_S = (0.1, 60.0)
 
 @dataclass(frozen=True)
 class WindConfig:
-    speed_mps: float = 0.0  # steady horizontal wind speed
+    speed_mps: float = number(0.0, 0.0, MAX_WIND_SPEED_MPS, note="m/s")  # steady horizontal wind speed
     from_deg: float = 0.0  # direction the wind blows FROM, degrees clockwise from north
-    gust_std_mps: float = 0.0  # standard deviation of each horizontal gust component
-    gust_vertical_std_mps: float = 0.0
-    gust_tau_s: float = 2.0  # correlation time of the gusts
+    gust_std_mps: float = number(0.0, 0.0, MAX_GUST_STD_MPS, note="m/s")  # standard deviation of each horizontal gust component
+    gust_vertical_std_mps: float = number(0.0, 0.0, MAX_GUST_VERTICAL_STD_MPS, note="m/s")
+    gust_tau_s: float = number(2.0, *GUST_TAU_RANGE_S, note="s")  # correlation time of the gusts
 
     def __post_init__(self) -> None:
-        for name, hi in (("speed_mps", MAX_WIND_SPEED_MPS), ("gust_std_mps", MAX_GUST_STD_MPS),
-                         ("gust_vertical_std_mps", MAX_GUST_VERTICAL_STD_MPS)):
-            v = getattr(self, name)
-            if not _is_number(v) or not 0 <= v <= hi:
-                raise ConfigError(f"wind.{name} = {v!r}: must be in [0, {hi:g}] m/s")
-        if not _is_number(self.from_deg):
-            raise ConfigError(f"wind.from_deg = {self.from_deg!r}: must be a finite number (degrees)")
-        lo, hi = GUST_TAU_RANGE_S
-        if not _is_number(self.gust_tau_s) or not lo <= self.gust_tau_s <= hi:
-            raise ConfigError(f"wind.gust_tau_s = {self.gust_tau_s!r}: must be in [{lo:g}, {hi:g}] s")
+        check_fields(self, dotted_error("wind", ConfigError))
 
     @property
     def steady_ned_mps(self) -> np.ndarray:
         # Wind FROM the north blows TOWARD the south: velocity points opposite the "from" bearing.
         a = math.radians(self.from_deg)
         return np.array([-self.speed_mps * math.cos(a), -self.speed_mps * math.sin(a), 0.0])
-
-
-def _is_number(v: object) -> bool:
-    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 class WindModel:

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from mavkit.errors import ConfigError
+from mavkit.schema import check_fields, dotted_error, integer, number
 from mavsim.camera import CameraConfig, GroundConfig, MarkerConfig
 from mavsim.controller import ControllerConfig
 from mavsim.errors import WorldDivergedError
@@ -79,8 +80,8 @@ def check_kinematics(k: tuple[float, ...], time_s: float) -> None:
 
 @dataclass(frozen=True)
 class WorldConfig:
-    physics_rate_hz: int = 200
-    control_rate_hz: int = 10  # the policy's decision rate
+    physics_rate_hz: int = integer(200, MIN_PHYSICS_RATE_HZ, MAX_PHYSICS_RATE_HZ, note="Hz (>= 200 for stable rate loops)")
+    control_rate_hz: int = integer(10, 1, note="Hz")  # the policy's decision rate
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     land: LandConfig = field(default_factory=LandConfig)
     wind: WindConfig = field(default_factory=WindConfig)
@@ -91,16 +92,11 @@ class WorldConfig:
     pad_motion: PadMotion = field(default_factory=PadMotion)  # the marker pad's motion (mavsim.pad_motion)
     # Linear rotor (induced) drag, N per m/s of body-horizontal airspeed. 0.3 gives a 1.4 kg quad
     # a drag time constant of ~5 s, within the range reported for small multicopters.
-    rotor_drag_n_per_mps: float = 0.3
+    rotor_drag_n_per_mps: float = number(0.3, 0.0, MAX_ROTOR_DRAG_N_PER_MPS, note="N per m/s")
 
     def __post_init__(self) -> None:
+        check_fields(self, dotted_error("world", ConfigError))
         p, c, k = self.physics_rate_hz, self.control_rate_hz, self.controller.rate_hz
-        for name, v in (("physics_rate_hz", p), ("control_rate_hz", c)):
-            if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
-                raise ConfigError(f"world.{name} = {v!r}: must be a positive integer (Hz)")
-        if not MIN_PHYSICS_RATE_HZ <= p <= MAX_PHYSICS_RATE_HZ:
-            raise ConfigError(f"world.physics_rate_hz = {p}: must be in {MIN_PHYSICS_RATE_HZ}..{MAX_PHYSICS_RATE_HZ} Hz "
-                              f"(>= {MIN_PHYSICS_RATE_HZ} for stable rate loops)")
         if p % k:
             raise ConfigError(
                 f"world.physics_rate_hz = {p} is not a whole multiple of controller.rate_hz = {k}; "
@@ -111,9 +107,6 @@ class WorldConfig:
                 f"controller.rate_hz = {k} is not a whole multiple of world.control_rate_hz = {c}; "
                 "the policy's decision period must be a whole number of controller periods"
             )
-        drag = self.rotor_drag_n_per_mps
-        if not isinstance(drag, (int, float)) or not math.isfinite(drag) or not 0 <= drag <= MAX_ROTOR_DRAG_N_PER_MPS:
-            raise ConfigError(f"world.rotor_drag_n_per_mps = {drag!r}: must be in [0, {MAX_ROTOR_DRAG_N_PER_MPS:g}] N per m/s")
         lat_max, (alt_lo, alt_hi) = MAX_HOME_ABS_LAT_DEG, HOME_ALT_RANGE_M
         for name, lo, hi in (("lat_deg", -lat_max, lat_max), ("lon_deg", -180.0, 180.0), ("alt_m", alt_lo, alt_hi)):
             v = getattr(self.home, name)

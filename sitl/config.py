@@ -8,14 +8,14 @@ pose, the battery. Unknown keys and bad values raise `mavkit.errors.ConfigError`
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from mavkit.errors import ConfigError
+from mavkit.schema import check_fields, dotted_error, integer, number, vector
 from mavproto.ports import GCS_REMOTE, MAX_INSTANCE, px4_ports, sysid_for_instance
-from mavsim.config import SITL_TABLE, build_table, is_finite_number, read_world_toml, world_config_from_dict
+from mavsim.config import SITL_TABLE, build_table, read_world_toml, world_config_from_dict
 from mavsim.world import WorldConfig
 from sitl.lockstep import DEFAULT_TIMEOUT_S as DEFAULT_LOCKSTEP_TIMEOUT_S
 from sitl.lockstep import MAX_TIMEOUT_S as MAX_LOCKSTEP_TIMEOUT_S
@@ -39,109 +39,72 @@ MAX_START_ALTITUDE_M = 50.0
 # needs several Hz; below 1 Hz it is no stream), at most the controller rate the state updates at.
 MIN_GT_RATE_HZ = 1.0
 MAX_START_SETTLE_S = 10.0
+def _port(default: int | None) -> Any:
+    return integer(default, 0, 65535, optional=True, note="(a UDP port; 0 disables a remote)")
+
+
 @dataclass(frozen=True)
 class BatteryConfig:
     """Simple drain model: current = idle + (hover - idle) * throttle / hover_throttle while armed."""
 
-    capacity_mah: float = 5000.0
-    cells: int = 4
-    cell_full_v: float = 4.2
-    cell_empty_v: float = 3.5
-    idle_current_a: float = 0.5  # armed, motors at idle (or disarmed electronics: a tenth of it)
-    hover_current_a: float = 12.0
-    start_percent: float = 100.0
+    capacity_mah: float = number(5000.0, *BATTERY_RANGES["capacity_mah"])
+    cells: int = integer(4, 1, 10)
+    cell_full_v: float = number(4.2, *BATTERY_RANGES["cell_full_v"])
+    cell_empty_v: float = number(3.5, *BATTERY_RANGES["cell_empty_v"])
+    idle_current_a: float = number(0.5, 0.0, note="A (<= hover_current_a)")  # armed, motors at idle (or disarmed electronics: a tenth of it)
+    hover_current_a: float = number(12.0, *BATTERY_RANGES["hover_current_a"])
+    start_percent: float = number(100.0, 0.0, 100.0)
+    BELOW: ClassVar = (("cell_empty_v", "cell_full_v"),)
 
     def __post_init__(self) -> None:
-        for name, (lo, hi) in BATTERY_RANGES.items():
-            v = getattr(self, name)
-            if not is_finite_number(v) or not lo <= v <= hi:
-                raise ConfigError(f"sitl.battery.{name} = {v!r}: must be in [{lo:g}, {hi:g}]")
-        if not is_finite_number(self.idle_current_a) or not 0 <= self.idle_current_a <= self.hover_current_a:
-            raise ConfigError(
-                f"sitl.battery.idle_current_a = {self.idle_current_a!r}: must be in [0, hover_current_a = {self.hover_current_a:g}] A"
-            )
-        if isinstance(self.cells, bool) or not isinstance(self.cells, int) or not 1 <= self.cells <= 10:
-            raise ConfigError(f"sitl.battery.cells = {self.cells!r}: must be an integer in 1..10")
-        if self.cell_empty_v >= self.cell_full_v:
-            raise ConfigError(
-                f"sitl.battery.cell_empty_v = {self.cell_empty_v!r}: must be below cell_full_v = {self.cell_full_v!r}"
-            )
-        if not is_finite_number(self.start_percent) or not 0 <= self.start_percent <= 100:
-            raise ConfigError(f"sitl.battery.start_percent = {self.start_percent!r}: must be in [0, 100]")
+        check_fields(self, dotted_error("sitl.battery", ConfigError))
+        if self.idle_current_a > self.hover_current_a:
+            raise ConfigError(f"sitl.battery.idle_current_a = {self.idle_current_a!r}: must be in [0, hover_current_a = "
+                              f"{self.hover_current_a:g}] A")
 @dataclass(frozen=True)
 class SitlConfig:
     world: WorldConfig = field(default_factory=WorldConfig)
     battery: BatteryConfig = field(default_factory=BatteryConfig)
     seed: int = 0
-    speed: float = 1.0  # sim seconds per wall second; 0 = as fast as possible
-    instance: int = 0
-    sysid: int | None = None  # default instance + 1, as PX4 multi-vehicle SITL
+    speed: float = number(1.0, 0.0, note="(0 = as fast as possible)")  # sim seconds per wall second; 0 = as fast as possible
+    instance: int = integer(0, 0, MAX_INSTANCE)
+    sysid: int | None = integer(None, 1, 250, optional=True)  # default instance + 1, as PX4 multi-vehicle SITL
     bind_host: str = "127.0.0.1"
     remote_host: str = "127.0.0.1"
-    api_port: int | None = None  # remote port of the offboard/API link, default 14540 + instance
-    api_local_port: int | None = None  # default 14580 + instance
-    gcs_port: int | None = GCS_REMOTE  # None/0 disables the GCS link
-    gcs_local_port: int | None = None  # default 18570 + instance
-    gt_port: int | None = None  # ground truth remote, default 19410 + instance; 0 disables
-    gt_local_port: int | None = None  # default 19450 + instance
-    gt_rate_hz: float = 25.0
-    start_ned_m: tuple[float, float, float] | None = None  # None: on the ground at home
+    api_port: int | None = _port(None)  # remote port of the offboard/API link, default 14540 + instance
+    api_local_port: int | None = _port(None)  # default 14580 + instance
+    gcs_port: int | None = _port(GCS_REMOTE)  # None/0 disables the GCS link
+    gcs_local_port: int | None = _port(None)  # default 18570 + instance
+    gt_port: int | None = _port(None)  # ground truth remote, default 19410 + instance; 0 disables
+    gt_local_port: int | None = _port(None)  # default 19450 + instance
+    gt_rate_hz: float = 25.0  # in [MIN_GT_RATE_HZ, controller.rate_hz] (the state updates at that rate)
+    start_ned_m: tuple[float, float, float] | None = vector(None, 3, optional=True, note="[n, e, d] m")  # None: on the ground at home
     start_yaw_deg: float = 0.0
     # an airborne start (start_ned_m above the ground) spawns armed in Hold and hovers this long
     # before t = 0, so motors and attitude are steady (the training env's settle_s, 0.5 s, for
     # `mavland benchmark --via sitl`; 1 s by default)
-    start_settle_s: float = 1.0
+    start_settle_s: float = number(1.0, 0.0, MAX_START_SETTLE_S, note="sim seconds")
     lockstep: bool = False  # sim time advances only on the ground-truth client's grants (sitl.lockstep)
-    lockstep_timeout_s: float = DEFAULT_LOCKSTEP_TIMEOUT_S  # wall seconds without a grant -> real time until the next
-    duration_s: float | None = None  # sim seconds to run, then exit (None: until interrupted)
-    status_interval_s: float = 10.0  # wall seconds between real-time-factor log lines
+    # wall seconds without a grant -> real time until the next
+    lockstep_timeout_s: float = number(DEFAULT_LOCKSTEP_TIMEOUT_S, 0.0, MAX_LOCKSTEP_TIMEOUT_S, lo_open=True, note="wall seconds")
+    duration_s: float | None = number(None, 0.0, lo_open=True, optional=True, note="sim seconds")  # then exit (None: until interrupted)
+    status_interval_s: float = number(10.0, 0.0, lo_open=True, note="s")  # wall seconds between real-time-factor log lines
     ready_file: str | None = None  # once every link is bound, write the readiness JSON (sitl.process.READY_SCHEMA) here
     summary_file: str | None = None  # on exit, write the run's summary JSON (the SITL_SUMMARY line's record) here
     ulog_file: str | None = None  # on exit, write the flight log as a ULog (sitl.ulog) here
 
     def __post_init__(self) -> None:
-        if not isinstance(self.speed, (int, float)) or not math.isfinite(self.speed) or self.speed < 0:
-            raise ConfigError(f"sitl.speed = {self.speed!r}: must be >= 0 (0 = as fast as possible)")
-        if isinstance(self.instance, bool) or not isinstance(self.instance, int) or not 0 <= self.instance <= MAX_INSTANCE:
-            raise ConfigError(f"sitl.instance = {self.instance!r}: must be an integer in 0..{MAX_INSTANCE}")
-        if self.sysid is not None and (not isinstance(self.sysid, int) or not 1 <= self.sysid <= 250):
-            raise ConfigError(f"sitl.sysid = {self.sysid!r}: must be an integer in 1..250")
-        for name in ("api_port", "api_local_port", "gcs_port", "gcs_local_port", "gt_port", "gt_local_port"):
-            v = getattr(self, name)
-            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 65535):
-                raise ConfigError(f"sitl.{name} = {v!r}: must be a UDP port 0..65535")
-        if not is_finite_number(self.gt_rate_hz) or not MIN_GT_RATE_HZ <= self.gt_rate_hz <= self.world.controller.rate_hz:
-            raise ConfigError(
-                f"sitl.gt_rate_hz = {self.gt_rate_hz!r}: must be in [{MIN_GT_RATE_HZ:g}, {self.world.controller.rate_hz}] Hz "
-                "(the state updates at controller.rate_hz)"
-            )
+        check_fields(self, dotted_error("sitl", ConfigError))
+        if not MIN_GT_RATE_HZ <= self.gt_rate_hz <= self.world.controller.rate_hz:
+            raise ConfigError(f"sitl.gt_rate_hz = {self.gt_rate_hz!r}: must be in [{MIN_GT_RATE_HZ:g}, "
+                              f"{self.world.controller.rate_hz}] Hz (the state updates at controller.rate_hz)")
         if self.start_ned_m is not None:
-            try:
-                v = tuple(float(x) for x in self.start_ned_m)
-            except (TypeError, ValueError):
-                raise ConfigError(f"sitl.start_ned_m = {self.start_ned_m!r}: must be 3 finite numbers [n, e, d]") from None
-            if len(v) != 3 or not all(math.isfinite(x) for x in v):
-                raise ConfigError(f"sitl.start_ned_m = {self.start_ned_m!r}: must be 3 finite numbers [n, e, d]")
-            h, (n, e, d) = MAX_START_HORIZONTAL_M, v
+            h, (n, e, d) = MAX_START_HORIZONTAL_M, self.start_ned_m
             if abs(n) > h or abs(e) > h or not -MAX_START_ALTITUDE_M <= d <= 0:
                 raise ConfigError(
-                    f"sitl.start_ned_m = {list(v)}: north and east must be in [-{h:g}, {h:g}] m and down in "
+                    f"sitl.start_ned_m = {list(self.start_ned_m)}: north and east must be in [-{h:g}, {h:g}] m and down in "
                     f"[-{MAX_START_ALTITUDE_M:g}, 0] m (0 = on the ground; positive is under it)"
                 )
-            object.__setattr__(self, "start_ned_m", v)
-        if not is_finite_number(self.start_settle_s) or not 0 <= self.start_settle_s <= MAX_START_SETTLE_S:
-            raise ConfigError(f"sitl.start_settle_s = {self.start_settle_s!r}: must be in [0, {MAX_START_SETTLE_S:g}] sim seconds")
-        if not isinstance(self.lockstep, bool):
-            raise ConfigError(f"sitl.lockstep = {self.lockstep!r}: must be true or false")
-        if not is_finite_number(self.lockstep_timeout_s) or not 0 < self.lockstep_timeout_s <= MAX_LOCKSTEP_TIMEOUT_S:
-            raise ConfigError(f"sitl.lockstep_timeout_s = {self.lockstep_timeout_s!r}: must be in "
-                              f"(0, {MAX_LOCKSTEP_TIMEOUT_S:g}] wall seconds")
-        if not is_finite_number(self.start_yaw_deg):
-            raise ConfigError(f"sitl.start_yaw_deg = {self.start_yaw_deg!r}: must be a finite number (degrees)")
-        if self.duration_s is not None and (not is_finite_number(self.duration_s) or self.duration_s <= 0):
-            raise ConfigError(f"sitl.duration_s = {self.duration_s!r}: must be a finite number > 0 (sim seconds)")
-        if not is_finite_number(self.status_interval_s) or self.status_interval_s <= 0:
-            raise ConfigError(f"sitl.status_interval_s = {self.status_interval_s!r}: must be a finite number > 0 (s)")
 
     # ----------------------------------------------------------- ports (PX4)
     @property
