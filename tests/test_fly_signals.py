@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -81,7 +82,7 @@ def _settled(sitl: SitlProcess, timeout_s: float = 30.0) -> str:
     t0 = time.time()
     while time.time() - t0 < timeout_s:
         text = sitl.read_output()
-        if "disarmed" in text.lower().split("armed", 1)[-1]:
+        if "disarmed" in re.split(r"\barmed\b", text.lower(), maxsplit=1)[-1]:  # "armed" itself, not "disarmed"
             return text
         time.sleep(0.2)
     return sitl.read_output()
