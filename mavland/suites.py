@@ -36,7 +36,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
+from mavkit.errors import ConfigError
 from mavkit.schema import MISSING, Rule, choice, from_table, integer, mapping, table, tables, text, word
+from mavland.landing_env import LandingEnvConfig
 from mavland.metrics import MAX_EPISODES
 from mavland.resources import data_dir
 from mavsim.camera import GroundConfig, MarkerConfig
@@ -216,11 +218,6 @@ def parse_suite(data: dict[str, Any], src: str = "<suite>", expected_name: str |
 def _condition_config(src: str, where: str, base: str, parts: dict[str, dict[str, Any]]):
     """One condition's LandingEnvConfig: the base preset, its world's marker / ground / pad motion replaced, image
     effects and env keys set ("random" = drawn per episode); an error names the sub-table and key."""
-    from mavkit.errors import ConfigError
-    from mavland.landing_env import LandingEnvConfig
-    from mavsim.image_effects import ImageEffectsConfig
-    from mavsim.pad_motion import PadMotion
-
     def tup(t: dict[str, Any], random: tuple[str, ...] | None = ()) -> dict[str, Any]:  # lists as tuples, "random" as None
         return {k: (tuple(v) if isinstance(v, list) else None if v == RANDOM and (random is None or k in random) else v)
                 for k, v in t.items()}
