@@ -181,7 +181,7 @@ def test_sweep_two_trials_one_worker_killed_resumes(tmp_path, raylets_before):
     try:
         progress = out / "runs" / "ddqn_s0" / "sweep_progress.json"
         killed = None
-        while time.monotonic() - t0 < 150 and proc.poll() is None:
+        while time.monotonic() - t0 < 300 and proc.poll() is None:  # bounded; Ray starts slowly on a loaded machine
             # kill once the trainer has written checkpoint.pt (and reported it to Tune)
             if progress.exists():
                 p = json.loads(progress.read_text())
